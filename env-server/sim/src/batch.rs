@@ -1,0 +1,311 @@
+//! The batch engine: N environments of one task stepped in parallel into flat buffers.
+//!
+//! - **Seeding.** Env i has a seed s_i (s + i for a batch seeded s, or given per env) and an
+//!   episode counter k; episode k draws everything from [`crate::episode_rng`]`(s_i, k)`.
+//!   Results therefore depend on (s, i, k) alone: bit-identical for any thread count, any
+//!   split of the batch and any order of requests.
+//! - **Autoreset** in Gymnasium's three modes ([`AutoresetMode`]).
+//! - **Validation first.** A request is checked whole before anything is stepped, so an
+//!   error leaves every env as it was.
+//! - **No allocation per step.** Buffers are allocated once; environments reuse their own.
+
+use rayon::prelude::*;
+
+use crate::error::SimError;
+use crate::task::{Env, EnvSpec, Space, StepInfo, Task};
+
+/// What happens to an env whose episode ended (Gymnasium's `AutoresetMode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum AutoresetMode {
+    /// The step after the last one resets the env (its action is ignored) and returns the
+    /// first observation with reward 0 and no termination.
+    #[default]
+    NextStep,
+    /// The last step resets at once: `obs` holds the new episode's first observation, the
+    /// terminal one is in `final_obs` with `final_mask` set; `terminated`/`truncated` and
+    /// `info` are those of the terminal step.
+    SameStep,
+    /// Nothing is reset; stepping an ended env is an error until it is reset (reset mask).
+    Disabled,
+}
+
+/// Which seeds a reset uses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Seeds<'a> {
+    /// Keep each env's seed and start its next episode (k + 1).
+    Continue,
+    /// Env i gets seed s + i (wrapping) and starts at episode 0 (Gymnasium's `reset(seed=int)`).
+    Base(u64),
+    /// Env i gets seed `seeds[i]` and starts at episode 0 (`reset(seed=[...])`).
+    PerEnv(&'a [u64]),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Status {
+    Fresh,
+    Running,
+    Ended,
+}
+
+#[derive(Debug)]
+struct Slot<E> {
+    env: E,
+    seed: u64,
+    next_episode: u64,
+    status: Status,
+}
+
+impl<E: Env> Slot<E> {
+    fn start_episode(&mut self, obs: &mut [f32]) -> StepInfo {
+        let k = self.next_episode;
+        self.next_episode += 1;
+        self.status = Status::Running;
+        self.env.reset(crate::episode_rng(self.seed, k), obs)
+    }
+}
+
+/// Borrowed views of a batch's output buffers, env-major.
+#[derive(Debug, Clone, Copy)]
+pub struct BatchView<'a> {
+    /// [num_envs × obs_len] observations.
+    pub obs: &'a [f32],
+    /// [num_envs] rewards of the last step.
+    pub reward: &'a [f32],
+    pub terminated: &'a [bool],
+    pub truncated: &'a [bool],
+    /// [num_envs × obs_len] terminal observations (same-step autoreset), valid where `final_mask`.
+    pub final_obs: &'a [f32],
+    pub final_mask: &'a [bool],
+    /// [num_envs] ground truth of the last step.
+    pub info: &'a [StepInfo],
+    /// [num_envs] episode index k of each env's current episode.
+    pub episode: &'a [u64],
+}
+
+/// N environments of one task.
+#[derive(Debug)]
+pub struct Batch<T: Task> {
+    task: T,
+    mode: AutoresetMode,
+    slots: Vec<Slot<T::Env>>,
+    obs_len: usize,
+    act_len: usize,
+    discrete: Option<u32>,
+    obs: Vec<f32>,
+    reward: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    final_obs: Vec<f32>,
+    final_mask: Vec<bool>,
+    info: Vec<StepInfo>,
+    episode: Vec<u64>,
+}
+
+/// Envs per rayon task: fewer would spend more on scheduling than on stepping.
+const MIN_ENVS_PER_TASK: usize = 8;
+
+impl<T: Task> Batch<T> {
+    /// `num_envs` envs of `task`, env i seeded `seed + i`; call [`Batch::reset`] first.
+    pub fn new(task: T, num_envs: usize, seed: u64, mode: AutoresetMode) -> Result<Self, SimError> {
+        if num_envs == 0 {
+            return Err(SimError::NoEnvs);
+        }
+        let obs_len = task.spec().observation.flat_len();
+        let act_len = task.spec().action.flat_len();
+        let discrete = match task.spec().action {
+            Space::Discrete { n, .. } => Some(n),
+            Space::Box { .. } => None,
+        };
+        let slots = (0..num_envs)
+            .map(|i| Slot { env: task.make_env(), seed: seed.wrapping_add(i as u64), next_episode: 0, status: Status::Fresh })
+            .collect();
+        Ok(Self {
+            task,
+            mode,
+            slots,
+            obs_len,
+            act_len,
+            discrete,
+            obs: vec![0.0; num_envs * obs_len],
+            reward: vec![0.0; num_envs],
+            terminated: vec![false; num_envs],
+            truncated: vec![false; num_envs],
+            final_obs: vec![0.0; num_envs * obs_len],
+            final_mask: vec![false; num_envs],
+            info: vec![StepInfo::default(); num_envs],
+            episode: vec![0; num_envs],
+        })
+    }
+
+    pub fn spec(&self) -> &EnvSpec {
+        self.task.spec()
+    }
+    pub fn num_envs(&self) -> usize {
+        self.slots.len()
+    }
+    pub fn mode(&self) -> AutoresetMode {
+        self.mode
+    }
+
+    pub fn view(&self) -> BatchView<'_> {
+        BatchView {
+            obs: &self.obs,
+            reward: &self.reward,
+            terminated: &self.terminated,
+            truncated: &self.truncated,
+            final_obs: &self.final_obs,
+            final_mask: &self.final_mask,
+            info: &self.info,
+            episode: &self.episode,
+        }
+    }
+
+    /// Starts a new episode in every env where `mask` is true (all if `None`). Envs outside
+    /// the mask keep their state and observation; their step outputs are left as they were.
+    pub fn reset(&mut self, seeds: Seeds<'_>, mask: Option<&[bool]>) -> Result<(), SimError> {
+        let n = self.slots.len();
+        if let Some(m) = mask {
+            if m.len() != n {
+                return Err(SimError::Shape { field: "reset_mask", expected: n, got: m.len() });
+            }
+        }
+        if let Seeds::PerEnv(s) = seeds {
+            if s.len() != n {
+                return Err(SimError::Shape { field: "seeds", expected: n, got: s.len() });
+            }
+        }
+        let obs_len = self.obs_len;
+        (&mut self.slots, self.obs.par_chunks_mut(obs_len), &mut self.reward, &mut self.terminated, &mut self.truncated, &mut self.final_mask, &mut self.info, &mut self.episode)
+            .into_par_iter()
+            .with_min_len(MIN_ENVS_PER_TASK)
+            .enumerate()
+            .for_each(|(i, (slot, obs, reward, term, trunc, fmask, info, episode))| {
+                if mask.is_some_and(|m| !m[i]) {
+                    return;
+                }
+                match seeds {
+                    Seeds::Continue => {}
+                    Seeds::Base(s) => {
+                        slot.seed = s.wrapping_add(i as u64);
+                        slot.next_episode = 0;
+                    }
+                    Seeds::PerEnv(s) => {
+                        slot.seed = s[i];
+                        slot.next_episode = 0;
+                    }
+                }
+                *episode = slot.next_episode;
+                *info = slot.start_episode(obs);
+                *reward = 0.0;
+                *term = false;
+                *trunc = false;
+                *fmask = false;
+            });
+        Ok(())
+    }
+
+    /// Steps every env with its action (`actions` is [num_envs × act_len], env-major).
+    pub fn step(&mut self, actions: &[f32]) -> Result<(), SimError> {
+        self.validate_step(actions)?;
+        let (obs_len, act_len, mode) = (self.obs_len, self.act_len, self.mode);
+        (
+            &mut self.slots,
+            actions.par_chunks(act_len),
+            self.obs.par_chunks_mut(obs_len),
+            self.final_obs.par_chunks_mut(obs_len),
+            &mut self.reward,
+            &mut self.terminated,
+            &mut self.truncated,
+            &mut self.final_mask,
+            &mut self.info,
+            &mut self.episode,
+        )
+            .into_par_iter()
+            .with_min_len(MIN_ENVS_PER_TASK)
+            .for_each(|(slot, action, obs, final_obs, reward, term, trunc, fmask, info, episode)| {
+                *fmask = false;
+                if slot.status == Status::Ended {
+                    // Only reachable in next-step mode (validation refuses it when disabled).
+                    *episode = slot.next_episode;
+                    *info = slot.start_episode(obs);
+                    *reward = 0.0;
+                    *term = false;
+                    *trunc = false;
+                    return;
+                }
+                let t = slot.env.step(action, obs);
+                *reward = t.reward;
+                *term = t.terminated;
+                *trunc = t.truncated;
+                *info = t.info;
+                if t.terminated || t.truncated {
+                    if mode == AutoresetMode::SameStep {
+                        final_obs.copy_from_slice(obs);
+                        *fmask = true;
+                        *episode = slot.next_episode;
+                        slot.start_episode(obs);
+                    } else {
+                        slot.status = Status::Ended;
+                    }
+                }
+            });
+        Ok(())
+    }
+
+    fn validate_step(&self, actions: &[f32]) -> Result<(), SimError> {
+        let n = self.slots.len();
+        if actions.len() != n * self.act_len {
+            return Err(SimError::Shape { field: "actions", expected: n * self.act_len, got: actions.len() });
+        }
+        for (env, slot) in self.slots.iter().enumerate() {
+            match slot.status {
+                Status::Fresh => return Err(SimError::NotReset { env }),
+                Status::Ended if self.mode == AutoresetMode::Disabled => return Err(SimError::EpisodeEnded { env }),
+                _ => {}
+            }
+        }
+        for (i, &a) in actions.iter().enumerate() {
+            let (env, index) = (i / self.act_len, i % self.act_len);
+            if !a.is_finite() {
+                return Err(SimError::NonFiniteAction { env, index, value: a });
+            }
+            if let Some(n) = self.discrete {
+                if a < 0.0 || a >= n as f32 || a.fract() != 0.0 {
+                    return Err(SimError::InvalidDiscreteAction { env, value: a, n });
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A batch of any task, for callers that pick the task at run time (the server).
+pub trait AnyBatch: Send {
+    fn spec(&self) -> &EnvSpec;
+    fn num_envs(&self) -> usize;
+    fn mode(&self) -> AutoresetMode;
+    fn reset(&mut self, seeds: Seeds<'_>, mask: Option<&[bool]>) -> Result<(), SimError>;
+    fn step(&mut self, actions: &[f32]) -> Result<(), SimError>;
+    fn view(&self) -> BatchView<'_>;
+}
+
+impl<T: Task> AnyBatch for Batch<T> {
+    fn spec(&self) -> &EnvSpec {
+        Batch::spec(self)
+    }
+    fn num_envs(&self) -> usize {
+        Batch::num_envs(self)
+    }
+    fn mode(&self) -> AutoresetMode {
+        Batch::mode(self)
+    }
+    fn reset(&mut self, seeds: Seeds<'_>, mask: Option<&[bool]>) -> Result<(), SimError> {
+        Batch::reset(self, seeds, mask)
+    }
+    fn step(&mut self, actions: &[f32]) -> Result<(), SimError> {
+        Batch::step(self, actions)
+    }
+    fn view(&self) -> BatchView<'_> {
+        Batch::view(self)
+    }
+}

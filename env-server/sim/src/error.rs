@@ -1,0 +1,50 @@
+//! Error types of the simulation library.
+
+use thiserror::Error;
+
+/// A configuration that cannot be simulated. Every variant names the field (as a dotted TOML
+/// path, e.g. `slave.current_limit_a`) so that a user can find it in their config file.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ConfigError {
+    /// A number outside the range the model is valid for.
+    #[error("{field} = {value} is out of range [{min}, {max}]")]
+    OutOfRange {
+        field: String,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
+    /// A value that is in range by itself but inconsistent with another one.
+    #[error("{field}: {reason}")]
+    Invalid { field: String, reason: String },
+    /// The TOML document could not be read (syntax, unknown key, wrong type); the message
+    /// from the TOML parser names the key and the line.
+    #[error("configuration: {0}")]
+    Parse(String),
+}
+
+/// A request to the batch engine that cannot be carried out. Nothing has been changed when
+/// one of these is returned: the engine validates the whole request before it steps anything.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SimError {
+    #[error("invalid configuration: {0}")]
+    Config(#[from] ConfigError),
+    #[error("num_envs must be at least 1")]
+    NoEnvs,
+    #[error("{field}: expected {expected} values, got {got}")]
+    Shape {
+        field: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error("actions[{env}][{index}] = {value} is not finite")]
+    NonFiniteAction { env: usize, index: usize, value: f32 },
+    #[error("actions[{env}] = {value} is not a valid discrete action (expected an integer in 0..{n})")]
+    InvalidDiscreteAction { env: usize, value: f32, n: u32 },
+    #[error("env {env} is stepped before its first reset")]
+    NotReset { env: usize },
+    #[error("env {env} ended its episode and autoreset is disabled: reset it (reset mask) before stepping it again")]
+    EpisodeEnded { env: usize },
+    #[error("unknown task {0:?} (known: FeedControl, Breakthrough)")]
+    UnknownTask(String),
+}

@@ -1,0 +1,303 @@
+//! The `FeedControl` task.
+//!
+//! ## Description
+//!
+//! A drill guide feeds a 3.2 mm surgical drill through a bone (near cortex, medulla, far
+//! cortex) toward a critical structure beyond it. The agent sets the feed speed and the
+//! trigger (hence the spindle speed) every decision period (10 ms). It should drill through
+//! both cortices quickly, keep thrust and bone temperature within limits, and stop the drill
+//! soon after breakthrough, well short of the critical structure. Each episode draws a new
+//! bone from the configured site preset (`bone.site`).
+//!
+//! ## Action space
+//!
+//! `Box(-1, 1, (2,), float32)`, clipped to the bounds:
+//!
+//! | index | name    | maps to                                   | unit  | at −1 | at +1 |
+//! |-------|---------|-------------------------------------------|-------|-------|-------|
+//! | 0     | feed    | commanded feed speed (a+1)/2·`feed.max_feed_rate_m_s` | m/s | 0 | 5e-3 |
+//! | 1     | trigger | trigger angle (a+1)/2·`master.theta_max_rad`; ω_ref = K1·θm | rad | 0 | 0.21 |
+//!
+//! The guide stalls where the thrust would exceed `feed.thrust_limit_n` (300 N).
+//!
+//! ## Observation space
+//!
+//! `Box((9,), float32)`: sensor readings over the last decision period (10 haptic cycles),
+//! bounds equal to the sensors' measuring ranges (`sensors.*`):
+//!
+//! | index | name              | unit  | low    | high  | what                                   |
+//! |-------|-------------------|-------|--------|-------|----------------------------------------|
+//! | 0     | depth_m           | m     | −0.01  | 0.1   | feed position at the end of the period |
+//! | 1     | feed_rate_m_s     | m/s   | 0      | 5e-3  | mean guide speed                       |
+//! | 2     | omega_rad_s       | rad/s | −50    | 300   | mean encoder speed                     |
+//! | 3     | thrust_n          | N     | −50    | 500   | mean thrust reading                    |
+//! | 4     | thrust_change_n   | N     | −550   | 550   | last minus first thrust reading        |
+//! | 5     | torque_nm         | N·m   | −0.5   | 1     | mean shaft-torque reading              |
+//! | 6     | current_a         | A     | −15    | 15    | mean motor-current reading             |
+//! | 7     | haptic_torque_nm  | N·m   | −0.5   | 1.003 | mean haptic torque Tm on the trigger   |
+//! | 8     | time_s            | s     | 0      | 30    | episode time                           |
+//!
+//! ## Rewards (per step, weights in `[feed_control]`)
+//!
+//! - `+progress_per_m` × advance of the apex through the bone, counted up to breakthrough
+//!   completion (1 per mm);
+//! - `−overshoot_per_m` × increase of the depth past completion (5 per mm);
+//! - `−thrust_penalty_per_s` × ∫ max(0, F_t − `safe_thrust_n`)/`safe_thrust_n` dt (10 /s);
+//! - `−heat_penalty_per_s` × time at or above 47 °C (1 /s);
+//! - `−time_penalty_per_s` × the period (0.1 /s);
+//! - `+success_bonus` (10) on success, `−injury_penalty` (50) on injury, `−necrosis_penalty`
+//!   (20) on necrosis.
+//!
+//! The scales keep a good episode's return near +30 (about 20 mm of bone at 1 per mm plus
+//! the bonus) and a plunge to the critical structure near −50, so PPO needs no reward
+//! normalisation to tell them apart.
+//!
+//! ## Starting state
+//!
+//! Drill at rest, apex 0.5 mm above the bone (`feed.start_depth_m`), bone at 37 °C.
+//!
+//! ## Episode end
+//!
+//! Terminated on **success** (breakthrough complete, guide speed below `stop_speed_m_s` and
+//! overshoot at most `overshoot_tolerance_m` = 2 mm), **injury** (apex at the critical
+//! structure) or **necrosis** (60 s at ≥ 47 °C or CEM43 ≥ 16 min). Truncated after
+//! `time_limit_s` = 30 s (3000 steps).
+//!
+//! ## Arguments
+//!
+//! The whole [`ModelConfig`]; the task forces `feed.mode = "feed_rate"` and
+//! `master.mode = "position"`.
+//!
+//! ## Version history
+//!
+//! - v0: initial version.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ConfigError;
+use crate::params::{FeedMode, MasterMode, ModelConfig};
+use crate::rig::RigInput;
+use crate::task::{bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
+
+/// Environment version (see the version history above).
+pub const VERSION: u32 = 0;
+
+/// Rewards and episode end of `FeedControl`. TOML table `[feed_control]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FeedControlParams {
+    /// Episode length before truncation, s. Default 30.
+    pub time_limit_s: f64,
+    /// Thrust above which the thrust penalty applies, N. Default 200 (just above the
+    /// 176–198 N of a 2 mm/s cortical cut, MacAvelia 2012).
+    pub safe_thrust_n: f64,
+    /// Largest overshoot past completion that still counts as success, m. Default 2e-3.
+    pub overshoot_tolerance_m: f64,
+    /// Guide speed below which the drill counts as stopped, m/s. Default 1e-5.
+    pub stop_speed_m_s: f64,
+    /// Reward per metre of progress through bone, 1/m. Default 1000.
+    pub progress_per_m: f64,
+    /// Penalty per metre of overshoot, 1/m. Default 5000.
+    pub overshoot_per_m: f64,
+    /// Penalty per second of relative thrust excess, 1/s. Default 10.
+    pub thrust_penalty_per_s: f64,
+    /// Penalty per second at or above the necrosis threshold, 1/s. Default 1.
+    pub heat_penalty_per_s: f64,
+    /// Penalty per second of episode time, 1/s. Default 0.1.
+    pub time_penalty_per_s: f64,
+    /// Bonus on success. Default 10.
+    pub success_bonus: f64,
+    /// Penalty on injury. Default 50.
+    pub injury_penalty: f64,
+    /// Penalty on necrosis. Default 20.
+    pub necrosis_penalty: f64,
+}
+
+impl Default for FeedControlParams {
+    fn default() -> Self {
+        Self {
+            time_limit_s: 30.0,
+            safe_thrust_n: 200.0,
+            overshoot_tolerance_m: 2e-3,
+            stop_speed_m_s: 1e-5,
+            progress_per_m: 1000.0,
+            overshoot_per_m: 5000.0,
+            thrust_penalty_per_s: 10.0,
+            heat_penalty_per_s: 1.0,
+            time_penalty_per_s: 0.1,
+            success_bonus: 10.0,
+            injury_penalty: 50.0,
+            necrosis_penalty: 20.0,
+        }
+    }
+}
+
+impl FeedControlParams {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        let checks = [
+            ("time_limit_s", self.time_limit_s, 0.01, 3600.0),
+            ("safe_thrust_n", self.safe_thrust_n, 1.0, 2000.0),
+            ("overshoot_tolerance_m", self.overshoot_tolerance_m, 0.0, 0.05),
+            ("stop_speed_m_s", self.stop_speed_m_s, 0.0, 1e-3),
+            ("progress_per_m", self.progress_per_m, 0.0, 1e6),
+            ("overshoot_per_m", self.overshoot_per_m, 0.0, 1e6),
+            ("thrust_penalty_per_s", self.thrust_penalty_per_s, 0.0, 1e6),
+            ("heat_penalty_per_s", self.heat_penalty_per_s, 0.0, 1e6),
+            ("time_penalty_per_s", self.time_penalty_per_s, 0.0, 1e6),
+            ("success_bonus", self.success_bonus, 0.0, 1e6),
+            ("injury_penalty", self.injury_penalty, 0.0, 1e6),
+            ("necrosis_penalty", self.necrosis_penalty, 0.0, 1e6),
+        ];
+        crate::params::check_all("feed_control", &checks)
+    }
+}
+
+/// The `FeedControl` task.
+#[derive(Debug, Clone)]
+pub struct FeedControl {
+    config: ModelConfig,
+    spec: EnvSpec,
+}
+
+impl FeedControl {
+    /// Builds the task from a validated configuration (modes are forced, see the docs).
+    pub fn new(config: &ModelConfig) -> Self {
+        let mut config = *config;
+        config.feed.mode = FeedMode::FeedRate;
+        config.master.mode = MasterMode::Position;
+        let s = &config.sensors;
+        let p = &config.feed_control;
+        let f = |name, unit, (low, high): (f32, f32), doc| FieldSpec { name, unit, low, high, doc };
+        let thrust = bounds(&s.thrust_n);
+        let torque = bounds(&s.torque_nm);
+        let speed = bounds(&s.speed_rad_s);
+        let span = thrust.1 - thrust.0;
+        let kt = config.haptic.k_torque as f32;
+        let kvel = config.haptic.k_velocity_nm_s_per_rad as f32;
+        let tm = (kt * torque.0 + kvel * speed.0.min(0.0), kt * torque.1 + kvel * speed.1);
+        let obs = vec![
+            f("depth_m", "m", bounds(&s.position_m), "feed position at the end of the period"),
+            f("feed_rate_m_s", "m/s", (0.0, config.feed.max_feed_rate_m_s as f32), "mean guide speed"),
+            f("omega_rad_s", "rad/s", speed, "mean encoder speed"),
+            f("thrust_n", "N", thrust, "mean thrust reading"),
+            f("thrust_change_n", "N", (-span, span), "last minus first thrust reading of the period"),
+            f("torque_nm", "N·m", torque, "mean shaft-torque reading"),
+            f("current_a", "A", bounds(&s.current_a), "mean motor-current reading"),
+            f("haptic_torque_nm", "N·m", tm, "mean haptic torque on the trigger"),
+            f("time_s", "s", (0.0, p.time_limit_s as f32), "episode time"),
+        ];
+        let act = vec![
+            f("feed", "1", (-1.0, 1.0), "feed speed command: (a+1)/2 · feed.max_feed_rate_m_s"),
+            f("trigger", "1", (-1.0, 1.0), "trigger command: (a+1)/2 · master.theta_max_rad"),
+        ];
+        let spec = EnvSpec {
+            task: "FeedControl",
+            version: VERSION,
+            observation: Space::boxed(obs, 1),
+            action: Space::boxed(act, 1),
+            decision_period_s: config.timing.decision_period_s,
+            max_episode_steps: (p.time_limit_s / config.timing.decision_period_s).round() as u32,
+            info_fields: StepInfo::fields(),
+        };
+        Self { config, spec }
+    }
+}
+
+impl Task for FeedControl {
+    type Env = FeedControlEnv;
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+    fn make_env(&self) -> FeedControlEnv {
+        FeedControlEnv {
+            core: Drilling::new(&self.config),
+            params: self.config.feed_control,
+            max_steps: self.spec.max_episode_steps,
+            cycles: self.config.timing.cycles_per_decision(),
+            max_feed: self.config.feed.max_feed_rate_m_s,
+            theta_max: self.config.master.theta_max_rad,
+        }
+    }
+}
+
+/// One `FeedControl` environment.
+#[derive(Debug, Clone)]
+pub struct FeedControlEnv {
+    core: Drilling,
+    params: FeedControlParams,
+    max_steps: u32,
+    cycles: usize,
+    max_feed: f64,
+    theta_max: f64,
+}
+
+impl Env for FeedControlEnv {
+    fn reset(&mut self, rng: EpisodeRng, obs: &mut [f32]) -> StepInfo {
+        self.core.reset(rng);
+        let s = *self.core.rig.last();
+        obs.copy_from_slice(&[s.position_meas_m as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        self.core.truth()
+    }
+
+    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Transition {
+        let p = &self.params;
+        let feed = 0.5 * (f64::from(action[0]).clamp(-1.0, 1.0) + 1.0) * self.max_feed;
+        let trigger = 0.5 * (f64::from(action[1]).clamp(-1.0, 1.0) + 1.0) * self.theta_max;
+        let input = RigInput { trigger, feed, load_torque_nm: 0.0 };
+        let completion = self.core.bone.completion_depth_m();
+        let before = *self.core.rig.last();
+
+        let (mut v, mut w, mut thrust, mut torque, mut current, mut tm, mut excess) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let mut first_thrust = 0.0;
+        let period = self.core.rig.period_s();
+        for k in 0..self.cycles {
+            let s = self.core.cycle(&input);
+            if k == 0 {
+                first_thrust = s.thrust_meas_n;
+            }
+            v += s.feed_rate_m_s;
+            w += s.omega_meas_rad_s;
+            thrust += s.thrust_meas_n;
+            torque += s.torque_meas_nm;
+            current += s.current_meas_a;
+            tm += s.t_m_nm;
+            excess += (s.thrust_n - p.safe_thrust_n).max(0.0) / p.safe_thrust_n * period;
+        }
+        self.core.steps += 1;
+        let s = *self.core.rig.last();
+        let n = self.cycles as f64;
+        obs.copy_from_slice(&[
+            s.position_meas_m as f32,
+            (v / n) as f32,
+            (w / n) as f32,
+            (thrust / n) as f32,
+            (s.thrust_meas_n - first_thrust) as f32,
+            (torque / n) as f32,
+            (current / n) as f32,
+            (tm / n) as f32,
+            s.t_s as f32,
+        ]);
+
+        let mut info = self.core.truth();
+        let progress = s.depth_m.clamp(0.0, completion) - before.depth_m.clamp(0.0, completion);
+        let overshoot_before = (before.depth_m - completion).max(0.0);
+        let hot = s.time_above_threshold_s - before.time_above_threshold_s;
+        let mut reward = p.progress_per_m * progress
+            - p.overshoot_per_m * (info.overshoot_m - overshoot_before)
+            - p.thrust_penalty_per_s * excess
+            - p.heat_penalty_per_s * hot
+            - p.time_penalty_per_s * n * period;
+        info.success = info.breakthrough_complete && s.feed_rate_m_s.abs() < p.stop_speed_m_s && info.overshoot_m <= p.overshoot_tolerance_m;
+        if info.success {
+            reward += p.success_bonus;
+        }
+        if info.injury {
+            reward -= p.injury_penalty;
+        }
+        if info.necrosis {
+            reward -= p.necrosis_penalty;
+        }
+        let terminated = info.success || info.injury || info.necrosis;
+        Transition { reward: reward as f32, terminated, truncated: !terminated && self.core.steps >= self.max_steps, info }
+    }
+}

@@ -1,0 +1,879 @@
+//! Model parameters: one struct per subsystem (MODEL.md §2–4).
+//!
+//! Every field is SI and says its unit and default; `impl Default` says where each number
+//! comes from. All structs deserialise from TOML with every field optional (missing fields
+//! take the default) and unknown keys refused, so a user's config file can override any
+//! single number:
+//!
+//! ```toml
+//! [slave]
+//! current_limit_a = 8.0
+//! [bone]
+//! site = "pedicle"
+//! ```
+//!
+//! [`ModelConfig::validate`] rejects values outside the range the model is valid for with an
+//! error that names the field.
+
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+
+use crate::error::ConfigError;
+
+/// Collects range checks under a dotted path prefix, so errors name the full TOML field.
+struct Check<'a> {
+    prefix: &'a str,
+}
+
+impl Check<'_> {
+    fn range(&self, name: &str, value: f64, min: f64, max: f64) -> Result<(), ConfigError> {
+        // `!(a <= b)` rather than `a > b` so that NaN is rejected too.
+        if !(value >= min && value <= max) {
+            return Err(ConfigError::OutOfRange {
+                field: format!("{}.{}", self.prefix, name),
+                value,
+                min,
+                max,
+            });
+        }
+        Ok(())
+    }
+
+    fn interval(&self, name: &str, r: Interval, min: f64, max: f64) -> Result<(), ConfigError> {
+        self.range(&format!("{name}[0]"), r.0, min, max)?;
+        self.range(&format!("{name}[1]"), r.1, min, max)?;
+        if r.0 > r.1 {
+            return Err(self.invalid(name, format!("lower end {} above upper end {}", r.0, r.1)));
+        }
+        Ok(())
+    }
+
+    fn invalid(&self, name: &str, reason: String) -> ConfigError {
+        ConfigError::Invalid {
+            field: format!("{}.{}", self.prefix, name),
+            reason,
+        }
+    }
+}
+
+/// A closed interval `[lo, hi]` that a randomised quantity is drawn from uniformly.
+/// In TOML: `cortex_thickness_m = [0.003, 0.008]`. Equal ends fix the value.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Interval(pub f64, pub f64);
+
+impl Interval {
+    /// A degenerate interval: the value is fixed.
+    pub const fn fixed(v: f64) -> Self {
+        Interval(v, v)
+    }
+    /// Midpoint, used when a bone is built without randomisation.
+    pub fn mid(self) -> f64 {
+        0.5 * (self.0 + self.1)
+    }
+    /// Maps a uniform `u` in [0, 1) onto the interval.
+    pub fn at(self, u: f64) -> f64 {
+        self.0 + u * (self.1 - self.0)
+    }
+}
+
+/// Time steps of the three nested loops (MODEL.md §2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TimingParams {
+    /// Inner integration step, s. Default 1e-4.
+    pub dt_s: f64,
+    /// Haptic cycle T, s: sensors sampled, cutting coefficients and haptic torque computed
+    /// once per cycle (the paper's MRR = MR/T). Default 1e-3. Must be a whole number of `dt_s`.
+    pub haptic_period_s: f64,
+    /// Agent decision period, s. Default 1e-2. Must be a whole number of haptic cycles.
+    pub decision_period_s: f64,
+}
+
+impl Default for TimingParams {
+    fn default() -> Self {
+        Self {
+            // 0.1 ms resolves the velocity loop (bandwidth 200 rad/s) and the disturbance
+            // observer (500 rad/s) with g·dt = 0.05.
+            dt_s: 1e-4,
+            // 1 kHz: the usual haptic rate.
+            haptic_period_s: 1e-3,
+            // 100 Hz: 10 haptic samples per decision.
+            decision_period_s: 1e-2,
+        }
+    }
+}
+
+impl TimingParams {
+    /// Inner steps per haptic cycle.
+    pub fn substeps(&self) -> usize {
+        (self.haptic_period_s / self.dt_s).round() as usize
+    }
+    /// Haptic cycles per decision period.
+    pub fn cycles_per_decision(&self) -> usize {
+        (self.decision_period_s / self.haptic_period_s).round() as usize
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = Check { prefix: "timing" };
+        c.range("dt_s", self.dt_s, 1e-6, 1e-3)?;
+        c.range("haptic_period_s", self.haptic_period_s, 1e-4, 1e-2)?;
+        c.range("decision_period_s", self.decision_period_s, 1e-4, 1.0)?;
+        let whole = |ratio: f64| (ratio - ratio.round()).abs() < 1e-6 * ratio.max(1.0) && ratio.round() >= 1.0;
+        if !whole(self.haptic_period_s / self.dt_s) {
+            return Err(c.invalid("haptic_period_s", format!("must be a whole multiple of dt_s = {}", self.dt_s)));
+        }
+        if self.cycles_per_decision() > 1000 || !whole(self.decision_period_s / self.haptic_period_s) {
+            return Err(c.invalid(
+                "decision_period_s",
+                format!("must be 1 to 1000 whole haptic periods of {}", self.haptic_period_s),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The velocity controller of the slave motor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VelocityController {
+    /// Proportional velocity gain plus a disturbance observer with nominal inertia J_n: the
+    /// load (cutting torque, friction) is estimated and fed forward, so speed recovers under load.
+    DisturbanceObserver,
+    /// Proportional-integral velocity control with anti-windup.
+    Pi,
+}
+
+/// Slave (drill) motor and its velocity controller (paper Table 1, MODEL.md §2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SlaveMotorParams {
+    /// Torque constant K_t, N·m/A. Default 0.135 (paper Table 1).
+    pub torque_constant_nm_per_a: f64,
+    /// True rotor + chuck + bit inertia J, kg·m². Default 9.1e-5 (= J_n).
+    pub inertia_kg_m2: f64,
+    /// Nominal inertia J_n used by the controller and observers, kg·m². Default 9.1e-5 (Table 1).
+    pub nominal_inertia_kg_m2: f64,
+    /// Viscous friction B, N·m·s/rad. Default 5e-5 (Table 1).
+    pub viscous_nm_s_per_rad: f64,
+    /// Static friction (stiction) T_f, N·m: the rotor stays at rest while the net drive
+    /// torque is below it. Default 0.4 (Table 1).
+    pub static_friction_nm: f64,
+    /// Coulomb (kinetic) friction while turning, N·m. Default 0.4 (Table 1 gives one T_f).
+    pub coulomb_friction_nm: f64,
+    /// Current limit i_max, A. Default 10.
+    pub current_limit_a: f64,
+    /// Controller type. Default `disturbance_observer`.
+    pub controller: VelocityController,
+    /// Velocity-loop bandwidth K_v, rad/s: i = J_n·K_v·(ω_ref − ω_meas)/K_t (+ load estimate).
+    /// Default 200.
+    pub velocity_gain_rad_s: f64,
+    /// Integral gain of the PI controller, 1/s². Default 1e4 (= K_v²/4: critically damped).
+    pub integral_gain_per_s2: f64,
+    /// Disturbance-observer cutoff g, rad/s. Default 500 (MODEL.md §2).
+    pub observer_cutoff_rad_s: f64,
+    /// Coulomb friction the reaction-torque observer subtracts, N·m. Default 0.4 (perfectly
+    /// identified); set it off the true value to see identification error.
+    pub observer_coulomb_nm: f64,
+    /// Viscous friction the reaction-torque observer subtracts, N·m·s/rad. Default 5e-5.
+    pub observer_viscous_nm_s_per_rad: f64,
+    /// Speed-reference gain K1, (rad/s)/rad: ω_ref = K1·θm (paper eq. 1). Default 1000 (Table 1).
+    pub speed_ref_gain: f64,
+}
+
+impl Default for SlaveMotorParams {
+    fn default() -> Self {
+        Self {
+            torque_constant_nm_per_a: 0.135,
+            inertia_kg_m2: 9.1e-5,
+            nominal_inertia_kg_m2: 9.1e-5,
+            viscous_nm_s_per_rad: 5e-5,
+            static_friction_nm: 0.4,
+            coulomb_friction_nm: 0.4,
+            // 1.35 N·m of drive: stiction 0.4 + the stall cutting torque (~0.3) with margin.
+            current_limit_a: 10.0,
+            controller: VelocityController::DisturbanceObserver,
+            // Well below the observer cutoff, so the inner estimate is fast against the loop.
+            velocity_gain_rad_s: 200.0,
+            integral_gain_per_s2: 1e4,
+            observer_cutoff_rad_s: 500.0,
+            observer_coulomb_nm: 0.4,
+            observer_viscous_nm_s_per_rad: 5e-5,
+            speed_ref_gain: 1000.0,
+        }
+    }
+}
+
+impl SlaveMotorParams {
+    fn validate(&self, dt_s: f64) -> Result<(), ConfigError> {
+        let c = Check { prefix: "slave" };
+        c.range("torque_constant_nm_per_a", self.torque_constant_nm_per_a, 1e-3, 10.0)?;
+        c.range("inertia_kg_m2", self.inertia_kg_m2, 1e-7, 1e-2)?;
+        c.range("nominal_inertia_kg_m2", self.nominal_inertia_kg_m2, 1e-7, 1e-2)?;
+        c.range("viscous_nm_s_per_rad", self.viscous_nm_s_per_rad, 0.0, 1e-1)?;
+        c.range("static_friction_nm", self.static_friction_nm, 0.0, 5.0)?;
+        c.range("coulomb_friction_nm", self.coulomb_friction_nm, 0.0, self.static_friction_nm)?;
+        c.range("current_limit_a", self.current_limit_a, 0.1, 100.0)?;
+        c.range("velocity_gain_rad_s", self.velocity_gain_rad_s, 1.0, 1e4)?;
+        c.range("integral_gain_per_s2", self.integral_gain_per_s2, 0.0, 1e8)?;
+        c.range("observer_cutoff_rad_s", self.observer_cutoff_rad_s, 1.0, 1e5)?;
+        c.range("observer_coulomb_nm", self.observer_coulomb_nm, 0.0, 5.0)?;
+        c.range("observer_viscous_nm_s_per_rad", self.observer_viscous_nm_s_per_rad, 0.0, 1e-1)?;
+        c.range("speed_ref_gain", self.speed_ref_gain, 1.0, 1e5)?;
+        // Explicit integration of the loop: K_v·dt·(J_n/J) must stay well below 2.
+        let loop_gain = self.velocity_gain_rad_s * dt_s * self.nominal_inertia_kg_m2 / self.inertia_kg_m2;
+        if loop_gain > 0.5 {
+            return Err(c.invalid(
+                "velocity_gain_rad_s",
+                format!("K_v·dt·J_n/J = {loop_gain:.3} > 0.5: unstable at timing.dt_s = {dt_s}"),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// How the master (trigger) motor is driven.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MasterMode {
+    /// The trigger angle θm is imposed (the paper's scenarios; an agent setting the trigger).
+    Position,
+    /// The finger applies a torque τ_h and the trigger moves: J_m·θ̈m = τ_h − Tm − b·θ̇m − k·θm.
+    Torque,
+}
+
+/// Master (trigger) motor: the returnable speed switch under the surgeon's finger.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MasterParams {
+    /// Position or torque mode. Default `position`.
+    pub mode: MasterMode,
+    /// Trigger inertia J_m, kg·m². Default 9.1e-5 (the paper uses the same motor on both sides).
+    pub inertia_kg_m2: f64,
+    /// Viscous friction of the master motor plus the finger pad, N·m·s/rad. Default 5e-3:
+    /// the motor alone (5e-5) would leave the trigger ringing with ζ ≈ 0.004; the finger pad
+    /// damps it (estimate).
+    pub damping_nm_s_per_rad: f64,
+    /// Return-spring stiffness k_return, N·m/rad. Default 0.5 (estimate: 0.05 N·m at 0.1 rad).
+    pub return_spring_nm_per_rad: f64,
+    /// Upper mechanical stop θ_max, rad (the lower stop is 0). Default 0.21 → 210 rad/s with
+    /// K1 = 1000 (2000 rpm, MODEL.md §2).
+    pub theta_max_rad: f64,
+}
+
+impl Default for MasterParams {
+    fn default() -> Self {
+        Self {
+            mode: MasterMode::Position,
+            inertia_kg_m2: 9.1e-5,
+            damping_nm_s_per_rad: 5e-3,
+            return_spring_nm_per_rad: 0.5,
+            theta_max_rad: 0.21,
+        }
+    }
+}
+
+impl MasterParams {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = Check { prefix: "master" };
+        c.range("inertia_kg_m2", self.inertia_kg_m2, 1e-7, 1e-2)?;
+        c.range("damping_nm_s_per_rad", self.damping_nm_s_per_rad, 0.0, 1.0)?;
+        c.range("return_spring_nm_per_rad", self.return_spring_nm_per_rad, 0.0, 100.0)?;
+        c.range("theta_max_rad", self.theta_max_rad, 0.01, 1.0)
+    }
+}
+
+/// Where the external torque T_ext in the haptic law comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TorqueSensing {
+    /// A torque sensor between motor and bit: cutting torque plus noise, no friction.
+    Sensor,
+    /// A reaction-torque observer: low-passed K_t·i − J_n·ω̇ minus the identified friction,
+    /// so friction and inertia errors show.
+    Observer,
+}
+
+/// The haptic law Tm = K_torque·T_ext + K_velocity·ω_s (paper eq. 2, MODEL.md §1).
+///
+/// The paper's Table 1 labels "K2 velocity factor 1e-5" and "K3 torque factor 1" are
+/// swapped against its eq. 2 and its text; we name the gains by role.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HapticParams {
+    /// Torque gain K_torque, dimensionless. Default 1 (paper Table 1, read as eq. 2 intends).
+    pub k_torque: f64,
+    /// Velocity gain K_velocity, N·m·s/rad. Default 1e-5 (paper Table 1).
+    pub k_velocity_nm_s_per_rad: f64,
+    /// Source of T_ext. Default `sensor`.
+    pub sensing: TorqueSensing,
+}
+
+impl Default for HapticParams {
+    fn default() -> Self {
+        Self {
+            k_torque: 1.0,
+            k_velocity_nm_s_per_rad: 1e-5,
+            sensing: TorqueSensing::Sensor,
+        }
+    }
+}
+
+impl HapticParams {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = Check { prefix: "haptic" };
+        c.range("k_torque", self.k_torque, 0.0, 100.0)?;
+        c.range("k_velocity_nm_s_per_rad", self.k_velocity_nm_s_per_rad, 0.0, 1e-2)
+    }
+}
+
+/// Twist-drill geometry (MODEL.md §3).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DrillBitParams {
+    /// Drill diameter D, m. Default 3.2e-3 (AO drill for 4.5 mm cortical screws).
+    pub diameter_m: f64,
+    /// Point angle β, rad. Default π/2 (90°: surgical drills are ground to 90°).
+    pub point_angle_rad: f64,
+}
+
+impl Default for DrillBitParams {
+    fn default() -> Self {
+        Self {
+            diameter_m: 3.2e-3,
+            point_angle_rad: PI / 2.0,
+        }
+    }
+}
+
+impl DrillBitParams {
+    /// Tip radius R = D/2, m.
+    pub fn radius_m(&self) -> f64 {
+        0.5 * self.diameter_m
+    }
+    /// tan κ with κ = β/2 the half point angle.
+    pub fn tan_kappa(&self) -> f64 {
+        (0.5 * self.point_angle_rad).tan()
+    }
+    /// Cone height h = R / tan κ, m: the depth over which a boundary is crossed (1.6 mm default).
+    pub fn cone_height_m(&self) -> f64 {
+        self.radius_m() / self.tan_kappa()
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = Check { prefix: "bit" };
+        c.range("diameter_m", self.diameter_m, 0.5e-3, 10e-3)?;
+        c.range("point_angle_rad", self.point_angle_rad, 60f64.to_radians(), 150f64.to_radians())
+    }
+}
+
+/// How the drill is fed into the bone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeedMode {
+    /// A robot or guide sets the feed speed v, stalling where the thrust would exceed the limit.
+    FeedRate,
+    /// A hand pushes with force F_h: m_h·v̇ = F_h − F_t(v) − b_h·v (the plunge model).
+    Thrust,
+}
+
+/// Feed of the drill along its axis (MODEL.md §2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FeedParams {
+    /// Feed mode. Default `feed_rate`.
+    pub mode: FeedMode,
+    /// Largest commanded feed speed, m/s (an action of +1). Default 5e-3: above the
+    /// 0.4–3.3 mm/s used clinically (Augustin 2008; MacAvelia 2012).
+    pub max_feed_rate_m_s: f64,
+    /// Feed-rate mode: thrust limit F_max of the guide, N; the feed stalls to what it allows.
+    /// Default 300 (above the 176–198 N of a 2 mm/s cortical cut).
+    pub thrust_limit_n: f64,
+    /// Start position of the drill apex, m (negative: in air before the bone). Default −0.5e-3.
+    pub start_depth_m: f64,
+}
+
+impl Default for FeedParams {
+    fn default() -> Self {
+        Self {
+            mode: FeedMode::FeedRate,
+            max_feed_rate_m_s: 5e-3,
+            thrust_limit_n: 300.0,
+            start_depth_m: -0.5e-3,
+        }
+    }
+}
+
+impl FeedParams {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = Check { prefix: "feed" };
+        c.range("max_feed_rate_m_s", self.max_feed_rate_m_s, 1e-5, 0.1)?;
+        c.range("thrust_limit_n", self.thrust_limit_n, 1.0, 2000.0)?;
+        c.range("start_depth_m", self.start_depth_m, -0.05, 0.0)
+    }
+}
+
+/// The hand that pushes the drill in thrust mode, and its reaction (MODEL.md §2, §4).
+/// Each episode of the Breakthrough task draws the hand from these intervals.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HandParams {
+    /// Steady push F_h, N. Default [60, 85] (Zamani et al. 2018).
+    pub force_n: Interval,
+    /// Time for the push to ramp up from zero, s. Default [0.2, 0.5].
+    pub force_rise_s: Interval,
+    /// Relative amplitude of the slow variation of the push (a sine), 1. Default [0, 0.08].
+    pub force_wobble: Interval,
+    /// Frequency of that variation, Hz. Default [0.5, 2].
+    pub force_wobble_hz: Interval,
+    /// Hand + drill mass m_h, kg. Default [0.8, 1.2] around 1 kg (MODEL.md §4 allows 0.5–2).
+    pub mass_kg: Interval,
+    /// Arm damping b_h, N·s/m. Default [800, 1500] around 1000 (MODEL.md §4 allows 300–3000;
+    /// the narrower default keeps the no-detector plunge inside the measured 5–13 mm).
+    pub arm_damping_n_s_per_m: Interval,
+    /// Reaction time from feeling breakthrough (or hearing an alarm) to taking the force off, s.
+    /// Default [0.15, 0.25] (MODEL.md §4).
+    pub reaction_time_s: Interval,
+    /// Spindle speed the hand holds the trigger at, rad/s. Default [52.4, 209.4] (500–2000 rpm).
+    pub spindle_speed_rad_s: Interval,
+    /// The hand feels breakthrough when the thrust has fallen to this fraction of its peak in
+    /// the far cortex, 1. Default 0.5.
+    pub perceive_fraction: f64,
+}
+
+impl Default for HandParams {
+    fn default() -> Self {
+        Self {
+            force_n: Interval(60.0, 85.0),
+            force_rise_s: Interval(0.2, 0.5),
+            force_wobble: Interval(0.0, 0.08),
+            force_wobble_hz: Interval(0.5, 2.0),
+            mass_kg: Interval(0.8, 1.2),
+            arm_damping_n_s_per_m: Interval(800.0, 1500.0),
+            reaction_time_s: Interval(0.15, 0.25),
+            spindle_speed_rad_s: Interval(500.0 * PI / 30.0, 2000.0 * PI / 30.0),
+            perceive_fraction: 0.5,
+        }
+    }
+}
+
+impl HandParams {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = Check { prefix: "hand" };
+        c.interval("force_n", self.force_n, 0.0, 500.0)?;
+        c.interval("force_rise_s", self.force_rise_s, 0.0, 10.0)?;
+        c.interval("force_wobble", self.force_wobble, 0.0, 0.5)?;
+        c.interval("force_wobble_hz", self.force_wobble_hz, 0.0, 20.0)?;
+        c.interval("mass_kg", self.mass_kg, 0.1, 10.0)?;
+        c.interval("arm_damping_n_s_per_m", self.arm_damping_n_s_per_m, 10.0, 1e5)?;
+        c.interval("reaction_time_s", self.reaction_time_s, 0.0, 2.0)?;
+        c.interval("spindle_speed_rad_s", self.spindle_speed_rad_s, 1.0, 400.0)?;
+        c.range("perceive_fraction", self.perceive_fraction, 0.01, 0.99)
+    }
+}
+
+/// One sensor channel: additive Gaussian noise and a measuring range it saturates at.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorChannel {
+    /// Noise standard deviation σ in the channel's unit.
+    pub noise_std: f64,
+    /// Lower end of the measuring range (the reading saturates there).
+    pub min: f64,
+    /// Upper end of the measuring range.
+    pub max: f64,
+}
+
+impl Default for SensorChannel {
+    fn default() -> Self {
+        Self {
+            noise_std: 0.0,
+            min: -1e9,
+            max: 1e9,
+        }
+    }
+}
+
+impl SensorChannel {
+    const fn new(noise_std: f64, min: f64, max: f64) -> Self {
+        Self { noise_std, min, max }
+    }
+}
+
+/// Sensors sampled once per haptic cycle (MODEL.md §4 "sensor noise").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorParams {
+    /// Global multiplier on every σ, 1. Default 1; randomised 0–3 in MODEL.md §4.
+    pub noise_scale: f64,
+    /// Thrust load cell, N. Default σ 1 N, range [−50, 500].
+    pub thrust_n: SensorChannel,
+    /// Shaft torque sensor (cutting torque, not friction), N·m. Default σ 2e-3, range [−0.5, 1].
+    pub torque_nm: SensorChannel,
+    /// Encoder speed, rad/s. Default σ 0.1, range [−50, 300]. The controller uses this reading.
+    pub speed_rad_s: SensorChannel,
+    /// Motor current, A. Default σ 0.01, range [−15, 15].
+    pub current_a: SensorChannel,
+    /// Feed position (apex depth), m. Default σ 1e-6, range [−0.01, 0.1].
+    pub position_m: SensorChannel,
+}
+
+impl Default for SensorParams {
+    fn default() -> Self {
+        Self {
+            noise_scale: 1.0,
+            thrust_n: SensorChannel::new(1.0, -50.0, 500.0),
+            torque_nm: SensorChannel::new(2e-3, -0.5, 1.0),
+            speed_rad_s: SensorChannel::new(0.1, -50.0, 300.0),
+            current_a: SensorChannel::new(0.01, -15.0, 15.0),
+            position_m: SensorChannel::new(1e-6, -0.01, 0.1),
+        }
+    }
+}
+
+impl SensorParams {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = Check { prefix: "sensors" };
+        c.range("noise_scale", self.noise_scale, 0.0, 10.0)?;
+        for (name, ch) in [
+            ("thrust_n", self.thrust_n),
+            ("torque_nm", self.torque_nm),
+            ("speed_rad_s", self.speed_rad_s),
+            ("current_a", self.current_a),
+            ("position_m", self.position_m),
+        ] {
+            c.range(&format!("{name}.noise_std"), ch.noise_std, 0.0, 1e3)?;
+            if !(ch.min < ch.max) {
+                return Err(c.invalid(&format!("{name}.min"), format!("min {} must be below max {}", ch.min, ch.max)));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Lumped bone temperature: C·Θ̇ = η·(M_r·ω + F_t·v) − G·(Θ − Θ0) (MODEL.md §4).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ThermalParams {
+    /// Baseline Θ0, °C. Default 37.
+    pub baseline_c: f64,
+    /// Fraction of cutting power that heats the bone η, 1. Default 0.3 (estimate; 0.2–0.5).
+    pub heat_fraction: f64,
+    /// Heat capacity C of the heated volume, J/K. Default 2.
+    pub capacity_j_per_k: f64,
+    /// Conductance G to the surroundings, W/K. Default 0.4.
+    pub conductance_w_per_k: f64,
+    /// Necrosis threshold, °C. Default 47 (Eriksson & Albrektsson 1983).
+    pub necrosis_threshold_c: f64,
+    /// Time above the threshold that counts as necrosis, s. Default 60 (same source).
+    pub necrosis_time_s: f64,
+    /// CEM43 dose that counts as necrosis, equivalent minutes at 43 °C. Default 16
+    /// (= 60 s at 47 °C: R^(43−47) = 0.5^−4 = 16; Sapareto & Dewey 1984).
+    pub necrosis_cem43_min: f64,
+}
+
+impl Default for ThermalParams {
+    fn default() -> Self {
+        Self {
+            baseline_c: 37.0,
+            heat_fraction: 0.3,
+            capacity_j_per_k: 2.0,
+            conductance_w_per_k: 0.4,
+            necrosis_threshold_c: 47.0,
+            necrosis_time_s: 60.0,
+            necrosis_cem43_min: 16.0,
+        }
+    }
+}
+
+impl ThermalParams {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = Check { prefix: "thermal" };
+        c.range("baseline_c", self.baseline_c, 20.0, 42.0)?;
+        c.range("heat_fraction", self.heat_fraction, 0.0, 1.0)?;
+        c.range("capacity_j_per_k", self.capacity_j_per_k, 1e-3, 1e3)?;
+        c.range("conductance_w_per_k", self.conductance_w_per_k, 0.0, 1e3)?;
+        c.range("necrosis_threshold_c", self.necrosis_threshold_c, 38.0, 100.0)?;
+        c.range("necrosis_time_s", self.necrosis_time_s, 0.0, 1e4)?;
+        c.range("necrosis_cem43_min", self.necrosis_cem43_min, 0.0, 1e6)
+    }
+}
+
+/// Anatomical site: which ranges the bone generator draws from (MODEL.md §4–5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Site {
+    Generic,
+    Femur,
+    Tibia,
+    Humerus,
+    Pedicle,
+}
+
+impl Site {
+    pub const ALL: [Site; 5] = [Site::Generic, Site::Femur, Site::Tibia, Site::Humerus, Site::Pedicle];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Site::Generic => "generic",
+            Site::Femur => "femur",
+            Site::Tibia => "tibia",
+            Site::Humerus => "humerus",
+            Site::Pedicle => "pedicle",
+        }
+    }
+
+    /// The site's ranges: cortex thickness (each cortex), medullary width, whether the
+    /// medulla is marrow (shaft) or cancellous, soft tissue before the bone, and the
+    /// distance from the far cortex to the critical structure. Metres.
+    pub fn preset(self) -> SitePreset {
+        let mm = |a: f64, b: f64| Interval(a * 1e-3, b * 1e-3);
+        match self {
+            // Around the MODEL.md defaults (5 / 10 / 5 mm, critical 10 mm).
+            Site::Generic => SitePreset { cortex_m: mm(4.0, 6.0), medulla_m: mm(5.0, 15.0), marrow: false, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },
+            // Feik 1997; femoral canal 8.9 ± 2.0 mm (Jung 2021).
+            Site::Femur => SitePreset { cortex_m: mm(3.0, 8.0), medulla_m: mm(6.9, 10.9), marrow: true, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },
+            Site::Tibia => SitePreset { cortex_m: mm(4.0, 7.0), medulla_m: mm(5.0, 15.0), marrow: true, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },
+            Site::Humerus => SitePreset { cortex_m: mm(2.0, 4.0), medulla_m: mm(5.0, 15.0), marrow: true, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },
+            // A thin cortical wall around cancellous bone; the cord lies close.
+            Site::Pedicle => SitePreset { cortex_m: mm(0.5, 1.5), medulla_m: mm(5.0, 15.0), marrow: false, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 8.0) },
+        }
+    }
+}
+
+/// Ranges of one anatomical site (see [`Site::preset`]). Metres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SitePreset {
+    pub cortex_m: Interval,
+    pub medulla_m: Interval,
+    pub marrow: bool,
+    pub soft_near_m: Interval,
+    pub critical_m: Interval,
+}
+
+/// Cutting constants of one material: eq. 3's K_s and eq. 4's K_p.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MaterialParams {
+    /// Specific thrust energy K_s, Pa (N/m²). MODEL.md's table quotes it in GPa (1.0 for
+    /// cortex = 1000 N/mm², as its own 192 N check requires).
+    pub ks_pa: Interval,
+    /// Unit power consumption K_p, J/m³ (1.2e9 = 1.2 J/mm³ for cortex).
+    pub kp_j_per_m3: Interval,
+    /// Texture: relative standard deviation of K_s and K_p along the path, 1.
+    pub texture_rel_std: f64,
+}
+
+impl Default for MaterialParams {
+    fn default() -> Self {
+        Self::cortical()
+    }
+}
+
+impl MaterialParams {
+    /// Human femoral cortex (derived from MacAvelia 2012; MODEL.md §4). Defaults 1.0 GPa and
+    /// 1.2 J/mm³ are the interval midpoints only for `randomize = false`; see [`BoneParams`].
+    pub fn cortical() -> Self {
+        Self { ks_pa: Interval(0.5e9, 1.7e9), kp_j_per_m3: Interval(0.6e9, 2.0e9), texture_rel_std: 0.08 }
+    }
+    /// Cancellous bone (estimate; force ∝ density, Ong & Bouazza-Marouf 2000).
+    pub fn cancellous() -> Self {
+        Self { ks_pa: Interval(0.02e9, 0.4e9), kp_j_per_m3: Interval(0.02e9, 0.4e9), texture_rel_std: 0.30 }
+    }
+    /// Marrow and soft tissue (estimate; porcine marrow thrust ≈ 0).
+    pub fn soft() -> Self {
+        Self { ks_pa: Interval(0.0, 0.01e9), kp_j_per_m3: Interval(0.0, 0.004e9), texture_rel_std: 0.0 }
+    }
+
+    fn validate(&self, c: &Check) -> Result<(), ConfigError> {
+        c.interval("ks_pa", self.ks_pa, 0.0, 1e10)?;
+        c.interval("kp_j_per_m3", self.kp_j_per_m3, 0.0, 1e10)?;
+        c.range("texture_rel_std", self.texture_rel_std, 0.0, 1.0)
+    }
+}
+
+/// The bone generator (MODEL.md §5).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BoneParams {
+    /// Anatomical site preset. Default `generic`.
+    pub site: Site,
+    /// Draw each bone from the ranges (true) or build the MODEL.md default bone: 5 mm cortices,
+    /// 10 mm cancellous, K_s/K_p at their defaults, no texture, sharp boundaries, critical
+    /// structure 10 mm past the far cortex (false). Default true.
+    pub randomize: bool,
+    /// Osteoporosis factor φ, 1: thins both cortices and lowers every K by φ. Default [1, 1].
+    pub osteoporosis: Interval,
+    /// Cortical bone constants.
+    pub cortical: MaterialParams,
+    /// Cancellous bone constants.
+    pub cancellous: MaterialParams,
+    /// Marrow and soft tissue constants.
+    pub soft: MaterialParams,
+    /// Texture correlation length, m. Default 0.5e-3 (MODEL.md §4).
+    pub texture_length_m: f64,
+    /// Multiplier on every material's texture, 1. Default 1.
+    pub texture_scale: f64,
+    /// Smear width of the endosteal (cortex ↔ medulla) boundaries, m. Default [0, 1e-3].
+    pub endosteal_smear_m: Interval,
+    /// Angle between the drill axis and the bone-surface normal, rad. Default [0, 0.35] (0–20°).
+    /// An oblique entry lengthens every layer by 1/cos α and smears every boundary over D·tan α.
+    pub oblique_angle_rad: Interval,
+    /// Override of the site's critical-structure distance beyond the far cortex, m.
+    /// Default none (use the site's range).
+    pub critical_distance_m: Option<Interval>,
+    /// Depth resolution of the stored profile, m. Default 20e-6 (80 cells over a 1.6 mm cone).
+    pub cell_m: f64,
+}
+
+impl Default for BoneParams {
+    fn default() -> Self {
+        Self {
+            site: Site::Generic,
+            randomize: true,
+            osteoporosis: Interval::fixed(1.0),
+            cortical: MaterialParams::cortical(),
+            cancellous: MaterialParams::cancellous(),
+            soft: MaterialParams::soft(),
+            texture_length_m: 0.5e-3,
+            texture_scale: 1.0,
+            endosteal_smear_m: Interval(0.0, 1e-3),
+            oblique_angle_rad: Interval(0.0, 0.35),
+            critical_distance_m: None,
+            cell_m: 20e-6,
+        }
+    }
+}
+
+impl BoneParams {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = Check { prefix: "bone" };
+        c.interval("osteoporosis", self.osteoporosis, 0.3, 1.0)?;
+        self.cortical.validate(&Check { prefix: "bone.cortical" })?;
+        self.cancellous.validate(&Check { prefix: "bone.cancellous" })?;
+        self.soft.validate(&Check { prefix: "bone.soft" })?;
+        c.range("texture_length_m", self.texture_length_m, 1e-5, 0.01)?;
+        c.range("texture_scale", self.texture_scale, 0.0, 3.0)?;
+        c.interval("endosteal_smear_m", self.endosteal_smear_m, 0.0, 5e-3)?;
+        c.interval("oblique_angle_rad", self.oblique_angle_rad, 0.0, 1.0)?;
+        if let Some(r) = self.critical_distance_m {
+            c.interval("critical_distance_m", r, 0.5e-3, 0.05)?;
+        }
+        c.range("cell_m", self.cell_m, 1e-6, 1e-4)
+    }
+}
+
+/// Every parameter of the model, one table per subsystem. The unit of configuration for a
+/// session: `toml::from_str::<ModelConfig>(doc)?.validate()?`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelConfig {
+    pub timing: TimingParams,
+    pub slave: SlaveMotorParams,
+    pub master: MasterParams,
+    pub haptic: HapticParams,
+    pub bit: DrillBitParams,
+    pub feed: FeedParams,
+    pub hand: HandParams,
+    pub sensors: SensorParams,
+    pub thermal: ThermalParams,
+    pub bone: BoneParams,
+    /// Rewards and episode end of the `FeedControl` task.
+    pub feed_control: crate::feed_control::FeedControlParams,
+    /// Stop, rewards and episode end of the `Breakthrough` task.
+    pub breakthrough: crate::breakthrough::BreakthroughParams,
+}
+
+impl ModelConfig {
+    /// Parses a TOML document (any subset of the tables) over the defaults and validates it.
+    pub fn from_toml(doc: &str) -> Result<Self, ConfigError> {
+        let cfg: ModelConfig = toml::from_str(doc).map_err(|e| ConfigError::Parse(e.message().to_string() + &span_hint(doc, e.span())))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks every field against the range the model is valid for.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.timing.validate()?;
+        self.slave.validate(self.timing.dt_s)?;
+        self.master.validate()?;
+        self.haptic.validate()?;
+        self.bit.validate()?;
+        self.feed.validate()?;
+        self.hand.validate()?;
+        self.sensors.validate()?;
+        self.thermal.validate()?;
+        self.bone.validate()?;
+        self.feed_control.validate()?;
+        self.breakthrough.validate()
+    }
+}
+
+/// Range checks `(name, value, min, max)` of one table.
+pub(crate) fn check_all(prefix: &str, checks: &[(&str, f64, f64, f64)]) -> Result<(), ConfigError> {
+    let c = Check { prefix };
+    checks.iter().try_for_each(|&(name, v, lo, hi)| c.range(name, v, lo, hi))
+}
+
+/// " (at line N)" for a TOML error span, so the message points into the user's document.
+fn span_hint(doc: &str, span: Option<std::ops::Range<usize>>) -> String {
+    match span {
+        Some(s) => {
+            let line = doc[..s.start.min(doc.len())].matches('\n').count() + 1;
+            format!(" (at line {line}: `{}`)", doc[s].trim())
+        }
+        None => String::new(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate() {
+        ModelConfig::default().validate().unwrap();
+    }
+
+    #[test]
+    fn partial_toml_overrides_one_field() {
+        let cfg = ModelConfig::from_toml("[slave]\ncurrent_limit_a = 8.0\n[bone]\nsite = \"pedicle\"\n").unwrap();
+        assert_eq!(cfg.slave.current_limit_a, 8.0);
+        assert_eq!(cfg.bone.site, Site::Pedicle);
+        assert_eq!(cfg.slave.torque_constant_nm_per_a, 0.135);
+    }
+
+    #[test]
+    fn out_of_range_names_the_field() {
+        let err = ModelConfig::from_toml("[slave]\ncurrent_limit_a = -1.0\n").unwrap_err();
+        assert!(matches!(&err, ConfigError::OutOfRange { field, .. } if field == "slave.current_limit_a"), "{err}");
+        let err = ModelConfig::from_toml("[hand]\nforce_n = [90.0, 60.0]\n").unwrap_err();
+        assert!(err.to_string().contains("hand.force_n"), "{err}");
+    }
+
+    #[test]
+    fn unknown_key_is_refused_with_its_name() {
+        let err = ModelConfig::from_toml("[slave]\ncurrent_limit = 8.0\n").unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("current_limit"), "{msg}");
+        assert!(matches!(err, ConfigError::Parse(_)));
+    }
+
+    #[test]
+    fn nan_is_out_of_range() {
+        let mut cfg = ModelConfig::default();
+        cfg.thermal.heat_fraction = f64::NAN;
+        assert!(cfg.validate().unwrap_err().to_string().contains("thermal.heat_fraction"));
+    }
+
+    #[test]
+    fn timing_must_nest() {
+        let err = ModelConfig::from_toml("[timing]\nhaptic_period_s = 0.00105\n").unwrap_err();
+        assert!(err.to_string().contains("timing.haptic_period_s"), "{err}");
+    }
+
+    #[test]
+    fn default_cone_height_is_1_6_mm() {
+        // h = R / tan(β/2) = 1.6 mm / tan 45° = 1.6 mm.
+        assert!((DrillBitParams::default().cone_height_m() - 1.6e-3).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,448 @@
+//! The haptic drill rig: slave motor and velocity controller, master trigger, haptic law,
+//! cutting, feed, sensors and bone temperature, integrated together (MODEL.md §1–4).
+//!
+//! [`Rig::step_cycle`] advances one haptic cycle T: the inner loop integrates the motor,
+//! controller, trigger and feed every `dt`; once per cycle the cutting coefficients are read
+//! from the bone at the apex (the paper's MRR = MR/T), the sensors are sampled, the haptic
+//! torque Tm is computed for the next cycle, and the bone temperature is advanced.
+
+use nalgebra::{Matrix2, Matrix3, Vector2};
+use rand::Rng;
+use rand_distr::StandardNormal;
+use serde::Serialize;
+use std::f64::consts::PI;
+
+use crate::bone::Bone;
+use crate::params::{FeedMode, MasterMode, ModelConfig, SensorChannel, TorqueSensing, VelocityController};
+
+/// Below this speed the cutting formulas use this value instead of ω, rad/s: F_t and M_r
+/// divide by ω, and at ω → 0 with v > 0 the force grows without bound (MODEL.md §3). The
+/// feed limit (feed-rate mode) or the hand model (thrust mode) then bounds v, so the floor
+/// only keeps the arithmetic finite.
+pub const OMEGA_FLOOR_RAD_S: f64 = 1e-3;
+
+/// What drives the rig during one haptic cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RigInput {
+    /// Position mode: the imposed trigger angle θm, rad. Torque mode: the finger torque τ_h, N·m.
+    pub trigger: f64,
+    /// Feed-rate mode: commanded feed speed, m/s (≥ 0). Thrust mode: hand force F_h, N.
+    pub feed: f64,
+    /// An extra external load torque on the drill shaft, N·m (the paper's §IV(ii) scenario).
+    pub load_torque_nm: f64,
+}
+
+/// Everything known at the end of one haptic cycle: truth and sensor readings. SI units.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct CycleSample {
+    /// Simulated time at the end of the cycle, s.
+    pub t_s: f64,
+    /// Trigger angle θm, rad.
+    pub theta_m_rad: f64,
+    /// Speed reference K1·θm, rad/s.
+    pub omega_ref_rad_s: f64,
+    /// True slave speed ω_s, rad/s.
+    pub omega_s_rad_s: f64,
+    /// Measured slave speed (encoder reading), rad/s.
+    pub omega_meas_rad_s: f64,
+    /// Motor current (after the limit), A.
+    pub current_a: f64,
+    /// External torque T_ext used in the haptic law (sensed or observed), N·m.
+    pub t_ext_nm: f64,
+    /// Haptic torque Tm = K_torque·T_ext + K_velocity·ω_meas applied to the trigger next cycle, N·m.
+    pub t_m_nm: f64,
+    /// True thrust F_t, N.
+    pub thrust_n: f64,
+    /// True cutting torque M_r, N·m (plus any extra load torque).
+    pub torque_nm: f64,
+    /// Cutting power p, W.
+    pub power_w: f64,
+    /// Material removal rate, m³/s.
+    pub mrr_m3_s: f64,
+    /// Feed speed v, m/s.
+    pub feed_rate_m_s: f64,
+    /// Apex depth x, m (0 at the first material).
+    pub depth_m: f64,
+    /// Lumped bone temperature, °C.
+    pub temperature_c: f64,
+    /// Time spent at or above the necrosis threshold, s.
+    pub time_above_threshold_s: f64,
+    /// CEM43 thermal dose, equivalent minutes at 43 °C.
+    pub cem43_min: f64,
+    /// Layer under the apex.
+    pub layer: u8,
+    /// Sensor readings (noise, then the range's saturation).
+    pub thrust_meas_n: f64,
+    pub torque_meas_nm: f64,
+    pub current_meas_a: f64,
+    pub position_meas_m: f64,
+}
+
+/// The rig's constants, derived once from a [`ModelConfig`] (so the hot loop does no lookups).
+#[derive(Debug, Clone)]
+struct Consts {
+    substeps: usize,
+    dt: f64,
+    period: f64,
+    kt: f64,
+    inv_j: f64,
+    jn: f64,
+    b: f64,
+    t_static: f64,
+    t_coulomb: f64,
+    i_max: f64,
+    controller: VelocityController,
+    kv: f64,
+    ki: f64,
+    g_jn: f64,
+    dob_alpha: f64,
+    obs_coulomb: f64,
+    obs_viscous: f64,
+    k1: f64,
+    master_mode: MasterMode,
+    master_ad: Matrix2<f64>,
+    master_bd: Vector2<f64>,
+    theta_max: f64,
+    k_torque: f64,
+    k_velocity: f64,
+    sensing: TorqueSensing,
+    feed_mode: FeedMode,
+    thrust_limit: f64,
+    radius: f64,
+    tan_kappa: f64,
+    sensors: [SensorChannel; 5],
+    noise_scale: f64,
+    theta0: f64,
+    eta: f64,
+    inv_g: f64,
+    thermal_decay: f64,
+    period_over_c: f64,
+    threshold_c: f64,
+}
+
+/// The drill rig's state. One per environment.
+#[derive(Debug, Clone)]
+pub struct Rig {
+    c: Consts,
+    start_depth_m: f64,
+    t_s: f64,
+    omega: f64,
+    dob_y: f64,
+    pi_integral: f64,
+    master: Vector2<f64>,
+    x: f64,
+    v: f64,
+    temp_c: f64,
+    time_above_s: f64,
+    cem43_min: f64,
+    /// Speed-sensor noise held over the cycle, rad/s.
+    speed_noise: f64,
+    /// Haptic torque held over the cycle, N·m.
+    t_m: f64,
+    /// Thrust mode: hand + drill mass, kg, and arm damping, N·s/m.
+    hand_mass_kg: f64,
+    hand_damping: f64,
+    last: CycleSample,
+}
+
+/// Sensor channel indices into `Consts::sensors`.
+const THRUST: usize = 0;
+const TORQUE: usize = 1;
+const SPEED: usize = 2;
+const CURRENT: usize = 3;
+const POSITION: usize = 4;
+
+impl Rig {
+    /// A rig at rest with the apex at `feed.start_depth_m`. `config` must be validated.
+    pub fn new(config: &ModelConfig) -> Self {
+        let s = &config.slave;
+        let m = &config.master;
+        let dt = config.timing.dt_s;
+        // Exact zero-order-hold discretisation of the trigger between its stops:
+        // d/dt [θ, θ̇] = A [θ, θ̇] + B u with A = [[0, 1], [−k/J, −b/J]], B = [0, 1/J],
+        // from the exponential of the augmented matrix [[A, B], [0, 0]]·dt.
+        let aug = Matrix3::new(
+            0.0, 1.0, 0.0,
+            -m.return_spring_nm_per_rad / m.inertia_kg_m2, -m.damping_nm_s_per_rad / m.inertia_kg_m2, 1.0 / m.inertia_kg_m2,
+            0.0, 0.0, 0.0,
+        ) * dt;
+        let e = aug.exp();
+        let th = &config.thermal;
+        let sn = &config.sensors;
+        let c = Consts {
+            substeps: config.timing.substeps(),
+            dt,
+            period: config.timing.haptic_period_s,
+            kt: s.torque_constant_nm_per_a,
+            inv_j: 1.0 / s.inertia_kg_m2,
+            jn: s.nominal_inertia_kg_m2,
+            b: s.viscous_nm_s_per_rad,
+            t_static: s.static_friction_nm,
+            t_coulomb: s.coulomb_friction_nm,
+            i_max: s.current_limit_a,
+            controller: s.controller,
+            kv: s.velocity_gain_rad_s,
+            ki: s.integral_gain_per_s2,
+            g_jn: s.observer_cutoff_rad_s * s.nominal_inertia_kg_m2,
+            // Exact discretisation of the observer's first-order low-pass g/(s + g).
+            dob_alpha: 1.0 - (-s.observer_cutoff_rad_s * dt).exp(),
+            obs_coulomb: s.observer_coulomb_nm,
+            obs_viscous: s.observer_viscous_nm_s_per_rad,
+            k1: s.speed_ref_gain,
+            master_mode: m.mode,
+            master_ad: e.fixed_view::<2, 2>(0, 0).into_owned(),
+            master_bd: e.fixed_view::<2, 1>(0, 2).into_owned(),
+            theta_max: m.theta_max_rad,
+            k_torque: config.haptic.k_torque,
+            k_velocity: config.haptic.k_velocity_nm_s_per_rad,
+            sensing: config.haptic.sensing,
+            feed_mode: config.feed.mode,
+            thrust_limit: config.feed.thrust_limit_n,
+            radius: config.bit.radius_m(),
+            tan_kappa: config.bit.tan_kappa(),
+            sensors: [sn.thrust_n, sn.torque_nm, sn.speed_rad_s, sn.current_a, sn.position_m],
+            noise_scale: sn.noise_scale,
+            theta0: th.baseline_c,
+            eta: th.heat_fraction,
+            inv_g: if th.conductance_w_per_k > 0.0 { 1.0 / th.conductance_w_per_k } else { 0.0 },
+            thermal_decay: (-th.conductance_w_per_k * config.timing.haptic_period_s / th.capacity_j_per_k).exp(),
+            period_over_c: config.timing.haptic_period_s / th.capacity_j_per_k,
+            threshold_c: th.necrosis_threshold_c,
+        };
+        let mut rig = Self {
+            c,
+            start_depth_m: config.feed.start_depth_m,
+            t_s: 0.0,
+            omega: 0.0,
+            dob_y: 0.0,
+            pi_integral: 0.0,
+            master: Vector2::zeros(),
+            x: 0.0,
+            v: 0.0,
+            temp_c: 0.0,
+            time_above_s: 0.0,
+            cem43_min: 0.0,
+            speed_noise: 0.0,
+            t_m: 0.0,
+            hand_mass_kg: config.hand.mass_kg.mid(),
+            hand_damping: config.hand.arm_damping_n_s_per_m.mid(),
+            last: CycleSample::default(),
+        };
+        rig.reset();
+        rig
+    }
+
+    /// Back to rest at the start position, baseline temperature, zero dose.
+    pub fn reset(&mut self) {
+        self.t_s = 0.0;
+        self.omega = 0.0;
+        self.dob_y = 0.0;
+        self.pi_integral = 0.0;
+        self.master = Vector2::zeros();
+        self.x = self.start_depth_m;
+        self.v = 0.0;
+        self.temp_c = self.c.theta0;
+        self.time_above_s = 0.0;
+        self.cem43_min = 0.0;
+        self.speed_noise = 0.0;
+        self.t_m = 0.0;
+        self.last = CycleSample {
+            depth_m: self.x,
+            position_meas_m: self.x,
+            temperature_c: self.temp_c,
+            ..CycleSample::default()
+        };
+    }
+
+    /// Sets the hand that pushes in thrust mode: mass m_h, kg, and arm damping b_h, N·s/m.
+    /// Default: the midpoints of `hand.mass_kg` and `hand.arm_damping_n_s_per_m`.
+    pub fn set_hand(&mut self, mass_kg: f64, damping_n_s_per_m: f64) {
+        self.hand_mass_kg = mass_kg;
+        self.hand_damping = damping_n_s_per_m;
+    }
+
+    /// The sample of the last completed cycle (or of the rest state after a reset).
+    pub fn last(&self) -> &CycleSample {
+        &self.last
+    }
+
+    /// Haptic cycle period T, s.
+    pub fn period_s(&self) -> f64 {
+        self.c.period
+    }
+
+    /// Advances one haptic cycle and returns its sample.
+    pub fn step_cycle<R: Rng + ?Sized>(&mut self, bone: &Bone, input: &RigInput, rng: &mut R) -> &CycleSample {
+        let c = &self.c;
+        // Cutting coefficients from the material under the lips at the start of the cycle.
+        let (thrust_coeff, power_coeff) = bone.cutting_coefficients(self.x);
+        let two_pi_thrust = 2.0 * PI * thrust_coeff;
+        let load = input.load_torque_nm;
+        let mut heat_j = 0.0;
+        let (mut current, mut ft, mut mr, mut p, mut omega_ref) = (0.0, 0.0, 0.0, 0.0, 0.0);
+
+        for _ in 0..c.substeps {
+            // Master trigger.
+            match c.master_mode {
+                MasterMode::Position => {
+                    self.master = Vector2::new(input.trigger.clamp(0.0, c.theta_max), 0.0);
+                }
+                MasterMode::Torque => {
+                    self.master = c.master_ad * self.master + c.master_bd * (input.trigger - self.t_m);
+                    // Mechanical stops: the trigger stops dead against them.
+                    if self.master.x < 0.0 {
+                        self.master = Vector2::new(0.0, self.master.y.max(0.0));
+                    } else if self.master.x > c.theta_max {
+                        self.master = Vector2::new(c.theta_max, self.master.y.min(0.0));
+                    }
+                }
+            }
+            omega_ref = c.k1 * self.master.x;
+
+            // Velocity controller on the measured speed.
+            let omega_meas = self.omega + self.speed_noise;
+            let err = omega_ref - omega_meas;
+            current = match c.controller {
+                VelocityController::DisturbanceObserver => {
+                    let t_hat = self.dob_y - c.g_jn * omega_meas;
+                    ((c.jn * c.kv * err + t_hat) / c.kt).clamp(-c.i_max, c.i_max)
+                }
+                VelocityController::Pi => {
+                    let unsat = c.jn * (c.kv * err + c.ki * self.pi_integral) / c.kt;
+                    let sat = unsat.clamp(-c.i_max, c.i_max);
+                    // Anti-windup: integrate only while the current is not limited.
+                    if sat == unsat {
+                        self.pi_integral += err * c.dt;
+                    }
+                    sat
+                }
+            };
+            // Disturbance observer state (also the reaction-torque observer): the low-pass of
+            // K_t·i + g·J_n·ω, from which T̂ = y − g·J_n·ω.
+            self.dob_y += c.dob_alpha * (c.kt * current + c.g_jn * omega_meas - self.dob_y);
+
+            // Feed and cutting.
+            let w = self.omega.max(OMEGA_FLOOR_RAD_S);
+            match c.feed_mode {
+                FeedMode::FeedRate => {
+                    let mut v = input.feed.max(0.0);
+                    // Stall: F_t = 2π·Cs·v/ω ≤ F_max  ⇔  v ≤ F_max·ω / (2π·Cs).
+                    if two_pi_thrust > 0.0 {
+                        v = v.min(c.thrust_limit * w / two_pi_thrust);
+                    }
+                    self.v = v;
+                }
+                FeedMode::Thrust => {
+                    // m·v̇ = F_h − C·v⁺ − b·v with C = 2π·Cs/ω ≈ 1e5 N·s/m in cortex: time
+                    // constant m/C ≈ 10 µs < dt, so backward Euler. The update is linear in v on
+                    // each side of 0, so the implicit step is exact algebra.
+                    let num = self.hand_mass_kg * self.v + c.dt * input.feed;
+                    let v_cut = num / (self.hand_mass_kg + c.dt * (self.hand_damping + two_pi_thrust / w));
+                    self.v = if v_cut >= 0.0 { v_cut } else { num / (self.hand_mass_kg + c.dt * self.hand_damping) };
+                }
+            }
+            let v_pos = self.v.max(0.0);
+            ft = two_pi_thrust * v_pos / w;
+            p = power_coeff * v_pos;
+            // eq. 6: p = F_t·v + M_r·ω.
+            mr = (p - ft * v_pos).max(0.0) / w;
+
+            // Slave motor with Coulomb + viscous friction and stiction. The cutting torque and
+            // the extra load resist rotation like friction: they never drive the shaft backwards.
+            let drive = c.kt * current - c.b * self.omega;
+            let resist = c.t_coulomb + mr + load;
+            if self.omega == 0.0 {
+                if drive.abs() > c.t_static + mr + load {
+                    self.omega = c.dt * c.inv_j * (drive - drive.signum() * resist);
+                }
+            } else {
+                let sign = self.omega.signum();
+                let next = self.omega + c.dt * c.inv_j * (drive - sign * resist);
+                self.omega = if next * sign <= 0.0 { 0.0 } else { next };
+            }
+
+            self.x += self.v * c.dt;
+            heat_j += (mr * self.omega.max(0.0) + ft * v_pos) * c.dt;
+        }
+        self.t_s += c.period;
+
+        // Bone temperature over the cycle, exact for constant mean power P̄:
+        // Θ ← Θ0 + (Θ − Θ0)·e^{−GT/C} + η·P̄/G·(1 − e^{−GT/C}).
+        let heat_w = c.eta * heat_j / c.period;
+        self.temp_c = if c.inv_g > 0.0 {
+            c.theta0 + (self.temp_c - c.theta0) * c.thermal_decay + heat_w * c.inv_g * (1.0 - c.thermal_decay)
+        } else {
+            self.temp_c + heat_w * c.period_over_c
+        };
+        if self.temp_c >= c.threshold_c {
+            self.time_above_s += c.period;
+        }
+        // CEM43 = Σ Δt·R^(43 − Θ), R = 0.5 above 43 °C and 0.25 below (Sapareto & Dewey 1984).
+        let exponent = if self.temp_c >= 43.0 { self.temp_c - 43.0 } else { 2.0 * (self.temp_c - 43.0) };
+        self.cem43_min += c.period / 60.0 * exponent.exp2();
+
+        // Sensors: one draw per channel per cycle, in a fixed order.
+        let mut noise = [0.0f64; 5];
+        for n in noise.iter_mut() {
+            *n = rng.sample::<f64, _>(StandardNormal);
+        }
+        let read = |ch: usize, truth: f64| {
+            let s = &c.sensors[ch];
+            (truth + s.noise_std * c.noise_scale * noise[ch]).clamp(s.min, s.max)
+        };
+        let torque_true = mr + load;
+        self.speed_noise = c.sensors[SPEED].noise_std * c.noise_scale * noise[SPEED];
+        let omega_meas = (self.omega + self.speed_noise).clamp(c.sensors[SPEED].min, c.sensors[SPEED].max);
+        let torque_meas = read(TORQUE, torque_true);
+        let t_ext = match c.sensing {
+            TorqueSensing::Sensor => torque_meas,
+            // Reaction-torque observer: the disturbance estimate minus the identified friction.
+            TorqueSensing::Observer => {
+                let t_hat = self.dob_y - c.g_jn * omega_meas;
+                t_hat - c.obs_coulomb * sign0(omega_meas) - c.obs_viscous * omega_meas
+            }
+        };
+        // Haptic law (paper eq. 2), applied to the trigger during the next cycle.
+        self.t_m = c.k_torque * t_ext + c.k_velocity * omega_meas;
+
+        let engaged_r = (self.x.max(0.0) * c.tan_kappa).min(c.radius);
+        self.last = CycleSample {
+            t_s: self.t_s,
+            theta_m_rad: self.master.x,
+            omega_ref_rad_s: omega_ref,
+            omega_s_rad_s: self.omega,
+            omega_meas_rad_s: omega_meas,
+            current_a: current,
+            t_ext_nm: t_ext,
+            t_m_nm: self.t_m,
+            thrust_n: ft,
+            torque_nm: torque_true,
+            power_w: p,
+            mrr_m3_s: self.v.max(0.0) * PI * engaged_r * engaged_r,
+            feed_rate_m_s: self.v,
+            depth_m: self.x,
+            temperature_c: self.temp_c,
+            time_above_threshold_s: self.time_above_s,
+            cem43_min: self.cem43_min,
+            layer: bone.layer_at(self.x) as u8,
+            thrust_meas_n: read(THRUST, ft),
+            torque_meas_nm: torque_meas,
+            current_meas_a: read(CURRENT, current),
+            position_meas_m: read(POSITION, self.x),
+        };
+        &self.last
+    }
+}
+
+
+/// Sign with sign0(0) = 0 (f64::signum gives ±1 at ±0).
+#[inline]
+fn sign0(x: f64) -> f64 {
+    if x > 0.0 {
+        1.0
+    } else if x < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}

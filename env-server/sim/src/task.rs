@@ -1,0 +1,219 @@
+//! What the batch engine needs from a task, the spaces a task declares, the ground truth
+//! every step reports, and the drilling core both tasks share.
+//!
+//! As in EnvPool, an environment implements only `reset` and `step`; seeding, autoreset and
+//! batching live in [`crate::batch`], once.
+
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::bone::{Bone, Layer};
+use crate::params::{ModelConfig, SensorChannel};
+use crate::rig::{CycleSample, Rig, RigInput};
+
+/// The random stream of one episode (see [`crate::episode_rng`]).
+pub type EpisodeRng = ChaCha8Rng;
+
+/// One named element of an observation or action vector, with its unit and bounds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FieldSpec {
+    pub name: &'static str,
+    pub unit: &'static str,
+    pub low: f32,
+    pub high: f32,
+    pub doc: &'static str,
+}
+
+/// An observation or action space, Gymnasium style.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub enum Space {
+    /// A float32 box of `shape`; bounds are per element, row-major. For a windowed
+    /// observation of shape [cycles, signals], `fields` names the signals (the last axis).
+    Box { shape: Vec<usize>, low: Vec<f32>, high: Vec<f32>, fields: Vec<FieldSpec> },
+    /// One integer in 0..n, carried as a float32 on the wire.
+    Discrete { n: u32, names: Vec<&'static str> },
+}
+
+impl Space {
+    /// Box from one row of fields repeated `rows` times (rows = 1: a plain vector).
+    pub fn boxed(fields: Vec<FieldSpec>, rows: usize) -> Self {
+        let shape = if rows == 1 { vec![fields.len()] } else { vec![rows, fields.len()] };
+        let low = (0..rows).flat_map(|_| fields.iter().map(|f| f.low)).collect();
+        let high = (0..rows).flat_map(|_| fields.iter().map(|f| f.high)).collect();
+        Space::Box { shape, low, high, fields }
+    }
+
+    /// Number of float32 values one element of this space takes.
+    pub fn flat_len(&self) -> usize {
+        match self {
+            Space::Box { shape, .. } => shape.iter().product(),
+            Space::Discrete { .. } => 1,
+        }
+    }
+}
+
+/// Everything a client needs to build its spaces: it never copies them.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EnvSpec {
+    /// Task name, e.g. "FeedControl".
+    pub task: &'static str,
+    /// Environment version: bumped whenever the physics moves a golden trajectory.
+    pub version: u32,
+    pub observation: Space,
+    pub action: Space,
+    /// Decision period, s.
+    pub decision_period_s: f64,
+    /// Steps after which an episode is truncated.
+    pub max_episode_steps: u32,
+    /// The ground-truth fields reported with every step ([`StepInfo`]).
+    pub info_fields: Vec<FieldSpec>,
+}
+
+/// Ground truth reported with every step (never part of the observation).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct StepInfo {
+    /// Layer under the apex ([`Layer`] as u8).
+    pub layer: u8,
+    /// Apex past the far-cortex exit.
+    pub breakthrough_onset: bool,
+    /// Full diameter past the exit (apex ≥ exit + cone height).
+    pub breakthrough_complete: bool,
+    /// Apex reached the critical structure.
+    pub injury: bool,
+    /// Thermal necrosis (time above threshold or CEM43 dose over its limit).
+    pub necrosis: bool,
+    /// The task's success condition held at this step.
+    pub success: bool,
+    /// Breakthrough task: the stop came before breakthrough onset.
+    pub false_alarm: bool,
+    /// Depth past breakthrough completion, m (0 before it).
+    pub overshoot_m: f64,
+    /// Apex depth, m.
+    pub depth_m: f64,
+    /// True thrust at the end of the step, N.
+    pub thrust_n: f64,
+    /// True cutting torque at the end of the step, N·m.
+    pub torque_nm: f64,
+    /// Bone temperature, °C.
+    pub temperature_c: f64,
+    /// CEM43 dose, min.
+    pub cem43_min: f64,
+    /// Episode time, s.
+    pub time_s: f64,
+    /// Depth of the far-cortex exit of this episode's bone, m.
+    pub exit_depth_m: f64,
+}
+
+impl StepInfo {
+    /// Names, units and ranges of the fields, in the order of the struct.
+    pub fn fields() -> Vec<FieldSpec> {
+        let f = |name, unit, low, high, doc| FieldSpec { name, unit, low, high, doc };
+        vec![
+            f("layer", "", 0.0, 6.0, "layer under the apex: 0 air, 1 soft_near, 2 near_cortex, 3 medulla, 4 far_cortex, 5 soft_far, 6 critical"),
+            f("breakthrough_onset", "", 0.0, 1.0, "apex past the far-cortex exit"),
+            f("breakthrough_complete", "", 0.0, 1.0, "apex at least one cone height past the exit"),
+            f("injury", "", 0.0, 1.0, "apex reached the critical structure"),
+            f("necrosis", "", 0.0, 1.0, "thermal necrosis"),
+            f("success", "", 0.0, 1.0, "the task's success condition"),
+            f("false_alarm", "", 0.0, 1.0, "stop before breakthrough onset"),
+            f("overshoot_m", "m", 0.0, f32::INFINITY, "depth past breakthrough completion"),
+            f("depth_m", "m", f32::NEG_INFINITY, f32::INFINITY, "apex depth"),
+            f("thrust_n", "N", 0.0, f32::INFINITY, "true thrust"),
+            f("torque_nm", "N·m", 0.0, f32::INFINITY, "true cutting torque"),
+            f("temperature_c", "°C", f32::NEG_INFINITY, f32::INFINITY, "lumped bone temperature"),
+            f("cem43_min", "min", 0.0, f32::INFINITY, "CEM43 thermal dose"),
+            f("time_s", "s", 0.0, f32::INFINITY, "episode time"),
+            f("exit_depth_m", "m", 0.0, f32::INFINITY, "depth of the far-cortex exit"),
+        ]
+    }
+}
+
+/// What one step returns besides the observation.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Transition {
+    pub reward: f32,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub info: StepInfo,
+}
+
+/// One environment. `obs` is this env's slice of the batch's observation buffer.
+pub trait Env: Send {
+    /// Starts an episode that draws everything from `rng`; writes the first observation.
+    fn reset(&mut self, rng: EpisodeRng, obs: &mut [f32]) -> StepInfo;
+    /// Advances one decision period. `action` is validated (finite; discrete values are whole).
+    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Transition;
+}
+
+/// A task: its spec, and a factory for its environments.
+pub trait Task: Send + Sync + 'static {
+    type Env: Env;
+    fn spec(&self) -> &EnvSpec;
+    fn make_env(&self) -> Self::Env;
+}
+
+/// The drilling core both tasks share: the rig, the bone, the episode's stream and the
+/// bookkeeping of ground truth.
+#[derive(Debug, Clone)]
+pub struct Drilling {
+    pub config: ModelConfig,
+    pub rig: Rig,
+    pub bone: Bone,
+    pub rng: EpisodeRng,
+    pub steps: u32,
+}
+
+impl Drilling {
+    pub fn new(config: &ModelConfig) -> Self {
+        Self {
+            config: *config,
+            rig: Rig::new(config),
+            bone: Bone::new(&config.bit),
+            rng: crate::episode_rng(0, 0),
+            steps: 0,
+        }
+    }
+
+    /// New bone from the stream, rig at rest.
+    pub fn reset(&mut self, rng: EpisodeRng) {
+        self.rng = rng;
+        self.bone.generate(&self.config.bone, &self.config.bit, &mut self.rng);
+        self.rig.reset();
+        self.steps = 0;
+    }
+
+    /// One haptic cycle.
+    #[inline]
+    pub fn cycle(&mut self, input: &RigInput) -> &CycleSample {
+        self.rig.step_cycle(&self.bone, input, &mut self.rng)
+    }
+
+    /// Ground truth for the rig's current state.
+    pub fn truth(&self) -> StepInfo {
+        let s = self.rig.last();
+        let th = &self.config.thermal;
+        let completion = self.bone.completion_depth_m();
+        StepInfo {
+            layer: s.layer,
+            breakthrough_onset: s.depth_m >= self.bone.exit_depth_m(),
+            breakthrough_complete: s.depth_m >= completion,
+            injury: s.layer == Layer::Critical as u8,
+            necrosis: s.time_above_threshold_s >= th.necrosis_time_s || s.cem43_min >= th.necrosis_cem43_min,
+            success: false,
+            false_alarm: false,
+            overshoot_m: (s.depth_m - completion).max(0.0),
+            depth_m: s.depth_m,
+            thrust_n: s.thrust_n,
+            torque_nm: s.torque_nm,
+            temperature_c: s.temperature_c,
+            cem43_min: s.cem43_min,
+            time_s: s.t_s,
+            exit_depth_m: self.bone.exit_depth_m(),
+        }
+    }
+}
+
+/// A sensor's range as f32 observation bounds.
+pub(crate) fn bounds(ch: &SensorChannel) -> (f32, f32) {
+    (ch.min as f32, ch.max as f32)
+}
