@@ -1,1 +1,35 @@
-fn main(){}
+//! Batch stepping throughput: env-steps/s and haptic cycles/s at 1, 64, 1024 and 16384 envs.
+//!
+//! `cargo bench -p osteodrill-sim --bench batch`. Each iteration is one batch step (one
+//! decision period of every env: 10 haptic cycles, 100 inner steps at the defaults); the
+//! throughput criterion prints is env-steps/s. Haptic cycles/s = env-steps/s × 10.
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use osteodrill_sim::{AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfig, Seeds, Task};
+
+fn bench_task<T: Task>(c: &mut Criterion, name: &str, task: impl Fn() -> T, action: &[f32]) {
+    let mut group = c.benchmark_group(name);
+    group.sample_size(10);
+    for &n in &[1usize, 64, 1024, 16384] {
+        let mut batch = Batch::new(task(), n, 0, AutoresetMode::SameStep).unwrap();
+        batch.reset(Seeds::Base(0), None).unwrap();
+        let actions: Vec<f32> = action.iter().copied().cycle().take(n * action.len()).collect();
+        // Warm up past the first episode starts so resets are counted at their natural rate.
+        for _ in 0..20 {
+            batch.step(&actions).unwrap();
+        }
+        group.throughput(Throughput::Elements(n as u64));
+        group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| b.iter(|| batch.step(&actions).unwrap()));
+    }
+    group.finish();
+}
+
+fn batch_step(c: &mut Criterion) {
+    let cfg = ModelConfig::default();
+    // Feed at 2 mm/s (a = −0.2 of 5 mm/s) and 1000 rpm (a ≈ 0: 0.105 rad of 0.21).
+    bench_task(c, "feed_control_step", || FeedControl::new(&cfg), &[-0.2, -0.003]);
+    bench_task(c, "breakthrough_step", || Breakthrough::new(&cfg), &[0.0]);
+}
+
+criterion_group!(benches, batch_step);
+criterion_main!(benches);

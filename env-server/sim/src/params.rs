@@ -721,7 +721,9 @@ pub struct BoneParams {
     /// Override of the site's critical-structure distance beyond the far cortex, m.
     /// Default none (use the site's range).
     pub critical_distance_m: Option<Interval>,
-    /// Depth resolution of the stored profile, m. Default 20e-6 (80 cells over a 1.6 mm cone).
+    /// Depth resolution of the stored profile, m. Default 50e-6: 32 cells over a 1.6 mm cone
+    /// and 10 per texture correlation length. Cells straddling a boundary hold the exact
+    /// average of the smeared step, so uniform layers stay exact at any resolution.
     pub cell_m: f64,
 }
 
@@ -739,7 +741,7 @@ impl Default for BoneParams {
             endosteal_smear_m: Interval(0.0, 1e-3),
             oblique_angle_rad: Interval(0.0, 0.35),
             critical_distance_m: None,
-            cell_m: 20e-6,
+            cell_m: 50e-6,
         }
     }
 }

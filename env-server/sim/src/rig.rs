@@ -21,6 +21,9 @@ use crate::params::{FeedMode, MasterMode, ModelConfig, SensorChannel, TorqueSens
 /// only keeps the arithmetic finite.
 pub const OMEGA_FLOOR_RAD_S: f64 = 1e-3;
 
+/// Temperature below which no CEM43 dose accumulates, °C.
+pub const CEM43_FLOOR_C: f64 = 39.0;
+
 /// What drives the rig during one haptic cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RigInput {
@@ -85,6 +88,7 @@ struct Consts {
     dt: f64,
     period: f64,
     kt: f64,
+    inv_kt: f64,
     inv_j: f64,
     jn: f64,
     b: f64,
@@ -174,6 +178,7 @@ impl Rig {
             dt,
             period: config.timing.haptic_period_s,
             kt: s.torque_constant_nm_per_a,
+            inv_kt: 1.0 / s.torque_constant_nm_per_a,
             inv_j: 1.0 / s.inertia_kg_m2,
             jn: s.nominal_inertia_kg_m2,
             b: s.viscous_nm_s_per_rad,
@@ -277,93 +282,104 @@ impl Rig {
         // Cutting coefficients from the material under the lips at the start of the cycle.
         let (thrust_coeff, power_coeff) = bone.cutting_coefficients(self.x);
         let two_pi_thrust = 2.0 * PI * thrust_coeff;
+        // Feed-rate mode stall: F_t = 2π·Cs·v/ω ≤ F_max  ⇔  v ≤ F_max·ω / (2π·Cs).
+        let stall_per_omega = if two_pi_thrust > 0.0 { c.thrust_limit / two_pi_thrust } else { f64::INFINITY };
         let load = input.load_torque_nm;
+        if c.master_mode == MasterMode::Position {
+            self.master = Vector2::new(input.trigger.clamp(0.0, c.theta_max), 0.0);
+        }
         let mut heat_j = 0.0;
-        let (mut current, mut ft, mut mr, mut p, mut omega_ref) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        let (mut current, mut omega_ref) = (0.0, 0.0);
 
+        // State in locals for the loop: the omega recurrence is the critical path, and
+        // keeping it in registers avoids a store/load per step on it.
+        let (mut omega, mut v, mut x, mut y, mut integral, mut master) = (self.omega, self.v, self.x, self.dob_y, self.pi_integral, self.master);
+        let (noise_w, t_m, feed, trigger) = (self.speed_noise, self.t_m, input.feed, input.trigger);
+        let (mass, damping) = (self.hand_mass_kg, self.hand_damping);
+        let dt_inv_j = c.dt * c.inv_j;
+        let jn_kv = c.jn * c.kv;
+        let torque_max = c.kt * c.i_max;
+        let coulomb_and_load = c.t_coulomb + load;
+        let static_and_load = c.t_static + load;
         for _ in 0..c.substeps {
-            // Master trigger.
-            match c.master_mode {
-                MasterMode::Position => {
-                    self.master = Vector2::new(input.trigger.clamp(0.0, c.theta_max), 0.0);
-                }
-                MasterMode::Torque => {
-                    self.master = c.master_ad * self.master + c.master_bd * (input.trigger - self.t_m);
-                    // Mechanical stops: the trigger stops dead against them.
-                    if self.master.x < 0.0 {
-                        self.master = Vector2::new(0.0, self.master.y.max(0.0));
-                    } else if self.master.x > c.theta_max {
-                        self.master = Vector2::new(c.theta_max, self.master.y.min(0.0));
-                    }
+            // Master trigger (position mode: imposed above, once per cycle).
+            if c.master_mode == MasterMode::Torque {
+                master = c.master_ad * master + c.master_bd * (trigger - t_m);
+                // Mechanical stops: the trigger stops dead against them.
+                if master.x < 0.0 {
+                    master = Vector2::new(0.0, master.y.max(0.0));
+                } else if master.x > c.theta_max {
+                    master = Vector2::new(c.theta_max, master.y.min(0.0));
                 }
             }
-            omega_ref = c.k1 * self.master.x;
+            omega_ref = c.k1 * master.x;
 
             // Velocity controller on the measured speed.
-            let omega_meas = self.omega + self.speed_noise;
+            let omega_meas = omega + noise_w;
             let err = omega_ref - omega_meas;
-            current = match c.controller {
+            // The motor torque K_t·i, limited in torque units (K_t·i_max) so that the current
+            // itself is off the critical path.
+            let motor_torque = match c.controller {
                 VelocityController::DisturbanceObserver => {
-                    let t_hat = self.dob_y - c.g_jn * omega_meas;
-                    ((c.jn * c.kv * err + t_hat) / c.kt).clamp(-c.i_max, c.i_max)
+                    let t_hat = y - c.g_jn * omega_meas;
+                    (jn_kv * err + t_hat).clamp(-torque_max, torque_max)
                 }
                 VelocityController::Pi => {
-                    let unsat = c.jn * (c.kv * err + c.ki * self.pi_integral) / c.kt;
-                    let sat = unsat.clamp(-c.i_max, c.i_max);
+                    let unsat = c.jn * (c.kv * err + c.ki * integral);
+                    let sat = unsat.clamp(-torque_max, torque_max);
                     // Anti-windup: integrate only while the current is not limited.
                     if sat == unsat {
-                        self.pi_integral += err * c.dt;
+                        integral += err * c.dt;
                     }
                     sat
                 }
             };
+            current = motor_torque * c.inv_kt;
             // Disturbance observer state (also the reaction-torque observer): the low-pass of
             // K_t·i + g·J_n·ω, from which T̂ = y − g·J_n·ω.
-            self.dob_y += c.dob_alpha * (c.kt * current + c.g_jn * omega_meas - self.dob_y);
+            y += c.dob_alpha * (motor_torque + c.g_jn * omega_meas - y);
 
             // Feed and cutting.
-            let w = self.omega.max(OMEGA_FLOOR_RAD_S);
-            match c.feed_mode {
-                FeedMode::FeedRate => {
-                    let mut v = input.feed.max(0.0);
-                    // Stall: F_t = 2π·Cs·v/ω ≤ F_max  ⇔  v ≤ F_max·ω / (2π·Cs).
-                    if two_pi_thrust > 0.0 {
-                        v = v.min(c.thrust_limit * w / two_pi_thrust);
-                    }
-                    self.v = v;
-                }
+            let w = omega.max(OMEGA_FLOOR_RAD_S);
+            let inv_w = 1.0 / w;
+            v = match c.feed_mode {
+                FeedMode::FeedRate => feed.max(0.0).min(stall_per_omega * w),
                 FeedMode::Thrust => {
                     // m·v̇ = F_h − C·v⁺ − b·v with C = 2π·Cs/ω ≈ 1e5 N·s/m in cortex: time
                     // constant m/C ≈ 10 µs < dt, so backward Euler. The update is linear in v on
                     // each side of 0, so the implicit step is exact algebra.
-                    let num = self.hand_mass_kg * self.v + c.dt * input.feed;
-                    let v_cut = num / (self.hand_mass_kg + c.dt * (self.hand_damping + two_pi_thrust / w));
-                    self.v = if v_cut >= 0.0 { v_cut } else { num / (self.hand_mass_kg + c.dt * self.hand_damping) };
+                    let num = mass * v + c.dt * feed;
+                    let v_cut = num / (mass + c.dt * (damping + two_pi_thrust * inv_w));
+                    if v_cut >= 0.0 {
+                        v_cut
+                    } else {
+                        num / (mass + c.dt * damping)
+                    }
                 }
-            }
-            let v_pos = self.v.max(0.0);
-            ft = two_pi_thrust * v_pos / w;
-            p = power_coeff * v_pos;
+            };
+            let v_pos = v.max(0.0);
+            let ft = two_pi_thrust * v_pos * inv_w;
+            let p = power_coeff * v_pos;
             // eq. 6: p = F_t·v + M_r·ω.
-            mr = (p - ft * v_pos).max(0.0) / w;
+            let mr = (p - ft * v_pos).max(0.0) * inv_w;
 
             // Slave motor with Coulomb + viscous friction and stiction. The cutting torque and
             // the extra load resist rotation like friction: they never drive the shaft backwards.
-            let drive = c.kt * current - c.b * self.omega;
-            let resist = c.t_coulomb + mr + load;
-            if self.omega == 0.0 {
-                if drive.abs() > c.t_static + mr + load {
-                    self.omega = c.dt * c.inv_j * (drive - drive.signum() * resist);
-                }
-            } else {
-                let sign = self.omega.signum();
-                let next = self.omega + c.dt * c.inv_j * (drive - sign * resist);
-                self.omega = if next * sign <= 0.0 { 0.0 } else { next };
+            // Friction may stop the shaft but never reverse it within a step.
+            let drive = motor_torque - c.b * omega;
+            let resist = coulomb_and_load + mr;
+            if omega > 0.0 {
+                omega = (omega + dt_inv_j * (drive - resist)).max(0.0);
+            } else if omega < 0.0 {
+                omega = (omega + dt_inv_j * (drive + resist)).min(0.0);
+            } else if drive.abs() > static_and_load + mr {
+                omega = dt_inv_j * (drive - drive.signum() * resist);
             }
 
-            self.x += self.v * c.dt;
-            heat_j += (mr * self.omega.max(0.0) + ft * v_pos) * c.dt;
+            x += v * c.dt;
+            heat_j += (mr * omega.max(0.0) + ft * v_pos) * c.dt;
         }
+        (self.omega, self.v, self.x, self.dob_y, self.pi_integral, self.master) = (omega, v, x, y, integral, master);
         self.t_s += c.period;
 
         // Bone temperature over the cycle, exact for constant mean power P̄:
@@ -378,8 +394,12 @@ impl Rig {
             self.time_above_s += c.period;
         }
         // CEM43 = Σ Δt·R^(43 − Θ), R = 0.5 above 43 °C and 0.25 below (Sapareto & Dewey 1984).
-        let exponent = if self.temp_c >= 43.0 { self.temp_c - 43.0 } else { 2.0 * (self.temp_c - 43.0) };
-        self.cem43_min += c.period / 60.0 * exponent.exp2();
+        // Below 39 °C nothing is accumulated, as is usual for thermal dose (the rate there is
+        // under 0.25⁴ ≈ 0.4 % of real time); it also spares an exp2 per cycle at baseline.
+        if self.temp_c >= CEM43_FLOOR_C {
+            let exponent = if self.temp_c >= 43.0 { self.temp_c - 43.0 } else { 2.0 * (self.temp_c - 43.0) };
+            self.cem43_min += c.period / 60.0 * exponent.exp2();
+        }
 
         // Sensors: one draw per channel per cycle, in a fixed order.
         let mut noise = [0.0f64; 5];
@@ -390,6 +410,13 @@ impl Rig {
             let s = &c.sensors[ch];
             (truth + s.noise_std * c.noise_scale * noise[ch]).clamp(s.min, s.max)
         };
+        // Cutting at the end of the cycle, from the final speed and feed, so that the sample
+        // satisfies eq. 6 (p = F_t·v + M_r·ω) with its own ω.
+        let w = self.omega.max(OMEGA_FLOOR_RAD_S);
+        let v_pos = self.v.max(0.0);
+        let ft = two_pi_thrust * v_pos / w;
+        let p = power_coeff * v_pos;
+        let mr = (p - ft * v_pos).max(0.0) / w;
         let torque_true = mr + load;
         self.speed_noise = c.sensors[SPEED].noise_std * c.noise_scale * noise[SPEED];
         let omega_meas = (self.omega + self.speed_noise).clamp(c.sensors[SPEED].min, c.sensors[SPEED].max);

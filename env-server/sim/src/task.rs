@@ -4,6 +4,7 @@
 //! As in EnvPool, an environment implements only `reset` and `step`; seeding, autoreset and
 //! batching live in [`crate::batch`], once.
 
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
@@ -159,9 +160,16 @@ pub struct Drilling {
     pub config: ModelConfig,
     pub rig: Rig,
     pub bone: Bone,
+    /// The episode's stream: bone, hand and any other per-episode draw.
     pub rng: EpisodeRng,
+    /// Sensor noise, seeded from `rng` at reset. PCG rather than ChaCha because it runs five
+    /// draws per haptic cycle, where ChaCha's cost showed in the profile.
+    pub noise: NoiseRng,
     pub steps: u32,
 }
+
+/// The generator of sensor noise within an episode.
+pub type NoiseRng = rand_pcg::Pcg64Mcg;
 
 impl Drilling {
     pub fn new(config: &ModelConfig) -> Self {
@@ -170,6 +178,7 @@ impl Drilling {
             rig: Rig::new(config),
             bone: Bone::new(&config.bit),
             rng: crate::episode_rng(0, 0),
+            noise: NoiseRng::new(0),
             steps: 0,
         }
     }
@@ -178,6 +187,7 @@ impl Drilling {
     pub fn reset(&mut self, rng: EpisodeRng) {
         self.rng = rng;
         self.bone.generate(&self.config.bone, &self.config.bit, &mut self.rng);
+        self.noise = NoiseRng::new(self.rng.random());
         self.rig.reset();
         self.steps = 0;
     }
@@ -185,7 +195,7 @@ impl Drilling {
     /// One haptic cycle.
     #[inline]
     pub fn cycle(&mut self, input: &RigInput) -> &CycleSample {
-        self.rig.step_cycle(&self.bone, input, &mut self.rng)
+        self.rig.step_cycle(&self.bone, input, &mut self.noise)
     }
 
     /// Ground truth for the rig's current state.

@@ -1,0 +1,143 @@
+//! The `scenario` subcommand: run a scenario of `osteodrill_sim::scenario`, write its CSV and plot.
+
+use anyhow::{Context, Result};
+use osteodrill_sim::bone::Layer;
+use osteodrill_sim::rig::CycleSample;
+use osteodrill_sim::{scenario, ModelConfig};
+use plotters::style::RGBColor;
+use serde::Serialize;
+use std::path::Path;
+
+use crate::plot::{self, Band, Panel, Series};
+use crate::ScenarioKind;
+
+const BLUE: RGBColor = RGBColor(31, 119, 180);
+const ORANGE: RGBColor = RGBColor(255, 127, 14);
+const GREEN: RGBColor = RGBColor(44, 160, 44);
+const RED: RGBColor = RGBColor(214, 39, 40);
+const GREY: RGBColor = RGBColor(120, 120, 120);
+
+/// A row of the `drill` CSV: depth in mm for reading, everything else SI.
+#[derive(Debug, Serialize)]
+struct DrillRow {
+    t_s: f64,
+    depth_mm: f64,
+    feed_rate_m_s: f64,
+    omega_s_rad_s: f64,
+    thrust_n: f64,
+    torque_nm: f64,
+    power_w: f64,
+    mrr_m3_s: f64,
+    layer: u8,
+    layer_name: &'static str,
+    temperature_c: f64,
+    cem43_min: f64,
+    thrust_meas_n: f64,
+    torque_meas_nm: f64,
+    current_meas_a: f64,
+    t_m_nm: f64,
+}
+
+fn write_csv<T: Serialize>(path: &Path, rows: impl Iterator<Item = T>) -> Result<()> {
+    let mut w = csv::Writer::from_path(path).with_context(|| format!("creating {}", path.display()))?;
+    for row in rows {
+        w.serialize(row)?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+fn series(label: &str, color: RGBColor, samples: &[CycleSample], x: impl Fn(&CycleSample) -> f64, y: impl Fn(&CycleSample) -> f64) -> Series {
+    Series { label: label.to_string(), color, points: samples.iter().map(|s| (x(s), y(s))).collect() }
+}
+
+fn panel(title: &str, x_label: &str, y_label: &str, series: Vec<Series>, bands: Vec<Band>) -> Panel {
+    Panel { title: title.into(), x_label: x_label.into(), y_label: y_label.into(), series, bands }
+}
+
+pub fn run(kind: ScenarioKind, config: &ModelConfig, seed: u64, out: &Path, plot_path: Option<&Path>) -> Result<()> {
+    let t = |s: &CycleSample| s.t_s;
+    match kind {
+        ScenarioKind::PaperIdle | ScenarioKind::PaperLoad => {
+            let idle = kind == ScenarioKind::PaperIdle;
+            let samples = if idle { scenario::paper_idle(config) } else { scenario::paper_load(config) };
+            write_csv(out, samples.iter())?;
+            tracing::info!(rows = samples.len(), path = %out.display(), "wrote scenario CSV");
+            if let Some(p) = plot_path {
+                let k1 = config.slave.speed_ref_gain;
+                let (kt, kv) = (config.haptic.k_torque, config.haptic.k_velocity_nm_s_per_rad);
+                let panels = vec![
+                    panel("Master position (input)", "t [s]", "θm [rad]", vec![series("θm", BLUE, &samples, t, |s| s.theta_m_rad)], vec![]),
+                    panel(
+                        "Slave velocity: ω_s follows K1·θm (eq. 1)",
+                        "t [s]",
+                        "ω [rad/s]",
+                        vec![series("K1·θm", GREY, &samples, t, |s| k1 * s.theta_m_rad), series("ω_s", ORANGE, &samples, t, |s| s.omega_s_rad_s)],
+                        vec![],
+                    ),
+                    panel("External torque on the slave", "t [s]", "T_ext [N·m]", vec![series("T_ext (sensed)", RED, &samples, t, |s| s.t_ext_nm)], vec![]),
+                    panel(
+                        "Master torque: Tm = K_torque·T_ext + K_velocity·ω_s (eq. 2)",
+                        "t [s]",
+                        "Tm [N·m]",
+                        vec![
+                            series("K_velocity·ω_s", GREY, &samples, t, |s| kv * s.omega_s_rad_s),
+                            series("K_torque·T_ext", GREEN, &samples, t, |s| kt * s.t_ext_nm),
+                            series("Tm", BLUE, &samples, t, |s| s.t_m_nm),
+                        ],
+                        vec![],
+                    ),
+                ];
+                let title = if idle { "paper-idle: §IV(i), zero external torque, master position varied" } else { "paper-load: §IV(ii), master position constant, external torque varied" };
+                plot::draw(p, title, &panels, 1000, 240)?;
+                tracing::info!(path = %p.display(), "wrote plot");
+            }
+        }
+        ScenarioKind::Drill => {
+            let run = scenario::drill(config, seed);
+            let mm = |s: &CycleSample| s.depth_m * 1e3;
+            write_csv(
+                out,
+                run.samples.iter().map(|s| DrillRow {
+                    t_s: s.t_s,
+                    depth_mm: s.depth_m * 1e3,
+                    feed_rate_m_s: s.feed_rate_m_s,
+                    omega_s_rad_s: s.omega_s_rad_s,
+                    thrust_n: s.thrust_n,
+                    torque_nm: s.torque_nm,
+                    power_w: s.power_w,
+                    mrr_m3_s: s.mrr_m3_s,
+                    layer: s.layer,
+                    layer_name: Layer::NAMES[s.layer as usize],
+                    temperature_c: s.temperature_c,
+                    cem43_min: s.cem43_min,
+                    thrust_meas_n: s.thrust_meas_n,
+                    torque_meas_nm: s.torque_meas_nm,
+                    current_meas_a: s.current_meas_a,
+                    t_m_nm: s.t_m_nm,
+                }),
+            )?;
+            tracing::info!(rows = run.samples.len(), path = %out.display(), "wrote drill CSV");
+            if let Some(p) = plot_path {
+                let b = run.bone.bounds_m();
+                let layers = || {
+                    vec![
+                        Band { x0: b[0] * 1e3, x1: b[1] * 1e3, color: BLUE, label: "near cortex".into() },
+                        Band { x0: b[1] * 1e3, x1: b[2] * 1e3, color: GREEN, label: "medulla".into() },
+                        Band { x0: b[2] * 1e3, x1: b[3] * 1e3, color: BLUE, label: "far cortex".into() },
+                        Band { x0: b[3] * 1e3, x1: run.bone.completion_depth_m() * 1e3, color: RED, label: "breakthrough (cone exits)".into() },
+                    ]
+                };
+                let panels = vec![
+                    panel("Thrust", "depth [mm]", "F_t [N]", vec![series("thrust (true)", BLUE, &run.samples, mm, |s| s.thrust_n), series("thrust (sensor)", GREY, &run.samples, mm, |s| s.thrust_meas_n)], layers()),
+                    panel("Cutting torque", "depth [mm]", "M_r [N·m]", vec![series("torque (true)", ORANGE, &run.samples, mm, |s| s.torque_nm)], layers()),
+                    panel("Bone temperature", "depth [mm]", "Θ [°C]", vec![series("temperature", RED, &run.samples, mm, |s| s.temperature_c)], layers()),
+                ];
+                let title = format!("drill: seed {seed}, {} bone at 2 mm/s and 1000 rpm", config.bone.site.name());
+                plot::draw(p, &title, &panels, 1000, 260)?;
+                tracing::info!(path = %p.display(), "wrote plot");
+            }
+        }
+    }
+    Ok(())
+}
