@@ -38,6 +38,26 @@ struct DrillRow {
     t_m_nm: f64,
 }
 
+/// Per layer: depth range, mean and peak thrust and torque, on stdout.
+fn print_drill_summary(run: &scenario::DrillRun, seed: u64) {
+    println!("drill, seed {seed}: far-cortex exit at {:.2} mm, breakthrough complete at {:.2} mm, critical structure at {:.2} mm",
+        run.bone.exit_depth_m() * 1e3, run.bone.completion_depth_m() * 1e3, run.bone.critical_depth_m() * 1e3);
+    println!("{:<12} {:>9} {:>9} {:>13} {:>13} {:>15}", "layer", "from_mm", "to_mm", "mean_thrust_n", "peak_thrust_n", "peak_torque_nm");
+    for layer in [Layer::NearCortex, Layer::Medulla, Layer::FarCortex, Layer::SoftFar] {
+        let in_layer: Vec<&CycleSample> = run.samples.iter().filter(|s| s.layer == layer as u8).collect();
+        if in_layer.is_empty() {
+            continue;
+        }
+        let mean = in_layer.iter().map(|s| s.thrust_n).sum::<f64>() / in_layer.len() as f64;
+        let peak = in_layer.iter().map(|s| s.thrust_n).fold(0.0, f64::max);
+        let peak_m = in_layer.iter().map(|s| s.torque_nm).fold(0.0, f64::max);
+        println!("{:<12} {:>9.2} {:>9.2} {:>13.1} {:>13.1} {:>15.4}", layer.name(), in_layer[0].depth_m * 1e3, in_layer[in_layer.len() - 1].depth_m * 1e3, mean, peak, peak_m);
+    }
+    let last = run.samples.last().expect("a drill run has samples");
+    let peak_t = run.samples.iter().map(|s| s.temperature_c).fold(0.0, f64::max);
+    println!("peak bone temperature {peak_t:.1} °C, CEM43 {:.3} min, {:.1} s of drilling", last.cem43_min, last.t_s);
+}
+
 fn write_csv<T: Serialize>(path: &Path, rows: impl Iterator<Item = T>) -> Result<()> {
     let mut w = csv::Writer::from_path(path).with_context(|| format!("creating {}", path.display()))?;
     for row in rows {
@@ -118,6 +138,7 @@ pub fn run(kind: ScenarioKind, config: &ModelConfig, seed: u64, out: &Path, plot
                 }),
             )?;
             tracing::info!(rows = run.samples.len(), path = %out.display(), "wrote drill CSV");
+            print_drill_summary(&run, seed);
             if let Some(p) = plot_path {
                 let b = run.bone.bounds_m();
                 let layers = || {
@@ -129,7 +150,7 @@ pub fn run(kind: ScenarioKind, config: &ModelConfig, seed: u64, out: &Path, plot
                     ]
                 };
                 let panels = vec![
-                    panel("Thrust", "depth [mm]", "F_t [N]", vec![series("thrust (true)", BLUE, &run.samples, mm, |s| s.thrust_n), series("thrust (sensor)", GREY, &run.samples, mm, |s| s.thrust_meas_n)], layers()),
+                    panel("Thrust", "depth [mm]", "F_t [N]", vec![series("thrust (sensor)", GREY, &run.samples, mm, |s| s.thrust_meas_n), series("thrust (true)", BLUE, &run.samples, mm, |s| s.thrust_n)], layers()),
                     panel("Cutting torque", "depth [mm]", "M_r [N·m]", vec![series("torque (true)", ORANGE, &run.samples, mm, |s| s.torque_nm)], layers()),
                     panel("Bone temperature", "depth [mm]", "Θ [°C]", vec![series("temperature", RED, &run.samples, mm, |s| s.temperature_c)], layers()),
                 ];

@@ -1,0 +1,248 @@
+//! The batch engine: determinism across threads and splits, seeding, autoreset modes,
+//! validation, and a golden trajectory.
+
+use osteodrill_sim::{AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfig, Seeds, SimError, Space, Task};
+use sha2::{Digest, Sha256};
+
+/// A deterministic action for env `i` at step `t` (varied, so that envs differ).
+fn feed_action(i: usize, t: usize) -> [f32; 2] {
+    let phase = (i * 7 + t) as f32 * 0.01;
+    [-0.3 + 0.2 * phase.sin(), 0.0]
+}
+
+fn feed_actions(n: usize, t: usize, first_env: usize) -> Vec<f32> {
+    (0..n).flat_map(|i| feed_action(first_env + i, t)).collect()
+}
+
+/// Everything a batch returned over `steps` steps, as bytes.
+fn trajectory<T: Task>(batch: &mut Batch<T>, steps: usize, first_env: usize, actions: impl Fn(usize, usize, usize) -> Vec<f32>) -> Vec<u8> {
+    let mut out = Vec::new();
+    let record = |out: &mut Vec<u8>, b: &Batch<T>| {
+        let v = b.view();
+        out.extend(v.obs.iter().flat_map(|x| x.to_le_bytes()));
+        out.extend(v.reward.iter().flat_map(|x| x.to_le_bytes()));
+        out.extend(v.terminated.iter().map(|&x| x as u8));
+        out.extend(v.truncated.iter().map(|&x| x as u8));
+        out.extend(v.info.iter().flat_map(|i| [i.depth_m.to_le_bytes(), i.thrust_n.to_le_bytes(), i.temperature_c.to_le_bytes()].concat()));
+    };
+    record(&mut out, batch);
+    for t in 0..steps {
+        batch.step(&actions(batch.num_envs(), t, first_env)).unwrap();
+        record(&mut out, batch);
+    }
+    out
+}
+
+fn feed_run(n: usize, seed: u64, threads: usize, steps: usize) -> Vec<u8> {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| {
+        let mut b = Batch::new(FeedControl::new(&ModelConfig::default()), n, seed, AutoresetMode::SameStep).unwrap();
+        b.reset(Seeds::Base(seed), None).unwrap();
+        trajectory(&mut b, steps, seed as usize, feed_actions)
+    })
+}
+
+fn breakthrough_run(n: usize, seed: u64, threads: usize, steps: usize) -> Vec<u8> {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| {
+        let mut b = Batch::new(Breakthrough::new(&ModelConfig::default()), n, seed, AutoresetMode::NextStep).unwrap();
+        b.reset(Seeds::Base(seed), None).unwrap();
+        // Env i stops at step 300 + 50·i: some false alarms, some late stops.
+        trajectory(&mut b, steps, seed as usize, |n, t, first| (0..n).map(|i| ((t >= 300 + 50 * (first + i)) as u8) as f32).collect())
+    })
+}
+
+#[test]
+fn bit_identical_for_1_2_and_4_threads() {
+    let one = feed_run(37, 5, 1, 150);
+    assert_eq!(one, feed_run(37, 5, 2, 150));
+    assert_eq!(one, feed_run(37, 5, 4, 150));
+    let one = breakthrough_run(19, 2, 1, 400);
+    assert_eq!(one, breakthrough_run(19, 2, 2, 400));
+    assert_eq!(one, breakthrough_run(19, 2, 4, 400));
+}
+
+#[test]
+fn bit_identical_across_batch_splits() {
+    // A batch of 12 seeded 100 is env seeds 100..112; batches of 5 seeded 100 and 7 seeded
+    // 105 hold the same envs. Their outputs, env by env, must be the same bits.
+    let steps = 120;
+    let cfg = ModelConfig::default();
+    let run = |n: usize, seed: u64| {
+        let mut b = Batch::new(FeedControl::new(&cfg), n, seed, AutoresetMode::SameStep).unwrap();
+        b.reset(Seeds::Base(seed), None).unwrap();
+        let mut obs = Vec::new();
+        for t in 0..steps {
+            b.step(&feed_actions(n, t, (seed - 100) as usize)).unwrap();
+            obs.push((b.view().obs.to_vec(), b.view().reward.to_vec()));
+        }
+        obs
+    };
+    let whole = run(12, 100);
+    let (a, b) = (run(5, 100), run(7, 105));
+    let obs_len = 9;
+    for t in 0..steps {
+        let joined: Vec<f32> = a[t].0.iter().chain(&b[t].0).copied().collect();
+        assert_eq!(whole[t].0, joined, "obs differ at step {t}");
+        let joined: Vec<f32> = a[t].1.iter().chain(&b[t].1).copied().collect();
+        assert_eq!(whole[t].1, joined, "rewards differ at step {t}");
+        assert_eq!(whole[t].0.len(), 12 * obs_len);
+    }
+}
+
+#[test]
+fn different_seeds_differ_and_per_env_seeds_match_base_seeds() {
+    assert_ne!(feed_run(4, 1, 1, 50), feed_run(4, 2, 1, 50));
+    let cfg = ModelConfig::default();
+    let obs_after = |seeds: Seeds| {
+        let mut b = Batch::new(FeedControl::new(&cfg), 3, 0, AutoresetMode::SameStep).unwrap();
+        b.reset(seeds, None).unwrap();
+        for t in 0..80 {
+            b.step(&feed_actions(3, t, 0)).unwrap();
+        }
+        b.view().obs.to_vec()
+    };
+    assert_eq!(obs_after(Seeds::Base(40)), obs_after(Seeds::PerEnv(&[40, 41, 42])));
+    assert_ne!(obs_after(Seeds::Base(40)), obs_after(Seeds::PerEnv(&[40, 41, 43])));
+}
+
+#[test]
+fn golden_trajectory() {
+    // A change to the physics that moves this hash must bump the environment versions
+    // (FeedControl-v0, Breakthrough-v0 → v1) and update the hashes here.
+    let hash = |bytes: Vec<u8>| format!("{:x}", Sha256::digest(bytes));
+    assert_eq!(hash(feed_run(4, 7, 2, 300)), GOLDEN_FEED_CONTROL, "FeedControl-v0 trajectory moved");
+    assert_eq!(hash(breakthrough_run(3, 7, 2, 600)), GOLDEN_BREAKTHROUGH, "Breakthrough-v0 trajectory moved");
+}
+
+const GOLDEN_FEED_CONTROL: &str = "7eed6376fc61a4f4a48099477a39fc6fb42a7d977a3f7770e6cfaf60c61d835a";
+const GOLDEN_BREAKTHROUGH: &str = "c3db2722c15227be33090aadc2e06441539e2790c57d6cf4a1b5dcc692c8ff7d";
+
+fn one_env_batch<T: Task>(task: T, mode: AutoresetMode) -> Batch<T> {
+    let mut b = Batch::new(task, 1, 3, mode).unwrap();
+    b.reset(Seeds::Base(3), None).unwrap();
+    b
+}
+
+/// Steps a one-env Breakthrough batch with "stop" until its episode ends; returns the steps.
+fn stop_until_done<T: Task>(b: &mut Batch<T>) -> usize {
+    for t in 1..=10_000 {
+        b.step(&[1.0]).unwrap();
+        if b.view().terminated[0] || b.view().truncated[0] {
+            return t;
+        }
+    }
+    panic!("episode did not end");
+}
+
+#[test]
+fn same_step_autoreset_keeps_the_final_observation() {
+    let cfg = ModelConfig::default();
+    let mut b = one_env_batch(Breakthrough::new(&cfg), AutoresetMode::SameStep);
+    stop_until_done(&mut b);
+    let v = b.view();
+    assert!(v.final_mask[0]);
+    assert!(v.info[0].false_alarm, "a stop at once is a false alarm");
+    assert_eq!(v.reward[0], -cfg.breakthrough.false_alarm_penalty as f32);
+    // The final observation is the stopped drill; obs is the next episode's start (drill at
+    // the start position, 0.5 mm above the bone, in every row of the window).
+    assert_ne!(v.final_obs, v.obs);
+    assert_eq!(v.episode[0], 1);
+    let depth = v.obs[4];
+    assert!((depth - (-0.5e-3)).abs() < 1e-5, "{depth}");
+    b.step(&[0.0]).unwrap();
+    assert!(!b.view().final_mask[0]);
+}
+
+#[test]
+fn next_step_autoreset_resets_on_the_following_step() {
+    let cfg = ModelConfig::default();
+    let mut b = one_env_batch(Breakthrough::new(&cfg), AutoresetMode::NextStep);
+    stop_until_done(&mut b);
+    let terminal_obs = b.view().obs.to_vec();
+    assert!(!b.view().final_mask[0]);
+    b.step(&[1.0]).unwrap(); // ignored: this step resets
+    let v = b.view();
+    assert_eq!((v.reward[0], v.terminated[0], v.truncated[0]), (0.0, false, false));
+    assert_ne!(v.obs, &terminal_obs[..]);
+    assert_eq!(v.episode[0], 1);
+    // The new episode is episode 1 of seed 3, the same as a fresh batch's second episode.
+    let mut c = one_env_batch(Breakthrough::new(&cfg), AutoresetMode::NextStep);
+    stop_until_done(&mut c);
+    c.step(&[0.0]).unwrap();
+    assert_eq!(b.view().obs, c.view().obs);
+}
+
+#[test]
+fn disabled_autoreset_refuses_ended_envs_until_a_masked_reset() {
+    let cfg = ModelConfig::default();
+    let mut b = Batch::new(Breakthrough::new(&cfg), 2, 0, AutoresetMode::Disabled).unwrap();
+    b.reset(Seeds::Base(0), None).unwrap();
+    let mut ended = false;
+    for _ in 0..10_000 {
+        b.step(&[1.0, 0.0]).unwrap();
+        if b.view().terminated[0] {
+            ended = true;
+            break;
+        }
+    }
+    assert!(ended);
+    let other = b.view().obs[50..].to_vec();
+    assert_eq!(b.step(&[0.0, 0.0]), Err(SimError::EpisodeEnded { env: 0 }));
+    // Nothing moved: env 1's observation is as it was.
+    assert_eq!(&b.view().obs[50..], &other[..]);
+    b.reset(Seeds::Continue, Some(&[true, false])).unwrap();
+    assert_eq!(&b.view().obs[50..], &other[..], "env 1 is outside the mask");
+    assert_eq!(b.view().episode, &[1, 0]);
+    b.step(&[0.0, 0.0]).unwrap();
+}
+
+#[test]
+fn bad_requests_are_refused_and_change_nothing() {
+    let cfg = ModelConfig::default();
+    let mut fresh = Batch::new(FeedControl::new(&cfg), 2, 0, AutoresetMode::SameStep).unwrap();
+    assert_eq!(fresh.step(&[0.0; 4]), Err(SimError::NotReset { env: 0 }));
+    assert!(matches!(Batch::new(FeedControl::new(&cfg), 0, 0, AutoresetMode::SameStep), Err(SimError::NoEnvs)));
+
+    let mut a = Batch::new(FeedControl::new(&cfg), 2, 0, AutoresetMode::SameStep).unwrap();
+    let mut b = Batch::new(FeedControl::new(&cfg), 2, 0, AutoresetMode::SameStep).unwrap();
+    a.reset(Seeds::Base(0), None).unwrap();
+    b.reset(Seeds::Base(0), None).unwrap();
+    assert_eq!(a.step(&[0.0; 3]), Err(SimError::Shape { field: "actions", expected: 4, got: 3 }));
+    assert!(matches!(a.step(&[0.0, 0.0, f32::NAN, 0.0]), Err(SimError::NonFiniteAction { env: 1, index: 0, .. })));
+    assert!(matches!(a.step(&[0.0, f32::INFINITY, 0.0, 0.0]), Err(SimError::NonFiniteAction { env: 0, index: 1, .. })));
+    assert!(matches!(a.reset(Seeds::PerEnv(&[1]), None), Err(SimError::Shape { field: "seeds", .. })));
+    assert!(matches!(a.reset(Seeds::Base(1), Some(&[true])), Err(SimError::Shape { field: "reset_mask", .. })));
+    // After all the refusals, `a` steps exactly like `b`, which saw none of them.
+    for t in 0..30 {
+        a.step(&feed_actions(2, t, 0)).unwrap();
+        b.step(&feed_actions(2, t, 0)).unwrap();
+    }
+    assert_eq!(a.view().obs, b.view().obs);
+
+    let mut d = one_env_batch(Breakthrough::new(&cfg), AutoresetMode::SameStep);
+    for bad in [0.5f32, 2.0, -1.0] {
+        assert!(matches!(d.step(&[bad]), Err(SimError::InvalidDiscreteAction { env: 0, n: 2, .. })), "{bad}");
+    }
+}
+
+#[test]
+fn observations_stay_inside_the_declared_bounds() {
+    let cfg = ModelConfig::default();
+    fn check<T: Task>(mut b: Batch<T>, steps: usize, action: impl Fn(usize) -> Vec<f32>) {
+        let (low, high) = match &b.spec().observation {
+            Space::Box { low, high, .. } => (low.clone(), high.clone()),
+            Space::Discrete { .. } => unreachable!(),
+        };
+        b.reset(Seeds::Base(11), None).unwrap();
+        let n = low.len();
+        for t in 0..steps {
+            b.step(&action(t)).unwrap();
+            for (j, &o) in b.view().obs.iter().enumerate() {
+                assert!(o >= low[j % n] && o <= high[j % n], "obs[{j}] = {o} outside [{}, {}]", low[j % n], high[j % n]);
+            }
+        }
+    }
+    check(Batch::new(FeedControl::new(&cfg), 8, 0, AutoresetMode::SameStep).unwrap(), 1500, |t| feed_actions(8, t, 0));
+    check(Batch::new(Breakthrough::new(&cfg), 4, 0, AutoresetMode::SameStep).unwrap(), 1500, |_| vec![0.0; 4]);
+}
