@@ -4,15 +4,23 @@
 //! - `osteodrill-server scenario paper-load --out F.csv [--plot F.png]`
 //! - `osteodrill-server scenario drill --seed N --out F.csv [--plot F.png]`
 //!
-//! Every subcommand takes `--config FILE.toml` to override model parameters.
+//! - `osteodrill-server serve --addr 127.0.0.1:50051 --threads N` (the gRPC environment server)
+//!
+//! `scenario` takes `--config FILE.toml` to override model parameters; a session gets its
+//! configuration over the wire.
 
 mod plot;
 mod scenarios;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
+use osteodrill_server::sessions::Limits;
+use osteodrill_server::ServeConfig;
 use osteodrill_sim::ModelConfig;
+use std::io::Write;
+use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::time::Duration;
 
 #[derive(Debug, Parser)]
 #[command(name = "osteodrill-server", version, about = "Orthopaedic bone-drilling simulator: scenarios and RL environments")]
@@ -25,6 +33,36 @@ struct Cli {
 enum Command {
     /// Run a deterministic experiment and write its per-haptic-cycle CSV (and a plot).
     Scenario(ScenarioArgs),
+    /// Serve batched environments over gRPC (osteodrill.v1, health, reflection).
+    Serve(ServeArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct ServeArgs {
+    /// Address to listen on. Loopback by default; port 0 picks a free port (printed on stdout).
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    addr: SocketAddr,
+    /// Simulation threads (results do not depend on it). Default: the number of cores.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Sessions open at once.
+    #[arg(long, default_value_t = Limits::default().max_sessions)]
+    max_sessions: usize,
+    /// Environments in one session.
+    #[arg(long, default_value_t = Limits::default().max_envs_per_session)]
+    max_envs_per_session: usize,
+    /// Environments over all sessions.
+    #[arg(long, default_value_t = Limits::default().max_total_envs)]
+    max_total_envs: usize,
+    /// Largest request, bytes.
+    #[arg(long, default_value_t = Limits::default().max_request_bytes)]
+    max_request_bytes: usize,
+    /// Largest response, bytes.
+    #[arg(long, default_value_t = Limits::default().max_response_bytes)]
+    max_response_bytes: usize,
+    /// Seconds of inactivity after which a session is closed.
+    #[arg(long, default_value_t = Limits::default().session_lease.as_secs_f64())]
+    lease_s: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -65,6 +103,45 @@ fn load_config(path: Option<&PathBuf>) -> Result<ModelConfig> {
     }
 }
 
+/// Resolves on SIGINT (Ctrl-C) or SIGTERM (what test harnesses and service managers send).
+async fn shutdown_signal() {
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("installing the SIGTERM handler");
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+}
+
+fn serve(args: ServeArgs) -> Result<()> {
+    anyhow::ensure!(args.lease_s > 0.0 && args.lease_s.is_finite(), "--lease-s must be a positive number of seconds");
+    let mut config = ServeConfig::default();
+    if let Some(t) = args.threads {
+        anyhow::ensure!(t >= 1, "--threads must be at least 1");
+        config.threads = t;
+    }
+    config.limits = Limits {
+        max_sessions: args.max_sessions,
+        max_envs_per_session: args.max_envs_per_session,
+        max_total_envs: args.max_total_envs,
+        max_request_bytes: args.max_request_bytes,
+        max_response_bytes: args.max_response_bytes,
+        session_lease: Duration::from_secs_f64(args.lease_s),
+    };
+    // Two tokio workers are plenty: handlers only validate and wait; the simulation runs on
+    // its own rayon pool.
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    runtime.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(args.addr).await.with_context(|| format!("binding {}", args.addr))?;
+        let addr = listener.local_addr()?;
+        tracing::info!(%addr, threads = config.threads, "serving osteodrill.v1");
+        // The machine-readable line clients (the Python package, the tests) wait for.
+        println!("osteodrill-server listening on {addr}");
+        std::io::stdout().flush()?;
+        osteodrill_server::serve(listener, config, shutdown_signal()).await?;
+        Ok(())
+    })
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
@@ -76,5 +153,6 @@ fn main() -> Result<()> {
             let config = load_config(args.config.as_ref())?;
             scenarios::run(args.kind, &config, args.seed, &args.out, args.plot.as_deref())
         }
+        Command::Serve(args) => serve(args),
     }
 }

@@ -1,0 +1,14 @@
+//! # osteodrill-server
+//!
+//! The gRPC environment service (`proto/osteodrill/v1`) over the simulation core. Handlers
+//! are thin: they validate, hand the batch to a rayon pool (never a tokio worker), and map
+//! errors to `tonic::Status` in one place ([`error`]).
+
+pub mod convert;
+pub mod error;
+pub mod proto;
+pub mod serve;
+pub mod service;
+pub mod sessions;
+
+pub use serve::{serve, ServeConfig};
