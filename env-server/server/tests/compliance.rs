@@ -1,0 +1,482 @@
+//! A compliance suite for `osteodrill.v1` servers, in the spirit of dm_env_rpc's: every test
+//! talks to a server only through the wire contract.
+//!
+//! By default each test starts this crate's `osteodrill-server serve` on an ephemeral
+//! loopback port. Set `OSTEODRILL_COMPLIANCE_ADDR=host:port` to run the tests that need no
+//! particular server flags against another implementation; the rest (limits, reaping,
+//! thread counts, shutdown) start their own server with the flags they need.
+
+use osteodrill_server::proto::{self, osteodrill_client::OsteodrillClient, DataType};
+use osteodrill_sim::{AutoresetMode, Batch, FeedControl, ModelConfig, Seeds};
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use tonic::transport::Channel;
+use tonic::Code;
+use tonic_types::StatusExt;
+
+// ---------------------------------------------------------------- harness
+
+/// A server process started for one test, killed when dropped.
+struct Server {
+    child: Option<Child>,
+    addr: String,
+}
+
+impl Server {
+    fn start(args: &[&str]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_osteodrill-server"))
+            .args(["serve", "--addr", "127.0.0.1:0"])
+            .args(args)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("starting osteodrill-server");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        let addr = line.trim().strip_prefix("osteodrill-server listening on ").unwrap_or_else(|| panic!("unexpected first line {line:?}")).to_string();
+        Server { child: Some(child), addr }
+    }
+
+    /// The server under test: an external one if OSTEODRILL_COMPLIANCE_ADDR is set.
+    fn any() -> Self {
+        match std::env::var("OSTEODRILL_COMPLIANCE_ADDR") {
+            Ok(addr) => Server { child: None, addr },
+            Err(_) => Server::start(&[]),
+        }
+    }
+
+    async fn client(&self) -> OsteodrillClient<Channel> {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            match OsteodrillClient::connect(format!("http://{}", self.addr)).await {
+                Ok(c) => return c.max_decoding_message_size(256 << 20),
+                Err(e) if Instant::now() < deadline => {
+                    let _ = e;
+                    tokio::time::sleep(Duration::from_millis(20)).await
+                }
+                Err(e) => panic!("connecting to {}: {e}", self.addr),
+            }
+        }
+    }
+
+    fn terminate(&mut self) -> std::process::ExitStatus {
+        let mut child = self.child.take().expect("a server this test started");
+        Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+        let deadline = Instant::now() + Duration::from_secs(15);
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(Instant::now() < deadline, "server did not exit after SIGTERM");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn create(task: &str, num_envs: u32, seed: u64, mode: proto::AutoresetMode, config: &str) -> proto::CreateSessionRequest {
+    proto::CreateSessionRequest { protocol_version: 1, task: task.into(), num_envs, seed, autoreset_mode: mode as i32, config_toml: config.into() }
+}
+
+fn f32_tensor(shape: Vec<u32>, values: &[f32]) -> proto::Tensor {
+    proto::Tensor { dtype: DataType::Float32 as i32, shape, data: values.iter().flat_map(|v| v.to_le_bytes()).collect() }
+}
+
+fn f32s(t: &Option<proto::Tensor>) -> Vec<f32> {
+    let t = t.as_ref().expect("tensor");
+    assert_eq!(t.dtype, DataType::Float32 as i32);
+    t.data.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect()
+}
+
+fn bools(t: &Option<proto::Tensor>) -> Vec<bool> {
+    let t = t.as_ref().expect("tensor");
+    assert_eq!(t.dtype, DataType::Bool as i32);
+    t.data.iter().map(|&b| b != 0).collect()
+}
+
+fn info_f64(info: &std::collections::HashMap<String, proto::Tensor>, name: &str) -> Vec<f64> {
+    let t = &info[name];
+    assert_eq!(t.dtype, DataType::Float64 as i32, "{name}");
+    t.data.chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap())).collect()
+}
+
+/// The FeedControl actions of the determinism tests: env-specific and time-varying.
+fn feed_actions(n: usize, t: usize) -> Vec<f32> {
+    (0..n).flat_map(|i| [-0.3 + 0.2 * ((i * 7 + t) as f32 * 0.01).sin(), 0.0]).collect()
+}
+
+async fn session(c: &mut OsteodrillClient<Channel>, req: proto::CreateSessionRequest) -> String {
+    c.create_session(req).await.expect("create_session").into_inner().session_id
+}
+
+async fn reset(c: &mut OsteodrillClient<Channel>, id: &str, base_seed: u64) -> proto::ResetResponse {
+    let req = proto::ResetRequest { session_id: id.into(), seeding: Some(proto::reset_request::Seeding::BaseSeed(base_seed)), reset_mask: vec![] };
+    c.reset(req).await.expect("reset").into_inner()
+}
+
+async fn step(c: &mut OsteodrillClient<Channel>, id: &str, shape: Vec<u32>, actions: &[f32]) -> Result<proto::StepResponse, tonic::Status> {
+    c.step(proto::StepRequest { session_id: id.into(), actions: Some(f32_tensor(shape, actions)) }).await.map(|r| r.into_inner())
+}
+
+/// (obs, reward, depth) over `steps` FeedControl steps of a fresh session, through the wire.
+async fn feed_trajectory(c: &mut OsteodrillClient<Channel>, n: u32, seed: u64, steps: usize) -> Vec<(Vec<f32>, Vec<f32>, Vec<f64>)> {
+    let id = session(c, create("FeedControl", n, seed, proto::AutoresetMode::SameStep, "")).await;
+    reset(c, &id, seed).await;
+    let mut out = Vec::new();
+    for t in 0..steps {
+        let r = step(c, &id, vec![n, 2], &feed_actions(n as usize, t)).await.unwrap();
+        out.push((f32s(&r.obs), f32s(&r.reward), info_f64(&r.info, "depth_m")));
+    }
+    out
+}
+
+/// The same trajectory from the in-process batch.
+fn feed_trajectory_in_process(n: usize, seed: u64, steps: usize) -> Vec<(Vec<f32>, Vec<f32>, Vec<f64>)> {
+    let mut b = Batch::new(FeedControl::new(&ModelConfig::default()), n, seed, AutoresetMode::SameStep).unwrap();
+    b.reset(Seeds::Base(seed), None).unwrap();
+    (0..steps)
+        .map(|t| {
+            b.step(&feed_actions(n, t)).unwrap();
+            let v = b.view();
+            (v.obs.to_vec(), v.reward.to_vec(), v.info.iter().map(|i| i.depth_m).collect())
+        })
+        .collect()
+}
+
+/// Asserts the status code and that the message (or a BadRequest violation) names `needle`.
+fn assert_status(result: Result<impl std::fmt::Debug, tonic::Status>, code: Code, needle: &str) {
+    let status = result.expect_err("the server accepted a bad request");
+    assert_eq!(status.code(), code, "{status:?}");
+    let fields: Vec<String> = status.get_details_bad_request().map(|b| b.field_violations.into_iter().map(|v| v.field).collect()).unwrap_or_default();
+    assert!(status.message().contains(needle) || fields.iter().any(|f| f.contains(needle)), "{needle:?} not in {:?} / {fields:?}", status.message());
+}
+
+// ---------------------------------------------------------------- the suite
+
+#[tokio::test]
+async fn server_info_lists_tasks_and_limits() {
+    let server = Server::any();
+    let info = server.client().await.get_server_info(proto::GetServerInfoRequest {}).await.unwrap().into_inner();
+    assert_eq!(info.protocol_version, 1);
+    assert!(info.tasks.contains(&"FeedControl".to_string()) && info.tasks.contains(&"Breakthrough".to_string()));
+    let limits = info.limits.unwrap();
+    assert!(limits.max_envs_per_session >= 1 && limits.max_sessions >= 1 && limits.session_lease_s > 0.0);
+}
+
+#[tokio::test]
+async fn spec_describes_both_tasks() {
+    let server = Server::any();
+    let mut c = server.client().await;
+    let created = c.create_session(create("Breakthrough", 3, 0, proto::AutoresetMode::NextStep, "")).await.unwrap().into_inner();
+    let spec = created.spec.unwrap();
+    let Some(proto::space::Kind::Box(obs)) = spec.observation.unwrap().kind else { panic!("observation is a Box") };
+    assert_eq!(obs.shape, vec![10, 5]);
+    assert_eq!(obs.low.len(), 50);
+    assert_eq!(obs.fields.iter().map(|f| f.name.as_str()).collect::<Vec<_>>(), ["thrust_n", "torque_nm", "omega_rad_s", "current_a", "depth_m"]);
+    assert_eq!(obs.fields[0].unit, "N");
+    let Some(proto::space::Kind::Discrete(act)) = spec.action.unwrap().kind else { panic!("action is Discrete") };
+    assert_eq!(act.n, 2);
+    assert!(spec.info_fields.iter().any(|f| f.name == "overshoot_m" && f.unit == "m" && f.dtype == DataType::Float64 as i32));
+    assert!(created.effective_config_toml.contains("[slave]"));
+    // The spec of a task, without a session, with an override.
+    let q = proto::GetSpecRequest { target: Some(proto::get_spec_request::Target::Task(proto::TaskQuery { task: "FeedControl".into(), config_toml: "[feed_control]\ntime_limit_s = 5.0\n".into() })) };
+    let spec = c.get_spec(q).await.unwrap().into_inner().spec.unwrap();
+    assert_eq!(spec.max_episode_steps, 500);
+    let Some(proto::space::Kind::Box(obs)) = spec.observation.unwrap().kind else { panic!() };
+    assert_eq!(obs.shape, vec![9]);
+    assert_eq!(obs.high[8], 5.0, "time_s bound follows the time limit");
+    let by_id = c.get_spec(proto::GetSpecRequest { target: Some(proto::get_spec_request::Target::SessionId(created.session_id)) }).await.unwrap();
+    assert_eq!(by_id.into_inner().spec.unwrap().task, "Breakthrough");
+}
+
+#[tokio::test]
+async fn a_whole_episode_over_the_wire() {
+    let server = Server::any();
+    let mut c = server.client().await;
+    let n = 4u32;
+    let id = session(&mut c, create("Breakthrough", n, 9, proto::AutoresetMode::SameStep, "")).await;
+    let first = reset(&mut c, &id, 9).await;
+    assert_eq!(first.obs.as_ref().unwrap().shape, vec![n, 10, 5]);
+    // Env i stops after 10·i steps; all stops before breakthrough: four false alarms.
+    let mut ended = vec![false; n as usize];
+    for t in 0..2000 {
+        let actions: Vec<f32> = (0..n as usize).map(|i| ((t >= 10 * i) as u8) as f32).collect();
+        let r = step(&mut c, &id, vec![n], &actions).await.unwrap();
+        let (term, fmask) = (bools(&r.terminated), bools(&r.final_mask));
+        let rewards = f32s(&r.reward);
+        let false_alarm = bools(&Some(r.info["false_alarm"].clone()));
+        for i in 0..n as usize {
+            if term[i] && !ended[i] {
+                ended[i] = true;
+                assert!(fmask[i] && false_alarm[i]);
+                assert_eq!(rewards[i], -20.0);
+            }
+        }
+        if ended.iter().all(|&e| e) {
+            break;
+        }
+    }
+    assert!(ended.iter().all(|&e| e), "{ended:?}");
+    c.close_session(proto::CloseSessionRequest { session_id: id.clone() }).await.unwrap();
+    assert_status(step(&mut c, &id, vec![n], &[0.0; 4]).await, Code::NotFound, &id);
+}
+
+#[tokio::test]
+async fn through_the_server_equals_in_process_bit_for_bit() {
+    let server = Server::any();
+    let mut c = server.client().await;
+    let wire = feed_trajectory(&mut c, 6, 21, 200).await;
+    assert_eq!(wire, feed_trajectory_in_process(6, 21, 200));
+}
+
+#[tokio::test]
+async fn stream_equals_unary() {
+    let server = Server::any();
+    let mut c = server.client().await;
+    let (n, steps) = (5u32, 100usize);
+    let id = session(&mut c, create("FeedControl", n, 3, proto::AutoresetMode::SameStep, "")).await;
+    reset(&mut c, &id, 3).await;
+    let requests: Vec<proto::StepRequest> = (0..steps).map(|t| proto::StepRequest { session_id: id.clone(), actions: Some(f32_tensor(vec![n, 2], &feed_actions(n as usize, t))) }).collect();
+    let mut stream = c.step_stream(tokio_stream::iter(requests)).await.unwrap().into_inner();
+    let mut streamed = Vec::new();
+    while let Some(r) = stream.message().await.unwrap() {
+        streamed.push(f32s(&r.obs));
+    }
+    assert_eq!(streamed.len(), steps);
+    let unary: Vec<Vec<f32>> = feed_trajectory(&mut c, n, 3, steps).await.into_iter().map(|t| t.0).collect();
+    assert_eq!(streamed, unary);
+}
+
+#[tokio::test]
+async fn bad_input_gets_a_specific_status_and_others_are_still_served() {
+    let server = Server::any();
+    let mut c = server.client().await;
+    // A healthy session stepping between every bad request.
+    let good = session(&mut c, create("FeedControl", 2, 0, proto::AutoresetMode::SameStep, "")).await;
+    reset(&mut c, &good, 0).await;
+    let mut t = 0;
+    let mut healthy = |c: &mut OsteodrillClient<Channel>| {
+        t += 1;
+        let (good, t) = (good.clone(), t);
+        let mut c = c.clone();
+        async move { step(&mut c, &good, vec![2, 2], &feed_actions(2, t)).await.expect("the healthy session still steps") }
+    };
+
+    let id = session(&mut c, create("FeedControl", 3, 0, proto::AutoresetMode::SameStep, "")).await;
+    assert_status(step(&mut c, &id, vec![3, 2], &[0.0; 6]).await, Code::FailedPrecondition, "before its first reset");
+    healthy(&mut c).await;
+    reset(&mut c, &id, 0).await;
+    assert_status(step(&mut c, &id, vec![2, 2], &[0.0; 4]).await, Code::InvalidArgument, "actions");
+    assert_status(step(&mut c, &id, vec![3, 3], &[0.0; 9]).await, Code::InvalidArgument, "shape");
+    let f64_actions = proto::Tensor { dtype: DataType::Float64 as i32, shape: vec![3, 2], data: vec![0; 48] };
+    assert_status(c.step(proto::StepRequest { session_id: id.clone(), actions: Some(f64_actions) }).await, Code::InvalidArgument, "DATA_TYPE_FLOAT32");
+    assert_status(step(&mut c, &id, vec![3, 2], &[0.0, 0.0, f32::NAN, 0.0, 0.0, 0.0]).await, Code::InvalidArgument, "not finite");
+    assert_status(step(&mut c, &id, vec![3, 2], &[0.0, 0.0, 0.0, f32::INFINITY, 0.0, 0.0]).await, Code::InvalidArgument, "actions");
+    assert_status(c.step(proto::StepRequest { session_id: id.clone(), actions: None }).await, Code::InvalidArgument, "actions");
+    healthy(&mut c).await;
+    let bt = session(&mut c, create("Breakthrough", 1, 0, proto::AutoresetMode::SameStep, "")).await;
+    reset(&mut c, &bt, 0).await;
+    assert_status(step(&mut c, &bt, vec![1], &[0.5]).await, Code::InvalidArgument, "discrete");
+
+    assert_status(c.create_session(create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "[slave]\ncurrent_limit = 3.0\n")).await, Code::InvalidArgument, "current_limit");
+    assert_status(c.create_session(create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "[slave]\ncurrent_limit_a = -3.0\n")).await, Code::InvalidArgument, "slave.current_limit_a");
+    assert_status(c.create_session(create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "[slave\n")).await, Code::InvalidArgument, "config_toml");
+    assert_status(c.create_session(create("Drilling", 1, 0, proto::AutoresetMode::SameStep, "")).await, Code::InvalidArgument, "task");
+    assert_status(c.create_session(create("FeedControl", 0, 0, proto::AutoresetMode::SameStep, "")).await, Code::InvalidArgument, "num_envs");
+    assert_status(c.create_session(create("FeedControl", 1_000_000, 0, proto::AutoresetMode::SameStep, "")).await, Code::InvalidArgument, "num_envs");
+    let mut wrong_version = create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "");
+    wrong_version.protocol_version = 2;
+    assert_status(c.create_session(wrong_version.clone()).await, Code::FailedPrecondition, "upgrade osteodrill-server");
+    wrong_version.protocol_version = 0;
+    assert_status(c.create_session(wrong_version).await, Code::InvalidArgument, "protocol_version");
+    healthy(&mut c).await;
+
+    assert_status(step(&mut c, "0123456789abcdef", vec![1, 2], &[0.0; 2]).await, Code::NotFound, "not found");
+    let mask = proto::ResetRequest { session_id: id.clone(), seeding: None, reset_mask: vec![true] };
+    assert_status(c.reset(mask).await, Code::InvalidArgument, "reset_mask");
+    let seeds = proto::ResetRequest { session_id: id.clone(), seeding: Some(proto::reset_request::Seeding::Seeds(proto::SeedList { values: vec![1, 2] })), reset_mask: vec![] };
+    assert_status(c.reset(seeds).await, Code::InvalidArgument, "seeds");
+    c.close_session(proto::CloseSessionRequest { session_id: id.clone() }).await.unwrap();
+    assert_status(step(&mut c, &id, vec![3, 2], &[0.0; 6]).await, Code::NotFound, "not found");
+    assert_status(c.close_session(proto::CloseSessionRequest { session_id: id }).await, Code::NotFound, "not found");
+    healthy(&mut c).await;
+}
+
+#[tokio::test]
+async fn disabled_autoreset_refuses_ended_envs_until_reset() {
+    let server = Server::any();
+    let mut c = server.client().await;
+    let id = session(&mut c, create("Breakthrough", 1, 0, proto::AutoresetMode::Disabled, "")).await;
+    reset(&mut c, &id, 0).await;
+    loop {
+        let r = step(&mut c, &id, vec![1], &[1.0]).await.unwrap();
+        if bools(&r.terminated)[0] {
+            break;
+        }
+    }
+    assert_status(step(&mut c, &id, vec![1], &[0.0]).await, Code::FailedPrecondition, "reset");
+    let r = c.reset(proto::ResetRequest { session_id: id.clone(), seeding: None, reset_mask: vec![true] }).await.unwrap().into_inner();
+    assert_eq!(r.episode.unwrap().data, 1u64.to_le_bytes());
+    step(&mut c, &id, vec![1], &[0.0]).await.unwrap();
+}
+
+#[tokio::test]
+async fn concurrent_clients_and_sessions() {
+    let server = Server::any();
+    let mut handles = Vec::new();
+    for k in 0..4u64 {
+        let mut c = server.client().await;
+        handles.push(tokio::spawn(async move { (k, feed_trajectory(&mut c, 3, 100 + k, 80).await) }));
+    }
+    for h in handles {
+        let (k, wire) = h.await.unwrap();
+        assert_eq!(wire, feed_trajectory_in_process(3, 100 + k, 80), "client {k}");
+    }
+}
+
+#[tokio::test]
+async fn two_clients_stepping_one_session_are_served_in_turn() {
+    let server = Server::any();
+    let mut c = server.client().await;
+    let n = 2u32;
+    let id = session(&mut c, create("FeedControl", n, 5, proto::AutoresetMode::SameStep, "")).await;
+    reset(&mut c, &id, 5).await;
+    // Constant actions, so the order between the clients does not matter; what matters is
+    // that every step is applied exactly once, whole.
+    let action: Vec<f32> = vec![-0.2, 0.0, -0.2, 0.0];
+    let mut tasks = Vec::new();
+    for _ in 0..2 {
+        let (mut c, id, action) = (c.clone(), id.clone(), action.clone());
+        tasks.push(tokio::spawn(async move {
+            for _ in 0..60 {
+                step(&mut c, &id, vec![n, 2], &action).await.unwrap();
+            }
+        }));
+    }
+    for t in tasks {
+        t.await.unwrap();
+    }
+    let last = step(&mut c, &id, vec![n, 2], &action).await.unwrap();
+    let mut b = Batch::new(FeedControl::new(&ModelConfig::default()), n as usize, 5, AutoresetMode::SameStep).unwrap();
+    b.reset(Seeds::Base(5), None).unwrap();
+    for _ in 0..121 {
+        b.step(&action).unwrap();
+    }
+    assert_eq!(f32s(&last.obs), b.view().obs);
+}
+
+#[tokio::test]
+async fn health_reports_serving_and_reflection_lists_the_service() {
+    let server = Server::any();
+    let channel = Channel::from_shared(format!("http://{}", server.addr)).unwrap().connect().await.unwrap();
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
+    let status = health.check(tonic_health::pb::HealthCheckRequest { service: "osteodrill.v1.Osteodrill".into() }).await.unwrap().into_inner();
+    assert_eq!(status.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+
+    use tonic_reflection::pb::v1::{server_reflection_client::ServerReflectionClient, server_reflection_request::MessageRequest, server_reflection_response::MessageResponse, ServerReflectionRequest};
+    let mut refl = ServerReflectionClient::new(channel.clone());
+    let req = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
+    let mut resp = refl.server_reflection_info(tokio_stream::iter(vec![req])).await.unwrap().into_inner();
+    let Some(MessageResponse::ListServicesResponse(list)) = resp.message().await.unwrap().unwrap().message_response else { panic!("no service list") };
+    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    assert!(names.contains(&"osteodrill.v1.Osteodrill".to_string()) && names.contains(&"grpc.health.v1.Health".to_string()), "{names:?}");
+
+    use tonic_reflection::pb::v1alpha as alpha;
+    let mut refl = alpha::server_reflection_client::ServerReflectionClient::new(channel);
+    let req = alpha::ServerReflectionRequest { host: String::new(), message_request: Some(alpha::server_reflection_request::MessageRequest::FileContainingSymbol("osteodrill.v1.Osteodrill".into())) };
+    let mut resp = refl.server_reflection_info(tokio_stream::iter(vec![req])).await.unwrap().into_inner();
+    let got = resp.message().await.unwrap().unwrap().message_response;
+    assert!(matches!(got, Some(alpha::server_reflection_response::MessageResponse::FileDescriptorResponse(f)) if !f.file_descriptor_proto.is_empty()));
+}
+
+// ------------------------------------------------- tests that start their own server
+
+#[tokio::test]
+async fn same_results_with_one_and_two_threads() {
+    let (one, two) = (Server::start(&["--threads", "1"]), Server::start(&["--threads", "2"]));
+    let a = feed_trajectory(&mut one.client().await, 9, 77, 150).await;
+    let b = feed_trajectory(&mut two.client().await, 9, 77, 150).await;
+    assert_eq!(a, b);
+}
+
+#[tokio::test]
+async fn limits_are_resource_exhausted_naming_the_limit() {
+    let server = Server::start(&["--max-sessions", "2", "--max-total-envs", "10", "--max-request-bytes", "2000"]);
+    let mut c = server.client().await;
+    let a = session(&mut c, create("FeedControl", 6, 0, proto::AutoresetMode::SameStep, "")).await;
+    assert_status(c.create_session(create("FeedControl", 6, 0, proto::AutoresetMode::SameStep, "")).await, Code::ResourceExhausted, "max_total_envs");
+    let _b = session(&mut c, create("FeedControl", 4, 0, proto::AutoresetMode::SameStep, "")).await;
+    assert_status(c.create_session(create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "")).await, Code::ResourceExhausted, "max_sessions");
+    // An oversize request: 6 envs × 2 actions is 48 bytes; 600 floats of padding is not.
+    reset(&mut c, &a, 0).await;
+    let big = proto::StepRequest { session_id: a.clone(), actions: Some(f32_tensor(vec![6, 100], &[0.0; 600])) };
+    assert_status(c.step(big).await, Code::ResourceExhausted, "max_request_bytes");
+    // Closing frees room.
+    c.close_session(proto::CloseSessionRequest { session_id: a }).await.unwrap();
+    session(&mut c, create("FeedControl", 6, 0, proto::AutoresetMode::SameStep, "")).await;
+}
+
+#[tokio::test]
+async fn idle_sessions_are_reaped_after_the_lease() {
+    let server = Server::start(&["--lease-s", "0.3"]);
+    let mut c = server.client().await;
+    let busy = session(&mut c, create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "")).await;
+    let idle = session(&mut c, create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "")).await;
+    reset(&mut c, &busy, 0).await;
+    for t in 0..30 {
+        // Used every 50 ms: never idle for the 0.3 s lease.
+        step(&mut c, &busy, vec![1, 2], &feed_actions(1, t)).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_status(step(&mut c, &idle, vec![1, 2], &[0.0; 2]).await, Code::NotFound, "not found");
+    step(&mut c, &busy, vec![1, 2], &[0.0; 2]).await.unwrap();
+}
+
+#[tokio::test]
+async fn shutdown_while_a_client_is_stepping() {
+    let mut server = Server::start(&[]);
+    let mut c = server.client().await;
+    let id = session(&mut c, create("FeedControl", 64, 0, proto::AutoresetMode::SameStep, "")).await;
+    reset(&mut c, &id, 0).await;
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    let mut stream = c.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+    let request = proto::StepRequest { session_id: id.clone(), actions: Some(f32_tensor(vec![64, 2], &feed_actions(64, 0))) };
+    // A lock-step loop; the server is told to stop partway through.
+    let mut served = 0;
+    let mut outcome = None;
+    for k in 0..10_000 {
+        if k == 20 {
+            let status = tokio::task::spawn_blocking(move || server.terminate()).await.unwrap();
+            assert!(status.success(), "server exit status {status}");
+            break;
+        }
+        tx.send(request.clone()).await.unwrap();
+        match stream.message().await {
+            Ok(Some(_)) => served += 1,
+            Ok(None) => break,
+            Err(s) => {
+                outcome = Some(s);
+                break;
+            }
+        }
+    }
+    assert_eq!(served, 20);
+    // After the server is gone the stream ends promptly: UNAVAILABLE from the server or a
+    // closed connection, never a hang.
+    let end = tokio::time::timeout(Duration::from_secs(5), stream.message()).await.expect("the stream ended");
+    match (outcome, end) {
+        (Some(s), _) | (None, Err(s)) => assert!(matches!(s.code(), Code::Unavailable | Code::Unknown | Code::Cancelled), "{s:?}"),
+        (None, Ok(None)) => {}
+        (None, Ok(Some(_))) => panic!("a step was served after shutdown"),
+    }
+    drop(tx);
+}
