@@ -6,7 +6,6 @@ use std::sync::Arc;
 use std::time::Duration;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
-use tokio_stream::wrappers::TcpListenerStream;
 
 use crate::proto::{self, osteodrill_server::OsteodrillServer};
 use crate::service::OsteodrillService;
@@ -91,7 +90,9 @@ pub async fn serve(listener: TcpListener, config: ServeConfig, shutdown: impl Fu
             .add_service(reflection().build_v1()?)
             .add_service(reflection().build_v1alpha()?)
             .add_service(svc)
-            .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async {
+                        // TCP_NODELAY: lock-step clients send small messages and wait for the answer;
+            // Nagle's algorithm with delayed ACKs would add ~40 ms to every round trip.
+            .serve_with_incoming_shutdown(tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)), async {
                 let _ = stop_rx.await;
             }),
     );

@@ -1,0 +1,55 @@
+"""osteodrill: Gymnasium environments of orthopaedic bone drilling.
+
+    import gymnasium, osteodrill
+    env = gymnasium.make("osteodrill/FeedControl-v0")              # starts its own server
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=1024)
+
+    with osteodrill.Server(threads=2) as server:                    # one server, shared
+        a = gymnasium.make("osteodrill/Breakthrough-v0", server=server)
+
+    client = osteodrill.connect("127.0.0.1:50051")                  # a running server
+"""
+
+from __future__ import annotations
+
+import gymnasium
+
+from .client import PROTOCOL_VERSION, Client, Session, StepResult
+from .envs import OsteodrillEnv, OsteodrillVectorEnv
+from .errors import (
+    FailedPreconditionError,
+    InvalidArgumentError,
+    OsteodrillError,
+    ResourceExhaustedError,
+    ServerUnavailableError,
+    SessionNotFoundError,
+    VersionMismatchError,
+)
+from .server import Server, find_server_binary
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "PROTOCOL_VERSION", "Client", "Session", "StepResult", "OsteodrillEnv", "OsteodrillVectorEnv", "Server",
+    "find_server_binary", "connect", "OsteodrillError", "InvalidArgumentError", "SessionNotFoundError",
+    "ResourceExhaustedError", "FailedPreconditionError", "VersionMismatchError", "ServerUnavailableError",
+]
+
+
+def connect(address: str, timeout_s: float = 30.0) -> Client:
+    """A client of the osteodrill server running at ``address`` (``host:port``)."""
+    return Client(address, timeout_s=timeout_s)
+
+
+#: Steps to truncation at the defaults (30 s and 60 s at 10 ms); the server enforces them.
+_MAX_STEPS = {"FeedControl": 3000, "Breakthrough": 6000}
+
+for _task, _name in (("FeedControl", "feed_control"), ("Breakthrough", "breakthrough")):
+    _id = f"osteodrill/{_task}-v0"
+    if _id not in gymnasium.registry:
+        gymnasium.register(
+            id=_id,
+            entry_point=f"osteodrill.envs:make_{_name}",
+            vector_entry_point=f"osteodrill.envs:make_{_name}_vec",
+            max_episode_steps=_MAX_STEPS[_task],
+        )

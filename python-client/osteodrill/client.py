@@ -1,0 +1,222 @@
+"""A thin client of the osteodrill gRPC service: sessions, batched reset and step.
+
+Tensors arrive as raw little-endian bytes and are decoded with ``np.frombuffer``; there is
+no per-element Python work. Every unary call has a deadline; a dead server raises
+:class:`~osteodrill.errors.ServerUnavailableError` at once rather than hanging.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import queue
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import grpc
+import numpy as np
+import tomli_w
+
+from .errors import OsteodrillError, ServerUnavailableError, from_rpc_error
+from .server import Server
+from .v1 import osteodrill_pb2 as pb
+from .v1 import osteodrill_pb2_grpc as pb_grpc
+
+PROTOCOL_VERSION = 1
+
+_DTYPES = {
+    pb.DATA_TYPE_FLOAT32: np.dtype("<f4"),
+    pb.DATA_TYPE_FLOAT64: np.dtype("<f8"),
+    pb.DATA_TYPE_UINT8: np.dtype("u1"),
+    pb.DATA_TYPE_BOOL: np.dtype("?"),
+    pb.DATA_TYPE_UINT64: np.dtype("<u8"),
+}
+
+AUTORESET_MODES = {
+    "next_step": pb.AUTORESET_MODE_NEXT_STEP,
+    "same_step": pb.AUTORESET_MODE_SAME_STEP,
+    "disabled": pb.AUTORESET_MODE_DISABLED,
+}
+
+
+def decode(t: pb.Tensor) -> np.ndarray:
+    """A Tensor as a (writable) numpy array of its dtype and shape."""
+    return np.frombuffer(t.data, dtype=_DTYPES[t.dtype]).reshape(tuple(t.shape)).copy()
+
+
+def encode_f32(a: np.ndarray) -> pb.Tensor:
+    a = np.ascontiguousarray(a, dtype="<f4")
+    return pb.Tensor(dtype=pb.DATA_TYPE_FLOAT32, shape=list(a.shape), data=a.tobytes())
+
+
+def config_toml(config: str | Mapping[str, Any] | None) -> str:
+    """A model configuration as the TOML document the server takes. ``config`` is a TOML
+    string, or a mapping of tables: ``{"bone": {"site": "pedicle"}, "sensors": {...}}``."""
+    if config is None:
+        return ""
+    if isinstance(config, str):
+        return config
+    def plain(v):
+        if isinstance(v, Mapping):
+            return {k: plain(x) for k, x in v.items()}
+        if isinstance(v, (tuple, list, np.ndarray)):
+            return [plain(x) for x in v]
+        if isinstance(v, np.generic):
+            return v.item()
+        return v
+    return tomli_w.dumps(plain(dict(config)))
+
+
+@dataclasses.dataclass(frozen=True)
+class StepResult:
+    """One batched step. Arrays are env-major; ``info`` maps ground-truth names to arrays."""
+
+    obs: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    info: dict[str, np.ndarray]
+    episode: np.ndarray
+    final_obs: np.ndarray | None = None
+    final_mask: np.ndarray | None = None
+
+
+class Client:
+    """A connection to an osteodrill server at ``address`` (``host:port``).
+
+    Args:
+        address: the server.
+        timeout_s: deadline of each call, s. Creating and resetting 16384 envs takes about a
+            second; a step of 16384 envs tens of milliseconds.
+        server: the :class:`Server` process behind ``address``, if this process started it
+            (its log is attached to errors when it dies).
+    """
+
+    def __init__(self, address: str, timeout_s: float = 30.0, server: Server | None = None):
+        self.address = address
+        self.timeout_s = timeout_s
+        self.server = server
+        self._channel = grpc.insecure_channel(
+            address,
+            options=[("grpc.max_receive_message_length", 256 << 20), ("grpc.max_send_message_length", 64 << 20)],
+        )
+        self._stub = pb_grpc.OsteodrillStub(self._channel)
+
+    def call(self, method: str, request, timeout_s: float | None = None):
+        try:
+            return getattr(self._stub, method)(request, timeout=timeout_s or self.timeout_s)
+        except grpc.RpcError as err:
+            raise self.error(err) from None
+
+    def error(self, err: grpc.RpcError) -> OsteodrillError:
+        log = self.server.stderr_tail() if self.server is not None and not self.server.alive() else None
+        e = from_rpc_error(err, log)
+        if isinstance(e, ServerUnavailableError) and self.server is not None and not self.server.alive():
+            e.message = f"the osteodrill server (pid {self.server.pid}) died: {e.message}"
+            e.args = (e.message,)
+        return e
+
+    def server_info(self) -> pb.GetServerInfoResponse:
+        return self.call("GetServerInfo", pb.GetServerInfoRequest())
+
+    def spec(self, task: str, config: str | Mapping | None = None) -> pb.Spec:
+        """The spec a session of ``task`` with ``config`` would have."""
+        req = pb.GetSpecRequest(task=pb.TaskQuery(task=task, config_toml=config_toml(config)))
+        return self.call("GetSpec", req).spec
+
+    def create_session(self, task: str, num_envs: int, seed: int = 0, autoreset_mode: str = "next_step",
+                       config: str | Mapping | None = None) -> "Session":
+        if autoreset_mode not in AUTORESET_MODES:
+            raise ValueError(f"autoreset_mode must be one of {sorted(AUTORESET_MODES)}, got {autoreset_mode!r}")
+        req = pb.CreateSessionRequest(
+            protocol_version=PROTOCOL_VERSION, task=task, num_envs=int(num_envs), seed=int(seed) % (1 << 64),
+            autoreset_mode=AUTORESET_MODES[autoreset_mode], config_toml=config_toml(config),
+        )
+        return Session(self, self.call("CreateSession", req), int(num_envs), autoreset_mode)
+
+    def close(self) -> None:
+        self._channel.close()
+
+
+class Session:
+    """A batch of ``num_envs`` environments on the server."""
+
+    def __init__(self, client: Client, created: pb.CreateSessionResponse, num_envs: int, autoreset_mode: str):
+        self.client = client
+        self.id = created.session_id
+        self.spec = created.spec
+        self.config_toml = created.effective_config_toml
+        self.num_envs = num_envs
+        self.autoreset_mode = autoreset_mode
+        box = self.spec.action.WhichOneof("kind") == "box"
+        self.action_shape = (num_envs, *self.spec.action.box.shape) if box else (num_envs,)
+        self._stream = None
+        self.closed = False
+
+    def reset(self, seed: int | Sequence[int] | None = None, mask: Sequence[bool] | np.ndarray | None = None):
+        """New episodes. ``seed``: an int (env i gets seed + i), one seed per env, or None (each
+        env continues its own stream). ``mask``: which envs to reset (default all).
+        Returns (obs, info, episode)."""
+        req = pb.ResetRequest(session_id=self.id)
+        if seed is not None:
+            if isinstance(seed, (int, np.integer)):
+                req.base_seed = int(seed) % (1 << 64)
+            else:
+                req.seeds.values.extend(int(s) % (1 << 64) for s in seed)
+        if mask is not None:
+            req.reset_mask.extend(bool(m) for m in np.asarray(mask).reshape(-1))
+        r = self.client.call("Reset", req)
+        return decode(r.obs), {k: decode(v) for k, v in r.info.items()}, decode(r.episode)
+
+    def _request(self, actions) -> pb.StepRequest:
+        a = np.asarray(actions, dtype=np.float32)
+        if a.shape != self.action_shape and a.size == int(np.prod(self.action_shape)):
+            a = a.reshape(self.action_shape)
+        return pb.StepRequest(session_id=self.id, actions=encode_f32(a))
+
+    @staticmethod
+    def _result(r: pb.StepResponse) -> StepResult:
+        has_final = r.HasField("final_obs")
+        return StepResult(
+            obs=decode(r.obs), reward=decode(r.reward), terminated=decode(r.terminated), truncated=decode(r.truncated),
+            info={k: decode(v) for k, v in r.info.items()}, episode=decode(r.episode),
+            final_obs=decode(r.final_obs) if has_final else None, final_mask=decode(r.final_mask) if has_final else None,
+        )
+
+    def step(self, actions) -> StepResult:
+        """One batched step (one unary call)."""
+        return self._result(self.client.call("Step", self._request(actions)))
+
+    def step_streamed(self, actions) -> StepResult:
+        """One batched step over a bidirectional stream kept open between calls: less overhead
+        per step than :meth:`step` for small batches. An error closes the stream."""
+        if self._stream is None:
+            requests: queue.Queue = queue.Queue()
+            responses = self.client._stub.StepStream(iter(requests.get, None))
+            self._stream = (requests, responses)
+        requests, responses = self._stream
+        requests.put(self._request(actions))
+        try:
+            return self._result(next(responses))
+        except grpc.RpcError as err:
+            self._close_stream()
+            raise self.client.error(err) from None
+        except StopIteration:
+            self._close_stream()
+            raise ServerUnavailableError("the step stream ended") from None
+
+    def _close_stream(self) -> None:
+        if self._stream is not None:
+            self._stream[0].put(None)
+            self._stream[1].cancel()
+            self._stream = None
+
+    def close(self) -> None:
+        """Closes the session on the server (idempotent; errors of a dead server are ignored)."""
+        if self.closed:
+            return
+        self.closed = True
+        self._close_stream()
+        try:
+            self.client.call("CloseSession", pb.CloseSessionRequest(session_id=self.id), timeout_s=5.0)
+        except OsteodrillError:
+            pass

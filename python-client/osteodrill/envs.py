@@ -1,0 +1,248 @@
+"""Gymnasium environments over an osteodrill session.
+
+``gymnasium.make("osteodrill/FeedControl-v0")`` gives :class:`OsteodrillEnv` (one env);
+``gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=N)`` gives
+:class:`OsteodrillVectorEnv`: one session of N envs, one RPC per batch step. Spaces come from
+the server's spec; the simulation, seeding and autoreset live in the server.
+
+Model configuration is given as keyword arguments named by its tables (see
+``osteodrill_sim::params``), e.g. ``bone={"site": "pedicle"}, sensors={"noise_scale": 2.0}``,
+or as ``config=`` (a TOML string or a mapping of tables).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from . import render as _render
+from .client import Client, Session
+from .server import Server
+from .v1 import osteodrill_pb2 as pb
+
+#: The configuration tables a keyword argument may name.
+CONFIG_TABLES = ("timing", "slave", "master", "haptic", "bit", "feed", "hand", "sensors", "thermal", "bone", "feed_control", "breakthrough")
+
+_TIME_LIMIT_TABLE = {"FeedControl": "feed_control", "Breakthrough": "breakthrough"}
+
+_MODES = {AutoresetMode.NEXT_STEP: "next_step", AutoresetMode.SAME_STEP: "same_step", AutoresetMode.DISABLED: "disabled"}
+
+
+def space_from_spec(s: pb.Space) -> gymnasium.Space:
+    """The Gymnasium space of one env, from the server's spec."""
+    if s.WhichOneof("kind") == "box":
+        shape = tuple(s.box.shape)
+        low = np.asarray(s.box.low, dtype=np.float32).reshape(shape)
+        high = np.asarray(s.box.high, dtype=np.float32).reshape(shape)
+        return gymnasium.spaces.Box(low=low, high=high, shape=shape, dtype=np.float32)
+    return gymnasium.spaces.Discrete(s.discrete.n)
+
+
+def merge_config(task: str, config: str | Mapping | None, tables: Mapping[str, Any], max_episode_steps: int | None):
+    """One configuration from ``config=``, table keyword arguments and ``max_episode_steps``."""
+    unknown = sorted(set(tables) - set(CONFIG_TABLES))
+    if unknown:
+        raise TypeError(f"unknown keyword arguments {unknown}: configuration tables are {list(CONFIG_TABLES)}")
+    if isinstance(config, str):
+        if tables or max_episode_steps is not None:
+            raise TypeError("give the configuration either as a TOML string (config=) or as tables, not both")
+        return config
+    merged: dict[str, dict] = {k: dict(v) for k, v in (config or {}).items()}
+    for k, v in tables.items():
+        merged.setdefault(k, {}).update(v)
+    table = merged.setdefault(_TIME_LIMIT_TABLE[task], {})
+    # An explicit time limit in the task's table wins over max_episode_steps (which
+    # gymnasium.make_vec passes from the registration).
+    if max_episode_steps is not None and "time_limit_s" not in table:
+        period = merged.get("timing", {}).get("decision_period_s", 0.01)
+        table["time_limit_s"] = int(max_episode_steps) * period
+    return merged
+
+
+class _Backend:
+    """The client, the session, and the server if this object started it."""
+
+    def __init__(self, task, num_envs, autoreset_mode, config, address=None, server=None, threads=None, timeout_s=30.0, seed=0):
+        self.own_server = None
+        if address is not None:
+            self.client = Client(address, timeout_s=timeout_s)
+        else:
+            if server is None:
+                server = self.own_server = Server(threads=threads)
+            self.client = Client(server.address, timeout_s=timeout_s, server=server)
+        try:
+            self.session: Session = self.client.create_session(task, num_envs, seed=seed, autoreset_mode=autoreset_mode, config=config)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self):
+        if getattr(self, "session", None) is not None:
+            self.session.close()
+        self.client.close()
+        if self.own_server is not None:
+            self.own_server.close()
+
+
+def _info_dict(info: Mapping[str, np.ndarray], i: int) -> dict[str, Any]:
+    return {k: v[i].item() for k, v in info.items()}
+
+
+class OsteodrillEnv(gymnasium.Env):
+    """One osteodrill environment. The task's own docs (observation and action tables,
+    rewards, episode end) are in the spec (``env.unwrapped.spec_proto``) and the repository's
+    ``env-server/sim/src/<task>.rs``.
+
+    Args:
+        task: ``"FeedControl"`` or ``"Breakthrough"``.
+        render_mode: ``None`` or ``"rgb_array"`` (bone layers met so far, the drill, the thrust trace).
+        address: ``host:port`` of a running server; default: start one (stopped on close).
+        server: a :class:`~osteodrill.Server` to share with other environments.
+        threads: simulation threads of a server this env starts.
+        timeout_s: deadline of each call, s.
+        max_episode_steps: sets the task's time limit on the server.
+        config: TOML string or mapping of tables; ``**tables``: tables as keyword arguments.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+
+    def __init__(self, task: str = "FeedControl", render_mode: str | None = None, address: str | None = None,
+                 server: Server | None = None, threads: int | None = None, timeout_s: float = 30.0,
+                 max_episode_steps: int | None = None, config: str | Mapping | None = None, **tables):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self._backend = _Backend(task, 1, "disabled", merge_config(task, config, tables, max_episode_steps), address, server, threads, timeout_s)
+        self.spec_proto = self._backend.session.spec
+        self.observation_space = space_from_spec(self.spec_proto.observation)
+        self.action_space = space_from_spec(self.spec_proto.action)
+        self._discrete = isinstance(self.action_space, gymnasium.spaces.Discrete)
+        self._trace = _render.Trace(1)
+
+    @property
+    def session(self) -> Session:
+        return self._backend.session
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        obs, info, _ = self.session.reset(seed=None if seed is None else [seed])
+        self._trace.clear()
+        self._trace.add(info)
+        return obs[0], _info_dict(info, 0)
+
+    def step(self, action):
+        if self._discrete:
+            a = np.array([int(action)], dtype=np.float32)
+        else:
+            a = np.asarray(action, dtype=np.float32).reshape(self.session.action_shape)
+        r = self.session.step(a)
+        self._trace.add(r.info)
+        return r.obs[0], float(r.reward[0]), bool(r.terminated[0]), bool(r.truncated[0]), _info_dict(r.info, 0)
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self._trace.frame(0)
+        return None
+
+    def close(self):
+        if getattr(self, "_backend", None) is not None:
+            self._backend.close()
+            self._backend = None
+
+
+class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
+    """``num_envs`` osteodrill environments in one server session: one RPC per batch step.
+
+    Args are those of :class:`OsteodrillEnv` plus:
+        num_envs: batch size.
+        autoreset_mode: a ``gymnasium.vector.AutoresetMode`` (default NEXT_STEP). In SAME_STEP
+            mode the infos carry ``final_obs`` and ``final_info`` with their ``_`` masks.
+        seed: the session's base seed (used until ``reset(seed=...)``).
+        streaming: step over a bidirectional stream instead of unary calls.
+    """
+
+    def __init__(self, task: str = "FeedControl", num_envs: int = 1, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 render_mode: str | None = None, address: str | None = None, server: Server | None = None,
+                 threads: int | None = None, timeout_s: float = 30.0, max_episode_steps: int | None = None, seed: int = 0,
+                 streaming: bool = False, config: str | Mapping | None = None, **tables):
+        mode = AutoresetMode(autoreset_mode)
+        self.metadata = {"autoreset_mode": mode, "render_modes": ["rgb_array"], "render_fps": 100}
+        self.render_mode = render_mode
+        self.num_envs = int(num_envs)
+        self._backend = _Backend(task, self.num_envs, _MODES[mode], merge_config(task, config, tables, max_episode_steps), address, server, threads, timeout_s, seed)
+        self.spec_proto = self._backend.session.spec
+        self.single_observation_space = space_from_spec(self.spec_proto.observation)
+        self.single_action_space = space_from_spec(self.spec_proto.action)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._step = self.session.step_streamed if streaming else self.session.step
+        self._trace = _render.Trace(self.num_envs)
+
+    @property
+    def session(self) -> Session:
+        return self._backend.session
+
+    @staticmethod
+    def _infos(info: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {}
+        for k, v in info.items():
+            out[k] = v
+            out["_" + k] = np.ones(v.shape[0], dtype=bool)
+        return out
+
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            if all(s is None for s in seed):
+                seed = None
+            elif any(s is None for s in seed):
+                raise ValueError("reset(seed=[...]) needs a seed for every env, or None for all")
+        mask = None if options is None else options.get("reset_mask")
+        obs, info, _ = self.session.reset(seed=seed, mask=mask)
+        self._trace.clear(mask)
+        self._trace.add(info)
+        return obs, self._infos(info)
+
+    def step(self, actions):
+        r = self._step(actions)
+        self._trace.add(r.info)
+        infos = self._infos(r.info)
+        if r.final_mask is not None:
+            mask = r.final_mask
+            final_obs = np.empty(self.num_envs, dtype=object)
+            final_info = np.empty(self.num_envs, dtype=object)
+            for i in np.flatnonzero(mask):
+                final_obs[i] = r.final_obs[i]
+                final_info[i] = _info_dict(r.info, i)
+            infos.update(final_obs=final_obs, _final_obs=mask, final_info=final_info, _final_info=mask)
+        return r.obs, r.reward, r.terminated, r.truncated, infos
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return tuple(self._trace.frame(i) for i in range(self.num_envs))
+        return None
+
+    def close_extras(self, **kwargs):
+        if getattr(self, "_backend", None) is not None:
+            self._backend.close()
+            self._backend = None
+
+
+def make_feed_control(**kwargs) -> OsteodrillEnv:
+    return OsteodrillEnv("FeedControl", **kwargs)
+
+
+def make_breakthrough(**kwargs) -> OsteodrillEnv:
+    return OsteodrillEnv("Breakthrough", **kwargs)
+
+
+def make_feed_control_vec(num_envs: int = 1, **kwargs) -> OsteodrillVectorEnv:
+    return OsteodrillVectorEnv("FeedControl", num_envs=num_envs, **kwargs)
+
+
+def make_breakthrough_vec(num_envs: int = 1, **kwargs) -> OsteodrillVectorEnv:
+    return OsteodrillVectorEnv("Breakthrough", num_envs=num_envs, **kwargs)

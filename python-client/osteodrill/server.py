@@ -1,0 +1,150 @@
+"""Starting the ``osteodrill-server`` binary, or connecting to a running one."""
+
+from __future__ import annotations
+
+import atexit
+import os
+import pathlib
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+import weakref
+
+import grpc
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from .errors import ServerUnavailableError
+
+BINARY = "osteodrill-server"
+SERVICE = "osteodrill.v1.Osteodrill"
+
+
+def find_server_binary(explicit: str | os.PathLike | None = None) -> pathlib.Path:
+    """Where the server binary is: ``explicit``, ``$OSTEODRILL_SERVER``, one shipped inside the
+    package (``osteodrill/bin``), ``target/release`` of the workspace this package sits in (or
+    that the working directory is in), or ``PATH``."""
+    candidates: list[pathlib.Path] = []
+    if explicit:
+        candidates.append(pathlib.Path(explicit))
+    if os.environ.get("OSTEODRILL_SERVER"):
+        candidates.append(pathlib.Path(os.environ["OSTEODRILL_SERVER"]))
+    here = pathlib.Path(__file__).resolve().parent
+    candidates.append(here / "bin" / BINARY)
+    for start in (here, pathlib.Path.cwd().resolve()):
+        for parent in (start, *start.parents):
+            candidates.append(parent / "target" / "release" / BINARY)
+    for c in candidates:
+        if c.is_file() and os.access(c, os.X_OK):
+            return c
+    on_path = shutil.which(BINARY)
+    if on_path:
+        return pathlib.Path(on_path)
+    raise FileNotFoundError(
+        f"{BINARY} not found: build it with `cargo build --release -p osteodrill-server` in the "
+        "osteodrill workspace, or set OSTEODRILL_SERVER to its path"
+    )
+
+
+def _stop(proc: subprocess.Popen, timeout_s: float) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+class Server:
+    """An ``osteodrill-server serve`` process on a free loopback port.
+
+    Started on construction; ready once its health check reports SERVING. Stopped by
+    :meth:`close`, on context exit, when garbage-collected, and at interpreter exit.
+
+    Args:
+        binary: path of the server binary (default: :func:`find_server_binary`).
+        threads: simulation threads (default: the server's, one per core). Results do not
+            depend on it.
+        extra_args: further ``serve`` flags, e.g. ``["--lease-s", "60"]``.
+        startup_timeout_s: how long to wait for SERVING, s.
+    """
+
+    def __init__(self, binary=None, threads: int | None = None, extra_args=(), startup_timeout_s: float = 30.0):
+        self.binary = find_server_binary(binary)
+        args = [str(self.binary), "serve", "--addr", "127.0.0.1:0"]
+        if threads is not None:
+            args += ["--threads", str(int(threads))]
+        args += list(extra_args)
+        self._stderr = tempfile.TemporaryFile()
+        env = dict(os.environ)
+        env.setdefault("RUST_LOG", "warn")
+        self._proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=self._stderr, env=env)
+        self._finalizer = weakref.finalize(self, _stop, self._proc, 5.0)
+        atexit.register(self._finalizer)
+        self.address = self._read_address(startup_timeout_s)
+        self._wait_serving(startup_timeout_s)
+
+    def _read_address(self, timeout_s: float) -> str:
+        line: list[bytes] = []
+        reader = threading.Thread(target=lambda: line.append(self._proc.stdout.readline()), daemon=True)
+        reader.start()
+        reader.join(timeout_s)
+        text = line[0].decode().strip() if line else ""
+        prefix = "osteodrill-server listening on "
+        if not text.startswith(prefix):
+            _stop(self._proc, 1.0)
+            raise ServerUnavailableError(f"{self.binary} did not start (first line {text!r})\n{self.stderr_tail()}")
+        return text[len(prefix):]
+
+    def _wait_serving(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        with grpc.insecure_channel(self.address) as channel:
+            stub = health_pb2_grpc.HealthStub(channel)
+            while True:
+                try:
+                    r = stub.Check(health_pb2.HealthCheckRequest(service=SERVICE), timeout=1.0)
+                    if r.status == health_pb2.HealthCheckResponse.SERVING:
+                        return
+                except grpc.RpcError:
+                    pass
+                if self._proc.poll() is not None or time.monotonic() > deadline:
+                    raise ServerUnavailableError(f"{self.binary} did not report SERVING\n{self.stderr_tail()}")
+                time.sleep(0.02)
+
+    def alive(self) -> bool:
+        return self._proc.poll() is None
+
+    @property
+    def pid(self) -> int:
+        return self._proc.pid
+
+    def stderr_tail(self, lines: int = 20) -> str:
+        """The last lines the server wrote to stderr (its log)."""
+        try:
+            self._stderr.seek(0)
+            return "\n".join(self._stderr.read().decode(errors="replace").splitlines()[-lines:])
+        except (OSError, ValueError):
+            return ""
+
+    def close(self) -> None:
+        """Stops the server (SIGTERM, then SIGKILL after 5 s)."""
+        self._finalizer()
+
+    # A Server is a handle to one process: Gymnasium deep-copies make() kwargs, and every copy
+    # must mean the same server.
+    def __copy__(self) -> "Server":
+        return self
+
+    def __deepcopy__(self, memo) -> "Server":
+        return self
+
+    def __enter__(self) -> "Server":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Server(address={self.address!r}, pid={self._proc.pid}, alive={self.alive()})"

@@ -1,0 +1,88 @@
+"""Client-side pieces that need no server: configuration, spaces, tensors, error mapping."""
+
+import tomllib
+
+import grpc
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from osteodrill import errors
+from osteodrill.client import config_toml, decode, encode_f32
+from osteodrill.envs import merge_config, space_from_spec
+from osteodrill.v1 import osteodrill_pb2 as pb
+
+
+def test_tables_become_toml():
+    doc = config_toml({"bone": {"site": "pedicle", "osteoporosis": (0.6, 0.9)}, "sensors": {"noise_scale": np.float64(2.0)}})
+    assert tomllib.loads(doc) == {"bone": {"site": "pedicle", "osteoporosis": [0.6, 0.9]}, "sensors": {"noise_scale": 2.0}}
+    assert config_toml(None) == ""
+    assert config_toml("[slave]\ncurrent_limit_a = 8.0\n") == "[slave]\ncurrent_limit_a = 8.0\n"
+
+
+def test_merge_config_keywords_and_time_limit():
+    merged = merge_config("FeedControl", {"bone": {"site": "femur"}}, {"bone": {"randomize": False}, "sensors": {"noise_scale": 0.0}}, 500)
+    assert merged["bone"] == {"site": "femur", "randomize": False}
+    # 500 steps of the default 10 ms decision period.
+    assert merged["feed_control"]["time_limit_s"] == pytest.approx(5.0)
+    merged = merge_config("Breakthrough", None, {"timing": {"decision_period_s": 0.02}}, 100)
+    assert merged["breakthrough"]["time_limit_s"] == pytest.approx(2.0)
+    # An explicit time limit wins over the registration's max_episode_steps.
+    merged = merge_config("FeedControl", None, {"feed_control": {"time_limit_s": 7.0}}, 3000)
+    assert merged["feed_control"]["time_limit_s"] == 7.0
+    with pytest.raises(TypeError, match="slav"):
+        merge_config("FeedControl", None, {"slav": {}}, None)
+
+
+def test_spaces_from_spec():
+    box = pb.Space(box=pb.BoxSpace(shape=[2, 3], low=[-1.0] * 6, high=list(range(6)), dtype=pb.DATA_TYPE_FLOAT32))
+    s = space_from_spec(box)
+    assert isinstance(s, spaces.Box) and s.shape == (2, 3) and s.dtype == np.float32
+    assert s.high[1, 2] == 5.0
+    d = space_from_spec(pb.Space(discrete=pb.DiscreteSpace(n=2, names=["continue", "stop"])))
+    assert isinstance(d, spaces.Discrete) and d.n == 2
+
+
+def test_tensor_round_trip():
+    a = np.arange(6, dtype=np.float32).reshape(2, 3)
+    t = encode_f32(a)
+    assert t.dtype == pb.DATA_TYPE_FLOAT32 and list(t.shape) == [2, 3]
+    b = decode(t)
+    np.testing.assert_array_equal(a, b)
+    b[0, 0] = 7.0  # decoded arrays are writable copies
+    flags = decode(pb.Tensor(dtype=pb.DATA_TYPE_BOOL, shape=[3], data=bytes([1, 0, 1])))
+    assert flags.dtype == bool and flags.tolist() == [True, False, True]
+
+
+class FakeRpcError(grpc.RpcError):
+    def __init__(self, code, details):
+        self._code, self._details = code, details
+
+    def code(self):
+        return self._code
+
+    def details(self):
+        return self._details
+
+
+@pytest.mark.parametrize(
+    "code,details,cls",
+    [
+        (grpc.StatusCode.INVALID_ARGUMENT, "actions: shape must be [4, 2], got [3, 2]", errors.InvalidArgumentError),
+        (grpc.StatusCode.NOT_FOUND, 'session "ab" not found', errors.SessionNotFoundError),
+        (grpc.StatusCode.RESOURCE_EXHAUSTED, "max_sessions: 64 sessions are open", errors.ResourceExhaustedError),
+        (grpc.StatusCode.FAILED_PRECONDITION, "env 0 is stepped before its first reset", errors.FailedPreconditionError),
+        (grpc.StatusCode.FAILED_PRECONDITION, "the client speaks protocol 2 and this server speaks 1: upgrade osteodrill-server", errors.VersionMismatchError),
+        (grpc.StatusCode.UNAVAILABLE, "failed to connect", errors.ServerUnavailableError),
+        (grpc.StatusCode.DEADLINE_EXCEEDED, "deadline", errors.ServerUnavailableError),
+    ],
+)
+def test_statuses_map_to_typed_exceptions(code, details, cls):
+    e = errors.from_rpc_error(FakeRpcError(code, details))
+    assert type(e) is cls and e.message == details and e.code == code
+
+
+def test_invalid_argument_names_the_field():
+    e = errors.from_rpc_error(FakeRpcError(grpc.StatusCode.INVALID_ARGUMENT, "slave.current_limit_a: slave.current_limit_a = -1 is out of range [0.1, 100]"))
+    assert e.field == "slave.current_limit_a"
+    assert isinstance(e, ValueError)

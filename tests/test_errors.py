@@ -1,0 +1,111 @@
+"""Bad input raises the right exception, and the server goes on serving everyone else."""
+
+import os
+import signal
+import time
+
+import gymnasium
+import numpy as np
+import pytest
+
+import osteodrill
+from osteodrill.v1 import osteodrill_pb2 as pb
+
+
+@pytest.fixture
+def healthy(server):
+    """A session that must keep stepping after every bad request."""
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=2, server=server)
+    envs.reset(seed=0)
+
+    def check():
+        obs, *_ = envs.step(np.zeros((2, 2), dtype=np.float32))
+        assert obs.shape == (2, 9)
+
+    yield check
+    envs.close()
+
+
+def test_bad_actions(server, healthy):
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=3, server=server)
+    envs.reset(seed=0)
+    with pytest.raises(osteodrill.InvalidArgumentError, match="shape") as e:
+        envs.unwrapped.session.step(np.zeros((2, 2), dtype=np.float32))
+    assert e.value.field == "actions"
+    healthy()
+    with pytest.raises(osteodrill.InvalidArgumentError, match="not finite"):
+        envs.step(np.array([[0, 0], [np.nan, 0], [0, 0]], dtype=np.float32))
+    with pytest.raises(osteodrill.InvalidArgumentError, match="not finite"):
+        envs.step(np.array([[0, 0], [0, np.inf], [0, 0]], dtype=np.float32))
+    healthy()
+    # After the refusals the session steps as if they never happened.
+    envs.step(np.zeros((3, 2), dtype=np.float32))
+    envs.close()
+
+
+def test_bad_configuration_names_the_key(server, healthy):
+    with pytest.raises(osteodrill.InvalidArgumentError, match="curent_limit_a"):
+        gymnasium.make("osteodrill/FeedControl-v0", server=server, slave={"curent_limit_a": 3.0})
+    with pytest.raises(osteodrill.InvalidArgumentError) as e:
+        gymnasium.make("osteodrill/FeedControl-v0", server=server, slave={"current_limit_a": -3.0})
+    assert e.value.field == "slave.current_limit_a"
+    healthy()
+
+
+def test_unknown_task_and_num_envs(client, healthy):
+    with pytest.raises(osteodrill.InvalidArgumentError, match="task"):
+        client.create_session("Sawing", 1)
+    with pytest.raises(osteodrill.InvalidArgumentError, match="num_envs"):
+        client.create_session("FeedControl", 0)
+    with pytest.raises(osteodrill.InvalidArgumentError, match="num_envs"):
+        client.create_session("FeedControl", 10**6)
+    healthy()
+
+
+def test_closed_unknown_and_unreset_sessions(client, healthy):
+    s = client.create_session("FeedControl", 1)
+    with pytest.raises(osteodrill.FailedPreconditionError, match="before its first reset"):
+        s.step(np.zeros((1, 2)))
+    s.close()
+    with pytest.raises(osteodrill.SessionNotFoundError):
+        s.step(np.zeros((1, 2)))
+    with pytest.raises(osteodrill.SessionNotFoundError):
+        client.call("Step", pb.StepRequest(session_id="nope"))
+    healthy()
+
+
+def test_version_mismatch_says_what_to_upgrade(client):
+    req = pb.CreateSessionRequest(protocol_version=99, task="FeedControl", num_envs=1)
+    with pytest.raises(osteodrill.VersionMismatchError, match="upgrade osteodrill-server"):
+        client.call("CreateSession", req)
+
+
+def test_resource_exhausted():
+    with osteodrill.Server(extra_args=["--max-sessions", "1"]) as small:
+        c = osteodrill.Client(small.address)
+        c.create_session("FeedControl", 1)
+        with pytest.raises(osteodrill.ResourceExhaustedError, match="max_sessions"):
+            c.create_session("FeedControl", 1)
+
+
+def test_killed_server_raises_within_a_second():
+    server = osteodrill.Server()
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=4, server=server)
+    envs.reset(seed=0)
+    envs.step(np.zeros((4, 2), dtype=np.float32))
+    os.kill(server.pid, signal.SIGKILL)
+    server._proc.wait()
+    start = time.monotonic()
+    with pytest.raises(osteodrill.ServerUnavailableError, match="died"):
+        envs.step(np.zeros((4, 2), dtype=np.float32))
+    assert time.monotonic() - start < 1.0
+    envs.close()
+    server.close()
+
+
+def test_unreachable_address_raises_unavailable():
+    c = osteodrill.connect("127.0.0.1:1", timeout_s=2.0)
+    start = time.monotonic()
+    with pytest.raises(osteodrill.ServerUnavailableError):
+        c.server_info()
+    assert time.monotonic() - start < 2.5
