@@ -1,5 +1,9 @@
 #!/usr/bin/env bash
-# The whole test suite: every Rust crate's unit, integration and doc tests.
+# The whole test suite: Rust unit, integration and compliance tests, then the Python unit
+# tests and the end-to-end tests across the wire (real server, real client).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo test --workspace --locked
+cargo build --release --locked -p osteodrill-server
+source scripts/venv.sh test,sb3,plot
+"$PY" -m pytest -q python-client/tests tests

@@ -35,6 +35,24 @@ enum Command {
     Scenario(ScenarioArgs),
     /// Serve batched environments over gRPC (osteodrill.v1, health, reflection).
     Serve(ServeArgs),
+    /// Time the in-process batch (no wire), for comparison with clients. Prints one JSON line.
+    Bench(BenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct BenchArgs {
+    /// Task to step.
+    #[arg(long, default_value = "FeedControl")]
+    task: String,
+    /// Batch size.
+    #[arg(long, default_value_t = 1024)]
+    envs: usize,
+    /// Seconds to step for (after a warm-up of a tenth of that).
+    #[arg(long, default_value_t = 3.0)]
+    seconds: f64,
+    /// Simulation threads. Default: the number of cores.
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -142,6 +160,32 @@ fn serve(args: ServeArgs) -> Result<()> {
     })
 }
 
+fn bench(args: BenchArgs) -> Result<()> {
+    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    pool.install(|| {
+        let mut batch = osteodrill_sim::make_batch(&args.task, &ModelConfig::default(), args.envs, 0, osteodrill_sim::AutoresetMode::SameStep)?;
+        batch.reset(osteodrill_sim::Seeds::Base(0), None)?;
+        let act_len = batch.spec().action.flat_len();
+        // FeedControl: 2 mm/s at ~1000 rpm; Breakthrough: continue.
+        let actions: Vec<f32> = if act_len == 2 { [-0.2f32, 0.0].repeat(args.envs) } else { vec![0.0; args.envs] };
+        let run = |secs: f64, batch: &mut Box<dyn osteodrill_sim::AnyBatch>| -> Result<(u64, f64)> {
+            let start = std::time::Instant::now();
+            let mut steps = 0u64;
+            while start.elapsed().as_secs_f64() < secs {
+                batch.step(&actions)?;
+                steps += 1;
+            }
+            Ok((steps, start.elapsed().as_secs_f64()))
+        };
+        run(args.seconds / 10.0, &mut batch)?;
+        let (steps, secs) = run(args.seconds, &mut batch)?;
+        let rate = steps as f64 * args.envs as f64 / secs;
+        println!("{{\"task\": \"{}\", \"envs\": {}, \"threads\": {threads}, \"env_steps_per_s\": {rate:.1}}}", args.task, args.envs);
+        Ok(())
+    })
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
@@ -154,5 +198,6 @@ fn main() -> Result<()> {
             scenarios::run(args.kind, &config, args.seed, &args.out, args.plot.as_deref())
         }
         Command::Serve(args) => serve(args),
+        Command::Bench(args) => bench(args),
     }
 }

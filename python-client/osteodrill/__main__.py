@@ -1,0 +1,84 @@
+"""``python -m osteodrill``: the demo and the command-line tools."""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import subprocess
+import sys
+import time
+
+from . import baselines
+from .evaluation import evaluate
+from .server import Server, find_server_binary
+
+
+def _table(results: dict[str, dict[str, float]]) -> str:
+    names = list(results)
+    keys = list(next(iter(results.values())))
+    width = max(len(k) for k in keys)
+    lines = [f"{'':<{width}}  " + "  ".join(f"{n:>14}" for n in names)]
+    for k in keys:
+        cells = []
+        for n in names:
+            v = results[n][k]
+            cells.append(f"{v:>14.4g}" if isinstance(v, float) else f"{v:>14}")
+        lines.append(f"{k:<{width}}  " + "  ".join(cells))
+    return "\n".join(lines)
+
+
+def demo(args) -> int:
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    binary = find_server_binary()
+    print(f"[1/3] paper scenarios and one drilled bone with {binary} → {out}/")
+    for kind in ("paper-idle", "paper-load"):
+        subprocess.run([str(binary), "scenario", kind, "--out", str(out / f"{kind}.csv"), "--plot", str(out / f"{kind}.png")], check=True, stderr=subprocess.DEVNULL)
+    subprocess.run([str(binary), "scenario", "drill", "--seed", "0", "--out", str(out / "drill.csv"), "--plot", str(out / "drill.png")], check=True, stderr=subprocess.DEVNULL)
+
+    seeds = range(1_000_000, 1_000_000 + args.eval_episodes)
+    results: dict[str, dict[str, float]] = {}
+    with Server() as server:
+        print(f"[2/3] training PPO on FeedControl for {args.timesteps} steps ({args.num_envs} envs)")
+        model = None
+        try:
+            import stable_baselines3 as sb3
+
+            from .sb3 import OsteodrillVecEnv
+        except ImportError:
+            print("      stable-baselines3 is not installed (pip install 'osteodrill[sb3]'): skipping training")
+        else:
+            env = OsteodrillVecEnv("FeedControl", num_envs=args.num_envs, server=server, seed=args.seed)
+            model = sb3.PPO("MlpPolicy", env, n_steps=64, batch_size=1024, learning_rate=3e-4, seed=args.seed, device="cpu", verbose=0)
+            start = time.monotonic()
+            model.learn(total_timesteps=args.timesteps, progress_bar=True)
+            print(f"      {model.num_timesteps} steps in {time.monotonic() - start:.1f} s")
+            env.close()
+        print(f"[3/3] seeded evaluation on {args.eval_episodes} held-out bones (seeds {seeds.start}…{seeds.stop - 1})")
+        n = min(64, args.eval_episodes)
+        results["constant_feed"] = evaluate(baselines.ConstantFeedBaseline(n), "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
+        results["force_limited"] = evaluate(baselines.ForceLimitedBaseline(n), "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
+        if model is not None:
+            results["ppo"] = evaluate(model, "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
+    print()
+    print(_table(results))
+    print(f"\nplots: {', '.join(str(p) for p in sorted(out.glob('*.png')))}")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m osteodrill", description="osteodrill: bone-drilling RL environments")
+    sub = parser.add_subparsers(dest="command", required=True)
+    d = sub.add_parser("demo", help="paper scenarios, a short PPO training, and a seeded evaluation table")
+    d.add_argument("--out", default="out", help="directory for CSVs and plots (default: out)")
+    d.add_argument("--timesteps", type=int, default=100_000, help="PPO training steps (default: 100000)")
+    d.add_argument("--num-envs", type=int, default=64, help="training envs (default: 64)")
+    d.add_argument("--eval-episodes", type=int, default=200, help="evaluation episodes (default: 200)")
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(func=demo)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,130 @@
+"""Scripted policies for ``FeedControl``, vectorised over a batch of observations.
+
+Each is a callable ``policy(obs) -> actions`` with ``obs`` of shape (N, 9) and actions of
+shape (N, 2) in [-1, 1]; it keeps per-env state, so call :meth:`reset` (or pass
+``done``) between episodes. They read only the observation, as a driller would.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Observation columns of FeedControl (see its spec).
+DEPTH, FEED, OMEGA, THRUST, THRUST_CHANGE, TORQUE, CURRENT, HAPTIC, TIME = range(9)
+
+MAX_FEED_M_S = 5e-3
+THETA_MAX_RAD = 0.21
+SPEED_REF_GAIN = 1000.0
+
+
+def feed_action(feed_m_s: np.ndarray | float) -> np.ndarray:
+    """The action value that commands ``feed_m_s`` (inverse of (a+1)/2·5 mm/s)."""
+    return np.clip(2.0 * np.asarray(feed_m_s) / MAX_FEED_M_S - 1.0, -1.0, 1.0)
+
+
+def trigger_action(omega_rad_s: float) -> float:
+    """The action value that sets the spindle to ``omega_rad_s`` (ω = K1·θm)."""
+    return float(np.clip(2.0 * omega_rad_s / SPEED_REF_GAIN / THETA_MAX_RAD - 1.0, -1.0, 1.0))
+
+
+class _Phases:
+    """Tracks near cortex → medulla → far cortex → breakthrough from the thrust alone.
+
+    A cortex is entered when the thrust exceeds ``enter_fraction`` of the largest thrust
+    seen (and ``enter_n``). The first cortex is left when the thrust dips below
+    ``dip_fraction`` of that peak (the medulla, which may be cancellous bone at a third of
+    the cortical thrust); the second when it falls below ``exit_fraction`` of its peak (only
+    soft tissue left): that is breakthrough. A medulla as hard as ``dip_fraction`` of the
+    cortex goes unseen, and the driller then plunges: these are baselines, not oracles.
+    """
+
+    def __init__(self, n: int, enter_n: float = 40.0, enter_fraction: float = 0.6, dip_fraction: float = 0.45, exit_fraction: float = 0.08):
+        self.enter_n, self.enter_fraction, self.dip_fraction, self.exit_fraction = enter_n, enter_fraction, dip_fraction, exit_fraction
+        self.cortices_left = np.zeros(n, dtype=np.int64)
+        self.in_cortex = np.zeros(n, dtype=bool)
+        self.peak = np.zeros(n)
+        self.max_seen = np.zeros(n)
+
+    def reset(self, mask=None):
+        m = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        self.cortices_left[m] = 0
+        self.in_cortex[m] = False
+        self.peak[m] = 0.0
+        self.max_seen[m] = 0.0
+
+    def update(self, thrust: np.ndarray) -> np.ndarray:
+        """Returns, per env, whether breakthrough has been felt."""
+        self.max_seen = np.maximum(self.max_seen, thrust)
+        entering = ~self.in_cortex & (thrust > np.maximum(self.enter_n, self.enter_fraction * self.max_seen)) & (self.cortices_left < 2)
+        self.in_cortex |= entering
+        self.peak = np.where(self.in_cortex, np.maximum(self.peak, thrust), 0.0)
+        fraction = np.where(self.cortices_left == 0, self.dip_fraction, self.exit_fraction)
+        leaving = self.in_cortex & (thrust < fraction * self.peak)
+        self.cortices_left += leaving
+        self.in_cortex &= ~leaving
+        return self.cortices_left >= 2
+
+
+class ConstantFeedBaseline:
+    """Feeds at a constant ``feed_m_s`` (default 2 mm/s) at 1000 rpm, and stops
+    ``reaction_s`` (default 0.2 s, a surgeon's reaction) after it feels the thrust of the
+    second cortex vanish."""
+
+    def __init__(self, num_envs: int, feed_m_s: float = 2e-3, reaction_s: float = 0.2, decision_period_s: float = 0.01):
+        self.feed = float(feed_action(feed_m_s))
+        self.trigger = trigger_action(1000 * np.pi / 30)
+        self.delay_steps = int(round(reaction_s / decision_period_s))
+        self.phases = _Phases(num_envs)
+        self.since = np.full(num_envs, -1, dtype=np.int64)
+
+    def reset(self, mask=None):
+        self.phases.reset(mask)
+        m = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        self.since[m] = -1
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        felt = self.phases.update(obs[:, THRUST])
+        self.since = np.where(felt, np.maximum(self.since, 0) + 1, -1)
+        stop = self.since > self.delay_steps
+        actions = np.empty((obs.shape[0], 2), dtype=np.float32)
+        actions[:, 0] = np.where(stop, -1.0, self.feed)
+        actions[:, 1] = self.trigger
+        return actions
+
+
+class ForceLimitedBaseline:
+    """Keeps the thrust near ``target_thrust_n`` (default 170 N, under the 200 N safe limit)
+    with a proportional feed law, slows to ``slow_feed_m_s`` (1 mm/s) in the far cortex,
+    and once the thrust there has vanished feeds ``clear_s`` (0.3 s: 0.3 mm) more at that
+    speed, to clear the cone, and stops."""
+
+    def __init__(self, num_envs: int, target_thrust_n: float = 170.0, max_feed_m_s: float = 3e-3, slow_feed_m_s: float = 1e-3,
+                 clear_s: float = 0.3, decision_period_s: float = 0.01):
+        self.target = target_thrust_n
+        self.max_feed = max_feed_m_s
+        self.slow_feed = slow_feed_m_s
+        self.clear_steps = int(round(clear_s / decision_period_s))
+        self.trigger = trigger_action(1000 * np.pi / 30)
+        self.phases = _Phases(num_envs)
+        self.feed = np.full(num_envs, max_feed_m_s)
+        self.since = np.full(num_envs, -1, dtype=np.int64)
+
+    def reset(self, mask=None):
+        self.phases.reset(mask)
+        m = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        self.feed[m] = self.max_feed
+        self.since[m] = -1
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        thrust = obs[:, THRUST]
+        felt = self.phases.update(thrust)
+        # Feed scales with the thrust margin: thrust is linear in feed at a given material.
+        ratio = np.where(thrust > 1.0, self.target / np.maximum(thrust, 1.0), 2.0)
+        self.feed = np.clip(self.feed * np.clip(ratio, 0.8, 1.25), 0.2e-3, self.max_feed)
+        in_far = self.phases.cortices_left == 1
+        feed = np.where((in_far & self.phases.in_cortex) | felt, np.minimum(self.feed, self.slow_feed), self.feed)
+        self.since = np.where(felt, np.maximum(self.since, 0) + 1, -1)
+        actions = np.empty((obs.shape[0], 2), dtype=np.float32)
+        actions[:, 0] = np.where(self.since > self.clear_steps, -1.0, feed_action(feed))
+        actions[:, 1] = self.trigger
+        return actions

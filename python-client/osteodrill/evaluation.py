@@ -1,0 +1,166 @@
+"""Seeded evaluation: run a policy on given seeds, get per-episode records and a summary.
+
+    result = osteodrill.evaluate(policy, task="FeedControl", seeds=range(100))
+    assert result.summary["success_rate"] >= 0.9
+
+Every episode is episode 0 of its seed, so the records depend on the seeds and the policy
+alone: the same seeds give the same numbers, bit for bit, on any machine of the same kind
+and whatever the server's thread count. ``policy`` is a callable ``obs_batch -> actions``
+(optionally with ``reset(mask)`` for per-env state), or a Stable-Baselines3 model (its
+``predict`` is used, deterministic).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+from .envs import OsteodrillVectorEnv
+from .server import Server
+
+
+@dataclasses.dataclass
+class Evaluation:
+    """Per-episode ``records`` (in seed order) and their ``summary``."""
+
+    task: str
+    records: list[dict[str, Any]]
+    summary: dict[str, float]
+
+    def table(self, title: str | None = None) -> str:
+        """The summary as an aligned two-column table."""
+        rows = [(k, f"{v:.4g}" if isinstance(v, float) else str(v)) for k, v in self.summary.items()]
+        width = max(len(k) for k, _ in rows)
+        head = [title] if title else []
+        return "\n".join(head + [f"{k:<{width}}  {v}" for k, v in rows])
+
+
+def as_policy(policy) -> Callable[[np.ndarray], np.ndarray]:
+    """A batch policy: SB3 models (anything with ``predict``) act deterministically."""
+    if hasattr(policy, "predict"):
+        return lambda obs: policy.predict(obs, deterministic=True)[0]
+    return policy
+
+
+def _summary(records: list[dict[str, Any]]) -> dict[str, float]:
+    def col(k):
+        return np.array([r[k] for r in records], dtype=float)
+
+    over = col("overshoot_m") * 1e3
+    s: dict[str, float] = {
+        "episodes": len(records),
+        "success_rate": float(col("success").mean()),
+        "injury_rate": float(col("injury").mean()),
+        "necrosis_rate": float(col("necrosis").mean()),
+        "false_alarm_rate": float(col("false_alarm").mean()),
+        "truncated_rate": float(col("truncated").mean()),
+        "mean_return": float(col("return").mean()),
+        "overshoot_mean_mm": float(over.mean()),
+        "overshoot_p50_mm": float(np.percentile(over, 50)),
+        "overshoot_p95_mm": float(np.percentile(over, 95)),
+        "overshoot_max_mm": float(over.max()),
+        "peak_thrust_mean_n": float(col("peak_thrust_n").mean()),
+        "peak_temperature_mean_c": float(col("peak_temperature_c").mean()),
+    }
+    t = col("time_to_breakthrough_s")
+    s["time_to_breakthrough_mean_s"] = float(np.nanmean(t)) if np.isfinite(t).any() else float("nan")
+    return s
+
+
+def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100), num_envs: int = 64,
+             server: Server | None = None, address: str | None = None, progress: bool = False,
+             config: str | Mapping | None = None, **tables) -> Evaluation:
+    """Runs one episode per seed with ``policy`` and returns records and summary.
+
+    Args:
+        policy: callable ``obs (N, ...) -> actions (N, ...)``, or an SB3 model.
+        task: ``"FeedControl"`` or ``"Breakthrough"``.
+        seeds: one episode per seed (episode 0 of that seed).
+        num_envs: envs stepped together (does not change the results for a policy that
+            treats rows independently).
+        server / address: where to run (default: a server of its own).
+        progress: show a tqdm progress bar.
+        config, tables: model configuration, as for the environments.
+    """
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("seeds is empty")
+    act = as_policy(policy)
+    reset_policy = None if hasattr(policy, "predict") else getattr(policy, "reset", None)
+    n = min(num_envs, len(seeds))
+    envs = OsteodrillVectorEnv(task, num_envs=n, autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED, server=server, address=address, config=config, **tables)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(seeds), desc=f"evaluate {task}", unit="episode")
+    try:
+        records: dict[int, dict[str, Any]] = {}
+        slot_seed = np.array(seeds[:n], dtype=np.int64)
+        next_seed = n
+        active = np.ones(n, dtype=bool)
+        obs, _ = envs.reset(seed=slot_seed.tolist())
+        if reset_policy:
+            reset_policy(None)
+        ret = np.zeros(n)
+        length = np.zeros(n, dtype=np.int64)
+        peak_thrust = np.zeros(n)
+        peak_temp = np.zeros(n)
+        t_break = np.full(n, np.nan)
+        order = {s: k for k, s in enumerate(seeds)}
+        while active.any():
+            actions = np.asarray(act(obs))
+            obs, reward, term, trunc, info = envs.step(actions)
+            ret += np.where(active, reward, 0.0)
+            length += active
+            peak_thrust = np.maximum(peak_thrust, info["thrust_n"])
+            peak_temp = np.maximum(peak_temp, info["temperature_c"])
+            newly = np.isnan(t_break) & info["breakthrough_complete"]
+            t_break = np.where(newly, info["time_s"], t_break)
+            done = active & (term | trunc)
+            if not done.any():
+                continue
+            for i in np.flatnonzero(done):
+                records[order[int(slot_seed[i])]] = {
+                    "seed": int(slot_seed[i]), "return": float(ret[i]), "length": int(length[i]),
+                    "terminated": bool(term[i]), "truncated": bool(trunc[i]),
+                    **{k: v[i].item() for k, v in info.items() if not k.startswith("_")},
+                    "peak_thrust_n": float(peak_thrust[i]), "peak_temperature_c": float(peak_temp[i]),
+                    "time_to_breakthrough_s": float(t_break[i]),
+                }
+                if bar is not None:
+                    bar.update(1)
+            # Refill finished slots with the next seeds; slots with none left go idle.
+            refill = np.zeros(n, dtype=bool)
+            for i in np.flatnonzero(done):
+                if next_seed < len(seeds):
+                    slot_seed[i] = seeds[next_seed]
+                    next_seed += 1
+                    refill[i] = True
+                else:
+                    active[i] = False
+            if refill.any():
+                obs_new, _ = envs.reset(seed=slot_seed.tolist(), options={"reset_mask": refill})
+                obs = np.where(refill.reshape(-1, *([1] * (obs.ndim - 1))), obs_new, obs)
+                if reset_policy:
+                    reset_policy(refill)
+            for arr, value in ((ret, 0.0), (length, 0), (peak_thrust, 0.0), (peak_temp, 0.0), (t_break, np.nan)):
+                arr[done] = value
+            if not active.any():
+                break
+            # Idle slots keep stepping their ended episode only if autoreset allowed it; with
+            # autoreset disabled the server refuses that, so give them a fresh (unrecorded) one.
+            idle = done & ~refill
+            if idle.any():
+                obs_idle, _ = envs.reset(options={"reset_mask": idle})
+                obs = np.where(idle.reshape(-1, *([1] * (obs.ndim - 1))), obs_idle, obs)
+    finally:
+        envs.close()
+        if bar is not None:
+            bar.close()
+    ordered = [records[k] for k in range(len(seeds))]
+    return Evaluation(task, ordered, _summary(ordered))
