@@ -78,7 +78,11 @@ def main() -> None:
         env = gymnasium.make("osteodrill/FeedControl-v0", server=server).unwrapped
         env.reset(seed=0)
         action = np.array([-0.2, 0.0], dtype=np.float32)
-        step = latencies(lambda: env.step(action), args.calls)
+        def one_step():
+            if any(env.step(action)[2:4]):
+                env.reset()
+
+        step = latencies(one_step, args.calls)
         env.close()
         with grpc.insecure_channel(server.address) as channel:
             stub = pb_grpc.OsteodrillStub(channel)

@@ -38,9 +38,11 @@ AUTORESET_MODES = {
 }
 
 
-def decode(t: pb.Tensor) -> np.ndarray:
-    """A Tensor as a (writable) numpy array of its dtype and shape."""
-    return np.frombuffer(t.data, dtype=_DTYPES[t.dtype]).reshape(tuple(t.shape)).copy()
+def decode(t: pb.Tensor, writable: bool = False) -> np.ndarray:
+    """A Tensor as a numpy array of its dtype and shape: a read-only view of the message's
+    bytes, or a writable copy."""
+    a = np.frombuffer(t.data, dtype=_DTYPES[t.dtype]).reshape(tuple(t.shape))
+    return a.copy() if writable else a
 
 
 def encode_f32(a: np.ndarray) -> pb.Tensor:
@@ -165,7 +167,7 @@ class Session:
         if mask is not None:
             req.reset_mask.extend(bool(m) for m in np.asarray(mask).reshape(-1))
         r = self.client.call("Reset", req)
-        return decode(r.obs), {k: decode(v) for k, v in r.info.items()}, decode(r.episode)
+        return decode(r.obs, writable=True), {k: decode(v) for k, v in r.info.items()}, decode(r.episode)
 
     def _request(self, actions) -> pb.StepRequest:
         a = np.asarray(actions, dtype=np.float32)
@@ -177,9 +179,11 @@ class Session:
     def _result(r: pb.StepResponse) -> StepResult:
         has_final = r.HasField("final_obs")
         return StepResult(
-            obs=decode(r.obs), reward=decode(r.reward), terminated=decode(r.terminated), truncated=decode(r.truncated),
+            # Observations are handed to user code, which may normalise them in place: copies.
+            # The rest are read-only views of the message's bytes.
+            obs=decode(r.obs, writable=True), reward=decode(r.reward), terminated=decode(r.terminated), truncated=decode(r.truncated),
             info={k: decode(v) for k, v in r.info.items()}, episode=decode(r.episode),
-            final_obs=decode(r.final_obs) if has_final else None, final_mask=decode(r.final_mask) if has_final else None,
+            final_obs=decode(r.final_obs, writable=True) if has_final else None, final_mask=decode(r.final_mask) if has_final else None,
         )
 
     def step(self, actions) -> StepResult:

@@ -122,7 +122,8 @@ class OsteodrillEnv(gymnasium.Env):
         self.observation_space = space_from_spec(self.spec_proto.observation)
         self.action_space = space_from_spec(self.spec_proto.action)
         self._discrete = isinstance(self.action_space, gymnasium.spaces.Discrete)
-        self._trace = _render.Trace(1)
+        # The history for frames costs Python work per step: keep it only when rendering.
+        self._trace = _render.Trace(1) if render_mode == "rgb_array" else _render.NoTrace()
 
     @property
     def session(self) -> Session:
@@ -181,18 +182,17 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._step = self.session.step_streamed if streaming else self.session.step
-        self._trace = _render.Trace(self.num_envs)
+        self._trace = _render.Trace(self.num_envs) if render_mode == "rgb_array" else _render.NoTrace()
 
     @property
     def session(self) -> Session:
         return self._backend.session
 
-    @staticmethod
-    def _infos(info: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        out: dict[str, np.ndarray] = {}
-        for k, v in info.items():
-            out[k] = v
-            out["_" + k] = np.ones(v.shape[0], dtype=bool)
+    def _infos(self, info: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        # Every env reports every field, so one all-true mask serves all "_name" keys.
+        present = np.ones(self.num_envs, dtype=bool)
+        out: dict[str, np.ndarray] = dict(info)
+        out.update({"_" + k: present for k in info})
         return out
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):

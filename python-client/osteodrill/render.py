@@ -14,6 +14,16 @@ DEPTH_RANGE_M = (-1e-3, 40e-3)
 DRILL_DIAMETER_M = 3.2e-3
 
 
+class NoTrace:
+    """Stands in for :class:`Trace` when nothing is rendered."""
+
+    def clear(self, mask=None) -> None:
+        pass
+
+    def add(self, info) -> None:
+        pass
+
+
 class Trace:
     """A ring buffer of (depth, layer, thrust) per env, for drawing."""
 

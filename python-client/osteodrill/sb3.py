@@ -32,6 +32,7 @@ class OsteodrillVecEnv(VecEnv):
                  max_episode_steps: int | None = None, streaming: bool = False, config: str | Mapping | None = None, **tables):
         self._backend = _Backend(task, num_envs, "same_step", merge_config(task, config, tables, max_episode_steps), address, server, threads, timeout_s, seed)
         self.task = task
+        self.render_mode = None
         self.spec_proto = self._backend.session.spec
         super().__init__(num_envs, space_from_spec(self.spec_proto.observation), space_from_spec(self.spec_proto.action))
         self._discrete = self.spec_proto.action.WhichOneof("kind") == "discrete"
@@ -40,7 +41,6 @@ class OsteodrillVecEnv(VecEnv):
         self._actions = None
         self._returns = np.zeros(num_envs)
         self._lengths = np.zeros(num_envs, dtype=np.int64)
-        self.render_mode = None
 
     @property
     def session(self):

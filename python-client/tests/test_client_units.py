@@ -49,7 +49,10 @@ def test_tensor_round_trip():
     assert t.dtype == pb.DATA_TYPE_FLOAT32 and list(t.shape) == [2, 3]
     b = decode(t)
     np.testing.assert_array_equal(a, b)
-    b[0, 0] = 7.0  # decoded arrays are writable copies
+    assert not b.flags.writeable  # a view of the message's bytes
+    c = decode(t, writable=True)
+    c[0, 0] = 7.0  # observations are decoded as writable copies
+    assert b[0, 0] == 0.0
     flags = decode(pb.Tensor(dtype=pb.DATA_TYPE_BOOL, shape=[3], data=bytes([1, 0, 1])))
     assert flags.dtype == bool and flags.tolist() == [True, False, True]
 
