@@ -137,6 +137,8 @@ fn info_column(name: &str, info: &[StepInfo]) -> proto::Tensor {
         "cem43_min" => value(|i| i.cem43_min),
         "time_s" => value(|i| i.time_s),
         "exit_depth_m" => value(|i| i.exit_depth_m),
+        "onset_time_s" => value(|i| i.onset_time_s),
+        "alarm_time_s" => value(|i| i.alarm_time_s),
         other => unreachable!("info field {other} has no wire encoding"),
     }
 }

@@ -1,22 +1,29 @@
+//! Quick look at the Breakthrough task per detector: `cargo run --release --example plunge -p osteodrill-sim [EPISODES]`.
+use osteodrill_sim::detector::DetectorKind;
 use osteodrill_sim::{AutoresetMode, Batch, Breakthrough, ModelConfig, Seeds};
 fn main() {
-    let cfg = ModelConfig::default();
-    let n = 200;
-    let mut b = Batch::new(Breakthrough::new(&cfg), n, 0, AutoresetMode::Disabled).unwrap();
-    b.reset(Seeds::Base(0), None).unwrap();
-    let mut done = vec![None; n];
-    let mut steps = 0;
-    while done.iter().any(|d| d.is_none()) && steps < 6000 {
-        let mask: Vec<bool> = done.iter().map(|d| d.is_some()).collect();
-        if mask.iter().any(|&m| m) { b.reset(Seeds::Base(100000), Some(&mask)).unwrap(); }
-        b.step(&vec![0.0; n]).unwrap(); steps += 1;
-        let v = b.view();
-        for i in 0..n { if done[i].is_none() && (v.terminated[i] || v.truncated[i]) { done[i] = Some((v.info[i].overshoot_m*1e3, v.info[i].injury, v.info[i].time_s, v.truncated[i])); } }
+    let n: usize = std::env::args().nth(1).map(|a| a.parse().unwrap()).unwrap_or(200);
+    for kind in DetectorKind::ALL {
+        let mut cfg = ModelConfig::default();
+        cfg.detector.kind = kind;
+        let mut b = Batch::new(Breakthrough::new(&cfg), n, 0, AutoresetMode::Disabled).unwrap();
+        b.reset(Seeds::Base(0), None).unwrap();
+        let mut done = vec![None; n];
+        while done.iter().any(|d| d.is_none()) {
+            let mask: Vec<bool> = done.iter().map(|d| d.is_some()).collect();
+            if mask.iter().any(|&m| m) { b.reset(Seeds::Continue, Some(&mask)).unwrap(); }
+            b.step(&vec![0.0; n]).unwrap();
+            let v = b.view();
+            for i in 0..n { if done[i].is_none() && (v.terminated[i] || v.truncated[i]) { done[i] = Some(v.info[i]); } }
+        }
+        let d: Vec<_> = done.into_iter().map(|x| x.unwrap()).collect();
+        let fa = d.iter().filter(|i| i.false_alarm).count();
+        let miss = d.iter().filter(|i| i.injury).count();
+        let mut o: Vec<f64> = d.iter().filter(|i| !i.injury && !i.false_alarm).map(|i| i.overshoot_m * 1e3).collect();
+        o.sort_by(f64::total_cmp);
+        let q = |p: f64| if o.is_empty() { f64::NAN } else { o[((o.len() - 1) as f64 * p) as usize] };
+        let lat: Vec<f64> = d.iter().filter(|i| !i.false_alarm && i.alarm_time_s.is_finite()).map(|i| (i.alarm_time_s - i.onset_time_s) * 1e3).collect();
+        let lat_mean = lat.iter().sum::<f64>() / lat.len().max(1) as f64;
+        println!("{:<18} false_alarm {fa:>4} miss {miss:>4} overshoot p50 {:.2} p95 {:.2} max {:.2} mm latency {lat_mean:.0} ms", kind.name(), q(0.5), q(0.95), q(1.0));
     }
-    let mut o: Vec<f64> = done.iter().map(|d| d.unwrap().0).collect();
-    o.sort_by(|a,b| a.partial_cmp(b).unwrap());
-    let inj = done.iter().filter(|d| d.unwrap().1).count();
-    let tr = done.iter().filter(|d| d.unwrap().3).count();
-    let t: f64 = done.iter().map(|d| d.unwrap().2).sum::<f64>() / n as f64;
-    println!("plunge mm p5 {:.1} p50 {:.1} p95 {:.1} max {:.1}; injuries {inj}/{n}; truncated {tr}; mean episode {t:.1}s", o[n/20], o[n/2], o[n*19/20], o[n-1]);
 }

@@ -65,6 +65,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
+use crate::detector::Detector;
 use crate::error::ConfigError;
 use crate::params::{FeedMode, MasterMode, ModelConfig};
 use crate::rig::RigInput;
@@ -169,6 +170,8 @@ impl Task for Breakthrough {
             params: self.config.breakthrough,
             max_steps: self.spec.max_episode_steps,
             hand: DrawnHand::default(),
+            detector: Detector::new(&self.config.detector, self.config.timing.haptic_period_s),
+            alarm_time_s: f64::NAN,
             stop_at_s: None,
             false_alarm: false,
             release_at_s: f64::INFINITY,
@@ -198,6 +201,10 @@ pub struct BreakthroughEnv {
     params: BreakthroughParams,
     max_steps: u32,
     hand: DrawnHand,
+    /// The built-in detector (`detector.kind`; `none` leaves stopping to the agent and the hand).
+    detector: Detector,
+    /// When the stop was decided (agent or detector), s.
+    alarm_time_s: f64,
     /// When the stop takes effect (trigger released), s.
     stop_at_s: Option<f64>,
     false_alarm: bool,
@@ -211,6 +218,19 @@ impl BreakthroughEnv {
     /// The hand of the current episode.
     pub fn hand(&self) -> &DrawnHand {
         &self.hand
+    }
+
+    /// The stop decision (agent or detector), once: the trigger is released after the stop
+    /// latency, and the hand, told to stop, lets go after its reaction time.
+    fn stop(&mut self) {
+        if self.stop_at_s.is_some() {
+            return;
+        }
+        let s = self.core.rig.last();
+        self.alarm_time_s = s.t_s;
+        self.stop_at_s = Some(s.t_s + self.params.stop_latency_s);
+        self.false_alarm = s.depth_m < self.core.bone.exit_depth_m();
+        self.release_at_s = self.release_at_s.min(s.t_s + self.hand.reaction_time_s);
     }
 
     fn write_row(row: &mut [f32], s: &crate::rig::CycleSample) {
@@ -245,6 +265,8 @@ impl Env for BreakthroughEnv {
         self.false_alarm = false;
         self.release_at_s = f64::INFINITY;
         self.peak_thrust_n = 0.0;
+        self.detector = Detector::new(&self.core.config.detector, self.core.config.timing.haptic_period_s);
+        self.alarm_time_s = f64::NAN;
         let s = *self.core.rig.last();
         for row in obs.chunks_exact_mut(SIGNALS) {
             Self::write_row(row, &s);
@@ -253,12 +275,8 @@ impl Env for BreakthroughEnv {
     }
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Transition {
-        let now = self.core.rig.last().t_s;
-        if action[0] >= 0.5 && self.stop_at_s.is_none() {
-            self.stop_at_s = Some(now + self.params.stop_latency_s);
-            self.false_alarm = self.core.rig.last().depth_m < self.core.bone.exit_depth_m();
-            // Told to stop, the hand lets go after its reaction time too.
-            self.release_at_s = self.release_at_s.min(now + self.hand.reaction_time_s);
+        if action[0] >= 0.5 {
+            self.stop();
         }
         let k1 = self.core.config.slave.speed_ref_gain;
         let fraction = self.core.config.hand.perceive_fraction;
@@ -278,6 +296,9 @@ impl Env for BreakthroughEnv {
             let trigger = if stopped { 0.0 } else { hand.spindle_speed_rad_s / k1 };
             let s = *self.core.cycle(&RigInput { trigger, feed: push, load_torque_nm: 0.0 });
             Self::write_row(row, &s);
+            if self.detector.update(&s) {
+                self.stop();
+            }
             // The hand feels breakthrough when, with the far cortex giving way, the thrust has
             // fallen to `perceive_fraction` of its peak there; it lets go a reaction time later.
             if s.depth_m >= far_start {
@@ -291,6 +312,7 @@ impl Env for BreakthroughEnv {
         let s = *self.core.rig.last();
         let mut info = self.core.truth();
         info.false_alarm = self.false_alarm;
+        info.alarm_time_s = self.alarm_time_s;
         let stopped = s.t_s >= self.release_at_s || self.stop_at_s.is_some_and(|at| s.t_s >= at);
         let at_rest = stopped && s.feed_rate_m_s.abs() < self.params.rest_speed_m_s;
         let terminated = info.injury || at_rest;

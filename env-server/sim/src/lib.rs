@@ -16,6 +16,7 @@
 pub mod batch;
 pub mod bone;
 pub mod breakthrough;
+pub mod detector;
 pub mod error;
 pub mod feed_control;
 pub mod params;

@@ -783,6 +783,8 @@ pub struct ModelConfig {
     pub feed_control: crate::feed_control::FeedControlParams,
     /// Stop, rewards and episode end of the `Breakthrough` task.
     pub breakthrough: crate::breakthrough::BreakthroughParams,
+    /// The built-in breakthrough detector of the `Breakthrough` task.
+    pub detector: crate::detector::DetectorParams,
 }
 
 impl ModelConfig {
@@ -806,7 +808,8 @@ impl ModelConfig {
         self.thermal.validate()?;
         self.bone.validate()?;
         self.feed_control.validate()?;
-        self.breakthrough.validate()
+        self.breakthrough.validate()?;
+        self.detector.validate()
     }
 }
 

@@ -103,6 +103,10 @@ pub struct StepInfo {
     pub time_s: f64,
     /// Depth of the far-cortex exit of this episode's bone, m.
     pub exit_depth_m: f64,
+    /// When the apex first passed the far-cortex exit (breakthrough onset), s; NaN before.
+    pub onset_time_s: f64,
+    /// Breakthrough task: when the stop was decided (agent or built-in detector), s; NaN if not.
+    pub alarm_time_s: f64,
 }
 
 impl StepInfo {
@@ -125,6 +129,8 @@ impl StepInfo {
             f("cem43_min", "min", 0.0, f32::INFINITY, "CEM43 thermal dose"),
             f("time_s", "s", 0.0, f32::INFINITY, "episode time"),
             f("exit_depth_m", "m", 0.0, f32::INFINITY, "depth of the far-cortex exit"),
+            f("onset_time_s", "s", 0.0, f32::INFINITY, "time of breakthrough onset (NaN before it)"),
+            f("alarm_time_s", "s", 0.0, f32::INFINITY, "time the stop was decided (NaN if not)"),
         ]
     }
 }
@@ -166,6 +172,8 @@ pub struct Drilling {
     /// draws per haptic cycle, where ChaCha's cost showed in the profile.
     pub noise: NoiseRng,
     pub steps: u32,
+    /// Time of breakthrough onset, s (NaN before it).
+    pub onset_time_s: f64,
 }
 
 /// The generator of sensor noise within an episode.
@@ -180,6 +188,7 @@ impl Drilling {
             rng: crate::episode_rng(0, 0),
             noise: NoiseRng::new(0),
             steps: 0,
+            onset_time_s: f64::NAN,
         }
     }
 
@@ -190,12 +199,17 @@ impl Drilling {
         self.noise = NoiseRng::new(self.rng.random());
         self.rig.reset();
         self.steps = 0;
+        self.onset_time_s = f64::NAN;
     }
 
     /// One haptic cycle.
     #[inline]
     pub fn cycle(&mut self, input: &RigInput) -> &CycleSample {
-        self.rig.step_cycle(&self.bone, input, &mut self.noise)
+        let s = self.rig.step_cycle(&self.bone, input, &mut self.noise);
+        if self.onset_time_s.is_nan() && s.depth_m >= self.bone.exit_depth_m() {
+            self.onset_time_s = s.t_s;
+        }
+        s
     }
 
     /// Ground truth for the rig's current state.
@@ -219,6 +233,8 @@ impl Drilling {
             cem43_min: s.cem43_min,
             time_s: s.t_s,
             exit_depth_m: self.bone.exit_depth_m(),
+            onset_time_s: self.onset_time_s,
+            alarm_time_s: f64::NAN,
         }
     }
 }
