@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import pathlib
 import subprocess
 import sys
@@ -66,6 +67,33 @@ def demo(args) -> int:
     return 0
 
 
+def bench_detectors(args) -> int:
+    from . import detectors as det
+
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = args.detectors.split(",") if args.detectors else list(det.BUILTIN)
+    sites = args.sites.split(",") if args.sites else list(det.SITES)
+    start = time.monotonic()
+    with Server() as server:
+        result = det.benchmark(names, episodes=args.episodes, seed=args.seed, sites=sites, osteoporotic=not args.no_osteoporotic,
+                               stop_latency_s=args.latency, server=server, progress=True)
+        print(f"\n{args.episodes} episodes per detector ({result.settings['episodes_per_variant']} per variant: "
+              f"{', '.join(result.settings['variants'])}), seed {args.seed}, stop latency {args.latency * 1e3:.0f} ms, "
+              f"{time.monotonic() - start:.0f} s\n")
+        print(result.table())
+        plunge = det.plunge_distribution(episodes=min(500, args.episodes), seed=args.seed, server=server)
+        print(f"\nplunge without a detector (generic bone, critical structure out of reach, {plunge['episodes']} hands): "
+              f"p5 {plunge['p5_mm']:.1f}, p50 {plunge['p50_mm']:.1f}, p95 {plunge['p95_mm']:.1f}, max {plunge['max_mm']:.1f} mm; "
+              f"{plunge['within_5_13_mm'] * 100:.0f} % within the measured 5–13 mm")
+        print(f"hand: {plunge['hand']}")
+        (out / "detectors.json").write_text(json.dumps({**json.loads(result.to_json()), "plunge": plunge}, indent=2))
+        det.plot_overshoot(result, out / "overshoot.png")
+        det.plot_trace(names, out / "trace.png", seed=args.seed, stop_latency_s=args.latency, server=server)
+    print(f"\nwrote {out / 'detectors.json'}, {out / 'overshoot.png'}, {out / 'trace.png'}")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m osteodrill", description="osteodrill: bone-drilling RL environments")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -76,6 +104,15 @@ def main(argv=None) -> int:
     d.add_argument("--eval-episodes", type=int, default=200, help="evaluation episodes (default: 200)")
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=demo)
+    b = sub.add_parser("bench-detectors", help="benchmark breakthrough detectors on seeded bones")
+    b.add_argument("--episodes", type=int, default=1000, help="episodes per detector, split over the site variants (default: 1000)")
+    b.add_argument("--seed", type=int, default=0, help="first seed (default: 0)")
+    b.add_argument("--detectors", default="", help="comma-separated built-ins (default: all)")
+    b.add_argument("--sites", default="", help="comma-separated site presets (default: all)")
+    b.add_argument("--no-osteoporotic", action="store_true", help="leave out the osteoporotic variants")
+    b.add_argument("--latency", type=float, default=0.01, help="stop latency after an alarm, s (default: 0.01, robotic)")
+    b.add_argument("--out", default="out/detectors", help="directory for JSON and plots (default: out/detectors)")
+    b.set_defaults(func=bench_detectors)
     args = parser.parse_args(argv)
     return args.func(args)
 

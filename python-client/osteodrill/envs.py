@@ -26,7 +26,7 @@ from .server import Server
 from .v1 import osteodrill_pb2 as pb
 
 #: The configuration tables a keyword argument may name.
-CONFIG_TABLES = ("timing", "slave", "master", "haptic", "bit", "feed", "hand", "sensors", "thermal", "bone", "feed_control", "breakthrough")
+CONFIG_TABLES = ("timing", "slave", "master", "haptic", "bit", "feed", "hand", "sensors", "thermal", "bone", "feed_control", "breakthrough", "detector")
 
 _TIME_LIMIT_TABLE = {"FeedControl": "feed_control", "Breakthrough": "breakthrough"}
 

@@ -121,9 +121,10 @@ def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100
             peak_temp = np.maximum(peak_temp, info["temperature_c"])
             newly = np.isnan(t_break) & info["breakthrough_complete"]
             t_break = np.where(newly, info["time_s"], t_break)
-            done = active & (term | trunc)
-            if not done.any():
+            ended = term | trunc
+            if not ended.any():
                 continue
+            done = active & ended
             for i in np.flatnonzero(done):
                 records[order[int(slot_seed[i])]] = {
                     "seed": int(slot_seed[i]), "return": float(ret[i]), "length": int(length[i]),
@@ -134,7 +135,9 @@ def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100
                 }
                 if bar is not None:
                     bar.update(1)
-            # Refill finished slots with the next seeds; slots with none left go idle.
+            # Finished slots take the next seeds; slots with none left go idle. Autoreset is
+            # disabled, so every ended env is reset: idle ones into an unrecorded episode of
+            # their own stream, so that the batch can go on stepping.
             refill = np.zeros(n, dtype=bool)
             for i in np.flatnonzero(done):
                 if next_seed < len(seeds):
@@ -143,21 +146,20 @@ def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100
                     refill[i] = True
                 else:
                     active[i] = False
-            if refill.any():
-                obs_new, _ = envs.reset(seed=slot_seed.tolist(), options={"reset_mask": refill})
-                obs = np.where(refill.reshape(-1, *([1] * (obs.ndim - 1))), obs_new, obs)
-                if reset_policy:
-                    reset_policy(refill)
             for arr, value in ((ret, 0.0), (length, 0), (peak_thrust, 0.0), (peak_temp, 0.0), (t_break, np.nan)):
                 arr[done] = value
             if not active.any():
                 break
-            # Idle slots keep stepping their ended episode only if autoreset allowed it; with
-            # autoreset disabled the server refuses that, so give them a fresh (unrecorded) one.
-            idle = done & ~refill
+            expand = (-1, *([1] * (obs.ndim - 1)))
+            if refill.any():
+                obs_new, _ = envs.reset(seed=slot_seed.tolist(), options={"reset_mask": refill})
+                obs = np.where(refill.reshape(expand), obs_new, obs)
+                if reset_policy:
+                    reset_policy(refill)
+            idle = ended & ~refill
             if idle.any():
                 obs_idle, _ = envs.reset(options={"reset_mask": idle})
-                obs = np.where(idle.reshape(-1, *([1] * (obs.ndim - 1))), obs_idle, obs)
+                obs = np.where(idle.reshape(expand), obs_idle, obs)
     finally:
         envs.close()
         if bar is not None:

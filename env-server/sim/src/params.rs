@@ -427,8 +427,9 @@ pub struct HandParams {
     pub force_wobble_hz: Interval,
     /// Hand + drill mass m_h, kg. Default [0.8, 1.2] around 1 kg (MODEL.md §4 allows 0.5–2).
     pub mass_kg: Interval,
-    /// Arm damping b_h, N·s/m. Default [800, 1500] around 1000 (MODEL.md §4 allows 300–3000;
-    /// the narrower default keeps the no-detector plunge inside the measured 5–13 mm).
+    /// Arm damping b_h, N·s/m. Default [1000, 2000] (MODEL.md §4 allows 300–3000; this
+    /// range puts the no-detector plunge at p5 4.9, p50 7.6, p95 12.2 mm over 500 hands,
+    /// inside the measured 5–13 mm: `python -m osteodrill bench-detectors` prints it).
     pub arm_damping_n_s_per_m: Interval,
     /// Reaction time from feeling breakthrough (or hearing an alarm) to taking the force off, s.
     /// Default [0.15, 0.25] (MODEL.md §4).
@@ -436,7 +437,8 @@ pub struct HandParams {
     /// Spindle speed the hand holds the trigger at, rad/s. Default [52.4, 209.4] (500–2000 rpm).
     pub spindle_speed_rad_s: Interval,
     /// The hand feels breakthrough when the thrust has fallen to this fraction of its peak in
-    /// the far cortex, 1. Default 0.5.
+    /// the far cortex, 1. Default 0.6: in soft tissue a slow spindle still meets
+    /// F_h·C/(C + b_h) ≈ 0.3–0.5 F_h, which a lower fraction would never feel.
     pub perceive_fraction: f64,
 }
 
@@ -448,10 +450,10 @@ impl Default for HandParams {
             force_wobble: Interval(0.0, 0.08),
             force_wobble_hz: Interval(0.5, 2.0),
             mass_kg: Interval(0.8, 1.2),
-            arm_damping_n_s_per_m: Interval(800.0, 1500.0),
+            arm_damping_n_s_per_m: Interval(1000.0, 2000.0),
             reaction_time_s: Interval(0.15, 0.25),
             spindle_speed_rad_s: Interval(500.0 * PI / 30.0, 2000.0 * PI / 30.0),
-            perceive_fraction: 0.5,
+            perceive_fraction: 0.6,
         }
     }
 }

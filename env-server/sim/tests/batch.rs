@@ -116,7 +116,7 @@ fn golden_trajectory() {
 }
 
 const GOLDEN_FEED_CONTROL: &str = "7eed6376fc61a4f4a48099477a39fc6fb42a7d977a3f7770e6cfaf60c61d835a";
-const GOLDEN_BREAKTHROUGH: &str = "c3db2722c15227be33090aadc2e06441539e2790c57d6cf4a1b5dcc692c8ff7d";
+const GOLDEN_BREAKTHROUGH: &str = "efc894ce50d35e697711520a5bc846ac681205dc9c3938cb414d4e76d3c19721";
 
 fn one_env_batch<T: Task>(task: T, mode: AutoresetMode) -> Batch<T> {
     let mut b = Batch::new(task, 1, 3, mode).unwrap();

@@ -76,7 +76,7 @@ fn feed_control_necrosis_ends_the_episode() {
 #[test]
 fn breakthrough_without_a_detector_plunges() {
     // The hand alone: it lets go a reaction time (0.15–0.25 s) after the thrust halves,
-    // running at F_h/b_h ≈ 40–110 mm/s through soft tissue: millimetres past the exit.
+    // running at F_h/b_h ≈ 30–85 mm/s through soft tissue: millimetres past the exit.
     let cfg = ModelConfig::default();
     let mut plunges = Vec::new();
     for seed in 0..20 {

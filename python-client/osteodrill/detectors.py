@@ -1,0 +1,291 @@
+"""Benchmark drill-breakthrough detectors on seeded bones.
+
+A detector is one of:
+
+- the name of a built-in (:data:`BUILTIN`), run by the server at 1 kHz on the sensor
+  readings (parameters: the ``[detector]`` table, documented in the server's
+  ``osteodrill_sim::detector``);
+- a Python callable ``detector(window) -> alarm``: ``window`` is the Breakthrough
+  observation batch, shape (N, 10, 5) — every 1 kHz sample of the last 10 ms of thrust_n,
+  torque_nm, omega_rad_s, current_a, depth_m — and ``alarm`` a length-N array of bools;
+  with an optional ``reset(mask)`` for per-env state;
+- a policy on the ``Breakthrough`` task (an SB3 model: action 1 is the alarm).
+
+An alarm stops the drill after ``stop_latency_s`` (0.01 s: a robotic stop; 0.2 s: a surgeon
+told by an alarm). ``"none"`` is the hand alone: it lets go a reaction time after it feels
+the thrust drop.
+
+    from osteodrill.detectors import benchmark
+    result = benchmark(["thrust_threshold", "kalman", my_detector], episodes=1000, seed=0)
+    print(result.table())
+
+Each (detector, bone variant) runs episode 0 of seeds ``seed … seed + n − 1``: the same seeds
+give the same table, bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from .client import Client
+from .evaluation import evaluate
+from .server import Server
+
+BUILTIN = ("none", "thrust_threshold", "thrust_derivative", "torque_drop", "kalman", "cusum")
+SITES = ("generic", "femur", "tibia", "humerus", "pedicle")
+#: The osteoporosis factor range of the osteoporotic variants (MODEL.md §4: 0.5–1).
+OSTEOPOROTIC = (0.5, 0.7)
+
+METRICS = ("episodes", "detection_rate", "false_alarm_rate", "miss_rate", "overshoot_mean_mm", "overshoot_p50_mm",
+           "overshoot_p95_mm", "overshoot_max_mm", "latency_mean_ms", "latency_p95_ms")
+
+
+def summarize(records: Sequence[dict[str, Any]]) -> dict[str, float]:
+    """Detector metrics of Breakthrough episode records (as ``evaluate`` returns them).
+
+    - detection: the stop came after breakthrough onset and before the critical structure;
+    - false alarm: the stop came before onset;
+    - miss: the critical structure was reached;
+    - overshoot: depth past breakthrough completion at rest, over all episodes that were not
+      false alarms (a miss counts with the depth it reached);
+    - latency: stop decision minus onset time, over detections.
+    """
+    n = len(records)
+    fa = np.array([bool(r["false_alarm"]) for r in records])
+    miss = np.array([bool(r["injury"]) for r in records])
+    alarm = np.array([math.isfinite(r["alarm_time_s"]) for r in records])
+    detected = alarm & ~fa & ~miss
+    over = np.array([r["overshoot_m"] for r in records])[~fa] * 1e3
+    latency = np.array([r["alarm_time_s"] - r["onset_time_s"] for r in records])[detected] * 1e3
+
+    def pct(a, q):
+        return float(np.percentile(a, q)) if a.size else float("nan")
+
+    return {
+        "episodes": n,
+        "detection_rate": float(detected.mean()) if n else float("nan"),
+        "false_alarm_rate": float(fa.mean()) if n else float("nan"),
+        "miss_rate": float(miss.mean()) if n else float("nan"),
+        "overshoot_mean_mm": float(over.mean()) if over.size else float("nan"),
+        "overshoot_p50_mm": pct(over, 50),
+        "overshoot_p95_mm": pct(over, 95),
+        "overshoot_max_mm": float(over.max()) if over.size else float("nan"),
+        "latency_mean_ms": float(latency.mean()) if latency.size else float("nan"),
+        "latency_p95_ms": pct(latency, 95),
+    }
+
+
+class _CallableDetector:
+    """A window → alarm callable as a Breakthrough policy (alarm → action 1)."""
+
+    def __init__(self, fn):
+        self.fn = fn
+        self.reset = getattr(fn, "reset", None)
+
+    def __call__(self, obs):
+        return np.asarray(self.fn(obs), dtype=bool).astype(np.int64)
+
+
+def _continue(obs):
+    return np.zeros(obs.shape[0], dtype=np.int64)
+
+
+def detector_name(d) -> str:
+    if isinstance(d, str):
+        return d
+    return getattr(d, "name", None) or getattr(d, "__name__", None) or type(d).__name__
+
+
+@dataclasses.dataclass
+class DetectorBenchmark:
+    """Records per (detector, variant), and the metrics per detector overall and per variant."""
+
+    records: dict[str, dict[str, list[dict[str, Any]]]]
+    summary: dict[str, dict[str, float]]
+    by_variant: dict[str, dict[str, dict[str, float]]]
+    settings: dict[str, Any]
+
+    def table(self) -> str:
+        cols = ["detection_rate", "false_alarm_rate", "miss_rate", "overshoot_mean_mm", "overshoot_p50_mm", "overshoot_p95_mm", "overshoot_max_mm", "latency_mean_ms"]
+        short = ["detect", "false_al", "miss", "os_mean", "os_p50", "os_p95", "os_max", "lat_ms"]
+        width = max(len(k) for k in self.summary)
+        lines = [f"{'detector':<{width}}  {'n':>6}  " + "  ".join(f"{s:>8}" for s in short)]
+        for name, m in self.summary.items():
+            lines.append(f"{name:<{width}}  {m['episodes']:>6}  " + "  ".join(f"{m[c]:>8.3f}" if "rate" in c else f"{m[c]:>8.2f}" for c in cols))
+        return "\n".join(lines)
+
+    def to_json(self) -> str:
+        return json.dumps({"settings": self.settings, "summary": self.summary, "by_variant": self.by_variant}, indent=2, allow_nan=True)
+
+
+def variants(sites: Iterable[str], osteoporotic: bool) -> list[tuple[str, dict]]:
+    out = []
+    for site in sites:
+        out.append((site, {"site": site}))
+        if osteoporotic:
+            out.append((f"{site}-osteoporotic", {"site": site, "osteoporosis": list(OSTEOPOROTIC)}))
+    return out
+
+
+def benchmark(detectors: Iterable = BUILTIN, episodes: int = 1000, seed: int = 0, sites: Iterable[str] = SITES,
+              osteoporotic: bool = True, stop_latency_s: float = 0.01, num_envs: int = 200, server: Server | None = None,
+              progress: bool = False, config: dict | None = None) -> DetectorBenchmark:
+    """Runs every detector over ``episodes`` seeded bones, split evenly over the site presets
+    (and their osteoporotic variants). ``config``: further configuration tables, applied to
+    every run (e.g. ``{"sensors": {"noise_scale": 2.0}}``)."""
+    detectors = list(detectors)
+    vs = variants(sites, osteoporotic)
+    per = max(1, episodes // len(vs))
+    own = server is None
+    server = server or Server()
+    records: dict[str, dict[str, list]] = {}
+    summary: dict[str, dict[str, float]] = {}
+    by_variant: dict[str, dict[str, dict[str, float]]] = {}
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=per * len(vs) * len(detectors), desc="bench-detectors", unit="episode")
+    try:
+        for d in detectors:
+            name = detector_name(d)
+            if isinstance(d, str):
+                if d not in BUILTIN:
+                    raise ValueError(f"unknown built-in detector {d!r}; known: {BUILTIN}")
+                policy, kind = _continue, d
+            elif hasattr(d, "predict"):
+                policy, kind = d, "none"
+            else:
+                policy, kind = _CallableDetector(d), "none"
+            records[name], by_variant[name] = {}, {}
+            for vname, bone in vs:
+                tables = {k: dict(v) for k, v in (config or {}).items()}
+                tables.setdefault("bone", {}).update(bone)
+                tables.setdefault("detector", {})["kind"] = kind
+                tables.setdefault("breakthrough", {})["stop_latency_s"] = stop_latency_s
+                if hasattr(policy, "reset") and callable(policy.reset):
+                    policy.reset(None)
+                ev = evaluate(policy, "Breakthrough", range(seed, seed + per), num_envs=min(num_envs, per), server=server, config=tables)
+                records[name][vname] = ev.records
+                by_variant[name][vname] = summarize(ev.records)
+                if bar is not None:
+                    bar.update(per)
+            summary[name] = summarize([r for v in records[name].values() for r in v])
+    finally:
+        if bar is not None:
+            bar.close()
+        if own:
+            server.close()
+    settings = {"episodes_per_variant": per, "seed": seed, "variants": [v for v, _ in vs], "stop_latency_s": stop_latency_s, "config": config or {}}
+    return DetectorBenchmark(records, summary, by_variant, settings)
+
+
+def plunge_distribution(episodes: int = 500, seed: int = 0, server: Server | None = None) -> dict[str, Any]:
+    """The hand alone (no detector) on the generic preset with the critical structure moved
+    out of reach (40 mm), so no plunge is cut short: the plunge depth past breakthrough
+    completion, and the hand parameters that produce it (MODEL.md §4: 5–13 mm measured for
+    experienced hands)."""
+    tables = {"bone": {"site": "generic", "critical_distance_m": [0.04, 0.04]}, "detector": {"kind": "none"}}
+    own = server is None
+    server = server or Server()
+    try:
+        ev = evaluate(_continue, "Breakthrough", range(seed, seed + episodes), num_envs=min(200, episodes), server=server, config=tables)
+        # The hand as the server has it (its effective configuration), not a copy of the defaults.
+        client = Client(server.address, server=server)
+        session = client.create_session("Breakthrough", 1, config=tables)
+        hand = tomllib.loads(session.config_toml)["hand"]
+        session.close()
+        client.close()
+    finally:
+        if own:
+            server.close()
+    depth = np.array([r["overshoot_m"] for r in ev.records]) * 1e3
+    return {
+        "episodes": episodes, "p5_mm": float(np.percentile(depth, 5)), "p50_mm": float(np.percentile(depth, 50)),
+        "p95_mm": float(np.percentile(depth, 95)), "mean_mm": float(depth.mean()), "max_mm": float(depth.max()),
+        "within_5_13_mm": float(((depth >= 5) & (depth <= 13)).mean()), "hand": hand, "depths_mm": depth.tolist(),
+    }
+
+
+def plot_overshoot(result: DetectorBenchmark, path) -> None:
+    """Box plot of the overshoot past breakthrough per detector (false alarms left out)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(result.records)
+    data = [[r["overshoot_m"] * 1e3 for v in result.records[n].values() for r in v if not r["false_alarm"]] or [0.0] for n in names]
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    ax.boxplot(data, whis=(5, 95), showfliers=True, flierprops={"markersize": 2})
+    ax.set_xticks(range(1, len(names) + 1), names, rotation=15)
+    ax.set_ylabel("overshoot past breakthrough completion [mm]")
+    ax.set_title(f"Overshoot per detector ({result.settings['episodes_per_variant']} bones × {len(result.settings['variants'])} variants, "
+                 f"stop latency {result.settings['stop_latency_s'] * 1e3:.0f} ms; whiskers 5–95 %)")
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_trace(detectors: Sequence, path, seed: int = 0, site: str = "generic", stop_latency_s: float = 0.01, server: Server | None = None) -> None:
+    """One bone's thrust against time with no detector, each detector's alarm marked (from its
+    own run on the same bone, identical up to its alarm), and the true breakthrough shaded."""
+    import gymnasium
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .envs import OsteodrillVectorEnv
+
+    def run(kind, policy):
+        envs = OsteodrillVectorEnv("Breakthrough", num_envs=1, server=server, autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED,
+                                   bone={"site": site}, detector={"kind": kind}, breakthrough={"stop_latency_s": stop_latency_s})
+        obs, _ = envs.reset(seed=[seed])
+        if hasattr(policy, "reset") and callable(policy.reset):
+            policy.reset(None)
+        thrust, times, info_last, complete_t = [], [], None, math.nan
+        t = 0.0
+        while True:
+            a = np.asarray(policy(obs)).astype(np.int64)
+            obs, _, term, trunc, info = envs.step(a)
+            thrust.extend(obs[0, :, 0].tolist())
+            times.extend((t + 1e-3 * (k + 1) for k in range(obs.shape[1])))
+            t = float(info["time_s"][0])
+            if math.isnan(complete_t) and info["breakthrough_complete"][0]:
+                complete_t = t
+            info_last = {k: v[0].item() for k, v in info.items() if not k.startswith("_")}
+            if term[0] or trunc[0]:
+                break
+        envs.close()
+        return np.array(times), np.array(thrust), info_last, complete_t
+
+    t, f, info, complete_t = run("none", _continue)
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    ax.plot(t, f, lw=0.6, color="0.35", label="thrust reading (no detector)")
+    ax.axvspan(info["onset_time_s"], complete_t if math.isfinite(complete_t) else t[-1], color="tab:red", alpha=0.15, label="breakthrough (onset → completion)")
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, d in enumerate(x for x in detectors if detector_name(x) != "none"):
+        name = detector_name(d)
+        kind, policy = (d, _continue) if isinstance(d, str) else ("none", d if hasattr(d, "predict") else _CallableDetector(d))
+        _, _, dinfo, _ = run(kind, policy)
+        if math.isfinite(dinfo["alarm_time_s"]):
+            ax.axvline(dinfo["alarm_time_s"], color=colours[k % len(colours)], lw=1.2, ls="--", label=f"{name} alarm")
+    lo = max(0.0, info["onset_time_s"] - 3.0)
+    ax.set_xlim(lo, t[-1] + 0.05)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("thrust [N]")
+    ax.set_title(f"Breakthrough, seed {seed}, {site} bone: alarms against the true breakthrough")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
