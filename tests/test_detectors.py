@@ -1,6 +1,7 @@
 """The detector benchmark: determinism, catches on clean bones, false alarms on textured
 ones, and the metrics on hand-made records."""
 
+import json
 import math
 
 import numpy as np
@@ -14,7 +15,7 @@ CLEAN = {"bone": {"randomize": False}, "sensors": {"noise_scale": 0.0}}
 def test_same_seeds_same_table(server):
     a = det.benchmark(["thrust_threshold", "kalman"], episodes=12, seed=5, sites=("generic", "femur"), osteoporotic=False, server=server)
     b = det.benchmark(["thrust_threshold", "kalman"], episodes=12, seed=5, sites=("generic", "femur"), osteoporotic=False, server=server)
-    assert a.records == b.records and a.table() == b.table()
+    assert json.dumps(a.records, sort_keys=True) == json.dumps(b.records, sort_keys=True) and a.table() == b.table()
     assert a.settings["episodes_per_variant"] == 6
 
 

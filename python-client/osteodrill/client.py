@@ -151,6 +151,8 @@ class Session:
         self.autoreset_mode = autoreset_mode
         box = self.spec.action.WhichOneof("kind") == "box"
         self.action_shape = (num_envs, *self.spec.action.box.shape) if box else (num_envs,)
+        # Protobuf maps have no order: info dicts follow the spec's order instead.
+        self.info_names = [f.name for f in self.spec.info_fields]
         self._stream = None
         self.closed = False
 
@@ -167,7 +169,7 @@ class Session:
         if mask is not None:
             req.reset_mask.extend(bool(m) for m in np.asarray(mask).reshape(-1))
         r = self.client.call("Reset", req)
-        return decode(r.obs, writable=True), {k: decode(v) for k, v in r.info.items()}, decode(r.episode)
+        return decode(r.obs, writable=True), self._info(r.info), decode(r.episode)
 
     def _request(self, actions) -> pb.StepRequest:
         a = np.asarray(actions, dtype=np.float32)
@@ -175,14 +177,16 @@ class Session:
             a = a.reshape(self.action_shape)
         return pb.StepRequest(session_id=self.id, actions=encode_f32(a))
 
-    @staticmethod
-    def _result(r: pb.StepResponse) -> StepResult:
+    def _info(self, info) -> dict[str, np.ndarray]:
+        return {k: decode(info[k]) for k in self.info_names}
+
+    def _result(self, r: pb.StepResponse) -> StepResult:
         has_final = r.HasField("final_obs")
         return StepResult(
             # Observations are handed to user code, which may normalise them in place: copies.
             # The rest are read-only views of the message's bytes.
             obs=decode(r.obs, writable=True), reward=decode(r.reward), terminated=decode(r.terminated), truncated=decode(r.truncated),
-            info={k: decode(v) for k, v in r.info.items()}, episode=decode(r.episode),
+            info=self._info(r.info), episode=decode(r.episode),
             final_obs=decode(r.final_obs, writable=True) if has_final else None, final_mask=decode(r.final_mask) if has_final else None,
         )
 

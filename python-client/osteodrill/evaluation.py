@@ -129,7 +129,7 @@ def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100
                 records[order[int(slot_seed[i])]] = {
                     "seed": int(slot_seed[i]), "return": float(ret[i]), "length": int(length[i]),
                     "terminated": bool(term[i]), "truncated": bool(trunc[i]),
-                    **{k: v[i].item() for k, v in info.items() if not k.startswith("_")},
+                    **{k: info[k][i].item() for k in sorted(info) if not k.startswith("_")},
                     "peak_thrust_n": float(peak_thrust[i]), "peak_temperature_c": float(peak_temp[i]),
                     "time_to_breakthrough_s": float(t_break[i]),
                 }
