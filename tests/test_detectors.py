@@ -59,7 +59,7 @@ def test_false_alarms_appear_and_are_counted_on_textured_bones(server):
     assert total > 0
 
 
-def rec(false_alarm=False, injury=False, overshoot_mm=0.0, alarm=math.nan, onset=math.nan):
+def rec(false_alarm=False, injury=False, overshoot_mm=0.0, alarm=math.inf, onset=math.inf):
     return {"false_alarm": false_alarm, "injury": injury, "overshoot_m": overshoot_mm * 1e-3, "alarm_time_s": alarm, "onset_time_s": onset}
 
 
@@ -67,7 +67,7 @@ def test_metrics_on_hand_made_records():
     records = [
         rec(overshoot_mm=1.0, alarm=10.5, onset=10.0),  # detected, 500 ms after onset
         rec(overshoot_mm=3.0, alarm=12.2, onset=12.0),  # detected, 200 ms
-        rec(false_alarm=True, alarm=4.0, onset=math.nan),  # stopped in the medulla
+        rec(false_alarm=True, alarm=4.0),  # stopped in the medulla
         rec(injury=True, overshoot_mm=8.0, onset=9.0),  # missed: reached the critical structure
         rec(overshoot_mm=6.0, onset=8.0),  # no alarm; the hand stopped it
     ]

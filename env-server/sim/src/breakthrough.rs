@@ -171,7 +171,7 @@ impl Task for Breakthrough {
             max_steps: self.spec.max_episode_steps,
             hand: DrawnHand::default(),
             detector: Detector::new(&self.config.detector, self.config.timing.haptic_period_s),
-            alarm_time_s: f64::NAN,
+            alarm_time_s: f64::INFINITY,
             stop_at_s: None,
             false_alarm: false,
             release_at_s: f64::INFINITY,
@@ -266,7 +266,7 @@ impl Env for BreakthroughEnv {
         self.release_at_s = f64::INFINITY;
         self.peak_thrust_n = 0.0;
         self.detector = Detector::new(&self.core.config.detector, self.core.config.timing.haptic_period_s);
-        self.alarm_time_s = f64::NAN;
+        self.alarm_time_s = f64::INFINITY;
         let s = *self.core.rig.last();
         for row in obs.chunks_exact_mut(SIGNALS) {
             Self::write_row(row, &s);

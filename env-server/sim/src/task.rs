@@ -103,9 +103,9 @@ pub struct StepInfo {
     pub time_s: f64,
     /// Depth of the far-cortex exit of this episode's bone, m.
     pub exit_depth_m: f64,
-    /// When the apex first passed the far-cortex exit (breakthrough onset), s; NaN before.
+    /// When the apex first passed the far-cortex exit (breakthrough onset), s; +∞ before (never yet: an infinitely late time, so that equal states compare equal).
     pub onset_time_s: f64,
-    /// Breakthrough task: when the stop was decided (agent or built-in detector), s; NaN if not.
+    /// Breakthrough task: when the stop was decided (agent or built-in detector), s; +∞ if none.
     pub alarm_time_s: f64,
 }
 
@@ -129,8 +129,8 @@ impl StepInfo {
             f("cem43_min", "min", 0.0, f32::INFINITY, "CEM43 thermal dose"),
             f("time_s", "s", 0.0, f32::INFINITY, "episode time"),
             f("exit_depth_m", "m", 0.0, f32::INFINITY, "depth of the far-cortex exit"),
-            f("onset_time_s", "s", 0.0, f32::INFINITY, "time of breakthrough onset (NaN before it)"),
-            f("alarm_time_s", "s", 0.0, f32::INFINITY, "time the stop was decided (NaN if not)"),
+            f("onset_time_s", "s", 0.0, f32::INFINITY, "time of breakthrough onset (+inf before it)"),
+            f("alarm_time_s", "s", 0.0, f32::INFINITY, "time the stop was decided (+inf if none)"),
         ]
     }
 }
@@ -172,7 +172,7 @@ pub struct Drilling {
     /// draws per haptic cycle, where ChaCha's cost showed in the profile.
     pub noise: NoiseRng,
     pub steps: u32,
-    /// Time of breakthrough onset, s (NaN before it).
+    /// Time of breakthrough onset, s (+inf before it).
     pub onset_time_s: f64,
 }
 
@@ -188,7 +188,7 @@ impl Drilling {
             rng: crate::episode_rng(0, 0),
             noise: NoiseRng::new(0),
             steps: 0,
-            onset_time_s: f64::NAN,
+            onset_time_s: f64::INFINITY,
         }
     }
 
@@ -199,14 +199,14 @@ impl Drilling {
         self.noise = NoiseRng::new(self.rng.random());
         self.rig.reset();
         self.steps = 0;
-        self.onset_time_s = f64::NAN;
+        self.onset_time_s = f64::INFINITY;
     }
 
     /// One haptic cycle.
     #[inline]
     pub fn cycle(&mut self, input: &RigInput) -> &CycleSample {
         let s = self.rig.step_cycle(&self.bone, input, &mut self.noise);
-        if self.onset_time_s.is_nan() && s.depth_m >= self.bone.exit_depth_m() {
+        if self.onset_time_s.is_infinite() && s.depth_m >= self.bone.exit_depth_m() {
             self.onset_time_s = s.t_s;
         }
         s
@@ -234,7 +234,7 @@ impl Drilling {
             time_s: s.t_s,
             exit_depth_m: self.bone.exit_depth_m(),
             onset_time_s: self.onset_time_s,
-            alarm_time_s: f64::NAN,
+            alarm_time_s: f64::INFINITY,
         }
     }
 }
