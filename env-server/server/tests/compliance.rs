@@ -192,7 +192,7 @@ async fn spec_describes_both_tasks() {
     let spec = c.get_spec(q).await.unwrap().into_inner().spec.unwrap();
     assert_eq!(spec.max_episode_steps, 500);
     let Some(proto::space::Kind::Box(obs)) = spec.observation.unwrap().kind else { panic!() };
-    assert_eq!(obs.shape, vec![9]);
+    assert_eq!(obs.shape, vec![11]);
     assert_eq!(obs.high[8], 5.0, "time_s bound follows the time limit");
     let by_id = c.get_spec(proto::GetSpecRequest { target: Some(proto::get_spec_request::Target::SessionId(created.session_id)) }).await.unwrap();
     assert_eq!(by_id.into_inner().spec.unwrap().task, "Breakthrough");

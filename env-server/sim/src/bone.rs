@@ -22,7 +22,7 @@ use rand_distr::StandardNormal;
 use serde::Serialize;
 use std::f64::consts::PI;
 
-use crate::params::{BoneParams, DrillBitParams, MaterialParams};
+use crate::params::{BoneParams, DrillBitParams, MaterialParams, Site};
 
 /// The layer under the drill apex (ground truth).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
@@ -153,7 +153,11 @@ impl Bone {
     /// Draws a bone from `params` (or builds the default bone when `randomize` is false),
     /// using only `rng`: the episode's own stream. Reuses the cell buffer.
     pub fn generate<R: Rng + ?Sized>(&mut self, params: &BoneParams, bit: &DrillBitParams, rng: &mut R) {
-        let preset = params.site.preset();
+        let site = match params.site {
+            Site::Mixed if params.randomize => Site::ALL[rng.random_range(0..Site::ALL.len())],
+            site => site,
+        };
+        let preset = site.preset();
         let mat = |m: &MaterialParams, u: f64, phi: f64| LayerMaterial {
             // K_s and K_p of one material are drawn together (one u): a denser bone is
             // harder to push into and to cut (MODEL.md §4).

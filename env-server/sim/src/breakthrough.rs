@@ -137,7 +137,7 @@ impl Breakthrough {
         config.feed.mode = FeedMode::Thrust;
         config.master.mode = MasterMode::Position;
         let s = &config.sensors;
-        let f = |name, unit, (low, high): (f32, f32), doc| FieldSpec { name, unit, low, high, doc };
+        let f = FieldSpec::new;
         let signals = vec![
             f("thrust_n", "N", bounds(&s.thrust_n), "thrust load cell"),
             f("torque_nm", "N·m", bounds(&s.torque_nm), "shaft torque sensor"),

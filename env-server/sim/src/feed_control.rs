@@ -22,7 +22,7 @@
 //!
 //! ## Observation space
 //!
-//! `Box((9,), float32)`: sensor readings over the last decision period (10 haptic cycles),
+//! `Box((11,), float32)`: sensor readings over the last decision period (10 haptic cycles),
 //! bounds equal to the sensors' measuring ranges (`sensors.*`):
 //!
 //! | index | name              | unit  | low    | high  | what                                   |
@@ -36,6 +36,14 @@
 //! | 6     | current_a         | A     | −15    | 15    | mean motor-current reading             |
 //! | 7     | haptic_torque_nm  | N·m   | −0.5   | 1.003 | mean haptic torque Tm on the trigger   |
 //! | 8     | time_s            | s     | 0      | 30    | episode time                           |
+//! | 9     | peak_thrust_n     | N     | −50    | 500   | largest mean thrust reading so far     |
+//! | 10    | hard_layers       | 1     | 0      | 8     | hard layers felt so far (see below)    |
+//!
+//! The last two are what a driller remembers, computed from the readings alone: the
+//! hardest push felt, and a count of the hard layers met — incremented when the period's
+//! mean thrust rises above 60 % of its peak so far after having been below 30 % of it (or
+//! from air, the first contact above 40 N). Without them a memoryless policy could not tell
+//! the medulla from the soft tissue past the far cortex: both resist little.
 //!
 //! ## Rewards (per step, weights in `[feed_control]`)
 //!
@@ -50,7 +58,10 @@
 //!
 //! The scales keep a good episode's return near +30 (about 20 mm of bone at 1 per mm plus
 //! the bonus) and a plunge to the critical structure near −50, so PPO needs no reward
-//! normalisation to tell them apart.
+//! normalisation to tell them apart. Observations span very different scales (metres to
+//! hundreds of newtons): the training script maps each element affinely from its bounds
+//! to [−1, 1] (`osteodrill.training.ScaleObservation`), fixed, so a saved policy needs no
+//! running statistics.
 //!
 //! ## Starting state
 //!
@@ -58,8 +69,9 @@
 //!
 //! ## Episode end
 //!
-//! Terminated on **success** (breakthrough complete, guide speed below `stop_speed_m_s` and
-//! overshoot at most `overshoot_tolerance_m` = 2 mm), **injury** (apex at the critical
+//! Terminated on **success** (breakthrough complete, the guide held below `stop_speed_m_s`
+//! for `stop_hold_s` = 50 ms — five steps, so a stop is a decision, not one lucky sample of
+//! an exploring policy — and overshoot at most `overshoot_tolerance_m` = 2 mm), **injury** (apex at the critical
 //! structure) or **necrosis** (60 s at ≥ 47 °C or CEM43 ≥ 16 min). Truncated after
 //! `time_limit_s` = 30 s (3000 steps).
 //!
@@ -82,6 +94,37 @@ use crate::task::{bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, 
 /// Environment version (see the version history above).
 pub const VERSION: u32 = 0;
 
+/// Upper bound of the `hard_layers` observation.
+const MAX_HARD_LAYERS: f32 = 8.0;
+
+/// The driller's memory: peak thrust and hard layers felt (see the observation table).
+#[derive(Debug, Clone, Copy, Default)]
+struct Felt {
+    peak_n: f64,
+    layers: u32,
+    soft: bool,
+}
+
+impl Felt {
+    const CONTACT_N: f64 = 40.0;
+    const HARD: f64 = 0.6;
+    const SOFT: f64 = 0.3;
+
+    fn update(&mut self, thrust: f64) {
+        if self.layers == 0 {
+            if thrust > Self::CONTACT_N {
+                self.layers = 1;
+            }
+        } else if self.soft && thrust > Self::HARD * self.peak_n {
+            self.layers += 1;
+            self.soft = false;
+        } else if !self.soft && thrust < Self::SOFT * self.peak_n {
+            self.soft = true;
+        }
+        self.peak_n = self.peak_n.max(thrust);
+    }
+}
+
 /// Rewards and episode end of `FeedControl`. TOML table `[feed_control]`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -95,6 +138,8 @@ pub struct FeedControlParams {
     pub overshoot_tolerance_m: f64,
     /// Guide speed below which the drill counts as stopped, m/s. Default 1e-5.
     pub stop_speed_m_s: f64,
+    /// How long the drill must stay stopped after completion to succeed, s. Default 0.05.
+    pub stop_hold_s: f64,
     /// Reward per metre of progress through bone, 1/m. Default 1000.
     pub progress_per_m: f64,
     /// Penalty per metre of overshoot, 1/m. Default 5000.
@@ -120,6 +165,7 @@ impl Default for FeedControlParams {
             safe_thrust_n: 200.0,
             overshoot_tolerance_m: 2e-3,
             stop_speed_m_s: 1e-5,
+            stop_hold_s: 0.05,
             progress_per_m: 1000.0,
             overshoot_per_m: 5000.0,
             thrust_penalty_per_s: 10.0,
@@ -139,6 +185,7 @@ impl FeedControlParams {
             ("safe_thrust_n", self.safe_thrust_n, 1.0, 2000.0),
             ("overshoot_tolerance_m", self.overshoot_tolerance_m, 0.0, 0.05),
             ("stop_speed_m_s", self.stop_speed_m_s, 0.0, 1e-3),
+            ("stop_hold_s", self.stop_hold_s, 0.0, 10.0),
             ("progress_per_m", self.progress_per_m, 0.0, 1e6),
             ("overshoot_per_m", self.overshoot_per_m, 0.0, 1e6),
             ("thrust_penalty_per_s", self.thrust_penalty_per_s, 0.0, 1e6),
@@ -167,7 +214,7 @@ impl FeedControl {
         config.master.mode = MasterMode::Position;
         let s = &config.sensors;
         let p = &config.feed_control;
-        let f = |name, unit, (low, high): (f32, f32), doc| FieldSpec { name, unit, low, high, doc };
+        let f = FieldSpec::new;
         let thrust = bounds(&s.thrust_n);
         let torque = bounds(&s.torque_nm);
         let speed = bounds(&s.speed_rad_s);
@@ -185,6 +232,8 @@ impl FeedControl {
             f("current_a", "A", bounds(&s.current_a), "mean motor-current reading"),
             f("haptic_torque_nm", "N·m", tm, "mean haptic torque on the trigger"),
             f("time_s", "s", (0.0, p.time_limit_s as f32), "episode time"),
+            f("peak_thrust_n", "N", thrust, "largest mean thrust reading so far"),
+            f("hard_layers", "1", (0.0, MAX_HARD_LAYERS), "hard layers felt so far"),
         ];
         let act = vec![
             f("feed", "1", (-1.0, 1.0), "feed speed command: (a+1)/2 · feed.max_feed_rate_m_s"),
@@ -216,6 +265,8 @@ impl Task for FeedControl {
             cycles: self.config.timing.cycles_per_decision(),
             max_feed: self.config.feed.max_feed_rate_m_s,
             theta_max: self.config.master.theta_max_rad,
+            felt: Felt::default(),
+            stopped_s: 0.0,
         }
     }
 }
@@ -229,13 +280,18 @@ pub struct FeedControlEnv {
     cycles: usize,
     max_feed: f64,
     theta_max: f64,
+    felt: Felt,
+    /// Time the drill has been stopped past completion, s.
+    stopped_s: f64,
 }
 
 impl Env for FeedControlEnv {
     fn reset(&mut self, rng: EpisodeRng, obs: &mut [f32]) -> StepInfo {
         self.core.reset(rng);
         let s = *self.core.rig.last();
-        obs.copy_from_slice(&[s.position_meas_m as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        self.felt = Felt::default();
+        self.stopped_s = 0.0;
+        obs.copy_from_slice(&[s.position_meas_m as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
         self.core.truth()
     }
 
@@ -266,6 +322,7 @@ impl Env for FeedControlEnv {
         self.core.steps += 1;
         let s = *self.core.rig.last();
         let n = self.cycles as f64;
+        self.felt.update(thrust / n);
         obs.copy_from_slice(&[
             s.position_meas_m as f32,
             (v / n) as f32,
@@ -276,6 +333,8 @@ impl Env for FeedControlEnv {
             (current / n) as f32,
             (tm / n) as f32,
             s.t_s as f32,
+            self.felt.peak_n as f32,
+            (self.felt.layers as f32).min(MAX_HARD_LAYERS),
         ]);
 
         let mut info = self.core.truth();
@@ -287,7 +346,10 @@ impl Env for FeedControlEnv {
             - p.thrust_penalty_per_s * excess
             - p.heat_penalty_per_s * hot
             - p.time_penalty_per_s * n * period;
-        info.success = info.breakthrough_complete && s.feed_rate_m_s.abs() < p.stop_speed_m_s && info.overshoot_m <= p.overshoot_tolerance_m;
+        let stopped = info.breakthrough_complete && s.feed_rate_m_s.abs() < p.stop_speed_m_s;
+        self.stopped_s = if stopped { self.stopped_s + n * period } else { 0.0 };
+        // Half a cycle of slack: the hold is counted in whole decision periods.
+        info.success = stopped && self.stopped_s + 0.5 * period >= p.stop_hold_s && info.overshoot_m <= p.overshoot_tolerance_m;
         if info.success {
             reward += p.success_bonus;
         }

@@ -609,9 +609,13 @@ pub enum Site {
     Tibia,
     Humerus,
     Pedicle,
+    /// Each episode draws one of the five presets above, uniformly, from its own stream
+    /// (for training one policy across sites).
+    Mixed,
 }
 
 impl Site {
+    /// The five anatomical presets (not `Mixed`).
     pub const ALL: [Site; 5] = [Site::Generic, Site::Femur, Site::Tibia, Site::Humerus, Site::Pedicle];
 
     pub fn name(self) -> &'static str {
@@ -621,17 +625,19 @@ impl Site {
             Site::Tibia => "tibia",
             Site::Humerus => "humerus",
             Site::Pedicle => "pedicle",
+            Site::Mixed => "mixed",
         }
     }
 
     /// The site's ranges: cortex thickness (each cortex), medullary width, whether the
     /// medulla is marrow (shaft) or cancellous, soft tissue before the bone, and the
-    /// distance from the far cortex to the critical structure. Metres.
+    /// distance from the far cortex to the critical structure. Metres. `Mixed` has no preset
+    /// of its own: the bone generator draws one of [`Site::ALL`] first (this returns generic's).
     pub fn preset(self) -> SitePreset {
         let mm = |a: f64, b: f64| Interval(a * 1e-3, b * 1e-3);
         match self {
             // Around the MODEL.md defaults (5 / 10 / 5 mm, critical 10 mm).
-            Site::Generic => SitePreset { cortex_m: mm(4.0, 6.0), medulla_m: mm(5.0, 15.0), marrow: false, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },
+            Site::Generic | Site::Mixed => SitePreset { cortex_m: mm(4.0, 6.0), medulla_m: mm(5.0, 15.0), marrow: false, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },
             // Feik 1997; femoral canal 8.9 ± 2.0 mm (Jung 2021).
             Site::Femur => SitePreset { cortex_m: mm(3.0, 8.0), medulla_m: mm(6.9, 10.9), marrow: true, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },
             Site::Tibia => SitePreset { cortex_m: mm(4.0, 7.0), medulla_m: mm(5.0, 15.0), marrow: true, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },

@@ -58,6 +58,8 @@ pub struct CycleSample {
     pub thrust_n: f64,
     /// True cutting torque M_r, N·m (plus any extra load torque).
     pub torque_nm: f64,
+    /// Tangential cutting force F_c = 2·M_r/D (paper eq. 7), N. Reported, not integrated.
+    pub cutting_force_n: f64,
     /// Cutting power p, W.
     pub power_w: f64,
     /// Material removal rate, m³/s.
@@ -444,6 +446,7 @@ impl Rig {
             t_m_nm: self.t_m,
             thrust_n: ft,
             torque_nm: torque_true,
+            cutting_force_n: mr / c.radius,
             power_w: p,
             mrr_m3_s: self.v.max(0.0) * PI * engaged_r * engaged_r,
             feed_rate_m_s: self.v,

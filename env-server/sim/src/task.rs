@@ -25,6 +25,12 @@ pub struct FieldSpec {
     pub doc: &'static str,
 }
 
+impl FieldSpec {
+    pub fn new(name: &'static str, unit: &'static str, (low, high): (f32, f32), doc: &'static str) -> Self {
+        Self { name, unit, low, high, doc }
+    }
+}
+
 /// An observation or action space, Gymnasium style.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub enum Space {
@@ -112,7 +118,7 @@ pub struct StepInfo {
 impl StepInfo {
     /// Names, units and ranges of the fields, in the order of the struct.
     pub fn fields() -> Vec<FieldSpec> {
-        let f = |name, unit, low, high, doc| FieldSpec { name, unit, low, high, doc };
+        let f = |name, unit, low, high, doc| FieldSpec::new(name, unit, (low, high), doc);
         vec![
             f("layer", "", 0.0, 6.0, "layer under the apex: 0 air, 1 soft_near, 2 near_cortex, 3 medulla, 4 far_cortex, 5 soft_far, 6 critical"),
             f("breakthrough_onset", "", 0.0, 1.0, "apex past the far-cortex exit"),

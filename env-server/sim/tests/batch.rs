@@ -80,7 +80,7 @@ fn bit_identical_across_batch_splits() {
     };
     let whole = run(12, 100);
     let (a, b) = (run(5, 100), run(7, 105));
-    let obs_len = 9;
+    let obs_len = 11;
     for t in 0..steps {
         let joined: Vec<f32> = a[t].0.iter().chain(&b[t].0).copied().collect();
         assert_eq!(whole[t].0, joined, "obs differ at step {t}");
@@ -115,7 +115,7 @@ fn golden_trajectory() {
     assert_eq!(hash(breakthrough_run(3, 7, 2, 600)), GOLDEN_BREAKTHROUGH, "Breakthrough-v0 trajectory moved");
 }
 
-const GOLDEN_FEED_CONTROL: &str = "7eed6376fc61a4f4a48099477a39fc6fb42a7d977a3f7770e6cfaf60c61d835a";
+const GOLDEN_FEED_CONTROL: &str = "caac41da8412ca654d520274fd5f91d038441efc75344273755ec6091fb36430";
 const GOLDEN_BREAKTHROUGH: &str = "efc894ce50d35e697711520a5bc846ac681205dc9c3938cb414d4e76d3c19721";
 
 fn one_env_batch<T: Task>(task: T, mode: AutoresetMode) -> Batch<T> {

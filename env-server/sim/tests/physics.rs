@@ -45,6 +45,8 @@ fn default_check_fully_in_cortex() {
     assert!(near(s.thrust_n, 192.0, 0.005), "thrust {}", s.thrust_n);
     assert!(near(s.torque_nm, 0.1806, 0.005), "torque {}", s.torque_nm);
     assert!((176.0..=198.0).contains(&s.thrust_n) && (0.14..=0.19).contains(&s.torque_nm));
+    // eq. 7: F_c = 2·M_r/D = 2 · 0.1806 / 3.2e-3 = 112.9 N.
+    assert!(near(s.cutting_force_n, 2.0 * s.torque_nm / 3.2e-3, 1e-12) && near(s.cutting_force_n, 112.9, 0.005));
 }
 
 #[test]

@@ -1,0 +1,256 @@
+"""Training a feed-rate policy with Stable-Baselines3, and evaluating it beside the baselines.
+
+    python -m osteodrill train --algo ppo --timesteps 3000000 --num-envs 64 --seed 0
+
+writes, under ``--out`` (default ``out/train``): TensorBoard logs, checkpoints, the final
+model (``model.zip``), the learning curve (``learning_curve.png``, ``learning_curve.csv``),
+and, with ``--eval-episodes``, the held-out evaluation table (``evaluation.json``) and one
+example episode (``episode.png``).
+
+Observations are scaled affinely from their spec bounds to [−1, 1]
+(:class:`ScaleObservation`): fixed, so the saved model needs no running statistics.
+Requires the ``sb3`` extra.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import pathlib
+import time
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+from stable_baselines3.common.vec_env import VecEnvWrapper
+
+from . import baselines
+from .evaluation import evaluate
+from .sb3 import OsteodrillVecEnv
+from .server import Server
+
+#: Evaluation seeds start here: training envs use seeds 0 … num_envs − 1 (and their later
+#: episodes), so episode 0 of these seeds is never seen in training.
+HELD_OUT_SEED = 1_000_000_000
+SITES = ("generic", "femur", "tibia", "humerus", "pedicle")
+
+
+class ScaleObservation(VecEnvWrapper):
+    """Maps each observation element from its bounds [low, high] to [−1, 1]."""
+
+    def __init__(self, venv):
+        super().__init__(venv)
+        low, high = venv.observation_space.low.astype(np.float64), venv.observation_space.high.astype(np.float64)
+        self.centre = ((high + low) / 2).astype(np.float32)
+        self.half = ((high - low) / 2).astype(np.float32)
+        import gymnasium
+
+        self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, venv.observation_space.shape, np.float32)
+
+    def scale(self, obs: np.ndarray) -> np.ndarray:
+        return ((obs - self.centre) / self.half).astype(np.float32)
+
+    def reset(self):
+        return self.scale(self.venv.reset())
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        for info in infos:
+            if "terminal_observation" in info:
+                info["terminal_observation"] = self.scale(info["terminal_observation"])
+        return self.scale(obs), rewards, dones, infos
+
+
+class ScaledPolicy:
+    """A trained model as a policy over raw observations (for :func:`osteodrill.evaluate`)."""
+
+    def __init__(self, model, space):
+        low, high = space.low.astype(np.float64), space.high.astype(np.float64)
+        self.model, self.centre, self.half = model, (high + low) / 2, (high - low) / 2
+
+    def __call__(self, obs):
+        return self.model.predict(((obs - self.centre) / self.half).astype(np.float32), deterministic=True)[0]
+
+
+class LearningCurve(BaseCallback):
+    """Records (timesteps, mean return, success rate) of the episodes finished in each rollout."""
+
+    def __init__(self):
+        super().__init__()
+        self.rows: list[tuple[int, float, float, int]] = []
+        self._returns: list[float] = []
+        self._success: list[bool] = []
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            if "episode" in info:
+                self._returns.append(info["episode"]["r"])
+                self._success.append(bool(info.get("success", False)))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if self._returns:
+            self.rows.append((self.num_timesteps, float(np.mean(self._returns)), float(np.mean(self._success)), len(self._returns)))
+            self.logger.record("osteodrill/success_rate", float(np.mean(self._success)))
+        self._returns, self._success = [], []
+
+
+def make_env(num_envs: int, seed: int, server: Server, site: str = "mixed", **tables) -> ScaleObservation:
+    """The training env: every episode draws its site preset (``bone.site = "mixed"``), so
+    one policy serves all five."""
+    tables.setdefault("bone", {}).setdefault("site", site)
+    return ScaleObservation(OsteodrillVecEnv("FeedControl", num_envs=num_envs, seed=seed, server=server, **tables))
+
+
+def ppo(env, seed: int, log_dir: str | None):
+    import stable_baselines3 as sb3
+
+    # n_steps × num_envs = 16384 samples per update over episodes of ~1000 steps; a small
+    # MLP is enough for 11 features. gamma 0.999: the success bonus comes ~1000 steps after
+    # the first decisions that decide it. log_std_init −1 (σ ≈ 0.37 in action units): with
+    # σ ≈ 1 the exploring policy stops by chance, and its mean never learns to.
+    return sb3.PPO("MlpPolicy", env, n_steps=256, batch_size=4096, n_epochs=5, learning_rate=3e-4, gamma=0.999,
+                   gae_lambda=0.95, ent_coef=0.0, clip_range=0.2, policy_kwargs={"net_arch": [64, 64], "log_std_init": -1.0},
+                   seed=seed, device="cpu", verbose=0, tensorboard_log=log_dir)
+
+
+def train(timesteps: int, num_envs: int = 64, seed: int = 0, out: str | pathlib.Path = "out/train", algo: str = "ppo",
+          checkpoint_every: int = 500_000, server: Server | None = None, progress: bool = True) -> dict[str, Any]:
+    """Trains and saves a model; returns the model, its learning curve and the wall time."""
+    import torch
+
+    if algo != "ppo":
+        raise ValueError(f"only --algo ppo is supported, got {algo!r}")
+    # One intra-op thread: reproducible on the same machine, and the server needs the cores.
+    torch.set_num_threads(1)
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    own = server is None
+    server = server or Server()
+    try:
+        env = make_env(num_envs, seed, server)
+        model = ppo(env, seed, str(out / "tensorboard"))
+        curve = LearningCurve()
+        checkpoints = CheckpointCallback(save_freq=max(1, checkpoint_every // num_envs), save_path=str(out / "checkpoints"), name_prefix=algo)
+        start = time.monotonic()
+        model.learn(total_timesteps=timesteps, callback=CallbackList([curve, checkpoints]), progress_bar=progress)
+        wall = time.monotonic() - start
+        model.save(out / "model.zip")
+        env.close()
+    finally:
+        if own:
+            server.close()
+    with open(out / "learning_curve.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["timesteps", "mean_return", "success_rate", "episodes"])
+        w.writerows(curve.rows)
+    plot_learning_curve(curve.rows, out / "learning_curve.png")
+    return {"model": model, "curve": curve.rows, "wall_s": wall, "timesteps": model.num_timesteps}
+
+
+def plot_learning_curve(rows, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not rows:
+        return
+    t, r, s, _ = zip(*rows)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(np.array(t) / 1e6, r, color="tab:blue")
+    ax.set_xlabel("environment steps [millions]")
+    ax.set_ylabel("mean episode return", color="tab:blue")
+    ax2 = ax.twinx()
+    ax2.plot(np.array(t) / 1e6, s, color="tab:green")
+    ax2.set_ylabel("success rate (training episodes)", color="tab:green")
+    ax2.set_ylim(0, 1.02)
+    ax.set_title("PPO on FeedControl-v0")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def evaluation_table(model, episodes: int = 1000, sites=SITES, server: Server | None = None, progress: bool = False) -> dict[str, dict[str, dict]]:
+    """Learned policy and both baselines on ``episodes`` held-out seeds per site preset."""
+    import gymnasium
+
+    space = gymnasium.make("osteodrill/FeedControl-v0", server=server).unwrapped
+    obs_space = space.observation_space
+    space.close()
+    keys = ("success_rate", "injury_rate", "overshoot_mean_mm", "overshoot_p95_mm", "peak_thrust_mean_n", "peak_temperature_mean_c", "time_to_breakthrough_mean_s")
+    table: dict[str, dict[str, dict]] = {}
+    seeds = range(HELD_OUT_SEED, HELD_OUT_SEED + episodes)
+    n = min(200, episodes)
+    for site in sites:
+        policies = {"constant_feed": baselines.ConstantFeedBaseline(n), "force_limited": baselines.ForceLimitedBaseline(n)}
+        if model is not None:
+            policies = {"ppo": ScaledPolicy(model, obs_space), **policies}
+        table[site] = {}
+        for name, policy in policies.items():
+            s = evaluate(policy, "FeedControl", seeds, num_envs=n, server=server, progress=progress, bone={"site": site}).summary
+            table[site][name] = {k: s[k] for k in keys}
+    return table
+
+
+def format_table(table) -> str:
+    cols = ["success_rate", "injury_rate", "overshoot_mean_mm", "overshoot_p95_mm", "peak_thrust_mean_n", "peak_temperature_mean_c", "time_to_breakthrough_mean_s"]
+    short = ["success", "injury", "os_mean", "os_p95", "F_peak", "T_peak", "t_break"]
+    lines = [f"{'site':<9} {'policy':<14} " + " ".join(f"{s:>8}" for s in short)]
+    for site, rows in table.items():
+        for name, m in rows.items():
+            lines.append(f"{site:<9} {name:<14} " + " ".join(f"{m[c]:>8.3f}" if "rate" in c else f"{m[c]:>8.2f}" for c in cols))
+    return "\n".join(lines)
+
+
+def plot_episode(model, path, seed: int = HELD_OUT_SEED, server: Server | None = None) -> None:
+    """One held-out episode of the policy: thrust, torque, feed and trigger against depth,
+    the layers the apex was in shaded."""
+    import gymnasium
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    env = gymnasium.make("osteodrill/FeedControl-v0", server=server).unwrapped
+    policy = ScaledPolicy(model, env.observation_space) if model is not None else baselines.ConstantFeedBaseline(1)
+    obs, info = env.reset(seed=seed)
+    rows = []
+    while True:
+        a = np.asarray(policy(obs[None]))[0]
+        obs, _, term, trunc, info = env.step(a)
+        rows.append((info["depth_m"] * 1e3, obs[3], obs[5], obs[1] * 1e3, (a[1] + 1) / 2 * 0.21, info["layer"]))
+        if term or trunc:
+            break
+    env.close()
+    d, f, m, v, trig, layer = map(np.array, zip(*rows))
+    fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
+    colours = {2: "#ebe1c8", 3: "#cda56e", 4: "#ebe1c8", 5: "#fac8be", 6: "#c82828"}
+    for ax in axes:
+        for k in range(len(d) - 1):
+            if layer[k] in colours:
+                ax.axvspan(d[k], d[k + 1], color=colours[int(layer[k])], alpha=0.5, lw=0)
+    for ax, y, label in zip(axes, (f, m, v, trig), ("thrust [N]", "torque [N·m]", "feed [mm/s]", "trigger [rad]")):
+        ax.plot(d, y, lw=1.0, color="k")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("depth [mm] (shaded: cortex, medulla, soft tissue, critical structure)")
+    axes[0].set_title(f"FeedControl, held-out seed {seed}: success={info['success']}, overshoot {info['overshoot_m'] * 1e3:.2f} mm")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(args) -> int:
+    out = pathlib.Path(args.out)
+    with Server() as server:
+        result = train(args.timesteps, args.num_envs, args.seed, out, args.algo, server=server)
+        print(f"trained {result['timesteps']} steps in {result['wall_s']:.0f} s "
+              f"({result['timesteps'] / result['wall_s']:,.0f} steps/s); model at {out / 'model.zip'}")
+        if args.eval_episodes:
+            table = evaluation_table(result["model"], args.eval_episodes, server=server, progress=True)
+            print(format_table(table))
+            (out / "evaluation.json").write_text(json.dumps({"timesteps": result["timesteps"], "wall_s": result["wall_s"], "table": table}, indent=2))
+            plot_episode(result["model"], out / "episode.png", server=server)
+    return 0
