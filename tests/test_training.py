@@ -18,15 +18,19 @@ def test_short_training_improves_the_mean_return(server, tmp_path):
     space = gymnasium.make("osteodrill/FeedControl-v0", server=server).unwrapped
     obs_space = space.observation_space
     space.close()
-    env = training.make_env(32, 0, server)
-    model = training.ppo(env, 0, None)
+    import torch
+
+    torch.set_num_threads(1)
+    env = training.make_env(64, 0, server)
+    # Short updates and a larger step size than `train`'s, so that ~40 s shows learning.
+    model = training.ppo(env, 0, None, n_steps=64, batch_size=1024, n_epochs=10, learning_rate=1e-3)
     before = evaluate(training.ScaledPolicy(model, obs_space), "FeedControl", SEEDS, num_envs=32, server=server).summary["mean_return"]
-    model.learn(total_timesteps=200_000)
+    model.learn(total_timesteps=500_000)
     after = evaluate(training.ScaledPolicy(model, obs_space), "FeedControl", SEEDS, num_envs=32, server=server).summary["mean_return"]
     env.close()
-    # The untrained policy wanders (and mostly plunges, about −50); a few updates must lift
-    # the mean return by a margin well above seed noise.
-    assert after > before + 10.0, (before, after)
+    # The untrained policy plunges into the critical structure (about −90 with the overshoot
+    # penalty); half a million steps must lift the mean return well above seed noise.
+    assert after > before + 20.0, (before, after)
 
 
 def test_baselines_are_reproducible(server):
