@@ -4,8 +4,7 @@ import json
 
 import pytest
 
-from osteodrill import baselines
-from osteodrill.evaluation import evaluate
+from osteodrill import baselines, evaluate
 
 
 def test_seeded_evaluation_is_reproducible_and_assertable(server):

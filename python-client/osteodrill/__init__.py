@@ -8,6 +8,8 @@
         a = gymnasium.make("osteodrill/Breakthrough-v0", server=server)
 
     client = osteodrill.connect("127.0.0.1:50051")                  # a running server
+
+    result = osteodrill.evaluate(policy, task="FeedControl", seeds=range(100))  # seeded evaluation
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import gymnasium
 
 from .client import PROTOCOL_VERSION, Client, Session, StepResult
 from .envs import OsteodrillEnv, OsteodrillVectorEnv
+from .evaluation import Evaluation, evaluate
 from .errors import (
     FailedPreconditionError,
     InvalidArgumentError,
@@ -30,7 +33,7 @@ from .server import Server, find_server_binary
 __version__ = "0.1.0"
 
 __all__ = [
-    "PROTOCOL_VERSION", "Client", "Session", "StepResult", "OsteodrillEnv", "OsteodrillVectorEnv", "Server",
+    "PROTOCOL_VERSION", "Client", "Session", "StepResult", "OsteodrillEnv", "OsteodrillVectorEnv", "Server", "evaluate", "Evaluation",
     "find_server_binary", "connect", "OsteodrillError", "InvalidArgumentError", "SessionNotFoundError",
     "ResourceExhaustedError", "FailedPreconditionError", "VersionMismatchError", "ServerUnavailableError",
 ]

@@ -118,8 +118,9 @@ def ppo(env, seed: int, log_dir: str | None, **overrides):
 
 
 def train(timesteps: int, num_envs: int = 64, seed: int = 0, out: str | pathlib.Path = "out/train", algo: str = "ppo",
-          checkpoint_every: int = 500_000, server: Server | None = None, progress: bool = True) -> dict[str, Any]:
-    """Trains and saves a model; returns the model, its learning curve and the wall time."""
+          checkpoint_every: int = 500_000, server: Server | None = None, progress: bool = True, **ppo_kwargs) -> dict[str, Any]:
+    """Trains and saves a model; returns the model, its learning curve and the wall time.
+    ``ppo_kwargs`` override the PPO settings of :func:`ppo`."""
     import torch
 
     if algo != "ppo":
@@ -132,7 +133,7 @@ def train(timesteps: int, num_envs: int = 64, seed: int = 0, out: str | pathlib.
     server = server or Server()
     try:
         env = make_env(num_envs, seed, server)
-        model = ppo(env, seed, str(out / "tensorboard"))
+        model = ppo(env, seed, str(out / "tensorboard"), **ppo_kwargs)
         curve = LearningCurve()
         checkpoints = CheckpointCallback(save_freq=max(1, checkpoint_every // num_envs), save_path=str(out / "checkpoints"), name_prefix=algo)
         start = time.monotonic()
