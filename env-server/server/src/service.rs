@@ -106,15 +106,7 @@ impl OsteodrillService {
     async fn reset_inner(&self, req: proto::ResetRequest) -> Result<proto::ResetResponse, ServiceError> {
         self.check_size(&req)?;
         let session = self.sessions.get(&req.session_id)?;
-        let n = session.num_envs;
-        if !req.reset_mask.is_empty() && req.reset_mask.len() != n {
-            return Err(ServiceError::invalid("reset_mask", format!("{} flags for {n} envs (send none to reset all)", req.reset_mask.len())));
-        }
-        if let Some(proto::reset_request::Seeding::Seeds(s)) = &req.seeding {
-            if s.values.len() != n {
-                return Err(ServiceError::invalid("seeds", format!("{} seeds for {n} envs", s.values.len())));
-            }
-        }
+        // Mask and seed counts are checked by the batch itself (SimError::Shape names them).
         let batch = session.batch.clone().lock_owned().await;
         let spec = session.spec.clone();
         self.on_pool(move || {
