@@ -170,8 +170,6 @@ def benchmark(detectors: Iterable = BUILTIN, episodes: int = 1000, seed: int = 0
                 tables.setdefault("bone", {}).update(bone)
                 tables.setdefault("detector", {})["kind"] = kind
                 tables.setdefault("breakthrough", {})["stop_latency_s"] = stop_latency_s
-                if hasattr(policy, "reset") and callable(policy.reset):
-                    policy.reset(None)
                 ev = evaluate(policy, "Breakthrough", range(seed, seed + per), num_envs=min(num_envs, per), server=server, config=tables)
                 records[name][vname] = ev.records
                 by_variant[name][vname] = summarize(ev.records)
