@@ -15,19 +15,19 @@ from osteodrill.v1 import osteodrill_pb2 as pb
 @pytest.fixture
 def healthy(server):
     """A session that must keep stepping after every bad request."""
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=2, server=server)
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=2, server=server)
     envs.reset(seed=0)
 
     def check():
         obs, *_ = envs.step(np.zeros((2, 2), dtype=np.float32))
-        assert obs.shape == (2, 11)
+        assert obs.shape == (2, 12)
 
     yield check
     envs.close()
 
 
 def test_bad_actions(server, healthy):
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=3, server=server)
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=3, server=server)
     envs.reset(seed=0)
     with pytest.raises(osteodrill.InvalidArgumentError, match="shape") as e:
         envs.unwrapped.session.step(np.zeros((2, 2), dtype=np.float32))
@@ -45,9 +45,9 @@ def test_bad_actions(server, healthy):
 
 def test_bad_configuration_names_the_key(server, healthy):
     with pytest.raises(osteodrill.InvalidArgumentError, match="curent_limit_a"):
-        gymnasium.make("osteodrill/FeedControl-v0", server=server, slave={"curent_limit_a": 3.0})
+        gymnasium.make("osteodrill/FeedControl-v1", server=server, slave={"curent_limit_a": 3.0})
     with pytest.raises(osteodrill.InvalidArgumentError) as e:
-        gymnasium.make("osteodrill/FeedControl-v0", server=server, slave={"current_limit_a": -3.0})
+        gymnasium.make("osteodrill/FeedControl-v1", server=server, slave={"current_limit_a": -3.0})
     assert e.value.field == "slave.current_limit_a"
     healthy()
 
@@ -90,7 +90,7 @@ def test_resource_exhausted():
 
 def test_killed_server_raises_within_a_second():
     server = osteodrill.Server()
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=4, server=server)
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=4, server=server)
     envs.reset(seed=0)
     envs.step(np.zeros((4, 2), dtype=np.float32))
     os.kill(server.pid, signal.SIGKILL)

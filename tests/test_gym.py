@@ -7,7 +7,7 @@ from gymnasium.utils.env_checker import check_env
 
 import osteodrill  # noqa: F401  (registers the ids)
 
-TASKS = ["osteodrill/FeedControl-v0", "osteodrill/Breakthrough-v0"]
+TASKS = ["osteodrill/FeedControl-v1", "osteodrill/Breakthrough-v0"]
 
 
 @pytest.mark.parametrize("env_id", TASKS)
@@ -26,9 +26,9 @@ def test_sb3_check_env(env_id, server):
 
 
 def test_step_returns_python_scalars_and_ground_truth(server):
-    env = gymnasium.make("osteodrill/FeedControl-v0", server=server)
+    env = gymnasium.make("osteodrill/FeedControl-v1", server=server)
     obs, info = env.reset(seed=3)
-    assert obs.shape == (11,) and obs.dtype == np.float32
+    assert obs.shape == (12,) and obs.dtype == np.float32
     assert isinstance(info["depth_m"], float) and isinstance(info["injury"], bool) and isinstance(info["layer"], int)
     obs, reward, terminated, truncated, info = env.step(np.array([-0.2, 0.0], dtype=np.float32))
     assert type(reward) is float and type(terminated) is bool and type(truncated) is bool
@@ -53,7 +53,7 @@ def test_same_seed_same_episode_and_spaces_from_the_server(server):
 
 
 def test_configuration_as_keyword_arguments(server):
-    env = gymnasium.make("osteodrill/FeedControl-v0", server=server, feed_control={"time_limit_s": 0.05}, sensors={"noise_scale": 0.0})
+    env = gymnasium.make("osteodrill/FeedControl-v1", server=server, feed_control={"time_limit_s": 0.05}, sensors={"noise_scale": 0.0})
     env.reset(seed=0)
     ends = [env.step(np.zeros(2, dtype=np.float32))[3] for _ in range(5)]
     assert ends == [False, False, False, False, True]
@@ -62,7 +62,7 @@ def test_configuration_as_keyword_arguments(server):
 
 
 def test_render_rgb_array(server):
-    env = gymnasium.make("osteodrill/FeedControl-v0", server=server, render_mode="rgb_array")
+    env = gymnasium.make("osteodrill/FeedControl-v1", server=server, render_mode="rgb_array")
     env.reset(seed=0)
     for _ in range(300):
         env.step(np.array([0.2, 0.0], dtype=np.float32))
@@ -76,7 +76,7 @@ def test_render_rgb_array(server):
 
 
 def test_embedded_default_starts_and_stops_its_own_server():
-    env = gymnasium.make("osteodrill/FeedControl-v0")
+    env = gymnasium.make("osteodrill/FeedControl-v1")
     backend = env.unwrapped._backend
     own = backend.own_server
     assert own is not None and own.alive()

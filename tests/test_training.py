@@ -15,7 +15,7 @@ SEEDS = range(training.HELD_OUT_SEED, training.HELD_OUT_SEED + 32)
 def test_short_training_improves_the_mean_return(server, tmp_path):
     import gymnasium
 
-    space = gymnasium.make("osteodrill/FeedControl-v0", server=server).unwrapped
+    space = gymnasium.make("osteodrill/FeedControl-v1", server=server).unwrapped
     obs_space = space.observation_space
     space.close()
     import torch
@@ -40,11 +40,36 @@ def test_baselines_are_reproducible(server):
         assert json.dumps(a.records, sort_keys=True) == json.dumps(b.records, sort_keys=True)
 
 
+#: The MODEL.md default bone (5 mm cortices, 10 mm cancellous, no texture), no sensor noise.
+DEFAULT_BONE = {"bone": {"randomize": False}, "sensors": {"noise_scale": 0.0}}
+
+
+def test_constant_feed_baseline_stops_a_reaction_time_after_the_thrust_vanishes(server):
+    # Past the exit the lip's width in cortex, hence the thrust, falls linearly over the cone
+    # (h = 1.6 mm): a period's mean is below 8 % of the peak once its middle is past
+    # 0.92·h = 1.472 mm, i.e. at its end 1.482 mm; 20 more periods of 0.02 mm (0.2 s at
+    # 2 mm/s) and the stop: 1.882 mm past the exit, 0.28 mm past completion (± a period).
+    r = evaluate(baselines.ConstantFeedBaseline(1), "FeedControl", [0], num_envs=1, server=server, **DEFAULT_BONE).records[0]
+    assert r["success"]
+    assert 0.28e-3 - 0.04e-3 < r["overshoot_m"] < 0.28e-3 + 0.04e-3, r["overshoot_m"]
+
+
+def test_force_limited_baseline_stops_after_the_torque_drop(server):
+    # Torque is power over speed, and the power the part of the lip still in cortex:
+    # ∝ R² − (e·tan κ)², so the torque falls to 8 % at e = h·√0.92 = 1.535 mm (a period's
+    # middle; its end 1.540 mm at 1 mm/s); 30 more periods of 0.01 mm: 1.84 mm past the exit,
+    # 0.24 mm past completion. The thrust meanwhile never passes the 200 N safe limit.
+    r = evaluate(baselines.ForceLimitedBaseline(1), "FeedControl", [0], num_envs=1, server=server, **DEFAULT_BONE).records[0]
+    assert r["success"]
+    assert 0.24e-3 - 0.04e-3 < r["overshoot_m"] < 0.24e-3 + 0.04e-3, r["overshoot_m"]
+    assert r["peak_thrust_n"] < 200.0, r["peak_thrust_n"]
+
+
 def test_scale_observation_maps_bounds_to_unit_box(server):
     env = training.make_env(2, 0, server)
     low, high = env.venv.observation_space.low, env.venv.observation_space.high
     np.testing.assert_allclose(env.scale(low[None])[0], -1.0, atol=1e-6)
     np.testing.assert_allclose(env.scale(high[None])[0], 1.0, atol=1e-6)
     obs = env.reset()
-    assert obs.shape == (2, 11) and np.all(np.abs(obs) <= 1.0)
+    assert obs.shape == (2, 12) and np.all(np.abs(obs) <= 1.0)
     env.close()

@@ -27,7 +27,7 @@ def test_make_vec_is_native_with_spaces_from_the_spec(server):
 
 
 def test_reset_seeds_int_and_list_agree(server):
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=3, server=server)
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=3, server=server)
     a, _ = envs.reset(seed=40)
     act = np.tile([[0.0, 0.0]], (3, 1)).astype(np.float32)
     sa = [envs.step(act)[0] for _ in range(30)]
@@ -74,7 +74,7 @@ def test_next_step_autoreset_returns_the_first_observation(server):
 
 def test_streaming_equals_unary(server):
     def run(streaming):
-        envs = gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=4, server=server, streaming=streaming)
+        envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=4, server=server, streaming=streaming)
         envs.reset(seed=8)
         out = [envs.step(np.full((4, 2), -0.2, dtype=np.float32))[0] for _ in range(40)]
         envs.close()
@@ -84,7 +84,7 @@ def test_streaming_equals_unary(server):
 
 
 def test_max_episode_steps_sets_the_servers_time_limit(server):
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=2, server=server, max_episode_steps=7)
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=2, server=server, max_episode_steps=7)
     envs.reset(seed=0)
     truncs = [envs.step(np.zeros((2, 2), dtype=np.float32))[3].all() for _ in range(7)]
     assert truncs == [False] * 6 + [True]

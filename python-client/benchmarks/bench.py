@@ -34,7 +34,7 @@ def in_process(n: int, seconds: float) -> float:
 
 
 def through_python(server, n: int, seconds: float, streaming: bool) -> float:
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=n, server=server, streaming=streaming,
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=n, server=server, streaming=streaming,
                               autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
     envs.reset(seed=0)
     actions = np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (n, 1))
@@ -75,7 +75,7 @@ def main() -> None:
             stream = through_python(server, n, args.seconds, streaming=True)
             print(f"| {n} | {base:,.0f} | {unary:,.0f} | {unary / base:.2f} | {stream:,.0f} | {stream / base:.2f} |", flush=True)
 
-        env = gymnasium.make("osteodrill/FeedControl-v0", server=server).unwrapped
+        env = gymnasium.make("osteodrill/FeedControl-v1", server=server).unwrapped
         env.reset(seed=0)
         action = np.array([-0.2, 0.0], dtype=np.float32)
         def one_step():

@@ -1,8 +1,8 @@
 """osteodrill: Gymnasium environments of orthopaedic bone drilling.
 
     import gymnasium, osteodrill
-    env = gymnasium.make("osteodrill/FeedControl-v0")              # starts its own server
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=1024)
+    env = gymnasium.make("osteodrill/FeedControl-v1")              # starts its own server
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=1024)
 
     with osteodrill.Server(threads=2) as server:                    # one server, shared
         a = gymnasium.make("osteodrill/Breakthrough-v0", server=server)
@@ -17,7 +17,7 @@ from __future__ import annotations
 import gymnasium
 
 from .client import PROTOCOL_VERSION, Client, Session, StepResult
-from .envs import OsteodrillEnv, OsteodrillVectorEnv
+from .envs import TASK_VERSIONS, OsteodrillEnv, OsteodrillVectorEnv
 from .evaluation import Evaluation, evaluate
 from .errors import (
     FailedPreconditionError,
@@ -33,7 +33,7 @@ from .server import Server, find_server_binary
 __version__ = "0.1.0"
 
 __all__ = [
-    "PROTOCOL_VERSION", "Client", "Session", "StepResult", "OsteodrillEnv", "OsteodrillVectorEnv", "Server", "evaluate", "Evaluation",
+    "PROTOCOL_VERSION", "TASK_VERSIONS", "Client", "Session", "StepResult", "OsteodrillEnv", "OsteodrillVectorEnv", "Server", "evaluate", "Evaluation",
     "find_server_binary", "connect", "OsteodrillError", "InvalidArgumentError", "SessionNotFoundError",
     "ResourceExhaustedError", "FailedPreconditionError", "VersionMismatchError", "ServerUnavailableError",
 ]
@@ -48,7 +48,7 @@ def connect(address: str, timeout_s: float = 30.0) -> Client:
 _MAX_STEPS = {"FeedControl": 3000, "Breakthrough": 6000}
 
 for _task, _name in (("FeedControl", "feed_control"), ("Breakthrough", "breakthrough")):
-    _id = f"osteodrill/{_task}-v0"
+    _id = f"osteodrill/{_task}-v{TASK_VERSIONS[_task]}"
     if _id not in gymnasium.registry:
         gymnasium.register(
             id=_id,

@@ -1,6 +1,6 @@
 """Scripted policies for ``FeedControl``, vectorised over a batch of observations.
 
-Each is a callable ``policy(obs) -> actions`` with ``obs`` of shape (N, 11) and actions of
+Each is a callable ``policy(obs) -> actions`` with ``obs`` of shape (N, 12) and actions of
 shape (N, 2) in [-1, 1]; it keeps per-env state, so call :meth:`reset` (or pass
 ``done``) between episodes. They read only the observation, as a driller would.
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 #: Observation columns of FeedControl (see its spec).
-DEPTH, FEED, OMEGA, THRUST, THRUST_CHANGE, TORQUE, CURRENT, HAPTIC, TIME, PEAK_THRUST, HARD_LAYERS = range(11)
+DEPTH, FEED, OMEGA, THRUST, THRUST_CHANGE, TORQUE, CURRENT, HAPTIC, TIME, PEAK_THRUST, HARD_LAYERS, RESISTANCE = range(12)
 
 MAX_FEED_M_S = 5e-3
 THETA_MAX_RAD = 0.21
@@ -28,18 +28,20 @@ def trigger_action(omega_rad_s: float) -> float:
 
 
 class _Phases:
-    """Tracks near cortex → medulla → far cortex → breakthrough from the thrust alone.
+    """Tracks near cortex → medulla → far cortex → breakthrough from one reading (thrust or
+    torque) alone.
 
-    A cortex is entered when the thrust exceeds ``enter_fraction`` of the largest thrust
-    seen (and ``enter_n``). The first cortex is left when the thrust dips below
-    ``dip_fraction`` of that peak (the medulla, which may be cancellous bone at a third of
-    the cortical thrust); the second when it falls below ``exit_fraction`` of its peak (only
-    soft tissue left): that is breakthrough. A medulla as hard as ``dip_fraction`` of the
-    cortex goes unseen, and the driller then plunges: these are baselines, not oracles.
+    A cortex is entered when the reading exceeds ``enter_fraction`` of the largest seen (and
+    ``enter_level``: 40 N of thrust, 0.04 N·m of torque — a fifth of a cortex at 2 mm/s,
+    1000 rpm). The first cortex is left when the reading dips below ``dip_fraction`` of that
+    peak (the medulla, which may be cancellous bone at a third of the cortex); the second
+    when it falls below ``exit_fraction`` of its peak (only soft tissue left): that is
+    breakthrough. A medulla as hard as ``dip_fraction`` of the cortex goes unseen, and the
+    driller then plunges: these are baselines, not oracles.
     """
 
-    def __init__(self, n: int, enter_n: float = 40.0, enter_fraction: float = 0.6, dip_fraction: float = 0.45, exit_fraction: float = 0.08):
-        self.enter_n, self.enter_fraction, self.dip_fraction, self.exit_fraction = enter_n, enter_fraction, dip_fraction, exit_fraction
+    def __init__(self, n: int, enter_level: float = 40.0, enter_fraction: float = 0.6, dip_fraction: float = 0.45, exit_fraction: float = 0.08):
+        self.enter_level, self.enter_fraction, self.dip_fraction, self.exit_fraction = enter_level, enter_fraction, dip_fraction, exit_fraction
         self.cortices_left = np.zeros(n, dtype=np.int64)
         self.in_cortex = np.zeros(n, dtype=bool)
         self.peak = np.zeros(n)
@@ -52,14 +54,14 @@ class _Phases:
         self.peak[m] = 0.0
         self.max_seen[m] = 0.0
 
-    def update(self, thrust: np.ndarray) -> np.ndarray:
-        """Returns, per env, whether breakthrough has been felt."""
-        self.max_seen = np.maximum(self.max_seen, thrust)
-        entering = ~self.in_cortex & (thrust > np.maximum(self.enter_n, self.enter_fraction * self.max_seen)) & (self.cortices_left < 2)
+    def update(self, reading: np.ndarray) -> np.ndarray:
+        """Returns, per env, whether breakthrough has been felt in ``reading``."""
+        self.max_seen = np.maximum(self.max_seen, reading)
+        entering = ~self.in_cortex & (reading > np.maximum(self.enter_level, self.enter_fraction * self.max_seen)) & (self.cortices_left < 2)
         self.in_cortex |= entering
-        self.peak = np.where(self.in_cortex, np.maximum(self.peak, thrust), 0.0)
+        self.peak = np.where(self.in_cortex, np.maximum(self.peak, reading), 0.0)
         fraction = np.where(self.cortices_left == 0, self.dip_fraction, self.exit_fraction)
-        leaving = self.in_cortex & (thrust < fraction * self.peak)
+        leaving = self.in_cortex & (reading < fraction * self.peak)
         self.cortices_left += leaving
         self.in_cortex &= ~leaving
         return self.cortices_left >= 2
@@ -94,9 +96,10 @@ class ConstantFeedBaseline:
 
 class ForceLimitedBaseline:
     """Keeps the thrust near ``target_thrust_n`` (default 170 N, under the 200 N safe limit)
-    with a proportional feed law, slows to ``slow_feed_m_s`` (1 mm/s) in the far cortex,
-    and once the thrust there has vanished feeds ``clear_s`` (0.3 s: 0.3 mm) more at that
-    speed, to clear the cone, and stops."""
+    with a proportional feed law at 1000 rpm, follows the layers in the shaft *torque*,
+    slows to ``slow_feed_m_s`` (1 mm/s) in the far cortex, and once the torque there has
+    dropped (below 8 % of its peak) feeds ``clear_s`` (0.3 s: 0.3 mm) more at that speed,
+    to clear the cone, and stops."""
 
     def __init__(self, num_envs: int, target_thrust_n: float = 170.0, max_feed_m_s: float = 3e-3, slow_feed_m_s: float = 1e-3,
                  clear_s: float = 0.3, decision_period_s: float = 0.01):
@@ -105,7 +108,7 @@ class ForceLimitedBaseline:
         self.slow_feed = slow_feed_m_s
         self.clear_steps = int(round(clear_s / decision_period_s))
         self.trigger = trigger_action(1000 * np.pi / 30)
-        self.phases = _Phases(num_envs)
+        self.phases = _Phases(num_envs, enter_level=0.04)
         self.feed = np.full(num_envs, max_feed_m_s)
         self.since = np.full(num_envs, -1, dtype=np.int64)
 
@@ -117,7 +120,7 @@ class ForceLimitedBaseline:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         thrust = obs[:, THRUST]
-        felt = self.phases.update(thrust)
+        felt = self.phases.update(obs[:, TORQUE])
         # Feed scales with the thrust margin: thrust is linear in feed at a given material.
         ratio = np.where(thrust > 1.0, self.target / np.maximum(thrust, 1.0), 2.0)
         self.feed = np.clip(self.feed * np.clip(ratio, 0.8, 1.25), 0.2e-3, self.max_feed)

@@ -1,7 +1,7 @@
 """Gymnasium environments over an osteodrill session.
 
-``gymnasium.make("osteodrill/FeedControl-v0")`` gives :class:`OsteodrillEnv` (one env);
-``gymnasium.make_vec("osteodrill/FeedControl-v0", num_envs=N)`` gives
+``gymnasium.make("osteodrill/FeedControl-v1")`` gives :class:`OsteodrillEnv` (one env);
+``gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=N)`` gives
 :class:`OsteodrillVectorEnv`: one session of N envs, one RPC per batch step. Spaces come from
 the server's spec; the simulation, seeding and autoreset live in the server.
 
@@ -22,6 +22,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import render as _render
 from .client import Client, Session
+from .errors import VersionMismatchError
 from .server import Server
 from .v1 import osteodrill_pb2 as pb
 
@@ -31,6 +32,21 @@ CONFIG_TABLES = ("timing", "slave", "master", "haptic", "bit", "feed", "hand", "
 _TIME_LIMIT_TABLE = {"FeedControl": "feed_control", "Breakthrough": "breakthrough"}
 
 _MODES = {AutoresetMode.NEXT_STEP: "next_step", AutoresetMode.SAME_STEP: "same_step", AutoresetMode.DISABLED: "disabled"}
+
+#: Task versions this client registers (``osteodrill/FeedControl-v1``); the server's spec
+#: must carry the same, or the session is refused with :class:`VersionMismatchError`.
+TASK_VERSIONS = {"FeedControl": 1, "Breakthrough": 0}
+
+
+def _autoreset_mode(mode: AutoresetMode | str) -> AutoresetMode:
+    """A Gymnasium ``AutoresetMode`` from itself, its value (``"SameStep"``) or the server's
+    name (``"same_step"``)."""
+    if isinstance(mode, AutoresetMode):
+        return mode
+    by_name = {v: k for k, v in _MODES.items()} | {m.value: m for m in AutoresetMode}
+    if mode not in by_name:
+        raise ValueError(f"autoreset_mode = {mode!r} is not one of {sorted(by_name)}")
+    return by_name[mode]
 
 
 def space_from_spec(s: pb.Space) -> gymnasium.Space:
@@ -77,6 +93,10 @@ class _Backend:
             self.client = Client(server.address, timeout_s=timeout_s, server=server)
         try:
             self.session: Session = self.client.create_session(task, num_envs, seed=seed, autoreset_mode=autoreset_mode, config=config)
+            served, ours = self.session.spec.version, TASK_VERSIONS.get(task)
+            if ours is not None and served != ours:
+                raise VersionMismatchError(f"the server runs {task}-v{served} but this client registers {task}-v{ours}: "
+                                           f"install the osteodrill server and client of one release", None)
         except BaseException:
             self.close()
             raise
@@ -171,7 +191,7 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
                  render_mode: str | None = None, address: str | None = None, server: Server | None = None,
                  threads: int | None = None, timeout_s: float = 30.0, max_episode_steps: int | None = None, seed: int = 0,
                  streaming: bool = False, config: str | Mapping | None = None, **tables):
-        mode = AutoresetMode(autoreset_mode)
+        mode = _autoreset_mode(autoreset_mode)
         self.metadata = {"autoreset_mode": mode, "render_modes": ["rgb_array"], "render_fps": 100}
         self.render_mode = render_mode
         self.num_envs = int(num_envs)

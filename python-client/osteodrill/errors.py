@@ -36,7 +36,7 @@ class FailedPreconditionError(OsteodrillError):
 
 
 class VersionMismatchError(FailedPreconditionError):
-    """Client and server speak different protocol versions; the message says what to upgrade."""
+    """Client and server speak different protocol or task versions; the message says which."""
 
 
 class ServerUnavailableError(OsteodrillError, ConnectionError):

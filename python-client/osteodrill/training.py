@@ -169,7 +169,7 @@ def plot_learning_curve(rows, path) -> None:
     ax2.plot(np.array(t) / 1e6, s, color="tab:green")
     ax2.set_ylabel("success rate (training episodes)", color="tab:green")
     ax2.set_ylim(0, 1.02)
-    ax.set_title("PPO on FeedControl-v0")
+    ax.set_title("PPO on FeedControl-v1")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -180,7 +180,7 @@ def evaluation_table(model, episodes: int = 1000, sites=SITES, server: Server | 
     """Learned policy and both baselines on ``episodes`` held-out seeds per site preset."""
     import gymnasium
 
-    space = gymnasium.make("osteodrill/FeedControl-v0", server=server).unwrapped
+    space = gymnasium.make("osteodrill/FeedControl-v1", server=server).unwrapped
     obs_space = space.observation_space
     space.close()
     keys = ("success_rate", "injury_rate", "overshoot_mean_mm", "overshoot_p95_mm", "peak_thrust_mean_n", "peak_temperature_mean_c", "time_to_breakthrough_mean_s")
@@ -217,7 +217,7 @@ def plot_episode(model, path, seed: int = HELD_OUT_SEED, server: Server | None =
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    env = gymnasium.make("osteodrill/FeedControl-v0", server=server).unwrapped
+    env = gymnasium.make("osteodrill/FeedControl-v1", server=server).unwrapped
     policy = ScaledPolicy(model, env.observation_space) if model is not None else baselines.ConstantFeedBaseline(1)
     obs, info = env.reset(seed=seed)
     rows = []

@@ -22,7 +22,7 @@
 //!
 //! ## Observation space
 //!
-//! `Box((11,), float32)`: sensor readings over the last decision period (10 haptic cycles),
+//! `Box((12,), float32)`: sensor readings over the last decision period (10 haptic cycles),
 //! bounds equal to the sensors' measuring ranges (`sensors.*`):
 //!
 //! | index | name              | unit  | low    | high  | what                                   |
@@ -38,12 +38,21 @@
 //! | 8     | time_s            | s     | 0      | 30    | episode time                           |
 //! | 9     | peak_thrust_n     | N     | −50    | 500   | largest mean thrust reading so far     |
 //! | 10    | hard_layers       | 1     | 0      | 8     | hard layers felt so far (see below)    |
+//! | 11    | resistance_n_per_m | N/m  | −1e6   | 5e6   | thrust per feed per revolution (below) |
 //!
-//! The last two are what a driller remembers, computed from the readings alone: the
-//! hardest push felt, and a count of the hard layers met — incremented when the period's
-//! mean thrust rises above 60 % of its peak so far after having been below 30 % of it (or
-//! from air, the first contact above 40 N). Without them a memoryless policy could not tell
-//! the medulla from the soft tissue past the far cortex: both resist little.
+//! The last three are what a driller remembers, computed from the readings alone.
+//! `resistance_n_per_m` is the period's mean thrust divided by its feed per revolution
+//! (2π·v/ω): thrust is proportional to the feed per revolution (MODEL.md eq. 3), so this is
+//! the bone's hardness under the drill, tan κ·Σ w_i·K_s,i, whatever the feed and speed —
+//! about 1.6e6 N/m for a default cortex under the whole cone, 0 in soft tissue. While the
+//! guide is nearly stopped (below 4 % of the largest feed or 5 rad/s) it keeps its last value,
+//! so a stopped drill still knows whether bone was under it when it stopped. `peak_thrust_n`
+//! is the hardest push felt, and `hard_layers` counts the hard layers met — incremented when
+//! the resistance rises above 60 % of its peak so far after having been below 30 % of it (or,
+//! from air, at the first contact above 2e5 N/m). The count reads the resistance, not the
+//! thrust, so that slowing down in a cortex does not count as leaving it. Without these a
+//! memoryless policy could not tell the medulla from the soft tissue past the far cortex
+//! (both resist little), nor a stop in the exit cone from one past it (both read no thrust).
 //!
 //! ## Rewards (per step, weights in `[feed_control]`)
 //!
@@ -52,12 +61,17 @@
 //! - `−overshoot_per_m` × increase of the depth past completion (5 per mm);
 //! - `−thrust_penalty_per_s` × ∫ max(0, F_t − `safe_thrust_n`)/`safe_thrust_n` dt (10 /s);
 //! - `−heat_penalty_per_s` × time at or above 47 °C (1 /s);
+//! - `−dose_penalty` × the step's CEM43 dose as a fraction of the necrosis dose
+//!   (`thermal.necrosis_cem43_min`; 20): a dense warning before the terminal necrosis
+//!   penalty, steep because the dose rate doubles with every degree;
 //! - `−time_penalty_per_s` × the period (0.1 /s);
+//! - `+completion_bonus` (5) once, when breakthrough completes (the full diameter is
+//!   through: the guide only moves forward, so the crossing happens once);
 //! - `+success_bonus` (10) on success, `−injury_penalty` (50) on injury, `−necrosis_penalty`
 //!   (20) on necrosis.
 //!
-//! The scales keep a good episode's return near +30 (about 20 mm of bone at 1 per mm plus
-//! the bonus) and a plunge to the critical structure near −50, so PPO needs no reward
+//! The scales keep a good episode's return near +35 (about 20 mm of bone at 1 per mm plus
+//! the bonuses) and a plunge to the critical structure near −50, so PPO needs no reward
 //! normalisation to tell them apart. Observations span very different scales (metres to
 //! hundreds of newtons): the training script maps each element affinely from its bounds
 //! to [−1, 1] (`osteodrill.training.ScaleObservation`), fixed, so a saved policy needs no
@@ -82,6 +96,8 @@
 //!
 //! ## Version history
 //!
+//! - v1: `resistance_n_per_m` observation, the hard-layer count read from it, and the dose
+//!   penalty (a v0 policy stopped in the exit cone and could not tell, and heated the bone).
 //! - v0: initial version.
 
 use serde::{Deserialize, Serialize};
@@ -92,36 +108,57 @@ use crate::rig::RigInput;
 use crate::task::{bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
 
 /// Environment version (see the version history above).
-pub const VERSION: u32 = 0;
+pub const VERSION: u32 = 1;
 
 /// Upper bound of the `hard_layers` observation.
 const MAX_HARD_LAYERS: f32 = 8.0;
 
-/// The driller's memory: peak thrust and hard layers felt (see the observation table).
+/// Bounds of the `resistance_n_per_m` observation, N/m: a 1.7 GPa cortex with texture under
+/// the whole cone reads ~3e6; the low side leaves room for noise at slow feeds.
+const RESISTANCE_BOUNDS: (f32, f32) = (-1e6, 5e6);
+
+/// The driller's memory (see the observation table).
 #[derive(Debug, Clone, Copy, Default)]
 struct Felt {
-    peak_n: f64,
+    /// Largest mean thrust so far, N.
+    peak_thrust_n: f64,
+    /// Last resistance read while cutting, N/m.
+    resistance_n_per_m: f64,
+    /// Largest resistance so far, N/m.
+    peak_resistance_n_per_m: f64,
     layers: u32,
     soft: bool,
 }
 
 impl Felt {
-    const CONTACT_N: f64 = 40.0;
+    /// First contact, N/m: an eighth of a default cortex, four times the hardest soft tissue.
+    const CONTACT_N_PER_M: f64 = 2e5;
     const HARD: f64 = 0.6;
     const SOFT: f64 = 0.3;
+    /// Below these the feed per revolution is too small to divide by (the thrust noise
+    /// would dominate): 4 % of the largest feed, and a shaft barely turning.
+    const MIN_FEED_FRACTION: f64 = 0.04;
+    const MIN_OMEGA_RAD_S: f64 = 5.0;
 
-    fn update(&mut self, thrust: f64) {
+    fn update(&mut self, thrust_n: f64, feed_m_s: f64, omega_rad_s: f64, max_feed_m_s: f64) {
+        self.peak_thrust_n = self.peak_thrust_n.max(thrust_n);
+        if feed_m_s < Self::MIN_FEED_FRACTION * max_feed_m_s || omega_rad_s < Self::MIN_OMEGA_RAD_S {
+            return;
+        }
+        let r = thrust_n * omega_rad_s / (std::f64::consts::TAU * feed_m_s);
+        self.resistance_n_per_m = r.clamp(f64::from(RESISTANCE_BOUNDS.0), f64::from(RESISTANCE_BOUNDS.1));
+        let peak = self.peak_resistance_n_per_m;
         if self.layers == 0 {
-            if thrust > Self::CONTACT_N {
+            if r > Self::CONTACT_N_PER_M {
                 self.layers = 1;
             }
-        } else if self.soft && thrust > Self::HARD * self.peak_n {
+        } else if self.soft && r > Self::HARD * peak {
             self.layers += 1;
             self.soft = false;
-        } else if !self.soft && thrust < Self::SOFT * self.peak_n {
+        } else if !self.soft && r < Self::SOFT * peak {
             self.soft = true;
         }
-        self.peak_n = self.peak_n.max(thrust);
+        self.peak_resistance_n_per_m = peak.max(self.resistance_n_per_m);
     }
 }
 
@@ -148,8 +185,15 @@ pub struct FeedControlParams {
     pub thrust_penalty_per_s: f64,
     /// Penalty per second at or above the necrosis threshold, 1/s. Default 1.
     pub heat_penalty_per_s: f64,
+    /// Penalty for a whole necrosis dose of CEM43, paid as the dose accrues, 1. Default 20
+    /// (as much again as the terminal `necrosis_penalty`).
+    pub dose_penalty: f64,
     /// Penalty per second of episode time, 1/s. Default 0.1.
     pub time_penalty_per_s: f64,
+    /// Bonus when breakthrough completes, 1. Default 5: past the exit the thrust fades to
+    /// nothing over the cone, and without a reward for the last fraction of a millimetre a
+    /// policy learns to stop just short of it, where the thrust already reads zero.
+    pub completion_bonus: f64,
     /// Bonus on success. Default 10.
     pub success_bonus: f64,
     /// Penalty on injury. Default 50.
@@ -170,7 +214,9 @@ impl Default for FeedControlParams {
             overshoot_per_m: 5000.0,
             thrust_penalty_per_s: 10.0,
             heat_penalty_per_s: 1.0,
+            dose_penalty: 20.0,
             time_penalty_per_s: 0.1,
+            completion_bonus: 5.0,
             success_bonus: 10.0,
             injury_penalty: 50.0,
             necrosis_penalty: 20.0,
@@ -190,7 +236,9 @@ impl FeedControlParams {
             ("overshoot_per_m", self.overshoot_per_m, 0.0, 1e6),
             ("thrust_penalty_per_s", self.thrust_penalty_per_s, 0.0, 1e6),
             ("heat_penalty_per_s", self.heat_penalty_per_s, 0.0, 1e6),
+            ("dose_penalty", self.dose_penalty, 0.0, 1e6),
             ("time_penalty_per_s", self.time_penalty_per_s, 0.0, 1e6),
+            ("completion_bonus", self.completion_bonus, 0.0, 1e6),
             ("success_bonus", self.success_bonus, 0.0, 1e6),
             ("injury_penalty", self.injury_penalty, 0.0, 1e6),
             ("necrosis_penalty", self.necrosis_penalty, 0.0, 1e6),
@@ -234,6 +282,7 @@ impl FeedControl {
             f("time_s", "s", (0.0, p.time_limit_s as f32), "episode time"),
             f("peak_thrust_n", "N", thrust, "largest mean thrust reading so far"),
             f("hard_layers", "1", (0.0, MAX_HARD_LAYERS), "hard layers felt so far"),
+            f("resistance_n_per_m", "N/m", RESISTANCE_BOUNDS, "mean thrust per feed per revolution, held while nearly stopped"),
         ];
         let act = vec![
             f("feed", "1", (-1.0, 1.0), "feed speed command: (a+1)/2 · feed.max_feed_rate_m_s"),
@@ -267,6 +316,7 @@ impl Task for FeedControl {
             theta_max: self.config.master.theta_max_rad,
             felt: Felt::default(),
             stopped_s: 0.0,
+            dose_limit_min: self.config.thermal.necrosis_cem43_min,
         }
     }
 }
@@ -283,6 +333,8 @@ pub struct FeedControlEnv {
     felt: Felt,
     /// Time the drill has been stopped past completion, s.
     stopped_s: f64,
+    /// CEM43 dose that counts as necrosis, min.
+    dose_limit_min: f64,
 }
 
 impl Env for FeedControlEnv {
@@ -291,7 +343,8 @@ impl Env for FeedControlEnv {
         let s = *self.core.rig.last();
         self.felt = Felt::default();
         self.stopped_s = 0.0;
-        obs.copy_from_slice(&[s.position_meas_m as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        obs.fill(0.0);
+        obs[0] = s.position_meas_m as f32;
         self.core.truth()
     }
 
@@ -322,7 +375,7 @@ impl Env for FeedControlEnv {
         self.core.steps += 1;
         let s = *self.core.rig.last();
         let n = self.cycles as f64;
-        self.felt.update(thrust / n);
+        self.felt.update(thrust / n, v / n, w / n, self.max_feed);
         obs.copy_from_slice(&[
             s.position_meas_m as f32,
             (v / n) as f32,
@@ -333,19 +386,26 @@ impl Env for FeedControlEnv {
             (current / n) as f32,
             (tm / n) as f32,
             s.t_s as f32,
-            self.felt.peak_n as f32,
+            self.felt.peak_thrust_n as f32,
             (self.felt.layers as f32).min(MAX_HARD_LAYERS),
+            self.felt.resistance_n_per_m as f32,
         ]);
 
         let mut info = self.core.truth();
         let progress = s.depth_m.clamp(0.0, completion) - before.depth_m.clamp(0.0, completion);
         let overshoot_before = (before.depth_m - completion).max(0.0);
         let hot = s.time_above_threshold_s - before.time_above_threshold_s;
+        // A zero necrosis dose ends the episode at the first dose: nothing to warn about.
+        let dose_fraction = if self.dose_limit_min > 0.0 { (s.cem43_min - before.cem43_min) / self.dose_limit_min } else { 0.0 };
         let mut reward = p.progress_per_m * progress
             - p.overshoot_per_m * (info.overshoot_m - overshoot_before)
             - p.thrust_penalty_per_s * excess
             - p.heat_penalty_per_s * hot
+            - p.dose_penalty * dose_fraction
             - p.time_penalty_per_s * n * period;
+        if before.depth_m < completion && s.depth_m >= completion {
+            reward += p.completion_bonus;
+        }
         let stopped = info.breakthrough_complete && s.feed_rate_m_s.abs() < p.stop_speed_m_s;
         self.stopped_s = if stopped { self.stopped_s + n * period } else { 0.0 };
         // Half a cycle of slack: the hold is counted in whole decision periods.

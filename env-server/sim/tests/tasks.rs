@@ -33,9 +33,15 @@ fn feed_control_stopping_at_completion_succeeds() {
         assert!(term && info.success && !info.injury, "seed {seed}: {info:?}");
         // One guide step at 2 mm/s is 0.02 mm: the stop comes within it.
         assert!(info.overshoot_m < 0.03e-3, "{}", info.overshoot_m);
-        // Return ≈ 1 per mm of bone (about 20) + 10 bonus − 0.1/s·10 s − thrust excess.
+        // Return ≈ 1 per mm of bone (about 20) + 5 completion + 10 success − 0.1/s·10 s −
+        // thrust excess (up to 5/s in the hardest cortices, which stall the guide at 300 N).
         let mm = info.exit_depth_m * 1e3 + 1.6;
-        assert!(ret > 0.5 * mm && ret < mm + 10.0, "seed {seed}: return {ret} for {mm} mm");
+        assert!(ret > 0.5 * mm + 5.0 && ret < mm + 15.0, "seed {seed}: return {ret} for {mm} mm");
+        // The completion bonus is paid once: without it the same episode returns 5 less.
+        let mut no_bonus = cfg;
+        no_bonus.feed_control.completion_bonus = 0.0;
+        let (ret0, ..) = episode(FeedControl::new(&no_bonus), seed, |i| if i.breakthrough_complete { STOP.to_vec() } else { DRILL.to_vec() });
+        assert!((ret - ret0 - 5.0).abs() < 1e-4, "seed {seed}: {ret} vs {ret0}");
     }
 }
 
@@ -45,9 +51,9 @@ fn feed_control_never_stopping_injures() {
     let (ret, _, term, trunc, info) = episode(FeedControl::new(&cfg), 1, |_| vec![1.0, -0.0026]);
     assert!(term && !trunc && info.injury && !info.success);
     assert_eq!(info.layer, Layer::Critical as u8);
-    // At most 1 per mm up to completion, then −5 per mm of overshoot up to the critical
-    // structure and −50 for the injury; the thrust and time penalties only lower it.
-    let bound = (info.exit_depth_m * 1e3 + 1.6) - 5.0 * info.overshoot_m * 1e3 - 50.0;
+    // At most 1 per mm up to completion and 5 for it, then −5 per mm of overshoot up to the
+    // critical structure and −50 for the injury; the thrust and time penalties only lower it.
+    let bound = (info.exit_depth_m * 1e3 + 1.6) + 5.0 - 5.0 * info.overshoot_m * 1e3 - 50.0;
     assert!(ret <= bound + 1e-3 && ret > bound - 30.0, "{ret} vs {bound}");
 }
 
@@ -104,4 +110,95 @@ fn breakthrough_early_stop_is_a_false_alarm_and_a_good_stop_is_short() {
     let (_, _, term, _, info) = episode(Breakthrough::new(&cfg), 4, |i| vec![i.breakthrough_onset as u8 as f32]);
     assert!(term && info.success && !info.false_alarm && !info.injury, "{info:?}");
     assert!(info.overshoot_m < 1e-3, "{}", info.overshoot_m);
+}
+
+/// Column of `resistance_n_per_m` and `hard_layers` in the FeedControl observation.
+const RESISTANCE: usize = 11;
+const HARD_LAYERS: usize = 10;
+
+/// The default bone (5 mm cortices around 10 mm of cancellous bone, no texture), no noise.
+fn default_bone_config() -> ModelConfig {
+    let mut cfg = ModelConfig::default();
+    cfg.bone.randomize = false;
+    cfg.sensors.noise_scale = 0.0;
+    cfg
+}
+
+/// Drives one FeedControl env at `action` until `until_m` of depth (or `steps` more after
+/// it with `then`), returning (depth m, observation) after every step.
+fn feed_trace(cfg: &ModelConfig, action: [f32; 2], until_m: f64, then: [f32; 2], steps: usize) -> Vec<(f64, Vec<f32>)> {
+    let mut b = Batch::new(FeedControl::new(cfg), 1, 0, AutoresetMode::Disabled).unwrap();
+    b.reset(Seeds::Base(0), None).unwrap();
+    let mut out = Vec::new();
+    let mut after = 0;
+    while after < steps {
+        let a = if b.view().info[0].depth_m < until_m { action } else { then };
+        if b.view().info[0].depth_m >= until_m {
+            after += 1;
+        }
+        b.step(&a).unwrap();
+        let v = b.view();
+        out.push((v.info[0].depth_m, v.obs.to_vec()));
+        assert!(!v.terminated[0] && !v.truncated[0], "episode ended at {} m", v.info[0].depth_m);
+    }
+    out
+}
+
+#[test]
+fn feed_control_resistance_reads_the_bone_whatever_the_feed_and_speed() {
+    let cfg = default_bone_config();
+    // feed (a+1)/2·5 mm/s and speed (a+1)/2·0.21 rad·1000/s: 2 mm/s at 1000 rpm, 1 mm/s
+    // at 1500 rpm, 4 mm/s at 600 rpm — feeds per revolution 0.12, 0.04 and 0.4 mm.
+    let rpm = |n: f64| (2.0 * n * std::f64::consts::PI / 30.0 / 1000.0 / 0.21 - 1.0) as f32;
+    for action in [[-0.2, rpm(1000.0)], [-0.6, rpm(1500.0)], [0.6, rpm(600.0)]] {
+        let trace = feed_trace(&cfg, action, 14e-3, action, 1);
+        let at = |lo: f64, hi: f64| trace.iter().filter(move |(d, _)| *d > lo && *d < hi).map(|(_, o)| f64::from(o[RESISTANCE]));
+        // Whole cone in the near cortex (cone 1.6 mm, cortex 0–5 mm): tan κ·R·K_s =
+        // 1 · 1.6e-3 m · 1e9 Pa = 1.6e6 N/m.
+        let cortex: Vec<f64> = at(2.5e-3, 4.5e-3).collect();
+        assert!(!cortex.is_empty());
+        for r in cortex {
+            assert!((r - 1.6e6).abs() < 0.02 * 1.6e6, "{action:?}: cortex {r}");
+        }
+        // Whole cone in the cancellous bone (5–15 mm): 1.6e-3 · 0.1e9 = 1.6e5 N/m.
+        for r in at(7.5e-3, 13.5e-3) {
+            assert!((r - 1.6e5).abs() < 0.02 * 1.6e5, "{action:?}: medulla {r}");
+        }
+    }
+}
+
+#[test]
+fn feed_control_hard_layers_count_both_cortices_and_a_stop_keeps_the_resistance() {
+    let cfg = default_bone_config();
+    // Into the far cortex (15–20 mm), then stop: the count must not change with the stop.
+    let trace = feed_trace(&cfg, DRILL, 18e-3, STOP, 50);
+    let layers_at = |depth: f64| trace.iter().find(|(d, _)| *d >= depth).map(|(_, o)| o[HARD_LAYERS]).unwrap();
+    assert_eq!(layers_at(0.0), 0.0, "air before the bone");
+    assert_eq!(layers_at(3e-3), 1.0, "near cortex");
+    // Cancellous at 1.6e5 N/m is below 30 % of the cortex's 1.6e6: soft, still one layer.
+    assert_eq!(layers_at(12e-3), 1.0, "medulla");
+    assert_eq!(layers_at(17.5e-3), 2.0, "far cortex");
+    let (_, last) = trace.last().unwrap();
+    assert_eq!(last[1], 0.0, "the guide has stopped");
+    assert_eq!(last[HARD_LAYERS], 2.0);
+    // Stopped in the far cortex: still reads the cortex it stopped in (thrust is zero).
+    assert!(last[3].abs() < 1.0 && (f64::from(last[RESISTANCE]) - 1.6e6).abs() < 0.02 * 1.6e6, "{last:?}");
+}
+
+#[test]
+fn feed_control_dose_penalty_sums_to_the_dose_fraction() {
+    // A hot drill (all power into 1 J/K) at full feed and speed: the dose grows fast.
+    let mut cfg = ModelConfig::default();
+    cfg.thermal.heat_fraction = 1.0;
+    cfg.thermal.capacity_j_per_k = 1.0;
+    cfg.feed_control.necrosis_penalty = 0.0;
+    let full = |_: &StepInfo| vec![1.0, 1.0];
+    let (with, n1, _, _, info) = episode(FeedControl::new(&cfg), 3, full);
+    cfg.feed_control.dose_penalty = 0.0;
+    let (without, n2, _, _, info2) = episode(FeedControl::new(&cfg), 3, full);
+    assert_eq!((n1, info.cem43_min), (n2, info2.cem43_min), "the penalty changes nothing but the reward");
+    assert!(info.cem43_min > 1.0, "the dose did accrue: {}", info.cem43_min);
+    // Σ −20·ΔCEM43/16 = −20·CEM43(end)/16, up to the f32 rewards' rounding.
+    let expected = 20.0 * info.cem43_min / cfg.thermal.necrosis_cem43_min;
+    assert!(((without - with) - expected).abs() < 1e-3 * expected.max(1.0), "{} vs {expected}", without - with);
 }
