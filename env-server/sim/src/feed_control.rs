@@ -22,8 +22,9 @@
 //!
 //! ## Observation space
 //!
-//! `Box((12,), float32)`: sensor readings over the last decision period (10 haptic cycles),
-//! bounds equal to the sensors' measuring ranges (`sensors.*`):
+//! `Box((14,), float32)`: indices 0–8 are sensor readings over the last decision period
+//! (10 haptic cycles), bounds equal to the sensors' measuring ranges (`sensors.*`); 9–12
+//! are remembered from them; 13 is a temperature reading (below):
 //!
 //! | index | name              | unit  | low    | high  | what                                   |
 //! |-------|-------------------|-------|--------|-------|----------------------------------------|
@@ -39,20 +40,29 @@
 //! | 9     | peak_thrust_n     | N     | −50    | 500   | largest mean thrust reading so far     |
 //! | 10    | hard_layers       | 1     | 0      | 8     | hard layers felt so far (see below)    |
 //! | 11    | resistance_n_per_m | N/m  | −1e6   | 5e6   | thrust per feed per revolution (below) |
+//! | 12    | resistance_fraction | 1   | −1     | 1     | the same over its peak so far          |
+//! | 13    | temperature_c     | °C    | 0      | 150   | bone temperature beside the hole       |
 //!
-//! The last three are what a driller remembers, computed from the readings alone.
+//! Indices 9–12 are what a driller remembers, computed from the readings alone.
 //! `resistance_n_per_m` is the period's mean thrust divided by its feed per revolution
 //! (2π·v/ω): thrust is proportional to the feed per revolution (MODEL.md eq. 3), so this is
 //! the bone's hardness under the drill, tan κ·Σ w_i·K_s,i, whatever the feed and speed —
 //! about 1.6e6 N/m for a default cortex under the whole cone, 0 in soft tissue. While the
 //! guide is nearly stopped (below 4 % of the largest feed or 5 rad/s) it keeps its last value,
-//! so a stopped drill still knows whether bone was under it when it stopped. `peak_thrust_n`
+//! so a stopped drill still knows whether bone was under it when it stopped;
+//! `resistance_fraction` divides it by the largest resistance so far (0 before the first
+//! contact), so that the exit reads the same in a soft bone as in a hard one: it falls from
+//! about 1 to 0 as the lips leave the far cortex, and is 0 only once all of them are out.
+//! `peak_thrust_n`
 //! is the hardest push felt, and `hard_layers` counts the hard layers met — incremented when
 //! the resistance rises above 60 % of its peak so far after having been below 30 % of it (or,
 //! from air, at the first contact above 2e5 N/m). The count reads the resistance, not the
 //! thrust, so that slowing down in a cortex does not count as leaving it. Without these a
 //! memoryless policy could not tell the medulla from the soft tissue past the far cortex
 //! (both resist little), nor a stop in the exit cone from one past it (both read no thrust).
+//! `temperature_c` is the lumped bone temperature as a thermocouple beside the hole would
+//! read it (no noise): heat builds over both cortices, and a policy that cannot see it can
+//! only guess when to slow down to stay below 47 °C.
 //!
 //! ## Rewards (per step, weights in `[feed_control]`)
 //!
@@ -116,6 +126,8 @@ const MAX_HARD_LAYERS: f32 = 8.0;
 /// Bounds of the `resistance_n_per_m` observation, N/m: a 1.7 GPa cortex with texture under
 /// the whole cone reads ~3e6; the low side leaves room for noise at slow feeds.
 const RESISTANCE_BOUNDS: (f32, f32) = (-1e6, 5e6);
+/// Bounds of the `temperature_c` observation, °C.
+const TEMPERATURE_BOUNDS: (f32, f32) = (0.0, 150.0);
 
 /// The driller's memory (see the observation table).
 #[derive(Debug, Clone, Copy, Default)]
@@ -159,6 +171,15 @@ impl Felt {
             self.soft = true;
         }
         self.peak_resistance_n_per_m = peak.max(self.resistance_n_per_m);
+    }
+
+    /// Resistance over its peak so far, in [−1, 1]; 0 before the first contact.
+    fn resistance_fraction(&self) -> f64 {
+        if self.layers == 0 {
+            0.0
+        } else {
+            (self.resistance_n_per_m / self.peak_resistance_n_per_m).clamp(-1.0, 1.0)
+        }
     }
 }
 
@@ -283,6 +304,8 @@ impl FeedControl {
             f("peak_thrust_n", "N", thrust, "largest mean thrust reading so far"),
             f("hard_layers", "1", (0.0, MAX_HARD_LAYERS), "hard layers felt so far"),
             f("resistance_n_per_m", "N/m", RESISTANCE_BOUNDS, "mean thrust per feed per revolution, held while nearly stopped"),
+            f("resistance_fraction", "1", (-1.0, 1.0), "resistance over its peak so far (0 before contact)"),
+            f("temperature_c", "°C", TEMPERATURE_BOUNDS, "bone temperature beside the hole"),
         ];
         let act = vec![
             f("feed", "1", (-1.0, 1.0), "feed speed command: (a+1)/2 · feed.max_feed_rate_m_s"),
@@ -345,6 +368,7 @@ impl Env for FeedControlEnv {
         self.stopped_s = 0.0;
         obs.fill(0.0);
         obs[0] = s.position_meas_m as f32;
+        obs[13] = s.temperature_c as f32;
         self.core.truth()
     }
 
@@ -389,6 +413,8 @@ impl Env for FeedControlEnv {
             self.felt.peak_thrust_n as f32,
             (self.felt.layers as f32).min(MAX_HARD_LAYERS),
             self.felt.resistance_n_per_m as f32,
+            self.felt.resistance_fraction() as f32,
+            (s.temperature_c as f32).clamp(TEMPERATURE_BOUNDS.0, TEMPERATURE_BOUNDS.1),
         ]);
 
         let mut info = self.core.truth();

@@ -114,6 +114,8 @@ fn breakthrough_early_stop_is_a_false_alarm_and_a_good_stop_is_short() {
 
 /// Column of `resistance_n_per_m` and `hard_layers` in the FeedControl observation.
 const RESISTANCE: usize = 11;
+const RESISTANCE_FRACTION: usize = 12;
+const TEMPERATURE: usize = 13;
 const HARD_LAYERS: usize = 10;
 
 /// The default bone (5 mm cortices around 10 mm of cancellous bone, no texture), no noise.
@@ -160,9 +162,14 @@ fn feed_control_resistance_reads_the_bone_whatever_the_feed_and_speed() {
         for r in cortex {
             assert!((r - 1.6e6).abs() < 0.02 * 1.6e6, "{action:?}: cortex {r}");
         }
-        // Whole cone in the cancellous bone (5–15 mm): 1.6e-3 · 0.1e9 = 1.6e5 N/m.
-        for r in at(7.5e-3, 13.5e-3) {
+        // Whole cone in the cancellous bone (5–15 mm): 1.6e-3 · 0.1e9 = 1.6e5 N/m, a tenth
+        // of the cortex's peak.
+        let medulla: Vec<_> = trace.iter().filter(|(d, _)| *d > 7.5e-3 && *d < 13.5e-3).map(|(_, o)| o.clone()).collect();
+        assert!(!medulla.is_empty());
+        for o in medulla {
+            let (r, fraction) = (f64::from(o[RESISTANCE]), f64::from(o[RESISTANCE_FRACTION]));
             assert!((r - 1.6e5).abs() < 0.02 * 1.6e5, "{action:?}: medulla {r}");
+            assert!((fraction - 0.1).abs() < 0.004, "{action:?}: medulla fraction {fraction}");
         }
     }
 }
@@ -181,8 +188,16 @@ fn feed_control_hard_layers_count_both_cortices_and_a_stop_keeps_the_resistance(
     let (_, last) = trace.last().unwrap();
     assert_eq!(last[1], 0.0, "the guide has stopped");
     assert_eq!(last[HARD_LAYERS], 2.0);
-    // Stopped in the far cortex: still reads the cortex it stopped in (thrust is zero).
+    // Stopped in the far cortex: still reads the cortex it stopped in (thrust is zero), as
+    // hard as the near one.
     assert!(last[3].abs() < 1.0 && (f64::from(last[RESISTANCE]) - 1.6e6).abs() < 0.02 * 1.6e6, "{last:?}");
+    assert!((last[RESISTANCE_FRACTION] - 1.0).abs() < 0.02, "{last:?}");
+    // The temperature reading is the bone's. Cortex at 2 mm/s heats with η·K_p·πR²·v =
+    // 0.3 · 1.2e9 · 8.04e-6 · 2e-3 = 5.8 W, towards +14.5 K (P/G) with τ = C/G = 5 s:
+    // +5.7 K over the near cortex (2.5 s), decaying through the medulla (5 s, 0.48 W):
+    // +2.85 K, +5.9 K after 1.5 s in the far cortex, +5.3 K after the 0.5 s stop: 42.3 °C
+    // (the cone's ramps shift it by a fraction of a kelvin).
+    assert!((last[TEMPERATURE] - 42.3).abs() < 1.0, "{last:?}");
 }
 
 #[test]
