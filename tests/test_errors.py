@@ -20,7 +20,7 @@ def healthy(server):
 
     def check():
         obs, *_ = envs.step(np.zeros((2, 2), dtype=np.float32))
-        assert obs.shape == (2, 14)
+        assert obs.shape == (2, 20)
 
     yield check
     envs.close()

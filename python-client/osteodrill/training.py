@@ -183,7 +183,7 @@ def evaluation_table(model, episodes: int = 1000, sites=SITES, server: Server | 
     space = gymnasium.make("osteodrill/FeedControl-v1", server=server).unwrapped
     obs_space = space.observation_space
     space.close()
-    keys = ("success_rate", "injury_rate", "overshoot_mean_mm", "overshoot_p95_mm", "peak_thrust_mean_n", "peak_temperature_mean_c", "time_to_breakthrough_mean_s")
+    keys = ("success_rate", "injury_rate", "necrosis_rate", "false_alarm_rate", "overshoot_mean_mm", "overshoot_p95_mm", "peak_thrust_mean_n", "peak_temperature_mean_c", "time_to_breakthrough_mean_s")
     table: dict[str, dict[str, dict]] = {}
     seeds = range(HELD_OUT_SEED, HELD_OUT_SEED + episodes)
     n = min(200, episodes)
@@ -195,12 +195,16 @@ def evaluation_table(model, episodes: int = 1000, sites=SITES, server: Server | 
         for name, policy in policies.items():
             s = evaluate(policy, "FeedControl", seeds, num_envs=n, server=server, progress=progress, bone={"site": site}).summary
             table[site][name] = {k: s[k] for k in keys}
+    if len(sites) > 1:
+        # The five presets weighted equally, as training draws them.
+        table["all"] = {name: {k: float(np.mean([table[site][name][k] for site in sites])) for k in keys} for name in table[sites[0]]}
     return table
 
 
 def format_table(table) -> str:
-    cols = ["success_rate", "injury_rate", "overshoot_mean_mm", "overshoot_p95_mm", "peak_thrust_mean_n", "peak_temperature_mean_c", "time_to_breakthrough_mean_s"]
-    short = ["success", "injury", "os_mean", "os_p95", "F_peak", "T_peak", "t_break"]
+    cols = ["success_rate", "injury_rate", "necrosis_rate", "false_alarm_rate", "overshoot_mean_mm", "overshoot_p95_mm", "peak_thrust_mean_n",
+            "peak_temperature_mean_c", "time_to_breakthrough_mean_s"]
+    short = ["success", "injury", "necrosis", "prematur", "os_mean", "os_p95", "F_peak", "T_peak", "t_break"]
     lines = [f"{'site':<9} {'policy':<14} " + " ".join(f"{s:>8}" for s in short)]
     for site, rows in table.items():
         for name, m in rows.items():

@@ -22,7 +22,7 @@
 //!
 //! ## Observation space
 //!
-//! `Box((14,), float32)`: indices 0–8 are sensor readings over the last decision period
+//! `Box((20,), float32)`: indices 0–8 are sensor readings over the last decision period
 //! (10 haptic cycles), bounds equal to the sensors' measuring ranges (`sensors.*`); 9–12
 //! are remembered from them; 13 is a temperature reading (below):
 //!
@@ -42,8 +42,9 @@
 //! | 11    | resistance_n_per_m | N/m  | −1e6   | 5e6   | thrust per feed per revolution (below) |
 //! | 12    | resistance_fraction | 1   | −1     | 1     | the same over its peak so far          |
 //! | 13    | temperature_c     | °C    | 0      | 150   | bone temperature beside the hole       |
+//! | 14–19 | felt_behind_{1,2,3,4,6,8}mm | 1 | −1 | 1 | `resistance_fraction` felt 1 … 8 mm back |
 //!
-//! Indices 9–12 are what a driller remembers, computed from the readings alone.
+//! Indices 9–12 and 14–19 are what a driller remembers, computed from the readings alone.
 //! `resistance_n_per_m` is the period's mean thrust divided by its feed per revolution
 //! (2π·v/ω): thrust is proportional to the feed per revolution (MODEL.md eq. 3), so this is
 //! the bone's hardness under the drill, tan κ·Σ w_i·K_s,i, whatever the feed and speed —
@@ -53,6 +54,11 @@
 //! `resistance_fraction` divides it by the largest resistance so far (0 before the first
 //! contact), so that the exit reads the same in a soft bone as in a hard one: it falls from
 //! about 1 to 0 as the lips leave the far cortex, and is 0 only once all of them are out.
+//! `felt_behind_*` is the profile of the bone felt so far, sampled behind the apex: the
+//! resistance read when the apex was 1, 2, 3, 4, 6 and 8 mm shallower (0.25 mm cells, 0 for
+//! air before the bone), over the current peak. It is how a policy tells a soft stretch
+//! after one cortex (marrow) from the soft tissue after a cortex, cancellous bone and a thin
+//! second wall (a pedicle), where the hard-layer count cannot see the contrast.
 //! `peak_thrust_n`
 //! is the hardest push felt, and `hard_layers` counts the hard layers met — incremented when
 //! the resistance rises above 60 % of its peak so far after having been below 30 % of it (or,
@@ -70,15 +76,15 @@
 //!   completion (1 per mm);
 //! - `−overshoot_per_m` × increase of the depth past completion (5 per mm);
 //! - `−thrust_penalty_per_s` × ∫ max(0, F_t − `safe_thrust_n`)/`safe_thrust_n` dt (10 /s);
-//! - `−heat_penalty_per_s` × time at or above 47 °C (1 /s);
+//! - `−heat_penalty_per_s` × time at or above 47 °C (5 /s);
 //! - `−dose_penalty` × the step's CEM43 dose as a fraction of the necrosis dose
 //!   (`thermal.necrosis_cem43_min`; 20): a dense warning before the terminal necrosis
 //!   penalty, steep because the dose rate doubles with every degree;
 //! - `−time_penalty_per_s` × the period (0.1 /s);
 //! - `+completion_bonus` (5) once, when breakthrough completes (the full diameter is
 //!   through: the guide only moves forward, so the crossing happens once);
-//! - `+success_bonus` (10) on success, `−injury_penalty` (50) on injury, `−necrosis_penalty`
-//!   (20) on necrosis.
+//! - `+success_bonus` (10) on success, `−premature_stop_penalty` (10) on a premature stop,
+//!   `−injury_penalty` (50) on injury, `−necrosis_penalty` (20) on necrosis.
 //!
 //! The scales keep a good episode's return near +35 (about 20 mm of bone at 1 per mm plus
 //! the bonuses) and a plunge to the critical structure near −50, so PPO needs no reward
@@ -93,11 +99,18 @@
 //!
 //! ## Episode end
 //!
-//! Terminated on **success** (breakthrough complete, the guide held below `stop_speed_m_s`
-//! for `stop_hold_s` = 50 ms — five steps, so a stop is a decision, not one lucky sample of
-//! an exploring policy — and overshoot at most `overshoot_tolerance_m` = 2 mm), **injury** (apex at the critical
-//! structure) or **necrosis** (60 s at ≥ 47 °C or CEM43 ≥ 16 min). Truncated after
-//! `time_limit_s` = 30 s (3000 steps).
+//! Past the far-cortex exit (breakthrough onset), a stop — the guide held below
+//! `stop_speed_m_s` for `stop_hold_s` = 50 ms, five steps, so that it is a decision and not
+//! one lucky sample of an exploring policy — ends the episode: it is the driller's judgement
+//! that the hole is through. Terminated on such a stop, which is a **success** if
+//! breakthrough is complete with overshoot at most `overshoot_tolerance_m` = 2 mm, a
+//! **premature stop** (`info.false_alarm`) if the lips are still in the exit cone, and a
+//! failure if it came later than the tolerance; on **injury** (apex at the critical
+//! structure); or on **necrosis** (60 s at ≥ 47 °C or CEM43 ≥ 16 min). Truncated after
+//! `time_limit_s` = 30 s (3000 steps). Before the exit a stop is only a pause (to let the
+//! bone cool, say). Why the stop ends the episode: a policy that stopped a few hundredths of
+//! a millimetre short otherwise sat out the remaining 25 s reading no thrust, most of the
+//! training samples were of that limbo, and it never learned that one more step pays.
 //!
 //! ## Arguments
 //!
@@ -129,9 +142,24 @@ const RESISTANCE_BOUNDS: (f32, f32) = (-1e6, 5e6);
 /// Bounds of the `temperature_c` observation, °C.
 const TEMPERATURE_BOUNDS: (f32, f32) = (0.0, 150.0);
 
+/// Depths behind the apex at which the felt profile is observed (m), with their fields.
+const BEHIND: [(f64, &str, &str); 6] = [
+    (1e-3, "felt_behind_1mm", "resistance fraction felt 1 mm behind the apex"),
+    (2e-3, "felt_behind_2mm", "resistance fraction felt 2 mm behind the apex"),
+    (3e-3, "felt_behind_3mm", "resistance fraction felt 3 mm behind the apex"),
+    (4e-3, "felt_behind_4mm", "resistance fraction felt 4 mm behind the apex"),
+    (6e-3, "felt_behind_6mm", "resistance fraction felt 6 mm behind the apex"),
+    (8e-3, "felt_behind_8mm", "resistance fraction felt 8 mm behind the apex"),
+];
+/// Cell of the felt profile, m; the profile covers depths 0 … 0.1 m (the position range).
+const PROFILE_CELL_M: f64 = 0.25e-3;
+const PROFILE_CELLS: usize = 400;
+
 /// The driller's memory (see the observation table).
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone)]
 struct Felt {
+    /// Resistance read at each depth cell, N/m (0 where none was read).
+    profile: Box<[f64; PROFILE_CELLS]>,
     /// Largest mean thrust so far, N.
     peak_thrust_n: f64,
     /// Last resistance read while cutting, N/m.
@@ -152,13 +180,31 @@ impl Felt {
     const MIN_FEED_FRACTION: f64 = 0.04;
     const MIN_OMEGA_RAD_S: f64 = 5.0;
 
-    fn update(&mut self, thrust_n: f64, feed_m_s: f64, omega_rad_s: f64, max_feed_m_s: f64) {
+    fn new() -> Self {
+        Self { profile: Box::new([0.0; PROFILE_CELLS]), peak_thrust_n: 0.0, resistance_n_per_m: 0.0, peak_resistance_n_per_m: 0.0, layers: 0, soft: false }
+    }
+
+    /// Forgets everything, keeping the profile's allocation.
+    fn reset(&mut self) {
+        self.profile.fill(0.0);
+        (self.peak_thrust_n, self.resistance_n_per_m, self.peak_resistance_n_per_m, self.layers, self.soft) = (0.0, 0.0, 0.0, 0, false);
+    }
+
+    /// The profile cell of a depth, if inside the profile.
+    fn cell(depth_m: f64) -> Option<usize> {
+        (depth_m >= 0.0).then(|| (depth_m / PROFILE_CELL_M) as usize).filter(|&i| i < PROFILE_CELLS)
+    }
+
+    fn update(&mut self, thrust_n: f64, feed_m_s: f64, omega_rad_s: f64, max_feed_m_s: f64, depth_m: f64) {
         self.peak_thrust_n = self.peak_thrust_n.max(thrust_n);
         if feed_m_s < Self::MIN_FEED_FRACTION * max_feed_m_s || omega_rad_s < Self::MIN_OMEGA_RAD_S {
             return;
         }
         let r = thrust_n * omega_rad_s / (std::f64::consts::TAU * feed_m_s);
         self.resistance_n_per_m = r.clamp(f64::from(RESISTANCE_BOUNDS.0), f64::from(RESISTANCE_BOUNDS.1));
+        if let Some(i) = Self::cell(depth_m) {
+            self.profile[i] = self.resistance_n_per_m;
+        }
         let peak = self.peak_resistance_n_per_m;
         if self.layers == 0 {
             if r > Self::CONTACT_N_PER_M {
@@ -173,13 +219,18 @@ impl Felt {
         self.peak_resistance_n_per_m = peak.max(self.resistance_n_per_m);
     }
 
-    /// Resistance over its peak so far, in [−1, 1]; 0 before the first contact.
-    fn resistance_fraction(&self) -> f64 {
+    /// `r` over the peak resistance so far, in [−1, 1]; 0 before the first contact.
+    fn fraction(&self, r: f64) -> f64 {
         if self.layers == 0 {
             0.0
         } else {
-            (self.resistance_n_per_m / self.peak_resistance_n_per_m).clamp(-1.0, 1.0)
+            (r / self.peak_resistance_n_per_m).clamp(-1.0, 1.0)
         }
+    }
+
+    /// The resistance fraction felt `behind_m` behind the apex at `depth_m` (0 for air).
+    fn behind(&self, depth_m: f64, behind_m: f64) -> f64 {
+        Self::cell(depth_m - behind_m).map_or(0.0, |i| self.fraction(self.profile[i]))
     }
 }
 
@@ -204,7 +255,8 @@ pub struct FeedControlParams {
     pub overshoot_per_m: f64,
     /// Penalty per second of relative thrust excess, 1/s. Default 10.
     pub thrust_penalty_per_s: f64,
-    /// Penalty per second at or above the necrosis threshold, 1/s. Default 1.
+    /// Penalty per second at or above the necrosis threshold, 1/s. Default 5: more than the
+    /// progress of the fastest feed (5 mm/s), so that above 47 °C slowing down pays.
     pub heat_penalty_per_s: f64,
     /// Penalty for a whole necrosis dose of CEM43, paid as the dose accrues, 1. Default 20
     /// (as much again as the terminal `necrosis_penalty`).
@@ -217,6 +269,8 @@ pub struct FeedControlParams {
     pub completion_bonus: f64,
     /// Bonus on success. Default 10.
     pub success_bonus: f64,
+    /// Penalty for a premature stop (held in the exit cone, before completion), 1. Default 10.
+    pub premature_stop_penalty: f64,
     /// Penalty on injury. Default 50.
     pub injury_penalty: f64,
     /// Penalty on necrosis. Default 20.
@@ -234,11 +288,12 @@ impl Default for FeedControlParams {
             progress_per_m: 1000.0,
             overshoot_per_m: 5000.0,
             thrust_penalty_per_s: 10.0,
-            heat_penalty_per_s: 1.0,
+            heat_penalty_per_s: 5.0,
             dose_penalty: 20.0,
             time_penalty_per_s: 0.1,
             completion_bonus: 5.0,
             success_bonus: 10.0,
+            premature_stop_penalty: 10.0,
             injury_penalty: 50.0,
             necrosis_penalty: 20.0,
         }
@@ -261,6 +316,7 @@ impl FeedControlParams {
             ("time_penalty_per_s", self.time_penalty_per_s, 0.0, 1e6),
             ("completion_bonus", self.completion_bonus, 0.0, 1e6),
             ("success_bonus", self.success_bonus, 0.0, 1e6),
+            ("premature_stop_penalty", self.premature_stop_penalty, 0.0, 1e6),
             ("injury_penalty", self.injury_penalty, 0.0, 1e6),
             ("necrosis_penalty", self.necrosis_penalty, 0.0, 1e6),
         ];
@@ -291,7 +347,7 @@ impl FeedControl {
         let kt = config.haptic.k_torque as f32;
         let kvel = config.haptic.k_velocity_nm_s_per_rad as f32;
         let tm = (kt * torque.0 + kvel * speed.0.min(0.0), kt * torque.1 + kvel * speed.1);
-        let obs = vec![
+        let mut obs = vec![
             f("depth_m", "m", bounds(&s.position_m), "feed position at the end of the period"),
             f("feed_rate_m_s", "m/s", (0.0, config.feed.max_feed_rate_m_s as f32), "mean guide speed"),
             f("omega_rad_s", "rad/s", speed, "mean encoder speed"),
@@ -307,6 +363,7 @@ impl FeedControl {
             f("resistance_fraction", "1", (-1.0, 1.0), "resistance over its peak so far (0 before contact)"),
             f("temperature_c", "°C", TEMPERATURE_BOUNDS, "bone temperature beside the hole"),
         ];
+        obs.extend(BEHIND.iter().map(|&(_, name, doc)| f(name, "1", (-1.0, 1.0), doc)));
         let act = vec![
             f("feed", "1", (-1.0, 1.0), "feed speed command: (a+1)/2 · feed.max_feed_rate_m_s"),
             f("trigger", "1", (-1.0, 1.0), "trigger command: (a+1)/2 · master.theta_max_rad"),
@@ -337,7 +394,7 @@ impl Task for FeedControl {
             cycles: self.config.timing.cycles_per_decision(),
             max_feed: self.config.feed.max_feed_rate_m_s,
             theta_max: self.config.master.theta_max_rad,
-            felt: Felt::default(),
+            felt: Felt::new(),
             stopped_s: 0.0,
             dose_limit_min: self.config.thermal.necrosis_cem43_min,
         }
@@ -364,7 +421,7 @@ impl Env for FeedControlEnv {
     fn reset(&mut self, rng: EpisodeRng, obs: &mut [f32]) -> StepInfo {
         self.core.reset(rng);
         let s = *self.core.rig.last();
-        self.felt = Felt::default();
+        self.felt.reset();
         self.stopped_s = 0.0;
         obs.fill(0.0);
         obs[0] = s.position_meas_m as f32;
@@ -399,8 +456,8 @@ impl Env for FeedControlEnv {
         self.core.steps += 1;
         let s = *self.core.rig.last();
         let n = self.cycles as f64;
-        self.felt.update(thrust / n, v / n, w / n, self.max_feed);
-        obs.copy_from_slice(&[
+        self.felt.update(thrust / n, v / n, w / n, self.max_feed, s.position_meas_m);
+        obs[..14].copy_from_slice(&[
             s.position_meas_m as f32,
             (v / n) as f32,
             (w / n) as f32,
@@ -413,9 +470,12 @@ impl Env for FeedControlEnv {
             self.felt.peak_thrust_n as f32,
             (self.felt.layers as f32).min(MAX_HARD_LAYERS),
             self.felt.resistance_n_per_m as f32,
-            self.felt.resistance_fraction() as f32,
+            self.felt.fraction(self.felt.resistance_n_per_m) as f32,
             (s.temperature_c as f32).clamp(TEMPERATURE_BOUNDS.0, TEMPERATURE_BOUNDS.1),
         ]);
+        for (o, &(behind, ..)) in obs[14..].iter_mut().zip(&BEHIND) {
+            *o = self.felt.behind(s.position_meas_m, behind) as f32;
+        }
 
         let mut info = self.core.truth();
         let progress = s.depth_m.clamp(0.0, completion) - before.depth_m.clamp(0.0, completion);
@@ -432,12 +492,18 @@ impl Env for FeedControlEnv {
         if before.depth_m < completion && s.depth_m >= completion {
             reward += p.completion_bonus;
         }
-        let stopped = info.breakthrough_complete && s.feed_rate_m_s.abs() < p.stop_speed_m_s;
+        // Past the exit, a stop held for `stop_hold_s` is the decision that the hole is through.
+        let stopped = info.breakthrough_onset && s.feed_rate_m_s.abs() < p.stop_speed_m_s;
         self.stopped_s = if stopped { self.stopped_s + n * period } else { 0.0 };
         // Half a cycle of slack: the hold is counted in whole decision periods.
-        info.success = stopped && self.stopped_s + 0.5 * period >= p.stop_hold_s && info.overshoot_m <= p.overshoot_tolerance_m;
+        let decided = stopped && self.stopped_s + 0.5 * period >= p.stop_hold_s;
+        info.success = decided && info.breakthrough_complete && info.overshoot_m <= p.overshoot_tolerance_m;
+        info.false_alarm = decided && !info.breakthrough_complete;
         if info.success {
             reward += p.success_bonus;
+        }
+        if info.false_alarm {
+            reward -= p.premature_stop_penalty;
         }
         if info.injury {
             reward -= p.injury_penalty;
@@ -445,7 +511,7 @@ impl Env for FeedControlEnv {
         if info.necrosis {
             reward -= p.necrosis_penalty;
         }
-        let terminated = info.success || info.injury || info.necrosis;
+        let terminated = decided || info.injury || info.necrosis;
         Transition { reward: reward as f32, terminated, truncated: !terminated && self.core.steps >= self.max_steps, info }
     }
 }

@@ -91,7 +91,8 @@ pub struct StepInfo {
     pub necrosis: bool,
     /// The task's success condition held at this step.
     pub success: bool,
-    /// Breakthrough task: the stop came before breakthrough onset.
+    /// A premature stop: Breakthrough, the stop came before breakthrough onset; FeedControl, the
+    /// drill was held stopped in the exit cone, past onset but before completion.
     pub false_alarm: bool,
     /// Depth past breakthrough completion, m (0 before it).
     pub overshoot_m: f64,
@@ -126,7 +127,7 @@ impl StepInfo {
             f("injury", "", 0.0, 1.0, "apex reached the critical structure"),
             f("necrosis", "", 0.0, 1.0, "thermal necrosis"),
             f("success", "", 0.0, 1.0, "the task's success condition"),
-            f("false_alarm", "", 0.0, 1.0, "stop before breakthrough onset"),
+            f("false_alarm", "", 0.0, 1.0, "premature stop: before onset (Breakthrough), before completion (FeedControl)"),
             f("overshoot_m", "m", 0.0, f32::INFINITY, "depth past breakthrough completion"),
             f("depth_m", "m", f32::NEG_INFINITY, f32::INFINITY, "apex depth"),
             f("thrust_n", "N", 0.0, f32::INFINITY, "true thrust"),

@@ -108,15 +108,20 @@ fn different_seeds_differ_and_per_env_seeds_match_base_seeds() {
 
 #[test]
 fn golden_trajectory() {
-    // A change to the physics that moves this hash must bump the environment versions
-    // (FeedControl-v0, Breakthrough-v0 → v1) and update the hashes here.
+    // A change that moves a hash must bump that task's VERSION (and its version history)
+    // and record the new hash beside the new version here.
     let hash = |bytes: Vec<u8>| format!("{:x}", Sha256::digest(bytes));
-    assert_eq!(hash(feed_run(4, 7, 2, 300)), GOLDEN_FEED_CONTROL, "FeedControl-v0 trajectory moved");
-    assert_eq!(hash(breakthrough_run(3, 7, 2, 600)), GOLDEN_BREAKTHROUGH, "Breakthrough-v0 trajectory moved");
+    let (version, golden) = GOLDEN_FEED_CONTROL;
+    assert_eq!(osteodrill_sim::feed_control::VERSION, version, "FeedControl's version moved: record its golden hash");
+    assert_eq!(hash(feed_run(4, 7, 2, 300)), golden, "FeedControl-v{version} trajectory moved: bump its version");
+    let (version, golden) = GOLDEN_BREAKTHROUGH;
+    assert_eq!(osteodrill_sim::breakthrough::VERSION, version, "Breakthrough's version moved: record its golden hash");
+    assert_eq!(hash(breakthrough_run(3, 7, 2, 600)), golden, "Breakthrough-v{version} trajectory moved: bump its version");
 }
 
-const GOLDEN_FEED_CONTROL: &str = "caac41da8412ca654d520274fd5f91d038441efc75344273755ec6091fb36430";
-const GOLDEN_BREAKTHROUGH: &str = "efc894ce50d35e697711520a5bc846ac681205dc9c3938cb414d4e76d3c19721";
+/// (task version, SHA-256 of a fixed trajectory's observations and rewards).
+const GOLDEN_FEED_CONTROL: (u32, &str) = (1, "caac41da8412ca654d520274fd5f91d038441efc75344273755ec6091fb36430");
+const GOLDEN_BREAKTHROUGH: (u32, &str) = (0, "efc894ce50d35e697711520a5bc846ac681205dc9c3938cb414d4e76d3c19721");
 
 fn one_env_batch<T: Task>(task: T, mode: AutoresetMode) -> Batch<T> {
     let mut b = Batch::new(task, 1, 3, mode).unwrap();

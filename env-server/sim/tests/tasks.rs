@@ -116,6 +116,8 @@ fn breakthrough_early_stop_is_a_false_alarm_and_a_good_stop_is_short() {
 const RESISTANCE: usize = 11;
 const RESISTANCE_FRACTION: usize = 12;
 const TEMPERATURE: usize = 13;
+/// `felt_behind_{1,2,3,4,6,8}mm`.
+const BEHIND: std::ops::Range<usize> = 14..20;
 const HARD_LAYERS: usize = 10;
 
 /// The default bone (5 mm cortices around 10 mm of cancellous bone, no texture), no noise.
@@ -192,6 +194,20 @@ fn feed_control_hard_layers_count_both_cortices_and_a_stop_keeps_the_resistance(
     // hard as the near one.
     assert!(last[3].abs() < 1.0 && (f64::from(last[RESISTANCE]) - 1.6e6).abs() < 0.02 * 1.6e6, "{last:?}");
     assert!((last[RESISTANCE_FRACTION] - 1.0).abs() < 0.02, "{last:?}");
+    // The profile felt behind the apex at ~18 mm: 17 mm is far cortex under the whole cone
+    // (1); 14 mm and shallower is cancellous under the whole cone, a tenth of the cortex.
+    // 3 mm back is the cell [15, 15.25) mm, last read with the apex ~0.23 mm into the far
+    // cortex: 0.23/1.6 of the lip in cortex, the rest in cancellous: 0.144 + 0.086 = 0.23.
+    let behind = &last[BEHIND];
+    assert!((behind[0] - 1.0).abs() < 0.02, "{behind:?}");
+    assert!((behind[2] - 0.23).abs() < 0.02, "{behind:?}");
+    for &b in &behind[3..] {
+        assert!((b - 0.1).abs() < 0.005, "{behind:?}");
+    }
+    // At 3 mm, 2 mm is near cortex under the whole cone, and 4 mm back and more is air.
+    let (_, at3) = trace.iter().find(|(d, _)| *d >= 3e-3).unwrap();
+    assert!((at3[BEHIND][0] - 1.0).abs() < 0.02, "{:?}", &at3[BEHIND]);
+    assert_eq!(&at3[BEHIND][3..], &[0.0, 0.0, 0.0]);
     // The temperature reading is the bone's. Cortex at 2 mm/s heats with η·K_p·πR²·v =
     // 0.3 · 1.2e9 · 8.04e-6 · 2e-3 = 5.8 W, towards +14.5 K (P/G) with τ = C/G = 5 s:
     // +5.7 K over the near cortex (2.5 s), decaying through the medulla (5 s, 0.48 W):
@@ -216,4 +232,34 @@ fn feed_control_dose_penalty_sums_to_the_dose_fraction() {
     // Σ −20·ΔCEM43/16 = −20·CEM43(end)/16, up to the f32 rewards' rounding.
     let expected = 20.0 * info.cem43_min / cfg.thermal.necrosis_cem43_min;
     assert!(((without - with) - expected).abs() < 1e-3 * expected.max(1.0), "{} vs {expected}", without - with);
+}
+
+#[test]
+fn feed_control_stop_in_the_exit_cone_is_premature_and_ends_the_episode() {
+    let cfg = default_bone_config();
+    // Exit at 20 mm, completion at 21.6 mm: stop with the apex 0.8 mm into the cone.
+    let (ret, steps, term, trunc, info) = episode(FeedControl::new(&cfg), 0, |i| if i.depth_m >= 20.8e-3 { STOP.to_vec() } else { DRILL.to_vec() });
+    assert!(term && !trunc && info.false_alarm && !info.success && !info.injury, "{info:?}");
+    assert!(info.breakthrough_onset && !info.breakthrough_complete);
+    // From −0.5 mm to 20.8 mm at 0.02 mm per step is 1065 steps; the stop is decided after
+    // 50 ms held: 5 more (the guide stops within the first).
+    assert!((1066..=1073).contains(&steps), "{steps}");
+    // 20.8 mm of progress at 1 per mm, −10 for the premature stop, −0.1/s over ~10.5 s, and
+    // no thrust excess (192 N < 200 N): 20.8 − 10 − 1.05 = 9.75.
+    assert!((ret - 9.75).abs() < 0.1, "{ret}");
+}
+
+#[test]
+fn feed_control_stop_before_the_exit_is_only_a_pause() {
+    let cfg = default_bone_config();
+    // Pause 2 s in the medulla (at 10 mm, reached at ~5.25 s), then drill on and stop at
+    // completion.
+    let policy = |i: &StepInfo| {
+        let pausing = i.depth_m >= 10e-3 && i.time_s < 7.5;
+        if pausing || i.breakthrough_complete { STOP.to_vec() } else { DRILL.to_vec() }
+    };
+    let (_, steps, term, _, info) = episode(FeedControl::new(&cfg), 0, policy);
+    assert!(term && info.success && !info.false_alarm, "{info:?}");
+    // 21.6 mm at 2 mm/s from 0.5 mm above the bone is ~1105 steps; the pause adds ~200.
+    assert!(steps > 1250, "{steps}");
 }
