@@ -20,7 +20,7 @@ def healthy(server):
 
     def check():
         obs, *_ = envs.step(np.zeros((2, 2), dtype=np.float32))
-        assert obs.shape == (2, 20)
+        assert obs.shape == (2, 22)
 
     yield check
     envs.close()
@@ -109,3 +109,25 @@ def test_unreachable_address_raises_unavailable():
     with pytest.raises(osteodrill.ServerUnavailableError):
         c.server_info()
     assert time.monotonic() - start < 2.5
+
+
+def test_task_version_mismatch_is_refused_and_the_session_closed(monkeypatch):
+    from osteodrill import envs as envs_module
+
+    # A client that registers a version the server does not run. The server allows one
+    # session: if the refused one were left open, the next could not be made.
+    with osteodrill.Server(extra_args=["--max-sessions", "1"]) as one:
+        monkeypatch.setitem(envs_module.TASK_VERSIONS, "FeedControl", 99)
+        for _ in range(2):
+            with pytest.raises(osteodrill.VersionMismatchError, match=r"FeedControl-v1 .* FeedControl-v99"):
+                osteodrill.OsteodrillVectorEnv("FeedControl", num_envs=2, server=one)
+        monkeypatch.undo()
+        osteodrill.OsteodrillVectorEnv("FeedControl", num_envs=2, server=one).close()
+
+
+def test_autoreset_mode_by_name(server):
+    envs = osteodrill.OsteodrillVectorEnv("FeedControl", num_envs=2, server=server, autoreset_mode="same_step")
+    assert envs.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
+    envs.close()
+    with pytest.raises(ValueError, match="autoreset_mode = 'sometimes'"):
+        osteodrill.OsteodrillVectorEnv("FeedControl", num_envs=2, server=server, autoreset_mode="sometimes")

@@ -28,7 +28,7 @@ def test_sb3_check_env(env_id, server):
 def test_step_returns_python_scalars_and_ground_truth(server):
     env = gymnasium.make("osteodrill/FeedControl-v1", server=server)
     obs, info = env.reset(seed=3)
-    assert obs.shape == (20,) and obs.dtype == np.float32
+    assert obs.shape == (22,) and obs.dtype == np.float32
     assert isinstance(info["depth_m"], float) and isinstance(info["injury"], bool) and isinstance(info["layer"], int)
     obs, reward, terminated, truncated, info = env.step(np.array([-0.2, 0.0], dtype=np.float32))
     assert type(reward) is float and type(terminated) is bool and type(truncated) is bool

@@ -71,5 +71,5 @@ def test_scale_observation_maps_bounds_to_unit_box(server):
     np.testing.assert_allclose(env.scale(low[None])[0], -1.0, atol=1e-6)
     np.testing.assert_allclose(env.scale(high[None])[0], 1.0, atol=1e-6)
     obs = env.reset()
-    assert obs.shape == (2, 20) and np.all(np.abs(obs) <= 1.0)
+    assert obs.shape == (2, 22) and np.all(np.abs(obs) <= 1.0)
     env.close()

@@ -1,6 +1,6 @@
 """Scripted policies for ``FeedControl``, vectorised over a batch of observations.
 
-Each is a callable ``policy(obs) -> actions`` with ``obs`` of shape (N, 20) and actions of
+Each is a callable ``policy(obs) -> actions`` with ``obs`` of shape (N, 22) and actions of
 shape (N, 2) in [-1, 1]; it keeps per-env state, so call :meth:`reset` (or pass
 ``done``) between episodes. They read only the observation, as a driller would.
 """
@@ -11,7 +11,7 @@ import numpy as np
 
 #: Observation columns of FeedControl (see its spec).
 DEPTH, FEED, OMEGA, THRUST, THRUST_CHANGE, TORQUE, CURRENT, HAPTIC, TIME, PEAK_THRUST, HARD_LAYERS, RESISTANCE, RESISTANCE_FRACTION, TEMPERATURE = range(14)
-FELT_BEHIND = slice(14, 20)
+FELT_BEHIND = slice(14, 22)
 
 MAX_FEED_M_S = 5e-3
 THETA_MAX_RAD = 0.21

@@ -106,11 +106,12 @@ def ppo(env, seed: int, log_dir: str | None, **overrides):
     """The PPO of ``train``; ``overrides`` replace any of its keyword arguments."""
     import stable_baselines3 as sb3
 
-    # n_steps × num_envs = 16384 samples per update over episodes of ~1000 steps; a small
-    # MLP is enough for 11 features. gamma 0.999: the success bonus comes ~1000 steps after
-    # the first decisions that decide it. log_std_init −1 (σ ≈ 0.37 in action units): with
-    # σ ≈ 1 the exploring policy stops by chance, and its mean never learns to.
-    kwargs = dict(n_steps=256, batch_size=4096, n_epochs=5, learning_rate=3e-4, gamma=0.999, gae_lambda=0.95, ent_coef=0.0,
+    # n_steps × num_envs = 16384 samples per update (256 steps at 64 envs) over episodes of
+    # ~500 steps; a small MLP is enough for 20 features. gamma 0.999: the success bonus comes
+    # ~500 steps after the first decisions that decide it. log_std_init −1 (σ ≈ 0.37 in
+    # action units): with σ ≈ 1 the exploring policy stops by chance, and its mean never
+    # learns to.
+    kwargs = dict(n_steps=max(16, 16384 // env.num_envs), batch_size=4096, n_epochs=5, learning_rate=3e-4, gamma=0.999, gae_lambda=0.95, ent_coef=0.0,
                   clip_range=0.2, policy_kwargs={"net_arch": [64, 64], "log_std_init": -1.0}, seed=seed, device="cpu", verbose=0,
                   tensorboard_log=log_dir)
     kwargs.update(overrides)

@@ -22,7 +22,7 @@
 //!
 //! ## Observation space
 //!
-//! `Box((20,), float32)`: indices 0–8 are sensor readings over the last decision period
+//! `Box((22,), float32)`: indices 0–8 are sensor readings over the last decision period
 //! (10 haptic cycles), bounds equal to the sensors' measuring ranges (`sensors.*`); 9–12
 //! are remembered from them; 13 is a temperature reading (below):
 //!
@@ -42,9 +42,9 @@
 //! | 11    | resistance_n_per_m | N/m  | −1e6   | 5e6   | thrust per feed per revolution (below) |
 //! | 12    | resistance_fraction | 1   | −1     | 1     | the same over its peak so far          |
 //! | 13    | temperature_c     | °C    | 0      | 150   | bone temperature beside the hole       |
-//! | 14–19 | felt_behind_{1,2,3,4,6,8}mm | 1 | −1 | 1 | `resistance_fraction` felt 1 … 8 mm back |
+//! | 14–21 | felt_behind_{1,2,3,4,6,8,12,16}mm | 1 | −1 | 1 | `resistance_fraction` felt 1 … 16 mm back |
 //!
-//! Indices 9–12 and 14–19 are what a driller remembers, computed from the readings alone.
+//! Indices 9–12 and 14–21 are what a driller remembers, computed from the readings alone.
 //! `resistance_n_per_m` is the period's mean thrust divided by its feed per revolution
 //! (2π·v/ω): thrust is proportional to the feed per revolution (MODEL.md eq. 3), so this is
 //! the bone's hardness under the drill, tan κ·Σ w_i·K_s,i, whatever the feed and speed —
@@ -55,13 +55,14 @@
 //! contact), so that the exit reads the same in a soft bone as in a hard one: it falls from
 //! about 1 to 0 as the lips leave the far cortex, and is 0 only once all of them are out.
 //! `felt_behind_*` is the profile of the bone felt so far, sampled behind the apex: the
-//! resistance read when the apex was 1, 2, 3, 4, 6 and 8 mm shallower (0.25 mm cells, 0 for
-//! air before the bone), over the current peak. It is how a policy tells a soft stretch
-//! after one cortex (marrow) from the soft tissue after a cortex, cancellous bone and a thin
-//! second wall (a pedicle), where the hard-layer count cannot see the contrast.
+//! resistance read when the apex was 1, 2, 3, 4, 6, 8, 12 and 16 mm shallower (0.25 mm
+//! cells, 0 for air before the bone), over the current peak. It is how a policy tells a soft
+//! stretch after one cortex (marrow; cortices are at most 8 mm) from the soft tissue after a
+//! cortex, cancellous bone and a thin second wall (a pedicle), where the hard-layer count
+//! cannot see the contrast.
 //! `peak_thrust_n`
 //! is the hardest push felt, and `hard_layers` counts the hard layers met — incremented when
-//! the resistance rises above 60 % of its peak so far after having been below 30 % of it (or,
+//! the resistance rises above 75 % of its peak so far after having been below 60 % of it (or,
 //! from air, at the first contact above 2e5 N/m). The count reads the resistance, not the
 //! thrust, so that slowing down in a cortex does not count as leaving it. Without these a
 //! memoryless policy could not tell the medulla from the soft tissue past the far cortex
@@ -143,13 +144,15 @@ const RESISTANCE_BOUNDS: (f32, f32) = (-1e6, 5e6);
 const TEMPERATURE_BOUNDS: (f32, f32) = (0.0, 150.0);
 
 /// Depths behind the apex at which the felt profile is observed (m), with their fields.
-const BEHIND: [(f64, &str, &str); 6] = [
+const BEHIND: [(f64, &str, &str); 8] = [
     (1e-3, "felt_behind_1mm", "resistance fraction felt 1 mm behind the apex"),
     (2e-3, "felt_behind_2mm", "resistance fraction felt 2 mm behind the apex"),
     (3e-3, "felt_behind_3mm", "resistance fraction felt 3 mm behind the apex"),
     (4e-3, "felt_behind_4mm", "resistance fraction felt 4 mm behind the apex"),
     (6e-3, "felt_behind_6mm", "resistance fraction felt 6 mm behind the apex"),
     (8e-3, "felt_behind_8mm", "resistance fraction felt 8 mm behind the apex"),
+    (12e-3, "felt_behind_12mm", "resistance fraction felt 12 mm behind the apex"),
+    (16e-3, "felt_behind_16mm", "resistance fraction felt 16 mm behind the apex"),
 ];
 /// Cell of the felt profile, m; the profile covers depths 0 … 0.1 m (the position range).
 const PROFILE_CELL_M: f64 = 0.25e-3;
@@ -173,8 +176,11 @@ struct Felt {
 impl Felt {
     /// First contact, N/m: an eighth of a default cortex, four times the hardest soft tissue.
     const CONTACT_N_PER_M: f64 = 2e5;
-    const HARD: f64 = 0.6;
-    const SOFT: f64 = 0.3;
+    // 75 % / 60 %, not a wider band: a pedicle's cancellous core reads about half of its thin
+    // walls' peak (their lips never all engage at once), and a 30 % "soft" threshold missed
+    // the second wall in a third of pedicles; tighter than 15 % and cancellous texture counts.
+    const HARD: f64 = 0.75;
+    const SOFT: f64 = 0.6;
     /// Below these the feed per revolution is too small to divide by (the thrust noise
     /// would dominate): 4 % of the largest feed, and a shaft barely turning.
     const MIN_FEED_FRACTION: f64 = 0.04;

@@ -116,8 +116,8 @@ fn breakthrough_early_stop_is_a_false_alarm_and_a_good_stop_is_short() {
 const RESISTANCE: usize = 11;
 const RESISTANCE_FRACTION: usize = 12;
 const TEMPERATURE: usize = 13;
-/// `felt_behind_{1,2,3,4,6,8}mm`.
-const BEHIND: std::ops::Range<usize> = 14..20;
+/// `felt_behind_{1,2,3,4,6,8,12,16}mm`.
+const BEHIND: std::ops::Range<usize> = 14..22;
 const HARD_LAYERS: usize = 10;
 
 /// The default bone (5 mm cortices around 10 mm of cancellous bone, no texture), no noise.
@@ -184,7 +184,7 @@ fn feed_control_hard_layers_count_both_cortices_and_a_stop_keeps_the_resistance(
     let layers_at = |depth: f64| trace.iter().find(|(d, _)| *d >= depth).map(|(_, o)| o[HARD_LAYERS]).unwrap();
     assert_eq!(layers_at(0.0), 0.0, "air before the bone");
     assert_eq!(layers_at(3e-3), 1.0, "near cortex");
-    // Cancellous at 1.6e5 N/m is below 30 % of the cortex's 1.6e6: soft, still one layer.
+    // Cancellous at 1.6e5 N/m is below 60 % of the cortex's 1.6e6: soft, still one layer.
     assert_eq!(layers_at(12e-3), 1.0, "medulla");
     assert_eq!(layers_at(17.5e-3), 2.0, "far cortex");
     let (_, last) = trace.last().unwrap();
@@ -201,13 +201,18 @@ fn feed_control_hard_layers_count_both_cortices_and_a_stop_keeps_the_resistance(
     let behind = &last[BEHIND];
     assert!((behind[0] - 1.0).abs() < 0.02, "{behind:?}");
     assert!((behind[2] - 0.23).abs() < 0.02, "{behind:?}");
-    for &b in &behind[3..] {
+    for &b in &behind[3..6] {
         assert!((b - 0.1).abs() < 0.005, "{behind:?}");
     }
+    // 12 mm back is the cell [6, 6.25) mm, last read ~1.23 mm past the near cortex's end:
+    // 1 − 1.23/1.6 = 0.23 of the lip still in cortex, + 0.77 · 0.1 = 0.31; 16 mm back is the
+    // near cortex under the whole cone.
+    assert!((behind[6] - 0.31).abs() < 0.02, "{behind:?}");
+    assert!((behind[7] - 1.0).abs() < 0.02, "{behind:?}");
     // At 3 mm, 2 mm is near cortex under the whole cone, and 4 mm back and more is air.
     let (_, at3) = trace.iter().find(|(d, _)| *d >= 3e-3).unwrap();
     assert!((at3[BEHIND][0] - 1.0).abs() < 0.02, "{:?}", &at3[BEHIND]);
-    assert_eq!(&at3[BEHIND][3..], &[0.0, 0.0, 0.0]);
+    assert_eq!(&at3[BEHIND][3..], &[0.0; 5]);
     // The temperature reading is the bone's. Cortex at 2 mm/s heats with η·K_p·πR²·v =
     // 0.3 · 1.2e9 · 8.04e-6 · 2e-3 = 5.8 W, towards +14.5 K (P/G) with τ = C/G = 5 s:
     // +5.7 K over the near cortex (2.5 s), decaying through the medulla (5 s, 0.48 W):
