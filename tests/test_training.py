@@ -33,6 +33,23 @@ def test_short_training_improves_the_mean_return(server, tmp_path):
     assert after > before + 20.0, (before, after)
 
 
+def test_training_is_reproducible_from_its_seed(server):
+    import torch
+
+    torch.set_num_threads(1)
+
+    def weights(seed):
+        env = training.make_env(16, seed, server)
+        model = training.ppo(env, seed, None, n_steps=64, batch_size=256, n_epochs=2)
+        model.learn(total_timesteps=2048)
+        env.close()
+        return {k: v.clone() for k, v in model.policy.state_dict().items()}
+
+    a, b, c = weights(3), weights(3), weights(4)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a)
+
+
 def test_baselines_are_reproducible(server):
     for cls in (baselines.ConstantFeedBaseline, baselines.ForceLimitedBaseline):
         a = evaluate(cls(16), "FeedControl", SEEDS, num_envs=16, server=server)

@@ -59,11 +59,10 @@
 //! cells, 0 for air before the bone), over the current peak. It is how a policy tells a soft
 //! stretch after one cortex (marrow; cortices are at most 8 mm) from the soft tissue after a
 //! cortex, cancellous bone and a thin second wall (a pedicle), where the hard-layer count
-//! cannot see the contrast.
-//! `peak_thrust_n`
-//! is the hardest push felt, and `hard_layers` counts the hard layers met — incremented when
-//! the resistance rises above 75 % of its peak so far after having been below 60 % of it (or,
-//! from air, at the first contact above 2e5 N/m). The count reads the resistance, not the
+//! cannot see the contrast. `peak_thrust_n` is the hardest push felt, and `hard_layers`
+//! counts the hard layers met — incremented when the resistance rises above 75 % of its peak
+//! so far after having been below 60 % of it (or, from air, at the first contact above
+//! 2e5 N/m). The count reads the resistance, not the
 //! thrust, so that slowing down in a cortex does not count as leaving it. Without these a
 //! memoryless policy could not tell the medulla from the soft tissue past the far cortex
 //! (both resist little), nor a stop in the exit cone from one past it (both read no thrust).
@@ -94,6 +93,17 @@
 //! to [−1, 1] (`osteodrill.training.ScaleObservation`), fixed, so a saved policy needs no
 //! running statistics.
 //!
+//! What PPO needed, measured (12 M steps of `python -m osteodrill train`, deterministic
+//! success on 300 held-out generic bones; v0 is the first version): v0 0.73 — it stopped a
+//! few hundredths of a millimetre short in the exit cone, where the thrust already reads
+//! zero, and sat out the episode (fixed by the completion bonus, by `resistance_fraction`,
+//! which is zero only once all of the lips are out, and by ending the episode at a stop past
+//! the exit, which took the limbo out of the samples); it heated thick cortices to necrosis
+//! (fixed by the temperature reading and the heat penalty above the progress rate); and,
+//! with a cancellous core nearly as hard as the walls, its layer count missed the far wall
+//! and it plunged (fixed by the 75 %/60 % count and the felt profile to 16 mm). v1: 0.99
+//! generic, 0.98 pedicle.
+//!
 //! ## Starting state
 //!
 //! Drill at rest, apex 0.5 mm above the bone (`feed.start_depth_m`), bone at 37 °C.
@@ -120,8 +130,10 @@
 //!
 //! ## Version history
 //!
-//! - v1: `resistance_n_per_m` observation, the hard-layer count read from it, and the dose
-//!   penalty (a v0 policy stopped in the exit cone and could not tell, and heated the bone).
+//! - v1: observation 11 → 22 (`resistance_n_per_m`, `resistance_fraction`, `temperature_c`,
+//!   `felt_behind_*`; `hard_layers` read from the resistance at 75 %/60 %); the dose
+//!   penalty, the completion bonus, the heat penalty 1 → 5 /s; a stop past the exit ends
+//!   the episode (premature stop). See "What PPO needed" above for why.
 //! - v0: initial version.
 
 use serde::{Deserialize, Serialize};
@@ -417,7 +429,7 @@ pub struct FeedControlEnv {
     max_feed: f64,
     theta_max: f64,
     felt: Felt,
-    /// Time the drill has been stopped past completion, s.
+    /// Time the drill has been stopped past the exit, s.
     stopped_s: f64,
     /// CEM43 dose that counts as necrosis, min.
     dose_limit_min: f64,

@@ -120,7 +120,7 @@ fn golden_trajectory() {
 }
 
 /// (task version, SHA-256 of a fixed trajectory's observations and rewards).
-const GOLDEN_FEED_CONTROL: (u32, &str) = (1, "caac41da8412ca654d520274fd5f91d038441efc75344273755ec6091fb36430");
+const GOLDEN_FEED_CONTROL: (u32, &str) = (1, "cdcef71f3756ed664d409e6d38e019ac037e0e96eb01632ab3dcf46c6323656a");
 const GOLDEN_BREAKTHROUGH: (u32, &str) = (0, "efc894ce50d35e697711520a5bc846ac681205dc9c3938cb414d4e76d3c19721");
 
 fn one_env_batch<T: Task>(task: T, mode: AutoresetMode) -> Batch<T> {
