@@ -41,26 +41,30 @@ def demo(args) -> int:
     results: dict[str, dict[str, float]] = {}
     with Server() as server:
         print(f"[2/3] training PPO on FeedControl for {args.timesteps} steps ({args.num_envs} envs)")
-        model = None
+        policy = None
         try:
-            import stable_baselines3 as sb3
-
-            from .sb3 import OsteodrillVecEnv
+            from . import training
         except ImportError:
             print("      stable-baselines3 is not installed (pip install 'osteodrill[sb3]'): skipping training")
         else:
-            env = OsteodrillVecEnv("FeedControl", num_envs=args.num_envs, server=server, seed=args.seed)
-            model = sb3.PPO("MlpPolicy", env, n_steps=64, batch_size=1024, learning_rate=3e-4, seed=args.seed, device="cpu", verbose=0)
+            import torch
+
+            torch.set_num_threads(1)
+            env = training.make_env(args.num_envs, args.seed, server)
+            # `train`'s PPO with short updates and a larger step size, so that a demo-sized run
+            # shows learning; `python -m osteodrill train` is the full run.
+            model = training.ppo(env, args.seed, None, n_steps=64, batch_size=1024, n_epochs=10, learning_rate=1e-3)
             start = time.monotonic()
             model.learn(total_timesteps=args.timesteps, progress_bar=True)
             print(f"      {model.num_timesteps} steps in {time.monotonic() - start:.1f} s")
+            policy = training.ScaledPolicy(model, env.venv.observation_space)
             env.close()
         print(f"[3/3] seeded evaluation on {args.eval_episodes} held-out bones (seeds {seeds.start}…{seeds.stop - 1})")
         n = min(64, args.eval_episodes)
         results["constant_feed"] = evaluate(baselines.ConstantFeedBaseline(n), "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
         results["force_limited"] = evaluate(baselines.ForceLimitedBaseline(n), "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
-        if model is not None:
-            results["ppo"] = evaluate(model, "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
+        if policy is not None:
+            results["ppo"] = evaluate(policy, "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
     print()
     print(_table(results))
     print(f"\nplots: {', '.join(str(p) for p in sorted(out.glob('*.png')))}")
@@ -99,7 +103,7 @@ def main(argv=None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="paper scenarios, a short PPO training, and a seeded evaluation table")
     d.add_argument("--out", default="out", help="directory for CSVs and plots (default: out)")
-    d.add_argument("--timesteps", type=int, default=100_000, help="PPO training steps (default: 100000)")
+    d.add_argument("--timesteps", type=int, default=500_000, help="PPO training steps (default: 500000, about a minute)")
     d.add_argument("--num-envs", type=int, default=64, help="training envs (default: 64)")
     d.add_argument("--eval-episodes", type=int, default=200, help="evaluation episodes (default: 200)")
     d.add_argument("--seed", type=int, default=0)

@@ -191,8 +191,9 @@ async fn spec_describes_both_tasks() {
     let q = proto::GetSpecRequest { target: Some(proto::get_spec_request::Target::Task(proto::TaskQuery { task: "FeedControl".into(), config_toml: "[feed_control]\ntime_limit_s = 5.0\n".into() })) };
     let spec = c.get_spec(q).await.unwrap().into_inner().spec.unwrap();
     assert_eq!(spec.max_episode_steps, 500);
+    assert_eq!(spec.version, 1, "FeedControl-v1");
     let Some(proto::space::Kind::Box(obs)) = spec.observation.unwrap().kind else { panic!() };
-    assert_eq!(obs.shape, vec![11]);
+    assert_eq!(obs.shape, vec![22]);
     assert_eq!(obs.high[8], 5.0, "time_s bound follows the time limit");
     let by_id = c.get_spec(proto::GetSpecRequest { target: Some(proto::get_spec_request::Target::SessionId(created.session_id)) }).await.unwrap();
     assert_eq!(by_id.into_inner().spec.unwrap().task, "Breakthrough");
