@@ -67,6 +67,9 @@ def demo(args) -> int:
             results["ppo"] = evaluate(policy, "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
     print()
     print(_table(results))
+    if "ppo" in results:
+        print(f"\nppo is a demo-length run ({args.timesteps} steps); `python -m osteodrill train --timesteps 12000000` "
+              "(about 8 minutes on 2 cores) reaches 0.99 success, the table in the README")
     print(f"\nplots: {', '.join(str(p) for p in sorted(out.glob('*.png')))}")
     return 0
 
