@@ -90,3 +90,25 @@ def test_scale_observation_maps_bounds_to_unit_box(server):
     obs = env.reset()
     assert obs.shape == (2, 22) and np.all(np.abs(obs) <= 1.0)
     env.close()
+
+
+def test_train_command_writes_model_curve_table_and_plots(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "train"
+    # One rollout: PPO collects 16384 samples per update whatever the number of envs.
+    cmd = [sys.executable, "-m", "osteodrill", "train", "--timesteps", "16384", "--num-envs", "16", "--seed", "1",
+           "--eval-episodes", "4", "--out", str(out)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "trained 16384 steps" in done.stdout
+    for name in ("model.zip", "learning_curve.csv", "learning_curve.png", "evaluation.json", "episode.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert any((out / "tensorboard").iterdir())
+    result = json.loads((out / "evaluation.json").read_text())
+    assert result["timesteps"] == 16384
+    assert set(result["table"]) == set(training.SITES) | {"all"}
+    for site, rows in result["table"].items():
+        assert set(rows) == {"ppo", "constant_feed", "force_limited"}, site
+        assert 0.0 <= rows["ppo"]["success_rate"] <= 1.0
