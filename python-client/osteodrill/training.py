@@ -33,6 +33,10 @@ from .server import Server
 #: episodes), so episode 0 of these seeds is never seen in training.
 HELD_OUT_SEED = 1_000_000_000
 SITES = ("generic", "femur", "tibia", "humerus", "pedicle")
+#: Columns of the evaluation table: summary key and short heading.
+COLUMNS = (("success_rate", "success"), ("injury_rate", "injury"), ("necrosis_rate", "necrosis"), ("false_alarm_rate", "prematur"),
+           ("overshoot_mean_mm", "os_mean"), ("overshoot_p95_mm", "os_p95"), ("peak_thrust_mean_n", "F_peak"),
+           ("peak_temperature_mean_c", "T_peak"), ("time_to_breakthrough_mean_s", "t_break"))
 
 
 class ScaleObservation(VecEnvWrapper):
@@ -107,7 +111,7 @@ def ppo(env, seed: int, log_dir: str | None, **overrides):
     import stable_baselines3 as sb3
 
     # n_steps × num_envs = 16384 samples per update (256 steps at 64 envs) over episodes of
-    # ~500 steps; a small MLP is enough for 20 features. gamma 0.999: the success bonus comes
+    # ~500 steps; a small MLP is enough for 22 features. gamma 0.999: the success bonus comes
     # ~500 steps after the first decisions that decide it. log_std_init −1 (σ ≈ 0.37 in
     # action units): with σ ≈ 1 the exploring policy stops by chance, and its mean never
     # learns to.
@@ -184,7 +188,7 @@ def evaluation_table(model, episodes: int = 1000, sites=SITES, server: Server | 
     space = gymnasium.make("osteodrill/FeedControl-v1", server=server).unwrapped
     obs_space = space.observation_space
     space.close()
-    keys = ("success_rate", "injury_rate", "necrosis_rate", "false_alarm_rate", "overshoot_mean_mm", "overshoot_p95_mm", "peak_thrust_mean_n", "peak_temperature_mean_c", "time_to_breakthrough_mean_s")
+    keys = [k for k, _ in COLUMNS]
     table: dict[str, dict[str, dict]] = {}
     seeds = range(HELD_OUT_SEED, HELD_OUT_SEED + episodes)
     n = min(200, episodes)
@@ -203,9 +207,7 @@ def evaluation_table(model, episodes: int = 1000, sites=SITES, server: Server | 
 
 
 def format_table(table) -> str:
-    cols = ["success_rate", "injury_rate", "necrosis_rate", "false_alarm_rate", "overshoot_mean_mm", "overshoot_p95_mm", "peak_thrust_mean_n",
-            "peak_temperature_mean_c", "time_to_breakthrough_mean_s"]
-    short = ["success", "injury", "necrosis", "prematur", "os_mean", "os_p95", "F_peak", "T_peak", "t_break"]
+    cols, short = zip(*COLUMNS)
     lines = [f"{'site':<9} {'policy':<14} " + " ".join(f"{s:>8}" for s in short)]
     for site, rows in table.items():
         for name, m in rows.items():
