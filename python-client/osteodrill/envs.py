@@ -38,15 +38,17 @@ _MODES = {AutoresetMode.NEXT_STEP: "next_step", AutoresetMode.SAME_STEP: "same_s
 TASK_VERSIONS = {"FeedControl": 1, "Breakthrough": 0}
 
 
+#: Autoreset modes by Gymnasium's value (``"SameStep"``) and by the server's name (``"same_step"``).
+_MODES_BY_NAME = {v: k for k, v in _MODES.items()} | {m.value: m for m in AutoresetMode}
+
+
 def _autoreset_mode(mode: AutoresetMode | str) -> AutoresetMode:
-    """A Gymnasium ``AutoresetMode`` from itself, its value (``"SameStep"``) or the server's
-    name (``"same_step"``)."""
+    """A Gymnasium ``AutoresetMode`` from itself or one of its names."""
     if isinstance(mode, AutoresetMode):
         return mode
-    by_name = {v: k for k, v in _MODES.items()} | {m.value: m for m in AutoresetMode}
-    if mode not in by_name:
-        raise ValueError(f"autoreset_mode = {mode!r} is not one of {sorted(by_name)}")
-    return by_name[mode]
+    if mode not in _MODES_BY_NAME:
+        raise ValueError(f"autoreset_mode = {mode!r} is not one of {sorted(_MODES_BY_NAME)}")
+    return _MODES_BY_NAME[mode]
 
 
 def space_from_spec(s: pb.Space) -> gymnasium.Space:

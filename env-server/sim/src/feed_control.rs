@@ -155,6 +155,11 @@ const RESISTANCE_BOUNDS: (f32, f32) = (-1e6, 5e6);
 /// Bounds of the `temperature_c` observation, °C.
 const TEMPERATURE_BOUNDS: (f32, f32) = (0.0, 150.0);
 
+/// The `temperature_c` observation: the bone temperature inside its bounds.
+fn temperature_reading(temperature_c: f64) -> f32 {
+    (temperature_c as f32).clamp(TEMPERATURE_BOUNDS.0, TEMPERATURE_BOUNDS.1)
+}
+
 /// Depths behind the apex at which the felt profile is observed (m), with their fields.
 const BEHIND: [(f64, &str, &str); 8] = [
     (1e-3, "felt_behind_1mm", "resistance fraction felt 1 mm behind the apex"),
@@ -443,7 +448,7 @@ impl Env for FeedControlEnv {
         self.stopped_s = 0.0;
         obs.fill(0.0);
         obs[0] = s.position_meas_m as f32;
-        obs[13] = s.temperature_c as f32;
+        obs[13] = temperature_reading(s.temperature_c);
         self.core.truth()
     }
 
@@ -489,7 +494,7 @@ impl Env for FeedControlEnv {
             (self.felt.layers as f32).min(MAX_HARD_LAYERS),
             self.felt.resistance_n_per_m as f32,
             self.felt.fraction(self.felt.resistance_n_per_m) as f32,
-            (s.temperature_c as f32).clamp(TEMPERATURE_BOUNDS.0, TEMPERATURE_BOUNDS.1),
+            temperature_reading(s.temperature_c),
         ]);
         for (o, &(behind, ..)) in obs[14..].iter_mut().zip(&BEHIND) {
             *o = self.felt.behind(s.position_meas_m, behind) as f32;

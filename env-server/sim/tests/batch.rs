@@ -80,7 +80,7 @@ fn bit_identical_across_batch_splits() {
     };
     let whole = run(12, 100);
     let (a, b) = (run(5, 100), run(7, 105));
-    let obs_len = 22;
+    let obs_len = FeedControl::new(&cfg).spec().observation.flat_len();
     for t in 0..steps {
         let joined: Vec<f32> = a[t].0.iter().chain(&b[t].0).copied().collect();
         assert_eq!(whole[t].0, joined, "obs differ at step {t}");

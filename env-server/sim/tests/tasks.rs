@@ -28,8 +28,9 @@ fn episode<T: Task>(task: T, seed: u64, policy: impl Fn(&StepInfo) -> Vec<f32>) 
 #[test]
 fn feed_control_stopping_at_completion_succeeds() {
     let cfg = ModelConfig::default();
+    let stop_at_completion = |i: &StepInfo| if i.breakthrough_complete { STOP.to_vec() } else { DRILL.to_vec() };
     for seed in 0..5 {
-        let (ret, _, term, _, info) = episode(FeedControl::new(&cfg), seed, |i| if i.breakthrough_complete { STOP.to_vec() } else { DRILL.to_vec() });
+        let (ret, _, term, _, info) = episode(FeedControl::new(&cfg), seed, stop_at_completion);
         assert!(term && info.success && !info.injury, "seed {seed}: {info:?}");
         // One guide step at 2 mm/s is 0.02 mm: the stop comes within it.
         assert!(info.overshoot_m < 0.03e-3, "{}", info.overshoot_m);
@@ -40,7 +41,7 @@ fn feed_control_stopping_at_completion_succeeds() {
         // The completion bonus is paid once: without it the same episode returns 5 less.
         let mut no_bonus = cfg;
         no_bonus.feed_control.completion_bonus = 0.0;
-        let (ret0, ..) = episode(FeedControl::new(&no_bonus), seed, |i| if i.breakthrough_complete { STOP.to_vec() } else { DRILL.to_vec() });
+        let (ret0, ..) = episode(FeedControl::new(&no_bonus), seed, stop_at_completion);
         assert!((ret - ret0 - 5.0).abs() < 1e-4, "seed {seed}: {ret} vs {ret0}");
     }
 }
@@ -112,13 +113,13 @@ fn breakthrough_early_stop_is_a_false_alarm_and_a_good_stop_is_short() {
     assert!(info.overshoot_m < 1e-3, "{}", info.overshoot_m);
 }
 
-/// Column of `resistance_n_per_m` and `hard_layers` in the FeedControl observation.
+/// Columns of the FeedControl observation: `hard_layers`, `resistance_n_per_m`,
+/// `resistance_fraction`, `temperature_c` and `felt_behind_{1,2,3,4,6,8,12,16}mm`.
+const HARD_LAYERS: usize = 10;
 const RESISTANCE: usize = 11;
 const RESISTANCE_FRACTION: usize = 12;
 const TEMPERATURE: usize = 13;
-/// `felt_behind_{1,2,3,4,6,8,12,16}mm`.
 const BEHIND: std::ops::Range<usize> = 14..22;
-const HARD_LAYERS: usize = 10;
 
 /// The default bone (5 mm cortices around 10 mm of cancellous bone, no texture), no noise.
 fn default_bone_config() -> ModelConfig {
@@ -136,11 +137,9 @@ fn feed_trace(cfg: &ModelConfig, action: [f32; 2], until_m: f64, then: [f32; 2],
     let mut out = Vec::new();
     let mut after = 0;
     while after < steps {
-        let a = if b.view().info[0].depth_m < until_m { action } else { then };
-        if b.view().info[0].depth_m >= until_m {
-            after += 1;
-        }
-        b.step(&a).unwrap();
+        let past = b.view().info[0].depth_m >= until_m;
+        after += usize::from(past);
+        b.step(if past { &then } else { &action }).unwrap();
         let v = b.view();
         out.push((v.info[0].depth_m, v.obs.to_vec()));
         assert!(!v.terminated[0] && !v.truncated[0], "episode ended at {} m", v.info[0].depth_m);
