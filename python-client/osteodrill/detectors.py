@@ -5,10 +5,13 @@ A detector is one of:
 - the name of a built-in (:data:`BUILTIN`), run by the server at 1 kHz on the sensor
   readings (parameters: the ``[detector]`` table, documented in the server's
   ``osteodrill_sim::detector``);
-- a Python callable ``detector(window) -> alarm``: ``window`` is the Breakthrough
-  observation batch, shape (N, 10, 5) — every 1 kHz sample of the last 10 ms of thrust_n,
-  torque_nm, omega_rad_s, current_a, depth_m — and ``alarm`` a length-N array of bools;
-  with an optional ``reset(mask)`` for per-env state;
+- a Python callable ``detector(window) -> alarm``: ``window`` is shape (N, 10, 5) — every
+  1 kHz sample of the last 10 ms of thrust_n, torque_nm, omega_rad_s, current_a, depth_m,
+  in SI units (the observation's window times the sensors' full scales) — and ``alarm`` a
+  length-N array of bools; with an optional ``reset(mask)`` for per-env state. A callable
+  with ``takes_observation = True`` gets the whole Breakthrough-v1 observation (N, 71)
+  instead: the window over the full scales and the remembered features (see
+  :func:`osteodrill.datasets.feature_names`);
 - a policy on the ``Breakthrough`` task (an SB3 model: action 1 is the alarm).
 
 An alarm stops the drill after ``stop_latency_s`` (0.01 s: a robotic stop; 0.2 s: a surgeon
@@ -37,6 +40,10 @@ import numpy as np
 from .client import Client
 from .evaluation import evaluate
 from .server import Server
+
+#: Signals per haptic cycle in the window, and remembered features after it (Breakthrough-v1).
+SIGNALS = 5
+FEATURES = 21
 
 BUILTIN = ("none", "thrust_threshold", "thrust_derivative", "torque_drop", "kalman", "cusum")
 SITES = ("generic", "femur", "tibia", "humerus", "pedicle")
@@ -82,15 +89,34 @@ def summarize(records: Sequence[dict[str, Any]]) -> dict[str, float]:
     }
 
 
+def window_scales(config_toml: str) -> np.ndarray:
+    """The full scales FS = max(|min|, |max|) of the five window signals, from a session's
+    effective configuration (``Session.config_toml``)."""
+    sensors = tomllib.loads(config_toml)["sensors"]
+    return np.array([max(abs(sensors[k]["min"]), abs(sensors[k]["max"])) for k in ("thrust_n", "torque_nm", "speed_rad_s", "current_a", "position_m")])
+
+
 class _CallableDetector:
     """A window → alarm callable as a Breakthrough policy (alarm → action 1)."""
 
     def __init__(self, fn):
         self.fn = fn
         self.reset = getattr(fn, "reset", None)
+        self.scales: np.ndarray | None = None
+
+    def bind(self, envs) -> None:
+        """Takes the window's full scales from the environments' session (``evaluate`` calls it)."""
+        self.scales = window_scales(envs.session.config_toml)
 
     def __call__(self, obs):
-        return np.asarray(self.fn(obs), dtype=bool).astype(np.int64)
+        if getattr(self.fn, "takes_observation", False):
+            return np.asarray(self.fn(obs), dtype=bool).astype(np.int64)
+        if self.scales is None:
+            raise RuntimeError("a window detector needs bind(envs) before its first call")
+        n = obs.shape[0]
+        window_len = (obs.shape[1] - FEATURES) // SIGNALS * SIGNALS
+        window = obs[:, :window_len].reshape(n, -1, SIGNALS).astype(np.float64) * self.scales
+        return np.asarray(self.fn(window), dtype=bool).astype(np.int64)
 
 
 def _continue(obs):
@@ -248,15 +274,19 @@ def plot_trace(detectors: Sequence, path, seed: int = 0, site: str = "generic", 
         envs = OsteodrillVectorEnv("Breakthrough", num_envs=1, server=server, autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED,
                                    bone={"site": site}, detector={"kind": kind}, breakthrough={"stop_latency_s": stop_latency_s})
         obs, _ = envs.reset(seed=[seed])
+        if hasattr(policy, "bind"):
+            policy.bind(envs)
         if hasattr(policy, "reset") and callable(policy.reset):
             policy.reset(None)
+        thrust_fs = window_scales(envs.session.config_toml)[0]
         thrust, times, info_last, complete_t = [], [], None, math.nan
         t = 0.0
         while True:
             a = np.asarray(policy(obs)).astype(np.int64)
             obs, _, term, trunc, info = envs.step(a)
-            thrust.extend(obs[0, :, 0].tolist())
-            times.extend((t + 1e-3 * (k + 1) for k in range(obs.shape[1])))
+            window = obs[0, :(obs.shape[1] - FEATURES)].reshape(-1, SIGNALS)
+            thrust.extend((window[:, 0] * thrust_fs).tolist())
+            times.extend((t + 1e-3 * (k + 1) for k in range(window.shape[0])))
             t = float(info["time_s"][0])
             if math.isnan(complete_t) and info["breakthrough_complete"][0]:
                 complete_t = t

@@ -7,7 +7,8 @@ Every episode is episode 0 of its seed, so the records depend on the seeds and t
 alone: the same seeds give the same numbers, bit for bit, on any machine of the same kind
 and whatever the server's thread count. ``policy`` is a callable ``obs_batch -> actions``
 (optionally with ``reset(mask)`` for per-env state), or a Stable-Baselines3 model (its
-``predict`` is used, deterministic).
+``predict`` is used, deterministic). A policy with ``bind(envs)`` is handed the vector env
+before the first step (to read its spec or configuration).
 """
 
 from __future__ import annotations
@@ -93,6 +94,8 @@ def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100
     reset_policy = None if hasattr(policy, "predict") else getattr(policy, "reset", None)
     n = min(num_envs, len(seeds))
     envs = OsteodrillVectorEnv(task, num_envs=n, autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED, server=server, address=address, config=config, **tables)
+    if hasattr(policy, "bind"):
+        policy.bind(envs)
     bar = None
     if progress:
         from tqdm.auto import tqdm

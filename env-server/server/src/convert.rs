@@ -69,7 +69,7 @@ pub fn decode_f32(t: Option<&proto::Tensor>, field: &str, shape: &[u32]) -> Resu
 }
 
 fn field(f: &FieldSpec, dtype: DataType) -> proto::Field {
-    proto::Field { name: f.name.into(), unit: f.unit.into(), low: f.low, high: f.high, doc: f.doc.into(), dtype: dtype as i32 }
+    proto::Field { name: f.name.to_string(), unit: f.unit.into(), low: f.low, high: f.high, doc: f.doc.into(), dtype: dtype as i32 }
 }
 
 fn space(s: &Space) -> proto::Space {
@@ -102,7 +102,7 @@ pub fn spec(s: &EnvSpec) -> proto::Spec {
         action: Some(space(&s.action)),
         decision_period_s: s.decision_period_s,
         max_episode_steps: s.max_episode_steps,
-        info_fields: s.info_fields.iter().map(|f| field(f, info_dtype(f.name))).collect(),
+        info_fields: s.info_fields.iter().map(|f| field(f, info_dtype(&f.name))).collect(),
     }
 }
 
@@ -144,7 +144,7 @@ fn info_column(name: &str, info: &[StepInfo]) -> proto::Tensor {
 }
 
 pub fn info(spec: &EnvSpec, info: &[StepInfo]) -> HashMap<String, proto::Tensor> {
-    spec.info_fields.iter().map(|f| (f.name.to_string(), info_column(f.name, info))).collect()
+    spec.info_fields.iter().map(|f| (f.name.to_string(), info_column(&f.name, info))).collect()
 }
 
 fn obs_shape(spec: &EnvSpec, n: usize) -> Vec<u32> {
@@ -183,8 +183,8 @@ mod tests {
     fn every_info_field_has_an_encoding_of_its_dtype() {
         let rows = [StepInfo { layer: 4, injury: true, depth_m: 0.012, ..StepInfo::default() }; 3];
         for f in StepInfo::fields() {
-            let t = info_column(f.name, &rows);
-            let dtype = info_dtype(f.name);
+            let t = info_column(&f.name, &rows);
+            let dtype = info_dtype(&f.name);
             assert_eq!(t.dtype, dtype as i32, "{}", f.name);
             let size = match dtype {
                 DataType::Float64 | DataType::Uint64 => 8,

@@ -21,28 +21,84 @@
 //!
 //! ## Observation space
 //!
-//! `Box((10, 5), float32)`: one row per haptic cycle of the last decision period
-//! (`timing.decision_period_s / timing.haptic_period_s` rows), oldest first; bounds equal
-//! to the sensors' measuring ranges:
+//! `Box((W + 21,), float32)`, W = 5 × `timing.decision_period_s / timing.haptic_period_s`
+//! (50 at the defaults). Every element is of order one, so that a plain PPO with an
+//! unnormalised MLP can learn from it.
 //!
-//! | column | name        | unit  | low   | high | what                     |
-//! |--------|-------------|-------|-------|------|--------------------------|
-//! | 0      | thrust_n    | N     | −50   | 500  | thrust load cell         |
-//! | 1      | torque_nm   | N·m   | −0.5  | 1    | shaft torque sensor      |
-//! | 2      | omega_rad_s | rad/s | −50   | 300  | encoder speed            |
-//! | 3      | current_a   | A     | −15   | 15   | motor current            |
-//! | 4      | depth_m     | m     | −0.01 | 0.1  | feed position            |
+//! Elements 0 … W − 1 are the **window**: every haptic-cycle (1 kHz) sample of the last
+//! decision period, oldest first, row-major (element 5·k + c is signal c of cycle k), each
+//! reading over its sensor's full scale FS = max(|min|, |max|) of its measuring range
+//! (`sensors.*`), so that the bounds are the range over FS (named `window[k].<column>`):
+//!
+//! | column | name    | sensor, FS at the defaults     | unit | low     | high |
+//! |--------|---------|--------------------------------|------|---------|------|
+//! | 0      | thrust  | thrust load cell, 500 N        | 1    | −0.1    | 1    |
+//! | 1      | torque  | shaft torque sensor, 1 N·m     | 1    | −0.5    | 1    |
+//! | 2      | omega   | encoder speed, 300 rad/s       | 1    | −0.1667 | 1    |
+//! | 3      | current | motor current, 15 A            | 1    | −1      | 1    |
+//! | 4      | depth   | feed position, 0.1 m           | 1    | −0.1    | 1    |
+//!
+//! Elements W … W + 20 are what a detector or a driller knows by then, computed from the
+//! readings alone (no ground truth):
+//!
+//! | index | name                   | unit | low  | high | what                                             |
+//! |-------|------------------------|------|------|------|--------------------------------------------------|
+//! | W+0   | thrust_lp              | 1    | −0.1 | 1    | thrust reading low-passed (τ = 5 ms), over FS     |
+//! | W+1   | thrust_rate_per_s      | 1/s  | −10  | 10   | its derivative low-passed (τ = 20 ms), over FS    |
+//! | W+2   | peak_thrust            | 1    | −0.1 | 1    | largest `thrust_lp` so far                        |
+//! | W+3   | thrust_fraction        | 1    | −1   | 1    | `thrust_lp` over its peak since the last rise     |
+//! | W+4   | feed_rate_cm_s         | cm/s | −10  | 50   | feed speed from the position over 50 ms           |
+//! | W+5   | hard_layers            | 1    | 0    | 8    | hard layers felt so far                           |
+//! | W+6   | resistance_mn_per_m    | MN/m | −1   | 5    | thrust per feed per revolution                    |
+//! | W+7   | resistance_fraction    | 1    | −1   | 1    | the same over its peak so far (0 before contact)  |
+//! | W+8   | felt_behind_1mm        | 1    | −1   | 1    | `resistance_fraction` felt 1 mm behind the apex   |
+//! | W+9   | felt_behind_2mm        | 1    | −1   | 1    | … 2 mm behind                                     |
+//! | W+10  | felt_behind_3mm        | 1    | −1   | 1    | … 3 mm behind                                     |
+//! | W+11  | felt_behind_4mm        | 1    | −1   | 1    | … 4 mm behind                                     |
+//! | W+12  | felt_behind_6mm        | 1    | −1   | 1    | … 6 mm behind                                     |
+//! | W+13  | felt_behind_8mm        | 1    | −1   | 1    | … 8 mm behind                                     |
+//! | W+14  | felt_behind_12mm       | 1    | −1   | 1    | … 12 mm behind                                    |
+//! | W+15  | felt_behind_16mm       | 1    | −1   | 1    | … 16 mm behind                                    |
+//! | W+16  | depth_since_contact_cm | cm   | 0    | 10   | feed position past the first contact              |
+//! | W+17  | depth_since_rise_cm    | cm   | 0    | 10   | feed position past the last rise (layer entry)    |
+//! | W+18  | time_since_rise_s      | s    | 0    | 10   | since the last rise (the start if none), ≤ 10     |
+//! | W+19  | time_since_fall_s      | s    | 0    | 10   | since the last fall (the start if none), ≤ 10     |
+//! | W+20  | stopped                | 1    | 0    | 1    | 1 once the stop has been decided                  |
+//!
+//! The memory is `FeedControl`'s (module `felt`): the resistance is the decision period's
+//! mean thrust over its feed per revolution 2π·v/ω, with v the feed speed over the last
+//! 50 ms (1 µm of position noise over 10 ms would be 14 % of a 1 mm/s cut; over 50 ms it is
+//! 3 %), held while the feed is below 0.05 mm/s; the hard-layer count rises when the
+//! resistance climbs above 75 % of its peak after having fallen below 60 % of it (a *rise*
+//! and a *fall*). The far cortex's exit therefore reads as `hard_layers` = 2 with
+//! `resistance_fraction` falling from 1 and the medulla a few millimetres behind
+//! (`felt_behind_*`), where the medulla's drop reads as `hard_layers` = 1. Lengths are in
+//! cm and the feed speed in cm/s so that their values stay of order one.
+//!
+//! Why (v0 → v1): v0 observed the raw 10 ms window in SI units — thrust in the hundreds,
+//! depth in hundredths — and nothing older; it could not tell the medulla's thrust drop
+//! from the exit's, its only reward came at the end of a 1000–6000-step episode, and a
+//! plain PPO learned never to stop.
 //!
 //! ## Rewards and score
 //!
-//! Zero until the episode ends, then one of (weights in `[breakthrough]`):
+//! The per-episode **score** is one of (weights in `[breakthrough]`):
 //!
 //! - **false alarm** (the stop came before breakthrough onset): `−false_alarm_penalty` (20);
 //! - **miss** (the apex reached the critical structure): `−miss_penalty` (50);
 //! - otherwise `−overshoot_per_m` × the depth past breakthrough completion at rest (1 per mm).
 //!
-//! The per-episode score is in the last step's info: `false_alarm`, `injury` (a miss) and
-//! `overshoot_m`.
+//! It is in the last step's info: `false_alarm`, `injury` (a miss) and `overshoot_m`.
+//!
+//! With `shaping = true` (the default) the overshoot is paid as it accrues: each step that
+//! does not end the episode pays Φ(s′) − Φ(s), with Φ = −`overshoot_per_m` × the depth past
+//! completion so far, and the last step pays the score − Φ(s). This is potential-based
+//! shaping (Ng, Harada & Russell 1999) with Φ = 0 at the start and at the end, so the
+//! **return of every episode equals its score** (undiscounted) and no policy's ranking
+//! changes; what changes is when the reward arrives: a drill running on past the exit is
+//! penalised millimetre by millimetre, within a decision period, not at rest a second
+//! later. A false alarm's penalty is paid as soon as the stopped drill comes to rest.
+//! `shaping = false` gives v0's rewards: zero until the episode ends, then the score.
 //!
 //! ## Starting state
 //!
@@ -59,23 +115,43 @@
 //!
 //! ## Version history
 //!
-//! - v0: initial version.
+//! - v1: observation (10, 5) → (W + 21,): the window over the sensors' full scales and 21
+//!   remembered features; the overshoot penalty paid as it accrues (`shaping`). The score,
+//!   hence every benchmark table, is unchanged.
+//! - v0: initial version: the raw 10 ms window (10, 5) in SI units, the score at the end.
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
-use crate::detector::Detector;
+use crate::detector::{Detector, LowPass};
 use crate::error::ConfigError;
-use crate::params::{FeedMode, MasterMode, ModelConfig};
-use crate::rig::RigInput;
-use crate::task::{bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
+use crate::felt::{Felt, LayerEvent, BEHIND};
+use crate::params::{FeedMode, MasterMode, ModelConfig, SensorChannel};
+use crate::rig::{CycleSample, RigInput};
+use crate::task::{Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
 
 /// Environment version (see the version history above).
-pub const VERSION: u32 = 0;
+pub const VERSION: u32 = 1;
 
 /// Signals per haptic cycle in the observation window.
 pub const SIGNALS: usize = 5;
+
+/// Remembered features after the window (the second table above).
+pub const FEATURES: usize = 21;
+
+/// Time constants of the `thrust_lp` and `thrust_rate_per_s` low-passes, s: the built-in
+/// detectors' defaults (`detector.filter_s`, `detector.thrust_derivative.filter_s`).
+const THRUST_FILTER_S: f64 = 0.005;
+const RATE_FILTER_S: f64 = 0.02;
+/// Span of the feed-speed estimate, in decision periods (50 ms at the defaults).
+const SPEED_SPAN: usize = 5;
+/// Feed speed below which the resistance is held, m/s (the cortex counter's floor).
+const MIN_FEED_M_S: f64 = 5e-5;
+/// Upper bound of `hard_layers`, of the lengths in cm and of the times in s.
+const MAX_HARD_LAYERS: f64 = 8.0;
+const MAX_LENGTH_CM: f64 = 10.0;
+const MAX_TIME_S: f64 = 10.0;
 
 /// Stop, rewards and episode end of `Breakthrough`. TOML table `[breakthrough]`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -94,6 +170,9 @@ pub struct BreakthroughParams {
     pub miss_penalty: f64,
     /// Penalty per metre of overshoot past completion, 1/m. Default 1000.
     pub overshoot_per_m: f64,
+    /// Pay the overshoot as it accrues (potential-based; the return still equals the score).
+    /// Default true; false gives v0's terminal-only reward.
+    pub shaping: bool,
 }
 
 impl Default for BreakthroughParams {
@@ -105,6 +184,7 @@ impl Default for BreakthroughParams {
             false_alarm_penalty: 20.0,
             miss_penalty: 50.0,
             overshoot_per_m: 1000.0,
+            shaping: true,
         }
     }
 }
@@ -123,6 +203,17 @@ impl BreakthroughParams {
     }
 }
 
+/// A sensor's full scale FS = max(|min|, |max|) of its range.
+fn full_scale(ch: &SensorChannel) -> f64 {
+    ch.min.abs().max(ch.max.abs())
+}
+
+/// The full scales of the five window signals, in column order.
+fn window_scales(config: &ModelConfig) -> [f64; SIGNALS] {
+    let s = &config.sensors;
+    [full_scale(&s.thrust_n), full_scale(&s.torque_nm), full_scale(&s.speed_rad_s), full_scale(&s.current_a), full_scale(&s.position_m)]
+}
+
 /// The `Breakthrough` task.
 #[derive(Debug, Clone)]
 pub struct Breakthrough {
@@ -137,19 +228,44 @@ impl Breakthrough {
         config.feed.mode = FeedMode::Thrust;
         config.master.mode = MasterMode::Position;
         let s = &config.sensors;
+        let fs = window_scales(&config);
+        let over_fs = |ch: &SensorChannel, k: usize| ((ch.min / fs[k]) as f32, (ch.max / fs[k]) as f32);
         let f = FieldSpec::new;
-        let signals = vec![
-            f("thrust_n", "N", bounds(&s.thrust_n), "thrust load cell"),
-            f("torque_nm", "N·m", bounds(&s.torque_nm), "shaft torque sensor"),
-            f("omega_rad_s", "rad/s", bounds(&s.speed_rad_s), "encoder speed"),
-            f("current_a", "A", bounds(&s.current_a), "motor current"),
-            f("depth_m", "m", bounds(&s.position_m), "feed position"),
+        let signals = [
+            f("thrust", "1", over_fs(&s.thrust_n, 0), "thrust load cell over its full scale"),
+            f("torque", "1", over_fs(&s.torque_nm, 1), "shaft torque sensor over its full scale"),
+            f("omega", "1", over_fs(&s.speed_rad_s, 2), "encoder speed over its full scale"),
+            f("current", "1", over_fs(&s.current_a, 3), "motor current over its full scale"),
+            f("depth", "1", over_fs(&s.position_m, 4), "feed position over its full scale"),
         ];
+        let rows = config.timing.cycles_per_decision();
+        let mut obs: Vec<FieldSpec> = (0..rows).flat_map(|k| signals.iter().map(move |c| c.renamed(format!("window[{k}].{}", c.name)))).collect();
+        let thrust = over_fs(&s.thrust_n, 0);
+        let (l, t) = (MAX_LENGTH_CM as f32, MAX_TIME_S as f32);
+        obs.extend([
+            f("thrust_lp", "1", thrust, "thrust reading low-passed (5 ms), over its full scale"),
+            f("thrust_rate_per_s", "1/s", (-10.0, 10.0), "derivative of thrust_lp low-passed (20 ms)"),
+            f("peak_thrust", "1", thrust, "largest thrust_lp so far"),
+            f("thrust_fraction", "1", (-1.0, 1.0), "thrust_lp over its peak since the last rise"),
+            f("feed_rate_cm_s", "cm/s", (-10.0, 50.0), "feed speed from the position over 50 ms"),
+            f("hard_layers", "1", (0.0, MAX_HARD_LAYERS as f32), "hard layers felt so far"),
+            f("resistance_mn_per_m", "MN/m", (-1.0, 5.0), "thrust per feed per revolution"),
+            f("resistance_fraction", "1", (-1.0, 1.0), "resistance over its peak so far (0 before contact)"),
+        ]);
+        obs.extend(BEHIND.iter().map(|&(_, name, doc)| f(name, "1", (-1.0, 1.0), doc)));
+        obs.extend([
+            f("depth_since_contact_cm", "cm", (0.0, l), "feed position past the first contact"),
+            f("depth_since_rise_cm", "cm", (0.0, l), "feed position past the last rise"),
+            f("time_since_rise_s", "s", (0.0, t), "time since the last rise (the start if none)"),
+            f("time_since_fall_s", "s", (0.0, t), "time since the last fall (the start if none)"),
+            f("stopped", "1", (0.0, 1.0), "1 once the stop has been decided"),
+        ]);
+        debug_assert_eq!(obs.len(), rows * SIGNALS + FEATURES);
         let p = &config.breakthrough;
         let spec = EnvSpec {
             task: "Breakthrough",
             version: VERSION,
-            observation: Space::boxed(signals, config.timing.cycles_per_decision()),
+            observation: Space::boxed(obs, 1),
             action: Space::Discrete { n: 2, names: vec!["continue", "stop"] },
             decision_period_s: config.timing.decision_period_s,
             max_episode_steps: (p.time_limit_s / config.timing.decision_period_s).round() as u32,
@@ -165,17 +281,21 @@ impl Task for Breakthrough {
         &self.spec
     }
     fn make_env(&self) -> BreakthroughEnv {
+        let period = self.config.timing.haptic_period_s;
         BreakthroughEnv {
             core: Drilling::new(&self.config),
             params: self.config.breakthrough,
             max_steps: self.spec.max_episode_steps,
+            window: self.config.timing.cycles_per_decision() * SIGNALS,
             hand: DrawnHand::default(),
-            detector: Detector::new(&self.config.detector, self.config.timing.haptic_period_s),
+            detector: Detector::new(&self.config.detector, period),
             alarm_time_s: f64::INFINITY,
             stop_at_s: None,
             false_alarm: false,
             release_at_s: f64::INFINITY,
             peak_thrust_n: 0.0,
+            overshoot_m: 0.0,
+            memory: Memory::new(window_scales(&self.config), period, self.config.timing.decision_period_s),
         }
     }
 }
@@ -194,12 +314,140 @@ pub struct DrawnHand {
     pub spindle_speed_rad_s: f64,
 }
 
+/// What the detector knows besides the window (the second observation table).
+#[derive(Debug, Clone)]
+struct Memory {
+    felt: Felt,
+    scales: [f64; SIGNALS],
+    /// Haptic and decision periods, s.
+    period_s: f64,
+    decision_s: f64,
+    thrust: LowPass,
+    rate: LowPass,
+    last_thrust_lp: f64,
+    thrust_lp: f64,
+    thrust_rate: f64,
+    peak_thrust_lp: f64,
+    layer_peak_thrust_lp: f64,
+    /// Feed positions at the ends of the last `SPEED_SPAN` decision periods (and the one before), m.
+    positions: [f64; SPEED_SPAN + 1],
+    steps: usize,
+    feed_m_s: f64,
+    contact_m: Option<f64>,
+    rise_m: Option<f64>,
+    rise_s: f64,
+    fall_s: f64,
+}
+
+impl Memory {
+    fn new(scales: [f64; SIGNALS], period_s: f64, decision_s: f64) -> Self {
+        let start = CycleSample::default();
+        let mut m = Self {
+            felt: Felt::new(),
+            scales,
+            period_s,
+            decision_s,
+            thrust: LowPass::default(),
+            rate: LowPass::default(),
+            last_thrust_lp: 0.0,
+            thrust_lp: 0.0,
+            thrust_rate: 0.0,
+            peak_thrust_lp: 0.0,
+            layer_peak_thrust_lp: 0.0,
+            positions: [0.0; SPEED_SPAN + 1],
+            steps: 0,
+            feed_m_s: 0.0,
+            contact_m: None,
+            rise_m: None,
+            rise_s: 0.0,
+            fall_s: 0.0,
+        };
+        m.reset(&start);
+        m
+    }
+
+    /// Forgets everything (keeping the profile's allocation); `start` is the first sample.
+    fn reset(&mut self, start: &CycleSample) {
+        self.felt.reset();
+        self.thrust = LowPass::new(THRUST_FILTER_S, self.period_s);
+        self.rate = LowPass::new(RATE_FILTER_S, self.period_s);
+        self.last_thrust_lp = f64::NAN;
+        self.thrust_lp = start.thrust_meas_n;
+        (self.thrust_rate, self.peak_thrust_lp, self.layer_peak_thrust_lp, self.feed_m_s) = (0.0, 0.0, 0.0, 0.0);
+        self.positions = [start.position_meas_m; SPEED_SPAN + 1];
+        self.steps = 0;
+        (self.contact_m, self.rise_m) = (None, None);
+        (self.rise_s, self.fall_s) = (start.t_s, start.t_s);
+    }
+
+    /// One haptic cycle's readings.
+    fn cycle(&mut self, s: &CycleSample) {
+        let y = self.thrust.update(s.thrust_meas_n);
+        let d = if self.last_thrust_lp.is_nan() { 0.0 } else { (y - self.last_thrust_lp) / self.period_s };
+        self.last_thrust_lp = y;
+        self.thrust_lp = y;
+        self.thrust_rate = self.rate.update(d);
+        self.peak_thrust_lp = self.peak_thrust_lp.max(y);
+        self.layer_peak_thrust_lp = self.layer_peak_thrust_lp.max(y);
+    }
+
+    /// The end of a decision period: the period's mean thrust and shaft speed, and its last sample.
+    fn period(&mut self, mean_thrust_n: f64, mean_omega_rad_s: f64, s: &CycleSample) {
+        self.steps += 1;
+        self.positions.rotate_left(1);
+        self.positions[SPEED_SPAN] = s.position_meas_m;
+        let span = self.steps.min(SPEED_SPAN);
+        self.feed_m_s = (s.position_meas_m - self.positions[SPEED_SPAN - span]) / (span as f64 * self.decision_s);
+        match self.felt.update(mean_thrust_n, self.feed_m_s, mean_omega_rad_s, MIN_FEED_M_S, s.position_meas_m) {
+            Some(LayerEvent::Rise) => {
+                self.contact_m.get_or_insert(s.position_meas_m);
+                self.rise_m = Some(s.position_meas_m);
+                self.rise_s = s.t_s;
+                self.layer_peak_thrust_lp = self.thrust_lp;
+            }
+            Some(LayerEvent::Fall) => self.fall_s = s.t_s,
+            None => {}
+        }
+    }
+
+    /// Writes the 21 features.
+    fn write(&self, out: &mut [f32], s: &CycleSample, stopped: bool) {
+        let fs = self.scales[0];
+        let cm = |from: Option<f64>| from.map_or(0.0, |x| ((s.position_meas_m - x) * 100.0).clamp(0.0, MAX_LENGTH_CM));
+        let felt = &self.felt;
+        let fraction = if self.layer_peak_thrust_lp > 0.0 { (self.thrust_lp / self.layer_peak_thrust_lp).clamp(-1.0, 1.0) } else { 0.0 };
+        let head = [
+            self.thrust_lp / fs,
+            (self.thrust_rate / fs).clamp(-10.0, 10.0),
+            self.peak_thrust_lp / fs,
+            fraction,
+            (self.feed_m_s * 100.0).clamp(-10.0, 50.0),
+            f64::from(felt.layers).min(MAX_HARD_LAYERS),
+            felt.resistance_n_per_m * 1e-6,
+            felt.fraction(felt.resistance_n_per_m),
+        ];
+        let behind = BEHIND.map(|(b, ..)| felt.behind(s.position_meas_m, b));
+        let tail = [
+            cm(self.contact_m),
+            cm(self.rise_m),
+            (s.t_s - self.rise_s).min(MAX_TIME_S),
+            (s.t_s - self.fall_s).min(MAX_TIME_S),
+            f64::from(u8::from(stopped)),
+        ];
+        for (o, v) in out.iter_mut().zip(head.iter().chain(&behind).chain(&tail)) {
+            *o = *v as f32;
+        }
+    }
+}
+
 /// One `Breakthrough` environment.
 #[derive(Debug, Clone)]
 pub struct BreakthroughEnv {
     core: Drilling,
     params: BreakthroughParams,
     max_steps: u32,
+    /// Length of the window part of the observation (cycles × signals).
+    window: usize,
     hand: DrawnHand,
     /// The built-in detector (`detector.kind`; `none` leaves stopping to the agent and the hand).
     detector: Detector,
@@ -212,6 +460,9 @@ pub struct BreakthroughEnv {
     release_at_s: f64,
     /// Peak true thrust since the apex entered the far cortex, N (what the hand feels drop).
     peak_thrust_n: f64,
+    /// Overshoot past completion at the end of the last step, m (the shaping potential's argument).
+    overshoot_m: f64,
+    memory: Memory,
 }
 
 impl BreakthroughEnv {
@@ -233,14 +484,23 @@ impl BreakthroughEnv {
         self.release_at_s = self.release_at_s.min(s.t_s + self.hand.reaction_time_s);
     }
 
-    fn write_row(row: &mut [f32], s: &crate::rig::CycleSample) {
-        row.copy_from_slice(&[
-            s.thrust_meas_n as f32,
-            s.torque_meas_nm as f32,
-            s.omega_meas_rad_s as f32,
-            s.current_meas_a as f32,
-            s.position_meas_m as f32,
-        ]);
+    fn write_row(&self, row: &mut [f32], s: &CycleSample) {
+        let fs = &self.memory.scales;
+        let readings = [s.thrust_meas_n, s.torque_meas_nm, s.omega_meas_rad_s, s.current_meas_a, s.position_meas_m];
+        for ((o, r), fs) in row.iter_mut().zip(readings).zip(fs) {
+            *o = (r / fs) as f32;
+        }
+    }
+
+    /// The score of an episode that ends now (module docs).
+    fn score(&self, info: &StepInfo) -> f64 {
+        if info.injury {
+            -self.params.miss_penalty
+        } else if self.false_alarm {
+            -self.params.false_alarm_penalty
+        } else {
+            -self.params.overshoot_per_m * info.overshoot_m
+        }
     }
 }
 
@@ -265,12 +525,16 @@ impl Env for BreakthroughEnv {
         self.false_alarm = false;
         self.release_at_s = f64::INFINITY;
         self.peak_thrust_n = 0.0;
+        self.overshoot_m = 0.0;
         self.detector = Detector::new(&self.core.config.detector, self.core.config.timing.haptic_period_s);
         self.alarm_time_s = f64::INFINITY;
         let s = *self.core.rig.last();
-        for row in obs.chunks_exact_mut(SIGNALS) {
-            Self::write_row(row, &s);
+        self.memory.reset(&s);
+        let (window, features) = obs.split_at_mut(self.window);
+        for row in window.chunks_exact_mut(SIGNALS) {
+            self.write_row(row, &s);
         }
+        self.memory.write(features, &s, false);
         self.core.truth()
     }
 
@@ -283,7 +547,9 @@ impl Env for BreakthroughEnv {
         let far_start = self.core.bone.far_cortex_depth_m();
         let exit = self.core.bone.exit_depth_m();
         let hand = self.hand;
-        for row in obs.chunks_exact_mut(SIGNALS) {
+        let (window, features) = obs.split_at_mut(self.window);
+        let (mut thrust_sum, mut omega_sum) = (0.0, 0.0);
+        for row in window.chunks_exact_mut(SIGNALS) {
             let t = self.core.rig.last().t_s;
             let released = t >= self.release_at_s;
             let stopped = released || self.stop_at_s.is_some_and(|at| t >= at);
@@ -295,7 +561,10 @@ impl Env for BreakthroughEnv {
             };
             let trigger = if stopped { 0.0 } else { hand.spindle_speed_rad_s / k1 };
             let s = *self.core.cycle(&RigInput { trigger, feed: push, load_torque_nm: 0.0 });
-            Self::write_row(row, &s);
+            self.write_row(row, &s);
+            self.memory.cycle(&s);
+            thrust_sum += s.thrust_meas_n;
+            omega_sum += s.omega_meas_rad_s;
             if self.detector.update(&s) {
                 self.stop();
             }
@@ -310,21 +579,20 @@ impl Env for BreakthroughEnv {
         }
         self.core.steps += 1;
         let s = *self.core.rig.last();
+        let n = (self.window / SIGNALS) as f64;
+        self.memory.period(thrust_sum / n, omega_sum / n, &s);
+        self.memory.write(features, &s, self.stop_at_s.is_some());
         let mut info = self.core.truth();
         info.false_alarm = self.false_alarm;
         info.alarm_time_s = self.alarm_time_s;
         let stopped = s.t_s >= self.release_at_s || self.stop_at_s.is_some_and(|at| s.t_s >= at);
         let at_rest = stopped && s.feed_rate_m_s.abs() < self.params.rest_speed_m_s;
         let terminated = info.injury || at_rest;
-        let reward = if !terminated {
-            0.0
-        } else if info.injury {
-            -self.params.miss_penalty
-        } else if self.false_alarm {
-            -self.params.false_alarm_penalty
-        } else {
-            -self.params.overshoot_per_m * info.overshoot_m
-        };
+        // Potential-based shaping (module docs): Φ = −overshoot_per_m × overshoot, 0 at the end.
+        let phi = |overshoot_m: f64| if self.params.shaping { -self.params.overshoot_per_m * overshoot_m } else { 0.0 };
+        let next = if terminated { self.score(&info) } else { phi(info.overshoot_m) };
+        let reward = next - phi(self.overshoot_m);
+        self.overshoot_m = info.overshoot_m;
         info.success = at_rest && !info.injury && !self.false_alarm;
         Transition { reward: reward as f32, terminated, truncated: !terminated && self.core.steps >= self.max_steps, info }
     }

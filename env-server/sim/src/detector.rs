@@ -285,17 +285,17 @@ impl CortexCounter {
 
 /// First-order low-pass with time constant τ sampled at T: y ← y + a(x − y), a = 1 − e^{−T/τ}.
 #[derive(Debug, Clone, Copy, Default)]
-struct LowPass {
+pub(crate) struct LowPass {
     a: f64,
     y: f64,
     primed: bool,
 }
 
 impl LowPass {
-    fn new(tau_s: f64, period_s: f64) -> Self {
+    pub(crate) fn new(tau_s: f64, period_s: f64) -> Self {
         Self { a: if tau_s > 0.0 { 1.0 - (-period_s / tau_s).exp() } else { 1.0 }, y: 0.0, primed: false }
     }
-    fn update(&mut self, x: f64) -> f64 {
+    pub(crate) fn update(&mut self, x: f64) -> f64 {
         if !self.primed {
             self.y = x;
             self.primed = true;

@@ -139,6 +139,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
+use crate::felt::{Felt, BEHIND, RESISTANCE_BOUNDS};
 use crate::params::{FeedMode, MasterMode, ModelConfig};
 use crate::rig::RigInput;
 use crate::task::{bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
@@ -149,112 +150,12 @@ pub const VERSION: u32 = 1;
 /// Upper bound of the `hard_layers` observation.
 const MAX_HARD_LAYERS: f32 = 8.0;
 
-/// Bounds of the `resistance_n_per_m` observation, N/m: a 1.7 GPa cortex with texture under
-/// the whole cone reads ~3e6; the low side leaves room for noise at slow feeds.
-const RESISTANCE_BOUNDS: (f32, f32) = (-1e6, 5e6);
 /// Bounds of the `temperature_c` observation, °C.
 const TEMPERATURE_BOUNDS: (f32, f32) = (0.0, 150.0);
 
 /// The `temperature_c` observation: the bone temperature inside its bounds.
 fn temperature_reading(temperature_c: f64) -> f32 {
     (temperature_c as f32).clamp(TEMPERATURE_BOUNDS.0, TEMPERATURE_BOUNDS.1)
-}
-
-/// Depths behind the apex at which the felt profile is observed (m), with their fields.
-const BEHIND: [(f64, &str, &str); 8] = [
-    (1e-3, "felt_behind_1mm", "resistance fraction felt 1 mm behind the apex"),
-    (2e-3, "felt_behind_2mm", "resistance fraction felt 2 mm behind the apex"),
-    (3e-3, "felt_behind_3mm", "resistance fraction felt 3 mm behind the apex"),
-    (4e-3, "felt_behind_4mm", "resistance fraction felt 4 mm behind the apex"),
-    (6e-3, "felt_behind_6mm", "resistance fraction felt 6 mm behind the apex"),
-    (8e-3, "felt_behind_8mm", "resistance fraction felt 8 mm behind the apex"),
-    (12e-3, "felt_behind_12mm", "resistance fraction felt 12 mm behind the apex"),
-    (16e-3, "felt_behind_16mm", "resistance fraction felt 16 mm behind the apex"),
-];
-/// Cell of the felt profile, m; the profile covers depths 0 … 0.1 m (the position range).
-const PROFILE_CELL_M: f64 = 0.25e-3;
-const PROFILE_CELLS: usize = 400;
-
-/// The driller's memory (see the observation table).
-#[derive(Debug, Clone)]
-struct Felt {
-    /// Resistance read at each depth cell, N/m (0 where none was read).
-    profile: Box<[f64; PROFILE_CELLS]>,
-    /// Largest mean thrust so far, N.
-    peak_thrust_n: f64,
-    /// Last resistance read while cutting, N/m.
-    resistance_n_per_m: f64,
-    /// Largest resistance so far, N/m.
-    peak_resistance_n_per_m: f64,
-    layers: u32,
-    soft: bool,
-}
-
-impl Felt {
-    /// First contact, N/m: an eighth of a default cortex, four times the hardest soft tissue.
-    const CONTACT_N_PER_M: f64 = 2e5;
-    // 75 % / 60 %, not a wider band: a pedicle's cancellous core reads about half of its thin
-    // walls' peak (their lips never all engage at once), and a 30 % "soft" threshold missed
-    // the second wall in a third of pedicles; tighter than 15 % and cancellous texture counts.
-    const HARD: f64 = 0.75;
-    const SOFT: f64 = 0.6;
-    /// Below these the feed per revolution is too small to divide by (the thrust noise
-    /// would dominate): 4 % of the largest feed, and a shaft barely turning.
-    const MIN_FEED_FRACTION: f64 = 0.04;
-    const MIN_OMEGA_RAD_S: f64 = 5.0;
-
-    fn new() -> Self {
-        Self { profile: Box::new([0.0; PROFILE_CELLS]), peak_thrust_n: 0.0, resistance_n_per_m: 0.0, peak_resistance_n_per_m: 0.0, layers: 0, soft: false }
-    }
-
-    /// Forgets everything, keeping the profile's allocation.
-    fn reset(&mut self) {
-        self.profile.fill(0.0);
-        (self.peak_thrust_n, self.resistance_n_per_m, self.peak_resistance_n_per_m, self.layers, self.soft) = (0.0, 0.0, 0.0, 0, false);
-    }
-
-    /// The profile cell of a depth, if inside the profile.
-    fn cell(depth_m: f64) -> Option<usize> {
-        (depth_m >= 0.0).then(|| (depth_m / PROFILE_CELL_M) as usize).filter(|&i| i < PROFILE_CELLS)
-    }
-
-    fn update(&mut self, thrust_n: f64, feed_m_s: f64, omega_rad_s: f64, max_feed_m_s: f64, depth_m: f64) {
-        self.peak_thrust_n = self.peak_thrust_n.max(thrust_n);
-        if feed_m_s < Self::MIN_FEED_FRACTION * max_feed_m_s || omega_rad_s < Self::MIN_OMEGA_RAD_S {
-            return;
-        }
-        let r = thrust_n * omega_rad_s / (std::f64::consts::TAU * feed_m_s);
-        self.resistance_n_per_m = r.clamp(f64::from(RESISTANCE_BOUNDS.0), f64::from(RESISTANCE_BOUNDS.1));
-        if let Some(i) = Self::cell(depth_m) {
-            self.profile[i] = self.resistance_n_per_m;
-        }
-        let peak = self.peak_resistance_n_per_m;
-        if self.layers == 0 {
-            if r > Self::CONTACT_N_PER_M {
-                self.layers = 1;
-            }
-        } else if self.soft && r > Self::HARD * peak {
-            self.layers += 1;
-            self.soft = false;
-        } else if !self.soft && r < Self::SOFT * peak {
-            self.soft = true;
-        }
-        self.peak_resistance_n_per_m = peak.max(self.resistance_n_per_m);
-    }
-
-    /// `r` over the peak resistance so far, in [−1, 1]; 0 before the first contact.
-    fn fraction(&self, r: f64) -> f64 {
-        if self.layers == 0 {
-            0.0
-        } else {
-            (r / self.peak_resistance_n_per_m).clamp(-1.0, 1.0)
-        }
-    }
-
-    /// The resistance fraction felt `behind_m` behind the apex at `depth_m` (0 for air).
-    fn behind(&self, depth_m: f64, behind_m: f64) -> f64 {
-        Self::cell(depth_m - behind_m).map_or(0.0, |i| self.fraction(self.profile[i]))
-    }
 }
 
 /// Rewards and episode end of `FeedControl`. TOML table `[feed_control]`.
@@ -479,7 +380,7 @@ impl Env for FeedControlEnv {
         self.core.steps += 1;
         let s = *self.core.rig.last();
         let n = self.cycles as f64;
-        self.felt.update(thrust / n, v / n, w / n, self.max_feed, s.position_meas_m);
+        self.felt.update(thrust / n, v / n, w / n, Felt::MIN_FEED_FRACTION * self.max_feed, s.position_meas_m);
         obs[..14].copy_from_slice(&[
             s.position_meas_m as f32,
             (v / n) as f32,

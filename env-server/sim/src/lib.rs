@@ -19,6 +19,7 @@ pub mod breakthrough;
 pub mod detector;
 pub mod error;
 pub mod feed_control;
+mod felt;
 pub mod params;
 pub mod rig;
 pub mod scenario;

@@ -7,6 +7,7 @@
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
+use std::borrow::Cow;
 
 use crate::bone::{Bone, Layer};
 use crate::params::{ModelConfig, SensorChannel};
@@ -18,7 +19,9 @@ pub type EpisodeRng = ChaCha8Rng;
 /// One named element of an observation or action vector, with its unit and bounds.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FieldSpec {
-    pub name: &'static str,
+    /// Static for most fields; built for the elements of a windowed observation whose length
+    /// follows the configuration.
+    pub name: Cow<'static, str>,
     pub unit: &'static str,
     pub low: f32,
     pub high: f32,
@@ -27,7 +30,12 @@ pub struct FieldSpec {
 
 impl FieldSpec {
     pub fn new(name: &'static str, unit: &'static str, (low, high): (f32, f32), doc: &'static str) -> Self {
-        Self { name, unit, low, high, doc }
+        Self { name: Cow::Borrowed(name), unit, low, high, doc }
+    }
+
+    /// The same field under another (built) name.
+    pub fn renamed(&self, name: String) -> Self {
+        Self { name: Cow::Owned(name), ..self.clone() }
     }
 }
 

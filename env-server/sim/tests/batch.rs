@@ -121,7 +121,7 @@ fn golden_trajectory() {
 
 /// (task version, SHA-256 of a fixed trajectory's observations and rewards).
 const GOLDEN_FEED_CONTROL: (u32, &str) = (1, "cdcef71f3756ed664d409e6d38e019ac037e0e96eb01632ab3dcf46c6323656a");
-const GOLDEN_BREAKTHROUGH: (u32, &str) = (0, "efc894ce50d35e697711520a5bc846ac681205dc9c3938cb414d4e76d3c19721");
+const GOLDEN_BREAKTHROUGH: (u32, &str) = (1, "808e806e60299f32797945a36ae091fd91a09d5f1df54f61f0be3f50f6c201ca");
 
 fn one_env_batch<T: Task>(task: T, mode: AutoresetMode) -> Batch<T> {
     let mut b = Batch::new(task, 1, 3, mode).unwrap();
@@ -153,8 +153,9 @@ fn same_step_autoreset_keeps_the_final_observation() {
     // the start position, 0.5 mm above the bone, in every row of the window).
     assert_ne!(v.final_obs, v.obs);
     assert_eq!(v.episode[0], 1);
+    // The window's depth column reads the position over its 0.1 m full scale.
     let depth = v.obs[4];
-    assert!((depth - (-0.5e-3)).abs() < 1e-5, "{depth}");
+    assert!((depth - (-0.5e-3 / 0.1)).abs() < 1e-4, "{depth}");
     b.step(&[0.0]).unwrap();
     assert!(!b.view().final_mask[0]);
 }
@@ -181,7 +182,9 @@ fn next_step_autoreset_resets_on_the_following_step() {
 #[test]
 fn disabled_autoreset_refuses_ended_envs_until_a_masked_reset() {
     let cfg = ModelConfig::default();
-    let mut b = Batch::new(Breakthrough::new(&cfg), 2, 0, AutoresetMode::Disabled).unwrap();
+    let task = Breakthrough::new(&cfg);
+    let len = task.spec().observation.flat_len();
+    let mut b = Batch::new(task, 2, 0, AutoresetMode::Disabled).unwrap();
     b.reset(Seeds::Base(0), None).unwrap();
     let mut ended = false;
     for _ in 0..10_000 {
@@ -192,12 +195,12 @@ fn disabled_autoreset_refuses_ended_envs_until_a_masked_reset() {
         }
     }
     assert!(ended);
-    let other = b.view().obs[50..].to_vec();
+    let other = b.view().obs[len..].to_vec();
     assert_eq!(b.step(&[0.0, 0.0]), Err(SimError::EpisodeEnded { env: 0 }));
     // Nothing moved: env 1's observation is as it was.
-    assert_eq!(&b.view().obs[50..], &other[..]);
+    assert_eq!(&b.view().obs[len..], &other[..]);
     b.reset(Seeds::Continue, Some(&[true, false])).unwrap();
-    assert_eq!(&b.view().obs[50..], &other[..], "env 1 is outside the mask");
+    assert_eq!(&b.view().obs[len..], &other[..], "env 1 is outside the mask");
     assert_eq!(b.view().episode, &[1, 0]);
     b.step(&[0.0, 0.0]).unwrap();
 }

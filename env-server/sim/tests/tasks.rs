@@ -89,8 +89,9 @@ fn breakthrough_without_a_detector_plunges() {
     for seed in 0..20 {
         let (ret, _, term, _, info) = episode(Breakthrough::new(&cfg), seed, |_| vec![0.0]);
         assert!(term && !info.false_alarm);
+        // Shaped or not, the return is the score (f32 rewards summed: to 1e-4).
         if info.injury {
-            assert_eq!(ret, -50.0);
+            assert!((ret + 50.0).abs() < 1e-4, "{ret}");
         } else {
             assert!((ret - (-1000.0 * info.overshoot_m)).abs() < 1e-3, "{ret} vs {}", info.overshoot_m);
             plunges.push(info.overshoot_m);

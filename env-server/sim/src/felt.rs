@@ -1,0 +1,130 @@
+//! What a driller remembers of the bone, computed from the readings alone: the resistance
+//! under the drill (thrust per feed per revolution), its peak, the hard layers met and the
+//! profile felt behind the apex. Both tasks observe it (`FeedControl` per decision period
+//! from the guide's speed, `Breakthrough` from the feed position's rate).
+//!
+//! The resistance is the period's mean thrust over its feed per revolution (2π·v/ω): thrust
+//! is proportional to the feed per revolution (MODEL.md eq. 3), so this is the bone's
+//! hardness under the drill, tan κ·Σ w_i·K_s,i, whatever the feed and speed — about 1.6e6 N/m
+//! for a default cortex under the whole cone, 1.6e5 in cancellous bone, 0 in soft tissue.
+
+/// Depths behind the apex at which the felt profile is observed (m), with their fields.
+pub(crate) const BEHIND: [(f64, &str, &str); 8] = [
+    (1e-3, "felt_behind_1mm", "resistance fraction felt 1 mm behind the apex"),
+    (2e-3, "felt_behind_2mm", "resistance fraction felt 2 mm behind the apex"),
+    (3e-3, "felt_behind_3mm", "resistance fraction felt 3 mm behind the apex"),
+    (4e-3, "felt_behind_4mm", "resistance fraction felt 4 mm behind the apex"),
+    (6e-3, "felt_behind_6mm", "resistance fraction felt 6 mm behind the apex"),
+    (8e-3, "felt_behind_8mm", "resistance fraction felt 8 mm behind the apex"),
+    (12e-3, "felt_behind_12mm", "resistance fraction felt 12 mm behind the apex"),
+    (16e-3, "felt_behind_16mm", "resistance fraction felt 16 mm behind the apex"),
+];
+
+/// Bounds of a `resistance_n_per_m` observation, N/m: a 1.7 GPa cortex with texture under
+/// the whole cone reads ~3e6; the low side leaves room for noise at slow feeds.
+pub(crate) const RESISTANCE_BOUNDS: (f32, f32) = (-1e6, 5e6);
+
+/// Cell of the felt profile, m; the profile covers depths 0 … 0.1 m (the position range).
+const PROFILE_CELL_M: f64 = 0.25e-3;
+const PROFILE_CELLS: usize = 400;
+
+/// A change of layer the count saw in one update.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum LayerEvent {
+    /// First contact, or the resistance climbed back above 75 % of its peak: a hard layer.
+    Rise,
+    /// The resistance fell below 60 % of its peak: out of the hard layer.
+    Fall,
+}
+
+/// The driller's memory.
+#[derive(Debug, Clone)]
+pub(crate) struct Felt {
+    /// Resistance read at each depth cell, N/m (0 where none was read).
+    profile: Box<[f64; PROFILE_CELLS]>,
+    /// Largest mean thrust so far, N.
+    pub peak_thrust_n: f64,
+    /// Last resistance read while cutting, N/m.
+    pub resistance_n_per_m: f64,
+    /// Largest resistance so far, N/m.
+    pub peak_resistance_n_per_m: f64,
+    /// Hard layers met so far.
+    pub layers: u32,
+    soft: bool,
+}
+
+impl Felt {
+    /// First contact, N/m: an eighth of a default cortex, four times the hardest soft tissue.
+    const CONTACT_N_PER_M: f64 = 2e5;
+    // 75 % / 60 %, not a wider band: a pedicle's cancellous core reads about half of its thin
+    // walls' peak (their lips never all engage at once), and a 30 % "soft" threshold missed
+    // the second wall in a third of pedicles; tighter than 15 % and cancellous texture counts.
+    const HARD: f64 = 0.75;
+    const SOFT: f64 = 0.6;
+    /// `FeedControl`: below this fraction of the largest feed the feed per revolution is too
+    /// small to divide by (the thrust noise would dominate).
+    pub const MIN_FEED_FRACTION: f64 = 0.04;
+    /// Below this the shaft is barely turning, rad/s.
+    const MIN_OMEGA_RAD_S: f64 = 5.0;
+
+    pub fn new() -> Self {
+        Self { profile: Box::new([0.0; PROFILE_CELLS]), peak_thrust_n: 0.0, resistance_n_per_m: 0.0, peak_resistance_n_per_m: 0.0, layers: 0, soft: false }
+    }
+
+    /// Forgets everything, keeping the profile's allocation.
+    pub fn reset(&mut self) {
+        self.profile.fill(0.0);
+        (self.peak_thrust_n, self.resistance_n_per_m, self.peak_resistance_n_per_m, self.layers, self.soft) = (0.0, 0.0, 0.0, 0, false);
+    }
+
+    /// The profile cell of a depth, if inside the profile.
+    fn cell(depth_m: f64) -> Option<usize> {
+        (depth_m >= 0.0).then(|| (depth_m / PROFILE_CELL_M) as usize).filter(|&i| i < PROFILE_CELLS)
+    }
+
+    /// One period's mean thrust, feed speed and shaft speed at the feed position `depth_m`.
+    /// Below `min_feed_m_s` (or a shaft barely turning) the resistance keeps its last value,
+    /// so a stopped drill still knows whether bone was under it when it stopped.
+    pub fn update(&mut self, thrust_n: f64, feed_m_s: f64, omega_rad_s: f64, min_feed_m_s: f64, depth_m: f64) -> Option<LayerEvent> {
+        self.peak_thrust_n = self.peak_thrust_n.max(thrust_n);
+        if feed_m_s < min_feed_m_s || omega_rad_s < Self::MIN_OMEGA_RAD_S {
+            return None;
+        }
+        let r = thrust_n * omega_rad_s / (std::f64::consts::TAU * feed_m_s);
+        self.resistance_n_per_m = r.clamp(f64::from(RESISTANCE_BOUNDS.0), f64::from(RESISTANCE_BOUNDS.1));
+        if let Some(i) = Self::cell(depth_m) {
+            self.profile[i] = self.resistance_n_per_m;
+        }
+        let peak = self.peak_resistance_n_per_m;
+        let mut event = None;
+        if self.layers == 0 {
+            if r > Self::CONTACT_N_PER_M {
+                self.layers = 1;
+                event = Some(LayerEvent::Rise);
+            }
+        } else if self.soft && r > Self::HARD * peak {
+            self.layers += 1;
+            self.soft = false;
+            event = Some(LayerEvent::Rise);
+        } else if !self.soft && r < Self::SOFT * peak {
+            self.soft = true;
+            event = Some(LayerEvent::Fall);
+        }
+        self.peak_resistance_n_per_m = peak.max(self.resistance_n_per_m);
+        event
+    }
+
+    /// `r` over the peak resistance so far, in [−1, 1]; 0 before the first contact.
+    pub fn fraction(&self, r: f64) -> f64 {
+        if self.layers == 0 {
+            0.0
+        } else {
+            (r / self.peak_resistance_n_per_m).clamp(-1.0, 1.0)
+        }
+    }
+
+    /// The resistance fraction felt `behind_m` behind the apex at `depth_m` (0 for air).
+    pub fn behind(&self, depth_m: f64, behind_m: f64) -> f64 {
+        Self::cell(depth_m - behind_m).map_or(0.0, |i| self.fraction(self.profile[i]))
+    }
+}
