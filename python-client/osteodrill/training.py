@@ -1,15 +1,19 @@
-"""Training a feed-rate policy with Stable-Baselines3, and evaluating it beside the baselines.
+"""Training a feed-rate policy or a breakthrough detector with Stable-Baselines3, and
+evaluating it beside the baselines or the built-in detectors.
 
     python -m osteodrill train --algo ppo --timesteps 3000000 --num-envs 64 --seed 0
+    python -m osteodrill train --task Breakthrough --algo ppo --timesteps 3000000 --num-envs 64 --seed 0
 
-writes, under ``--out`` (default ``out/train``): TensorBoard logs, checkpoints, the final
-model (``model.zip``), the learning curve (``learning_curve.png``, ``learning_curve.csv``),
-and, with ``--eval-episodes``, the held-out evaluation table (``evaluation.json``) and one
-example episode (``episode.png``).
+writes, under ``--out`` (default ``out/train``, ``out/train-breakthrough``): TensorBoard logs,
+checkpoints, the final model (``model.zip``), the learning curve (``learning_curve.png``,
+``learning_curve.csv``), and, with ``--eval-episodes``, the held-out evaluation table
+(``evaluation.json``) and one example episode (``episode.png``, FeedControl) or the
+detector benchmark at both stop latencies (``evaluation.json``, ``overshoot.png``,
+``trace.png``, Breakthrough).
 
-Observations are scaled affinely from their spec bounds to [−1, 1]
+FeedControl observations are scaled affinely from their spec bounds to [−1, 1]
 (:class:`ScaleObservation`): fixed, so the saved model needs no running statistics.
-Requires the ``sb3`` extra.
+Breakthrough-v1's are of order one already and go in as they are. Requires the ``sb3`` extra.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Check
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from . import baselines
+from .envs import TASK_VERSIONS
 from .evaluation import evaluate
 from .sb3 import OsteodrillVecEnv
 from .server import Server
@@ -99,16 +104,35 @@ class LearningCurve(BaseCallback):
         self._returns, self._success = [], []
 
 
-def make_env(num_envs: int, seed: int, server: Server, site: str = "mixed", **tables) -> ScaleObservation:
+#: Breakthrough training bones: a site preset per episode and osteoporosis from none to the
+#: benchmark's osteoporotic variants (0.5–0.7), so that one detector serves every variant.
+BREAKTHROUGH_BONE = {"site": "mixed", "osteoporosis": [0.5, 1.0]}
+#: Stop latencies of the detector table: a robotic stop, and a surgeon told by an alarm.
+LATENCIES_S = (0.01, 0.2)
+
+
+def make_env(num_envs: int, seed: int, server: Server, site: str = "mixed", task: str = "FeedControl", **tables):
     """The training env: every episode draws its site preset (``bone.site = "mixed"``), so
     one policy serves all five."""
+    if task == "Breakthrough":
+        bone = tables.setdefault("bone", {})
+        for k, v in BREAKTHROUGH_BONE.items():
+            bone.setdefault(k, v)
+        return OsteodrillVecEnv("Breakthrough", num_envs=num_envs, seed=seed, server=server, **tables)
     tables.setdefault("bone", {}).setdefault("site", site)
     return ScaleObservation(OsteodrillVecEnv("FeedControl", num_envs=num_envs, seed=seed, server=server, **tables))
 
 
-def ppo(env, seed: int, log_dir: str | None, **overrides):
+def ppo(env, seed: int, log_dir: str | None, task: str = "FeedControl", **overrides):
     """The PPO of ``train``; ``overrides`` replace any of its keyword arguments."""
     import stable_baselines3 as sb3
+
+    if task == "Breakthrough":
+        # SB3's defaults but for the rollout (16384 samples per update, as FeedControl) and
+        # the minibatch (4096: fewer, larger gradient steps).
+        kwargs = dict(n_steps=max(16, 16384 // env.num_envs), batch_size=4096, seed=seed, device="cpu", verbose=0, tensorboard_log=log_dir)
+        kwargs.update(overrides)
+        return sb3.PPO("MlpPolicy", env, **kwargs)
 
     # n_steps × num_envs = 16384 samples per update (256 steps at 64 envs) over episodes of
     # ~500 steps; a small MLP is enough for 22 features. gamma 0.999: the success bonus comes
@@ -123,7 +147,8 @@ def ppo(env, seed: int, log_dir: str | None, **overrides):
 
 
 def train(timesteps: int, num_envs: int = 64, seed: int = 0, out: str | pathlib.Path = "out/train", algo: str = "ppo",
-          checkpoint_every: int = 500_000, server: Server | None = None, progress: bool = True, **ppo_kwargs) -> dict[str, Any]:
+          checkpoint_every: int = 500_000, server: Server | None = None, progress: bool = True, task: str = "FeedControl",
+          **ppo_kwargs) -> dict[str, Any]:
     """Trains and saves a model; returns the model, its learning curve and the wall time.
     ``ppo_kwargs`` override the PPO settings of :func:`ppo`."""
     import torch
@@ -137,8 +162,8 @@ def train(timesteps: int, num_envs: int = 64, seed: int = 0, out: str | pathlib.
     own = server is None
     server = server or Server()
     try:
-        env = make_env(num_envs, seed, server)
-        model = ppo(env, seed, str(out / "tensorboard"), **ppo_kwargs)
+        env = make_env(num_envs, seed, server, task=task)
+        model = ppo(env, seed, str(out / "tensorboard"), task=task, **ppo_kwargs)
         curve = LearningCurve()
         checkpoints = CheckpointCallback(save_freq=max(1, checkpoint_every // num_envs), save_path=str(out / "checkpoints"), name_prefix=algo)
         start = time.monotonic()
@@ -153,11 +178,11 @@ def train(timesteps: int, num_envs: int = 64, seed: int = 0, out: str | pathlib.
         w = csv.writer(f)
         w.writerow(["timesteps", "mean_return", "success_rate", "episodes"])
         w.writerows(curve.rows)
-    plot_learning_curve(curve.rows, out / "learning_curve.png")
+    plot_learning_curve(curve.rows, out / "learning_curve.png", f"PPO on {task}-v{TASK_VERSIONS[task]}")
     return {"model": model, "curve": curve.rows, "wall_s": wall, "timesteps": model.num_timesteps}
 
 
-def plot_learning_curve(rows, path) -> None:
+def plot_learning_curve(rows, path, title: str = "PPO on FeedControl-v1") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -174,7 +199,7 @@ def plot_learning_curve(rows, path) -> None:
     ax2.plot(np.array(t) / 1e6, s, color="tab:green")
     ax2.set_ylabel("success rate (training episodes)", color="tab:green")
     ax2.set_ylim(0, 1.02)
-    ax.set_title("PPO on FeedControl-v1")
+    ax.set_title(title)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -253,13 +278,83 @@ def plot_episode(model, path, seed: int = HELD_OUT_SEED, server: Server | None =
     plt.close(fig)
 
 
+#: Columns of the detector table: metric key and short heading (as ``bench-detectors``).
+DETECTOR_COLUMNS = (("detection_rate", "detect"), ("false_alarm_rate", "false_al"), ("miss_rate", "miss"), ("overshoot_mean_mm", "os_mean"),
+                    ("overshoot_p95_mm", "os_p95"), ("overshoot_max_mm", "os_max"), ("latency_mean_ms", "lat_ms"))
+
+
+def detector_table(learned: dict[str, Any], episodes: int = 1000, latencies=LATENCIES_S, server: Server | None = None,
+                   progress: bool = True) -> dict[str, dict[str, dict[str, float]]]:
+    """Every built-in detector, ``none`` and the ``learned`` ones (name → SB3 model or
+    detector callable) on ``episodes`` held-out bones (the benchmark's 5 sites × normal and
+    osteoporotic, seeds from :data:`HELD_OUT_SEED`, never used in training), per stop latency."""
+    from . import detectors as det
+
+    table: dict[str, dict[str, dict[str, float]]] = {}
+    for latency in latencies:
+        named = [*det.BUILTIN, *_named(learned)]
+        result = det.benchmark(named, episodes=episodes, seed=HELD_OUT_SEED, stop_latency_s=latency, server=server, progress=progress)
+        table[f"{latency:g}"] = result.summary
+    return table
+
+
+def _named(learned: dict[str, Any]) -> list:
+    """The learned detectors under their table names (``benchmark`` reads ``.name``)."""
+    out = []
+    for name, d in learned.items():
+        if hasattr(d, "predict"):
+            out.append(_NamedModel(d, name))
+        else:
+            d.name = name
+            out.append(d)
+    return out
+
+
+class _NamedModel:
+    """An SB3 model under a table name."""
+
+    def __init__(self, model, name: str):
+        self.model, self.name = model, name
+
+    def predict(self, obs, deterministic: bool = True):
+        return self.model.predict(obs, deterministic=deterministic)
+
+
+def format_detector_table(table) -> str:
+    cols, short = zip(*DETECTOR_COLUMNS)
+    lines = [f"{'latency':<8} {'detector':<18} " + " ".join(f"{s:>8}" for s in short)]
+    for latency, rows in table.items():
+        for name, m in rows.items():
+            lines.append(f"{latency + ' s':<8} {name:<18} " + " ".join(f"{m[c]:>8.3f}" if "rate" in c else f"{m[c]:>8.2f}" for c in cols))
+    return "\n".join(lines)
+
+
 def main(args) -> int:
-    out = pathlib.Path(args.out)
+    task = getattr(args, "task", "FeedControl")
+    out = pathlib.Path(args.out or ("out/train" if task == "FeedControl" else "out/train-breakthrough"))
     with Server() as server:
-        result = train(args.timesteps, args.num_envs, args.seed, out, args.algo, server=server)
+        result = train(args.timesteps, args.num_envs, args.seed, out, args.algo, server=server, task=task)
         print(f"trained {result['timesteps']} steps in {result['wall_s']:.0f} s "
               f"({result['timesteps'] / result['wall_s']:,.0f} steps/s); model at {out / 'model.zip'}")
-        if args.eval_episodes:
+        if not args.eval_episodes:
+            return 0
+        if task == "Breakthrough":
+            from . import detectors as det
+            from . import supervised
+
+            learned: dict[str, Any] = {"ppo": result["model"]}
+            for path in getattr(args, "detector", None) or []:
+                d = supervised.load(path)
+                learned[d.name] = d
+            table = detector_table(learned, args.eval_episodes, server=server)
+            print(format_detector_table(table))
+            (out / "evaluation.json").write_text(json.dumps({"timesteps": result["timesteps"], "wall_s": result["wall_s"], "held_out_seed": HELD_OUT_SEED,
+                                                             "table": table}, indent=2))
+            named = _named(learned)
+            bench = det.benchmark(["kalman", *named], episodes=min(200, args.eval_episodes), seed=HELD_OUT_SEED, server=server)
+            det.plot_overshoot(bench, out / "overshoot.png")
+            det.plot_trace(["kalman", *named], out / "trace.png", seed=HELD_OUT_SEED, server=server)
+        else:
             table = evaluation_table(result["model"], args.eval_episodes, server=server, progress=True)
             print(format_table(table))
             (out / "evaluation.json").write_text(json.dumps({"timesteps": result["timesteps"], "wall_s": result["wall_s"], "table": table}, indent=2))

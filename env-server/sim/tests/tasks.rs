@@ -268,3 +268,155 @@ fn feed_control_stop_before_the_exit_is_only_a_pause() {
     // 21.6 mm at 2 mm/s from 0.5 mm above the bone is ~1105 steps; the pause adds ~200.
     assert!(steps > 1250, "{steps}");
 }
+
+/// Breakthrough-v1 observation: the window (10 cycles × 5 signals over their full scales)
+/// and, from `BT`, the remembered features in the order of the docs' second table.
+const BT: usize = 50;
+const BT_THRUST_LP: usize = BT;
+const BT_HARD_LAYERS: usize = BT + 5;
+const BT_RESISTANCE: usize = BT + 6;
+const BT_RESISTANCE_FRACTION: usize = BT + 7;
+const BT_SINCE_CONTACT: usize = BT + 16;
+const BT_SINCE_RISE: usize = BT + 17;
+const BT_TIME_SINCE_RISE: usize = BT + 18;
+const BT_STOPPED: usize = BT + 20;
+
+/// One Breakthrough episode of a one-env batch: (info, observation, reward) after every step.
+fn breakthrough_trace(cfg: &ModelConfig, seed: u64, stop: impl Fn(&StepInfo) -> bool) -> Vec<(StepInfo, Vec<f32>, f32)> {
+    let mut b = Batch::new(Breakthrough::new(cfg), 1, seed, AutoresetMode::Disabled).unwrap();
+    b.reset(Seeds::Base(seed), None).unwrap();
+    let mut out = Vec::new();
+    loop {
+        let a = f32::from(u8::from(stop(&b.view().info[0])));
+        b.step(&[a]).unwrap();
+        let v = b.view();
+        out.push((v.info[0], v.obs.to_vec(), v.reward[0]));
+        if v.terminated[0] || v.truncated[0] {
+            return out;
+        }
+    }
+}
+
+#[test]
+fn breakthrough_window_is_the_readings_over_their_full_scales() {
+    // No noise: the window's last row is the true thrust over 500 N (the load cell's range
+    // is −50 … 500 N) and the apex depth over 0.1 m (the position range's −0.01 … 0.1 m).
+    let cfg = default_bone_config();
+    let trace = breakthrough_trace(&cfg, 0, |_| false);
+    for (info, obs, _) in trace.iter().step_by(50) {
+        let last = &obs[45..50];
+        assert!((f64::from(last[0]) * 500.0 - info.thrust_n).abs() < 1e-4 * info.thrust_n.max(1.0), "{} vs {}", last[0], info.thrust_n);
+        assert!((f64::from(last[4]) * 0.1 - info.depth_m).abs() < 1e-7, "{} vs {}", last[4], info.depth_m);
+    }
+}
+
+#[test]
+fn breakthrough_memory_counts_the_layers_and_reads_the_resistance_of_the_default_bone() {
+    let cfg = default_bone_config();
+    for seed in 0..3 {
+        // Hands differ by seed (push, mass, damping, speed); the bone's readings must not.
+        let trace = breakthrough_trace(&cfg, seed, |_| false);
+        let at = |depth: f64| trace.iter().find(|(i, ..)| i.depth_m >= depth).map(|(_, o, _)| o.clone()).unwrap();
+        assert_eq!(trace[0].1[BT_HARD_LAYERS], 0.0, "air before the bone");
+        assert_eq!(at(3e-3)[BT_HARD_LAYERS], 1.0, "near cortex");
+        assert_eq!(at(12e-3)[BT_HARD_LAYERS], 1.0, "medulla");
+        assert_eq!(at(17.5e-3)[BT_HARD_LAYERS], 2.0, "far cortex");
+        // Thrust per feed per revolution, the feed from the position: tan κ·R·K_s = 1.6e6 N/m
+        // with the whole cone in cortex, a tenth of it in cancellous bone.
+        let between = |lo: f64, hi: f64| trace.iter().filter(move |(i, ..)| i.depth_m > lo && i.depth_m < hi).map(|(_, o, _)| o.clone());
+        assert!(between(2.5e-3, 4.5e-3).count() > 50 && between(8e-3, 13e-3).count() > 50);
+        for o in between(2.5e-3, 4.5e-3) {
+            assert!((o[BT_RESISTANCE] - 1.6).abs() < 0.05 * 1.6, "seed {seed}: cortex {}", o[BT_RESISTANCE]);
+        }
+        for o in between(8e-3, 13e-3) {
+            assert!((o[BT_RESISTANCE] - 0.16).abs() < 0.05 * 0.16, "seed {seed}: medulla {}", o[BT_RESISTANCE]);
+            assert!((o[BT_RESISTANCE_FRACTION] - 0.1).abs() < 0.01, "seed {seed}: fraction {}", o[BT_RESISTANCE_FRACTION]);
+        }
+        let far = at(17.5e-3);
+        // First contact at 1/8 of a cortex's resistance, the apex ~0.2 mm into the bone:
+        // 17.5 mm of feed is 1.73–1.75 cm past it.
+        assert!(far[BT_SINCE_CONTACT] > 1.70 && far[BT_SINCE_CONTACT] < 1.76, "{}", far[BT_SINCE_CONTACT]);
+        // The far cortex is a rise when 0.1 + 0.9·e/h > 0.75 of the peak, e > 0.722·1.6 mm =
+        // 1.156 mm: the apex at 16.16 mm (behind by the 50 ms speed estimate's lag, ~0.04 mm):
+        // 17.5 mm is 0.134 cm past it.
+        assert!((far[BT_SINCE_RISE] - 0.134).abs() < 0.01, "{}", far[BT_SINCE_RISE]);
+        // The thrust low-pass (5 ms) follows the push in a steady cut.
+        let (info, ..) = trace.iter().find(|(i, ..)| i.depth_m >= 17.5e-3).unwrap();
+        assert!((f64::from(far[BT_THRUST_LP]) * 500.0 - info.thrust_n).abs() < 0.03 * info.thrust_n, "{} vs {}", far[BT_THRUST_LP], info.thrust_n);
+        // The rise resets its clock; the clock then runs 10 ms a step.
+        let k = trace.iter().position(|(_, o, _)| o[BT_HARD_LAYERS] == 2.0).unwrap();
+        assert_eq!((trace[k].1[BT_TIME_SINCE_RISE], trace[k].1[BT_SINCE_RISE]), (0.0, 0.0));
+        assert!((trace[k + 10].1[BT_TIME_SINCE_RISE] - 0.1).abs() < 1e-4, "{}", trace[k + 10].1[BT_TIME_SINCE_RISE]);
+        assert!(trace.iter().all(|(_, o, _)| o[BT_STOPPED] == 0.0));
+    }
+}
+
+#[test]
+fn breakthrough_shaping_pays_the_overshoot_as_it_accrues_and_keeps_the_return() {
+    let shaped = ModelConfig::default();
+    let mut plain = shaped;
+    plain.breakthrough.shaping = false;
+    let mut paid_early = 0;
+    for seed in 0..8 {
+        let a = breakthrough_trace(&shaped, seed, |_| false);
+        let b = breakthrough_trace(&plain, seed, |_| false);
+        // Shaping changes the rewards only: the same episode, bit for bit.
+        assert_eq!(a.len(), b.len());
+        assert_eq!(a.last().unwrap().0, b.last().unwrap().0);
+        let (last, ..) = a.last().unwrap();
+        let score = if last.injury { -50.0 } else { -1000.0 * last.overshoot_m };
+        // v0's rewards: nothing until the end, then the score.
+        assert!(b[..b.len() - 1].iter().all(|(.., r)| *r == 0.0));
+        assert!((f64::from(b.last().unwrap().2) - score).abs() < 1e-4);
+        // Shaped: each step pays −1000 × the overshoot it added; the last pays the rest of the
+        // score; the return is the score.
+        let mut before = 0.0;
+        for (info, _, r) in &a[..a.len() - 1] {
+            assert!((f64::from(*r) + 1000.0 * (info.overshoot_m - before)).abs() < 1e-5, "seed {seed}: {r} at {}", info.depth_m);
+            before = info.overshoot_m;
+        }
+        assert!((f64::from(a.last().unwrap().2) - (score + 1000.0 * before)).abs() < 1e-4);
+        let ret: f64 = a.iter().map(|(.., r)| f64::from(*r)).sum();
+        assert!((ret - score).abs() < 1e-4, "seed {seed}: return {ret}, score {score}");
+        paid_early += usize::from(before > 0.0);
+    }
+    assert!(paid_early > 0, "some plunge ran past completion before the episode ended");
+    // A false alarm pays its penalty when the drill comes to rest, shaped or not.
+    for cfg in [shaped, plain] {
+        let t = breakthrough_trace(&cfg, 4, |_| true);
+        assert!(t.last().unwrap().0.false_alarm);
+        assert!(t[..t.len() - 1].iter().all(|(.., r)| *r == 0.0));
+        assert_eq!(t.last().unwrap().2, -20.0);
+        assert!(t.last().unwrap().1[BT_STOPPED] == 1.0);
+    }
+}
+
+#[test]
+fn breakthrough_observation_tables_in_the_docs_match_the_spec() {
+    let task = Breakthrough::new(&ModelConfig::default());
+    let osteodrill_sim::Space::Box { shape, low, high, fields } = &task.spec().observation else { panic!("a box") };
+    assert_eq!(shape, &vec![BT + 21]);
+    let num = |c: &str| c.replace('−', "-").parse::<f32>().unwrap_or_else(|_| panic!("{c}"));
+    let (mut window_rows, mut feature_rows) = (0, 0);
+    for line in include_str!("../src/breakthrough.rs").lines() {
+        let Some(row) = line.strip_prefix("//! |") else { continue };
+        let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+        if let Ok(column) = cells[0].parse::<usize>() {
+            // Window: | column | name | sensor | unit | low | high |, repeated for every cycle.
+            for k in 0..10 {
+                let i = 5 * k + column;
+                assert_eq!(fields[i].name, format!("window[{k}].{}", cells[1]));
+                assert_eq!((fields[i].unit, fields[i].low, fields[i].high), (cells[3], low[i], high[i]));
+                assert!((low[i] - num(cells[4])).abs() < 1e-4 && (high[i] - num(cells[5])).abs() < 1e-4, "{line}");
+            }
+            window_rows += 1;
+        } else if let Some(k) = cells[0].strip_prefix("W+") {
+            // Features: | index | name | unit | low | high | what |.
+            let i = BT + k.parse::<usize>().unwrap();
+            assert_eq!((fields[i].name.as_ref(), fields[i].unit), (cells[1], cells[2]), "{line}");
+            assert_eq!((low[i], high[i]), (num(cells[3]), num(cells[4])), "{line}");
+            feature_rows += 1;
+        }
+    }
+    assert_eq!((window_rows, feature_rows), (5, 21));
+}

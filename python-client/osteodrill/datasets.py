@@ -1,0 +1,157 @@
+"""Labelled breakthrough windows from the environment's ground truth, for supervised detectors.
+
+    from osteodrill import datasets
+    data = datasets.build(episodes=500, seed=0)          # 5 sites × normal/osteoporotic
+    data.x.shape, data.onset.mean()                       # (n, 71) observations, share past onset
+
+Each sample is one decision period (10 ms) of a ``Breakthrough-v1`` episode drilled by the
+hand alone (no stop, so that every bone is driven through its far cortex): the observation
+the detector would have seen at the end of that period — the 1 kHz window over the sensors'
+full scales and the remembered features — and the ground truth at that moment:
+
+- ``onset``: the apex is past the far-cortex exit (breakthrough onset, ``info.breakthrough_onset``);
+- ``complete``: the full diameter is through (``info.breakthrough_complete``);
+- ``depth_m``, ``exit_depth_m``, ``time_s``, ``onset_time_s``: the truth behind the labels.
+
+A detector that alarms on the first ``onset`` window stops in the exit cone, before the
+overshoot counts. Samples long before onset are many and alike (the near cortex, the
+medulla): ``negative_stride`` keeps one in so many of those older than ``keep_before_s``
+before onset; every later sample is kept. Episodes past onset are cut ``keep_after_s`` after
+it (the plunge that follows says nothing more about when to stop).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Mapping
+
+import gymnasium
+import numpy as np
+
+from .detectors import SITES, variants
+from .envs import OsteodrillVectorEnv
+from .server import Server
+
+
+@dataclasses.dataclass
+class Dataset:
+    """Samples in rows: observations ``x`` (float32) and their ground truth."""
+
+    x: np.ndarray
+    onset: np.ndarray
+    complete: np.ndarray
+    depth_m: np.ndarray
+    exit_depth_m: np.ndarray
+    time_s: np.ndarray
+    onset_time_s: np.ndarray
+    #: Index of the episode each sample came from (0 … episodes − 1, in build order).
+    episode: np.ndarray
+    #: Variant name of each episode (``"femur"``, ``"femur-osteoporotic"``, …).
+    variants: list[str]
+    feature_names: list[str]
+
+    def __len__(self) -> int:
+        return len(self.onset)
+
+    def split(self, fraction: float, seed: int = 0) -> tuple[Dataset, Dataset]:
+        """Two datasets by whole episodes (a validation set never shares a bone with training)."""
+        episodes = np.unique(self.episode)
+        rng = np.random.default_rng(seed)
+        held = set(rng.choice(episodes, size=max(1, int(round(len(episodes) * fraction))), replace=False).tolist())
+        mask = np.array([e in held for e in self.episode])
+        return self._take(~mask), self._take(mask)
+
+    def _take(self, mask: np.ndarray) -> Dataset:
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        for k, v in fields.items():
+            if isinstance(v, np.ndarray):
+                fields[k] = v[mask]
+        return Dataset(**fields)
+
+
+def feature_names(server: Server | None = None, address: str | None = None, **tables) -> list[str]:
+    """Names of the Breakthrough observation's elements, from the server's spec."""
+    envs = OsteodrillVectorEnv("Breakthrough", num_envs=1, server=server, address=address, **tables)
+    try:
+        return [f.name for f in envs.spec_proto.observation.box.fields]
+    finally:
+        envs.close()
+
+
+def _episodes(seeds: list[int], tables: Mapping, num_envs: int, server: Server | None, keep: tuple[int, float, float], bar) -> list[dict[str, np.ndarray]]:
+    """Runs one episode per seed with no stop; returns each episode's kept samples."""
+    stride, before_s, after_s = keep
+    n = min(num_envs, len(seeds))
+    envs = OsteodrillVectorEnv("Breakthrough", num_envs=n, autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED, server=server, config=dict(tables))
+    out: list[dict[str, np.ndarray]] = []
+    try:
+        for start in range(0, len(seeds), n):
+            chunk = seeds[start:start + n]
+            obs, _ = envs.reset(seed=chunk + [chunk[-1]] * (n - len(chunk)))
+            rows: list[list] = [[] for _ in range(n)]
+            active = np.zeros(n, dtype=bool)
+            active[:len(chunk)] = True
+            while active.any():
+                obs, _, term, trunc, info = envs.step(np.zeros(n, dtype=np.int64))
+                for i in np.flatnonzero(active):
+                    past = info["time_s"][i] - info["onset_time_s"][i]
+                    rows[i].append((obs[i], info["breakthrough_onset"][i], info["breakthrough_complete"][i], info["depth_m"][i],
+                                    info["exit_depth_m"][i], info["time_s"][i], info["onset_time_s"][i]))
+                    if term[i] or trunc[i] or past > after_s:
+                        active[i] = False
+                        if bar is not None:
+                            bar.update(1)
+                ended = term | trunc
+                if active.any() and ended.any():
+                    # Autoreset is disabled: ended envs (recorded above, or padding) start an
+                    # unrecorded episode so that the batch can go on stepping.
+                    fresh, _ = envs.reset(options={"reset_mask": ended})
+                    obs = np.where(ended[:, None], fresh, obs)
+            for i in range(len(chunk)):
+                x, onset, complete, depth, exit_depth, t, onset_t = map(np.array, zip(*rows[i]))
+                # Final onset time of the episode (the per-step one is +inf before onset).
+                final_onset = onset_t[-1]
+                age = final_onset - t
+                k = np.arange(len(t))
+                kept = (age <= before_s) | (k % stride == 0)
+                out.append({"x": x[kept].astype(np.float32), "onset": onset[kept], "complete": complete[kept], "depth_m": depth[kept],
+                            "exit_depth_m": exit_depth[kept], "time_s": t[kept], "onset_time_s": np.full(kept.sum(), final_onset)})
+    finally:
+        envs.close()
+    return out
+
+
+def build(episodes: int = 1000, seed: int = 0, sites: Iterable[str] = SITES, osteoporotic: bool = True, config: Mapping | None = None,
+          negative_stride: int = 10, keep_before_s: float = 1.0, keep_after_s: float = 0.1, num_envs: int = 200,
+          server: Server | None = None, progress: bool = False) -> Dataset:
+    """Samples from ``episodes`` bones split evenly over the site presets (and their
+    osteoporotic variants), as :func:`osteodrill.detectors.benchmark` splits them: episode 0 of
+    seeds ``seed … seed + episodes/variants − 1`` per variant. ``config``: further tables."""
+    vs = variants(sites, osteoporotic)
+    per = max(1, episodes // len(vs))
+    own = server is None
+    server = server or Server()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=per * len(vs), desc="dataset", unit="episode")
+    parts: list[dict[str, np.ndarray]] = []
+    names: list[str] = []
+    try:
+        for vname, bone in vs:
+            tables = {k: dict(v) for k, v in (config or {}).items()}
+            tables.setdefault("bone", {}).update(bone)
+            tables.setdefault("detector", {})["kind"] = "none"
+            eps = _episodes(list(range(seed, seed + per)), tables, num_envs, server, (negative_stride, keep_before_s, keep_after_s), bar)
+            parts.extend(eps)
+            names.extend([vname] * len(eps))
+        fields = feature_names(server=server, **{k: v for k, v in (config or {}).items()})
+    finally:
+        if bar is not None:
+            bar.close()
+        if own:
+            server.close()
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    episode = np.concatenate([np.full(len(p["onset"]), e) for e, p in enumerate(parts)])
+    return Dataset(**cat, episode=episode, variants=names, feature_names=fields)

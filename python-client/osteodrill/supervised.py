@@ -1,0 +1,185 @@
+"""A supervised breakthrough detector: a small torch classifier over the Breakthrough-v1
+observation (the 1 kHz window and the remembered features), trained on labelled windows
+from :mod:`osteodrill.datasets`, the way detector papers train.
+
+    python -m osteodrill train-detector --episodes 2000 --seed 0
+
+builds the dataset on training seeds, fits an MLP that says whether the apex is past the
+far-cortex exit, picks its alarm threshold on held-out training bones, saves
+``detector.pt`` under ``--out`` (default ``out/train-detector``) and benchmarks it beside
+every built-in detector on held-out bones. The saved detector is a callable that
+:func:`osteodrill.detectors.benchmark` takes:
+
+    from osteodrill import supervised
+    detector = supervised.load("out/train-detector/detector.pt")
+    benchmark(["kalman", detector], episodes=1000, seed=0)
+
+Requires torch (the ``sb3`` extra).
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+from typing import Any
+
+import numpy as np
+
+from . import datasets
+from .server import Server
+
+#: Training bones start at this seed; held-out evaluation uses ``training.HELD_OUT_SEED``.
+TRAIN_SEED = 0
+
+
+class MLPDetector:
+    """Alarm when the classifier's probability of "past onset" exceeds ``threshold``.
+
+    Takes the whole observation (``takes_observation``): the window over the full scales and
+    the remembered features, both of order one, so no input scaling is needed.
+    """
+
+    takes_observation = True
+
+    def __init__(self, net, threshold: float, obs_dim: int, name: str = "supervised_mlp"):
+        self.net, self.threshold, self.obs_dim, self.name = net, float(threshold), int(obs_dim), name
+
+    def probability(self, obs: np.ndarray) -> np.ndarray:
+        import torch
+
+        if obs.shape[-1] != self.obs_dim:
+            raise ValueError(f"observation has {obs.shape[-1]} elements, the detector was trained on {self.obs_dim}")
+        with torch.no_grad():
+            return torch.sigmoid(self.net(torch.as_tensor(np.asarray(obs, np.float32)))).squeeze(-1).numpy()
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.probability(obs) > self.threshold
+
+    def save(self, path) -> None:
+        import torch
+
+        torch.save({"state_dict": self.net.state_dict(), "threshold": self.threshold, "obs_dim": self.obs_dim,
+                    "hidden": _hidden(self.net), "name": self.name}, path)
+
+
+def _net(obs_dim: int, hidden: tuple[int, ...]):
+    import torch.nn as nn
+
+    layers: list = []
+    width = obs_dim
+    for h in hidden:
+        layers += [nn.Linear(width, h), nn.ReLU()]
+        width = h
+    layers.append(nn.Linear(width, 1))
+    return nn.Sequential(*layers)
+
+
+def _hidden(net) -> list[int]:
+    import torch.nn as nn
+
+    return [m.out_features for m in net if isinstance(m, nn.Linear)][:-1]
+
+
+def load(path) -> MLPDetector:
+    """A detector saved by :meth:`MLPDetector.save` (``train-detector``'s ``detector.pt``)."""
+    import torch
+
+    d = torch.load(path, map_location="cpu", weights_only=True)
+    net = _net(d["obs_dim"], tuple(d["hidden"]))
+    net.load_state_dict(d["state_dict"])
+    net.eval()
+    return MLPDetector(net, d["threshold"], d["obs_dim"], d.get("name", "supervised_mlp"))
+
+
+def episode_false_alarms(prob: np.ndarray, data: datasets.Dataset, threshold: float) -> tuple[float, float]:
+    """Per-episode false-alarm and detection shares of a threshold on ``data``: an episode is a
+    false alarm if any sample before onset is above it, a detection if not and any sample
+    past onset (up to completion plus a little) is."""
+    above = prob > threshold
+    fa = np.zeros(data.episode.max() + 1, dtype=bool)
+    hit = np.zeros_like(fa)
+    np.logical_or.at(fa, data.episode, above & ~data.onset)
+    np.logical_or.at(hit, data.episode, above & data.onset)
+    present = np.unique(data.episode)
+    return float(fa[present].mean()), float((hit & ~fa)[present].mean())
+
+
+def fit(data: datasets.Dataset, hidden: tuple[int, ...] = (64, 64), epochs: int = 8, batch_size: int = 1024, lr: float = 1e-3,
+        seed: int = 0, validation: float = 0.2, target_false_alarm: float = 0.005, progress: bool = False) -> tuple[MLPDetector, dict[str, Any]]:
+    """Fits the classifier on ``data`` and picks the threshold on a held-out share of its
+    episodes: the lowest one whose per-episode false-alarm share is at most
+    ``target_false_alarm`` (the fewest missed and latest detections for that false-alarm rate)."""
+    import torch
+
+    torch.manual_seed(seed)
+    train, val = data.split(validation, seed)
+    x = torch.as_tensor(train.x)
+    y = torch.as_tensor(train.onset.astype(np.float32))
+    net = _net(x.shape[1], hidden)
+    # Positives are a few percent of the samples: weigh them up to balance the classes.
+    pos_weight = torch.tensor((len(y) - y.sum().item()) / max(1.0, y.sum().item()))
+    loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=pos_weight)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    gen = torch.Generator().manual_seed(seed)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=epochs, desc="train-detector", unit="epoch")
+    losses = []
+    for _ in range(epochs):
+        order = torch.randperm(len(y), generator=gen)
+        total = 0.0
+        for k in range(0, len(y), batch_size):
+            idx = order[k:k + batch_size]
+            opt.zero_grad()
+            loss = loss_fn(net(x[idx]).squeeze(-1), y[idx])
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+        losses.append(total / len(y))
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{losses[-1]:.4f}")
+    if bar is not None:
+        bar.close()
+    net.eval()
+    detector = MLPDetector(net, 0.5, x.shape[1])
+    prob = detector.probability(val.x)
+    chosen, curve = 1.0 - 1e-6, []
+    for t in np.concatenate([np.linspace(0.05, 0.95, 19), 1.0 - np.logspace(-2, -6, 9)]):
+        fa, det = episode_false_alarms(prob, val, t)
+        curve.append({"threshold": float(t), "false_alarm": fa, "detection": det})
+    ok = [c for c in curve if c["false_alarm"] <= target_false_alarm]
+    if ok:
+        chosen = min(c["threshold"] for c in ok)
+    detector.threshold = float(chosen)
+    return detector, {"losses": losses, "threshold_curve": curve, "threshold": detector.threshold, "train_samples": len(train),
+                      "validation_episodes": int(len(np.unique(val.episode)))}
+
+
+def main(args) -> int:
+    import torch
+
+    from . import training
+
+    torch.set_num_threads(1)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with Server() as server:
+        start = time.monotonic()
+        data = datasets.build(episodes=args.episodes, seed=args.seed, server=server, progress=True)
+        built = time.monotonic() - start
+        detector, report = fit(data, epochs=args.epochs, seed=args.seed, progress=True)
+        wall = time.monotonic() - start
+        detector.save(out / "detector.pt")
+        print(f"dataset: {len(data)} samples from {args.episodes} bones ({data.onset.mean() * 100:.1f} % past onset) in {built:.0f} s; "
+              f"trained in {wall - built:.0f} s; threshold {detector.threshold:.4g}; saved {out / 'detector.pt'}")
+        result: dict[str, Any] = {"episodes": args.episodes, "samples": len(data), "wall_s": wall, **report}
+        if args.eval_episodes:
+            table = training.detector_table({"supervised_mlp": detector}, episodes=args.eval_episodes, server=server)
+            print(training.format_detector_table(table))
+            result["table"] = table
+        (out / "train_detector.json").write_text(json.dumps(result, indent=2))
+    return 0
