@@ -7,7 +7,7 @@ from gymnasium.utils.env_checker import check_env
 
 import osteodrill  # noqa: F401  (registers the ids)
 
-TASKS = ["osteodrill/FeedControl-v1", "osteodrill/Breakthrough-v0"]
+TASKS = ["osteodrill/FeedControl-v1", "osteodrill/Breakthrough-v1"]
 
 
 @pytest.mark.parametrize("env_id", TASKS)
@@ -37,8 +37,8 @@ def test_step_returns_python_scalars_and_ground_truth(server):
 
 
 def test_same_seed_same_episode_and_spaces_from_the_server(server):
-    env = gymnasium.make("osteodrill/Breakthrough-v0", server=server)
-    assert env.observation_space.shape == (10, 5)
+    env = gymnasium.make("osteodrill/Breakthrough-v1", server=server)
+    assert env.observation_space.shape == (71,)
     assert env.action_space == gymnasium.spaces.Discrete(2)
     runs = []
     for _ in range(2):

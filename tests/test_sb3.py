@@ -11,7 +11,7 @@ def test_vecenv_contract(server):
     env = OsteodrillVecEnv("Breakthrough", num_envs=3, server=server, seed=4)
     env.seed(4)
     obs = env.reset()
-    assert obs.shape == (3, 10, 5)
+    assert obs.shape == (3, 71)
     done_seen = False
     for _ in range(300):
         env.step_async(np.array([1, 0, 0]))
@@ -20,7 +20,7 @@ def test_vecenv_contract(server):
         if dones[0]:
             done_seen = True
             info = infos[0]
-            assert info["terminal_observation"].shape == (10, 5)
+            assert info["terminal_observation"].shape == (71,)
             assert info["TimeLimit.truncated"] is False and info["false_alarm"] is True
             assert info["episode"]["r"] == pytest.approx(-20.0)
             break

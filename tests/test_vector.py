@@ -9,14 +9,14 @@ import osteodrill
 
 
 def test_make_vec_is_native_with_spaces_from_the_spec(server):
-    envs = gymnasium.make_vec("osteodrill/Breakthrough-v0", num_envs=8, server=server)
+    envs = gymnasium.make_vec("osteodrill/Breakthrough-v1", num_envs=8, server=server)
     assert isinstance(envs.unwrapped, osteodrill.OsteodrillVectorEnv)
     assert envs.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
-    assert envs.single_observation_space.shape == (10, 5)
-    assert envs.observation_space.shape == (8, 10, 5)
+    assert envs.single_observation_space.shape == (71,)
+    assert envs.observation_space.shape == (8, 71)
     assert envs.single_action_space == gymnasium.spaces.Discrete(2)
     obs, info = envs.reset(seed=5)
-    assert obs.shape == (8, 10, 5) and obs.dtype == np.float32
+    assert obs.shape == (8, 71) and obs.dtype == np.float32
     obs, reward, term, trunc, info = envs.step(np.zeros(8, dtype=np.int64))
     assert reward.shape == (8,) and reward.dtype == np.float32
     assert term.dtype == bool and trunc.dtype == bool
@@ -40,7 +40,7 @@ def test_reset_seeds_int_and_list_agree(server):
 
 
 def test_same_step_final_obs_and_reset_mask(server):
-    envs = gymnasium.make_vec("osteodrill/Breakthrough-v0", num_envs=2, server=server, autoreset_mode=AutoresetMode.SAME_STEP)
+    envs = gymnasium.make_vec("osteodrill/Breakthrough-v1", num_envs=2, server=server, autoreset_mode=AutoresetMode.SAME_STEP)
     assert envs.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
     envs.reset(seed=0)
     for _ in range(500):
@@ -49,7 +49,7 @@ def test_same_step_final_obs_and_reset_mask(server):
             break
     assert term[0] and not term[1]
     assert info["_final_obs"].tolist() == [True, False]
-    assert info["final_obs"][0].shape == (10, 5)
+    assert info["final_obs"][0].shape == (71,)
     assert info["final_info"][0]["false_alarm"] is True
     # The new episode starts at the start position (depth column of the window).
     assert obs[0, :, 4] == pytest.approx(-0.5e-3, abs=1e-5)
@@ -60,7 +60,7 @@ def test_same_step_final_obs_and_reset_mask(server):
 
 
 def test_next_step_autoreset_returns_the_first_observation(server):
-    envs = gymnasium.make_vec("osteodrill/Breakthrough-v0", num_envs=1, server=server)
+    envs = gymnasium.make_vec("osteodrill/Breakthrough-v1", num_envs=1, server=server)
     envs.reset(seed=2)
     for _ in range(500):
         _, _, term, _, _ = envs.step(np.array([1]))

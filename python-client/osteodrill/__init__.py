@@ -5,7 +5,7 @@
     envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=1024)
 
     with osteodrill.Server(threads=2) as server:                    # one server, shared
-        a = gymnasium.make("osteodrill/Breakthrough-v0", server=server)
+        a = gymnasium.make("osteodrill/Breakthrough-v1", server=server)
 
     client = osteodrill.connect("127.0.0.1:50051")                  # a running server
 

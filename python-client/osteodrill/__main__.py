@@ -32,15 +32,16 @@ def demo(args) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     binary = find_server_binary()
-    print(f"[1/3] paper scenarios and one drilled bone with {binary} → {out}/")
+    print(f"[1/4] paper scenarios and one drilled bone with {binary} → {out}/")
     for kind in ("paper-idle", "paper-load"):
         subprocess.run([str(binary), "scenario", kind, "--out", str(out / f"{kind}.csv"), "--plot", str(out / f"{kind}.png")], check=True, stderr=subprocess.DEVNULL)
     subprocess.run([str(binary), "scenario", "drill", "--seed", "0", "--out", str(out / "drill.csv"), "--plot", str(out / "drill.png")], check=True, stderr=subprocess.DEVNULL)
 
     seeds = range(1_000_000, 1_000_000 + args.eval_episodes)
     results: dict[str, dict[str, float]] = {}
+    bench = None
     with Server() as server:
-        print(f"[2/3] training PPO on FeedControl for {args.timesteps} steps ({args.num_envs} envs)")
+        print(f"[2/4] training PPO on FeedControl for {args.timesteps} steps ({args.num_envs} envs)")
         policy = None
         try:
             from . import training
@@ -59,19 +60,45 @@ def demo(args) -> int:
             print(f"      {model.num_timesteps} steps in {time.monotonic() - start:.1f} s")
             policy = training.ScaledPolicy(model, env.venv.observation_space)
             env.close()
-        print(f"[3/3] seeded evaluation on {args.eval_episodes} held-out bones (seeds {seeds.start}…{seeds.stop - 1})")
+        print(f"[3/4] seeded evaluation on {args.eval_episodes} held-out bones (seeds {seeds.start}…{seeds.stop - 1})")
         n = min(64, args.eval_episodes)
         results["constant_feed"] = evaluate(baselines.ConstantFeedBaseline(n), "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
         results["force_limited"] = evaluate(baselines.ForceLimitedBaseline(n), "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
         if policy is not None:
             results["ppo"] = evaluate(policy, "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
+        bench = _demo_detectors(args, server)
     print()
     print(_table(results))
     if "ppo" in results:
         print(f"\nppo is a demo-length run ({args.timesteps} steps); `python -m osteodrill train --timesteps 12000000` "
               "(about 8 minutes on 2 cores) reaches 0.99 success, the table in the README")
+    if bench is not None:
+        print(f"\nbreakthrough detection on {bench.summary['kalman']['episodes']} held-out bones (5 sites × normal/osteoporotic), 10 ms stop latency:")
+        print(bench.table())
+        print(f"{SHIPPED_LABEL}: the detector shipped with the package, trained by `{SHIPPED_COMMAND}` (README, Breakthrough)")
     print(f"\nplots: {', '.join(str(p) for p in sorted(out.glob('*.png')))}")
     return 0
+
+
+#: The learned breakthrough detector the package ships, and the command that trained it.
+SHIPPED_LABEL = "shipped_ppo"
+SHIPPED_COMMAND = "python -m osteodrill train --task Breakthrough --timesteps 3000000 --num-envs 64 --seed 0"
+
+
+def _demo_detectors(args, server):
+    """The shipped learned detector beside the best classic one and the hand alone."""
+    from . import detectors as det
+
+    try:
+        import stable_baselines3 as sb3
+    except ImportError:
+        print("[4/4] stable-baselines3 is not installed (pip install 'osteodrill[sb3]'): skipping the learned detector")
+        return None
+    path = pathlib.Path(__file__).parent / "models" / "breakthrough_ppo.zip"
+    model = sb3.PPO.load(path, device="cpu")
+    model.name = SHIPPED_LABEL
+    print(f"[4/4] breakthrough detection: the shipped learned detector ({path.name}) beside kalman and the hand alone")
+    return det.benchmark(["kalman", "none", model], episodes=args.eval_episodes, seed=1_000_000_000, server=server, progress=True)
 
 
 def bench_detectors(args) -> int:
@@ -134,7 +161,7 @@ def main(argv=None) -> int:
     t.set_defaults(func=lambda a: __import__("osteodrill.training", fromlist=["main"]).main(a))
     s = sub.add_parser("train-detector", help="fit a supervised breakthrough detector on labelled windows and benchmark it")
     s.add_argument("--episodes", type=int, default=2000, help="training bones, split over the site variants (default: 2000)")
-    s.add_argument("--epochs", type=int, default=8, help="passes over the dataset (default: 8)")
+    s.add_argument("--epochs", type=int, default=20, help="passes over the dataset (default: 20)")
     s.add_argument("--seed", type=int, default=0, help="first training seed and the torch seed (default: 0)")
     s.add_argument("--eval-episodes", type=int, default=1000, help="held-out bones for the table; 0 skips (default: 1000)")
     s.add_argument("--out", default="out/train-detector", help="directory for detector.pt and the report (default: out/train-detector)")

@@ -16,8 +16,8 @@ full scales and the remembered features — and the ground truth at that moment:
 A detector that alarms on the first ``onset`` window stops in the exit cone, before the
 overshoot counts. Samples long before onset are many and alike (the near cortex, the
 medulla): ``negative_stride`` keeps one in so many of those older than ``keep_before_s``
-before onset; every later sample is kept. Episodes past onset are cut ``keep_after_s`` after
-it (the plunge that follows says nothing more about when to stop).
+before onset; every later sample is kept. Episodes are cut ``keep_after_s`` after
+breakthrough completion (the plunge that follows says nothing more about when to stop).
 """
 
 from __future__ import annotations
@@ -91,10 +91,13 @@ def _episodes(seeds: list[int], tables: Mapping, num_envs: int, server: Server |
             rows: list[list] = [[] for _ in range(n)]
             active = np.zeros(n, dtype=bool)
             active[:len(chunk)] = True
+            completed = np.full(n, np.nan)
             while active.any():
                 obs, _, term, trunc, info = envs.step(np.zeros(n, dtype=np.int64))
                 for i in np.flatnonzero(active):
-                    past = info["time_s"][i] - info["onset_time_s"][i]
+                    if info["breakthrough_complete"][i] and np.isnan(completed[i]):
+                        completed[i] = info["time_s"][i]
+                    past = info["time_s"][i] - completed[i]
                     rows[i].append((obs[i], info["breakthrough_onset"][i], info["breakthrough_complete"][i], info["depth_m"][i],
                                     info["exit_depth_m"][i], info["time_s"][i], info["onset_time_s"][i]))
                     if term[i] or trunc[i] or past > after_s:
@@ -122,7 +125,7 @@ def _episodes(seeds: list[int], tables: Mapping, num_envs: int, server: Server |
 
 
 def build(episodes: int = 1000, seed: int = 0, sites: Iterable[str] = SITES, osteoporotic: bool = True, config: Mapping | None = None,
-          negative_stride: int = 10, keep_before_s: float = 1.0, keep_after_s: float = 0.1, num_envs: int = 200,
+          negative_stride: int = 10, keep_before_s: float = 1.0, keep_after_s: float = 0.05, num_envs: int = 200,
           server: Server | None = None, progress: bool = False) -> Dataset:
     """Samples from ``episodes`` bones split evenly over the site presets (and their
     osteoporotic variants), as :func:`osteodrill.detectors.benchmark` splits them: episode 0 of

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from .client import Client
-from .evaluation import evaluate
+from .evaluation import as_policy, evaluate
 from .server import Server
 
 #: Signals per haptic cycle in the window, and remembered features after it (Breakthrough-v1).
@@ -303,7 +303,7 @@ def plot_trace(detectors: Sequence, path, seed: int = 0, site: str = "generic", 
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k, d in enumerate(x for x in detectors if detector_name(x) != "none"):
         name = detector_name(d)
-        kind, policy = (d, _continue) if isinstance(d, str) else ("none", d if hasattr(d, "predict") else _CallableDetector(d))
+        kind, policy = (d, _continue) if isinstance(d, str) else ("none", as_policy(d) if hasattr(d, "predict") else _CallableDetector(d))
         _, _, dinfo, _ = run(kind, policy)
         if math.isfinite(dinfo["alarm_time_s"]):
             ax.axvline(dinfo["alarm_time_s"], color=colours[k % len(colours)], lw=1.2, ls="--", label=f"{name} alarm")

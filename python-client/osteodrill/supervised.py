@@ -105,7 +105,7 @@ def episode_false_alarms(prob: np.ndarray, data: datasets.Dataset, threshold: fl
     return float(fa[present].mean()), float((hit & ~fa)[present].mean())
 
 
-def fit(data: datasets.Dataset, hidden: tuple[int, ...] = (64, 64), epochs: int = 8, batch_size: int = 1024, lr: float = 1e-3,
+def fit(data: datasets.Dataset, hidden: tuple[int, ...] = (64, 64), epochs: int = 20, batch_size: int = 512, lr: float = 1e-3,
         seed: int = 0, validation: float = 0.2, target_false_alarm: float = 0.005, progress: bool = False) -> tuple[MLPDetector, dict[str, Any]]:
     """Fits the classifier on ``data`` and picks the threshold on a held-out share of its
     episodes: the lowest one whose per-episode false-alarm share is at most

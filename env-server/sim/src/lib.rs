@@ -7,7 +7,8 @@
 //!   TOML-loadable and validated;
 //! - [`bone`]: the bone generator and the exact cutting integrals over the drill's cone;
 //! - [`rig`]: slave motor and controller, master trigger, haptic law, feed, sensors, heat;
-//! - [`feed_control`] and [`breakthrough`]: the two tasks;
+//! - [`feed_control`] and [`breakthrough`]: the two tasks, and `felt`, what a driller
+//!   remembers of the bone, which both observe;
 //! - [`batch`]: N environments stepped in parallel, seeded and autoreset in one place;
 //! - [`scenario`]: the paper's experiments and a constant-feed drilling run.
 //!

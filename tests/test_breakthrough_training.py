@@ -1,0 +1,157 @@
+"""Breakthrough-v1 learning: a short PPO lifts the benchmark score, training reproduces from
+its seed, dataset labels agree with the ground truth, the supervised route and both training
+commands work end to end, and the shipped detector still runs on this version."""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+import gymnasium
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+import osteodrill  # noqa: E402
+from osteodrill import datasets, supervised, training  # noqa: E402
+from osteodrill import detectors as det  # noqa: E402
+
+
+def score(records) -> float:
+    """Mean per-episode score (−20 false alarm, −50 miss, −1/mm overshoot): the return, which
+    shaping leaves equal to the score."""
+    return float(np.mean([r["return"] for r in records]))
+
+
+def test_v0_is_deprecated_for_v1():
+    with pytest.raises(gymnasium.error.DeprecatedEnv, match="Breakthrough-v1"):
+        gymnasium.make("osteodrill/Breakthrough-v0")
+
+
+def test_returns_equal_the_score(server):
+    r = det.benchmark(["none", "kalman"], episodes=20, seed=7, server=server)
+    for name in ("none", "kalman"):
+        for rec in (x for v in r.records[name].values() for x in v):
+            expected = -20.0 if rec["false_alarm"] else -50.0 if rec["injury"] else -1000.0 * rec["overshoot_m"]
+            assert rec["return"] == pytest.approx(expected, abs=1e-3), rec
+
+
+def test_short_training_lifts_the_benchmark_score(server):
+    import torch
+
+    torch.set_num_threads(1)
+    env = training.make_env(64, 0, server, task="Breakthrough")
+    model = training.ppo(env, 0, None, task="Breakthrough")
+    held_out = dict(episodes=40, seed=training.HELD_OUT_SEED, server=server)
+    before = det.benchmark([model], **held_out)
+    model.learn(total_timesteps=400_000)
+    after = det.benchmark([model], **held_out)
+    env.close()
+    name = type(model).__name__
+    b = score([x for v in before.records[name].values() for x in v])
+    a = score([x for v in after.records[name].values() for x in v])
+    # The untrained policy stops at once or never (−20 or the hand's plunge and misses, about
+    # −20 on average either way); 400 k steps must lift it far above that.
+    assert a > b + 8.0, (b, a, after.summary[name])
+    assert after.summary[name]["detection_rate"] > 0.5, after.summary[name]
+
+
+def test_training_is_reproducible_from_its_seed(server):
+    import torch
+
+    torch.set_num_threads(1)
+
+    def weights(seed):
+        env = training.make_env(16, seed, server, task="Breakthrough")
+        model = training.ppo(env, seed, None, task="Breakthrough", n_steps=64, batch_size=256, n_epochs=2)
+        model.learn(total_timesteps=2048)
+        env.close()
+        return {k: v.clone() for k, v in model.policy.state_dict().items()}
+
+    a, b, c = weights(3), weights(3), weights(4)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a)
+
+
+def test_dataset_labels_agree_with_the_ground_truth(server):
+    data = datasets.build(episodes=20, seed=3, server=server)
+    assert data.x.shape[1] == 71 and len(data.feature_names) == 71
+    assert 0.0 < data.onset.mean() < 0.5
+    # A window labelled "past onset" is: the apex is past the exit, after the onset time; one
+    # labelled before is short of the exit.
+    on, off = data.onset, ~data.onset
+    assert np.all(data.depth_m[on] >= data.exit_depth_m[on]) and np.all(data.time_s[on] >= data.onset_time_s[on])
+    assert np.all(data.depth_m[off] < data.exit_depth_m[off]) and np.all(data.time_s[off] < data.onset_time_s[off])
+    # The window's last feed-position reading (over its 0.1 m full scale) is the apex depth, to
+    # the position sensor's noise (σ = 1 µm).
+    last_depth = data.x[:, 45].astype(np.float64) * 0.1
+    assert np.max(np.abs(last_depth - data.depth_m)) < 10e-6
+    # Within an episode, once past onset always past onset; completion only past onset.
+    for e in np.unique(data.episode):
+        o = data.onset[data.episode == e]
+        assert o.any() and np.all(np.diff(o.astype(int)) >= 0), e
+    assert np.all(data.onset[data.complete])
+    train, val = data.split(0.25, seed=0)
+    assert len(train) + len(val) == len(data) and not set(train.episode) & set(val.episode)
+
+
+def test_supervised_detector_learns_and_round_trips(server, tmp_path):
+    import torch
+
+    torch.set_num_threads(1)
+    data = datasets.build(episodes=60, seed=0, server=server)
+    detector, report = supervised.fit(data, epochs=4, seed=0)
+    # Threshold chosen on held-out training bones within the false-alarm target.
+    assert 0.0 < detector.threshold < 1.0
+    assert report["losses"][-1] < report["losses"][0]
+    path = tmp_path / "detector.pt"
+    detector.save(path)
+    again = supervised.load(path)
+    np.testing.assert_array_equal(detector.probability(data.x[:500]), again.probability(data.x[:500]))
+    r = det.benchmark([again], episodes=20, seed=training.HELD_OUT_SEED, server=server)
+    m = r.summary[again.name]
+    assert m["detection_rate"] > 0.5, m
+
+
+def run(*args):
+    done = subprocess.run([sys.executable, "-m", "osteodrill", *args], capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return done.stdout
+
+
+def test_train_breakthrough_command_writes_model_curve_table_and_plots(tmp_path, tiny_detector):
+    out = tmp_path / "train-breakthrough"
+    stdout = run("train", "--task", "Breakthrough", "--timesteps", "16384", "--num-envs", "16", "--seed", "1", "--eval-episodes", "10",
+                 "--detector", str(tiny_detector), "--out", str(out))
+    assert "trained 16384 steps" in stdout
+    for name in ("model.zip", "learning_curve.csv", "learning_curve.png", "evaluation.json", "overshoot.png", "trace.png"):
+        assert (out / name).stat().st_size > 0, name
+    table = json.loads((out / "evaluation.json").read_text())["table"]
+    assert set(table) == {"0.01", "0.2"}
+    for latency, rows in table.items():
+        assert set(rows) == {*det.BUILTIN, "ppo", "supervised_mlp"}, latency
+        assert all(rows[n]["episodes"] == 10 for n in rows)
+
+
+@pytest.fixture(scope="module")
+def tiny_detector(tmp_path_factory):
+    """``train-detector`` end to end on a few bones: its detector.pt."""
+    out = tmp_path_factory.mktemp("train-detector")
+    stdout = run("train-detector", "--episodes", "20", "--epochs", "1", "--eval-episodes", "10", "--out", str(out))
+    assert "saved" in stdout and "supervised_mlp" in stdout
+    report = json.loads((out / "train_detector.json").read_text())
+    assert set(report["table"]) == {"0.01", "0.2"}
+    assert "supervised_mlp" in report["table"]["0.01"]
+    return out / "detector.pt"
+
+
+def test_shipped_detector_runs_on_this_version(server):
+    # The package's trained detector (README: Breakthrough) must still fit this task version's
+    # observation and detect on held-out bones; a change of the observation breaks it here.
+    import stable_baselines3 as sb3
+
+    path = pathlib.Path(osteodrill.__file__).parent / "models" / "breakthrough_ppo.zip"
+    model = sb3.PPO.load(path, device="cpu")
+    r = det.benchmark([model], episodes=40, seed=training.HELD_OUT_SEED, server=server)
+    m = r.summary[type(model).__name__]
+    assert m["detection_rate"] >= 0.9 and m["false_alarm_rate"] <= 0.05, m
