@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job on a fresh machine: build the server, make .venv, install the client, and run
-# the demo (paper-scenario plots, a short PPO training, a seeded evaluation table).
+# the demo (paper-scenario plots, a short PPO training, a seeded evaluation table, the
+# shipped learned breakthrough detectors beside the classic one).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --locked -p osteodrill-server

@@ -108,6 +108,10 @@ def test_supervised_detector_learns_and_round_trips(server, tmp_path):
     detector.save(path)
     again = supervised.load(path)
     np.testing.assert_array_equal(detector.probability(data.x[:500]), again.probability(data.x[:500]))
+    # The same data and seed give the same detector, bit for bit.
+    twin, _ = supervised.fit(data, epochs=4, seed=0)
+    np.testing.assert_array_equal(detector.probability(data.x[:500]), twin.probability(data.x[:500]))
+    assert twin.threshold == detector.threshold
     r = det.benchmark([again], episodes=20, seed=training.HELD_OUT_SEED, server=server)
     m = r.summary[again.name]
     assert m["detection_rate"] > 0.5, m
@@ -145,13 +149,17 @@ def tiny_detector(tmp_path_factory):
     return out / "detector.pt"
 
 
-def test_shipped_detector_runs_on_this_version(server):
-    # The package's trained detector (README: Breakthrough) must still fit this task version's
-    # observation and detect on held-out bones; a change of the observation breaks it here.
+def test_shipped_detectors_run_on_this_version(server):
+    # The package's trained detectors (README: training a breakthrough detector) must still fit
+    # this task version's observation and detect on held-out bones; a change of the
+    # observation breaks them here.
     import stable_baselines3 as sb3
 
-    path = pathlib.Path(osteodrill.__file__).parent / "models" / "breakthrough_ppo.zip"
-    model = sb3.PPO.load(path, device="cpu")
-    r = det.benchmark([model], episodes=40, seed=training.HELD_OUT_SEED, server=server)
-    m = r.summary[type(model).__name__]
-    assert m["detection_rate"] >= 0.9 and m["false_alarm_rate"] <= 0.05, m
+    models = pathlib.Path(osteodrill.__file__).parent / "models"
+    ppo = sb3.PPO.load(models / "breakthrough_ppo.zip", device="cpu")
+    ppo.name = "ppo"
+    mlp = supervised.load(models / "breakthrough_mlp.pt")
+    r = det.benchmark([ppo, mlp], episodes=40, seed=training.HELD_OUT_SEED, server=server)
+    for name in ("ppo", mlp.name):
+        m = r.summary[name]
+        assert m["detection_rate"] >= 0.9 and m["false_alarm_rate"] <= 0.05, (name, m)

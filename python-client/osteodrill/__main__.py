@@ -75,30 +75,38 @@ def demo(args) -> int:
     if bench is not None:
         print(f"\nbreakthrough detection on {bench.summary['kalman']['episodes']} held-out bones (5 sites × normal/osteoporotic), 10 ms stop latency:")
         print(bench.table())
-        print(f"{SHIPPED_LABEL}: the detector shipped with the package, trained by `{SHIPPED_COMMAND}` (README, Breakthrough)")
+        for name, (_, command) in SHIPPED.items():
+            print(f"{name}: shipped with the package, trained by `{command}` (README: training a breakthrough detector)")
     print(f"\nplots: {', '.join(str(p) for p in sorted(out.glob('*.png')))}")
     return 0
 
 
-#: The learned breakthrough detector the package ships, and the command that trained it.
-SHIPPED_LABEL = "shipped_ppo"
-SHIPPED_COMMAND = "python -m osteodrill train --task Breakthrough --timesteps 3000000 --num-envs 64 --seed 0"
+#: The learned breakthrough detectors the package ships (``osteodrill/models/``), and the
+#: README commands that trained them.
+SHIPPED = {
+    "shipped_ppo": ("breakthrough_ppo.zip", "python -m osteodrill train --task Breakthrough --timesteps 8000000 --num-envs 64 --seed 0"),
+    "shipped_supervised": ("breakthrough_mlp.pt", "python -m osteodrill train-detector --episodes 2000 --seed 0"),
+}
 
 
 def _demo_detectors(args, server):
-    """The shipped learned detector beside the best classic one and the hand alone."""
+    """The shipped learned detectors beside the best classic one and the hand alone."""
     from . import detectors as det
 
     try:
         import stable_baselines3 as sb3
+
+        from . import supervised
     except ImportError:
-        print("[4/4] stable-baselines3 is not installed (pip install 'osteodrill[sb3]'): skipping the learned detector")
+        print("[4/4] stable-baselines3 is not installed (pip install 'osteodrill[sb3]'): skipping the learned detectors")
         return None
-    path = pathlib.Path(__file__).parent / "models" / "breakthrough_ppo.zip"
-    model = sb3.PPO.load(path, device="cpu")
-    model.name = SHIPPED_LABEL
-    print(f"[4/4] breakthrough detection: the shipped learned detector ({path.name}) beside kalman and the hand alone")
-    return det.benchmark(["kalman", "none", model], episodes=args.eval_episodes, seed=1_000_000_000, server=server, progress=True)
+    models = pathlib.Path(__file__).parent / "models"
+    ppo = sb3.PPO.load(models / SHIPPED["shipped_ppo"][0], device="cpu")
+    ppo.name = "shipped_ppo"
+    mlp = supervised.load(models / SHIPPED["shipped_supervised"][0])
+    mlp.name = "shipped_supervised"
+    print(f"[4/4] breakthrough detection on {args.eval_episodes} held-out bones: the shipped learned detectors beside kalman and the hand alone")
+    return det.benchmark(["none", "kalman", ppo, mlp], episodes=args.eval_episodes, seed=1_000_000_000, server=server, progress=True)
 
 
 def bench_detectors(args) -> int:

@@ -75,10 +75,17 @@
 //! (`felt_behind_*`), where the medulla's drop reads as `hard_layers` = 1. Lengths are in
 //! cm and the feed speed in cm/s so that their values stay of order one.
 //!
-//! Why (v0 → v1): v0 observed the raw 10 ms window in SI units — thrust in the hundreds,
-//! depth in hundredths — and nothing older; it could not tell the medulla's thrust drop
-//! from the exit's, its only reward came at the end of a 1000–6000-step episode, and a
-//! plain PPO learned never to stop.
+//! What a learned detector needed, measured (`python -m osteodrill train --task
+//! Breakthrough`, SB3's PPO, 1000 held-out bones over the 5 sites × normal/osteoporotic,
+//! 0.01 s stop latency): v0 observed the raw 10 ms window in SI units — thrust in the
+//! hundreds, depth in hundredths — and nothing older, and its only reward came at the end of
+//! a 1000–6000-step episode: PPO learned never to stop (detection 0.000 after 1 M steps).
+//! v1's memory tells the medulla from the exit (`hard_layers`, the felt profile), the
+//! shaping makes running on past the exit cost at once, and the scaling lets an
+//! unnormalised MLP read it: 0.98 detection at 1 % false alarms after 8 M steps, against
+//! 0.93 for the best classic detector. Trained on the default (generic) bones only, a policy
+//! stops in the femur's, tibia's and humerus's marrow, which it has never met: train on
+//! `bone.site = "mixed"`.
 //!
 //! ## Rewards and score
 //!
