@@ -1,6 +1,7 @@
-"""Breakthrough-v1 learning: a short PPO lifts the benchmark score, training reproduces from
-its seed, dataset labels agree with the ground truth, the supervised route and both training
-commands work end to end, and the shipped detector still runs on this version."""
+"""Breakthrough-v1 learning: a short PPO lifts the benchmark score (its reproducibility is
+tested beside FeedControl's, in test_training.py), dataset labels agree with the ground
+truth, the supervised route and both training commands work end to end, and the shipped
+detectors still run on this version."""
 
 import json
 import pathlib
@@ -56,23 +57,6 @@ def test_short_training_lifts_the_benchmark_score(server):
     assert after.summary[name]["detection_rate"] > 0.5, after.summary[name]
 
 
-def test_training_is_reproducible_from_its_seed(server):
-    import torch
-
-    torch.set_num_threads(1)
-
-    def weights(seed):
-        env = training.make_env(16, seed, server, task="Breakthrough")
-        model = training.ppo(env, seed, None, task="Breakthrough", n_steps=64, batch_size=256, n_epochs=2)
-        model.learn(total_timesteps=2048)
-        env.close()
-        return {k: v.clone() for k, v in model.policy.state_dict().items()}
-
-    a, b, c = weights(3), weights(3), weights(4)
-    assert all(torch.equal(a[k], b[k]) for k in a)
-    assert not all(torch.equal(a[k], c[k]) for k in a)
-
-
 def test_dataset_labels_agree_with_the_ground_truth(server):
     data = datasets.build(episodes=20, seed=3, server=server)
     assert data.x.shape[1] == 71 and len(data.feature_names) == 71
@@ -84,7 +68,7 @@ def test_dataset_labels_agree_with_the_ground_truth(server):
     assert np.all(data.depth_m[off] < data.exit_depth_m[off]) and np.all(data.time_s[off] < data.onset_time_s[off])
     # The window's last feed-position reading (over its 0.1 m full scale) is the apex depth, to
     # the position sensor's noise (σ = 1 µm).
-    last_depth = data.x[:, 45].astype(np.float64) * 0.1
+    last_depth = data.x[:, 49].astype(np.float64) * 0.1
     assert np.max(np.abs(last_depth - data.depth_m)) < 10e-6
     # Within an episode, once past onset always past onset; completion only past onset.
     for e in np.unique(data.episode):
@@ -99,8 +83,8 @@ def test_supervised_detector_learns_and_round_trips(server, tmp_path):
     import torch
 
     torch.set_num_threads(1)
-    data = datasets.build(episodes=60, seed=0, server=server)
-    detector, report = supervised.fit(data, epochs=4, seed=0)
+    data = datasets.build(episodes=100, seed=0, server=server)
+    detector, report = supervised.fit(data, epochs=20, seed=0)
     # Threshold chosen on held-out training bones within the false-alarm target.
     assert 0.0 < detector.threshold < 1.0
     assert report["losses"][-1] < report["losses"][0]
@@ -109,7 +93,7 @@ def test_supervised_detector_learns_and_round_trips(server, tmp_path):
     again = supervised.load(path)
     np.testing.assert_array_equal(detector.probability(data.x[:500]), again.probability(data.x[:500]))
     # The same data and seed give the same detector, bit for bit.
-    twin, _ = supervised.fit(data, epochs=4, seed=0)
+    twin, _ = supervised.fit(data, epochs=20, seed=0)
     np.testing.assert_array_equal(detector.probability(data.x[:500]), twin.probability(data.x[:500]))
     assert twin.threshold == detector.threshold
     r = det.benchmark([again], episodes=20, seed=training.HELD_OUT_SEED, server=server)

@@ -33,14 +33,15 @@ def test_short_training_improves_the_mean_return(server, tmp_path):
     assert after > before + 20.0, (before, after)
 
 
-def test_training_is_reproducible_from_its_seed(server):
+@pytest.mark.parametrize("task", ["FeedControl", "Breakthrough"])
+def test_training_is_reproducible_from_its_seed(server, task):
     import torch
 
     torch.set_num_threads(1)
 
     def weights(seed):
-        env = training.make_env(16, seed, server)
-        model = training.ppo(env, seed, None, n_steps=64, batch_size=256, n_epochs=2)
+        env = training.make_env(16, seed, server, task=task)
+        model = training.ppo(env, seed, None, task=task, n_steps=64, batch_size=256, n_epochs=2)
         model.learn(total_timesteps=2048)
         env.close()
         return {k: v.clone() for k, v in model.policy.state_dict().items()}

@@ -51,8 +51,8 @@ def test_same_step_final_obs_and_reset_mask(server):
     assert info["_final_obs"].tolist() == [True, False]
     assert info["final_obs"][0].shape == (71,)
     assert info["final_info"][0]["false_alarm"] is True
-    # The new episode starts at the start position (depth column of the window).
-    assert obs[0, :, 4] == pytest.approx(-0.5e-3, abs=1e-5)
+    # The new episode starts at the start position (the window's depth column, over 0.1 m).
+    assert obs[0, 4:50:5] * 0.1 == pytest.approx(-0.5e-3, abs=1e-5)
     before = obs[1].copy()
     obs, _ = envs.reset(options={"reset_mask": np.array([True, False])})
     np.testing.assert_array_equal(obs[1], before)
@@ -68,7 +68,7 @@ def test_next_step_autoreset_returns_the_first_observation(server):
             break
     obs, reward, term, trunc, _ = envs.step(np.array([1]))
     assert reward[0] == 0.0 and not term[0] and not trunc[0]
-    assert obs[0, :, 4] == pytest.approx(-0.5e-3, abs=1e-5)
+    assert obs[0, 4:50:5] * 0.1 == pytest.approx(-0.5e-3, abs=1e-5)
     envs.close()
 
 

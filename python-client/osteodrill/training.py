@@ -231,13 +231,20 @@ def evaluation_table(model, episodes: int = 1000, sites=SITES, server: Server | 
     return table
 
 
-def format_table(table) -> str:
-    cols, short = zip(*COLUMNS)
-    lines = [f"{'site':<9} {'policy':<14} " + " ".join(f"{s:>8}" for s in short)]
-    for site, rows in table.items():
+def _format(table, columns, heads: tuple[str, str], widths: tuple[int, int], group=str) -> str:
+    """Rows of ``table[group][name][metric]`` under ``columns`` (key, short heading); rates
+    to three decimals, the rest to two."""
+    cols, short = zip(*columns)
+    (g, n), (gw, nw) = heads, widths
+    lines = [f"{g:<{gw}} {n:<{nw}} " + " ".join(f"{s:>8}" for s in short)]
+    for key, rows in table.items():
         for name, m in rows.items():
-            lines.append(f"{site:<9} {name:<14} " + " ".join(f"{m[c]:>8.3f}" if "rate" in c else f"{m[c]:>8.2f}" for c in cols))
+            lines.append(f"{group(key):<{gw}} {name:<{nw}} " + " ".join(f"{m[c]:>8.3f}" if "rate" in c else f"{m[c]:>8.2f}" for c in cols))
     return "\n".join(lines)
+
+
+def format_table(table) -> str:
+    return _format(table, COLUMNS, ("site", "policy"), (9, 14))
 
 
 def plot_episode(model, path, seed: int = HELD_OUT_SEED, server: Server | None = None) -> None:
@@ -321,12 +328,7 @@ class _NamedModel:
 
 
 def format_detector_table(table) -> str:
-    cols, short = zip(*DETECTOR_COLUMNS)
-    lines = [f"{'latency':<8} {'detector':<18} " + " ".join(f"{s:>8}" for s in short)]
-    for latency, rows in table.items():
-        for name, m in rows.items():
-            lines.append(f"{latency + ' s':<8} {name:<18} " + " ".join(f"{m[c]:>8.3f}" if "rate" in c else f"{m[c]:>8.2f}" for c in cols))
-    return "\n".join(lines)
+    return _format(table, DETECTOR_COLUMNS, ("latency", "detector"), (8, 18), group=lambda latency: f"{latency} s")
 
 
 def main(args) -> int:

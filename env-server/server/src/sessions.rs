@@ -25,7 +25,7 @@ impl Default for Limits {
     fn default() -> Self {
         Self {
             max_sessions: 64,
-            // 16384 Breakthrough envs: ~6.6 MB of observations per step (plus as much again of
+            // 16384 Breakthrough envs: ~4.7 MB of observations per step (plus as much again of
             // final observations in same-step mode) and ~0.6 GB of bone profiles.
             max_envs_per_session: 16384,
             max_total_envs: 65536,

@@ -179,10 +179,15 @@ async fn spec_describes_both_tasks() {
     let created = c.create_session(create("Breakthrough", 3, 0, proto::AutoresetMode::NextStep, "")).await.unwrap().into_inner();
     let spec = created.spec.unwrap();
     let Some(proto::space::Kind::Box(obs)) = spec.observation.unwrap().kind else { panic!("observation is a Box") };
-    assert_eq!(obs.shape, vec![10, 5]);
-    assert_eq!(obs.low.len(), 50);
-    assert_eq!(obs.fields.iter().map(|f| f.name.as_str()).collect::<Vec<_>>(), ["thrust_n", "torque_nm", "omega_rad_s", "current_a", "depth_m"]);
-    assert_eq!(obs.fields[0].unit, "N");
+    // Breakthrough-v1: the 10-cycle window of 5 signals over their full scales, then 21
+    // remembered features; every element named.
+    assert_eq!(spec.version, 1, "Breakthrough-v1");
+    assert_eq!(obs.shape, vec![71]);
+    assert_eq!((obs.low.len(), obs.fields.len()), (71, 71));
+    let names: Vec<&str> = obs.fields.iter().map(|f| f.name.as_str()).collect();
+    assert_eq!(names[..5], ["window[0].thrust", "window[0].torque", "window[0].omega", "window[0].current", "window[0].depth"]);
+    assert_eq!((names[45], names[50], names[70]), ("window[9].thrust", "thrust_lp", "stopped"));
+    assert_eq!((obs.fields[0].unit.as_str(), obs.low[0], obs.high[0]), ("1", -0.1, 1.0), "thrust over its 500 N full scale");
     let Some(proto::space::Kind::Discrete(act)) = spec.action.unwrap().kind else { panic!("action is Discrete") };
     assert_eq!(act.n, 2);
     assert!(spec.info_fields.iter().any(|f| f.name == "overshoot_m" && f.unit == "m" && f.dtype == DataType::Float64 as i32));
@@ -206,7 +211,7 @@ async fn a_whole_episode_over_the_wire() {
     let n = 4u32;
     let id = session(&mut c, create("Breakthrough", n, 9, proto::AutoresetMode::SameStep, "")).await;
     let first = reset(&mut c, &id, 9).await;
-    assert_eq!(first.obs.as_ref().unwrap().shape, vec![n, 10, 5]);
+    assert_eq!(first.obs.as_ref().unwrap().shape, vec![n, 71]);
     // Env i stops after 10·i steps; all stops before breakthrough: four false alarms.
     let mut ended = vec![false; n as usize];
     for t in 0..2000 {
