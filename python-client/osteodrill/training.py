@@ -2,7 +2,7 @@
 evaluating it beside the baselines or the built-in detectors.
 
     python -m osteodrill train --algo ppo --timesteps 3000000 --num-envs 64 --seed 0
-    python -m osteodrill train --task Breakthrough --algo ppo --timesteps 3000000 --num-envs 64 --seed 0
+    python -m osteodrill train --task Breakthrough --algo ppo --timesteps 8000000 --num-envs 64 --seed 0
 
 writes, under ``--out`` (default ``out/train``, ``out/train-breakthrough``): TensorBoard logs,
 checkpoints, the final model (``model.zip``), the learning curve (``learning_curve.png``,
@@ -333,6 +333,8 @@ def format_detector_table(table) -> str:
 
 def main(args) -> int:
     task = getattr(args, "task", "FeedControl")
+    if getattr(args, "detector", None) and task != "Breakthrough":
+        raise SystemExit("--detector adds a breakthrough detector to the Breakthrough table: use it with --task Breakthrough")
     out = pathlib.Path(args.out or ("out/train" if task == "FeedControl" else "out/train-breakthrough"))
     with Server() as server:
         result = train(args.timesteps, args.num_envs, args.seed, out, args.algo, server=server, task=task)
