@@ -106,7 +106,12 @@ def _demo_detectors(args, server):
     mlp = supervised.load(models / SHIPPED["shipped_supervised"][0])
     mlp.name = "shipped_supervised"
     print(f"[4/4] breakthrough detection on {args.eval_episodes} held-out bones: the shipped learned detectors beside kalman and the hand alone")
-    return det.benchmark(["none", "kalman", ppo, mlp], episodes=args.eval_episodes, seed=1_000_000_000, server=server, progress=True)
+    bench = det.benchmark(["none", "kalman", ppo, mlp], episodes=args.eval_episodes, seed=1_000_000_000, server=server, progress=True)
+    try:
+        det.plot_trace(["kalman", ppo, mlp], pathlib.Path(args.out) / "breakthrough.png", seed=1_000_000_000, server=server)
+    except ImportError:
+        print("      matplotlib is not installed (pip install 'osteodrill[plot]'): no breakthrough.png")
+    return bench
 
 
 def bench_detectors(args) -> int:
