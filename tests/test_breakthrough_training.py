@@ -85,8 +85,10 @@ def test_supervised_detector_learns_and_round_trips(server, tmp_path):
     torch.set_num_threads(1)
     data = datasets.build(episodes=100, seed=0, server=server)
     detector, report = supervised.fit(data, epochs=20, seed=0)
-    # Threshold chosen on held-out training bones within the false-alarm target.
-    assert 0.0 < detector.threshold < 1.0
+    # The threshold is the lowest on the held-out training bones whose false-alarm share
+    # meets the 0.5 % target.
+    meets = [c["threshold"] for c in report["threshold_curve"] if c["false_alarm"] <= 0.005]
+    assert meets and detector.threshold == min(meets), report["threshold_curve"]
     assert report["losses"][-1] < report["losses"][0]
     path = tmp_path / "detector.pt"
     detector.save(path)

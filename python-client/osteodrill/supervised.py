@@ -109,7 +109,10 @@ def fit(data: datasets.Dataset, hidden: tuple[int, ...] = (64, 64), epochs: int 
         seed: int = 0, validation: float = 0.2, target_false_alarm: float = 0.005, progress: bool = False) -> tuple[MLPDetector, dict[str, Any]]:
     """Fits the classifier on ``data`` and picks the threshold on a held-out share of its
     episodes: the lowest one whose per-episode false-alarm share is at most
-    ``target_false_alarm`` (the fewest missed and latest detections for that false-alarm rate)."""
+    ``target_false_alarm`` (the fewest missed and latest detections for that false-alarm rate).
+    The share counts the samples the dataset kept — all of the last second before onset, one
+    in ``negative_stride`` before that — so it can miss an alarm on a dropped early sample:
+    the benchmark's false-alarm rate is the figure to trust."""
     import torch
 
     torch.manual_seed(seed)
@@ -174,7 +177,7 @@ def main(args) -> int:
         detector, report = fit(data, epochs=args.epochs, seed=args.seed, progress=True)
         wall = time.monotonic() - start
         detector.save(out / "detector.pt")
-        print(f"dataset: {len(data)} samples from {args.episodes} bones ({data.onset.mean() * 100:.1f} % past onset) in {built:.0f} s; "
+        print(f"dataset: {len(data)} samples from {len(data.variants)} bones ({data.onset.mean() * 100:.1f} % past onset) in {built:.0f} s; "
               f"trained in {wall - built:.0f} s; threshold {detector.threshold:.4g}; saved {out / 'detector.pt'}")
         result: dict[str, Any] = {"episodes": args.episodes, "samples": len(data), "wall_s": wall, **report}
         if args.eval_episodes:

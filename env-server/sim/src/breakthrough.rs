@@ -99,13 +99,16 @@
 //!
 //! With `shaping = true` (the default) the overshoot is paid as it accrues: each step that
 //! does not end the episode pays Φ(s′) − Φ(s), with Φ = −`overshoot_per_m` × the depth past
-//! completion so far, and the last step pays the score − Φ(s). This is potential-based
-//! shaping (Ng, Harada & Russell 1999) with Φ = 0 at the start and at the end, so the
-//! **return of every episode equals its score** (undiscounted) and no policy's ranking
-//! changes; what changes is when the reward arrives: a drill running on past the exit is
-//! penalised millimetre by millimetre, within a decision period, not at rest a second
-//! later. A false alarm's penalty is paid as soon as the stopped drill comes to rest.
-//! `shaping = false` gives v0's rewards: zero until the episode ends, then the score.
+//! completion so far, and the last step pays the score − Φ(s) (a truncated episode's last
+//! step −Φ(s): its score is 0, as in v0). This is potential-based shaping (Ng, Harada &
+//! Russell 1999) with Φ = 0 at the start and at the end, so the undiscounted **return of
+//! every episode equals its score** and no policy's ranking by score changes; with a
+//! discount γ < 1 the guarantee is exact for γΦ(s′) − Φ(s), and ours (γ = 1) differs from it
+//! by (1 − γ)·Φ, a hundredth of the overshoot penalty per step at γ = 0.99. What changes is
+//! when the reward arrives: a drill running on past the exit is penalised millimetre by
+//! millimetre, within a decision period, not at rest a second later. A false alarm's
+//! penalty is paid as soon as the stopped drill comes to rest. `shaping = false` gives v0's
+//! rewards: zero until the episode ends, then the score.
 //!
 //! ## Starting state
 //!
@@ -597,10 +600,19 @@ impl Env for BreakthroughEnv {
         let terminated = info.injury || at_rest;
         // Potential-based shaping (module docs): Φ = −overshoot_per_m × overshoot, 0 at the end.
         let phi = |overshoot_m: f64| if self.params.shaping { -self.params.overshoot_per_m * overshoot_m } else { 0.0 };
-        let next = if terminated { self.score(&info) } else { phi(info.overshoot_m) };
+        let truncated = !terminated && self.core.steps >= self.max_steps;
+        // The last step of an episode, ended or cut by the time limit, takes Φ back to 0: an
+        // ended one pays its score, a truncated one nothing (as v0 did).
+        let next = if terminated {
+            self.score(&info)
+        } else if truncated {
+            0.0
+        } else {
+            phi(info.overshoot_m)
+        };
         let reward = next - phi(self.overshoot_m);
         self.overshoot_m = info.overshoot_m;
         info.success = at_rest && !info.injury && !self.false_alarm;
-        Transition { reward: reward as f32, terminated, truncated: !terminated && self.core.steps >= self.max_steps, info }
+        Transition { reward: reward as f32, terminated, truncated, info }
     }
 }

@@ -362,7 +362,7 @@ fn breakthrough_shaping_pays_the_overshoot_as_it_accrues_and_keeps_the_return() 
         let b = breakthrough_trace(&plain, seed, |_| false);
         // Shaping changes the rewards only: the same episode, bit for bit.
         assert_eq!(a.len(), b.len());
-        assert_eq!(a.last().unwrap().0, b.last().unwrap().0);
+        assert!(a.iter().zip(&b).all(|(x, y)| x.0 == y.0 && x.1 == y.1), "seed {seed}: infos or observations differ");
         let (last, ..) = a.last().unwrap();
         let score = if last.injury { -50.0 } else { -1000.0 * last.overshoot_m };
         // v0's rewards: nothing until the end, then the score.
@@ -419,4 +419,23 @@ fn breakthrough_observation_tables_in_the_docs_match_the_spec() {
         }
     }
     assert_eq!((window_rows, feature_rows), (5, 21));
+}
+
+#[test]
+fn breakthrough_truncated_episode_returns_zero_shaped_or_not() {
+    // A time limit that cuts the plunge 0.05 s past completion: the overshoot penalty accrued
+    // by then is paid back on the last step, so the return is 0, as v0's.
+    let cfg = default_bone_config();
+    let full = breakthrough_trace(&cfg, 0, |_| false);
+    let k = full.iter().position(|(i, ..)| i.overshoot_m > 0.0).unwrap() + 5;
+    assert!(k < full.len(), "the plunge lasts more than 5 steps past completion");
+    let mut cut = cfg;
+    cut.breakthrough.time_limit_s = (k + 1) as f64 * 0.01;
+    let t = breakthrough_trace(&cut, 0, |_| false);
+    assert_eq!(t.len(), k + 1, "truncated at the limit");
+    assert!(t[k].0.overshoot_m > 0.0 && !t[k].0.injury);
+    // Up to the last step it is the same episode with the same rewards.
+    assert!(t[..k].iter().zip(&full[..k]).all(|(x, y)| x.0 == y.0 && x.2 == y.2));
+    let ret: f64 = t.iter().map(|(.., r)| f64::from(*r)).sum();
+    assert!(ret.abs() < 1e-4, "return {ret} with {} m past completion", t[k].0.overshoot_m);
 }
