@@ -163,9 +163,13 @@ def fit(data: datasets.Dataset, hidden: tuple[int, ...] = (64, 64), epochs: int 
 
 
 def main(args) -> int:
-    import torch
+    try:
+        import torch
 
-    from . import training
+        from . import training
+    except ImportError as e:
+        print(f"train-detector needs torch and stable-baselines3 ({e.name} is missing): pip install 'osteodrill[sb3]'")
+        return 2
 
     torch.set_num_threads(1)
     out = pathlib.Path(args.out)
