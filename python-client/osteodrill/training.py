@@ -290,41 +290,25 @@ DETECTOR_COLUMNS = (("detection_rate", "detect"), ("false_alarm_rate", "false_al
                     ("overshoot_p95_mm", "os_p95"), ("overshoot_max_mm", "os_max"), ("latency_mean_ms", "lat_ms"))
 
 
-def detector_table(learned: dict[str, Any], episodes: int = 1000, latencies=LATENCIES_S, server: Server | None = None,
-                   progress: bool = True) -> dict[str, dict[str, dict[str, float]]]:
+def detector_benchmarks(learned: dict[str, Any], episodes: int = 1000, latencies=LATENCIES_S, server: Server | None = None,
+                        progress: bool = True) -> dict[str, Any]:
     """Every built-in detector, ``none`` and the ``learned`` ones (name → SB3 model or
     detector callable) on ``episodes`` held-out bones (the benchmark's 5 sites × normal and
-    osteoporotic, seeds from :data:`HELD_OUT_SEED`, never used in training), per stop latency."""
+    osteoporotic, seeds from :data:`HELD_OUT_SEED`, never used in training): one
+    :class:`~osteodrill.detectors.DetectorBenchmark` per stop latency."""
     from . import detectors as det
 
-    table: dict[str, dict[str, dict[str, float]]] = {}
-    for latency in latencies:
-        named = [*det.BUILTIN, *_named(learned)]
-        result = det.benchmark(named, episodes=episodes, seed=HELD_OUT_SEED, stop_latency_s=latency, server=server, progress=progress)
-        table[f"{latency:g}"] = result.summary
-    return table
-
-
-def _named(learned: dict[str, Any]) -> list:
-    """The learned detectors under their table names (``benchmark`` reads ``.name``)."""
-    out = []
+    # ``benchmark`` names a detector by its ``.name``.
     for name, d in learned.items():
-        if hasattr(d, "predict"):
-            out.append(_NamedModel(d, name))
-        else:
-            d.name = name
-            out.append(d)
-    return out
+        d.name = name
+    return {f"{latency:g}": det.benchmark([*det.BUILTIN, *learned.values()], episodes=episodes, seed=HELD_OUT_SEED, stop_latency_s=latency,
+                                          server=server, progress=progress) for latency in latencies}
 
 
-class _NamedModel:
-    """An SB3 model under a table name."""
-
-    def __init__(self, model, name: str):
-        self.model, self.name = model, name
-
-    def predict(self, obs, deterministic: bool = True):
-        return self.model.predict(obs, deterministic=deterministic)
+def detector_table(learned: dict[str, Any], episodes: int = 1000, latencies=LATENCIES_S, server: Server | None = None,
+                   progress: bool = True) -> dict[str, dict[str, dict[str, float]]]:
+    """The summaries of :func:`detector_benchmarks`, per stop latency."""
+    return {latency: b.summary for latency, b in detector_benchmarks(learned, episodes, latencies, server, progress).items()}
 
 
 def format_detector_table(table) -> str:
@@ -350,14 +334,14 @@ def main(args) -> int:
             for path in getattr(args, "detector", None) or []:
                 d = supervised.load(path)
                 learned[d.name] = d
-            table = detector_table(learned, args.eval_episodes, server=server)
+            benchmarks = detector_benchmarks(learned, args.eval_episodes, server=server)
+            table = {latency: b.summary for latency, b in benchmarks.items()}
             print(format_detector_table(table))
             (out / "evaluation.json").write_text(json.dumps({"timesteps": result["timesteps"], "wall_s": result["wall_s"], "held_out_seed": HELD_OUT_SEED,
                                                              "table": table}, indent=2))
-            named = _named(learned)
-            bench = det.benchmark(["kalman", *named], episodes=min(200, args.eval_episodes), seed=HELD_OUT_SEED, server=server)
-            det.plot_overshoot(bench, out / "overshoot.png")
-            det.plot_trace(["kalman", *named], out / "trace.png", seed=HELD_OUT_SEED, server=server)
+            # The robotic latency's records: every detector on the same held-out bones.
+            det.plot_overshoot(benchmarks[f"{LATENCIES_S[0]:g}"], out / "overshoot.png")
+            det.plot_trace(["kalman", *learned.values()], out / "trace.png", seed=HELD_OUT_SEED, server=server)
         else:
             table = evaluation_table(result["model"], args.eval_episodes, server=server, progress=True)
             print(format_table(table))
