@@ -5,5 +5,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo test --workspace --locked
 cargo build --release --locked -p osteodrill-server
-source scripts/venv.sh test,sb3,plot
+source scripts/venv.sh test,sb3,plot,clients
 "$PY" -m pytest -q python-client/tests tests

@@ -1,5 +1,7 @@
 """End-to-end fixtures: a real osteodrill server, a real Python client."""
 
+import os
+
 import pytest
 
 import osteodrill
@@ -20,3 +22,41 @@ def client(server):
     c = osteodrill.Client(server.address, server=server)
     yield c
     c.close()
+
+
+def server_processes() -> int:
+    """``osteodrill-server`` processes whose parent is this process."""
+    me, count = str(os.getpid()), 0
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                ppid = f.read().rsplit(")", 1)[1].split()[1]
+            with open(f"/proc/{pid}/comm") as f:
+                comm = f.read().strip()
+        except OSError:
+            continue  # ended while we looked
+        count += ppid == me and comm.startswith("osteodrill-serv")  # comm is cut at 15 characters
+    return count
+
+
+@pytest.fixture
+def one_shared_server():
+    """Asserts, around a test, that the envs it made without ``server=`` shared one embedded
+    server: at most one more server process than before, and none left once they are closed."""
+    from osteodrill.server import shared_servers
+
+    assert shared_servers() == [], "an earlier test left a shared server running"
+    before = server_processes()
+    seen = []
+
+    def check():
+        now = shared_servers()
+        assert len(now) <= 1 and server_processes() <= before + 1, f"{len(now)} shared servers, {server_processes() - before} new processes"
+        seen.extend(now)
+        return now[0] if now else None
+
+    yield check
+    check()
+    import gc
+    gc.collect()  # envs that a library built and dropped unclosed give their use back here
+    assert shared_servers() == [] and not any(s.alive() for s in seen), "the shared server outlived its envs"

@@ -75,11 +75,105 @@ def test_render_rgb_array(server):
     env.close()
 
 
-def test_embedded_default_starts_and_stops_its_own_server():
-    env = gymnasium.make("osteodrill/FeedControl-v1")
-    backend = env.unwrapped._backend
-    own = backend.own_server
-    assert own is not None and own.alive()
+def test_envs_without_a_server_share_one_and_the_last_close_stops_it(one_shared_server):
+    from osteodrill.server import shared_servers
+
+    a = gymnasium.make("osteodrill/FeedControl-v1")
+    b = gymnasium.make_vec("osteodrill/Breakthrough-v1", num_envs=2)
+    (server,) = shared_servers()
+    assert a.unwrapped.server_address == b.server_address == server.address
+    a.close()
+    assert server.alive()  # b still uses it
+    b.reset(seed=0)
+    b.close()
+    assert not server.alive() and shared_servers() == []
+    # The next env starts a new one; one dropped unclosed gives its use back when collected.
+    c = gymnasium.make("osteodrill/FeedControl-v1")
+    (again,) = shared_servers()
+    assert again is not server
+    del c
+    import gc
+    gc.collect()
+    assert not again.alive()
+
+
+def test_a_dead_shared_server_is_replaced(one_shared_server):
+    from osteodrill.server import shared_servers
+
+    a = gymnasium.make("osteodrill/FeedControl-v1")
+    (server,) = shared_servers()
+    server.close()  # as if it had crashed
+    b = gymnasium.make("osteodrill/FeedControl-v1")
+    assert b.unwrapped.server_address != server.address
+    b.reset(seed=0)
+    a.close()
+    b.close()
+
+
+def test_a_forked_child_starts_its_own_server_and_leaves_the_parents_alone(one_shared_server):
+    import multiprocessing
+
+    parent = gymnasium.make("osteodrill/FeedControl-v1")
+    parent.reset(seed=0)
+
+    def child(conn):
+        from osteodrill.server import shared_servers
+
+        inherited = shared_servers()
+        env = gymnasium.make("osteodrill/FeedControl-v1")
+        env.reset(seed=0)
+        conn.send((len(inherited), env.unwrapped.server_address))
+        env.close()
+        parent.close()  # the parent's env, copied by the fork: must not close the parent's session
+
+    a, b = multiprocessing.get_context("fork").Pipe()
+    p = multiprocessing.get_context("fork").Process(target=child, args=(b,))
+    p.start()
+    inherited, address = a.recv()
+    p.join(30)
+    assert p.exitcode == 0 and inherited == 0 and address != parent.unwrapped.server_address
+    parent.step(np.zeros(2, dtype=np.float32))  # session and server still the parent's
+    parent.close()
+
+
+def test_unknown_keywords_raise_typeerror_in_pythons_wording(server):
+    # TorchRL drops frameskip= only on this wording.
+    with pytest.raises(TypeError, match=r"OsteodrillEnv\.__init__\(\) got an unexpected keyword argument 'frameskip'; .*'bone'"):
+        gymnasium.make("osteodrill/FeedControl-v1", server=server, frameskip=4)
+    with pytest.raises(TypeError, match=r"OsteodrillVectorEnv\.__init__\(\) got an unexpected keyword argument 'frameskip'"):
+        gymnasium.make_vec("osteodrill/Breakthrough-v1", num_envs=2, server=server, frameskip=4)
+
+
+def test_render_modes_as_gymnasium_make_handles_them(server):
+    from gymnasium.wrappers import HumanRendering, RenderCollection
+
+    env = gymnasium.make("osteodrill/FeedControl-v1", server=server, render_mode="rgb_array_list")
+    assert isinstance(env, RenderCollection)
     env.reset(seed=0)
+    env.step(np.zeros(2, dtype=np.float32))
+    frames = env.render()
+    assert len(frames) == 2 and frames[0].shape == (360, 480, 3)
     env.close()
-    assert not own.alive()
+    # "human" becomes rgb_array under Gymnasium's window wrapper (opened only on render).
+    env = gymnasium.make("osteodrill/FeedControl-v1", server=server, render_mode="human")
+    assert isinstance(env, HumanRendering) and env.unwrapped.render_mode == "rgb_array"
+    env.close()
+    with pytest.raises(ValueError, match="render_mode"):
+        osteodrill.OsteodrillEnv(server=server, render_mode="ansi")
+
+
+def test_max_episode_steps_is_a_time_limit_wrapper_and_the_checker_can_be_disabled(server):
+    from gymnasium.wrappers import PassiveEnvChecker
+
+    env = gymnasium.make("osteodrill/FeedControl-v1", server=server, max_episode_steps=7, disable_env_checker=True)
+    assert not any(isinstance(w, PassiveEnvChecker) for w in _wrappers(env))
+    env.reset(seed=0)
+    ends = [env.step(np.zeros(2, dtype=np.float32))[3] for _ in range(7)]
+    assert ends == [False] * 6 + [True]
+    env.close()
+
+
+def _wrappers(env):
+    while isinstance(env, gymnasium.Wrapper):
+        yield env
+        env = env.env

@@ -50,7 +50,7 @@ def test_same_step_final_obs_and_reset_mask(server):
     assert term[0] and not term[1]
     assert info["_final_obs"].tolist() == [True, False]
     assert info["final_obs"][0].shape == (71,)
-    assert info["final_info"][0]["false_alarm"] is True
+    assert info["final_info"]["false_alarm"].tolist()[0] is True and info["final_info"]["_false_alarm"].tolist() == [True, False]
     # The new episode starts at the start position (the window's depth column, over 0.1 m).
     assert obs[0, 4:50:5] * 0.1 == pytest.approx(-0.5e-3, abs=1e-5)
     before = obs[1].copy()
@@ -88,4 +88,26 @@ def test_max_episode_steps_sets_the_servers_time_limit(server):
     envs.reset(seed=0)
     truncs = [envs.step(np.zeros((2, 2), dtype=np.float32))[3].all() for _ in range(7)]
     assert truncs == [False] * 6 + [True]
+    envs.close()
+
+
+def test_vector_env_has_gymnasiums_vector_attributes(server):
+    sync = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make("osteodrill/FeedControl-v1", server=server) for _ in range(2)])
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=2, server=server, autoreset_mode="SameStep", disable_env_checker=True)
+    # SyncVectorEnv's own sub-env machinery (the env functions, the envs, copying, observation
+    # mode) has no counterpart in one session; everything else must be there.
+    public = {a for a in dir(sync) if not a.startswith("_")} - {"env_fns", "envs", "copy", "observation_mode"}
+    assert sorted(public - set(dir(envs))) == []
+    assert envs.autoreset_mode == envs.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    assert envs.num_envs == 2 and envs.spec.id == "osteodrill/FeedControl-v1" and envs.render_mode is None
+    assert isinstance(envs.np_random, np.random.Generator)
+    assert envs.get_attr("num_envs") == (2, 2)
+    assert envs.call("render") == (None, None)
+    envs.set_attr("note", ["a", "a"])
+    assert envs.get_attr("note") == ("a", "a")
+    with pytest.raises(ValueError, match="equal"):
+        envs.set_attr("note", ["a", "b"])
+    with pytest.raises(ValueError, match="2 envs"):
+        envs.set_attr("note", ["a"])
+    sync.close()
     envs.close()

@@ -183,9 +183,11 @@ class Session:
     def _result(self, r: pb.StepResponse) -> StepResult:
         has_final = r.HasField("final_obs")
         return StepResult(
-            # Observations are handed to user code, which may normalise them in place: copies.
-            # The rest are read-only views of the message's bytes.
-            obs=decode(r.obs, writable=True), reward=decode(r.reward), terminated=decode(r.terminated), truncated=decode(r.truncated),
+            # Observations, rewards and flags are handed to user code, which may change them in
+            # place (normalise, mask; torch.as_tensor warns on a read-only array): copies. The
+            # infos are read-only views of the message's bytes.
+            obs=decode(r.obs, writable=True), reward=decode(r.reward, writable=True),
+            terminated=decode(r.terminated, writable=True), truncated=decode(r.truncated, writable=True),
             info=self._info(r.info), episode=decode(r.episode),
             final_obs=decode(r.final_obs, writable=True) if has_final else None, final_mask=decode(r.final_mask) if has_final else None,
         )

@@ -13,6 +13,8 @@ or as ``config=`` (a TOML string or a mapping of tables).
 from __future__ import annotations
 
 from collections.abc import Mapping
+import os
+import weakref
 from typing import Any
 
 import gymnasium
@@ -23,11 +25,13 @@ from gymnasium.vector.utils import batch_space
 from . import render as _render
 from .client import Client, Session
 from .errors import VersionMismatchError
-from .server import Server
+from .server import Server, acquire_shared_server, release_shared_server
 from .v1 import osteodrill_pb2 as pb
 
 #: The configuration tables a keyword argument may name.
 CONFIG_TABLES = ("timing", "slave", "master", "haptic", "bit", "feed", "hand", "sensors", "thermal", "bone", "feed_control", "breakthrough", "detector")
+
+_RENDER_MODES = ["rgb_array"]
 
 _TIME_LIMIT_TABLE = {"FeedControl": "feed_control", "Breakthrough": "breakthrough"}
 
@@ -61,11 +65,22 @@ def space_from_spec(s: pb.Space) -> gymnasium.Space:
     return gymnasium.spaces.Discrete(s.discrete.n)
 
 
-def merge_config(task: str, config: str | Mapping | None, tables: Mapping[str, Any], max_episode_steps: int | None):
-    """One configuration from ``config=``, table keyword arguments and ``max_episode_steps``."""
-    unknown = sorted(set(tables) - set(CONFIG_TABLES))
+def unexpected_keywords(owner: str, names) -> TypeError:
+    """The ``TypeError`` Python raises for an unknown keyword argument, in Python's own wording
+    (libraries such as TorchRL match it to drop ``frameskip``), then the valid tables."""
+    names = sorted(names)
+    more = f" (and {names[1:]})" if len(names) > 1 else ""
+    return TypeError(f"{owner}.__init__() got an unexpected keyword argument {names[0]!r}{more}; "
+                     f"the configuration tables it takes as keywords are {list(CONFIG_TABLES)}")
+
+
+def merge_config(task: str, config: str | Mapping | None, tables: Mapping[str, Any], max_episode_steps: int | None,
+                 owner: str = "OsteodrillEnv"):
+    """One configuration from ``config=``, table keyword arguments and ``max_episode_steps``;
+    ``owner`` names the class in the ``TypeError`` for an unknown keyword."""
+    unknown = set(tables) - set(CONFIG_TABLES)
     if unknown:
-        raise TypeError(f"unknown keyword arguments {unknown}: configuration tables are {list(CONFIG_TABLES)}")
+        raise unexpected_keywords(owner, unknown)
     if isinstance(config, str):
         if tables or max_episode_steps is not None:
             raise TypeError("give the configuration either as a TOML string (config=) or as tables, not both")
@@ -86,12 +101,13 @@ class _Backend:
     """The client, the session, and the server if this object started it."""
 
     def __init__(self, task, num_envs, autoreset_mode, config, address=None, server=None, threads=None, timeout_s=30.0, seed=0):
-        self.own_server = None
+        self.shared_server = None
+        self.pid = os.getpid()
         if address is not None:
             self.client = Client(address, timeout_s=timeout_s)
         else:
             if server is None:
-                server = self.own_server = Server(threads=threads)
+                server = self.shared_server = acquire_shared_server(threads)
             self.client = Client(server.address, timeout_s=timeout_s, server=server)
         try:
             self.session: Session = self.client.create_session(task, num_envs, seed=seed, autoreset_mode=autoreset_mode, config=config)
@@ -104,11 +120,20 @@ class _Backend:
             raise
 
     def close(self):
+        if os.getpid() != self.pid:
+            return  # a forked child's copy: the session and the server are the parent's
         if getattr(self, "session", None) is not None:
             self.session.close()
         self.client.close()
-        if self.own_server is not None:
-            self.own_server.close()
+        if self.shared_server is not None:
+            release_shared_server(self.shared_server)
+            self.shared_server = None
+
+
+def _check_render_mode(render_mode: str | None) -> None:
+    if render_mode is not None and render_mode not in _RENDER_MODES:
+        raise ValueError(f"render_mode must be None or one of {_RENDER_MODES}, got {render_mode!r} "
+                         "(gymnasium.make turns 'human' and 'rgb_array_list' into wrappers over 'rgb_array')")
 
 
 def _info_dict(info: Mapping[str, np.ndarray], i: int) -> dict[str, Any]:
@@ -123,23 +148,28 @@ class OsteodrillEnv(gymnasium.Env):
     Args:
         task: ``"FeedControl"`` or ``"Breakthrough"``.
         render_mode: ``None`` or ``"rgb_array"`` (bone layers met so far, the drill, the thrust trace).
-        address: ``host:port`` of a running server; default: start one (stopped on close).
-        server: a :class:`~osteodrill.Server` to share with other environments.
-        threads: simulation threads of a server this env starts.
+        address: ``host:port`` of a running server; default: the process's embedded server,
+            started by the first env that needs it, shared by every env of the process that
+            gives neither ``address`` nor ``server``, stopped when the last closes (a forked
+            child starts its own).
+        server: a :class:`~osteodrill.Server` to use instead.
+        threads: simulation threads of the embedded server (envs asking for different
+            counts get different servers).
         timeout_s: deadline of each call, s.
         max_episode_steps: sets the task's time limit on the server.
         config: TOML string or mapping of tables; ``**tables``: tables as keyword arguments.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+    metadata = {"render_modes": _RENDER_MODES, "render_fps": 100}
 
     def __init__(self, task: str = "FeedControl", render_mode: str | None = None, address: str | None = None,
                  server: Server | None = None, threads: int | None = None, timeout_s: float = 30.0,
                  max_episode_steps: int | None = None, config: str | Mapping | None = None, **tables):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        _check_render_mode(render_mode)
         self.render_mode = render_mode
-        self._backend = _Backend(task, 1, "disabled", merge_config(task, config, tables, max_episode_steps), address, server, threads, timeout_s)
+        self._backend = _Backend(task, 1, "disabled", merge_config(task, config, tables, max_episode_steps, type(self).__qualname__),
+                                 address, server, threads, timeout_s)
+        self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec
         self.observation_space = space_from_spec(self.spec_proto.observation)
         self.action_space = space_from_spec(self.spec_proto.action)
@@ -150,6 +180,11 @@ class OsteodrillEnv(gymnasium.Env):
     @property
     def session(self) -> Session:
         return self._backend.session
+
+    @property
+    def server_address(self) -> str:
+        """``host:port`` of the server this env's session lives on."""
+        return self._backend.client.address
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -173,9 +208,11 @@ class OsteodrillEnv(gymnasium.Env):
         return None
 
     def close(self):
-        if getattr(self, "_backend", None) is not None:
-            self._backend.close()
-            self._backend = None
+        # The session (and a use of the shared server) is also given back when an env is
+        # garbage-collected unclosed, as libraries that build a throw-away env to read its
+        # spaces leave it.
+        if getattr(self, "_closer", None) is not None:
+            self._closer()
 
 
 class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
@@ -184,7 +221,10 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
     Args are those of :class:`OsteodrillEnv` plus:
         num_envs: batch size.
         autoreset_mode: a ``gymnasium.vector.AutoresetMode`` (default NEXT_STEP). In SAME_STEP
-            mode the infos carry ``final_obs`` and ``final_info`` with their ``_`` masks.
+            mode the infos of a step where an episode ended carry ``final_obs`` (an object
+            array, None where no episode ended) and ``final_info`` (a dict of arrays), each
+            with its ``_`` mask, as Gymnasium's own vector envs; the top-level infos of an env
+            reset in that step are those of its last step too (the server sends one set).
         seed: the session's base seed (used until ``reset(seed=...)``).
         streaming: step over a bidirectional stream instead of unary calls.
     """
@@ -192,12 +232,17 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
     def __init__(self, task: str = "FeedControl", num_envs: int = 1, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  render_mode: str | None = None, address: str | None = None, server: Server | None = None,
                  threads: int | None = None, timeout_s: float = 30.0, max_episode_steps: int | None = None, seed: int = 0,
-                 streaming: bool = False, config: str | Mapping | None = None, **tables):
-        mode = _autoreset_mode(autoreset_mode)
-        self.metadata = {"autoreset_mode": mode, "render_modes": ["rgb_array"], "render_fps": 100}
+                 streaming: bool = False, disable_env_checker: bool | None = None, config: str | Mapping | None = None, **tables):
+        # disable_env_checker: accepted because gymnasium.make takes it and users pass the same
+        # keywords to make_vec; a vector entry point has no passive checker to disable.
+        _check_render_mode(render_mode)
+        self.autoreset_mode = _autoreset_mode(autoreset_mode)
+        self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": _RENDER_MODES, "render_fps": 100}
         self.render_mode = render_mode
         self.num_envs = int(num_envs)
-        self._backend = _Backend(task, self.num_envs, _MODES[mode], merge_config(task, config, tables, max_episode_steps), address, server, threads, timeout_s, seed)
+        config = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
+        self._backend = _Backend(task, self.num_envs, _MODES[self.autoreset_mode], config, address, server, threads, timeout_s, seed)
+        self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec
         self.single_observation_space = space_from_spec(self.spec_proto.observation)
         self.single_action_space = space_from_spec(self.spec_proto.action)
@@ -209,6 +254,8 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
     @property
     def session(self) -> Session:
         return self._backend.session
+
+    server_address = OsteodrillEnv.server_address
 
     def _infos(self, info: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         # Every env reports every field, so one all-true mask serves all "_name" keys.
@@ -233,13 +280,15 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         r = self._step(actions)
         self._trace.add(r.info)
         infos = self._infos(r.info)
-        if r.final_mask is not None:
+        if r.final_mask is not None and r.final_mask.any():
+            # As Gymnasium's SyncVectorEnv: only on a step where an episode ended; final_obs
+            # an object array (None where no episode ended), final_info a dict of arrays with
+            # its own "_" masks (the step's ground truth, valid where the mask is set).
             mask = r.final_mask
-            final_obs = np.empty(self.num_envs, dtype=object)
-            final_info = np.empty(self.num_envs, dtype=object)
+            final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(mask):
                 final_obs[i] = r.final_obs[i]
-                final_info[i] = _info_dict(r.info, i)
+            final_info = dict(r.info) | {"_" + k: mask for k in r.info}
             infos.update(final_obs=final_obs, _final_obs=mask, final_info=final_info, _final_info=mask)
         return r.obs, r.reward, r.terminated, r.truncated, infos
 
@@ -248,12 +297,36 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
             return tuple(self._trace.frame(i) for i in range(self.num_envs))
         return None
 
+    # The attribute protocol of Gymnasium's SyncVectorEnv/AsyncVectorEnv. The N envs of a
+    # session are one Python object, so every env has the same attributes: get_attr gives
+    # N copies, call calls once and gives N copies of the result, set_attr takes one value.
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        """``getattr(self, name)`` for each env: a tuple of ``num_envs`` equal values."""
+        return (getattr(self, name),) * self.num_envs
+
+    def call(self, name: str, *args, **kwargs) -> tuple[Any, ...]:
+        """Calls ``self.name(*args, **kwargs)`` once (or reads it, if not callable); the result for each env."""
+        attr = getattr(self, name)
+        return (attr(*args, **kwargs) if callable(attr) else attr,) * self.num_envs
+
+    def set_attr(self, name: str, values: Any | list[Any] | tuple[Any, ...]) -> None:
+        """Sets ``name`` to one value for all envs (a value, or a list of ``num_envs`` equal values)."""
+        if isinstance(values, (list, tuple)):
+            if len(values) != self.num_envs:
+                raise ValueError(f"set_attr({name!r}, values): {len(values)} values for {self.num_envs} envs")
+            if any(v is not values[0] and v != values[0] for v in values):
+                raise ValueError(f"set_attr({name!r}, values): the envs of one session share their attributes, "
+                                 "so the values must be equal")
+            values = values[0]
+        setattr(self, name, values)
+
     def close_extras(self, **kwargs):
-        if getattr(self, "_backend", None) is not None:
-            self._backend.close()
-            self._backend = None
+        if getattr(self, "_closer", None) is not None:
+            self._closer()
 
 
+# gymnasium.make reads the entry point's metadata to turn render_mode="human" or
+# "rgb_array_list" into its wrappers over "rgb_array".
 def make_feed_control(**kwargs) -> OsteodrillEnv:
     return OsteodrillEnv("FeedControl", **kwargs)
 
@@ -268,3 +341,7 @@ def make_feed_control_vec(num_envs: int = 1, **kwargs) -> OsteodrillVectorEnv:
 
 def make_breakthrough_vec(num_envs: int = 1, **kwargs) -> OsteodrillVectorEnv:
     return OsteodrillVectorEnv("Breakthrough", num_envs=num_envs, **kwargs)
+
+
+for _make in (make_feed_control, make_breakthrough):
+    _make.metadata = OsteodrillEnv.metadata

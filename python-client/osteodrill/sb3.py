@@ -14,6 +14,7 @@ Requires the ``sb3`` extra (``pip install osteodrill[sb3]``).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+import weakref
 from typing import Any
 
 import numpy as np
@@ -30,7 +31,9 @@ class OsteodrillVecEnv(VecEnv):
     def __init__(self, task: str = "FeedControl", num_envs: int = 1, seed: int = 0, address: str | None = None,
                  server: Server | None = None, threads: int | None = None, timeout_s: float = 30.0,
                  max_episode_steps: int | None = None, streaming: bool = False, config: str | Mapping | None = None, **tables):
-        self._backend = _Backend(task, num_envs, "same_step", merge_config(task, config, tables, max_episode_steps), address, server, threads, timeout_s, seed)
+        config = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
+        self._backend = _Backend(task, num_envs, "same_step", config, address, server, threads, timeout_s, seed)
+        self._closer = weakref.finalize(self, self._backend.close)
         self.task = task
         self.render_mode = None
         self.spec_proto = self._backend.session.spec
@@ -83,9 +86,8 @@ class OsteodrillVecEnv(VecEnv):
         return r.obs, r.reward.astype(np.float32), dones, infos
 
     def close(self) -> None:
-        if getattr(self, "_backend", None) is not None:
-            self._backend.close()
-            self._backend = None
+        if getattr(self, "_closer", None) is not None:
+            self._closer()
 
     # There are no per-env Python objects: attributes and methods are the adapter's own.
     def _indices(self, indices) -> list[int]:

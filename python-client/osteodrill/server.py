@@ -47,8 +47,10 @@ def find_server_binary(explicit: str | os.PathLike | None = None) -> pathlib.Pat
     )
 
 
-def _stop(proc: subprocess.Popen, timeout_s: float) -> None:
-    if proc.poll() is None:
+def _stop(proc: subprocess.Popen, timeout_s: float, owner_pid: int) -> None:
+    # A forked child inherits the parent's Server objects; only the process that started the
+    # server may stop it.
+    if os.getpid() == owner_pid and proc.poll() is None:
         proc.terminate()
         try:
             proc.wait(timeout=timeout_s)
@@ -81,7 +83,7 @@ class Server:
         env = dict(os.environ)
         env.setdefault("RUST_LOG", "warn")
         self._proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=self._stderr, env=env)
-        self._finalizer = weakref.finalize(self, _stop, self._proc, 5.0)
+        self._finalizer = weakref.finalize(self, _stop, self._proc, 5.0, os.getpid())
         atexit.register(self._finalizer)
         self.address = self._read_address(startup_timeout_s)
         self._wait_serving(startup_timeout_s)
@@ -94,7 +96,7 @@ class Server:
         text = line[0].decode().strip() if line else ""
         prefix = "osteodrill-server listening on "
         if not text.startswith(prefix):
-            _stop(self._proc, 1.0)
+            _stop(self._proc, 1.0, os.getpid())
             raise ServerUnavailableError(f"{self.binary} did not start (first line {text!r})\n{self.stderr_tail()}")
         return text[len(prefix):]
 
@@ -148,3 +150,52 @@ class Server:
 
     def __repr__(self) -> str:
         return f"Server(address={self.address!r}, pid={self._proc.pid}, alive={self.alive()})"
+
+
+class _Shared:
+    """The process's embedded servers, one per ``threads`` value, each with the number of
+    environments using it. A forked child starts with none (its parent's belong to the parent)."""
+
+    lock = threading.Lock()
+    servers: dict[int | None, list] = {}  # threads -> [Server, users]
+
+    @classmethod
+    def forget(cls) -> None:
+        cls.lock = threading.Lock()
+        cls.servers = {}
+
+
+os.register_at_fork(after_in_child=_Shared.forget)
+
+
+def acquire_shared_server(threads: int | None = None) -> Server:
+    """The embedded server this process shares among its environments, started on first use.
+
+    Every ``gymnasium.make``/``make_vec`` without ``server=`` or ``address=`` takes it; each
+    :func:`release_shared_server` gives one use back and the last stops it. ``threads`` keys
+    it: environments asking for different thread counts get different servers. A server that
+    died is replaced."""
+    with _Shared.lock:
+        entry = _Shared.servers.get(threads)
+        if entry is None or not entry[0].alive():
+            entry = _Shared.servers[threads] = [Server(threads=threads), 0]
+        entry[1] += 1
+        return entry[0]
+
+
+def release_shared_server(server: Server) -> None:
+    """Gives back one use of a server from :func:`acquire_shared_server`; the last use stops it."""
+    with _Shared.lock:
+        for threads, entry in list(_Shared.servers.items()):
+            if entry[0] is server:
+                entry[1] -= 1
+                if entry[1] <= 0:
+                    del _Shared.servers[threads]
+                    server.close()
+                return
+
+
+def shared_servers() -> list[Server]:
+    """The shared servers this process runs now (for tests and diagnostics)."""
+    with _Shared.lock:
+        return [entry[0] for entry in _Shared.servers.values()]
