@@ -1,7 +1,7 @@
 """osteodrill: Gymnasium environments of orthopaedic bone drilling.
 
     import gymnasium, osteodrill
-    env = gymnasium.make("osteodrill/FeedControl-v1")              # starts its own server
+    env = gymnasium.make("osteodrill/FeedControl-v1")              # the process's server, started on first use
     envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=1024)
 
     with osteodrill.Server(threads=2) as server:                    # one server, shared

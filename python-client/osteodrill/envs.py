@@ -12,9 +12,9 @@ or as ``config=`` (a TOML string or a mapping of tables).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 import os
 import weakref
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium
@@ -98,7 +98,8 @@ def merge_config(task: str, config: str | Mapping | None, tables: Mapping[str, A
 
 
 class _Backend:
-    """The client, the session, and the server if this object started it."""
+    """The client, the session, and this env's use of the process's shared server (if it
+    gave neither ``address`` nor ``server``)."""
 
     def __init__(self, task, num_envs, autoreset_mode, config, address=None, server=None, threads=None, timeout_s=30.0, seed=0):
         self.shared_server = None
@@ -227,6 +228,12 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
             reset in that step are those of its last step too (the server sends one set).
         seed: the session's base seed (used until ``reset(seed=...)``).
         streaming: step over a bidirectional stream instead of unary calls.
+        disable_env_checker: accepted and ignored (there is no passive checker on a vector env).
+
+    Gymnasium's vector attributes are all here (``autoreset_mode``, ``num_envs``,
+    ``single_*_space``, ``metadata``, ``spec``, ``render_mode``, ``np_random``) and its
+    attribute protocol: the N envs are one session, so ``get_attr`` gives N equal values,
+    ``call`` calls once, ``set_attr`` takes one value.
     """
 
     def __init__(self, task: str = "FeedControl", num_envs: int = 1, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
