@@ -14,6 +14,8 @@
 
 from __future__ import annotations
 
+import importlib.metadata
+
 import gymnasium
 
 from .client import PROTOCOL_VERSION, Client, Session, StepResult
@@ -30,7 +32,12 @@ from .errors import (
 )
 from .server import Server, find_server_binary
 
-__version__ = "0.1.0"
+try:
+    # One version for the package and the server it ships: pyproject.toml's, which a test
+    # checks against the Cargo workspace's and the server's GetServerInfo.
+    __version__ = importlib.metadata.version("osteodrill")
+except importlib.metadata.PackageNotFoundError:  # imported from a source tree, not installed
+    __version__ = "0+unknown"
 
 __all__ = [
     "PROTOCOL_VERSION", "TASK_VERSIONS", "Client", "Session", "StepResult", "OsteodrillEnv", "OsteodrillVectorEnv", "Server", "evaluate", "Evaluation",

@@ -28,6 +28,42 @@ def _table(results: dict[str, dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
+#: What each optional dependency is for, and the extra that installs it.
+EXTRAS = {"matplotlib": "plot", "stable_baselines3": "sb3", "torch": "sb3"}
+
+
+def missing_extra(err: ModuleNotFoundError) -> str | None:
+    """``pip install 'osteodrill[EXTRA]'`` for an optional dependency that is not installed,
+    or None if ``err`` is about something else (then it is a real error)."""
+    root = (err.name or "").split(".")[0]
+    return f"pip install 'osteodrill[{EXTRAS[root]}]'" if root in EXTRAS else None
+
+
+def _plot(make, path) -> None:
+    """Draws one figure, or says in one line which extra draws it."""
+    try:
+        make()
+    except ModuleNotFoundError as e:
+        hint = missing_extra(e)
+        if hint is None:
+            raise
+        print(f"no {path}: {e.name} is not installed ({hint})")
+
+
+def _needing_extras(run):
+    """A command that says in one line which extra it needs instead of a traceback."""
+    def command(args) -> int:
+        try:
+            return run(args)
+        except ModuleNotFoundError as e:
+            hint = missing_extra(e)
+            if hint is None:
+                raise
+            print(f"python -m osteodrill {args.command} needs {e.name}: {hint}", file=sys.stderr)
+            return 2
+    return command
+
+
 def demo(args) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -45,8 +81,10 @@ def demo(args) -> int:
         policy = None
         try:
             from . import training
-        except ImportError:
-            print("      stable-baselines3 is not installed (pip install 'osteodrill[sb3]'): skipping training")
+        except ModuleNotFoundError as e:
+            if missing_extra(e) is None:
+                raise
+            print(f"      {e.name} is not installed ({missing_extra(e)}): skipping training")
         else:
             import torch
 
@@ -56,7 +94,7 @@ def demo(args) -> int:
             # shows learning; `python -m osteodrill train` is the full run.
             model = training.ppo(env, args.seed, None, n_steps=64, batch_size=1024, n_epochs=10, learning_rate=1e-3)
             start = time.monotonic()
-            model.learn(total_timesteps=args.timesteps, progress_bar=True)
+            training.learn(model, args.timesteps)
             print(f"      {model.num_timesteps} steps in {time.monotonic() - start:.1f} s")
             policy = training.ScaledPolicy(model, env.venv.observation_space)
             env.close()
@@ -97,8 +135,10 @@ def _demo_detectors(args, server):
         import stable_baselines3 as sb3
 
         from . import supervised
-    except ImportError:
-        print("[4/4] stable-baselines3 is not installed (pip install 'osteodrill[sb3]'): skipping the learned detectors")
+    except ModuleNotFoundError as e:
+        if missing_extra(e) is None:
+            raise
+        print(f"[4/4] {e.name} is not installed ({missing_extra(e)}): skipping the learned detectors")
         return None
     models = pathlib.Path(__file__).parent / "models"
     ppo = sb3.PPO.load(models / SHIPPED["shipped_ppo"][0], device="cpu")
@@ -107,10 +147,8 @@ def _demo_detectors(args, server):
     mlp.name = "shipped_supervised"
     print(f"[4/4] breakthrough detection on {args.eval_episodes} held-out bones: the shipped learned detectors beside kalman and the hand alone")
     bench = det.benchmark(["none", "kalman", ppo, mlp], episodes=args.eval_episodes, seed=1_000_000_000, server=server, progress=True)
-    try:
-        det.plot_trace(["kalman", ppo, mlp], pathlib.Path(args.out) / "breakthrough.png", seed=1_000_000_000, server=server)
-    except ImportError:
-        print("      matplotlib is not installed (pip install 'osteodrill[plot]'): no breakthrough.png")
+    path = pathlib.Path(args.out) / "breakthrough.png"
+    _plot(lambda: det.plot_trace(["kalman", ppo, mlp], path, seed=1_000_000_000, server=server), path)
     return bench
 
 
@@ -135,9 +173,35 @@ def bench_detectors(args) -> int:
               f"{plunge['within_5_13_mm'] * 100:.0f} % within the measured 5–13 mm")
         print(f"hand: {plunge['hand']}")
         (out / "detectors.json").write_text(json.dumps({**json.loads(result.to_json()), "plunge": plunge}, indent=2))
-        det.plot_overshoot(result, out / "overshoot.png")
-        det.plot_trace(names, out / "trace.png", seed=args.seed, stop_latency_s=args.latency, server=server)
-    print(f"\nwrote {out / 'detectors.json'}, {out / 'overshoot.png'}, {out / 'trace.png'}")
+        print()
+        _plot(lambda: det.plot_overshoot(result, out / "overshoot.png"), out / "overshoot.png")
+        _plot(lambda: det.plot_trace(names, out / "trace.png", seed=args.seed, stop_latency_s=args.latency, server=server), out / "trace.png")
+    print(f"wrote {', '.join(str(p) for p in (out / 'detectors.json', out / 'overshoot.png', out / 'trace.png') if p.exists())}")
+    return 0
+
+
+POLICIES = {"constant_feed": baselines.ConstantFeedBaseline, "force_limited": baselines.ForceLimitedBaseline}
+
+
+def evaluate_command(args) -> int:
+    """A FeedControl policy (a baseline, or a model that `train` saved) on seeded bones."""
+    results = {}
+    n = min(args.num_envs, args.episodes)  # evaluate() steps no more envs than episodes
+    with Server() as server:
+        for name in args.policy:
+            if name in POLICIES:
+                policy = POLICIES[name](n)
+            else:
+                from . import training
+
+                policy = training.load_policy(name, server=server)
+            seeds = range(args.seed, args.seed + args.episodes)
+            results[name] = evaluate(policy, "FeedControl", seeds, num_envs=n, server=server, progress=True,
+                                     bone={"site": args.site}).summary
+    print(f"\nFeedControl, {args.episodes} bones ({args.site}), seeds {args.seed}…{args.seed + args.episodes - 1}\n")
+    print(_table(results))
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(results, indent=2))
     return 0
 
 
@@ -150,7 +214,7 @@ def main(argv=None) -> int:
     d.add_argument("--num-envs", type=int, default=64, help="training envs (default: 64)")
     d.add_argument("--eval-episodes", type=int, default=200, help="evaluation episodes (default: 200)")
     d.add_argument("--seed", type=int, default=0)
-    d.set_defaults(func=demo)
+    d.set_defaults(func=_needing_extras(demo))
     b = sub.add_parser("bench-detectors", help="benchmark breakthrough detectors on seeded bones")
     b.add_argument("--episodes", type=int, default=1000, help="episodes per detector, split over the site variants (default: 1000)")
     b.add_argument("--seed", type=int, default=0, help="first seed (default: 0)")
@@ -159,7 +223,15 @@ def main(argv=None) -> int:
     b.add_argument("--no-osteoporotic", action="store_true", help="leave out the osteoporotic variants")
     b.add_argument("--latency", type=float, default=0.01, help="stop latency after an alarm, s (default: 0.01, robotic)")
     b.add_argument("--out", default="out/detectors", help="directory for JSON and plots (default: out/detectors)")
-    b.set_defaults(func=bench_detectors)
+    b.set_defaults(func=_needing_extras(bench_detectors))
+    e = sub.add_parser("evaluate", help="evaluate FeedControl policies (baselines or trained models) on seeded bones")
+    e.add_argument("policy", nargs="+", help=f"{', '.join(POLICIES)}, or the path of a model saved by train (model.zip)")
+    e.add_argument("--episodes", type=int, default=200, help="bones (default: 200)")
+    e.add_argument("--seed", type=int, default=1_000_000_000, help="first seed (default: 1000000000, held out from training)")
+    e.add_argument("--site", default="generic", help="bone site preset (default: generic)")
+    e.add_argument("--num-envs", type=int, default=64, help="envs stepped together (default: 64); results do not depend on it")
+    e.add_argument("--json", default=None, help="also write the summaries to this JSON file")
+    e.set_defaults(func=_needing_extras(evaluate_command))
     t = sub.add_parser("train", help="train a feed-rate policy or a breakthrough detector with Stable-Baselines3 and evaluate it")
     t.add_argument("--task", default="FeedControl", choices=["FeedControl", "Breakthrough"],
                    help="FeedControl (table beside the baselines) or Breakthrough (table beside the built-in detectors)")
@@ -171,14 +243,14 @@ def main(argv=None) -> int:
                    help="held-out episodes: per site preset (FeedControl), in all (Breakthrough); 0 skips (default: 1000)")
     t.add_argument("--detector", action="append", help="Breakthrough: a supervised detector (train-detector's detector.pt) to add to the table")
     t.add_argument("--out", default=None, help="directory for logs, checkpoints, model and plots (default: out/train, out/train-breakthrough)")
-    t.set_defaults(func=lambda a: __import__("osteodrill.training", fromlist=["main"]).main(a))
+    t.set_defaults(func=_needing_extras(lambda a: __import__("osteodrill.training", fromlist=["main"]).main(a)))
     s = sub.add_parser("train-detector", help="fit a supervised breakthrough detector on labelled windows and benchmark it")
     s.add_argument("--episodes", type=int, default=2000, help="training bones, split over the site variants (default: 2000)")
     s.add_argument("--epochs", type=int, default=20, help="passes over the dataset (default: 20)")
     s.add_argument("--seed", type=int, default=0, help="first training seed and the torch seed (default: 0)")
     s.add_argument("--eval-episodes", type=int, default=1000, help="held-out bones for the table; 0 skips (default: 1000)")
     s.add_argument("--out", default="out/train-detector", help="directory for detector.pt and the report (default: out/train-detector)")
-    s.set_defaults(func=lambda a: __import__("osteodrill.supervised", fromlist=["main"]).main(a))
+    s.set_defaults(func=_needing_extras(lambda a: __import__("osteodrill.supervised", fromlist=["main"]).main(a)))
     args = parser.parse_args(argv)
     return args.func(args)
 

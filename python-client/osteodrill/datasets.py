@@ -30,6 +30,7 @@ import numpy as np
 
 from .detectors import SITES, variants
 from .envs import OsteodrillVectorEnv
+from .progress import bar as progress_bar
 from .server import Server
 
 
@@ -102,8 +103,7 @@ def _episodes(seeds: list[int], tables: Mapping, num_envs: int, server: Server |
                                     info["exit_depth_m"][i], info["time_s"][i], info["onset_time_s"][i]))
                     if term[i] or trunc[i] or past > after_s:
                         active[i] = False
-                        if bar is not None:
-                            bar.update(1)
+                        bar.update(1)
                 ended = term | trunc
                 if active.any() and ended.any():
                     # Autoreset is disabled: ended envs (recorded above, or padding) start an
@@ -134,11 +134,7 @@ def build(episodes: int = 1000, seed: int = 0, sites: Iterable[str] = SITES, ost
     per = max(1, episodes // len(vs))
     own = server is None
     server = server or Server()
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=per * len(vs), desc="dataset", unit="episode")
+    bar = progress_bar(per * len(vs), "dataset", "episode", progress)
     parts: list[dict[str, np.ndarray]] = []
     names: list[str] = []
     try:
@@ -151,8 +147,7 @@ def build(episodes: int = 1000, seed: int = 0, sites: Iterable[str] = SITES, ost
             names.extend([vname] * len(eps))
         fields = feature_names(server=server, **{k: v for k, v in (config or {}).items()})
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
         if own:
             server.close()
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

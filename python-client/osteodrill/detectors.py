@@ -39,6 +39,7 @@ import numpy as np
 
 from .client import Client
 from .evaluation import as_policy, evaluate
+from .progress import bar as progress_bar
 from .server import Server
 
 #: Signals per haptic cycle in the window, and remembered features after it (Breakthrough-v1).
@@ -174,11 +175,7 @@ def benchmark(detectors: Iterable = BUILTIN, episodes: int = 1000, seed: int = 0
     records: dict[str, dict[str, list]] = {}
     summary: dict[str, dict[str, float]] = {}
     by_variant: dict[str, dict[str, dict[str, float]]] = {}
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=per * len(vs) * len(detectors), desc="bench-detectors", unit="episode")
+    bar = progress_bar(per * len(vs) * len(detectors), "bench-detectors", "episode", progress)
     try:
         for d in detectors:
             name = detector_name(d)
@@ -199,12 +196,10 @@ def benchmark(detectors: Iterable = BUILTIN, episodes: int = 1000, seed: int = 0
                 ev = evaluate(policy, "Breakthrough", range(seed, seed + per), num_envs=min(num_envs, per), server=server, config=tables)
                 records[name][vname] = ev.records
                 by_variant[name][vname] = summarize(ev.records)
-                if bar is not None:
-                    bar.update(per)
+                bar.update(per)
             summary[name] = summarize([r for v in records[name].values() for r in v])
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
         if own:
             server.close()
     settings = {"episodes_per_variant": per, "seed": seed, "variants": [v for v, _ in vs], "stop_latency_s": stop_latency_s, "config": config or {}}

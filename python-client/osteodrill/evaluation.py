@@ -21,6 +21,7 @@ import gymnasium
 import numpy as np
 
 from .envs import OsteodrillVectorEnv
+from .progress import bar as progress_bar
 from .server import Server
 
 
@@ -84,7 +85,7 @@ def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100
         num_envs: envs stepped together (does not change the results for a policy that
             treats rows independently).
         server / address: where to run (default: a server of its own).
-        progress: show a tqdm progress bar.
+        progress: show progress (a tqdm bar on a terminal, a few lines in a log).
         config, tables: model configuration, as for the environments.
     """
     seeds = [int(s) for s in seeds]
@@ -96,11 +97,7 @@ def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100
     envs = OsteodrillVectorEnv(task, num_envs=n, autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED, server=server, address=address, config=config, **tables)
     if hasattr(policy, "bind"):
         policy.bind(envs)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(seeds), desc=f"evaluate {task}", unit="episode")
+    bar = progress_bar(len(seeds), f"evaluate {task}", "episode", progress)
     try:
         records: dict[int, dict[str, Any]] = {}
         slot_seed = np.array(seeds[:n], dtype=np.int64)
@@ -136,8 +133,7 @@ def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100
                     "peak_thrust_n": float(peak_thrust[i]), "peak_temperature_c": float(peak_temp[i]),
                     "time_to_breakthrough_s": float(t_break[i]),
                 }
-                if bar is not None:
-                    bar.update(1)
+                bar.update(1)
             # Finished slots take the next seeds; slots with none left go idle. Autoreset is
             # disabled, so every ended env is reset: idle ones into an unrecorded episode of
             # their own stream, so that the batch can go on stepping.
@@ -165,7 +161,6 @@ def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100
                 obs = np.where(idle.reshape(expand), obs_idle, obs)
     finally:
         envs.close()
-        if bar is not None:
-            bar.close()
+        bar.close()
     ordered = [records[k] for k in range(len(seeds))]
     return Evaluation(task, ordered, _summary(ordered))

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from . import datasets
+from .progress import bar as progress_bar
 from .server import Server
 
 #: Training bones start at this seed; held-out evaluation uses ``training.HELD_OUT_SEED``.
@@ -125,11 +126,7 @@ def fit(data: datasets.Dataset, hidden: tuple[int, ...] = (64, 64), epochs: int 
     loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=pos_weight)
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     gen = torch.Generator().manual_seed(seed)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=epochs, desc="train-detector", unit="epoch")
+    bar = progress_bar(epochs, "train-detector", "epoch", progress)
     losses = []
     for _ in range(epochs):
         order = torch.randperm(len(y), generator=gen)
@@ -142,11 +139,9 @@ def fit(data: datasets.Dataset, hidden: tuple[int, ...] = (64, 64), epochs: int 
             opt.step()
             total += loss.item() * len(idx)
         losses.append(total / len(y))
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(loss=f"{losses[-1]:.4f}")
-    if bar is not None:
-        bar.close()
+        bar.set_postfix(loss=f"{losses[-1]:.4f}")
+        bar.update(1)
+    bar.close()
     net.eval()
     detector = MLPDetector(net, 0.5, x.shape[1])
     prob = detector.probability(val.x)
@@ -163,13 +158,9 @@ def fit(data: datasets.Dataset, hidden: tuple[int, ...] = (64, 64), epochs: int 
 
 
 def main(args) -> int:
-    try:
-        import torch
+    import torch
 
-        from . import training
-    except ImportError as e:
-        print(f"train-detector needs torch and stable-baselines3 ({e.name} is missing): pip install 'osteodrill[sb3]'")
-        return 2
+    from . import training
 
     torch.set_num_threads(1)
     out = pathlib.Path(args.out)

@@ -31,6 +31,8 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 from . import baselines
 from .envs import TASK_VERSIONS
 from .evaluation import evaluate
+from .progress import bar as progress_bar
+from .progress import interactive
 from .sb3 import OsteodrillVecEnv
 from .server import Server
 
@@ -79,6 +81,21 @@ class ScaledPolicy:
 
     def __call__(self, obs):
         return self.model.predict(((obs - self.centre) / self.half).astype(np.float32), deterministic=True)[0]
+
+
+def load_policy(path, server: Server, task: str = "FeedControl") -> ScaledPolicy:
+    """A model that :func:`train` saved (``model.zip``), as a policy over raw observations."""
+    import stable_baselines3 as sb3
+
+    from .client import Client
+    from .envs import space_from_spec
+
+    client = Client(server.address, server=server)
+    try:
+        space = space_from_spec(client.spec(task).observation)
+    finally:
+        client.close()
+    return ScaledPolicy(sb3.PPO.load(path, device="cpu"), space)
 
 
 class LearningCurve(BaseCallback):
@@ -146,6 +163,27 @@ def ppo(env, seed: int, log_dir: str | None, task: str = "FeedControl", **overri
     return sb3.PPO("MlpPolicy", env, **kwargs)
 
 
+class ProgressLines(BaseCallback):
+    """SB3's progress bar off a terminal: a few summary lines instead of a redrawn bar."""
+
+    def _on_training_start(self) -> None:
+        self.bar = progress_bar(self.locals["total_timesteps"] - self.model.num_timesteps, "train", "step")
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.training_env.num_envs)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
+
+
+def learn(model, timesteps: int, callbacks=(), progress: bool = True):
+    """``model.learn`` with SB3's progress bar on a terminal and :class:`ProgressLines` off it."""
+    bar = progress and interactive()
+    extra = [ProgressLines()] if progress and not bar else []
+    return model.learn(total_timesteps=timesteps, callback=CallbackList([*callbacks, *extra]), progress_bar=bar)
+
+
 def train(timesteps: int, num_envs: int = 64, seed: int = 0, out: str | pathlib.Path = "out/train", algo: str = "ppo",
           checkpoint_every: int = 500_000, server: Server | None = None, progress: bool = True, task: str = "FeedControl",
           **ppo_kwargs) -> dict[str, Any]:
@@ -167,7 +205,7 @@ def train(timesteps: int, num_envs: int = 64, seed: int = 0, out: str | pathlib.
         curve = LearningCurve()
         checkpoints = CheckpointCallback(save_freq=max(1, checkpoint_every // num_envs), save_path=str(out / "checkpoints"), name_prefix=algo)
         start = time.monotonic()
-        model.learn(total_timesteps=timesteps, callback=CallbackList([curve, checkpoints]), progress_bar=progress)
+        learn(model, timesteps, [curve, checkpoints], progress)
         wall = time.monotonic() - start
         model.save(out / "model.zip")
         env.close()

@@ -1,0 +1,51 @@
+"""Run by scripts/wheel_check.sh with the Python of a fresh venv where only the wheel (and its
+base dependencies) is installed, from a directory outside the checkout, with no cargo on
+PATH and no OSTEODRILL_SERVER: what a user gets from `pip install osteodrill-….whl`.
+Not collected by pytest (no test_ prefix)."""
+
+import os
+import pathlib
+import subprocess
+import sys
+
+import gymnasium
+import numpy as np
+
+import osteodrill
+
+assert "OSTEODRILL_SERVER" not in os.environ
+package = pathlib.Path(osteodrill.__file__).parent
+binary = osteodrill.find_server_binary()
+assert binary == package / "bin" / "osteodrill-server", f"the server came from {binary}, not the wheel"
+
+env = gymnasium.make("osteodrill/FeedControl-v1")
+obs, _ = env.reset(seed=0)
+obs, reward, *_ = env.step(np.array([-0.2, 0.0], dtype=np.float32))
+assert obs.shape == (22,) and np.isfinite(reward)
+assert env.unwrapped._backend.client.server_info().server_version == osteodrill.__version__
+env.close()
+print(f"wheel: osteodrill {osteodrill.__version__}, server {binary}: make/reset/step ok")
+
+
+def run(*args):
+    r = subprocess.run([sys.executable, "-m", "osteodrill", *args], capture_output=True, text=True, timeout=900)
+    assert "Traceback" not in r.stdout + r.stderr, r.stdout + r.stderr
+    return r
+
+
+# Every command from the base install: a table, or one line naming the extra.
+r = run("evaluate", "constant_feed", "--episodes", "8")
+assert r.returncode == 0 and "success_rate" in r.stdout, r.stdout + r.stderr
+r = run("bench-detectors", "--episodes", "10", "--detectors", "none,kalman", "--out", "bench")
+assert r.returncode == 0 and "kalman" in r.stdout, r.stdout + r.stderr
+assert "no bench/overshoot.png: matplotlib is not installed (pip install 'osteodrill[plot]')" in r.stdout, r.stdout
+assert pathlib.Path("bench/detectors.json").exists()
+# Off a terminal, progress is a few lines, not a redrawn bar.
+assert len(r.stderr.splitlines()) <= 12 and "\r" not in r.stderr, r.stderr
+for command in (["train", "--timesteps", "64"], ["train-detector", "--episodes", "10"]):
+    r = run(*command)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "pip install 'osteodrill[sb3]'" in lines[0], r.stdout + r.stderr
+r = run("demo", "--eval-episodes", "8", "--out", "demo")
+assert r.returncode == 0 and "constant_feed" in r.stdout and "osteodrill[sb3]" in r.stdout, r.stdout + r.stderr
+print("wheel: evaluate, bench-detectors, demo run from the base install; train and train-detector name their extra")
