@@ -7,7 +7,7 @@ cd "$(dirname "$0")/.."
 cargo test --workspace --locked
 cargo build --release --locked -p osteodrill-server
 source scripts/venv.sh test,sb3,plot,clients
-"$PY" -m pytest -q python-client/tests tests
+"$PY" -m pytest -q python-client/tests tests examples
 # The wheel with the server inside, installed as a user would: fresh venv, no Rust, no checkout.
 PY="$PY" bash scripts/wheel.sh
 bash scripts/wheel_check.sh

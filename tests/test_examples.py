@@ -1,0 +1,39 @@
+"""The examples a user copies from run as written (examples/test_*.py run in pytest itself).
+Each uses the process's shared server, and leaves none behind."""
+
+import importlib.util
+import pathlib
+
+import pytest
+
+EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples"
+
+
+def load(name):
+    spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_cleanrl_ppo_runs_and_reports(capsys, one_shared_server):
+    pytest.importorskip("torch", reason="torch is not installed (pip install osteodrill[sb3])")
+    result = load("cleanrl_ppo").main(["--total-timesteps", "2048", "--num-envs", "8", "--num-steps", "32"])
+    out = capsys.readouterr().out
+    # 2048 steps in batches of 8 × 32: 8 updates, the first and the last reported.
+    assert "update 1/8: 256 steps" in out and "update 8/8: 2048 steps" in out
+    assert result["episodes"] == 0  # episodes last up to 3000 steps: none ends in 256 per env
+
+
+def test_torchrl_example(one_shared_server):
+    pytest.importorskip("torchrl", reason="TorchRL is not installed (pip install torchrl)")
+    result = load("torchrl_env").main()
+    assert result == {"single": (100,), "batch": (16, 50)}
+
+
+def test_custom_detector_example_shows_what_the_naive_rule_misses(one_shared_server):
+    result = load("custom_detector").main(["--episodes", "10"])
+    naive, kalman = result.summary["half_peak_drop(0.5)"], result.summary["kalman"]
+    assert naive["episodes"] == kalman["episodes"] == 10
+    # As its docstring says: the marrow's drop sets the naive rule off.
+    assert naive["false_alarm_rate"] > kalman["false_alarm_rate"]
