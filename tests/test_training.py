@@ -113,3 +113,11 @@ def test_train_command_writes_model_curve_table_and_plots(tmp_path):
     for site, rows in result["table"].items():
         assert set(rows) == {"ppo", "constant_feed", "force_limited"}, site
         assert 0.0 <= rows["ppo"]["success_rate"] <= 1.0
+    # The saved model, through `evaluate`, on the same held-out bones: the table's numbers.
+    cmd = [sys.executable, "-m", "osteodrill", "evaluate", str(out / "model.zip"), "constant_feed", "--episodes", "4",
+           "--site", "femur", "--json", str(tmp_path / "eval.json")]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    evaluated = json.loads((tmp_path / "eval.json").read_text())
+    for name, row in (("ppo", evaluated[str(out / "model.zip")]), ("constant_feed", evaluated["constant_feed"])):
+        assert {k: row[k] for k in result["table"]["femur"][name]} == result["table"]["femur"][name], name
