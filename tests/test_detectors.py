@@ -21,7 +21,7 @@ def test_same_seeds_same_table(server):
 
 @pytest.mark.parametrize("name", [d for d in det.BUILTIN if d != "none"])
 def test_each_builtin_catches_breakthrough_on_a_clean_bone(name, server):
-    # The MODEL.md default bone, no texture, no sensor noise: every detector must stop after
+    # The docs/model.md default bone, no texture, no sensor noise: every detector must stop after
     # onset, before the critical structure, well short of the hand's plunge.
     r = det.benchmark([name], episodes=6, seed=0, sites=("generic",), osteoporotic=False, server=server, config=CLEAN)
     m = r.summary[name]

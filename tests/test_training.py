@@ -58,7 +58,7 @@ def test_baselines_are_reproducible(server):
         assert json.dumps(a.records, sort_keys=True) == json.dumps(b.records, sort_keys=True)
 
 
-#: The MODEL.md default bone (5 mm cortices, 10 mm cancellous, no texture), no sensor noise.
+#: The docs/model.md default bone (5 mm cortices, 10 mm cancellous, no texture), no sensor noise.
 DEFAULT_BONE = {"bone": {"randomize": False}, "sensors": {"noise_scale": 0.0}}
 
 

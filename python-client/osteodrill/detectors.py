@@ -48,7 +48,7 @@ FEATURES = 21
 
 BUILTIN = ("none", "thrust_threshold", "thrust_derivative", "torque_drop", "kalman", "cusum")
 SITES = ("generic", "femur", "tibia", "humerus", "pedicle")
-#: The osteoporosis factor range of the osteoporotic variants (MODEL.md §4: 0.5–1).
+#: The osteoporosis factor range of the osteoporotic variants (docs/model.md §4: 0.5–1).
 OSTEOPOROTIC = (0.5, 0.7)
 
 METRICS = ("episodes", "detection_rate", "false_alarm_rate", "miss_rate", "overshoot_mean_mm", "overshoot_p50_mm",
@@ -209,7 +209,7 @@ def benchmark(detectors: Iterable = BUILTIN, episodes: int = 1000, seed: int = 0
 def plunge_distribution(episodes: int = 500, seed: int = 0, server: Server | None = None) -> dict[str, Any]:
     """The hand alone (no detector) on the generic preset with the critical structure moved
     out of reach (40 mm), so no plunge is cut short: the plunge depth past breakthrough
-    completion, and the hand parameters that produce it (MODEL.md §4: 5–13 mm measured for
+    completion, and the hand parameters that produce it (docs/model.md §4: 5–13 mm measured for
     experienced hands)."""
     tables = {"bone": {"site": "generic", "critical_distance_m": [0.04, 0.04]}, "detector": {"kind": "none"}}
     own = server is None
