@@ -1,7 +1,7 @@
 //! Between the simulation's types and the wire's: specs, tensors, step and reset results.
 
-use osteodrill_sim::batch::BatchView;
-use osteodrill_sim::task::FieldSpec;
+use osteodrill_sim::engine::BatchView;
+use osteodrill_sim::tasks::task::FieldSpec;
 use osteodrill_sim::{EnvSpec, Space, StepInfo};
 use std::collections::HashMap;
 

@@ -1,8 +1,8 @@
 //! The `scenario` subcommand: run a scenario of `osteodrill_sim::scenario`, write its CSV and plot.
 
 use anyhow::{Context, Result};
-use osteodrill_sim::bone::Layer;
-use osteodrill_sim::rig::CycleSample;
+use osteodrill_sim::physics::bone::Layer;
+use osteodrill_sim::physics::rig::CycleSample;
 use osteodrill_sim::{scenario, ModelConfig};
 use plotters::style::RGBColor;
 use serde::Serialize;

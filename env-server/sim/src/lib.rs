@@ -14,26 +14,20 @@
 //!
 //! Units are SI throughout; names carry the unit where it could be misread.
 
-pub mod batch;
-pub mod bone;
-pub mod breakthrough;
-pub mod detector;
+pub mod engine;
 pub mod error;
-pub mod feed_control;
-mod felt;
-pub mod params;
-pub mod rig;
+pub mod physics;
 pub mod scenario;
-pub mod task;
+pub mod tasks;
 
 use rand::SeedableRng;
 
-pub use batch::{AnyBatch, AutoresetMode, Batch, BatchView, Seeds};
-pub use breakthrough::Breakthrough;
+pub use engine::{AnyBatch, AutoresetMode, Batch, BatchView, Seeds};
 pub use error::{ConfigError, SimError};
-pub use feed_control::FeedControl;
-pub use params::ModelConfig;
-pub use task::{EnvSpec, EpisodeRng, Space, StepInfo, Task};
+pub use physics::params::ModelConfig;
+pub use tasks::breakthrough::Breakthrough;
+pub use tasks::feed_control::FeedControl;
+pub use tasks::task::{EnvSpec, EpisodeRng, Space, StepInfo, Task};
 
 /// Names of the tasks [`make_batch`] knows.
 pub const TASKS: [&str; 2] = ["FeedControl", "Breakthrough"];

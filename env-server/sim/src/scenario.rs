@@ -4,9 +4,9 @@
 
 use std::f64::consts::PI;
 
-use crate::bone::Bone;
-use crate::params::{FeedMode, MasterMode, ModelConfig};
-use crate::rig::{CycleSample, Rig, RigInput};
+use crate::physics::bone::Bone;
+use crate::physics::params::{FeedMode, MasterMode, ModelConfig};
+use crate::physics::rig::{CycleSample, Rig, RigInput};
 
 /// The trigger input of `paper-idle` (the paper's Fig. 4 is lost; this is ours), rad:
 /// rest, a ramp to 0.1 rad, a step to 0.2 rad, a ramp down to 0.05 rad, release.

@@ -112,10 +112,10 @@ fn golden_trajectory() {
     // and record the new hash beside the new version here.
     let hash = |bytes: Vec<u8>| format!("{:x}", Sha256::digest(bytes));
     let (version, golden) = GOLDEN_FEED_CONTROL;
-    assert_eq!(osteodrill_sim::feed_control::VERSION, version, "FeedControl's version moved: record its golden hash");
+    assert_eq!(osteodrill_sim::tasks::feed_control::VERSION, version, "FeedControl's version moved: record its golden hash");
     assert_eq!(hash(feed_run(4, 7, 2, 300)), golden, "FeedControl-v{version} trajectory moved: bump its version");
     let (version, golden) = GOLDEN_BREAKTHROUGH;
-    assert_eq!(osteodrill_sim::breakthrough::VERSION, version, "Breakthrough's version moved: record its golden hash");
+    assert_eq!(osteodrill_sim::tasks::breakthrough::VERSION, version, "Breakthrough's version moved: record its golden hash");
     assert_eq!(hash(breakthrough_run(3, 7, 2, 600)), golden, "Breakthrough-v{version} trajectory moved: bump its version");
 }
 

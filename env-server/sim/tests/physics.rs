@@ -1,8 +1,8 @@
 //! MODEL.md §6 invariants and the §4 default check, against numbers derived by hand.
 
-use osteodrill_sim::bone::{Bone, Layer};
-use osteodrill_sim::params::{MasterMode, ModelConfig, TorqueSensing, VelocityController};
-use osteodrill_sim::rig::{CycleSample, Rig, RigInput};
+use osteodrill_sim::physics::bone::{Bone, Layer};
+use osteodrill_sim::physics::params::{MasterMode, ModelConfig, TorqueSensing, VelocityController};
+use osteodrill_sim::physics::rig::{CycleSample, Rig, RigInput};
 use osteodrill_sim::scenario;
 use std::f64::consts::PI;
 

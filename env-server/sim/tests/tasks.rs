@@ -1,6 +1,6 @@
 //! The two tasks' rewards and episode ends, driven by scripted policies.
 
-use osteodrill_sim::bone::Layer;
+use osteodrill_sim::physics::bone::Layer;
 use osteodrill_sim::{AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfig, Seeds, StepInfo, Task};
 
 /// Feed 2 mm/s at 1000 rpm: a = 2/5·2 − 1 = −0.2 and a = 0.10472/0.21·2 − 1 = −0.0026.
@@ -398,7 +398,7 @@ fn breakthrough_observation_tables_in_the_docs_match_the_spec() {
     assert_eq!(shape, &vec![BT + 21]);
     let num = |c: &str| c.replace('−', "-").parse::<f32>().unwrap_or_else(|_| panic!("{c}"));
     let (mut window_rows, mut feature_rows) = (0, 0);
-    for line in include_str!("../src/breakthrough.rs").lines() {
+    for line in include_str!("../src/tasks/breakthrough.rs").lines() {
         let Some(row) = line.strip_prefix("//! |") else { continue };
         let cells: Vec<&str> = row.split('|').map(str::trim).collect();
         if let Ok(column) = cells[0].parse::<usize>() {

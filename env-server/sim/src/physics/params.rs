@@ -788,11 +788,11 @@ pub struct ModelConfig {
     pub thermal: ThermalParams,
     pub bone: BoneParams,
     /// Rewards and episode end of the `FeedControl` task.
-    pub feed_control: crate::feed_control::FeedControlParams,
+    pub feed_control: crate::tasks::feed_control::FeedControlParams,
     /// Stop, rewards and episode end of the `Breakthrough` task.
-    pub breakthrough: crate::breakthrough::BreakthroughParams,
+    pub breakthrough: crate::tasks::breakthrough::BreakthroughParams,
     /// The built-in breakthrough detector of the `Breakthrough` task.
-    pub detector: crate::detector::DetectorParams,
+    pub detector: crate::tasks::detector::DetectorParams,
 }
 
 impl ModelConfig {

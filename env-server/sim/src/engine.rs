@@ -12,7 +12,7 @@
 use rayon::prelude::*;
 
 use crate::error::SimError;
-use crate::task::{Env, EnvSpec, Space, StepInfo, Task};
+use crate::tasks::task::{Env, EnvSpec, Space, StepInfo, Task};
 
 /// What happens to an env whose episode ended (Gymnasium's `AutoresetMode`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

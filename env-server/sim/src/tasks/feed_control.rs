@@ -139,10 +139,10 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
-use crate::felt::{Felt, BEHIND, RESISTANCE_BOUNDS};
-use crate::params::{FeedMode, MasterMode, ModelConfig};
-use crate::rig::RigInput;
-use crate::task::{bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
+use crate::tasks::felt::{Felt, BEHIND, RESISTANCE_BOUNDS};
+use crate::physics::params::{FeedMode, MasterMode, ModelConfig};
+use crate::physics::rig::RigInput;
+use crate::tasks::task::{bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
 
 /// Environment version (see the version history above).
 pub const VERSION: u32 = 1;
@@ -244,7 +244,7 @@ impl FeedControlParams {
             ("injury_penalty", self.injury_penalty, 0.0, 1e6),
             ("necrosis_penalty", self.necrosis_penalty, 0.0, 1e6),
         ];
-        crate::params::check_all("feed_control", &checks)
+        crate::physics::params::check_all("feed_control", &checks)
     }
 }
 

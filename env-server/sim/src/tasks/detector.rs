@@ -19,7 +19,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
-use crate::rig::CycleSample;
+use crate::physics::rig::CycleSample;
 
 /// Which detector runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -206,7 +206,7 @@ impl DetectorParams {
             ("cusum.threshold_n", self.cusum.threshold_n, pos, 1e7),
             ("cusum.mean_s", self.cusum.mean_s, 1e-3, 100.0),
         ];
-        crate::params::check_all("detector", &checks)
+        crate::physics::params::check_all("detector", &checks)
     }
 }
 

@@ -12,8 +12,8 @@ use rand_distr::StandardNormal;
 use serde::Serialize;
 use std::f64::consts::PI;
 
-use crate::bone::Bone;
-use crate::params::{FeedMode, MasterMode, ModelConfig, SensorChannel, TorqueSensing, VelocityController};
+use crate::physics::bone::Bone;
+use crate::physics::params::{FeedMode, MasterMode, ModelConfig, SensorChannel, TorqueSensing, VelocityController};
 
 /// Below this speed the cutting formulas use this value instead of ω, rad/s: F_t and M_r
 /// divide by ω, and at ω → 0 with v > 0 the force grows without bound (MODEL.md §3). The

@@ -22,7 +22,7 @@ use rand_distr::StandardNormal;
 use serde::Serialize;
 use std::f64::consts::PI;
 
-use crate::params::{BoneParams, DrillBitParams, MaterialParams, Site};
+use crate::physics::params::{BoneParams, DrillBitParams, MaterialParams, Site};
 
 /// The layer under the drill apex (ground truth).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
@@ -366,7 +366,7 @@ impl Bone {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::params::ModelConfig;
+    use crate::physics::params::ModelConfig;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -436,7 +436,7 @@ mod tests {
         assert!(along >= 4e-3 / 0.5f64.cos() - 1e-12 && along <= 6e-3 / 0.5f64.cos() + 1e-12, "{along}");
     }
 
-    use crate::params::Interval;
+    use crate::physics::params::Interval;
 
     #[test]
     fn texture_scatter_matches_its_std() {

@@ -134,12 +134,12 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
-use crate::detector::{Detector, LowPass};
+use crate::tasks::detector::{Detector, LowPass};
 use crate::error::ConfigError;
-use crate::felt::{Felt, LayerEvent, BEHIND};
-use crate::params::{FeedMode, MasterMode, ModelConfig, SensorChannel};
-use crate::rig::{CycleSample, RigInput};
-use crate::task::{Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
+use crate::tasks::felt::{Felt, LayerEvent, BEHIND};
+use crate::physics::params::{FeedMode, MasterMode, ModelConfig, SensorChannel};
+use crate::physics::rig::{CycleSample, RigInput};
+use crate::tasks::task::{Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
 
 /// Environment version (see the version history above).
 pub const VERSION: u32 = 1;
@@ -209,7 +209,7 @@ impl BreakthroughParams {
             ("miss_penalty", self.miss_penalty, 0.0, 1e6),
             ("overshoot_per_m", self.overshoot_per_m, 0.0, 1e6),
         ];
-        crate::params::check_all("breakthrough", &checks)
+        crate::physics::params::check_all("breakthrough", &checks)
     }
 }
 

@@ -2,16 +2,16 @@
 //! every step reports, and the drilling core both tasks share.
 //!
 //! As in EnvPool, an environment implements only `reset` and `step`; seeding, autoreset and
-//! batching live in [`crate::batch`], once.
+//! batching live in [`crate::engine`], once.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::borrow::Cow;
 
-use crate::bone::{Bone, Layer};
-use crate::params::{ModelConfig, SensorChannel};
-use crate::rig::{CycleSample, Rig, RigInput};
+use crate::physics::bone::{Bone, Layer};
+use crate::physics::params::{ModelConfig, SensorChannel};
+use crate::physics::rig::{CycleSample, Rig, RigInput};
 
 /// The random stream of one episode (see [`crate::episode_rng`]).
 pub type EpisodeRng = ChaCha8Rng;

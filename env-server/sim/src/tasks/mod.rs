@@ -1,0 +1,14 @@
+//! The tasks layer, above physics: what a task is ([`task`]), the drilling core they share,
+//! what a driller remembers of the bone (`felt`), the breakthrough [`detector`], and the two
+//! tasks, [`feed_control`] and [`breakthrough`], each with its own parameter table. It imports
+//! [`crate::physics`], [`crate::error`] and itself; never the engine or the configuration.
+
+pub mod breakthrough;
+pub mod detector;
+pub mod feed_control;
+mod felt;
+pub mod task;
+
+pub use breakthrough::Breakthrough;
+pub use feed_control::FeedControl;
+pub use task::{Env, EnvSpec, EpisodeRng, Space, StepInfo, Task};
