@@ -4,7 +4,7 @@ A detector is one of:
 
 - the name of a built-in (:data:`BUILTIN`), run by the server at 1 kHz on the sensor
   readings (parameters: the ``[detector]`` table, documented in the server's
-  ``osteodrill_sim::detector``);
+  ``osteodrill_sim::tasks::detector``);
 - a Python callable ``detector(window) -> alarm``: ``window`` is shape (N, 10, 5) — every
   1 kHz sample of the last 10 ms of thrust_n, torque_nm, omega_rad_s, current_a, depth_m,
   in SI units (the observation's window times the sensors' full scales) — and ``alarm`` a

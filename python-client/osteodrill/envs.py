@@ -6,7 +6,7 @@
 the server's spec; the simulation, seeding and autoreset live in the server.
 
 Model configuration is given as keyword arguments named by its tables (see
-``osteodrill_sim::params``), e.g. ``bone={"site": "pedicle"}, sensors={"noise_scale": 2.0}``,
+``osteodrill_sim::config``), e.g. ``bone={"site": "pedicle"}, sensors={"noise_scale": 2.0}``,
 or as ``config=`` (a TOML string or a mapping of tables).
 """
 
@@ -144,7 +144,7 @@ def _info_dict(info: Mapping[str, np.ndarray], i: int) -> dict[str, Any]:
 class OsteodrillEnv(gymnasium.Env):
     """One osteodrill environment. The task's own docs (observation and action tables,
     rewards, episode end) are in the spec (``env.unwrapped.spec_proto``) and the repository's
-    ``env-server/sim/src/<task>.rs``.
+    ``env-server/sim/src/tasks/<task>.rs``.
 
     Args:
         task: ``"FeedControl"`` or ``"Breakthrough"``.

@@ -8,7 +8,8 @@
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use osteodrill_server::proto::{self, osteodrill_client::OsteodrillClient, DataType};
 use osteodrill_server::{serve, ServeConfig};
-use osteodrill_sim::{AutoresetMode, Batch, FeedControl, ModelConfig, Seeds};
+use osteodrill_sim::tasks::feed_control::FeedControlParams;
+use osteodrill_sim::{AutoresetMode, Batch, FeedControl, PhysicsParams, Seeds};
 use std::time::{Duration, Instant};
 use tokio::runtime::Runtime;
 use tokio::sync::mpsc;
@@ -56,7 +57,7 @@ fn wire(c: &mut Criterion) {
     for &n in &SIZES {
         group.throughput(Throughput::Elements(n as u64));
 
-        let mut batch = Batch::new(FeedControl::new(&ModelConfig::default()), n, 0, AutoresetMode::SameStep).unwrap();
+        let mut batch = Batch::new(FeedControl::new(&PhysicsParams::default(), &FeedControlParams::default()), n, 0, AutoresetMode::SameStep).unwrap();
         batch.reset(Seeds::Base(0), None).unwrap();
         let a = actions(n);
         group.bench_with_input(BenchmarkId::new("in_process", n), &n, |b, _| b.iter(|| batch.step(&a).unwrap()));

@@ -106,7 +106,7 @@ struct ScenarioArgs {
     /// Seed of the bone (`drill` only).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// TOML file overriding model parameters (see the `osteodrill_sim::physics::params` docs).
+    /// TOML file overriding model parameters (see the `osteodrill_sim::config` docs).
     #[arg(long)]
     config: Option<PathBuf>,
 }

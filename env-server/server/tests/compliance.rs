@@ -7,7 +7,8 @@
 //! thread counts, shutdown) start their own server with the flags they need.
 
 use osteodrill_server::proto::{self, osteodrill_client::OsteodrillClient, DataType};
-use osteodrill_sim::{AutoresetMode, Batch, FeedControl, ModelConfig, Seeds};
+use osteodrill_sim::tasks::feed_control::FeedControlParams;
+use osteodrill_sim::{AutoresetMode, Batch, FeedControl, PhysicsParams, Seeds};
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -141,7 +142,7 @@ async fn feed_trajectory(c: &mut OsteodrillClient<Channel>, n: u32, seed: u64, s
 
 /// The same trajectory from the in-process batch.
 fn feed_trajectory_in_process(n: usize, seed: u64, steps: usize) -> Vec<(Vec<f32>, Vec<f32>, Vec<f64>)> {
-    let mut b = Batch::new(FeedControl::new(&ModelConfig::default()), n, seed, AutoresetMode::SameStep).unwrap();
+    let mut b = Batch::new(FeedControl::new(&PhysicsParams::default(), &FeedControlParams::default()), n, seed, AutoresetMode::SameStep).unwrap();
     b.reset(Seeds::Base(seed), None).unwrap();
     (0..steps)
         .map(|t| {
@@ -372,7 +373,7 @@ async fn two_clients_stepping_one_session_are_served_in_turn() {
         t.await.unwrap();
     }
     let last = step(&mut c, &id, vec![n, 2], &action).await.unwrap();
-    let mut b = Batch::new(FeedControl::new(&ModelConfig::default()), n as usize, 5, AutoresetMode::SameStep).unwrap();
+    let mut b = Batch::new(FeedControl::new(&PhysicsParams::default(), &FeedControlParams::default()), n as usize, 5, AutoresetMode::SameStep).unwrap();
     b.reset(Seeds::Base(5), None).unwrap();
     for _ in 0..121 {
         b.step(&action).unwrap();

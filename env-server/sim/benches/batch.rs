@@ -27,8 +27,8 @@ fn bench_task<T: Task>(c: &mut Criterion, name: &str, task: impl Fn() -> T, acti
 fn batch_step(c: &mut Criterion) {
     let cfg = ModelConfig::default();
     // Feed at 2 mm/s (a = −0.2 of 5 mm/s) and 1000 rpm (a ≈ 0: 0.105 rad of 0.21).
-    bench_task(c, "feed_control_step", || FeedControl::new(&cfg), &[-0.2, -0.003]);
-    bench_task(c, "breakthrough_step", || Breakthrough::new(&cfg), &[0.0]);
+    bench_task(c, "feed_control_step", || FeedControl::new(&cfg.physics(), &cfg.feed_control), &[-0.2, -0.003]);
+    bench_task(c, "breakthrough_step", || Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), &[0.0]);
 }
 
 criterion_group!(benches, batch_step);

@@ -1,7 +1,7 @@
 //! The batch engine: N environments of one task stepped in parallel into flat buffers.
 //!
 //! - **Seeding.** Env i has a seed s_i (s + i for a batch seeded s, or given per env) and an
-//!   episode counter k; episode k draws everything from [`crate::episode_rng`]`(s_i, k)`.
+//!   episode counter k; episode k draws everything from [`episode_rng`]`(s_i, k)`.
 //!   Results therefore depend on (s, i, k) alone: bit-identical for any thread count, any
 //!   split of the batch and any order of requests.
 //! - **Autoreset** in Gymnasium's three modes ([`AutoresetMode`]).
@@ -11,8 +11,25 @@
 
 use rayon::prelude::*;
 
+use crate::config::ModelConfig;
 use crate::error::SimError;
-use crate::tasks::task::{Env, EnvSpec, Space, StepInfo, Task};
+use crate::tasks::breakthrough::Breakthrough;
+use crate::tasks::feed_control::FeedControl;
+use crate::tasks::task::{episode_rng, Env, EnvSpec, Space, StepInfo, Task};
+
+/// Names of the tasks [`make_batch`] knows.
+pub const TASKS: [&str; 2] = ["FeedControl", "Breakthrough"];
+
+/// A batch of the named task. Validates `config` first.
+pub fn make_batch(task: &str, config: &ModelConfig, num_envs: usize, seed: u64, mode: AutoresetMode) -> Result<Box<dyn AnyBatch>, SimError> {
+    config.validate()?;
+    let physics = config.physics();
+    Ok(match task {
+        "FeedControl" => Box::new(Batch::new(FeedControl::new(&physics, &config.feed_control), num_envs, seed, mode)?),
+        "Breakthrough" => Box::new(Batch::new(Breakthrough::new(&physics, &config.breakthrough, &config.detector), num_envs, seed, mode)?),
+        other => return Err(SimError::UnknownTask(other.to_string())),
+    })
+}
 
 /// What happens to an env whose episode ended (Gymnasium's `AutoresetMode`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -60,7 +77,7 @@ impl<E: Env> Slot<E> {
         let k = self.next_episode;
         self.next_episode += 1;
         self.status = Status::Running;
-        self.env.reset(crate::episode_rng(self.seed, k), obs)
+        self.env.reset(episode_rng(self.seed, k), obs)
     }
 }
 

@@ -4,9 +4,11 @@
 
 use std::f64::consts::PI;
 
+use crate::config::ModelConfig;
 use crate::physics::bone::Bone;
-use crate::physics::params::{FeedMode, MasterMode, ModelConfig};
+use crate::physics::params::{FeedMode, MasterMode};
 use crate::physics::rig::{CycleSample, Rig, RigInput};
+use crate::tasks::task::episode_rng;
 
 /// The trigger input of `paper-idle` (the paper's Fig. 4 is lost; this is ours), rad:
 /// rest, a ramp to 0.1 rad, a step to 0.2 rad, a ramp down to 0.05 rad, release.
@@ -45,19 +47,19 @@ pub const LOAD_DURATION_S: f64 = 2.5;
 
 /// A rig in position mode with its apex held in air (no cutting), for the paper scenarios.
 fn air_rig(config: &ModelConfig) -> (Rig, Bone) {
-    let mut cfg = *config;
+    let mut cfg = config.physics();
     cfg.master.mode = MasterMode::Position;
     cfg.feed.mode = FeedMode::FeedRate;
     let mut bone = Bone::new(&cfg.bit);
     let mut bone_cfg = cfg.bone;
     bone_cfg.randomize = false;
-    bone.generate(&bone_cfg, &cfg.bit, &mut crate::episode_rng(0, 0));
+    bone.generate(&bone_cfg, &cfg.bit, &mut episode_rng(0, 0));
     (Rig::new(&cfg), bone)
 }
 
 fn run(config: &ModelConfig, duration_s: f64, input: impl Fn(f64) -> RigInput) -> Vec<CycleSample> {
     let (mut rig, bone) = air_rig(config);
-    let mut rng = crate::episode_rng(0, 0);
+    let mut rng = episode_rng(0, 0);
     let cycles = (duration_s / config.timing.haptic_period_s).round() as usize;
     let mut out = Vec::with_capacity(cycles);
     for _ in 0..cycles {
@@ -95,10 +97,10 @@ pub struct DrillRun {
 /// 1000 rpm (feed-rate mode) from the start position until 5 mm past breakthrough
 /// completion or the critical structure, whichever comes first.
 pub fn drill(config: &ModelConfig, seed: u64) -> DrillRun {
-    let mut cfg = *config;
+    let mut cfg = config.physics();
     cfg.master.mode = MasterMode::Position;
     cfg.feed.mode = FeedMode::FeedRate;
-    let mut rng = crate::episode_rng(seed, 0);
+    let mut rng = episode_rng(seed, 0);
     let mut bone = Bone::new(&cfg.bit);
     bone.generate(&cfg.bone, &cfg.bit, &mut rng);
     let mut rig = Rig::new(&cfg);

@@ -1,7 +1,10 @@
 //! The batch engine: determinism across threads and splits, seeding, autoreset modes,
 //! validation, and a golden trajectory.
 
-use osteodrill_sim::{AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfig, Seeds, SimError, Space, Task};
+use osteodrill_sim::tasks::breakthrough::BreakthroughParams;
+use osteodrill_sim::tasks::detector::DetectorParams;
+use osteodrill_sim::tasks::feed_control::FeedControlParams;
+use osteodrill_sim::{AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfig, PhysicsParams, Seeds, SimError, Space, Task};
 use sha2::{Digest, Sha256};
 
 /// A deterministic action for env `i` at step `t` (varied, so that envs differ).
@@ -36,7 +39,7 @@ fn trajectory<T: Task>(batch: &mut Batch<T>, steps: usize, first_env: usize, act
 fn feed_run(n: usize, seed: u64, threads: usize, steps: usize) -> Vec<u8> {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     pool.install(|| {
-        let mut b = Batch::new(FeedControl::new(&ModelConfig::default()), n, seed, AutoresetMode::SameStep).unwrap();
+        let mut b = Batch::new(FeedControl::new(&PhysicsParams::default(), &FeedControlParams::default()), n, seed, AutoresetMode::SameStep).unwrap();
         b.reset(Seeds::Base(seed), None).unwrap();
         trajectory(&mut b, steps, seed as usize, feed_actions)
     })
@@ -45,7 +48,7 @@ fn feed_run(n: usize, seed: u64, threads: usize, steps: usize) -> Vec<u8> {
 fn breakthrough_run(n: usize, seed: u64, threads: usize, steps: usize) -> Vec<u8> {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     pool.install(|| {
-        let mut b = Batch::new(Breakthrough::new(&ModelConfig::default()), n, seed, AutoresetMode::NextStep).unwrap();
+        let mut b = Batch::new(Breakthrough::new(&PhysicsParams::default(), &BreakthroughParams::default(), &DetectorParams::default()), n, seed, AutoresetMode::NextStep).unwrap();
         b.reset(Seeds::Base(seed), None).unwrap();
         // Env i stops at step 300 + 50·i: some false alarms, some late stops.
         trajectory(&mut b, steps, seed as usize, |n, t, first| (0..n).map(|i| ((t >= 300 + 50 * (first + i)) as u8) as f32).collect())
@@ -69,7 +72,7 @@ fn bit_identical_across_batch_splits() {
     let steps = 120;
     let cfg = ModelConfig::default();
     let run = |n: usize, seed: u64| {
-        let mut b = Batch::new(FeedControl::new(&cfg), n, seed, AutoresetMode::SameStep).unwrap();
+        let mut b = Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), n, seed, AutoresetMode::SameStep).unwrap();
         b.reset(Seeds::Base(seed), None).unwrap();
         let mut obs = Vec::new();
         for t in 0..steps {
@@ -80,7 +83,7 @@ fn bit_identical_across_batch_splits() {
     };
     let whole = run(12, 100);
     let (a, b) = (run(5, 100), run(7, 105));
-    let obs_len = FeedControl::new(&cfg).spec().observation.flat_len();
+    let obs_len = FeedControl::new(&cfg.physics(), &cfg.feed_control).spec().observation.flat_len();
     for t in 0..steps {
         let joined: Vec<f32> = a[t].0.iter().chain(&b[t].0).copied().collect();
         assert_eq!(whole[t].0, joined, "obs differ at step {t}");
@@ -95,7 +98,7 @@ fn different_seeds_differ_and_per_env_seeds_match_base_seeds() {
     assert_ne!(feed_run(4, 1, 1, 50), feed_run(4, 2, 1, 50));
     let cfg = ModelConfig::default();
     let obs_after = |seeds: Seeds| {
-        let mut b = Batch::new(FeedControl::new(&cfg), 3, 0, AutoresetMode::SameStep).unwrap();
+        let mut b = Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 3, 0, AutoresetMode::SameStep).unwrap();
         b.reset(seeds, None).unwrap();
         for t in 0..80 {
             b.step(&feed_actions(3, t, 0)).unwrap();
@@ -143,7 +146,7 @@ fn stop_until_done<T: Task>(b: &mut Batch<T>) -> usize {
 #[test]
 fn same_step_autoreset_keeps_the_final_observation() {
     let cfg = ModelConfig::default();
-    let mut b = one_env_batch(Breakthrough::new(&cfg), AutoresetMode::SameStep);
+    let mut b = one_env_batch(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), AutoresetMode::SameStep);
     stop_until_done(&mut b);
     let v = b.view();
     assert!(v.final_mask[0]);
@@ -163,7 +166,7 @@ fn same_step_autoreset_keeps_the_final_observation() {
 #[test]
 fn next_step_autoreset_resets_on_the_following_step() {
     let cfg = ModelConfig::default();
-    let mut b = one_env_batch(Breakthrough::new(&cfg), AutoresetMode::NextStep);
+    let mut b = one_env_batch(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), AutoresetMode::NextStep);
     stop_until_done(&mut b);
     let terminal_obs = b.view().obs.to_vec();
     assert!(!b.view().final_mask[0]);
@@ -173,7 +176,7 @@ fn next_step_autoreset_resets_on_the_following_step() {
     assert_ne!(v.obs, &terminal_obs[..]);
     assert_eq!(v.episode[0], 1);
     // The new episode is episode 1 of seed 3, the same as a fresh batch's second episode.
-    let mut c = one_env_batch(Breakthrough::new(&cfg), AutoresetMode::NextStep);
+    let mut c = one_env_batch(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), AutoresetMode::NextStep);
     stop_until_done(&mut c);
     c.step(&[0.0]).unwrap();
     assert_eq!(b.view().obs, c.view().obs);
@@ -182,7 +185,7 @@ fn next_step_autoreset_resets_on_the_following_step() {
 #[test]
 fn disabled_autoreset_refuses_ended_envs_until_a_masked_reset() {
     let cfg = ModelConfig::default();
-    let task = Breakthrough::new(&cfg);
+    let task = Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector);
     let len = task.spec().observation.flat_len();
     let mut b = Batch::new(task, 2, 0, AutoresetMode::Disabled).unwrap();
     b.reset(Seeds::Base(0), None).unwrap();
@@ -208,12 +211,12 @@ fn disabled_autoreset_refuses_ended_envs_until_a_masked_reset() {
 #[test]
 fn bad_requests_are_refused_and_change_nothing() {
     let cfg = ModelConfig::default();
-    let mut fresh = Batch::new(FeedControl::new(&cfg), 2, 0, AutoresetMode::SameStep).unwrap();
+    let mut fresh = Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 2, 0, AutoresetMode::SameStep).unwrap();
     assert_eq!(fresh.step(&[0.0; 4]), Err(SimError::NotReset { env: 0 }));
-    assert!(matches!(Batch::new(FeedControl::new(&cfg), 0, 0, AutoresetMode::SameStep), Err(SimError::NoEnvs)));
+    assert!(matches!(Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 0, 0, AutoresetMode::SameStep), Err(SimError::NoEnvs)));
 
-    let mut a = Batch::new(FeedControl::new(&cfg), 2, 0, AutoresetMode::SameStep).unwrap();
-    let mut b = Batch::new(FeedControl::new(&cfg), 2, 0, AutoresetMode::SameStep).unwrap();
+    let mut a = Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 2, 0, AutoresetMode::SameStep).unwrap();
+    let mut b = Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 2, 0, AutoresetMode::SameStep).unwrap();
     a.reset(Seeds::Base(0), None).unwrap();
     b.reset(Seeds::Base(0), None).unwrap();
     assert_eq!(a.step(&[0.0; 3]), Err(SimError::Shape { field: "actions", expected: 4, got: 3 }));
@@ -228,7 +231,7 @@ fn bad_requests_are_refused_and_change_nothing() {
     }
     assert_eq!(a.view().obs, b.view().obs);
 
-    let mut d = one_env_batch(Breakthrough::new(&cfg), AutoresetMode::SameStep);
+    let mut d = one_env_batch(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), AutoresetMode::SameStep);
     for bad in [0.5f32, 2.0, -1.0] {
         assert!(matches!(d.step(&[bad]), Err(SimError::InvalidDiscreteAction { env: 0, n: 2, .. })), "{bad}");
     }
@@ -251,6 +254,6 @@ fn observations_stay_inside_the_declared_bounds() {
             }
         }
     }
-    check(Batch::new(FeedControl::new(&cfg), 8, 0, AutoresetMode::SameStep).unwrap(), 1500, |t| feed_actions(8, t, 0));
-    check(Batch::new(Breakthrough::new(&cfg), 4, 0, AutoresetMode::SameStep).unwrap(), 1500, |_| vec![0.0; 4]);
+    check(Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 8, 0, AutoresetMode::SameStep).unwrap(), 1500, |t| feed_actions(8, t, 0));
+    check(Batch::new(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), 4, 0, AutoresetMode::SameStep).unwrap(), 1500, |_| vec![0.0; 4]);
 }

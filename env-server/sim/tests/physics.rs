@@ -1,9 +1,9 @@
 //! MODEL.md §6 invariants and the §4 default check, against numbers derived by hand.
 
 use osteodrill_sim::physics::bone::{Bone, Layer};
-use osteodrill_sim::physics::params::{MasterMode, ModelConfig, TorqueSensing, VelocityController};
+use osteodrill_sim::physics::params::{MasterMode, TorqueSensing, VelocityController};
 use osteodrill_sim::physics::rig::{CycleSample, Rig, RigInput};
-use osteodrill_sim::scenario;
+use osteodrill_sim::{scenario, ModelConfig};
 use std::f64::consts::PI;
 
 /// Defaults with no sensor noise and the MODEL.md default bone (5 / 10 / 5 mm, K_s 1 GPa,
@@ -208,7 +208,7 @@ fn feed_stalls_at_the_thrust_limit() {
 fn trigger_under_finger(finger_nm: f64) -> f64 {
     let mut cfg = quiet();
     cfg.master.mode = MasterMode::Torque;
-    let mut rig = Rig::new(&cfg);
+    let mut rig = Rig::new(&cfg.physics());
     let mut bone = Bone::new(&cfg.bit);
     bone.generate(&cfg.bone, &cfg.bit, &mut osteodrill_sim::episode_rng(0, 0));
     let mut rng = osteodrill_sim::episode_rng(1, 0);

@@ -1,7 +1,9 @@
 //! The two tasks' rewards and episode ends, driven by scripted policies.
 
 use osteodrill_sim::physics::bone::Layer;
-use osteodrill_sim::{AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfig, Seeds, StepInfo, Task};
+use osteodrill_sim::tasks::breakthrough::BreakthroughParams;
+use osteodrill_sim::tasks::detector::DetectorParams;
+use osteodrill_sim::{AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfig, PhysicsParams, Seeds, StepInfo, Task};
 
 /// Feed 2 mm/s at 1000 rpm: a = 2/5·2 − 1 = −0.2 and a = 0.10472/0.21·2 − 1 = −0.0026.
 const DRILL: [f32; 2] = [-0.2, -0.0026];
@@ -30,7 +32,7 @@ fn feed_control_stopping_at_completion_succeeds() {
     let cfg = ModelConfig::default();
     let stop_at_completion = |i: &StepInfo| if i.breakthrough_complete { STOP.to_vec() } else { DRILL.to_vec() };
     for seed in 0..5 {
-        let (ret, _, term, _, info) = episode(FeedControl::new(&cfg), seed, stop_at_completion);
+        let (ret, _, term, _, info) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), seed, stop_at_completion);
         assert!(term && info.success && !info.injury, "seed {seed}: {info:?}");
         // One guide step at 2 mm/s is 0.02 mm: the stop comes within it.
         assert!(info.overshoot_m < 0.03e-3, "{}", info.overshoot_m);
@@ -41,7 +43,7 @@ fn feed_control_stopping_at_completion_succeeds() {
         // The completion bonus is paid once: without it the same episode returns 5 less.
         let mut no_bonus = cfg;
         no_bonus.feed_control.completion_bonus = 0.0;
-        let (ret0, ..) = episode(FeedControl::new(&no_bonus), seed, stop_at_completion);
+        let (ret0, ..) = episode(FeedControl::new(&no_bonus.physics(), &no_bonus.feed_control), seed, stop_at_completion);
         assert!((ret - ret0 - 5.0).abs() < 1e-4, "seed {seed}: {ret} vs {ret0}");
     }
 }
@@ -49,7 +51,7 @@ fn feed_control_stopping_at_completion_succeeds() {
 #[test]
 fn feed_control_never_stopping_injures() {
     let cfg = ModelConfig::default();
-    let (ret, _, term, trunc, info) = episode(FeedControl::new(&cfg), 1, |_| vec![1.0, -0.0026]);
+    let (ret, _, term, trunc, info) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 1, |_| vec![1.0, -0.0026]);
     assert!(term && !trunc && info.injury && !info.success);
     assert_eq!(info.layer, Layer::Critical as u8);
     // At most 1 per mm up to completion and 5 for it, then −5 per mm of overshoot up to the
@@ -62,7 +64,7 @@ fn feed_control_never_stopping_injures() {
 fn feed_control_truncates_at_the_time_limit() {
     let mut cfg = ModelConfig::default();
     cfg.feed_control.time_limit_s = 2.0;
-    let (_, steps, term, trunc, _) = episode(FeedControl::new(&cfg), 0, |_| DRILL.to_vec());
+    let (_, steps, term, trunc, _) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 0, |_| DRILL.to_vec());
     assert!(trunc && !term);
     assert_eq!(steps, 200);
 }
@@ -75,7 +77,7 @@ fn feed_control_necrosis_ends_the_episode() {
     cfg.thermal.heat_fraction = 1.0;
     cfg.thermal.capacity_j_per_k = 0.2;
     cfg.thermal.necrosis_time_s = 0.5;
-    let (_, _, term, _, info) = episode(FeedControl::new(&cfg), 0, |_| DRILL.to_vec());
+    let (_, _, term, _, info) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 0, |_| DRILL.to_vec());
     assert!(term && info.necrosis && !info.injury, "{info:?}");
     assert!(info.temperature_c >= 47.0);
 }
@@ -87,7 +89,7 @@ fn breakthrough_without_a_detector_plunges() {
     let cfg = ModelConfig::default();
     let mut plunges = Vec::new();
     for seed in 0..20 {
-        let (ret, _, term, _, info) = episode(Breakthrough::new(&cfg), seed, |_| vec![0.0]);
+        let (ret, _, term, _, info) = episode(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), seed, |_| vec![0.0]);
         assert!(term && !info.false_alarm);
         // Shaped or not, the return is the score (f32 rewards summed: to 1e-4).
         if info.injury {
@@ -104,12 +106,12 @@ fn breakthrough_without_a_detector_plunges() {
 #[test]
 fn breakthrough_early_stop_is_a_false_alarm_and_a_good_stop_is_short() {
     let cfg = ModelConfig::default();
-    let (ret, _, term, _, info) = episode(Breakthrough::new(&cfg), 4, |_| vec![1.0]);
+    let (ret, _, term, _, info) = episode(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), 4, |_| vec![1.0]);
     assert!(term && info.false_alarm && !info.success);
     assert_eq!(ret, -20.0);
     // An oracle that stops at onset (apex at the exit): the robotic stop (10 ms latency, the
     // motor brakes at 14.8e3 rad/s²) leaves far less than the hand's plunge.
-    let (_, _, term, _, info) = episode(Breakthrough::new(&cfg), 4, |i| vec![i.breakthrough_onset as u8 as f32]);
+    let (_, _, term, _, info) = episode(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), 4, |i| vec![i.breakthrough_onset as u8 as f32]);
     assert!(term && info.success && !info.false_alarm && !info.injury, "{info:?}");
     assert!(info.overshoot_m < 1e-3, "{}", info.overshoot_m);
 }
@@ -133,7 +135,7 @@ fn default_bone_config() -> ModelConfig {
 /// Drives one FeedControl env at `action` until `until_m` of depth (or `steps` more after
 /// it with `then`), returning (depth m, observation) after every step.
 fn feed_trace(cfg: &ModelConfig, action: [f32; 2], until_m: f64, then: [f32; 2], steps: usize) -> Vec<(f64, Vec<f32>)> {
-    let mut b = Batch::new(FeedControl::new(cfg), 1, 0, AutoresetMode::Disabled).unwrap();
+    let mut b = Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 1, 0, AutoresetMode::Disabled).unwrap();
     b.reset(Seeds::Base(0), None).unwrap();
     let mut out = Vec::new();
     let mut after = 0;
@@ -229,9 +231,9 @@ fn feed_control_dose_penalty_sums_to_the_dose_fraction() {
     cfg.thermal.capacity_j_per_k = 1.0;
     cfg.feed_control.necrosis_penalty = 0.0;
     let full = |_: &StepInfo| vec![1.0, 1.0];
-    let (with, n1, _, _, info) = episode(FeedControl::new(&cfg), 3, full);
+    let (with, n1, _, _, info) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 3, full);
     cfg.feed_control.dose_penalty = 0.0;
-    let (without, n2, _, _, info2) = episode(FeedControl::new(&cfg), 3, full);
+    let (without, n2, _, _, info2) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 3, full);
     assert_eq!((n1, info.cem43_min), (n2, info2.cem43_min), "the penalty changes nothing but the reward");
     assert!(info.cem43_min > 1.0, "the dose did accrue: {}", info.cem43_min);
     // Σ −20·ΔCEM43/16 = −20·CEM43(end)/16, up to the f32 rewards' rounding.
@@ -243,7 +245,7 @@ fn feed_control_dose_penalty_sums_to_the_dose_fraction() {
 fn feed_control_stop_in_the_exit_cone_is_premature_and_ends_the_episode() {
     let cfg = default_bone_config();
     // Exit at 20 mm, completion at 21.6 mm: stop with the apex 0.8 mm into the cone.
-    let (ret, steps, term, trunc, info) = episode(FeedControl::new(&cfg), 0, |i| if i.depth_m >= 20.8e-3 { STOP.to_vec() } else { DRILL.to_vec() });
+    let (ret, steps, term, trunc, info) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 0, |i| if i.depth_m >= 20.8e-3 { STOP.to_vec() } else { DRILL.to_vec() });
     assert!(term && !trunc && info.false_alarm && !info.success && !info.injury, "{info:?}");
     assert!(info.breakthrough_onset && !info.breakthrough_complete);
     // From −0.5 mm to 20.8 mm at 0.02 mm per step is 1065 steps; the stop is decided after
@@ -263,7 +265,7 @@ fn feed_control_stop_before_the_exit_is_only_a_pause() {
         let pausing = i.depth_m >= 10e-3 && i.time_s < 7.5;
         if pausing || i.breakthrough_complete { STOP.to_vec() } else { DRILL.to_vec() }
     };
-    let (_, steps, term, _, info) = episode(FeedControl::new(&cfg), 0, policy);
+    let (_, steps, term, _, info) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 0, policy);
     assert!(term && info.success && !info.false_alarm, "{info:?}");
     // 21.6 mm at 2 mm/s from 0.5 mm above the bone is ~1105 steps; the pause adds ~200.
     assert!(steps > 1250, "{steps}");
@@ -283,7 +285,7 @@ const BT_STOPPED: usize = BT + 20;
 
 /// One Breakthrough episode of a one-env batch: (info, observation, reward) after every step.
 fn breakthrough_trace(cfg: &ModelConfig, seed: u64, stop: impl Fn(&StepInfo) -> bool) -> Vec<(StepInfo, Vec<f32>, f32)> {
-    let mut b = Batch::new(Breakthrough::new(cfg), 1, seed, AutoresetMode::Disabled).unwrap();
+    let mut b = Batch::new(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), 1, seed, AutoresetMode::Disabled).unwrap();
     b.reset(Seeds::Base(seed), None).unwrap();
     let mut out = Vec::new();
     loop {
@@ -393,7 +395,7 @@ fn breakthrough_shaping_pays_the_overshoot_as_it_accrues_and_keeps_the_return() 
 
 #[test]
 fn breakthrough_observation_tables_in_the_docs_match_the_spec() {
-    let task = Breakthrough::new(&ModelConfig::default());
+    let task = Breakthrough::new(&PhysicsParams::default(), &BreakthroughParams::default(), &DetectorParams::default());
     let osteodrill_sim::Space::Box { shape, low, high, fields } = &task.spec().observation else { panic!("a box") };
     assert_eq!(shape, &vec![BT + 21]);
     let num = |c: &str| c.replace('−', "-").parse::<f32>().unwrap_or_else(|_| panic!("{c}"));

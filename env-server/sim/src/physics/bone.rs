@@ -366,12 +366,12 @@ impl Bone {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::physics::params::ModelConfig;
+    use crate::physics::params::PhysicsParams;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
-    fn default_bone() -> (Bone, ModelConfig) {
-        let mut cfg = ModelConfig::default();
+    fn default_bone() -> (Bone, PhysicsParams) {
+        let mut cfg = PhysicsParams::default();
         cfg.bone.randomize = false;
         let mut bone = Bone::new(&cfg.bit);
         bone.generate(&cfg.bone, &cfg.bit, &mut ChaCha8Rng::seed_from_u64(0));
@@ -424,7 +424,7 @@ mod tests {
 
     #[test]
     fn oblique_entry_stretches_layers_by_one_over_cos() {
-        let mut cfg = ModelConfig::default();
+        let mut cfg = PhysicsParams::default();
         cfg.bone.oblique_angle_rad = Interval::fixed(0.5);
         cfg.bone.texture_scale = 0.0;
         let mut bone = Bone::new(&cfg.bit);
@@ -442,7 +442,7 @@ mod tests {
     fn texture_scatter_matches_its_std() {
         // The cortex texture has σ = 8 %: over a long uniform stretch the cell values' relative
         // std should be near 0.08 (random-feature field, loose tolerance).
-        let mut cfg = ModelConfig::default();
+        let mut cfg = PhysicsParams::default();
         cfg.bone.oblique_angle_rad = Interval::fixed(0.0);
         cfg.bone.endosteal_smear_m = Interval::fixed(0.0);
         let mut bone = Bone::new(&cfg.bit);

@@ -1,5 +1,5 @@
-//! The physics layer, the bottom of the crate: the model's parameters ([`params`]), the bone
-//! ([`bone`]) and the drill rig ([`rig`]) — everything MODEL.md describes, knowing nothing of
+//! The physics layer, the bottom of the crate: the model's parameters ([`params`], gathered
+//! in [`PhysicsParams`]), the bone ([`bone`]) and the drill rig ([`rig`]), knowing nothing of
 //! tasks, batches or configuration files. It imports only [`crate::error`] and itself.
 
 pub mod bone;
@@ -7,4 +7,5 @@ pub mod params;
 pub mod rig;
 
 pub use bone::Bone;
+pub use params::PhysicsParams;
 pub use rig::Rig;

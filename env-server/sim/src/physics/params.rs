@@ -1,9 +1,9 @@
 //! Model parameters: one struct per subsystem (MODEL.md §2–4).
 //!
 //! Every field is SI and says its unit and default; `impl Default` says where each number
-//! comes from. All structs deserialise from TOML with every field optional (missing fields
-//! take the default) and unknown keys refused, so a user's config file can override any
-//! single number:
+//! comes from. The subsystem structs deserialise from TOML with every field optional
+//! (missing fields take the default) and unknown keys refused, so a user's config file can
+//! override any single number:
 //!
 //! ```toml
 //! [slave]
@@ -12,7 +12,7 @@
 //! site = "pedicle"
 //! ```
 //!
-//! [`ModelConfig::validate`] rejects values outside the range the model is valid for with an
+//! [`PhysicsParams::validate`] rejects values outside the range the model is valid for with an
 //! error that names the field.
 
 use serde::{Deserialize, Serialize};
@@ -772,11 +772,11 @@ impl BoneParams {
     }
 }
 
-/// Every parameter of the model, one table per subsystem. The unit of configuration for a
-/// session: `toml::from_str::<ModelConfig>(doc)?.validate()?`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ModelConfig {
+/// The physics tables of the model, one per subsystem: everything the rig, the bone and the
+/// tasks' drilling core read. `ModelConfig` (in `config`, above this layer) holds these ten
+/// tables and the tasks' tables; its `physics()` copies them out.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PhysicsParams {
     pub timing: TimingParams,
     pub slave: SlaveMotorParams,
     pub master: MasterParams,
@@ -787,23 +787,10 @@ pub struct ModelConfig {
     pub sensors: SensorParams,
     pub thermal: ThermalParams,
     pub bone: BoneParams,
-    /// Rewards and episode end of the `FeedControl` task.
-    pub feed_control: crate::tasks::feed_control::FeedControlParams,
-    /// Stop, rewards and episode end of the `Breakthrough` task.
-    pub breakthrough: crate::tasks::breakthrough::BreakthroughParams,
-    /// The built-in breakthrough detector of the `Breakthrough` task.
-    pub detector: crate::tasks::detector::DetectorParams,
 }
 
-impl ModelConfig {
-    /// Parses a TOML document (any subset of the tables) over the defaults and validates it.
-    pub fn from_toml(doc: &str) -> Result<Self, ConfigError> {
-        let cfg: ModelConfig = toml::from_str(doc).map_err(|e| ConfigError::Parse(e.message().to_string() + &span_hint(doc, e.span())))?;
-        cfg.validate()?;
-        Ok(cfg)
-    }
-
-    /// Checks every field against the range the model is valid for.
+impl PhysicsParams {
+    /// Checks every field against the range the model is valid for, table by table.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.timing.validate()?;
         self.slave.validate(self.timing.dt_s)?;
@@ -814,10 +801,7 @@ impl ModelConfig {
         self.hand.validate()?;
         self.sensors.validate()?;
         self.thermal.validate()?;
-        self.bone.validate()?;
-        self.feed_control.validate()?;
-        self.breakthrough.validate()?;
-        self.detector.validate()
+        self.bone.validate()
     }
 }
 
@@ -827,61 +811,13 @@ pub(crate) fn check_all(prefix: &str, checks: &[(&str, f64, f64, f64)]) -> Resul
     checks.iter().try_for_each(|&(name, v, lo, hi)| c.range(name, v, lo, hi))
 }
 
-/// " (at line N)" for a TOML error span, so the message points into the user's document.
-fn span_hint(doc: &str, span: Option<std::ops::Range<usize>>) -> String {
-    match span {
-        Some(s) => {
-            let line = doc[..s.start.min(doc.len())].matches('\n').count() + 1;
-            format!(" (at line {line}: `{}`)", doc[s].trim())
-        }
-        None => String::new(),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn defaults_validate() {
-        ModelConfig::default().validate().unwrap();
-    }
-
-    #[test]
-    fn partial_toml_overrides_one_field() {
-        let cfg = ModelConfig::from_toml("[slave]\ncurrent_limit_a = 8.0\n[bone]\nsite = \"pedicle\"\n").unwrap();
-        assert_eq!(cfg.slave.current_limit_a, 8.0);
-        assert_eq!(cfg.bone.site, Site::Pedicle);
-        assert_eq!(cfg.slave.torque_constant_nm_per_a, 0.135);
-    }
-
-    #[test]
-    fn out_of_range_names_the_field() {
-        let err = ModelConfig::from_toml("[slave]\ncurrent_limit_a = -1.0\n").unwrap_err();
-        assert!(matches!(&err, ConfigError::OutOfRange { field, .. } if field == "slave.current_limit_a"), "{err}");
-        let err = ModelConfig::from_toml("[hand]\nforce_n = [90.0, 60.0]\n").unwrap_err();
-        assert!(err.to_string().contains("hand.force_n"), "{err}");
-    }
-
-    #[test]
-    fn unknown_key_is_refused_with_its_name() {
-        let err = ModelConfig::from_toml("[slave]\ncurrent_limit = 8.0\n").unwrap_err();
-        let msg = err.to_string();
-        assert!(msg.contains("current_limit"), "{msg}");
-        assert!(matches!(err, ConfigError::Parse(_)));
-    }
-
-    #[test]
-    fn nan_is_out_of_range() {
-        let mut cfg = ModelConfig::default();
-        cfg.thermal.heat_fraction = f64::NAN;
-        assert!(cfg.validate().unwrap_err().to_string().contains("thermal.heat_fraction"));
-    }
-
-    #[test]
-    fn timing_must_nest() {
-        let err = ModelConfig::from_toml("[timing]\nhaptic_period_s = 0.00105\n").unwrap_err();
-        assert!(err.to_string().contains("timing.haptic_period_s"), "{err}");
+    fn default_physics_validates() {
+        PhysicsParams::default().validate().unwrap();
     }
 
     #[test]

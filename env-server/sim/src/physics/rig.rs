@@ -13,7 +13,7 @@ use serde::Serialize;
 use std::f64::consts::PI;
 
 use crate::physics::bone::Bone;
-use crate::physics::params::{FeedMode, MasterMode, ModelConfig, SensorChannel, TorqueSensing, VelocityController};
+use crate::physics::params::{FeedMode, MasterMode, PhysicsParams, SensorChannel, TorqueSensing, VelocityController};
 
 /// Below this speed the cutting formulas use this value instead of ω, rad/s: F_t and M_r
 /// divide by ω, and at ω → 0 with v > 0 the force grows without bound (MODEL.md §3). The
@@ -83,7 +83,7 @@ pub struct CycleSample {
     pub position_meas_m: f64,
 }
 
-/// The rig's constants, derived once from a [`ModelConfig`] (so the hot loop does no lookups).
+/// The rig's constants, derived once from the [`PhysicsParams`] (so the hot loop does no lookups).
 #[derive(Debug, Clone)]
 struct Consts {
     substeps: usize,
@@ -159,11 +159,11 @@ const CURRENT: usize = 3;
 const POSITION: usize = 4;
 
 impl Rig {
-    /// A rig at rest with the apex at `feed.start_depth_m`. `config` must be validated.
-    pub fn new(config: &ModelConfig) -> Self {
-        let s = &config.slave;
-        let m = &config.master;
-        let dt = config.timing.dt_s;
+    /// A rig at rest with the apex at `feed.start_depth_m`. `physics` must be validated.
+    pub fn new(physics: &PhysicsParams) -> Self {
+        let s = &physics.slave;
+        let m = &physics.master;
+        let dt = physics.timing.dt_s;
         // Exact zero-order-hold discretisation of the trigger between its stops:
         // d/dt [θ, θ̇] = A [θ, θ̇] + B u with A = [[0, 1], [−k/J, −b/J]], B = [0, 1/J],
         // from the exponential of the augmented matrix [[A, B], [0, 0]]·dt.
@@ -173,12 +173,12 @@ impl Rig {
             0.0, 0.0, 0.0,
         ) * dt;
         let e = aug.exp();
-        let th = &config.thermal;
-        let sn = &config.sensors;
+        let th = &physics.thermal;
+        let sn = &physics.sensors;
         let c = Consts {
-            substeps: config.timing.substeps(),
+            substeps: physics.timing.substeps(),
             dt,
-            period: config.timing.haptic_period_s,
+            period: physics.timing.haptic_period_s,
             kt: s.torque_constant_nm_per_a,
             inv_kt: 1.0 / s.torque_constant_nm_per_a,
             inv_j: 1.0 / s.inertia_kg_m2,
@@ -200,25 +200,25 @@ impl Rig {
             master_ad: e.fixed_view::<2, 2>(0, 0).into_owned(),
             master_bd: e.fixed_view::<2, 1>(0, 2).into_owned(),
             theta_max: m.theta_max_rad,
-            k_torque: config.haptic.k_torque,
-            k_velocity: config.haptic.k_velocity_nm_s_per_rad,
-            sensing: config.haptic.sensing,
-            feed_mode: config.feed.mode,
-            thrust_limit: config.feed.thrust_limit_n,
-            radius: config.bit.radius_m(),
-            tan_kappa: config.bit.tan_kappa(),
+            k_torque: physics.haptic.k_torque,
+            k_velocity: physics.haptic.k_velocity_nm_s_per_rad,
+            sensing: physics.haptic.sensing,
+            feed_mode: physics.feed.mode,
+            thrust_limit: physics.feed.thrust_limit_n,
+            radius: physics.bit.radius_m(),
+            tan_kappa: physics.bit.tan_kappa(),
             sensors: [sn.thrust_n, sn.torque_nm, sn.speed_rad_s, sn.current_a, sn.position_m],
             noise_scale: sn.noise_scale,
             theta0: th.baseline_c,
             eta: th.heat_fraction,
             inv_g: if th.conductance_w_per_k > 0.0 { 1.0 / th.conductance_w_per_k } else { 0.0 },
-            thermal_decay: (-th.conductance_w_per_k * config.timing.haptic_period_s / th.capacity_j_per_k).exp(),
-            period_over_c: config.timing.haptic_period_s / th.capacity_j_per_k,
+            thermal_decay: (-th.conductance_w_per_k * physics.timing.haptic_period_s / th.capacity_j_per_k).exp(),
+            period_over_c: physics.timing.haptic_period_s / th.capacity_j_per_k,
             threshold_c: th.necrosis_threshold_c,
         };
         let mut rig = Self {
             c,
-            start_depth_m: config.feed.start_depth_m,
+            start_depth_m: physics.feed.start_depth_m,
             t_s: 0.0,
             omega: 0.0,
             dob_y: 0.0,
@@ -231,8 +231,8 @@ impl Rig {
             cem43_min: 0.0,
             speed_noise: 0.0,
             t_m: 0.0,
-            hand_mass_kg: config.hand.mass_kg.mid(),
-            hand_damping: config.hand.arm_damping_n_s_per_m.mid(),
+            hand_mass_kg: physics.hand.mass_kg.mid(),
+            hand_damping: physics.hand.arm_damping_n_s_per_m.mid(),
             last: CycleSample::default(),
         };
         rig.reset();

@@ -121,7 +121,9 @@
 //!
 //! ## Arguments
 //!
-//! The whole [`ModelConfig`]; the task forces `feed.mode = "thrust"` and `master.mode = "position"`.
+//! The physics tables ([`PhysicsParams`]), `[breakthrough]` ([`BreakthroughParams`]) and
+//! `[detector]` ([`DetectorParams`]); the task forces `feed.mode = "thrust"` and
+//! `master.mode = "position"`.
 //!
 //! ## Version history
 //!
@@ -134,11 +136,11 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
-use crate::tasks::detector::{Detector, LowPass};
 use crate::error::ConfigError;
-use crate::tasks::felt::{Felt, LayerEvent, BEHIND};
-use crate::physics::params::{FeedMode, MasterMode, ModelConfig, SensorChannel};
+use crate::physics::params::{FeedMode, MasterMode, PhysicsParams, SensorChannel};
 use crate::physics::rig::{CycleSample, RigInput};
+use crate::tasks::detector::{Detector, DetectorParams, LowPass};
+use crate::tasks::felt::{Felt, LayerEvent, BEHIND};
 use crate::tasks::task::{Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
 
 /// Environment version (see the version history above).
@@ -219,26 +221,28 @@ fn full_scale(ch: &SensorChannel) -> f64 {
 }
 
 /// The full scales of the five window signals, in column order.
-fn window_scales(config: &ModelConfig) -> [f64; SIGNALS] {
-    let s = &config.sensors;
+fn window_scales(physics: &PhysicsParams) -> [f64; SIGNALS] {
+    let s = &physics.sensors;
     [full_scale(&s.thrust_n), full_scale(&s.torque_nm), full_scale(&s.speed_rad_s), full_scale(&s.current_a), full_scale(&s.position_m)]
 }
 
 /// The `Breakthrough` task.
 #[derive(Debug, Clone)]
 pub struct Breakthrough {
-    config: ModelConfig,
+    physics: PhysicsParams,
+    params: BreakthroughParams,
+    detector: DetectorParams,
     spec: EnvSpec,
 }
 
 impl Breakthrough {
-    /// Builds the task from a validated configuration (modes are forced, see the docs).
-    pub fn new(config: &ModelConfig) -> Self {
-        let mut config = *config;
-        config.feed.mode = FeedMode::Thrust;
-        config.master.mode = MasterMode::Position;
-        let s = &config.sensors;
-        let fs = window_scales(&config);
+    /// Builds the task from validated parameters (modes are forced, see the docs).
+    pub fn new(physics: &PhysicsParams, params: &BreakthroughParams, detector: &DetectorParams) -> Self {
+        let mut physics = *physics;
+        physics.feed.mode = FeedMode::Thrust;
+        physics.master.mode = MasterMode::Position;
+        let s = &physics.sensors;
+        let fs = window_scales(&physics);
         let over_fs = |ch: &SensorChannel, k: usize| ((ch.min / fs[k]) as f32, (ch.max / fs[k]) as f32);
         let f = FieldSpec::new;
         let signals = [
@@ -248,7 +252,7 @@ impl Breakthrough {
             f("current", "1", over_fs(&s.current_a, 3), "motor current over its full scale"),
             f("depth", "1", over_fs(&s.position_m, 4), "feed position over its full scale"),
         ];
-        let rows = config.timing.cycles_per_decision();
+        let rows = physics.timing.cycles_per_decision();
         let mut obs: Vec<FieldSpec> = (0..rows).flat_map(|k| signals.iter().map(move |c| c.renamed(format!("window[{k}].{}", c.name)))).collect();
         let thrust = over_fs(&s.thrust_n, 0);
         let (l, t) = (MAX_LENGTH_CM as f32, MAX_TIME_S as f32);
@@ -271,17 +275,17 @@ impl Breakthrough {
             f("stopped", "1", (0.0, 1.0), "1 once the stop has been decided"),
         ]);
         debug_assert_eq!(obs.len(), rows * SIGNALS + FEATURES);
-        let p = &config.breakthrough;
+        let p = params;
         let spec = EnvSpec {
             task: "Breakthrough",
             version: VERSION,
             observation: Space::boxed(obs, 1),
             action: Space::Discrete { n: 2, names: vec!["continue", "stop"] },
-            decision_period_s: config.timing.decision_period_s,
-            max_episode_steps: (p.time_limit_s / config.timing.decision_period_s).round() as u32,
+            decision_period_s: physics.timing.decision_period_s,
+            max_episode_steps: (p.time_limit_s / physics.timing.decision_period_s).round() as u32,
             info_fields: StepInfo::fields(),
         };
-        Self { config, spec }
+        Self { physics, params: *params, detector: *detector, spec }
     }
 }
 
@@ -291,21 +295,22 @@ impl Task for Breakthrough {
         &self.spec
     }
     fn make_env(&self) -> BreakthroughEnv {
-        let period = self.config.timing.haptic_period_s;
+        let period = self.physics.timing.haptic_period_s;
         BreakthroughEnv {
-            core: Drilling::new(&self.config),
-            params: self.config.breakthrough,
+            core: Drilling::new(&self.physics),
+            params: self.params,
             max_steps: self.spec.max_episode_steps,
-            window: self.config.timing.cycles_per_decision() * SIGNALS,
+            window: self.physics.timing.cycles_per_decision() * SIGNALS,
             hand: DrawnHand::default(),
-            detector: Detector::new(&self.config.detector, period),
+            detector_params: self.detector,
+            detector: Detector::new(&self.detector, period),
             alarm_time_s: f64::INFINITY,
             stop_at_s: None,
             false_alarm: false,
             release_at_s: f64::INFINITY,
             peak_thrust_n: 0.0,
             overshoot_m: 0.0,
-            memory: Memory::new(window_scales(&self.config), period, self.config.timing.decision_period_s),
+            memory: Memory::new(window_scales(&self.physics), period, self.physics.timing.decision_period_s),
         }
     }
 }
@@ -459,6 +464,8 @@ pub struct BreakthroughEnv {
     /// Length of the window part of the observation (cycles × signals).
     window: usize,
     hand: DrawnHand,
+    /// The `[detector]` table the built-in detector is rebuilt from at each reset.
+    detector_params: DetectorParams,
     /// The built-in detector (`detector.kind`; `none` leaves stopping to the agent and the hand).
     detector: Detector,
     /// When the stop was decided (agent or detector), s.
@@ -517,7 +524,7 @@ impl BreakthroughEnv {
 impl Env for BreakthroughEnv {
     fn reset(&mut self, rng: EpisodeRng, obs: &mut [f32]) -> StepInfo {
         self.core.reset(rng);
-        let h = &self.core.config.hand;
+        let h = &self.core.physics.hand;
         let r = &mut self.core.rng;
         self.hand = DrawnHand {
             force_n: h.force_n.at(r.random()),
@@ -536,7 +543,7 @@ impl Env for BreakthroughEnv {
         self.release_at_s = f64::INFINITY;
         self.peak_thrust_n = 0.0;
         self.overshoot_m = 0.0;
-        self.detector = Detector::new(&self.core.config.detector, self.core.config.timing.haptic_period_s);
+        self.detector = Detector::new(&self.detector_params, self.core.physics.timing.haptic_period_s);
         self.alarm_time_s = f64::INFINITY;
         let s = *self.core.rig.last();
         self.memory.reset(&s);
@@ -552,8 +559,8 @@ impl Env for BreakthroughEnv {
         if action[0] >= 0.5 {
             self.stop();
         }
-        let k1 = self.core.config.slave.speed_ref_gain;
-        let fraction = self.core.config.hand.perceive_fraction;
+        let k1 = self.core.physics.slave.speed_ref_gain;
+        let fraction = self.core.physics.hand.perceive_fraction;
         let far_start = self.core.bone.far_cortex_depth_m();
         let exit = self.core.bone.exit_depth_m();
         let hand = self.hand;

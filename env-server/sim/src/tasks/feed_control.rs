@@ -125,8 +125,8 @@
 //!
 //! ## Arguments
 //!
-//! The whole [`ModelConfig`]; the task forces `feed.mode = "feed_rate"` and
-//! `master.mode = "position"`.
+//! The physics tables ([`PhysicsParams`]) and `[feed_control]` ([`FeedControlParams`]); the
+//! task forces `feed.mode = "feed_rate"` and `master.mode = "position"`.
 //!
 //! ## Version history
 //!
@@ -139,9 +139,9 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
-use crate::tasks::felt::{Felt, BEHIND, RESISTANCE_BOUNDS};
-use crate::physics::params::{FeedMode, MasterMode, ModelConfig};
+use crate::physics::params::{FeedMode, MasterMode, PhysicsParams};
 use crate::physics::rig::RigInput;
+use crate::tasks::felt::{Felt, BEHIND, RESISTANCE_BOUNDS};
 use crate::tasks::task::{bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
 
 /// Environment version (see the version history above).
@@ -251,29 +251,30 @@ impl FeedControlParams {
 /// The `FeedControl` task.
 #[derive(Debug, Clone)]
 pub struct FeedControl {
-    config: ModelConfig,
+    physics: PhysicsParams,
+    params: FeedControlParams,
     spec: EnvSpec,
 }
 
 impl FeedControl {
-    /// Builds the task from a validated configuration (modes are forced, see the docs).
-    pub fn new(config: &ModelConfig) -> Self {
-        let mut config = *config;
-        config.feed.mode = FeedMode::FeedRate;
-        config.master.mode = MasterMode::Position;
-        let s = &config.sensors;
-        let p = &config.feed_control;
+    /// Builds the task from validated parameters (modes are forced, see the docs).
+    pub fn new(physics: &PhysicsParams, params: &FeedControlParams) -> Self {
+        let mut physics = *physics;
+        physics.feed.mode = FeedMode::FeedRate;
+        physics.master.mode = MasterMode::Position;
+        let s = &physics.sensors;
+        let p = params;
         let f = FieldSpec::new;
         let thrust = bounds(&s.thrust_n);
         let torque = bounds(&s.torque_nm);
         let speed = bounds(&s.speed_rad_s);
         let span = thrust.1 - thrust.0;
-        let kt = config.haptic.k_torque as f32;
-        let kvel = config.haptic.k_velocity_nm_s_per_rad as f32;
+        let kt = physics.haptic.k_torque as f32;
+        let kvel = physics.haptic.k_velocity_nm_s_per_rad as f32;
         let tm = (kt * torque.0 + kvel * speed.0.min(0.0), kt * torque.1 + kvel * speed.1);
         let mut obs = vec![
             f("depth_m", "m", bounds(&s.position_m), "feed position at the end of the period"),
-            f("feed_rate_m_s", "m/s", (0.0, config.feed.max_feed_rate_m_s as f32), "mean guide speed"),
+            f("feed_rate_m_s", "m/s", (0.0, physics.feed.max_feed_rate_m_s as f32), "mean guide speed"),
             f("omega_rad_s", "rad/s", speed, "mean encoder speed"),
             f("thrust_n", "N", thrust, "mean thrust reading"),
             f("thrust_change_n", "N", (-span, span), "last minus first thrust reading of the period"),
@@ -297,11 +298,11 @@ impl FeedControl {
             version: VERSION,
             observation: Space::boxed(obs, 1),
             action: Space::boxed(act, 1),
-            decision_period_s: config.timing.decision_period_s,
-            max_episode_steps: (p.time_limit_s / config.timing.decision_period_s).round() as u32,
+            decision_period_s: physics.timing.decision_period_s,
+            max_episode_steps: (p.time_limit_s / physics.timing.decision_period_s).round() as u32,
             info_fields: StepInfo::fields(),
         };
-        Self { config, spec }
+        Self { physics, params: *params, spec }
     }
 }
 
@@ -312,15 +313,15 @@ impl Task for FeedControl {
     }
     fn make_env(&self) -> FeedControlEnv {
         FeedControlEnv {
-            core: Drilling::new(&self.config),
-            params: self.config.feed_control,
+            core: Drilling::new(&self.physics),
+            params: self.params,
             max_steps: self.spec.max_episode_steps,
-            cycles: self.config.timing.cycles_per_decision(),
-            max_feed: self.config.feed.max_feed_rate_m_s,
-            theta_max: self.config.master.theta_max_rad,
+            cycles: self.physics.timing.cycles_per_decision(),
+            max_feed: self.physics.feed.max_feed_rate_m_s,
+            theta_max: self.physics.master.theta_max_rad,
             felt: Felt::new(),
             stopped_s: 0.0,
-            dose_limit_min: self.config.thermal.necrosis_cem43_min,
+            dose_limit_min: self.physics.thermal.necrosis_cem43_min,
         }
     }
 }

@@ -1,7 +1,8 @@
-//! The tasks layer, above physics: what a task is ([`task`]), the drilling core they share,
-//! what a driller remembers of the bone (`felt`), the breakthrough [`detector`], and the two
-//! tasks, [`feed_control`] and [`breakthrough`], each with its own parameter table. It imports
-//! [`crate::physics`], [`crate::error`] and itself; never the engine or the configuration.
+//! The tasks layer, above physics: what a task is and the drilling core the tasks share
+//! ([`task`]), what a driller remembers of the bone (`felt`), the breakthrough [`detector`],
+//! and the two tasks, [`feed_control`] and [`breakthrough`], each with its parameter table.
+//! It imports [`crate::physics`], [`crate::error`] and itself; never the engine or the
+//! configuration.
 
 pub mod breakthrough;
 pub mod detector;

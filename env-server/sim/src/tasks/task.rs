@@ -4,17 +4,29 @@
 //! As in EnvPool, an environment implements only `reset` and `step`; seeding, autoreset and
 //! batching live in [`crate::engine`], once.
 
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::borrow::Cow;
 
 use crate::physics::bone::{Bone, Layer};
-use crate::physics::params::{ModelConfig, SensorChannel};
+use crate::physics::params::{PhysicsParams, SensorChannel};
 use crate::physics::rig::{CycleSample, Rig, RigInput};
 
-/// The random stream of one episode (see [`crate::episode_rng`]).
+/// The random stream of one episode (see [`episode_rng`]).
 pub type EpisodeRng = ChaCha8Rng;
+
+// Here beside `EpisodeRng` rather than in the engine, which seeds every episode with it:
+// the drilling core below needs it too, and the tasks layer may not import the engine.
+/// The random stream of episode `episode` of an env seeded `seed`: ChaCha8 keyed by the pair
+/// (and a domain tag), so it depends on nothing else.
+pub fn episode_rng(seed: u64, episode: u64) -> EpisodeRng {
+    let mut key = [0u8; 32];
+    key[..8].copy_from_slice(&seed.to_le_bytes());
+    key[8..16].copy_from_slice(&episode.to_le_bytes());
+    key[16..24].copy_from_slice(b"osteodrl");
+    EpisodeRng::from_seed(key)
+}
 
 /// One named element of an observation or action vector, with its unit and bounds.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -178,7 +190,7 @@ pub trait Task: Send + Sync + 'static {
 /// bookkeeping of ground truth.
 #[derive(Debug, Clone)]
 pub struct Drilling {
-    pub config: ModelConfig,
+    pub physics: PhysicsParams,
     pub rig: Rig,
     pub bone: Bone,
     /// The episode's stream: bone, hand and any other per-episode draw.
@@ -195,12 +207,12 @@ pub struct Drilling {
 pub type NoiseRng = rand_pcg::Pcg64Mcg;
 
 impl Drilling {
-    pub fn new(config: &ModelConfig) -> Self {
+    pub fn new(physics: &PhysicsParams) -> Self {
         Self {
-            config: *config,
-            rig: Rig::new(config),
-            bone: Bone::new(&config.bit),
-            rng: crate::episode_rng(0, 0),
+            physics: *physics,
+            rig: Rig::new(physics),
+            bone: Bone::new(&physics.bit),
+            rng: episode_rng(0, 0),
             noise: NoiseRng::new(0),
             steps: 0,
             onset_time_s: f64::INFINITY,
@@ -210,7 +222,7 @@ impl Drilling {
     /// New bone from the stream, rig at rest.
     pub fn reset(&mut self, rng: EpisodeRng) {
         self.rng = rng;
-        self.bone.generate(&self.config.bone, &self.config.bit, &mut self.rng);
+        self.bone.generate(&self.physics.bone, &self.physics.bit, &mut self.rng);
         self.noise = NoiseRng::new(self.rng.random());
         self.rig.reset();
         self.steps = 0;
@@ -230,7 +242,7 @@ impl Drilling {
     /// Ground truth for the rig's current state.
     pub fn truth(&self) -> StepInfo {
         let s = self.rig.last();
-        let th = &self.config.thermal;
+        let th = &self.physics.thermal;
         let completion = self.bone.completion_depth_m();
         StepInfo {
             layer: s.layer,
