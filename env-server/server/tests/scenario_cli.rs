@@ -1,5 +1,5 @@
 //! The `scenario` subcommand end to end: CSV columns, PNG files, numbers that satisfy
-//! MODEL.md §6, and clear errors for a bad configuration.
+//! docs/model.md §6, and clear errors for a bad configuration.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -71,7 +71,7 @@ fn drill_scenario_thrust_torque_and_layers() {
     let (h, rows) = read_csv(&csv);
     let (depth, thrust, torque, layer, temp) = (column(&h, &rows, "depth_mm"), column(&h, &rows, "thrust_n"), column(&h, &rows, "torque_nm"), column(&h, &rows, "layer"), column(&h, &rows, "temperature_c"));
     assert!(h.iter().any(|x| x == "t_s"));
-    // The default bone, 3 mm deep: full cortex, 192 N and 0.18 N·m (MODEL.md §4).
+    // The default bone, 3 mm deep: full cortex, 192 N and 0.18 N·m (docs/model.md §4).
     let i = depth.iter().position(|&d| d >= 3.0).unwrap();
     assert_eq!(layer[i], 2.0);
     assert!((thrust[i] - 192.0).abs() < 1.0 && (torque[i] - 0.1806).abs() < 1e-3, "{} {}", thrust[i], torque[i]);

@@ -1,7 +1,7 @@
 //! # osteodrill-sim
 //!
 //! The drill–bone simulation behind osteodrill, pure: no async runtime, no network. It
-//! implements `shared/design/MODEL.md`, in layers that import only downwards:
+//! implements the model of `docs/model.md`, in layers that import only downwards:
 //!
 //! - [`physics`], the bottom:
 //!   - [`physics::params`]: one parameter struct per subsystem, with units, defaults and

@@ -1,4 +1,4 @@
-//! Deterministic experiments: the paper's §IV(i) and §IV(ii) (MODEL.md §1) and one bone
+//! Deterministic experiments: the paper's §IV(i) and §IV(ii) (docs/model.md §1) and one bone
 //! drilled at constant feed. Each returns the per-haptic-cycle samples; the binary writes
 //! them as CSV and plots.
 

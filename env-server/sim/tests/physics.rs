@@ -1,4 +1,4 @@
-//! MODEL.md §6 invariants and the §4 default check, against numbers derived by hand.
+//! docs/model.md §6 invariants and the §4 default check, against numbers derived by hand.
 
 use osteodrill_sim::physics::bone::{Bone, Layer};
 use osteodrill_sim::physics::params::{MasterMode, TorqueSensing, VelocityController};
@@ -6,7 +6,7 @@ use osteodrill_sim::physics::rig::{CycleSample, Rig, RigInput};
 use osteodrill_sim::{scenario, ModelConfig};
 use std::f64::consts::PI;
 
-/// Defaults with no sensor noise and the MODEL.md default bone (5 / 10 / 5 mm, K_s 1 GPa,
+/// Defaults with no sensor noise and the docs/model.md default bone (5 / 10 / 5 mm, K_s 1 GPa,
 /// K_p 1.2 J/mm³ in cortex, 0.1 / 0.1 in cancellous, 0.005 / 0.002 in soft tissue).
 fn quiet() -> ModelConfig {
     let mut cfg = ModelConfig::default();
@@ -35,7 +35,7 @@ fn thrust(s: &CycleSample, widths_and_ks: &[(f64, f64)]) -> f64 {
 
 #[test]
 fn default_check_fully_in_cortex() {
-    // MODEL.md §4: 3.2 mm, 90°, 1000 rpm, 2 mm/s in cortex.
+    // docs/model.md §4: 3.2 mm, 90°, 1000 rpm, 2 mm/s in cortex.
     // f = 2π·0.002/104.72 = 1.2e-4 m/rev → F = 1.2e-4 · tan 45° · 1.6e-3 · 1e9 = 192 N.
     // p = K_p·πR²·v = 1.2e9 · 8.042e-6 · 0.002 = 19.30 W;
     // M_r = (p − F·v)/ω = (19.30 − 0.384)/104.72 = 0.1806 N·m.

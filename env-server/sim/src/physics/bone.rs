@@ -1,4 +1,4 @@
-//! The bone along the drill path and the cutting integrals over the drill's lips (MODEL.md §3, §5).
+//! The bone along the drill path and the cutting integrals over the drill's lips (docs/model.md §3, §5).
 //!
 //! A bone is a stack of layers along the drill axis. Its cutting constants K_s(z) and K_p(z)
 //! are stored per depth cell together with their running integrals, so that the thrust and
@@ -160,7 +160,7 @@ impl Bone {
         let preset = site.preset();
         let mat = |m: &MaterialParams, u: f64, phi: f64| LayerMaterial {
             // K_s and K_p of one material are drawn together (one u): a denser bone is
-            // harder to push into and to cut (MODEL.md §4).
+            // harder to push into and to cut (docs/model.md §4).
             ks_pa: m.ks_pa.at(u) * phi,
             kp_j_per_m3: m.kp_j_per_m3.at(u) * phi,
             texture_rel_std: m.texture_rel_std * params.texture_scale,
@@ -183,7 +183,7 @@ impl Bone {
             medulla = mat(med, rng.random(), phi);
             endo_smear = params.endosteal_smear_m.at(rng.random());
         } else {
-            // The MODEL.md §4 default bone.
+            // The docs/model.md §4 default bone.
             phi = 1.0;
             alpha = 0.0;
             t = [0.0, 5e-3, 10e-3, 5e-3, 10e-3];

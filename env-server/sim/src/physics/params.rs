@@ -1,4 +1,4 @@
-//! Model parameters: one struct per subsystem (MODEL.md §2–4).
+//! Model parameters: one struct per subsystem (docs/model.md §2–4).
 //!
 //! Every field is SI and says its unit and default; `impl Default` says where each number
 //! comes from. The subsystem structs deserialise from TOML with every field optional
@@ -76,7 +76,7 @@ impl Interval {
     }
 }
 
-/// Time steps of the three nested loops (MODEL.md §2).
+/// Time steps of the three nested loops (docs/model.md §2).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TimingParams {
@@ -143,7 +143,7 @@ pub enum VelocityController {
     Pi,
 }
 
-/// Slave (drill) motor and its velocity controller (paper Table 1, MODEL.md §2).
+/// Slave (drill) motor and its velocity controller (paper Table 1, docs/model.md §2).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SlaveMotorParams {
@@ -169,7 +169,7 @@ pub struct SlaveMotorParams {
     pub velocity_gain_rad_s: f64,
     /// Integral gain of the PI controller, 1/s². Default 1e4 (= K_v²/4: critically damped).
     pub integral_gain_per_s2: f64,
-    /// Disturbance-observer cutoff g, rad/s. Default 500 (MODEL.md §2).
+    /// Disturbance-observer cutoff g, rad/s. Default 500 (docs/model.md §2).
     pub observer_cutoff_rad_s: f64,
     /// Coulomb friction the reaction-torque observer subtracts, N·m. Default 0.4 (perfectly
     /// identified); set it off the true value to see identification error.
@@ -256,7 +256,7 @@ pub struct MasterParams {
     /// Return-spring stiffness k_return, N·m/rad. Default 0.5 (estimate: 0.05 N·m at 0.1 rad).
     pub return_spring_nm_per_rad: f64,
     /// Upper mechanical stop θ_max, rad (the lower stop is 0). Default 0.21 → 210 rad/s with
-    /// K1 = 1000 (2000 rpm, MODEL.md §2).
+    /// K1 = 1000 (2000 rpm, docs/model.md §2).
     pub theta_max_rad: f64,
 }
 
@@ -293,7 +293,7 @@ pub enum TorqueSensing {
     Observer,
 }
 
-/// The haptic law Tm = K_torque·T_ext + K_velocity·ω_s (paper eq. 2, MODEL.md §1).
+/// The haptic law Tm = K_torque·T_ext + K_velocity·ω_s (paper eq. 2, docs/model.md §1).
 ///
 /// The paper's Table 1 labels "K2 velocity factor 1e-5" and "K3 torque factor 1" are
 /// swapped against its eq. 2 and its text; we name the gains by role.
@@ -326,7 +326,7 @@ impl HapticParams {
     }
 }
 
-/// Twist-drill geometry (MODEL.md §3).
+/// Twist-drill geometry (docs/model.md §3).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DrillBitParams {
@@ -376,7 +376,7 @@ pub enum FeedMode {
     Thrust,
 }
 
-/// Feed of the drill along its axis (MODEL.md §2).
+/// Feed of the drill along its axis (docs/model.md §2).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FeedParams {
@@ -412,7 +412,7 @@ impl FeedParams {
     }
 }
 
-/// The hand that pushes the drill in thrust mode, and its reaction (MODEL.md §2, §4).
+/// The hand that pushes the drill in thrust mode, and its reaction (docs/model.md §2, §4).
 /// Each episode of the Breakthrough task draws the hand from these intervals.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -425,14 +425,14 @@ pub struct HandParams {
     pub force_wobble: Interval,
     /// Frequency of that variation, Hz. Default [0.5, 2].
     pub force_wobble_hz: Interval,
-    /// Hand + drill mass m_h, kg. Default [0.8, 1.2] around 1 kg (MODEL.md §4 allows 0.5–2).
+    /// Hand + drill mass m_h, kg. Default [0.8, 1.2] around 1 kg (docs/model.md §4 allows 0.5–2).
     pub mass_kg: Interval,
-    /// Arm damping b_h, N·s/m. Default [1000, 2000] (MODEL.md §4 allows 300–3000; this
+    /// Arm damping b_h, N·s/m. Default [1000, 2000] (docs/model.md §4 allows 300–3000; this
     /// range puts the no-detector plunge at p5 4.9, p50 7.6, p95 12.2 mm over 500 hands,
     /// inside the measured 5–13 mm: `python -m osteodrill bench-detectors` prints it).
     pub arm_damping_n_s_per_m: Interval,
     /// Reaction time from feeling breakthrough (or hearing an alarm) to taking the force off, s.
-    /// Default [0.15, 0.25] (MODEL.md §4).
+    /// Default [0.15, 0.25] (docs/model.md §4).
     pub reaction_time_s: Interval,
     /// Spindle speed the hand holds the trigger at, rad/s. Default [52.4, 209.4] (500–2000 rpm).
     pub spindle_speed_rad_s: Interval,
@@ -501,11 +501,11 @@ impl SensorChannel {
     }
 }
 
-/// Sensors sampled once per haptic cycle (MODEL.md §4 "sensor noise").
+/// Sensors sampled once per haptic cycle (docs/model.md §4 "sensor noise").
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SensorParams {
-    /// Global multiplier on every σ, 1. Default 1; randomised 0–3 in MODEL.md §4.
+    /// Global multiplier on every σ, 1. Default 1; randomised 0–3 in docs/model.md §4.
     pub noise_scale: f64,
     /// Thrust load cell, N. Default σ 1 N, range [−50, 500].
     pub thrust_n: SensorChannel,
@@ -552,7 +552,7 @@ impl SensorParams {
     }
 }
 
-/// Lumped bone temperature: C·Θ̇ = η·(M_r·ω + F_t·v) − G·(Θ − Θ0) (MODEL.md §4).
+/// Lumped bone temperature: C·Θ̇ = η·(M_r·ω + F_t·v) − G·(Θ − Θ0) (docs/model.md §4).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ThermalParams {
@@ -600,7 +600,7 @@ impl ThermalParams {
     }
 }
 
-/// Anatomical site: which ranges the bone generator draws from (MODEL.md §4–5).
+/// Anatomical site: which ranges the bone generator draws from (docs/model.md §4–5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Site {
@@ -636,7 +636,7 @@ impl Site {
     pub fn preset(self) -> SitePreset {
         let mm = |a: f64, b: f64| Interval(a * 1e-3, b * 1e-3);
         match self {
-            // Around the MODEL.md defaults (5 / 10 / 5 mm, critical 10 mm).
+            // Around the docs/model.md defaults (5 / 10 / 5 mm, critical 10 mm).
             Site::Generic | Site::Mixed => SitePreset { cortex_m: mm(4.0, 6.0), medulla_m: mm(5.0, 15.0), marrow: false, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },
             // Feik 1997; femoral canal 8.9 ± 2.0 mm (Jung 2021).
             Site::Femur => SitePreset { cortex_m: mm(3.0, 8.0), medulla_m: mm(6.9, 10.9), marrow: true, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },
@@ -662,7 +662,7 @@ pub struct SitePreset {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MaterialParams {
-    /// Specific thrust energy K_s, Pa (N/m²). MODEL.md's table quotes it in GPa (1.0 for
+    /// Specific thrust energy K_s, Pa (N/m²). docs/model.md's table quotes it in GPa (1.0 for
     /// cortex = 1000 N/mm², as its own 192 N check requires).
     pub ks_pa: Interval,
     /// Unit power consumption K_p, J/m³ (1.2e9 = 1.2 J/mm³ for cortex).
@@ -678,7 +678,7 @@ impl Default for MaterialParams {
 }
 
 impl MaterialParams {
-    /// Human femoral cortex (derived from MacAvelia 2012; MODEL.md §4). Defaults 1.0 GPa and
+    /// Human femoral cortex (derived from MacAvelia 2012; docs/model.md §4). Defaults 1.0 GPa and
     /// 1.2 J/mm³ are the interval midpoints only for `randomize = false`; see [`BoneParams`].
     pub fn cortical() -> Self {
         Self { ks_pa: Interval(0.5e9, 1.7e9), kp_j_per_m3: Interval(0.6e9, 2.0e9), texture_rel_std: 0.08 }
@@ -699,13 +699,13 @@ impl MaterialParams {
     }
 }
 
-/// The bone generator (MODEL.md §5).
+/// The bone generator (docs/model.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct BoneParams {
     /// Anatomical site preset. Default `generic`.
     pub site: Site,
-    /// Draw each bone from the ranges (true) or build the MODEL.md default bone: 5 mm cortices,
+    /// Draw each bone from the ranges (true) or build the docs/model.md default bone: 5 mm cortices,
     /// 10 mm cancellous, K_s/K_p at their defaults, no texture, sharp boundaries, critical
     /// structure 10 mm past the far cortex (false). Default true.
     pub randomize: bool,
@@ -717,7 +717,7 @@ pub struct BoneParams {
     pub cancellous: MaterialParams,
     /// Marrow and soft tissue constants.
     pub soft: MaterialParams,
-    /// Texture correlation length, m. Default 0.5e-3 (MODEL.md §4).
+    /// Texture correlation length, m. Default 0.5e-3 (docs/model.md §4).
     pub texture_length_m: f64,
     /// Multiplier on every material's texture, 1. Default 1.
     pub texture_scale: f64,

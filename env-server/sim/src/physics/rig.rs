@@ -1,5 +1,5 @@
 //! The haptic drill rig: slave motor and velocity controller, master trigger, haptic law,
-//! cutting, feed, sensors and bone temperature, integrated together (MODEL.md §1–4).
+//! cutting, feed, sensors and bone temperature, integrated together (docs/model.md §1–4).
 //!
 //! [`Rig::step_cycle`] advances one haptic cycle T: the inner loop integrates the motor,
 //! controller, trigger and feed every `dt`; once per cycle the cutting coefficients are read
@@ -16,7 +16,7 @@ use crate::physics::bone::Bone;
 use crate::physics::params::{FeedMode, MasterMode, PhysicsParams, SensorChannel, TorqueSensing, VelocityController};
 
 /// Below this speed the cutting formulas use this value instead of ω, rad/s: F_t and M_r
-/// divide by ω, and at ω → 0 with v > 0 the force grows without bound (MODEL.md §3). The
+/// divide by ω, and at ω → 0 with v > 0 the force grows without bound (docs/model.md §3). The
 /// feed limit (feed-rate mode) or the hand model (thrust mode) then bounds v, so the floor
 /// only keeps the arithmetic finite.
 pub const OMEGA_FLOOR_RAD_S: f64 = 1e-3;

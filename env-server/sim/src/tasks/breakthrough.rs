@@ -2,7 +2,7 @@
 //!
 //! ## Description
 //!
-//! A hand drives a 3.2 mm drill through a bone in thrust mode (MODEL.md §2): it pushes with a
+//! A hand drives a 3.2 mm drill through a bone in thrust mode (docs/model.md §2): it pushes with a
 //! force F_h, and the drill's feed follows from m_h·v̇ = F_h − F_t(v) − b_h·v. When the far
 //! cortex gives way the resistance vanishes and the drill plunges. The agent is a
 //! breakthrough detector: each decision period (10 ms) it sees the sensor signals of every

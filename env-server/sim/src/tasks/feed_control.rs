@@ -46,7 +46,7 @@
 //!
 //! Indices 9–12 and 14–21 are what a driller remembers, computed from the readings alone.
 //! `resistance_n_per_m` is the period's mean thrust divided by its feed per revolution
-//! (2π·v/ω): thrust is proportional to the feed per revolution (MODEL.md eq. 3), so this is
+//! (2π·v/ω): thrust is proportional to the feed per revolution (docs/model.md eq. 3), so this is
 //! the bone's hardness under the drill, tan κ·Σ w_i·K_s,i, whatever the feed and speed —
 //! about 1.6e6 N/m for a default cortex under the whole cone, 0 in soft tissue. While the
 //! guide is nearly stopped (below 4 % of the largest feed or 5 rad/s) it keeps its last value,

@@ -4,7 +4,7 @@
 //! from the guide's speed, `Breakthrough` from the feed position's rate).
 //!
 //! The resistance is the period's mean thrust over its feed per revolution (2π·v/ω): thrust
-//! is proportional to the feed per revolution (MODEL.md eq. 3), so this is the bone's
+//! is proportional to the feed per revolution (docs/model.md eq. 3), so this is the bone's
 //! hardness under the drill, tan κ·Σ w_i·K_s,i, whatever the feed and speed — about 1.6e6 N/m
 //! for a default cortex under the whole cone, 1.6e5 in cancellous bone, 0 in soft tissue.
 
