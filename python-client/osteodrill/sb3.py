@@ -13,8 +13,8 @@ Requires the ``sb3`` extra (``pip install osteodrill[sb3]``).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
 import weakref
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
