@@ -31,7 +31,7 @@ import numpy as np
 from .detectors import SITES, variants
 from .envs import OsteodrillVectorEnv
 from .progress import bar as progress_bar
-from .server import Server
+from .server import Server, server_or_shared
 
 
 @dataclasses.dataclass
@@ -132,12 +132,10 @@ def build(episodes: int = 1000, seed: int = 0, sites: Iterable[str] = SITES, ost
     seeds ``seed … seed + episodes/variants − 1`` per variant. ``config``: further tables."""
     vs = variants(sites, osteoporotic)
     per = max(1, episodes // len(vs))
-    own = server is None
-    server = server or Server()
     bar = progress_bar(per * len(vs), "dataset", "episode", progress)
     parts: list[dict[str, np.ndarray]] = []
     names: list[str] = []
-    try:
+    with server_or_shared(server) as server:
         for vname, bone in vs:
             tables = {k: dict(v) for k, v in (config or {}).items()}
             tables.setdefault("bone", {}).update(bone)
@@ -146,10 +144,7 @@ def build(episodes: int = 1000, seed: int = 0, sites: Iterable[str] = SITES, ost
             parts.extend(eps)
             names.extend([vname] * len(eps))
         fields = feature_names(server=server, **{k: v for k, v in (config or {}).items()})
-    finally:
-        bar.close()
-        if own:
-            server.close()
+    bar.close()
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     episode = np.concatenate([np.full(len(p["onset"]), e) for e, p in enumerate(parts)])
     return Dataset(**cat, episode=episode, variants=names, feature_names=fields)

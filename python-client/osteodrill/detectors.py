@@ -40,7 +40,7 @@ import numpy as np
 from .client import Client
 from .evaluation import as_policy, evaluate
 from .progress import bar as progress_bar
-from .server import Server
+from .server import Server, server_or_shared
 
 #: Signals per haptic cycle in the window, and remembered features after it (Breakthrough-v1).
 SIGNALS = 5
@@ -170,13 +170,11 @@ def benchmark(detectors: Iterable = BUILTIN, episodes: int = 1000, seed: int = 0
     detectors = list(detectors)
     vs = variants(sites, osteoporotic)
     per = max(1, episodes // len(vs))
-    own = server is None
-    server = server or Server()
     records: dict[str, dict[str, list]] = {}
     summary: dict[str, dict[str, float]] = {}
     by_variant: dict[str, dict[str, dict[str, float]]] = {}
     bar = progress_bar(per * len(vs) * len(detectors), "bench-detectors", "episode", progress)
-    try:
+    with server_or_shared(server) as server:
         for d in detectors:
             name = detector_name(d)
             if isinstance(d, str):
@@ -198,10 +196,7 @@ def benchmark(detectors: Iterable = BUILTIN, episodes: int = 1000, seed: int = 0
                 by_variant[name][vname] = summarize(ev.records)
                 bar.update(per)
             summary[name] = summarize([r for v in records[name].values() for r in v])
-    finally:
-        bar.close()
-        if own:
-            server.close()
+    bar.close()
     settings = {"episodes_per_variant": per, "seed": seed, "variants": [v for v, _ in vs], "stop_latency_s": stop_latency_s, "config": config or {}}
     return DetectorBenchmark(records, summary, by_variant, settings)
 
@@ -212,9 +207,7 @@ def plunge_distribution(episodes: int = 500, seed: int = 0, server: Server | Non
     completion, and the hand parameters that produce it (docs/model.md §4: 5–13 mm measured for
     experienced hands)."""
     tables = {"bone": {"site": "generic", "critical_distance_m": [0.04, 0.04]}, "detector": {"kind": "none"}}
-    own = server is None
-    server = server or Server()
-    try:
+    with server_or_shared(server) as server:
         ev = evaluate(_continue, "Breakthrough", range(seed, seed + episodes), num_envs=min(200, episodes), server=server, config=tables)
         # The hand as the server has it (its effective configuration), not a copy of the defaults.
         client = Client(server.address, server=server)
@@ -222,9 +215,6 @@ def plunge_distribution(episodes: int = 500, seed: int = 0, server: Server | Non
         hand = tomllib.loads(session.config_toml)["hand"]
         session.close()
         client.close()
-    finally:
-        if own:
-            server.close()
     depth = np.array([r["overshoot_m"] for r in ev.records]) * 1e3
     return {
         "episodes": episodes, "p5_mm": float(np.percentile(depth, 5)), "p50_mm": float(np.percentile(depth, 50)),

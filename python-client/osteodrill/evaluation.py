@@ -84,7 +84,7 @@ def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100
         seeds: one episode per seed (episode 0 of that seed).
         num_envs: envs stepped together (does not change the results for a policy that
             treats rows independently).
-        server / address: where to run (default: a server of its own).
+        server / address: where to run (default: the process's shared embedded server).
         progress: show progress (a tqdm bar on a terminal, a few lines in a log).
         config, tables: model configuration, as for the environments.
     """

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import atexit
+import contextlib
 import os
 import pathlib
 import shutil
@@ -193,6 +194,20 @@ def release_shared_server(server: Server) -> None:
                     del _Shared.servers[threads]
                     server.close()
                 return
+
+
+@contextlib.contextmanager
+def server_or_shared(server: Server | None = None):
+    """``server`` itself, or a use of the process's shared server for the ``with`` block:
+    library functions that take ``server=None`` run where the process's envs run."""
+    if server is not None:
+        yield server
+        return
+    shared = acquire_shared_server()
+    try:
+        yield shared
+    finally:
+        release_shared_server(shared)
 
 
 def shared_servers() -> list[Server]:

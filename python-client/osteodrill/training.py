@@ -34,7 +34,7 @@ from .evaluation import evaluate
 from .progress import bar as progress_bar
 from .progress import interactive
 from .sb3 import OsteodrillVecEnv
-from .server import Server
+from .server import Server, server_or_shared
 
 #: Evaluation seeds start here: training envs use seeds 0 … num_envs − 1 (and their later
 #: episodes), so episode 0 of these seeds is never seen in training.
@@ -197,9 +197,7 @@ def train(timesteps: int, num_envs: int = 64, seed: int = 0, out: str | pathlib.
     torch.set_num_threads(1)
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    own = server is None
-    server = server or Server()
-    try:
+    with server_or_shared(server) as server:
         env = make_env(num_envs, seed, server, task=task)
         model = ppo(env, seed, str(out / "tensorboard"), task=task, **ppo_kwargs)
         curve = LearningCurve()
@@ -209,9 +207,6 @@ def train(timesteps: int, num_envs: int = 64, seed: int = 0, out: str | pathlib.
         wall = time.monotonic() - start
         model.save(out / "model.zip")
         env.close()
-    finally:
-        if own:
-            server.close()
     with open(out / "learning_curve.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["timesteps", "mean_return", "success_rate", "episodes"])
