@@ -1,7 +1,5 @@
 """End-to-end fixtures: a real osteodrill server, a real Python client."""
 
-import os
-
 import pytest
 
 import osteodrill
@@ -24,26 +22,11 @@ def client(server):
     c.close()
 
 
-def server_processes() -> int:
-    """``osteodrill-server`` processes whose parent is this process."""
-    me, count = str(os.getpid()), 0
-    for pid in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            with open(f"/proc/{pid}/stat") as f:
-                ppid = f.read().rsplit(")", 1)[1].split()[1]
-            with open(f"/proc/{pid}/comm") as f:
-                comm = f.read().strip()
-        except OSError:
-            continue  # ended while we looked
-        count += ppid == me and comm.startswith("osteodrill-serv")  # comm is cut at 15 characters
-    return count
-
-
 @pytest.fixture
 def one_shared_server():
     """Asserts, around a test, that the envs it made without ``server=`` shared one embedded
     server: at most one more server process than before, and none left once they are closed."""
-    from osteodrill.server import shared_servers
+    from osteodrill.server import server_processes, shared_servers
 
     assert shared_servers() == [], "an earlier test left a shared server running"
     before = server_processes()

@@ -16,30 +16,15 @@ this process): one per process is the default.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import gymnasium
 import numpy as np
 
 import osteodrill  # noqa: F401  (registers the ids)
+from osteodrill.server import server_processes
 
 ID = "osteodrill/FeedControl-v1"
-
-
-def servers() -> int:
-    """``osteodrill-server`` processes whose parent is this process."""
-    me, count = str(os.getpid()), 0
-    for pid in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            with open(f"/proc/{pid}/stat") as f:
-                fields = f.read().rsplit(")", 1)[1].split()
-            with open(f"/proc/{pid}/comm") as f:
-                comm = f.read().strip()
-        except OSError:
-            continue
-        count += fields[1] == me and comm.startswith("osteodrill-serv")
-    return count
 
 
 def rate(step, reset, n: int, seconds: float) -> float:
@@ -63,11 +48,11 @@ def main() -> None:
     actions = np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (n, 1))
 
     envs = gymnasium.make_vec(ID, num_envs=n)
-    rows.append(("make_vec", rate(lambda: envs.step(actions), lambda: envs.reset(seed=0), n, args.seconds), servers()))
+    rows.append(("make_vec", rate(lambda: envs.step(actions), lambda: envs.reset(seed=0), n, args.seconds), server_processes()))
     envs.close()
 
     envs = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make(ID) for _ in range(n)])
-    rows.append(("SyncVectorEnv", rate(lambda: envs.step(actions), lambda: envs.reset(seed=0), n, args.seconds), servers()))
+    rows.append(("SyncVectorEnv", rate(lambda: envs.step(actions), lambda: envs.reset(seed=0), n, args.seconds), server_processes()))
     envs.close()
 
     try:
@@ -76,7 +61,7 @@ def main() -> None:
         pass
     else:
         venv = make_vec_env(ID, n_envs=n, seed=0)
-        rows.append(("make_vec_env (SB3)", rate(lambda: venv.step(actions), venv.reset, n, args.seconds), servers()))
+        rows.append(("make_vec_env (SB3)", rate(lambda: venv.step(actions), venv.reset, n, args.seconds), server_processes()))
         venv.close()
 
     base = rows[0][1]

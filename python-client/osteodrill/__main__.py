@@ -39,15 +39,21 @@ def missing_extra(err: ModuleNotFoundError) -> str | None:
     return f"pip install 'osteodrill[{EXTRAS[root]}]'" if root in EXTRAS else None
 
 
+def _say_missing(err: ModuleNotFoundError, what: str, file=sys.stdout) -> None:
+    """One line saying that ``what`` needs the extra ``err``'s module belongs to; re-raises
+    ``err`` when that module is not an optional dependency (a real error)."""
+    hint = missing_extra(err)
+    if hint is None:
+        raise err
+    print(f"{what}: {err.name} is not installed ({hint})", file=file)
+
+
 def _plot(make, path) -> None:
     """Draws one figure, or says in one line which extra draws it."""
     try:
         make()
     except ModuleNotFoundError as e:
-        hint = missing_extra(e)
-        if hint is None:
-            raise
-        print(f"no {path}: {e.name} is not installed ({hint})")
+        _say_missing(e, f"no {path}")
 
 
 def _needing_extras(run):
@@ -56,10 +62,7 @@ def _needing_extras(run):
         try:
             return run(args)
         except ModuleNotFoundError as e:
-            hint = missing_extra(e)
-            if hint is None:
-                raise
-            print(f"python -m osteodrill {args.command} needs {e.name}: {hint}", file=sys.stderr)
+            _say_missing(e, f"python -m osteodrill {args.command}", file=sys.stderr)
             return 2
     return command
 
@@ -82,9 +85,7 @@ def demo(args) -> int:
         try:
             from . import training
         except ModuleNotFoundError as e:
-            if missing_extra(e) is None:
-                raise
-            print(f"      {e.name} is not installed ({missing_extra(e)}): skipping training")
+            _say_missing(e, "      skipping training")
         else:
             import torch
 
@@ -136,9 +137,7 @@ def _demo_detectors(args, server):
 
         from . import supervised
     except ModuleNotFoundError as e:
-        if missing_extra(e) is None:
-            raise
-        print(f"[4/4] {e.name} is not installed ({missing_extra(e)}): skipping the learned detectors")
+        _say_missing(e, "[4/4] skipping the learned detectors")
         return None
     models = pathlib.Path(__file__).parent / "models"
     ppo = sb3.PPO.load(models / SHIPPED["shipped_ppo"][0], device="cpu")

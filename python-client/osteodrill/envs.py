@@ -12,6 +12,7 @@ or as ``config=`` (a TOML string or a mapping of tables).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import weakref
 from collections.abc import Mapping
@@ -25,7 +26,7 @@ from gymnasium.vector.utils import batch_space
 from . import render as _render
 from .client import Client, Session
 from .errors import VersionMismatchError
-from .server import Server, acquire_shared_server, release_shared_server
+from .server import Server, server_or_shared
 from .v1 import osteodrill_pb2 as pb
 
 #: The configuration tables a keyword argument may name.
@@ -102,13 +103,13 @@ class _Backend:
     gave neither ``address`` nor ``server``)."""
 
     def __init__(self, task, num_envs, autoreset_mode, config, address=None, server=None, threads=None, timeout_s=30.0, seed=0):
-        self.shared_server = None
         self.pid = os.getpid()
+        # Holds the use of the shared server (if any) until close().
+        self._server_use = contextlib.ExitStack()
         if address is not None:
             self.client = Client(address, timeout_s=timeout_s)
         else:
-            if server is None:
-                server = self.shared_server = acquire_shared_server(threads)
+            server = self._server_use.enter_context(server_or_shared(server, threads))
             self.client = Client(server.address, timeout_s=timeout_s, server=server)
         try:
             self.session: Session = self.client.create_session(task, num_envs, seed=seed, autoreset_mode=autoreset_mode, config=config)
@@ -126,15 +127,18 @@ class _Backend:
         if getattr(self, "session", None) is not None:
             self.session.close()
         self.client.close()
-        if self.shared_server is not None:
-            release_shared_server(self.shared_server)
-            self.shared_server = None
+        self._server_use.close()
 
 
 def _check_render_mode(render_mode: str | None) -> None:
     if render_mode is not None and render_mode not in _RENDER_MODES:
         raise ValueError(f"render_mode must be None or one of {_RENDER_MODES}, got {render_mode!r} "
                          "(gymnasium.make turns 'human' and 'rgb_array_list' into wrappers over 'rgb_array')")
+
+
+def _with_masks(info: Mapping[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarray]:
+    """A Gymnasium vector info dict: every field beside its ``_field`` mask."""
+    return dict(info) | {"_" + k: mask for k in info}
 
 
 def _info_dict(info: Mapping[str, np.ndarray], i: int) -> dict[str, Any]:
@@ -266,10 +270,7 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
 
     def _infos(self, info: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         # Every env reports every field, so one all-true mask serves all "_name" keys.
-        present = np.ones(self.num_envs, dtype=bool)
-        out: dict[str, np.ndarray] = dict(info)
-        out.update({"_" + k: present for k in info})
-        return out
+        return _with_masks(info, np.ones(self.num_envs, dtype=bool))
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         if isinstance(seed, (list, tuple, np.ndarray)):
@@ -295,7 +296,7 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(mask):
                 final_obs[i] = r.final_obs[i]
-            final_info = dict(r.info) | {"_" + k: mask for k in r.info}
+            final_info = _with_masks(r.info, mask)
             infos.update(final_obs=final_obs, _final_obs=mask, final_info=final_info, _final_info=mask)
         return r.obs, r.reward, r.terminated, r.truncated, infos
 

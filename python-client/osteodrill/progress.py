@@ -21,7 +21,7 @@ class _Lines:
 
     def __init__(self, total: int, desc: str, unit: str):
         self.total, self.desc, self.unit = max(int(total), 1), desc, unit
-        self.n, self.postfix, self.start, self.quarter = 0, "", time.monotonic(), 0
+        self.n, self.postfix, self.start, self.quarter, self.closed = 0, "", time.monotonic(), 0, False
         self._print()
 
     def _print(self) -> None:
@@ -42,29 +42,16 @@ class _Lines:
         self.postfix = ", ".join(f"{k}={v}" for k, v in kwargs.items())
 
     def close(self) -> None:
-        if self.total is not None:
+        if not self.closed:
             self._print()
-            self.total = None
-
-
-class _Off:
-    def update(self, n: int = 1) -> None:
-        pass
-
-    def set_postfix(self, **kwargs) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
+            self.closed = True
 
 
 def bar(total: int, desc: str, unit: str, enabled: bool = True):
     """A progress bar of ``total`` ``unit``s: tqdm on a terminal, summary lines off it, nothing
-    if not ``enabled``. Has ``update(n)``, ``set_postfix(**kw)`` and ``close()``."""
-    if not enabled:
-        return _Off()
-    if interactive():
-        from tqdm.auto import tqdm
+    if not ``enabled`` (a disabled tqdm). Has ``update(n)``, ``set_postfix(**kw)`` and ``close()``."""
+    if enabled and not interactive():
+        return _Lines(total, desc, unit)
+    from tqdm.auto import tqdm
 
-        return tqdm(total=total, desc=desc, unit=unit)
-    return _Lines(total, desc, unit)
+    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled)

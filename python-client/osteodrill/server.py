@@ -197,17 +197,33 @@ def release_shared_server(server: Server) -> None:
 
 
 @contextlib.contextmanager
-def server_or_shared(server: Server | None = None):
-    """``server`` itself, or a use of the process's shared server for the ``with`` block:
-    library functions that take ``server=None`` run where the process's envs run."""
+def server_or_shared(server: Server | None = None, threads: int | None = None):
+    """``server`` itself, or a use of the process's shared server (``threads`` keys it) for
+    the ``with`` block: envs and library functions given ``server=None`` run there."""
     if server is not None:
         yield server
         return
-    shared = acquire_shared_server()
+    shared = acquire_shared_server(threads)
     try:
         yield shared
     finally:
         release_shared_server(shared)
+
+
+def server_processes() -> int:
+    """How many ``osteodrill-server`` processes this process has running (its children, read
+    from Linux's /proc): what "one server per process" is checked by."""
+    me, count = str(os.getpid()), 0
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                ppid = f.read().rsplit(")", 1)[1].split()[1]
+            with open(f"/proc/{pid}/comm") as f:
+                comm = f.read().strip()
+        except OSError:
+            continue  # ended while we looked
+        count += ppid == me and comm.startswith("osteodrill-serv")  # comm is cut at 15 characters
+    return count
 
 
 def shared_servers() -> list[Server]:

@@ -83,19 +83,25 @@ class ScaledPolicy:
         return self.model.predict(((obs - self.centre) / self.half).astype(np.float32), deterministic=True)[0]
 
 
-def load_policy(path, server: Server, task: str = "FeedControl") -> ScaledPolicy:
-    """A model that :func:`train` saved (``model.zip``), as a policy over raw observations."""
-    import stable_baselines3 as sb3
-
+def observation_space(task: str = "FeedControl", server: Server | None = None):
+    """The raw observation space of ``task`` from the server's spec: what a saved model's
+    :class:`ScaledPolicy` scales from."""
     from .client import Client
     from .envs import space_from_spec
 
-    client = Client(server.address, server=server)
-    try:
-        space = space_from_spec(client.spec(task).observation)
-    finally:
-        client.close()
-    return ScaledPolicy(sb3.PPO.load(path, device="cpu"), space)
+    with server_or_shared(server) as server:
+        client = Client(server.address, server=server)
+        try:
+            return space_from_spec(client.spec(task).observation)
+        finally:
+            client.close()
+
+
+def load_policy(path, server: Server | None = None, task: str = "FeedControl") -> ScaledPolicy:
+    """A model that :func:`train` saved (``model.zip``), as a policy over raw observations."""
+    import stable_baselines3 as sb3
+
+    return ScaledPolicy(sb3.PPO.load(path, device="cpu"), observation_space(task, server))
 
 
 class LearningCurve(BaseCallback):
@@ -241,11 +247,7 @@ def plot_learning_curve(rows, path, title: str = "PPO on FeedControl-v1") -> Non
 
 def evaluation_table(model, episodes: int = 1000, sites=SITES, server: Server | None = None, progress: bool = False) -> dict[str, dict[str, dict]]:
     """Learned policy and both baselines on ``episodes`` held-out seeds per site preset."""
-    import gymnasium
-
-    space = gymnasium.make("osteodrill/FeedControl-v1", server=server).unwrapped
-    obs_space = space.observation_space
-    space.close()
+    obs_space = observation_space("FeedControl", server)
     keys = [k for k, _ in COLUMNS]
     table: dict[str, dict[str, dict]] = {}
     seeds = range(HELD_OUT_SEED, HELD_OUT_SEED + episodes)
