@@ -27,6 +27,7 @@ from .errors import (
     OsteodrillError,
     ResourceExhaustedError,
     ServerUnavailableError,
+    ServerNotFoundError,
     SessionNotFoundError,
     VersionMismatchError,
 )
@@ -42,7 +43,7 @@ except importlib.metadata.PackageNotFoundError:  # imported from a source tree, 
 __all__ = [
     "PROTOCOL_VERSION", "TASK_VERSIONS", "Client", "Session", "StepResult", "OsteodrillEnv", "OsteodrillVectorEnv", "Server", "evaluate", "Evaluation",
     "find_server_binary", "connect", "OsteodrillError", "InvalidArgumentError", "SessionNotFoundError",
-    "ResourceExhaustedError", "FailedPreconditionError", "VersionMismatchError", "ServerUnavailableError",
+    "ResourceExhaustedError", "FailedPreconditionError", "VersionMismatchError", "ServerUnavailableError", "ServerNotFoundError",
 ]
 
 

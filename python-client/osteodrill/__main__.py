@@ -10,6 +10,8 @@ import sys
 import time
 
 from . import baselines
+from .detectors import BUILTIN, SITES
+from .errors import OsteodrillError
 from .evaluation import evaluate
 from .server import Server, find_server_binary
 
@@ -48,12 +50,14 @@ def _say_missing(err: ModuleNotFoundError, what: str, file=sys.stdout) -> None:
     print(f"{what}: {err.name} is not installed ({hint})", file=file)
 
 
-def _plot(make, path) -> None:
-    """Draws one figure, or says in one line which extra draws it."""
+def _plot(make, path) -> bool:
+    """Draws one figure (True), or says in one line which extra draws it (False)."""
     try:
         make()
+        return True
     except ModuleNotFoundError as e:
         _say_missing(e, f"no {path}")
+        return False
 
 
 def _needing_extras(run):
@@ -156,8 +160,8 @@ def bench_detectors(args) -> int:
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    names = args.detectors.split(",") if args.detectors else list(det.BUILTIN)
-    sites = args.sites.split(",") if args.sites else list(det.SITES)
+    names = args.detectors or list(BUILTIN)
+    sites = args.sites or list(SITES)
     start = time.monotonic()
     with Server() as server:
         result = det.benchmark(names, episodes=args.episodes, seed=args.seed, sites=sites, osteoporotic=not args.no_osteoporotic,
@@ -173,9 +177,12 @@ def bench_detectors(args) -> int:
         print(f"hand: {plunge['hand']}")
         (out / "detectors.json").write_text(json.dumps({**json.loads(result.to_json()), "plunge": plunge}, indent=2))
         print()
-        _plot(lambda: det.plot_overshoot(result, out / "overshoot.png"), out / "overshoot.png")
-        _plot(lambda: det.plot_trace(names, out / "trace.png", seed=args.seed, stop_latency_s=args.latency, server=server), out / "trace.png")
-    print(f"wrote {', '.join(str(p) for p in (out / 'detectors.json', out / 'overshoot.png', out / 'trace.png') if p.exists())}")
+        written = [out / "detectors.json"]
+        figures = {out / "overshoot.png": lambda p: det.plot_overshoot(result, p),
+                   out / "trace.png": lambda p: det.plot_trace(names, p, seed=args.seed, stop_latency_s=args.latency, server=server)}
+        written += [p for p, draw in figures.items() if _plot(lambda: draw(p), p)]
+    # Only what this run wrote: a figure left by an earlier run is not this run's.
+    print(f"wrote {', '.join(map(str, written))}")
     return 0
 
 
@@ -204,54 +211,91 @@ def evaluate_command(args) -> int:
     return 0
 
 
+def _count(minimum: int):
+    """An argparse type: a whole number ≥ ``minimum``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
+        return value
+    return parse
+
+
+def _names(known):
+    """An argparse type: a comma-separated list of names from ``known``."""
+    def parse(text: str) -> list[str]:
+        names = [n for n in text.split(",") if n]
+        unknown = [n for n in names if n not in known]
+        if unknown or not names:
+            raise argparse.ArgumentTypeError(f"{', '.join(unknown) or repr(text)}: not one of {', '.join(known)}")
+        return names
+    return parse
+
+
+def _policy(text: str) -> str:
+    """An argparse type: a baseline's name or the path of a saved model."""
+    if text in POLICIES or pathlib.Path(text).is_file():
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r} is neither a baseline ({', '.join(POLICIES)}) nor a model file")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m osteodrill", description="osteodrill: bone-drilling RL environments")
     sub = parser.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="paper scenarios, a short PPO training, and a seeded evaluation table")
     d.add_argument("--out", default="out", help="directory for CSVs and plots (default: out)")
-    d.add_argument("--timesteps", type=int, default=500_000, help="PPO training steps (default: 500000, about a minute)")
-    d.add_argument("--num-envs", type=int, default=64, help="training envs (default: 64)")
-    d.add_argument("--eval-episodes", type=int, default=200, help="evaluation episodes (default: 200)")
+    d.add_argument("--timesteps", type=_count(1), default=500_000, help="PPO training steps (default: 500000, about a minute)")
+    d.add_argument("--num-envs", type=_count(1), default=64, help="training envs (default: 64)")
+    d.add_argument("--eval-episodes", type=_count(1), default=200, help="evaluation episodes (default: 200)")
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_needing_extras(demo))
     b = sub.add_parser("bench-detectors", help="benchmark breakthrough detectors on seeded bones")
-    b.add_argument("--episodes", type=int, default=1000, help="episodes per detector, split over the site variants (default: 1000)")
+    b.add_argument("--episodes", type=_count(1), default=1000, help="episodes per detector, split over the site variants (default: 1000)")
     b.add_argument("--seed", type=int, default=0, help="first seed (default: 0)")
-    b.add_argument("--detectors", default="", help="comma-separated built-ins (default: all)")
-    b.add_argument("--sites", default="", help="comma-separated site presets (default: all)")
+    b.add_argument("--detectors", type=_names(BUILTIN), default=None, help=f"comma-separated built-ins (default: all: {','.join(BUILTIN)})")
+    b.add_argument("--sites", type=_names(SITES), default=None, help=f"comma-separated site presets (default: all: {','.join(SITES)})")
     b.add_argument("--no-osteoporotic", action="store_true", help="leave out the osteoporotic variants")
     b.add_argument("--latency", type=float, default=0.01, help="stop latency after an alarm, s (default: 0.01, robotic)")
     b.add_argument("--out", default="out/detectors", help="directory for JSON and plots (default: out/detectors)")
     b.set_defaults(func=_needing_extras(bench_detectors))
     e = sub.add_parser("evaluate", help="evaluate FeedControl policies (baselines or trained models) on seeded bones")
-    e.add_argument("policy", nargs="+", help=f"{', '.join(POLICIES)}, or the path of a model saved by train (model.zip)")
-    e.add_argument("--episodes", type=int, default=200, help="bones (default: 200)")
+    e.add_argument("policy", nargs="+", type=_policy, help=f"{', '.join(POLICIES)}, or the path of a model saved by train (model.zip)")
+    e.add_argument("--episodes", type=_count(1), default=200, help="bones (default: 200)")
     e.add_argument("--seed", type=int, default=1_000_000_000, help="first seed (default: 1000000000, held out from training)")
-    e.add_argument("--site", default="generic", help="bone site preset (default: generic)")
-    e.add_argument("--num-envs", type=int, default=64, help="envs stepped together (default: 64); results do not depend on it")
+    e.add_argument("--site", default="generic", choices=[*SITES, "mixed"], help="bone site preset (default: generic)")
+    e.add_argument("--num-envs", type=_count(1), default=64, help="envs stepped together (default: 64); results do not depend on it")
     e.add_argument("--json", default=None, help="also write the summaries to this JSON file")
     e.set_defaults(func=_needing_extras(evaluate_command))
     t = sub.add_parser("train", help="train a feed-rate policy or a breakthrough detector with Stable-Baselines3 and evaluate it")
     t.add_argument("--task", default="FeedControl", choices=["FeedControl", "Breakthrough"],
                    help="FeedControl (table beside the baselines) or Breakthrough (table beside the built-in detectors)")
     t.add_argument("--algo", default="ppo", choices=["ppo"])
-    t.add_argument("--timesteps", type=int, default=3_000_000, help="environment steps (default: 3000000)")
-    t.add_argument("--num-envs", type=int, default=64, help="training envs (default: 64)")
+    t.add_argument("--timesteps", type=_count(1), default=3_000_000, help="environment steps (default: 3000000)")
+    t.add_argument("--num-envs", type=_count(1), default=64, help="training envs (default: 64)")
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--eval-episodes", type=int, default=1000,
+    t.add_argument("--eval-episodes", type=_count(0), default=1000,
                    help="held-out episodes: per site preset (FeedControl), in all (Breakthrough); 0 skips (default: 1000)")
     t.add_argument("--detector", action="append", help="Breakthrough: a supervised detector (train-detector's detector.pt) to add to the table")
     t.add_argument("--out", default=None, help="directory for logs, checkpoints, model and plots (default: out/train, out/train-breakthrough)")
     t.set_defaults(func=_needing_extras(lambda a: __import__("osteodrill.training", fromlist=["main"]).main(a)))
     s = sub.add_parser("train-detector", help="fit a supervised breakthrough detector on labelled windows and benchmark it")
-    s.add_argument("--episodes", type=int, default=2000, help="training bones, split over the site variants (default: 2000)")
-    s.add_argument("--epochs", type=int, default=20, help="passes over the dataset (default: 20)")
+    s.add_argument("--episodes", type=_count(1), default=2000, help="training bones, split over the site variants (default: 2000)")
+    s.add_argument("--epochs", type=_count(1), default=20, help="passes over the dataset (default: 20)")
     s.add_argument("--seed", type=int, default=0, help="first training seed and the torch seed (default: 0)")
-    s.add_argument("--eval-episodes", type=int, default=1000, help="held-out bones for the table; 0 skips (default: 1000)")
+    s.add_argument("--eval-episodes", type=_count(0), default=1000, help="held-out bones for the table; 0 skips (default: 1000)")
     s.add_argument("--out", default="out/train-detector", help="directory for detector.pt and the report (default: out/train-detector)")
     s.set_defaults(func=_needing_extras(lambda a: __import__("osteodrill.supervised", fromlist=["main"]).main(a)))
     args = parser.parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except OsteodrillError as e:
+        # What the server refused (naming the field) or could not do, and a missing server
+        # binary: the user's to fix, so a line, not a traceback.
+        print(f"python -m osteodrill {args.command}: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -39,6 +39,10 @@ class VersionMismatchError(FailedPreconditionError):
     """Client and server speak different protocol or task versions; the message says which."""
 
 
+class ServerNotFoundError(OsteodrillError, FileNotFoundError):
+    """No ``osteodrill-server`` binary was found to start; the message says where to get one."""
+
+
 class ServerUnavailableError(OsteodrillError, ConnectionError):
     """The server cannot be reached, died, or did not answer within the deadline."""
 

@@ -16,7 +16,7 @@ import weakref
 import grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from .errors import ServerUnavailableError
+from .errors import ServerNotFoundError, ServerUnavailableError
 
 BINARY = "osteodrill-server"
 SERVICE = "osteodrill.v1.Osteodrill"
@@ -42,9 +42,11 @@ def find_server_binary(explicit: str | os.PathLike | None = None) -> pathlib.Pat
     on_path = shutil.which(BINARY)
     if on_path:
         return pathlib.Path(on_path)
-    raise FileNotFoundError(
-        f"{BINARY} not found: build it with `cargo build --release -p osteodrill-server` in the "
-        "osteodrill workspace, or set OSTEODRILL_SERVER to its path"
+    raise ServerNotFoundError(
+        f"{BINARY} not found: install the wheel that carries it (`bash scripts/wheel.sh` in the "
+        "osteodrill repository, then `pip install dist/osteodrill-*.whl`), build it with `cargo "
+        "build --release -p osteodrill-server` and run from the workspace, or set OSTEODRILL_SERVER "
+        "to its path"
     )
 
 

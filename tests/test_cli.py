@@ -1,0 +1,47 @@
+"""The command line with bad input: one line naming the argument (or the field the server
+refused), exit status 2, no traceback; and a clear error where no server binary is found."""
+
+import subprocess
+import sys
+
+import pytest
+
+import osteodrill
+from osteodrill import server as server_module
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "osteodrill", *args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize(("args", "names"), [
+    (["evaluate", "constant_feed", "--episodes", "0"], "argument --episodes: must be at least 1, got 0"),
+    (["evaluate", "constant_feed", "--episodes", "many"], "argument --episodes: must be a whole number, got 'many'"),
+    (["evaluate", "constant_feed", "--site", "skull"], "argument --site: invalid choice: 'skull'"),
+    (["evaluate", "no_such_model.zip"], "argument policy: 'no_such_model.zip' is neither a baseline"),
+    (["bench-detectors", "--detectors", "kalman,psychic"], "argument --detectors: psychic: not one of none,"),
+    (["bench-detectors", "--sites", "skull"], "argument --sites: skull: not one of generic,"),
+    (["train-detector", "--epochs", "0"], "argument --epochs: must be at least 1, got 0"),
+])
+def test_bad_arguments_are_refused_before_any_work(args, names):
+    r = run(*args)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and names in r.stderr.splitlines()[-1], r.stderr
+
+
+def test_a_value_the_server_refuses_is_one_line_naming_its_field(server):
+    r = run("bench-detectors", "--episodes", "10", "--detectors", "none", "--latency", "-1", "--out", "/tmp/osteodrill-cli-test")
+    last = r.stderr.strip().splitlines()[-1]
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert last.startswith("python -m osteodrill bench-detectors: breakthrough.stop_latency_s: ") and "[0, 2]" in last
+
+
+def test_no_server_binary_says_where_to_get_one(monkeypatch, tmp_path):
+    # As a source install outside the checkout: nothing beside the package, in the working
+    # directory's parents, in the environment or on PATH.
+    monkeypatch.setattr(server_module, "__file__", str(tmp_path / "site-packages" / "osteodrill" / "server.py"))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("OSTEODRILL_SERVER", raising=False)
+    monkeypatch.setenv("PATH", str(tmp_path))
+    with pytest.raises(osteodrill.ServerNotFoundError, match=r"scripts/wheel.sh.*OSTEODRILL_SERVER") as err:
+        osteodrill.find_server_binary()
+    assert isinstance(err.value, FileNotFoundError)  # what callers caught before
