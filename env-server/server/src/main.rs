@@ -4,12 +4,15 @@
 //! - `osteodrill-server scenario paper-load --out F.csv [--plot F.png]`
 //! - `osteodrill-server scenario drill --seed N --out F.csv [--plot F.png]`
 //!
+//! - `osteodrill-server validate --out DIR [--bones N]` (the validation report)
+//!
 //! - `osteodrill-server serve --addr 127.0.0.1:50051 --threads N` (the gRPC environment server)
 //!
 //! `scenario` takes `--config FILE.toml` to override model parameters; a session gets its
 //! configuration over the wire.
 
 mod plot;
+mod report;
 mod scenarios;
 
 use anyhow::{Context, Result};
@@ -37,6 +40,28 @@ enum Command {
     Serve(ServeArgs),
     /// Time the in-process batch (no wire), for comparison with clients. Prints one JSON line.
     Bench(BenchArgs),
+    /// Write the validation report: the model beside published measurements, and the haptic
+    /// experiment (DIR/report.md, report.json, published.png, haptic.png).
+    Validate(ValidateArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct ValidateArgs {
+    /// Directory to write report.md, report.json, published.png and haptic.png into (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Seeded bones (and hands) per distribution and per arm of the haptic experiment.
+    #[arg(long, default_value_t = 1000)]
+    bones: u64,
+    /// First seed of the haptic experiment's bones.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// TOML file overriding model parameters (e.g. `[finger] torque_jnd = 0.2`).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Simulation threads (results do not depend on it). Default: the number of cores.
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -186,6 +211,21 @@ fn bench(args: BenchArgs) -> Result<()> {
     })
 }
 
+fn validate(args: ValidateArgs) -> Result<()> {
+    let config = load_config(args.config.as_ref())?;
+    let mut pool = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = args.threads {
+        anyhow::ensure!(t >= 1, "--threads must be at least 1");
+        pool = pool.num_threads(t);
+    }
+    // The command as the report states it: the flags that change its numbers.
+    let mut command = format!("osteodrill-server validate --bones {} --seed {}", args.bones, args.seed);
+    if let Some(c) = &args.config {
+        command += &format!(" --config {}", c.display());
+    }
+    pool.build()?.install(|| report::run(&config, args.bones, args.seed, &args.out, &command))
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
@@ -199,5 +239,6 @@ fn main() -> Result<()> {
         }
         Command::Serve(args) => serve(args),
         Command::Bench(args) => bench(args),
+        Command::Validate(args) => validate(args),
     }
 }

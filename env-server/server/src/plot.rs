@@ -70,7 +70,8 @@ pub fn draw(path: &Path, title: &str, panels: &[Panel], width: u32, panel_height
     root.fill(&WHITE)?;
     let root = root.titled(title, ("sans-serif", 22))?;
     for (area, panel) in root.split_evenly((panels.len(), 1)).iter().zip(panels) {
-        let (x0, x1) = range_of(panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
+        // The x range holds the series and the bands (a measured range beside a distribution).
+        let (x0, x1) = range_of(panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).chain(panel.bands.iter().flat_map(|b| [b.x0, b.x1])).filter(|x| x.is_finite()));
         let (y0, y1) = range_of(panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
         let mut chart = ChartBuilder::on(area)
             .caption(&panel.title, ("sans-serif", 16))
@@ -92,10 +93,11 @@ pub fn draw(path: &Path, title: &str, panels: &[Panel], width: u32, panel_height
         }
         for s in &panel.series {
             let color = s.color;
-            chart
-                .draw_series(LineSeries::new(s.points.iter().copied(), color.stroke_width(2)))?
-                .label(s.label.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], color.stroke_width(2)));
+            let drawn = chart.draw_series(LineSeries::new(s.points.iter().copied(), color.stroke_width(2)))?;
+            // An unlabelled series shares the legend entry of the one before it.
+            if !s.label.is_empty() {
+                drawn.label(s.label.clone()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], color.stroke_width(2)));
+            }
         }
         chart
             .configure_series_labels()

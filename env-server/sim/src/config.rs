@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
 use crate::physics::params::{
-    BoneParams, DrillBitParams, FeedParams, HandParams, HapticParams, MasterParams, PhysicsParams, SensorParams, SlaveMotorParams, ThermalParams, TimingParams,
+    BoneParams, DrillBitParams, FeedParams, FingerParams, HandParams, HapticParams, MasterParams, PhysicsParams, SensorParams, SlaveMotorParams, ThermalParams, TimingParams,
 };
 use crate::tasks::breakthrough::BreakthroughParams;
 use crate::tasks::detector::DetectorParams;
@@ -36,6 +36,7 @@ pub struct ModelConfig {
     pub bit: DrillBitParams,
     pub feed: FeedParams,
     pub hand: HandParams,
+    pub finger: FingerParams,
     pub sensors: SensorParams,
     pub thermal: ThermalParams,
     pub bone: BoneParams,
@@ -64,7 +65,7 @@ impl ModelConfig {
         self.detector.validate()
     }
 
-    /// A copy of the ten physics tables, what the rig, the bone and the tasks' drilling core
+    /// A copy of the eleven physics tables, what the rig, the bone and the tasks' drilling core
     /// are built from.
     ///
     /// `ModelConfig` is flat rather than holding a `PhysicsParams` because the TOML tables
@@ -73,8 +74,8 @@ impl ModelConfig {
     /// here, keeps the file layout, the error messages and the echoed configuration as they are.
     pub fn physics(&self) -> PhysicsParams {
         // Destructured in full so that a new table must be sorted here into physics or not.
-        let ModelConfig { timing, slave, master, haptic, bit, feed, hand, sensors, thermal, bone, feed_control: _, breakthrough: _, detector: _ } = *self;
-        PhysicsParams { timing, slave, master, haptic, bit, feed, hand, sensors, thermal, bone }
+        let ModelConfig { timing, slave, master, haptic, bit, feed, hand, finger, sensors, thermal, bone, feed_control: _, breakthrough: _, detector: _ } = *self;
+        PhysicsParams { timing, slave, master, haptic, bit, feed, hand, finger, sensors, thermal, bone }
     }
 }
 

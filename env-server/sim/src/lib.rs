@@ -5,7 +5,7 @@
 //!
 //! - [`physics`], the bottom:
 //!   - [`physics::params`]: one parameter struct per subsystem, with units, defaults and
-//!     their sources, TOML-loadable and validated, and [`PhysicsParams`], the ten of them;
+//!     their sources, TOML-loadable and validated, and [`PhysicsParams`], the eleven of them;
 //!   - [`physics::bone`]: the bone generator and the exact cutting integrals over the drill's cone;
 //!   - [`physics::rig`]: slave motor and controller, master trigger, haptic law, feed, sensors, heat;
 //! - [`tasks`], above physics:
@@ -17,6 +17,7 @@
 //! - [`engine`]: N environments stepped in parallel, seeded and autoreset in one place, and
 //!   [`make_batch`], a batch of a named task;
 //! - [`scenario`]: the paper's experiments and a constant-feed drilling run;
+//! - [`validation`]: the model beside published measurements, and the haptic experiment;
 //! - [`error`]: the errors, below everything.
 //!
 //! Units are SI throughout; names carry the unit where it could be misread.
@@ -27,6 +28,7 @@ pub mod error;
 pub mod physics;
 pub mod scenario;
 pub mod tasks;
+pub mod validation;
 
 pub use config::ModelConfig;
 pub use engine::{make_batch, AnyBatch, AutoresetMode, Batch, BatchView, Seeds, TASKS};

@@ -97,6 +97,11 @@ pub struct DrillRun {
 /// 1000 rpm (feed-rate mode) from the start position until 5 mm past breakthrough
 /// completion or the critical structure, whichever comes first.
 pub fn drill(config: &ModelConfig, seed: u64) -> DrillRun {
+    drill_at(config, seed, DRILL_SPEED_RAD_S, DRILL_FEED_M_S)
+}
+
+/// [`drill`] at another spindle speed (rad/s) and feed speed (m/s).
+pub fn drill_at(config: &ModelConfig, seed: u64, speed_rad_s: f64, feed_m_s: f64) -> DrillRun {
     let mut cfg = config.physics();
     cfg.master.mode = MasterMode::Position;
     cfg.feed.mode = FeedMode::FeedRate;
@@ -105,9 +110,9 @@ pub fn drill(config: &ModelConfig, seed: u64) -> DrillRun {
     bone.generate(&cfg.bone, &cfg.bit, &mut rng);
     let mut rig = Rig::new(&cfg);
     let end = (bone.completion_depth_m() + 5e-3).min(bone.critical_depth_m());
-    let input = RigInput { trigger: DRILL_SPEED_RAD_S / cfg.slave.speed_ref_gain, feed: DRILL_FEED_M_S, load_torque_nm: 0.0 };
+    let input = RigInput { trigger: speed_rad_s / cfg.slave.speed_ref_gain, feed: feed_m_s, load_torque_nm: 0.0 };
     // Long enough for the whole path at the commanded feed, with room for stalls.
-    let max_cycles = ((end - cfg.feed.start_depth_m) / DRILL_FEED_M_S * 3.0 / cfg.timing.haptic_period_s) as usize + 1000;
+    let max_cycles = ((end - cfg.feed.start_depth_m) / feed_m_s * 3.0 / cfg.timing.haptic_period_s) as usize + 1000;
     let mut samples = Vec::with_capacity(max_cycles.min(200_000));
     while rig.last().depth_m < end && samples.len() < max_cycles {
         samples.push(*rig.step_cycle(&bone, &input, &mut rng));

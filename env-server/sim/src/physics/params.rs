@@ -473,6 +473,57 @@ impl HandParams {
     }
 }
 
+/// The surgeon's finger on the trigger, and what it feels of the haptic torque Tm (the paper's
+/// claim: the bone's torque fed back to the finger lets the surgeon feel the breakthrough).
+/// Used by the Breakthrough task; off by default, so that the task's hand feels the thrust
+/// drop only, as in v1 (docs/model.md §4 "the finger").
+///
+/// The rule: the finger feels Tm low-passed over `filter_s`. Once the whole cone is in the far
+/// cortex (or the apex at its exit, in a cortex thinner than the cone) it keeps a reference:
+/// the level it has adapted to, which jumps up with the level and relaxes towards a lower
+/// one over `adaptation_s`, so that a slow drift (the push's own variation) is not felt and a
+/// fast drop is. It notices the breakthrough when the level falls below the reference by
+/// more than a just-noticeable difference, the generalised Weber law
+/// ΔT = `torque_jnd`·(T_ref + `torque_floor_nm`). A hand reaction time (`hand.reaction_time_s`,
+/// the same person's) later it lets go of the trigger and takes the push off.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FingerParams {
+    /// The finger feels Tm and lets go when it drops. Default false (v1's hand: thrust only).
+    pub feels_torque: bool,
+    /// Weber fraction of torque at the fingertip, 1. Default 0.127: the torque JND measured
+    /// between thumb and index finger by Jandura & Srinivasan (1994); the literature on force
+    /// and torque puts it at 0.10–0.20.
+    pub torque_jnd: f64,
+    /// The generalised Weber law's floor T0, N·m: below it the fraction that can be felt rises.
+    /// Default 0.01 (estimate: 0.5 N on a 20 mm trigger lever, the order of the fingertip's
+    /// force thresholds).
+    pub torque_floor_nm: f64,
+    /// Time constant over which the finger integrates Tm, s. Default 0.02 (estimate: tactile
+    /// integration takes tens of milliseconds; it also smooths the torque sensor's noise).
+    pub filter_s: f64,
+    /// Time constant over which the reference relaxes to a lower level, s. Default 0.5
+    /// (estimate: slower than the 50 ms a plunge takes, faster than the 0.5–2 Hz variation of
+    /// the push, which a surgeon knows as their own).
+    pub adaptation_s: f64,
+}
+
+impl Default for FingerParams {
+    fn default() -> Self {
+        Self { feels_torque: false, torque_jnd: 0.127, torque_floor_nm: 0.01, filter_s: 0.02, adaptation_s: 0.5 }
+    }
+}
+
+impl FingerParams {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = Check { prefix: "finger" };
+        c.range("torque_jnd", self.torque_jnd, 0.01, 0.9)?;
+        c.range("torque_floor_nm", self.torque_floor_nm, 0.0, 1.0)?;
+        c.range("filter_s", self.filter_s, 1e-3, 1.0)?;
+        c.range("adaptation_s", self.adaptation_s, 0.01, 100.0)
+    }
+}
+
 /// One sensor channel: additive Gaussian noise and a measuring range it saturates at.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -773,7 +824,7 @@ impl BoneParams {
 }
 
 /// The physics tables of the model, one per subsystem: everything the rig, the bone and the
-/// tasks' drilling core read. `ModelConfig` (in `config`, above this layer) holds these ten
+/// tasks' drilling core read. `ModelConfig` (in `config`, above this layer) holds these eleven
 /// tables and the tasks' tables; its `physics()` copies them out.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PhysicsParams {
@@ -784,6 +835,7 @@ pub struct PhysicsParams {
     pub bit: DrillBitParams,
     pub feed: FeedParams,
     pub hand: HandParams,
+    pub finger: FingerParams,
     pub sensors: SensorParams,
     pub thermal: ThermalParams,
     pub bone: BoneParams,
@@ -799,6 +851,7 @@ impl PhysicsParams {
         self.bit.validate()?;
         self.feed.validate()?;
         self.hand.validate()?;
+        self.finger.validate()?;
         self.sensors.validate()?;
         self.thermal.validate()?;
         self.bone.validate()

@@ -141,6 +141,7 @@ use crate::physics::params::{FeedMode, MasterMode, PhysicsParams, SensorChannel}
 use crate::physics::rig::{CycleSample, RigInput};
 use crate::tasks::detector::{Detector, DetectorParams, LowPass};
 use crate::tasks::felt::{Felt, LayerEvent, BEHIND};
+use crate::tasks::finger::Finger;
 use crate::tasks::task::{Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
 
 /// Environment version (see the version history above).
@@ -309,8 +310,10 @@ impl Task for Breakthrough {
             false_alarm: false,
             release_at_s: f64::INFINITY,
             peak_thrust_n: 0.0,
+            thrust_felt_s: f64::INFINITY,
             overshoot_m: 0.0,
             memory: Memory::new(window_scales(&self.physics), period, self.physics.timing.decision_period_s),
+            finger: Finger::new(&self.physics.finger, period),
         }
     }
 }
@@ -477,9 +480,13 @@ pub struct BreakthroughEnv {
     release_at_s: f64,
     /// Peak true thrust since the apex entered the far cortex, N (what the hand feels drop).
     peak_thrust_n: f64,
+    /// When the hand felt the thrust drop, s (∞ until it has).
+    thrust_felt_s: f64,
     /// Overshoot past completion at the end of the last step, m (the shaping potential's argument).
     overshoot_m: f64,
     memory: Memory,
+    /// What the finger feels of the trigger torque (`finger.*`; consulted only when `feels_torque`).
+    finger: Finger,
 }
 
 impl BreakthroughEnv {
@@ -488,15 +495,20 @@ impl BreakthroughEnv {
         &self.hand
     }
 
-    /// The stop decision (agent or detector), once: the trigger is released after the stop
-    /// latency, and the hand, told to stop, lets go after its reaction time.
-    fn stop(&mut self) {
+    /// When the hand felt the thrust drop in this episode, s (∞ if it has not, or was stopped first).
+    pub fn thrust_felt_s(&self) -> f64 {
+        self.thrust_felt_s
+    }
+
+    /// The stop decision (agent, detector or the finger), once: the trigger is released
+    /// `trigger_delay_s` later, and the hand, told to stop, lets go after its reaction time.
+    fn stop(&mut self, trigger_delay_s: f64) {
         if self.stop_at_s.is_some() {
             return;
         }
         let s = self.core.rig.last();
         self.alarm_time_s = s.t_s;
-        self.stop_at_s = Some(s.t_s + self.params.stop_latency_s);
+        self.stop_at_s = Some(s.t_s + trigger_delay_s);
         self.false_alarm = s.depth_m < self.core.bone.exit_depth_m();
         self.release_at_s = self.release_at_s.min(s.t_s + self.hand.reaction_time_s);
     }
@@ -542,8 +554,10 @@ impl Env for BreakthroughEnv {
         self.false_alarm = false;
         self.release_at_s = f64::INFINITY;
         self.peak_thrust_n = 0.0;
+        self.thrust_felt_s = f64::INFINITY;
         self.overshoot_m = 0.0;
         self.detector = Detector::new(&self.detector_params, self.core.physics.timing.haptic_period_s);
+        self.finger = Finger::new(&self.core.physics.finger, self.core.physics.timing.haptic_period_s);
         self.alarm_time_s = f64::INFINITY;
         let s = *self.core.rig.last();
         self.memory.reset(&s);
@@ -557,12 +571,16 @@ impl Env for BreakthroughEnv {
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Transition {
         if action[0] >= 0.5 {
-            self.stop();
+            self.stop(self.params.stop_latency_s);
         }
+        let feels_torque = self.core.physics.finger.feels_torque;
         let k1 = self.core.physics.slave.speed_ref_gain;
         let fraction = self.core.physics.hand.perceive_fraction;
         let far_start = self.core.bone.far_cortex_depth_m();
         let exit = self.core.bone.exit_depth_m();
+        // The finger's reference starts once the whole cone is in the far cortex: before, the
+        // lips still cut the medulla, whose torque per thrust differs from the cortex's.
+        let finger_from = (far_start + self.core.bone.cone_height_m()).min(exit);
         let hand = self.hand;
         let (window, features) = obs.split_at_mut(self.window);
         let (mut thrust_sum, mut omega_sum) = (0.0, 0.0);
@@ -583,7 +601,7 @@ impl Env for BreakthroughEnv {
             thrust_sum += s.thrust_meas_n;
             omega_sum += s.omega_meas_rad_s;
             if self.detector.update(&s) {
-                self.stop();
+                self.stop(self.params.stop_latency_s);
             }
             // The hand feels breakthrough when, with the far cortex giving way, the thrust has
             // fallen to `perceive_fraction` of its peak there; it lets go a reaction time later.
@@ -591,7 +609,14 @@ impl Env for BreakthroughEnv {
                 self.peak_thrust_n = self.peak_thrust_n.max(s.thrust_n);
             }
             if s.depth_m >= exit && s.thrust_n <= fraction * self.peak_thrust_n && self.release_at_s.is_infinite() {
+                self.thrust_felt_s = s.t_s;
                 self.release_at_s = s.t_s + hand.reaction_time_s;
+            }
+            // The finger (when it feels the torque): a felt drop of Tm is a stop decided by
+            // the surgeon, carried out by the same hand a reaction time later; one felt before
+            // onset is a false alarm, as a detector's would be.
+            if feels_torque && self.finger.feel(s.t_m_nm, s.depth_m >= finger_from) && self.release_at_s.is_infinite() {
+                self.stop(hand.reaction_time_s);
             }
         }
         self.core.steps += 1;

@@ -1,5 +1,5 @@
 //! The tasks layer, above physics: what a task is and the drilling core the tasks share
-//! ([`task`]), what a driller remembers of the bone (`felt`), the breakthrough [`detector`],
+//! ([`task`]), what a driller remembers of the bone (`felt`), what the surgeon's finger feels of the trigger torque (`finger`), the breakthrough [`detector`],
 //! and the two tasks, [`feed_control`] and [`breakthrough`], each with its parameter table.
 //! It imports [`crate::physics`], [`crate::error`] and itself; never the engine or the
 //! configuration.
@@ -8,6 +8,7 @@ pub mod breakthrough;
 pub mod detector;
 pub mod feed_control;
 mod felt;
+mod finger;
 pub mod task;
 
 pub use breakthrough::Breakthrough;

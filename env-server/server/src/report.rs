@@ -1,0 +1,213 @@
+//! The `validate` subcommand: the published rows and the haptic experiment of
+//! `osteodrill_sim::validation`, written as `report.md`, `report.json` and figures.
+//! Deterministic: the same arguments write the same bytes.
+
+use anyhow::{Context, Result};
+use osteodrill_sim::validation::published::{fmt, EXPLAINED};
+use osteodrill_sim::validation::{haptic, haptic_experiment, published_rows, HapticResult, Row};
+use osteodrill_sim::ModelConfig;
+use plotters::style::RGBColor;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use crate::plot::{self, Band, Panel, Series};
+
+
+#[derive(Serialize)]
+struct Report<'a> {
+    version: &'a str,
+    bones: u64,
+    seed: u64,
+    rows: &'a [Row],
+    haptic: &'a [HapticResult],
+}
+
+fn status(r: &Row) -> &'static str {
+    if r.inside {
+        "inside"
+    } else if EXPLAINED.iter().any(|(id, _)| *id == r.id) {
+        "**outside** (explained below)"
+    } else {
+        "**outside**"
+    }
+}
+
+fn spread_text(r: &Row) -> String {
+    r.spread.map_or("—".into(), |s| format!("{}–{}", fmt(s.p2_5), fmt(s.p97_5)))
+}
+
+fn rows_section(out: &mut String, rows: &[Row]) {
+    let inside = rows.iter().filter(|r| r.inside).count();
+    let _ = writeln!(out, "## The model beside published measurements\n");
+    let _ = writeln!(out, "{inside} of {} rows inside. A row is inside when the model's value (the column says which: one run, a mean or a median over seeded bones) lies in the measured range; the central 95 % of the model's values is beside it where the row is a distribution.\n", rows.len());
+    let _ = writeln!(out, "| # | quantity | source | conditions | measured | model | model is | model 95 % | |");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|");
+    for (i, r) in rows.iter().enumerate() {
+        let _ = writeln!(out, "| {} | {} | {} | {} | {} | {} | {} | {} | {} |", i + 1, r.quantity, r.source, r.conditions, r.measured_text, fmt(r.model), r.model_is, spread_text(r), status(r));
+    }
+    let _ = writeln!(out, "\n![the model's distributions beside the published ranges](published.png)\n");
+    let _ = writeln!(out, "### What was simulated\n");
+    for (i, r) in rows.iter().enumerate() {
+        let _ = writeln!(out, "{}. `{}`: {}.", i + 1, r.id, r.simulated);
+    }
+    let outside: Vec<&Row> = rows.iter().filter(|r| !r.inside).collect();
+    if !outside.is_empty() {
+        let _ = writeln!(out, "\n### Rows outside their range\n");
+        for r in outside {
+            let why = EXPLAINED.iter().find(|(id, _)| *id == r.id).map_or("not explained: a model change moved this row outside; see the tests (`validation`).", |(_, w)| w);
+            let _ = writeln!(out, "- `{}` ({} {} against {}): {}", r.id, fmt(r.model), r.quantity, r.measured_text, why);
+        }
+    }
+}
+
+fn ci(a: (f64, f64), scale: f64, digits: usize) -> String {
+    format!("{:.digits$}–{:.digits$}", a.0 * scale, a.1 * scale)
+}
+
+fn haptic_table(out: &mut String, results: &[HapticResult]) {
+    let _ = writeln!(out, "| variant | K_torque | sensing | plunge median, mm | plunge 95 %, mm | mean, mm (95 % CI) | shorter than K = 0 by, mm (95 % CI) | misses (95 % CI) | false alarms (95 % CI) | finger first | its lead, ms |");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in results {
+        let p = &r.plunge_mm;
+        let short = if r.arm.baseline == results.iter().position(|x| std::ptr::eq(x, r)).unwrap_or(usize::MAX) {
+            "— (baseline)".to_string()
+        } else {
+            format!("{:.2} ({})", r.shortening_mm, ci(r.shortening_ci_mm, 1.0, 2))
+        };
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {:.2} | {:.2}–{:.2} | {:.2} ({}) | {} | {:.1} % ({} %) | {:.1} % ({} %) | {:.0} % | {} |",
+            r.arm.variant, r.arm.k_torque, r.arm.sensing, p.p50, p.p2_5, p.p97_5, p.mean, ci(r.plunge_mean_ci_mm, 1.0, 2), short,
+            100.0 * r.miss_rate, ci(r.miss_ci, 100.0, 1), 100.0 * r.false_alarm_rate, ci(r.false_alarm_ci, 100.0, 1), 100.0 * r.finger_first,
+            if r.finger_lead_ms.is_finite() { format!("{:.1}", r.finger_lead_ms) } else { "—".into() }
+        );
+    }
+}
+
+/// The plain answer, from the numbers.
+fn answer(results: &[HapticResult]) -> String {
+    let find = |variant: &str, k: f64, sensing: &str| results.iter().find(|r| r.arm.variant == variant && r.arm.k_torque == k && r.arm.sensing == sensing);
+    let mut s = String::new();
+    if let (Some(k0), Some(k1)) = (find("normal bone", 0.0, "sensor"), find("normal bone", 1.0, "sensor")) {
+        let _ = write!(
+            s,
+            "With the paper's gain (K_torque = 1, torque sensor) the median plunge is {:.2} mm against {:.2} mm for a conventional drill (K_torque = 0): the feedback shortens the plunge by {:.2} mm on average (95 % CI {}), and misses of a structure 3–10 mm past the cortex go from {:.1} % to {:.1} %. ",
+            k1.plunge_mm.p50, k0.plunge_mm.p50, k1.shortening_mm, ci(k1.shortening_ci_mm, 1.0, 2), 100.0 * k0.miss_rate, 100.0 * k1.miss_rate
+        );
+    }
+    if let Some(k1) = find("normal bone", 1.0, "sensor") {
+        let _ = write!(
+            s,
+            "Why so little: the finger noticed the torque's fall before the hand felt the thrust's in {:.0} % of the bones, but only {:.1} ms earlier on average: at a constant push the drill crosses the last of the exit cone and accelerates in a few milliseconds, and both cues come in that snap, against a reaction time of 150–250 ms during which the drill keeps plunging. The plunge is set by the reaction time and the arm, not by which cue comes first. ",
+            100.0 * k1.finger_first, k1.finger_lead_ms
+        );
+    }
+    let sweep: Vec<String> = results.iter().filter(|r| r.arm.variant == "normal bone" && r.arm.sensing == "sensor").map(|r| format!("{} → {:.2} mm", r.arm.k_torque, r.plunge_mm.mean)).collect();
+    let _ = write!(s, "Over the gains (mean plunge, sensor): {}; above 0.5 the gain hardly matters, because the JND is a fraction of the level (Weber), so a larger gain scales the drop and its threshold alike. ", sweep.join(", "));
+    for v in ["osteoporotic bone (φ 0.5–0.7)", "5× sensor noise", "slow observer (g = 50 rad/s)", "novice hand"] {
+        if let Some(r) = results.iter().find(|r| r.arm.variant == v && r.arm.k_torque == 1.0) {
+            let _ = write!(s, "{} at K_torque = 1: {:.2} mm shorter (95 % CI {}), false alarms {:.1} %, misses {:.1} %. ", capitalise(v), r.shortening_mm, ci(r.shortening_ci_mm, 1.0, 2), 100.0 * r.false_alarm_rate, 100.0 * r.miss_rate);
+        }
+    }
+    s
+}
+
+fn capitalise(s: &str) -> String {
+    let mut c = s.chars();
+    c.next().map_or(String::new(), |f| f.to_uppercase().collect::<String>() + c.as_str())
+}
+
+const BLUE: RGBColor = RGBColor(31, 119, 180);
+const ORANGE: RGBColor = RGBColor(255, 127, 14);
+const LIGHT_BLUE: RGBColor = RGBColor(140, 180, 220);
+const LIGHT_ORANGE: RGBColor = RGBColor(250, 190, 130);
+
+fn haptic_plot(path: &Path, results: &[HapticResult]) -> Result<()> {
+    let curve = |sensing: &str, f: &dyn Fn(&HapticResult) -> f64| -> Vec<(f64, f64)> {
+        results.iter().filter(|r| r.arm.variant == "normal bone" && r.arm.sensing == sensing).map(|r| (r.arm.k_torque, f(r))).collect()
+    };
+    let mut plunge = Vec::new();
+    let mut miss = Vec::new();
+    for (sensing, c, light) in [("sensor", BLUE, LIGHT_BLUE), ("observer", ORANGE, LIGHT_ORANGE)] {
+        plunge.push(Series { label: format!("{sensing}: median"), color: c, points: curve(sensing, &|r| r.plunge_mm.p50) });
+        plunge.push(Series { label: format!("{sensing}: 2.5th / 97.5th percentile"), color: light, points: curve(sensing, &|r| r.plunge_mm.p97_5) });
+        plunge.push(Series { label: String::new(), color: light, points: curve(sensing, &|r| r.plunge_mm.p2_5) });
+        miss.push(Series { label: format!("{sensing}: misses"), color: c, points: curve(sensing, &|r| 100.0 * r.miss_rate) });
+        miss.push(Series { label: format!("{sensing}: 95 % CI"), color: light, points: curve(sensing, &|r| 100.0 * r.miss_ci.1) });
+        miss.push(Series { label: String::new(), color: light, points: curve(sensing, &|r| 100.0 * r.miss_ci.0) });
+    }
+    let panels = vec![
+        Panel { title: "Plunge past breakthrough".into(), x_label: "K_torque (0: a conventional drill)".into(), y_label: "plunge [mm]".into(), series: plunge, bands: vec![] },
+        Panel { title: "Misses of a critical structure 3–10 mm past the cortex".into(), x_label: "K_torque".into(), y_label: "misses [%]".into(), series: miss, bands: vec![] },
+    ];
+    plot::draw(path, "The haptic claim: torque fed back to the finger, normal bone", &panels, 1000, 320)
+}
+
+/// The empirical distribution of a row's values: sorted values against their rank share.
+fn cdf(values: &[f64]) -> Vec<(f64, f64)> {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let n = v.len() as f64;
+    v.into_iter().enumerate().map(|(i, x)| (x, (i as f64 + 0.5) / n)).collect()
+}
+
+/// The distributions behind the published rows, each beside its measured range (shaded).
+fn published_plot(path: &Path, rows: &[Row]) -> Result<()> {
+    let row = |id: &str| rows.iter().find(|r| r.id == id);
+    let colours = [BLUE, ORANGE];
+    let femurs = [("macavelia_thrust_femurs_1000rpm", "1000 rpm"), ("macavelia_thrust_femurs_1500rpm", "1500 rpm")];
+    let torques = [("macavelia_torque_femurs_1000rpm", "1000 rpm"), ("macavelia_torque_femurs_1500rpm", "1500 rpm")];
+    let groups: [(&str, &str, &[(&str, &str)]); 4] = [
+        ("Thrust over randomised femurs, 2 mm/s (per bone: the mean over the near cortex)", "thrust [N]", &femurs),
+        ("Torque over randomised femurs, 2 mm/s", "torque [N·m]", &torques),
+        ("Hand-held plunge past breakthrough", "plunge [mm]", &[("plunge_experienced", "the default hand"), ("plunge_novice", "a novice hand")]),
+        ("Peak bone temperature without irrigation, femurs at 2 mm/s and 1000 rpm", "temperature [°C]", &[("augustin_peak_temperature", "femurs")]),
+    ];
+    let mut panels = Vec::new();
+    for (title, x_label, ids) in groups {
+        let mut series = Vec::new();
+        let mut bands = Vec::new();
+        for (k, (r, label)) in ids.iter().filter_map(|(id, label)| row(id).map(|r| (r, label))).enumerate() {
+            let c = colours[k % 2];
+            series.push(Series { label: format!("model: {label} ({} bones)", r.values.len()), color: c, points: cdf(&r.values) });
+            if !bands.iter().any(|b: &Band| (b.x0, b.x1) == r.measured) {
+                bands.push(Band { x0: r.measured.0, x1: r.measured.1, color: c, label: format!("measured {}: {}", r.measured_text, r.conditions) });
+            }
+        }
+        panels.push(Panel { title: title.into(), x_label: x_label.into(), y_label: "share of bones".into(), series, bands });
+    }
+    plot::draw(path, "The model's distributions beside the published ranges", &panels, 1000, 280)
+}
+
+/// Runs the validation and writes `out/report.md`, `out/report.json`, `out/published.png` and `out/haptic.png`.
+pub fn run(config: &ModelConfig, bones: u64, seed: u64, out: &Path, command: &str) -> Result<()> {
+    anyhow::ensure!(bones >= 2, "--bones must be at least 2");
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    tracing::info!(bones, "published rows");
+    let rows = published_rows(config, bones);
+    let arms = haptic::arms(&haptic::base_config(*config));
+    tracing::info!(arms = arms.len(), bones, "haptic experiment");
+    let results = haptic_experiment(arms, seed, bones, |done, all| tracing::info!("haptic experiment: arm {done} of {all}"));
+    let version = env!("CARGO_PKG_VERSION");
+
+    let mut md = String::new();
+    let _ = writeln!(md, "# osteodrill validation report\n");
+    let _ = writeln!(md, "Written by `{command}` (osteodrill {version}). Deterministic: the same command writes the same bytes. The model is `docs/model.md`; every row says what was simulated, so that it can be rerun.\n");
+    rows_section(&mut md, &rows);
+    let _ = writeln!(md, "\n## The haptic claim: does feeding the torque back to the finger shorten the plunge?\n");
+    let f = &config.finger;
+    let _ = writeln!(md, "The paper shows that the master torque tracks the bone's torque (§IV(ii), rows above), not that a surgeon stops sooner. Here a hand-held drill (the Breakthrough task's hand, which lets go a reaction time after it feels the thrust give way) gets a finger on the trigger that feels Tm = K_torque·T_ext + K_velocity·ω_s: Tm low-passed over {} s; from the far cortex's entry on, a drop below the peak felt there by more than the generalised Weber JND ΔT = {}·(T_peak + {} N·m) (`finger.torque_jnd`, Jandura & Srinivasan 1994; `finger.torque_floor_nm`) is noticed, and the same hand lets go one reaction time later (`hand.reaction_time_s`, 0.15–0.25 s). A drop felt before the exit is a false alarm (the drill stops in the cortex). K_torque = 0 is a conventional drill: the finger feels K_velocity·ω_s only.\n", f.filter_s, f.torque_jnd, f.torque_floor_nm);
+    let _ = writeln!(md, "Each arm runs episode 0 of seeds {seed}–{} (the same bones and hands in every arm; `bone.site = \"mixed\"`: the five sites; critical structure 3–10 mm past the far cortex; no detector). The plunge is the depth past breakthrough completion at rest, over the episodes that were not false alarms; 'shorter by' pairs each bone with the same bone at K_torque = 0 of its variant. Rerun it with other parameters: `osteodrill-server validate --config FILE.toml --bones N --out DIR` (e.g. `[finger] torque_jnd = 0.2`).\n", seed + bones - 1);
+    haptic_table(&mut md, &results);
+    let _ = writeln!(md, "\n![plunge and misses against K_torque](haptic.png)\n");
+    let _ = writeln!(md, "**The answer.** {}", answer(&results));
+
+    let json = serde_json::to_string_pretty(&Report { version, bones, seed, rows: &rows, haptic: &results })?;
+    std::fs::write(out.join("report.md"), md).with_context(|| format!("writing {}", out.join("report.md").display()))?;
+    std::fs::write(out.join("report.json"), json + "\n")?;
+    haptic_plot(&out.join("haptic.png"), &results)?;
+    published_plot(&out.join("published.png"), &rows)?;
+    tracing::info!(path = %out.join("report.md").display(), "wrote the validation report");
+    Ok(())
+}

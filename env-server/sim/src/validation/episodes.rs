@@ -1,0 +1,69 @@
+//! Breakthrough episodes run to their end, with nothing but the hand (and the finger, when
+//! it feels the torque) or a built-in detector stopping the drill.
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::config::ModelConfig;
+use crate::tasks::breakthrough::Breakthrough;
+use crate::tasks::task::{episode_rng, Env, Task};
+
+/// The end of one episode (episode 0 of its seed), as the detector benchmark counts it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Outcome {
+    pub seed: u64,
+    /// The stop came before breakthrough onset.
+    pub false_alarm: bool,
+    /// The apex reached the critical structure.
+    pub injury: bool,
+    /// A stop was decided (by the finger or a detector; the hand's own thrust feel is not one).
+    pub alarmed: bool,
+    /// Depth past breakthrough completion at rest, m (the plunge).
+    pub overshoot_m: f64,
+    /// Apex depth past the far cortex's exit at rest, m (negative if stopped before it).
+    pub past_exit_m: f64,
+    /// When the stop was decided, s (∞ without one).
+    pub alarm_s: f64,
+    /// When the hand felt the thrust drop, s (∞ if it did not, or a stop came first).
+    pub thrust_felt_s: f64,
+    /// Episode length, s.
+    pub time_s: f64,
+}
+
+/// Episode 0 of each seed of `seeds` on the Breakthrough task under `config`, the agent never
+/// stopping (action 0): the same episodes as the Python detector benchmark's, in seed order.
+pub fn run_episodes(config: &ModelConfig, seeds: impl IntoIterator<Item = u64>) -> Vec<Outcome> {
+    let task = Breakthrough::new(&config.physics(), &config.breakthrough, &config.detector);
+    let obs_len = task.spec().observation.flat_len();
+    let max_steps = task.spec().max_episode_steps;
+    let seeds: Vec<u64> = seeds.into_iter().collect();
+    seeds
+        .par_iter()
+        .map_init(
+            || (task.make_env(), vec![0.0f32; obs_len]),
+            |(env, obs), &seed| {
+                env.reset(episode_rng(seed, 0), obs);
+                let mut steps = 0;
+                loop {
+                    let t = env.step(&[0.0], obs);
+                    steps += 1;
+                    if t.terminated || t.truncated || steps >= max_steps {
+                        let i = t.info;
+                        let alarmed = i.alarm_time_s.is_finite();
+                        return Outcome {
+                            seed,
+                            false_alarm: i.false_alarm,
+                            injury: i.injury,
+                            alarmed,
+                            overshoot_m: i.overshoot_m,
+                            past_exit_m: i.depth_m - i.exit_depth_m,
+                            alarm_s: i.alarm_time_s,
+                            thrust_felt_s: env.thrust_felt_s(),
+                            time_s: i.time_s,
+                        };
+                    }
+                }
+            },
+        )
+        .collect()
+}

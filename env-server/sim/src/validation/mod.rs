@@ -1,0 +1,18 @@
+//! The model against published measurements, and the paper's claim tested in silico: the
+//! numbers behind `osteodrill-server validate` (which writes them as a report). Everything
+//! here is deterministic: the same seeds give the same numbers, whatever the threads.
+//!
+//! - [`published`]: one [`Row`] per published figure (source, conditions, measured range,
+//!   the model's value under the same conditions, inside or outside);
+//! - [`haptic`]: does feeding the bone's torque back to the finger shorten the plunge?
+//! - `episodes` and `stats`: Breakthrough episodes run to their end, and the summaries.
+
+mod episodes;
+pub mod haptic;
+pub mod published;
+mod stats;
+
+pub use episodes::{run_episodes, Outcome};
+pub use haptic::{haptic_experiment, HapticArm, HapticResult};
+pub use published::{published_rows, Row};
+pub use stats::{mean, percentile, wilson, Spread};
