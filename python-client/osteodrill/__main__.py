@@ -186,6 +186,23 @@ def bench_detectors(args) -> int:
     return 0
 
 
+def validate_command(args) -> int:
+    """The validation report (the server's ``validate``), and its verdicts in a few lines."""
+    from .validation import validate
+
+    report = validate(args.out, bones=args.bones, seed=args.seed, config=pathlib.Path(args.config).read_text() if args.config else None)
+    rows = report["rows"]
+    outside = [r for r in rows if not r["inside"]]
+    print(f"\n{len(rows) - len(outside)} of {len(rows)} published rows inside their measured range; outside: "
+          f"{', '.join(r['id'] for r in outside) or 'none'} (report.md says why)")
+    for r in report["haptic"]:
+        if r["arm"]["variant"] == "normal bone" and r["arm"]["sensing"] == "sensor":
+            print(f"haptic, K_torque = {r['arm']['k_torque']}: median plunge {r['plunge_mm']['p50']:.2f} mm, "
+                  f"shorter than K_torque = 0 by {r['shortening_mm']:.2f} mm, misses {100 * r['miss_rate']:.1f} %")
+    print(f"wrote {', '.join(str(pathlib.Path(args.out) / f) for f in ('report.md', 'report.json', 'published.png', 'haptic.png'))}")
+    return 0
+
+
 POLICIES = {"constant_feed": baselines.ConstantFeedBaseline, "force_limited": baselines.ForceLimitedBaseline}
 
 
@@ -235,6 +252,13 @@ def _names(known):
     return parse
 
 
+def _file(text: str) -> str:
+    """An argparse type: the path of an existing file."""
+    if pathlib.Path(text).is_file():
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r} is not a file")
+
+
 def _policy(text: str) -> str:
     """An argparse type: a baseline's name or the path of a saved model."""
     if text in POLICIES or pathlib.Path(text).is_file():
@@ -269,6 +293,12 @@ def main(argv=None) -> int:
     e.add_argument("--num-envs", type=_count(1), default=64, help="envs stepped together (default: 64); results do not depend on it")
     e.add_argument("--json", default=None, help="also write the summaries to this JSON file")
     e.set_defaults(func=_needing_extras(evaluate_command))
+    v = sub.add_parser("validate", help="write the validation report: the model beside published measurements, and the haptic experiment")
+    v.add_argument("--out", default="out/validation", help="directory for report.md, report.json and the figures (default: out/validation)")
+    v.add_argument("--bones", type=_count(2), default=1000, help="seeded bones per distribution and per haptic arm (default: 1000, about a minute)")
+    v.add_argument("--seed", type=int, default=0, help="first seed of the haptic experiment (default: 0)")
+    v.add_argument("--config", type=_file, default=None, help="TOML file overriding model parameters (e.g. [finger] torque_jnd = 0.2)")
+    v.set_defaults(func=validate_command)
     t = sub.add_parser("train", help="train a feed-rate policy or a breakthrough detector with Stable-Baselines3 and evaluate it")
     t.add_argument("--task", default="FeedControl", choices=["FeedControl", "Breakthrough"],
                    help="FeedControl (table beside the baselines) or Breakthrough (table beside the built-in detectors)")

@@ -3,7 +3,7 @@
 //! Deterministic: the same arguments write the same bytes.
 
 use anyhow::{Context, Result};
-use osteodrill_sim::validation::published::{fmt, EXPLAINED};
+use osteodrill_sim::validation::published::fmt;
 use osteodrill_sim::validation::{haptic, haptic_experiment, published_rows, HapticResult, Row};
 use osteodrill_sim::ModelConfig;
 use plotters::style::RGBColor;
@@ -26,7 +26,7 @@ struct Report<'a> {
 fn status(r: &Row) -> &'static str {
     if r.inside {
         "inside"
-    } else if EXPLAINED.iter().any(|(id, _)| *id == r.id) {
+    } else if r.explained.is_some() {
         "**outside** (explained below)"
     } else {
         "**outside**"
@@ -55,7 +55,7 @@ fn rows_section(out: &mut String, rows: &[Row]) {
     if !outside.is_empty() {
         let _ = writeln!(out, "\n### Rows outside their range\n");
         for r in outside {
-            let why = EXPLAINED.iter().find(|(id, _)| *id == r.id).map_or("not explained: a model change moved this row outside; see the tests (`validation`).", |(_, w)| w);
+            let why = r.explained.unwrap_or("not explained: a model change moved this row outside (`tests/test_validation.py` fails).");
             let _ = writeln!(out, "- `{}` ({} {} against {}): {}", r.id, fmt(r.model), r.quantity, r.measured_text, why);
         }
     }
@@ -158,7 +158,9 @@ fn published_plot(path: &Path, rows: &[Row]) -> Result<()> {
     let colours = [BLUE, ORANGE];
     let femurs = [("macavelia_thrust_femurs_1000rpm", "1000 rpm"), ("macavelia_thrust_femurs_1500rpm", "1500 rpm")];
     let torques = [("macavelia_torque_femurs_1000rpm", "1000 rpm"), ("macavelia_torque_femurs_1500rpm", "1500 rpm")];
-    let groups: [(&str, &str, &[(&str, &str)]); 4] = [
+    // (panel title, x axis, [(row id, its label)]).
+    type Group<'a> = (&'a str, &'a str, &'a [(&'a str, &'a str)]);
+    let groups: [Group; 4] = [
         ("Thrust over randomised femurs, 2 mm/s (per bone: the mean over the near cortex)", "thrust [N]", &femurs),
         ("Torque over randomised femurs, 2 mm/s", "torque [N·m]", &torques),
         ("Hand-held plunge past breakthrough", "plunge [mm]", &[("plunge_experienced", "the default hand"), ("plunge_novice", "a novice hand")]),
@@ -197,8 +199,8 @@ pub fn run(config: &ModelConfig, bones: u64, seed: u64, out: &Path, command: &st
     rows_section(&mut md, &rows);
     let _ = writeln!(md, "\n## The haptic claim: does feeding the torque back to the finger shorten the plunge?\n");
     let f = &config.finger;
-    let _ = writeln!(md, "The paper shows that the master torque tracks the bone's torque (§IV(ii), rows above), not that a surgeon stops sooner. Here a hand-held drill (the Breakthrough task's hand, which lets go a reaction time after it feels the thrust give way) gets a finger on the trigger that feels Tm = K_torque·T_ext + K_velocity·ω_s: Tm low-passed over {} s; from the far cortex's entry on, a drop below the peak felt there by more than the generalised Weber JND ΔT = {}·(T_peak + {} N·m) (`finger.torque_jnd`, Jandura & Srinivasan 1994; `finger.torque_floor_nm`) is noticed, and the same hand lets go one reaction time later (`hand.reaction_time_s`, 0.15–0.25 s). A drop felt before the exit is a false alarm (the drill stops in the cortex). K_torque = 0 is a conventional drill: the finger feels K_velocity·ω_s only.\n", f.filter_s, f.torque_jnd, f.torque_floor_nm);
-    let _ = writeln!(md, "Each arm runs episode 0 of seeds {seed}–{} (the same bones and hands in every arm; `bone.site = \"mixed\"`: the five sites; critical structure 3–10 mm past the far cortex; no detector). The plunge is the depth past breakthrough completion at rest, over the episodes that were not false alarms; 'shorter by' pairs each bone with the same bone at K_torque = 0 of its variant. Rerun it with other parameters: `osteodrill-server validate --config FILE.toml --bones N --out DIR` (e.g. `[finger] torque_jnd = 0.2`).\n", seed + bones - 1);
+    let _ = writeln!(md, "The paper shows that the master torque tracks the bone's torque (§IV(ii), rows above), not that a surgeon stops sooner. Here a hand-held drill (the Breakthrough task's hand, which lets go a reaction time after it feels the thrust give way) gets a finger on the trigger that feels Tm = K_torque·T_ext + K_velocity·ω_s (`[finger]`, docs/model.md §4): Tm low-passed over {} s; once the whole cone is in the far cortex, a reference that follows the level up at once and relaxes to a lower one over {} s (so the push's own slow variation is not felt); a fall of the level below the reference by more than the generalised Weber JND ΔT = {}·(T_ref + {} N·m) is noticed (`finger.torque_jnd`: Jandura & Srinivasan 1994), and the same hand lets go one reaction time later (`hand.reaction_time_s`, 0.15–0.25 s). A drop noticed before the exit is a false alarm (the drill stops in the cortex). K_torque = 0 is a conventional drill: Tm = K_velocity·ω_s carries nothing of the bone.\n", f.filter_s, f.adaptation_s, f.torque_jnd, f.torque_floor_nm);
+    let _ = writeln!(md, "Each arm runs episode 0 of seeds {seed}–{} (the same bones and hands in every arm; `bone.site = \"mixed\"`: the five sites; no detector; the critical structure out of reach, so that no plunge is cut short). The plunge is the depth past breakthrough completion at rest, over the episodes that were not false alarms; 'shorter by' pairs each bone with the same bone at K_torque = 0 of its variant (their drilling is identical until a stop: the trigger is held in position, so the gain changes only what the finger feels); 'misses' is the expected share of plunges reaching a structure placed uniformly 3–10 mm past the far cortex; 'its lead' is how much earlier the finger decided than the same hand felt the thrust drop at K_torque = 0. Rerun it with other parameters: `osteodrill-server validate --config FILE.toml --bones N --out DIR` (e.g. `[finger] torque_jnd = 0.2`).\n", seed + bones - 1);
     haptic_table(&mut md, &results);
     let _ = writeln!(md, "\n![plunge and misses against K_torque](haptic.png)\n");
     let _ = writeln!(md, "**The answer.** {}", answer(&results));

@@ -10,7 +10,9 @@
 //! trigger after `stop_latency_s` (the motor brakes; a bit that does not turn does not cut,
 //! so the feed stops with it) and the hand lets go after its reaction time. With no stop,
 //! the hand stops on its own once it feels the thrust drop, after its reaction time: the
-//! hand-held plunge.
+//! hand-held plunge. With `finger.feels_torque = true` the surgeon's finger also feels the
+//! haptic torque Tm on the trigger and stops the drill when it drops (`FingerParams`, the
+//! haptic experiment of `osteodrill-server validate`); off by default.
 //!
 //! Each episode draws the bone (`bone.*`) and the hand (`hand.*`): push force and its rise
 //! time and slow variation, mass, arm damping, reaction time and spindle speed.
@@ -121,9 +123,9 @@
 //!
 //! ## Arguments
 //!
-//! The physics tables ([`PhysicsParams`]), `[breakthrough]` ([`BreakthroughParams`]) and
-//! `[detector]` ([`DetectorParams`]); the task forces `feed.mode = "thrust"` and
-//! `master.mode = "position"`.
+//! The physics tables ([`PhysicsParams`], `[finger]` among them), `[breakthrough]`
+//! ([`BreakthroughParams`]) and `[detector]` ([`DetectorParams`]); the task forces
+//! `feed.mode = "thrust"` and `master.mode = "position"`.
 //!
 //! ## Version history
 //!

@@ -173,8 +173,9 @@ fn summarize(arm: HapticArm, outcomes: &[Outcome], baseline: &[Outcome]) -> Hapt
         finger_first: count(|o| o.alarmed) as f64 / n as f64,
         finger_lead_ms: 1e3
             * mean(&outcomes.iter().zip(baseline).filter(|(a, b)| a.alarmed && !a.false_alarm && b.thrust_felt_s.is_finite()).map(|(a, b)| b.thrust_felt_s - a.alarm_s).collect::<Vec<_>>()),
-        shortening_mm: -d,
-        shortening_ci_mm: (-d - dh, -d + dh),
+        // + 0.0 turns the baseline's −0 into 0.
+        shortening_mm: -d + 0.0,
+        shortening_ci_mm: (-d - dh + 0.0, -d + dh + 0.0),
     }
 }
 

@@ -43,6 +43,8 @@ pub struct Row {
     /// What was simulated: configuration and seeds, enough to rerun it.
     pub simulated: String,
     pub inside: bool,
+    /// Why the row is known to fall outside its range at the defaults ([`EXPLAINED`]), if it is.
+    pub explained: Option<&'static str>,
 }
 
 impl Row {
@@ -55,7 +57,8 @@ impl Row {
             (lo, hi) => format!("{}–{}", fmt(lo), fmt(hi)),
         };
         let inside = model >= measured.0 && model <= measured.1 && model.is_finite();
-        Self { id, quantity, source, conditions, measured, measured_text, model, model_is, spread, values, simulated, inside }
+        let explained = EXPLAINED.iter().find(|(known, _)| *known == id).map(|(_, why)| *why);
+        Self { id, quantity, source, conditions, measured, measured_text, model, model_is, spread, values, simulated, inside, explained }
     }
 }
 

@@ -1,0 +1,57 @@
+"""The validation report: the model beside published measurements, and the haptic experiment.
+
+A thin wrapper over the server binary's ``validate`` subcommand, which runs everything in Rust
+(the simulation lives there) and writes ``DIR/report.md``, ``report.json``, ``published.png``
+and ``haptic.png``:
+
+    from osteodrill.validation import validate
+    report = validate("out/validation", bones=1000)
+    [row["id"] for row in report["rows"] if not row["inside"]]
+
+The report is deterministic: the same arguments write the same bytes, whatever the threads.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import tempfile
+from collections.abc import Mapping
+from typing import Any
+
+from .client import config_toml
+from .errors import OsteodrillError
+from .server import find_server_binary
+
+#: What ``validate`` writes into its directory.
+FILES = ("report.md", "report.json", "published.png", "haptic.png")
+
+
+def validate(out: str | os.PathLike, bones: int = 1000, seed: int = 0, config: str | Mapping[str, Any] | None = None,
+             threads: int | None = None, binary: str | os.PathLike | None = None, quiet: bool = False) -> dict[str, Any]:
+    """Writes the report into ``out`` and returns ``report.json``, parsed.
+
+    ``bones``: seeded bones (and hands) per distribution and per arm of the haptic experiment
+    (1000: about a minute on two cores). ``seed``: the haptic experiment's first seed.
+    ``config``: configuration tables applied to everything (as for a session: a dict of tables
+    or a TOML document), e.g. ``{"finger": {"torque_jnd": 0.2}}``. ``quiet``: no progress lines.
+    """
+    if bones < 2:
+        raise ValueError(f"bones must be at least 2, got {bones}")
+    out = pathlib.Path(out)
+    cmd = [str(find_server_binary(binary)), "validate", "--out", str(out), "--bones", str(bones), "--seed", str(seed)]
+    if threads is not None:
+        cmd += ["--threads", str(threads)]
+    with tempfile.TemporaryDirectory() as tmp:
+        if config is not None:
+            path = pathlib.Path(tmp) / "config.toml"
+            path.write_text(config_toml(config))
+            cmd += ["--config", str(path)]
+        env = {**os.environ, "RUST_LOG": "warn" if quiet else os.environ.get("RUST_LOG", "info")}
+        done = subprocess.run(cmd, env=env, stderr=subprocess.PIPE, text=True) if quiet else subprocess.run(cmd, env=env)
+    if done.returncode != 0:
+        detail = (done.stderr or "").strip().splitlines()[-1:] if quiet else []
+        raise OsteodrillError(f"the server's validate exited with {done.returncode}{': ' + detail[0] if detail else ''}")
+    return json.loads((out / "report.json").read_text())

@@ -1,0 +1,98 @@
+"""The validation report (``python -m osteodrill validate``, the server's ``validate``): every
+published row inside its range at the defaults unless the report explains why, the haptic
+experiment's arms, determinism, the committed report up to date, and clear errors."""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+from osteodrill.validation import FILES, validate
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+COMMITTED = ROOT / "docs" / "validation"
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("validation")
+    return validate(out, bones=200, quiet=True), out
+
+
+def test_every_row_is_inside_its_range_unless_the_report_explains_why(report):
+    rep, out = report
+    rows = rep["rows"]
+    assert len(rows) >= 20
+    # A row outside without a reason, or one the list says is outside that is now inside: the
+    # model moved it, and docs/validation (and EXPLAINED in validation/published.rs) must follow.
+    moved = {r["id"]: (r["model"], r["measured"]) for r in rows if r["inside"] == (r["explained"] is not None)}
+    assert moved == {}
+    for r in rows:
+        assert r["source"] and r["conditions"] and r["simulated"], r["id"]
+        lo, hi = (float(x) if x is not None else None for x in r["measured"])
+        if r["inside"]:
+            assert (lo is None or r["model"] >= lo) and (hi is None or r["model"] <= hi), r
+    ids = {r["id"] for r in rows}
+    # The figures the issue names: MacAvelia with its scatter, the trends, the plunge, the
+    # temperature and the necrosis threshold, the paper's §IV(i) and §IV(ii).
+    for needed in ("macavelia_thrust_default_1000rpm", "macavelia_torque_default_1000rpm", "macavelia_thrust_scatter", "macavelia_torque_scatter",
+                   "trend_thrust_feed", "trend_torque_feed", "trend_thrust_speed", "plunge_experienced", "plunge_novice",
+                   "augustin_peak_temperature", "eriksson_time_above_47c", "paper_iv_i_speed", "paper_iv_i_tm",
+                   "paper_iv_ii_tm_sensor", "paper_iv_ii_tm_observer"):
+        assert needed in ids
+    md = (out / "report.md").read_text()
+    for r in rows:
+        if not r["inside"]:
+            assert r["explained"] in md
+
+
+def test_the_haptic_experiment_sweeps_the_gain_and_both_sensings(report):
+    rep, _ = report
+    arms = rep["haptic"]
+    normal = {(a["arm"]["k_torque"], a["arm"]["sensing"]) for a in arms if a["arm"]["variant"] == "normal bone"}
+    assert normal == {(k, s) for k in (0.0, 0.5, 1.0, 2.0, 4.0) for s in ("sensor", "observer")}
+    variants = {a["arm"]["variant"] for a in arms}
+    assert {"osteoporotic bone (φ 0.5–0.7)", "5× sensor noise", "slow observer (g = 50 rad/s)", "novice hand"} <= variants
+    for a in arms:
+        assert a["episodes"] == 200
+        if a["arm"]["k_torque"] == 0.0:
+            # A conventional drill: the finger feels nothing, so it is its own baseline.
+            assert a["finger_first"] == 0.0 and a["shortening_mm"] == 0.0
+        lo, hi = a["miss_ci"]
+        assert 0.0 <= lo <= a["miss_rate"] <= hi <= 1.0
+
+
+def test_the_report_is_deterministic_whatever_the_threads(tmp_path):
+    one, two = tmp_path / "one", tmp_path / "two"
+    validate(one, bones=20, threads=1, quiet=True)
+    validate(two, bones=20, threads=2, quiet=True)
+    for name in FILES:
+        assert (one / name).read_bytes() == (two / name).read_bytes(), name
+
+
+def test_the_committed_report_is_the_one_the_code_writes(tmp_path):
+    """docs/validation is the report of the defaults at 1000 bones (what a reviewer reads
+    without running anything): regenerate it with the command it names when the model moves."""
+    committed = json.loads((COMMITTED / "report.json").read_text())
+    validate(tmp_path, bones=committed["bones"], seed=committed["seed"], quiet=True)
+    for name in ("report.md", "report.json"):
+        assert (tmp_path / name).read_text() == (COMMITTED / name).read_text(), \
+            f"docs/validation/{name} is stale: python -m osteodrill validate --out docs/validation"
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "osteodrill", "validate", *args], capture_output=True, text=True)
+
+
+def test_bad_arguments_are_one_line_errors(tmp_path):
+    done = run_cli("--bones", "1", "--out", str(tmp_path))
+    assert done.returncode == 2 and "--bones" in done.stderr and "at least 2" in done.stderr
+    done = run_cli("--config", str(tmp_path / "missing.toml"), "--out", str(tmp_path))
+    assert done.returncode == 2 and "missing.toml" in done.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[finger]\ntorque_jnd = 5.0\n")
+    done = run_cli("--config", str(bad), "--bones", "2", "--out", str(tmp_path / "out"))
+    assert done.returncode == 2, done.stderr
+    assert "finger.torque_jnd" in done.stderr and "Traceback" not in done.stderr
