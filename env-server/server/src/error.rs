@@ -4,6 +4,8 @@ use osteodrill_sim::{ConfigError, SimError};
 use tonic::Code;
 use tonic_types::{ErrorDetails, StatusExt};
 
+use crate::wire_status::truncate;
+
 /// A request the service refuses, or an internal failure.
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
@@ -11,7 +13,9 @@ pub enum ServiceError {
     /// `actions`, or a configuration key such as `slave.current_limit_a`).
     #[error("{field}: {reason}")]
     InvalidArgument { field: String, reason: String },
-    #[error("session {0:?} not found (closed, reaped after its lease, or never created)")]
+    /// Not open, or not this client's: another token's session is as unknown as a closed one,
+    /// so that ids cannot be probed. The id is quoted cut to a few characters.
+    #[error("session {0:?} not found (closed, reaped after its lease, never created, or another client's)")]
     SessionNotFound(String),
     /// A server limit would be exceeded; `limit` names it.
     #[error("{limit}: {reason}")]
@@ -19,6 +23,12 @@ pub enum ServiceError {
     /// The request is well formed but the session is not in a state to serve it.
     #[error("{0}")]
     FailedPrecondition(String),
+    /// The call's deadline passed before the work was done.
+    #[error("{0}")]
+    DeadlineExceeded(String),
+    /// The client went away before the work was done.
+    #[error("{0}")]
+    Cancelled(String),
     #[error("internal error: {0}")]
     Internal(String),
 }
@@ -33,7 +43,7 @@ impl From<ConfigError> for ServiceError {
     fn from(e: ConfigError) -> Self {
         let field = match &e {
             ConfigError::OutOfRange { field, .. } | ConfigError::Invalid { field, .. } => field.clone(),
-            ConfigError::Parse(_) => "config_toml".to_string(),
+            ConfigError::Parse { field, .. } => field.clone(),
         };
         ServiceError::invalid(field, e.to_string())
     }
@@ -52,22 +62,39 @@ impl From<SimError> for ServiceError {
     }
 }
 
+/// Longest status message, bytes, and longest string in its details: whatever a request
+/// carried (a 1 MB session id, a 3 MB TOML value, a 500 000-dimension shape) comes back cut.
+pub const MAX_MESSAGE_BYTES: usize = 1024;
+pub const MAX_DETAIL_BYTES: usize = 256;
+/// How much of a session id an error (or the log) quotes: enough to tell two apart.
+pub const ID_PREFIX: usize = 8;
+
+/// A session id as errors and logs quote it: its first characters.
+pub fn short_id(id: &str) -> String {
+    truncate(id, ID_PREFIX + '…'.len_utf8())
+}
+
 impl From<ServiceError> for tonic::Status {
     fn from(e: ServiceError) -> Self {
-        let message = e.to_string();
+        let message = truncate(&e.to_string(), MAX_MESSAGE_BYTES);
+        let cut = |s: &str| truncate(s, MAX_DETAIL_BYTES);
         match &e {
             ServiceError::InvalidArgument { field, reason } => {
-                tonic::Status::with_error_details(Code::InvalidArgument, message, ErrorDetails::with_bad_request_violation(field.clone(), reason.clone()))
+                tonic::Status::with_error_details(Code::InvalidArgument, message, ErrorDetails::with_bad_request_violation(cut(field), cut(reason)))
             }
-            ServiceError::SessionNotFound(id) => {
-                tonic::Status::with_error_details(Code::NotFound, message, ErrorDetails::with_resource_info("session", id.clone(), "", "closed, reaped or never created"))
-            }
+            ServiceError::SessionNotFound(id) => tonic::Status::with_error_details(
+                Code::NotFound,
+                message,
+                ErrorDetails::with_resource_info("session", cut(id), "", "closed, reaped, never created or another client's"),
+            ),
             ServiceError::ResourceExhausted { limit, reason } => {
-                tonic::Status::with_error_details(Code::ResourceExhausted, message, ErrorDetails::with_quota_failure_violation(*limit, reason.clone()))
+                tonic::Status::with_error_details(Code::ResourceExhausted, message, ErrorDetails::with_quota_failure_violation(*limit, cut(reason)))
             }
             ServiceError::FailedPrecondition(reason) => {
-                tonic::Status::with_error_details(Code::FailedPrecondition, message, ErrorDetails::with_precondition_failure_violation("STATE", "session", reason.clone()))
+                tonic::Status::with_error_details(Code::FailedPrecondition, message, ErrorDetails::with_precondition_failure_violation("STATE", "session", cut(reason)))
             }
+            ServiceError::DeadlineExceeded(_) => tonic::Status::deadline_exceeded(message),
+            ServiceError::Cancelled(_) => tonic::Status::cancelled(message),
             ServiceError::Internal(_) => tonic::Status::internal(message),
         }
     }

@@ -4,11 +4,14 @@
 //! are thin: they validate, hand the batch to a rayon pool (never a tokio worker), and map
 //! errors to `tonic::Status` in one place ([`error`]).
 
+pub mod auth;
+pub mod connections;
 pub mod convert;
 pub mod error;
 pub mod proto;
 pub mod serve;
 pub mod service;
 pub mod sessions;
+pub mod wire_status;
 
 pub use serve::{serve, ServeConfig};

@@ -17,6 +17,9 @@ mod scenarios;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
+use osteodrill_server::auth::Auth;
+use osteodrill_server::connections::ConnLimits;
+use osteodrill_server::serve::TlsFiles;
 use osteodrill_server::sessions::Limits;
 use osteodrill_server::ServeConfig;
 use osteodrill_sim::ModelConfig;
@@ -83,6 +86,7 @@ struct BenchArgs {
 #[derive(Debug, clap::Args)]
 struct ServeArgs {
     /// Address to listen on. Loopback by default; port 0 picks a free port (printed on stdout).
+    /// Any other address needs --auth-token-file (or --insecure).
     #[arg(long, default_value = "127.0.0.1:50051")]
     addr: SocketAddr,
     /// Simulation threads (results do not depend on it). Default: the number of cores.
@@ -97,7 +101,7 @@ struct ServeArgs {
     /// Environments over all sessions.
     #[arg(long, default_value_t = Limits::default().max_total_envs)]
     max_total_envs: usize,
-    /// Largest request, bytes.
+    /// Largest request, bytes (checked before decoding).
     #[arg(long, default_value_t = Limits::default().max_request_bytes)]
     max_request_bytes: usize,
     /// Largest response, bytes.
@@ -106,6 +110,48 @@ struct ServeArgs {
     /// Seconds of inactivity after which a session is closed.
     #[arg(long, default_value_t = Limits::default().session_lease.as_secs_f64())]
     lease_s: f64,
+    /// Memory all sessions may take, bytes, by each configuration's estimate. Default: half
+    /// of the machine's memory.
+    #[arg(long)]
+    max_memory_bytes: Option<usize>,
+    /// Inner simulation steps one Step of a session may take (num_envs × cycles per decision
+    /// × substeps per cycle).
+    #[arg(long, default_value_t = Limits::default().max_step_work)]
+    max_step_work: u64,
+    /// Connections open at once.
+    #[arg(long, default_value_t = ConnLimits::default().max_connections)]
+    max_connections: usize,
+    /// Seconds after which a connection with no call in progress is closed.
+    #[arg(long, default_value_t = ConnLimits::default().idle_timeout.as_secs_f64())]
+    idle_timeout_s: f64,
+    /// PEM certificate chain for TLS (with --tls-key).
+    #[arg(long, requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// PEM private key for TLS (with --tls-cert).
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// File of bearer tokens, one per line: every call must carry `authorization: Bearer <token>`,
+    /// and a session belongs to the token that created it.
+    #[arg(long)]
+    auth_token_file: Option<PathBuf>,
+    /// Serve a non-loopback address without tokens (anyone who reaches it can use any session).
+    #[arg(long)]
+    insecure: bool,
+    /// Turn gRPC server reflection off.
+    #[arg(long)]
+    no_reflection: bool,
+}
+
+/// `value` if it lies in [lo, hi], or an error naming the flag and the range.
+fn in_range<T: PartialOrd + std::fmt::Display + Copy>(flag: &str, value: T, lo: T, hi: T) -> Result<T> {
+    anyhow::ensure!(value >= lo && value <= hi, "--{flag} = {value} is out of range [{lo}, {hi}]");
+    Ok(value)
+}
+
+/// Seconds as a Duration, range-checked (Duration::from_secs_f64 panics past ~5.8e11 years).
+fn seconds(flag: &str, s: f64, lo: f64, hi: f64) -> Result<Duration> {
+    anyhow::ensure!(s.is_finite() && s >= lo && s <= hi, "--{flag} = {s} is out of range [{lo}, {hi}] seconds");
+    Ok(Duration::from_secs_f64(s))
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -156,27 +202,48 @@ async fn shutdown_signal() {
 }
 
 fn serve(args: ServeArgs) -> Result<()> {
-    anyhow::ensure!(args.lease_s > 0.0 && args.lease_s.is_finite(), "--lease-s must be a positive number of seconds");
     let mut config = ServeConfig::default();
     if let Some(t) = args.threads {
-        anyhow::ensure!(t >= 1, "--threads must be at least 1");
-        config.threads = t;
+        config.threads = in_range("threads", t, 1, 1024)?;
     }
+    let defaults = Limits::default();
     config.limits = Limits {
-        max_sessions: args.max_sessions,
-        max_envs_per_session: args.max_envs_per_session,
-        max_total_envs: args.max_total_envs,
-        max_request_bytes: args.max_request_bytes,
-        max_response_bytes: args.max_response_bytes,
-        session_lease: Duration::from_secs_f64(args.lease_s),
+        max_sessions: in_range("max-sessions", args.max_sessions, 1, 1 << 20)?,
+        max_envs_per_session: in_range("max-envs-per-session", args.max_envs_per_session, 1, 1 << 24)?,
+        max_total_envs: in_range("max-total-envs", args.max_total_envs, 1, 1 << 30)?,
+        // Below 1 KiB no CreateSession fits; above 1 GiB one request could take the memory.
+        max_request_bytes: in_range("max-request-bytes", args.max_request_bytes, 1 << 10, 1 << 30)?,
+        max_response_bytes: in_range("max-response-bytes", args.max_response_bytes, 1 << 10, 1 << 31)?,
+        session_lease: seconds("lease-s", args.lease_s, 0.01, 30.0 * 86400.0)?,
+        max_memory_bytes: in_range("max-memory-bytes", args.max_memory_bytes.unwrap_or(defaults.max_memory_bytes), 1 << 20, usize::MAX)?,
+        max_step_work: in_range("max-step-work", args.max_step_work, 1, 1 << 40)?,
     };
+    config.connections = ConnLimits {
+        max_connections: in_range("max-connections", args.max_connections, 1, 1 << 16)?,
+        idle_timeout: seconds("idle-timeout-s", args.idle_timeout_s, 1.0, 30.0 * 86400.0)?,
+        ..ConnLimits::default()
+    };
+    if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
+        let read = |p: &PathBuf| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
+        config.tls = Some(TlsFiles { cert_pem: read(cert)?, key_pem: read(key)? });
+    }
+    if let Some(path) = &args.auth_token_file {
+        config.auth = Auth::from_file(path)?;
+    }
+    // A server anyone on the network can reach must know who its clients are.
+    anyhow::ensure!(
+        args.addr.ip().is_loopback() || config.auth.enabled() || args.insecure,
+        "refusing to serve {} without --auth-token-file: any client that reaches a non-loopback address could use or close any session. Give a token file (and --tls-cert/--tls-key), or --insecure if the network is yours alone",
+        args.addr
+    );
+    config.reflection = !args.no_reflection;
     // Two tokio workers are plenty: handlers only validate and wait; the simulation runs on
     // its own rayon pool.
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     runtime.block_on(async move {
         let listener = tokio::net::TcpListener::bind(args.addr).await.with_context(|| format!("binding {}", args.addr))?;
         let addr = listener.local_addr()?;
-        tracing::info!(%addr, threads = config.threads, "serving osteodrill.v1");
+        tracing::info!(%addr, threads = config.threads, tls = config.tls.is_some(), tokens = config.auth.enabled(), "serving osteodrill.v1");
         // The machine-readable line clients (the Python package, the tests) wait for.
         println!("osteodrill-server listening on {addr}");
         std::io::stdout().flush()?;

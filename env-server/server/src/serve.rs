@@ -7,9 +7,20 @@ use std::time::Duration;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 
+use crate::auth::Auth;
+use crate::connections::{self, ConnLimits};
+use crate::error::short_id;
 use crate::proto::{self, osteodrill_server::OsteodrillServer};
 use crate::service::OsteodrillService;
 use crate::sessions::{Limits, Sessions};
+use crate::wire_status::WireStatusLayer;
+
+/// A PEM certificate chain and its private key, for TLS.
+#[derive(Debug, Clone)]
+pub struct TlsFiles {
+    pub cert_pem: Vec<u8>,
+    pub key_pem: Vec<u8>,
+}
 
 /// How to run the server.
 #[derive(Debug, Clone)]
@@ -17,13 +28,28 @@ pub struct ServeConfig {
     /// Simulation threads (the rayon pool). Results do not depend on it.
     pub threads: usize,
     pub limits: Limits,
+    pub connections: ConnLimits,
+    /// Bearer tokens (none: every client is the same anonymous owner).
+    pub auth: Auth,
+    /// Serve TLS with this certificate (none: plaintext).
+    pub tls: Option<TlsFiles>,
+    /// Offer gRPC server reflection (v1 and v1alpha).
+    pub reflection: bool,
     /// After a shutdown signal, how long open streams get before the server stops anyway.
     pub shutdown_grace: Duration,
 }
 
 impl Default for ServeConfig {
     fn default() -> Self {
-        Self { threads: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1), limits: Limits::default(), shutdown_grace: Duration::from_secs(5) }
+        Self {
+            threads: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+            limits: Limits::default(),
+            connections: ConnLimits::default(),
+            auth: Auth::open(),
+            tls: None,
+            reflection: true,
+            shutdown_grace: Duration::from_secs(5),
+        }
     }
 }
 
@@ -65,9 +91,10 @@ pub async fn serve(listener: TcpListener, config: ServeConfig, shutdown: impl Fu
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
     };
     let limits = config.limits;
-    // tonic's own decoding cap sits above max_request_bytes so that the service can answer
-    // RESOURCE_EXHAUSTED naming the limit; beyond the cap tonic refuses with OUT_OF_RANGE.
-    let svc = OsteodrillServer::new(service).max_decoding_message_size(limits.max_request_bytes.saturating_mul(4)).max_encoding_message_size(limits.max_response_bytes);
+    // tonic checks the encoded size against max_request_bytes before decoding anything; the
+    // wire layer turns its OUT_OF_RANGE into RESOURCE_EXHAUSTED naming the limit.
+    let svc = OsteodrillServer::new(service).max_decoding_message_size(limits.max_request_bytes).max_encoding_message_size(limits.max_response_bytes);
+    let svc = tonic::service::interceptor::InterceptedService::new(svc, config.auth.clone().interceptor());
 
     let reaper = {
         let sessions = sessions.clone();
@@ -77,25 +104,32 @@ pub async fn serve(listener: TcpListener, config: ServeConfig, shutdown: impl Fu
             loop {
                 tick.tick().await;
                 for id in sessions.reap() {
-                    tracing::info!(session = %id, "session reaped after its lease");
+                    tracing::info!(session = %short_id(&id), "session reaped after its lease");
                 }
             }
         })
     };
 
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(
-        tonic::transport::Server::builder()
-            .add_service(health)
-            .add_service(reflection().build_v1()?)
-            .add_service(reflection().build_v1alpha()?)
-            .add_service(svc)
-                        // TCP_NODELAY: lock-step clients send small messages and wait for the answer;
-            // Nagle's algorithm with delayed ACKs would add ~40 ms to every round trip.
-            .serve_with_incoming_shutdown(tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)), async {
-                let _ = stop_rx.await;
-            }),
-    );
+    let mut builder = tonic::transport::Server::builder()
+        // Pings find a peer that stopped answering (20 s to answer one sent after 60 s quiet).
+        .http2_keepalive_interval(Some(Duration::from_secs(60)))
+        .http2_keepalive_timeout(Some(Duration::from_secs(20)))
+        .max_concurrent_streams(Some(256));
+    if let Some(tls) = &config.tls {
+        let identity = tonic::transport::Identity::from_pem(&tls.cert_pem, &tls.key_pem);
+        builder = builder.tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))?;
+    }
+    let router = builder
+        .layer(WireStatusLayer { max_request_bytes: limits.max_request_bytes })
+        .add_service(health)
+        .add_optional_service(config.reflection.then(|| reflection().build_v1()).transpose()?)
+        .add_optional_service(config.reflection.then(|| reflection().build_v1alpha()).transpose()?)
+        .add_service(svc);
+    let incoming = connections::incoming(listener, config.connections);
+    let server = tokio::spawn(router.serve_with_incoming_shutdown(incoming, async {
+        let _ = stop_rx.await;
+    }));
     shutdown.await;
     tracing::info!("shutting down");
     reporter.set_not_serving::<OsteodrillServer<OsteodrillService>>().await;

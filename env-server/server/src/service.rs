@@ -11,9 +11,85 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::convert;
-use crate::error::ServiceError;
+use crate::error::{short_id, ServiceError};
 use crate::proto::{self, osteodrill_server::Osteodrill};
-use crate::sessions::{Session, Sessions};
+use crate::sessions::{Owner, Session, SessionBatch, Sessions};
+
+/// Inner steps of work per chunk of a Step (~2 ms on one core): a larger batch is stepped in
+/// chunks, each its own job on the pool, so that other sessions' jobs run between them and
+/// the step can stop between them. 1024 envs at the default timing are one chunk.
+pub const CHUNK_WORK: u64 = 1 << 17;
+
+/// When a step should stop between chunks: its deadline, or its client gone.
+pub struct Stop {
+    // (Debug by hand below: the closure has none.)
+    deadline: Option<std::time::Instant>,
+    gone: Box<dyn Fn() -> bool + Send + Sync>,
+}
+
+impl std::fmt::Debug for Stop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Stop").field("deadline", &self.deadline).finish_non_exhaustive()
+    }
+}
+
+impl Stop {
+    /// A unary call: its deadline only (a client that goes away drops the call's future,
+    /// which stops the step at the next chunk by itself).
+    pub fn unary<T>(req: &Request<T>) -> Self {
+        Self { deadline: deadline(req.metadata()), gone: Box::new(|| false) }
+    }
+
+    fn check(&self) -> Result<(), ServiceError> {
+        if self.deadline.is_some_and(|d| std::time::Instant::now() >= d) {
+            return Err(ServiceError::DeadlineExceeded("the call's deadline passed during the step".into()));
+        }
+        if (self.gone)() {
+            return Err(ServiceError::Cancelled("the client went away during the step".into()));
+        }
+        Ok(())
+    }
+}
+
+/// The deadline of a call from its `grpc-timeout` metadata (`<digits><unit>`, unit H M S m u n).
+pub fn deadline(metadata: &tonic::metadata::MetadataMap) -> Option<std::time::Instant> {
+    let v = metadata.get("grpc-timeout")?.to_str().ok()?;
+    let (digits, unit) = v.split_at(v.len().checked_sub(1)?);
+    let n: u64 = digits.parse().ok().filter(|_| digits.len() <= 8)?;
+    let d = match unit {
+        "H" => std::time::Duration::from_secs(n.saturating_mul(3600)),
+        "M" => std::time::Duration::from_secs(n.saturating_mul(60)),
+        "S" => std::time::Duration::from_secs(n),
+        "m" => std::time::Duration::from_millis(n),
+        "u" => std::time::Duration::from_micros(n),
+        "n" => std::time::Duration::from_nanos(n),
+        _ => return None,
+    };
+    std::time::Instant::now().checked_add(d)
+}
+
+/// Fewest envs in a chunk: below, the hand-off would cost more than the stepping.
+const MIN_CHUNK_ENVS: usize = 64;
+
+/// Steps `envs` of the batch; the chunk that ends the batch encodes the response. A step in
+/// more than one chunk marks the batch `broken` at its first chunk and clears it at its last.
+fn run_chunk(guard: &mut SessionBatch, actions: &[f32], envs: std::ops::Range<usize>, same_step: bool) -> Option<proto::StepResponse> {
+    let n = guard.batch.num_envs();
+    let last = envs.end == n;
+    if envs.start == 0 && !last {
+        guard.broken = Some(format!("a step of this session was stopped after some of its {n} envs (its deadline passed or its client went away)"));
+    }
+    guard.batch.step_range(actions, envs);
+    last.then(|| {
+        guard.broken = None;
+        convert::step_response(guard.batch.spec(), &guard.batch.view(), same_step)
+    })
+}
+
+/// The caller, as the authentication interceptor put it into the request.
+fn owner<T>(req: &Request<T>) -> Owner {
+    req.extensions().get::<Owner>().copied().unwrap_or_default()
+}
 
 /// The service state shared by every handler.
 #[derive(Debug, Clone)]
@@ -58,18 +134,8 @@ impl OsteodrillService {
         rx.await.map_err(|_| ServiceError::Internal("the simulation worker failed (see the server log)".into()))?
     }
 
-    /// Refuses a request larger than `max_request_bytes` (tonic's own decoding cap sits
-    /// above it, so that the client gets RESOURCE_EXHAUSTED naming the limit).
-    fn check_size(&self, message: &impl prost::Message) -> Result<(), ServiceError> {
-        let (len, max) = (message.encoded_len(), self.sessions.limits().max_request_bytes);
-        if len > max {
-            return Err(ServiceError::ResourceExhausted { limit: "max_request_bytes", reason: format!("the request is {len} bytes, the limit is {max}") });
-        }
-        Ok(())
-    }
-
-    async fn create_session_inner(&self, req: proto::CreateSessionRequest) -> Result<proto::CreateSessionResponse, ServiceError> {
-        self.check_size(&req)?;
+    async fn create_session_inner(&self, req: proto::CreateSessionRequest, owner: Owner) -> Result<proto::CreateSessionResponse, ServiceError> {
+        // The request's size was checked on its encoded bytes before decoding (wire_status).
         match req.protocol_version {
             0 => return Err(ServiceError::invalid("protocol_version", format!("required; this server speaks {}", proto::PROTOCOL_VERSION))),
             v if v < proto::PROTOCOL_VERSION => {
@@ -92,56 +158,101 @@ impl OsteodrillService {
         let config = parse_config(&req.config_toml)?;
         let effective = toml::to_string(&config).map_err(|e| ServiceError::Internal(format!("serialising the configuration: {e}")))?;
         let (task, seed) = (req.task, req.seed);
-        let batch = self.on_pool(move || Ok(osteodrill_sim::make_batch(&task, &config, num_envs, seed, mode)?)).await?;
-        let session = self.sessions.insert(batch, effective)?;
-        tracing::info!(session = %session.id, task = session.spec.task, num_envs, seed, ?mode, "session created");
+        // Memory and work are bounded from the configuration before anything is built.
+        let cost = osteodrill_sim::batch_cost(&task, &config, num_envs)?;
+        let reservation = self.sessions.admit(&cost, num_envs)?;
+        let same_step = mode == AutoresetMode::SameStep;
+        let (batch, response_bytes) = self
+            .on_pool(move || {
+                let batch = osteodrill_sim::make_batch(&task, &config, num_envs, seed, mode)?;
+                // Every tensor of a step response has a fixed size: a fresh batch's is the size.
+                let bytes = prost::Message::encoded_len(&convert::step_response(batch.spec(), &batch.view(), same_step));
+                Ok((batch, bytes))
+            })
+            .await?;
+        let session = self.sessions.insert(reservation, batch, effective, owner, cost);
+        tracing::info!(session = %short_id(&session.id), task = session.spec.task, num_envs, seed, ?mode, memory_mb = cost.bytes >> 20, "session created");
         Ok(proto::CreateSessionResponse {
             session_id: session.id.clone(),
             spec: Some(convert::spec(&session.spec)),
             protocol_version: proto::PROTOCOL_VERSION,
             effective_config_toml: session.config_toml.clone(),
+            estimated_memory_bytes: cost.bytes as u64,
+            step_response_bytes: response_bytes as u64,
         })
     }
 
-    async fn reset_inner(&self, req: proto::ResetRequest) -> Result<proto::ResetResponse, ServiceError> {
-        self.check_size(&req)?;
-        let session = self.sessions.get(&req.session_id)?;
+    async fn reset_inner(&self, req: proto::ResetRequest, owner: Owner) -> Result<proto::ResetResponse, ServiceError> {
+        let session = self.sessions.get(&req.session_id, &owner)?;
         // Mask and seed counts are checked by the batch itself (SimError::Shape names them).
-        let batch = session.batch.clone().lock_owned().await;
+        let guard = session.batch.clone().lock_owned().await;
         let spec = session.spec.clone();
         self.on_pool(move || {
-            let mut batch = batch;
+            let mut guard = guard;
             let seeds = match &req.seeding {
                 None => Seeds::Continue,
                 Some(proto::reset_request::Seeding::BaseSeed(s)) => Seeds::Base(*s),
                 Some(proto::reset_request::Seeding::Seeds(s)) => Seeds::PerEnv(&s.values),
             };
             let mask = (!req.reset_mask.is_empty()).then_some(&req.reset_mask[..]);
-            batch.reset(seeds, mask)?;
-            Ok(convert::reset_response(&spec, &batch.view()))
+            let full = mask.is_none_or(|m| m.iter().all(|&b| b));
+            guard.batch.reset(seeds, mask)?;
+            // A full reset makes a batch whose step was cut short consistent again.
+            if full {
+                guard.broken = None;
+            }
+            Ok(convert::reset_response(&spec, &guard.batch.view()))
         })
         .await
     }
 
-    async fn step_inner(&self, req: proto::StepRequest) -> Result<proto::StepResponse, ServiceError> {
-        self.check_size(&req)?;
-        let session: Arc<Session> = self.sessions.get(&req.session_id)?;
-        let batch = session.batch.clone().lock_owned().await;
-        let mut shape = vec![session.num_envs as u32];
+    /// One Step: checked, decoded and its first chunk stepped in one job on the pool, the
+    /// rest in chunks of about [`CHUNK_WORK`] inner steps, one job each, checking `stop`
+    /// between them; the last job encodes the response.
+    async fn step_inner(&self, req: proto::StepRequest, owner: Owner, stop: &Stop) -> Result<proto::StepResponse, ServiceError> {
+        let session: Arc<Session> = self.sessions.get(&req.session_id, &owner)?;
+        let guard = session.batch.clone().lock_owned().await;
+        if let Some(why) = &guard.broken {
+            return Err(ServiceError::FailedPrecondition(format!("{why}: reset every env of the session (Reset without a mask) to go on")));
+        }
+        stop.check()?;
+        let n = session.num_envs;
+        let mut shape = vec![n as u32];
         shape.extend(convert::element_shape(&session.spec.action));
         let same_step = session.mode == AutoresetMode::SameStep;
-        self.on_pool(move || {
-            let mut batch = batch;
-            let actions = convert::decode_f32(req.actions.as_ref(), "actions", &shape)?;
-            batch.step(&actions)?;
-            Ok(convert::step_response(batch.spec(), &batch.view(), same_step))
-        })
-        .await
+        let chunk = ((CHUNK_WORK / session.cost.inner_steps_per_env_step.max(1)) as usize).max(MIN_CHUNK_ENVS);
+        let first = chunk.min(n);
+        let (mut guard, actions, mut response) = self
+            .on_pool(move || {
+                let mut guard = guard;
+                let actions = Arc::new(convert::decode_f32(req.actions.as_ref(), "actions", &shape)?);
+                guard.batch.validate_step(&actions)?;
+                let response = run_chunk(&mut guard, &actions, 0..first, same_step);
+                Ok((guard, actions, response))
+            })
+            .await?;
+        let mut start = first;
+        while start < n {
+            // Stopping here leaves `broken` set: the guard is dropped with the batch partly stepped.
+            stop.check()?;
+            let end = (start + chunk).min(n);
+            let actions = actions.clone();
+            (guard, response) = self
+                .on_pool(move || {
+                    let mut guard = guard;
+                    let response = run_chunk(&mut guard, &actions, start..end, same_step);
+                    Ok((guard, response))
+                })
+                .await?;
+            start = end;
+        }
+        drop(guard);
+        response.ok_or_else(|| ServiceError::Internal("a step ended without its response".into()))
     }
 
-    async fn get_spec_inner(&self, req: proto::GetSpecRequest) -> Result<proto::GetSpecResponse, ServiceError> {
+    async fn get_spec_inner(&self, req: proto::GetSpecRequest, owner: Owner) -> Result<proto::GetSpecResponse, ServiceError> {
         let spec = match req.target {
-            Some(proto::get_spec_request::Target::SessionId(id)) => convert::spec(&self.sessions.get(&id)?.spec),
+            Some(proto::get_spec_request::Target::SessionId(id)) => convert::spec(&self.sessions.get(&id, &owner)?.spec),
             Some(proto::get_spec_request::Target::Task(q)) => {
                 let config = parse_config(&q.config_toml)?;
                 let batch = self.on_pool(move || Ok(osteodrill_sim::make_batch(&q.task, &config, 1, 0, AutoresetMode::NextStep)?)).await?;
@@ -165,28 +276,37 @@ impl Osteodrill for OsteodrillService {
     }
 
     async fn create_session(&self, req: Request<proto::CreateSessionRequest>) -> Reply<proto::CreateSessionResponse> {
-        Ok(Response::new(self.create_session_inner(req.into_inner()).await?))
+        let who = owner(&req);
+        Ok(Response::new(self.create_session_inner(req.into_inner(), who).await?))
     }
 
     async fn get_spec(&self, req: Request<proto::GetSpecRequest>) -> Reply<proto::GetSpecResponse> {
-        Ok(Response::new(self.get_spec_inner(req.into_inner()).await?))
+        let who = owner(&req);
+        Ok(Response::new(self.get_spec_inner(req.into_inner(), who).await?))
     }
 
     async fn reset(&self, req: Request<proto::ResetRequest>) -> Reply<proto::ResetResponse> {
-        Ok(Response::new(self.reset_inner(req.into_inner()).await?))
+        let who = owner(&req);
+        Ok(Response::new(self.reset_inner(req.into_inner(), who).await?))
     }
 
     async fn step(&self, req: Request<proto::StepRequest>) -> Reply<proto::StepResponse> {
-        Ok(Response::new(self.step_inner(req.into_inner()).await?))
+        let (who, stop) = (owner(&req), Stop::unary(&req));
+        Ok(Response::new(self.step_inner(req.into_inner(), who, &stop).await?))
     }
 
     type StepStreamStream = Pin<Box<dyn Stream<Item = Result<proto::StepResponse, Status>> + Send>>;
 
     async fn step_stream(&self, req: Request<Streaming<proto::StepRequest>>) -> Reply<Self::StepStreamStream> {
+        let who = owner(&req);
+        let call_deadline = deadline(req.metadata());
         let mut inbound = req.into_inner();
         let this = self.clone();
         let down = until_down(self.shutdown.clone());
         let (tx, rx) = mpsc::channel(2);
+        // The stream's deadline covers the whole call; a client gone closes the channel.
+        let closed = tx.clone();
+        let stop = Stop { deadline: call_deadline, gone: Box::new(move || closed.is_closed()) };
         tokio::spawn(async move {
             tokio::pin!(down);
             loop {
@@ -199,7 +319,7 @@ impl Osteodrill for OsteodrillService {
                 };
                 let Some(msg) = next else { break };
                 let reply = match msg {
-                    Ok(req) => this.step_inner(req).await.map_err(Status::from),
+                    Ok(req) => this.step_inner(req, who, &stop).await.map_err(Status::from),
                     Err(status) => Err(status),
                 };
                 let failed = reply.is_err();
@@ -213,8 +333,9 @@ impl Osteodrill for OsteodrillService {
     }
 
     async fn close_session(&self, req: Request<proto::CloseSessionRequest>) -> Reply<proto::CloseSessionResponse> {
-        let session = self.sessions.remove(&req.into_inner().session_id)?;
-        tracing::info!(session = %session.id, "session closed");
+        let who = owner(&req);
+        let session = self.sessions.remove(&req.into_inner().session_id, &who)?;
+        tracing::info!(session = %short_id(&session.id), "session closed");
         Ok(Response::new(proto::CloseSessionResponse {}))
     }
 }

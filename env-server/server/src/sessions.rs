@@ -1,24 +1,40 @@
 //! Open sessions, their limits, and the reaping of idle ones.
 
-use osteodrill_sim::{AnyBatch, AutoresetMode};
+use osteodrill_sim::{AnyBatch, AutoresetMode, BatchCost};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, RwLock};
+use std::sync::{Arc, Mutex as Mutex2, RwLock};
 use std::time::{Duration, Instant};
 use tokio::sync::Mutex;
 
-use crate::error::ServiceError;
+use crate::error::{short_id, ServiceError};
 use crate::proto;
 
-/// Limits a server enforces (the wire's `Limits`).
+/// Limits a server enforces (the wire's `Limits`). Every one is checked before work is done.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Limits {
     pub max_sessions: usize,
     pub max_envs_per_session: usize,
     pub max_total_envs: usize,
+    /// Largest request, bytes, checked on the encoded message before it is decoded.
     pub max_request_bytes: usize,
     pub max_response_bytes: usize,
     pub session_lease: Duration,
+    /// Memory all open sessions may take, bytes, from each configuration's estimate
+    /// (`osteodrill_sim::batch_cost`) before its batch is built.
+    pub max_memory_bytes: usize,
+    /// Inner simulation steps one Step of a session may take (num_envs × cycles per
+    /// decision × substeps): a configuration past it is refused at CreateSession.
+    pub max_step_work: u64,
+}
+
+/// Half of the machine's memory (MemTotal of /proc/meminfo), or 4 GiB where it cannot be read.
+pub fn default_memory_budget() -> usize {
+    let total = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|m| m.lines().find(|l| l.starts_with("MemTotal:")).and_then(|l| l.split_whitespace().nth(1)).and_then(|kb| kb.parse::<usize>().ok()))
+        .map(|kb| kb * 1024);
+    total.map_or(4 << 30, |t| t / 2)
 }
 
 impl Default for Limits {
@@ -35,6 +51,10 @@ impl Default for Limits {
             // The largest legal response is ~16 MB (16384 Breakthrough envs, same-step).
             max_response_bytes: 64 << 20,
             session_lease: Duration::from_secs(600),
+            max_memory_bytes: default_memory_budget(),
+            // 16 × the largest session at the default timing (16384 envs × 100 inner steps):
+            // about 0.4 CPU-s per Step on one core, stopped between chunks at its deadline.
+            max_step_work: 16 * 16384 * 100,
         }
     }
 }
@@ -48,39 +68,82 @@ impl Limits {
             max_request_bytes: self.max_request_bytes as u64,
             max_response_bytes: self.max_response_bytes as u64,
             session_lease_s: self.session_lease.as_secs_f64(),
+            max_memory_bytes: self.max_memory_bytes as u64,
+            max_step_work: self.max_step_work,
         }
     }
+}
+
+/// Who owns a session: the SHA-256 of the bearer token that created it (all zeros on a
+/// server without tokens, where every client is the same one).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct Owner(pub [u8; 32]);
+
+/// A session's batch and whether its last step was cut short.
+pub struct SessionBatch {
+    // (Debug by hand below: the batch is a trait object.)
+    pub batch: Box<dyn AnyBatch>,
+    /// Set while a step runs in chunks and left set if it is stopped between them (a
+    /// deadline, a client gone): the batch is then partly stepped, and only a full reset
+    /// makes it consistent again.
+    pub broken: Option<String>,
 }
 
 /// One open session: a batch behind an async mutex, so that concurrent steps of one session
 /// are served one at a time, in arrival order (tokio's mutex is fair).
 pub struct Session {
     pub id: String,
+    pub owner: Owner,
     pub num_envs: usize,
     pub mode: AutoresetMode,
     pub spec: osteodrill_sim::EnvSpec,
     pub config_toml: String,
-    pub batch: Arc<Mutex<Box<dyn AnyBatch>>>,
+    pub cost: BatchCost,
+    pub batch: Arc<Mutex<SessionBatch>>,
     last_used_ms: AtomicU64,
+}
+
+impl std::fmt::Debug for SessionBatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SessionBatch").field("num_envs", &self.batch.num_envs()).field("broken", &self.broken).finish()
+    }
 }
 
 impl std::fmt::Debug for Session {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Session").field("id", &self.id).field("num_envs", &self.num_envs).field("task", &self.spec.task).finish()
+        f.debug_struct("Session").field("id", &short_id(&self.id)).field("num_envs", &self.num_envs).field("task", &self.spec.task).finish()
     }
 }
 
-/// The open sessions.
+/// The open sessions, and the memory reserved for sessions being built.
 #[derive(Debug)]
 pub struct Sessions {
     limits: Limits,
     epoch: Instant,
     map: RwLock<HashMap<String, Arc<Session>>>,
+    /// Bytes and envs of sessions admitted but not yet inserted (their batches are being built).
+    reserved: Mutex2<(usize, usize)>,
+}
+
+/// What a session being built holds of the budgets; given back when dropped (built or not).
+#[derive(Debug)]
+pub struct Reservation {
+    sessions: Arc<Sessions>,
+    bytes: usize,
+    envs: usize,
+}
+
+impl Drop for Reservation {
+    fn drop(&mut self) {
+        let mut r = self.sessions.reserved.lock().expect("reservation lock");
+        r.0 -= self.bytes;
+        r.1 -= self.envs;
+    }
 }
 
 impl Sessions {
     pub fn new(limits: Limits) -> Self {
-        Self { limits, epoch: Instant::now(), map: RwLock::new(HashMap::new()) }
+        Self { limits, epoch: Instant::now(), map: RwLock::new(HashMap::new()), reserved: Mutex2::new((0, 0)) }
     }
 
     pub fn limits(&self) -> &Limits {
@@ -102,43 +165,83 @@ impl Sessions {
         Ok(())
     }
 
-    /// Registers a new session under a fresh unguessable id, within the limits.
-    pub fn insert(&self, batch: Box<dyn AnyBatch>, config_toml: String) -> Result<Arc<Session>, ServiceError> {
+    /// Admits a session of `cost` over `num_envs` envs, within every budget, before its batch
+    /// is built: the reservation holds its memory and envs until [`Sessions::insert`] (or its drop).
+    pub fn admit(self: &Arc<Self>, cost: &BatchCost, num_envs: usize) -> Result<Reservation, ServiceError> {
+        let l = &self.limits;
+        if cost.step_work > l.max_step_work {
+            return Err(ServiceError::ResourceExhausted {
+                limit: "max_step_work",
+                reason: format!(
+                    "one step of this session is {} inner steps ({num_envs} envs × {} per env-step: timing.decision_period_s / timing.haptic_period_s × timing.haptic_period_s / timing.dt_s), the limit is {}",
+                    cost.step_work, cost.inner_steps_per_env_step, l.max_step_work
+                ),
+            });
+        }
+        let map = self.map.read().expect("session map lock");
+        let mut reserved = self.reserved.lock().expect("reservation lock");
+        if map.len() >= l.max_sessions {
+            return Err(ServiceError::ResourceExhausted { limit: "max_sessions", reason: format!("{} sessions are open, the limit is {}", map.len(), l.max_sessions) });
+        }
+        let envs: usize = map.values().map(|s| s.num_envs).sum::<usize>() + reserved.1;
+        if envs + num_envs > l.max_total_envs {
+            return Err(ServiceError::ResourceExhausted { limit: "max_total_envs", reason: format!("{envs} envs are open and {num_envs} more would pass the limit of {}", l.max_total_envs) });
+        }
+        let bytes: usize = map.values().map(|s| s.cost.bytes).sum::<usize>() + reserved.0;
+        if bytes.saturating_add(cost.bytes) > l.max_memory_bytes {
+            return Err(ServiceError::ResourceExhausted {
+                limit: "max_memory_bytes",
+                reason: format!(
+                    "this session is estimated at {} MB ({} KB per env, mostly the bone profile: bone.cell_m sets its resolution), {} MB are in use, the limit is {} MB",
+                    cost.bytes >> 20,
+                    cost.bytes / num_envs.max(1) >> 10,
+                    bytes >> 20,
+                    l.max_memory_bytes >> 20
+                ),
+            });
+        }
+        reserved.0 += cost.bytes;
+        reserved.1 += num_envs;
+        Ok(Reservation { sessions: self.clone(), bytes: cost.bytes, envs: num_envs })
+    }
+
+    /// Registers a built session under a fresh unguessable id, owned by `owner`.
+    pub fn insert(&self, reservation: Reservation, batch: Box<dyn AnyBatch>, config_toml: String, owner: Owner, cost: BatchCost) -> Arc<Session> {
         // 128 bits from the thread-local CSPRNG (ChaCha12 seeded by the OS).
         let id = format!("{:032x}", rand::random::<u128>());
         let session = Arc::new(Session {
             id: id.clone(),
+            owner,
             num_envs: batch.num_envs(),
             mode: batch.mode(),
             spec: batch.spec().clone(),
             config_toml,
-            batch: Arc::new(Mutex::new(batch)),
+            cost,
+            batch: Arc::new(Mutex::new(SessionBatch { batch, broken: None })),
             last_used_ms: AtomicU64::new(self.now_ms()),
         });
         let mut map = self.map.write().expect("session map lock");
-        if map.len() >= self.limits.max_sessions {
-            return Err(ServiceError::ResourceExhausted { limit: "max_sessions", reason: format!("{} sessions are open, the limit is {}", map.len(), self.limits.max_sessions) });
-        }
-        let total: usize = map.values().map(|s| s.num_envs).sum();
-        if total + session.num_envs > self.limits.max_total_envs {
-            return Err(ServiceError::ResourceExhausted {
-                limit: "max_total_envs",
-                reason: format!("{total} envs are open and {} more would pass the limit of {}", session.num_envs, self.limits.max_total_envs),
-            });
-        }
         map.insert(id, session.clone());
-        Ok(session)
+        // The reservation becomes the session's (its drop takes it back off the reserved sums).
+        drop(reservation);
+        session
     }
 
-    /// The session `id`, marked as used now.
-    pub fn get(&self, id: &str) -> Result<Arc<Session>, ServiceError> {
-        let session = self.map.read().expect("session map lock").get(id).cloned().ok_or_else(|| ServiceError::SessionNotFound(id.to_string()))?;
+    /// The session `id` if `owner` owns it, marked as used now. Another owner's session is
+    /// as not found as a closed one.
+    pub fn get(&self, id: &str, owner: &Owner) -> Result<Arc<Session>, ServiceError> {
+        let session = self.map.read().expect("session map lock").get(id).filter(|s| s.owner == *owner).cloned().ok_or_else(|| ServiceError::SessionNotFound(short_id(id)))?;
         session.last_used_ms.store(self.now_ms(), Ordering::Relaxed);
         Ok(session)
     }
 
-    pub fn remove(&self, id: &str) -> Result<Arc<Session>, ServiceError> {
-        self.map.write().expect("session map lock").remove(id).ok_or_else(|| ServiceError::SessionNotFound(id.to_string()))
+    pub fn remove(&self, id: &str, owner: &Owner) -> Result<Arc<Session>, ServiceError> {
+        let mut map = self.map.write().expect("session map lock");
+        if map.get(id).is_some_and(|s| s.owner == *owner) {
+            Ok(map.remove(id).expect("present"))
+        } else {
+            Err(ServiceError::SessionNotFound(short_id(id)))
+        }
     }
 
     pub fn len(&self) -> usize {

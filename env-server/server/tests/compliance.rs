@@ -234,7 +234,8 @@ async fn a_whole_episode_over_the_wire() {
     }
     assert!(ended.iter().all(|&e| e), "{ended:?}");
     c.close_session(proto::CloseSessionRequest { session_id: id.clone() }).await.unwrap();
-    assert_status(step(&mut c, &id, vec![n], &[0.0; 4]).await, Code::NotFound, &id);
+    // The id is quoted cut to its first characters (a request's values are never echoed in full).
+    assert_status(step(&mut c, &id, vec![n], &[0.0; 4]).await, Code::NotFound, &id[..8]);
 }
 
 #[tokio::test]

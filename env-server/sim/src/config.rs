@@ -16,7 +16,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::ConfigError;
+use crate::error::{cut, ConfigError};
 use crate::physics::params::{
     BoneParams, DrillBitParams, FeedParams, FingerParams, HandParams, HapticParams, MasterParams, PhysicsParams, SensorParams, SlaveMotorParams, ThermalParams, TimingParams,
 };
@@ -51,7 +51,7 @@ pub struct ModelConfig {
 impl ModelConfig {
     /// Parses a TOML document (any subset of the tables) over the defaults and validates it.
     pub fn from_toml(doc: &str) -> Result<Self, ConfigError> {
-        let cfg: ModelConfig = toml::from_str(doc).map_err(|e| ConfigError::Parse(e.message().to_string() + &span_hint(doc, e.span())))?;
+        let cfg: ModelConfig = toml::from_str(doc).map_err(|e| parse_error(doc, e.message(), e.span()))?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -79,14 +79,37 @@ impl ModelConfig {
     }
 }
 
-/// " (at line N)" for a TOML error span, so the message points into the user's document.
-fn span_hint(doc: &str, span: Option<std::ops::Range<usize>>) -> String {
+/// Longest excerpt of the user's document quoted in an error, bytes: the document may be
+/// megabytes, and the message goes back over the wire.
+const MAX_QUOTE_BYTES: usize = 120;
+
+/// The dotted key at byte `at` of `doc`: the last `[table]` header before it and the key of
+/// its line (`slave.current_limit_a`), if the line has one.
+fn key_at(doc: &str, at: usize) -> Option<String> {
+    let at = at.min(doc.len());
+    let line_start = doc[..at].rfind('\n').map_or(0, |i| i + 1);
+    let line = doc[line_start..].lines().next().unwrap_or("");
+    let key = line.split_once('=').map(|(k, _)| k.trim().trim_matches('"').to_string()).filter(|k| !k.is_empty() && !k.starts_with('['))?;
+    let table = doc[..line_start].lines().rev().map(str::trim).find(|l| l.starts_with('[') && l.ends_with(']')).map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+    Some(match table {
+        Some(t) if !t.is_empty() => format!("{t}.{key}"),
+        _ => key,
+    })
+}
+
+/// A TOML error as a [`ConfigError::Parse`] naming the dotted key and quoting its line.
+fn parse_error(doc: &str, message: &str, span: Option<std::ops::Range<usize>>) -> ConfigError {
+    let message = if message.trim().is_empty() { "not a valid value" } else { message.trim() };
     match span {
         Some(s) => {
-            let line = doc[..s.start.min(doc.len())].matches('\n').count() + 1;
-            format!(" (at line {line}: `{}`)", doc[s].trim())
+            let start = s.start.min(doc.len());
+            let line_no = doc[..start].matches('\n').count() + 1;
+            let line_start = doc[..start].rfind('\n').map_or(0, |i| i + 1);
+            let line = doc[line_start..].lines().next().unwrap_or("").trim();
+            let field = key_at(doc, start).unwrap_or_else(|| "config_toml".to_string());
+            ConfigError::Parse { field, message: format!("{} (at line {line_no}: `{}`)", cut(message, 300), cut(line, MAX_QUOTE_BYTES)) }
         }
-        None => String::new(),
+        None => ConfigError::Parse { field: "config_toml".to_string(), message: cut(message, 300) },
     }
 }
 
@@ -121,7 +144,23 @@ mod tests {
         let err = ModelConfig::from_toml("[slave]\ncurrent_limit = 8.0\n").unwrap_err();
         let msg = err.to_string();
         assert!(msg.contains("current_limit"), "{msg}");
-        assert!(matches!(err, ConfigError::Parse(_)));
+        assert!(matches!(&err, ConfigError::Parse { field, .. } if field == "slave.current_limit"), "{err}");
+    }
+
+    #[test]
+    fn a_wrong_type_or_an_empty_value_names_the_dotted_key() {
+        let err = ModelConfig::from_toml("[slave]\ncurrent_limit_a = \"ten\"\n").unwrap_err();
+        assert!(matches!(&err, ConfigError::Parse { field, .. } if field == "slave.current_limit_a"), "{err}");
+        assert!(err.to_string().contains("line 2"), "{err}");
+        let err = ModelConfig::from_toml("[bone]\nsite = \n").unwrap_err();
+        assert!(matches!(&err, ConfigError::Parse { field, message } if field == "bone.site" && !message.is_empty()), "{err}");
+    }
+
+    #[test]
+    fn a_huge_value_is_not_quoted_back_in_full() {
+        let doc = format!("[bone]\nsite = \"{}\"\n", "x".repeat(3 << 20));
+        let msg = ModelConfig::from_toml(&doc).unwrap_err().to_string();
+        assert!(msg.len() < 1000 && msg.starts_with("bone.site"), "{} bytes: {:.200}", msg.len(), msg);
     }
 
     #[test]

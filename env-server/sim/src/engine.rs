@@ -27,8 +27,44 @@ pub fn make_batch(task: &str, config: &ModelConfig, num_envs: usize, seed: u64, 
     Ok(match task {
         "FeedControl" => Box::new(Batch::new(FeedControl::new(&physics, &config.feed_control), num_envs, seed, mode)?),
         "Breakthrough" => Box::new(Batch::new(Breakthrough::new(&physics, &config.breakthrough, &config.detector), num_envs, seed, mode)?),
-        other => return Err(SimError::UnknownTask(other.to_string())),
+        other => return Err(SimError::UnknownTask(crate::error::cut(other, 64))),
     })
+}
+
+/// What a batch costs, known from its configuration before it is built: what the server
+/// bounds before it does any work (`max_memory_bytes`, `max_step_work`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BatchCost {
+    /// Heap and inline bytes of the batch, an upper bound: every env's bone profile at the
+    /// longest bone the configuration can draw (twice over, for the buffer's growth), the
+    /// task's per-env state, and the batch's output buffers.
+    pub bytes: usize,
+    /// Inner (`timing.dt_s`) steps of one env in one env-step: haptic cycles per decision
+    /// period × substeps per cycle (100 at the defaults).
+    pub inner_steps_per_env_step: u64,
+    /// Inner steps of one step of the whole batch.
+    pub step_work: u64,
+}
+
+/// The [`BatchCost`] of `num_envs` envs of `task` under `config` (validated first).
+pub fn batch_cost(task: &str, config: &ModelConfig, num_envs: usize) -> Result<BatchCost, SimError> {
+    config.validate()?;
+    let physics = config.physics();
+    let (obs_len, env_bytes) = match task {
+        "FeedControl" => (FeedControl::new(&physics, &config.feed_control).spec().observation.flat_len(), std::mem::size_of::<<FeedControl as Task>::Env>()),
+        "Breakthrough" => {
+            (Breakthrough::new(&physics, &config.breakthrough, &config.detector).spec().observation.flat_len(), std::mem::size_of::<<Breakthrough as Task>::Env>())
+        }
+        other => return Err(SimError::UnknownTask(crate::error::cut(other, 64))),
+    };
+    // Both tasks hold felt profiles (boxed, 400 cells of f64: 3.2 KB each; Breakthrough two).
+    const FELT_BYTES: usize = 2 * 400 * 8;
+    let bone = 2 * crate::physics::bone::Bone::profile_bytes(crate::physics::bone::Bone::max_cells(&config.bone));
+    // Outputs: observations and final observations (f32), reward, flags, info, episode index.
+    let outputs = 2 * obs_len * 4 + 4 + 4 + std::mem::size_of::<StepInfo>() + 8;
+    let per_env = env_bytes + FELT_BYTES + bone + outputs + std::mem::size_of::<Slot<()>>();
+    let inner = physics.timing.cycles_per_decision() as u64 * physics.timing.substeps() as u64;
+    Ok(BatchCost { bytes: per_env.saturating_mul(num_envs), inner_steps_per_env_step: inner, step_work: inner.saturating_mul(num_envs as u64) })
 }
 
 /// What happens to an env whose episode ended (Gymnasium's `AutoresetMode`).
@@ -224,18 +260,29 @@ impl<T: Task> Batch<T> {
     /// Steps every env with its action (`actions` is [num_envs × act_len], env-major).
     pub fn step(&mut self, actions: &[f32]) -> Result<(), SimError> {
         self.validate_step(actions)?;
+        self.step_range(actions, 0..self.slots.len());
+        Ok(())
+    }
+
+    /// Steps the envs in `envs` with their actions (`actions` is the whole batch's, checked
+    /// by [`Batch::validate_step`] first). A step in chunks (`step_range` over consecutive
+    /// ranges) is bit for bit the step of the whole batch: each env's step reads and writes
+    /// only its own slot and outputs. The server steps large batches in chunks so that it can
+    /// stop between them (a deadline, a client gone) and interleave other sessions' work.
+    pub fn step_range(&mut self, actions: &[f32], envs: std::ops::Range<usize>) {
         let (obs_len, act_len, mode) = (self.obs_len, self.act_len, self.mode);
+        let (a, b) = (envs.start, envs.end);
         (
-            &mut self.slots,
-            actions.par_chunks(act_len),
-            self.obs.par_chunks_mut(obs_len),
-            self.final_obs.par_chunks_mut(obs_len),
-            &mut self.reward,
-            &mut self.terminated,
-            &mut self.truncated,
-            &mut self.final_mask,
-            &mut self.info,
-            &mut self.episode,
+            &mut self.slots[a..b],
+            actions[a * act_len..b * act_len].par_chunks(act_len),
+            self.obs[a * obs_len..b * obs_len].par_chunks_mut(obs_len),
+            self.final_obs[a * obs_len..b * obs_len].par_chunks_mut(obs_len),
+            &mut self.reward[a..b],
+            &mut self.terminated[a..b],
+            &mut self.truncated[a..b],
+            &mut self.final_mask[a..b],
+            &mut self.info[a..b],
+            &mut self.episode[a..b],
         )
             .into_par_iter()
             .with_min_len(MIN_ENVS_PER_TASK)
@@ -266,10 +313,11 @@ impl<T: Task> Batch<T> {
                     }
                 }
             });
-        Ok(())
     }
 
-    fn validate_step(&self, actions: &[f32]) -> Result<(), SimError> {
+    /// Checks a step's actions (count, finiteness, discrete values) and that every env can
+    /// be stepped, before anything is changed.
+    pub fn validate_step(&self, actions: &[f32]) -> Result<(), SimError> {
         let n = self.slots.len();
         if actions.len() != n * self.act_len {
             return Err(SimError::Shape { field: "actions", expected: n * self.act_len, got: actions.len() });
@@ -303,6 +351,8 @@ pub trait AnyBatch: Send {
     fn mode(&self) -> AutoresetMode;
     fn reset(&mut self, seeds: Seeds<'_>, mask: Option<&[bool]>) -> Result<(), SimError>;
     fn step(&mut self, actions: &[f32]) -> Result<(), SimError>;
+    fn validate_step(&self, actions: &[f32]) -> Result<(), SimError>;
+    fn step_range(&mut self, actions: &[f32], envs: std::ops::Range<usize>);
     fn view(&self) -> BatchView<'_>;
 }
 
@@ -321,6 +371,12 @@ impl<T: Task> AnyBatch for Batch<T> {
     }
     fn step(&mut self, actions: &[f32]) -> Result<(), SimError> {
         Batch::step(self, actions)
+    }
+    fn validate_step(&self, actions: &[f32]) -> Result<(), SimError> {
+        Batch::validate_step(self, actions)
+    }
+    fn step_range(&mut self, actions: &[f32], envs: std::ops::Range<usize>) {
+        Batch::step_range(self, actions, envs)
     }
     fn view(&self) -> BatchView<'_> {
         Batch::view(self)

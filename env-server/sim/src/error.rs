@@ -17,10 +17,11 @@ pub enum ConfigError {
     /// A value that is in range by itself but inconsistent with another one.
     #[error("{field}: {reason}")]
     Invalid { field: String, reason: String },
-    /// The TOML document could not be read (syntax, unknown key, wrong type); the message
-    /// from the TOML parser names the key and the line.
-    #[error("configuration: {0}")]
-    Parse(String),
+    /// The TOML document could not be read (syntax, unknown key, wrong type, missing value):
+    /// `field` is the dotted key at the error (`config_toml` when none can be named), and the
+    /// message quotes the line.
+    #[error("{field}: {message}")]
+    Parse { field: String, message: String },
 }
 
 /// A request to the batch engine that cannot be carried out. Nothing has been changed when
@@ -47,4 +48,17 @@ pub enum SimError {
     EpisodeEnded { env: usize },
     #[error("unknown task {0:?} (known: FeedControl, Breakthrough)")]
     UnknownTask(String),
+}
+
+/// `s` cut to at most `max` bytes at a character boundary, with "…" when cut: what an error
+/// quotes of a value it was given (a task name may be megabytes long).
+pub(crate) fn cut(s: &str, max: usize) -> String {
+    if s.len() <= max {
+        return s.to_string();
+    }
+    let mut end = max;
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}…", &s[..end])
 }

@@ -60,20 +60,24 @@ class GetServerInfoResponse(_message.Message):
     def __init__(self, protocol_version: _Optional[int] = ..., server_version: _Optional[str] = ..., tasks: _Optional[_Iterable[str]] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ...) -> None: ...
 
 class Limits(_message.Message):
-    __slots__ = ("max_sessions", "max_envs_per_session", "max_total_envs", "max_request_bytes", "max_response_bytes", "session_lease_s")
+    __slots__ = ("max_sessions", "max_envs_per_session", "max_total_envs", "max_request_bytes", "max_response_bytes", "session_lease_s", "max_memory_bytes", "max_step_work")
     MAX_SESSIONS_FIELD_NUMBER: _ClassVar[int]
     MAX_ENVS_PER_SESSION_FIELD_NUMBER: _ClassVar[int]
     MAX_TOTAL_ENVS_FIELD_NUMBER: _ClassVar[int]
     MAX_REQUEST_BYTES_FIELD_NUMBER: _ClassVar[int]
     MAX_RESPONSE_BYTES_FIELD_NUMBER: _ClassVar[int]
     SESSION_LEASE_S_FIELD_NUMBER: _ClassVar[int]
+    MAX_MEMORY_BYTES_FIELD_NUMBER: _ClassVar[int]
+    MAX_STEP_WORK_FIELD_NUMBER: _ClassVar[int]
     max_sessions: int
     max_envs_per_session: int
     max_total_envs: int
     max_request_bytes: int
     max_response_bytes: int
     session_lease_s: float
-    def __init__(self, max_sessions: _Optional[int] = ..., max_envs_per_session: _Optional[int] = ..., max_total_envs: _Optional[int] = ..., max_request_bytes: _Optional[int] = ..., max_response_bytes: _Optional[int] = ..., session_lease_s: _Optional[float] = ...) -> None: ...
+    max_memory_bytes: int
+    max_step_work: int
+    def __init__(self, max_sessions: _Optional[int] = ..., max_envs_per_session: _Optional[int] = ..., max_total_envs: _Optional[int] = ..., max_request_bytes: _Optional[int] = ..., max_response_bytes: _Optional[int] = ..., session_lease_s: _Optional[float] = ..., max_memory_bytes: _Optional[int] = ..., max_step_work: _Optional[int] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("protocol_version", "task", "num_envs", "seed", "autoreset_mode", "config_toml")
@@ -92,16 +96,20 @@ class CreateSessionRequest(_message.Message):
     def __init__(self, protocol_version: _Optional[int] = ..., task: _Optional[str] = ..., num_envs: _Optional[int] = ..., seed: _Optional[int] = ..., autoreset_mode: _Optional[_Union[AutoresetMode, str]] = ..., config_toml: _Optional[str] = ...) -> None: ...
 
 class CreateSessionResponse(_message.Message):
-    __slots__ = ("session_id", "spec", "protocol_version", "effective_config_toml")
+    __slots__ = ("session_id", "spec", "protocol_version", "effective_config_toml", "estimated_memory_bytes", "step_response_bytes")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     SPEC_FIELD_NUMBER: _ClassVar[int]
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
     EFFECTIVE_CONFIG_TOML_FIELD_NUMBER: _ClassVar[int]
+    ESTIMATED_MEMORY_BYTES_FIELD_NUMBER: _ClassVar[int]
+    STEP_RESPONSE_BYTES_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     spec: Spec
     protocol_version: int
     effective_config_toml: str
-    def __init__(self, session_id: _Optional[str] = ..., spec: _Optional[_Union[Spec, _Mapping]] = ..., protocol_version: _Optional[int] = ..., effective_config_toml: _Optional[str] = ...) -> None: ...
+    estimated_memory_bytes: int
+    step_response_bytes: int
+    def __init__(self, session_id: _Optional[str] = ..., spec: _Optional[_Union[Spec, _Mapping]] = ..., protocol_version: _Optional[int] = ..., effective_config_toml: _Optional[str] = ..., estimated_memory_bytes: _Optional[int] = ..., step_response_bytes: _Optional[int] = ...) -> None: ...
 
 class GetSpecRequest(_message.Message):
     __slots__ = ("session_id", "task")

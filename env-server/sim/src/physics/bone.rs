@@ -150,6 +150,30 @@ impl Bone {
         }
     }
 
+    /// The most cells a bone drawn from `params` can hold (the profile runs to the critical
+    /// structure plus a margin): every layer at its longest for the sites `params.site` can
+    /// draw, stretched by the steepest oblique entry. What sizes the profile's buffer, for
+    /// estimating a session's memory before it is built.
+    pub fn max_cells(params: &BoneParams) -> usize {
+        let sites: &[Site] = if params.site == Site::Mixed { &Site::ALL } else { std::slice::from_ref(&params.site) };
+        let longest = sites
+            .iter()
+            .map(|s| {
+                let p = s.preset();
+                let critical = params.critical_distance_m.unwrap_or(p.critical_m);
+                let t = [p.soft_near_m.1, p.cortex_m.1 * params.osteoporosis.1, p.medulla_m.1, p.cortex_m.1 * params.osteoporosis.1, critical.1];
+                t.iter().sum::<f64>()
+            })
+            .fold(20e-3 + 10e-3, f64::max); // the default bone: 5 + 10 + 5 mm, critical 10 mm
+        let stretch = if params.randomize { 1.0 / params.oblique_angle_rad.1.cos() } else { 1.0 };
+        ((longest * stretch + PROFILE_MARGIN_M) / params.cell_m).ceil() as usize + 1
+    }
+
+    /// Heap bytes of a bone's profile holding `cells` cells.
+    pub const fn profile_bytes(cells: usize) -> usize {
+        cells * std::mem::size_of::<Cell>()
+    }
+
     /// Draws a bone from `params` (or builds the default bone when `randomize` is false),
     /// using only `rng`: the episode's own stream. Reuses the cell buffer.
     pub fn generate<R: Rng + ?Sized>(&mut self, params: &BoneParams, bit: &DrillBitParams, rng: &mut R) {

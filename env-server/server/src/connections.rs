@@ -1,0 +1,188 @@
+//! The connections a server accepts: at most `max_connections` at once (one more is closed
+//! at once), each with TCP keepalive, closed if it sends nothing within the handshake
+//! timeout (a socket held open without speaking HTTP/2) or if it has had no call in
+//! progress for the idle timeout.
+//!
+//! A call's beginning and end are told to the connection's [`Activity`] by the wire layer
+//! (`wire_status`), which finds it in the request's extensions (tonic puts the IO's
+//! `Connected::ConnectInfo` there). HTTP/2 keepalive pings (set on the server builder) close
+//! a peer that stopped answering; they do not count as activity.
+
+use std::future::Future;
+use std::io;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::task::{Context, Poll};
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+use tokio::time::Sleep;
+use tokio_stream::{Stream, StreamExt};
+
+/// Limits on connections.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConnLimits {
+    /// Connections open at once; one more is closed as soon as it is accepted.
+    pub max_connections: usize,
+    /// A connection that sends no byte within this of being accepted is closed.
+    pub handshake_timeout: Duration,
+    /// A connection with no call in progress for this long is closed (a client reconnects
+    /// on its next call).
+    pub idle_timeout: Duration,
+}
+
+impl Default for ConnLimits {
+    fn default() -> Self {
+        Self { max_connections: 256, handshake_timeout: Duration::from_secs(10), idle_timeout: Duration::from_secs(600) }
+    }
+}
+
+#[derive(Debug)]
+struct ActivityState {
+    epoch: Instant,
+    /// When the last call began or ended, ms since `epoch`.
+    last_ms: AtomicU64,
+    open_calls: AtomicUsize,
+}
+
+/// A connection's calls in progress and the time of the last one (its `ConnectInfo`).
+#[derive(Debug, Clone)]
+pub struct Activity(Arc<ActivityState>);
+
+impl Activity {
+    fn new() -> Self {
+        Self(Arc::new(ActivityState { epoch: Instant::now(), last_ms: AtomicU64::new(0), open_calls: AtomicUsize::new(0) }))
+    }
+
+    fn touch(&self) {
+        self.0.last_ms.store(self.0.epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
+    }
+
+    /// A call begins; it ends when the guard is dropped (with its response body).
+    pub fn begin(&self) -> CallGuard {
+        self.0.open_calls.fetch_add(1, Ordering::Relaxed);
+        self.touch();
+        CallGuard(self.clone())
+    }
+
+    /// Idle for longer than `limit` with no call in progress.
+    fn idle_for(&self, limit: Duration) -> bool {
+        let s = &self.0;
+        s.open_calls.load(Ordering::Relaxed) == 0 && s.epoch.elapsed().as_millis() as u64 - s.last_ms.load(Ordering::Relaxed) >= limit.as_millis() as u64
+    }
+}
+
+/// Marks a call in progress on its connection.
+#[derive(Debug)]
+pub struct CallGuard(Activity);
+
+impl Drop for CallGuard {
+    fn drop(&mut self) {
+        self.0 .0.open_calls.fetch_sub(1, Ordering::Relaxed);
+        self.0.touch();
+    }
+}
+
+/// An accepted connection under the limits.
+#[derive(Debug)]
+pub struct Conn {
+    io: TcpStream,
+    activity: Activity,
+    limits: ConnLimits,
+    spoke: bool,
+    check: Pin<Box<Sleep>>,
+    _permit: OwnedSemaphorePermit,
+}
+
+impl Conn {
+    /// Err(TimedOut) when the connection is to be closed; otherwise re-arms the timer.
+    fn poll_timeout(&mut self, cx: &mut Context<'_>) -> io::Result<()> {
+        while self.check.as_mut().poll(cx).is_ready() {
+            if !self.spoke {
+                return Err(io::Error::new(io::ErrorKind::TimedOut, "no HTTP/2 preface within the handshake timeout"));
+            }
+            if self.activity.idle_for(self.limits.idle_timeout) {
+                return Err(io::Error::new(io::ErrorKind::TimedOut, "idle connection closed"));
+            }
+            // Look again in a tenth of the idle timeout (at least a second).
+            let next = (self.limits.idle_timeout / 10).max(Duration::from_secs(1));
+            self.check.as_mut().reset(tokio::time::Instant::now() + next);
+        }
+        Ok(())
+    }
+}
+
+impl AsyncRead for Conn {
+    fn poll_read(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<io::Result<()>> {
+        let before = buf.filled().len();
+        match Pin::new(&mut self.io).poll_read(cx, buf) {
+            Poll::Ready(Ok(())) => {
+                if buf.filled().len() > before && !self.spoke {
+                    self.spoke = true;
+                    self.activity.touch();
+                    let next = (self.limits.idle_timeout / 10).max(Duration::from_secs(1));
+                    self.check.as_mut().reset(tokio::time::Instant::now() + next);
+                }
+                Poll::Ready(Ok(()))
+            }
+            Poll::Pending => match self.poll_timeout(cx) {
+                Ok(()) => Poll::Pending,
+                Err(e) => Poll::Ready(Err(e)),
+            },
+            other => other,
+        }
+    }
+}
+
+impl AsyncWrite for Conn {
+    fn poll_write(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<io::Result<usize>> {
+        Pin::new(&mut self.io).poll_write(cx, buf)
+    }
+    fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
+        Pin::new(&mut self.io).poll_flush(cx)
+    }
+    fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
+        Pin::new(&mut self.io).poll_shutdown(cx)
+    }
+    fn poll_write_vectored(mut self: Pin<&mut Self>, cx: &mut Context<'_>, bufs: &[io::IoSlice<'_>]) -> Poll<io::Result<usize>> {
+        Pin::new(&mut self.io).poll_write_vectored(cx, bufs)
+    }
+    fn is_write_vectored(&self) -> bool {
+        self.io.is_write_vectored()
+    }
+}
+
+impl tonic::transport::server::Connected for Conn {
+    type ConnectInfo = Activity;
+    fn connect_info(&self) -> Activity {
+        self.activity.clone()
+    }
+}
+
+/// The accepted connections of `listener`, within `limits`.
+pub fn incoming(listener: TcpListener, limits: ConnLimits) -> impl Stream<Item = io::Result<Conn>> {
+    let permits = Arc::new(Semaphore::new(limits.max_connections));
+    tokio_stream::wrappers::TcpListenerStream::new(listener).filter_map(move |accepted| {
+        let io = match accepted {
+            Ok(io) => io,
+            // A failed accept (e.g. the peer reset first) is not the server's failure.
+            Err(e) => {
+                tracing::debug!(error = %e, "accept failed");
+                return None;
+            }
+        };
+        let Ok(permit) = permits.clone().try_acquire_owned() else {
+            tracing::warn!(max_connections = limits.max_connections, "connection refused: max_connections are open");
+            return None; // dropping the stream closes it
+        };
+        // TCP_NODELAY: lock-step clients send small messages and wait for the answer;
+        // Nagle's algorithm with delayed ACKs would add ~40 ms to every round trip.
+        let _ = io.set_nodelay(true);
+        let keepalive = socket2::TcpKeepalive::new().with_time(Duration::from_secs(60)).with_interval(Duration::from_secs(10));
+        let _ = socket2::SockRef::from(&io).set_tcp_keepalive(&keepalive);
+        let check = Box::pin(tokio::time::sleep(limits.handshake_timeout));
+        Some(Ok(Conn { io, activity: Activity::new(), limits, spoke: false, check, _permit: permit }))
+    })
+}
