@@ -28,7 +28,9 @@ from .errors import (
     ResourceExhaustedError,
     ServerUnavailableError,
     ServerNotFoundError,
+    SessionClosedError,
     SessionNotFoundError,
+    UnauthenticatedError,
     VersionMismatchError,
 )
 from .server import Server, find_server_binary
@@ -44,12 +46,14 @@ __all__ = [
     "PROTOCOL_VERSION", "TASK_VERSIONS", "Client", "Session", "StepResult", "OsteodrillEnv", "OsteodrillVectorEnv", "Server", "evaluate", "Evaluation",
     "find_server_binary", "connect", "OsteodrillError", "InvalidArgumentError", "SessionNotFoundError",
     "ResourceExhaustedError", "FailedPreconditionError", "VersionMismatchError", "ServerUnavailableError", "ServerNotFoundError",
+    "SessionClosedError", "UnauthenticatedError",
 ]
 
 
-def connect(address: str, timeout_s: float = 30.0) -> Client:
-    """A client of the osteodrill server running at ``address`` (``host:port``)."""
-    return Client(address, timeout_s=timeout_s)
+def connect(address: str, timeout_s: float = 30.0, token: str | None = None, tls=None) -> Client:
+    """A client of the osteodrill server running at ``address`` (``host:port``); ``token`` and
+    ``tls`` as :class:`Client`'s."""
+    return Client(address, timeout_s=timeout_s, token=token, tls=tls)
 
 
 #: Steps to truncation at the defaults (30 s and 60 s at 10 ms); the server enforces them.

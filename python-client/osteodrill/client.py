@@ -1,14 +1,23 @@
 """A thin client of the osteodrill gRPC service: sessions, batched reset and step.
 
 Tensors arrive as raw little-endian bytes and are decoded with ``np.frombuffer``; there is
-no per-element Python work. Every unary call has a deadline; a dead server raises
-:class:`~osteodrill.errors.ServerUnavailableError` at once rather than hanging.
+no per-element Python work. Every call has a deadline, a step's scaled to its batch (a
+streamed step's too); a dead or stopped server raises
+:class:`~osteodrill.errors.ServerUnavailableError` within it rather than hanging.
+
+A shared server: ``Client("lab-host:50051", token="...", tls="ca.pem")`` (or the
+``OSTEODRILL_TOKEN`` environment variable) sends ``authorization: Bearer <token>`` with every
+call and verifies the server's certificate against ``ca.pem`` (``tls=True``: the system's
+roots).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
+import pathlib
 import queue
+import threading
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -16,7 +25,7 @@ import grpc
 import numpy as np
 import tomli_w
 
-from .errors import OsteodrillError, ServerUnavailableError, from_rpc_error
+from .errors import OsteodrillError, ServerUnavailableError, SessionClosedError, from_rpc_error
 from .server import Server
 from .v1 import osteodrill_pb2 as pb
 from .v1 import osteodrill_pb2_grpc as pb_grpc
@@ -82,30 +91,57 @@ class StepResult:
     final_mask: np.ndarray | None = None
 
 
+def step_timeout(num_envs: int) -> float:
+    """The default deadline of one step of ``num_envs`` envs, s: 5 s plus 0.2 ms per env
+    (a 16384-env step takes tens of milliseconds; 8 s is generous and still quick to notice
+    a stopped server)."""
+    return 5.0 + 2e-4 * num_envs
+
+
+def _root_certificates(tls: bool | str | os.PathLike | bytes) -> bytes | None:
+    if tls is True:
+        return None  # grpc's default roots
+    if isinstance(tls, bytes):
+        return tls
+    return pathlib.Path(tls).read_bytes()
+
+
 class Client:
     """A connection to an osteodrill server at ``address`` (``host:port``).
 
     Args:
         address: the server.
-        timeout_s: deadline of each call, s. Creating and resetting 16384 envs takes about a
-            second; a step of 16384 envs tens of milliseconds.
+        timeout_s: deadline of each call but a step, s. Creating and resetting 16384 envs
+            takes about a second.
+        step_timeout_s: deadline of each step, s; default :func:`step_timeout` of the batch.
         server: the :class:`Server` process behind ``address``, if this process started it
             (its log is attached to errors when it dies).
+        token: bearer token for a server started with ``--auth-token-file``; default the
+            ``OSTEODRILL_TOKEN`` environment variable.
+        tls: ``None`` (plaintext), ``True`` (TLS, the system's root certificates), or the root
+            certificate(s) to trust: a PEM file's path or its bytes.
     """
 
-    def __init__(self, address: str, timeout_s: float = 30.0, server: Server | None = None):
+    def __init__(self, address: str, timeout_s: float = 30.0, server: Server | None = None, token: str | None = None,
+                 tls: bool | str | os.PathLike | bytes | None = None, step_timeout_s: float | None = None):
         self.address = address
         self.timeout_s = timeout_s
+        self.step_timeout_s = step_timeout_s
         self.server = server
-        self._channel = grpc.insecure_channel(
-            address,
-            options=[("grpc.max_receive_message_length", 256 << 20), ("grpc.max_send_message_length", 64 << 20)],
-        )
+        token = token if token is not None else os.environ.get("OSTEODRILL_TOKEN") or None
+        self.metadata = (("authorization", f"Bearer {token}"),) if token else ()
+        # The Python default receive limit (4 MB) is below a 16384-env Breakthrough step
+        # (~5 MB, ~10 MB same-step: CreateSessionResponse.step_response_bytes).
+        options = [("grpc.max_receive_message_length", 256 << 20), ("grpc.max_send_message_length", 64 << 20)]
+        if tls:
+            self._channel = grpc.secure_channel(address, grpc.ssl_channel_credentials(root_certificates=_root_certificates(tls)), options=options)
+        else:
+            self._channel = grpc.insecure_channel(address, options=options)
         self._stub = pb_grpc.OsteodrillStub(self._channel)
 
     def call(self, method: str, request, timeout_s: float | None = None):
         try:
-            return getattr(self._stub, method)(request, timeout=timeout_s or self.timeout_s)
+            return getattr(self._stub, method)(request, timeout=timeout_s or self.timeout_s, metadata=self.metadata)
         except grpc.RpcError as err:
             raise self.error(err) from None
 
@@ -155,11 +191,20 @@ class Session:
         self.info_names = [f.name for f in self.spec.info_fields]
         self._stream = None
         self.closed = False
+        # Every tensor of a step response has a fixed size, which the server reports.
+        self.step_response_bytes = created.step_response_bytes
+        self.estimated_memory_bytes = created.estimated_memory_bytes
+        self.step_timeout_s = client.step_timeout_s or step_timeout(num_envs)
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise SessionClosedError(f"session {self.id[:8]}… is closed: create a new one (or a new env)")
 
     def reset(self, seed: int | Sequence[int] | None = None, mask: Sequence[bool] | np.ndarray | None = None):
         """New episodes. ``seed``: an int (env i gets seed + i), one seed per env, or None (each
         env continues its own stream). ``mask``: which envs to reset (default all).
         Returns (obs, info, episode)."""
+        self._check_open()
         req = pb.ResetRequest(session_id=self.id)
         if seed is not None:
             if isinstance(seed, (int, np.integer)):
@@ -193,26 +238,46 @@ class Session:
         )
 
     def step(self, actions) -> StepResult:
-        """One batched step (one unary call)."""
-        return self._result(self.client.call("Step", self._request(actions)))
+        """One batched step (one unary call, within ``step_timeout_s``)."""
+        self._check_open()
+        return self._result(self.client.call("Step", self._request(actions), timeout_s=self.step_timeout_s))
 
     def step_streamed(self, actions) -> StepResult:
         """One batched step over a bidirectional stream kept open between calls: less overhead
-        per step than :meth:`step` for small batches. An error closes the stream."""
+        per step than :meth:`step` for small batches. Each answer is awaited within
+        ``step_timeout_s`` (a reader thread takes them off the stream); an error, or no
+        answer in time, closes the stream (the next call opens another)."""
+        self._check_open()
         if self._stream is None:
             requests: queue.Queue = queue.Queue()
-            responses = self.client._stub.StepStream(iter(requests.get, None))
-            self._stream = (requests, responses)
-        requests, responses = self._stream
+            answers: queue.Queue = queue.Queue()
+            responses = self.client._stub.StepStream(iter(requests.get, None), metadata=self.client.metadata)
+
+            def read():
+                try:
+                    for r in responses:
+                        answers.put(r)
+                    answers.put(StopIteration())
+                except grpc.RpcError as err:
+                    answers.put(err)
+
+            threading.Thread(target=read, name=f"osteodrill-stream-{self.id[:8]}", daemon=True).start()
+            self._stream = (requests, responses, answers)
+        requests, responses, answers = self._stream
         requests.put(self._request(actions))
         try:
-            return self._result(next(responses))
-        except grpc.RpcError as err:
+            got = answers.get(timeout=self.step_timeout_s)
+        except queue.Empty:
             self._close_stream()
-            raise self.client.error(err) from None
-        except StopIteration:
+            raise ServerUnavailableError(f"no answer to a streamed step within {self.step_timeout_s:.1f} s (step_timeout_s): "
+                                         f"the server at {self.client.address} is stopped, overloaded or unreachable") from None
+        if isinstance(got, grpc.RpcError):
+            self._close_stream()
+            raise self.client.error(got) from None
+        if isinstance(got, StopIteration):
             self._close_stream()
             raise ServerUnavailableError("the step stream ended") from None
+        return self._result(got)
 
     def _close_stream(self) -> None:
         if self._stream is not None:

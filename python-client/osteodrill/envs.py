@@ -102,15 +102,16 @@ class _Backend:
     """The client, the session, and this env's use of the process's shared server (if it
     gave neither ``address`` nor ``server``)."""
 
-    def __init__(self, task, num_envs, autoreset_mode, config, address=None, server=None, threads=None, timeout_s=30.0, seed=0):
+    def __init__(self, task, num_envs, autoreset_mode, config, address=None, server=None, threads=None, timeout_s=30.0, seed=0,
+                 token=None, tls=None, step_timeout_s=None):
         self.pid = os.getpid()
         # Holds the use of the shared server (if any) until close().
         self._server_use = contextlib.ExitStack()
         if address is not None:
-            self.client = Client(address, timeout_s=timeout_s)
+            self.client = Client(address, timeout_s=timeout_s, token=token, tls=tls, step_timeout_s=step_timeout_s)
         else:
             server = self._server_use.enter_context(server_or_shared(server, threads))
-            self.client = Client(server.address, timeout_s=timeout_s, server=server)
+            self.client = Client(server.address, timeout_s=timeout_s, server=server, step_timeout_s=step_timeout_s)
         try:
             self.session: Session = self.client.create_session(task, num_envs, seed=seed, autoreset_mode=autoreset_mode, config=config)
             served, ours = self.session.spec.version, TASK_VERSIONS.get(task)
@@ -160,7 +161,10 @@ class OsteodrillEnv(gymnasium.Env):
         server: a :class:`~osteodrill.Server` to use instead.
         threads: simulation threads of the embedded server (envs asking for different
             counts get different servers).
-        timeout_s: deadline of each call, s.
+        timeout_s: deadline of each call but a step, s.
+        step_timeout_s: deadline of each step, s (default: 5 s plus 0.2 ms per env).
+        token: bearer token of a shared server (default: ``$OSTEODRILL_TOKEN``), with ``address``.
+        tls: ``True`` or the root certificate(s) (a PEM path or bytes) of a TLS server, with ``address``.
         max_episode_steps: sets the task's time limit on the server.
         config: TOML string or mapping of tables; ``**tables``: tables as keyword arguments.
     """
@@ -169,11 +173,12 @@ class OsteodrillEnv(gymnasium.Env):
 
     def __init__(self, task: str = "FeedControl", render_mode: str | None = None, address: str | None = None,
                  server: Server | None = None, threads: int | None = None, timeout_s: float = 30.0,
-                 max_episode_steps: int | None = None, config: str | Mapping | None = None, **tables):
+                 max_episode_steps: int | None = None, config: str | Mapping | None = None, token: str | None = None,
+                 tls: bool | str | bytes | None = None, step_timeout_s: float | None = None, **tables):
         _check_render_mode(render_mode)
         self.render_mode = render_mode
         self._backend = _Backend(task, 1, "disabled", merge_config(task, config, tables, max_episode_steps, type(self).__qualname__),
-                                 address, server, threads, timeout_s)
+                                 address, server, threads, timeout_s, token=token, tls=tls, step_timeout_s=step_timeout_s)
         self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec
         self.observation_space = space_from_spec(self.spec_proto.observation)
@@ -243,7 +248,8 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
     def __init__(self, task: str = "FeedControl", num_envs: int = 1, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  render_mode: str | None = None, address: str | None = None, server: Server | None = None,
                  threads: int | None = None, timeout_s: float = 30.0, max_episode_steps: int | None = None, seed: int = 0,
-                 streaming: bool = False, disable_env_checker: bool | None = None, config: str | Mapping | None = None, **tables):
+                 streaming: bool = False, disable_env_checker: bool | None = None, config: str | Mapping | None = None,
+                 token: str | None = None, tls: bool | str | bytes | None = None, step_timeout_s: float | None = None, **tables):
         # disable_env_checker: accepted because gymnasium.make takes it and users pass the same
         # keywords to make_vec; a vector entry point has no passive checker to disable.
         _check_render_mode(render_mode)
@@ -252,7 +258,8 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         self.render_mode = render_mode
         self.num_envs = int(num_envs)
         config = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
-        self._backend = _Backend(task, self.num_envs, _MODES[self.autoreset_mode], config, address, server, threads, timeout_s, seed)
+        self._backend = _Backend(task, self.num_envs, _MODES[self.autoreset_mode], config, address, server, threads, timeout_s, seed,
+                                 token=token, tls=tls, step_timeout_s=step_timeout_s)
         self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec
         self.single_observation_space = space_from_spec(self.spec_proto.observation)

@@ -35,6 +35,15 @@ class FailedPreconditionError(OsteodrillError):
     """The request is well formed but the session cannot serve it now (step before reset...)."""
 
 
+class SessionClosedError(FailedPreconditionError):
+    """The session (or the env holding it) was closed by this client: make a new one."""
+
+
+class UnauthenticatedError(OsteodrillError, PermissionError):
+    """The server wants a bearer token this client did not give or that it does not know
+    (``token=``, or ``OSTEODRILL_TOKEN``)."""
+
+
 class VersionMismatchError(FailedPreconditionError):
     """Client and server speak different protocol or task versions; the message says which."""
 
@@ -56,6 +65,8 @@ def from_rpc_error(err: grpc.RpcError, server_log: str | None = None) -> Osteodr
         return InvalidArgumentError(message, code)
     if code == grpc.StatusCode.NOT_FOUND:
         return SessionNotFoundError(message, code)
+    if code == grpc.StatusCode.UNAUTHENTICATED:
+        return UnauthenticatedError(message, code)
     if code in (grpc.StatusCode.RESOURCE_EXHAUSTED, grpc.StatusCode.OUT_OF_RANGE):
         return ResourceExhaustedError(message, code)
     if code == grpc.StatusCode.FAILED_PRECONDITION:

@@ -74,9 +74,13 @@ class Server:
             depend on it.
         extra_args: further ``serve`` flags, e.g. ``["--lease-s", "60"]``.
         startup_timeout_s: how long to wait for SERVING, s.
+        tls_root: with ``--tls-cert`` among the flags, the root certificate (PEM bytes) the
+            health check trusts.
     """
 
-    def __init__(self, binary=None, threads: int | None = None, extra_args=(), startup_timeout_s: float = 30.0):
+    def __init__(self, binary=None, threads: int | None = None, extra_args=(), startup_timeout_s: float = 30.0,
+                 tls_root: bytes | None = None):
+        self.tls_root = tls_root
         self.binary = find_server_binary(binary)
         args = [str(self.binary), "serve", "--addr", "127.0.0.1:0"]
         if threads is not None:
@@ -105,7 +109,9 @@ class Server:
 
     def _wait_serving(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
-        with grpc.insecure_channel(self.address) as channel:
+        channel = (grpc.secure_channel(self.address, grpc.ssl_channel_credentials(self.tls_root)) if self.tls_root
+                   else grpc.insecure_channel(self.address))
+        with channel:
             stub = health_pb2_grpc.HealthStub(channel)
             while True:
                 try:

@@ -3,6 +3,9 @@
 //! timeout (a socket held open without speaking HTTP/2) or if it has had no call in
 //! progress for the idle timeout.
 //!
+//! On shutdown, a connection with no call in progress is closed at once (one in a call gets
+//! the graceful GOAWAY and the grace period), so idle sockets do not hold the exit up.
+//!
 //! A call's beginning and end are told to the connection's [`Activity`] by the wire layer
 //! (`wire_status`), which finds it in the request's extensions (tonic puts the IO's
 //! `Connected::ConnectInfo` there). HTTP/2 keepalive pings (set on the server builder) close
@@ -86,19 +89,29 @@ impl Drop for CallGuard {
 }
 
 /// An accepted connection under the limits.
-#[derive(Debug)]
 pub struct Conn {
     io: TcpStream,
     activity: Activity,
     limits: ConnLimits,
     spoke: bool,
     check: Pin<Box<Sleep>>,
+    /// Resolves when the server begins to shut down.
+    down: Pin<Box<dyn Future<Output = ()> + Send>>,
     _permit: OwnedSemaphorePermit,
+}
+
+impl std::fmt::Debug for Conn {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Conn").field("io", &self.io).field("spoke", &self.spoke).finish_non_exhaustive()
+    }
 }
 
 impl Conn {
     /// Err(TimedOut) when the connection is to be closed; otherwise re-arms the timer.
     fn poll_timeout(&mut self, cx: &mut Context<'_>) -> io::Result<()> {
+        if self.down.as_mut().poll(cx).is_ready() && self.activity.0.open_calls.load(Ordering::Relaxed) == 0 {
+            return Err(io::Error::new(io::ErrorKind::ConnectionAborted, "the server is shutting down"));
+        }
         while self.check.as_mut().poll(cx).is_ready() {
             if !self.spoke {
                 return Err(io::Error::new(io::ErrorKind::TimedOut, "no HTTP/2 preface within the handshake timeout"));
@@ -162,7 +175,7 @@ impl tonic::transport::server::Connected for Conn {
 }
 
 /// The accepted connections of `listener`, within `limits`.
-pub fn incoming(listener: TcpListener, limits: ConnLimits) -> impl Stream<Item = io::Result<Conn>> {
+pub fn incoming(listener: TcpListener, limits: ConnLimits, shutdown: tokio::sync::watch::Receiver<bool>) -> impl Stream<Item = io::Result<Conn>> {
     let permits = Arc::new(Semaphore::new(limits.max_connections));
     tokio_stream::wrappers::TcpListenerStream::new(listener).filter_map(move |accepted| {
         let io = match accepted {
@@ -183,6 +196,10 @@ pub fn incoming(listener: TcpListener, limits: ConnLimits) -> impl Stream<Item =
         let keepalive = socket2::TcpKeepalive::new().with_time(Duration::from_secs(60)).with_interval(Duration::from_secs(10));
         let _ = socket2::SockRef::from(&io).set_tcp_keepalive(&keepalive);
         let check = Box::pin(tokio::time::sleep(limits.handshake_timeout));
-        Some(Ok(Conn { io, activity: Activity::new(), limits, spoke: false, check, _permit: permit }))
+        let mut rx = shutdown.clone();
+        let down = Box::pin(async move {
+            let _ = rx.wait_for(|&d| d).await;
+        });
+        Some(Ok(Conn { io, activity: Activity::new(), limits, spoke: false, check, down, _permit: permit }))
     })
 }

@@ -124,6 +124,9 @@ struct ServeArgs {
     /// Seconds after which a connection with no call in progress is closed.
     #[arg(long, default_value_t = ConnLimits::default().idle_timeout.as_secs_f64())]
     idle_timeout_s: f64,
+    /// Seconds a new connection has to send its first bytes.
+    #[arg(long, default_value_t = ConnLimits::default().handshake_timeout.as_secs_f64())]
+    handshake_timeout_s: f64,
     /// PEM certificate chain for TLS (with --tls-key).
     #[arg(long, requires = "tls_key")]
     tls_cert: Option<PathBuf>,
@@ -221,7 +224,7 @@ fn serve(args: ServeArgs) -> Result<()> {
     config.connections = ConnLimits {
         max_connections: in_range("max-connections", args.max_connections, 1, 1 << 16)?,
         idle_timeout: seconds("idle-timeout-s", args.idle_timeout_s, 1.0, 30.0 * 86400.0)?,
-        ..ConnLimits::default()
+        handshake_timeout: seconds("handshake-timeout-s", args.handshake_timeout_s, 0.1, 3600.0)?,
     };
     if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
         let read = |p: &PathBuf| std::fs::read(p).with_context(|| format!("reading {}", p.display()));

@@ -81,6 +81,7 @@ pub async fn serve(listener: TcpListener, config: ServeConfig, shutdown: impl Fu
     );
     let sessions = Arc::new(Sessions::new(config.limits));
     let (down_tx, down_rx) = watch::channel(false);
+    let down_rx_conns = down_rx.clone();
     let service = OsteodrillService::new(sessions.clone(), pool, down_rx);
 
     let (reporter, health) = tonic_health::server::health_reporter();
@@ -126,7 +127,7 @@ pub async fn serve(listener: TcpListener, config: ServeConfig, shutdown: impl Fu
         .add_optional_service(config.reflection.then(|| reflection().build_v1()).transpose()?)
         .add_optional_service(config.reflection.then(|| reflection().build_v1alpha()).transpose()?)
         .add_service(svc);
-    let incoming = connections::incoming(listener, config.connections);
+    let incoming = connections::incoming(listener, config.connections, down_rx_conns);
     let server = tokio::spawn(router.serve_with_incoming_shutdown(incoming, async {
         let _ = stop_rx.await;
     }));

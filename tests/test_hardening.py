@@ -1,0 +1,447 @@
+"""The hardening suite: a hostile or careless client against a real server.
+
+Each class of attack the server was found open to is replayed here and its answer asserted:
+the status code, a status that stays small, the server alive and healthy, and a witness
+session (stepped between the attacks) bit-identical to an untouched reference. Fuzzing of
+the wire (hypothesis over the requests) is at the end; the Rust side fuzzes the decoders
+(`env-server/server/tests/fuzz.rs`).
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import signal
+import socket
+import subprocess
+import time
+
+import grpc
+import numpy as np
+import pytest
+
+import osteodrill
+from osteodrill.errors import (FailedPreconditionError, InvalidArgumentError, ResourceExhaustedError, ServerUnavailableError,
+                               SessionClosedError, SessionNotFoundError, UnauthenticatedError)
+from osteodrill.v1 import osteodrill_pb2 as pb
+
+METHOD = "/osteodrill.v1.Osteodrill/"
+#: Largest status a client may see, bytes: message plus details (the server caps both).
+MAX_STATUS_BYTES = 8 << 10
+
+
+def raw(channel, method: str):
+    """A method taking and returning raw bytes (so that anything can be sent)."""
+    return channel.unary_unary(METHOD + method, request_serializer=lambda b: b, response_deserializer=lambda b: b)
+
+
+def status_size(err: grpc.RpcError) -> int:
+    trailing = err.trailing_metadata() or ()
+    return len(err.details() or "") + sum(len(k) + len(v) for k, v in trailing)
+
+
+def expect(call, code: grpc.StatusCode, needle: str | None = None):
+    with pytest.raises(grpc.RpcError) as info:
+        call()
+    err = info.value
+    assert err.code() == code, (err.code(), (err.details() or "")[:300])
+    assert status_size(err) <= MAX_STATUS_BYTES, status_size(err)
+    if needle is not None:
+        assert needle in err.details(), err.details()[:300]
+    return err
+
+
+def healthy(server) -> bool:
+    from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+    with grpc.insecure_channel(server.address) as ch:
+        r = health_pb2_grpc.HealthStub(ch).Check(health_pb2.HealthCheckRequest(service="osteodrill.v1.Osteodrill"), timeout=5)
+        return server.alive() and r.status == health_pb2.HealthCheckResponse.SERVING
+
+
+class Witness:
+    """A session stepped a little after every attack; at the end its trajectory must equal a
+    reference session's on an untouched server, bit for bit."""
+
+    STEPS = 3
+
+    def __init__(self, address: str):
+        self.client = osteodrill.Client(address)
+        self.session = self.client.create_session("FeedControl", 4, seed=7, autoreset_mode="same_step")
+        self.session.reset(seed=7)
+        self.trace: list[bytes] = []
+        self.t = 0
+
+    def step(self):
+        for _ in range(self.STEPS):
+            a = np.full((4, 2), -0.2 + 0.01 * (self.t % 7), dtype=np.float32)
+            r = self.session.step(a)
+            self.trace.append(r.obs.tobytes() + r.reward.tobytes())
+            self.t += 1
+
+    def reference(self) -> list[bytes]:
+        with osteodrill.Server(threads=1) as s:
+            c = osteodrill.Client(s.address)
+            ses = c.create_session("FeedControl", 4, seed=7, autoreset_mode="same_step")
+            ses.reset(seed=7)
+            out = []
+            for t in range(self.t):
+                r = ses.step(np.full((4, 2), -0.2 + 0.01 * (t % 7), dtype=np.float32))
+                out.append(r.obs.tobytes() + r.reward.tobytes())
+            c.close()
+        return out
+
+
+@pytest.fixture(scope="module")
+def target():
+    """The server under attack (small budgets so that the attacks are cheap to make) and its witness."""
+    args = ["--max-memory-bytes", str(1 << 30), "--handshake-timeout-s", "1", "--idle-timeout-s", "2", "--max-connections", "32"]
+    with osteodrill.Server(threads=2, extra_args=args) as server:
+        witness = Witness(server.address)
+        witness.step()
+        yield server, witness
+        # After every attack: alive, healthy, and the witness never disturbed.
+        assert healthy(server)
+        witness.step()
+        assert witness.trace == witness.reference(), "the witness session's trajectory changed under the attacks"
+        witness.client.close()
+
+
+@pytest.fixture
+def channel(target):
+    server, witness = target
+    with grpc.insecure_channel(server.address, options=[("grpc.max_send_message_length", 64 << 20),
+                                                        ("grpc.max_receive_message_length", 64 << 20)]) as ch:
+        yield ch
+    witness.step()
+    assert server.alive()
+
+
+def create(ch, task="FeedControl", n=2, config="", version=1):
+    req = pb.CreateSessionRequest(protocol_version=version, task=task, num_envs=n, config_toml=config)
+    return raw(ch, "CreateSession")(req.SerializeToString(), timeout=30)
+
+
+# ------------------------------------------------------------------ malformed protobuf
+
+@pytest.mark.parametrize("body", [
+    os.urandom(64),                                   # random bytes
+    b"\x0a\xff\xff\xff\xff\x0f" + b"x" * 16,          # field 1, length 4 GiB − 1, 16 bytes follow
+    b"\x0b\x0c",                                      # start/end group wire types
+    b"\x0f",                                          # wire type 7 (invalid)
+    b"\x12\x05\x08",                                  # a nested message cut short
+], ids=["random", "4GiB-length", "groups", "wire-type-7", "truncated"])
+@pytest.mark.parametrize("method", ["CreateSession", "Step", "Reset"])
+def test_undecodable_protobuf_is_invalid_argument(channel, method, body):
+    if method == "CreateSession" and body.startswith(b"\x0a\xff"):
+        pass
+    expect(lambda: raw(channel, method)(body, timeout=10), grpc.StatusCode.INVALID_ARGUMENT)
+
+
+def test_size_is_checked_on_the_encoded_message(channel):
+    # A small Step padded with an unknown field (number 15, bytes) past 4 MiB: refused before
+    # decoding, naming the limit; 4 MiB − 64 of padding is decoded (and then not found).
+    def padded(total):
+        body = pb.StepRequest(session_id="0" * 32).SerializeToString()
+        pad = total - len(body) - 1 - 4
+        return body + b"\x7a" + bytes([0x80 | (pad & 0x7f), 0x80 | (pad >> 7 & 0x7f), 0x80 | (pad >> 14 & 0x7f), pad >> 21]) + b"\0" * pad
+    expect(lambda: raw(channel, "Step")(padded((4 << 20) + 1), timeout=10), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_request_bytes")
+    expect(lambda: raw(channel, "Step")(padded((16 << 20) - 64), timeout=10), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_request_bytes")
+    expect(lambda: raw(channel, "Step")(padded((4 << 20) - 64), timeout=10), grpc.StatusCode.NOT_FOUND)
+
+
+# ------------------------------------------------------------------ echo amplification
+
+def test_echoed_values_are_cut(channel):
+    expect(lambda: create(channel, task="T" * 10_000), grpc.StatusCode.INVALID_ARGUMENT, "task")
+    err = expect(lambda: create(channel, config='[bone]\nsite = "' + "x" * (3 << 20) + '"\n'), grpc.StatusCode.INVALID_ARGUMENT, "bone.site")
+    assert len(err.details()) < 1200
+    err = expect(lambda: raw(channel, "Step")(pb.StepRequest(session_id="s" * (1 << 20)).SerializeToString(), timeout=10), grpc.StatusCode.NOT_FOUND)
+    assert len(err.details()) < 300
+    sid = pb.CreateSessionResponse.FromString(create(channel)).session_id
+    try:
+        shape = pb.Tensor(dtype=pb.DATA_TYPE_FLOAT32, shape=[1] * 500_000, data=b"")
+        expect(lambda: raw(channel, "Step")(pb.StepRequest(session_id=sid, actions=shape).SerializeToString(), timeout=10),
+               grpc.StatusCode.INVALID_ARGUMENT, "actions")
+    finally:
+        raw(channel, "CloseSession")(pb.CloseSessionRequest(session_id=sid).SerializeToString(), timeout=10)
+
+
+def test_config_errors_name_the_dotted_key(channel):
+    err = expect(lambda: create(channel, config="[bone]\nsite = \n"), grpc.StatusCode.INVALID_ARGUMENT, "bone.site")
+    assert err.details().split(":")[0] == "bone.site"
+    expect(lambda: create(channel, config='[slave]\ncurrent_limit_a = "ten"\n'), grpc.StatusCode.INVALID_ARGUMENT, "slave.current_limit_a")
+
+
+# ------------------------------------------------------------------ resources by configuration
+
+def test_memory_is_estimated_and_budgeted_before_the_batch_is_built(channel, target):
+    server, _ = target
+    # bone.cell_m = 1 µm: ~5 MB of profile per env; 16384 of them would be ~80 GB.
+    err = expect(lambda: create(channel, n=16384, config="[bone]\ncell_m = 1e-6\n"), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_memory_bytes")
+    assert "MB" in err.details()
+    # The estimate is an upper bound of what a session really takes: RSS after building and
+    # resetting 400 envs at 20 µm (then closing them).
+    import psutil
+
+    proc = psutil.Process(server.pid)
+    before = proc.memory_info().rss
+    created = pb.CreateSessionResponse.FromString(create(channel, n=400, config="[bone]\ncell_m = 2e-5\n"))
+    raw(channel, "Reset")(pb.ResetRequest(session_id=created.session_id).SerializeToString(), timeout=30)
+    grown = proc.memory_info().rss - before
+    raw(channel, "CloseSession")(pb.CloseSessionRequest(session_id=created.session_id).SerializeToString(), timeout=10)
+    assert 0 < created.estimated_memory_bytes and grown <= created.estimated_memory_bytes, (grown, created.estimated_memory_bytes)
+
+
+def test_a_configuration_whose_step_is_too_much_work_is_refused(channel):
+    heavy = "[timing]\ndt_s = 1e-6\nhaptic_period_s = 1e-2\ndecision_period_s = 1.0\n"
+    err = expect(lambda: create(channel, n=96, config=heavy), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_step_work")
+    assert "1000000 per env-step" in err.details()
+
+
+def test_a_step_stops_at_its_deadline_and_the_session_says_so(channel, target):
+    server, _ = target
+    c = osteodrill.Client(server.address)
+    # 2000 envs × 10 000 inner steps: 2e7 (under the 2.6e7 limit), about a second on two cores.
+    s = c.create_session("FeedControl", 2000, config={"timing": {"dt_s": 1e-5, "haptic_period_s": 1e-3, "decision_period_s": 0.1}})
+    s.reset(seed=0)
+    a = np.zeros((2000, 2), dtype=np.float32)
+    t0 = time.monotonic()
+    with pytest.raises(ServerUnavailableError):  # DEADLINE_EXCEEDED
+        c.call("Step", s._request(a), timeout_s=0.05)
+    # The server stopped between chunks: another session's step is not stuck behind it.
+    quick = c.create_session("FeedControl", 1)
+    quick.reset(seed=0)
+    quick.step(np.zeros((1, 2), dtype=np.float32))
+    assert time.monotonic() - t0 < 1.0
+    with pytest.raises(FailedPreconditionError, match="reset every env"):
+        s.step(a)
+    s.reset(seed=0)  # a full reset makes it whole again
+    s.close()
+    quick.close()
+    c.close()
+
+
+# ------------------------------------------------------------------ connections
+
+def test_sockets_that_never_speak_are_closed_and_the_cap_holds(target):
+    server, _ = target
+    host, port = server.address.rsplit(":", 1)
+    socks = [socket.create_connection((host, int(port)), timeout=5) for _ in range(40)]
+    t0 = time.monotonic()
+    closed = 0
+    for s in socks:
+        # The server speaks first (its HTTP/2 SETTINGS); read until it closes.
+        s.settimeout(3.0)
+        try:
+            while s.recv(4096):
+                pass
+            closed += 1
+        except ConnectionResetError:
+            closed += 1
+        except socket.timeout:
+            pass
+        s.close()
+    # 8 above the cap of 32 were closed at once, the rest after the 1 s handshake timeout.
+    assert closed == 40 and time.monotonic() - t0 < 3.0
+    assert healthy(server)
+
+
+def test_an_idle_connection_is_closed_and_the_client_reconnects(target):
+    server, _ = target
+    c = osteodrill.Client(server.address)
+    assert c.server_info().protocol_version == 1
+    time.sleep(3.0)  # past the 2 s idle timeout: the server has closed the connection
+    assert c.server_info().protocol_version == 1
+    c.close()
+
+
+def test_sigterm_exits_promptly_with_idle_sockets_open():
+    server = osteodrill.Server(threads=1)
+    host, port = server.address.rsplit(":", 1)
+    socks = [socket.create_connection((host, int(port))) for _ in range(20)]
+    t0 = time.monotonic()
+    os.kill(server.pid, signal.SIGTERM)
+    server._proc.wait(timeout=10)
+    assert time.monotonic() - t0 < 2.0 and server._proc.returncode == 0
+    for s in socks:
+        s.close()
+
+
+# ------------------------------------------------------------------ flags
+
+@pytest.mark.parametrize("flags, needle", [
+    (["--lease-s", "1e20"], "--lease-s"),
+    (["--max-envs-per-session", "0"], "--max-envs-per-session"),
+    (["--max-request-bytes", "0"], "--max-request-bytes"),
+    (["--threads", "0"], "--threads"),
+    (["--idle-timeout-s", "nan"], "--idle-timeout-s"),
+    (["--addr", "0.0.0.0:0"], "--auth-token-file"),
+])
+def test_bad_flags_are_refused_at_start_with_a_clean_error(flags, needle):
+    binary = osteodrill.find_server_binary()
+    args = [str(binary), "serve"] + (["--addr", "127.0.0.1:0"] if "--addr" not in flags else []) + flags
+    done = subprocess.run(args, capture_output=True, text=True, timeout=30)
+    assert done.returncode == 1 and needle in done.stderr and "panicked" not in done.stderr, (done.returncode, done.stderr)
+
+
+# ------------------------------------------------------------------ protocol version
+
+def test_the_protocol_version_is_checked_at_creation(channel):
+    expect(lambda: create(channel, version=2), grpc.StatusCode.FAILED_PRECONDITION, "upgrade osteodrill-server")
+    expect(lambda: create(channel, version=0), grpc.StatusCode.INVALID_ARGUMENT, "protocol_version")
+    proto = (osteodrill.find_server_binary().parents[2] / "proto/osteodrill/v1/osteodrill.proto")
+    if proto.exists():
+        assert "Protocol version: checked once, at CreateSession" in proto.read_text()
+
+
+# ------------------------------------------------------------------ tokens, ownership, TLS
+
+def make_cert(tmp_path):
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+    import ipaddress
+
+    key = ec.generate_private_key(ec.SECP256R1())
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "localhost")])
+    now = datetime.datetime.now(datetime.timezone.utc)
+    cert = (x509.CertificateBuilder().subject_name(name).issuer_name(name).public_key(key.public_key())
+            .serial_number(x509.random_serial_number()).not_valid_before(now - datetime.timedelta(minutes=5))
+            .not_valid_after(now + datetime.timedelta(days=1))
+            .add_extension(x509.SubjectAlternativeName([x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False)
+            .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
+            .sign(key, hashes.SHA256()))
+    cert_pem = cert.public_bytes(serialization.Encoding.PEM)
+    key_pem = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
+    (tmp_path / "cert.pem").write_bytes(cert_pem)
+    (tmp_path / "key.pem").write_bytes(key_pem)
+    return cert_pem
+
+
+def test_tokens_own_sessions_over_tls(tmp_path, monkeypatch):
+    alice, bob = "alice-" + os.urandom(12).hex(), "bob-" + os.urandom(12).hex()
+    (tmp_path / "tokens").write_text(f"# lab\n{alice}\n{bob}\n")
+    root = make_cert(tmp_path)
+    args = ["--auth-token-file", str(tmp_path / "tokens"), "--tls-cert", str(tmp_path / "cert.pem"), "--tls-key", str(tmp_path / "key.pem"),
+            "--no-reflection"]
+    with osteodrill.Server(threads=1, extra_args=args, tls_root=root) as server:
+        a = osteodrill.Client(server.address, token=alice, tls=root)
+        mine = a.create_session("FeedControl", 2)
+        mine.reset(seed=1)
+        mine.step(np.zeros((2, 2), dtype=np.float32))
+        # Bob cannot see, step, reset or close Alice's session: it is not found for him.
+        b = osteodrill.Client(server.address, token=bob, tls=root)
+        with pytest.raises(SessionNotFoundError):
+            b.call("Step", mine._request(np.zeros((2, 2), dtype=np.float32)))
+        with pytest.raises(SessionNotFoundError):
+            b.call("CloseSession", pb.CloseSessionRequest(session_id=mine.id))
+        # No token, or an unknown one: UNAUTHENTICATED; the token from the environment works.
+        with pytest.raises(UnauthenticatedError):
+            osteodrill.Client(server.address, tls=root).server_info()
+        with pytest.raises(UnauthenticatedError):
+            osteodrill.Client(server.address, token="mallory-0123456789abcdef", tls=root).server_info()
+        monkeypatch.setenv("OSTEODRILL_TOKEN", alice)
+        env_client = osteodrill.Client(server.address, tls=root)
+        env_client.call("Step", mine._request(np.zeros((2, 2), dtype=np.float32)))
+        # Plaintext against a TLS server does not get through.
+        with pytest.raises(ServerUnavailableError):
+            osteodrill.Client(server.address, token=alice, timeout_s=3).server_info()
+        # Gymnasium over TLS with a token, as a lab user would.
+        import gymnasium
+        env = gymnasium.make("osteodrill/FeedControl-v1", address=server.address, token=bob, tls=root)
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+        env.close()
+        # Health stays open (no token); reflection is off.
+        from grpc_health.v1 import health_pb2, health_pb2_grpc
+        with grpc.secure_channel(server.address, grpc.ssl_channel_credentials(root)) as ch:
+            assert health_pb2_grpc.HealthStub(ch).Check(health_pb2.HealthCheckRequest(), timeout=5).status == health_pb2.HealthCheckResponse.SERVING
+            from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
+            stub = reflection_pb2_grpc.ServerReflectionStub(ch)
+            with pytest.raises(grpc.RpcError) as info:
+                list(stub.ServerReflectionInfo(iter([reflection_pb2.ServerReflectionRequest(list_services="")]), timeout=5))
+            assert info.value.code() == grpc.StatusCode.UNIMPLEMENTED
+        mine.close()
+        for c in (a, b, env_client):
+            c.close()
+    assert "alice" not in server.stderr_tail(200) and mine.id not in server.stderr_tail(200)
+
+
+# ------------------------------------------------------------------ the Python client
+
+def test_a_closed_session_or_env_raises_a_typed_error(target):
+    server, _ = target
+    env = osteodrill.OsteodrillEnv("FeedControl", address=server.address)
+    env.reset(seed=0)
+    env.close()
+    with pytest.raises(SessionClosedError):
+        env.step(env.action_space.sample())
+    with pytest.raises(SessionClosedError):
+        env.reset(seed=0)
+    assert issubclass(SessionClosedError, FailedPreconditionError)
+
+
+def test_a_stopped_server_is_noticed_within_the_step_deadline():
+    with osteodrill.Server(threads=1) as server:
+        c = osteodrill.Client(server.address, step_timeout_s=1.0)
+        s = c.create_session("FeedControl", 4)
+        s.reset(seed=0)
+        a = np.zeros((4, 2), dtype=np.float32)
+        s.step(a)
+        s.step_streamed(a)
+        os.kill(server.pid, signal.SIGSTOP)
+        try:
+            for step in (s.step, s.step_streamed):
+                t0 = time.monotonic()
+                with pytest.raises(ServerUnavailableError):
+                    step(a)
+                assert time.monotonic() - t0 < 3.0, step
+        finally:
+            os.kill(server.pid, signal.SIGCONT)
+        s.step(a)  # and goes on once the server does
+        c.close()
+
+
+# ------------------------------------------------------------------ fuzzing the wire
+
+def test_fuzzed_requests_get_a_clean_code(channel):
+    hypothesis = pytest.importorskip("hypothesis")
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    clean = {grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.NOT_FOUND, grpc.StatusCode.RESOURCE_EXHAUSTED,
+             grpc.StatusCode.FAILED_PRECONDITION}
+    sid = pb.CreateSessionResponse.FromString(create(channel, n=3)).session_id
+
+    tensors = st.builds(lambda d, shape, data: pb.Tensor(dtype=d, shape=shape, data=data),
+                        st.integers(-3, 8), st.lists(st.integers(0, 10), max_size=4), st.binary(max_size=64))
+    requests = st.one_of(
+        st.builds(lambda t: ("Step", pb.StepRequest(session_id=sid, actions=t)), tensors),
+        st.builds(lambda m, seeds: ("Reset", pb.ResetRequest(session_id=sid, reset_mask=m, seeds=pb.SeedList(values=seeds))),
+                  st.lists(st.booleans(), max_size=5), st.lists(st.integers(0, 2**64 - 1), max_size=5)),
+        st.builds(lambda task, n, mode, cfg, v: ("CreateSession", pb.CreateSessionRequest(protocol_version=v, task=task, num_envs=n,
+                                                                                          autoreset_mode=mode, config_toml=cfg)),
+                  st.sampled_from(["FeedControl", "Breakthrough", "", "x"]), st.integers(0, 70000), st.integers(-1, 5),
+                  st.text(max_size=80), st.integers(0, 3)),
+        st.builds(lambda b, m: (m, b), st.binary(max_size=200), st.sampled_from(["Step", "Reset", "CreateSession", "GetSpec"])),
+    )
+
+    @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(requests)
+    def one(req):
+        method, msg = req
+        body = msg if isinstance(msg, bytes) else msg.SerializeToString()
+        try:
+            out = raw(channel, method)(body, timeout=30)
+        except grpc.RpcError as err:
+            assert err.code() in clean, (method, err.code(), (err.details() or "")[:200])
+            assert status_size(err) <= MAX_STATUS_BYTES
+            return
+        if method == "CreateSession":  # a session the fuzzer made: close it
+            made = pb.CreateSessionResponse.FromString(out)
+            raw(channel, "CloseSession")(pb.CloseSessionRequest(session_id=made.session_id).SerializeToString(), timeout=10)
+
+    one()
+    raw(channel, "CloseSession")(pb.CloseSessionRequest(session_id=sid).SerializeToString(), timeout=10)
