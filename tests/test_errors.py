@@ -66,9 +66,15 @@ def test_closed_unknown_and_unreset_sessions(client, healthy):
     s = client.create_session("FeedControl", 1)
     with pytest.raises(osteodrill.FailedPreconditionError, match="before its first reset"):
         s.step(np.zeros((1, 2)))
+    # Closed here: the client knows, and says so without a call.
     s.close()
-    with pytest.raises(osteodrill.SessionNotFoundError):
+    with pytest.raises(osteodrill.SessionClosedError):
         s.step(np.zeros((1, 2)))
+    # Closed on the server behind this handle's back (or reaped): NOT_FOUND from the server.
+    t = client.create_session("FeedControl", 1)
+    client.call("CloseSession", pb.CloseSessionRequest(session_id=t.id))
+    with pytest.raises(osteodrill.SessionNotFoundError):
+        t.step(np.zeros((1, 2)))
     with pytest.raises(osteodrill.SessionNotFoundError):
         client.call("Step", pb.StepRequest(session_id="nope"))
     healthy()

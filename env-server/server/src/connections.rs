@@ -95,8 +95,10 @@ pub struct Conn {
     limits: ConnLimits,
     spoke: bool,
     check: Pin<Box<Sleep>>,
-    /// Resolves when the server begins to shut down.
+    /// Resolves when the server begins to shut down (polled until then only: a finished
+    /// async block must not be polled again).
     down: Pin<Box<dyn Future<Output = ()> + Send>>,
+    shutting_down: bool,
     _permit: OwnedSemaphorePermit,
 }
 
@@ -109,7 +111,10 @@ impl std::fmt::Debug for Conn {
 impl Conn {
     /// Err(TimedOut) when the connection is to be closed; otherwise re-arms the timer.
     fn poll_timeout(&mut self, cx: &mut Context<'_>) -> io::Result<()> {
-        if self.down.as_mut().poll(cx).is_ready() && self.activity.0.open_calls.load(Ordering::Relaxed) == 0 {
+        if !self.shutting_down && self.down.as_mut().poll(cx).is_ready() {
+            self.shutting_down = true;
+        }
+        if self.shutting_down && self.activity.0.open_calls.load(Ordering::Relaxed) == 0 {
             return Err(io::Error::new(io::ErrorKind::ConnectionAborted, "the server is shutting down"));
         }
         while self.check.as_mut().poll(cx).is_ready() {
@@ -200,6 +205,6 @@ pub fn incoming(listener: TcpListener, limits: ConnLimits, shutdown: tokio::sync
         let down = Box::pin(async move {
             let _ = rx.wait_for(|&d| d).await;
         });
-        Some(Ok(Conn { io, activity: Activity::new(), limits, spoke: false, check, down, _permit: permit }))
+        Some(Ok(Conn { io, activity: Activity::new(), limits, spoke: false, check, down, shutting_down: false, _permit: permit }))
     })
 }

@@ -15,16 +15,32 @@ use crate::error::{short_id, ServiceError};
 use crate::proto::{self, osteodrill_server::Osteodrill};
 use crate::sessions::{Owner, Session, SessionBatch, Sessions};
 
-/// Inner steps of work per chunk of a Step (~2 ms on one core): a larger batch is stepped in
-/// chunks, each its own job on the pool, so that other sessions' jobs run between them and
-/// the step can stop between them. 1024 envs at the default timing are one chunk.
-pub const CHUNK_WORK: u64 = 1 << 17;
+/// Inner steps of work per chunk of a Step (~1 ms on one core). A batch is stepped chunk by
+/// chunk within one job on the pool; between chunks the job checks whether the step should
+/// stop (its deadline, its client gone), whether another request's job is waiting for the
+/// pool, and whether it has run for [`YIELD_AFTER`]: then it hands the rest of the step back,
+/// to be queued behind the waiting jobs, so one heavy session delays another by about a
+/// chunk. The time-based yield matters on a machine whose cores the clients share: a job
+/// that never lets go keeps the I/O threads, and the next request, off the CPU.
+pub const CHUNK_WORK: u64 = 1 << 16;
+
+/// Longest a step's job runs before it hands the rest back to the pool's queue.
+pub const YIELD_AFTER: std::time::Duration = std::time::Duration::from_millis(2);
 
 /// When a step should stop between chunks: its deadline, or its client gone.
 pub struct Stop {
     // (Debug by hand below: the closure has none.)
     deadline: Option<std::time::Instant>,
     gone: Box<dyn Fn() -> bool + Send + Sync>,
+}
+
+/// Set when a unary Step's future is dropped (its client went away), for its job to see.
+struct DropFlag(Arc<std::sync::atomic::AtomicBool>);
+
+impl Drop for DropFlag {
+    fn drop(&mut self) {
+        self.0.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
 }
 
 impl std::fmt::Debug for Stop {
@@ -34,10 +50,11 @@ impl std::fmt::Debug for Stop {
 }
 
 impl Stop {
-    /// A unary call: its deadline only (a client that goes away drops the call's future,
-    /// which stops the step at the next chunk by itself).
-    pub fn unary<T>(req: &Request<T>) -> Self {
-        Self { deadline: deadline(req.metadata()), gone: Box::new(|| false) }
+    /// A unary call: its deadline, and its future dropped (a client that went away).
+    fn unary<T>(req: &Request<T>) -> (Self, DropFlag) {
+        let flag = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let seen = flag.clone();
+        (Self { deadline: deadline(req.metadata()), gone: Box::new(move || seen.load(std::sync::atomic::Ordering::Relaxed)) }, DropFlag(flag))
     }
 
     fn check(&self) -> Result<(), ServiceError> {
@@ -68,22 +85,56 @@ pub fn deadline(metadata: &tonic::metadata::MetadataMap) -> Option<std::time::In
     std::time::Instant::now().checked_add(d)
 }
 
-/// Fewest envs in a chunk: below, the hand-off would cost more than the stepping.
-const MIN_CHUNK_ENVS: usize = 64;
+/// Fewest envs in a chunk (the engine's smallest parallel task): a chunk of heavy envs
+/// (10 000 inner steps each) stays near CHUNK_WORK rather than several times it.
+const MIN_CHUNK_ENVS: usize = 8;
 
-/// Steps `envs` of the batch; the chunk that ends the batch encodes the response. A step in
-/// more than one chunk marks the batch `broken` at its first chunk and clears it at its last.
-fn run_chunk(guard: &mut SessionBatch, actions: &[f32], envs: std::ops::Range<usize>, same_step: bool) -> Option<proto::StepResponse> {
-    let n = guard.batch.num_envs();
-    let last = envs.end == n;
-    if envs.start == 0 && !last {
-        guard.broken = Some(format!("a step of this session was stopped after some of its {n} envs (its deadline passed or its client went away)"));
+/// Where a job of a step got to.
+enum Done {
+    /// Every env stepped: the response (boxed: the other variants are a word).
+    Response(Box<proto::StepResponse>),
+    /// Handed back at this env to let waiting work run first.
+    Yielded(usize),
+    /// Stopped (deadline, client gone) with the batch partly stepped.
+    Stopped,
+}
+
+/// What a step's jobs share.
+#[derive(Clone)]
+struct Run {
+    n: usize,
+    chunk: usize,
+    same_step: bool,
+    queued: Arc<std::sync::atomic::AtomicUsize>,
+    stop: Arc<Stop>,
+}
+
+impl Run {
+    /// Steps chunks from env `start` on, until the batch is done, another job waits for the
+    /// pool, or the step should stop. A step of more than one chunk marks the batch `broken`
+    /// at its first chunk and clears it with its last.
+    fn chunks(&self, guard: &mut SessionBatch, actions: &[f32], mut start: usize) -> Done {
+        let n = self.n;
+        let began = std::time::Instant::now();
+        loop {
+            let end = (start + self.chunk).min(n);
+            if start == 0 && end < n {
+                guard.broken = Some(format!("a step of this session was stopped after some of its {n} envs (its deadline passed or its client went away)"));
+            }
+            guard.batch.step_range(actions, start..end);
+            start = end;
+            if start == n {
+                guard.broken = None;
+                return Done::Response(Box::new(convert::step_response(guard.batch.spec(), &guard.batch.view(), self.same_step)));
+            }
+            if self.stop.check().is_err() {
+                return Done::Stopped;
+            }
+            if self.queued.load(std::sync::atomic::Ordering::Relaxed) > 0 || began.elapsed() >= YIELD_AFTER {
+                return Done::Yielded(start);
+            }
+        }
     }
-    guard.batch.step_range(actions, envs);
-    last.then(|| {
-        guard.broken = None;
-        convert::step_response(guard.batch.spec(), &guard.batch.view(), same_step)
-    })
 }
 
 /// The caller, as the authentication interceptor put it into the request.
@@ -97,6 +148,8 @@ pub struct OsteodrillService {
     sessions: Arc<Sessions>,
     pool: Arc<rayon::ThreadPool>,
     shutdown: watch::Receiver<bool>,
+    /// Jobs handed to the pool and not yet started: what a long step yields to.
+    queued: Arc<std::sync::atomic::AtomicUsize>,
 }
 
 type Reply<T> = Result<Response<T>, Status>;
@@ -122,13 +175,16 @@ fn autoreset_mode(raw: i32) -> Result<AutoresetMode, ServiceError> {
 
 impl OsteodrillService {
     pub fn new(sessions: Arc<Sessions>, pool: Arc<rayon::ThreadPool>, shutdown: watch::Receiver<bool>) -> Self {
-        Self { sessions, pool, shutdown }
+        Self { sessions, pool, shutdown, queued: Arc::default() }
     }
 
     /// Runs `f` on the simulation pool and awaits its result.
     async fn on_pool<T: Send + 'static>(&self, f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static) -> Result<T, ServiceError> {
         let (tx, rx) = oneshot::channel();
+        let queued = self.queued.clone();
+        queued.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         self.pool.spawn(move || {
+            queued.fetch_sub(1, std::sync::atomic::Ordering::Relaxed);
             let _ = tx.send(f());
         });
         rx.await.map_err(|_| ServiceError::Internal("the simulation worker failed (see the server log)".into()))?
@@ -206,10 +262,10 @@ impl OsteodrillService {
         .await
     }
 
-    /// One Step: checked, decoded and its first chunk stepped in one job on the pool, the
-    /// rest in chunks of about [`CHUNK_WORK`] inner steps, one job each, checking `stop`
-    /// between them; the last job encodes the response.
-    async fn step_inner(&self, req: proto::StepRequest, owner: Owner, stop: &Stop) -> Result<proto::StepResponse, ServiceError> {
+    /// One Step: checked, decoded and stepped chunk by chunk in a job on the pool (see
+    /// [`CHUNK_WORK`]); a job that yields to waiting work or stops hands back where it got
+    /// to; the job that steps the last env encodes the response.
+    async fn step_inner(&self, req: proto::StepRequest, owner: Owner, stop: Arc<Stop>) -> Result<proto::StepResponse, ServiceError> {
         let session: Arc<Session> = self.sessions.get(&req.session_id, &owner)?;
         let guard = session.batch.clone().lock_owned().await;
         if let Some(why) = &guard.broken {
@@ -221,33 +277,36 @@ impl OsteodrillService {
         shape.extend(convert::element_shape(&session.spec.action));
         let same_step = session.mode == AutoresetMode::SameStep;
         let chunk = ((CHUNK_WORK / session.cost.inner_steps_per_env_step.max(1)) as usize).max(MIN_CHUNK_ENVS);
-        let first = chunk.min(n);
-        let (mut guard, actions, mut response) = self
-            .on_pool(move || {
-                let mut guard = guard;
-                let actions = Arc::new(convert::decode_f32(req.actions.as_ref(), "actions", &shape)?);
-                guard.batch.validate_step(&actions)?;
-                let response = run_chunk(&mut guard, &actions, 0..first, same_step);
-                Ok((guard, actions, response))
+        let run = Run { n, chunk, same_step, queued: self.queued.clone(), stop: stop.clone() };
+        let (mut guard, actions, mut done) = self
+            .on_pool({
+                let run = run.clone();
+                move || {
+                    let mut guard = guard;
+                    let actions = Arc::new(convert::decode_f32(req.actions.as_ref(), "actions", &shape)?);
+                    guard.batch.validate_step(&actions)?;
+                    let done = run.chunks(&mut guard, &actions, 0);
+                    Ok((guard, actions, done))
+                }
             })
             .await?;
-        let mut start = first;
-        while start < n {
-            // Stopping here leaves `broken` set: the guard is dropped with the batch partly stepped.
-            stop.check()?;
-            let end = (start + chunk).min(n);
-            let actions = actions.clone();
-            (guard, response) = self
-                .on_pool(move || {
-                    let mut guard = guard;
-                    let response = run_chunk(&mut guard, &actions, start..end, same_step);
-                    Ok((guard, response))
-                })
-                .await?;
-            start = end;
+        loop {
+            match done {
+                Done::Response(r) => return Ok(*r),
+                // Stopping leaves `broken` set: the guard goes with the batch partly stepped.
+                Done::Stopped => return Err(stop.check().err().unwrap_or_else(|| ServiceError::Cancelled("the step was stopped".into()))),
+                Done::Yielded(start) => {
+                    let (run, actions) = (run.clone(), actions.clone());
+                    (guard, done) = self
+                        .on_pool(move || {
+                            let mut guard = guard;
+                            let done = run.chunks(&mut guard, &actions, start);
+                            Ok((guard, done))
+                        })
+                        .await?;
+                }
+            }
         }
-        drop(guard);
-        response.ok_or_else(|| ServiceError::Internal("a step ended without its response".into()))
     }
 
     async fn get_spec_inner(&self, req: proto::GetSpecRequest, owner: Owner) -> Result<proto::GetSpecResponse, ServiceError> {
@@ -291,8 +350,9 @@ impl Osteodrill for OsteodrillService {
     }
 
     async fn step(&self, req: Request<proto::StepRequest>) -> Reply<proto::StepResponse> {
-        let (who, stop) = (owner(&req), Stop::unary(&req));
-        Ok(Response::new(self.step_inner(req.into_inner(), who, &stop).await?))
+        let who = owner(&req);
+        let (stop, _dropped) = Stop::unary(&req);
+        Ok(Response::new(self.step_inner(req.into_inner(), who, Arc::new(stop)).await?))
     }
 
     type StepStreamStream = Pin<Box<dyn Stream<Item = Result<proto::StepResponse, Status>> + Send>>;
@@ -306,7 +366,7 @@ impl Osteodrill for OsteodrillService {
         let (tx, rx) = mpsc::channel(2);
         // The stream's deadline covers the whole call; a client gone closes the channel.
         let closed = tx.clone();
-        let stop = Stop { deadline: call_deadline, gone: Box::new(move || closed.is_closed()) };
+        let stop = Arc::new(Stop { deadline: call_deadline, gone: Box::new(move || closed.is_closed()) });
         tokio::spawn(async move {
             tokio::pin!(down);
             loop {
@@ -319,7 +379,7 @@ impl Osteodrill for OsteodrillService {
                 };
                 let Some(msg) = next else { break };
                 let reply = match msg {
-                    Ok(req) => this.step_inner(req, who, &stop).await.map_err(Status::from),
+                    Ok(req) => this.step_inner(req, who, stop.clone()).await.map_err(Status::from),
                     Err(status) => Err(status),
                 };
                 let failed = reply.is_err();

@@ -194,7 +194,7 @@ impl Sessions {
                 reason: format!(
                     "this session is estimated at {} MB ({} KB per env, mostly the bone profile: bone.cell_m sets its resolution), {} MB are in use, the limit is {} MB",
                     cost.bytes >> 20,
-                    cost.bytes / num_envs.max(1) >> 10,
+                    (cost.bytes / num_envs.max(1)) >> 10,
                     bytes >> 20,
                     l.max_memory_bytes >> 20
                 ),
