@@ -69,16 +69,12 @@ fn rewrite(code: i32, message: &str, max_request_bytes: usize) -> Option<(i32, S
     }
 }
 
-/// `s` cut to at most `max` bytes at a character boundary, with "…" when cut.
+/// `s` cut to at most `max` bytes (the "…" included) at a character boundary.
 pub fn truncate(s: &str, max: usize) -> String {
     if s.len() <= max {
         return s.to_string();
     }
-    let mut end = max.saturating_sub('…'.len_utf8());
-    while !s.is_char_boundary(end) {
-        end -= 1;
-    }
-    format!("{}…", &s[..end])
+    osteodrill_sim::error::cut(s, max.saturating_sub('…'.len_utf8()))
 }
 
 /// Rewrites the status in `headers` (response headers or trailers), if any.

@@ -51,8 +51,9 @@ pub enum SimError {
 }
 
 /// `s` cut to at most `max` bytes at a character boundary, with "…" when cut: what an error
-/// quotes of a value it was given (a task name may be megabytes long).
-pub(crate) fn cut(s: &str, max: usize) -> String {
+/// quotes of a value it was given (a task name may be megabytes long). The server cuts its
+/// statuses with it too.
+pub fn cut(s: &str, max: usize) -> String {
     if s.len() <= max {
         return s.to_string();
     }
