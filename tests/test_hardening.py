@@ -133,8 +133,6 @@ def create(ch, task="FeedControl", n=2, config="", version=1):
 ], ids=["random", "4GiB-length", "groups", "wire-type-7", "truncated"])
 @pytest.mark.parametrize("method", ["CreateSession", "Step", "Reset"])
 def test_undecodable_protobuf_is_invalid_argument(channel, method, body):
-    if method == "CreateSession" and body.startswith(b"\x0a\xff"):
-        pass
     expect(lambda: raw(channel, method)(body, timeout=10), grpc.StatusCode.INVALID_ARGUMENT)
 
 
