@@ -175,8 +175,10 @@ def test_config_errors_name_the_dotted_key(channel):
 
 def test_memory_is_estimated_and_budgeted_before_the_batch_is_built(channel, target):
     server, _ = target
-    # bone.cell_m = 1 µm: ~5 MB of profile per env; 16384 of them would be ~80 GB.
-    err = expect(lambda: create(channel, n=16384, config="[bone]\ncell_m = 1e-6\n"), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_memory_bytes")
+    # bone.cell_m = 5 µm (its smallest legal value; 1 µm is refused as a range): ~1 MB of
+    # profile per env; 16384 of them would be ~16 GB, above the 1 GiB budget of this server.
+    expect(lambda: create(channel, n=16, config="[bone]\ncell_m = 1e-6\n"), grpc.StatusCode.INVALID_ARGUMENT, "bone.cell_m")
+    err = expect(lambda: create(channel, n=16384, config="[bone]\ncell_m = 5e-6\n"), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_memory_bytes")
     assert "MB" in err.details()
     # The estimate is an upper bound of what a session really takes: RSS after building and
     # resetting 400 envs at 20 µm (then closing them).
@@ -192,9 +194,15 @@ def test_memory_is_estimated_and_budgeted_before_the_batch_is_built(channel, tar
 
 
 def test_a_configuration_whose_step_is_too_much_work_is_refused(channel):
-    heavy = "[timing]\ndt_s = 1e-6\nhaptic_period_s = 1e-2\ndecision_period_s = 1.0\n"
-    err = expect(lambda: create(channel, n=96, config=heavy), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_step_work")
-    assert "1000000 per env-step" in err.details()
+    # The finding's configuration: 10 000 inner steps per haptic cycle is refused as a range.
+    absurd = "[timing]\ndt_s = 1e-6\nhaptic_period_s = 1e-2\ndecision_period_s = 1.0\n"
+    expect(lambda: create(channel, n=96, config=absurd), grpc.StatusCode.INVALID_ARGUMENT, "timing.haptic_period_s")
+    # A legal but heavy one: 1000 substeps × 100 cycles = 1e5 per env-step; × 300 envs = 3e7 > 2.6e7.
+    heavy = "[timing]\ndt_s = 1e-5\nhaptic_period_s = 1e-2\ndecision_period_s = 1.0\n"
+    err = expect(lambda: create(channel, n=300, config=heavy), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_step_work")
+    assert "100000 per env-step" in err.details()
+    admitted = pb.CreateSessionResponse.FromString(create(channel, n=200, config=heavy))  # 2e7: under the limit
+    raw(channel, "CloseSession")(pb.CloseSessionRequest(session_id=admitted.session_id).SerializeToString(), timeout=10)
 
 
 def test_a_step_stops_at_its_deadline_and_the_session_says_so(channel, target):

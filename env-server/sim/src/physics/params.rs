@@ -119,8 +119,10 @@ impl TimingParams {
         c.range("haptic_period_s", self.haptic_period_s, 1e-4, 1e-2)?;
         c.range("decision_period_s", self.decision_period_s, 1e-4, 1.0)?;
         let whole = |ratio: f64| (ratio - ratio.round()).abs() < 1e-6 * ratio.max(1.0) && ratio.round() >= 1.0;
-        if !whole(self.haptic_period_s / self.dt_s) {
-            return Err(c.invalid("haptic_period_s", format!("must be a whole multiple of dt_s = {}", self.dt_s)));
+        // More than 1000 inner steps per haptic cycle resolves nothing more (the fastest loop,
+        // the observer at 500 rad/s, is resolved at dt = 1e-4) and costs a thousandfold.
+        if !whole(self.haptic_period_s / self.dt_s) || self.substeps() > 1000 {
+            return Err(c.invalid("haptic_period_s", format!("must be 1 to 1000 whole multiples of dt_s = {}", self.dt_s)));
         }
         if self.cycles_per_decision() > 1000 || !whole(self.decision_period_s / self.haptic_period_s) {
             return Err(c.invalid(
@@ -819,7 +821,9 @@ impl BoneParams {
         if let Some(r) = self.critical_distance_m {
             c.interval("critical_distance_m", r, 0.5e-3, 0.05)?;
         }
-        c.range("cell_m", self.cell_m, 1e-6, 1e-4)
+        // Below 5 µm (320 cells over the cone, 100 per texture length) the profile only costs
+        // memory: boundaries are exact at any resolution (cells hold the smeared step's average).
+        c.range("cell_m", self.cell_m, 5e-6, 1e-4)
     }
 }
 
