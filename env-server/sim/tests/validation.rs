@@ -22,7 +22,7 @@ fn a_conventional_drill_gives_the_finger_nothing_to_feel() {
     let mut off = experiment(0.0);
     off.finger.feels_torque = false;
     let without = run_episodes(&off, SEEDS);
-    assert!(with.iter().all(|o| !o.alarmed), "the finger felt something at K_torque = 0");
+    assert!(with.iter().all(|o| !o.alarmed()), "the finger felt something at K_torque = 0");
     assert_eq!(with, without);
 }
 
@@ -33,10 +33,10 @@ fn the_gain_changes_nothing_until_the_finger_stops() {
     // one it stops was stopped before the hand felt the thrust drop there.
     let base = run_episodes(&experiment(0.0), SEEDS);
     let fed = run_episodes(&experiment(1.0), SEEDS);
-    let stopped = fed.iter().filter(|o| o.alarmed).count();
+    let stopped = fed.iter().filter(|o| o.alarmed()).count();
     assert!(stopped > 0, "the finger never stopped at K_torque = 1 over {} bones", SEEDS.end);
     for (b, f) in base.iter().zip(&fed) {
-        if f.alarmed {
+        if f.alarmed() {
             assert!(f.alarm_s <= b.thrust_felt_s, "seed {}: finger at {} s after the hand's {} s", f.seed, f.alarm_s, b.thrust_felt_s);
         } else {
             assert_eq!(b, f, "seed {}", f.seed);

@@ -5,6 +5,8 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::config::ModelConfig;
+use crate::physics::params::Interval;
+use crate::tasks::detector::DetectorKind;
 use crate::tasks::breakthrough::Breakthrough;
 use crate::tasks::task::{episode_rng, Env, Task};
 
@@ -14,10 +16,6 @@ pub struct Outcome {
     pub seed: u64,
     /// The stop came before breakthrough onset.
     pub false_alarm: bool,
-    /// The apex reached the critical structure.
-    pub injury: bool,
-    /// A stop was decided (by the finger or a detector; the hand's own thrust feel is not one).
-    pub alarmed: bool,
     /// Depth past breakthrough completion at rest, m (the plunge).
     pub overshoot_m: f64,
     /// Apex depth past the far cortex's exit at rest, m (negative if stopped before it).
@@ -26,8 +24,22 @@ pub struct Outcome {
     pub alarm_s: f64,
     /// When the hand felt the thrust drop, s (∞ if it did not, or a stop came first).
     pub thrust_felt_s: f64,
-    /// Episode length, s.
-    pub time_s: f64,
+}
+
+impl Outcome {
+    /// A stop was decided (by the finger or a detector; the hand's own thrust feel is not one).
+    pub fn alarmed(&self) -> bool {
+        self.alarm_s.is_finite()
+    }
+}
+
+/// `config` with the hand alone deciding (no built-in detector) and the critical structure out
+/// of reach (40 mm past the far cortex), so that no plunge is cut short: the base of the
+/// plunge rows and of the haptic experiment.
+pub fn hand_alone(mut config: ModelConfig) -> ModelConfig {
+    config.bone.critical_distance_m = Some(Interval(0.04, 0.04));
+    config.detector.kind = DetectorKind::None;
+    config
 }
 
 /// Episode 0 of each seed of `seeds` on the Breakthrough task under `config`, the agent never
@@ -49,17 +61,13 @@ pub fn run_episodes(config: &ModelConfig, seeds: impl IntoIterator<Item = u64>) 
                     steps += 1;
                     if t.terminated || t.truncated || steps >= max_steps {
                         let i = t.info;
-                        let alarmed = i.alarm_time_s.is_finite();
                         return Outcome {
                             seed,
                             false_alarm: i.false_alarm,
-                            injury: i.injury,
-                            alarmed,
                             overshoot_m: i.overshoot_m,
                             past_exit_m: i.depth_m - i.exit_depth_m,
                             alarm_s: i.alarm_time_s,
                             thrust_felt_s: env.thrust_felt_s(),
-                            time_s: i.time_s,
                         };
                     }
                 }

@@ -16,8 +16,7 @@ use serde::Serialize;
 
 use crate::config::ModelConfig;
 use crate::physics::params::{Interval, Site, TorqueSensing};
-use crate::tasks::detector::DetectorKind;
-use crate::validation::episodes::{run_episodes, Outcome};
+use crate::validation::episodes::{hand_alone, run_episodes, Outcome};
 use crate::validation::stats::{mean, wilson, Spread};
 
 /// The torque gains of the sweep: none (a conventional drill), half, the paper's, two and four.
@@ -70,14 +69,13 @@ pub struct HapticResult {
 /// Where a critical structure lies past the far cortex's exit, m (the 3–10 mm).
 pub const CRITICAL_M: (f64, f64) = (3e-3, 10e-3);
 
-/// The base configuration of the experiment: every site (`bone.site = "mixed"`), the critical
-/// structure out of reach (40 mm; misses are counted against `CRITICAL_M`), the finger
-/// feeling the torque, no detector.
-pub fn base_config(mut config: ModelConfig) -> ModelConfig {
+/// The base configuration of the experiment: the hand alone ([`hand_alone`]: no detector, the
+/// critical structure out of reach; misses are counted against `CRITICAL_M`), every site
+/// (`bone.site = "mixed"`), the finger feeling the torque.
+pub fn base_config(config: ModelConfig) -> ModelConfig {
+    let mut config = hand_alone(config);
     config.bone.site = Site::Mixed;
-    config.bone.critical_distance_m = Some(Interval(0.04, 0.04));
     config.finger.feels_torque = true;
-    config.detector.kind = DetectorKind::None;
     config
 }
 
@@ -170,9 +168,9 @@ fn summarize(arm: HapticArm, outcomes: &[Outcome], baseline: &[Outcome]) -> Hapt
         miss_ci: ((miss_rate - mh).max(0.0), (miss_rate + mh).min(1.0)),
         false_alarm_rate: fas as f64 / n as f64,
         false_alarm_ci: wilson(fas, n),
-        finger_first: count(|o| o.alarmed) as f64 / n as f64,
+        finger_first: count(Outcome::alarmed) as f64 / n as f64,
         finger_lead_ms: 1e3
-            * mean(&outcomes.iter().zip(baseline).filter(|(a, b)| a.alarmed && !a.false_alarm && b.thrust_felt_s.is_finite()).map(|(a, b)| b.thrust_felt_s - a.alarm_s).collect::<Vec<_>>()),
+            * mean(&outcomes.iter().zip(baseline).filter(|(a, b)| a.alarmed() && !a.false_alarm && b.thrust_felt_s.is_finite()).map(|(a, b)| b.thrust_felt_s - a.alarm_s).collect::<Vec<_>>()),
         // + 0.0 turns the baseline's −0 into 0.
         shortening_mm: -d + 0.0,
         shortening_ci_mm: (-d - dh + 0.0, -d + dh + 0.0),

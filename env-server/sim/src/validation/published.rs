@@ -9,11 +9,10 @@ use std::f64::consts::PI;
 
 use crate::config::ModelConfig;
 use crate::physics::bone::Layer;
-use crate::physics::params::{Interval, Site, TorqueSensing};
+use crate::physics::params::{Site, TorqueSensing};
 use crate::physics::rig::CycleSample;
 use crate::scenario;
-use crate::tasks::detector::DetectorKind;
-use crate::validation::episodes::run_episodes;
+use crate::validation::episodes::{hand_alone, run_episodes};
 use crate::validation::haptic::novice_hand;
 use crate::validation::stats::{mean, percentile, Spread};
 
@@ -187,13 +186,11 @@ fn temperature(base: &ModelConfig, bones: u64, rows: &mut Vec<Row>) {
     rows.push(Row::new("eriksson_time_above_47c", "time above 47 °C in one hole, s", ERIKSSON, "necrosis after 47 °C held for 60 s", (0.0, th), p97, format!("97.5th percentile of {bones} femurs"), above, sim));
 }
 
-/// The configuration of the plunge rows: the hand alone on the generic preset, with the
-/// critical structure out of reach (40 mm) so that no plunge is cut short.
+/// The configuration of the plunge rows: the hand alone ([`hand_alone`]) on the generic
+/// preset, feeling the thrust only.
 pub fn plunge_config(base: &ModelConfig) -> ModelConfig {
-    let mut c = *base;
+    let mut c = hand_alone(*base);
     c.bone.site = Site::Generic;
-    c.bone.critical_distance_m = Some(Interval(0.04, 0.04));
-    c.detector.kind = DetectorKind::None;
     c.finger.feels_torque = false;
     c
 }
