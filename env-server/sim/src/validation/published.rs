@@ -131,7 +131,9 @@ fn femurs(base: &ModelConfig) -> ModelConfig {
 }
 
 /// MacAvelia's thrust and torque, and their scatter.
-fn macavelia(base: &ModelConfig, bones: u64, rows: &mut Vec<Row>) {
+/// `femurs_1000rpm`: the randomised femurs drilled at 2 mm/s and 1000 rpm (shared with the
+/// temperature rows, which read the same holes).
+fn macavelia(base: &ModelConfig, bones: u64, femurs_1000rpm: &[Cut], rows: &mut Vec<Row>) {
     let cond = "human femoral cortex, 3.2 mm drill, 2 mm/s";
     for (r, id_t, id_m) in [(1000.0, "macavelia_thrust_default_1000rpm", "macavelia_torque_default_1000rpm"), (1500.0, "macavelia_thrust_default_1500rpm", "macavelia_torque_default_1500rpm")] {
         let c = cut(&default_bone(base), 0, rpm(r), 2e-3);
@@ -142,7 +144,13 @@ fn macavelia(base: &ModelConfig, bones: u64, rows: &mut Vec<Row>) {
     }
     let femur = femurs(base);
     for (r, id_t, id_m) in [(1000.0, "macavelia_thrust_femurs_1000rpm", "macavelia_torque_femurs_1000rpm"), (1500.0, "macavelia_thrust_femurs_1500rpm", "macavelia_torque_femurs_1500rpm")] {
-        let cs = cuts(&femur, 0..bones, rpm(r), 2e-3);
+        let at_1500;
+        let cs = if r == 1000.0 {
+            femurs_1000rpm
+        } else {
+            at_1500 = cuts(&femur, 0..bones, rpm(r), 2e-3);
+            &at_1500
+        };
         let th: Vec<f64> = cs.iter().map(|c| c.thrust_n).collect();
         let tq: Vec<f64> = cs.iter().map(|c| c.torque_nm).collect();
         let sim = format!("`bone.site = \"femur\"`, episode 0 of seeds 0–{}, 2 mm/s at {r} rpm; per bone the mean over the near cortex with the whole cone in it", bones - 1);
@@ -174,9 +182,9 @@ fn trends(base: &ModelConfig, rows: &mut Vec<Row>) {
     rows.push(Row::new("trend_thrust_speed", "thrust vs spindle speed, d ln F / d ln ω", REVIEW, cond, down, slope(s1.thrust_n, s2.thrust_n, 2.0), "slope".into(), vec![], sim_speed));
 }
 
-/// Bone temperature without irrigation and the necrosis threshold.
-fn temperature(base: &ModelConfig, bones: u64, rows: &mut Vec<Row>) {
-    let cs = cuts(&femurs(base), 0..bones, rpm(1000.0), 2e-3);
+/// Bone temperature without irrigation and the necrosis threshold, over `cs`: the randomised
+/// femurs drilled through both cortices at 2 mm/s and 1000 rpm.
+fn temperature(base: &ModelConfig, bones: u64, cs: &[Cut], rows: &mut Vec<Row>) {
     let peak: Vec<f64> = cs.iter().map(|c| c.peak_c).collect();
     let above: Vec<f64> = cs.iter().map(|c| c.above_s).collect();
     let sim = format!("`bone.site = \"femur\"`, seeds 0–{}, 3.2 mm at 2 mm/s and 1000 rpm through both cortices, no irrigation (the lumped model of docs/model.md §4)", bones - 1);
@@ -279,9 +287,11 @@ pub const EXPLAINED: [(&str, &str); 8] = [
 /// Every row, in report order. `bones` seeded bones (or hands) per distribution.
 pub fn published_rows(base: &ModelConfig, bones: u64) -> Vec<Row> {
     let mut rows = Vec::new();
-    macavelia(base, bones, &mut rows);
+    // One set of holes serves MacAvelia's 1000 rpm rows and Augustin's temperatures.
+    let femurs_1000rpm = cuts(&femurs(base), 0..bones, rpm(1000.0), 2e-3);
+    macavelia(base, bones, &femurs_1000rpm, &mut rows);
     trends(base, &mut rows);
-    temperature(base, bones, &mut rows);
+    temperature(base, bones, &femurs_1000rpm, &mut rows);
     plunge(base, bones, &mut rows);
     paper(base, &mut rows);
     rows
