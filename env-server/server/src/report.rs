@@ -68,9 +68,9 @@ fn ci(a: (f64, f64), scale: f64, digits: usize) -> String {
 fn haptic_table(out: &mut String, results: &[HapticResult]) {
     let _ = writeln!(out, "| variant | K_torque | sensing | plunge median, mm | plunge 95 %, mm | mean, mm (95 % CI) | shorter than K = 0 by, mm (95 % CI) | misses (95 % CI) | false alarms (95 % CI) | finger first | its lead, ms |");
     let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|");
-    for r in results {
+    for (i, r) in results.iter().enumerate() {
         let p = &r.plunge_mm;
-        let short = if r.arm.baseline == results.iter().position(|x| std::ptr::eq(x, r)).unwrap_or(usize::MAX) {
+        let short = if r.arm.baseline == i {
             "— (baseline)".to_string()
         } else {
             format!("{:.2} ({})", r.shortening_mm, ci(r.shortening_ci_mm, 1.0, 2))
