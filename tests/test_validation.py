@@ -96,3 +96,5 @@ def test_bad_arguments_are_one_line_errors(tmp_path):
     done = run_cli("--config", str(bad), "--bones", "2", "--out", str(tmp_path / "out"))
     assert done.returncode == 2, done.stderr
     assert "finger.torque_jnd" in done.stderr and "Traceback" not in done.stderr
+    # The user's own file is named, and a refused configuration is not a crash.
+    assert str(bad) in done.stderr and "backtrace" not in done.stderr.lower(), done.stderr

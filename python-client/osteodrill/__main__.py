@@ -190,7 +190,7 @@ def validate_command(args) -> int:
     """The validation report (the server's ``validate``), and its verdicts in a few lines."""
     from .validation import validate
 
-    report = validate(args.out, bones=args.bones, seed=args.seed, config=pathlib.Path(args.config).read_text() if args.config else None)
+    report = validate(args.out, bones=args.bones, seed=args.seed, config=pathlib.Path(args.config) if args.config else None)
     rows = report["rows"]
     outside = [r for r in rows if not r["inside"]]
     print(f"\n{len(rows) - len(outside)} of {len(rows)} published rows inside their measured range; outside: "

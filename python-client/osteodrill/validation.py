@@ -17,6 +17,7 @@ import json
 import os
 import pathlib
 import subprocess
+import sys
 import tempfile
 from collections.abc import Mapping
 from typing import Any
@@ -29,14 +30,17 @@ from .server import find_server_binary
 FILES = ("report.md", "report.json", "published.png", "haptic.png")
 
 
-def validate(out: str | os.PathLike, bones: int = 1000, seed: int = 0, config: str | Mapping[str, Any] | None = None,
+def validate(out: str | os.PathLike, bones: int = 1000, seed: int = 0, config: str | Mapping[str, Any] | os.PathLike | None = None,
              threads: int | None = None, binary: str | os.PathLike | None = None, quiet: bool = False) -> dict[str, Any]:
     """Writes the report into ``out`` and returns ``report.json``, parsed.
 
     ``bones``: seeded bones (and hands) per distribution and per arm of the haptic experiment
     (1000: about a minute on two cores). ``seed``: the haptic experiment's first seed.
     ``config``: configuration tables applied to everything (as for a session: a dict of tables
-    or a TOML document), e.g. ``{"finger": {"torque_jnd": 0.2}}``. ``quiet``: no progress lines.
+    or a TOML document), e.g. ``{"finger": {"torque_jnd": 0.2}}``, or a ``pathlib.Path`` of a
+    TOML file, handed to the server as it is. ``quiet``: no progress lines.
+    A configuration the server refuses raises :class:`OsteodrillError` with its reason (the
+    dotted key and the line).
     """
     if bones < 2:
         raise ValueError(f"bones must be at least 2, got {bones}")
@@ -44,14 +48,27 @@ def validate(out: str | os.PathLike, bones: int = 1000, seed: int = 0, config: s
     cmd = [str(find_server_binary(binary)), "validate", "--out", str(out), "--bones", str(bones), "--seed", str(seed)]
     if threads is not None:
         cmd += ["--threads", str(threads)]
+    # A refused configuration is the user's to fix: its reason, not a Rust backtrace.
+    env = {**os.environ, "RUST_LOG": "warn" if quiet else os.environ.get("RUST_LOG", "info"), "RUST_BACKTRACE": "0"}
     with tempfile.TemporaryDirectory() as tmp:
-        if config is not None:
+        if isinstance(config, os.PathLike):
+            cmd += ["--config", os.fspath(config)]
+        elif config is not None:
             path = pathlib.Path(tmp) / "config.toml"
             path.write_text(config_toml(config))
             cmd += ["--config", str(path)]
-        env = {**os.environ, "RUST_LOG": "warn" if quiet else os.environ.get("RUST_LOG", "info")}
-        done = subprocess.run(cmd, env=env, stderr=subprocess.PIPE, text=True) if quiet else subprocess.run(cmd, env=env)
-    if done.returncode != 0:
-        detail = (done.stderr or "").strip().splitlines()[-1:] if quiet else []
-        raise OsteodrillError(f"the server's validate exited with {done.returncode}{': ' + detail[0] if detail else ''}")
+        proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
+        # The progress lines go on to the user's stderr as they come; the error is kept.
+        kept = []
+        for line in proc.stderr:
+            if not quiet and (" INFO " in line or " WARN " in line):
+                sys.stderr.write(line)
+            else:
+                kept.append(line.rstrip())
+        code = proc.wait()
+    if code != 0:
+        # anyhow's "Error: <context>\n\nCaused by:\n    <reason>": the reason, after the context.
+        lines = [l.strip() for l in kept if l.strip() and l.strip() != "Caused by:"]
+        reason = "; ".join(l.removeprefix("Error: ") for l in lines[:3]) or f"exited with {code}"
+        raise OsteodrillError(f"the server's validate refused: {reason}")
     return json.loads((out / "report.json").read_text())
