@@ -109,6 +109,32 @@ def test_killed_server_raises_within_a_second():
     server.close()
 
 
+def test_server_ends_with_a_killed_parent():
+    # A process that started an embedded server dies by SIGKILL (no atexit, no finalizers:
+    # how Ray ends its workers); the server must not outlive it.
+    import subprocess
+    import sys
+
+    code = ("import osteodrill, sys, time; s = osteodrill.Server(); print(s.pid, flush=True); time.sleep(600)")
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    pid = int(parent.stdout.readline())
+    os.kill(pid, 0)  # running
+    parent.kill()
+    parent.wait()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    break  # exited (a zombie until init reaps it)
+        except FileNotFoundError:
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(pid, signal.SIGKILL)
+        pytest.fail("the server outlived its SIGKILLed parent by 10 s")
+
+
 def test_unreachable_address_raises_unavailable():
     c = osteodrill.connect("127.0.0.1:1", timeout_s=2.0)
     start = time.monotonic()

@@ -82,14 +82,16 @@ class Server:
                  tls_root: bytes | None = None):
         self.tls_root = tls_root
         self.binary = find_server_binary(binary)
-        args = [str(self.binary), "serve", "--addr", "127.0.0.1:0"]
+        # --stop-on-stdin-eof: the server ends when this process does, however it ends (a
+        # SIGKILLed Ray worker included): the pipe's write end closes with the process.
+        args = [str(self.binary), "serve", "--addr", "127.0.0.1:0", "--stop-on-stdin-eof"]
         if threads is not None:
             args += ["--threads", str(int(threads))]
         args += list(extra_args)
         self._stderr = tempfile.TemporaryFile()
         env = dict(os.environ)
         env.setdefault("RUST_LOG", "warn")
-        self._proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=self._stderr, env=env)
+        self._proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, env=env)
         self._finalizer = weakref.finalize(self, _stop, self._proc, 5.0, os.getpid())
         atexit.register(self._finalizer)
         self.address = self._read_address(startup_timeout_s)

@@ -143,6 +143,12 @@ struct ServeArgs {
     /// Turn gRPC server reflection off.
     #[arg(long)]
     no_reflection: bool,
+    /// Shut down (as on SIGTERM) when standard input reaches end-of-file: a parent that
+    /// holds the other end of a pipe can never leave the server behind, even when it is
+    /// killed with SIGKILL (as Ray kills its workers). The Python package starts every
+    /// server with it.
+    #[arg(long)]
+    stop_on_stdin_eof: bool,
 }
 
 /// `value` if it lies in [lo, hi], or an error naming the flag and the range.
@@ -195,12 +201,32 @@ fn load_config(path: Option<&PathBuf>) -> Result<ModelConfig> {
     }
 }
 
-/// Resolves on SIGINT (Ctrl-C) or SIGTERM (what test harnesses and service managers send).
-async fn shutdown_signal() {
+/// Resolves on SIGINT (Ctrl-C) or SIGTERM (what test harnesses and service managers send),
+/// and with `stdin_eof` when standard input ends (the parent holding the pipe is gone).
+async fn shutdown_signal(stdin_eof: bool) {
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("installing the SIGTERM handler");
+    let (eof_tx, eof_rx) = tokio::sync::oneshot::channel::<()>();
+    if stdin_eof {
+        // A plain thread, not spawn_blocking: the runtime would wait for a blocked read at
+        // shutdown; a detached thread ends with the process.
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 256];
+            let mut stdin = std::io::stdin().lock();
+            while matches!(std::io::Read::read(&mut stdin, &mut buf), Ok(n) if n > 0) {}
+            tracing::info!("standard input closed: shutting down");
+            let _ = eof_tx.send(());
+        });
+    }
+    let eof = async move {
+        match eof_rx.await {
+            Ok(()) => {}
+            Err(_) => std::future::pending().await, // no watcher: never
+        }
+    };
     tokio::select! {
         _ = tokio::signal::ctrl_c() => {}
         _ = term.recv() => {}
+        _ = eof => {}
     }
 }
 
@@ -250,7 +276,7 @@ fn serve(args: ServeArgs) -> Result<()> {
         // The machine-readable line clients (the Python package, the tests) wait for.
         println!("osteodrill-server listening on {addr}");
         std::io::stdout().flush()?;
-        osteodrill_server::serve(listener, config, shutdown_signal()).await?;
+        osteodrill_server::serve(listener, config, shutdown_signal(args.stop_on_stdin_eof)).await?;
         Ok(())
     })
 }
