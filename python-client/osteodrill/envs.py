@@ -23,6 +23,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
+from . import cluster
 from . import render as _render
 from .client import Client, Session
 from .errors import VersionMismatchError
@@ -100,13 +101,16 @@ def merge_config(task: str, config: str | Mapping | None, tables: Mapping[str, A
 
 class _Backend:
     """The client, the session, and this env's use of the process's shared server (if it
-    gave neither ``address`` nor ``server``)."""
+    gave neither ``address`` nor ``server``; in a Ray worker, its node's server instead:
+    :mod:`osteodrill.cluster`)."""
 
     def __init__(self, task, num_envs, autoreset_mode, config, address=None, server=None, threads=None, timeout_s=30.0, seed=0,
                  token=None, tls=None, step_timeout_s=None):
         self.pid = os.getpid()
         # Holds the use of the shared server (if any) until close().
         self._server_use = contextlib.ExitStack()
+        if address is None and server is None and cluster.in_ray_worker():
+            address = cluster.node_server_address()
         if address is not None:
             self.client = Client(address, timeout_s=timeout_s, token=token, tls=tls, step_timeout_s=step_timeout_s)
         else:
@@ -157,7 +161,8 @@ class OsteodrillEnv(gymnasium.Env):
         address: ``host:port`` of a running server; default: the process's embedded server,
             started by the first env that needs it, shared by every env of the process that
             gives neither ``address`` nor ``server``, stopped when the last closes (a forked
-            child starts its own).
+            child starts its own); in a Ray worker, the server of its node
+            (:mod:`osteodrill.cluster`).
         server: a :class:`~osteodrill.Server` to use instead.
         threads: simulation threads of the embedded server (envs asking for different
             counts get different servers).

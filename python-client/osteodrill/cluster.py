@@ -1,0 +1,179 @@
+"""osteodrill on a Ray cluster: one server per node, shared by every worker on that node.
+
+An environment made inside a Ray worker (an RLlib env runner, a Ray task or actor) without
+``server=`` or ``address=`` connects to its node's server: a Ray actor named
+``osteodrill-server:<job id>:<node id>``, pinned to the node (``NodeAffinitySchedulingStrategy``,
+``soft=False``), holding no CPU, that runs one ``osteodrill-server serve`` on the node's
+loopback with as many simulation threads as the node offers Ray CPUs. The first worker of a
+job on a node starts it (``get_if_exists``: workers racing to start it get the same one);
+the others find it. An explicit ``address=`` or ``server=`` still wins.
+
+Lifetime: the actor is not detached, so it ends with its owner, and its server with it
+(``--stop-on-stdin-eof``: even when Ray SIGKILLs the actor's process). The driver functions
+here (:func:`start_node_servers`, ``evaluate(..., ray=True)``, ``train --backend rllib``) start
+one on every alive node first, so the driver owns them and they end with the job. A worker
+that finds none (a node that joined later, a user's own RLlib script) starts its node's and
+owns it: an RLlib env runner lives as long as the algorithm.
+
+The binary on each node: the installed wheel carries it (``osteodrill/bin``), or
+``$OSTEODRILL_SERVER`` names it (pass it to every worker with a runtime env:
+``ray.init(runtime_env={"env_vars": {"OSTEODRILL_SERVER": "/opt/osteodrill-server"}})``, or
+``{"pip": ["osteodrill-0.1.0-….whl"]}`` to install the wheel on every node).
+
+Requires the ``ray`` extra (``pip install 'osteodrill[ray]'``).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import sys
+import threading
+from typing import Any
+
+from .errors import ServerUnavailableError
+from .server import Server
+
+NAME_PREFIX = "osteodrill-server"
+#: How long a worker waits for its node's server to answer, s (a first start on a busy node
+#: includes spawning the actor's process).
+STARTUP_TIMEOUT_S = 120.0
+
+
+def in_ray_worker() -> bool:
+    """Whether this process is a Ray worker (a task's or an actor's), not the driver. Ray is
+    not imported to answer: a process that never imported it is not one."""
+    ray = sys.modules.get("ray")
+    if ray is None or not ray.is_initialized():
+        return False
+    from ray._private.worker import WORKER_MODE, global_worker
+
+    return global_worker.mode == WORKER_MODE
+
+
+def init(address: str | None = None, **kwargs) -> None:
+    """``ray.init`` unless Ray is initialised already: ``address`` (``"auto"``, ``host:port``,
+    ``ray://…``) or ``$RAY_ADDRESS``, else a local instance. On loopback (a local instance, or a
+    cluster at 127.0.0.x) the driver is pinned to 127.0.0.1, so that no traffic leaves it."""
+    import ray
+
+    if ray.is_initialized():
+        return
+    address = address or os.environ.get("RAY_ADDRESS")
+    if address is None or _loopback(address):
+        kwargs.setdefault("_node_ip_address", "127.0.0.1")
+    if address is None:
+        kwargs.setdefault("include_dashboard", False)
+    ray.init(address=address, **kwargs)
+
+
+def _loopback(address: str) -> bool:
+    host = address.split("://")[-1].rsplit(":", 1)[0]
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
+class NodeServer:
+    """A Ray actor owning one node's ``osteodrill-server`` (restarted if it died)."""
+
+    def __init__(self, threads: int | None, extra_args: tuple[str, ...] = ()):
+        self._threads, self._extra_args = threads, tuple(extra_args)
+        self._server = Server(threads=threads, extra_args=self._extra_args)
+
+    def info(self) -> dict[str, Any]:
+        """Address, pid, node and thread count of the node's server."""
+        import ray
+
+        if not self._server.alive():
+            self._server = Server(threads=self._threads, extra_args=self._extra_args)
+        return {"address": self._server.address, "pid": self._server.pid, "node_id": ray.get_runtime_context().get_node_id(),
+                "threads": self._threads}
+
+
+_lock = threading.Lock()
+_handles: dict[str, Any] = {}  # actor name -> handle: this process's, kept alive while it runs
+_actor_class = None
+
+
+def _actor_name(node_id: str) -> str:
+    import ray
+
+    return f"{NAME_PREFIX}:{ray.get_runtime_context().get_job_id()}:{node_id}"
+
+
+def _node_cpus(node_id: str) -> int | None:
+    import ray
+
+    for node in ray.nodes():
+        if node["NodeID"] == node_id:
+            return max(1, int(node.get("Resources", {}).get("CPU", 1)))
+    return None
+
+
+def _handle(node_id: str, fresh: bool = False):
+    """The node's server actor: this process's handle, or found or started by name."""
+    import ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    global _actor_class
+    name = _actor_name(node_id)
+    with _lock:
+        if fresh:
+            _handles.pop(name, None)
+        if name not in _handles:
+            if _actor_class is None:
+                _actor_class = ray.remote(num_cpus=0, max_restarts=0)(NodeServer)
+            _handles[name] = _actor_class.options(
+                name=name, get_if_exists=True, lifetime=None,
+                scheduling_strategy=NodeAffinitySchedulingStrategy(node_id, soft=False)).remote(_node_cpus(node_id))
+        return _handles[name]
+
+
+def _info(node_id: str, timeout_s: float) -> dict[str, Any]:
+    import ray
+
+    try:
+        return ray.get(_handle(node_id).info.remote(), timeout=timeout_s)
+    except ray.exceptions.RayActorError:
+        # Its owner (a worker that has since ended) took it down: start the node's again.
+        try:
+            return ray.get(_handle(node_id, fresh=True).info.remote(), timeout=timeout_s)
+        except ray.exceptions.RayError as e:
+            raise ServerUnavailableError(f"the osteodrill server of Ray node {node_id[:12]} did not start: {e}") from e
+    except ray.exceptions.GetTimeoutError as e:
+        raise ServerUnavailableError(f"the osteodrill server of Ray node {node_id[:12]} did not answer in {timeout_s:g} s") from e
+
+
+def node_server_address(timeout_s: float = STARTUP_TIMEOUT_S) -> str:
+    """``host:port`` of the server of the node this process runs on (found or started)."""
+    import ray
+
+    return _info(ray.get_runtime_context().get_node_id(), timeout_s)["address"]
+
+
+def start_node_servers(timeout_s: float = STARTUP_TIMEOUT_S) -> list[dict[str, Any]]:
+    """Starts (or finds) one server on every alive node, owned by this process (call it from
+    the driver: they end with the job); returns each one's ``info``."""
+    import ray
+
+    nodes = [n["NodeID"] for n in ray.nodes() if n.get("Alive")]
+    refs = [_handle(node_id).info.remote() for node_id in nodes]
+    return ray.get(refs, timeout=timeout_s)
+
+
+def node_servers(timeout_s: float = 30.0) -> list[dict[str, Any]]:
+    """The servers this job runs now, one entry per alive node that has one (diagnostics)."""
+    import ray
+
+    found = []
+    for node in ray.nodes():
+        if not node.get("Alive"):
+            continue
+        try:
+            handle = ray.get_actor(_actor_name(node["NodeID"]))
+        except ValueError:
+            continue
+        found.append(ray.get(handle.info.remote(), timeout=timeout_s))
+    return found
