@@ -177,3 +177,65 @@ def node_servers(timeout_s: float = 30.0) -> list[dict[str, Any]]:
             continue
         found.append(ray.get(handle.info.remote(), timeout=timeout_s))
     return found
+
+
+def shippable(policy):
+    """What of ``policy`` is pickled to the workers: an SB3 model's torch policy (its
+    ``predict`` is what the model's calls; the model itself holds its training env and a
+    channel), else the policy itself."""
+    inner = getattr(policy, "policy", None)
+    if hasattr(policy, "predict") and hasattr(inner, "predict"):
+        return inner
+    return policy
+
+
+def _shard(pickled_policy: bytes, job, seeds: list[int]) -> list[dict[str, Any]]:
+    """A Ray task: ``seeds`` of ``job`` on this node's server, with a fresh copy of the policy
+    (unpickled here: an object Ray hands over shares read-only arrays with the object store,
+    and a policy with per-env state writes to its own)."""
+    import dataclasses
+
+    import cloudpickle
+
+    from .evaluation import episodes
+
+    return episodes(dataclasses.replace(job, policy=cloudpickle.loads(pickled_policy)), seeds)
+
+
+#: Each shard is retried this often on a failure of its worker or node, or of its node's server.
+SHARD_RETRIES = 5
+
+
+def run(jobs: list, on_episodes=None, address: str | None = None, shard_size: int | None = None) -> list[list[dict[str, Any]]]:
+    """The records of every :class:`~osteodrill.evaluation.Job`, sharded over the cluster:
+    slices of ``shard_size`` seeds (default: the job's ``num_envs``, one batch each) as Ray
+    tasks spread over the nodes, each stepping a batch of the job's ``num_envs`` on its node's
+    server; merged in seed order. Every record depends on its seed and the policy alone, so
+    the merged records equal a local run's bit for bit, whatever the nodes, workers and the
+    order shards finish in; a shard whose worker or node dies is run again elsewhere."""
+    import cloudpickle
+    import ray
+
+    init(address)
+    start_node_servers()
+    task = ray.remote(num_cpus=1, max_retries=SHARD_RETRIES, retry_exceptions=[ServerUnavailableError],
+                      scheduling_strategy="SPREAD")(_shard)
+    policies: dict[int, Any] = {}  # id(policy) -> its object ref: one copy per distinct policy
+    where: dict[Any, tuple[int, int]] = {}
+    for j, job in enumerate(jobs):
+        if id(job.policy) not in policies:
+            policies[id(job.policy)] = ray.put(cloudpickle.dumps(shippable(job.policy)))
+        bare = type(job)(**{**job.__dict__, "policy": None})
+        size = shard_size or job.num_envs
+        for k in range(0, len(job.seeds), size):
+            where[task.remote(policies[id(job.policy)], bare, job.seeds[k:k + size])] = (j, k)
+    parts: list[dict[int, list]] = [{} for _ in jobs]
+    pending = list(where)
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        for ref in done:
+            j, k = where[ref]
+            parts[j][k] = ray.get(ref)
+            if on_episodes:
+                on_episodes(len(parts[j][k]))
+    return [[r for k in sorted(p) for r in p[k]] for p in parts]

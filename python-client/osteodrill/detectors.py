@@ -38,8 +38,7 @@ from typing import Any
 import numpy as np
 
 from .client import Client
-from .evaluation import as_policy, evaluate
-from .progress import bar as progress_bar
+from .evaluation import Job, as_policy, evaluate, run
 from .server import Server, server_or_shared
 
 #: Signals per haptic cycle in the window, and remembered features after it (Breakthrough-v1).
@@ -163,40 +162,38 @@ def variants(sites: Iterable[str], osteoporotic: bool) -> list[tuple[str, dict]]
 
 def benchmark(detectors: Iterable = BUILTIN, episodes: int = 1000, seed: int = 0, sites: Iterable[str] = SITES,
               osteoporotic: bool = True, stop_latency_s: float = 0.01, num_envs: int = 200, server: Server | None = None,
-              progress: bool = False, config: dict | None = None) -> DetectorBenchmark:
+              progress: bool = False, config: dict | None = None, ray: bool | str = False) -> DetectorBenchmark:
     """Runs every detector over ``episodes`` seeded bones, split evenly over the site presets
     (and their osteoporotic variants). ``config``: further configuration tables, applied to
-    every run (e.g. ``{"sensors": {"noise_scale": 2.0}}``)."""
+    every run (e.g. ``{"sensors": {"noise_scale": 2.0}}``). ``ray``: shard every detector ×
+    variant over a Ray cluster, as ``evaluate(..., ray=...)`` (the same records, bit for bit)."""
     detectors = list(detectors)
     vs = variants(sites, osteoporotic)
     per = max(1, episodes // len(vs))
+    jobs, names = [], []
+    for d in detectors:
+        if isinstance(d, str):
+            if d not in BUILTIN:
+                raise ValueError(f"unknown built-in detector {d!r}; known: {BUILTIN}")
+            policy, kind = _continue, d
+        elif hasattr(d, "predict"):
+            policy, kind = d, "none"
+        else:
+            policy, kind = _CallableDetector(d), "none"
+        for vname, bone in vs:
+            tables = {k: dict(v) for k, v in (config or {}).items()}
+            tables.setdefault("bone", {}).update(bone)
+            tables.setdefault("detector", {})["kind"] = kind
+            tables.setdefault("breakthrough", {})["stop_latency_s"] = stop_latency_s
+            jobs.append(Job(policy, "Breakthrough", list(range(seed, seed + per)), min(num_envs, per), tables))
+            names.append((detector_name(d), vname))
+    results = run(jobs, server=server, progress=progress, ray=ray, title="bench-detectors")
     records: dict[str, dict[str, list]] = {}
-    summary: dict[str, dict[str, float]] = {}
     by_variant: dict[str, dict[str, dict[str, float]]] = {}
-    bar = progress_bar(per * len(vs) * len(detectors), "bench-detectors", "episode", progress)
-    with server_or_shared(server) as server:
-        for d in detectors:
-            name = detector_name(d)
-            if isinstance(d, str):
-                if d not in BUILTIN:
-                    raise ValueError(f"unknown built-in detector {d!r}; known: {BUILTIN}")
-                policy, kind = _continue, d
-            elif hasattr(d, "predict"):
-                policy, kind = d, "none"
-            else:
-                policy, kind = _CallableDetector(d), "none"
-            records[name], by_variant[name] = {}, {}
-            for vname, bone in vs:
-                tables = {k: dict(v) for k, v in (config or {}).items()}
-                tables.setdefault("bone", {}).update(bone)
-                tables.setdefault("detector", {})["kind"] = kind
-                tables.setdefault("breakthrough", {})["stop_latency_s"] = stop_latency_s
-                ev = evaluate(policy, "Breakthrough", range(seed, seed + per), num_envs=min(num_envs, per), server=server, config=tables)
-                records[name][vname] = ev.records
-                by_variant[name][vname] = summarize(ev.records)
-                bar.update(per)
-            summary[name] = summarize([r for v in records[name].values() for r in v])
-    bar.close()
+    for (name, vname), recs in zip(names, results):
+        records.setdefault(name, {})[vname] = recs
+        by_variant.setdefault(name, {})[vname] = summarize(recs)
+    summary = {name: summarize([r for v in recs.values() for r in v]) for name, recs in records.items()}
     settings = {"episodes_per_variant": per, "seed": seed, "variants": [v for v, _ in vs], "stop_latency_s": stop_latency_s, "config": config or {}}
     return DetectorBenchmark(records, summary, by_variant, settings)
 

@@ -13,6 +13,7 @@ before the first step (to read its spec or configuration).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
@@ -22,7 +23,7 @@ import numpy as np
 
 from .envs import OsteodrillVectorEnv
 from .progress import bar as progress_bar
-from .server import Server
+from .server import Server, server_or_shared
 
 
 @dataclasses.dataclass
@@ -73,36 +74,39 @@ def _summary(records: list[dict[str, Any]]) -> dict[str, float]:
     return s
 
 
-def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100), num_envs: int = 64,
-             server: Server | None = None, address: str | None = None, progress: bool = False,
-             config: str | Mapping | None = None, **tables) -> Evaluation:
-    """Runs one episode per seed with ``policy`` and returns records and summary.
+@dataclasses.dataclass
+class Job:
+    """One seeded evaluation: what :func:`evaluate` runs, and what each Ray shard of it runs a
+    slice of. ``num_envs`` is the batch every slice steps (padded with unrecorded envs when a
+    slice has fewer seeds), so that a batch policy sees batches of the same size on any
+    number of machines (a torch matmul may round a row differently in another batch size)."""
 
-    Args:
-        policy: callable ``obs (N, ...) -> actions (N, ...)``, or an SB3 model.
-        task: ``"FeedControl"`` or ``"Breakthrough"``.
-        seeds: one episode per seed (episode 0 of that seed).
-        num_envs: envs stepped together (does not change the results for a policy that
-            treats rows independently).
-        server / address: where to run (default: the process's shared embedded server).
-        progress: show progress (a tqdm bar on a terminal, a few lines in a log).
-        config, tables: model configuration, as for the environments.
-    """
-    seeds = [int(s) for s in seeds]
-    if not seeds:
-        raise ValueError("seeds is empty")
+    policy: Any
+    task: str
+    seeds: list[int]
+    num_envs: int
+    config: str | Mapping | None = None
+    tables: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+def episodes(job: Job, seeds: list[int], server: Server | None = None, address: str | None = None,
+             on_episode: Callable[[int], Any] | None = None) -> list[dict[str, Any]]:
+    """The records of episode 0 of each of ``seeds`` under ``job`` (in seed order), stepped in
+    one batch of ``job.num_envs``; ``on_episode(1)`` after each."""
+    policy = job.policy
     act = as_policy(policy)
     reset_policy = None if hasattr(policy, "predict") else getattr(policy, "reset", None)
-    n = min(num_envs, len(seeds))
-    envs = OsteodrillVectorEnv(task, num_envs=n, autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED, server=server, address=address, config=config, **tables)
+    n = job.num_envs
+    envs = OsteodrillVectorEnv(job.task, num_envs=n, autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED, server=server, address=address,
+                               config=job.config, **job.tables)
     if hasattr(policy, "bind"):
         policy.bind(envs)
-    bar = progress_bar(len(seeds), f"evaluate {task}", "episode", progress)
     try:
         records: dict[int, dict[str, Any]] = {}
-        slot_seed = np.array(seeds[:n], dtype=np.int64)
-        next_seed = n
-        active = np.ones(n, dtype=bool)
+        # Slots beyond the seeds (a short slice) run unrecorded episodes of a seed of the slice.
+        slot_seed = np.array([seeds[i % len(seeds)] for i in range(n)], dtype=np.int64)
+        next_seed = min(n, len(seeds))
+        active = np.arange(n) < len(seeds)
         obs, _ = envs.reset(seed=slot_seed.tolist())
         if reset_policy:
             reset_policy(None)
@@ -111,7 +115,7 @@ def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100
         peak_thrust = np.zeros(n)
         peak_temp = np.zeros(n)
         t_break = np.full(n, np.nan)
-        order = {s: k for k, s in enumerate(seeds)}
+        slot_order = np.arange(n)  # slot -> index of its seed in ``seeds``
         while active.any():
             actions = np.asarray(act(obs))
             obs, reward, term, trunc, info = envs.step(actions)
@@ -126,21 +130,22 @@ def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100
                 continue
             done = active & ended
             for i in np.flatnonzero(done):
-                records[order[int(slot_seed[i])]] = {
+                records[int(slot_order[i])] = {
                     "seed": int(slot_seed[i]), "return": float(ret[i]), "length": int(length[i]),
                     "terminated": bool(term[i]), "truncated": bool(trunc[i]),
                     **{k: info[k][i].item() for k in sorted(info) if not k.startswith("_")},
                     "peak_thrust_n": float(peak_thrust[i]), "peak_temperature_c": float(peak_temp[i]),
                     "time_to_breakthrough_s": float(t_break[i]),
                 }
-                bar.update(1)
+                if on_episode:
+                    on_episode(1)
             # Finished slots take the next seeds; slots with none left go idle. Autoreset is
             # disabled, so every ended env is reset: idle ones into an unrecorded episode of
             # their own stream, so that the batch can go on stepping.
             refill = np.zeros(n, dtype=bool)
             for i in np.flatnonzero(done):
                 if next_seed < len(seeds):
-                    slot_seed[i] = seeds[next_seed]
+                    slot_seed[i], slot_order[i] = seeds[next_seed], next_seed
                     next_seed += 1
                     refill[i] = True
                 else:
@@ -161,6 +166,48 @@ def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100
                 obs = np.where(idle.reshape(expand), obs_idle, obs)
     finally:
         envs.close()
+    return [records[k] for k in range(len(seeds))]
+
+
+def run(jobs: list[Job], server: Server | None = None, address: str | None = None, progress: bool = False, ray: bool | str = False,
+        title: str = "evaluate") -> list[list[dict[str, Any]]]:
+    """Every job's records, on this machine (one job after another, on ``server``/``address``
+    or the process's shared server) or, with ``ray``, sharded over a Ray cluster
+    (:func:`osteodrill.cluster.run`: the same records, bit for bit)."""
+    bar = progress_bar(sum(len(j.seeds) for j in jobs), title, "episode", progress)
+    try:
+        if ray:
+            from . import cluster
+
+            return cluster.run(jobs, bar.update, address=ray if isinstance(ray, str) else None)
+        with server_or_shared(server) if address is None else contextlib.nullcontext(None) as server:
+            return [episodes(job, job.seeds, server, address, bar.update) for job in jobs]
+    finally:
         bar.close()
-    ordered = [records[k] for k in range(len(seeds))]
-    return Evaluation(task, ordered, _summary(ordered))
+
+
+def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100), num_envs: int = 64,
+             server: Server | None = None, address: str | None = None, progress: bool = False,
+             config: str | Mapping | None = None, ray: bool | str = False, **tables) -> Evaluation:
+    """Runs one episode per seed with ``policy`` and returns records and summary.
+
+    Args:
+        policy: callable ``obs (N, ...) -> actions (N, ...)``, or an SB3 model.
+        task: ``"FeedControl"`` or ``"Breakthrough"``.
+        seeds: one episode per seed (episode 0 of that seed).
+        num_envs: envs stepped together (does not change the results for a policy that
+            treats rows independently).
+        server / address: where to run (default: the process's shared embedded server).
+        progress: show progress (a tqdm bar on a terminal, a few lines in a log).
+        config, tables: model configuration, as for the environments.
+        ray: shard the seeds over a Ray cluster (``True``: the one Ray is connected to, or
+            ``$RAY_ADDRESS``, or a local one; a string: that address), each shard of
+            ``num_envs`` seeds a Ray task on its node's server (:mod:`osteodrill.cluster`);
+            the policy is pickled to the workers. The records equal the local run's, bit for bit.
+    """
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("seeds is empty")
+    job = Job(policy, task, seeds, min(num_envs, len(seeds)), config, tables)
+    records = run([job], server, address, progress, ray, f"evaluate {task}")[0]
+    return Evaluation(task, records, _summary(records))

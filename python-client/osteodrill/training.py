@@ -82,6 +82,13 @@ class ScaledPolicy:
     def __call__(self, obs):
         return self.model.predict(((obs - self.centre) / self.half).astype(np.float32), deterministic=True)[0]
 
+    def __getstate__(self):
+        # Pickled (to Ray workers) with the model's torch policy, whose predict the model's
+        # calls: the model itself holds its training env and that env's channel.
+        from .cluster import shippable
+
+        return {**self.__dict__, "model": shippable(self.model)}
+
 
 def observation_space(task: str = "FeedControl", server: Server | None = None):
     """The raw observation space of ``task`` from the server's spec: what a saved model's
