@@ -31,7 +31,7 @@ def _table(results: dict[str, dict[str, float]]) -> str:
 
 
 #: What each optional dependency is for, and the extra that installs it.
-EXTRAS = {"matplotlib": "plot", "stable_baselines3": "sb3", "torch": "sb3"}
+EXTRAS = {"matplotlib": "plot", "stable_baselines3": "sb3", "torch": "sb3", "ray": "ray"}
 
 
 def missing_extra(err: ModuleNotFoundError) -> str | None:
@@ -165,7 +165,7 @@ def bench_detectors(args) -> int:
     start = time.monotonic()
     with Server() as server:
         result = det.benchmark(names, episodes=args.episodes, seed=args.seed, sites=sites, osteoporotic=not args.no_osteoporotic,
-                               stop_latency_s=args.latency, server=server, progress=True)
+                               stop_latency_s=args.latency, server=server, progress=True, ray=_ray(args))
         print(f"\n{args.episodes} episodes per detector ({result.settings['episodes_per_variant']} per variant: "
               f"{', '.join(result.settings['variants'])}), seed {args.seed}, stop latency {args.latency * 1e3:.0f} ms, "
               f"{time.monotonic() - start:.0f} s\n")
@@ -220,12 +220,26 @@ def evaluate_command(args) -> int:
                 policy = training.load_policy(name, server=server)
             seeds = range(args.seed, args.seed + args.episodes)
             results[name] = evaluate(policy, "FeedControl", seeds, num_envs=n, server=server, progress=True,
-                                     bone={"site": args.site}).summary
+                                     bone={"site": args.site}, ray=_ray(args)).summary
     print(f"\nFeedControl, {args.episodes} bones ({args.site}), seeds {args.seed}…{args.seed + args.episodes - 1}\n")
     print(_table(results))
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(results, indent=2))
     return 0
+
+
+def _ray(args) -> bool | str:
+    """``--ray [ADDRESS]`` as ``evaluate``/``benchmark`` take it: False (this machine), True
+    ($RAY_ADDRESS or a local Ray), or the address."""
+    if args.ray is None:
+        return False
+    return True if args.ray == "" else args.ray
+
+
+def _ray_flag(parser) -> None:
+    parser.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                        help="shard the episodes over a Ray cluster at ADDRESS (host:port, ray://…, auto; without one: $RAY_ADDRESS "
+                             "or a local Ray), each node stepping on its own server; the same table, bit for bit (needs osteodrill[ray])")
 
 
 def _count(minimum: int):
@@ -266,6 +280,33 @@ def _policy(text: str) -> str:
     raise argparse.ArgumentTypeError(f"{text!r} is neither a baseline ({', '.join(POLICIES)}) nor a model file")
 
 
+def train_command(args, parser) -> int:
+    """``train``: the SB3 path (:mod:`osteodrill.training`) or, with ``--backend rllib``,
+    RLlib's (:mod:`osteodrill.rllib`); each backend's flags are refused with the other."""
+    if args.backend == "sb3":
+        given = [flag for flag, value in (("--num-env-runners", args.num_env_runners), ("--num-envs-per-runner", args.num_envs_per_runner),
+                                          ("--ray", args.ray)) if value is not None]
+        if given:
+            parser.error(f"{', '.join(given)}: only with --backend rllib")
+        if args.num_envs is None:
+            args.num_envs = 64
+        return __import__("osteodrill.training", fromlist=["main"]).main(args)
+    if args.num_envs is not None:
+        parser.error("--num-envs is the sb3 backend's: with --backend rllib give --num-env-runners and --num-envs-per-runner")
+    if args.task != "FeedControl" or args.detector:
+        parser.error("--backend rllib trains FeedControl only: train a breakthrough detector with --backend sb3")
+    args.num_env_runners = 2 if args.num_env_runners is None else args.num_env_runners
+    args.num_envs_per_runner = args.num_envs_per_runner or 32
+    try:
+        from . import rllib
+    except ModuleNotFoundError as e:
+        if e.name != "ray":
+            raise
+        print(f"python -m osteodrill train --backend rllib: {e}", file=sys.stderr)
+        return 2
+    return rllib.main(args)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m osteodrill", description="osteodrill: bone-drilling RL environments")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -284,6 +325,7 @@ def main(argv=None) -> int:
     b.add_argument("--no-osteoporotic", action="store_true", help="leave out the osteoporotic variants")
     b.add_argument("--latency", type=float, default=0.01, help="stop latency after an alarm, s (default: 0.01, robotic)")
     b.add_argument("--out", default="out/detectors", help="directory for JSON and plots (default: out/detectors)")
+    _ray_flag(b)
     b.set_defaults(func=_needing_extras(bench_detectors))
     e = sub.add_parser("evaluate", help="evaluate FeedControl policies (baselines or trained models) on seeded bones")
     e.add_argument("policy", nargs="+", type=_policy, help=f"{', '.join(POLICIES)}, or the path of a model saved by train (model.zip)")
@@ -292,6 +334,7 @@ def main(argv=None) -> int:
     e.add_argument("--site", default="generic", choices=[*SITES, "mixed"], help="bone site preset (default: generic)")
     e.add_argument("--num-envs", type=_count(1), default=64, help="envs stepped together (default: 64); results do not depend on it")
     e.add_argument("--json", default=None, help="also write the summaries to this JSON file")
+    _ray_flag(e)
     e.set_defaults(func=_needing_extras(evaluate_command))
     v = sub.add_parser("validate", help="write the validation report: the model beside published measurements, and the haptic experiment")
     v.add_argument("--out", default="out/validation", help="directory for report.md, report.json and the figures (default: out/validation)")
@@ -299,18 +342,29 @@ def main(argv=None) -> int:
     v.add_argument("--seed", type=int, default=0, help="first seed of the haptic experiment (default: 0)")
     v.add_argument("--config", type=_file, default=None, help="TOML file overriding model parameters (e.g. [finger] torque_jnd = 0.2)")
     v.set_defaults(func=validate_command)
-    t = sub.add_parser("train", help="train a feed-rate policy or a breakthrough detector with Stable-Baselines3 and evaluate it")
+    t = sub.add_parser("train", help="train a feed-rate policy or a breakthrough detector with Stable-Baselines3 (or RLlib) and evaluate it")
+    t.add_argument("--backend", default="sb3", choices=["sb3", "rllib"],
+                   help="sb3: Stable-Baselines3 PPO over one vector env (default); rllib: RLlib PPO (new API stack) on a Ray cluster, "
+                        "FeedControl only, with the same evaluation table")
     t.add_argument("--task", default="FeedControl", choices=["FeedControl", "Breakthrough"],
                    help="FeedControl (table beside the baselines) or Breakthrough (table beside the built-in detectors)")
     t.add_argument("--algo", default="ppo", choices=["ppo"])
     t.add_argument("--timesteps", type=_count(1), default=3_000_000, help="environment steps (default: 3000000)")
-    t.add_argument("--num-envs", type=_count(1), default=64, help="training envs (default: 64)")
+    t.add_argument("--num-envs", type=_count(1), default=None, help="sb3: training envs (default: 64)")
+    t.add_argument("--num-env-runners", type=_count(0), default=None,
+                   help="rllib: Ray env runners, one CPU each; 0 samples on the driver (default: 2). Refused with --backend sb3")
+    t.add_argument("--num-envs-per-runner", type=_count(1), default=None,
+                   help="rllib: envs of each runner's one vector env, one RPC per batch step (default: 32). Refused with --backend sb3")
+    t.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="rllib: the Ray cluster to join (auto, host:port, ray://...; default: $RAY_ADDRESS, else a new local "
+                        "instance on 127.0.0.1). Refused with --backend sb3")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--eval-episodes", type=_count(0), default=1000,
                    help="held-out episodes: per site preset (FeedControl), in all (Breakthrough); 0 skips (default: 1000)")
     t.add_argument("--detector", action="append", help="Breakthrough: a supervised detector (train-detector's detector.pt) to add to the table")
-    t.add_argument("--out", default=None, help="directory for logs, checkpoints, model and plots (default: out/train, out/train-breakthrough)")
-    t.set_defaults(func=_needing_extras(lambda a: __import__("osteodrill.training", fromlist=["main"]).main(a)))
+    t.add_argument("--out", default=None,
+                   help="directory for logs, checkpoints, model and plots (default: out/train, out/train-breakthrough; out/train-rllib)")
+    t.set_defaults(func=_needing_extras(lambda a: train_command(a, t)))
     s = sub.add_parser("train-detector", help="fit a supervised breakthrough detector on labelled windows and benchmark it")
     s.add_argument("--episodes", type=_count(1), default=2000, help="training bones, split over the site variants (default: 2000)")
     s.add_argument("--epochs", type=_count(1), default=20, help="passes over the dataset (default: 20)")
