@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo test --workspace --locked
 cargo build --release --locked -p osteodrill-server
-source scripts/venv.sh test,sb3,plot,clients
+source scripts/venv.sh test,sb3,plot,clients,ray
 "$PY" -m pytest -q python-client/tests tests examples
 # The wheel with the server inside, installed as a user would: fresh venv, no Rust, no checkout.
 PY="$PY" bash scripts/wheel.sh

@@ -1,6 +1,14 @@
 """End-to-end fixtures: a real osteodrill server, a real Python client."""
 
-import pytest
+import os
+
+# Ray (tests/test_cluster.py, the RLlib tests) keeps every node on 127.0.0.1, asks for no
+# token and reports no usage (../shared/design/TOOLCHAIN.md). Ray reads the first at import,
+# so it is set here, before any test module imports Ray.
+for _key in ("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "RAY_AUTH_MODE", "RAY_USAGE_STATS_ENABLED"):
+    os.environ.setdefault(_key, {"RAY_AUTH_MODE": "disabled"}.get(_key, "0"))
+
+import pytest  # noqa: E402
 
 import osteodrill
 
