@@ -117,6 +117,57 @@ def test_one_server_per_node_shared_by_its_workers(ray_cluster):
         ray.kill(w)
 
 
+def test_node_servers_end_with_their_job(ray_cluster):
+    # Another driver (another job) on the same cluster starts its servers and ends: they
+    # stop within a few job polls, and this job's go on.
+    import subprocess
+
+    ours = {s["pid"] for s in cluster.start_node_servers()}
+    code = ("import ray, osteodrill; from osteodrill import cluster; "
+            f"ray.init(address={ray_cluster.address!r}, _node_ip_address='127.0.0.1'); "
+            "print('pids', *(s['pid'] for s in cluster.start_node_servers()), flush=True)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True).stdout
+    theirs = {int(p) for line in out.splitlines() if line.startswith("pids ") for p in line.split()[1:]}
+    assert len(theirs) == NODES and not theirs & ours
+    deadline = time.monotonic() + 10 * cluster.JOB_POLL_S + 10
+    while any(psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE for p in theirs):
+        assert time.monotonic() < deadline, "another job's servers outlived it"
+        time.sleep(0.2)
+    assert {s["pid"] for s in cluster.node_servers()} == ours
+
+
+def test_a_node_server_outlives_the_worker_that_started_it(ray_cluster):
+    # In a job of its own whose driver starts none: worker A starts the node's server, B
+    # uses it; A is killed (as Tune ends a trial's actor), and B's session goes on.
+    import subprocess
+
+    code = f"""
+import time, gymnasium, numpy as np, ray
+from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+ray.init(address={ray_cluster.address!r}, _node_ip_address="127.0.0.1")
+
+@ray.remote(num_cpus=0)
+class W:
+    def make(self):
+        import osteodrill
+        self.envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=2)
+        self.envs.reset(seed=0)
+        return self.envs.unwrapped.server_address
+    def step(self):
+        return self.envs.step(np.zeros((2, 2), dtype=np.float32))[0].shape
+
+here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+a, b = (W.options(scheduling_strategy=here).remote() for _ in range(2))
+first = ray.get(a.make.remote())
+assert ray.get(b.make.remote()) == first
+ray.kill(a)
+time.sleep(1.0)
+print("shape", ray.get([b.step.remote() for _ in range(3)])[-1], flush=True)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert "shape (2, 22)" in out.stdout, out.stderr[-3000:]
+
+
 def test_distributed_evaluation_equals_local(ray_cluster):
     seeds = range(1_000_000_000, 1_000_000_000 + 37)  # shards of 8: the last holds 5 (padded)
     local = osteodrill.evaluate(baselines.ForceLimitedBaseline(8), "FeedControl", seeds, num_envs=8, **SHORT)

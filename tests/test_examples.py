@@ -37,3 +37,24 @@ def test_custom_detector_example_shows_what_the_naive_rule_misses(one_shared_ser
     assert naive["episodes"] == kalman["episodes"] == 10
     # As its docstring says: the marrow's drop sets the naive rule off.
     assert naive["false_alarm_rate"] > kalman["false_alarm_rate"]
+
+
+def test_tune_sweep_over_a_detector_threshold(tmp_path):
+    pytest.importorskip("ray.tune", reason="Ray Tune is not installed (pip install 'osteodrill[ray]')")
+    import ray
+
+    assert not ray.is_initialized()
+    result = load("tune_sweep").main(["--episodes", "20", "--out", str(tmp_path)])
+    assert not ray.is_initialized()  # the example shut down the Ray it started
+    rows = result["rows"]
+    thresholds = [t for t, _ in rows]
+    assert thresholds == sorted(thresholds) and len(rows) == 5
+    # Every trial drilled the same bones, and a bone's trajectory is the same up to the first
+    # alarm: a higher alarm level alarms later or never, so false alarms cannot rise with it,
+    # nor misses fall.
+    false_alarms = [m["false_alarm_rate"] for _, m in rows]
+    misses = [m["miss_rate"] for _, m in rows]
+    assert false_alarms == sorted(false_alarms, reverse=True) and misses == sorted(misses)
+    assert false_alarms[0] > false_alarms[-1] or misses[0] < misses[-1]  # the sweep spans a trade-off
+    ok = [(m["overshoot_mean_mm"], t) for t, m in rows if m["false_alarm_rate"] <= 0.05]
+    assert result["best_threshold_n"] == (min(ok)[1] if ok else None)

@@ -8,12 +8,13 @@ loopback with as many simulation threads as the node offers Ray CPUs. The first 
 job on a node starts it (``get_if_exists``: workers racing to start it get the same one);
 the others find it. An explicit ``address=`` or ``server=`` still wins.
 
-Lifetime: the actor is not detached, so it ends with its owner, and its server with it
-(``--stop-on-stdin-eof``: even when Ray SIGKILLs the actor's process). The driver functions
+Lifetime: the job's servers end with the job. The actor is detached (so that it does not
+die with the worker that happened to start it while other workers still step on it) and
+watches its job in Ray's job table: once the job is over (its driver ended), it stops its
+server and ends itself, within ``JOB_POLL_S``. The server also ends with the actor's process
+however that ends (``--stop-on-stdin-eof``: even when Ray SIGKILLs it). The driver functions
 here (:func:`start_node_servers`, ``evaluate(..., ray=True)``, ``train --backend rllib``) start
-one on every alive node first, so the driver owns them and they end with the job. A worker
-that finds none (a node that joined later, a user's own RLlib script) starts its node's and
-owns it: an RLlib env runner lives as long as the algorithm.
+one on every alive node first; a node that joins later gets one from its first worker.
 
 The binary on each node: the installed wheel carries it (``osteodrill/bin``), or
 ``$OSTEODRILL_SERVER`` names it (pass it to every worker with a runtime env:
@@ -25,10 +26,12 @@ Requires the ``ray`` extra (``pip install 'osteodrill[ray]'``).
 
 from __future__ import annotations
 
+import dataclasses
 import ipaddress
 import os
 import sys
 import threading
+import time
 from typing import Any
 
 from .errors import ServerUnavailableError
@@ -51,20 +54,32 @@ def in_ray_worker() -> bool:
     return global_worker.mode == WORKER_MODE
 
 
-def init(address: str | None = None, **kwargs) -> None:
+def init(address: str | None = None, **kwargs) -> bool:
     """``ray.init`` unless Ray is initialised already: ``address`` (``"auto"``, ``host:port``,
-    ``ray://…``) or ``$RAY_ADDRESS``, else a local instance. On loopback (a local instance, or a
-    cluster at 127.0.0.x) the driver is pinned to 127.0.0.1, so that no traffic leaves it."""
+    ``ray://…``) or ``$RAY_ADDRESS``; else (or ``"local"``) Ray's default: the cluster already
+    running on this machine, or a new local instance. On this machine (no address, or one at
+    127.0.0.x) every Ray process is pinned to 127.0.0.1, so that no traffic leaves loopback.
+    True if this call initialised Ray (the caller may then ``ray.shutdown()``)."""
+    address = address or os.environ.get("RAY_ADDRESS")
+    local = address in (None, "local") or _loopback(address)
+    if local:
+        # Ray resolves "this node" to the interface's address unless told it runs on one
+        # machine; the processes it starts read the variable, this one the constant.
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     import ray
 
     if ray.is_initialized():
-        return
-    address = address or os.environ.get("RAY_ADDRESS")
-    if address is None or _loopback(address):
+        return False
+    if local:
+        from ray._private import ray_constants
+
+        ray_constants.ENABLE_RAY_CLUSTER = os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] != "0"
         kwargs.setdefault("_node_ip_address", "127.0.0.1")
-    if address is None:
+    if address in (None, "local"):
         kwargs.setdefault("include_dashboard", False)
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no report leaves the machine
     ray.init(address=address, **kwargs)
+    return True
 
 
 def _loopback(address: str) -> bool:
@@ -75,12 +90,33 @@ def _loopback(address: str) -> bool:
         return host == "localhost"
 
 
-class NodeServer:
-    """A Ray actor owning one node's ``osteodrill-server`` (restarted if it died)."""
+#: How often a node's server actor looks whether its job has ended, s.
+JOB_POLL_S = 2.0
 
-    def __init__(self, threads: int | None, extra_args: tuple[str, ...] = ()):
+
+class NodeServer:
+    """A Ray actor owning one node's ``osteodrill-server`` for one job (restarted if it died;
+    stopped, with the actor, once the job has ended)."""
+
+    def __init__(self, threads: int | None, job_id: str, extra_args: tuple[str, ...] = ()):
         self._threads, self._extra_args = threads, tuple(extra_args)
         self._server = Server(threads=threads, extra_args=self._extra_args)
+        threading.Thread(target=self._end_with_job, args=(job_id,), daemon=True, name="osteodrill-job-watch").start()
+
+    def _end_with_job(self, job_id: str) -> None:
+        import ray
+        from ray._private import state  # the job table; Ray's public job API needs the dashboard
+
+        while True:
+            time.sleep(JOB_POLL_S)
+            try:
+                over = any(j["JobID"] == job_id and j["IsDead"] for j in state.jobs())
+            except Exception:  # the GCS briefly unreachable: look again
+                continue
+            if over:
+                self._server.close()
+                ray.kill(ray.get_runtime_context().current_actor, no_restart=True)
+                os._exit(0)  # in case the kill did not take
 
     def info(self) -> dict[str, Any]:
         """Address, pid, node and thread count of the node's server."""
@@ -126,8 +162,9 @@ def _handle(node_id: str, fresh: bool = False):
             if _actor_class is None:
                 _actor_class = ray.remote(num_cpus=0, max_restarts=0)(NodeServer)
             _handles[name] = _actor_class.options(
-                name=name, get_if_exists=True, lifetime=None,
-                scheduling_strategy=NodeAffinitySchedulingStrategy(node_id, soft=False)).remote(_node_cpus(node_id))
+                name=name, get_if_exists=True, lifetime="detached",
+                scheduling_strategy=NodeAffinitySchedulingStrategy(node_id, soft=False)).remote(
+                    _node_cpus(node_id), ray.get_runtime_context().get_job_id())
         return _handles[name]
 
 
@@ -137,7 +174,7 @@ def _info(node_id: str, timeout_s: float) -> dict[str, Any]:
     try:
         return ray.get(_handle(node_id).info.remote(), timeout=timeout_s)
     except ray.exceptions.RayActorError:
-        # Its owner (a worker that has since ended) took it down: start the node's again.
+        # Its process died (killed, out of memory): start the node's again.
         try:
             return ray.get(_handle(node_id, fresh=True).info.remote(), timeout=timeout_s)
         except ray.exceptions.RayError as e:
@@ -146,16 +183,38 @@ def _info(node_id: str, timeout_s: float) -> dict[str, Any]:
         raise ServerUnavailableError(f"the osteodrill server of Ray node {node_id[:12]} did not answer in {timeout_s:g} s") from e
 
 
-def node_server_address(timeout_s: float = STARTUP_TIMEOUT_S) -> str:
-    """``host:port`` of the server of the node this process runs on (found or started)."""
+@dataclasses.dataclass(frozen=True)
+class NodeServerRef:
+    """A node's server as the library holds a :class:`~osteodrill.Server` (``server_or_shared``
+    yields it in a Ray worker): its address and pid; its process belongs to the node's actor,
+    which restarts it if it dies."""
+
+    address: str
+    pid: int
+
+    def alive(self) -> bool:
+        return True
+
+    def stderr_tail(self, lines: int = 20) -> str:
+        return ""
+
+
+def node_server(timeout_s: float = STARTUP_TIMEOUT_S) -> NodeServerRef:
+    """The server of the node this process runs on (found or started)."""
     import ray
 
-    return _info(ray.get_runtime_context().get_node_id(), timeout_s)["address"]
+    info = _info(ray.get_runtime_context().get_node_id(), timeout_s)
+    return NodeServerRef(info["address"], info["pid"])
+
+
+def node_server_address(timeout_s: float = STARTUP_TIMEOUT_S) -> str:
+    """``host:port`` of the server of the node this process runs on (found or started)."""
+    return node_server(timeout_s).address
 
 
 def start_node_servers(timeout_s: float = STARTUP_TIMEOUT_S) -> list[dict[str, Any]]:
-    """Starts (or finds) one server on every alive node, owned by this process (call it from
-    the driver: they end with the job); returns each one's ``info``."""
+    """Starts (or finds) this job's server on every alive node, so that none starts while
+    workers wait for it; returns each one's ``info``."""
     import ray
 
     nodes = [n["NodeID"] for n in ray.nodes() if n.get("Alive")]
@@ -193,8 +252,6 @@ def _shard(pickled_policy: bytes, job, seeds: list[int]) -> list[dict[str, Any]]
     """A Ray task: ``seeds`` of ``job`` on this node's server, with a fresh copy of the policy
     (unpickled here: an object Ray hands over shares read-only arrays with the object store,
     and a policy with per-env state writes to its own)."""
-    import dataclasses
-
     import cloudpickle
 
     from .evaluation import episodes

@@ -23,7 +23,6 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from . import cluster
 from . import render as _render
 from .client import Client, Session
 from .errors import VersionMismatchError
@@ -109,8 +108,6 @@ class _Backend:
         self.pid = os.getpid()
         # Holds the use of the shared server (if any) until close().
         self._server_use = contextlib.ExitStack()
-        if address is None and server is None and cluster.in_ray_worker():
-            address = cluster.node_server_address()
         if address is not None:
             self.client = Client(address, timeout_s=timeout_s, token=token, tls=tls, step_timeout_s=step_timeout_s)
         else:

@@ -209,9 +209,15 @@ def release_shared_server(server: Server) -> None:
 @contextlib.contextmanager
 def server_or_shared(server: Server | None = None, threads: int | None = None):
     """``server`` itself, or a use of the process's shared server (``threads`` keys it) for
-    the ``with`` block: envs and library functions given ``server=None`` run there."""
+    the ``with`` block: envs and library functions given ``server=None`` run there. In a Ray
+    worker, its node's server instead (:mod:`osteodrill.cluster`)."""
+    from . import cluster
+
     if server is not None:
         yield server
+        return
+    if cluster.in_ray_worker():
+        yield cluster.node_server()
         return
     shared = acquire_shared_server(threads)
     try:
