@@ -48,7 +48,7 @@ def test_tune_sweep_over_a_detector_threshold(tmp_path):
     assert not ray.is_initialized()  # the example shut down the Ray it started
     rows = result["rows"]
     thresholds = [t for t, _ in rows]
-    assert thresholds == sorted(thresholds) and len(rows) == 5
+    assert thresholds == sorted(thresholds) and len(rows) == len(load("tune_sweep").THRESHOLDS_N)
     # Every trial drilled the same bones, and a bone's trajectory is the same up to the first
     # alarm: a higher alarm level alarms later or never, so false alarms cannot rise with it,
     # nor misses fall.
@@ -56,5 +56,5 @@ def test_tune_sweep_over_a_detector_threshold(tmp_path):
     misses = [m["miss_rate"] for _, m in rows]
     assert false_alarms == sorted(false_alarms, reverse=True) and misses == sorted(misses)
     assert false_alarms[0] > false_alarms[-1] or misses[0] < misses[-1]  # the sweep spans a trade-off
-    ok = [(m["overshoot_mean_mm"], t) for t, m in rows if m["false_alarm_rate"] <= 0.05]
+    ok = [(m["overshoot_mean_mm"], t) for t, m in rows if m["false_alarm_rate"] <= 0.1]
     assert result["best_threshold_n"] == (min(ok)[1] if ok else None)

@@ -2,7 +2,7 @@
 
 An environment made inside a Ray worker (an RLlib env runner, a Ray task or actor) without
 ``server=`` or ``address=`` connects to its node's server: a Ray actor named
-``osteodrill-server:<job id>:<node id>``, pinned to the node (``NodeAffinitySchedulingStrategy``,
+``osteodrill-server:<job id>:<node id>`` (namespace ``osteodrill``), pinned to the node (``NodeAffinitySchedulingStrategy``,
 ``soft=False``), holding no CPU, that runs one ``osteodrill-server serve`` on the node's
 loopback with as many simulation threads as the node offers Ray CPUs. The first worker of a
 job on a node starts it (``get_if_exists``: workers racing to start it get the same one);
@@ -38,6 +38,8 @@ from .errors import ServerUnavailableError
 from .server import Server
 
 NAME_PREFIX = "osteodrill-server"
+#: The Ray namespace of the node servers (a detached actor needs a named one).
+NAMESPACE = "osteodrill"
 #: How long a worker waits for its node's server to answer, s (a first start on a busy node
 #: includes spawning the actor's process).
 STARTUP_TIMEOUT_S = 120.0
@@ -56,13 +58,13 @@ def in_ray_worker() -> bool:
 
 def init(address: str | None = None, **kwargs) -> bool:
     """``ray.init`` unless Ray is initialised already: ``address`` (``"auto"``, ``host:port``,
-    ``ray://…``) or ``$RAY_ADDRESS``; else (or ``"local"``) Ray's default: the cluster already
-    running on this machine, or a new local instance. On this machine (no address, or one at
-    127.0.0.x) every Ray process is pinned to 127.0.0.1, so that no traffic leaves loopback.
-    True if this call initialised Ray (the caller may then ``ray.shutdown()``)."""
+    ``ray://…``) or ``$RAY_ADDRESS``; else (or ``"local"``) a new local instance (``"auto"``
+    joins the cluster running on this machine). A machine-local Ray stays on loopback:
+    a new local instance is pinned to 127.0.0.1, and a driver joining a cluster at a loopback
+    address (``ray start --head --node-ip-address 127.0.0.2`` …) takes that address as its
+    node's. True if this call initialised Ray (the caller may then ``ray.shutdown()``)."""
     address = address or os.environ.get("RAY_ADDRESS")
-    local = address in (None, "local") or _loopback(address)
-    if local:
+    if address in (None, "local"):
         # Ray resolves "this node" to the interface's address unless told it runs on one
         # machine; the processes it starts read the variable, this one the constant.
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
@@ -70,20 +72,25 @@ def init(address: str | None = None, **kwargs) -> bool:
 
     if ray.is_initialized():
         return False
-    if local:
+    if address in (None, "local"):
         from ray._private import ray_constants
 
         ray_constants.ENABLE_RAY_CLUSTER = os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] != "0"
         kwargs.setdefault("_node_ip_address", "127.0.0.1")
-    if address in (None, "local"):
         kwargs.setdefault("include_dashboard", False)
+    elif _loopback(address):
+        kwargs.setdefault("_node_ip_address", _host(address))
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no report leaves the machine
-    ray.init(address=address, **kwargs)
+    ray.init(address="local" if address is None else address, **kwargs)
     return True
 
 
+def _host(address: str) -> str:
+    return address.split("://")[-1].rsplit(":", 1)[0]
+
+
 def _loopback(address: str) -> bool:
-    host = address.split("://")[-1].rsplit(":", 1)[0]
+    host = _host(address)
     try:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
@@ -162,7 +169,7 @@ def _handle(node_id: str, fresh: bool = False):
             if _actor_class is None:
                 _actor_class = ray.remote(num_cpus=0, max_restarts=0)(NodeServer)
             _handles[name] = _actor_class.options(
-                name=name, get_if_exists=True, lifetime="detached",
+                name=name, namespace=NAMESPACE, get_if_exists=True, lifetime="detached",
                 scheduling_strategy=NodeAffinitySchedulingStrategy(node_id, soft=False)).remote(
                     _node_cpus(node_id), ray.get_runtime_context().get_job_id())
         return _handles[name]
@@ -231,7 +238,7 @@ def node_servers(timeout_s: float = 30.0) -> list[dict[str, Any]]:
         if not node.get("Alive"):
             continue
         try:
-            handle = ray.get_actor(_actor_name(node["NodeID"]))
+            handle = ray.get_actor(_actor_name(node["NodeID"]), namespace=NAMESPACE)
         except ValueError:
             continue
         found.append(ray.get(handle.info.remote(), timeout=timeout_s))

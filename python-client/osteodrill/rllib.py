@@ -242,19 +242,10 @@ def _overrides() -> dict[str, Any]:
 
 
 def init_ray(address: str | None = None) -> bool:
-    """Ray for a run, unless initialised already: ``address`` (a cluster: ``"auto"``,
-    ``host:port``, ``ray://…``) or ``$RAY_ADDRESS``, else a new local instance pinned to
-    127.0.0.1 without the dashboard (never a cluster that happens to run on this machine).
-    True if this call initialised Ray (then the caller shuts it down)."""
-    if ray.is_initialized():
-        return False
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no traffic off the loopback
-    address = address or os.environ.get("RAY_ADDRESS")
-    if address:
-        cluster.init(address)
-    else:
-        cluster.init("local", _node_ip_address="127.0.0.1", include_dashboard=False)
-    return True
+    """Ray for a run, unless initialised already (:func:`osteodrill.cluster.init`: ``address``,
+    ``$RAY_ADDRESS``, else a new local instance on 127.0.0.1). True if this call initialised
+    Ray (then the caller shuts it down)."""
+    return cluster.init(address)
 
 
 def train(timesteps: int, num_env_runners: int = 2, num_envs_per_runner: int = 32, seed: int = 0,
