@@ -46,9 +46,14 @@ for command in (["train", "--timesteps", "64"], ["train-detector", "--episodes",
     r = run(*command)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and "pip install 'osteodrill[sb3]'" in lines[0], r.stdout + r.stderr
+for command in (["bench-detectors", "--episodes", "10", "--ray"], ["evaluate", "constant_feed", "--ray"],
+                ["train", "--backend", "rllib", "--timesteps", "64"]):
+    r = run(*command)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "pip install 'osteodrill[ray]'" in lines[0], r.stdout + r.stderr
 r = run("validate", "--bones", "4", "--out", "validation")
 assert r.returncode == 0 and "published rows inside" in r.stdout, r.stdout + r.stderr
 assert pathlib.Path("validation/report.md").read_text().startswith("# osteodrill validation report")
 r = run("demo", "--eval-episodes", "8", "--out", "demo")
 assert r.returncode == 0 and "constant_feed" in r.stdout and "osteodrill[sb3]" in r.stdout, r.stdout + r.stderr
-print("wheel: evaluate, bench-detectors, validate, demo run from the base install; train and train-detector name their extra")
+print("wheel: evaluate, bench-detectors, validate, demo run from the base install; train, train-detector and --ray name their extra")

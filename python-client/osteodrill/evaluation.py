@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import importlib
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
@@ -174,6 +175,8 @@ def run(jobs: list[Job], server: Server | None = None, address: str | None = Non
     """Every job's records, on this machine (one job after another, on ``server``/``address``
     or the process's shared server) or, with ``ray``, sharded over a Ray cluster
     (:func:`osteodrill.cluster.run`: the same records, bit for bit)."""
+    if ray:
+        importlib.import_module("ray")  # not installed: ModuleNotFoundError before any progress line
     bar = progress_bar(sum(len(j.seeds) for j in jobs), title, "episode", progress)
     try:
         if ray:
