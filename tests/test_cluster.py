@@ -213,6 +213,24 @@ def test_distributed_torch_policy_and_benchmark_equal_local(ray_cluster):
     assert bits(b.records) == bits(a.records) and bits(b.summary) == bits(a.summary)
 
 
+def test_an_sb3_model_is_shipped_as_its_torch_policy(ray_cluster):
+    # A model holds its training env (a session, a channel): the workers get its torch
+    # policy, whose predict is the model's, so the records are the local ones.
+    pytest.importorskip("stable_baselines3", reason="Stable-Baselines3 is not installed (pip install 'osteodrill[sb3]')")
+    from osteodrill import training
+
+    with osteodrill.Server(threads=1) as server:
+        env = training.make_env(2, 0, server)
+        model = training.ppo(env, seed=0, log_dir=None)
+        policy = training.ScaledPolicy(model, training.observation_space(server=server))
+        seeds = range(30, 42)
+        local = osteodrill.evaluate(policy, "FeedControl", seeds, num_envs=4, server=server, **SHORT)
+        spread = osteodrill.evaluate(policy, "FeedControl", seeds, num_envs=4, ray=True, **SHORT)
+        env.close()
+    assert bits(spread.records) == bits(local.records)
+    assert policy.model is model  # pickling shipped a copy; the caller's policy is untouched
+
+
 def test_rllib_ppo_iteration_samples_from_every_node(ray_cluster):
     from ray.rllib.algorithms.ppo import PPOConfig
 
