@@ -61,18 +61,9 @@ def alive_nodes():
     return sorted(n["NodeID"] for n in ray.nodes() if n["Alive"])
 
 
-def server_processes_of_ray():
-    """osteodrill-server processes whose parent is a Ray worker, by parent pid."""
-    found = {}
-    for p in psutil.process_iter(["name", "ppid"]):
-        if (p.info["name"] or "").startswith("osteodrill-serv"):
-            try:
-                parent = psutil.Process(p.info["ppid"]).cmdline()
-            except psutil.Error:
-                continue
-            if any("NodeServer" in part for part in parent):
-                found.setdefault(p.info["ppid"], []).append(p.pid)
-    return found
+def server_children(pid):
+    """The osteodrill-server processes that ``pid`` started."""
+    return [c.pid for c in psutil.Process(pid).children() if c.name().startswith("osteodrill-serv")]
 
 
 @ray.remote(num_cpus=0)
@@ -110,9 +101,12 @@ def test_one_server_per_node_shared_by_its_workers(ray_cluster):
     assert sorted(s["node_id"] for s in servers) == nodes
     assert {s["address"] for s in servers} == addresses
     assert all(s["threads"] == 1 for s in servers)  # each node offers one CPU
-    # On the machine: one server process per node, each the child of one NodeServer actor.
-    procs = server_processes_of_ray()
-    assert sum(len(v) for v in procs.values()) == NODES and all(len(v) == 1 for v in procs.values())
+    # On the machine: each node's actor started one server process, and no worker any.
+    for s in servers:
+        assert server_children(s["actor_pid"]) == [s["pid"]]
+    for uses in by_node.values():
+        for _, pid in uses:
+            assert server_children(pid) == []
     for w in workers:
         ray.kill(w)
 

@@ -126,13 +126,14 @@ class NodeServer:
                 os._exit(0)  # in case the kill did not take
 
     def info(self) -> dict[str, Any]:
-        """Address, pid, node and thread count of the node's server."""
+        """Address, pid, node and thread count of the node's server, and the pid of this actor
+        (the server's parent)."""
         import ray
 
         if not self._server.alive():
             self._server = Server(threads=self._threads, extra_args=self._extra_args)
         return {"address": self._server.address, "pid": self._server.pid, "node_id": ray.get_runtime_context().get_node_id(),
-                "threads": self._threads}
+                "threads": self._threads, "actor_pid": os.getpid()}
 
 
 _lock = threading.Lock()
