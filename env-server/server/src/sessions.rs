@@ -3,7 +3,7 @@
 use osteodrill_sim::{AnyBatch, AutoresetMode, BatchCost};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex as Mutex2, RwLock};
+use std::sync::{Arc, Mutex as StdMutex, RwLock};
 use std::time::{Duration, Instant};
 use tokio::sync::Mutex;
 
@@ -121,8 +121,17 @@ pub struct Sessions {
     limits: Limits,
     epoch: Instant,
     map: RwLock<HashMap<String, Arc<Session>>>,
-    /// Bytes and envs of sessions admitted but not yet inserted (their batches are being built).
-    reserved: Mutex2<(usize, usize)>,
+    /// What sessions admitted but not yet inserted (their batches are being built) hold.
+    reserved: StdMutex<Reserved>,
+}
+
+/// The sums over admitted, not yet inserted sessions, counted against the limits beside the
+/// open ones (so that concurrent CreateSessions cannot pass a limit together).
+#[derive(Debug, Default)]
+struct Reserved {
+    sessions: usize,
+    envs: usize,
+    bytes: usize,
 }
 
 /// What a session being built holds of the budgets; given back when dropped (built or not).
@@ -136,14 +145,15 @@ pub struct Reservation {
 impl Drop for Reservation {
     fn drop(&mut self) {
         let mut r = self.sessions.reserved.lock().expect("reservation lock");
-        r.0 -= self.bytes;
-        r.1 -= self.envs;
+        r.sessions -= 1;
+        r.envs -= self.envs;
+        r.bytes -= self.bytes;
     }
 }
 
 impl Sessions {
     pub fn new(limits: Limits) -> Self {
-        Self { limits, epoch: Instant::now(), map: RwLock::new(HashMap::new()), reserved: Mutex2::new((0, 0)) }
+        Self { limits, epoch: Instant::now(), map: RwLock::new(HashMap::new()), reserved: StdMutex::default() }
     }
 
     pub fn limits(&self) -> &Limits {
@@ -180,14 +190,15 @@ impl Sessions {
         }
         let map = self.map.read().expect("session map lock");
         let mut reserved = self.reserved.lock().expect("reservation lock");
-        if map.len() >= l.max_sessions {
-            return Err(ServiceError::ResourceExhausted { limit: "max_sessions", reason: format!("{} sessions are open, the limit is {}", map.len(), l.max_sessions) });
+        let sessions = map.len() + reserved.sessions;
+        if sessions >= l.max_sessions {
+            return Err(ServiceError::ResourceExhausted { limit: "max_sessions", reason: format!("{sessions} sessions are open, the limit is {}", l.max_sessions) });
         }
-        let envs: usize = map.values().map(|s| s.num_envs).sum::<usize>() + reserved.1;
+        let envs: usize = map.values().map(|s| s.num_envs).sum::<usize>() + reserved.envs;
         if envs + num_envs > l.max_total_envs {
             return Err(ServiceError::ResourceExhausted { limit: "max_total_envs", reason: format!("{envs} envs are open and {num_envs} more would pass the limit of {}", l.max_total_envs) });
         }
-        let bytes: usize = map.values().map(|s| s.cost.bytes).sum::<usize>() + reserved.0;
+        let bytes: usize = map.values().map(|s| s.cost.bytes).sum::<usize>() + reserved.bytes;
         if bytes.saturating_add(cost.bytes) > l.max_memory_bytes {
             return Err(ServiceError::ResourceExhausted {
                 limit: "max_memory_bytes",
@@ -200,8 +211,9 @@ impl Sessions {
                 ),
             });
         }
-        reserved.0 += cost.bytes;
-        reserved.1 += num_envs;
+        reserved.sessions += 1;
+        reserved.envs += num_envs;
+        reserved.bytes += cost.bytes;
         Ok(Reservation { sessions: self.clone(), bytes: cost.bytes, envs: num_envs })
     }
 
@@ -266,5 +278,24 @@ impl Sessions {
             map.remove(id);
         }
         idle
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sessions_being_built_count_against_max_sessions() {
+        let sessions = Arc::new(Sessions::new(Limits { max_sessions: 2, ..Limits::default() }));
+        let cost = osteodrill_sim::batch_cost("FeedControl", &osteodrill_sim::ModelConfig::default(), 1).expect("cost");
+        // Two CreateSessions admitted, neither built yet: a third is over the limit.
+        let first = sessions.admit(&cost, 1).expect("first");
+        let _second = sessions.admit(&cost, 1).expect("second");
+        let third = sessions.admit(&cost, 1).expect_err("third");
+        assert!(matches!(third, ServiceError::ResourceExhausted { limit: "max_sessions", .. }), "{third:?}");
+        // A build that failed gives its place back.
+        drop(first);
+        sessions.admit(&cost, 1).expect("after a reservation is dropped");
     }
 }
