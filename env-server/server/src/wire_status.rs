@@ -52,10 +52,10 @@ pub struct WireStatus<S> {
 
 /// The code and message a status of tonic's becomes, if it is one of tonic's.
 fn rewrite(code: i32, message: &str, max_request_bytes: usize) -> Option<(i32, String)> {
-    const INVALID_ARGUMENT: i32 = 3;
-    const RESOURCE_EXHAUSTED: i32 = 8;
-    const OUT_OF_RANGE: i32 = 11;
-    const INTERNAL: i32 = 13;
+    const INVALID_ARGUMENT: i32 = tonic::Code::InvalidArgument as i32;
+    const RESOURCE_EXHAUSTED: i32 = tonic::Code::ResourceExhausted as i32;
+    const OUT_OF_RANGE: i32 = tonic::Code::OutOfRange as i32;
+    const INTERNAL: i32 = tonic::Code::Internal as i32;
     match code {
         OUT_OF_RANGE if message.starts_with("Error, decoded message length too large") => {
             // "...: found N bytes, the limit is: L bytes"
