@@ -290,7 +290,7 @@ def run(jobs: list, on_episodes=None, address: str | None = None, shard_size: in
     for j, job in enumerate(jobs):
         if id(job.policy) not in policies:
             policies[id(job.policy)] = ray.put(cloudpickle.dumps(shippable(job.policy)))
-        bare = type(job)(**{**job.__dict__, "policy": None})
+        bare = dataclasses.replace(job, policy=None)  # the policy travels once, as its own object
         size = shard_size or job.num_envs
         for k in range(0, len(job.seeds), size):
             where[task.remote(policies[id(job.policy)], bare, job.seeds[k:k + size])] = (j, k)
