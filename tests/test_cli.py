@@ -45,3 +45,16 @@ def test_no_server_binary_says_where_to_get_one(monkeypatch, tmp_path):
     with pytest.raises(osteodrill.ServerNotFoundError, match=r"scripts/wheel.sh.*OSTEODRILL_SERVER") as err:
         osteodrill.find_server_binary()
     assert isinstance(err.value, FileNotFoundError)  # what callers caught before
+
+
+def test_ray_address_with_no_cluster_is_one_line_at_once(capsys):
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'osteodrill[ray]')")
+    from osteodrill.__main__ import main
+
+    # Nothing listens on port 1: refused at once, not after Ray's minutes of retries, and no
+    # progress line first.
+    assert main(["evaluate", "constant_feed", "--episodes", "2", "--ray", "127.0.0.1:1"]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and "no Ray cluster at 127.0.0.1:1" in lines[0], captured.err
+    assert not ray.is_initialized()

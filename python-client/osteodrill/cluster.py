@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import ipaddress
 import os
+import socket
 import sys
 import threading
 import time
@@ -64,25 +65,45 @@ def init(address: str | None = None, **kwargs) -> bool:
     address (``ray start --head --node-ip-address 127.0.0.2`` …) takes that address as its
     node's. True if this call initialised Ray (the caller may then ``ray.shutdown()``)."""
     address = address or os.environ.get("RAY_ADDRESS")
-    if address in (None, "local"):
-        # Ray resolves "this node" to the interface's address unless told it runs on one
-        # machine; the processes it starts read the variable, this one the constant.
+    on_loopback = address in (None, "local") or _loopback(address)
+    if on_loopback:
+        # Ray resolves 127.0.0.1 (and "this node") to the interface's address unless told it
+        # runs on one machine; the processes it starts read the variable, this one the constant.
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     import ray
 
     if ray.is_initialized():
         return False
-    if address in (None, "local"):
+    if on_loopback:
         from ray._private import ray_constants
 
         ray_constants.ENABLE_RAY_CLUSTER = os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] != "0"
+    if address in (None, "local"):
         kwargs.setdefault("_node_ip_address", "127.0.0.1")
         kwargs.setdefault("include_dashboard", False)
-    elif _loopback(address):
-        kwargs.setdefault("_node_ip_address", _host(address))
+    else:
+        _check_reachable(address)
+        if on_loopback:
+            kwargs.setdefault("_node_ip_address", _host(address))
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no report leaves the machine
     ray.init(address="local" if address is None else address, **kwargs)
     return True
+
+
+#: How long :func:`init` waits for a cluster's address to accept a connection, s.
+CONNECT_TIMEOUT_S = 5.0
+
+
+def _check_reachable(address: str) -> None:
+    """A ``host:port`` nothing listens on is one clear error at once (``ray.init`` would retry
+    it for minutes); ``auto`` and ``ray://`` addresses are Ray's to resolve."""
+    if address == "auto" or "://" in address or ":" not in address:
+        return
+    host, port = _host(address), address.rsplit(":", 1)[1]
+    try:
+        socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except (OSError, ValueError) as e:
+        raise ServerUnavailableError(f"no Ray cluster at {address} ({e}): start one with `ray start --head`, or check --ray / $RAY_ADDRESS") from None
 
 
 def _host(address: str) -> str:

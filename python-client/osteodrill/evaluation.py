@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import importlib
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
@@ -176,13 +175,14 @@ def run(jobs: list[Job], server: Server | None = None, address: str | None = Non
     or the process's shared server) or, with ``ray``, sharded over a Ray cluster
     (:func:`osteodrill.cluster.run`: the same records, bit for bit)."""
     if ray:
-        importlib.import_module("ray")  # not installed: ModuleNotFoundError before any progress line
+        from . import cluster
+
+        # Before any progress line: Ray not installed, or no cluster at the address, is one error.
+        cluster.init(ray if isinstance(ray, str) else None)
     bar = progress_bar(sum(len(j.seeds) for j in jobs), title, "episode", progress)
     try:
         if ray:
-            from . import cluster
-
-            return cluster.run(jobs, bar.update, address=ray if isinstance(ray, str) else None)
+            return cluster.run(jobs, bar.update)
         with server_or_shared(server) if address is None else contextlib.nullcontext(None) as server:
             return [episodes(job, job.seeds, server, address, bar.update) for job in jobs]
     finally:
