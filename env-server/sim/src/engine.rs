@@ -15,7 +15,7 @@ use crate::config::ModelConfig;
 use crate::error::SimError;
 use crate::tasks::breakthrough::Breakthrough;
 use crate::tasks::feed_control::FeedControl;
-use crate::tasks::task::{episode_rng, Env, EnvSpec, Space, StepInfo, Task};
+use crate::tasks::task::{episode_rng, step_lane, Env, EnvSpec, Space, StepInfo, Task};
 
 /// Names of the tasks [`make_batch`] knows.
 pub const TASKS: [&str; 2] = ["FeedControl", "Breakthrough"];
@@ -157,6 +157,10 @@ pub struct Batch<T: Task> {
 /// Envs per rayon task: fewer would spend more on scheduling than on stepping.
 const MIN_ENVS_PER_TASK: usize = 8;
 
+/// Envs whose haptic cycles run side by side ([`step_lane`], [`crate::physics::Rig::step_cycles`]):
+/// enough independent chains to hide the latency of one env's serial inner loop.
+pub const LANES: usize = 4;
+
 impl<T: Task> Batch<T> {
     /// `num_envs` envs of `task`, env i seeded `seed + i`; call [`Batch::reset`] first.
     pub fn new(task: T, num_envs: usize, seed: u64, mode: AutoresetMode) -> Result<Self, SimError> {
@@ -273,43 +277,63 @@ impl<T: Task> Batch<T> {
         let (obs_len, act_len, mode) = (self.obs_len, self.act_len, self.mode);
         let (a, b) = (envs.start, envs.end);
         (
-            &mut self.slots[a..b],
-            actions[a * act_len..b * act_len].par_chunks(act_len),
-            self.obs[a * obs_len..b * obs_len].par_chunks_mut(obs_len),
-            self.final_obs[a * obs_len..b * obs_len].par_chunks_mut(obs_len),
-            &mut self.reward[a..b],
-            &mut self.terminated[a..b],
-            &mut self.truncated[a..b],
-            &mut self.final_mask[a..b],
-            &mut self.info[a..b],
-            &mut self.episode[a..b],
+            self.slots[a..b].par_chunks_mut(LANES),
+            actions[a * act_len..b * act_len].par_chunks(LANES * act_len),
+            self.obs[a * obs_len..b * obs_len].par_chunks_mut(LANES * obs_len),
+            self.final_obs[a * obs_len..b * obs_len].par_chunks_mut(LANES * obs_len),
+            self.reward[a..b].par_chunks_mut(LANES),
+            self.terminated[a..b].par_chunks_mut(LANES),
+            self.truncated[a..b].par_chunks_mut(LANES),
+            self.final_mask[a..b].par_chunks_mut(LANES),
+            self.info[a..b].par_chunks_mut(LANES),
+            self.episode[a..b].par_chunks_mut(LANES),
         )
             .into_par_iter()
-            .with_min_len(MIN_ENVS_PER_TASK)
-            .for_each(|(slot, action, obs, final_obs, reward, term, trunc, fmask, info, episode)| {
-                *fmask = false;
-                if slot.status == Status::Ended {
-                    // Only reachable in next-step mode (validation refuses it when disabled).
-                    *episode = slot.next_episode;
-                    *info = slot.start_episode(obs);
-                    *reward = 0.0;
-                    *term = false;
-                    *trunc = false;
-                    return;
+            .with_min_len(MIN_ENVS_PER_TASK.div_ceil(LANES))
+            .for_each(|(slots, actions, obs, final_obs, reward, term, trunc, fmask, info, episode)| {
+                // An env that ended in next-step mode restarts instead of stepping.
+                let mut steps = [false; LANES];
+                for (l, slot) in slots.iter_mut().enumerate() {
+                    fmask[l] = false;
+                    steps[l] = slot.status == Status::Running;
+                    if slot.status == Status::Ended {
+                        // Only reachable in next-step mode (validation refuses it when disabled).
+                        episode[l] = slot.next_episode;
+                        info[l] = slot.start_episode(&mut obs[l * obs_len..(l + 1) * obs_len]);
+                        (reward[l], term[l], trunc[l]) = (0.0, false, false);
+                    }
                 }
-                let t = slot.env.step(action, obs);
-                *reward = t.reward;
-                *term = t.terminated;
-                *trunc = t.truncated;
-                *info = t.info;
-                if t.terminated || t.truncated {
-                    if mode == AutoresetMode::SameStep {
-                        final_obs.copy_from_slice(obs);
-                        *fmask = true;
-                        *episode = slot.next_episode;
-                        slot.start_episode(obs);
-                    } else {
-                        slot.status = Status::Ended;
+                let mut stepped = [None; LANES];
+                match <&mut [Slot<T::Env>; LANES]>::try_from(&mut *slots) {
+                    Ok(lane) if steps.iter().all(|&s| s) => {
+                        let mut obs = obs.chunks_exact_mut(obs_len);
+                        let envs = lane.each_mut().map(|s| &mut s.env);
+                        let acts = std::array::from_fn(|l| &actions[l * act_len..(l + 1) * act_len]);
+                        let outs = std::array::from_fn(|_| obs.next().expect("a full lane"));
+                        stepped = step_lane(envs, acts, outs).map(Some);
+                    }
+                    // A short lane (the end of the range) or one with an env restarted: one by one.
+                    _ => {
+                        for (l, ((slot, action), obs)) in slots.iter_mut().zip(actions.chunks_exact(act_len)).zip(obs.chunks_exact_mut(obs_len)).enumerate() {
+                            if steps[l] {
+                                stepped[l] = Some(slot.env.step(action, obs));
+                            }
+                        }
+                    }
+                }
+                for (l, (slot, t)) in slots.iter_mut().zip(stepped).enumerate() {
+                    let Some(t) = t else { continue };
+                    let (obs, final_obs) = (&mut obs[l * obs_len..(l + 1) * obs_len], &mut final_obs[l * obs_len..(l + 1) * obs_len]);
+                    (reward[l], term[l], trunc[l], info[l]) = (t.reward, t.terminated, t.truncated, t.info);
+                    if t.terminated || t.truncated {
+                        if mode == AutoresetMode::SameStep {
+                            final_obs.copy_from_slice(obs);
+                            fmask[l] = true;
+                            episode[l] = slot.next_episode;
+                            slot.start_episode(obs);
+                        } else {
+                            slot.status = Status::Ended;
+                        }
                     }
                 }
             });

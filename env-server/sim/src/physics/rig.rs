@@ -280,108 +280,159 @@ impl Rig {
 
     /// Advances one haptic cycle and returns its sample.
     pub fn step_cycle<R: Rng + ?Sized>(&mut self, bone: &Bone, input: &RigInput, rng: &mut R) -> &CycleSample {
-        let c = &self.c;
-        // Cutting coefficients from the material under the lips at the start of the cycle.
-        let (thrust_coeff, power_coeff) = bone.cutting_coefficients(self.x);
-        let two_pi_thrust = 2.0 * PI * thrust_coeff;
-        // Feed-rate mode stall: F_t = 2π·Cs·v/ω ≤ F_max  ⇔  v ≤ F_max·ω / (2π·Cs).
-        let stall_per_omega = if two_pi_thrust > 0.0 { c.thrust_limit / two_pi_thrust } else { f64::INFINITY };
-        let load = input.load_torque_nm;
-        if c.master_mode == MasterMode::Position {
-            self.master = Vector2::new(input.trigger.clamp(0.0, c.theta_max), 0.0);
-        }
-        let mut heat_j = 0.0;
-        let (mut current, mut omega_ref) = (0.0, 0.0);
+        Self::step_cycles([(&mut *self, bone, input, rng)]);
+        &self.last
+    }
 
-        // State in locals for the loop: the omega recurrence is the critical path, and
-        // keeping it in registers avoids a store/load per step on it.
-        let (mut omega, mut v, mut x, mut y, mut integral, mut master) = (self.omega, self.v, self.x, self.dob_y, self.pi_integral, self.master);
-        let (noise_w, t_m, feed, trigger) = (self.speed_noise, self.t_m, input.feed, input.trigger);
-        let (mass, damping) = (self.hand_mass_kg, self.hand_damping);
+    /// Advances one haptic cycle of `L` rigs together, each with its own bone, input and
+    /// noise source; each rig's sample is then in [`Rig::last`].
+    ///
+    /// Why together: one rig's inner loop is a single serial chain (ω → 1/ω → M_r → ω), so a
+    /// core waits on each operation's latency. The loop below runs `L` independent chains
+    /// interleaved, in structure-of-arrays form, so that their operations overlap (and the
+    /// compiler may vectorise them). Each rig's arithmetic is the same operations in the same
+    /// order as for one rig alone, so the result is bit for bit that of `L` calls of
+    /// [`Rig::step_cycle`] (tested). The rigs must share their physics (the rigs of one batch
+    /// do: a task builds every env from the same [`PhysicsParams`]); the first one's is used.
+    pub fn step_cycles<const L: usize, R: Rng + ?Sized>(mut lanes: [(&mut Rig, &Bone, &RigInput, &mut R); L]) {
+        let z = [0.0f64; L];
+        // Per rig, fixed over the cycle.
+        let (mut two_pi_thrust, mut power_coeff, mut stall_per_omega) = (z, z, z);
+        let (mut feed, mut trigger, mut noise_w, mut t_m, mut mass, mut damping) = (z, z, z, z, z, z);
+        let (mut coulomb_and_load, mut static_and_load) = (z, z);
+        // Per rig, the state of the inner loop, in locals: the omega recurrence is the critical
+        // path, and keeping it out of the structs avoids a store/load per step on it.
+        let (mut omega, mut v, mut x, mut y, mut integral) = (z, z, z, z, z);
+        let mut master = [Vector2::zeros(); L];
+        for l in 0..L {
+            let (rig, bone, input, _) = &lanes[l];
+            let c = &rig.c;
+            // Cutting coefficients from the material under the lips at the start of the cycle.
+            let (thrust_coeff, power) = bone.cutting_coefficients(rig.x);
+            two_pi_thrust[l] = 2.0 * PI * thrust_coeff;
+            power_coeff[l] = power;
+            // Feed-rate mode stall: F_t = 2π·Cs·v/ω ≤ F_max  ⇔  v ≤ F_max·ω / (2π·Cs).
+            stall_per_omega[l] = if two_pi_thrust[l] > 0.0 { c.thrust_limit / two_pi_thrust[l] } else { f64::INFINITY };
+            (feed[l], trigger[l], noise_w[l], t_m[l]) = (input.feed, input.trigger, rig.speed_noise, rig.t_m);
+            (mass[l], damping[l]) = (rig.hand_mass_kg, rig.hand_damping);
+            coulomb_and_load[l] = c.t_coulomb + input.load_torque_nm;
+            static_and_load[l] = c.t_static + input.load_torque_nm;
+            (omega[l], v[l], x[l], y[l], integral[l]) = (rig.omega, rig.v, rig.x, rig.dob_y, rig.pi_integral);
+            // Position mode: the trigger is imposed, once per cycle.
+            master[l] = if c.master_mode == MasterMode::Position { Vector2::new(input.trigger.clamp(0.0, c.theta_max), 0.0) } else { rig.master };
+        }
+        let c = &lanes[0].0.c;
+        debug_assert!(lanes.iter().all(|(r, ..)| r.c.substeps == c.substeps && r.c.dt == c.dt && r.c.controller == c.controller));
+        let (mut heat_j, mut current, mut omega_ref) = (z, z, z);
+        let (mut omega_meas, mut err, mut motor_torque, mut inv_w) = (z, z, z, z);
+
         let dt_inv_j = c.dt * c.inv_j;
         let jn_kv = c.jn * c.kv;
         let torque_max = c.kt * c.i_max;
-        let coulomb_and_load = c.t_coulomb + load;
-        let static_and_load = c.t_static + load;
         for _ in 0..c.substeps {
             // Master trigger (position mode: imposed above, once per cycle).
             if c.master_mode == MasterMode::Torque {
-                master = c.master_ad * master + c.master_bd * (trigger - t_m);
-                // Mechanical stops: the trigger stops dead against them.
-                if master.x < 0.0 {
-                    master = Vector2::new(0.0, master.y.max(0.0));
-                } else if master.x > c.theta_max {
-                    master = Vector2::new(c.theta_max, master.y.min(0.0));
+                for l in 0..L {
+                    let m = c.master_ad * master[l] + c.master_bd * (trigger[l] - t_m[l]);
+                    // Mechanical stops: the trigger stops dead against them.
+                    master[l] = if m.x < 0.0 {
+                        Vector2::new(0.0, m.y.max(0.0))
+                    } else if m.x > c.theta_max {
+                        Vector2::new(c.theta_max, m.y.min(0.0))
+                    } else {
+                        m
+                    };
                 }
             }
-            omega_ref = c.k1 * master.x;
-
             // Velocity controller on the measured speed.
-            let omega_meas = omega + noise_w;
-            let err = omega_ref - omega_meas;
+            for l in 0..L {
+                omega_ref[l] = c.k1 * master[l].x;
+                omega_meas[l] = omega[l] + noise_w[l];
+                err[l] = omega_ref[l] - omega_meas[l];
+            }
             // The motor torque K_t·i, limited in torque units (K_t·i_max) so that the current
             // itself is off the critical path.
-            let motor_torque = match c.controller {
+            match c.controller {
                 VelocityController::DisturbanceObserver => {
-                    let t_hat = y - c.g_jn * omega_meas;
-                    (jn_kv * err + t_hat).clamp(-torque_max, torque_max)
+                    for l in 0..L {
+                        let t_hat = y[l] - c.g_jn * omega_meas[l];
+                        motor_torque[l] = (jn_kv * err[l] + t_hat).clamp(-torque_max, torque_max);
+                    }
                 }
                 VelocityController::Pi => {
-                    let unsat = c.jn * (c.kv * err + c.ki * integral);
-                    let sat = unsat.clamp(-torque_max, torque_max);
-                    // Anti-windup: integrate only while the current is not limited.
-                    if sat == unsat {
-                        integral += err * c.dt;
-                    }
-                    sat
-                }
-            };
-            current = motor_torque * c.inv_kt;
-            // Disturbance observer state (also the reaction-torque observer): the low-pass of
-            // K_t·i + g·J_n·ω, from which T̂ = y − g·J_n·ω.
-            y += c.dob_alpha * (motor_torque + c.g_jn * omega_meas - y);
-
-            // Feed and cutting.
-            let w = omega.max(OMEGA_FLOOR_RAD_S);
-            let inv_w = 1.0 / w;
-            v = match c.feed_mode {
-                FeedMode::FeedRate => feed.max(0.0).min(stall_per_omega * w),
-                FeedMode::Thrust => {
-                    // m·v̇ = F_h − C·v⁺ − b·v with C = 2π·Cs/ω ≈ 1e5 N·s/m in cortex: time
-                    // constant m/C ≈ 10 µs < dt, so backward Euler. The update is linear in v on
-                    // each side of 0, so the implicit step is exact algebra.
-                    let num = mass * v + c.dt * feed;
-                    let v_cut = num / (mass + c.dt * (damping + two_pi_thrust * inv_w));
-                    if v_cut >= 0.0 {
-                        v_cut
-                    } else {
-                        num / (mass + c.dt * damping)
+                    for l in 0..L {
+                        let unsat = c.jn * (c.kv * err[l] + c.ki * integral[l]);
+                        let sat = unsat.clamp(-torque_max, torque_max);
+                        // Anti-windup: integrate only while the current is not limited.
+                        if sat == unsat {
+                            integral[l] += err[l] * c.dt;
+                        }
+                        motor_torque[l] = sat;
                     }
                 }
-            };
-            let v_pos = v.max(0.0);
-            let ft = two_pi_thrust * v_pos * inv_w;
-            let p = power_coeff * v_pos;
-            // eq. 6: p = F_t·v + M_r·ω.
-            let mr = (p - ft * v_pos).max(0.0) * inv_w;
-
-            // Slave motor with Coulomb + viscous friction and stiction. The cutting torque and
-            // the extra load resist rotation like friction: they never drive the shaft backwards.
-            // Friction may stop the shaft but never reverse it within a step.
-            let drive = motor_torque - c.b * omega;
-            let resist = coulomb_and_load + mr;
-            if omega > 0.0 {
-                omega = (omega + dt_inv_j * (drive - resist)).max(0.0);
-            } else if omega < 0.0 {
-                omega = (omega + dt_inv_j * (drive + resist)).min(0.0);
-            } else if drive.abs() > static_and_load + mr {
-                omega = dt_inv_j * (drive - drive.signum() * resist);
+            }
+            for l in 0..L {
+                current[l] = motor_torque[l] * c.inv_kt;
+                // Disturbance observer state (also the reaction-torque observer): the low-pass
+                // of K_t·i + g·J_n·ω, from which T̂ = y − g·J_n·ω.
+                y[l] += c.dob_alpha * (motor_torque[l] + c.g_jn * omega_meas[l] - y[l]);
+                inv_w[l] = 1.0 / omega[l].max(OMEGA_FLOOR_RAD_S);
             }
 
-            x += v * c.dt;
-            heat_j += (mr * omega.max(0.0) + ft * v_pos) * c.dt;
+            // Feed.
+            match c.feed_mode {
+                FeedMode::FeedRate => {
+                    for l in 0..L {
+                        v[l] = feed[l].max(0.0).min(stall_per_omega[l] * omega[l].max(OMEGA_FLOOR_RAD_S));
+                    }
+                }
+                FeedMode::Thrust => {
+                    for l in 0..L {
+                        // m·v̇ = F_h − C·v⁺ − b·v with C = 2π·Cs/ω ≈ 1e5 N·s/m in cortex: time
+                        // constant m/C ≈ 10 µs < dt, so backward Euler. The update is linear in
+                        // v on each side of 0, so the implicit step is exact algebra.
+                        let num = mass[l] * v[l] + c.dt * feed[l];
+                        let v_cut = num / (mass[l] + c.dt * (damping[l] + two_pi_thrust[l] * inv_w[l]));
+                        v[l] = if v_cut >= 0.0 { v_cut } else { num / (mass[l] + c.dt * damping[l]) };
+                    }
+                }
+            }
+
+            // Cutting, and the slave motor with Coulomb + viscous friction and stiction. The
+            // cutting torque and the extra load resist rotation like friction: they never drive
+            // the shaft backwards. Friction may stop the shaft but never reverse it within a step.
+            for l in 0..L {
+                let v_pos = v[l].max(0.0);
+                let ft = two_pi_thrust[l] * v_pos * inv_w[l];
+                let p = power_coeff[l] * v_pos;
+                // eq. 6: p = F_t·v + M_r·ω.
+                let mr = (p - ft * v_pos).max(0.0) * inv_w[l];
+                let drive = motor_torque[l] - c.b * omega[l];
+                let resist = coulomb_and_load[l] + mr;
+                let w = omega[l];
+                omega[l] = if w > 0.0 {
+                    (w + dt_inv_j * (drive - resist)).max(0.0)
+                } else if w < 0.0 {
+                    (w + dt_inv_j * (drive + resist)).min(0.0)
+                } else if drive.abs() > static_and_load[l] + mr {
+                    dt_inv_j * (drive - drive.signum() * resist)
+                } else {
+                    w
+                };
+                x[l] += v[l] * c.dt;
+                heat_j[l] += (mr * omega[l].max(0.0) + ft * v_pos) * c.dt;
+            }
         }
-        (self.omega, self.v, self.x, self.dob_y, self.pi_integral, self.master) = (omega, v, x, y, integral, master);
+        for l in 0..L {
+            let (rig, bone, input, rng) = &mut lanes[l];
+            (rig.omega, rig.v, rig.x, rig.dob_y, rig.pi_integral, rig.master) = (omega[l], v[l], x[l], y[l], integral[l], master[l]);
+            rig.finish_cycle(bone, input.load_torque_nm, (two_pi_thrust[l], power_coeff[l]), heat_j[l], current[l], omega_ref[l], &mut **rng);
+        }
+    }
+
+    /// The end of a cycle, once per cycle: temperature, sensors, haptic torque, the sample.
+    fn finish_cycle<R: Rng + ?Sized>(&mut self, bone: &Bone, load: f64, (two_pi_thrust, power_coeff): (f64, f64), heat_j: f64, current: f64, omega_ref: f64, rng: &mut R) {
+        let c = &self.c;
         self.t_s += c.period;
 
         // Bone temperature over the cycle, exact for constant mean power P̄:
@@ -460,7 +511,6 @@ impl Rig {
             current_meas_a: read(CURRENT, current),
             position_meas_m: read(POSITION, self.x),
         };
-        &self.last
     }
 }
 

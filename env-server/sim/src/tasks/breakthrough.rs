@@ -316,6 +316,7 @@ impl Task for Breakthrough {
             overshoot_m: 0.0,
             memory: Memory::new(window_scales(&self.physics), period, self.physics.timing.decision_period_s),
             finger: Finger::new(&self.physics.finger, period),
+            step: StepState::default(),
         }
     }
 }
@@ -489,6 +490,20 @@ pub struct BreakthroughEnv {
     memory: Memory,
     /// What the finger feels of the trigger torque (`finger.*`; consulted only when `feels_torque`).
     finger: Finger,
+    /// The step under way.
+    step: StepState,
+}
+
+/// What one step of a [`BreakthroughEnv`] carries from cycle to cycle.
+#[derive(Debug, Clone, Copy, Default)]
+struct StepState {
+    /// Depths of the far cortex's start and exit, and where the finger's reference starts, m.
+    far_start: f64,
+    exit: f64,
+    finger_from: f64,
+    /// Sums of the measured thrust, N, and speed, rad/s, over the step's cycles.
+    thrust_sum: f64,
+    omega_sum: f64,
 }
 
 impl BreakthroughEnv {
@@ -571,56 +586,75 @@ impl Env for BreakthroughEnv {
         self.core.truth()
     }
 
-    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Transition {
+    fn cycles_per_step(&self) -> usize {
+        self.window / SIGNALS
+    }
+
+    fn begin_step(&mut self, action: &[f32]) {
         if action[0] >= 0.5 {
             self.stop(self.params.stop_latency_s);
         }
-        let feels_torque = self.core.physics.finger.feels_torque;
-        let k1 = self.core.physics.slave.speed_ref_gain;
-        let fraction = self.core.physics.hand.perceive_fraction;
         let far_start = self.core.bone.far_cortex_depth_m();
         let exit = self.core.bone.exit_depth_m();
-        // The finger's reference starts once the whole cone is in the far cortex: before, the
-        // lips still cut the medulla, whose torque per thrust differs from the cortex's.
-        let finger_from = (far_start + self.core.bone.cone_height_m()).min(exit);
-        let hand = self.hand;
-        let (window, features) = obs.split_at_mut(self.window);
-        let (mut thrust_sum, mut omega_sum) = (0.0, 0.0);
-        for row in window.chunks_exact_mut(SIGNALS) {
-            let t = self.core.rig.last().t_s;
-            let released = t >= self.release_at_s;
-            let stopped = released || self.stop_at_s.is_some_and(|at| t >= at);
-            let push = if released {
-                0.0
-            } else {
-                let rise = if hand.force_rise_s > 0.0 { (t / hand.force_rise_s).min(1.0) } else { 1.0 };
-                hand.force_n * rise * (1.0 + hand.wobble * (2.0 * PI * hand.wobble_hz * t + hand.wobble_phase_rad).sin())
-            };
-            let trigger = if stopped { 0.0 } else { hand.spindle_speed_rad_s / k1 };
-            let s = *self.core.cycle(&RigInput { trigger, feed: push, load_torque_nm: 0.0 });
-            self.write_row(row, &s);
-            self.memory.cycle(&s);
-            thrust_sum += s.thrust_meas_n;
-            omega_sum += s.omega_meas_rad_s;
-            if self.detector.update(&s) {
-                self.stop(self.params.stop_latency_s);
-            }
-            // The hand feels breakthrough when, with the far cortex giving way, the thrust has
-            // fallen to `perceive_fraction` of its peak there; it lets go a reaction time later.
-            if s.depth_m >= far_start {
-                self.peak_thrust_n = self.peak_thrust_n.max(s.thrust_n);
-            }
-            if s.depth_m >= exit && s.thrust_n <= fraction * self.peak_thrust_n && self.release_at_s.is_infinite() {
-                self.thrust_felt_s = s.t_s;
-                self.release_at_s = s.t_s + hand.reaction_time_s;
-            }
-            // The finger (when it feels the torque): a felt drop of Tm is a stop decided by
-            // the surgeon, carried out by the same hand a reaction time later; one felt before
-            // onset is a false alarm, as a detector's would be.
-            if feels_torque && self.finger.feel(s.t_m_nm, s.depth_m >= finger_from) && self.release_at_s.is_infinite() {
-                self.stop(hand.reaction_time_s);
-            }
+        self.step = StepState {
+            far_start,
+            exit,
+            // The finger's reference starts once the whole cone is in the far cortex: before,
+            // the lips still cut the medulla, whose torque per thrust differs from the cortex's.
+            finger_from: (far_start + self.core.bone.cone_height_m()).min(exit),
+            thrust_sum: 0.0,
+            omega_sum: 0.0,
+        };
+    }
+
+    fn cycle_input(&mut self) -> RigInput {
+        let hand = &self.hand;
+        let t = self.core.rig.last().t_s;
+        let released = t >= self.release_at_s;
+        let stopped = released || self.stop_at_s.is_some_and(|at| t >= at);
+        let push = if released {
+            0.0
+        } else {
+            let rise = if hand.force_rise_s > 0.0 { (t / hand.force_rise_s).min(1.0) } else { 1.0 };
+            hand.force_n * rise * (1.0 + hand.wobble * (2.0 * PI * hand.wobble_hz * t + hand.wobble_phase_rad).sin())
+        };
+        let trigger = if stopped { 0.0 } else { hand.spindle_speed_rad_s / self.core.physics.slave.speed_ref_gain };
+        RigInput { trigger, feed: push, load_torque_nm: 0.0 }
+    }
+
+    fn after_cycle(&mut self, k: usize, s: &CycleSample, obs: &mut [f32]) {
+        self.write_row(&mut obs[k * SIGNALS..(k + 1) * SIGNALS], s);
+        self.memory.cycle(s);
+        self.step.thrust_sum += s.thrust_meas_n;
+        self.step.omega_sum += s.omega_meas_rad_s;
+        if self.detector.update(s) {
+            self.stop(self.params.stop_latency_s);
         }
+        // The hand feels breakthrough when, with the far cortex giving way, the thrust has
+        // fallen to `perceive_fraction` of its peak there; it lets go a reaction time later.
+        let StepState { far_start, exit, finger_from, .. } = self.step;
+        if s.depth_m >= far_start {
+            self.peak_thrust_n = self.peak_thrust_n.max(s.thrust_n);
+        }
+        if s.depth_m >= exit && s.thrust_n <= self.core.physics.hand.perceive_fraction * self.peak_thrust_n && self.release_at_s.is_infinite() {
+            self.thrust_felt_s = s.t_s;
+            self.release_at_s = s.t_s + self.hand.reaction_time_s;
+        }
+        // The finger (when it feels the torque): a felt drop of Tm is a stop decided by the
+        // surgeon, carried out by the same hand a reaction time later; one felt before onset
+        // is a false alarm, as a detector's would be.
+        if self.core.physics.finger.feels_torque && self.finger.feel(s.t_m_nm, s.depth_m >= finger_from) && self.release_at_s.is_infinite() {
+            self.stop(self.hand.reaction_time_s);
+        }
+    }
+
+    fn core(&mut self) -> &mut Drilling {
+        &mut self.core
+    }
+
+    fn end_step(&mut self, obs: &mut [f32]) -> Transition {
+        let (thrust_sum, omega_sum) = (self.step.thrust_sum, self.step.omega_sum);
+        let features = &mut obs[self.window..];
         self.core.steps += 1;
         let s = *self.core.rig.last();
         let n = (self.window / SIGNALS) as f64;

@@ -140,7 +140,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
 use crate::physics::params::{FeedMode, MasterMode, PhysicsParams};
-use crate::physics::rig::RigInput;
+use crate::physics::rig::{CycleSample, RigInput};
 use crate::tasks::felt::{Felt, BEHIND, RESISTANCE_BOUNDS};
 use crate::tasks::task::{bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
 
@@ -322,6 +322,9 @@ impl Task for FeedControl {
             felt: Felt::new(),
             stopped_s: 0.0,
             dose_limit_min: self.physics.thermal.necrosis_cem43_min,
+            input: RigInput::default(),
+            before: CycleSample::default(),
+            sums: StepSums::default(),
         }
     }
 }
@@ -340,6 +343,26 @@ pub struct FeedControlEnv {
     stopped_s: f64,
     /// CEM43 dose that counts as necrosis, min.
     dose_limit_min: f64,
+    /// The step under way: the rig's input (the same every cycle), the sample it started from,
+    /// and its running sums.
+    input: RigInput,
+    before: CycleSample,
+    sums: StepSums,
+}
+
+/// Sums over the cycles of one step, of what the observation averages (SI units; `excess` is
+/// the thrust's excess over the safe thrust, relative, times seconds).
+#[derive(Debug, Clone, Copy, Default)]
+struct StepSums {
+    v: f64,
+    w: f64,
+    thrust: f64,
+    torque: f64,
+    current: f64,
+    tm: f64,
+    excess: f64,
+    /// Measured thrust of the step's first cycle, N.
+    first_thrust: f64,
 }
 
 impl Env for FeedControlEnv {
@@ -354,30 +377,46 @@ impl Env for FeedControlEnv {
         self.core.truth()
     }
 
-    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Transition {
-        let p = &self.params;
+    fn cycles_per_step(&self) -> usize {
+        self.cycles
+    }
+
+    fn begin_step(&mut self, action: &[f32]) {
         let feed = 0.5 * (f64::from(action[0]).clamp(-1.0, 1.0) + 1.0) * self.max_feed;
         let trigger = 0.5 * (f64::from(action[1]).clamp(-1.0, 1.0) + 1.0) * self.theta_max;
-        let input = RigInput { trigger, feed, load_torque_nm: 0.0 };
-        let completion = self.core.bone.completion_depth_m();
-        let before = *self.core.rig.last();
+        self.input = RigInput { trigger, feed, load_torque_nm: 0.0 };
+        self.before = *self.core.rig.last();
+        self.sums = StepSums::default();
+    }
 
-        let (mut v, mut w, mut thrust, mut torque, mut current, mut tm, mut excess) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-        let mut first_thrust = 0.0;
-        let period = self.core.rig.period_s();
-        for k in 0..self.cycles {
-            let s = self.core.cycle(&input);
-            if k == 0 {
-                first_thrust = s.thrust_meas_n;
-            }
-            v += s.feed_rate_m_s;
-            w += s.omega_meas_rad_s;
-            thrust += s.thrust_meas_n;
-            torque += s.torque_meas_nm;
-            current += s.current_meas_a;
-            tm += s.t_m_nm;
-            excess += (s.thrust_n - p.safe_thrust_n).max(0.0) / p.safe_thrust_n * period;
+    fn cycle_input(&mut self) -> RigInput {
+        self.input
+    }
+
+    fn after_cycle(&mut self, k: usize, s: &CycleSample, _obs: &mut [f32]) {
+        let (sums, safe) = (&mut self.sums, self.params.safe_thrust_n);
+        if k == 0 {
+            sums.first_thrust = s.thrust_meas_n;
         }
+        sums.v += s.feed_rate_m_s;
+        sums.w += s.omega_meas_rad_s;
+        sums.thrust += s.thrust_meas_n;
+        sums.torque += s.torque_meas_nm;
+        sums.current += s.current_meas_a;
+        sums.tm += s.t_m_nm;
+        sums.excess += (s.thrust_n - safe).max(0.0) / safe * self.core.rig.period_s();
+    }
+
+    fn core(&mut self) -> &mut Drilling {
+        &mut self.core
+    }
+
+    fn end_step(&mut self, obs: &mut [f32]) -> Transition {
+        let p = &self.params;
+        let completion = self.core.bone.completion_depth_m();
+        let before = self.before;
+        let period = self.core.rig.period_s();
+        let StepSums { v, w, thrust, torque, current, tm, excess, first_thrust } = self.sums;
         self.core.steps += 1;
         let s = *self.core.rig.last();
         let n = self.cycles as f64;

@@ -172,11 +172,35 @@ pub struct Transition {
 }
 
 /// One environment. `obs` is this env's slice of the batch's observation buffer.
+///
+/// A step (one decision period) is told in phases, so that the engine can run the haptic
+/// cycles of several envs together ([`step_lane`]): [`Env::begin_step`] with the action, then
+/// for each of the step's [`Env::cycles_per_step`] cycles [`Env::cycle_input`], the cycle of the
+/// env's [`Drilling`] core, and [`Env::after_cycle`] with its sample; then [`Env::end_step`].
+/// [`Env::step`] is that sequence for one env alone.
 pub trait Env: Send {
     /// Starts an episode that draws everything from `rng`; writes the first observation.
     fn reset(&mut self, rng: EpisodeRng, obs: &mut [f32]) -> StepInfo;
-    /// Advances one decision period. `action` is validated (finite; discrete values are whole).
-    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Transition;
+    /// Haptic cycles in one step: the same for every env of a task.
+    fn cycles_per_step(&self) -> usize;
+    /// Starts a step. `action` is validated (finite; discrete values are whole).
+    fn begin_step(&mut self, action: &[f32]);
+    /// The rig's input for the next cycle of the step.
+    fn cycle_input(&mut self) -> RigInput;
+    /// Takes the sample of cycle `k` of the step (0-based).
+    fn after_cycle(&mut self, k: usize, sample: &CycleSample, obs: &mut [f32]);
+    /// Ends the step: writes the observation and says what the step gave.
+    fn end_step(&mut self, obs: &mut [f32]) -> Transition;
+    /// The drilling core the cycles advance.
+    fn core(&mut self) -> &mut Drilling;
+    /// Advances one decision period.
+    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Transition
+    where
+        Self: Sized,
+    {
+        let [t] = step_lane([self], [action], [obs]);
+        t
+    }
 }
 
 /// A task: its spec, and a factory for its environments.
@@ -232,11 +256,24 @@ impl Drilling {
     /// One haptic cycle.
     #[inline]
     pub fn cycle(&mut self, input: &RigInput) -> &CycleSample {
-        let s = self.rig.step_cycle(&self.bone, input, &mut self.noise);
-        if self.onset_time_s.is_infinite() && s.depth_m >= self.bone.exit_depth_m() {
-            self.onset_time_s = s.t_s;
+        Self::cycles([(&mut *self, input)]);
+        self.rig.last()
+    }
+
+    /// One haptic cycle of `L` cores together ([`Rig::step_cycles`]); each one's sample is
+    /// then its `rig.last()`.
+    #[inline]
+    pub fn cycles<const L: usize>(mut cores: [(&mut Drilling, &RigInput); L]) {
+        Rig::step_cycles(cores.each_mut().map(|(d, input)| {
+            let d = &mut **d;
+            (&mut d.rig, &d.bone, *input, &mut d.noise)
+        }));
+        for (d, _) in cores.iter_mut() {
+            let s = d.rig.last();
+            if d.onset_time_s.is_infinite() && s.depth_m >= d.bone.exit_depth_m() {
+                d.onset_time_s = s.t_s;
+            }
         }
-        s
     }
 
     /// Ground truth for the rig's current state.
@@ -269,4 +306,25 @@ impl Drilling {
 /// A sensor's range as f32 observation bounds.
 pub(crate) fn bounds(ch: &SensorChannel) -> (f32, f32) {
     (ch.min as f32, ch.max as f32)
+}
+
+/// One step of `L` envs together, their haptic cycles run side by side
+/// ([`Drilling::cycles`]). Each env goes through the phases of [`Env`] in the order
+/// [`Env::step`] takes them alone, and no env reads another's state, so the result is bit for
+/// bit that of `L` separate steps.
+pub fn step_lane<E: Env, const L: usize>(mut envs: [&mut E; L], actions: [&[f32]; L], mut obs: [&mut [f32]; L]) -> [Transition; L] {
+    for (env, action) in envs.iter_mut().zip(actions) {
+        env.begin_step(action);
+    }
+    for k in 0..envs[0].cycles_per_step() {
+        let inputs: [RigInput; L] = std::array::from_fn(|l| envs[l].cycle_input());
+        // Array `map` runs in order, so the iterator pairs env l with input l.
+        let mut input = inputs.iter();
+        Drilling::cycles(envs.each_mut().map(|env| (env.core(), input.next().expect("one input per env"))));
+        for (env, obs) in envs.iter_mut().zip(obs.iter_mut()) {
+            let sample = *env.core().rig.last();
+            env.after_cycle(k, &sample, obs);
+        }
+    }
+    std::array::from_fn(|l| envs[l].end_step(obs[l]))
 }
