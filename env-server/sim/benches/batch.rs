@@ -1,4 +1,5 @@
-//! Batch stepping throughput: env-steps/s and haptic cycles/s at 1, 64, 1024 and 16384 envs.
+//! Batch stepping throughput: env-steps/s at 1, 64, 1024 and 16384 envs, and at 1024 envs on
+//! one thread against all of them (parallel efficiency = rate(N threads) / (N × rate(1))).
 //!
 //! `cargo bench -p osteodrill-sim --bench batch`. Each iteration is one batch step (one
 //! decision period of every env: 10 haptic cycles, 100 inner steps at the defaults); the
@@ -7,19 +8,32 @@
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use osteodrill_sim::{AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfig, Seeds, Task};
 
+fn warm<T: Task>(task: T, n: usize, action: &[f32]) -> (Batch<T>, Vec<f32>) {
+    let mut batch = Batch::new(task, n, 0, AutoresetMode::SameStep).unwrap();
+    batch.reset(Seeds::Base(0), None).unwrap();
+    let actions: Vec<f32> = action.iter().copied().cycle().take(n * action.len()).collect();
+    // Warm up past the first episode starts so resets are counted at their natural rate.
+    for _ in 0..20 {
+        batch.step(&actions).unwrap();
+    }
+    (batch, actions)
+}
+
 fn bench_task<T: Task>(c: &mut Criterion, name: &str, task: impl Fn() -> T, action: &[f32]) {
     let mut group = c.benchmark_group(name);
     group.sample_size(10);
     for &n in &[1usize, 64, 1024, 16384] {
-        let mut batch = Batch::new(task(), n, 0, AutoresetMode::SameStep).unwrap();
-        batch.reset(Seeds::Base(0), None).unwrap();
-        let actions: Vec<f32> = action.iter().copied().cycle().take(n * action.len()).collect();
-        // Warm up past the first episode starts so resets are counted at their natural rate.
-        for _ in 0..20 {
-            batch.step(&actions).unwrap();
-        }
+        let (mut batch, actions) = warm(task(), n, action);
         group.throughput(Throughput::Elements(n as u64));
         group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| b.iter(|| batch.step(&actions).unwrap()));
+    }
+    // Parallel efficiency: the same 1024 envs on 1 thread and on every core.
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    for threads in [1, cores] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let (mut batch, actions) = pool.install(|| warm(task(), 1024, action));
+        group.throughput(Throughput::Elements(1024));
+        group.bench_with_input(BenchmarkId::new("1024_envs_threads", threads), &threads, |b, _| b.iter(|| pool.install(|| batch.step(&actions).unwrap())));
     }
     group.finish();
 }

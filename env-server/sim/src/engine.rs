@@ -159,7 +159,7 @@ const MIN_ENVS_PER_TASK: usize = 8;
 
 /// Envs whose haptic cycles run side by side ([`step_lane`], [`crate::physics::Rig::step_cycles`]):
 /// enough independent chains to hide the latency of one env's serial inner loop.
-pub const LANES: usize = 4;
+pub const LANES: usize = 8;
 
 impl<T: Task> Batch<T> {
     /// `num_envs` envs of `task`, env i seeded `seed + i`; call [`Batch::reset`] first.

@@ -257,3 +257,72 @@ fn observations_stay_inside_the_declared_bounds() {
     check(Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 8, 0, AutoresetMode::SameStep).unwrap(), 1500, |t| feed_actions(8, t, 0));
     check(Batch::new(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), 4, 0, AutoresetMode::SameStep).unwrap(), 1500, |_| vec![0.0; 4]);
 }
+
+/// Every output of env `i` over `steps` steps, as bytes: obs, reward, flags, final obs when
+/// set, episode index and every info field.
+fn env_outputs<T: Task>(b: &Batch<T>, i: usize, out: &mut Vec<u8>) {
+    let v = b.view();
+    let len = v.obs.len() / b.num_envs();
+    out.extend(v.obs[i * len..(i + 1) * len].iter().flat_map(|x| x.to_le_bytes()));
+    out.extend(v.reward[i].to_le_bytes());
+    out.extend([v.terminated[i] as u8, v.truncated[i] as u8, v.final_mask[i] as u8]);
+    if v.final_mask[i] {
+        out.extend(v.final_obs[i * len..(i + 1) * len].iter().flat_map(|x| x.to_le_bytes()));
+    }
+    out.extend(v.episode[i].to_le_bytes());
+    out.extend(format!("{:?}", v.info[i]).bytes());
+}
+
+/// Env by env, a batch of `n` (whole lanes, a short lane, restarts inside lanes) against each
+/// env alone in a batch of one (which steps it by itself, not in a lane).
+fn lanes_match_envs_alone<T: Task>(task: impl Fn() -> T, n: usize, steps: usize, mode: AutoresetMode, action: impl Fn(usize, usize) -> Vec<f32>) {
+    let mut whole = Batch::new(task(), n, 50, mode).unwrap();
+    whole.reset(Seeds::Base(50), None).unwrap();
+    let mut alone: Vec<_> = (0..n).map(|i| Batch::new(task(), 1, 50 + i as u64, mode).unwrap()).collect();
+    let (mut got, mut want) = (vec![Vec::new(); n], vec![Vec::new(); n]);
+    let mut ends = 0;
+    for (i, b) in alone.iter_mut().enumerate() {
+        b.reset(Seeds::Base(50 + i as u64), None).unwrap();
+    }
+    for t in 0..steps {
+        // Env i starts a new episode at step 10 + 3i, so that episodes end at staggered steps.
+        let mask: Vec<bool> = (0..n).map(|i| t == 10 + 3 * i).collect();
+        if mask.contains(&true) {
+            whole.reset(Seeds::Continue, Some(&mask)).unwrap();
+            alone[(t - 10) / 3].reset(Seeds::Continue, None).unwrap();
+        }
+        whole.step(&(0..n).flat_map(|i| action(i, t)).collect::<Vec<_>>()).unwrap();
+        for (i, b) in alone.iter_mut().enumerate() {
+            b.step(&action(i, t)).unwrap();
+            env_outputs(&whole, i, &mut got[i]);
+            env_outputs(b, 0, &mut want[i]);
+            ends += usize::from(b.view().terminated[0] || b.view().truncated[0]);
+        }
+    }
+    for i in 0..n {
+        assert!(got[i] == want[i], "env {i} of {n} differs from the same env alone");
+    }
+    assert!(ends >= 3, "the run must end episodes inside lanes ({ends})");
+}
+
+#[test]
+fn lanes_step_bit_for_bit_as_each_env_alone() {
+    let n = 2 * osteodrill_sim::engine::LANES + 3;
+    // The lane kernel's branches the tasks reach: observer and PI controller, feed-rate
+    // (FeedControl) and thrust (Breakthrough) feed, torque sensor and reaction-torque
+    // observer. (Both tasks impose the trigger's position; tests/physics.rs has the torque mode.)
+    let mut variant = ModelConfig::default();
+    variant.slave.controller = osteodrill_sim::physics::params::VelocityController::Pi;
+    variant.haptic.sensing = osteodrill_sim::physics::params::TorqueSensing::Observer;
+    variant.feed_control.time_limit_s = 0.6;
+    for mut cfg in [ModelConfig::default(), variant] {
+        cfg.feed_control.time_limit_s = cfg.feed_control.time_limit_s.min(0.8);
+        let feed = || FeedControl::new(&cfg.physics(), &cfg.feed_control);
+        // Episodes of 80 and 60 steps (time limits), started at staggered steps.
+        let feed_action = |i: usize, t: usize| vec![if i % 3 == 0 { 1.0 } else { -0.3 + 0.1 * ((i + t) as f32 * 0.1).sin() }, 0.2 * (i % 4) as f32 - 0.3];
+        lanes_match_envs_alone(feed, n, 250, AutoresetMode::NextStep, feed_action);
+        lanes_match_envs_alone(feed, n, 120, AutoresetMode::SameStep, feed_action);
+        let drill = || Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector);
+        lanes_match_envs_alone(drill, n, 400, AutoresetMode::NextStep, |i, t| vec![f32::from(u8::from(t >= 40 + 25 * i))]);
+    }
+}

@@ -261,3 +261,67 @@ fn heating_follows_the_lumped_model() {
     assert!((b.temperature_c - want).abs() < 1e-5, "{} vs {want}", b.temperature_c);
     assert!(b.temperature_c > a.temperature_c);
 }
+
+#[test]
+fn rigs_stepped_together_are_bit_for_bit_rigs_stepped_alone() {
+    // Rig::step_cycles runs the inner loops of L rigs interleaved; each rig's sample must be
+    // the one it gets alone, in every mode of the kernel (torque trigger with its stops, both
+    // controllers, both feeds, both torque sensings), with rigs that differ in bone, input,
+    // hand and noise.
+    const L: usize = 4;
+    for (controller, sensing, feed) in [
+        (VelocityController::DisturbanceObserver, TorqueSensing::Sensor, osteodrill_sim::physics::params::FeedMode::Thrust),
+        (VelocityController::Pi, TorqueSensing::Observer, osteodrill_sim::physics::params::FeedMode::FeedRate),
+    ] {
+        let mut cfg = ModelConfig::default();
+        cfg.master.mode = MasterMode::Torque;
+        (cfg.slave.controller, cfg.haptic.sensing, cfg.feed.mode) = (controller, sensing, feed);
+        let physics = cfg.physics();
+        let bones: Vec<Bone> = (0..L as u64)
+            .map(|i| {
+                let mut b = Bone::new(&cfg.bit);
+                b.generate(&cfg.bone, &cfg.bit, &mut osteodrill_sim::episode_rng(i, 0));
+                b
+            })
+            .collect();
+        let make = || -> Vec<Rig> {
+            (0..L)
+                .map(|i| {
+                    let mut r = Rig::new(&physics);
+                    r.set_hand(1.0 + 0.5 * i as f64, 20.0 * i as f64);
+                    r
+                })
+                .collect()
+        };
+        let (mut together, mut alone) = (make(), make());
+        let rng = |i: usize| osteodrill_sim::episode_rng(100 + i as u64, 0);
+        let (mut rngs_t, mut rngs_a): (Vec<_>, Vec<_>) = ((0..L).map(rng).collect(), (0..L).map(rng).collect());
+        // Finger torques from a pull (lower stop) to a hard press (upper stop); thrust or feed
+        // rising; a load torque on one rig.
+        let input = |i: usize, k: usize| RigInput {
+            trigger: [-0.2, 0.05, 0.08, 1.0][i] * (1.0 + 0.1 * (k as f64 * 0.01).sin()),
+            feed: if feed == osteodrill_sim::physics::params::FeedMode::Thrust { 10.0 * (1 + i) as f64 } else { 1e-3 * (1 + i) as f64 },
+            load_torque_nm: if i == 2 { 0.02 } else { 0.0 },
+        };
+        for k in 0..1500 {
+            let inputs: Vec<RigInput> = (0..L).map(|i| input(i, k)).collect();
+            let [r0, r1, r2, r3] = &mut together[..] else { unreachable!() };
+            let [g0, g1, g2, g3] = &mut rngs_t[..] else { unreachable!() };
+            Rig::step_cycles([
+                (r0, &bones[0], &inputs[0], g0),
+                (r1, &bones[1], &inputs[1], g1),
+                (r2, &bones[2], &inputs[2], g2),
+                (r3, &bones[3], &inputs[3], g3),
+            ]);
+            for i in 0..L {
+                alone[i].step_cycle(&bones[i], &inputs[i], &mut rngs_a[i]);
+                let (a, b) = (together[i].last(), alone[i].last());
+                assert!(format!("{a:?}") == format!("{b:?}") && a.omega_s_rad_s.to_bits() == b.omega_s_rad_s.to_bits(), "rig {i} differs at cycle {k}: {a:?} vs {b:?}");
+            }
+        }
+        // The run went through what it is meant to test: both stops and cutting.
+        let theta: Vec<f64> = together.iter().map(|r| r.last().theta_m_rad).collect();
+        assert!(theta.contains(&0.0) && theta.contains(&cfg.master.theta_max_rad), "{theta:?}");
+        assert!(together.iter().any(|r| r.last().depth_m > 1e-3), "no rig reached the bone");
+    }
+}

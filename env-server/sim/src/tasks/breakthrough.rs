@@ -622,7 +622,10 @@ impl Env for BreakthroughEnv {
         RigInput { trigger, feed: push, load_torque_nm: 0.0 }
     }
 
-    fn after_cycle(&mut self, k: usize, s: &CycleSample, obs: &mut [f32]) {
+    fn after_cycle(&mut self, k: usize, obs: &mut [f32]) {
+        // A copy: a stop (below) writes to self.
+        let sample = *self.core.rig.last();
+        let s = &sample;
         self.write_row(&mut obs[k * SIGNALS..(k + 1) * SIGNALS], s);
         self.memory.cycle(s);
         self.step.thrust_sum += s.thrust_meas_n;

@@ -393,8 +393,8 @@ impl Env for FeedControlEnv {
         self.input
     }
 
-    fn after_cycle(&mut self, k: usize, s: &CycleSample, _obs: &mut [f32]) {
-        let (sums, safe) = (&mut self.sums, self.params.safe_thrust_n);
+    fn after_cycle(&mut self, k: usize, _obs: &mut [f32]) {
+        let (s, sums, safe) = (self.core.rig.last(), &mut self.sums, self.params.safe_thrust_n);
         if k == 0 {
             sums.first_thrust = s.thrust_meas_n;
         }

@@ -187,8 +187,8 @@ pub trait Env: Send {
     fn begin_step(&mut self, action: &[f32]);
     /// The rig's input for the next cycle of the step.
     fn cycle_input(&mut self) -> RigInput;
-    /// Takes the sample of cycle `k` of the step (0-based).
-    fn after_cycle(&mut self, k: usize, sample: &CycleSample, obs: &mut [f32]);
+    /// After cycle `k` of the step (0-based): its sample is the core's `rig.last()`.
+    fn after_cycle(&mut self, k: usize, obs: &mut [f32]);
     /// Ends the step: writes the observation and says what the step gave.
     fn end_step(&mut self, obs: &mut [f32]) -> Transition;
     /// The drilling core the cycles advance.
@@ -322,8 +322,7 @@ pub fn step_lane<E: Env, const L: usize>(mut envs: [&mut E; L], actions: [&[f32]
         let mut input = inputs.iter();
         Drilling::cycles(envs.each_mut().map(|env| (env.core(), input.next().expect("one input per env"))));
         for (env, obs) in envs.iter_mut().zip(obs.iter_mut()) {
-            let sample = *env.core().rig.last();
-            env.after_cycle(k, &sample, obs);
+            env.after_cycle(k, obs);
         }
     }
     std::array::from_fn(|l| envs[l].end_step(obs[l]))
