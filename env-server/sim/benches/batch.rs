@@ -31,7 +31,8 @@ fn bench_task<T: Task>(c: &mut Criterion, name: &str, task: impl Fn() -> T, acti
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     for threads in [1, cores] {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-        let (mut batch, actions) = pool.install(|| warm(task(), 1024, action));
+        let t = task();
+        let (mut batch, actions) = pool.install(move || warm(t, 1024, action));
         group.throughput(Throughput::Elements(1024));
         group.bench_with_input(BenchmarkId::new("1024_envs_threads", threads), &threads, |b, _| b.iter(|| pool.install(|| batch.step(&actions).unwrap())));
     }

@@ -8,6 +8,9 @@
 //! - **Validation first.** A request is checked whole before anything is stepped, so an
 //!   error leaves every env as it was.
 //! - **No allocation per step.** Buffers are allocated once; environments reuse their own.
+//! - **Lanes.** Envs are stepped [`LANES`] at a time, their haptic cycles side by side
+//!   ([`step_lane`]), so that a core overlaps several envs' serial inner loops; each env's
+//!   arithmetic is unchanged, so a lane gives the bits of its envs stepped one by one.
 
 use rayon::prelude::*;
 
