@@ -272,10 +272,11 @@ impl<T: Task> Batch<T> {
     }
 
     /// Steps the envs in `envs` with their actions (`actions` is the whole batch's, checked
-    /// by [`Batch::validate_step`] first). A step in chunks (`step_range` over consecutive
-    /// ranges) is bit for bit the step of the whole batch: each env's step reads and writes
-    /// only its own slot and outputs. The server steps large batches in chunks so that it can
-    /// stop between them (a deadline, a client gone) and interleave other sessions' work.
+    /// by [`Batch::validate_step`] first), in parallel on the current rayon pool. A step in
+    /// chunks (`step_range` over consecutive ranges) is bit for bit the step of the whole
+    /// batch: each env's step reads and writes only its own slot and outputs. The server steps
+    /// large batches in chunks so that it can stop between them (a deadline, a client gone)
+    /// and interleave other sessions' work.
     pub fn step_range(&mut self, actions: &[f32], envs: std::ops::Range<usize>) {
         let (obs_len, act_len, mode) = (self.obs_len, self.act_len, self.mode);
         let (a, b) = (envs.start, envs.end);
@@ -294,52 +295,29 @@ impl<T: Task> Batch<T> {
             .into_par_iter()
             .with_min_len(MIN_ENVS_PER_TASK.div_ceil(LANES))
             .for_each(|(slots, actions, obs, final_obs, reward, term, trunc, fmask, info, episode)| {
-                // An env that ended in next-step mode restarts instead of stepping.
-                let mut steps = [false; LANES];
-                for (l, slot) in slots.iter_mut().enumerate() {
-                    fmask[l] = false;
-                    steps[l] = slot.status == Status::Running;
-                    if slot.status == Status::Ended {
-                        // Only reachable in next-step mode (validation refuses it when disabled).
-                        episode[l] = slot.next_episode;
-                        info[l] = slot.start_episode(&mut obs[l * obs_len..(l + 1) * obs_len]);
-                        (reward[l], term[l], trunc[l]) = (0.0, false, false);
-                    }
-                }
-                let mut stepped = [None; LANES];
-                match <&mut [Slot<T::Env>; LANES]>::try_from(&mut *slots) {
-                    Ok(lane) if steps.iter().all(|&s| s) => {
-                        let mut obs = obs.chunks_exact_mut(obs_len);
-                        let envs = lane.each_mut().map(|s| &mut s.env);
-                        let acts = std::array::from_fn(|l| &actions[l * act_len..(l + 1) * act_len]);
-                        let outs = std::array::from_fn(|_| obs.next().expect("a full lane"));
-                        stepped = step_lane(envs, acts, outs).map(Some);
-                    }
-                    // A short lane (the end of the range) or one with an env restarted: one by one.
-                    _ => {
-                        for (l, ((slot, action), obs)) in slots.iter_mut().zip(actions.chunks_exact(act_len)).zip(obs.chunks_exact_mut(obs_len)).enumerate() {
-                            if steps[l] {
-                                stepped[l] = Some(slot.env.step(action, obs));
-                            }
-                        }
-                    }
-                }
-                for (l, (slot, t)) in slots.iter_mut().zip(stepped).enumerate() {
-                    let Some(t) = t else { continue };
-                    let (obs, final_obs) = (&mut obs[l * obs_len..(l + 1) * obs_len], &mut final_obs[l * obs_len..(l + 1) * obs_len]);
-                    (reward[l], term[l], trunc[l], info[l]) = (t.reward, t.terminated, t.truncated, t.info);
-                    if t.terminated || t.truncated {
-                        if mode == AutoresetMode::SameStep {
-                            final_obs.copy_from_slice(obs);
-                            fmask[l] = true;
-                            episode[l] = slot.next_episode;
-                            slot.start_episode(obs);
-                        } else {
-                            slot.status = Status::Ended;
-                        }
-                    }
-                }
+                step_lane_of_slots(mode, obs_len, act_len, slots, actions, Outs { obs, final_obs, reward, term, trunc, fmask, info, episode })
             });
+    }
+
+    /// [`Batch::step_range`] on the calling thread alone, touching no rayon pool (not even
+    /// the global one a parallel iterator would start outside a pool), with the same
+    /// results bit for bit: for a step too small to be worth handing to a pool.
+    pub fn step_range_serial(&mut self, actions: &[f32], envs: std::ops::Range<usize>) {
+        let (obs_len, act_len, mode) = (self.obs_len, self.act_len, self.mode);
+        for a in envs.clone().step_by(LANES) {
+            let b = (a + LANES).min(envs.end);
+            let outs = Outs {
+                obs: &mut self.obs[a * obs_len..b * obs_len],
+                final_obs: &mut self.final_obs[a * obs_len..b * obs_len],
+                reward: &mut self.reward[a..b],
+                term: &mut self.terminated[a..b],
+                trunc: &mut self.truncated[a..b],
+                fmask: &mut self.final_mask[a..b],
+                info: &mut self.info[a..b],
+                episode: &mut self.episode[a..b],
+            };
+            step_lane_of_slots(mode, obs_len, act_len, &mut self.slots[a..b], &actions[a * act_len..b * act_len], outs);
+        }
     }
 
     /// Checks a step's actions (count, finiteness, discrete values) and that every env can
@@ -371,6 +349,70 @@ impl<T: Task> Batch<T> {
     }
 }
 
+/// The outputs of up to [`LANES`] consecutive envs.
+struct Outs<'a> {
+    obs: &'a mut [f32],
+    final_obs: &'a mut [f32],
+    reward: &'a mut [f32],
+    term: &'a mut [bool],
+    trunc: &'a mut [bool],
+    fmask: &'a mut [bool],
+    info: &'a mut [StepInfo],
+    episode: &'a mut [u64],
+}
+
+/// Steps up to [`LANES`] consecutive envs (`slots`, with their `actions`): a full lane of
+/// running envs together ([`step_lane`]), otherwise one by one; an env that ended in
+/// next-step mode restarts instead, and a same-step autoreset restarts at once.
+fn step_lane_of_slots<E: Env>(mode: AutoresetMode, obs_len: usize, act_len: usize, slots: &mut [Slot<E>], actions: &[f32], out: Outs<'_>) {
+    let Outs { obs, final_obs, reward, term, trunc, fmask, info, episode } = out;
+    // An env that ended in next-step mode restarts instead of stepping.
+    let mut steps = [false; LANES];
+    for (l, slot) in slots.iter_mut().enumerate() {
+        fmask[l] = false;
+        steps[l] = slot.status == Status::Running;
+        if slot.status == Status::Ended {
+            // Only reachable in next-step mode (validation refuses it when disabled).
+            episode[l] = slot.next_episode;
+            info[l] = slot.start_episode(&mut obs[l * obs_len..(l + 1) * obs_len]);
+            (reward[l], term[l], trunc[l]) = (0.0, false, false);
+        }
+    }
+    let mut stepped = [None; LANES];
+    match <&mut [Slot<E>; LANES]>::try_from(&mut *slots) {
+        Ok(lane) if steps.iter().all(|&s| s) => {
+            let mut obs = obs.chunks_exact_mut(obs_len);
+            let envs = lane.each_mut().map(|s| &mut s.env);
+            let acts = std::array::from_fn(|l| &actions[l * act_len..(l + 1) * act_len]);
+            let outs = std::array::from_fn(|_| obs.next().expect("a full lane"));
+            stepped = step_lane(envs, acts, outs).map(Some);
+        }
+        // A short lane (the end of the range) or one with an env restarted: one by one.
+        _ => {
+            for (l, ((slot, action), obs)) in slots.iter_mut().zip(actions.chunks_exact(act_len)).zip(obs.chunks_exact_mut(obs_len)).enumerate() {
+                if steps[l] {
+                    stepped[l] = Some(slot.env.step(action, obs));
+                }
+            }
+        }
+    }
+    for (l, (slot, t)) in slots.iter_mut().zip(stepped).enumerate() {
+        let Some(t) = t else { continue };
+        let (obs, final_obs) = (&mut obs[l * obs_len..(l + 1) * obs_len], &mut final_obs[l * obs_len..(l + 1) * obs_len]);
+        (reward[l], term[l], trunc[l], info[l]) = (t.reward, t.terminated, t.truncated, t.info);
+        if t.terminated || t.truncated {
+            if mode == AutoresetMode::SameStep {
+                final_obs.copy_from_slice(obs);
+                fmask[l] = true;
+                episode[l] = slot.next_episode;
+                slot.start_episode(obs);
+            } else {
+                slot.status = Status::Ended;
+            }
+        }
+    }
+}
+
 /// A batch of any task, for callers that pick the task at run time (the server).
 pub trait AnyBatch: Send {
     fn spec(&self) -> &EnvSpec;
@@ -380,6 +422,7 @@ pub trait AnyBatch: Send {
     fn step(&mut self, actions: &[f32]) -> Result<(), SimError>;
     fn validate_step(&self, actions: &[f32]) -> Result<(), SimError>;
     fn step_range(&mut self, actions: &[f32], envs: std::ops::Range<usize>);
+    fn step_range_serial(&mut self, actions: &[f32], envs: std::ops::Range<usize>);
     fn view(&self) -> BatchView<'_>;
 }
 
@@ -404,6 +447,9 @@ impl<T: Task> AnyBatch for Batch<T> {
     }
     fn step_range(&mut self, actions: &[f32], envs: std::ops::Range<usize>) {
         Batch::step_range(self, actions, envs)
+    }
+    fn step_range_serial(&mut self, actions: &[f32], envs: std::ops::Range<usize>) {
+        Batch::step_range_serial(self, actions, envs)
     }
     fn view(&self) -> BatchView<'_> {
         Batch::view(self)
