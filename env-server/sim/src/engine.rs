@@ -265,10 +265,11 @@ impl<T: Task> Batch<T> {
     }
 
     /// Steps the envs in `envs` with their actions (`actions` is the whole batch's, checked
-    /// by [`Batch::validate_step`] first). A step in chunks (`step_range` over consecutive
-    /// ranges) is bit for bit the step of the whole batch: each env's step reads and writes
-    /// only its own slot and outputs. The server steps large batches in chunks so that it can
-    /// stop between them (a deadline, a client gone) and interleave other sessions' work.
+    /// by [`Batch::validate_step`] first), in parallel on the current rayon pool. A step in
+    /// chunks (`step_range` over consecutive ranges) is bit for bit the step of the whole
+    /// batch: each env's step reads and writes only its own slot and outputs. The server steps
+    /// large batches in chunks so that it can stop between them (a deadline, a client gone)
+    /// and interleave other sessions' work.
     pub fn step_range(&mut self, actions: &[f32], envs: std::ops::Range<usize>) {
         let (obs_len, act_len, mode) = (self.obs_len, self.act_len, self.mode);
         let (a, b) = (envs.start, envs.end);
@@ -287,32 +288,30 @@ impl<T: Task> Batch<T> {
             .into_par_iter()
             .with_min_len(MIN_ENVS_PER_TASK)
             .for_each(|(slot, action, obs, final_obs, reward, term, trunc, fmask, info, episode)| {
-                *fmask = false;
-                if slot.status == Status::Ended {
-                    // Only reachable in next-step mode (validation refuses it when disabled).
-                    *episode = slot.next_episode;
-                    *info = slot.start_episode(obs);
-                    *reward = 0.0;
-                    *term = false;
-                    *trunc = false;
-                    return;
-                }
-                let t = slot.env.step(action, obs);
-                *reward = t.reward;
-                *term = t.terminated;
-                *trunc = t.truncated;
-                *info = t.info;
-                if t.terminated || t.truncated {
-                    if mode == AutoresetMode::SameStep {
-                        final_obs.copy_from_slice(obs);
-                        *fmask = true;
-                        *episode = slot.next_episode;
-                        slot.start_episode(obs);
-                    } else {
-                        slot.status = Status::Ended;
-                    }
-                }
+                step_env(mode, slot, action, EnvOut { obs, final_obs, reward, term, trunc, fmask, info, episode })
             });
+    }
+
+    /// [`Batch::step_range`] on the calling thread alone, touching no rayon pool (not even
+    /// the global one a parallel iterator would start outside a pool), with the same
+    /// results bit for bit: for a step too small to be worth handing to a pool.
+    pub fn step_range_serial(&mut self, actions: &[f32], envs: std::ops::Range<usize>) {
+        let (obs_len, act_len, mode) = (self.obs_len, self.act_len, self.mode);
+        let (a, b) = (envs.start, envs.end);
+        let outs = self.obs[a * obs_len..b * obs_len]
+            .chunks_mut(obs_len)
+            .zip(self.final_obs[a * obs_len..b * obs_len].chunks_mut(obs_len))
+            .zip(&mut self.reward[a..b])
+            .zip(&mut self.terminated[a..b])
+            .zip(&mut self.truncated[a..b])
+            .zip(&mut self.final_mask[a..b])
+            .zip(&mut self.info[a..b])
+            .zip(&mut self.episode[a..b]);
+        for ((slot, action), (((((((obs, final_obs), reward), term), trunc), fmask), info), episode)) in
+            self.slots[a..b].iter_mut().zip(actions[a * act_len..b * act_len].chunks(act_len)).zip(outs)
+        {
+            step_env(mode, slot, action, EnvOut { obs, final_obs, reward, term, trunc, fmask, info, episode });
+        }
     }
 
     /// Checks a step's actions (count, finiteness, discrete values) and that every env can
@@ -344,6 +343,48 @@ impl<T: Task> Batch<T> {
     }
 }
 
+/// One env's outputs of a step.
+struct EnvOut<'a> {
+    obs: &'a mut [f32],
+    final_obs: &'a mut [f32],
+    reward: &'a mut f32,
+    term: &'a mut bool,
+    trunc: &'a mut bool,
+    fmask: &'a mut bool,
+    info: &'a mut StepInfo,
+    episode: &'a mut u64,
+}
+
+/// Steps one env (the step of [`Batch::step_range`] and [`Batch::step_range_serial`] alike).
+#[inline]
+fn step_env<E: Env>(mode: AutoresetMode, slot: &mut Slot<E>, action: &[f32], out: EnvOut<'_>) {
+    *out.fmask = false;
+    if slot.status == Status::Ended {
+        // Only reachable in next-step mode (validation refuses it when disabled).
+        *out.episode = slot.next_episode;
+        *out.info = slot.start_episode(out.obs);
+        *out.reward = 0.0;
+        *out.term = false;
+        *out.trunc = false;
+        return;
+    }
+    let t = slot.env.step(action, out.obs);
+    *out.reward = t.reward;
+    *out.term = t.terminated;
+    *out.trunc = t.truncated;
+    *out.info = t.info;
+    if t.terminated || t.truncated {
+        if mode == AutoresetMode::SameStep {
+            out.final_obs.copy_from_slice(out.obs);
+            *out.fmask = true;
+            *out.episode = slot.next_episode;
+            slot.start_episode(out.obs);
+        } else {
+            slot.status = Status::Ended;
+        }
+    }
+}
+
 /// A batch of any task, for callers that pick the task at run time (the server).
 pub trait AnyBatch: Send {
     fn spec(&self) -> &EnvSpec;
@@ -353,6 +394,7 @@ pub trait AnyBatch: Send {
     fn step(&mut self, actions: &[f32]) -> Result<(), SimError>;
     fn validate_step(&self, actions: &[f32]) -> Result<(), SimError>;
     fn step_range(&mut self, actions: &[f32], envs: std::ops::Range<usize>);
+    fn step_range_serial(&mut self, actions: &[f32], envs: std::ops::Range<usize>);
     fn view(&self) -> BatchView<'_>;
 }
 
@@ -377,6 +419,9 @@ impl<T: Task> AnyBatch for Batch<T> {
     }
     fn step_range(&mut self, actions: &[f32], envs: std::ops::Range<usize>) {
         Batch::step_range(self, actions, envs)
+    }
+    fn step_range_serial(&mut self, actions: &[f32], envs: std::ops::Range<usize>) {
+        Batch::step_range_serial(self, actions, envs)
     }
     fn view(&self) -> BatchView<'_> {
         Batch::view(self)

@@ -257,3 +257,38 @@ fn observations_stay_inside_the_declared_bounds() {
     check(Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 8, 0, AutoresetMode::SameStep).unwrap(), 1500, |t| feed_actions(8, t, 0));
     check(Batch::new(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), 4, 0, AutoresetMode::SameStep).unwrap(), 1500, |_| vec![0.0; 4]);
 }
+
+/// Every output of a batch's last step, as bytes (infos by their Debug form, which tells
+/// every float apart that differs in its bits but for NaN payloads).
+fn view_bytes(v: &osteodrill_sim::BatchView<'_>) -> Vec<u8> {
+    let mut out: Vec<u8> = v.obs.iter().chain(v.final_obs).chain(v.reward).flat_map(|x| x.to_le_bytes()).collect();
+    out.extend(v.terminated.iter().chain(v.truncated).chain(v.final_mask).map(|&x| x as u8));
+    out.extend(v.episode.iter().flat_map(|k| k.to_le_bytes()));
+    out.extend(format!("{:?}", v.info).into_bytes());
+    out
+}
+
+#[test]
+fn the_serial_step_is_the_parallel_step_bit_for_bit() {
+    // Breakthrough env i stops at step 300 + 50·i and its episode ends: both autoreset
+    // modes' reset branches run. The serial side is stepped in two ranges, the parallel one
+    // whole on a pool of two threads.
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    for mode in [AutoresetMode::SameStep, AutoresetMode::NextStep] {
+        let make = || {
+            let task = Breakthrough::new(&PhysicsParams::default(), &BreakthroughParams::default(), &DetectorParams::default());
+            let mut b = Batch::new(task, 11, 4, mode).unwrap();
+            b.reset(Seeds::Base(4), None).unwrap();
+            b
+        };
+        let (mut par, mut serial) = (make(), make());
+        for t in 0..900 {
+            let a: Vec<f32> = (0..11).map(|i| ((t >= 300 + 50 * i) as u8) as f32).collect();
+            pool.install(|| par.step_range(&a, 0..11));
+            serial.step_range_serial(&a, 0..4);
+            serial.step_range_serial(&a, 4..11);
+            assert_eq!(view_bytes(&par.view()), view_bytes(&serial.view()), "{mode:?}, step {t}");
+        }
+        assert!(par.view().episode.iter().all(|&k| k >= 1), "{mode:?}: every env should have ended an episode");
+    }
+}
