@@ -53,6 +53,13 @@ pub fn tensor<T: Element>(shape: Vec<u32>, values: impl ExactSizeIterator<Item =
 
 /// Decodes a float32 tensor that must have exactly `shape`, naming `field` in the error.
 pub fn decode_f32(t: Option<&proto::Tensor>, field: &str, shape: &[u32]) -> Result<Vec<f32>, ServiceError> {
+    let mut out = Vec::new();
+    decode_f32_into(t, field, shape, &mut out)?;
+    Ok(out)
+}
+
+/// [`decode_f32`] into `out` (cleared first; a buffer kept between steps allocates nothing).
+pub fn decode_f32_into(t: Option<&proto::Tensor>, field: &str, shape: &[u32], out: &mut Vec<f32>) -> Result<(), ServiceError> {
     let t = t.ok_or_else(|| ServiceError::invalid(field, "missing"))?;
     if t.dtype != DataType::Float32 as i32 {
         let got = DataType::try_from(t.dtype).map(|d| d.as_str_name().to_string()).unwrap_or_else(|_| t.dtype.to_string());
@@ -65,7 +72,9 @@ pub fn decode_f32(t: Option<&proto::Tensor>, field: &str, shape: &[u32]) -> Resu
     if t.data.len() != n * 4 {
         return Err(ServiceError::invalid(field, format!("shape {shape:?} needs {} bytes of float32, got {}", n * 4, t.data.len())));
     }
-    Ok(t.data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+    out.clear();
+    out.extend(t.data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])));
+    Ok(())
 }
 
 fn field(f: &FieldSpec, dtype: DataType) -> proto::Field {

@@ -143,6 +143,11 @@ struct ServeArgs {
     /// Turn gRPC server reflection off.
     #[arg(long)]
     no_reflection: bool,
+    /// Steps of a session whose whole-batch work (num_envs × inner steps per env-step) is at
+    /// most this run inline on the I/O thread that received them rather than on the
+    /// simulation pool: lower latency for one or a few envs. 0: every step on the pool.
+    #[arg(long, default_value_t = osteodrill_server::service::INLINE_STEP_WORK)]
+    inline_step_work: u64,
     /// Shut down (as on SIGTERM) when standard input reaches end-of-file: a parent that
     /// holds the other end of a pipe can never leave the server behind, even when it is
     /// killed with SIGKILL (as Ray kills its workers). The Python package starts every
@@ -259,6 +264,7 @@ fn serve(args: ServeArgs) -> Result<()> {
     if let Some(path) = &args.auth_token_file {
         config.auth = Auth::from_file(path)?;
     }
+    config.inline_step_work = in_range("inline-step-work", args.inline_step_work, 0, osteodrill_server::service::CHUNK_WORK)?;
     // A server anyone on the network can reach must know who its clients are.
     anyhow::ensure!(
         args.addr.ip().is_loopback() || config.auth.enabled() || args.insecure,

@@ -37,6 +37,9 @@ pub struct ServeConfig {
     pub reflection: bool,
     /// After a shutdown signal, how long open streams get before the server stops anyway.
     pub shutdown_grace: Duration,
+    /// Steps of at most this many inner steps run inline on a tokio worker
+    /// ([`crate::service::INLINE_STEP_WORK`], the default; at most `CHUNK_WORK`).
+    pub inline_step_work: u64,
 }
 
 impl Default for ServeConfig {
@@ -49,6 +52,7 @@ impl Default for ServeConfig {
             tls: None,
             reflection: true,
             shutdown_grace: Duration::from_secs(5),
+            inline_step_work: crate::service::INLINE_STEP_WORK,
         }
     }
 }
@@ -82,7 +86,7 @@ pub async fn serve(listener: TcpListener, config: ServeConfig, shutdown: impl Fu
     let sessions = Arc::new(Sessions::new(config.limits));
     let (down_tx, down_rx) = watch::channel(false);
     let down_rx_conns = down_rx.clone();
-    let service = OsteodrillService::new(sessions.clone(), pool, down_rx);
+    let service = OsteodrillService::new(sessions.clone(), pool, down_rx, config.inline_step_work);
 
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_serving::<OsteodrillServer<OsteodrillService>>().await;

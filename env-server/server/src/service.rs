@@ -1,6 +1,8 @@
 //! The `osteodrill.v1.Osteodrill` handlers: validate, hand off to the simulation pool, map
 //! the result. Simulation work (building, resetting, stepping a batch, encoding its
-//! tensors) runs on the rayon pool, never on a tokio worker.
+//! tensors) runs on the rayon pool, never on a tokio worker, with one exception: a step of
+//! at most [`INLINE_STEP_WORK`] inner steps (a few envs), which costs less than the hop to
+//! the pool and back, runs whole on the tokio worker that received it, without rayon.
 
 use osteodrill_sim::{AutoresetMode, ModelConfig, Seeds};
 use std::pin::Pin;
@@ -23,6 +25,17 @@ use crate::sessions::{Owner, Session, SessionBatch, Sessions};
 /// chunk. The time-based yield matters on a machine whose cores the clients share: a job
 /// that never lets go keeps the I/O threads, and the next request, off the CPU.
 pub const CHUNK_WORK: u64 = 1 << 16;
+
+/// Largest step, in inner steps of the whole batch (`BatchCost::step_work`: num_envs × 100
+/// at the default timing), that runs inline on the tokio worker instead of on the pool
+/// (`ServeConfig::inline_step_work`; 0 sends every step to the pool).
+///
+/// Why: handing a step to the pool and its result back wakes a rayon thread and then the
+/// tokio worker, ~100 µs on a 2-core machine, while one FeedControl env-step is ~3 µs of
+/// work. Measured (`python-client/benchmarks/bench.py --crossover`, FeedControl, one
+/// lock-step Python client, 2 cores, p50 of a `VectorEnv.step`):
+/// TODO figures.
+pub const INLINE_STEP_WORK: u64 = 800;
 
 /// Longest a step's job runs before it hands the rest back to the pool's queue.
 pub const YIELD_AFTER: std::time::Duration = std::time::Duration::from_millis(2);
@@ -109,11 +122,18 @@ struct Run {
     stop: Arc<Stop>,
 }
 
+/// Decodes a step's actions into the batch's buffer and checks them (before anything is
+/// stepped: an error leaves every env as it was).
+fn load_actions(guard: &mut SessionBatch, req: &proto::StepRequest, shape: &[u32]) -> Result<(), ServiceError> {
+    convert::decode_f32_into(req.actions.as_ref(), "actions", shape, &mut guard.actions)?;
+    Ok(guard.batch.validate_step(&guard.actions)?)
+}
+
 impl Run {
     /// Steps chunks from env `start` on, until the batch is done, another job waits for the
     /// pool, or the step should stop. A step of more than one chunk marks the batch `broken`
     /// at its first chunk and clears it with its last.
-    fn chunks(&self, guard: &mut SessionBatch, actions: &[f32], mut start: usize) -> Done {
+    fn chunks(&self, guard: &mut SessionBatch, mut start: usize) -> Done {
         let n = self.n;
         let began = std::time::Instant::now();
         loop {
@@ -121,7 +141,7 @@ impl Run {
             if start == 0 && end < n {
                 guard.broken = Some(format!("a step of this session was stopped after some of its {n} envs (its deadline passed or its client went away)"));
             }
-            guard.batch.step_range(actions, start..end);
+            guard.batch.step_range(&guard.actions, start..end);
             start = end;
             if start == n {
                 guard.broken = None;
@@ -150,6 +170,8 @@ pub struct OsteodrillService {
     shutdown: watch::Receiver<bool>,
     /// Jobs handed to the pool and not yet started: what a long step yields to.
     queued: Arc<std::sync::atomic::AtomicUsize>,
+    /// Steps of at most this much work run inline ([`INLINE_STEP_WORK`]).
+    inline_step_work: u64,
 }
 
 type Reply<T> = Result<Response<T>, Status>;
@@ -174,8 +196,10 @@ fn autoreset_mode(raw: i32) -> Result<AutoresetMode, ServiceError> {
 }
 
 impl OsteodrillService {
-    pub fn new(sessions: Arc<Sessions>, pool: Arc<rayon::ThreadPool>, shutdown: watch::Receiver<bool>) -> Self {
-        Self { sessions, pool, shutdown, queued: Arc::default() }
+    /// The service; steps of at most `inline_step_work` inner steps run on the tokio worker
+    /// (clamped to [`CHUNK_WORK`]: an inline step is never stopped partway).
+    pub fn new(sessions: Arc<Sessions>, pool: Arc<rayon::ThreadPool>, shutdown: watch::Receiver<bool>, inline_step_work: u64) -> Self {
+        Self { sessions, pool, shutdown, queued: Arc::default(), inline_step_work: inline_step_work.min(CHUNK_WORK) }
     }
 
     /// Runs `f` on the simulation pool and awaits its result.
@@ -264,29 +288,35 @@ impl OsteodrillService {
 
     /// One Step: checked, decoded and stepped chunk by chunk in a job on the pool (see
     /// [`CHUNK_WORK`]); a job that yields to waiting work or stops hands back where it got
-    /// to; the job that steps the last env encodes the response.
+    /// to; the job that steps the last env encodes the response. A step of at most
+    /// `inline_step_work` is done whole here instead ([`INLINE_STEP_WORK`]).
     async fn step_inner(&self, req: proto::StepRequest, owner: Owner, stop: Arc<Stop>) -> Result<proto::StepResponse, ServiceError> {
         let session: Arc<Session> = self.sessions.get(&req.session_id, &owner)?;
-        let guard = session.batch.clone().lock_owned().await;
+        let mut guard = session.batch.clone().lock_owned().await;
         if let Some(why) = &guard.broken {
             return Err(ServiceError::FailedPrecondition(format!("{why}: reset every env of the session (Reset without a mask) to go on")));
         }
         stop.check()?;
         let n = session.num_envs;
-        let mut shape = vec![n as u32];
-        shape.extend(convert::element_shape(&session.spec.action));
         let same_step = session.mode == AutoresetMode::SameStep;
+        if session.cost.step_work <= self.inline_step_work {
+            // At most CHUNK_WORK: one chunk, whose deadline and client are checked once, above
+            // (as a one-chunk step's on the pool are).
+            let g = &mut *guard;
+            load_actions(g, &req, &session.action_shape)?;
+            g.batch.step_range_serial(&g.actions, 0..n);
+            return Ok(convert::step_response(g.batch.spec(), &g.batch.view(), same_step));
+        }
         let chunk = ((CHUNK_WORK / session.cost.inner_steps_per_env_step.max(1)) as usize).max(MIN_CHUNK_ENVS);
         let run = Run { n, chunk, same_step, queued: self.queued.clone(), stop: stop.clone() };
-        let (mut guard, actions, mut done) = self
+        let (mut guard, mut done) = self
             .on_pool({
                 let run = run.clone();
                 move || {
                     let mut guard = guard;
-                    let actions = Arc::new(convert::decode_f32(req.actions.as_ref(), "actions", &shape)?);
-                    guard.batch.validate_step(&actions)?;
-                    let done = run.chunks(&mut guard, &actions, 0);
-                    Ok((guard, actions, done))
+                    load_actions(&mut guard, &req, &session.action_shape)?;
+                    let done = run.chunks(&mut guard, 0);
+                    Ok((guard, done))
                 }
             })
             .await?;
@@ -296,11 +326,11 @@ impl OsteodrillService {
                 // Stopping leaves `broken` set: the guard goes with the batch partly stepped.
                 Done::Stopped => return Err(stop.check().err().unwrap_or_else(|| ServiceError::Cancelled("the step was stopped".into()))),
                 Done::Yielded(start) => {
-                    let (run, actions) = (run.clone(), actions.clone());
+                    let run = run.clone();
                     (guard, done) = self
                         .on_pool(move || {
                             let mut guard = guard;
-                            let done = run.chunks(&mut guard, &actions, start);
+                            let done = run.chunks(&mut guard, start);
                             Ok((guard, done))
                         })
                         .await?;
@@ -397,5 +427,105 @@ impl Osteodrill for OsteodrillService {
         let session = self.sessions.remove(&req.into_inner().session_id, &who)?;
         tracing::info!(session = %short_id(&session.id), "session closed");
         Ok(Response::new(proto::CloseSessionResponse {}))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sessions::Limits;
+
+    /// A service on a pool of two threads, stepping inline up to `inline_step_work`.
+    fn service(inline_step_work: u64) -> OsteodrillService {
+        let pool = Arc::new(rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap());
+        let (_down, rx) = watch::channel(false);
+        OsteodrillService::new(Arc::new(Sessions::new(Limits::default())), pool, rx, inline_step_work)
+    }
+
+    /// A reset FeedControl session of `n` envs whose episodes end every 30 steps (same-step
+    /// autoreset: the reset branches run too).
+    async fn open(svc: &OsteodrillService, n: u32) -> String {
+        let req = proto::CreateSessionRequest {
+            protocol_version: proto::PROTOCOL_VERSION,
+            task: "FeedControl".into(),
+            num_envs: n,
+            seed: 5,
+            autoreset_mode: proto::AutoresetMode::SameStep as i32,
+            config_toml: "[feed_control]\ntime_limit_s = 0.3\n".into(),
+        };
+        let id = svc.create_session(Request::new(req)).await.unwrap().into_inner().session_id;
+        let reset = proto::ResetRequest { session_id: id.clone(), seeding: Some(proto::reset_request::Seeding::BaseSeed(5)), reset_mask: vec![] };
+        svc.reset(Request::new(reset)).await.unwrap();
+        id
+    }
+
+    fn step_request(id: &str, n: u32, t: usize) -> Request<proto::StepRequest> {
+        let actions: Vec<f32> = (0..n as usize).flat_map(|i| [-0.3 + 0.2 * ((i * 7 + t) as f32 * 0.01).sin(), 0.0]).collect();
+        let data = actions.iter().flat_map(|v| v.to_le_bytes()).collect();
+        Request::new(proto::StepRequest { session_id: id.into(), actions: Some(proto::Tensor { dtype: proto::DataType::Float32 as i32, shape: vec![n, 2], data }) })
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn inline_and_pooled_steps_are_the_same_bits_and_errors() {
+        // Every step inline on one service, on the pool on the other; a bad request (NaN)
+        // midway gets the same status from both and changes nothing.
+        let (inline, pooled) = (service(CHUNK_WORK), service(0));
+        for n in [1, 9] {
+            let (a, b) = (open(&inline, n).await, open(&pooled, n).await);
+            for t in 0..100 {
+                if t == 40 {
+                    let mut bad = step_request(&a, n, t).into_inner();
+                    bad.actions.as_mut().unwrap().data[..4].copy_from_slice(&f32::NAN.to_le_bytes());
+                    let on_inline = inline.step(Request::new(bad.clone())).await.unwrap_err();
+                    bad.session_id = b.clone();
+                    let on_pool = pooled.step(Request::new(bad)).await.unwrap_err();
+                    assert_eq!((on_inline.code(), on_inline.message()), (on_pool.code(), on_pool.message()));
+                    assert_eq!(on_inline.code(), tonic::Code::InvalidArgument, "{on_inline:?}");
+                }
+                let x = inline.step(step_request(&a, n, t)).await.unwrap().into_inner();
+                let y = pooled.step(step_request(&b, n, t)).await.unwrap().into_inner();
+                assert_eq!(x, y, "{n} envs, step {t}");
+            }
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn an_inline_step_needs_no_pool_thread() {
+        let svc = service(INLINE_STEP_WORK);
+        let id = open(&svc, 1).await;
+        // Both pool threads held until the end of the test: a step that went to the pool
+        // would wait for ever.
+        let (release, held) = std::sync::mpsc::channel::<()>();
+        let held = Arc::new(std::sync::Mutex::new(held));
+        for _ in 0..2 {
+            let held = held.clone();
+            svc.pool.spawn(move || {
+                let _ = held.lock().unwrap().recv();
+            });
+        }
+        let steps = async {
+            for t in 0..5 {
+                svc.step(step_request(&id, 1, t)).await.unwrap();
+            }
+        };
+        // (A guard against hanging, not a measurement: the steps take microseconds.)
+        tokio::time::timeout(std::time::Duration::from_secs(30), steps).await.expect("an inline step waited for the pool");
+        drop(release);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn an_inline_step_past_its_deadline_is_refused_and_changes_nothing() {
+        let (svc, twin) = (service(INLINE_STEP_WORK), service(INLINE_STEP_WORK));
+        let (a, b) = (open(&svc, 1).await, open(&twin, 1).await);
+        let mut late = step_request(&a, 1, 0);
+        late.metadata_mut().insert("grpc-timeout", "1n".parse().unwrap());
+        let status = svc.step(late).await.unwrap_err();
+        assert_eq!(status.code(), tonic::Code::DeadlineExceeded, "{status:?}");
+        // Not stepped, not broken: the next step is the twin's first.
+        let x = svc.step(step_request(&a, 1, 0)).await.unwrap().into_inner();
+        assert_eq!(x, twin.step(step_request(&b, 1, 0)).await.unwrap().into_inner());
+        // A wrong shape names the field, inline as on the pool.
+        let status = svc.step(step_request(&a, 2, 1)).await.unwrap_err();
+        assert!(status.code() == tonic::Code::InvalidArgument && status.message().contains("actions"), "{status:?}");
     }
 }

@@ -83,6 +83,8 @@ pub struct Owner(pub [u8; 32]);
 pub struct SessionBatch {
     // (Debug by hand below: the batch is a trait object.)
     pub batch: Box<dyn AnyBatch>,
+    /// The last step's actions, decoded (kept: a step allocates no buffer for them).
+    pub actions: Vec<f32>,
     /// Set while a step runs in chunks and left set if it is stopped between them (a
     /// deadline, a client gone): the batch is then partly stepped, and only a full reset
     /// makes it consistent again.
@@ -97,6 +99,8 @@ pub struct Session {
     pub num_envs: usize,
     pub mode: AutoresetMode,
     pub spec: osteodrill_sim::EnvSpec,
+    /// The shape a Step's actions must have: `[num_envs, *action element shape]`.
+    pub action_shape: Vec<u32>,
     pub config_toml: String,
     pub cost: BatchCost,
     pub batch: Arc<Mutex<SessionBatch>>,
@@ -221,15 +225,18 @@ impl Sessions {
     pub fn insert(&self, reservation: Reservation, batch: Box<dyn AnyBatch>, config_toml: String, owner: Owner, cost: BatchCost) -> Arc<Session> {
         // 128 bits from the thread-local CSPRNG (ChaCha12 seeded by the OS).
         let id = format!("{:032x}", rand::random::<u128>());
+        let action_shape: Vec<u32> = std::iter::once(batch.num_envs() as u32).chain(crate::convert::element_shape(&batch.spec().action)).collect();
+        let actions = Vec::with_capacity(action_shape.iter().map(|&d| d as usize).product());
         let session = Arc::new(Session {
             id: id.clone(),
             owner,
             num_envs: batch.num_envs(),
             mode: batch.mode(),
             spec: batch.spec().clone(),
+            action_shape,
             config_toml,
             cost,
-            batch: Arc::new(Mutex::new(SessionBatch { batch, broken: None })),
+            batch: Arc::new(Mutex::new(SessionBatch { batch, actions, broken: None })),
             last_used_ms: AtomicU64::new(self.now_ms()),
         });
         let mut map = self.map.write().expect("session map lock");

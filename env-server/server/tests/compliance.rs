@@ -247,6 +247,19 @@ async fn through_the_server_equals_in_process_bit_for_bit() {
 }
 
 #[tokio::test]
+async fn a_one_env_session_is_env_0_of_a_large_one_bit_for_bit() {
+    // A small session's step runs inline on the I/O thread, a large one's on the pool (at
+    // this server's defaults): env 0 must not tell them apart.
+    let server = Server::any();
+    let mut c = server.client().await;
+    let one = feed_trajectory(&mut c, 1, 21, 150).await;
+    let many = feed_trajectory(&mut c, 64, 21, 150).await;
+    for (t, (a, b)) in one.iter().zip(&many).enumerate() {
+        assert_eq!((&a.0[..], a.1[0], a.2[0]), (&b.0[..a.0.len()], b.1[0], b.2[0]), "step {t}");
+    }
+}
+
+#[tokio::test]
 async fn stream_equals_unary() {
     let server = Server::any();
     let mut c = server.client().await;
@@ -414,6 +427,18 @@ async fn same_results_with_one_and_two_threads() {
     let a = feed_trajectory(&mut one.client().await, 9, 77, 150).await;
     let b = feed_trajectory(&mut two.client().await, 9, 77, 150).await;
     assert_eq!(a, b);
+}
+
+#[tokio::test]
+async fn inline_and_pooled_steps_are_the_same_bits() {
+    let (inline, pooled) = (Server::start(&["--inline-step-work", "65536"]), Server::start(&["--inline-step-work", "0"]));
+    let (mut a, mut b) = (inline.client().await, pooled.client().await);
+    for n in [1, 9] {
+        assert_eq!(feed_trajectory(&mut a, n, 3, 120).await, feed_trajectory(&mut b, n, 3, 120).await, "{n} envs");
+    }
+    // Past a chunk's work a step would be held on an I/O thread too long to stop in time.
+    let refused = Command::new(env!("CARGO_BIN_EXE_osteodrill-server")).args(["serve", "--inline-step-work", "65537"]).output().unwrap();
+    assert!(!refused.status.success() && String::from_utf8_lossy(&refused.stderr).contains("--inline-step-work"));
 }
 
 #[tokio::test]
