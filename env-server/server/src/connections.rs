@@ -1,7 +1,7 @@
-//! The connections a server accepts: at most `max_connections` at once (one more is closed
-//! at once), each with TCP keepalive, closed if it sends nothing within the handshake
-//! timeout (a socket held open without speaking HTTP/2) or if it has had no call in
-//! progress for the idle timeout.
+//! The connections a server accepts, over TCP or a Unix-domain socket alike: at most
+//! `max_connections` at once (one more is closed at once), closed if it sends nothing within
+//! the handshake timeout (a socket held open without speaking HTTP/2) or if it has had no
+//! call in progress for the idle timeout; a TCP one also with TCP keepalive and no Nagle.
 //!
 //! On shutdown, a connection with no call in progress is closed at once (one in a call gets
 //! the graceful GOAWAY and the grace period), so idle sockets do not hold the exit up.
@@ -19,7 +19,7 @@ use std::sync::Arc;
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
-use tokio::net::{TcpListener, TcpStream};
+use tokio::net::{TcpStream, UnixStream};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 use tokio::time::Sleep;
 use tokio_stream::{Stream, StreamExt};
@@ -88,9 +88,29 @@ impl Drop for CallGuard {
     }
 }
 
+/// A stream socket the server accepts connections on.
+pub trait Socket: AsyncRead + AsyncWrite + Unpin + Send + std::fmt::Debug + 'static {
+    /// Sets the socket's options once it is accepted.
+    fn configure(&self) {}
+}
+
+impl Socket for TcpStream {
+    fn configure(&self) {
+        // TCP_NODELAY: lock-step clients send small messages and wait for the answer;
+        // Nagle's algorithm with delayed ACKs would add ~40 ms to every round trip.
+        let _ = self.set_nodelay(true);
+        let keepalive = socket2::TcpKeepalive::new().with_time(Duration::from_secs(60)).with_interval(Duration::from_secs(10));
+        let _ = socket2::SockRef::from(self).set_tcp_keepalive(&keepalive);
+    }
+}
+
+/// A local socket has neither Nagle's algorithm nor keepalive: a peer that stops answering
+/// is found by the HTTP/2 pings, a peer that exits closes it.
+impl Socket for UnixStream {}
+
 /// An accepted connection under the limits.
-pub struct Conn {
-    io: TcpStream,
+pub struct Conn<S> {
+    io: S,
     activity: Activity,
     limits: ConnLimits,
     spoke: bool,
@@ -102,13 +122,13 @@ pub struct Conn {
     _permit: OwnedSemaphorePermit,
 }
 
-impl std::fmt::Debug for Conn {
+impl<S: std::fmt::Debug> std::fmt::Debug for Conn<S> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Conn").field("io", &self.io).field("spoke", &self.spoke).finish_non_exhaustive()
     }
 }
 
-impl Conn {
+impl<S> Conn<S> {
     /// Err(TimedOut) when the connection is to be closed; otherwise re-arms the timer.
     fn poll_timeout(&mut self, cx: &mut Context<'_>) -> io::Result<()> {
         if !self.shutting_down && self.down.as_mut().poll(cx).is_ready() {
@@ -132,7 +152,7 @@ impl Conn {
     }
 }
 
-impl AsyncRead for Conn {
+impl<S: AsyncRead + Unpin> AsyncRead for Conn<S> {
     fn poll_read(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<io::Result<()>> {
         let before = buf.filled().len();
         match Pin::new(&mut self.io).poll_read(cx, buf) {
@@ -154,7 +174,7 @@ impl AsyncRead for Conn {
     }
 }
 
-impl AsyncWrite for Conn {
+impl<S: AsyncWrite + Unpin> AsyncWrite for Conn<S> {
     fn poll_write(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<io::Result<usize>> {
         Pin::new(&mut self.io).poll_write(cx, buf)
     }
@@ -172,17 +192,21 @@ impl AsyncWrite for Conn {
     }
 }
 
-impl tonic::transport::server::Connected for Conn {
+impl<S> tonic::transport::server::Connected for Conn<S> {
     type ConnectInfo = Activity;
     fn connect_info(&self) -> Activity {
         self.activity.clone()
     }
 }
 
-/// The accepted connections of `listener`, within `limits`.
-pub fn incoming(listener: TcpListener, limits: ConnLimits, shutdown: tokio::sync::watch::Receiver<bool>) -> impl Stream<Item = io::Result<Conn>> {
+/// The connections `accepted` (a listener's stream of sockets), within `limits`.
+pub fn incoming<S: Socket>(
+    accepted: impl Stream<Item = io::Result<S>>,
+    limits: ConnLimits,
+    shutdown: tokio::sync::watch::Receiver<bool>,
+) -> impl Stream<Item = io::Result<Conn<S>>> {
     let permits = Arc::new(Semaphore::new(limits.max_connections));
-    tokio_stream::wrappers::TcpListenerStream::new(listener).filter_map(move |accepted| {
+    accepted.filter_map(move |accepted| {
         let io = match accepted {
             Ok(io) => io,
             // A failed accept (e.g. the peer reset first) is not the server's failure.
@@ -195,11 +219,7 @@ pub fn incoming(listener: TcpListener, limits: ConnLimits, shutdown: tokio::sync
             tracing::warn!(max_connections = limits.max_connections, "connection refused: max_connections are open");
             return None; // dropping the stream closes it
         };
-        // TCP_NODELAY: lock-step clients send small messages and wait for the answer;
-        // Nagle's algorithm with delayed ACKs would add ~40 ms to every round trip.
-        let _ = io.set_nodelay(true);
-        let keepalive = socket2::TcpKeepalive::new().with_time(Duration::from_secs(60)).with_interval(Duration::from_secs(10));
-        let _ = socket2::SockRef::from(&io).set_tcp_keepalive(&keepalive);
+        io.configure();
         let check = Box::pin(tokio::time::sleep(limits.handshake_timeout));
         let mut rx = shutdown.clone();
         let down = Box::pin(async move {

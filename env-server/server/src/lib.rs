@@ -14,4 +14,4 @@ pub mod service;
 pub mod sessions;
 pub mod wire_status;
 
-pub use serve::{serve, ServeConfig};
+pub use serve::{serve, Listener, ServeConfig, UnixSocket};

@@ -6,7 +6,8 @@
 //!
 //! - `osteodrill-server validate --out DIR [--bones N]` (the validation report)
 //!
-//! - `osteodrill-server serve --addr 127.0.0.1:50051 --threads N` (the gRPC environment server)
+//! - `osteodrill-server serve --addr 127.0.0.1:50051 --threads N` (the gRPC environment server;
+//!   `--uds DIR/osteodrill.sock` serves a Unix-domain socket instead)
 //!
 //! `scenario` takes `--config FILE.toml` to override model parameters; a session gets its
 //! configuration over the wire.
@@ -89,6 +90,11 @@ struct ServeArgs {
     /// Any other address needs --auth-token-file (or --insecure).
     #[arg(long, default_value = "127.0.0.1:50051")]
     addr: SocketAddr,
+    /// Serve on a Unix-domain socket at this path instead of --addr (local clients only;
+    /// grpcio's address for it is `unix:PATH`). Its directory must be private (0700; created
+    /// if missing); the socket is made 0600 and removed when the server stops.
+    #[arg(long, conflicts_with = "addr")]
+    uds: Option<PathBuf>,
     /// Simulation threads (results do not depend on it). Default: the number of cores.
     #[arg(long)]
     threads: Option<usize>,
@@ -265,9 +271,10 @@ fn serve(args: ServeArgs) -> Result<()> {
         config.auth = Auth::from_file(path)?;
     }
     config.inline_step_work = in_range("inline-step-work", args.inline_step_work, 0, osteodrill_server::service::CHUNK_WORK)?;
-    // A server anyone on the network can reach must know who its clients are.
+    // A server anyone on the network can reach must know who its clients are (a Unix socket
+    // is reached from this machine only, by its owner: 0600).
     anyhow::ensure!(
-        args.addr.ip().is_loopback() || config.auth.enabled() || args.insecure,
+        args.uds.is_some() || args.addr.ip().is_loopback() || config.auth.enabled() || args.insecure,
         "refusing to serve {} without --auth-token-file: any client that reaches a non-loopback address could use or close any session. Give a token file (and --tls-cert/--tls-key), or --insecure if the network is yours alone",
         args.addr
     );
@@ -276,8 +283,18 @@ fn serve(args: ServeArgs) -> Result<()> {
     // its own rayon pool.
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     runtime.block_on(async move {
-        let listener = tokio::net::TcpListener::bind(args.addr).await.with_context(|| format!("binding {}", args.addr))?;
-        let addr = listener.local_addr()?;
+        // `addr` is the address a client dials: host:port, or unix:PATH (grpcio's form).
+        let (listener, addr): (osteodrill_server::Listener, String) = match &args.uds {
+            Some(path) => {
+                let socket = osteodrill_server::UnixSocket::bind(path)?;
+                (socket.into(), format!("unix:{}", path.display()))
+            }
+            None => {
+                let listener = tokio::net::TcpListener::bind(args.addr).await.with_context(|| format!("binding {}", args.addr))?;
+                let addr = listener.local_addr()?.to_string();
+                (listener.into(), addr)
+            }
+        };
         tracing::info!(%addr, threads = config.threads, tls = config.tls.is_some(), tokens = config.auth.enabled(), "serving osteodrill.v1");
         // The machine-readable line clients (the Python package, the tests) wait for.
         println!("osteodrill-server listening on {addr}");

@@ -1,11 +1,15 @@
 //! Running the service: the simulation pool, health, reflection, the reaper, and graceful
-//! shutdown.
+//! shutdown, on a TCP port or a Unix-domain socket (one server built the same way for both).
 
 use std::future::Future;
+use std::io;
+use std::os::unix::fs::{DirBuilderExt, FileTypeExt, PermissionsExt};
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
-use tokio::net::TcpListener;
+use tokio::net::{TcpListener, UnixListener};
 use tokio::sync::watch;
+use tokio_stream::wrappers::{TcpListenerStream, UnixListenerStream};
 
 use crate::auth::Auth;
 use crate::connections::{self, ConnLimits};
@@ -67,10 +71,96 @@ pub enum ServeError {
     Transport(#[from] tonic::transport::Error),
 }
 
-/// Serves on `listener` until `shutdown` completes, then stops gracefully: new calls are
-/// refused, in-flight calls finish, open streams end with UNAVAILABLE, and after
-/// `shutdown_grace` whatever is left is dropped.
-pub async fn serve(listener: TcpListener, config: ServeConfig, shutdown: impl Future<Output = ()> + Send + 'static) -> Result<(), ServeError> {
+/// Where a server listens.
+#[derive(Debug)]
+pub enum Listener {
+    Tcp(TcpListener),
+    Unix(UnixSocket),
+}
+
+impl From<TcpListener> for Listener {
+    fn from(l: TcpListener) -> Self {
+        Listener::Tcp(l)
+    }
+}
+
+impl From<UnixSocket> for Listener {
+    fn from(l: UnixSocket) -> Self {
+        Listener::Unix(l)
+    }
+}
+
+/// A Unix-domain socket listening at a path in a private directory, readable and writable
+/// by its owner alone (0600); the socket file is removed when this is dropped (the server
+/// stopped, gracefully or with an error; a SIGKILL leaves it, and the next bind replaces it).
+///
+/// The socket is only as private as the directory it is in (between `bind` and `chmod`
+/// it has the umask's mode), so the directory must not be open to group or others.
+#[derive(Debug)]
+pub struct UnixSocket {
+    listener: UnixListener,
+    remove: RemoveOnDrop,
+}
+
+/// Removes a file when dropped.
+#[derive(Debug)]
+struct RemoveOnDrop(PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+impl UnixSocket {
+    /// Binds `path`. Its directory is created (0700) if missing, and must otherwise be
+    /// private (no group or other permission bits). A socket already at `path` that no
+    /// server answers on (one left by a killed server) is replaced; anything else there is an
+    /// error. Must be called within a tokio runtime.
+    pub fn bind(path: &Path) -> io::Result<Self> {
+        let fail = |why: String| io::Error::other(format!("--uds {}: {why}", path.display()));
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        if !dir.exists() {
+            std::fs::DirBuilder::new().recursive(true).mode(0o700).create(dir).map_err(|e| fail(format!("creating its directory: {e}")))?;
+        }
+        let mode = std::fs::metadata(dir).map_err(|e| fail(format!("reading its directory: {e}")))?.permissions().mode();
+        if mode & 0o077 != 0 {
+            return Err(fail(format!(
+                "its directory {} has mode {:04o}, open to other users: put the socket in a private directory (0700, e.g. one made by `mktemp -d`)",
+                dir.display(),
+                mode & 0o7777
+            )));
+        }
+        match std::fs::symlink_metadata(path) {
+            Err(e) if e.kind() == io::ErrorKind::NotFound => {}
+            Err(e) => return Err(fail(e.to_string())),
+            Ok(m) if !m.file_type().is_socket() => return Err(fail("exists and is not a socket".into())),
+            Ok(_) => match std::os::unix::net::UnixStream::connect(path) {
+                Ok(_) => return Err(fail("a server is listening there already".into())),
+                // Nobody answers: a socket left by a server that was killed.
+                Err(_) => std::fs::remove_file(path).map_err(|e| fail(format!("removing the stale socket: {e}")))?,
+            },
+        }
+        let listener = UnixListener::bind(path).map_err(|e| fail(format!("binding: {e}")))?;
+        let remove = RemoveOnDrop(path.to_path_buf());
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).map_err(|e| fail(format!("setting its mode: {e}")))?;
+        Ok(Self { listener, remove })
+    }
+
+    /// The socket's path.
+    pub fn path(&self) -> &Path {
+        &self.remove.0
+    }
+}
+
+/// Serves on `listener` (a [`TcpListener`] or a [`UnixSocket`]) until `shutdown` completes,
+/// then stops gracefully: new calls are refused, in-flight calls finish, open streams end
+/// with UNAVAILABLE, and after `shutdown_grace` whatever is left is dropped. Both transports
+/// get the same service, layers, limits, health and reflection.
+pub async fn serve(listener: impl Into<Listener>, config: ServeConfig, shutdown: impl Future<Output = ()> + Send + 'static) -> Result<(), ServeError> {
     let pool = Arc::new(
         rayon::ThreadPoolBuilder::new()
             .num_threads(config.threads)
@@ -131,10 +221,16 @@ pub async fn serve(listener: TcpListener, config: ServeConfig, shutdown: impl Fu
         .add_optional_service(config.reflection.then(|| reflection().build_v1()).transpose()?)
         .add_optional_service(config.reflection.then(|| reflection().build_v1alpha()).transpose()?)
         .add_service(svc);
-    let incoming = connections::incoming(listener, config.connections, down_rx_conns);
-    let server = tokio::spawn(router.serve_with_incoming_shutdown(incoming, async {
+    let stopped = async {
         let _ = stop_rx.await;
-    }));
+    };
+    // The socket file is held until this returns: it goes when the server does.
+    let (server, _socket_file) = match listener.into() {
+        Listener::Tcp(l) => (tokio::spawn(router.serve_with_incoming_shutdown(connections::incoming(TcpListenerStream::new(l), config.connections, down_rx_conns), stopped)), None),
+        Listener::Unix(UnixSocket { listener, remove }) => {
+            (tokio::spawn(router.serve_with_incoming_shutdown(connections::incoming(UnixListenerStream::new(listener), config.connections, down_rx_conns), stopped)), Some(remove))
+        }
+    };
     shutdown.await;
     tracing::info!("shutting down");
     reporter.set_not_serving::<OsteodrillServer<OsteodrillService>>().await;
