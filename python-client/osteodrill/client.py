@@ -18,7 +18,7 @@ import os
 import pathlib
 import queue
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import grpc
@@ -54,6 +54,25 @@ def decode(t: pb.Tensor, writable: bool = False) -> np.ndarray:
     return a.copy() if writable else a
 
 
+class _Layout:
+    """The dtype and shape the wire contract gives one of a step's tensors (``obs``,
+    ``reward``, ...): decoding it needs neither read from the message."""
+
+    __slots__ = ("code", "dtype", "shape", "nbytes")
+
+    def __init__(self, code: int, shape: tuple[int, ...]):
+        self.code, self.dtype, self.shape = code, _DTYPES[code], shape
+        self.nbytes = self.dtype.itemsize * int(np.prod(shape, dtype=np.int64))
+
+    def decode(self, t: pb.Tensor, writable: bool = False) -> np.ndarray:
+        """:func:`decode` of ``t``, which has this layout (anything else goes to :func:`decode`)."""
+        data = t.data
+        if t.dtype != self.code or len(data) != self.nbytes:
+            return decode(t, writable)
+        # A bytearray copy is a writable buffer: one copy, no read-only array in between.
+        return np.frombuffer(bytearray(data) if writable else data, self.dtype).reshape(self.shape)
+
+
 def encode_f32(a: np.ndarray) -> pb.Tensor:
     a = np.ascontiguousarray(a, dtype="<f4")
     return pb.Tensor(dtype=pb.DATA_TYPE_FLOAT32, shape=list(a.shape), data=a.tobytes())
@@ -77,15 +96,122 @@ def config_toml(config: str | Mapping[str, Any] | None) -> str:
     return tomli_w.dumps(plain(dict(config)))
 
 
+class _Pending:
+    """The value of an info field not decoded yet (never handed out: see :class:`LazyInfo`)."""
+
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        return "<not decoded>"
+
+
+_PENDING = _Pending()
+
+
+class LazyInfo(dict):
+    """A step's infos: a ``dict`` whose values are decoded when first read.
+
+    Decoding every info field (17 of them, each a numpy view or a Python scalar) costs more
+    than the rest of a small step's Python work; most callers read a few fields or none. The
+    keys are there from the start, in the spec's order (``in``, ``len``, iteration and
+    ``keys()`` decode nothing); a value is decoded by ``fetch(name)`` on its first read
+    (``info[name]``, ``get``) and kept. Whatever hands out many values at once (``items()``,
+    ``values()``, ``copy()``, ``==``, ``repr``, ``|``, ``dict(info)``, pickling) decodes
+    the rest first, so it sees exactly what eager decoding gave. It is a ``dict`` (Gymnasium's
+    checker requires one) and can be written to like one (wrappers add ``"episode"``).
+
+    Args:
+        names: the keys whose values ``fetch`` gives, in order.
+        fetch: decodes the value of one of ``names``.
+        eager: further keys with their values, after ``names``.
+    """
+
+    __slots__ = ("_fetch",)
+
+    def __init__(self, names: Iterable[str] = (), fetch: Callable[[str], Any] | None = None, eager: Mapping[str, Any] | None = None):
+        dict.__init__(self, dict.fromkeys(names, _PENDING))
+        if eager:
+            dict.update(self, eager)
+        self._fetch = fetch
+
+    def __getitem__(self, key):
+        value = dict.__getitem__(self, key)
+        if value is _PENDING:
+            value = self._fetch(key)
+            dict.__setitem__(self, key, value)
+        return value
+
+    def get(self, key, default=None):
+        return self[key] if key in self else default
+
+    def pending(self) -> list[str]:
+        """The names not decoded yet."""
+        return [k for k, v in dict.items(self) if v is _PENDING]
+
+    def _decode_all(self) -> "LazyInfo":
+        for key in self.pending():
+            self[key]
+        return self
+
+    # A Python-level __iter__ also makes dict(info), {**info} and dict.update(info) go through
+    # keys() and __getitem__ (CPython copies a dict subclass's storage directly only when
+    # it keeps dict's own iterator), so they never see a pending value.
+    def __iter__(self):
+        return dict.__iter__(self)
+
+    def items(self):
+        return dict.items(self._decode_all())
+
+    def values(self):
+        return dict.values(self._decode_all())
+
+    def copy(self) -> dict:
+        return dict(self._decode_all())
+
+    def pop(self, key, *default):
+        if key in self:
+            self[key]
+        return dict.pop(self, key, *default)
+
+    def popitem(self):
+        return dict.popitem(self._decode_all())
+
+    def setdefault(self, key, default=None):
+        return self[key] if key in self else dict.setdefault(self, key, default)
+
+    def __eq__(self, other):
+        if isinstance(other, LazyInfo):
+            other._decode_all()
+        return dict.__eq__(self._decode_all(), other)
+
+    def __ne__(self, other):
+        eq = self.__eq__(other)
+        return eq if eq is NotImplemented else not eq
+
+    __hash__ = None
+
+    def __or__(self, other):
+        return dict.__or__(self._decode_all(), other)
+
+    def __repr__(self) -> str:
+        return dict.__repr__(self._decode_all())
+
+    def __reduce__(self):
+        # A copy or a pickle is a plain dict of the decoded values (fetch reads a message
+        # that does not travel).
+        return (dict, (self.copy(),))
+
+
 @dataclasses.dataclass(frozen=True)
 class StepResult:
-    """One batched step. Arrays are env-major; ``info`` maps ground-truth names to arrays."""
+    """One batched step. Arrays are env-major; ``info`` maps ground-truth names to arrays
+    (a :class:`LazyInfo`: each is decoded when first read)."""
 
     obs: np.ndarray
     reward: np.ndarray
     terminated: np.ndarray
     truncated: np.ndarray
-    info: dict[str, np.ndarray]
+    info: LazyInfo
     episode: np.ndarray
     final_obs: np.ndarray | None = None
     final_mask: np.ndarray | None = None
@@ -187,6 +313,11 @@ class Session:
         self.autoreset_mode = autoreset_mode
         box = self.spec.action.WhichOneof("kind") == "box"
         self.action_shape = (num_envs, *self.spec.action.box.shape) if box else (num_envs,)
+        obs = self.spec.observation
+        self._obs = _Layout(pb.DATA_TYPE_FLOAT32, (num_envs, *obs.box.shape) if obs.WhichOneof("kind") == "box" else (num_envs,))
+        self._reward = _Layout(pb.DATA_TYPE_FLOAT32, (num_envs,))
+        self._flags = _Layout(pb.DATA_TYPE_BOOL, (num_envs,))
+        self._episode = _Layout(pb.DATA_TYPE_UINT64, (num_envs,))
         # Protobuf maps have no order: info dicts follow the spec's order instead.
         self.info_names = [f.name for f in self.spec.info_fields]
         self._stream = None
@@ -222,19 +353,23 @@ class Session:
             a = a.reshape(self.action_shape)
         return pb.StepRequest(session_id=self.id, actions=encode_f32(a))
 
-    def _info(self, info) -> dict[str, np.ndarray]:
-        return {k: decode(info[k]) for k in self.info_names}
+    def _info(self, info) -> LazyInfo:
+        # Each field a read-only view of the message's bytes, made when it is first read
+        # (`decode` is looked up then, which the tests count calls of).
+        return LazyInfo(self.info_names, lambda k: decode(info[k]))
 
     def _result(self, r: pb.StepResponse) -> StepResult:
         has_final = r.HasField("final_obs")
+        flags = self._flags
         return StepResult(
             # Observations, rewards and flags are handed to user code, which may change them in
             # place (normalise, mask; torch.as_tensor warns on a read-only array): copies. The
             # infos are read-only views of the message's bytes.
-            obs=decode(r.obs, writable=True), reward=decode(r.reward, writable=True),
-            terminated=decode(r.terminated, writable=True), truncated=decode(r.truncated, writable=True),
-            info=self._info(r.info), episode=decode(r.episode),
-            final_obs=decode(r.final_obs, writable=True) if has_final else None, final_mask=decode(r.final_mask) if has_final else None,
+            obs=self._obs.decode(r.obs, writable=True), reward=self._reward.decode(r.reward, writable=True),
+            terminated=flags.decode(r.terminated, writable=True), truncated=flags.decode(r.truncated, writable=True),
+            info=self._info(r.info), episode=self._episode.decode(r.episode),
+            final_obs=self._obs.decode(r.final_obs, writable=True) if has_final else None,
+            final_mask=flags.decode(r.final_mask) if has_final else None,
         )
 
     def step(self, actions) -> StepResult:

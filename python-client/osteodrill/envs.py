@@ -24,7 +24,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from . import render as _render
-from .client import Client, Session
+from .client import Client, LazyInfo, Session
 from .errors import VersionMismatchError
 from .server import Server, server_or_shared
 from .v1 import osteodrill_pb2 as pb
@@ -138,13 +138,15 @@ def _check_render_mode(render_mode: str | None) -> None:
                          "(gymnasium.make turns 'human' and 'rgb_array_list' into wrappers over 'rgb_array')")
 
 
-def _with_masks(info: Mapping[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarray]:
-    """A Gymnasium vector info dict: every field beside its ``_field`` mask."""
-    return dict(info) | {"_" + k: mask for k in info}
+def _with_masks(info: Mapping[str, np.ndarray], mask: np.ndarray) -> LazyInfo:
+    """A Gymnasium vector info dict: every field beside its ``_field`` mask (the fields read
+    from ``info`` when first read)."""
+    return LazyInfo(info.keys(), info.__getitem__, {"_" + k: mask for k in info})
 
 
-def _info_dict(info: Mapping[str, np.ndarray], i: int) -> dict[str, Any]:
-    return {k: v[i].item() for k, v in info.items()}
+def _info_dict(info: Mapping[str, np.ndarray], i: int) -> LazyInfo:
+    """The infos of env ``i`` as Python scalars, each taken from ``info`` when first read."""
+    return LazyInfo(info.keys(), lambda k: info[k][i].item())
 
 
 class OsteodrillEnv(gymnasium.Env):
@@ -155,7 +157,7 @@ class OsteodrillEnv(gymnasium.Env):
     Args:
         task: ``"FeedControl"`` or ``"Breakthrough"``.
         render_mode: ``None`` or ``"rgb_array"`` (bone layers met so far, the drill, the thrust trace).
-        address: ``host:port`` of a running server; default: the process's embedded server,
+        address: ``host:port`` (or ``unix:PATH``) of a running server; default: the process's embedded server,
             started by the first env that needs it, shared by every env of the process that
             gives neither ``address`` nor ``server``, stopped when the last closes (a forked
             child starts its own); in a Ray worker, the server of its node
@@ -195,7 +197,7 @@ class OsteodrillEnv(gymnasium.Env):
 
     @property
     def server_address(self) -> str:
-        """``host:port`` of the server this env's session lives on."""
+        """The address of the server this env's session lives on (``host:port`` or ``unix:PATH``)."""
         return self._backend.client.address
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -1,0 +1,104 @@
+"""Infos are decoded when read: what a step hands out equals eager decoding, field for field,
+and a step whose infos are never read decodes none of them."""
+
+from __future__ import annotations
+
+import copy
+import pickle
+
+import gymnasium
+import numpy as np
+import pytest
+
+import osteodrill.client
+from osteodrill.client import LazyInfo, decode
+from osteodrill.envs import _info_dict, _with_masks
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """Counts calls of the info decoder (``osteodrill.client.decode``)."""
+    calls = []
+
+    def counting(t, writable=False):
+        calls.append(t)
+        return decode(t, writable)
+
+    monkeypatch.setattr(osteodrill.client, "decode", counting)
+    return calls
+
+
+def step_message(client, task="Breakthrough", n=3):
+    s = client.create_session(task, n, autoreset_mode="same_step")
+    s.reset(seed=2)
+    a = np.zeros(s.action_shape, dtype=np.float32)
+    for _ in range(5):
+        s.step(a)
+    return s, client.call("Step", s._request(a))
+
+
+@pytest.mark.parametrize("task", ["FeedControl", "Breakthrough"])
+def test_lazy_infos_equal_eager_decoding_for_every_field(client, task, counted):
+    s, r = step_message(client, task)
+    eager = {k: decode(r.info[k]) for k in s.info_names}
+    counted.clear()
+    info = s._result(r).info
+    assert isinstance(info, dict) and counted == []
+    assert list(info) == s.info_names and len(info) == len(eager) and "depth_m" in info and "nope" not in info
+    for k, v in eager.items():
+        assert info[k].dtype == v.dtype and info[k].shape == v.shape and info[k].tobytes() == v.tobytes(), k
+    assert len(counted) == len(eager)
+    # Per env, as Python scalars of the eager types.
+    one = _info_dict(info, 1)
+    assert one == {k: v[1].item() for k, v in eager.items()}
+    assert all(type(one[k]) is type(v[1].item()) for k, v in eager.items())
+    # With Gymnasium's masks: the fields, then a mask per field.
+    mask = np.array([True, False, True])
+    masked = _with_masks(info, mask)
+    assert list(masked) == s.info_names + ["_" + k for k in s.info_names]
+    assert all(masked["_" + k] is mask and masked[k] is info[k] for k in s.info_names)
+
+
+def test_a_field_is_decoded_once_and_only_when_read(client, counted):
+    s, r = step_message(client)
+    counted.clear()
+    info = s._result(r).info
+    assert info.pending() == s.info_names
+    one, masked = _info_dict(info, 0), _with_masks(info, np.ones(3, dtype=bool))
+    "depth_m" in one, len(masked), list(masked.keys())
+    assert counted == []
+    depth = one["depth_m"]
+    assert depth == info["depth_m"][0] and masked["depth_m"] is info["depth_m"]
+    assert len(counted) == 1 and info.pending() == [k for k in s.info_names if k != "depth_m"]
+    info.get("layer"), info.get("absent")
+    assert len(counted) == 2
+    # Whatever hands out every value decodes the rest, once.
+    assert set(dict(info)) == set(s.info_names)
+    assert len(counted) == len(s.info_names) and info.pending() == []
+
+
+def test_copies_merges_and_pickles_see_decoded_values(client):
+    s, r = step_message(client)
+    for hand_out in (dict, lambda i: {**i}, copy.copy, copy.deepcopy, lambda i: pickle.loads(pickle.dumps(i)),
+                     lambda i: i.copy(), lambda i: i | {}, lambda i: {} | i, lambda i: dict(i.items())):
+        got = hand_out(s._result(r).info)
+        assert not any(isinstance(v, osteodrill.client._Pending) for v in got.values())
+        assert got["depth_m"].tobytes() == decode(r.info["depth_m"]).tobytes()
+    info = s._result(r).info
+    assert "not decoded" not in repr(info)
+    # Written to like a dict (wrappers add their keys).
+    info["episode"] = {"r": 1.0}
+    assert list(info)[-1] == "episode" and info.pop("episode") == {"r": 1.0}
+    assert info.setdefault("layer", None) is info["layer"]
+    assert isinstance(LazyInfo(), dict) and LazyInfo() == {}
+
+
+def test_gymnasium_envs_hand_out_lazy_infos_that_check_env_accepts(server):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gymnasium.make("osteodrill/Breakthrough-v1", server=server)
+    check_env(env.unwrapped)
+    obs, info = env.reset(seed=0)
+    _, _, _, _, info = env.step(0)
+    assert isinstance(info, LazyInfo) and isinstance(info["injury"], bool)
+    env.close()
