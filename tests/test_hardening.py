@@ -51,10 +51,21 @@ def expect(call, code: grpc.StatusCode, needle: str | None = None):
     return err
 
 
+def raw_socket(server, timeout: float | None = None) -> socket.socket:
+    """A plain stream socket to ``server`` on its transport (a Unix-domain socket or TCP)."""
+    if server.socket_path is not None:
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.settimeout(timeout)
+        s.connect(server.socket_path)
+        return s
+    host, port = server.address.rsplit(":", 1)
+    return socket.create_connection((host, int(port)), timeout=timeout)
+
+
 def healthy(server) -> bool:
     from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-    with grpc.insecure_channel(server.address) as ch:
+    with osteodrill.grpc_channel(server.address) as ch:
         r = health_pb2_grpc.HealthStub(ch).Check(health_pb2.HealthCheckRequest(service="osteodrill.v1.Osteodrill"), timeout=5)
         return server.alive() and r.status == health_pb2.HealthCheckResponse.SERVING
 
@@ -110,7 +121,7 @@ def target():
 @pytest.fixture
 def channel(target):
     server, witness = target
-    with grpc.insecure_channel(server.address, options=[("grpc.max_send_message_length", 64 << 20),
+    with osteodrill.grpc_channel(server.address, options=[("grpc.max_send_message_length", 64 << 20),
                                                         ("grpc.max_receive_message_length", 64 << 20)]) as ch:
         yield ch
     witness.step()
@@ -232,8 +243,7 @@ def test_a_step_stops_at_its_deadline_and_the_session_says_so(channel, target):
 
 def test_sockets_that_never_speak_are_closed_and_the_cap_holds(target):
     server, _ = target
-    host, port = server.address.rsplit(":", 1)
-    socks = [socket.create_connection((host, int(port)), timeout=5) for _ in range(40)]
+    socks = [raw_socket(server, timeout=5) for _ in range(40)]
     t0 = time.monotonic()
     closed = 0
     for s in socks:
@@ -262,10 +272,10 @@ def test_an_idle_connection_is_closed_and_the_client_reconnects(target):
     c.close()
 
 
-def test_sigterm_exits_promptly_with_idle_sockets_open():
-    server = osteodrill.Server(threads=1)
-    host, port = server.address.rsplit(":", 1)
-    socks = [socket.create_connection((host, int(port))) for _ in range(20)]
+@pytest.mark.parametrize("transport", ["uds", "tcp"])
+def test_sigterm_exits_promptly_with_idle_sockets_open(transport):
+    server = osteodrill.Server(threads=1, transport=transport)
+    socks = [raw_socket(server) for _ in range(20)]
     t0 = time.monotonic()
     os.kill(server.pid, signal.SIGTERM)
     server._proc.wait(timeout=10)

@@ -1,12 +1,13 @@
 """A standard reflection client (grpcio-reflection, which speaks v1alpha) lists the service."""
 
-import grpc
 import pytest
+
+import osteodrill
 
 
 def test_reflection_lists_the_service_and_its_methods(server):
     reflection = pytest.importorskip("grpc_reflection.v1alpha.proto_reflection_descriptor_database")
-    with grpc.insecure_channel(server.address) as channel:
+    with osteodrill.grpc_channel(server.address) as channel:
         db = reflection.ProtoReflectionDescriptorDatabase(channel)
         services = db.get_services()
         assert "osteodrill.v1.Osteodrill" in services and "grpc.health.v1.Health" in services

@@ -33,7 +33,7 @@ from .errors import (
     UnauthenticatedError,
     VersionMismatchError,
 )
-from .server import Server, find_server_binary
+from .server import Server, find_server_binary, grpc_channel
 
 try:
     # One version for the package and the server it ships: pyproject.toml's, which a test
@@ -43,7 +43,7 @@ except importlib.metadata.PackageNotFoundError:  # imported from a source tree, 
     __version__ = "0+unknown"
 
 __all__ = [
-    "PROTOCOL_VERSION", "TASK_VERSIONS", "Client", "Session", "StepResult", "OsteodrillEnv", "OsteodrillVectorEnv", "Server", "evaluate", "Evaluation",
+    "PROTOCOL_VERSION", "TASK_VERSIONS", "Client", "Session", "StepResult", "OsteodrillEnv", "OsteodrillVectorEnv", "Server", "grpc_channel", "evaluate", "Evaluation",
     "find_server_binary", "connect", "OsteodrillError", "InvalidArgumentError", "SessionNotFoundError",
     "ResourceExhaustedError", "FailedPreconditionError", "VersionMismatchError", "ServerUnavailableError", "ServerNotFoundError",
     "SessionClosedError", "UnauthenticatedError",
@@ -51,7 +51,7 @@ __all__ = [
 
 
 def connect(address: str, timeout_s: float = 30.0, token: str | None = None, tls=None) -> Client:
-    """A client of the osteodrill server running at ``address`` (``host:port``); ``token`` and
+    """A client of the osteodrill server running at ``address`` (``host:port`` or ``unix:PATH``); ``token`` and
     ``tls`` as :class:`Client`'s."""
     return Client(address, timeout_s=timeout_s, token=token, tls=tls)
 

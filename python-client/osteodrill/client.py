@@ -26,7 +26,7 @@ import numpy as np
 import tomli_w
 
 from .errors import OsteodrillError, ServerUnavailableError, SessionClosedError, from_rpc_error
-from .server import Server
+from .server import Server, grpc_channel
 from .v1 import osteodrill_pb2 as pb
 from .v1 import osteodrill_pb2_grpc as pb_grpc
 
@@ -233,10 +233,11 @@ def _root_certificates(tls: bool | str | os.PathLike | bytes) -> bytes | None:
 
 
 class Client:
-    """A connection to an osteodrill server at ``address`` (``host:port``).
+    """A connection to an osteodrill server at ``address``.
 
     Args:
-        address: the server.
+        address: the server: ``host:port``, or ``unix:/path/to/socket`` for one serving a
+            Unix-domain socket (``serve --uds``; an embedded :class:`Server`'s default).
         timeout_s: deadline of each call but a step, s. Creating and resetting 16384 envs
             takes about a second.
         step_timeout_s: deadline of each step, s; default :func:`step_timeout` of the batch.
@@ -259,10 +260,8 @@ class Client:
         # The Python default receive limit (4 MB) is below a 16384-env Breakthrough step
         # (~5 MB, ~10 MB same-step: CreateSessionResponse.step_response_bytes).
         options = [("grpc.max_receive_message_length", 256 << 20), ("grpc.max_send_message_length", 64 << 20)]
-        if tls:
-            self._channel = grpc.secure_channel(address, grpc.ssl_channel_credentials(root_certificates=_root_certificates(tls)), options=options)
-        else:
-            self._channel = grpc.insecure_channel(address, options=options)
+        credentials = grpc.ssl_channel_credentials(root_certificates=_root_certificates(tls)) if tls else None
+        self._channel = grpc_channel(address, options, credentials)
         self._stub = pb_grpc.OsteodrillStub(self._channel)
 
     def call(self, method: str, request, timeout_s: float | None = None):

@@ -128,8 +128,13 @@ class NodeServer:
 
     def __init__(self, threads: int | None, job_id: str, extra_args: tuple[str, ...] = ()):
         self._threads, self._extra_args = threads, tuple(extra_args)
-        self._server = Server(threads=threads, extra_args=self._extra_args)
+        self._server = self._start()
         threading.Thread(target=self._end_with_job, args=(job_id,), daemon=True, name="osteodrill-job-watch").start()
+
+    def _start(self) -> Server:
+        # TCP: a node's workers reach it by address, and a worker in a container of its own
+        # (a runtime env's image) does not share this actor's temporary directory.
+        return Server(threads=self._threads, extra_args=self._extra_args, transport="tcp")
 
     def _end_with_job(self, job_id: str) -> None:
         import ray
@@ -152,7 +157,7 @@ class NodeServer:
         import ray
 
         if not self._server.alive():
-            self._server = Server(threads=self._threads, extra_args=self._extra_args)
+            self._server = self._start()
         return {"address": self._server.address, "pid": self._server.pid, "node_id": ray.get_runtime_context().get_node_id(),
                 "threads": self._threads, "actor_pid": os.getpid()}
 

@@ -50,23 +50,67 @@ def find_server_binary(explicit: str | os.PathLike | None = None) -> pathlib.Pat
     )
 
 
-def _stop(proc: subprocess.Popen, timeout_s: float, owner_pid: int) -> None:
+def _stop(proc: subprocess.Popen, timeout_s: float, owner_pid: int, socket_dir: str | None = None) -> None:
     # A forked child inherits the parent's Server objects; only the process that started the
     # server may stop it.
-    if os.getpid() == owner_pid and proc.poll() is None:
+    if os.getpid() != owner_pid:
+        return
+    if proc.poll() is None:
         proc.terminate()
         try:
             proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+    if socket_dir is not None:
+        # The server removes its socket on a clean exit; this also covers a killed one.
+        shutil.rmtree(socket_dir, ignore_errors=True)
+
+
+#: What an embedded :class:`Server` serves on when not told: a Unix-domain socket, whose
+#: round trip is shorter than TCP loopback's (README, "Performance").
+DEFAULT_TRANSPORT = "uds"
+
+#: The transports a :class:`Server` can serve on.
+TRANSPORTS = ("uds", "tcp")
+
+# Flags that make a server a network one (an explicit address, TLS): TCP.
+_TCP_FLAGS = ("--addr", "--tls-cert", "--tls-key")
+
+
+def grpc_channel(address: str, options=(), credentials: grpc.ChannelCredentials | None = None) -> grpc.Channel:
+    """A grpcio channel to an osteodrill server at ``address`` (``host:port`` or ``unix:PATH``),
+    TLS with ``credentials``, plaintext without.
+
+    For a Unix-domain socket the ``:authority`` is ``localhost``: grpcio (since 1.57) sends the
+    socket's path, percent-encoded, which the server's HTTP/2 layer refuses as a malformed
+    authority (grpc/grpc#38142). A bare ``grpc.insecure_channel("unix:…")`` needs
+    ``options=[("grpc.default_authority", "localhost")]`` for the same reason."""
+    options = list(options)
+    if address.startswith("unix:") and not any(k == "grpc.default_authority" for k, _ in options):
+        options.append(("grpc.default_authority", "localhost"))
+    if credentials is not None:
+        return grpc.secure_channel(address, credentials, options=options)
+    return grpc.insecure_channel(address, options=options)
+
+
+def _socket_dir() -> str:
+    """A fresh private directory (0700) for a server's socket, short enough for a socket path
+    (at most 107 bytes on Linux): under the temporary directory, or /tmp if that is too deep."""
+    d = tempfile.mkdtemp(prefix="osteodrill-")
+    if len(os.path.join(d, "osteodrill.sock")) > 100:
+        os.rmdir(d)
+        d = tempfile.mkdtemp(prefix="osteodrill-", dir="/tmp")
+    return d
 
 
 class Server:
-    """An ``osteodrill-server serve`` process on a free loopback port.
+    """An ``osteodrill-server serve`` process of this process's own: on a Unix-domain socket
+    in a private temporary directory (the default), or on a free loopback port.
 
     Started on construction; ready once its health check reports SERVING. Stopped by
-    :meth:`close`, on context exit, when garbage-collected, and at interpreter exit.
+    :meth:`close`, on context exit, when garbage-collected, and at interpreter exit (its
+    socket and directory removed).
 
     Args:
         binary: path of the server binary (default: :func:`find_server_binary`).
@@ -76,26 +120,52 @@ class Server:
         startup_timeout_s: how long to wait for SERVING, s.
         tls_root: with ``--tls-cert`` among the flags, the root certificate (PEM bytes) the
             health check trusts.
+        transport: ``"uds"``: a Unix-domain socket (0600, in a 0700 directory: this user's
+            processes on this machine only), ``address`` ``unix:/tmp/osteodrill-…/osteodrill.sock``;
+            ``"tcp"``: 127.0.0.1 on a free port, ``address`` ``127.0.0.1:PORT``, for
+            whatever needs a TCP address. Default :data:`DEFAULT_TRANSPORT` (``"uds"``,
+            the faster), or ``"tcp"`` when ``extra_args`` give ``--addr`` or TLS.
+
+    ``address`` is what :class:`~osteodrill.Client`, grpcio and ``--address`` take.
     """
 
     def __init__(self, binary=None, threads: int | None = None, extra_args=(), startup_timeout_s: float = 30.0,
-                 tls_root: bytes | None = None):
+                 tls_root: bytes | None = None, transport: str | None = None):
         self.tls_root = tls_root
+        extra_args = list(extra_args)
+        network = any(a.split("=", 1)[0] in _TCP_FLAGS for a in extra_args)
+        if transport is None:
+            transport = "tcp" if network else DEFAULT_TRANSPORT
+        if transport not in TRANSPORTS:
+            raise ValueError(f"transport must be one of {list(TRANSPORTS)}, got {transport!r}")
+        if transport == "uds" and network:
+            raise ValueError(f"transport='uds' cannot take {[a for a in extra_args if a.split('=', 1)[0] in _TCP_FLAGS]}: "
+                             "an address or TLS needs transport='tcp'")
+        self.transport = transport
         self.binary = find_server_binary(binary)
+        self._socket_dir = _socket_dir() if transport == "uds" else None
+        given_addr = any(a.split("=", 1)[0] == "--addr" for a in extra_args)
+        where = (["--uds", os.path.join(self._socket_dir, "osteodrill.sock")] if self._socket_dir
+                 else [] if given_addr else ["--addr", "127.0.0.1:0"])
         # --stop-on-stdin-eof: the server ends when this process does, however it ends (a
         # SIGKILLed Ray worker included): the pipe's write end closes with the process.
-        args = [str(self.binary), "serve", "--addr", "127.0.0.1:0", "--stop-on-stdin-eof"]
+        args = [str(self.binary), "serve", *where, "--stop-on-stdin-eof"]
         if threads is not None:
             args += ["--threads", str(int(threads))]
-        args += list(extra_args)
+        args += extra_args
         self._stderr = tempfile.TemporaryFile()
         env = dict(os.environ)
         env.setdefault("RUST_LOG", "warn")
         self._proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, env=env)
-        self._finalizer = weakref.finalize(self, _stop, self._proc, 5.0, os.getpid())
+        self._finalizer = weakref.finalize(self, _stop, self._proc, 5.0, os.getpid(), self._socket_dir)
         atexit.register(self._finalizer)
         self.address = self._read_address(startup_timeout_s)
         self._wait_serving(startup_timeout_s)
+
+    @property
+    def socket_path(self) -> str | None:
+        """The Unix-domain socket's path (``transport="uds"``), else None."""
+        return self.address[len("unix:"):] if self.address.startswith("unix:") else None
 
     def _read_address(self, timeout_s: float) -> str:
         line: list[bytes] = []
@@ -111,9 +181,7 @@ class Server:
 
     def _wait_serving(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
-        channel = (grpc.secure_channel(self.address, grpc.ssl_channel_credentials(self.tls_root)) if self.tls_root
-                   else grpc.insecure_channel(self.address))
-        with channel:
+        with grpc_channel(self.address, credentials=grpc.ssl_channel_credentials(self.tls_root) if self.tls_root else None) as channel:
             stub = health_pb2_grpc.HealthStub(channel)
             while True:
                 try:
@@ -160,7 +228,7 @@ class Server:
         self.close()
 
     def __repr__(self) -> str:
-        return f"Server(address={self.address!r}, pid={self._proc.pid}, alive={self.alive()})"
+        return f"Server(address={self.address!r}, transport={self.transport!r}, pid={self._proc.pid}, alive={self.alive()})"
 
 
 class _Shared:
