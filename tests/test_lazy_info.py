@@ -102,3 +102,27 @@ def test_gymnasium_envs_hand_out_lazy_infos_that_check_env_accepts(server):
     _, _, _, _, info = env.step(0)
     assert isinstance(info, LazyInfo) and isinstance(info["injury"], bool)
     env.close()
+
+
+@pytest.mark.parametrize("task", ["FeedControl", "Breakthrough"])
+def test_step_one_is_env_0_of_step(client, task, counted):
+    # Two one-env sessions of one seed, one stepped by step(), one by step_one() (what
+    # Env.step uses), through episode ends (same-step autoreset, short episodes).
+    config = {"feed_control": {"time_limit_s": 0.2}, "breakthrough": {"time_limit_s": 0.2}}
+    a, b = (client.create_session(task, 1, seed=3, autoreset_mode="same_step", config=config) for _ in range(2))
+    a.reset(seed=3), b.reset(seed=3)
+    ended = 0
+    for t in range(60):
+        action = np.full(a.action_shape, (t % 2) if task == "Breakthrough" else -0.25, dtype=np.float32)
+        r = a.step(action)
+        counted.clear()
+        obs, reward, term, trunc, info = b.step_one(action)
+        assert counted == []  # nothing decoded yet
+        assert obs.tobytes() == r.obs[0].tobytes() and obs.flags.writeable
+        assert (type(reward), type(term), type(trunc)) == (float, bool, bool)
+        assert (reward, term, trunc) == (float(r.reward[0]), bool(r.terminated[0]), bool(r.truncated[0]))
+        assert info == _info_dict(r.info, 0) and list(info) == a.info_names
+        ended += term or trunc
+    assert ended >= 2
+    with pytest.raises(ValueError, match="one env"):
+        client.create_session(task, 2).step_one(np.zeros(2))

@@ -1,12 +1,18 @@
 #!/usr/bin/env python3
 """Throughput and latency through Python, against the in-process Rust batch, in one run.
 
-    .venv/bin/python python-client/benchmarks/bench.py [--seconds 3]
+    .venv/bin/python python-client/benchmarks/bench.py [--seconds 3] [--crossover] [--transport-only]
 
 For 1, 64, 1024 and 16384 envs of FeedControl: env-steps/s of ``OsteodrillVectorEnv.step``
 (unary and streaming) and of ``osteodrill-server bench`` (the batch stepped in-process, no
 wire), and their ratio. Then single-env ``Env.step`` latency against a bare grpcio round trip
 (GetServerInfo, trivial work) to the same server: median and p90 over many calls.
+
+Then the transports (a section of its own): the same latencies over a Unix-domain socket and
+TCP loopback, measured in turns on two servers, and env-steps/s of 64 and 1024 envs over
+each. ``--crossover``: p50 of a ``VectorEnv.step`` of 1…64 envs stepped inline on the I/O
+thread against on the simulation pool (``serve --inline-step-work``), where the server's
+``INLINE_STEP_WORK`` comes from.
 """
 
 from __future__ import annotations
@@ -17,7 +23,6 @@ import subprocess
 import time
 
 import gymnasium
-import grpc
 import numpy as np
 
 import osteodrill
@@ -60,12 +65,128 @@ def latencies(fn, count: int) -> np.ndarray:
     return out
 
 
+# ---------------------------------------------------------------- transports, inline steps
+
+TRANSPORTS = ("uds", "tcp")
+
+
+def in_turns(fns: dict, count: int, rounds: int = 6) -> dict:
+    """Latencies (s) of each of ``fns``, ``count`` calls each, taken in turns of
+    ``count // rounds`` calls, so that a busy machine's load falls on all of them alike."""
+    out = {k: [] for k in fns}
+    for fn in fns.values():
+        for _ in range(50):
+            fn()
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            out[k].append(latencies(fn, max(1, count // rounds)))
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def single_env_calls(server):
+    """(an ``Env.step`` that resets at episode end, a bare GetServerInfo round trip, closer)."""
+    env = gymnasium.make("osteodrill/FeedControl-v1", server=server).unwrapped
+    env.reset(seed=0)
+    action = np.array([-0.2, 0.0], dtype=np.float32)
+
+    def one_step():
+        if any(env.step(action)[2:4]):
+            env.reset()
+
+    channel = osteodrill.grpc_channel(server.address)
+    stub = pb_grpc.OsteodrillStub(channel)
+    bare = lambda: stub.GetServerInfo(pb.GetServerInfoRequest(), timeout=5.0)  # noqa: E731
+    return one_step, bare, lambda: (env.close(), channel.close())
+
+
+def transport_latency(calls: int) -> dict:
+    """Per transport: (Env.step latencies, bare round-trip latencies), in turns on both servers."""
+    servers = {t: osteodrill.Server(transport=t) for t in TRANSPORTS}
+    try:
+        made = {t: single_env_calls(s) for t, s in servers.items()}
+        fns = {(t, kind): made[t][i] for t in TRANSPORTS for i, kind in enumerate(("step", "bare"))}
+        got = in_turns(fns, calls)
+        for t in TRANSPORTS:
+            made[t][2]()
+        return {t: (got[(t, "step")], got[(t, "bare")]) for t in TRANSPORTS}
+    finally:
+        for s in servers.values():
+            s.close()
+
+
+def transport_throughput(seconds: float, sizes=(64, 1024)) -> dict:
+    """env-steps/s of a unary ``VectorEnv.step`` of each size over each transport."""
+    out = {}
+    for t in TRANSPORTS:
+        with osteodrill.Server(transport=t) as server:
+            for n in sizes:
+                out[(t, n)] = through_python(server, n, seconds, streaming=False)
+    return out
+
+
+def crossover(calls: int, sizes=(1, 2, 4, 8, 16, 32, 64)) -> dict:
+    """p50 (s) of a ``VectorEnv.step`` of n envs, inline (every step on the I/O thread) and
+    pooled (every step on the simulation pool), in turns on two servers."""
+    servers = {"inline": osteodrill.Server(extra_args=["--inline-step-work", "65536"]),
+               "pooled": osteodrill.Server(extra_args=["--inline-step-work", "0"])}
+    out = {}
+    try:
+        for n in sizes:
+            envs, fns = [], {}
+            for k, server in servers.items():
+                e = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=n, server=server,
+                                       autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
+                e.reset(seed=0)
+                actions = np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (n, 1))
+                fns[k] = (lambda e=e, a=actions: e.step(a))
+                envs.append(e)
+            got = in_turns(fns, calls)
+            out[n] = {k: float(np.median(v)) for k, v in got.items()}
+            for e in envs:
+                e.close()
+    finally:
+        for s in servers.values():
+            s.close()
+    return out
+
+
+def transport_section(args) -> None:
+    lat = transport_latency(args.calls)
+    print()
+    print("| transport | bare round trip p50 µs | p90 µs | Env.step p50 µs | p90 µs | step / bare (p50) |")
+    print("|---|---|---|---|---|---|")
+    for t, (step, bare) in lat.items():
+        print(f"| {t} | {np.median(bare) * 1e6:.0f} | {np.percentile(bare, 90) * 1e6:.0f} | {np.median(step) * 1e6:.0f} | "
+              f"{np.percentile(step, 90) * 1e6:.0f} | {np.median(step) / np.median(bare):.2f} |", flush=True)
+    uds, tcp = (np.median(lat[t][0]) for t in TRANSPORTS)
+    print(f"| uds / tcp | | | {uds / tcp:.2f} | | |")
+    rates = transport_throughput(args.seconds)
+    print()
+    print("| envs | uds env-steps/s | tcp env-steps/s | uds / tcp |")
+    print("|---|---|---|---|")
+    for n in sorted({n for _, n in rates}):
+        print(f"| {n} | {rates[('uds', n)]:,.0f} | {rates[('tcp', n)]:,.0f} | {rates[('uds', n)] / rates[('tcp', n)]:.2f} |", flush=True)
+    if args.crossover:
+        print()
+        print("| envs | inline p50 µs | pooled p50 µs | inline / pooled |")
+        print("|---|---|---|---|")
+        for n, r in crossover(args.calls).items():
+            print(f"| {n} | {r['inline'] * 1e6:.0f} | {r['pooled'] * 1e6:.0f} | {r['inline'] / r['pooled']:.2f} |", flush=True)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seconds", type=float, default=3.0, help="time per measurement, s (default 3)")
     p.add_argument("--calls", type=int, default=3000, help="calls per latency measurement (default 3000)")
+    p.add_argument("--crossover", action="store_true", help="also time inline against pooled steps of 1-64 envs")
+    p.add_argument("--transport-only", action="store_true", help="only the transport section")
     args = p.parse_args()
+    if not args.transport_only:
+        batches(args)
+    transport_section(args)
 
+
+def batches(args) -> None:
     with osteodrill.Server() as server:
         print("| envs | in-process env-steps/s | Python unary | ratio | Python streaming | ratio |")
         print("|---|---|---|---|---|---|")
@@ -84,7 +205,7 @@ def main() -> None:
 
         step = latencies(one_step, args.calls)
         env.close()
-        with grpc.insecure_channel(server.address) as channel:
+        with osteodrill.grpc_channel(server.address) as channel:
             stub = pb_grpc.OsteodrillStub(channel)
             bare = latencies(lambda: stub.GetServerInfo(pb.GetServerInfoRequest(), timeout=5.0), args.calls)
         print()

@@ -17,6 +17,7 @@ import dataclasses
 import os
 import pathlib
 import queue
+import struct
 import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
@@ -52,6 +53,9 @@ def decode(t: pb.Tensor, writable: bool = False) -> np.ndarray:
     bytes, or a writable copy."""
     a = np.frombuffer(t.data, dtype=_DTYPES[t.dtype]).reshape(tuple(t.shape))
     return a.copy() if writable else a
+
+
+_F32 = struct.Struct("<f")
 
 
 class _Layout:
@@ -375,6 +379,25 @@ class Session:
         """One batched step (one unary call, within ``step_timeout_s``)."""
         self._check_open()
         return self._result(self.client.call("Step", self._request(actions), timeout_s=self.step_timeout_s))
+
+    def step_one(self, action) -> tuple[np.ndarray, float, bool, bool, LazyInfo]:
+        """One step of a one-env session as ``gymnasium.Env.step`` returns it: the observation
+        (a writable copy), the reward, terminated, truncated, and the infos as Python scalars
+        (each decoded when read). The values of :meth:`step`'s env 0, with less Python work
+        per call (no arrays for the scalars)."""
+        if self.num_envs != 1:
+            raise ValueError(f"step_one steps a session of one env; this one has {self.num_envs}: use step()")
+        self._check_open()
+        r = self.client.call("Step", self._request(action), timeout_s=self.step_timeout_s)
+        reward, term, trunc = r.reward, r.terminated, r.truncated
+        if (reward.dtype == pb.DATA_TYPE_FLOAT32 and term.dtype == trunc.dtype == pb.DATA_TYPE_BOOL
+                and len(reward.data) == 4 and len(term.data) == len(trunc.data) == 1):
+            info = r.info
+            return (self._obs.decode(r.obs, writable=True)[0], _F32.unpack(reward.data)[0], term.data != b"\0",
+                    trunc.data != b"\0", LazyInfo(self.info_names, lambda k: decode(info[k])[0].item()))
+        res = self._result(r)  # not the contract's layout: the general decoding says what it is
+        return (res.obs[0], float(res.reward[0]), bool(res.terminated[0]), bool(res.truncated[0]),
+                LazyInfo(self.info_names, lambda k: res.info[k][0].item()))
 
     def step_streamed(self, actions) -> StepResult:
         """One batched step over a bidirectional stream kept open between calls: less overhead

@@ -212,6 +212,8 @@ class OsteodrillEnv(gymnasium.Env):
             a = np.array([int(action)], dtype=np.float32)
         else:
             a = np.asarray(action, dtype=np.float32).reshape(self.session.action_shape)
+        if isinstance(self._trace, _render.NoTrace):
+            return self.session.step_one(a)
         r = self.session.step(a)
         self._trace.add(r.info)
         return r.obs[0], float(r.reward[0]), bool(r.terminated[0]), bool(r.truncated[0]), _info_dict(r.info, 0)
