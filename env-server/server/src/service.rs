@@ -307,7 +307,8 @@ impl OsteodrillService {
             g.batch.step_range_serial(&g.actions, 0..n);
             return Ok(convert::step_response(g.batch.spec(), &g.batch.view(), same_step));
         }
-        let chunk = ((CHUNK_WORK / session.cost.inner_steps_per_env_step.max(1)) as usize).max(MIN_CHUNK_ENVS);
+        // Whole lanes: a chunk that ends inside a lane steps that lane's envs one by one.
+        let chunk = ((CHUNK_WORK / session.cost.inner_steps_per_env_step.max(1)) as usize).max(MIN_CHUNK_ENVS).next_multiple_of(osteodrill_sim::engine::LANES);
         let run = Run { n, chunk, same_step, queued: self.queued.clone(), stop: stop.clone() };
         let (mut guard, mut done) = self
             .on_pool({
