@@ -10,7 +10,7 @@ wire), and their ratio. Then single-env ``Env.step`` latency against a bare grpc
 
 Then the transports (a section of its own): the same latencies over a Unix-domain socket and
 TCP loopback, measured in turns on two servers, and env-steps/s of 64 and 1024 envs over
-each. ``--crossover``: p50 of a ``VectorEnv.step`` of 1…64 envs stepped inline on the I/O
+each. ``--crossover``: p50 of a ``VectorEnv.step`` of 1…512 envs stepped inline on the I/O
 thread against on the simulation pool (``serve --inline-step-work``), where the server's
 ``INLINE_STEP_WORK`` comes from.
 """
@@ -114,17 +114,37 @@ def transport_latency(calls: int) -> dict:
             s.close()
 
 
-def transport_throughput(seconds: float, sizes=(64, 1024)) -> dict:
-    """env-steps/s of a unary ``VectorEnv.step`` of each size over each transport."""
-    out = {}
-    for t in TRANSPORTS:
-        with osteodrill.Server(transport=t) as server:
+def transport_throughput(seconds: float, sizes=(64, 1024), rounds: int = 6) -> dict:
+    """env-steps/s of a unary ``VectorEnv.step`` of each size over each transport, stepped in
+    turns (``rounds`` bursts each) on two servers, as :func:`in_turns` times latencies."""
+    servers = {t: osteodrill.Server(transport=t) for t in TRANSPORTS}
+    try:
+        runs = {}
+        for t, server in servers.items():
             for n in sizes:
-                out[(t, n)] = through_python(server, n, seconds, streaming=False)
-    return out
+                envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=n, server=server,
+                                          autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
+                envs.reset(seed=0)
+                runs[(t, n)] = (envs, np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (n, 1)))
+        done = {k: [0, 0.0] for k in runs}
+        for _ in range(rounds):
+            for k, (envs, actions) in runs.items():
+                for _ in range(3):
+                    envs.step(actions)
+                start = time.perf_counter()
+                while time.perf_counter() - start < seconds / rounds:
+                    envs.step(actions)
+                    done[k][0] += 1
+                done[k][1] += time.perf_counter() - start
+        for envs, _ in runs.values():
+            envs.close()
+        return {(t, n): steps * n / secs for (t, n), (steps, secs) in done.items()}
+    finally:
+        for s in servers.values():
+            s.close()
 
 
-def crossover(calls: int, sizes=(1, 2, 4, 8, 16, 32, 64)) -> dict:
+def crossover(calls: int, sizes=(1, 4, 16, 64, 128, 256, 512)) -> dict:
     """p50 (s) of a ``VectorEnv.step`` of n envs, inline (every step on the I/O thread) and
     pooled (every step on the simulation pool), in turns on two servers."""
     servers = {"inline": osteodrill.Server(extra_args=["--inline-step-work", "65536"]),
@@ -178,7 +198,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seconds", type=float, default=3.0, help="time per measurement, s (default 3)")
     p.add_argument("--calls", type=int, default=3000, help="calls per latency measurement (default 3000)")
-    p.add_argument("--crossover", action="store_true", help="also time inline against pooled steps of 1-64 envs")
+    p.add_argument("--crossover", action="store_true", help="also time inline against pooled steps of 1-512 envs")
     p.add_argument("--transport-only", action="store_true", help="only the transport section")
     args = p.parse_args()
     if not args.transport_only:

@@ -28,14 +28,31 @@ pub const CHUNK_WORK: u64 = 1 << 16;
 
 /// Largest step, in inner steps of the whole batch (`BatchCost::step_work`: num_envs × 100
 /// at the default timing), that runs inline on the tokio worker instead of on the pool
-/// (`ServeConfig::inline_step_work`; 0 sends every step to the pool).
+/// (`ServeConfig::inline_step_work`, `serve --inline-step-work`; 0 sends every step to the
+/// pool): 6400, 64 FeedControl envs at the default timing.
 ///
 /// Why: handing a step to the pool and its result back wakes a rayon thread and then the
-/// tokio worker, ~100 µs on a 2-core machine, while one FeedControl env-step is ~3 µs of
-/// work. Measured (`python-client/benchmarks/bench.py --crossover`, FeedControl, one
-/// lock-step Python client, 2 cores, p50 of a `VectorEnv.step`):
-/// TODO figures.
-pub const INLINE_STEP_WORK: u64 = 800;
+/// tokio worker, ~100 µs on a 2-core machine, while an env-step is ~1.5 µs of work (100 inner
+/// steps). Measured on the 2-core machine, shared with other jobs
+/// (`python-client/benchmarks/bench.py --transport-only --crossover`: p50 of a FeedControl
+/// `VectorEnv.step`, one lock-step Python client, a server with every step inline against
+/// one with every step pooled, in turns):
+///
+/// | envs | inline µs | pooled µs | inline / pooled |
+/// |---|---|---|---|
+/// | 1 | 583 | 624 | 0.93 |
+/// | 4 | 569 | 597 | 0.95 |
+/// | 16 | 639 | 697 | 0.92 |
+/// | 64 | 889 | 990 | 0.90 |
+/// | 128 | 1119 | 1081 | 1.04 |
+/// | 256 | 1626 | 1271 | 1.28 |
+/// | 512 | 2678 | 1981 | 1.35 |
+///
+/// (a second run: 0.85–0.97 at 1–64 envs). The crossover lies between 64 and 128 envs: the
+/// threshold is the largest size measured below it, where an inline step holds the I/O
+/// thread for about a tenth of a [`CHUNK_WORK`] (~0.1 ms of one core). Past it the pool's
+/// threads share the batch and its chunks can be stopped and interleaved.
+pub const INLINE_STEP_WORK: u64 = 6400;
 
 /// Longest a step's job runs before it hands the rest back to the pool's queue.
 pub const YIELD_AFTER: std::time::Duration = std::time::Duration::from_millis(2);

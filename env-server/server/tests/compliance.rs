@@ -253,7 +253,7 @@ async fn a_one_env_session_is_env_0_of_a_large_one_bit_for_bit() {
     let server = Server::any();
     let mut c = server.client().await;
     let one = feed_trajectory(&mut c, 1, 21, 150).await;
-    let many = feed_trajectory(&mut c, 64, 21, 150).await;
+    let many = feed_trajectory(&mut c, 128, 21, 150).await;
     for (t, (a, b)) in one.iter().zip(&many).enumerate() {
         assert_eq!((&a.0[..], a.1[0], a.2[0]), (&b.0[..a.0.len()], b.1[0], b.2[0]), "step {t}");
     }
