@@ -1,5 +1,5 @@
-"""The embedded server's transports: a Unix-domain socket by default, TCP on request; the
-same service, the same bits, on either."""
+"""The embedded server's transports: TCP loopback (the default, the faster as measured) or a
+Unix-domain socket; the same service, the same bits, on either."""
 
 from __future__ import annotations
 
@@ -26,9 +26,16 @@ def trajectory(server, steps: int = 30) -> bytes:
     return b"".join(out)
 
 
-def test_the_embedded_server_defaults_to_a_private_socket_removed_on_close():
-    server = osteodrill.Server(threads=1)
-    assert server.transport == "uds" == osteodrill.server.DEFAULT_TRANSPORT
+def test_the_embedded_server_defaults_to_the_faster_transport():
+    with osteodrill.Server(threads=1) as server:
+        assert server.transport == osteodrill.server.DEFAULT_TRANSPORT == "tcp"
+        host, port = server.address.rsplit(":", 1)
+        assert host == "127.0.0.1" and int(port) > 0 and server.socket_path is None
+
+
+def test_a_socket_server_is_private_removed_on_close_and_steps_as_tcp_does():
+    server = osteodrill.Server(threads=1, transport="uds")
+    assert server.transport == "uds"
     path = server.socket_path
     assert server.address == f"unix:{path}"
     assert stat.S_ISSOCK(os.stat(path).st_mode)
@@ -45,9 +52,9 @@ def test_the_embedded_server_defaults_to_a_private_socket_removed_on_close():
         assert trajectory(tcp) == over_socket
 
 
-def test_envs_without_a_server_use_the_shared_one_over_its_socket(one_shared_server):
+def test_envs_without_a_server_use_the_shared_one_on_the_default_transport(one_shared_server):
     env = gymnasium.make("osteodrill/FeedControl-v1")
-    assert env.unwrapped.server_address.startswith("unix:")
+    assert one_shared_server().transport == osteodrill.server.DEFAULT_TRANSPORT
     assert env.unwrapped.server_address == one_shared_server().address
     env.reset(seed=0)
     env.step(env.action_space.sample())
@@ -55,7 +62,7 @@ def test_envs_without_a_server_use_the_shared_one_over_its_socket(one_shared_ser
 
 
 def test_a_killed_server_leaves_no_socket_behind():
-    server = osteodrill.Server(threads=1)
+    server = osteodrill.Server(threads=1, transport="uds")
     os.kill(server.pid, signal.SIGKILL)
     server._proc.wait(timeout=10)
     assert os.path.exists(server.socket_path)  # nobody removed it yet
@@ -66,8 +73,7 @@ def test_a_killed_server_leaves_no_socket_behind():
 def test_tokens_are_required_over_the_socket(tmp_path):
     token = "socket-" + os.urandom(12).hex()
     (tmp_path / "tokens").write_text(token + "\n")
-    with osteodrill.Server(threads=1, extra_args=["--auth-token-file", str(tmp_path / "tokens")]) as server:
-        assert server.transport == "uds"
+    with osteodrill.Server(threads=1, extra_args=["--auth-token-file", str(tmp_path / "tokens")], transport="uds") as server:
         with pytest.raises(UnauthenticatedError):
             osteodrill.Client(server.address).server_info()
         c = osteodrill.Client(server.address, token=token)

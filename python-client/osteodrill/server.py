@@ -67,9 +67,13 @@ def _stop(proc: subprocess.Popen, timeout_s: float, owner_pid: int, socket_dir: 
         shutil.rmtree(socket_dir, ignore_errors=True)
 
 
-#: What an embedded :class:`Server` serves on when not told: a Unix-domain socket, whose
-#: round trip is shorter than TCP loopback's (README, "Performance").
-DEFAULT_TRANSPORT = "uds"
+#: What an embedded :class:`Server` serves on when not told: TCP loopback, the faster of the
+#: two as measured on a 2-core machine shared with other jobs (README, "Latency and
+#: transports"): a one-env ``Env.step`` p50 was 3-12 % lower than over a Unix-domain socket
+#: in 5 runs of 6, bare round trips equal within noise, throughput at 64 and 1024 envs within
+#: ±13 % either way. (Over the socket a request or response arrives in more pieces, each
+#: waking a thread, which costs more when the cores are busy; its p10 is lower.)
+DEFAULT_TRANSPORT = "tcp"
 
 #: The transports a :class:`Server` can serve on.
 TRANSPORTS = ("uds", "tcp")
@@ -105,8 +109,8 @@ def _socket_dir() -> str:
 
 
 class Server:
-    """An ``osteodrill-server serve`` process of this process's own: on a Unix-domain socket
-    in a private temporary directory (the default), or on a free loopback port.
+    """An ``osteodrill-server serve`` process of this process's own: on a free loopback port
+    (the default), or on a Unix-domain socket in a private temporary directory.
 
     Started on construction; ready once its health check reports SERVING. Stopped by
     :meth:`close`, on context exit, when garbage-collected, and at interpreter exit (its
@@ -123,8 +127,8 @@ class Server:
         transport: ``"uds"``: a Unix-domain socket (0600, in a 0700 directory: this user's
             processes on this machine only), ``address`` ``unix:/tmp/osteodrill-…/osteodrill.sock``;
             ``"tcp"``: 127.0.0.1 on a free port, ``address`` ``127.0.0.1:PORT``, for
-            whatever needs a TCP address. Default :data:`DEFAULT_TRANSPORT` (``"uds"``,
-            the faster), or ``"tcp"`` when ``extra_args`` give ``--addr`` or TLS.
+            whatever needs a TCP address. Default :data:`DEFAULT_TRANSPORT` (the faster
+            as measured: ``"tcp"``); ``"tcp"`` whenever ``extra_args`` give ``--addr`` or TLS.
 
     ``address`` is what :class:`~osteodrill.Client`, grpcio and ``--address`` take.
     """
