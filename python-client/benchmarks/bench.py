@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Throughput and latency through Python, against the in-process Rust batch, in one run.
 
-    .venv/bin/python python-client/benchmarks/bench.py [--seconds 3] [--crossover] [--transport-only]
+    .venv/bin/python python-client/benchmarks/bench.py [--seconds 3] [--crossover] [--transport-only] [--baseline-server BINARY]
 
 For 1, 64, 1024 and 16384 envs of FeedControl: env-steps/s of ``OsteodrillVectorEnv.step``
 (unary and streaming) and of ``osteodrill-server bench`` (the batch stepped in-process, no
@@ -99,16 +99,19 @@ def single_env_calls(server):
     return one_step, bare, lambda: (env.close(), channel.close())
 
 
-def transport_latency(calls: int) -> dict:
-    """Per transport: (Env.step latencies, bare round-trip latencies), in turns on both servers."""
+def transport_latency(calls: int, baseline: str | None = None) -> dict:
+    """Per transport: (Env.step latencies, bare round-trip latencies), in turns on both servers
+    (and on ``baseline``, another server binary on TCP, if given)."""
     servers = {t: osteodrill.Server(transport=t) for t in TRANSPORTS}
+    if baseline:
+        servers["baseline (tcp)"] = osteodrill.Server(binary=baseline, transport="tcp")
     try:
         made = {t: single_env_calls(s) for t, s in servers.items()}
-        fns = {(t, kind): made[t][i] for t in TRANSPORTS for i, kind in enumerate(("step", "bare"))}
+        fns = {(t, kind): made[t][i] for t in servers for i, kind in enumerate(("step", "bare"))}
         got = in_turns(fns, calls)
-        for t in TRANSPORTS:
+        for t in servers:
             made[t][2]()
-        return {t: (got[(t, "step")], got[(t, "bare")]) for t in TRANSPORTS}
+        return {t: (got[(t, "step")], got[(t, "bare")]) for t in servers}
     finally:
         for s in servers.values():
             s.close()
@@ -171,7 +174,7 @@ def crossover(calls: int, sizes=(1, 4, 16, 64, 128, 256, 512)) -> dict:
 
 
 def transport_section(args) -> None:
-    lat = transport_latency(args.calls)
+    lat = transport_latency(args.calls, args.baseline_server)
     print()
     print("| transport | bare round trip p50 µs | p90 µs | Env.step p50 µs | p90 µs | step / bare (p50) |")
     print("|---|---|---|---|---|---|")
@@ -200,6 +203,7 @@ def main() -> None:
     p.add_argument("--calls", type=int, default=3000, help="calls per latency measurement (default 3000)")
     p.add_argument("--crossover", action="store_true", help="also time inline against pooled steps of 1-512 envs")
     p.add_argument("--transport-only", action="store_true", help="only the transport section")
+    p.add_argument("--baseline-server", metavar="BINARY", help="also time this server binary (e.g. an older build) on TCP")
     args = p.parse_args()
     if not args.transport_only:
         batches(args)
