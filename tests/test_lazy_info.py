@@ -52,10 +52,11 @@ def test_lazy_infos_equal_eager_decoding_for_every_field(client, task, counted):
     one = _info_dict(info, 1)
     assert one == {k: v[1].item() for k, v in eager.items()}
     assert all(type(one[k]) is type(v[1].item()) for k, v in eager.items())
-    # With Gymnasium's masks: the fields, then a mask per field.
+    # A vector env's, with Gymnasium's masks: the fields, then a mask per field, in a plain
+    # dict (TorchRL's pytree takes a dict subclass for a leaf).
     mask = np.array([True, False, True])
     masked = _with_masks(info, mask)
-    assert list(masked) == s.info_names + ["_" + k for k in s.info_names]
+    assert type(masked) is dict and list(masked) == s.info_names + ["_" + k for k in s.info_names]
     assert all(masked["_" + k] is mask and masked[k] is info[k] for k in s.info_names)
 
 
@@ -64,11 +65,11 @@ def test_a_field_is_decoded_once_and_only_when_read(client, counted):
     counted.clear()
     info = s._result(r).info
     assert info.pending() == s.info_names
-    one, masked = _info_dict(info, 0), _with_masks(info, np.ones(3, dtype=bool))
-    "depth_m" in one, len(masked), list(masked.keys())
+    one = _info_dict(info, 0)
+    "depth_m" in one, len(one), list(one.keys())
     assert counted == []
     depth = one["depth_m"]
-    assert depth == info["depth_m"][0] and masked["depth_m"] is info["depth_m"]
+    assert depth == info["depth_m"][0]
     assert len(counted) == 1 and info.pending() == [k for k in s.info_names if k != "depth_m"]
     info.get("layer"), info.get("absent")
     assert len(counted) == 2

@@ -138,10 +138,12 @@ def _check_render_mode(render_mode: str | None) -> None:
                          "(gymnasium.make turns 'human' and 'rgb_array_list' into wrappers over 'rgb_array')")
 
 
-def _with_masks(info: Mapping[str, np.ndarray], mask: np.ndarray) -> LazyInfo:
-    """A Gymnasium vector info dict: every field beside its ``_field`` mask (the fields read
-    from ``info`` when first read)."""
-    return LazyInfo(info.keys(), info.__getitem__, {"_" + k: mask for k in info})
+def _with_masks(info: Mapping[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarray]:
+    """A Gymnasium vector info dict: every field beside its ``_field`` mask. A plain ``dict``
+    (every field decoded): TorchRL maps over vector infos with torch's pytree, which takes a
+    ``dict`` subclass for a leaf. (A batch step's infos cost little beside the step; a
+    one-env ``Env.step``'s stay lazy.)"""
+    return dict(info) | {"_" + k: mask for k in info}
 
 
 def _info_dict(info: Mapping[str, np.ndarray], i: int) -> LazyInfo:
