@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Throughput and latency through Python, against the in-process Rust batch, in one run.
 
-    .venv/bin/python python-client/benchmarks/bench.py [--seconds 3] [--crossover] [--transport-only]
+    .venv/bin/python python-client/benchmarks/bench.py [--seconds 3] [--crossover] [--transport-only] [--baseline-server BINARY]
 
 For 1, 64, 1024 and 16384 envs of FeedControl: env-steps/s of ``OsteodrillVectorEnv.step``
 (unary and streaming) and of ``osteodrill-server bench`` (the batch stepped in-process, no
@@ -10,7 +10,7 @@ wire), and their ratio. Then single-env ``Env.step`` latency against a bare grpc
 
 Then the transports (a section of its own): the same latencies over a Unix-domain socket and
 TCP loopback, measured in turns on two servers, and env-steps/s of 64 and 1024 envs over
-each. ``--crossover``: p50 of a ``VectorEnv.step`` of 1…64 envs stepped inline on the I/O
+each. ``--crossover``: p50 of a ``VectorEnv.step`` of 1…512 envs stepped inline on the I/O
 thread against on the simulation pool (``serve --inline-step-work``), where the server's
 ``INLINE_STEP_WORK`` comes from.
 """
@@ -99,32 +99,55 @@ def single_env_calls(server):
     return one_step, bare, lambda: (env.close(), channel.close())
 
 
-def transport_latency(calls: int) -> dict:
-    """Per transport: (Env.step latencies, bare round-trip latencies), in turns on both servers."""
+def transport_latency(calls: int, baseline: str | None = None) -> dict:
+    """Per transport: (Env.step latencies, bare round-trip latencies), in turns on both servers
+    (and on ``baseline``, another server binary on TCP, if given)."""
     servers = {t: osteodrill.Server(transport=t) for t in TRANSPORTS}
+    if baseline:
+        servers["baseline (tcp)"] = osteodrill.Server(binary=baseline, transport="tcp")
     try:
         made = {t: single_env_calls(s) for t, s in servers.items()}
-        fns = {(t, kind): made[t][i] for t in TRANSPORTS for i, kind in enumerate(("step", "bare"))}
+        fns = {(t, kind): made[t][i] for t in servers for i, kind in enumerate(("step", "bare"))}
         got = in_turns(fns, calls)
-        for t in TRANSPORTS:
+        for t in servers:
             made[t][2]()
-        return {t: (got[(t, "step")], got[(t, "bare")]) for t in TRANSPORTS}
+        return {t: (got[(t, "step")], got[(t, "bare")]) for t in servers}
     finally:
         for s in servers.values():
             s.close()
 
 
-def transport_throughput(seconds: float, sizes=(64, 1024)) -> dict:
-    """env-steps/s of a unary ``VectorEnv.step`` of each size over each transport."""
-    out = {}
-    for t in TRANSPORTS:
-        with osteodrill.Server(transport=t) as server:
+def transport_throughput(seconds: float, sizes=(64, 1024), rounds: int = 6) -> dict:
+    """env-steps/s of a unary ``VectorEnv.step`` of each size over each transport, stepped in
+    turns (``rounds`` bursts each) on two servers, as :func:`in_turns` times latencies."""
+    servers = {t: osteodrill.Server(transport=t) for t in TRANSPORTS}
+    try:
+        runs = {}
+        for t, server in servers.items():
             for n in sizes:
-                out[(t, n)] = through_python(server, n, seconds, streaming=False)
-    return out
+                envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=n, server=server,
+                                          autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
+                envs.reset(seed=0)
+                runs[(t, n)] = (envs, np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (n, 1)))
+        done = {k: [0, 0.0] for k in runs}
+        for _ in range(rounds):
+            for k, (envs, actions) in runs.items():
+                for _ in range(3):
+                    envs.step(actions)
+                start = time.perf_counter()
+                while time.perf_counter() - start < seconds / rounds:
+                    envs.step(actions)
+                    done[k][0] += 1
+                done[k][1] += time.perf_counter() - start
+        for envs, _ in runs.values():
+            envs.close()
+        return {(t, n): steps * n / secs for (t, n), (steps, secs) in done.items()}
+    finally:
+        for s in servers.values():
+            s.close()
 
 
-def crossover(calls: int, sizes=(1, 2, 4, 8, 16, 32, 64)) -> dict:
+def crossover(calls: int, sizes=(1, 4, 16, 64, 128, 256, 512)) -> dict:
     """p50 (s) of a ``VectorEnv.step`` of n envs, inline (every step on the I/O thread) and
     pooled (every step on the simulation pool), in turns on two servers."""
     servers = {"inline": osteodrill.Server(extra_args=["--inline-step-work", "65536"]),
@@ -151,7 +174,7 @@ def crossover(calls: int, sizes=(1, 2, 4, 8, 16, 32, 64)) -> dict:
 
 
 def transport_section(args) -> None:
-    lat = transport_latency(args.calls)
+    lat = transport_latency(args.calls, args.baseline_server)
     print()
     print("| transport | bare round trip p50 µs | p90 µs | Env.step p50 µs | p90 µs | step / bare (p50) |")
     print("|---|---|---|---|---|---|")
@@ -178,8 +201,9 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seconds", type=float, default=3.0, help="time per measurement, s (default 3)")
     p.add_argument("--calls", type=int, default=3000, help="calls per latency measurement (default 3000)")
-    p.add_argument("--crossover", action="store_true", help="also time inline against pooled steps of 1-64 envs")
+    p.add_argument("--crossover", action="store_true", help="also time inline against pooled steps of 1-512 envs")
     p.add_argument("--transport-only", action="store_true", help="only the transport section")
+    p.add_argument("--baseline-server", metavar="BINARY", help="also time this server binary (e.g. an older build) on TCP")
     args = p.parse_args()
     if not args.transport_only:
         batches(args)
