@@ -205,6 +205,9 @@ class Session:
         env continues its own stream). ``mask``: which envs to reset (default all).
         Returns (obs, info, episode)."""
         self._check_open()
+        return self._reset_result(self.client.call("Reset", self._reset_request(seed, mask)))
+
+    def _reset_request(self, seed, mask) -> pb.ResetRequest:
         req = pb.ResetRequest(session_id=self.id)
         if seed is not None:
             if isinstance(seed, (int, np.integer)):
@@ -213,7 +216,9 @@ class Session:
                 req.seeds.values.extend(int(s) % (1 << 64) for s in seed)
         if mask is not None:
             req.reset_mask.extend(bool(m) for m in np.asarray(mask).reshape(-1))
-        r = self.client.call("Reset", req)
+        return req
+
+    def _reset_result(self, r: pb.ResetResponse):
         return decode(r.obs, writable=True), self._info(r.info), decode(r.episode)
 
     def _request(self, actions) -> pb.StepRequest:
@@ -279,6 +284,21 @@ class Session:
             raise ServerUnavailableError("the step stream ended") from None
         return self._result(got)
 
+    def step_future(self, actions) -> "Pending":
+        """One batched step sent without waiting for its answer (a unary call within
+        ``step_timeout_s``): the steps of several sessions can be in flight at once, and the
+        server steps them side by side. :meth:`Pending.result` gives the :class:`StepResult`."""
+        self._check_open()
+        call = self.client._stub.Step.future(self._request(actions), timeout=self.step_timeout_s, metadata=self.client.metadata)
+        return Pending(self.client, call, self._result)
+
+    def reset_future(self, seed: int | Sequence[int] | None = None, mask: Sequence[bool] | np.ndarray | None = None) -> "Pending":
+        """:meth:`reset` sent without waiting (within the client's ``timeout_s``);
+        :meth:`Pending.result` gives (obs, info, episode)."""
+        self._check_open()
+        call = self.client._stub.Reset.future(self._reset_request(seed, mask), timeout=self.client.timeout_s, metadata=self.client.metadata)
+        return Pending(self.client, call, self._reset_result)
+
     def _close_stream(self) -> None:
         if self._stream is not None:
             self._stream[0].put(None)
@@ -295,3 +315,33 @@ class Session:
             self.client.call("CloseSession", pb.CloseSessionRequest(session_id=self.id), timeout_s=5.0)
         except OsteodrillError:
             pass
+
+
+class Pending:
+    """A call in flight (:meth:`Session.step_future`, :meth:`Session.reset_future`):
+    ``result()`` waits for the decoded answer or raises the server's error as a typed
+    exception; ``add_done_callback(fn)`` calls ``fn(self)`` once it is answered (at once if it
+    is; on a gRPC thread otherwise: keep ``fn`` short); ``cancel()`` gives it up."""
+
+    def __init__(self, client: Client, call, decode_answer):
+        self._client = client
+        self._call = call
+        self._decode = decode_answer
+
+    def done(self) -> bool:
+        return self._call.done()
+
+    def add_done_callback(self, fn) -> None:
+        self._call.add_done_callback(lambda _: fn(self))
+
+    def cancel(self) -> bool:
+        return self._call.cancel()
+
+    def result(self):
+        try:
+            answer = self._call.result()
+        except grpc.RpcError as err:
+            raise self._client.error(err) from None
+        except grpc.FutureCancelledError:
+            raise SessionClosedError("the call was cancelled (its env was closed)") from None
+        return self._decode(answer)

@@ -26,6 +26,7 @@ from gymnasium.vector.utils import batch_space
 from . import render as _render
 from .client import Client, Session
 from .errors import VersionMismatchError
+from .pipeline import Groups
 from .server import Server, server_or_shared
 from .v1 import osteodrill_pb2 as pb
 
@@ -104,7 +105,7 @@ class _Backend:
     :mod:`osteodrill.cluster`)."""
 
     def __init__(self, task, num_envs, autoreset_mode, config, address=None, server=None, threads=None, timeout_s=30.0, seed=0,
-                 token=None, tls=None, step_timeout_s=None):
+                 token=None, tls=None, step_timeout_s=None, batch_size=None):
         self.pid = os.getpid()
         # Holds the use of the shared server (if any) until close().
         self._server_use = contextlib.ExitStack()
@@ -113,8 +114,15 @@ class _Backend:
         else:
             server = self._server_use.enter_context(server_or_shared(server, threads))
             self.client = Client(server.address, timeout_s=timeout_s, server=server, step_timeout_s=step_timeout_s)
+        # Pipelined (batch_size K < num_envs): a session per group of K envs, group g seeded
+        # s + g·K so that env i keeps the seed s + i it has in one session (osteodrill.pipeline).
+        k = batch_size or num_envs
+        self.sessions: list[Session] = []
         try:
-            self.session: Session = self.client.create_session(task, num_envs, seed=seed, autoreset_mode=autoreset_mode, config=config)
+            for g in range(num_envs // k):
+                self.sessions.append(self.client.create_session(task, k, seed=int(seed) + g * k, autoreset_mode=autoreset_mode, config=config))
+            self.session: Session = self.sessions[0]
+            self.groups = Groups(self.sessions, k)
             served, ours = self.session.spec.version, TASK_VERSIONS.get(task)
             if ours is not None and served != ours:
                 raise VersionMismatchError(f"the server runs {task}-v{served} but this client registers {task}-v{ours}: "
@@ -126,8 +134,10 @@ class _Backend:
     def close(self):
         if os.getpid() != self.pid:
             return  # a forked child's copy: the session and the server are the parent's
-        if getattr(self, "session", None) is not None:
-            self.session.close()
+        if getattr(self, "groups", None) is not None:
+            self.groups.cancel()
+        for session in getattr(self, "sessions", ()):
+            session.close()
         self.client.close()
         self._server_use.close()
 
@@ -239,19 +249,69 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
             reset in that step are those of its last step too (the server sends one set).
         seed: the session's base seed (used until ``reset(seed=...)``).
         streaming: step over a bidirectional stream instead of unary calls.
+        batch_size: envs per answer in asynchronous mode (below); default ``num_envs``. It
+            must divide ``num_envs`` (``1 ≤ batch_size ≤ num_envs``).
         disable_env_checker: accepted and ignored (there is no passive checker on a vector env).
 
     Gymnasium's vector attributes are all here (``autoreset_mode``, ``num_envs``,
     ``single_*_space``, ``metadata``, ``spec``, ``render_mode``, ``np_random``) and its
     attribute protocol: the N envs are one session, so ``get_attr`` gives N equal values,
     ``call`` calls once, ``set_attr`` takes one value.
+
+    **Asynchronous (pipelined) mode**, EnvPool's ``send``/``recv``. With ``batch_size = K``
+    the N envs are N/K *groups* of K: group g is envs ``g·K … g·K + K − 1``, a server session
+    of its own (``sessions[g]``). The server steps the groups in flight side by side while the
+    caller works on the group it received last::
+
+        envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=1024, batch_size=256)
+        envs.async_reset(seed=0)                     # or: obs, _ = envs.reset(seed=0); envs.send(policy(obs))
+        while training:
+            obs, reward, terminated, truncated, info = envs.recv()   # K envs: info["env_id"]
+            envs.send(policy(obs), info["env_id"])
+
+    - ``send(actions, env_id=None)`` steps the envs ``env_id`` names (row j of ``actions`` is
+      env ``env_id[j]``'s action) and returns at once. ``env_id`` is a 1-D integer array
+      naming one or more *whole* groups, each exactly once, in any order (as ``recv`` gave
+      them, or ``np.arange(num_envs)``; ``None``: all envs), none of them in flight (sent or
+      reset and not yet received). Anything else is an :class:`~osteodrill.InvalidArgumentError`
+      (a ``ValueError``) naming ``env_id`` (or ``actions`` for a shape that does not fit), raised
+      before anything is sent: the calls already in flight go on as before.
+    - ``recv()`` waits for the first group to be answered and returns its K envs:
+      ``(obs, reward, terminated, truncated, info)`` with ``info["env_id"]`` the group's env
+      indices (ascending) beside the usual infos and ``_`` masks. Groups arrive in the order
+      the server finishes them, not the order they were sent. A server error for a group is
+      raised by the ``recv`` that takes it (the group is then no longer in flight).
+      ``recv()`` with nothing in flight raises ``gymnasium.error.NoAsyncCallError``.
+    - ``async_reset(seed=None)`` resets every env without waiting; ``recv()`` then returns
+      each group's first observations (reward 0, not terminated or truncated, the reset
+      infos). ``seed`` as in ``reset``.
+    - ``reset(seed=..., options=...)`` and ``step(actions)`` stay synchronous: all N envs,
+      every group at once, results in env order (no ``env_id`` info), exactly what this class
+      with ``batch_size = num_envs`` returns. After ``reset`` every group is idle, ready for
+      ``send``. They, ``async_reset`` and ``close`` do not mix with calls in flight:
+      ``reset``/``step``/``async_reset`` raise ``gymnasium.error.AlreadyPendingCallError``
+      until those are received; ``close`` gives them up.
+    - Autoreset works per env as in synchronous mode (the server does it), in all three
+      modes; in SAME_STEP mode ``recv``'s infos carry ``final_obs``/``final_info`` for its K
+      envs.
+    - Determinism: group g is created with base seed ``s + g·K`` (and ``reset(seed=...)``
+      seeds it the same way, a per-env seed list sliced), so env i has the seed ``s + i``
+      and the episode sequence it has in synchronous mode: its observations, rewards, flags
+      and infos are bit-identical to the synchronous env's for the same actions, whatever
+      order the groups arrive in and however the sends are interleaved. Only the order in
+      which ``recv`` hands out the groups varies.
+    - ``send``/``recv`` also work with ``batch_size = num_envs`` (one group). With
+      ``batch_size < num_envs``, ``streaming`` and ``render_mode`` are refused (every
+      group's calls are unary futures; frames need the whole batch), and ``session`` is
+      group 0's session (``sessions`` has them all).
     """
 
     def __init__(self, task: str = "FeedControl", num_envs: int = 1, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  render_mode: str | None = None, address: str | None = None, server: Server | None = None,
                  threads: int | None = None, timeout_s: float = 30.0, max_episode_steps: int | None = None, seed: int = 0,
                  streaming: bool = False, disable_env_checker: bool | None = None, config: str | Mapping | None = None,
-                 token: str | None = None, tls: bool | str | bytes | None = None, step_timeout_s: float | None = None, **tables):
+                 token: str | None = None, tls: bool | str | bytes | None = None, step_timeout_s: float | None = None,
+                 batch_size: int | None = None, **tables):
         # disable_env_checker: accepted because gymnasium.make takes it and users pass the same
         # keywords to make_vec; a vector entry point has no passive checker to disable.
         _check_render_mode(render_mode)
@@ -259,27 +319,44 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": _RENDER_MODES, "render_fps": 100}
         self.render_mode = render_mode
         self.num_envs = int(num_envs)
+        self.batch_size = self.num_envs if batch_size is None else int(batch_size)
+        if not 1 <= self.batch_size <= self.num_envs or self.num_envs % self.batch_size:
+            raise ValueError(f"batch_size = {batch_size!r} must divide num_envs = {self.num_envs} (1 ≤ batch_size ≤ num_envs)")
+        self._pipelined = self.batch_size < self.num_envs
+        if self._pipelined and (streaming or render_mode is not None):
+            raise ValueError(f"batch_size < num_envs steps every group over unary calls in flight and renders no frames: "
+                             f"give streaming={streaming!r} or render_mode={render_mode!r}, or batch_size, not both")
         config = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
         self._backend = _Backend(task, self.num_envs, _MODES[self.autoreset_mode], config, address, server, threads, timeout_s, seed,
-                                 token=token, tls=tls, step_timeout_s=step_timeout_s)
+                                 token=token, tls=tls, step_timeout_s=step_timeout_s, batch_size=self.batch_size)
         self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec
         self.single_observation_space = space_from_spec(self.spec_proto.observation)
         self.single_action_space = space_from_spec(self.spec_proto.action)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self._step = self.session.step_streamed if streaming else self.session.step
+        self._groups = self._backend.groups
+        if self._pipelined:
+            self._step = self._groups.step_all
+        else:
+            self._step = self.session.step_streamed if streaming else self.session.step
         self._trace = _render.Trace(self.num_envs) if render_mode == "rgb_array" else _render.NoTrace()
 
     @property
     def session(self) -> Session:
         return self._backend.session
 
+    @property
+    def sessions(self) -> tuple[Session, ...]:
+        """The groups' sessions, group g holding envs ``g·batch_size …`` (one without ``batch_size``)."""
+        return tuple(self._groups.sessions)
+
     server_address = OsteodrillEnv.server_address
 
-    def _infos(self, info: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    @staticmethod
+    def _infos(info: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         # Every env reports every field, so one all-true mask serves all "_name" keys.
-        return _with_masks(info, np.ones(self.num_envs, dtype=bool))
+        return _with_masks(info, np.ones(next(iter(info.values())).shape[0], dtype=bool))
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         if isinstance(seed, (list, tuple, np.ndarray)):
@@ -288,7 +365,10 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
             elif any(s is None for s in seed):
                 raise ValueError("reset(seed=[...]) needs a seed for every env, or None for all")
         mask = None if options is None else options.get("reset_mask")
-        obs, info, _ = self.session.reset(seed=seed, mask=mask)
+        if self._pipelined:
+            obs, info = self._groups.reset_all(seed, mask)
+        else:
+            obs, info, _ = self.session.reset(seed=seed, mask=mask)
         self._trace.clear(mask)
         self._trace.add(info)
         return obs, self._infos(info)
@@ -296,18 +376,46 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
     def step(self, actions):
         r = self._step(actions)
         self._trace.add(r.info)
+        return self._step_tuple(r)
+
+    def _step_tuple(self, r):
         infos = self._infos(r.info)
         if r.final_mask is not None and r.final_mask.any():
             # As Gymnasium's SyncVectorEnv: only on a step where an episode ended; final_obs
             # an object array (None where no episode ended), final_info a dict of arrays with
             # its own "_" masks (the step's ground truth, valid where the mask is set).
             mask = r.final_mask
-            final_obs = np.full(self.num_envs, None, dtype=object)
+            final_obs = np.full(mask.shape[0], None, dtype=object)
             for i in np.flatnonzero(mask):
                 final_obs[i] = r.final_obs[i]
             final_info = _with_masks(r.info, mask)
             infos.update(final_obs=final_obs, _final_obs=mask, final_info=final_info, _final_info=mask)
         return r.obs, r.reward, r.terminated, r.truncated, infos
+
+    def send(self, actions, env_id=None) -> None:
+        """Steps the whole groups ``env_id`` names (default: all envs) with ``actions``, row j
+        for env ``env_id[j]``, without waiting: ``recv`` gives the results (class docstring)."""
+        self._groups.send(actions, env_id)
+
+    def async_reset(self, seed: int | list[int] | None = None) -> None:
+        """Resets every env without waiting (``seed`` as in :meth:`reset`); ``recv`` gives each
+        group's first observations."""
+        if isinstance(seed, (list, tuple, np.ndarray)) and any(s is None for s in seed):
+            raise ValueError("async_reset(seed=[...]) needs a seed for every env")
+        self._groups.async_reset(seed)
+
+    def recv(self):
+        """The first group answered: ``(obs, reward, terminated, truncated, info)`` of its
+        ``batch_size`` envs, ``info["env_id"]`` their indices (class docstring)."""
+        kind, g, result = self._groups.recv()
+        k = self.batch_size
+        if kind == "step":
+            out = self._step_tuple(result)
+        else:
+            obs, info, _ = result
+            out = (obs, np.zeros(k, dtype=np.float32), np.zeros(k, dtype=bool), np.zeros(k, dtype=bool), self._infos(info))
+        out[4].update(env_id=np.arange(g * k, (g + 1) * k), _env_id=np.ones(k, dtype=bool))
+        return out
 
     def render(self):
         if self.render_mode == "rgb_array":
