@@ -82,3 +82,23 @@ def test_metrics_on_hand_made_records():
     assert m["overshoot_p50_mm"] == pytest.approx(4.5)
     assert m["latency_mean_ms"] == pytest.approx(350.0)
     assert np.isnan(det.summarize([rec(false_alarm=True, alarm=1.0)])["latency_mean_ms"])
+
+
+def test_builtin_jobs_side_by_side_equal_one_after_another(server, monkeypatch):
+    import threading
+
+    from osteodrill import evaluation
+
+    callers = set()
+
+    def gate(window):  # thread-unsafe as far as run() knows: it must stay on the calling thread
+        callers.add(threading.current_thread().name)
+        return window[:, -1, 4] > 0.021
+
+    kwargs = dict(episodes=8, seed=3, sites=("generic", "pedicle"), osteoporotic=True, server=server, num_envs=3)
+    monkeypatch.setattr(evaluation, "JOBS_IN_FLIGHT", 1)
+    one = det.benchmark(["kalman", "cusum", "none", gate], **kwargs)
+    monkeypatch.setattr(evaluation, "JOBS_IN_FLIGHT", 8)
+    side = det.benchmark(["kalman", "cusum", "none", gate], **kwargs)
+    assert json.dumps(side.records, sort_keys=True) == json.dumps(one.records, sort_keys=True) and side.table() == one.table()
+    assert callers == {threading.current_thread().name}

@@ -123,6 +123,11 @@ def _continue(obs):
     return np.zeros(obs.shape[0], dtype=np.int64)
 
 
+# The built-in detectors run in the server: their jobs' policy keeps no state, so their
+# sessions can be stepped side by side (evaluation.run).
+_continue.thread_safe = True
+
+
 def detector_name(d) -> str:
     if isinstance(d, str):
         return d

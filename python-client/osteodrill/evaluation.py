@@ -13,8 +13,10 @@ before the first step (to read its spec or configuration).
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import dataclasses
+import threading
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
@@ -169,11 +171,46 @@ def episodes(job: Job, seeds: list[int], server: Server | None = None, address: 
     return [records[k] for k in range(len(seeds))]
 
 
+#: Jobs stepped side by side by :func:`run` on one machine (their sessions' steps in flight at
+#: once), when their policies are ``thread_safe``.
+JOBS_IN_FLIGHT = 8
+
+
+def _run_local(jobs: list[Job], server: Server | None, address: str | None, on_episode, in_flight: int) -> list[list[dict[str, Any]]]:
+    """The jobs' records in job order: those whose policy is ``thread_safe`` on up to
+    ``in_flight`` threads side by side, the others one after another on this thread. Each
+    job's records depend on its own seeds alone, so the order they run in changes nothing."""
+    lock = threading.Lock()
+
+    def count(k):
+        with lock:
+            on_episode(k)
+
+    out: list = [None] * len(jobs)
+    side = [i for i, j in enumerate(jobs) if getattr(j.policy, "thread_safe", False)] if in_flight > 1 else []
+    with concurrent.futures.ThreadPoolExecutor(max(1, min(in_flight, len(side))), thread_name_prefix="osteodrill-job") as pool:
+        try:
+            futures = {i: pool.submit(episodes, jobs[i], jobs[i].seeds, server, address, count) for i in side}
+            for i, job in enumerate(jobs):
+                if i not in futures:
+                    out[i] = episodes(job, job.seeds, server, address, count)
+            for i, f in futures.items():
+                out[i] = f.result()
+        except BaseException:
+            pool.shutdown(cancel_futures=True)
+            raise
+    return out
+
+
 def run(jobs: list[Job], server: Server | None = None, address: str | None = None, progress: bool = False, ray: bool | str = False,
-        title: str = "evaluate") -> list[list[dict[str, Any]]]:
-    """Every job's records, on this machine (one job after another, on ``server``/``address``
-    or the process's shared server) or, with ``ray``, sharded over a Ray cluster
-    (:func:`osteodrill.cluster.run`: the same records, bit for bit)."""
+        title: str = "evaluate", in_flight: int | None = None) -> list[list[dict[str, Any]]]:
+    """Every job's records, on this machine (on ``server``/``address`` or the process's shared
+    server) or, with ``ray``, sharded over a Ray cluster (:func:`osteodrill.cluster.run`: the
+    same records, bit for bit). On this machine, jobs whose policy has ``thread_safe = True``
+    (a stateless policy that may be called from several threads at once, as the built-in
+    detectors' do-nothing policy) run ``in_flight`` at a time side by side (default
+    :data:`JOBS_IN_FLIGHT`), so that the server steps their sessions together instead of
+    waiting for one round trip after another; the others run one after another."""
     if ray:
         from . import cluster
 
@@ -184,7 +221,7 @@ def run(jobs: list[Job], server: Server | None = None, address: str | None = Non
         if ray:
             return cluster.run(jobs, bar.update)
         with server_or_shared(server) if address is None else contextlib.nullcontext(None) as server:
-            return [episodes(job, job.seeds, server, address, bar.update) for job in jobs]
+            return _run_local(jobs, server, address, bar.update, JOBS_IN_FLIGHT if in_flight is None else in_flight)
     finally:
         bar.close()
 
