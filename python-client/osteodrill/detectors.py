@@ -28,6 +28,7 @@ give the same table, bit for bit.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
 import math
@@ -210,7 +211,9 @@ def plunge_distribution(episodes: int = 500, seed: int = 0, server: Server | Non
     experienced hands)."""
     tables = {"bone": {"site": "generic", "critical_distance_m": [0.04, 0.04]}, "detector": {"kind": "none"}}
     with server_or_shared(server) as server:
-        ev = evaluate(_continue, "Breakthrough", range(seed, seed + episodes), num_envs=min(200, episodes), server=server, config=tables)
+        # One batch of all the hands (up to 1024): the do-nothing policy gives the same records
+        # in any batch, and one batch is one round trip per step instead of one per step per refill.
+        ev = evaluate(_continue, "Breakthrough", range(seed, seed + episodes), num_envs=min(1024, episodes), server=server, config=tables)
         # The hand as the server has it (its effective configuration), not a copy of the defaults.
         client = Client(server.address, server=server)
         session = client.create_session("Breakthrough", 1, config=tables)
@@ -283,15 +286,22 @@ def plot_trace(detectors: Sequence, path, seed: int = 0, site: str = "generic", 
         envs.close()
         return np.array(times), np.array(thrust), info_last, complete_t
 
-    t, f, info, complete_t = run("none", _continue)
+    # The hand alone, then each detector on the same bone: the built-ins' runs side by side
+    # (their policy keeps no state), any other on this thread.
+    plan = [("none", _continue)]
+    marked = [d for d in detectors if detector_name(d) != "none"]
+    for d in marked:
+        plan.append((d, _continue) if isinstance(d, str) else ("none", as_policy(d) if hasattr(d, "predict") else _CallableDetector(d)))
+    with concurrent.futures.ThreadPoolExecutor(len(plan), thread_name_prefix="osteodrill-trace") as pool:
+        side = [pool.submit(run, kind, policy) if getattr(policy, "thread_safe", False) else None for kind, policy in plan]
+        runs = [f.result() if f is not None else run(kind, policy) for f, (kind, policy) in zip(side, plan)]
+    t, f, info, complete_t = runs[0]
     fig, ax = plt.subplots(figsize=(10, 4.5))
     ax.plot(t, f, lw=0.6, color="0.35", label="thrust reading (no detector)")
     ax.axvspan(info["onset_time_s"], complete_t if math.isfinite(complete_t) else t[-1], color="tab:red", alpha=0.15, label="breakthrough (onset → completion)")
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for k, d in enumerate(x for x in detectors if detector_name(x) != "none"):
+    for k, (d, (_, _, dinfo, _)) in enumerate(zip(marked, runs[1:])):
         name = detector_name(d)
-        kind, policy = (d, _continue) if isinstance(d, str) else ("none", as_policy(d) if hasattr(d, "predict") else _CallableDetector(d))
-        _, _, dinfo, _ = run(kind, policy)
         if math.isfinite(dinfo["alarm_time_s"]):
             ax.axvline(dinfo["alarm_time_s"], color=colours[k % len(colours)], lw=1.2, ls="--", label=f"{name} alarm")
     lo = max(0.0, info["onset_time_s"] - 3.0)
