@@ -84,7 +84,7 @@ def test_metrics_on_hand_made_records():
     assert np.isnan(det.summarize([rec(false_alarm=True, alarm=1.0)])["latency_mean_ms"])
 
 
-def test_builtin_jobs_side_by_side_equal_one_after_another(server, monkeypatch):
+def test_builtin_jobs_side_by_side_and_stepped_ahead_equal_the_plain_loop(server, monkeypatch):
     import threading
 
     from osteodrill import evaluation
@@ -96,9 +96,13 @@ def test_builtin_jobs_side_by_side_equal_one_after_another(server, monkeypatch):
         return window[:, -1, 4] > 0.021
 
     kwargs = dict(episodes=8, seed=3, sites=("generic", "pedicle"), osteoporotic=True, server=server, num_envs=3)
+    # The plain loop: one job after another, each step awaited, ended slots reset by the client.
     monkeypatch.setattr(evaluation, "JOBS_IN_FLIGHT", 1)
+    monkeypatch.setattr(det._continue, "ignores_observation", False)
     one = det.benchmark(["kalman", "cusum", "none", gate], **kwargs)
+    # Built-in jobs side by side, their steps sent ahead with same-step autoreset.
     monkeypatch.setattr(evaluation, "JOBS_IN_FLIGHT", 8)
+    monkeypatch.setattr(det._continue, "ignores_observation", True)
     side = det.benchmark(["kalman", "cusum", "none", gate], **kwargs)
     assert json.dumps(side.records, sort_keys=True) == json.dumps(one.records, sort_keys=True) and side.table() == one.table()
     assert callers == {threading.current_thread().name}

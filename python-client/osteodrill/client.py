@@ -299,6 +299,29 @@ class Session:
         call = self.client._stub.Reset.future(self._reset_request(seed, mask), timeout=self.client.timeout_s, metadata=self.client.metadata)
         return Pending(self.client, call, self._reset_result)
 
+    def steps_ahead(self, actions, ahead: int = 8, timeout_s: float | None = None):
+        """Steps with the same ``actions`` again and again over a step stream of its own,
+        ``ahead`` steps sent before the first answer is read (the server steps them one after
+        another without waiting for the client): an iterator of :class:`StepResult`. Closing it
+        (or leaving it) ends the stream; the steps sent beyond the last one read are stepped and
+        dropped. ``timeout_s``: deadline of the whole stream, s (default ``step_timeout_s``)."""
+        self._check_open()
+        req = self._request(actions)
+        requests: queue.SimpleQueue = queue.SimpleQueue()
+        for _ in range(ahead):
+            requests.put(req)
+        responses = self.client._stub.StepStream(iter(requests.get, None), timeout=timeout_s or self.step_timeout_s,
+                                                 metadata=self.client.metadata)
+        try:
+            for r in responses:
+                requests.put(req)
+                yield self._result(r)
+        except grpc.RpcError as err:
+            raise self.client.error(err) from None
+        finally:
+            requests.put(None)
+            responses.cancel()
+
     def _close_stream(self) -> None:
         if self._stream is not None:
             self._stream[0].put(None)

@@ -125,8 +125,10 @@ def _continue(obs):
 
 
 # The built-in detectors run in the server: their jobs' policy keeps no state, so their
-# sessions can be stepped side by side (evaluation.run).
+# sessions can be stepped side by side, and never looks at the observation, so their steps
+# can be sent ahead (evaluation.run, evaluation.episodes).
 _continue.thread_safe = True
+_continue.ignores_observation = True
 
 
 def detector_name(d) -> str:

@@ -9,6 +9,13 @@ and whatever the server's thread count. ``policy`` is a callable ``obs_batch -> 
 (optionally with ``reset(mask)`` for per-env state), or a Stable-Baselines3 model (its
 ``predict`` is used, deterministic). A policy with ``bind(envs)`` is handed the vector env
 before the first step (to read its spec or configuration).
+
+Two marks make a policy's evaluation faster without changing a bit of its records (the
+built-in detectors' do-nothing policy has both): ``thread_safe = True`` (it keeps no state
+and may be called from several threads at once) lets :func:`run` step several of its jobs
+side by side; ``ignores_observation = True`` (its actions never depend on the observation)
+lets :func:`episodes` send a batch's steps ahead over a stream, when every seed fits in the
+one batch, instead of waiting for each answer before the next step.
 """
 
 from __future__ import annotations
@@ -99,10 +106,16 @@ def episodes(job: Job, seeds: list[int], server: Server | None = None, address: 
     act = as_policy(policy)
     reset_policy = None if hasattr(policy, "predict") else getattr(policy, "reset", None)
     n = job.num_envs
-    envs = OsteodrillVectorEnv(job.task, num_envs=n, autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED, server=server, address=address,
-                               config=job.config, **job.tables)
+    # A policy that ignores the observation, with every seed in the one batch (no refills):
+    # its steps are sent ahead over a stream, and the server's same-step autoreset starts the
+    # unrecorded episodes of ended slots. The records are those of the loop below, bit for bit:
+    # they read each slot's episode 0 only, up to its last step, whose infos same-step keeps.
+    ahead = getattr(policy, "ignores_observation", False) and len(seeds) <= n
+    mode = gymnasium.vector.AutoresetMode.SAME_STEP if ahead else gymnasium.vector.AutoresetMode.DISABLED
+    envs = OsteodrillVectorEnv(job.task, num_envs=n, autoreset_mode=mode, server=server, address=address, config=job.config, **job.tables)
     if hasattr(policy, "bind"):
         policy.bind(envs)
+    steps = None
     try:
         records: dict[int, dict[str, Any]] = {}
         # Slots beyond the seeds (a short slice) run unrecorded episodes of a seed of the slice.
@@ -118,9 +131,17 @@ def episodes(job: Job, seeds: list[int], server: Server | None = None, address: 
         peak_temp = np.zeros(n)
         t_break = np.full(n, np.nan)
         slot_order = np.arange(n)  # slot -> index of its seed in ``seeds``
+        if ahead:
+            session = envs.session
+            # The whole stream's deadline: every step of the longest episode at the step's own.
+            steps = session.steps_ahead(np.asarray(act(obs)), timeout_s=session.step_timeout_s * (2 + session.spec.max_episode_steps / 100))
         while active.any():
-            actions = np.asarray(act(obs))
-            obs, reward, term, trunc, info = envs.step(actions)
+            if ahead:
+                r = next(steps)
+                obs, reward, term, trunc, info = r.obs, r.reward, r.terminated, r.truncated, r.info
+            else:
+                actions = np.asarray(act(obs))
+                obs, reward, term, trunc, info = envs.step(actions)
             ret += np.where(active, reward, 0.0)
             length += active
             peak_thrust = np.maximum(peak_thrust, info["thrust_n"])
@@ -163,17 +184,19 @@ def episodes(job: Job, seeds: list[int], server: Server | None = None, address: 
                 if reset_policy:
                     reset_policy(refill)
             idle = ended & ~refill
-            if idle.any():
+            if idle.any() and not ahead:
                 obs_idle, _ = envs.reset(options={"reset_mask": idle})
                 obs = np.where(idle.reshape(expand), obs_idle, obs)
     finally:
+        if steps is not None:
+            steps.close()
         envs.close()
     return [records[k] for k in range(len(seeds))]
 
 
 #: Jobs stepped side by side by :func:`run` on one machine (their sessions' steps in flight at
 #: once), when their policies are ``thread_safe``.
-JOBS_IN_FLIGHT = 8
+JOBS_IN_FLIGHT = 4
 
 
 def _run_local(jobs: list[Job], server: Server | None, address: str | None, on_episode, in_flight: int) -> list[list[dict[str, Any]]]:
