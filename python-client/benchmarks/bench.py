@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Throughput and latency through Python, against the in-process Rust batch, in one run.
 
-    .venv/bin/python python-client/benchmarks/bench.py [--seconds 3] [--crossover] [--transport-only] [--baseline-server BINARY]
+    .venv/bin/python python-client/benchmarks/bench.py [--seconds 3] [--crossover] [--transport-only] [--async-only] [--baseline-server BINARY]
 
 For 1, 64, 1024 and 16384 envs of FeedControl: env-steps/s of ``OsteodrillVectorEnv.step``
 (unary and streaming) and of ``osteodrill-server bench`` (the batch stepped in-process, no
@@ -13,6 +13,10 @@ TCP loopback, measured in turns on two servers, and env-steps/s of 64 and 1024 e
 each. ``--crossover``: p50 of a ``VectorEnv.step`` of 1…512 envs stepped inline on the I/O
 thread against on the simulation pool (``serve --inline-step-work``), where the server's
 ``INLINE_STEP_WORK`` comes from.
+
+Asynchronous mode (``batch_size``, EnvPool's send/recv): env-steps/s of a recv → send loop
+with every group in flight, for 1024 envs in groups of 1024/2, 1024/4 and 1024/8, against
+the same in-process figure (measured once more, beside them).
 """
 
 from __future__ import annotations
@@ -52,6 +56,46 @@ def through_python(server, n: int, seconds: float, streaming: bool) -> float:
     rate = steps * n / (time.perf_counter() - start)
     envs.close()
     return rate
+
+
+ASYNC_ENVS = 1024
+ASYNC_GROUPS = (2, 4, 8)
+
+
+def pipelined(server, n: int, batch_size: int, seconds: float) -> float:
+    """Env-steps/s of ``recv`` → ``send`` with every group in flight (the same action as ``through_python``)."""
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v1", num_envs=n, batch_size=batch_size, server=server,
+                              autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
+    envs.reset(seed=0)
+    actions = np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (batch_size, 1))
+    envs.send(np.tile(actions, (n // batch_size, 1)))
+
+    def loop(until: float) -> int:
+        done = 0
+        while time.perf_counter() < until:
+            env_id = envs.recv()[4]["env_id"]
+            envs.send(actions, env_id)
+            done += batch_size
+        return done
+
+    loop(time.perf_counter() + 0.5)
+    start = time.perf_counter()
+    steps = loop(start + seconds)
+    rate = steps / (time.perf_counter() - start)
+    envs.close()
+    return rate
+
+
+def async_section(server, seconds: float) -> None:
+    print(f"| {ASYNC_ENVS} envs, async | in-process env-steps/s | Python (batch_size) | ratio |")
+    print("|---|---|---|---|")
+    base = in_process(ASYNC_ENVS, seconds)
+    sync = through_python(server, ASYNC_ENVS, seconds, streaming=False)
+    print(f"| synchronous step | {base:,.0f} | {sync:,.0f} | {sync / base:.2f} |", flush=True)
+    for groups in ASYNC_GROUPS:
+        k = ASYNC_ENVS // groups
+        rate = pipelined(server, ASYNC_ENVS, k, seconds)
+        print(f"| batch_size {k} ({groups} groups) | {base:,.0f} | {rate:,.0f} | {rate / base:.2f} |", flush=True)
 
 
 def latencies(fn, count: int) -> np.ndarray:
@@ -204,7 +248,12 @@ def main() -> None:
     p.add_argument("--crossover", action="store_true", help="also time inline against pooled steps of 1-512 envs")
     p.add_argument("--transport-only", action="store_true", help="only the transport section")
     p.add_argument("--baseline-server", metavar="BINARY", help="also time this server binary (e.g. an older build) on TCP")
+    p.add_argument("--async-only", action="store_true", help="only the asynchronous-mode section")
     args = p.parse_args()
+    if args.async_only:
+        with osteodrill.Server() as server:
+            async_section(server, args.seconds)
+        return
     if not args.transport_only:
         batches(args)
     transport_section(args)
@@ -238,6 +287,8 @@ def batches(args) -> None:
         print(f"| bare grpcio round trip (GetServerInfo) | {np.median(bare) * 1e6:.0f} | {np.percentile(bare, 90) * 1e6:.0f} |")
         print(f"| Env.step | {np.median(step) * 1e6:.0f} | {np.percentile(step, 90) * 1e6:.0f} |")
         print(f"| ratio | {np.median(step) / np.median(bare):.2f} | |")
+        print()
+        async_section(server, args.seconds)
 
 
 if __name__ == "__main__":
