@@ -269,18 +269,10 @@ def batches(args) -> None:
             stream = through_python(server, n, args.seconds, streaming=True)
             print(f"| {n} | {base:,.0f} | {unary:,.0f} | {unary / base:.2f} | {stream:,.0f} | {stream / base:.2f} |", flush=True)
 
-        env = gymnasium.make("osteodrill/FeedControl-v1", server=server).unwrapped
-        env.reset(seed=0)
-        action = np.array([-0.2, 0.0], dtype=np.float32)
-        def one_step():
-            if any(env.step(action)[2:4]):
-                env.reset()
-
+        one_step, bare_call, close = single_env_calls(server)
         step = latencies(one_step, args.calls)
-        env.close()
-        with osteodrill.grpc_channel(server.address) as channel:
-            stub = pb_grpc.OsteodrillStub(channel)
-            bare = latencies(lambda: stub.GetServerInfo(pb.GetServerInfoRequest(), timeout=5.0), args.calls)
+        bare = latencies(bare_call, args.calls)
+        close()
         print()
         print("| single env | p50 µs | p90 µs |")
         print("|---|---|---|")

@@ -6,6 +6,8 @@
 //! particular server flags against another implementation; the rest (limits, reaping,
 //! thread counts, shutdown) start their own server with the flags they need.
 
+mod support;
+
 use osteodrill_server::proto::{self, osteodrill_client::OsteodrillClient, DataType};
 use osteodrill_sim::tasks::feed_control::FeedControlParams;
 use osteodrill_sim::{AutoresetMode, Batch, FeedControl, PhysicsParams, Seeds};
@@ -62,16 +64,7 @@ impl Server {
     }
 
     fn terminate(&mut self) -> std::process::ExitStatus {
-        let mut child = self.child.take().expect("a server this test started");
-        Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
-        let deadline = Instant::now() + Duration::from_secs(15);
-        loop {
-            if let Some(status) = child.try_wait().unwrap() {
-                return status;
-            }
-            assert!(Instant::now() < deadline, "server did not exit after SIGTERM");
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        support::terminate(&mut self.child.take().expect("a server this test started"))
     }
 }
 

@@ -2,12 +2,14 @@
 //! alone (0600, in a private directory), gone when the server stops, and everything the TCP
 //! server applies (tokens, health, limits) applies there too.
 
+mod support;
+
 use osteodrill_server::proto::{self, osteodrill_client::OsteodrillClient, DataType};
 use std::io::{BufRead, BufReader};
 use std::os::unix::fs::{DirBuilderExt, FileTypeExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+
 use tonic::transport::{Channel, Endpoint};
 
 /// A private scratch directory (0700), removed when dropped.
@@ -44,15 +46,7 @@ fn start(args: &[&str]) -> (Child, String) {
 }
 
 fn terminate(mut child: Child) -> std::process::ExitStatus {
-    Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(15);
-    loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            return status;
-        }
-        assert!(Instant::now() < deadline, "server did not exit after SIGTERM");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    support::terminate(&mut child)
 }
 
 async fn channel(path: &Path) -> Channel {
