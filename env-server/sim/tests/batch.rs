@@ -324,6 +324,8 @@ fn lanes_step_bit_for_bit_as_each_env_alone() {
         lanes_match_envs_alone(feed, n, 120, AutoresetMode::SameStep, feed_action);
         let drill = || Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector);
         lanes_match_envs_alone(drill, n, 400, AutoresetMode::NextStep, |i, t| vec![f32::from(u8::from(t >= 40 + 25 * i))]);
+    }
+}
 
 /// Every output of a batch's last step, as bytes (infos by their Debug form, which tells
 /// every float apart that differs in its bits but for NaN payloads).
