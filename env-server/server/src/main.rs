@@ -214,8 +214,14 @@ fn load_config(path: Option<&PathBuf>) -> Result<ModelConfig> {
 
 /// Resolves on SIGINT (Ctrl-C) or SIGTERM (what test harnesses and service managers send),
 /// and with `stdin_eof` when standard input ends (the parent holding the pipe is gone).
-async fn shutdown_signal(stdin_eof: bool) {
-    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("installing the SIGTERM handler");
+/// The shutdown signal: SIGTERM, SIGINT or (with `stdin_eof`) the end of standard input.
+/// The handlers are installed when this is called, not when the future is first polled:
+/// called before the address line is printed, a SIGTERM sent as soon as a client has read
+/// that line stops the server gracefully instead of killing it.
+fn shutdown_signal(stdin_eof: bool) -> impl std::future::Future<Output = ()> {
+    use tokio::signal::unix::{signal, SignalKind};
+    let mut term = signal(SignalKind::terminate()).expect("installing the SIGTERM handler");
+    let mut interrupt = signal(SignalKind::interrupt()).expect("installing the SIGINT handler");
     let (eof_tx, eof_rx) = tokio::sync::oneshot::channel::<()>();
     if stdin_eof {
         // A plain thread, not spawn_blocking: the runtime would wait for a blocked read at
@@ -228,16 +234,18 @@ async fn shutdown_signal(stdin_eof: bool) {
             let _ = eof_tx.send(());
         });
     }
-    let eof = async move {
-        match eof_rx.await {
-            Ok(()) => {}
-            Err(_) => std::future::pending().await, // no watcher: never
+    async move {
+        let eof = async move {
+            match eof_rx.await {
+                Ok(()) => {}
+                Err(_) => std::future::pending().await, // no watcher: never
+            }
+        };
+        tokio::select! {
+            _ = interrupt.recv() => {}
+            _ = term.recv() => {}
+            _ = eof => {}
         }
-    };
-    tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
-        _ = term.recv() => {}
-        _ = eof => {}
     }
 }
 
@@ -295,11 +303,12 @@ fn serve(args: ServeArgs) -> Result<()> {
                 (listener.into(), addr)
             }
         };
+        let shutdown = shutdown_signal(args.stop_on_stdin_eof);
         tracing::info!(%addr, threads = config.threads, tls = config.tls.is_some(), tokens = config.auth.enabled(), "serving osteodrill.v1");
         // The machine-readable line clients (the Python package, the tests) wait for.
         println!("osteodrill-server listening on {addr}");
         std::io::stdout().flush()?;
-        osteodrill_server::serve(listener, config, shutdown_signal(args.stop_on_stdin_eof)).await?;
+        osteodrill_server::serve(listener, config, shutdown).await?;
         Ok(())
     })
 }
