@@ -241,7 +241,7 @@ class Client:
 
     Args:
         address: the server: ``host:port``, or ``unix:/path/to/socket`` for one serving a
-            Unix-domain socket (``serve --uds``; an embedded :class:`Server`'s default).
+            Unix-domain socket (``serve --uds``; an embedded :class:`Server` with ``transport="uds"``).
         timeout_s: deadline of each call but a step, s. Creating and resetting 16384 envs
             takes about a second.
         step_timeout_s: deadline of each step, s; default :func:`step_timeout` of the batch.
