@@ -319,7 +319,7 @@ fn lanes_step_bit_for_bit_as_each_env_alone() {
         cfg.feed_control.time_limit_s = cfg.feed_control.time_limit_s.min(0.8);
         let feed = || FeedControl::new(&cfg.physics(), &cfg.feed_control);
         // Episodes of 80 and 60 steps (time limits), started at staggered steps.
-        let feed_action = |i: usize, t: usize| vec![if i % 3 == 0 { 1.0 } else { -0.3 + 0.1 * ((i + t) as f32 * 0.1).sin() }, 0.2 * (i % 4) as f32 - 0.3];
+        let feed_action = |i: usize, t: usize| vec![if i.is_multiple_of(3) { 1.0 } else { -0.3 + 0.1 * ((i + t) as f32 * 0.1).sin() }, 0.2 * (i % 4) as f32 - 0.3];
         lanes_match_envs_alone(feed, n, 250, AutoresetMode::NextStep, feed_action);
         lanes_match_envs_alone(feed, n, 120, AutoresetMode::SameStep, feed_action);
         let drill = || Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector);

@@ -151,6 +151,21 @@ pub struct Rig {
     last: CycleSample,
 }
 
+/// What one rig's inner loop hands to the end of its cycle ([`Rig::finish_cycle`]). SI units.
+#[derive(Debug, Clone, Copy)]
+struct CycleEnd {
+    /// The extra load torque of the cycle's input, N·m.
+    load_nm: f64,
+    /// 2π × the thrust coefficient (N/m) and the power coefficient (N) of the cycle's start.
+    two_pi_thrust: f64,
+    power_coeff: f64,
+    /// Heat cut into the bone over the cycle, J.
+    heat_j: f64,
+    /// Motor current and speed reference of the cycle's last inner step, A and rad/s.
+    current_a: f64,
+    omega_ref_rad_s: f64,
+}
+
 /// Sensor channel indices into `Consts::sensors`.
 const THRUST: usize = 0;
 const TORQUE: usize = 1;
@@ -426,12 +441,21 @@ impl Rig {
         for l in 0..L {
             let (rig, bone, input, rng) = &mut lanes[l];
             (rig.omega, rig.v, rig.x, rig.dob_y, rig.pi_integral, rig.master) = (omega[l], v[l], x[l], y[l], integral[l], master[l]);
-            rig.finish_cycle(bone, input.load_torque_nm, (two_pi_thrust[l], power_coeff[l]), heat_j[l], current[l], omega_ref[l], &mut **rng);
+            let end = CycleEnd {
+                load_nm: input.load_torque_nm,
+                two_pi_thrust: two_pi_thrust[l],
+                power_coeff: power_coeff[l],
+                heat_j: heat_j[l],
+                current_a: current[l],
+                omega_ref_rad_s: omega_ref[l],
+            };
+            rig.finish_cycle(bone, &end, &mut **rng);
         }
     }
 
     /// The end of a cycle, once per cycle: temperature, sensors, haptic torque, the sample.
-    fn finish_cycle<R: Rng + ?Sized>(&mut self, bone: &Bone, load: f64, (two_pi_thrust, power_coeff): (f64, f64), heat_j: f64, current: f64, omega_ref: f64, rng: &mut R) {
+    fn finish_cycle<R: Rng + ?Sized>(&mut self, bone: &Bone, end: &CycleEnd, rng: &mut R) {
+        let CycleEnd { load_nm: load, two_pi_thrust, power_coeff, heat_j, current_a: current, omega_ref_rad_s: omega_ref } = *end;
         let c = &self.c;
         self.t_s += c.period;
 
