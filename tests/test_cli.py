@@ -1,6 +1,7 @@
 """The command line with bad input: one line naming the argument (or the field the server
 refused), exit status 2, no traceback; and a clear error where no server binary is found."""
 
+import os
 import subprocess
 import sys
 
@@ -58,3 +59,17 @@ def test_ray_address_with_no_cluster_is_one_line_at_once(capsys):
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1 and "no Ray cluster at 127.0.0.1:1" in lines[0], captured.err
     assert not ray.is_initialized()
+
+
+def test_version_names_the_package_and_the_server_it_would_start(tmp_path):
+    r = run("--version")
+    lines = r.stdout.splitlines()
+    binary = osteodrill.find_server_binary()
+    assert r.returncode == 0 and lines == [f"osteodrill {osteodrill.__version__}", f"osteodrill-server {osteodrill.__version__} ({binary})"], r.stdout
+    # The second line is what the binary itself says, not the package's number again.
+    fake = tmp_path / "osteodrill-server"
+    fake.write_text("#!/bin/sh\necho osteodrill-server 9.9.9\n")
+    fake.chmod(0o755)
+    r = subprocess.run([sys.executable, "-m", "osteodrill", "--version"], capture_output=True, text=True, timeout=60,
+                       env={**os.environ, "OSTEODRILL_SERVER": str(fake)})
+    assert r.stdout.splitlines()[1] == f"osteodrill-server 9.9.9 ({fake})", r.stdout

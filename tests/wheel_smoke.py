@@ -1,6 +1,7 @@
-"""Run by scripts/wheel_check.sh with the Python of a fresh venv where only the wheel (and its
-base dependencies) is installed, from a directory outside the checkout, with no cargo on
-PATH and no OSTEODRILL_SERVER: what a user gets from `pip install osteodrill-….whl`.
+"""Run by scripts/release_check.py with the Python of a fresh venv where only the package (and
+its base dependencies) is installed, from the local index's wheel or built from the sdist,
+from a directory outside the checkout, with no cargo on PATH and no OSTEODRILL_SERVER: what a
+user gets from `pip install osteodrill`.
 Not collected by pytest (no test_ prefix)."""
 
 import os

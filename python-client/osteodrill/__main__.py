@@ -11,7 +11,7 @@ import time
 
 from . import baselines
 from .detectors import BUILTIN, SITES
-from .errors import OsteodrillError
+from .errors import OsteodrillError, ServerNotFoundError
 from .evaluation import evaluate
 from .server import Server, find_server_binary
 
@@ -307,8 +307,31 @@ def train_command(args, parser) -> int:
     return rllib.main(args)
 
 
+def versions() -> str:
+    """The package's version and the server's that it would start (its own ``--version``)."""
+    from . import __version__
+
+    try:
+        binary = find_server_binary()
+    except ServerNotFoundError as e:
+        return f"osteodrill {__version__}\nosteodrill-server: not found ({e})"
+    r = subprocess.run([str(binary), "--version"], capture_output=True, text=True, timeout=60)
+    server = r.stdout.strip() if r.returncode == 0 else f"osteodrill-server did not run: {r.stderr.strip()[:200]}"
+    return f"osteodrill {__version__}\n{server} ({binary})"
+
+
+class _Version(argparse.Action):
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, help="print the package's and the server's versions and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(versions())
+        parser.exit()
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m osteodrill", description="osteodrill: bone-drilling RL environments")
+    parser.add_argument("--version", action=_Version)
     sub = parser.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="paper scenarios, a short PPO training, and a seeded evaluation table")
     d.add_argument("--out", default="out", help="directory for CSVs and plots (default: out)")

@@ -32,7 +32,10 @@ import concurrent.futures
 import dataclasses
 import json
 import math
-import tomllib
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser, as a package
+    import tomli as tomllib
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
