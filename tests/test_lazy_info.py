@@ -12,7 +12,7 @@ import pytest
 
 import osteodrill.client
 from osteodrill.client import LazyInfo, decode
-from osteodrill.envs import _info_dict, _with_masks
+from osteodrill.envs.gym import _info_dict, _with_masks
 
 
 @pytest.fixture

@@ -58,3 +58,19 @@ assert pathlib.Path("validation/report.md").read_text().startswith("# osteodrill
 r = run("demo", "--eval-episodes", "8", "--out", "demo")
 assert r.returncode == 0 and "constant_feed" in r.stdout and "osteodrill[sb3]" in r.stdout, r.stdout + r.stderr
 print("wheel: evaluate, bench-detectors, validate, demo run from the base install; train, train-detector and --ray name their extra")
+
+# Beside a folder named ray (Ray's session folder in the temp directory) with Ray not installed,
+# `import ray` makes a namespace package of the folder, as a library probing for Ray (TorchRL)
+# does: the envs still work, and --ray still names the extra.
+beside = pathlib.Path("beside-ray")
+(beside / "ray").mkdir(parents=True)
+probe = ("import ray, gymnasium, osteodrill\n"
+         "envs = gymnasium.make_vec('osteodrill/FeedControl-v2', num_envs=4)\n"
+         "envs.reset(seed=0)\nenvs.close()\nprint(ray.__file__)")
+r = subprocess.run([sys.executable, "-c", probe], cwd=beside, capture_output=True, text=True, timeout=300)
+assert r.returncode == 0 and r.stdout.strip() == "None", r.stdout + r.stderr
+r = subprocess.run([sys.executable, "-m", "osteodrill", "evaluate", "constant_feed", "--ray"], cwd=beside, capture_output=True,
+                   text=True, timeout=300)
+lines = r.stderr.strip().splitlines()
+assert r.returncode == 2 and len(lines) == 1 and "pip install 'osteodrill[ray]'" in lines[0], r.stdout + r.stderr
+print("wheel: beside a folder named ray (a namespace package, not Ray), envs run and --ray names its extra")

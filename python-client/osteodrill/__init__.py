@@ -14,14 +14,17 @@
 
 from __future__ import annotations
 
+import importlib
+import importlib.abc
 import importlib.metadata
+import importlib.util
+import sys
 
 import gymnasium
 
-from .client import PROTOCOL_VERSION, Client, Session, StepResult
-from .envs import TASK_VERSIONS, OsteodrillEnv, OsteodrillVectorEnv
-from .evaluation import Evaluation, evaluate
-from .errors import (
+from . import cluster as _cluster  # plugs the Ray node servers and runner in (no Ray import)
+from .core.client import PROTOCOL_VERSION, Client, Session, StepResult
+from .core.errors import (
     FailedPreconditionError,
     InvalidArgumentError,
     OsteodrillError,
@@ -33,7 +36,9 @@ from .errors import (
     UnauthenticatedError,
     VersionMismatchError,
 )
-from .server import Server, find_server_binary, grpc_channel
+from .core.server import Server, find_server_binary, grpc_channel
+from .envs import TASK_VERSIONS, OsteodrillEnv, OsteodrillVectorEnv
+from .eval.evaluation import Evaluation, evaluate
 
 try:
     # One version for the package and the server it ships: pyproject.toml's, which a test
@@ -64,7 +69,46 @@ for _task, _name in (("FeedControl", "feed_control"), ("Breakthrough", "breakthr
     if _id not in gymnasium.registry:
         gymnasium.register(
             id=_id,
-            entry_point=f"osteodrill.envs:make_{_name}",
-            vector_entry_point=f"osteodrill.envs:make_{_name}_vec",
+            entry_point=f"osteodrill.envs.gym:make_{_name}",
+            vector_entry_point=f"osteodrill.envs.gym:make_{_name}_vec",
             max_episode_steps=_MAX_STEPS[_task],
         )
+
+
+#: The modules that were flat in ``osteodrill/`` before the layers, and where they are now:
+#: ``import osteodrill.server`` and ``from osteodrill import training`` give the moved module
+#: itself (the same object: its private names and monkeypatching work as before).
+MOVED = {
+    "errors": "core.errors", "progress": "core.progress", "server": "core.server", "client": "core.client",
+    "pipeline": "envs.pipeline", "render": "envs.render", "sb3": "envs.sb3",
+    "evaluation": "eval.evaluation", "baselines": "eval.baselines", "detectors": "eval.detectors",
+    "datasets": "eval.datasets", "validation": "eval.validation",
+    "training": "train.sb3", "supervised": "train.supervised", "rllib": "train.rllib",
+}
+
+
+class _MovedModule(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """Finds ``osteodrill.<old name>`` and loads it as the module it moved to."""
+
+    def find_spec(self, fullname, path, target=None):
+        package, _, name = fullname.rpartition(".")
+        if package != __name__ or name not in MOVED:
+            return None
+        return importlib.util.spec_from_loader(fullname, self)
+
+    def create_module(self, spec):
+        return importlib.import_module(f"{__name__}.{MOVED[spec.name.rpartition('.')[2]]}")
+
+    def exec_module(self, module):
+        pass  # already executed, under its own name
+
+
+if not any(isinstance(f, _MovedModule) for f in sys.meta_path):
+    sys.meta_path.append(_MovedModule())
+
+
+def __getattr__(name: str):
+    # ``osteodrill.client`` without importing it first, as when it was a flat module.
+    if name in MOVED:
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

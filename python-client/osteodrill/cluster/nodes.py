@@ -35,8 +35,9 @@ import threading
 import time
 from typing import Any
 
-from .errors import ServerUnavailableError
-from .server import Server
+from ..core.errors import ServerUnavailableError
+from ..core.server import Server, register_server_provider
+from ..eval.evaluation import episodes, register_remote_runner
 
 NAME_PREFIX = "osteodrill-server"
 #: The Ray namespace of the node servers (a detached actor needs a named one).
@@ -46,15 +47,41 @@ NAMESPACE = "osteodrill"
 STARTUP_TIMEOUT_S = 120.0
 
 
+def _ray():
+    """The Ray module if Ray itself is imported in this process, else None. A folder named
+    ``ray`` in the working directory (Ray's session folder in the temp directory, say) imports
+    as a namespace package, which has no ``__file__``: that is not Ray."""
+    ray = sys.modules.get("ray")
+    return ray if ray is not None and getattr(ray, "__file__", None) is not None else None
+
+
+def _import_ray():
+    """``import ray``, refusing the namespace package a ``ray`` folder on the path makes when
+    Ray is not installed (as the ImportError Ray's absence would give)."""
+    import ray
+
+    if getattr(ray, "__file__", None) is None:
+        raise ModuleNotFoundError(
+            f"No module named 'ray' (a folder named ray in {list(getattr(ray, '__path__', []))} is not Ray)", name="ray"
+        )
+    return ray
+
+
 def in_ray_worker() -> bool:
     """Whether this process is a Ray worker (a task's or an actor's), not the driver. Ray is
     not imported to answer: a process that never imported it is not one."""
-    ray = sys.modules.get("ray")
+    ray = _ray()
     if ray is None or not ray.is_initialized():
         return False
     from ray._private.worker import WORKER_MODE, global_worker
 
     return global_worker.mode == WORKER_MODE
+
+
+def worker_node_server() -> NodeServerRef | None:
+    """In a Ray worker, its node's server (the provider :func:`server_or_shared` asks first);
+    elsewhere None."""
+    return node_server() if in_ray_worker() else None
 
 
 def init(address: str | None = None, **kwargs) -> bool:
@@ -70,7 +97,7 @@ def init(address: str | None = None, **kwargs) -> bool:
         # Ray resolves 127.0.0.1 (and "this node") to the interface's address unless told it
         # runs on one machine; the processes it starts read the variable, this one the constant.
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
-    import ray
+    ray = _import_ray()
 
     if ray.is_initialized():
         return False
@@ -137,7 +164,7 @@ class NodeServer:
         return Server(threads=self._threads, extra_args=self._extra_args, transport="tcp")
 
     def _end_with_job(self, job_id: str) -> None:
-        import ray
+        ray = _import_ray()
         from ray._private import state  # the job table; Ray's public job API needs the dashboard
 
         while True:
@@ -154,7 +181,7 @@ class NodeServer:
     def info(self) -> dict[str, Any]:
         """Address, pid, node and thread count of the node's server, and the pid of this actor
         (the server's parent)."""
-        import ray
+        ray = _import_ray()
 
         if not self._server.alive():
             self._server = self._start()
@@ -168,13 +195,13 @@ _actor_class = None
 
 
 def _actor_name(node_id: str) -> str:
-    import ray
+    ray = _import_ray()
 
     return f"{NAME_PREFIX}:{ray.get_runtime_context().get_job_id()}:{node_id}"
 
 
 def _node_cpus(node_id: str) -> int | None:
-    import ray
+    ray = _import_ray()
 
     for node in ray.nodes():
         if node["NodeID"] == node_id:
@@ -184,7 +211,7 @@ def _node_cpus(node_id: str) -> int | None:
 
 def _handle(node_id: str, fresh: bool = False):
     """The node's server actor: this process's handle, or found or started by name."""
-    import ray
+    ray = _import_ray()
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
     global _actor_class
@@ -203,7 +230,7 @@ def _handle(node_id: str, fresh: bool = False):
 
 
 def _info(node_id: str, timeout_s: float) -> dict[str, Any]:
-    import ray
+    ray = _import_ray()
 
     try:
         return ray.get(_handle(node_id).info.remote(), timeout=timeout_s)
@@ -235,7 +262,7 @@ class NodeServerRef:
 
 def node_server(timeout_s: float = STARTUP_TIMEOUT_S) -> NodeServerRef:
     """The server of the node this process runs on (found or started)."""
-    import ray
+    ray = _import_ray()
 
     info = _info(ray.get_runtime_context().get_node_id(), timeout_s)
     return NodeServerRef(info["address"], info["pid"])
@@ -249,7 +276,7 @@ def node_server_address(timeout_s: float = STARTUP_TIMEOUT_S) -> str:
 def start_node_servers(timeout_s: float = STARTUP_TIMEOUT_S) -> list[dict[str, Any]]:
     """Starts (or finds) this job's server on every alive node, so that none starts while
     workers wait for it; returns each one's ``info``."""
-    import ray
+    ray = _import_ray()
 
     nodes = [n["NodeID"] for n in ray.nodes() if n.get("Alive")]
     refs = [_handle(node_id).info.remote() for node_id in nodes]
@@ -258,7 +285,7 @@ def start_node_servers(timeout_s: float = STARTUP_TIMEOUT_S) -> list[dict[str, A
 
 def node_servers(timeout_s: float = 30.0) -> list[dict[str, Any]]:
     """The servers this job runs now, one entry per alive node that has one (diagnostics)."""
-    import ray
+    ray = _import_ray()
 
     found = []
     for node in ray.nodes():
@@ -288,7 +315,6 @@ def _shard(pickled_policy: bytes, job, seeds: list[int]) -> list[dict[str, Any]]
     and a policy with per-env state writes to its own)."""
     import cloudpickle
 
-    from .evaluation import episodes
 
     return episodes(dataclasses.replace(job, policy=cloudpickle.loads(pickled_policy)), seeds)
 
@@ -305,7 +331,7 @@ def run(jobs: list, on_episodes=None, address: str | None = None, shard_size: in
     the merged records equal a local run's bit for bit, whatever the nodes, workers and the
     order shards finish in; a shard whose worker or node dies is run again elsewhere."""
     import cloudpickle
-    import ray
+    ray = _import_ray()
 
     init(address)
     start_node_servers()
@@ -330,3 +356,9 @@ def run(jobs: list, on_episodes=None, address: str | None = None, shard_size: in
             if on_episodes:
                 on_episodes(len(parts[j][k]))
     return [[r for k in sorted(p) for r in p[k]] for p in parts]
+
+
+# Plugged in from above: the core asks this module's provider for a Ray worker's node server,
+# and evaluation's ``ray=`` runs jobs with this module's init and run; neither imports it.
+register_server_provider(worker_node_server)
+register_remote_runner(sys.modules[__name__])

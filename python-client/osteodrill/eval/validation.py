@@ -22,9 +22,9 @@ import tempfile
 from collections.abc import Mapping
 from typing import Any
 
-from .client import config_toml
-from .errors import OsteodrillError
-from .server import find_server_binary
+from ..core.client import config_toml
+from ..core.errors import OsteodrillError
+from ..core.server import find_server_binary
 
 #: What ``validate`` writes into its directory.
 FILES = ("report.md", "report.json", "published.png", "haptic.png")

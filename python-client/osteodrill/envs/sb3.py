@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from .envs import _Backend, _info_dict, merge_config, space_from_spec
-from .server import Server
+from .gym import _Backend, _info_dict, merge_config, space_from_spec
+from ..core.server import Server
 
 
 class OsteodrillVecEnv(VecEnv):

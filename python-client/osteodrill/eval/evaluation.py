@@ -25,14 +25,14 @@ import contextlib
 import dataclasses
 import threading
 from collections.abc import Callable, Iterable, Mapping
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium
 import numpy as np
 
-from .envs import OsteodrillVectorEnv
-from .progress import bar as progress_bar
-from .server import Server, server_or_shared
+from ..envs.gym import OsteodrillVectorEnv
+from ..core.progress import bar as progress_bar
+from ..core.server import Server, server_or_shared
 
 
 @dataclasses.dataclass
@@ -225,6 +225,25 @@ def _run_local(jobs: list[Job], server: Server | None, address: str | None, on_e
     return out
 
 
+class RemoteRunner(Protocol):
+    """What ``ray=`` runs jobs with: :mod:`osteodrill.cluster` (Ray) registers itself."""
+
+    def init(self, address: str | None = None) -> bool: ...
+
+    def run(self, jobs: list[Job], on_episodes: Callable[[int], Any] | None = None) -> list[list[dict[str, Any]]]: ...
+
+
+#: Set by :func:`register_remote_runner`; the runner lives above this layer, so evaluation does
+#: not import it.
+_REMOTE_RUNNER: RemoteRunner | None = None
+
+
+def register_remote_runner(runner: RemoteRunner) -> None:
+    """Makes ``runner`` the one ``ray=`` uses (:func:`run`, :func:`evaluate`, the benchmark)."""
+    global _REMOTE_RUNNER
+    _REMOTE_RUNNER = runner
+
+
 def run(jobs: list[Job], server: Server | None = None, address: str | None = None, progress: bool = False, ray: bool | str = False,
         title: str = "evaluate", in_flight: int | None = None) -> list[list[dict[str, Any]]]:
     """Every job's records, on this machine (on ``server``/``address`` or the process's shared
@@ -235,14 +254,14 @@ def run(jobs: list[Job], server: Server | None = None, address: str | None = Non
     :data:`JOBS_IN_FLIGHT`), so that the server steps their sessions together instead of
     waiting for one round trip after another; the others run one after another."""
     if ray:
-        from . import cluster
-
+        if _REMOTE_RUNNER is None:
+            raise ModuleNotFoundError("ray=: no remote runner is registered (import osteodrill.cluster)", name="ray")
         # Before any progress line: Ray not installed, or no cluster at the address, is one error.
-        cluster.init(ray if isinstance(ray, str) else None)
+        _REMOTE_RUNNER.init(ray if isinstance(ray, str) else None)
     bar = progress_bar(sum(len(j.seeds) for j in jobs), title, "episode", progress)
     try:
         if ray:
-            return cluster.run(jobs, bar.update)
+            return _REMOTE_RUNNER.run(jobs, bar.update)
         with server_or_shared(server) if address is None else contextlib.nullcontext(None) as server:
             return _run_local(jobs, server, address, bar.update, JOBS_IN_FLIGHT if in_flight is None else in_flight)
     finally:

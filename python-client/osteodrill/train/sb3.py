@@ -28,22 +28,24 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from . import baselines
-from .envs import TASK_VERSIONS
-from .evaluation import evaluate
-from .progress import bar as progress_bar
-from .progress import interactive
-from .sb3 import OsteodrillVecEnv
-from .server import Server, server_or_shared
+from ..eval import baselines
+from ..envs.gym import TASK_VERSIONS
+from ..eval.evaluation import evaluate
+from ..core.progress import bar as progress_bar
+from ..core.progress import interactive
+from ..envs.sb3 import OsteodrillVecEnv
+from ..core.server import Server, server_or_shared
+from ..eval.tables import (
+    COLUMNS,
+    HELD_OUT_SEED,
+    LATENCIES_S,
+    SITES,
+    detector_benchmarks,
+    format_detector_table,
+    format_table,
+)
 
-#: Evaluation seeds start here: training envs use seeds 0 … num_envs − 1 (and their later
-#: episodes), so episode 0 of these seeds is never seen in training.
-HELD_OUT_SEED = 1_000_000_000
-SITES = ("generic", "femur", "tibia", "humerus", "pedicle")
-#: Columns of the evaluation table: summary key and short heading.
-COLUMNS = (("success_rate", "success"), ("injury_rate", "injury"), ("necrosis_rate", "necrosis"), ("false_alarm_rate", "prematur"),
-           ("overshoot_mean_mm", "os_mean"), ("overshoot_p95_mm", "os_p95"), ("peak_thrust_mean_n", "F_peak"),
-           ("peak_temperature_mean_c", "T_peak"), ("time_to_breakthrough_mean_s", "t_break"))
+
 
 
 class ScaleObservation(VecEnvWrapper):
@@ -85,7 +87,7 @@ class ScaledPolicy:
     def __getstate__(self):
         # Pickled (to Ray workers) with the model's torch policy, whose predict the model's
         # calls: the model itself holds its training env and that env's channel.
-        from .cluster import shippable
+        from ..cluster import shippable
 
         return {**self.__dict__, "model": shippable(self.model)}
 
@@ -93,8 +95,8 @@ class ScaledPolicy:
 def observation_space(task: str = "FeedControl", server: Server | None = None):
     """The raw observation space of ``task`` from the server's spec: what a saved model's
     :class:`ScaledPolicy` scales from."""
-    from .client import Client
-    from .envs import space_from_spec
+    from ..core.client import Client
+    from ..envs.gym import space_from_spec
 
     with server_or_shared(server) as server:
         client = Client(server.address, server=server)
@@ -134,8 +136,7 @@ class LearningCurve(BaseCallback):
         self._returns, self._success = [], []
 
 
-#: Stop latencies of the detector table: a robotic stop, and a surgeon told by an alarm.
-LATENCIES_S = (0.01, 0.2)
+
 
 
 def make_env(num_envs: int, seed: int, server: Server, site: str = "mixed", task: str = "FeedControl", **tables):
@@ -268,22 +269,6 @@ def evaluation_table(model, episodes: int = 1000, sites=SITES, server: Server | 
     return table
 
 
-def _format(table, columns, heads: tuple[str, str], widths: tuple[int, int], group=str) -> str:
-    """Rows of ``table[group][name][metric]`` under ``columns`` (key, short heading); rates
-    to three decimals, the rest to two."""
-    cols, short = zip(*columns)
-    (g, n), (gw, nw) = heads, widths
-    lines = [f"{g:<{gw}} {n:<{nw}} " + " ".join(f"{s:>8}" for s in short)]
-    for key, rows in table.items():
-        for name, m in rows.items():
-            lines.append(f"{group(key):<{gw}} {name:<{nw}} " + " ".join(f"{m[c]:>8.3f}" if "rate" in c else f"{m[c]:>8.2f}" for c in cols))
-    return "\n".join(lines)
-
-
-def format_table(table) -> str:
-    return _format(table, COLUMNS, ("site", "policy"), (9, 14))
-
-
 def plot_episode(model, path, seed: int = HELD_OUT_SEED, server: Server | None = None) -> None:
     """One held-out episode of the policy: thrust, torque, feed and trigger against depth,
     the layers the apex was in shaded."""
@@ -322,36 +307,6 @@ def plot_episode(model, path, seed: int = HELD_OUT_SEED, server: Server | None =
     plt.close(fig)
 
 
-#: Columns of the detector table: metric key and short heading (as ``bench-detectors``).
-DETECTOR_COLUMNS = (("detection_rate", "detect"), ("false_alarm_rate", "false_al"), ("miss_rate", "miss"), ("overshoot_mean_mm", "os_mean"),
-                    ("overshoot_p95_mm", "os_p95"), ("overshoot_max_mm", "os_max"), ("latency_mean_ms", "lat_ms"))
-
-
-def detector_benchmarks(learned: dict[str, Any], episodes: int = 1000, latencies=LATENCIES_S, server: Server | None = None,
-                        progress: bool = True) -> dict[str, Any]:
-    """Every built-in detector, ``none`` and the ``learned`` ones (name → SB3 model or
-    detector callable) on ``episodes`` held-out bones (the benchmark's 5 sites × normal and
-    osteoporotic, seeds from :data:`HELD_OUT_SEED`, never used in training): one
-    :class:`~osteodrill.detectors.DetectorBenchmark` per stop latency."""
-    from . import detectors as det
-
-    # ``benchmark`` names a detector by its ``.name``.
-    for name, d in learned.items():
-        d.name = name
-    return {f"{latency:g}": det.benchmark([*det.BUILTIN, *learned.values()], episodes=episodes, seed=HELD_OUT_SEED, stop_latency_s=latency,
-                                          server=server, progress=progress) for latency in latencies}
-
-
-def detector_table(learned: dict[str, Any], episodes: int = 1000, latencies=LATENCIES_S, server: Server | None = None,
-                   progress: bool = True) -> dict[str, dict[str, dict[str, float]]]:
-    """The summaries of :func:`detector_benchmarks`, per stop latency."""
-    return {latency: b.summary for latency, b in detector_benchmarks(learned, episodes, latencies, server, progress).items()}
-
-
-def format_detector_table(table) -> str:
-    return _format(table, DETECTOR_COLUMNS, ("latency", "detector"), (8, 18), group=lambda latency: f"{latency} s")
-
-
 def main(args) -> int:
     task = getattr(args, "task", "FeedControl")
     if getattr(args, "detector", None) and task != "Breakthrough":
@@ -364,7 +319,7 @@ def main(args) -> int:
         if not args.eval_episodes:
             return 0
         if task == "Breakthrough":
-            from . import detectors as det
+            from ..eval import detectors as det
             from . import supervised
 
             learned: dict[str, Any] = {"ppo": result["model"]}

@@ -12,6 +12,8 @@ import tempfile
 import threading
 import time
 import weakref
+from collections.abc import Callable
+from typing import Any
 
 import grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
@@ -278,19 +280,33 @@ def release_shared_server(server: Server) -> None:
                 return
 
 
+#: Where a server comes from before the process's shared one, asked in order by
+#: :func:`server_or_shared`: each provider returns a server-like object (``address``, ``close``)
+#: or None. Integrations above the core register theirs (:mod:`osteodrill.cluster`: a Ray
+#: worker's node server), so the core imports none of them and never asks whether Ray is loaded.
+_SERVER_PROVIDERS: list[Callable[[], Any]] = []
+
+
+def register_server_provider(provider: Callable[[], Any]) -> None:
+    """Adds ``provider`` to those :func:`server_or_shared` asks first (once per function)."""
+    if provider not in _SERVER_PROVIDERS:
+        _SERVER_PROVIDERS.append(provider)
+
+
 @contextlib.contextmanager
 def server_or_shared(server: Server | None = None, threads: int | None = None):
     """``server`` itself, or a use of the process's shared server (``threads`` keys it) for
-    the ``with`` block: envs and library functions given ``server=None`` run there. In a Ray
-    worker, its node's server instead (:mod:`osteodrill.cluster`)."""
-    from . import cluster
-
+    the ``with`` block: envs and library functions given ``server=None`` run there. A
+    registered provider's server comes first (in a Ray worker, its node's server:
+    :mod:`osteodrill.cluster`)."""
     if server is not None:
         yield server
         return
-    if cluster.in_ray_worker():
-        yield cluster.node_server()
-        return
+    for provider in _SERVER_PROVIDERS:
+        provided = provider()
+        if provided is not None:
+            yield provided
+            return
     shared = acquire_shared_server(threads)
     try:
         yield shared

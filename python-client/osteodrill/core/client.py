@@ -28,8 +28,8 @@ import tomli_w
 
 from .errors import OsteodrillError, ServerUnavailableError, SessionClosedError, from_rpc_error
 from .server import Server, grpc_channel
-from .v1 import osteodrill_pb2 as pb
-from .v1 import osteodrill_pb2_grpc as pb_grpc
+from ..v1 import osteodrill_pb2 as pb
+from ..v1 import osteodrill_pb2_grpc as pb_grpc
 
 PROTOCOL_VERSION = 1
 

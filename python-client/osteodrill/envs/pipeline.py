@@ -18,8 +18,8 @@ from collections.abc import Sequence
 import gymnasium
 import numpy as np
 
-from .client import Pending, Session, StepResult
-from .errors import InvalidArgumentError, ServerUnavailableError
+from ..core.client import Pending, Session, StepResult
+from ..core.errors import InvalidArgumentError, ServerUnavailableError
 
 
 def concat_steps(results: Sequence[StepResult]) -> StepResult:

@@ -29,9 +29,9 @@ import gymnasium
 import numpy as np
 
 from .detectors import SITES, variants
-from .envs import OsteodrillVectorEnv
-from .progress import bar as progress_bar
-from .server import Server, server_or_shared
+from ..envs.gym import OsteodrillVectorEnv
+from ..core.progress import bar as progress_bar
+from ..core.server import Server, server_or_shared
 
 
 @dataclasses.dataclass

@@ -48,8 +48,8 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from . import cluster
-from .envs import TASK_VERSIONS
+from .. import cluster
+from ..envs.gym import TASK_VERSIONS
 
 ENV_ID = f"osteodrill/FeedControl-v{TASK_VERSIONS['FeedControl']}"
 #: The training envs' configuration: a site preset drawn per episode, as ``train``'s.
@@ -228,7 +228,7 @@ def _module_spec(module):
 def load_policy(checkpoint):
     """The policy of a checkpoint that :func:`train` saved (``out/train-rllib/checkpoint``), as
     a policy over raw observations (a :class:`osteodrill.training.ScaledPolicy`)."""
-    from .training import ScaledPolicy, observation_space
+    from .sb3 import ScaledPolicy, observation_space
 
     module = RLModule.from_checkpoint(pathlib.Path(checkpoint).absolute() / "learner_group" / "learner" / "rl_module" / "default_policy")
     return ScaledPolicy(RLlibPolicy(module, module.action_space), observation_space("FeedControl"))
@@ -259,7 +259,7 @@ def train(timesteps: int, num_env_runners: int = 2, num_envs_per_runner: int = 3
     time inside ``sample()``, averaged over runners). Ray is initialised if it is not
     (:func:`init_ray`, ``address``) and left running; the node servers are started from here
     first, so that this process owns them."""
-    from .training import plot_learning_curve
+    from .sb3 import plot_learning_curve
 
     torch.set_num_threads(1)  # the learner's; the env runners get one each from Ray (OMP_NUM_THREADS)
     out = pathlib.Path(out).absolute()
@@ -346,7 +346,7 @@ def main(args) -> int:
         print(f"python -m osteodrill train: --backend rllib trains FeedControl only (got --task {task}); "
               "train a breakthrough detector with --backend sb3", file=sys.stderr)
         return 2
-    from .training import HELD_OUT_SEED, evaluation_table, format_table
+    from .sb3 import HELD_OUT_SEED, evaluation_table, format_table
 
     overrides = _overrides()
     runners, per_runner = args.num_env_runners, args.num_envs_per_runner

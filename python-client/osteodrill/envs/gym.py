@@ -24,11 +24,11 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from . import render as _render
-from .client import Client, LazyInfo, Session
-from .errors import VersionMismatchError
+from ..core.client import Client, LazyInfo, Session
+from ..core.errors import VersionMismatchError
 from .pipeline import Groups
-from .server import Server, server_or_shared
-from .v1 import osteodrill_pb2 as pb
+from ..core.server import Server, server_or_shared
+from ..v1 import osteodrill_pb2 as pb
 
 #: The configuration tables a keyword argument may name.
 CONFIG_TABLES = ("timing", "slave", "master", "haptic", "bit", "cutting", "feed", "hand", "sensors", "thermal", "bone", "feed_control", "breakthrough", "detector")

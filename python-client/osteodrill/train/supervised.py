@@ -26,11 +26,12 @@ from typing import Any
 
 import numpy as np
 
-from . import datasets
-from .progress import bar as progress_bar
-from .server import Server
+from ..eval import datasets
+from ..core.progress import bar as progress_bar
+from ..core.server import Server
+from ..eval.tables import detector_table, format_detector_table
 
-#: Training bones start at this seed; held-out evaluation uses ``training.HELD_OUT_SEED``.
+#: Training bones start at this seed; held-out evaluation uses ``osteodrill.eval.tables.HELD_OUT_SEED``.
 TRAIN_SEED = 0
 
 
@@ -160,8 +161,6 @@ def fit(data: datasets.Dataset, hidden: tuple[int, ...] = (64, 64), epochs: int 
 def main(args) -> int:
     import torch
 
-    from . import training
-
     torch.set_num_threads(1)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -176,8 +175,8 @@ def main(args) -> int:
               f"trained in {wall - built:.0f} s; threshold {detector.threshold:.4g}; saved {out / 'detector.pt'}")
         result: dict[str, Any] = {"episodes": args.episodes, "samples": len(data), "wall_s": wall, **report}
         if args.eval_episodes:
-            table = training.detector_table({"supervised_mlp": detector}, episodes=args.eval_episodes, server=server)
-            print(training.format_detector_table(table))
+            table = detector_table({"supervised_mlp": detector}, episodes=args.eval_episodes, server=server)
+            print(format_detector_table(table))
             result["table"] = table
         (out / "train_detector.json").write_text(json.dumps(result, indent=2))
     return 0

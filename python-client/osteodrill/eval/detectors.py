@@ -36,14 +36,14 @@ try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10: the same parser, as a package
     import tomli as tomllib
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
 
-from .client import Client
+from ..core.client import Client
 from .evaluation import Job, as_policy, evaluate, run
-from .server import Server, server_or_shared
+from ..core.server import Server, server_or_shared
 
 #: Signals per haptic cycle in the window, and remembered features after it (Breakthrough-v2).
 SIGNALS = 5
@@ -264,7 +264,7 @@ def plot_trace(detectors: Sequence, path, seed: int = 0, site: str = "generic", 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .envs import OsteodrillVectorEnv
+    from ..envs.gym import OsteodrillVectorEnv
 
     def run(kind, policy):
         envs = OsteodrillVectorEnv("Breakthrough", num_envs=1, server=server, autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED,

@@ -1,0 +1,55 @@
+"""``bench-detectors``: the built-in breakthrough detectors on seeded bones, with plots."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+
+from ..core.server import Server
+from ..eval.detectors import BUILTIN, SITES
+from .common import count, names, needing_extras, plot, ray_arg, ray_flag
+
+
+def bench_detectors(args) -> int:
+    from ..eval import detectors as det
+
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = args.detectors or list(BUILTIN)
+    sites = args.sites or list(SITES)
+    start = time.monotonic()
+    with Server() as server:
+        result = det.benchmark(names, episodes=args.episodes, seed=args.seed, sites=sites, osteoporotic=not args.no_osteoporotic,
+                               stop_latency_s=args.latency, server=server, progress=True, ray=ray_arg(args))
+        print(f"\n{args.episodes} episodes per detector ({result.settings['episodes_per_variant']} per variant: "
+              f"{', '.join(result.settings['variants'])}), seed {args.seed}, stop latency {args.latency * 1e3:.0f} ms, "
+              f"{time.monotonic() - start:.0f} s\n")
+        print(result.table())
+        plunge = det.plunge_distribution(episodes=min(500, args.episodes), seed=args.seed, server=server)
+        print(f"\nplunge without a detector (generic bone, critical structure out of reach, {plunge['episodes']} hands): "
+              f"p5 {plunge['p5_mm']:.1f}, p50 {plunge['p50_mm']:.1f}, p95 {plunge['p95_mm']:.1f}, max {plunge['max_mm']:.1f} mm; "
+              f"{plunge['within_5_13_mm'] * 100:.0f} % within the measured 5–13 mm")
+        print(f"hand: {plunge['hand']}")
+        (out / "detectors.json").write_text(json.dumps({**json.loads(result.to_json()), "plunge": plunge}, indent=2))
+        print()
+        written = [out / "detectors.json"]
+        figures = {out / "overshoot.png": lambda p: det.plot_overshoot(result, p),
+                   out / "trace.png": lambda p: det.plot_trace(names, p, seed=args.seed, stop_latency_s=args.latency, server=server)}
+        written += [p for p, draw in figures.items() if plot(lambda: draw(p), p)]
+    # Only what this run wrote: a figure left by an earlier run is not this run's.
+    print(f"wrote {', '.join(map(str, written))}")
+    return 0
+
+
+def add(sub) -> None:
+    b = sub.add_parser("bench-detectors", help="benchmark breakthrough detectors on seeded bones")
+    b.add_argument("--episodes", type=count(1), default=1000, help="episodes per detector, split over the site variants (default: 1000)")
+    b.add_argument("--seed", type=int, default=0, help="first seed (default: 0)")
+    b.add_argument("--detectors", type=names(BUILTIN), default=None, help=f"comma-separated built-ins (default: all: {','.join(BUILTIN)})")
+    b.add_argument("--sites", type=names(SITES), default=None, help=f"comma-separated site presets (default: all: {','.join(SITES)})")
+    b.add_argument("--no-osteoporotic", action="store_true", help="leave out the osteoporotic variants")
+    b.add_argument("--latency", type=float, default=0.01, help="stop latency after an alarm, s (default: 0.01, robotic)")
+    b.add_argument("--out", default="out/detectors", help="directory for JSON and plots (default: out/detectors)")
+    ray_flag(b)
+    b.set_defaults(func=needing_extras(bench_detectors))

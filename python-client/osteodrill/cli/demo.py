@@ -1,0 +1,106 @@
+"""``demo``: the paper's scenarios, a short PPO run, a seeded evaluation, the shipped detectors."""
+
+from __future__ import annotations
+
+import pathlib
+import subprocess
+import time
+
+from ..core.server import Server, find_server_binary
+from ..eval import baselines
+from ..eval.evaluation import evaluate
+from .common import count, needing_extras, plot, say_missing, table
+
+
+def demo(args) -> int:
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    binary = find_server_binary()
+    print(f"[1/4] paper scenarios and one drilled bone with {binary} → {out}/")
+    for kind in ("paper-idle", "paper-load"):
+        subprocess.run([str(binary), "scenario", kind, "--out", str(out / f"{kind}.csv"), "--plot", str(out / f"{kind}.png")], check=True, stderr=subprocess.DEVNULL)
+    subprocess.run([str(binary), "scenario", "drill", "--seed", "0", "--out", str(out / "drill.csv"), "--plot", str(out / "drill.png")], check=True, stderr=subprocess.DEVNULL)
+
+    seeds = range(1_000_000, 1_000_000 + args.eval_episodes)
+    results: dict[str, dict[str, float]] = {}
+    bench = None
+    with Server() as server:
+        print(f"[2/4] training PPO on FeedControl for {args.timesteps} steps ({args.num_envs} envs)")
+        policy = None
+        try:
+            from ..train import sb3 as training
+        except ModuleNotFoundError as e:
+            say_missing(e, "      skipping training")
+        else:
+            import torch
+
+            torch.set_num_threads(1)
+            env = training.make_env(args.num_envs, args.seed, server)
+            # `train`'s PPO with short updates and a larger step size, so that a demo-sized run
+            # shows learning; `python -m osteodrill train` is the full run.
+            model = training.ppo(env, args.seed, None, n_steps=64, batch_size=1024, n_epochs=10, learning_rate=1e-3)
+            start = time.monotonic()
+            training.learn(model, args.timesteps)
+            print(f"      {model.num_timesteps} steps in {time.monotonic() - start:.1f} s")
+            policy = training.ScaledPolicy(model, env.venv.observation_space)
+            env.close()
+        print(f"[3/4] seeded evaluation on {args.eval_episodes} held-out bones (seeds {seeds.start}…{seeds.stop - 1})")
+        n = min(64, args.eval_episodes)
+        results["constant_feed"] = evaluate(baselines.ConstantFeedBaseline(n), "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
+        results["force_limited"] = evaluate(baselines.ForceLimitedBaseline(n), "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
+        if policy is not None:
+            results["ppo"] = evaluate(policy, "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
+        bench = _demo_detectors(args, server)
+    print()
+    print(table(results))
+    if "ppo" in results:
+        print(f"\nppo is a demo-length run ({args.timesteps} steps); `python -m osteodrill train --timesteps 12000000` "
+              "(about 8 minutes on 2 cores) reaches 0.99 success, the table in the README")
+    if bench is not None:
+        print(f"\nbreakthrough detection on {bench.summary['kalman']['episodes']} held-out bones (5 sites × normal/osteoporotic), 10 ms stop latency:")
+        print(bench.table())
+        for name, (_, command) in SHIPPED.items():
+            print(f"{name}: shipped with the package, trained by `{command}` (README: training a breakthrough detector)")
+    print(f"\nplots: {', '.join(str(p) for p in sorted(out.glob('*.png')))}")
+    return 0
+
+
+#: The learned breakthrough detectors the package ships (``osteodrill/models/``), and the
+#: README commands that trained them.
+SHIPPED = {
+    "shipped_ppo": ("breakthrough_ppo.zip", "python -m osteodrill train --task Breakthrough --timesteps 8000000 --num-envs 64 --seed 0"),
+    "shipped_supervised": ("breakthrough_mlp.pt", "python -m osteodrill train-detector --episodes 2000 --seed 0"),
+}
+
+
+def _demo_detectors(args, server):
+    """The shipped learned detectors beside the best classic one and the hand alone."""
+    from ..eval import detectors as det
+
+    try:
+        import stable_baselines3 as sb3
+
+        from ..train import supervised
+    except ModuleNotFoundError as e:
+        say_missing(e, "[4/4] skipping the learned detectors")
+        return None
+    models = pathlib.Path(__file__).parent.parent / "models"
+    ppo = sb3.PPO.load(models / SHIPPED["shipped_ppo"][0], device="cpu")
+    ppo.name = "shipped_ppo"
+    mlp = supervised.load(models / SHIPPED["shipped_supervised"][0])
+    mlp.name = "shipped_supervised"
+    print(f"[4/4] breakthrough detection on {args.eval_episodes} held-out bones: the shipped learned detectors beside kalman and the hand alone")
+    bench = det.benchmark(["none", "kalman", ppo, mlp], episodes=args.eval_episodes, seed=1_000_000_000, server=server, progress=True)
+    path = pathlib.Path(args.out) / "breakthrough.png"
+    plot(lambda: det.plot_trace(["kalman", ppo, mlp], path, seed=1_000_000_000, server=server), path)
+    return bench
+
+
+def add(sub) -> None:
+    d = sub.add_parser("demo", help="paper scenarios, a short PPO training, and a seeded evaluation table")
+    d.add_argument("--out", default="out", help="directory for CSVs and plots (default: out)")
+    d.add_argument("--timesteps", type=count(1), default=500_000, help="PPO training steps (default: 500000, about a minute)")
+    d.add_argument("--num-envs", type=count(1), default=64, help="training envs (default: 64)")
+    d.add_argument("--eval-episodes", type=count(1), default=200, help="evaluation episodes (default: 200)")
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(func=needing_extras(demo))
