@@ -14,10 +14,9 @@ import time
 
 import gymnasium
 import numpy as np
+import osteodrill  # noqa: F401  (registers the ids)
 import torch
 from torch import nn
-
-import osteodrill  # noqa: F401  (registers the ids)
 
 
 def layer(n_in, n_out, std=np.sqrt(2)):
@@ -121,8 +120,10 @@ def main(argv=None) -> dict:
         if update % 10 == 0 or update == updates - 1:
             steps, recent = (update + 1) * size, finished[-100:]
             returns = f"mean return of the last {len(recent)} episodes {np.mean(recent):.2f}" if recent else "no episode ended yet"
-            print(f"update {update + 1}/{updates}: {steps} steps, {returns}, {steps / (time.monotonic() - start):.0f} steps/s, "
-                  f"loss {loss.item():.3f}")
+            print(
+                f"update {update + 1}/{updates}: {steps} steps, {returns}, {steps / (time.monotonic() - start):.0f} steps/s, "
+                f"loss {loss.item():.3f}"
+            )
     envs.close()
     return {"episodes": len(finished), "mean_return": float(np.mean(finished[-100:])) if finished else float("nan")}
 

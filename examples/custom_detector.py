@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-
 from osteodrill.detectors import benchmark
 
 THRUST = 0

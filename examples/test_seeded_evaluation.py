@@ -5,7 +5,6 @@ for bit, whatever the machine's thread count, so a test can assert on them.
 """
 
 import numpy as np
-
 from osteodrill import baselines, evaluate
 from osteodrill.baselines import THRUST, feed_action, trigger_action
 

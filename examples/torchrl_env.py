@@ -8,11 +8,10 @@ Needs torchrl (`pip install torchrl`).
 from __future__ import annotations
 
 import gymnasium
+import osteodrill  # noqa: F401  (registers the ids)
 from gymnasium.vector import AutoresetMode
 from torchrl.envs import GymEnv, GymWrapper
 from torchrl.envs.utils import check_env_specs
-
-import osteodrill  # noqa: F401  (registers the ids)
 
 
 def main() -> dict:
@@ -20,8 +19,10 @@ def main() -> dict:
     env = GymEnv("osteodrill/FeedControl-v2")
     check_env_specs(env)
     single = env.rollout(100, break_when_any_done=False)
-    print(f"GymEnv: {single.batch_size} steps, observation {tuple(single['observation'].shape[1:])}, "
-          f"mean reward {single['next', 'reward'].mean().item():.3f}")
+    print(
+        f"GymEnv: {single.batch_size} steps, observation {tuple(single['observation'].shape[1:])}, "
+        f"mean reward {single['next', 'reward'].mean().item():.3f}"
+    )
     env.close()
     # A batch in one server session; TorchRL wants same-step autoreset from a vector env.
     envs = GymWrapper(gymnasium.make_vec("osteodrill/Breakthrough-v2", num_envs=16, autoreset_mode=AutoresetMode.SAME_STEP))

@@ -22,12 +22,12 @@ THRESHOLDS_N = [10.0, 20.0, 40.0, 80.0, 160.0, 320.0, 640.0, 1280.0]
 
 def trial(config: dict) -> None:
     """One Tune trial: CUSUM at ``config["threshold_n"]`` on ``config["episodes"]`` bones."""
+    from osteodrill import detectors as det
     from ray import tune
 
-    from osteodrill import detectors as det
-
-    bench = det.benchmark(["cusum"], episodes=config["episodes"], seed=config["seed"],
-                          config={"detector": {"cusum": {"threshold_n": config["threshold_n"]}}})
+    bench = det.benchmark(
+        ["cusum"], episodes=config["episodes"], seed=config["seed"], config={"detector": {"cusum": {"threshold_n": config["threshold_n"]}}}
+    )
     s = bench.summary["cusum"]
     tune.report({k: s[k] for k in ("false_alarm_rate", "miss_rate", "detection_rate", "overshoot_mean_mm", "overshoot_p95_mm")})
 
@@ -42,8 +42,6 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
 
     import ray
-    from ray import tune
-
     from osteodrill import cluster
 
     started = cluster.init(args.ray)
@@ -55,9 +53,8 @@ def main(argv=None) -> dict:
 
 
 def sweep(args) -> dict:
-    from ray import tune
-
     from osteodrill import cluster
+    from ray import tune
 
     cluster.start_node_servers()  # one per node before the trials start, rather than by the first trial there
     tuner = tune.Tuner(
@@ -72,7 +69,9 @@ def sweep(args) -> dict:
         raise SystemExit(f"{len(THRESHOLDS_N) - len(rows)} trials failed: {[str(r.error) for r in grid if r.error]}")
     print(f"{'threshold_n':>11}  {'false_al':>8}  {'miss':>6}  {'os_mean_mm':>10}  {'os_p95_mm':>9}")
     for t, m in rows:
-        print(f"{t:>11g}  {m['false_alarm_rate']:>8.3f}  {m['miss_rate']:>6.3f}  {m['overshoot_mean_mm']:>10.2f}  {m['overshoot_p95_mm']:>9.2f}")
+        print(
+            f"{t:>11g}  {m['false_alarm_rate']:>8.3f}  {m['miss_rate']:>6.3f}  {m['overshoot_mean_mm']:>10.2f}  {m['overshoot_p95_mm']:>9.2f}"
+        )
     ok = [(m["overshoot_mean_mm"], t) for t, m in rows if m["false_alarm_rate"] <= args.max_false_alarm]
     best = min(ok)[1] if ok else None
     print(f"best threshold_n with false alarms ≤ {args.max_false_alarm:g}: {best if best is not None else 'none'}")

@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Prints criterion's results of one run as env-steps/s with ratios to the in-process batch.
 
-    cargo bench -p osteodrill-server --bench wire && python3 scripts/bench_table.py
+cargo bench -p osteodrill-server --bench wire && python3 scripts/bench_table.py
 """
+
 import json
 import pathlib
 import sys
@@ -15,7 +16,13 @@ for est in (root / group).glob("*/*/new/estimates.json"):
     ns = json.loads(est.read_text())["median"]["point_estimate"]
     rows.setdefault(n, {})[kind] = n / (ns * 1e-9)
 kinds = sorted({k for r in rows.values() for k in r}, key=lambda k: (k != "in_process", k))
-print("| envs | " + " | ".join(f"{k} env-steps/s" for k in kinds) + " | " + " | ".join(f"{k}/in_process" for k in kinds if k != "in_process") + " |")
+print(
+    "| envs | "
+    + " | ".join(f"{k} env-steps/s" for k in kinds)
+    + " | "
+    + " | ".join(f"{k}/in_process" for k in kinds if k != "in_process")
+    + " |"
+)
 print("|---" * (1 + 2 * len(kinds) - 1) + "|")
 for n in sorted(rows):
     r = rows[n]

@@ -89,11 +89,19 @@ def phase(address: str, pid: int, clients: int, envs: int, seconds: float, heavy
         p.join(30)
     lat = np.concatenate([r[0] for r in results])
     row = {
-        "clients": clients, "envs": envs, "seconds": seconds, "heavy": heavy,
-        "env_steps_per_s": float(lat.size * envs / seconds), "steps": int(lat.size),
-        "p50_ms": float(np.percentile(lat, 50) * 1e3), "p99_ms": float(np.percentile(lat, 99) * 1e3),
-        "errors": int(sum(r[1] for r in results)), "rss_mb_first": rss[0] if rss else None, "rss_mb_last": rss[-1] if rss else None,
-        "rss_mb_max": max(rss) if rss else None, "rss_mb": rss,
+        "clients": clients,
+        "envs": envs,
+        "seconds": seconds,
+        "heavy": heavy,
+        "env_steps_per_s": float(lat.size * envs / seconds),
+        "steps": int(lat.size),
+        "p50_ms": float(np.percentile(lat, 50) * 1e3),
+        "p99_ms": float(np.percentile(lat, 99) * 1e3),
+        "errors": int(sum(r[1] for r in results)),
+        "rss_mb_first": rss[0] if rss else None,
+        "rss_mb_last": rss[-1] if rss else None,
+        "rss_mb_max": max(rss) if rss else None,
+        "rss_mb": rss,
     }
     if heavy_result is not None:
         row["heavy_envs"] = heavy_envs
@@ -122,12 +130,16 @@ def main(argv=None) -> int:
     print(f"{'phase':<8} {'env-steps/s':>12} {'steps':>7} {'p50 ms':>8} {'p99 ms':>8} {'errors':>6} {'RSS MB first/last/max':>22}")
     for r in rows:
         name = "heavy" if r["heavy"] else "quiet"
-        print(f"{name:<8} {r['env_steps_per_s']:>12.0f} {r['steps']:>7} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} {r['errors']:>6} "
-              f"{r['rss_mb_first']:>8}/{r['rss_mb_last']}/{r['rss_mb_max']}")
+        print(
+            f"{name:<8} {r['env_steps_per_s']:>12.0f} {r['steps']:>7} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} {r['errors']:>6} "
+            f"{r['rss_mb_first']:>8}/{r['rss_mb_last']}/{r['rss_mb_max']}"
+        )
     if args.heavy:
         q, h = rows
-        print(f"\nbeside a heavy session of {h['heavy_envs']} envs × 10 000 inner steps (its step p50 {h['heavy_step_p50_ms']:.0f} ms): "
-              f"the others' p99 is {h['p99_ms'] / q['p99_ms']:.2f}× the quiet figure, p50 {h['p50_ms'] / q['p50_ms']:.2f}×")
+        print(
+            f"\nbeside a heavy session of {h['heavy_envs']} envs × 10 000 inner steps (its step p50 {h['heavy_step_p50_ms']:.0f} ms): "
+            f"the others' p99 is {h['p99_ms'] / q['p99_ms']:.2f}× the quiet figure, p50 {h['p50_ms'] / q['p50_ms']:.2f}×"
+        )
     print(f"server alive at the end: {alive}")
     if args.json:
         with open(args.json, "w") as f:

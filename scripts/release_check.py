@@ -34,9 +34,10 @@ import subprocess
 import sys
 import tempfile
 import time
-import tomllib
 import urllib.request
 import zipfile
+
+import tomllib
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PYPROJECT = tomllib.loads((ROOT / "python-client" / "pyproject.toml").read_text())
@@ -74,7 +75,7 @@ def without_cargo() -> dict:
 def supported_pythons() -> list[str]:
     """The minor versions pyproject's classifiers name (requires-python agrees: a test of its own)."""
     prefix = "Programming Language :: Python :: "
-    return [c[len(prefix):] for c in PYPROJECT["project"]["classifiers"] if re.fullmatch(r"3\.\d+", c[len(prefix):])]
+    return [c[len(prefix) :] for c in PYPROJECT["project"]["classifiers"] if re.fullmatch(r"3\.\d+", c[len(prefix) :])]
 
 
 def find_python(minor: str) -> pathlib.Path | None:
@@ -182,14 +183,15 @@ def check_aarch64_runs(wrapper: pathlib.Path, python: pathlib.Path, work: pathli
     emulated = run([python, "-c", script], env=env, cwd=work, timeout=900).stdout.strip()
     native = run([python, "-c", script], env=without_cargo(), cwd=work, timeout=600).stdout.strip()
     same = emulated.split()[0] == native.split()[0]
-    say(f"aarch64 under qemu: --version ok, bench {float(rate.group(1)):.0f} env-steps/s emulated, "
-        f"gRPC reset + 200 steps: {emulated} (x86_64: {native})")
+    say(
+        f"aarch64 under qemu: --version ok, bench {float(rate.group(1)):.0f} env-steps/s emulated, "
+        f"gRPC reset + 200 steps: {emulated} (x86_64: {native})"
+    )
     # Rust does not fuse multiplies and adds on its own and both use glibc's libm of one
     # version here, so the two ISAs agree bit for bit; a difference is a portability bug.
     if not same:
         raise CheckFailed(f"the aarch64 server's trajectory {emulated} differs from x86_64's {native}")
-    return (f"--version, bench ({float(rate.group(1)):.0f} env-steps/s emulated), gRPC reset and 200 steps "
-            "bit-identical to x86_64's")
+    return f"--version, bench ({float(rate.group(1)):.0f} env-steps/s emulated), gRPC reset and 200 steps bit-identical to x86_64's"
 
 
 def free_port() -> int:
@@ -207,9 +209,23 @@ def local_index(work: pathlib.Path):
     normal = os.environ.get("PIP_INDEX_URL", "https://pypi.org/simple/")
     log = open(work / "pypiserver.log", "w")
     proc = subprocess.Popen(
-        ["pypi-server", "run", "--host", "127.0.0.1", "--port", str(port), "--authenticate", ".", "--passwords", ".",
-         "--fallback-url", normal, str(packages)],
-        stdout=log, stderr=subprocess.STDOUT,
+        [
+            "pypi-server",
+            "run",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--authenticate",
+            ".",
+            "--passwords",
+            ".",
+            "--fallback-url",
+            normal,
+            str(packages),
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
     )
     url = f"http://127.0.0.1:{port}"
     try:
@@ -270,21 +286,40 @@ def check_python(minor: str, python: pathlib.Path, url: str, work: pathlib.Path)
     # An extra: osteodrill from the local index, matplotlib and its dependencies from the normal
     # one (the index's fallback); then the figure the base install skipped is drawn.
     pip_install(py, "--index-url", f"{url}/simple", "osteodrill[plot]", cwd=home)
-    run([py, "-m", "osteodrill", "bench-detectors", "--episodes", "10", "--detectors", "none,kalman", "--out", "bench"],
-        env=without_cargo(), cwd=home)
+    run(
+        [py, "-m", "osteodrill", "bench-detectors", "--episodes", "10", "--detectors", "none,kalman", "--out", "bench"],
+        env=without_cargo(),
+        cwd=home,
+    )
     if not (home / "bench" / "overshoot.png").exists():
         raise CheckFailed(f"Python {minor}: osteodrill[plot] drew no overshoot.png")
-    say(f"Python {minor}: pip install from the index ({seconds:.0f} s), wheel smoke test "
-        f"ok, --version, [plot] extra: ok")
+    say(f"Python {minor}: pip install from the index ({seconds:.0f} s), wheel smoke test ok, --version, [plot] extra: ok")
     return py, seconds
 
 
 def check_aarch64_from_index(url: str, work: pathlib.Path) -> None:
     # The x86_64 pip as an aarch64 machine's would choose: same index, aarch64's platform tags.
     into = work / "aarch64-download"
-    run([sys.executable, "-m", "pip", "download", "--no-cache-dir", "--no-deps", "--only-binary=:all:",
-         "--platform", "manylinux2014_aarch64", "--python-version", "3.11", "--index-url", f"{url}/simple",
-         "-d", into, "osteodrill"])
+    run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "download",
+            "--no-cache-dir",
+            "--no-deps",
+            "--only-binary=:all:",
+            "--platform",
+            "manylinux2014_aarch64",
+            "--python-version",
+            "3.11",
+            "--index-url",
+            f"{url}/simple",
+            "-d",
+            into,
+            "osteodrill",
+        ]
+    )
     got = [p.name for p in into.iterdir()]
     if got != [f"osteodrill-{VERSION}-py3-none-manylinux_2_17_aarch64.manylinux2014_aarch64.whl"]:
         raise CheckFailed(f"pip for aarch64 took {got} from the index")
@@ -342,8 +377,10 @@ def main() -> int:
         print(f"| `{w.name}` | `{tags[arch]['tag']}` | {w.stat().st_size / 1e6:.1f} MB | {tags[arch]['glibc']} |")
     print(f"| `{sdist.name}` | source (builds with cargo: {sdist_s:.0f} s here) | {sdist.stat().st_size / 1e6:.1f} MB | — |")
     print()
-    print(f"Pythons installed from the local index: {', '.join(installed)}"
-          + (f"; not on this machine: {', '.join(missing)}" if missing else ""))
+    print(
+        f"Pythons installed from the local index: {', '.join(installed)}"
+        + (f"; not on this machine: {', '.join(missing)}" if missing else "")
+    )
     print(f"aarch64 under qemu-user: {aarch64}")
     return 0
 

@@ -8,9 +8,8 @@ import os
 for _key in ("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "RAY_AUTH_MODE", "RAY_USAGE_STATS_ENABLED"):
     os.environ.setdefault(_key, {"RAY_AUTH_MODE": "disabled"}.get(_key, "0"))
 
+import osteodrill  # noqa: E402
 import pytest  # noqa: E402
-
-import osteodrill
 
 
 @pytest.fixture(scope="session")
@@ -49,5 +48,6 @@ def one_shared_server():
     yield check
     check()
     import gc
+
     gc.collect()  # envs that a library built and dropped unclosed give their use back here
     assert shared_servers() == [] and not any(s.alive() for s in seen), "the shared server outlived its envs"

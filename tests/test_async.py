@@ -3,18 +3,25 @@ synchronous env's bit for bit whatever order the groups go and come in; env_id c
 
 import gymnasium
 import numpy as np
+import osteodrill
 import pytest
 from gymnasium.vector import AutoresetMode
-
-import osteodrill
 
 N, K = 8, 2  # four groups of two
 STEPS = 40  # per env; the 25-step time limit makes every env autoreset at least once
 
 
 def make(server, batch_size=None, mode=AutoresetMode.SAME_STEP, **kw):
-    return gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=N, batch_size=batch_size, server=server, autoreset_mode=mode,
-                              max_episode_steps=25, seed=11, **kw)
+    return gymnasium.make_vec(
+        "osteodrill/FeedControl-v2",
+        num_envs=N,
+        batch_size=batch_size,
+        server=server,
+        autoreset_mode=mode,
+        max_episode_steps=25,
+        seed=11,
+        **kw,
+    )
 
 
 def action(env_ids, t):
@@ -60,8 +67,8 @@ def test_per_env_trajectories_equal_synchronous_in_any_order(server, mode):
     seen_orders = set()
     while held or envs.unwrapped._groups.in_flight():
         while held and (not envs.unwrapped._groups.in_flight() or rng.random() < 0.5):
-            take = held[:rng.integers(1, len(held) + 1)]
-            held = held[len(take):]
+            take = held[: rng.integers(1, len(held) + 1)]
+            held = held[len(take) :]
             ids = np.concatenate([np.arange(g * K, g * K + K) for g in take])
             ids = ids[::-1] if rng.random() < 0.5 else ids  # rows in any order
             envs.send(action(ids, t[ids]), ids)
@@ -103,7 +110,7 @@ def test_disabled_autoreset_and_masked_reset_equal_synchronous(server):
     outs = []
     for envs in (sync, pipe):
         envs.reset(seed=3)
-        for t in range(5):
+        for _ in range(5):
             envs.step(still)
         obs, _ = envs.reset(seed=list(range(50, 50 + N)), options={"reset_mask": mask})
         steps = [envs.step(still) for _ in range(5)]
@@ -112,11 +119,19 @@ def test_disabled_autoreset_and_masked_reset_equal_synchronous(server):
     assert outs[0] == outs[1]
 
 
-@pytest.mark.parametrize("env_id, why", [
-    ([0, 1, 8, 9], "are not envs"), ([-1, 0], "are not envs"), ([0, 0], "more than once"), ([0], "partly given"),
-    ([0, 1, 2], "partly given"), (np.array([0.0, 1.0]), "1-D array of env indices"), ([[0, 1]], "1-D array of env indices"),
-    ([2, 3], "already in flight"),
-])
+@pytest.mark.parametrize(
+    "env_id, why",
+    [
+        ([0, 1, 8, 9], "are not envs"),
+        ([-1, 0], "are not envs"),
+        ([0, 0], "more than once"),
+        ([0], "partly given"),
+        ([0, 1, 2], "partly given"),
+        (np.array([0.0, 1.0]), "1-D array of env indices"),
+        ([[0, 1]], "1-D array of env indices"),
+        ([2, 3], "already in flight"),
+    ],
+)
 def test_bad_env_id_is_refused_and_loses_nothing(server, env_id, why):
     envs = make(server, K)
     envs.reset()

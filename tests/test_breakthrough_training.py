@@ -111,8 +111,23 @@ def run(*args):
 
 def test_train_breakthrough_command_writes_model_curve_table_and_plots(tmp_path, tiny_detector):
     out = tmp_path / "train-breakthrough"
-    stdout = run("train", "--task", "Breakthrough", "--timesteps", "16384", "--num-envs", "16", "--seed", "1", "--eval-episodes", "10",
-                 "--detector", str(tiny_detector), "--out", str(out))
+    stdout = run(
+        "train",
+        "--task",
+        "Breakthrough",
+        "--timesteps",
+        "16384",
+        "--num-envs",
+        "16",
+        "--seed",
+        "1",
+        "--eval-episodes",
+        "10",
+        "--detector",
+        str(tiny_detector),
+        "--out",
+        str(out),
+    )
     assert "trained 16384 steps" in stdout
     for name in ("model.zip", "learning_curve.csv", "learning_curve.png", "evaluation.json", "overshoot.png", "trace.png"):
         assert (out / name).stat().st_size > 0, name

@@ -8,9 +8,8 @@ import pathlib
 import subprocess
 
 import gymnasium
-import pytest
-
 import osteodrill  # noqa: F401  (registers the envs)
+import pytest
 from osteodrill.server import find_server_binary
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -24,8 +23,23 @@ def calibrate(*args):
 
 def test_a_quick_refit_from_the_defaults_lands_inside_the_intervals(tmp_path):
     committed = json.loads((COMMITTED / "calibration.json").read_text())
-    done = calibrate("--measurements", str(MEASUREMENTS), "--out", str(tmp_path), "--bones", str(committed["budget"]["bones"]),
-                     "--iterations", "15", "--replicates", "0", "--refit-iterations", "0", "--held-out-iterations", "0", "--from-defaults")
+    done = calibrate(
+        "--measurements",
+        str(MEASUREMENTS),
+        "--out",
+        str(tmp_path),
+        "--bones",
+        str(committed["budget"]["bones"]),
+        "--iterations",
+        "15",
+        "--replicates",
+        "0",
+        "--refit-iterations",
+        "0",
+        "--held-out-iterations",
+        "0",
+        "--from-defaults",
+    )
     assert done.returncode == 0, done.stderr
     refit = json.loads((tmp_path / "calibration.json").read_text())
     # The defaults are (near) the optimum: a re-fit from them lowers no stage's loss by more

@@ -5,9 +5,8 @@ import os
 import subprocess
 import sys
 
-import pytest
-
 import osteodrill
+import pytest
 from osteodrill import server as server_module
 
 
@@ -15,15 +14,18 @@ def run(*args):
     return subprocess.run([sys.executable, "-m", "osteodrill", *args], capture_output=True, text=True, timeout=300)
 
 
-@pytest.mark.parametrize(("args", "names"), [
-    (["evaluate", "constant_feed", "--episodes", "0"], "argument --episodes: must be at least 1, got 0"),
-    (["evaluate", "constant_feed", "--episodes", "many"], "argument --episodes: must be a whole number, got 'many'"),
-    (["evaluate", "constant_feed", "--site", "skull"], "argument --site: invalid choice: 'skull'"),
-    (["evaluate", "no_such_model.zip"], "argument policy: 'no_such_model.zip' is neither a baseline"),
-    (["bench-detectors", "--detectors", "kalman,psychic"], "argument --detectors: psychic: not one of none,"),
-    (["bench-detectors", "--sites", "skull"], "argument --sites: skull: not one of generic,"),
-    (["train-detector", "--epochs", "0"], "argument --epochs: must be at least 1, got 0"),
-])
+@pytest.mark.parametrize(
+    ("args", "names"),
+    [
+        (["evaluate", "constant_feed", "--episodes", "0"], "argument --episodes: must be at least 1, got 0"),
+        (["evaluate", "constant_feed", "--episodes", "many"], "argument --episodes: must be a whole number, got 'many'"),
+        (["evaluate", "constant_feed", "--site", "skull"], "argument --site: invalid choice: 'skull'"),
+        (["evaluate", "no_such_model.zip"], "argument policy: 'no_such_model.zip' is neither a baseline"),
+        (["bench-detectors", "--detectors", "kalman,psychic"], "argument --detectors: psychic: not one of none,"),
+        (["bench-detectors", "--sites", "skull"], "argument --sites: skull: not one of generic,"),
+        (["train-detector", "--epochs", "0"], "argument --epochs: must be at least 1, got 0"),
+    ],
+)
 def test_bad_arguments_are_refused_before_any_work(args, names):
     r = run(*args)
     assert r.returncode == 2 and "Traceback" not in r.stderr and names in r.stderr.splitlines()[-1], r.stderr
@@ -65,11 +67,19 @@ def test_version_names_the_package_and_the_server_it_would_start(tmp_path):
     r = run("--version")
     lines = r.stdout.splitlines()
     binary = osteodrill.find_server_binary()
-    assert r.returncode == 0 and lines == [f"osteodrill {osteodrill.__version__}", f"osteodrill-server {osteodrill.__version__} ({binary})"], r.stdout
+    assert r.returncode == 0 and lines == [
+        f"osteodrill {osteodrill.__version__}",
+        f"osteodrill-server {osteodrill.__version__} ({binary})",
+    ], r.stdout
     # The second line is what the binary itself says, not the package's number again.
     fake = tmp_path / "osteodrill-server"
     fake.write_text("#!/bin/sh\necho osteodrill-server 9.9.9\n")
     fake.chmod(0o755)
-    r = subprocess.run([sys.executable, "-m", "osteodrill", "--version"], capture_output=True, text=True, timeout=60,
-                       env={**os.environ, "OSTEODRILL_SERVER": str(fake)})
+    r = subprocess.run(
+        [sys.executable, "-m", "osteodrill", "--version"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "OSTEODRILL_SERVER": str(fake)},
+    )
     assert r.stdout.splitlines()[1] == f"osteodrill-server 9.9.9 ({fake})", r.stdout

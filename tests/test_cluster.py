@@ -16,9 +16,8 @@ import pytest
 ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'osteodrill[ray]')")
 
 import gymnasium  # noqa: E402
-import psutil  # noqa: E402
-
 import osteodrill  # noqa: E402
+import psutil  # noqa: E402
 from osteodrill import baselines, cluster  # noqa: E402
 from osteodrill import detectors as det  # noqa: E402
 
@@ -117,9 +116,11 @@ def test_node_servers_end_with_their_job(ray_cluster):
     import subprocess
 
     ours = {s["pid"] for s in cluster.start_node_servers()}
-    code = ("import ray, osteodrill; from osteodrill import cluster; "
-            f"ray.init(address={ray_cluster.address!r}, _node_ip_address='127.0.0.1'); "
-            "print('pids', *(s['pid'] for s in cluster.start_node_servers()), flush=True)")
+    code = (
+        "import ray, osteodrill; from osteodrill import cluster; "
+        f"ray.init(address={ray_cluster.address!r}, _node_ip_address='127.0.0.1'); "
+        "print('pids', *(s['pid'] for s in cluster.start_node_servers()), flush=True)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True).stdout
     theirs = {int(p) for line in out.splitlines() if line.startswith("pids ") for p in line.split()[1:]}
     assert len(theirs) == NODES and not theirs & ours
@@ -229,11 +230,15 @@ def test_rllib_ppo_iteration_samples_from_every_node(ray_cluster):
     from ray.rllib.algorithms.ppo import PPOConfig
 
     # "module:id": Gymnasium imports osteodrill (which registers the id) in each runner.
-    config = (PPOConfig().environment("osteodrill:osteodrill/FeedControl-v2", env_config={"feed_control": {"time_limit_s": 0.05}})
-              .env_runners(num_env_runners=NODES, num_envs_per_env_runner=2, gym_env_vectorize_mode="vector_entry_point",
-                           rollout_fragment_length=16)
-              .training(train_batch_size_per_learner=NODES * 2 * 16, minibatch_size=32, num_epochs=1)
-              .learners(num_learners=0))
+    config = (
+        PPOConfig()
+        .environment("osteodrill:osteodrill/FeedControl-v2", env_config={"feed_control": {"time_limit_s": 0.05}})
+        .env_runners(
+            num_env_runners=NODES, num_envs_per_env_runner=2, gym_env_vectorize_mode="vector_entry_point", rollout_fragment_length=16
+        )
+        .training(train_batch_size_per_learner=NODES * 2 * 16, minibatch_size=32, num_epochs=1)
+        .learners(num_learners=0)
+    )
     cluster.start_node_servers()
     algo = config.build_algo()
     try:
@@ -254,7 +259,8 @@ def test_rllib_ppo_iteration_samples_from_every_node(ray_cluster):
         result = algo.train()
         seen = algo.env_runner_group.foreach_env_runner(
             lambda r: (ray.get_runtime_context().get_node_id(), r.env.unwrapped.server_address, r.env.unwrapped.counted_steps),
-            local_env_runner=False)
+            local_env_runner=False,
+        )
     finally:
         algo.stop()
     assert result["env_runners"]["num_env_steps_sampled"] >= NODES * 2 * 16
@@ -291,8 +297,9 @@ def test_node_killed_mid_evaluation_is_retried_elsewhere(ray_cluster, tmp_path):
     seeds = range(100, 148)  # 12 shards of 4
     local = osteodrill.evaluate(baselines.ForceLimitedBaseline(4), "FeedControl", seeds, num_envs=4, **SHORT)
     out = {}
-    run = threading.Thread(target=lambda: out.update(ev=osteodrill.evaluate(SlowPolicy(str(tmp_path)), "FeedControl", seeds, num_envs=4,
-                                                                             ray=True, **SHORT)))
+    run = threading.Thread(
+        target=lambda: out.update(ev=osteodrill.evaluate(SlowPolicy(str(tmp_path)), "FeedControl", seeds, num_envs=4, ray=True, **SHORT))
+    )
     run.start()
     deadline = time.monotonic() + 120
     while not any(p.name.startswith(victim) for p in tmp_path.iterdir()):

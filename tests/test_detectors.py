@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
 from osteodrill import detectors as det
 
 CLEAN = {"bone": {"randomize": False}, "sensors": {"noise_scale": 0.0}}
@@ -47,7 +46,9 @@ def test_a_python_callable_detector(server):
 
 def test_false_alarms_appear_and_are_counted_on_textured_bones(server):
     rough = {"bone": {"texture_scale": 3.0}, "sensors": {"noise_scale": 3.0}}
-    r = det.benchmark(["torque_drop", "thrust_derivative"], episodes=60, seed=1, sites=("generic",), osteoporotic=False, server=server, config=rough)
+    r = det.benchmark(
+        ["torque_drop", "thrust_derivative"], episodes=60, seed=1, sites=("generic",), osteoporotic=False, server=server, config=rough
+    )
     total = 0
     for name in r.records:
         recs = r.records[name]["generic"]

@@ -6,9 +6,8 @@ import time
 
 import gymnasium
 import numpy as np
-import pytest
-
 import osteodrill
+import pytest
 from osteodrill.v1 import osteodrill_pb2 as pb
 
 
@@ -115,7 +114,7 @@ def test_server_ends_with_a_killed_parent():
     import subprocess
     import sys
 
-    code = ("import osteodrill, sys, time; s = osteodrill.Server(); print(s.pid, flush=True); time.sleep(600)")
+    code = "import osteodrill, sys, time; s = osteodrill.Server(); print(s.pid, flush=True); time.sleep(600)"
     parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     pid = int(parent.stdout.readline())
     os.kill(pid, 0)  # running

@@ -2,10 +2,9 @@
 
 import gymnasium
 import numpy as np
+import osteodrill  # noqa: F401  (registers the ids)
 import pytest
 from gymnasium.utils.env_checker import check_env
-
-import osteodrill  # noqa: F401  (registers the ids)
 
 TASKS = ["osteodrill/FeedControl-v2", "osteodrill/Breakthrough-v2"]
 
@@ -93,6 +92,7 @@ def test_envs_without_a_server_share_one_and_the_last_close_stops_it(one_shared_
     assert again is not server
     del c
     import gc
+
     gc.collect()
     assert not again.alive()
 

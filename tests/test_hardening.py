@@ -18,11 +18,15 @@ import time
 
 import grpc
 import numpy as np
-import pytest
-
 import osteodrill
-from osteodrill.errors import (FailedPreconditionError, InvalidArgumentError, ResourceExhaustedError, ServerUnavailableError,
-                               SessionClosedError, SessionNotFoundError, UnauthenticatedError)
+import pytest
+from osteodrill.errors import (
+    FailedPreconditionError,
+    ServerUnavailableError,
+    SessionClosedError,
+    SessionNotFoundError,
+    UnauthenticatedError,
+)
 from osteodrill.v1 import osteodrill_pb2 as pb
 
 METHOD = "/osteodrill.v1.Osteodrill/"
@@ -121,8 +125,9 @@ def target():
 @pytest.fixture
 def channel(target):
     server, witness = target
-    with osteodrill.grpc_channel(server.address, options=[("grpc.max_send_message_length", 64 << 20),
-                                                        ("grpc.max_receive_message_length", 64 << 20)]) as ch:
+    with osteodrill.grpc_channel(
+        server.address, options=[("grpc.max_send_message_length", 64 << 20), ("grpc.max_receive_message_length", 64 << 20)]
+    ) as ch:
         yield ch
     witness.step()
     assert server.alive()
@@ -135,13 +140,18 @@ def create(ch, task="FeedControl", n=2, config="", version=1):
 
 # ------------------------------------------------------------------ malformed protobuf
 
-@pytest.mark.parametrize("body", [
-    os.urandom(64),                                   # random bytes
-    b"\x0a\xff\xff\xff\xff\x0f" + b"x" * 16,          # field 1, length 4 GiB − 1, 16 bytes follow
-    b"\x0b\x0c",                                      # start/end group wire types
-    b"\x0f",                                          # wire type 7 (invalid)
-    b"\x12\x05\x08",                                  # a nested message cut short
-], ids=["random", "4GiB-length", "groups", "wire-type-7", "truncated"])
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        os.urandom(64),  # random bytes
+        b"\x0a\xff\xff\xff\xff\x0f" + b"x" * 16,  # field 1, length 4 GiB − 1, 16 bytes follow
+        b"\x0b\x0c",  # start/end group wire types
+        b"\x0f",  # wire type 7 (invalid)
+        b"\x12\x05\x08",  # a nested message cut short
+    ],
+    ids=["random", "4GiB-length", "groups", "wire-type-7", "truncated"],
+)
 @pytest.mark.parametrize("method", ["CreateSession", "Step", "Reset"])
 def test_undecodable_protobuf_is_invalid_argument(channel, method, body):
     expect(lambda: raw(channel, method)(body, timeout=10), grpc.StatusCode.INVALID_ARGUMENT)
@@ -153,7 +163,8 @@ def test_size_is_checked_on_the_encoded_message(channel):
     def padded(total):
         body = pb.StepRequest(session_id="0" * 32).SerializeToString()
         pad = total - len(body) - 1 - 4
-        return body + b"\x7a" + bytes([0x80 | (pad & 0x7f), 0x80 | (pad >> 7 & 0x7f), 0x80 | (pad >> 14 & 0x7f), pad >> 21]) + b"\0" * pad
+        return body + b"\x7a" + bytes([0x80 | (pad & 0x7F), 0x80 | (pad >> 7 & 0x7F), 0x80 | (pad >> 14 & 0x7F), pad >> 21]) + b"\0" * pad
+
     expect(lambda: raw(channel, "Step")(padded((4 << 20) + 1), timeout=10), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_request_bytes")
     expect(lambda: raw(channel, "Step")(padded((16 << 20) - 64), timeout=10), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_request_bytes")
     expect(lambda: raw(channel, "Step")(padded((4 << 20) - 64), timeout=10), grpc.StatusCode.NOT_FOUND)
@@ -161,17 +172,25 @@ def test_size_is_checked_on_the_encoded_message(channel):
 
 # ------------------------------------------------------------------ echo amplification
 
+
 def test_echoed_values_are_cut(channel):
     expect(lambda: create(channel, task="T" * 10_000), grpc.StatusCode.INVALID_ARGUMENT, "task")
-    err = expect(lambda: create(channel, config='[bone]\nsite = "' + "x" * (3 << 20) + '"\n'), grpc.StatusCode.INVALID_ARGUMENT, "bone.site")
+    err = expect(
+        lambda: create(channel, config='[bone]\nsite = "' + "x" * (3 << 20) + '"\n'), grpc.StatusCode.INVALID_ARGUMENT, "bone.site"
+    )
     assert len(err.details()) < 1200
-    err = expect(lambda: raw(channel, "Step")(pb.StepRequest(session_id="s" * (1 << 20)).SerializeToString(), timeout=10), grpc.StatusCode.NOT_FOUND)
+    err = expect(
+        lambda: raw(channel, "Step")(pb.StepRequest(session_id="s" * (1 << 20)).SerializeToString(), timeout=10), grpc.StatusCode.NOT_FOUND
+    )
     assert len(err.details()) < 300
     sid = pb.CreateSessionResponse.FromString(create(channel)).session_id
     try:
         shape = pb.Tensor(dtype=pb.DATA_TYPE_FLOAT32, shape=[1] * 500_000, data=b"")
-        expect(lambda: raw(channel, "Step")(pb.StepRequest(session_id=sid, actions=shape).SerializeToString(), timeout=10),
-               grpc.StatusCode.INVALID_ARGUMENT, "actions")
+        expect(
+            lambda: raw(channel, "Step")(pb.StepRequest(session_id=sid, actions=shape).SerializeToString(), timeout=10),
+            grpc.StatusCode.INVALID_ARGUMENT,
+            "actions",
+        )
     finally:
         raw(channel, "CloseSession")(pb.CloseSessionRequest(session_id=sid).SerializeToString(), timeout=10)
 
@@ -183,6 +202,7 @@ def test_config_errors_name_the_dotted_key(channel):
 
 
 # ------------------------------------------------------------------ resources by configuration
+
 
 def test_memory_is_estimated_and_budgeted_before_the_batch_is_built(channel, target):
     server, _ = target
@@ -241,6 +261,7 @@ def test_a_step_stops_at_its_deadline_and_the_session_says_so(channel, target):
 
 # ------------------------------------------------------------------ connections
 
+
 def test_sockets_that_never_speak_are_closed_and_the_cap_holds(target):
     server, _ = target
     socks = [raw_socket(server, timeout=5) for _ in range(40)]
@@ -255,7 +276,7 @@ def test_sockets_that_never_speak_are_closed_and_the_cap_holds(target):
             closed += 1
         except ConnectionResetError:
             closed += 1
-        except socket.timeout:
+        except TimeoutError:
             pass
         s.close()
     # 8 above the cap of 32 were closed at once, the rest after the 1 s handshake timeout.
@@ -286,14 +307,18 @@ def test_sigterm_exits_promptly_with_idle_sockets_open(transport):
 
 # ------------------------------------------------------------------ flags
 
-@pytest.mark.parametrize("flags, needle", [
-    (["--lease-s", "1e20"], "--lease-s"),
-    (["--max-envs-per-session", "0"], "--max-envs-per-session"),
-    (["--max-request-bytes", "0"], "--max-request-bytes"),
-    (["--threads", "0"], "--threads"),
-    (["--idle-timeout-s", "nan"], "--idle-timeout-s"),
-    (["--addr", "0.0.0.0:0"], "--auth-token-file"),
-])
+
+@pytest.mark.parametrize(
+    "flags, needle",
+    [
+        (["--lease-s", "1e20"], "--lease-s"),
+        (["--max-envs-per-session", "0"], "--max-envs-per-session"),
+        (["--max-request-bytes", "0"], "--max-request-bytes"),
+        (["--threads", "0"], "--threads"),
+        (["--idle-timeout-s", "nan"], "--idle-timeout-s"),
+        (["--addr", "0.0.0.0:0"], "--auth-token-file"),
+    ],
+)
 def test_bad_flags_are_refused_at_start_with_a_clean_error(flags, needle):
     binary = osteodrill.find_server_binary()
     args = [str(binary), "serve"] + (["--addr", "127.0.0.1:0"] if "--addr" not in flags else []) + flags
@@ -303,32 +328,43 @@ def test_bad_flags_are_refused_at_start_with_a_clean_error(flags, needle):
 
 # ------------------------------------------------------------------ protocol version
 
+
 def test_the_protocol_version_is_checked_at_creation(channel):
     expect(lambda: create(channel, version=2), grpc.StatusCode.FAILED_PRECONDITION, "upgrade osteodrill-server")
     expect(lambda: create(channel, version=0), grpc.StatusCode.INVALID_ARGUMENT, "protocol_version")
-    proto = (osteodrill.find_server_binary().parents[2] / "proto/osteodrill/v1/osteodrill.proto")
+    proto = osteodrill.find_server_binary().parents[2] / "proto/osteodrill/v1/osteodrill.proto"
     if proto.exists():
         assert "Protocol version: checked once, at CreateSession" in proto.read_text()
 
 
 # ------------------------------------------------------------------ tokens, ownership, TLS
 
+
 def make_cert(tmp_path):
+    import ipaddress
+
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.x509.oid import NameOID
-    import ipaddress
 
     key = ec.generate_private_key(ec.SECP256R1())
     name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "localhost")])
     now = datetime.datetime.now(datetime.timezone.utc)
-    cert = (x509.CertificateBuilder().subject_name(name).issuer_name(name).public_key(key.public_key())
-            .serial_number(x509.random_serial_number()).not_valid_before(now - datetime.timedelta(minutes=5))
-            .not_valid_after(now + datetime.timedelta(days=1))
-            .add_extension(x509.SubjectAlternativeName([x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False)
-            .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
-            .sign(key, hashes.SHA256()))
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(name)
+        .issuer_name(name)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=1))
+        .add_extension(
+            x509.SubjectAlternativeName([x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False
+        )
+        .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
+        .sign(key, hashes.SHA256())
+    )
     cert_pem = cert.public_bytes(serialization.Encoding.PEM)
     key_pem = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
     (tmp_path / "cert.pem").write_bytes(cert_pem)
@@ -340,8 +376,15 @@ def test_tokens_own_sessions_over_tls(tmp_path, monkeypatch):
     alice, bob = "alice-" + os.urandom(12).hex(), "bob-" + os.urandom(12).hex()
     (tmp_path / "tokens").write_text(f"# lab\n{alice}\n{bob}\n")
     root = make_cert(tmp_path)
-    args = ["--auth-token-file", str(tmp_path / "tokens"), "--tls-cert", str(tmp_path / "cert.pem"), "--tls-key", str(tmp_path / "key.pem"),
-            "--no-reflection"]
+    args = [
+        "--auth-token-file",
+        str(tmp_path / "tokens"),
+        "--tls-cert",
+        str(tmp_path / "cert.pem"),
+        "--tls-key",
+        str(tmp_path / "key.pem"),
+        "--no-reflection",
+    ]
     with osteodrill.Server(threads=1, extra_args=args, tls_root=root) as server:
         a = osteodrill.Client(server.address, token=alice, tls=root)
         mine = a.create_session("FeedControl", 2)
@@ -366,15 +409,21 @@ def test_tokens_own_sessions_over_tls(tmp_path, monkeypatch):
             osteodrill.Client(server.address, token=alice, timeout_s=3).server_info()
         # Gymnasium over TLS with a token, as a lab user would.
         import gymnasium
+
         env = gymnasium.make("osteodrill/FeedControl-v2", address=server.address, token=bob, tls=root)
         env.reset(seed=0)
         env.step(env.action_space.sample())
         env.close()
         # Health stays open (no token); reflection is off.
         from grpc_health.v1 import health_pb2, health_pb2_grpc
+
         with grpc.secure_channel(server.address, grpc.ssl_channel_credentials(root)) as ch:
-            assert health_pb2_grpc.HealthStub(ch).Check(health_pb2.HealthCheckRequest(), timeout=5).status == health_pb2.HealthCheckResponse.SERVING
+            assert (
+                health_pb2_grpc.HealthStub(ch).Check(health_pb2.HealthCheckRequest(), timeout=5).status
+                == health_pb2.HealthCheckResponse.SERVING
+            )
             from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
+
             stub = reflection_pb2_grpc.ServerReflectionStub(ch)
             with pytest.raises(grpc.RpcError) as info:
                 list(stub.ServerReflectionInfo(iter([reflection_pb2.ServerReflectionRequest(list_services="")]), timeout=5))
@@ -386,6 +435,7 @@ def test_tokens_own_sessions_over_tls(tmp_path, monkeypatch):
 
 
 # ------------------------------------------------------------------ the Python client
+
 
 def test_a_closed_session_or_env_raises_a_typed_error(target):
     server, _ = target
@@ -422,25 +472,44 @@ def test_a_stopped_server_is_noticed_within_the_step_deadline():
 
 # ------------------------------------------------------------------ fuzzing the wire
 
+
 def test_fuzzed_requests_get_a_clean_code(channel):
-    hypothesis = pytest.importorskip("hypothesis")
+    pytest.importorskip("hypothesis")
     from hypothesis import HealthCheck, given, settings
     from hypothesis import strategies as st
 
-    clean = {grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.NOT_FOUND, grpc.StatusCode.RESOURCE_EXHAUSTED,
-             grpc.StatusCode.FAILED_PRECONDITION}
+    clean = {
+        grpc.StatusCode.INVALID_ARGUMENT,
+        grpc.StatusCode.NOT_FOUND,
+        grpc.StatusCode.RESOURCE_EXHAUSTED,
+        grpc.StatusCode.FAILED_PRECONDITION,
+    }
     sid = pb.CreateSessionResponse.FromString(create(channel, n=3)).session_id
 
-    tensors = st.builds(lambda d, shape, data: pb.Tensor(dtype=d, shape=shape, data=data),
-                        st.integers(-3, 8), st.lists(st.integers(0, 10), max_size=4), st.binary(max_size=64))
+    tensors = st.builds(
+        lambda d, shape, data: pb.Tensor(dtype=d, shape=shape, data=data),
+        st.integers(-3, 8),
+        st.lists(st.integers(0, 10), max_size=4),
+        st.binary(max_size=64),
+    )
     requests = st.one_of(
         st.builds(lambda t: ("Step", pb.StepRequest(session_id=sid, actions=t)), tensors),
-        st.builds(lambda m, seeds: ("Reset", pb.ResetRequest(session_id=sid, reset_mask=m, seeds=pb.SeedList(values=seeds))),
-                  st.lists(st.booleans(), max_size=5), st.lists(st.integers(0, 2**64 - 1), max_size=5)),
-        st.builds(lambda task, n, mode, cfg, v: ("CreateSession", pb.CreateSessionRequest(protocol_version=v, task=task, num_envs=n,
-                                                                                          autoreset_mode=mode, config_toml=cfg)),
-                  st.sampled_from(["FeedControl", "Breakthrough", "", "x"]), st.integers(0, 70000), st.integers(-1, 5),
-                  st.text(max_size=80), st.integers(0, 3)),
+        st.builds(
+            lambda m, seeds: ("Reset", pb.ResetRequest(session_id=sid, reset_mask=m, seeds=pb.SeedList(values=seeds))),
+            st.lists(st.booleans(), max_size=5),
+            st.lists(st.integers(0, 2**64 - 1), max_size=5),
+        ),
+        st.builds(
+            lambda task, n, mode, cfg, v: (
+                "CreateSession",
+                pb.CreateSessionRequest(protocol_version=v, task=task, num_envs=n, autoreset_mode=mode, config_toml=cfg),
+            ),
+            st.sampled_from(["FeedControl", "Breakthrough", "", "x"]),
+            st.integers(0, 70000),
+            st.integers(-1, 5),
+            st.text(max_size=80),
+            st.integers(0, 3),
+        ),
         st.builds(lambda b, m: (m, b), st.binary(max_size=200), st.sampled_from(["Step", "Reset", "CreateSession", "GetSpec"])),
     )
 

@@ -10,26 +10,58 @@ import subprocess
 import sys
 import textwrap
 
+import osteodrill
 import pytest
 
-import osteodrill
-
 PUBLIC = {
-    "PROTOCOL_VERSION", "TASK_VERSIONS", "Client", "Session", "StepResult", "OsteodrillEnv", "OsteodrillVectorEnv",
-    "Server", "grpc_channel", "evaluate", "Evaluation", "find_server_binary", "connect", "OsteodrillError",
-    "InvalidArgumentError", "SessionNotFoundError", "ResourceExhaustedError", "FailedPreconditionError",
-    "VersionMismatchError", "ServerUnavailableError", "ServerNotFoundError", "SessionClosedError", "UnauthenticatedError",
+    "PROTOCOL_VERSION",
+    "TASK_VERSIONS",
+    "Client",
+    "Session",
+    "StepResult",
+    "OsteodrillEnv",
+    "OsteodrillVectorEnv",
+    "Server",
+    "grpc_channel",
+    "evaluate",
+    "Evaluation",
+    "find_server_binary",
+    "connect",
+    "OsteodrillError",
+    "InvalidArgumentError",
+    "SessionNotFoundError",
+    "ResourceExhaustedError",
+    "FailedPreconditionError",
+    "VersionMismatchError",
+    "ServerUnavailableError",
+    "ServerNotFoundError",
+    "SessionClosedError",
+    "UnauthenticatedError",
 }
 
 #: (module, attribute) pairs the README, the examples and the docs import; old flat paths among them.
 IMPORTED = [
-    ("osteodrill.sb3", "OsteodrillVecEnv"), ("osteodrill.detectors", "benchmark"), ("osteodrill.detectors", "BUILTIN"),
-    ("osteodrill.baselines", "THRUST"), ("osteodrill.baselines", "feed_action"), ("osteodrill.baselines", "trigger_action"),
-    ("osteodrill.baselines", "ConstantFeedBaseline"), ("osteodrill.supervised", "load"), ("osteodrill.datasets", "build"),
-    ("osteodrill.cluster", "init"), ("osteodrill.cluster", "start_node_servers"), ("osteodrill.cluster", "node_servers"),
-    ("osteodrill.evaluation", "evaluate"), ("osteodrill.validation", "validate"), ("osteodrill.training", "train"),
-    ("osteodrill.training", "HELD_OUT_SEED"), ("osteodrill.client", "Client"), ("osteodrill.server", "Server"),
-    ("osteodrill.errors", "OsteodrillError"), ("osteodrill.envs", "OsteodrillVectorEnv"), ("osteodrill.__main__", "main"),
+    ("osteodrill.sb3", "OsteodrillVecEnv"),
+    ("osteodrill.detectors", "benchmark"),
+    ("osteodrill.detectors", "BUILTIN"),
+    ("osteodrill.baselines", "THRUST"),
+    ("osteodrill.baselines", "feed_action"),
+    ("osteodrill.baselines", "trigger_action"),
+    ("osteodrill.baselines", "ConstantFeedBaseline"),
+    ("osteodrill.supervised", "load"),
+    ("osteodrill.datasets", "build"),
+    ("osteodrill.cluster", "init"),
+    ("osteodrill.cluster", "start_node_servers"),
+    ("osteodrill.cluster", "node_servers"),
+    ("osteodrill.evaluation", "evaluate"),
+    ("osteodrill.validation", "validate"),
+    ("osteodrill.training", "train"),
+    ("osteodrill.training", "HELD_OUT_SEED"),
+    ("osteodrill.client", "Client"),
+    ("osteodrill.server", "Server"),
+    ("osteodrill.errors", "OsteodrillError"),
+    ("osteodrill.envs", "OsteodrillVectorEnv"),
+    ("osteodrill.__main__", "main"),
 ]
 
 
@@ -84,12 +116,20 @@ NAMESPACE_RAY = textwrap.dedent("""
 def _run_beside_a_ray_folder(tmp_path, code: str, *args):
     (tmp_path / "ray").mkdir()
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
-    return subprocess.run([sys.executable, "-c", NAMESPACE_RAY + textwrap.dedent(code), *args], cwd=tmp_path, env=env,
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-c", NAMESPACE_RAY + textwrap.dedent(code), *args],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_a_ray_folder_in_the_working_directory_is_not_ray(tmp_path):
-    r = _run_beside_a_ray_folder(tmp_path, """
+    r = _run_beside_a_ray_folder(
+        tmp_path,
+        """
         import gymnasium, numpy as np, osteodrill
         from gymnasium.vector import AutoresetMode
         envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=16, autoreset_mode=AutoresetMode.SAME_STEP)
@@ -109,17 +149,21 @@ def test_a_ray_folder_in_the_working_directory_is_not_ray(tmp_path):
         except ModuleNotFoundError as e:
             assert e.name == "ray", e
             print("ray=True: not Ray")
-    """)
+    """,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.splitlines()[-1] == "ray=True: not Ray" and "ok" in r.stdout, r.stdout
 
 
 def test_the_cli_says_ray_is_missing_beside_a_ray_folder(tmp_path):
-    r = _run_beside_a_ray_folder(tmp_path, """
+    r = _run_beside_a_ray_folder(
+        tmp_path,
+        """
         import runpy, sys
         sys.argv = ["osteodrill", "evaluate", "constant_feed", "--episodes", "2", "--ray"]
         runpy.run_module("osteodrill", run_name="__main__")
-    """)
+    """,
+    )
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and "pip install 'osteodrill[ray]'" in lines[0], r.stdout + r.stderr
 
@@ -128,6 +172,11 @@ def test_the_layers_contract_holds():
     lint = pathlib.Path(sys.executable).parent / "lint-imports"
     if not lint.exists():
         pytest.skip("import-linter is not installed (the test extra has it)")
-    r = subprocess.run([lint, "--config", "pyproject.toml"], cwd=pathlib.Path(osteodrill.__file__).parent.parent,
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [lint, "--config", "pyproject.toml"],
+        cwd=pathlib.Path(osteodrill.__file__).parent.parent,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0 and "2 kept, 0 broken" in r.stdout, r.stdout + r.stderr

@@ -8,9 +8,8 @@ import pickle
 
 import gymnasium
 import numpy as np
-import pytest
-
 import osteodrill.client
+import pytest
 from osteodrill.client import LazyInfo, decode
 from osteodrill.envs.gym import _info_dict, _with_masks
 
@@ -80,8 +79,17 @@ def test_a_field_is_decoded_once_and_only_when_read(client, counted):
 
 def test_copies_merges_and_pickles_see_decoded_values(client):
     s, r = step_message(client)
-    for hand_out in (dict, lambda i: {**i}, copy.copy, copy.deepcopy, lambda i: pickle.loads(pickle.dumps(i)),
-                     lambda i: i.copy(), lambda i: i | {}, lambda i: {} | i, lambda i: dict(i.items())):
+    for hand_out in (
+        dict,
+        lambda i: {**i},
+        copy.copy,
+        copy.deepcopy,
+        lambda i: pickle.loads(pickle.dumps(i)),
+        lambda i: i.copy(),
+        lambda i: i | {},
+        lambda i: {} | i,
+        lambda i: dict(i.items()),
+    ):
         got = hand_out(s._result(r).info)
         assert not any(isinstance(v, osteodrill.client._Pending) for v in got.values())
         assert got["depth_m"].tobytes() == decode(r.info["depth_m"]).tobytes()

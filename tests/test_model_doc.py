@@ -5,6 +5,7 @@ and every key of the physics tables is documented."""
 import math
 import pathlib
 import re
+
 import tomllib
 
 DOC = pathlib.Path(__file__).resolve().parent.parent / "docs" / "model.md"

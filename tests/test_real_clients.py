@@ -7,10 +7,9 @@ import os
 
 import gymnasium
 import numpy as np
+import osteodrill  # noqa: F401  (registers the ids)
 import pytest
 from gymnasium.vector import AutoresetMode
-
-import osteodrill  # noqa: F401  (registers the ids)
 
 TASKS = ["osteodrill/FeedControl-v2", "osteodrill/Breakthrough-v2"]
 # 5 decisions of 10 ms: rollouts of a dozen steps cross an episode's end.
@@ -26,6 +25,7 @@ def torchrl_envs():
 
 
 # --- TorchRL ------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("env_id", TASKS)
 def test_torchrl_gym_env(env_id, one_shared_server):
@@ -81,6 +81,7 @@ def test_torchrl_gym_env_with_worker_processes(one_shared_server):
 
 # --- Stable-Baselines3 --------------------------------------------------------------------
 
+
 def test_sb3_make_vec_env_check_env_and_learn(one_shared_server):
     pytest.importorskip("stable_baselines3", reason="Stable-Baselines3 is not installed (pip install osteodrill[sb3])")
     from stable_baselines3 import PPO
@@ -98,6 +99,7 @@ def test_sb3_make_vec_env_check_env_and_learn(one_shared_server):
 
 
 # --- Gymnasium's own vector envs ----------------------------------------------------------
+
 
 def rollout(envs, steps, seed):
     """Every output of ``steps`` steps with a fixed action sequence."""
@@ -158,6 +160,7 @@ def test_async_vector_env_workers_each_have_their_own_server(one_shared_server):
 
 # --- CleanRL ------------------------------------------------------------------------------
 
+
 def test_cleanrl_style_ppo_loop(one_shared_server):
     torch = pytest.importorskip("torch", reason="torch is not installed (pip install osteodrill[sb3])")
     from torch import nn
@@ -175,6 +178,7 @@ def test_cleanrl_style_ppo_loop(one_shared_server):
             env = gymnasium.wrappers.TransformObservation(env, lambda obs: np.clip(obs, -10, 10), env.observation_space)
             env = gymnasium.wrappers.NormalizeReward(env, gamma=0.99)
             return gymnasium.wrappers.TransformReward(env, lambda r: float(np.clip(r, -10, 10)))
+
         return thunk
 
     envs = gymnasium.vector.SyncVectorEnv([make_env() for _ in range(num_envs)])
@@ -215,6 +219,7 @@ def test_cleanrl_style_ppo_loop(one_shared_server):
 
 # --- RLlib --------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("env_id", TASKS)
 @pytest.mark.parametrize("mode", ["vector_entry_point", "sync"])
 def test_rllib_env_runner_samples(env_id, mode, one_shared_server):
@@ -225,8 +230,11 @@ def test_rllib_env_runner_samples(env_id, mode, one_shared_server):
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 
-    config = (PPOConfig().environment(env_id, env_config=short(env_id))
-              .env_runners(num_env_runners=0, num_envs_per_env_runner=3, gym_env_vectorize_mode=mode))
+    config = (
+        PPOConfig()
+        .environment(env_id, env_config=short(env_id))
+        .env_runners(num_env_runners=0, num_envs_per_env_runner=3, gym_env_vectorize_mode=mode)
+    )
     runner = SingleAgentEnvRunner(config=config)
     episodes = runner.sample(num_timesteps=40, random_actions=False)
     # 3 envs × 14 steps: each env ends an episode of 5 steps twice (next-step autoreset).

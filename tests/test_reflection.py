@@ -1,8 +1,7 @@
 """A standard reflection client (grpcio-reflection, which speaks v1alpha) lists the service."""
 
-import pytest
-
 import osteodrill
+import pytest
 
 
 def test_reflection_lists_the_service_and_its_methods(server):

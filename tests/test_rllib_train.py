@@ -12,9 +12,8 @@ import sys
 
 import gymnasium
 import numpy as np
-import pytest
-
 import osteodrill  # noqa: F401  (registers the ids)
+import pytest
 from osteodrill import training
 from osteodrill.__main__ import main
 
@@ -24,8 +23,11 @@ pytest.importorskip("ray.rllib", reason="RLlib is not installed (pip install 'ra
 rllib = pytest.importorskip("osteodrill.rllib")
 
 # 5 decisions of 10 ms per training episode; 2 updates of 256 samples.
-OVERRIDES = {"env_config": {"feed_control": {"time_limit_s": 0.05}},
-             "training": {"train_batch_size_per_learner": 256, "minibatch_size": 128}, "throughput_duration_s": 1.0}
+OVERRIDES = {
+    "env_config": {"feed_control": {"time_limit_s": 0.05}},
+    "training": {"train_batch_size_per_learner": 256, "minibatch_size": 128},
+    "throughput_duration_s": 1.0,
+}
 TIMESTEPS = 400
 
 
@@ -46,8 +48,27 @@ def run(local_ray, tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setenv(rllib.OVERRIDES_ENV, json.dumps(OVERRIDES))
     try:
-        rc = main(["train", "--backend", "rllib", "--task", "FeedControl", "--num-env-runners", "2", "--num-envs-per-runner", "4",
-                   "--timesteps", str(TIMESTEPS), "--seed", "0", "--eval-episodes", "2", "--out", str(out)])
+        rc = main(
+            [
+                "train",
+                "--backend",
+                "rllib",
+                "--task",
+                "FeedControl",
+                "--num-env-runners",
+                "2",
+                "--num-envs-per-runner",
+                "4",
+                "--timesteps",
+                str(TIMESTEPS),
+                "--seed",
+                "0",
+                "--eval-episodes",
+                "2",
+                "--out",
+                str(out),
+            ]
+        )
     finally:
         mp.undo()
     assert rc == 0
@@ -117,15 +138,19 @@ def test_observations_are_scaled_exactly_once(local_ray, one_shared_server):
 
         raw_seen, module_seen = [], []
         step = venv.step
+
         def recording_step(actions):
             result = step(actions)
             raw_seen.append(result[0].copy())
             return result
+
         venv.step = recording_step
         explore = module.forward_exploration
+
         def recording_explore(batch, **kwargs):
             module_seen.append(batch[Columns.OBS].numpy().copy())
             return explore(batch, **kwargs)
+
         module.forward_exploration = recording_explore
         episodes = runner.sample(num_timesteps=12, random_actions=False)
 
@@ -146,19 +171,23 @@ def test_observations_are_scaled_exactly_once(local_ray, one_shared_server):
         policy(raw)
         np.testing.assert_allclose(fed[-1], expected, rtol=0, atol=1e-6)
         # ... as the training connector maps them.
-        connector = rllib.ScaleObservations(input_observation_space=venv.single_observation_space,
-                                            input_action_space=venv.single_action_space)
+        connector = rllib.ScaleObservations(
+            input_observation_space=venv.single_observation_space, input_action_space=venv.single_action_space
+        )
         np.testing.assert_allclose(np.stack([connector.preprocess(r, None) for r in raw]), expected, rtol=0, atol=1e-6)
     finally:
         runner.stop()
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--num-env-runners", "2"], "--num-env-runners: only with --backend rllib"),
-    (["--ray", "auto", "--num-envs-per-runner", "8"], "--num-envs-per-runner, --ray: only with --backend rllib"),
-    (["--backend", "rllib", "--num-envs", "8"], "--num-envs is the sb3 backend's"),
-    (["--backend", "rllib", "--task", "Breakthrough"], "--backend rllib trains FeedControl only"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--num-env-runners", "2"], "--num-env-runners: only with --backend rllib"),
+        (["--ray", "auto", "--num-envs-per-runner", "8"], "--num-envs-per-runner, --ray: only with --backend rllib"),
+        (["--backend", "rllib", "--num-envs", "8"], "--num-envs is the sb3 backend's"),
+        (["--backend", "rllib", "--task", "Breakthrough"], "--backend rllib trains FeedControl only"),
+    ],
+)
 def test_backend_flags_are_refused_with_the_other_backend(argv, message, capsys):
     with pytest.raises(SystemExit) as e:
         main(["train", *argv])

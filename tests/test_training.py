@@ -101,8 +101,22 @@ def test_train_command_writes_model_curve_table_and_plots(tmp_path):
 
     out = tmp_path / "train"
     # One rollout: PPO collects 16384 samples per update whatever the number of envs.
-    cmd = [sys.executable, "-m", "osteodrill", "train", "--timesteps", "16384", "--num-envs", "16", "--seed", "1",
-           "--eval-episodes", "4", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "osteodrill",
+        "train",
+        "--timesteps",
+        "16384",
+        "--num-envs",
+        "16",
+        "--seed",
+        "1",
+        "--eval-episodes",
+        "4",
+        "--out",
+        str(out),
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "trained 16384 steps" in done.stdout
@@ -116,8 +130,20 @@ def test_train_command_writes_model_curve_table_and_plots(tmp_path):
         assert set(rows) == {"ppo", "constant_feed", "force_limited"}, site
         assert 0.0 <= rows["ppo"]["success_rate"] <= 1.0
     # The saved model, through `evaluate`, on the same held-out bones: the table's numbers.
-    cmd = [sys.executable, "-m", "osteodrill", "evaluate", str(out / "model.zip"), "constant_feed", "--episodes", "4",
-           "--site", "femur", "--json", str(tmp_path / "eval.json")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "osteodrill",
+        "evaluate",
+        str(out / "model.zip"),
+        "constant_feed",
+        "--episodes",
+        "4",
+        "--site",
+        "femur",
+        "--json",
+        str(tmp_path / "eval.json"),
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     evaluated = json.loads((tmp_path / "eval.json").read_text())

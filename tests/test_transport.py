@@ -9,9 +9,8 @@ import stat
 
 import gymnasium
 import numpy as np
-import pytest
-
 import osteodrill
+import pytest
 from osteodrill.errors import UnauthenticatedError
 
 

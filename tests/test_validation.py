@@ -8,7 +8,6 @@ import subprocess
 import sys
 
 import pytest
-
 from osteodrill.validation import FILES, validate
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -39,9 +38,17 @@ def test_every_row_is_inside_its_range_unless_the_report_explains_why(report):
     # What the issue asks the rows to cover: levels, their dependence on feed and speed as
     # numbers, the scatter between bones, temperature (level, feed, speed, irrigation), plunge
     # by experience and by drill condition, and the paper's §IV.
-    for needed in ("thrust, N", "torque, N·m", "thrust vs feed, d ln F / d ln v", "thrust vs speed, d ln F / d ln ω",
-                   "thrust scatter between bones, %", "peak bone temperature, °C", "peak temperature change with feed, °C",
-                   "peak temperature change with speed, °C", "plunge past breakthrough, mm"):
+    for needed in (
+        "thrust, N",
+        "torque, N·m",
+        "thrust vs feed, d ln F / d ln v",
+        "thrust vs speed, d ln F / d ln ω",
+        "thrust scatter between bones, %",
+        "peak bone temperature, °C",
+        "peak temperature change with feed, °C",
+        "peak temperature change with speed, °C",
+        "plunge past breakthrough, mm",
+    ):
         assert needed in quantities, needed
     conditions = " ".join(r["conditions"] for r in rows)
     for needed in ("human", "bovine", "porcine", "irrigated", "novice", "experienced", "blunt drill"):
@@ -59,7 +66,13 @@ def test_the_haptic_experiment_sweeps_the_gain_and_both_sensings(report):
     normal = {(a["arm"]["k_torque"], a["arm"]["sensing"]) for a in arms if a["arm"]["variant"] == "normal bone"}
     assert normal == {(k, s) for k in (0.0, 0.5, 1.0, 2.0, 4.0) for s in ("sensor", "observer")}
     variants = {a["arm"]["variant"] for a in arms}
-    assert {"osteoporotic bone (φ 0.5–0.7)", "5× sensor noise", "slow observer (g = 50 rad/s)", "novice hand", "detector's alarm as a haptic cue (kalman)"} <= variants
+    assert {
+        "osteoporotic bone (φ 0.5–0.7)",
+        "5× sensor noise",
+        "slow observer (g = 50 rad/s)",
+        "novice hand",
+        "detector's alarm as a haptic cue (kalman)",
+    } <= variants
     # The penetration-warning arm: the detector's alarm is the stop, so it is "first" in nearly
     # every bone, and it is paired against the conventional drill.
     cue = next(a for a in arms if a["arm"]["variant"].startswith("detector's alarm"))
@@ -87,8 +100,9 @@ def test_the_committed_report_is_the_one_the_code_writes(tmp_path):
     committed = json.loads((COMMITTED / "report.json").read_text())
     validate(tmp_path, bones=committed["bones"], seed=committed["seed"], quiet=True)
     for name in ("report.md", "report.json"):
-        assert (tmp_path / name).read_text() == (COMMITTED / name).read_text(), \
+        assert (tmp_path / name).read_text() == (COMMITTED / name).read_text(), (
             f"docs/validation/{name} is stale: python -m osteodrill validate --out docs/validation"
+        )
 
 
 def run_cli(*args):

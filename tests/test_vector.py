@@ -2,10 +2,9 @@
 
 import gymnasium
 import numpy as np
+import osteodrill
 import pytest
 from gymnasium.vector import AutoresetMode
-
-import osteodrill
 
 
 def test_make_vec_is_native_with_spaces_from_the_spec(server):

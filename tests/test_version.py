@@ -4,9 +4,9 @@ current task versions; the Pythons the package says it supports are one consiste
 
 import pathlib
 import re
-import tomllib
 
 import osteodrill
+import tomllib
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PYPROJECT = tomllib.loads((ROOT / "python-client" / "pyproject.toml").read_text())["project"]

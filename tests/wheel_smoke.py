@@ -11,7 +11,6 @@ import sys
 
 import gymnasium
 import numpy as np
-
 import osteodrill
 
 assert "OSTEODRILL_SERVER" not in os.environ
@@ -47,8 +46,11 @@ for command in (["train", "--timesteps", "64"], ["train-detector", "--episodes",
     r = run(*command)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and "pip install 'osteodrill[sb3]'" in lines[0], r.stdout + r.stderr
-for command in (["bench-detectors", "--episodes", "10", "--ray"], ["evaluate", "constant_feed", "--ray"],
-                ["train", "--backend", "rllib", "--timesteps", "64"]):
+for command in (
+    ["bench-detectors", "--episodes", "10", "--ray"],
+    ["evaluate", "constant_feed", "--ray"],
+    ["train", "--backend", "rllib", "--timesteps", "64"],
+):
     r = run(*command)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and "pip install 'osteodrill[ray]'" in lines[0], r.stdout + r.stderr
@@ -64,13 +66,16 @@ print("wheel: evaluate, bench-detectors, validate, demo run from the base instal
 # does: the envs still work, and --ray still names the extra.
 beside = pathlib.Path("beside-ray")
 (beside / "ray").mkdir(parents=True)
-probe = ("import ray, gymnasium, osteodrill\n"
-         "envs = gymnasium.make_vec('osteodrill/FeedControl-v2', num_envs=4)\n"
-         "envs.reset(seed=0)\nenvs.close()\nprint(ray.__file__)")
+probe = (
+    "import ray, gymnasium, osteodrill\n"
+    "envs = gymnasium.make_vec('osteodrill/FeedControl-v2', num_envs=4)\n"
+    "envs.reset(seed=0)\nenvs.close()\nprint(ray.__file__)"
+)
 r = subprocess.run([sys.executable, "-c", probe], cwd=beside, capture_output=True, text=True, timeout=300)
 assert r.returncode == 0 and r.stdout.strip() == "None", r.stdout + r.stderr
-r = subprocess.run([sys.executable, "-m", "osteodrill", "evaluate", "constant_feed", "--ray"], cwd=beside, capture_output=True,
-                   text=True, timeout=300)
+r = subprocess.run(
+    [sys.executable, "-m", "osteodrill", "evaluate", "constant_feed", "--ray"], cwd=beside, capture_output=True, text=True, timeout=300
+)
 lines = r.stderr.strip().splitlines()
 assert r.returncode == 2 and len(lines) == 1 and "pip install 'osteodrill[ray]'" in lines[0], r.stdout + r.stderr
 print("wheel: beside a folder named ray (a namespace package, not Ray), envs run and --ray names its extra")

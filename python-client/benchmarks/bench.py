@@ -28,7 +28,6 @@ import time
 
 import gymnasium
 import numpy as np
-
 import osteodrill
 from osteodrill.v1 import osteodrill_pb2 as pb
 from osteodrill.v1 import osteodrill_pb2_grpc as pb_grpc
@@ -37,14 +36,19 @@ SIZES = (1, 64, 1024, 16384)
 
 
 def in_process(n: int, seconds: float) -> float:
-    out = subprocess.run([str(osteodrill.find_server_binary()), "bench", "--envs", str(n), "--seconds", str(seconds)],
-                         check=True, capture_output=True, text=True).stdout
+    out = subprocess.run(
+        [str(osteodrill.find_server_binary()), "bench", "--envs", str(n), "--seconds", str(seconds)],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
     return json.loads(out)["env_steps_per_s"]
 
 
 def through_python(server, n: int, seconds: float, streaming: bool) -> float:
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=n, server=server, streaming=streaming,
-                              autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
+    envs = gymnasium.make_vec(
+        "osteodrill/FeedControl-v2", num_envs=n, server=server, streaming=streaming, autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP
+    )
     envs.reset(seed=0)
     actions = np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (n, 1))
     for _ in range(5):
@@ -64,8 +68,13 @@ ASYNC_GROUPS = (2, 4, 8)
 
 def pipelined(server, n: int, batch_size: int, seconds: float) -> float:
     """Env-steps/s of ``recv`` → ``send`` with every group in flight (the same action as ``through_python``)."""
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=n, batch_size=batch_size, server=server,
-                              autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
+    envs = gymnasium.make_vec(
+        "osteodrill/FeedControl-v2",
+        num_envs=n,
+        batch_size=batch_size,
+        server=server,
+        autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,
+    )
     envs.reset(seed=0)
     actions = np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (batch_size, 1))
     envs.send(np.tile(actions, (n // batch_size, 1)))
@@ -169,8 +178,9 @@ def transport_throughput(seconds: float, sizes=(64, 1024), rounds: int = 6) -> d
         runs = {}
         for t, server in servers.items():
             for n in sizes:
-                envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=n, server=server,
-                                          autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
+                envs = gymnasium.make_vec(
+                    "osteodrill/FeedControl-v2", num_envs=n, server=server, autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP
+                )
                 envs.reset(seed=0)
                 runs[(t, n)] = (envs, np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (n, 1)))
         done = {k: [0, 0.0] for k in runs}
@@ -194,18 +204,21 @@ def transport_throughput(seconds: float, sizes=(64, 1024), rounds: int = 6) -> d
 def crossover(calls: int, sizes=(1, 4, 16, 64, 128, 256, 512)) -> dict:
     """p50 (s) of a ``VectorEnv.step`` of n envs, inline (every step on the I/O thread) and
     pooled (every step on the simulation pool), in turns on two servers."""
-    servers = {"inline": osteodrill.Server(extra_args=["--inline-step-work", "65536"]),
-               "pooled": osteodrill.Server(extra_args=["--inline-step-work", "0"])}
+    servers = {
+        "inline": osteodrill.Server(extra_args=["--inline-step-work", "65536"]),
+        "pooled": osteodrill.Server(extra_args=["--inline-step-work", "0"]),
+    }
     out = {}
     try:
         for n in sizes:
             envs, fns = [], {}
             for k, server in servers.items():
-                e = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=n, server=server,
-                                       autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
+                e = gymnasium.make_vec(
+                    "osteodrill/FeedControl-v2", num_envs=n, server=server, autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP
+                )
                 e.reset(seed=0)
                 actions = np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (n, 1))
-                fns[k] = (lambda e=e, a=actions: e.step(a))
+                fns[k] = lambda e=e, a=actions: e.step(a)
                 envs.append(e)
             got = in_turns(fns, calls)
             out[n] = {k: float(np.median(v)) for k, v in got.items()}
@@ -223,8 +236,11 @@ def transport_section(args) -> None:
     print("| transport | bare round trip p50 µs | p90 µs | Env.step p50 µs | p90 µs | step / bare (p50) |")
     print("|---|---|---|---|---|---|")
     for t, (step, bare) in lat.items():
-        print(f"| {t} | {np.median(bare) * 1e6:.0f} | {np.percentile(bare, 90) * 1e6:.0f} | {np.median(step) * 1e6:.0f} | "
-              f"{np.percentile(step, 90) * 1e6:.0f} | {np.median(step) / np.median(bare):.2f} |", flush=True)
+        print(
+            f"| {t} | {np.median(bare) * 1e6:.0f} | {np.percentile(bare, 90) * 1e6:.0f} | {np.median(step) * 1e6:.0f} | "
+            f"{np.percentile(step, 90) * 1e6:.0f} | {np.median(step) / np.median(bare):.2f} |",
+            flush=True,
+        )
     uds, tcp = (np.median(lat[t][0]) for t in TRANSPORTS)
     print(f"| uds / tcp | | | {uds / tcp:.2f} | | |")
     rates = transport_throughput(args.seconds)

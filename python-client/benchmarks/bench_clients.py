@@ -20,7 +20,6 @@ import time
 
 import gymnasium
 import numpy as np
-
 import osteodrill  # noqa: F401  (registers the ids)
 from osteodrill.server import server_processes
 

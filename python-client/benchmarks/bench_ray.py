@@ -21,11 +21,10 @@ import time
 for key, value in {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0"}.items():
     os.environ.setdefault(key, value)
 
-import ray  # noqa: E402
-from ray.cluster_utils import Cluster  # noqa: E402
-
 import osteodrill  # noqa: E402
+import ray  # noqa: E402
 from osteodrill import baselines  # noqa: E402
+from ray.cluster_utils import Cluster  # noqa: E402
 
 
 def timed(episodes: int, num_envs: int, use_ray: bool) -> tuple[float, list]:
@@ -37,8 +36,11 @@ def timed(episodes: int, num_envs: int, use_ray: bool) -> tuple[float, list]:
 
 
 def on_cluster(cpus_per_node: list[int], episodes: int, num_envs: int) -> tuple[float, list]:
-    c = Cluster(initialize_head=True, head_node_args={"num_cpus": cpus_per_node[0], "node_ip_address": "127.0.0.1", "include_dashboard": False},
-                enable_token_auth=False)
+    c = Cluster(
+        initialize_head=True,
+        head_node_args={"num_cpus": cpus_per_node[0], "node_ip_address": "127.0.0.1", "include_dashboard": False},
+        enable_token_auth=False,
+    )
     for cpus in cpus_per_node[1:]:
         c.add_node(num_cpus=cpus, node_ip_address="127.0.0.1")
     ray.init(address=c.address, _node_ip_address="127.0.0.1")
@@ -56,17 +58,22 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=64, help="envs per batch, and seeds per shard (default: 64)")
     args = parser.parse_args()
     cores = os.cpu_count() or 1
-    rows = {"local (no Ray)": timed(args.episodes, args.num_envs, False),
-            f"Ray, 1 node × {cores} CPUs": on_cluster([cores], args.episodes, args.num_envs),
-            f"Ray, 2 nodes × {max(1, cores // 2)} CPU": on_cluster([max(1, cores // 2)] * 2, args.episodes, args.num_envs)}
+    rows = {
+        "local (no Ray)": timed(args.episodes, args.num_envs, False),
+        f"Ray, 1 node × {cores} CPUs": on_cluster([cores], args.episodes, args.num_envs),
+        f"Ray, 2 nodes × {max(1, cores // 2)} CPU": on_cluster([max(1, cores // 2)] * 2, args.episodes, args.num_envs),
+    }
     (base, records), *_ = rows.values()
     same = all(r == records or json.dumps(r, sort_keys=True) == json.dumps(records, sort_keys=True) for _, r in rows.values())
     print(f"FeedControl, {args.episodes} bones, batches of {args.num_envs}, {cores} cores; records equal in every run: {same}")
     print(f"{'run':<26} {'env-steps/s':>12} {'× local':>8}")
     for name, (rate, _) in rows.items():
         print(f"{name:<26} {rate:>12,.0f} {rate / base:>8.2f}")
-    print(json.dumps({name: rate for name, (rate, _) in rows.items()} | {"episodes": args.episodes, "num_envs": args.num_envs,
-                                                                       "records_equal": same}))
+    print(
+        json.dumps(
+            {name: rate for name, (rate, _) in rows.items()} | {"episodes": args.episodes, "num_envs": args.num_envs, "records_equal": same}
+        )
+    )
 
 
 if __name__ == "__main__":

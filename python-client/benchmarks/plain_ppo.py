@@ -4,15 +4,15 @@
 
     .venv/bin/python python-client/benchmarks/plain_ppo.py --seeds 0 1 2     # ~4 min a seed on 2 cores
 """
+
 import argparse
 import json
 import time
 
 import torch
-from stable_baselines3 import PPO
-
 from osteodrill.detectors import benchmark
 from osteodrill.sb3 import OsteodrillVecEnv
+from stable_baselines3 import PPO
 
 
 def main() -> None:
@@ -34,12 +34,19 @@ def main() -> None:
         ppo = next(v for k, v in s.items() if k != "kalman")
         row = {"seed": seed, "train_s": round(train_s, 1), "ppo": ppo, "kalman": s["kalman"]}
         rows.append(row)
-        print(f"seed {seed}: {train_s:.0f} s; ppo detection {ppo['detection_rate']:.3f} false alarms {ppo['false_alarm_rate']:.3f} "
-              f"misses {ppo['miss_rate']:.3f} overshoot {ppo['overshoot_mean_mm']:.2f} mm; kalman detection {s['kalman']['detection_rate']:.3f}", flush=True)
-    print("\n| seed | train s | PPO detection | false alarms | misses | overshoot mean mm | kalman detection |\n|---|---|---|---|---|---|---|")
+        print(
+            f"seed {seed}: {train_s:.0f} s; ppo detection {ppo['detection_rate']:.3f} false alarms {ppo['false_alarm_rate']:.3f} "
+            f"misses {ppo['miss_rate']:.3f} overshoot {ppo['overshoot_mean_mm']:.2f} mm; kalman detection {s['kalman']['detection_rate']:.3f}",
+            flush=True,
+        )
+    print(
+        "\n| seed | train s | PPO detection | false alarms | misses | overshoot mean mm | kalman detection |\n|---|---|---|---|---|---|---|"
+    )
     for r in rows:
         p = r["ppo"]
-        print(f"| {r['seed']} | {r['train_s']:.0f} | {p['detection_rate']:.3f} | {p['false_alarm_rate']:.3f} | {p['miss_rate']:.3f} | {p['overshoot_mean_mm']:.2f} | {r['kalman']['detection_rate']:.3f} |")
+        print(
+            f"| {r['seed']} | {r['train_s']:.0f} | {p['detection_rate']:.3f} | {p['false_alarm_rate']:.3f} | {p['miss_rate']:.3f} | {p['overshoot_mean_mm']:.2f} | {r['kalman']['detection_rate']:.3f} |"
+        )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)

@@ -1,15 +1,15 @@
 """osteodrill: Gymnasium environments of orthopaedic bone drilling.
 
-    import gymnasium, osteodrill
-    env = gymnasium.make("osteodrill/FeedControl-v2")              # the process's server, started on first use
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=1024)
+import gymnasium, osteodrill
+env = gymnasium.make("osteodrill/FeedControl-v2")              # the process's server, started on first use
+envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=1024)
 
-    with osteodrill.Server(threads=2) as server:                    # one server, shared
-        a = gymnasium.make("osteodrill/Breakthrough-v2", server=server)
+with osteodrill.Server(threads=2) as server:                    # one server, shared
+    a = gymnasium.make("osteodrill/Breakthrough-v2", server=server)
 
-    client = osteodrill.connect("127.0.0.1:50051")                  # a running server
+client = osteodrill.connect("127.0.0.1:50051")                  # a running server
 
-    result = osteodrill.evaluate(policy, task="FeedControl", seeds=range(100))  # seeded evaluation
+result = osteodrill.evaluate(policy, task="FeedControl", seeds=range(100))  # seeded evaluation
 """
 
 from __future__ import annotations
@@ -22,15 +22,15 @@ import sys
 
 import gymnasium
 
-from . import cluster as _cluster  # plugs the Ray node servers and runner in (no Ray import)
+from . import cluster as cluster  # plugs the Ray node servers and runner in (no Ray import)
 from .core.client import PROTOCOL_VERSION, Client, Session, StepResult
 from .core.errors import (
     FailedPreconditionError,
     InvalidArgumentError,
     OsteodrillError,
     ResourceExhaustedError,
-    ServerUnavailableError,
     ServerNotFoundError,
+    ServerUnavailableError,
     SessionClosedError,
     SessionNotFoundError,
     UnauthenticatedError,
@@ -48,10 +48,29 @@ except importlib.metadata.PackageNotFoundError:  # imported from a source tree, 
     __version__ = "0+unknown"
 
 __all__ = [
-    "PROTOCOL_VERSION", "TASK_VERSIONS", "Client", "Session", "StepResult", "OsteodrillEnv", "OsteodrillVectorEnv", "Server", "grpc_channel", "evaluate", "Evaluation",
-    "find_server_binary", "connect", "OsteodrillError", "InvalidArgumentError", "SessionNotFoundError",
-    "ResourceExhaustedError", "FailedPreconditionError", "VersionMismatchError", "ServerUnavailableError", "ServerNotFoundError",
-    "SessionClosedError", "UnauthenticatedError",
+    "PROTOCOL_VERSION",
+    "TASK_VERSIONS",
+    "Client",
+    "Session",
+    "StepResult",
+    "OsteodrillEnv",
+    "OsteodrillVectorEnv",
+    "Server",
+    "grpc_channel",
+    "evaluate",
+    "Evaluation",
+    "find_server_binary",
+    "connect",
+    "OsteodrillError",
+    "InvalidArgumentError",
+    "SessionNotFoundError",
+    "ResourceExhaustedError",
+    "FailedPreconditionError",
+    "VersionMismatchError",
+    "ServerUnavailableError",
+    "ServerNotFoundError",
+    "SessionClosedError",
+    "UnauthenticatedError",
 ]
 
 
@@ -79,11 +98,21 @@ for _task, _name in (("FeedControl", "feed_control"), ("Breakthrough", "breakthr
 #: ``import osteodrill.server`` and ``from osteodrill import training`` give the moved module
 #: itself (the same object: its private names and monkeypatching work as before).
 MOVED = {
-    "errors": "core.errors", "progress": "core.progress", "server": "core.server", "client": "core.client",
-    "pipeline": "envs.pipeline", "render": "envs.render", "sb3": "envs.sb3",
-    "evaluation": "eval.evaluation", "baselines": "eval.baselines", "detectors": "eval.detectors",
-    "datasets": "eval.datasets", "validation": "eval.validation",
-    "training": "train.sb3", "supervised": "train.supervised", "rllib": "train.rllib",
+    "errors": "core.errors",
+    "progress": "core.progress",
+    "server": "core.server",
+    "client": "core.client",
+    "pipeline": "envs.pipeline",
+    "render": "envs.render",
+    "sb3": "envs.sb3",
+    "evaluation": "eval.evaluation",
+    "baselines": "eval.baselines",
+    "detectors": "eval.detectors",
+    "datasets": "eval.datasets",
+    "validation": "eval.validation",
+    "training": "train.sb3",
+    "supervised": "train.supervised",
+    "rllib": "train.rllib",
 }
 
 

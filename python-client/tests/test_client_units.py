@@ -1,12 +1,10 @@
 """Client-side pieces that need no server: configuration, spaces, tensors, error mapping."""
 
-import tomllib
-
 import grpc
 import numpy as np
 import pytest
+import tomllib
 from gymnasium import spaces
-
 from osteodrill import errors
 from osteodrill.client import config_toml, decode, encode_f32
 from osteodrill.envs import merge_config, space_from_spec
@@ -75,7 +73,11 @@ class FakeRpcError(grpc.RpcError):
         (grpc.StatusCode.NOT_FOUND, 'session "ab" not found', errors.SessionNotFoundError),
         (grpc.StatusCode.RESOURCE_EXHAUSTED, "max_sessions: 64 sessions are open", errors.ResourceExhaustedError),
         (grpc.StatusCode.FAILED_PRECONDITION, "env 0 is stepped before its first reset", errors.FailedPreconditionError),
-        (grpc.StatusCode.FAILED_PRECONDITION, "the client speaks protocol 2 and this server speaks 1: upgrade osteodrill-server", errors.VersionMismatchError),
+        (
+            grpc.StatusCode.FAILED_PRECONDITION,
+            "the client speaks protocol 2 and this server speaks 1: upgrade osteodrill-server",
+            errors.VersionMismatchError,
+        ),
         (grpc.StatusCode.UNAVAILABLE, "failed to connect", errors.ServerUnavailableError),
         (grpc.StatusCode.DEADLINE_EXCEEDED, "deadline", errors.ServerUnavailableError),
     ],
@@ -86,6 +88,8 @@ def test_statuses_map_to_typed_exceptions(code, details, cls):
 
 
 def test_invalid_argument_names_the_field():
-    e = errors.from_rpc_error(FakeRpcError(grpc.StatusCode.INVALID_ARGUMENT, "slave.current_limit_a: slave.current_limit_a = -1 is out of range [0.1, 100]"))
+    e = errors.from_rpc_error(
+        FakeRpcError(grpc.StatusCode.INVALID_ARGUMENT, "slave.current_limit_a: -1 is out of range [0.1, 100]")
+    )
     assert e.field == "slave.current_limit_a"
     assert isinstance(e, ValueError)

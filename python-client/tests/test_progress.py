@@ -4,7 +4,6 @@ import io
 import sys
 
 import pytest
-
 from osteodrill import progress
 from osteodrill.__main__ import missing_extra
 
@@ -41,9 +40,15 @@ def test_disabled_progress_is_silent_and_a_terminal_gets_tqdm(monkeypatch):
     bar.close()
 
 
-@pytest.mark.parametrize(("name", "hint"), [
-    ("matplotlib", "pip install 'osteodrill[plot]'"), ("matplotlib.pyplot", "pip install 'osteodrill[plot]'"),
-    ("stable_baselines3", "pip install 'osteodrill[sb3]'"), ("torch", "pip install 'osteodrill[sb3]'"), ("grpc", None),
-])
+@pytest.mark.parametrize(
+    ("name", "hint"),
+    [
+        ("matplotlib", "pip install 'osteodrill[plot]'"),
+        ("matplotlib.pyplot", "pip install 'osteodrill[plot]'"),
+        ("stable_baselines3", "pip install 'osteodrill[sb3]'"),
+        ("torch", "pip install 'osteodrill[sb3]'"),
+        ("grpc", None),
+    ],
+)
 def test_a_missing_optional_dependency_names_its_extra(name, hint):
     assert missing_extra(ModuleNotFoundError(f"No module named {name!r}", name=name)) == hint

@@ -14,8 +14,17 @@ FILES = ["osteodrill_pb2.py", "osteodrill_pb2_grpc.py", "osteodrill_pb2.pyi"]
 def test_stubs_match_the_proto(tmp_path):
     pytest.importorskip("grpc_tools")
     subprocess.run(
-        [sys.executable, "-m", "grpc_tools.protoc", "-I", str(ROOT / "proto"), f"--python_out={tmp_path}",
-         f"--grpc_python_out={tmp_path}", f"--pyi_out={tmp_path}", str(ROOT / "proto/osteodrill/v1/osteodrill.proto")],
+        [
+            sys.executable,
+            "-m",
+            "grpc_tools.protoc",
+            "-I",
+            str(ROOT / "proto"),
+            f"--python_out={tmp_path}",
+            f"--grpc_python_out={tmp_path}",
+            f"--pyi_out={tmp_path}",
+            str(ROOT / "proto/osteodrill/v1/osteodrill.proto"),
+        ],
         check=True,
     )
     for name in FILES:

@@ -19,7 +19,10 @@ pub const MIN_TOKEN_CHARS: usize = 16;
 #[derive(Debug, thiserror::Error)]
 pub enum AuthError {
     #[error("reading the token file {path}: {source}")]
-    Read { path: String, source: std::io::Error },
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{path}: no tokens (one per line; blank lines and # comments are skipped)")]
     Empty { path: String },
     #[error("{path}, line {line}: a token must be at least {MIN_TOKEN_CHARS} characters of printable ASCII without spaces")]
@@ -45,7 +48,10 @@ impl Auth {
     /// The tokens of a file, one per line.
     pub fn from_file(path: &Path) -> Result<Self, AuthError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| AuthError::Read { path: p.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| AuthError::Read {
+            path: p.clone(),
+            source,
+        })?;
         Self::from_lines(&text, &p)
     }
 
@@ -57,14 +63,21 @@ impl Auth {
                 continue;
             }
             if t.len() < MIN_TOKEN_CHARS || !t.bytes().all(|b| b.is_ascii_graphic()) {
-                return Err(AuthError::Weak { path: path.to_string(), line: i + 1 });
+                return Err(AuthError::Weak {
+                    path: path.to_string(),
+                    line: i + 1,
+                });
             }
             tokens.insert(hash(t));
         }
         if tokens.is_empty() {
-            return Err(AuthError::Empty { path: path.to_string() });
+            return Err(AuthError::Empty {
+                path: path.to_string(),
+            });
         }
-        Ok(Self { tokens: Some(tokens) })
+        Ok(Self {
+            tokens: Some(tokens),
+        })
     }
 
     pub fn enabled(&self) -> bool {
@@ -73,9 +86,18 @@ impl Auth {
 
     /// The caller of `req`, or UNAUTHENTICATED.
     pub fn owner<T>(&self, req: &Request<T>) -> Result<Owner, Status> {
-        let Some(tokens) = &self.tokens else { return Ok(Owner::default()) };
+        let Some(tokens) = &self.tokens else {
+            return Ok(Owner::default());
+        };
         let value = req.metadata().get("authorization").ok_or_else(|| Status::unauthenticated("this server wants `authorization: Bearer <token>` metadata (the Python client: token= or OSTEODRILL_TOKEN)"))?;
-        let token = value.to_str().ok().and_then(|v| v.strip_prefix("Bearer ")).map(str::trim).ok_or_else(|| Status::unauthenticated("authorization metadata must be `Bearer <token>`"))?;
+        let token = value
+            .to_str()
+            .ok()
+            .and_then(|v| v.strip_prefix("Bearer "))
+            .map(str::trim)
+            .ok_or_else(|| {
+                Status::unauthenticated("authorization metadata must be `Bearer <token>`")
+            })?;
         let h = hash(token);
         if tokens.contains(&h) {
             Ok(Owner(h))
@@ -108,21 +130,47 @@ mod tests {
 
     #[test]
     fn known_tokens_are_owners_and_everything_else_is_unauthenticated() {
-        let auth = Auth::from_lines("# lab tokens\nalice-0123456789abcdef\n\nbob-0123456789abcdef0\n", "tokens").unwrap();
-        let alice = auth.owner(&with(Some("Bearer alice-0123456789abcdef"))).unwrap();
-        let bob = auth.owner(&with(Some("Bearer bob-0123456789abcdef0"))).unwrap();
+        let auth = Auth::from_lines(
+            "# lab tokens\nalice-0123456789abcdef\n\nbob-0123456789abcdef0\n",
+            "tokens",
+        )
+        .unwrap();
+        let alice = auth
+            .owner(&with(Some("Bearer alice-0123456789abcdef")))
+            .unwrap();
+        let bob = auth
+            .owner(&with(Some("Bearer bob-0123456789abcdef0")))
+            .unwrap();
         assert_ne!(alice, bob);
         assert_eq!(alice, Owner(hash("alice-0123456789abcdef")));
-        for bad in [None, Some("Bearer nobody-0123456789abcdef"), Some("alice-0123456789abcdef"), Some("Basic YWxpY2U=")] {
-            assert_eq!(auth.owner(&with(bad)).unwrap_err().code(), tonic::Code::Unauthenticated, "{bad:?}");
+        for bad in [
+            None,
+            Some("Bearer nobody-0123456789abcdef"),
+            Some("alice-0123456789abcdef"),
+            Some("Basic YWxpY2U="),
+        ] {
+            assert_eq!(
+                auth.owner(&with(bad)).unwrap_err().code(),
+                tonic::Code::Unauthenticated,
+                "{bad:?}"
+            );
         }
     }
 
     #[test]
     fn weak_or_missing_tokens_are_refused_at_start_naming_the_line() {
-        assert!(matches!(Auth::from_lines("short\n", "f"), Err(AuthError::Weak { line: 1, .. })));
-        assert!(matches!(Auth::from_lines("# only a comment\n\n", "f"), Err(AuthError::Empty { .. })));
-        assert!(matches!(Auth::from_lines("ok-0123456789abcdef\nhas a space in it 0123\n", "f"), Err(AuthError::Weak { line: 2, .. })));
+        assert!(matches!(
+            Auth::from_lines("short\n", "f"),
+            Err(AuthError::Weak { line: 1, .. })
+        ));
+        assert!(matches!(
+            Auth::from_lines("# only a comment\n\n", "f"),
+            Err(AuthError::Empty { .. })
+        ));
+        assert!(matches!(
+            Auth::from_lines("ok-0123456789abcdef\nhas a space in it 0123\n", "f"),
+            Err(AuthError::Weak { line: 2, .. })
+        ));
     }
 
     #[test]

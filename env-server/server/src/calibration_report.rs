@@ -2,7 +2,9 @@
 //! `DIR/calibration.md`, `DIR/calibration.json` and `DIR/calibrated.toml`.
 
 use anyhow::{Context, Result};
-use osteodrill_sim::validation::calibration::{calibrate, calibrated_toml, Budget, Calibration, GROUPS};
+use osteodrill_sim::validation::calibration::{
+    calibrate, calibrated_toml, Budget, Calibration, GROUPS,
+};
 use osteodrill_sim::validation::measurements::Measurements;
 use osteodrill_sim::validation::published::fmt;
 use osteodrill_sim::ModelConfig;
@@ -12,9 +14,16 @@ use std::time::Instant;
 
 /// Reads and checks a measurements file (bounded before it is read in full).
 pub fn load_measurements(path: &Path) -> Result<Measurements> {
-    let len = std::fs::metadata(path).with_context(|| format!("reading {}", path.display()))?.len();
-    anyhow::ensure!(len as usize <= osteodrill_sim::validation::measurements::MAX_DOCUMENT_BYTES, "{}: {len} bytes, more than a measurements file may hold", path.display());
-    let doc = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let len = std::fs::metadata(path)
+        .with_context(|| format!("reading {}", path.display()))?
+        .len();
+    anyhow::ensure!(
+        len as usize <= osteodrill_sim::validation::measurements::MAX_DOCUMENT_BYTES,
+        "{}: {len} bytes, more than a measurements file may hold",
+        path.display()
+    );
+    let doc =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     Measurements::from_toml(&doc).with_context(|| format!("in {}", path.display()))
 }
 
@@ -27,39 +36,108 @@ fn markdown(c: &Calibration, m: &Measurements, command: &str, secs: f64) -> Stri
     let _ = writeln!(md, "## Fitted parameters\n");
     let _ = writeln!(md, "| parameter | what | unit | bounds | start | fitted | bootstrap 95 % |\n|---|---|---|---|---|---|---|");
     for p in &c.params {
-        let (fitted, interval) = if p.fitted { (fmt(p.value), format!("{}–{}", fmt(p.interval.0), fmt(p.interval.1))) } else { (format!("{} (not fitted: no row constrains it)", fmt(p.value)), "—".into()) };
-        let _ = writeln!(md, "| `{}` | {} | {} | {}–{} | {} | {} | {} |", p.key, p.doc, p.unit, fmt(p.bounds.0), fmt(p.bounds.1), fmt(p.start), fitted, interval);
+        let (fitted, interval) = if p.fitted {
+            (
+                fmt(p.value),
+                format!("{}–{}", fmt(p.interval.0), fmt(p.interval.1)),
+            )
+        } else {
+            (
+                format!("{} (not fitted: no row constrains it)", fmt(p.value)),
+                "—".into(),
+            )
+        };
+        let _ = writeln!(
+            md,
+            "| `{}` | {} | {} | {}–{} | {} | {} | {} |",
+            p.key,
+            p.doc,
+            p.unit,
+            fmt(p.bounds.0),
+            fmt(p.bounds.1),
+            fmt(p.start),
+            fitted,
+            interval
+        );
     }
-    let _ = writeln!(md, "\nLoss by stage (start → fitted): {}.\n", c.losses.iter().map(|(n, a, b)| format!("{n} {a:.2} → {b:.2}")).collect::<Vec<_>>().join(", "));
+    let _ = writeln!(
+        md,
+        "\nLoss by stage (start → fitted): {}.\n",
+        c.losses
+            .iter()
+            .map(|(n, a, b)| format!("{n} {a:.2} → {b:.2}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     let _ = writeln!(md, "## Rows: fitted, and held out by source\n");
     let n = c.rows.len();
     let _ = writeln!(md, "{} of {n} rows inside after the fit; {} of {n} ({:.0} %) inside when their source is held out.\n", c.inside(), c.held_out_inside(), 100.0 * c.held_out_inside() as f64 / n.max(1) as f64);
     let _ = writeln!(md, "| row | source | quantity | measured | fitted | | source held out | |\n|---|---|---|---|---|---|---|---|");
     let mark = |b: bool| if b { "inside" } else { "**outside**" };
     for r in &c.rows {
-        let q = m.rows.iter().find(|x| x.id == r.id).map(|x| x.quantity.label()).unwrap_or("");
-        let fit = if r.in_fit { "" } else { " (not fitted: another process, or the source does not state the feed or the speed)" };
-        let _ = writeln!(md, "| `{}` | {} | {q} | {}–{} | {}{fit} | {} | {} | {} |", r.id, r.source, fmt(r.measured.0), fmt(r.measured.1), fmt(r.fitted), mark(r.inside), fmt(r.held_out), mark(r.held_out_inside));
+        let q = m
+            .rows
+            .iter()
+            .find(|x| x.id == r.id)
+            .map(|x| x.quantity.label())
+            .unwrap_or("");
+        let fit = if r.in_fit {
+            ""
+        } else {
+            " (not fitted: another process, or the source does not state the feed or the speed)"
+        };
+        let _ = writeln!(
+            md,
+            "| `{}` | {} | {q} | {}–{} | {}{fit} | {} | {} | {} |",
+            r.id,
+            r.source,
+            fmt(r.measured.0),
+            fmt(r.measured.1),
+            fmt(r.fitted),
+            mark(r.inside),
+            fmt(r.held_out),
+            mark(r.held_out_inside)
+        );
     }
-    let _ = writeln!(md, "\n## By source (held out)\n\n| source | rows | inside held out |\n|---|---|---|");
+    let _ = writeln!(
+        md,
+        "\n## By source (held out)\n\n| source | rows | inside held out |\n|---|---|---|"
+    );
     for s in m.sources.keys() {
         let mine: Vec<_> = c.rows.iter().filter(|r| &r.source == s).collect();
         if !mine.is_empty() {
-            let _ = writeln!(md, "| {s} | {} | {} |", mine.len(), mine.iter().filter(|r| r.held_out_inside).count());
+            let _ = writeln!(
+                md,
+                "| {s} | {} | {} |",
+                mine.len(),
+                mine.iter().filter(|r| r.held_out_inside).count()
+            );
         }
     }
     md
 }
 
 /// Runs the calibration and writes its files.
-pub fn run(base: &ModelConfig, measurements: &Path, out: &Path, budget: Budget, command: &str) -> Result<()> {
+pub fn run(
+    base: &ModelConfig,
+    measurements: &Path,
+    out: &Path,
+    budget: Budget,
+    command: &str,
+) -> Result<()> {
     let m = load_measurements(measurements)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let t0 = Instant::now();
-    let c = calibrate(base, &m, budget, &mut |stage| tracing::info!(elapsed_s = t0.elapsed().as_secs(), "calibration: {stage}")).map_err(|e| anyhow::anyhow!("the fit failed: {e}"))?;
+    let c = calibrate(base, &m, budget, &mut |stage| {
+        tracing::info!(elapsed_s = t0.elapsed().as_secs(), "calibration: {stage}")
+    })
+    .map_err(|e| anyhow::anyhow!("the fit failed: {e}"))?;
     let secs = t0.elapsed().as_secs_f64();
     std::fs::write(out.join("calibration.md"), markdown(&c, &m, command, secs))?;
-    std::fs::write(out.join("calibration.json"), serde_json::to_string_pretty(&c)? + "\n")?;
+    std::fs::write(
+        out.join("calibration.json"),
+        serde_json::to_string_pretty(&c)? + "\n",
+    )?;
     std::fs::write(out.join("calibrated.toml"), calibrated_toml(&c))?;
     tracing::info!(inside = c.inside(), held_out_inside = c.held_out_inside(), rows = c.rows.len(), secs, path = %out.join("calibration.md").display(), "wrote the calibration");
     Ok(())

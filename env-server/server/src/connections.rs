@@ -38,7 +38,11 @@ pub struct ConnLimits {
 
 impl Default for ConnLimits {
     fn default() -> Self {
-        Self { max_connections: 256, handshake_timeout: Duration::from_secs(10), idle_timeout: Duration::from_secs(600) }
+        Self {
+            max_connections: 256,
+            handshake_timeout: Duration::from_secs(10),
+            idle_timeout: Duration::from_secs(600),
+        }
     }
 }
 
@@ -56,11 +60,17 @@ pub struct Activity(Arc<ActivityState>);
 
 impl Activity {
     fn new() -> Self {
-        Self(Arc::new(ActivityState { epoch: Instant::now(), last_ms: AtomicU64::new(0), open_calls: AtomicUsize::new(0) }))
+        Self(Arc::new(ActivityState {
+            epoch: Instant::now(),
+            last_ms: AtomicU64::new(0),
+            open_calls: AtomicUsize::new(0),
+        }))
     }
 
     fn touch(&self) {
-        self.0.last_ms.store(self.0.epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
+        self.0
+            .last_ms
+            .store(self.0.epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
     }
 
     /// A call begins; it ends when the guard is dropped (with its response body).
@@ -73,7 +83,9 @@ impl Activity {
     /// Idle for longer than `limit` with no call in progress.
     fn idle_for(&self, limit: Duration) -> bool {
         let s = &self.0;
-        s.open_calls.load(Ordering::Relaxed) == 0 && s.epoch.elapsed().as_millis() as u64 - s.last_ms.load(Ordering::Relaxed) >= limit.as_millis() as u64
+        s.open_calls.load(Ordering::Relaxed) == 0
+            && s.epoch.elapsed().as_millis() as u64 - s.last_ms.load(Ordering::Relaxed)
+                >= limit.as_millis() as u64
     }
 }
 
@@ -99,7 +111,9 @@ impl Socket for TcpStream {
         // TCP_NODELAY: lock-step clients send small messages and wait for the answer;
         // Nagle's algorithm with delayed ACKs would add ~40 ms to every round trip.
         let _ = self.set_nodelay(true);
-        let keepalive = socket2::TcpKeepalive::new().with_time(Duration::from_secs(60)).with_interval(Duration::from_secs(10));
+        let keepalive = socket2::TcpKeepalive::new()
+            .with_time(Duration::from_secs(60))
+            .with_interval(Duration::from_secs(10));
         let _ = socket2::SockRef::from(self).set_tcp_keepalive(&keepalive);
     }
 }
@@ -124,7 +138,10 @@ pub struct Conn<S> {
 
 impl<S: std::fmt::Debug> std::fmt::Debug for Conn<S> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Conn").field("io", &self.io).field("spoke", &self.spoke).finish_non_exhaustive()
+        f.debug_struct("Conn")
+            .field("io", &self.io)
+            .field("spoke", &self.spoke)
+            .finish_non_exhaustive()
     }
 }
 
@@ -135,25 +152,40 @@ impl<S> Conn<S> {
             self.shutting_down = true;
         }
         if self.shutting_down && self.activity.0.open_calls.load(Ordering::Relaxed) == 0 {
-            return Err(io::Error::new(io::ErrorKind::ConnectionAborted, "the server is shutting down"));
+            return Err(io::Error::new(
+                io::ErrorKind::ConnectionAborted,
+                "the server is shutting down",
+            ));
         }
         while self.check.as_mut().poll(cx).is_ready() {
             if !self.spoke {
-                return Err(io::Error::new(io::ErrorKind::TimedOut, "no HTTP/2 preface within the handshake timeout"));
+                return Err(io::Error::new(
+                    io::ErrorKind::TimedOut,
+                    "no HTTP/2 preface within the handshake timeout",
+                ));
             }
             if self.activity.idle_for(self.limits.idle_timeout) {
-                return Err(io::Error::new(io::ErrorKind::TimedOut, "idle connection closed"));
+                return Err(io::Error::new(
+                    io::ErrorKind::TimedOut,
+                    "idle connection closed",
+                ));
             }
             // Look again in a tenth of the idle timeout (at least a second).
             let next = (self.limits.idle_timeout / 10).max(Duration::from_secs(1));
-            self.check.as_mut().reset(tokio::time::Instant::now() + next);
+            self.check
+                .as_mut()
+                .reset(tokio::time::Instant::now() + next);
         }
         Ok(())
     }
 }
 
 impl<S: AsyncRead + Unpin> AsyncRead for Conn<S> {
-    fn poll_read(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<io::Result<()>> {
+    fn poll_read(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &mut ReadBuf<'_>,
+    ) -> Poll<io::Result<()>> {
         let before = buf.filled().len();
         match Pin::new(&mut self.io).poll_read(cx, buf) {
             Poll::Ready(Ok(())) => {
@@ -161,7 +193,9 @@ impl<S: AsyncRead + Unpin> AsyncRead for Conn<S> {
                     self.spoke = true;
                     self.activity.touch();
                     let next = (self.limits.idle_timeout / 10).max(Duration::from_secs(1));
-                    self.check.as_mut().reset(tokio::time::Instant::now() + next);
+                    self.check
+                        .as_mut()
+                        .reset(tokio::time::Instant::now() + next);
                 }
                 Poll::Ready(Ok(()))
             }
@@ -175,7 +209,11 @@ impl<S: AsyncRead + Unpin> AsyncRead for Conn<S> {
 }
 
 impl<S: AsyncWrite + Unpin> AsyncWrite for Conn<S> {
-    fn poll_write(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<io::Result<usize>> {
+    fn poll_write(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &[u8],
+    ) -> Poll<io::Result<usize>> {
         Pin::new(&mut self.io).poll_write(cx, buf)
     }
     fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
@@ -184,7 +222,11 @@ impl<S: AsyncWrite + Unpin> AsyncWrite for Conn<S> {
     fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
         Pin::new(&mut self.io).poll_shutdown(cx)
     }
-    fn poll_write_vectored(mut self: Pin<&mut Self>, cx: &mut Context<'_>, bufs: &[io::IoSlice<'_>]) -> Poll<io::Result<usize>> {
+    fn poll_write_vectored(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        bufs: &[io::IoSlice<'_>],
+    ) -> Poll<io::Result<usize>> {
         Pin::new(&mut self.io).poll_write_vectored(cx, bufs)
     }
     fn is_write_vectored(&self) -> bool {
@@ -216,7 +258,10 @@ pub fn incoming<S: Socket>(
             }
         };
         let Ok(permit) = permits.clone().try_acquire_owned() else {
-            tracing::warn!(max_connections = limits.max_connections, "connection refused: max_connections are open");
+            tracing::warn!(
+                max_connections = limits.max_connections,
+                "connection refused: max_connections are open"
+            );
             return None; // dropping the stream closes it
         };
         io.configure();
@@ -225,6 +270,15 @@ pub fn incoming<S: Socket>(
         let down = Box::pin(async move {
             let _ = rx.wait_for(|&d| d).await;
         });
-        Some(Ok(Conn { io, activity: Activity::new(), limits, spoke: false, check, down, shutting_down: false, _permit: permit }))
+        Some(Ok(Conn {
+            io,
+            activity: Activity::new(),
+            limits,
+            spoke: false,
+            check,
+            down,
+            shutting_down: false,
+            _permit: permit,
+        }))
     })
 }

@@ -43,54 +43,104 @@ impl Element for bool {
 }
 
 /// A tensor of `shape` from its elements.
-pub fn tensor<T: Element>(shape: Vec<u32>, values: impl ExactSizeIterator<Item = T>) -> proto::Tensor {
+pub fn tensor<T: Element>(
+    shape: Vec<u32>,
+    values: impl ExactSizeIterator<Item = T>,
+) -> proto::Tensor {
     let mut data = vec![0u8; values.len() * T::SIZE];
     for (chunk, v) in data.chunks_exact_mut(T::SIZE).zip(values) {
         v.put(chunk);
     }
-    proto::Tensor { dtype: T::DTYPE as i32, shape, data }
+    proto::Tensor {
+        dtype: T::DTYPE as i32,
+        shape,
+        data,
+    }
 }
 
 /// Decodes a float32 tensor that must have exactly `shape`, naming `field` in the error.
-pub fn decode_f32(t: Option<&proto::Tensor>, field: &str, shape: &[u32]) -> Result<Vec<f32>, ServiceError> {
+pub fn decode_f32(
+    t: Option<&proto::Tensor>,
+    field: &str,
+    shape: &[u32],
+) -> Result<Vec<f32>, ServiceError> {
     let mut out = Vec::new();
     decode_f32_into(t, field, shape, &mut out)?;
     Ok(out)
 }
 
 /// [`decode_f32`] into `out` (cleared first; a buffer kept between steps allocates nothing).
-pub fn decode_f32_into(t: Option<&proto::Tensor>, field: &str, shape: &[u32], out: &mut Vec<f32>) -> Result<(), ServiceError> {
+pub fn decode_f32_into(
+    t: Option<&proto::Tensor>,
+    field: &str,
+    shape: &[u32],
+    out: &mut Vec<f32>,
+) -> Result<(), ServiceError> {
     let t = t.ok_or_else(|| ServiceError::invalid(field, "missing"))?;
     if t.dtype != DataType::Float32 as i32 {
-        let got = DataType::try_from(t.dtype).map(|d| d.as_str_name().to_string()).unwrap_or_else(|_| t.dtype.to_string());
-        return Err(ServiceError::invalid(field, format!("dtype must be DATA_TYPE_FLOAT32, got {got}")));
+        let got = DataType::try_from(t.dtype)
+            .map(|d| d.as_str_name().to_string())
+            .unwrap_or_else(|_| t.dtype.to_string());
+        return Err(ServiceError::invalid(
+            field,
+            format!("dtype must be DATA_TYPE_FLOAT32, got {got}"),
+        ));
     }
     if t.shape != shape {
-        return Err(ServiceError::invalid(field, format!("shape must be {shape:?}, got {:?}", t.shape)));
+        return Err(ServiceError::invalid(
+            field,
+            format!("shape must be {shape:?}, got {:?}", t.shape),
+        ));
     }
     let n: usize = shape.iter().map(|&d| d as usize).product();
     if t.data.len() != n * 4 {
-        return Err(ServiceError::invalid(field, format!("shape {shape:?} needs {} bytes of float32, got {}", n * 4, t.data.len())));
+        return Err(ServiceError::invalid(
+            field,
+            format!(
+                "shape {shape:?} needs {} bytes of float32, got {}",
+                n * 4,
+                t.data.len()
+            ),
+        ));
     }
     out.clear();
-    out.extend(t.data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])));
+    out.extend(
+        t.data
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+    );
     Ok(())
 }
 
 fn field(f: &FieldSpec, dtype: DataType) -> proto::Field {
-    proto::Field { name: f.name.to_string(), unit: f.unit.into(), low: f.low, high: f.high, doc: f.doc.into(), dtype: dtype as i32 }
+    proto::Field {
+        name: f.name.to_string(),
+        unit: f.unit.into(),
+        low: f.low,
+        high: f.high,
+        doc: f.doc.into(),
+        dtype: dtype as i32,
+    }
 }
 
 fn space(s: &Space) -> proto::Space {
     let kind = match s {
-        Space::Box { shape, low, high, fields } => proto::space::Kind::Box(proto::BoxSpace {
+        Space::Box {
+            shape,
+            low,
+            high,
+            fields,
+        } => proto::space::Kind::Box(proto::BoxSpace {
             shape: shape.iter().map(|&d| d as u32).collect(),
             low: low.clone(),
             high: high.clone(),
             dtype: DataType::Float32 as i32,
             fields: fields.iter().map(|f| field(f, DataType::Float32)).collect(),
         }),
-        Space::Discrete { n, names } => proto::space::Kind::Discrete(proto::DiscreteSpace { n: *n, names: names.iter().map(|s| s.to_string()).collect() }),
+        Space::Discrete { n, names } => proto::space::Kind::Discrete(proto::DiscreteSpace {
+            n: *n,
+            names: names.iter().map(|s| s.to_string()).collect(),
+        }),
     };
     proto::Space { kind: Some(kind) }
 }
@@ -111,7 +161,11 @@ pub fn spec(s: &EnvSpec) -> proto::Spec {
         action: Some(space(&s.action)),
         decision_period_s: s.decision_period_s,
         max_episode_steps: s.max_episode_steps,
-        info_fields: s.info_fields.iter().map(|f| field(f, info_dtype(&f.name))).collect(),
+        info_fields: s
+            .info_fields
+            .iter()
+            .map(|f| field(f, info_dtype(&f.name)))
+            .collect(),
     }
 }
 
@@ -119,7 +173,12 @@ pub fn spec(s: &EnvSpec) -> proto::Spec {
 fn info_dtype(name: &str) -> DataType {
     match name {
         "layer" => DataType::Uint8,
-        "breakthrough_onset" | "breakthrough_complete" | "injury" | "necrosis" | "success" | "false_alarm" => DataType::Bool,
+        "breakthrough_onset"
+        | "breakthrough_complete"
+        | "injury"
+        | "necrosis"
+        | "success"
+        | "false_alarm" => DataType::Bool,
         _ => DataType::Float64,
     }
 }
@@ -153,11 +212,16 @@ fn info_column(name: &str, info: &[StepInfo]) -> proto::Tensor {
 }
 
 pub fn info(spec: &EnvSpec, info: &[StepInfo]) -> HashMap<String, proto::Tensor> {
-    spec.info_fields.iter().map(|f| (f.name.to_string(), info_column(&f.name, info))).collect()
+    spec.info_fields
+        .iter()
+        .map(|f| (f.name.to_string(), info_column(&f.name, info)))
+        .collect()
 }
 
 fn obs_shape(spec: &EnvSpec, n: usize) -> Vec<u32> {
-    std::iter::once(n as u32).chain(element_shape(&spec.observation)).collect()
+    std::iter::once(n as u32)
+        .chain(element_shape(&spec.observation))
+        .collect()
 }
 
 pub fn reset_response(spec: &EnvSpec, v: &BatchView<'_>) -> proto::ResetResponse {
@@ -190,7 +254,12 @@ mod tests {
 
     #[test]
     fn every_info_field_has_an_encoding_of_its_dtype() {
-        let rows = [StepInfo { layer: 4, injury: true, depth_m: 0.012, ..StepInfo::default() }; 3];
+        let rows = [StepInfo {
+            layer: 4,
+            injury: true,
+            depth_m: 0.012,
+            ..StepInfo::default()
+        }; 3];
         for f in StepInfo::fields() {
             let t = info_column(&f.name, &rows);
             let dtype = info_dtype(&f.name);
@@ -203,7 +272,10 @@ mod tests {
             assert_eq!(t.data.len(), 3 * size, "{}", f.name);
         }
         let depth = info_column("depth_m", &rows);
-        assert_eq!(f64::from_le_bytes(depth.data[8..16].try_into().unwrap()), 0.012);
+        assert_eq!(
+            f64::from_le_bytes(depth.data[8..16].try_into().unwrap()),
+            0.012
+        );
         assert_eq!(info_column("injury", &rows).data, vec![1, 1, 1]);
         assert_eq!(info_column("layer", &rows).data, vec![4, 4, 4]);
     }
@@ -211,13 +283,31 @@ mod tests {
     #[test]
     fn tensors_round_trip_and_bad_ones_name_the_field() {
         let t = tensor(vec![2, 2], [1.5f32, -2.0, 0.0, f32::MAX].into_iter());
-        assert_eq!(decode_f32(Some(&t), "actions", &[2, 2]).unwrap(), vec![1.5, -2.0, 0.0, f32::MAX]);
-        let err = decode_f32(Some(&t), "actions", &[4, 2]).unwrap_err().to_string();
+        assert_eq!(
+            decode_f32(Some(&t), "actions", &[2, 2]).unwrap(),
+            vec![1.5, -2.0, 0.0, f32::MAX]
+        );
+        let err = decode_f32(Some(&t), "actions", &[4, 2])
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("actions") && err.contains("shape"), "{err}");
         let wrong = tensor(vec![2, 2], [1.0f64; 4].into_iter());
-        assert!(decode_f32(Some(&wrong), "actions", &[2, 2]).unwrap_err().to_string().contains("DATA_TYPE_FLOAT32"));
-        let short = proto::Tensor { dtype: DataType::Float32 as i32, shape: vec![2, 2], data: vec![0; 15] };
-        assert!(decode_f32(Some(&short), "actions", &[2, 2]).unwrap_err().to_string().contains("16 bytes"));
-        assert!(decode_f32(None, "actions", &[1]).unwrap_err().to_string().contains("missing"));
+        assert!(decode_f32(Some(&wrong), "actions", &[2, 2])
+            .unwrap_err()
+            .to_string()
+            .contains("DATA_TYPE_FLOAT32"));
+        let short = proto::Tensor {
+            dtype: DataType::Float32 as i32,
+            shape: vec![2, 2],
+            data: vec![0; 15],
+        };
+        assert!(decode_f32(Some(&short), "actions", &[2, 2])
+            .unwrap_err()
+            .to_string()
+            .contains("16 bytes"));
+        assert!(decode_f32(None, "actions", &[1])
+            .unwrap_err()
+            .to_string()
+            .contains("missing"));
     }
 }

@@ -35,17 +35,18 @@ pub enum ServiceError {
 
 impl ServiceError {
     pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
-        ServiceError::InvalidArgument { field: field.into(), reason: reason.into() }
+        ServiceError::InvalidArgument {
+            field: field.into(),
+            reason: reason.into(),
+        }
     }
 }
 
 impl From<ConfigError> for ServiceError {
+    /// The field and what is wrong with it, apart: `InvalidArgument` shows them as
+    /// `field: reason`, so the reason must not name the field again (`e.to_string()` does).
     fn from(e: ConfigError) -> Self {
-        let field = match &e {
-            ConfigError::OutOfRange { field, .. } | ConfigError::Invalid { field, .. } => field.clone(),
-            ConfigError::Parse { field, .. } => field.clone(),
-        };
-        ServiceError::invalid(field, e.to_string())
+        ServiceError::invalid(e.field(), e.reason())
     }
 }
 
@@ -55,9 +56,13 @@ impl From<SimError> for ServiceError {
             SimError::Config(c) => c.into(),
             SimError::NoEnvs => ServiceError::invalid("num_envs", "must be at least 1"),
             SimError::Shape { field, .. } => ServiceError::invalid(field, e.to_string()),
-            SimError::NonFiniteAction { .. } | SimError::InvalidDiscreteAction { .. } => ServiceError::invalid("actions", e.to_string()),
+            SimError::NonFiniteAction { .. } | SimError::InvalidDiscreteAction { .. } => {
+                ServiceError::invalid("actions", e.to_string())
+            }
             SimError::UnknownTask(_) => ServiceError::invalid("task", e.to_string()),
-            SimError::NotReset { .. } | SimError::EpisodeEnded { .. } => ServiceError::FailedPrecondition(e.to_string()),
+            SimError::NotReset { .. } | SimError::EpisodeEnded { .. } => {
+                ServiceError::FailedPrecondition(e.to_string())
+            }
         }
     }
 }
@@ -79,23 +84,69 @@ impl From<ServiceError> for tonic::Status {
         let message = truncate(&e.to_string(), MAX_MESSAGE_BYTES);
         let cut = |s: &str| truncate(s, MAX_DETAIL_BYTES);
         match &e {
-            ServiceError::InvalidArgument { field, reason } => {
-                tonic::Status::with_error_details(Code::InvalidArgument, message, ErrorDetails::with_bad_request_violation(cut(field), cut(reason)))
-            }
+            ServiceError::InvalidArgument { field, reason } => tonic::Status::with_error_details(
+                Code::InvalidArgument,
+                message,
+                ErrorDetails::with_bad_request_violation(cut(field), cut(reason)),
+            ),
             ServiceError::SessionNotFound(id) => tonic::Status::with_error_details(
                 Code::NotFound,
                 message,
-                ErrorDetails::with_resource_info("session", cut(id), "", "closed, reaped, never created or another client's"),
+                ErrorDetails::with_resource_info(
+                    "session",
+                    cut(id),
+                    "",
+                    "closed, reaped, never created or another client's",
+                ),
             ),
-            ServiceError::ResourceExhausted { limit, reason } => {
-                tonic::Status::with_error_details(Code::ResourceExhausted, message, ErrorDetails::with_quota_failure_violation(*limit, cut(reason)))
-            }
-            ServiceError::FailedPrecondition(reason) => {
-                tonic::Status::with_error_details(Code::FailedPrecondition, message, ErrorDetails::with_precondition_failure_violation("STATE", "session", cut(reason)))
-            }
+            ServiceError::ResourceExhausted { limit, reason } => tonic::Status::with_error_details(
+                Code::ResourceExhausted,
+                message,
+                ErrorDetails::with_quota_failure_violation(*limit, cut(reason)),
+            ),
+            ServiceError::FailedPrecondition(reason) => tonic::Status::with_error_details(
+                Code::FailedPrecondition,
+                message,
+                ErrorDetails::with_precondition_failure_violation("STATE", "session", cut(reason)),
+            ),
             ServiceError::DeadlineExceeded(_) => tonic::Status::deadline_exceeded(message),
             ServiceError::Cancelled(_) => tonic::Status::cancelled(message),
             ServiceError::Internal(_) => tonic::Status::internal(message),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use osteodrill_sim::ModelConfig;
+
+    /// A configuration refused as a status: its message and its bad-request detail name the
+    /// field exactly once, the message as `field: reason` (the Python client reads the field
+    /// from before the first colon).
+    #[test]
+    fn a_config_error_names_its_field_once() {
+        for (doc, field) in [
+            (
+                "[timing]\nhaptic_period_s = 0.00105\n",
+                "timing.haptic_period_s",
+            ),
+            ("[slave]\ncurrent_limit_a = -1.0\n", "slave.current_limit_a"),
+            ("[bone]\nsite = 3\n", "bone.site"),
+        ] {
+            let e = ServiceError::from(ModelConfig::from_toml(doc).unwrap_err());
+            let shown = e.to_string();
+            let status = tonic::Status::from(e);
+            for msg in [shown.as_str(), status.message()] {
+                assert_eq!(msg.matches(field).count(), 1, "{msg}");
+                assert!(msg.starts_with(&format!("{field}: ")), "{msg}");
+            }
+            let bad = status.get_details_bad_request().unwrap();
+            let [v] = &bad.field_violations[..] else {
+                panic!("{bad:?}")
+            };
+            assert_eq!(v.field, field);
+            assert!(!v.description.contains(field), "{v:?}");
         }
     }
 }

@@ -33,7 +33,11 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 #[derive(Debug, Parser)]
-#[command(name = "osteodrill-server", version, about = "Orthopaedic bone-drilling simulator: scenarios and RL environments")]
+#[command(
+    name = "osteodrill-server",
+    version,
+    about = "Orthopaedic bone-drilling simulator: scenarios and RL environments"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -208,14 +212,25 @@ struct ServeArgs {
 }
 
 /// `value` if it lies in [lo, hi], or an error naming the flag and the range.
-fn in_range<T: PartialOrd + std::fmt::Display + Copy>(flag: &str, value: T, lo: T, hi: T) -> Result<T> {
-    anyhow::ensure!(value >= lo && value <= hi, "--{flag} = {value} is out of range [{lo}, {hi}]");
+fn in_range<T: PartialOrd + std::fmt::Display + Copy>(
+    flag: &str,
+    value: T,
+    lo: T,
+    hi: T,
+) -> Result<T> {
+    anyhow::ensure!(
+        value >= lo && value <= hi,
+        "--{flag} = {value} is out of range [{lo}, {hi}]"
+    );
     Ok(value)
 }
 
 /// Seconds as a Duration, range-checked (Duration::from_secs_f64 panics past ~5.8e11 years).
 fn seconds(flag: &str, s: f64, lo: f64, hi: f64) -> Result<Duration> {
-    anyhow::ensure!(s.is_finite() && s >= lo && s <= hi, "--{flag} = {s} is out of range [{lo}, {hi}] seconds");
+    anyhow::ensure!(
+        s.is_finite() && s >= lo && s <= hi,
+        "--{flag} = {s} is out of range [{lo}, {hi}] seconds"
+    );
     Ok(Duration::from_secs_f64(s))
 }
 
@@ -251,7 +266,8 @@ fn load_config(path: Option<&PathBuf>) -> Result<ModelConfig> {
     match path {
         None => Ok(ModelConfig::default()),
         Some(p) => {
-            let doc = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let doc =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
             ModelConfig::from_toml(&doc).with_context(|| format!("in {}", p.display()))
         }
     }
@@ -302,13 +318,33 @@ fn serve(args: ServeArgs) -> Result<()> {
     let defaults = Limits::default();
     config.limits = Limits {
         max_sessions: in_range("max-sessions", args.max_sessions, 1, 1 << 20)?,
-        max_envs_per_session: in_range("max-envs-per-session", args.max_envs_per_session, 1, 1 << 24)?,
+        max_envs_per_session: in_range(
+            "max-envs-per-session",
+            args.max_envs_per_session,
+            1,
+            1 << 24,
+        )?,
         max_total_envs: in_range("max-total-envs", args.max_total_envs, 1, 1 << 30)?,
         // Below 1 KiB no CreateSession fits; above 1 GiB one request could take the memory.
-        max_request_bytes: in_range("max-request-bytes", args.max_request_bytes, 1 << 10, 1 << 30)?,
-        max_response_bytes: in_range("max-response-bytes", args.max_response_bytes, 1 << 10, 1 << 31)?,
+        max_request_bytes: in_range(
+            "max-request-bytes",
+            args.max_request_bytes,
+            1 << 10,
+            1 << 30,
+        )?,
+        max_response_bytes: in_range(
+            "max-response-bytes",
+            args.max_response_bytes,
+            1 << 10,
+            1 << 31,
+        )?,
         session_lease: seconds("lease-s", args.lease_s, 0.01, 30.0 * 86400.0)?,
-        max_memory_bytes: in_range("max-memory-bytes", args.max_memory_bytes.unwrap_or(defaults.max_memory_bytes), 1 << 20, usize::MAX)?,
+        max_memory_bytes: in_range(
+            "max-memory-bytes",
+            args.max_memory_bytes.unwrap_or(defaults.max_memory_bytes),
+            1 << 20,
+            usize::MAX,
+        )?,
         max_step_work: in_range("max-step-work", args.max_step_work, 1, 1 << 40)?,
     };
     config.connections = ConnLimits {
@@ -317,13 +353,22 @@ fn serve(args: ServeArgs) -> Result<()> {
         handshake_timeout: seconds("handshake-timeout-s", args.handshake_timeout_s, 0.1, 3600.0)?,
     };
     if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
-        let read = |p: &PathBuf| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
-        config.tls = Some(TlsFiles { cert_pem: read(cert)?, key_pem: read(key)? });
+        let read =
+            |p: &PathBuf| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
+        config.tls = Some(TlsFiles {
+            cert_pem: read(cert)?,
+            key_pem: read(key)?,
+        });
     }
     if let Some(path) = &args.auth_token_file {
         config.auth = Auth::from_file(path)?;
     }
-    config.inline_step_work = in_range("inline-step-work", args.inline_step_work, 0, osteodrill_server::service::CHUNK_WORK)?;
+    config.inline_step_work = in_range(
+        "inline-step-work",
+        args.inline_step_work,
+        0,
+        osteodrill_server::service::CHUNK_WORK,
+    )?;
     // A server anyone on the network can reach must know who its clients are (a Unix socket
     // is reached from this machine only, by its owner: 0600).
     anyhow::ensure!(
@@ -334,7 +379,10 @@ fn serve(args: ServeArgs) -> Result<()> {
     config.reflection = !args.no_reflection;
     // Two tokio workers are plenty: handlers only validate and wait; the simulation runs on
     // its own rayon pool.
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
     runtime.block_on(async move {
         // `addr` is the address a client dials: host:port, or unix:PATH (grpcio's form).
         let (listener, addr): (osteodrill_server::Listener, String) = match &args.uds {
@@ -359,8 +407,14 @@ fn serve(args: ServeArgs) -> Result<()> {
 }
 
 fn bench(args: BenchArgs) -> Result<()> {
-    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    let threads = args.threads.unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    });
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
     pool.install(|| {
         let mut batch = osteodrill_sim::make_batch(&args.task, &ModelConfig::default(), args.envs, 0, osteodrill_sim::AutoresetMode::SameStep)?;
         batch.reset(osteodrill_sim::Seeds::Base(0), None)?;
@@ -387,7 +441,10 @@ fn bench(args: BenchArgs) -> Result<()> {
 fn validate(args: ValidateArgs) -> Result<()> {
     let config = load_config(args.config.as_ref())?;
     // The command as the report states it: the flags that change its numbers.
-    let mut command = format!("osteodrill-server validate --bones {} --seed {}", args.bones, args.seed);
+    let mut command = format!(
+        "osteodrill-server validate --bones {} --seed {}",
+        args.bones, args.seed
+    );
     if let Some(c) = &args.config {
         command += &format!(" --config {}", c.display());
     }
@@ -398,15 +455,39 @@ fn validate(args: ValidateArgs) -> Result<()> {
         }
         None => osteodrill_sim::validation::committed_measurements(),
     };
-    thread_pool(args.threads)?.install(|| report::run(&config, &measurements, args.bones, args.seed, &args.out, &command))
+    thread_pool(args.threads)?.install(|| {
+        report::run(
+            &config,
+            &measurements,
+            args.bones,
+            args.seed,
+            &args.out,
+            &command,
+        )
+    })
 }
 
 fn calibrate(args: CalibrateArgs) -> Result<()> {
     let config = load_config(args.config.as_ref())?;
-    anyhow::ensure!((2..=10_000).contains(&args.bones), "--bones must be 2–10000");
-    anyhow::ensure!(args.iterations <= 100_000 && args.refit_iterations <= 100_000 && args.replicates <= 1000, "--iterations, --refit-iterations at most 100000, --replicates at most 1000");
-    anyhow::ensure!(args.held_out_iterations <= 100_000, "--held-out-iterations at most 100000");
-    let budget = Budget { bones: args.bones, iterations: args.iterations, replicates: args.replicates, refit_iterations: args.refit_iterations, held_out_iterations: args.held_out_iterations };
+    anyhow::ensure!(
+        (2..=10_000).contains(&args.bones),
+        "--bones must be 2–10000"
+    );
+    anyhow::ensure!(
+        args.iterations <= 100_000 && args.refit_iterations <= 100_000 && args.replicates <= 1000,
+        "--iterations, --refit-iterations at most 100000, --replicates at most 1000"
+    );
+    anyhow::ensure!(
+        args.held_out_iterations <= 100_000,
+        "--held-out-iterations at most 100000"
+    );
+    let budget = Budget {
+        bones: args.bones,
+        iterations: args.iterations,
+        replicates: args.replicates,
+        refit_iterations: args.refit_iterations,
+        held_out_iterations: args.held_out_iterations,
+    };
     let mut command = format!(
         "osteodrill-server calibrate --measurements {} --bones {} --iterations {} --replicates {} --refit-iterations {} --held-out-iterations {}",
         args.measurements.display(),
@@ -425,7 +506,9 @@ fn calibrate(args: CalibrateArgs) -> Result<()> {
     if let Some(c) = &args.config {
         command += &format!(" --config {}", c.display());
     }
-    thread_pool(args.threads)?.install(|| calibration_report::run(&config, &args.measurements, &args.out, budget, &command))
+    thread_pool(args.threads)?.install(|| {
+        calibration_report::run(&config, &args.measurements, &args.out, budget, &command)
+    })
 }
 
 /// A rayon pool of `threads` (the number of cores when none).
@@ -440,7 +523,9 @@ fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
 
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
         .with_writer(std::io::stderr)
         // Colour codes only for a terminal: a log file or a pipe gets plain lines.
         .with_ansi(std::io::stderr().is_terminal())
@@ -449,7 +534,13 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Scenario(args) => {
             let config = load_config(args.config.as_ref())?;
-            scenarios::run(args.kind, &config, args.seed, &args.out, args.plot.as_deref())
+            scenarios::run(
+                args.kind,
+                &config,
+                args.seed,
+                &args.out,
+                args.plot.as_deref(),
+            )
         }
         Command::Serve(args) => serve(args),
         Command::Bench(args) => bench(args),

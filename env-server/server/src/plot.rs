@@ -54,7 +54,9 @@ fn ensure_font() -> Result<()> {
 }
 
 fn range_of(values: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
@@ -63,7 +65,13 @@ fn range_of(values: impl Iterator<Item = f64>) -> (f64, f64) {
 }
 
 /// Draws `panels` stacked vertically into a PNG of `width` × (`panel_height` · panels).
-pub fn draw(path: &Path, title: &str, panels: &[Panel], width: u32, panel_height: u32) -> Result<()> {
+pub fn draw(
+    path: &Path,
+    title: &str,
+    panels: &[Panel],
+    width: u32,
+    panel_height: u32,
+) -> Result<()> {
     ensure_font()?;
     let height = panel_height * panels.len() as u32 + 40;
     let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
@@ -71,15 +79,32 @@ pub fn draw(path: &Path, title: &str, panels: &[Panel], width: u32, panel_height
     let root = root.titled(title, ("sans-serif", 22))?;
     for (area, panel) in root.split_evenly((panels.len(), 1)).iter().zip(panels) {
         // The x range holds the series and the bands (a measured range beside a distribution).
-        let (x0, x1) = range_of(panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).chain(panel.bands.iter().flat_map(|b| [b.x0, b.x1])).filter(|x| x.is_finite()));
-        let (y0, y1) = range_of(panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
+        let (x0, x1) = range_of(
+            panel
+                .series
+                .iter()
+                .flat_map(|s| s.points.iter().map(|p| p.0))
+                .chain(panel.bands.iter().flat_map(|b| [b.x0, b.x1]))
+                .filter(|x| x.is_finite()),
+        );
+        let (y0, y1) = range_of(
+            panel
+                .series
+                .iter()
+                .flat_map(|s| s.points.iter().map(|p| p.1)),
+        );
         let mut chart = ChartBuilder::on(area)
             .caption(&panel.title, ("sans-serif", 16))
             .margin(8)
             .x_label_area_size(36)
             .y_label_area_size(64)
             .build_cartesian_2d(x0..x1, y0..y1)?;
-        chart.configure_mesh().x_desc(&panel.x_label).y_desc(&panel.y_label).label_style(("sans-serif", 12)).draw()?;
+        chart
+            .configure_mesh()
+            .x_desc(&panel.x_label)
+            .y_desc(&panel.y_label)
+            .label_style(("sans-serif", 12))
+            .draw()?;
         for band in &panel.bands {
             let (a, b) = (band.x0.max(x0), band.x1.min(x1));
             if a >= b {
@@ -87,16 +112,26 @@ pub fn draw(path: &Path, title: &str, panels: &[Panel], width: u32, panel_height
             }
             let color = band.color;
             chart
-                .draw_series(std::iter::once(Rectangle::new([(a, y0), (b, y1)], color.mix(0.18).filled())))?
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(a, y0), (b, y1)],
+                    color.mix(0.18).filled(),
+                )))?
                 .label(band.label.clone())
-                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], color.mix(0.4).filled()));
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 14, y + 5)], color.mix(0.4).filled())
+                });
         }
         for s in &panel.series {
             let color = s.color;
-            let drawn = chart.draw_series(LineSeries::new(s.points.iter().copied(), color.stroke_width(2)))?;
+            let drawn = chart.draw_series(LineSeries::new(
+                s.points.iter().copied(),
+                color.stroke_width(2),
+            ))?;
             // An unlabelled series shares the legend entry of the one before it.
             if !s.label.is_empty() {
-                drawn.label(s.label.clone()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], color.stroke_width(2)));
+                drawn.label(s.label.clone()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 14, y)], color.stroke_width(2))
+                });
             }
         }
         chart
@@ -107,6 +142,7 @@ pub fn draw(path: &Path, title: &str, panels: &[Panel], width: u32, panel_height
             .position(SeriesLabelPosition::UpperRight)
             .draw()?;
     }
-    root.present().with_context(|| format!("writing {}", path.display()))?;
+    root.present()
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }

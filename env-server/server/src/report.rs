@@ -3,8 +3,8 @@
 //! Deterministic: the same arguments write the same bytes.
 
 use anyhow::{Context, Result};
-use osteodrill_sim::validation::published::fmt;
 use osteodrill_sim::validation::measurements::{Measurements, Quantity};
+use osteodrill_sim::validation::published::fmt;
 use osteodrill_sim::validation::{haptic, haptic_experiment, published_rows, HapticResult, Row};
 use osteodrill_sim::ModelConfig;
 use plotters::style::RGBColor;
@@ -13,7 +13,6 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use crate::plot::{self, Band, Panel, Series};
-
 
 #[derive(Serialize)]
 struct Report<'a> {
@@ -35,19 +34,39 @@ fn status(r: &Row) -> &'static str {
 }
 
 fn spread_text(r: &Row) -> String {
-    r.spread.map_or("—".into(), |s| format!("{}–{}", fmt(s.p2_5), fmt(s.p97_5)))
+    r.spread.map_or("—".into(), |s| {
+        format!("{}–{}", fmt(s.p2_5), fmt(s.p97_5))
+    })
 }
 
 fn rows_section(out: &mut String, rows: &[Row]) {
     let inside = rows.iter().filter(|r| r.inside).count();
     let _ = writeln!(out, "## The model beside published measurements\n");
     let _ = writeln!(out, "{inside} of {} rows inside. A row is inside when the model's value (the column says which: one run, a mean or a median over seeded bones) lies in the measured range; the central 95 % of the model's values is beside it where the row is a distribution.\n", rows.len());
-    let _ = writeln!(out, "| # | quantity | source | conditions | measured | model | model is | model 95 % | |");
+    let _ = writeln!(
+        out,
+        "| # | quantity | source | conditions | measured | model | model is | model 95 % | |"
+    );
     let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|");
     for (i, r) in rows.iter().enumerate() {
-        let _ = writeln!(out, "| {} | {} | {} | {} | {} | {} | {} | {} | {} |", i + 1, r.quantity, r.source, r.conditions, r.measured_text, fmt(r.model), r.model_is, spread_text(r), status(r));
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            i + 1,
+            r.quantity,
+            r.source,
+            r.conditions,
+            r.measured_text,
+            fmt(r.model),
+            r.model_is,
+            spread_text(r),
+            status(r)
+        );
     }
-    let _ = writeln!(out, "\n![the model's distributions beside the published ranges](published.png)\n");
+    let _ = writeln!(
+        out,
+        "\n![the model's distributions beside the published ranges](published.png)\n"
+    );
     let _ = writeln!(out, "### What was simulated\n");
     for (i, r) in rows.iter().enumerate() {
         let _ = writeln!(out, "{}. `{}`: {}.", i + 1, r.id, r.simulated);
@@ -57,7 +76,15 @@ fn rows_section(out: &mut String, rows: &[Row]) {
         let _ = writeln!(out, "\n### Rows outside their range\n");
         for r in outside {
             let why = r.explained.as_deref().unwrap_or("not explained: a model change moved this row outside (`tests/test_validation.py` fails).");
-            let _ = writeln!(out, "- `{}` ({} {} against {}): {}", r.id, fmt(r.model), r.quantity, r.measured_text, why);
+            let _ = writeln!(
+                out,
+                "- `{}` ({} {} against {}): {}",
+                r.id,
+                fmt(r.model),
+                r.quantity,
+                r.measured_text,
+                why
+            );
         }
     }
 }
@@ -74,7 +101,11 @@ fn haptic_table(out: &mut String, results: &[HapticResult]) {
         let short = if r.arm.baseline == i {
             "— (baseline)".to_string()
         } else {
-            format!("{:.2} ({})", r.shortening_mm, ci(r.shortening_ci_mm, 1.0, 2))
+            format!(
+                "{:.2} ({})",
+                r.shortening_mm,
+                ci(r.shortening_ci_mm, 1.0, 2)
+            )
         };
         let _ = writeln!(
             out,
@@ -88,9 +119,16 @@ fn haptic_table(out: &mut String, results: &[HapticResult]) {
 
 /// The plain answer, from the numbers.
 fn answer(results: &[HapticResult], reaction_s: (f64, f64)) -> String {
-    let find = |variant: &str, k: f64, sensing: &str| results.iter().find(|r| r.arm.variant == variant && r.arm.k_torque == k && r.arm.sensing == sensing);
+    let find = |variant: &str, k: f64, sensing: &str| {
+        results
+            .iter()
+            .find(|r| r.arm.variant == variant && r.arm.k_torque == k && r.arm.sensing == sensing)
+    };
     let mut s = String::new();
-    if let (Some(k0), Some(k1)) = (find("normal bone", 0.0, "sensor"), find("normal bone", 1.0, "sensor")) {
+    if let (Some(k0), Some(k1)) = (
+        find("normal bone", 0.0, "sensor"),
+        find("normal bone", 1.0, "sensor"),
+    ) {
         let _ = write!(
             s,
             "With the paper's gain (K_torque = 1, torque sensor) the median plunge is {:.2} mm against {:.2} mm for a conventional drill (K_torque = 0): the feedback shortens the plunge by {:.2} mm on average (95 % CI {}), and misses of a structure 3–10 mm past the cortex go from {:.1} % to {:.1} %. ",
@@ -99,25 +137,50 @@ fn answer(results: &[HapticResult], reaction_s: (f64, f64)) -> String {
     }
     if let Some(k1) = find("normal bone", 1.0, "sensor") {
         let (r0, r1) = (reaction_s.0 * 1e3, reaction_s.1 * 1e3);
-        let lead = if k1.finger_lead_ms.is_finite() { format!("but only {:.1} ms earlier on average", k1.finger_lead_ms) } else { "and never before the exit: every drop it noticed was a false alarm".to_string() };
+        let lead = if k1.finger_lead_ms.is_finite() {
+            format!("but only {:.1} ms earlier on average", k1.finger_lead_ms)
+        } else {
+            "and never before the exit: every drop it noticed was a false alarm".to_string()
+        };
         let _ = write!(
             s,
             "Why so little: the finger noticed the torque's fall before the hand felt the thrust's in {:.0} % of the bones, {lead}: at a constant push the drill crosses the last of the exit cone and accelerates in a few milliseconds, and both cues come in that snap, against a reaction time of {r0:.0}–{r1:.0} ms during which the drill keeps plunging. The plunge is set by the reaction time and the arm, not by which cue comes first. ",
             100.0 * k1.finger_first
         );
     }
-    if let (Some(k0), Some(cue)) = (find("normal bone", 0.0, "sensor"), results.iter().find(|r| r.arm.variant.starts_with("detector's alarm"))) {
-        let lead = if cue.finger_lead_ms.is_finite() { format!("{:.1} ms", cue.finger_lead_ms) } else { "—".into() };
+    if let (Some(k0), Some(cue)) = (
+        find("normal bone", 0.0, "sensor"),
+        results
+            .iter()
+            .find(|r| r.arm.variant.starts_with("detector's alarm")),
+    ) {
+        let lead = if cue.finger_lead_ms.is_finite() {
+            format!("{:.1} ms", cue.finger_lead_ms)
+        } else {
+            "—".into()
+        };
         let _ = write!(
             s,
             "A penetration-warning drill ({}: the detector's alarm given to the finger, the hand letting go a reaction time later): median plunge {:.2} mm against {:.2} mm, {:.2} mm shorter on average (95 % CI {}), false alarms {:.1} %, misses {:.1} %; its alarm came before the hand's own feel by {lead} on average (negative: after it), so a cue that needs the same reaction adds nothing the hand does not already feel. ",
             cue.arm.variant, cue.plunge_mm.p50, k0.plunge_mm.p50, cue.shortening_mm, ci(cue.shortening_ci_mm, 1.0, 2), 100.0 * cue.false_alarm_rate, 100.0 * cue.miss_rate
         );
     }
-    let sweep: Vec<String> = results.iter().filter(|r| r.arm.variant == "normal bone" && r.arm.sensing == "sensor").map(|r| format!("{} → {:.2} mm", r.arm.k_torque, r.plunge_mm.mean)).collect();
+    let sweep: Vec<String> = results
+        .iter()
+        .filter(|r| r.arm.variant == "normal bone" && r.arm.sensing == "sensor")
+        .map(|r| format!("{} → {:.2} mm", r.arm.k_torque, r.plunge_mm.mean))
+        .collect();
     let _ = write!(s, "Over the gains (mean plunge, sensor): {}; above 0.5 the gain hardly matters, because the JND is a fraction of the level (Weber), so a larger gain scales the drop and its threshold alike. ", sweep.join(", "));
-    for v in ["osteoporotic bone (φ 0.5–0.7)", "5× sensor noise", "slow observer (g = 50 rad/s)", "novice hand"] {
-        if let Some(r) = results.iter().find(|r| r.arm.variant == v && r.arm.k_torque == 1.0) {
+    for v in [
+        "osteoporotic bone (φ 0.5–0.7)",
+        "5× sensor noise",
+        "slow observer (g = 50 rad/s)",
+        "novice hand",
+    ] {
+        if let Some(r) = results
+            .iter()
+            .find(|r| r.arm.variant == v && r.arm.k_torque == 1.0)
+        {
             let _ = write!(s, "{} at K_torque = 1: {:.2} mm shorter (95 % CI {}), false alarms {:.1} %, misses {:.1} %. ", capitalise(v), r.shortening_mm, ci(r.shortening_ci_mm, 1.0, 2), 100.0 * r.false_alarm_rate, 100.0 * r.miss_rate);
         }
     }
@@ -126,7 +189,9 @@ fn answer(results: &[HapticResult], reaction_s: (f64, f64)) -> String {
 
 fn capitalise(s: &str) -> String {
     let mut c = s.chars();
-    c.next().map_or(String::new(), |f| f.to_uppercase().collect::<String>() + c.as_str())
+    c.next().map_or(String::new(), |f| {
+        f.to_uppercase().collect::<String>() + c.as_str()
+    })
 }
 
 const BLUE: RGBColor = RGBColor(31, 119, 180);
@@ -136,23 +201,72 @@ const LIGHT_ORANGE: RGBColor = RGBColor(250, 190, 130);
 
 fn haptic_plot(path: &Path, results: &[HapticResult]) -> Result<()> {
     let curve = |sensing: &str, f: &dyn Fn(&HapticResult) -> f64| -> Vec<(f64, f64)> {
-        results.iter().filter(|r| r.arm.variant == "normal bone" && r.arm.sensing == sensing).map(|r| (r.arm.k_torque, f(r))).collect()
+        results
+            .iter()
+            .filter(|r| r.arm.variant == "normal bone" && r.arm.sensing == sensing)
+            .map(|r| (r.arm.k_torque, f(r)))
+            .collect()
     };
     let mut plunge = Vec::new();
     let mut miss = Vec::new();
-    for (sensing, c, light) in [("sensor", BLUE, LIGHT_BLUE), ("observer", ORANGE, LIGHT_ORANGE)] {
-        plunge.push(Series { label: format!("{sensing}: median"), color: c, points: curve(sensing, &|r| r.plunge_mm.p50) });
-        plunge.push(Series { label: format!("{sensing}: 2.5th / 97.5th percentile"), color: light, points: curve(sensing, &|r| r.plunge_mm.p97_5) });
-        plunge.push(Series { label: String::new(), color: light, points: curve(sensing, &|r| r.plunge_mm.p2_5) });
-        miss.push(Series { label: format!("{sensing}: misses"), color: c, points: curve(sensing, &|r| 100.0 * r.miss_rate) });
-        miss.push(Series { label: format!("{sensing}: 95 % CI"), color: light, points: curve(sensing, &|r| 100.0 * r.miss_ci.1) });
-        miss.push(Series { label: String::new(), color: light, points: curve(sensing, &|r| 100.0 * r.miss_ci.0) });
+    for (sensing, c, light) in [
+        ("sensor", BLUE, LIGHT_BLUE),
+        ("observer", ORANGE, LIGHT_ORANGE),
+    ] {
+        plunge.push(Series {
+            label: format!("{sensing}: median"),
+            color: c,
+            points: curve(sensing, &|r| r.plunge_mm.p50),
+        });
+        plunge.push(Series {
+            label: format!("{sensing}: 2.5th / 97.5th percentile"),
+            color: light,
+            points: curve(sensing, &|r| r.plunge_mm.p97_5),
+        });
+        plunge.push(Series {
+            label: String::new(),
+            color: light,
+            points: curve(sensing, &|r| r.plunge_mm.p2_5),
+        });
+        miss.push(Series {
+            label: format!("{sensing}: misses"),
+            color: c,
+            points: curve(sensing, &|r| 100.0 * r.miss_rate),
+        });
+        miss.push(Series {
+            label: format!("{sensing}: 95 % CI"),
+            color: light,
+            points: curve(sensing, &|r| 100.0 * r.miss_ci.1),
+        });
+        miss.push(Series {
+            label: String::new(),
+            color: light,
+            points: curve(sensing, &|r| 100.0 * r.miss_ci.0),
+        });
     }
     let panels = vec![
-        Panel { title: "Plunge past breakthrough".into(), x_label: "K_torque (0: a conventional drill)".into(), y_label: "plunge [mm]".into(), series: plunge, bands: vec![] },
-        Panel { title: "Misses of a critical structure 3–10 mm past the cortex".into(), x_label: "K_torque".into(), y_label: "misses [%]".into(), series: miss, bands: vec![] },
+        Panel {
+            title: "Plunge past breakthrough".into(),
+            x_label: "K_torque (0: a conventional drill)".into(),
+            y_label: "plunge [mm]".into(),
+            series: plunge,
+            bands: vec![],
+        },
+        Panel {
+            title: "Misses of a critical structure 3–10 mm past the cortex".into(),
+            x_label: "K_torque".into(),
+            y_label: "misses [%]".into(),
+            series: miss,
+            bands: vec![],
+        },
     ];
-    plot::draw(path, "The haptic claim: torque fed back to the finger, normal bone", &panels, 1000, 320)
+    plot::draw(
+        path,
+        "The haptic claim: torque fed back to the finger, normal bone",
+        &panels,
+        1000,
+        320,
+    )
 }
 
 /// The empirical distribution of a row's values: sorted values against their rank share.
@@ -160,19 +274,41 @@ fn cdf(values: &[f64]) -> Vec<(f64, f64)> {
     let mut v = values.to_vec();
     v.sort_by(f64::total_cmp);
     let n = v.len() as f64;
-    v.into_iter().enumerate().map(|(i, x)| (x, (i as f64 + 0.5) / n)).collect()
+    v.into_iter()
+        .enumerate()
+        .map(|(i, x)| (x, (i as f64 + 0.5) / n))
+        .collect()
 }
 
 /// The distributions behind the published rows, each beside its measured range (shaded): per
 /// panel, the first rows of its quantity that are distributions.
 fn published_plot(path: &Path, rows: &[Row], m: &Measurements) -> Result<()> {
     let colours = [BLUE, ORANGE];
-    let of = |q: Quantity| -> Vec<&Row> { rows.iter().zip(&m.rows).filter(|(r, x)| x.quantity == q && !r.values.is_empty()).map(|(r, _)| r).take(2).collect() };
+    let of = |q: Quantity| -> Vec<&Row> {
+        rows.iter()
+            .zip(&m.rows)
+            .filter(|(r, x)| x.quantity == q && !r.values.is_empty())
+            .map(|(r, _)| r)
+            .take(2)
+            .collect()
+    };
     let groups = [
-        ("Thrust per bone, mean over the near cortex", "thrust [N]", of(Quantity::ThrustN)),
+        (
+            "Thrust per bone, mean over the near cortex",
+            "thrust [N]",
+            of(Quantity::ThrustN),
+        ),
         ("Torque per bone", "torque [N·m]", of(Quantity::TorqueNm)),
-        ("Hand-held plunge past breakthrough", "plunge [mm]", of(Quantity::PlungeMm)),
-        ("Peak bone temperature", "temperature [°C]", of(Quantity::PeakTemperatureC)),
+        (
+            "Hand-held plunge past breakthrough",
+            "plunge [mm]",
+            of(Quantity::PlungeMm),
+        ),
+        (
+            "Peak bone temperature",
+            "temperature [°C]",
+            of(Quantity::PeakTemperatureC),
+        ),
     ];
     let mut panels = Vec::new();
     for (title, x_label, rs) in groups {
@@ -180,41 +316,88 @@ fn published_plot(path: &Path, rows: &[Row], m: &Measurements) -> Result<()> {
         let mut bands = Vec::new();
         for (k, r) in rs.into_iter().enumerate() {
             let c = colours[k % 2];
-            series.push(Series { label: format!("model: {} ({} bones)", r.id, r.values.len()), color: c, points: cdf(&r.values) });
+            series.push(Series {
+                label: format!("model: {} ({} bones)", r.id, r.values.len()),
+                color: c,
+                points: cdf(&r.values),
+            });
             if !bands.iter().any(|b: &Band| (b.x0, b.x1) == r.measured) {
-                bands.push(Band { x0: r.measured.0, x1: r.measured.1, color: c, label: format!("measured {}: {}", r.measured_text, r.conditions) });
+                bands.push(Band {
+                    x0: r.measured.0,
+                    x1: r.measured.1,
+                    color: c,
+                    label: format!("measured {}: {}", r.measured_text, r.conditions),
+                });
             }
         }
-        panels.push(Panel { title: title.into(), x_label: x_label.into(), y_label: "share of bones".into(), series, bands });
+        panels.push(Panel {
+            title: title.into(),
+            x_label: x_label.into(),
+            y_label: "share of bones".into(),
+            series,
+            bands,
+        });
     }
-    plot::draw(path, "The model's distributions beside the published ranges", &panels, 1000, 280)
+    plot::draw(
+        path,
+        "The model's distributions beside the published ranges",
+        &panels,
+        1000,
+        280,
+    )
 }
 
 /// Runs the validation and writes `out/report.md`, `out/report.json`, `out/published.png` and `out/haptic.png`.
-pub fn run(config: &ModelConfig, measurements: &Measurements, bones: u64, seed: u64, out: &Path, command: &str) -> Result<()> {
+pub fn run(
+    config: &ModelConfig,
+    measurements: &Measurements,
+    bones: u64,
+    seed: u64,
+    out: &Path,
+    command: &str,
+) -> Result<()> {
     anyhow::ensure!(bones >= 2, "--bones must be at least 2");
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     tracing::info!(bones, "published rows");
     let rows = published_rows(config, measurements, bones);
     let arms = haptic::arms(&haptic::base_config(*config));
     tracing::info!(arms = arms.len(), bones, "haptic experiment");
-    let results = haptic_experiment(arms, seed, bones, |done, all| tracing::info!("haptic experiment: arm {done} of {all}"));
+    let results = haptic_experiment(arms, seed, bones, |done, all| {
+        tracing::info!("haptic experiment: arm {done} of {all}")
+    });
     let version = env!("CARGO_PKG_VERSION");
 
     let mut md = String::new();
     let _ = writeln!(md, "# osteodrill validation report\n");
     let _ = writeln!(md, "Written by `{command}` (osteodrill {version}). Deterministic: the same command writes the same bytes. The model is `docs/model.md`; every row says what was simulated, so that it can be rerun.\n");
     rows_section(&mut md, &rows);
-    let _ = writeln!(md, "\n## The haptic claim: does feeding the torque back to the finger shorten the plunge?\n");
+    let _ = writeln!(
+        md,
+        "\n## The haptic claim: does feeding the torque back to the finger shorten the plunge?\n"
+    );
     let f = &config.finger;
     let _ = writeln!(md, "The paper shows that the master torque tracks the bone's torque (§IV(ii), rows above), not that a surgeon stops sooner. Here a hand-held drill (the Breakthrough task's hand, which lets go a reaction time after it feels the thrust give way) gets a finger on the trigger that feels Tm = K_torque·T_ext + K_velocity·ω_s (`[finger]`, docs/model.md §4): Tm low-passed over {} s; once the whole cone is in the far cortex, a reference that follows the level up at once and relaxes to a lower one over {} s (so the push's own slow variation is not felt); a fall of the level below the reference by more than the generalised Weber JND ΔT = {}·(T_ref + {} N·m) is noticed (`finger.torque_jnd`: Jandura & Srinivasan 1994), and the same hand lets go one reaction time later (`hand.reaction_time_s`, {:.3}–{:.3} s). A drop noticed before the exit is a false alarm (the drill stops in the cortex). K_torque = 0 is a conventional drill: Tm = K_velocity·ω_s carries nothing of the bone.\n", f.filter_s, f.adaptation_s, f.torque_jnd, f.torque_floor_nm, config.hand.reaction_time_s.0, config.hand.reaction_time_s.1);
     let _ = writeln!(md, "Each arm runs episode 0 of seeds {seed}–{} (the same bones and hands in every arm; `bone.site = \"mixed\"`: the five sites; no detector; the critical structure out of reach, so that no plunge is cut short). The plunge is the depth past breakthrough completion at rest, over the episodes that were not false alarms; 'shorter by' pairs each bone with the same bone at K_torque = 0 of its variant (their drilling is identical until a stop: the trigger is held in position, so the gain changes only what the finger feels); 'misses' is the expected share of plunges reaching a structure placed uniformly 3–10 mm past the far cortex; 'its lead' is how much earlier the finger decided than the same hand felt the thrust drop at K_torque = 0. Rerun it with other parameters: `osteodrill-server validate --config FILE.toml --bones N --out DIR` (e.g. `[finger] torque_jnd = 0.2`).\n", seed + bones - 1);
     haptic_table(&mut md, &results);
     let _ = writeln!(md, "\n![plunge and misses against K_torque](haptic.png)\n");
-    let _ = writeln!(md, "**The answer.** {}", answer(&results, (config.hand.reaction_time_s.0, config.hand.reaction_time_s.1)));
+    let _ = writeln!(
+        md,
+        "**The answer.** {}",
+        answer(
+            &results,
+            (config.hand.reaction_time_s.0, config.hand.reaction_time_s.1)
+        )
+    );
 
-    let json = serde_json::to_string_pretty(&Report { version, bones, seed, rows: &rows, haptic: &results })?;
-    std::fs::write(out.join("report.md"), md).with_context(|| format!("writing {}", out.join("report.md").display()))?;
+    let json = serde_json::to_string_pretty(&Report {
+        version,
+        bones,
+        seed,
+        rows: &rows,
+        haptic: &results,
+    })?;
+    std::fs::write(out.join("report.md"), md)
+        .with_context(|| format!("writing {}", out.join("report.md").display()))?;
     std::fs::write(out.join("report.json"), json + "\n")?;
     haptic_plot(&out.join("haptic.png"), &results)?;
     published_plot(&out.join("published.png"), &rows, measurements)?;

@@ -49,7 +49,9 @@ pub struct ServeConfig {
 impl Default for ServeConfig {
     fn default() -> Self {
         Self {
-            threads: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+            threads: std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1),
             limits: Limits::default(),
             connections: ConnLimits::default(),
             auth: Auth::open(),
@@ -124,9 +126,16 @@ impl UnixSocket {
             _ => Path::new("."),
         };
         if !dir.exists() {
-            std::fs::DirBuilder::new().recursive(true).mode(0o700).create(dir).map_err(|e| fail(format!("creating its directory: {e}")))?;
+            std::fs::DirBuilder::new()
+                .recursive(true)
+                .mode(0o700)
+                .create(dir)
+                .map_err(|e| fail(format!("creating its directory: {e}")))?;
         }
-        let mode = std::fs::metadata(dir).map_err(|e| fail(format!("reading its directory: {e}")))?.permissions().mode();
+        let mode = std::fs::metadata(dir)
+            .map_err(|e| fail(format!("reading its directory: {e}")))?
+            .permissions()
+            .mode();
         if mode & 0o077 != 0 {
             return Err(fail(format!(
                 "its directory {} has mode {:04o}, open to other users: put the socket in a private directory (0700, e.g. one made by `mktemp -d`)",
@@ -137,16 +146,20 @@ impl UnixSocket {
         match std::fs::symlink_metadata(path) {
             Err(e) if e.kind() == io::ErrorKind::NotFound => {}
             Err(e) => return Err(fail(e.to_string())),
-            Ok(m) if !m.file_type().is_socket() => return Err(fail("exists and is not a socket".into())),
+            Ok(m) if !m.file_type().is_socket() => {
+                return Err(fail("exists and is not a socket".into()))
+            }
             Ok(_) => match std::os::unix::net::UnixStream::connect(path) {
                 Ok(_) => return Err(fail("a server is listening there already".into())),
                 // Nobody answers: a socket left by a server that was killed.
-                Err(_) => std::fs::remove_file(path).map_err(|e| fail(format!("removing the stale socket: {e}")))?,
+                Err(_) => std::fs::remove_file(path)
+                    .map_err(|e| fail(format!("removing the stale socket: {e}")))?,
             },
         }
         let listener = UnixListener::bind(path).map_err(|e| fail(format!("binding: {e}")))?;
         let remove = RemoveOnDrop(path.to_path_buf());
-        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).map_err(|e| fail(format!("setting its mode: {e}")))?;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))
+            .map_err(|e| fail(format!("setting its mode: {e}")))?;
         Ok(Self { listener, remove })
     }
 
@@ -160,7 +173,11 @@ impl UnixSocket {
 /// then stops gracefully: new calls are refused, in-flight calls finish, open streams end
 /// with UNAVAILABLE, and after `shutdown_grace` whatever is left is dropped. Both transports
 /// get the same service, layers, limits, health and reflection.
-pub async fn serve(listener: impl Into<Listener>, config: ServeConfig, shutdown: impl Future<Output = ()> + Send + 'static) -> Result<(), ServeError> {
+pub async fn serve(
+    listener: impl Into<Listener>,
+    config: ServeConfig,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServeError> {
     let pool = Arc::new(
         rayon::ThreadPoolBuilder::new()
             .num_threads(config.threads)
@@ -168,7 +185,11 @@ pub async fn serve(listener: impl Into<Listener>, config: ServeConfig, shutdown:
             // A panic in one request must not take the server down: log it; the request's
             // caller gets INTERNAL when its result channel closes.
             .panic_handler(|p| {
-                let msg = p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_default();
+                let msg = p
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| p.downcast_ref::<String>().cloned())
+                    .unwrap_or_default();
                 tracing::error!(panic = %msg, "simulation task panicked");
             })
             .build()?,
@@ -179,7 +200,9 @@ pub async fn serve(listener: impl Into<Listener>, config: ServeConfig, shutdown:
     let service = OsteodrillService::new(sessions.clone(), pool, down_rx, config.inline_step_work);
 
     let (reporter, health) = tonic_health::server::health_reporter();
-    reporter.set_serving::<OsteodrillServer<OsteodrillService>>().await;
+    reporter
+        .set_serving::<OsteodrillServer<OsteodrillService>>()
+        .await;
     let reflection = || {
         tonic_reflection::server::Builder::configure()
             .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
@@ -188,12 +211,18 @@ pub async fn serve(listener: impl Into<Listener>, config: ServeConfig, shutdown:
     let limits = config.limits;
     // tonic checks the encoded size against max_request_bytes before decoding anything; the
     // wire layer turns its OUT_OF_RANGE into RESOURCE_EXHAUSTED naming the limit.
-    let svc = OsteodrillServer::new(service).max_decoding_message_size(limits.max_request_bytes).max_encoding_message_size(limits.max_response_bytes);
-    let svc = tonic::service::interceptor::InterceptedService::new(svc, config.auth.clone().interceptor());
+    let svc = OsteodrillServer::new(service)
+        .max_decoding_message_size(limits.max_request_bytes)
+        .max_encoding_message_size(limits.max_response_bytes);
+    let svc = tonic::service::interceptor::InterceptedService::new(
+        svc,
+        config.auth.clone().interceptor(),
+    );
 
     let reaper = {
         let sessions = sessions.clone();
-        let every = (limits.session_lease / 4).clamp(Duration::from_millis(50), Duration::from_secs(30));
+        let every =
+            (limits.session_lease / 4).clamp(Duration::from_millis(50), Duration::from_secs(30));
         tokio::spawn(async move {
             let mut tick = tokio::time::interval(every);
             loop {
@@ -213,33 +242,64 @@ pub async fn serve(listener: impl Into<Listener>, config: ServeConfig, shutdown:
         .max_concurrent_streams(Some(256));
     if let Some(tls) = &config.tls {
         let identity = tonic::transport::Identity::from_pem(&tls.cert_pem, &tls.key_pem);
-        builder = builder.tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))?;
+        builder =
+            builder.tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))?;
     }
     let router = builder
-        .layer(WireStatusLayer { max_request_bytes: limits.max_request_bytes })
+        .layer(WireStatusLayer {
+            max_request_bytes: limits.max_request_bytes,
+        })
         .add_service(health)
-        .add_optional_service(config.reflection.then(|| reflection().build_v1()).transpose()?)
-        .add_optional_service(config.reflection.then(|| reflection().build_v1alpha()).transpose()?)
+        .add_optional_service(
+            config
+                .reflection
+                .then(|| reflection().build_v1())
+                .transpose()?,
+        )
+        .add_optional_service(
+            config
+                .reflection
+                .then(|| reflection().build_v1alpha())
+                .transpose()?,
+        )
         .add_service(svc);
     let stopped = async {
         let _ = stop_rx.await;
     };
     // The socket file is held until this returns: it goes when the server does.
     let (server, _socket_file) = match listener.into() {
-        Listener::Tcp(l) => (tokio::spawn(router.serve_with_incoming_shutdown(connections::incoming(TcpListenerStream::new(l), config.connections, down_rx_conns), stopped)), None),
-        Listener::Unix(UnixSocket { listener, remove }) => {
-            (tokio::spawn(router.serve_with_incoming_shutdown(connections::incoming(UnixListenerStream::new(listener), config.connections, down_rx_conns), stopped)), Some(remove))
-        }
+        Listener::Tcp(l) => (
+            tokio::spawn(router.serve_with_incoming_shutdown(
+                connections::incoming(TcpListenerStream::new(l), config.connections, down_rx_conns),
+                stopped,
+            )),
+            None,
+        ),
+        Listener::Unix(UnixSocket { listener, remove }) => (
+            tokio::spawn(router.serve_with_incoming_shutdown(
+                connections::incoming(
+                    UnixListenerStream::new(listener),
+                    config.connections,
+                    down_rx_conns,
+                ),
+                stopped,
+            )),
+            Some(remove),
+        ),
     };
     shutdown.await;
     tracing::info!("shutting down");
-    reporter.set_not_serving::<OsteodrillServer<OsteodrillService>>().await;
+    reporter
+        .set_not_serving::<OsteodrillServer<OsteodrillService>>()
+        .await;
     let _ = down_tx.send(true);
     let _ = stop_tx.send(());
     reaper.abort();
     match tokio::time::timeout(config.shutdown_grace, server).await {
         Ok(joined) => joined.expect("server task")?,
-        Err(_) => tracing::warn!(grace = ?config.shutdown_grace, "connections still open after the grace period; stopping anyway"),
+        Err(_) => {
+            tracing::warn!(grace = ?config.shutdown_grace, "connections still open after the grace period; stopping anyway")
+        }
     }
     tracing::info!(open_sessions = sessions.len(), "stopped");
     Ok(())

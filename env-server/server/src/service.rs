@@ -75,7 +75,9 @@ impl Drop for DropFlag {
 
 impl std::fmt::Debug for Stop {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Stop").field("deadline", &self.deadline).finish_non_exhaustive()
+        f.debug_struct("Stop")
+            .field("deadline", &self.deadline)
+            .finish_non_exhaustive()
     }
 }
 
@@ -84,15 +86,28 @@ impl Stop {
     fn unary<T>(req: &Request<T>) -> (Self, DropFlag) {
         let flag = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let seen = flag.clone();
-        (Self { deadline: deadline(req.metadata()), gone: Box::new(move || seen.load(std::sync::atomic::Ordering::Relaxed)) }, DropFlag(flag))
+        (
+            Self {
+                deadline: deadline(req.metadata()),
+                gone: Box::new(move || seen.load(std::sync::atomic::Ordering::Relaxed)),
+            },
+            DropFlag(flag),
+        )
     }
 
     fn check(&self) -> Result<(), ServiceError> {
-        if self.deadline.is_some_and(|d| std::time::Instant::now() >= d) {
-            return Err(ServiceError::DeadlineExceeded("the call's deadline passed during the step".into()));
+        if self
+            .deadline
+            .is_some_and(|d| std::time::Instant::now() >= d)
+        {
+            return Err(ServiceError::DeadlineExceeded(
+                "the call's deadline passed during the step".into(),
+            ));
         }
         if (self.gone)() {
-            return Err(ServiceError::Cancelled("the client went away during the step".into()));
+            return Err(ServiceError::Cancelled(
+                "the client went away during the step".into(),
+            ));
         }
         Ok(())
     }
@@ -141,7 +156,11 @@ struct Run {
 
 /// Decodes a step's actions into the batch's buffer and checks them (before anything is
 /// stepped: an error leaves every env as it was).
-fn load_actions(guard: &mut SessionBatch, req: &proto::StepRequest, shape: &[u32]) -> Result<(), ServiceError> {
+fn load_actions(
+    guard: &mut SessionBatch,
+    req: &proto::StepRequest,
+    shape: &[u32],
+) -> Result<(), ServiceError> {
     convert::decode_f32_into(req.actions.as_ref(), "actions", shape, &mut guard.actions)?;
     Ok(guard.batch.validate_step(&guard.actions)?)
 }
@@ -162,12 +181,18 @@ impl Run {
             start = end;
             if start == n {
                 guard.broken = None;
-                return Done::Response(Box::new(convert::step_response(guard.batch.spec(), &guard.batch.view(), self.same_step)));
+                return Done::Response(Box::new(convert::step_response(
+                    guard.batch.spec(),
+                    &guard.batch.view(),
+                    self.same_step,
+                )));
             }
             if self.stop.check().is_err() {
                 return Done::Stopped;
             }
-            if self.queued.load(std::sync::atomic::Ordering::Relaxed) > 0 || began.elapsed() >= YIELD_AFTER {
+            if self.queued.load(std::sync::atomic::Ordering::Relaxed) > 0
+                || began.elapsed() >= YIELD_AFTER
+            {
                 return Done::Yielded(start);
             }
         }
@@ -208,19 +233,36 @@ fn autoreset_mode(raw: i32) -> Result<AutoresetMode, ServiceError> {
         Ok(P::Unspecified | P::NextStep) => Ok(AutoresetMode::NextStep),
         Ok(P::SameStep) => Ok(AutoresetMode::SameStep),
         Ok(P::Disabled) => Ok(AutoresetMode::Disabled),
-        Err(_) => Err(ServiceError::invalid("autoreset_mode", format!("unknown value {raw}"))),
+        Err(_) => Err(ServiceError::invalid(
+            "autoreset_mode",
+            format!("unknown value {raw}"),
+        )),
     }
 }
 
 impl OsteodrillService {
     /// The service; steps of at most `inline_step_work` inner steps run on the tokio worker
     /// (clamped to [`CHUNK_WORK`]: an inline step is never stopped partway).
-    pub fn new(sessions: Arc<Sessions>, pool: Arc<rayon::ThreadPool>, shutdown: watch::Receiver<bool>, inline_step_work: u64) -> Self {
-        Self { sessions, pool, shutdown, queued: Arc::default(), inline_step_work: inline_step_work.min(CHUNK_WORK) }
+    pub fn new(
+        sessions: Arc<Sessions>,
+        pool: Arc<rayon::ThreadPool>,
+        shutdown: watch::Receiver<bool>,
+        inline_step_work: u64,
+    ) -> Self {
+        Self {
+            sessions,
+            pool,
+            shutdown,
+            queued: Arc::default(),
+            inline_step_work: inline_step_work.min(CHUNK_WORK),
+        }
     }
 
     /// Runs `f` on the simulation pool and awaits its result.
-    async fn on_pool<T: Send + 'static>(&self, f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static) -> Result<T, ServiceError> {
+    async fn on_pool<T: Send + 'static>(
+        &self,
+        f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
+    ) -> Result<T, ServiceError> {
         let (tx, rx) = oneshot::channel();
         let queued = self.queued.clone();
         queued.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -228,10 +270,16 @@ impl OsteodrillService {
             queued.fetch_sub(1, std::sync::atomic::Ordering::Relaxed);
             let _ = tx.send(f());
         });
-        rx.await.map_err(|_| ServiceError::Internal("the simulation worker failed (see the server log)".into()))?
+        rx.await.map_err(|_| {
+            ServiceError::Internal("the simulation worker failed (see the server log)".into())
+        })?
     }
 
-    async fn create_session_inner(&self, req: proto::CreateSessionRequest, owner: Owner) -> Result<proto::CreateSessionResponse, ServiceError> {
+    async fn create_session_inner(
+        &self,
+        req: proto::CreateSessionRequest,
+        owner: Owner,
+    ) -> Result<proto::CreateSessionResponse, ServiceError> {
         // The request's size was checked on its encoded bytes before decoding (wire_status).
         match req.protocol_version {
             0 => return Err(ServiceError::invalid("protocol_version", format!("required; this server speaks {}", proto::PROTOCOL_VERSION))),
@@ -253,7 +301,8 @@ impl OsteodrillService {
         self.sessions.check_num_envs(num_envs)?;
         let mode = autoreset_mode(req.autoreset_mode)?;
         let config = parse_config(&req.config_toml)?;
-        let effective = toml::to_string(&config).map_err(|e| ServiceError::Internal(format!("serialising the configuration: {e}")))?;
+        let effective = toml::to_string(&config)
+            .map_err(|e| ServiceError::Internal(format!("serialising the configuration: {e}")))?;
         let (task, seed) = (req.task, req.seed);
         // Memory and work are bounded from the configuration before anything is built.
         let cost = osteodrill_sim::batch_cost(&task, &config, num_envs)?;
@@ -263,11 +312,17 @@ impl OsteodrillService {
             .on_pool(move || {
                 let batch = osteodrill_sim::make_batch(&task, &config, num_envs, seed, mode)?;
                 // Every tensor of a step response has a fixed size: a fresh batch's is the size.
-                let bytes = prost::Message::encoded_len(&convert::step_response(batch.spec(), &batch.view(), same_step));
+                let bytes = prost::Message::encoded_len(&convert::step_response(
+                    batch.spec(),
+                    &batch.view(),
+                    same_step,
+                ));
                 Ok((batch, bytes))
             })
             .await?;
-        let session = self.sessions.insert(reservation, batch, effective, owner, cost);
+        let session = self
+            .sessions
+            .insert(reservation, batch, effective, owner, cost);
         tracing::info!(session = %short_id(&session.id), task = session.spec.task, num_envs, seed, ?mode, memory_mb = cost.bytes >> 20, "session created");
         Ok(proto::CreateSessionResponse {
             session_id: session.id.clone(),
@@ -279,7 +334,11 @@ impl OsteodrillService {
         })
     }
 
-    async fn reset_inner(&self, req: proto::ResetRequest, owner: Owner) -> Result<proto::ResetResponse, ServiceError> {
+    async fn reset_inner(
+        &self,
+        req: proto::ResetRequest,
+        owner: Owner,
+    ) -> Result<proto::ResetResponse, ServiceError> {
         let session = self.sessions.get(&req.session_id, &owner)?;
         // Mask and seed counts are checked by the batch itself (SimError::Shape names them).
         let guard = session.batch.clone().lock_owned().await;
@@ -307,11 +366,18 @@ impl OsteodrillService {
     /// [`CHUNK_WORK`]); a job that yields to waiting work or stops hands back where it got
     /// to; the job that steps the last env encodes the response. A step of at most
     /// `inline_step_work` is done whole here instead ([`INLINE_STEP_WORK`]).
-    async fn step_inner(&self, req: proto::StepRequest, owner: Owner, stop: Arc<Stop>) -> Result<proto::StepResponse, ServiceError> {
+    async fn step_inner(
+        &self,
+        req: proto::StepRequest,
+        owner: Owner,
+        stop: Arc<Stop>,
+    ) -> Result<proto::StepResponse, ServiceError> {
         let session: Arc<Session> = self.sessions.get(&req.session_id, &owner)?;
         let mut guard = session.batch.clone().lock_owned().await;
         if let Some(why) = &guard.broken {
-            return Err(ServiceError::FailedPrecondition(format!("{why}: reset every env of the session (Reset without a mask) to go on")));
+            return Err(ServiceError::FailedPrecondition(format!(
+                "{why}: reset every env of the session (Reset without a mask) to go on"
+            )));
         }
         stop.check()?;
         let n = session.num_envs;
@@ -322,11 +388,23 @@ impl OsteodrillService {
             let g = &mut *guard;
             load_actions(g, &req, &session.action_shape)?;
             g.batch.step_range_serial(&g.actions, 0..n);
-            return Ok(convert::step_response(g.batch.spec(), &g.batch.view(), same_step));
+            return Ok(convert::step_response(
+                g.batch.spec(),
+                &g.batch.view(),
+                same_step,
+            ));
         }
         // Whole lanes: a chunk that ends inside a lane steps that lane's envs one by one.
-        let chunk = ((CHUNK_WORK / session.cost.inner_steps_per_env_step.max(1)) as usize).max(MIN_CHUNK_ENVS).next_multiple_of(osteodrill_sim::engine::LANES);
-        let run = Run { n, chunk, same_step, queued: self.queued.clone(), stop: stop.clone() };
+        let chunk = ((CHUNK_WORK / session.cost.inner_steps_per_env_step.max(1)) as usize)
+            .max(MIN_CHUNK_ENVS)
+            .next_multiple_of(osteodrill_sim::engine::LANES);
+        let run = Run {
+            n,
+            chunk,
+            same_step,
+            queued: self.queued.clone(),
+            stop: stop.clone(),
+        };
         let (mut guard, mut done) = self
             .on_pool({
                 let run = run.clone();
@@ -342,7 +420,12 @@ impl OsteodrillService {
             match done {
                 Done::Response(r) => return Ok(*r),
                 // Stopping leaves `broken` set: the guard goes with the batch partly stepped.
-                Done::Stopped => return Err(stop.check().err().unwrap_or_else(|| ServiceError::Cancelled("the step was stopped".into()))),
+                Done::Stopped => {
+                    return Err(stop
+                        .check()
+                        .err()
+                        .unwrap_or_else(|| ServiceError::Cancelled("the step was stopped".into())))
+                }
                 Done::Yielded(start) => {
                     let run = run.clone();
                     (guard, done) = self
@@ -357,15 +440,36 @@ impl OsteodrillService {
         }
     }
 
-    async fn get_spec_inner(&self, req: proto::GetSpecRequest, owner: Owner) -> Result<proto::GetSpecResponse, ServiceError> {
+    async fn get_spec_inner(
+        &self,
+        req: proto::GetSpecRequest,
+        owner: Owner,
+    ) -> Result<proto::GetSpecResponse, ServiceError> {
         let spec = match req.target {
-            Some(proto::get_spec_request::Target::SessionId(id)) => convert::spec(&self.sessions.get(&id, &owner)?.spec),
+            Some(proto::get_spec_request::Target::SessionId(id)) => {
+                convert::spec(&self.sessions.get(&id, &owner)?.spec)
+            }
             Some(proto::get_spec_request::Target::Task(q)) => {
                 let config = parse_config(&q.config_toml)?;
-                let batch = self.on_pool(move || Ok(osteodrill_sim::make_batch(&q.task, &config, 1, 0, AutoresetMode::NextStep)?)).await?;
+                let batch = self
+                    .on_pool(move || {
+                        Ok(osteodrill_sim::make_batch(
+                            &q.task,
+                            &config,
+                            1,
+                            0,
+                            AutoresetMode::NextStep,
+                        )?)
+                    })
+                    .await?;
                 convert::spec(batch.spec())
             }
-            None => return Err(ServiceError::invalid("target", "give a session_id or a task")),
+            None => {
+                return Err(ServiceError::invalid(
+                    "target",
+                    "give a session_id or a task",
+                ))
+            }
         };
         Ok(proto::GetSpecResponse { spec: Some(spec) })
     }
@@ -373,39 +477,60 @@ impl OsteodrillService {
 
 #[tonic::async_trait]
 impl Osteodrill for OsteodrillService {
-    async fn get_server_info(&self, _req: Request<proto::GetServerInfoRequest>) -> Reply<proto::GetServerInfoResponse> {
+    async fn get_server_info(
+        &self,
+        _req: Request<proto::GetServerInfoRequest>,
+    ) -> Reply<proto::GetServerInfoResponse> {
         Ok(Response::new(proto::GetServerInfoResponse {
             protocol_version: proto::PROTOCOL_VERSION,
             server_version: env!("CARGO_PKG_VERSION").into(),
-            tasks: osteodrill_sim::TASKS.iter().map(|t| t.to_string()).collect(),
+            tasks: osteodrill_sim::TASKS
+                .iter()
+                .map(|t| t.to_string())
+                .collect(),
             limits: Some(self.sessions.limits().to_proto()),
         }))
     }
 
-    async fn create_session(&self, req: Request<proto::CreateSessionRequest>) -> Reply<proto::CreateSessionResponse> {
+    async fn create_session(
+        &self,
+        req: Request<proto::CreateSessionRequest>,
+    ) -> Reply<proto::CreateSessionResponse> {
         let who = owner(&req);
-        Ok(Response::new(self.create_session_inner(req.into_inner(), who).await?))
+        Ok(Response::new(
+            self.create_session_inner(req.into_inner(), who).await?,
+        ))
     }
 
     async fn get_spec(&self, req: Request<proto::GetSpecRequest>) -> Reply<proto::GetSpecResponse> {
         let who = owner(&req);
-        Ok(Response::new(self.get_spec_inner(req.into_inner(), who).await?))
+        Ok(Response::new(
+            self.get_spec_inner(req.into_inner(), who).await?,
+        ))
     }
 
     async fn reset(&self, req: Request<proto::ResetRequest>) -> Reply<proto::ResetResponse> {
         let who = owner(&req);
-        Ok(Response::new(self.reset_inner(req.into_inner(), who).await?))
+        Ok(Response::new(
+            self.reset_inner(req.into_inner(), who).await?,
+        ))
     }
 
     async fn step(&self, req: Request<proto::StepRequest>) -> Reply<proto::StepResponse> {
         let who = owner(&req);
         let (stop, _dropped) = Stop::unary(&req);
-        Ok(Response::new(self.step_inner(req.into_inner(), who, Arc::new(stop)).await?))
+        Ok(Response::new(
+            self.step_inner(req.into_inner(), who, Arc::new(stop))
+                .await?,
+        ))
     }
 
     type StepStreamStream = Pin<Box<dyn Stream<Item = Result<proto::StepResponse, Status>> + Send>>;
 
-    async fn step_stream(&self, req: Request<Streaming<proto::StepRequest>>) -> Reply<Self::StepStreamStream> {
+    async fn step_stream(
+        &self,
+        req: Request<Streaming<proto::StepRequest>>,
+    ) -> Reply<Self::StepStreamStream> {
         let who = owner(&req);
         let call_deadline = deadline(req.metadata());
         let mut inbound = req.into_inner();
@@ -414,7 +539,10 @@ impl Osteodrill for OsteodrillService {
         let (tx, rx) = mpsc::channel(2);
         // The stream's deadline covers the whole call; a client gone closes the channel.
         let closed = tx.clone();
-        let stop = Arc::new(Stop { deadline: call_deadline, gone: Box::new(move || closed.is_closed()) });
+        let stop = Arc::new(Stop {
+            deadline: call_deadline,
+            gone: Box::new(move || closed.is_closed()),
+        });
         tokio::spawn(async move {
             tokio::pin!(down);
             loop {
@@ -427,7 +555,10 @@ impl Osteodrill for OsteodrillService {
                 };
                 let Some(msg) = next else { break };
                 let reply = match msg {
-                    Ok(req) => this.step_inner(req, who, stop.clone()).await.map_err(Status::from),
+                    Ok(req) => this
+                        .step_inner(req, who, stop.clone())
+                        .await
+                        .map_err(Status::from),
                     Err(status) => Err(status),
                 };
                 let failed = reply.is_err();
@@ -440,7 +571,10 @@ impl Osteodrill for OsteodrillService {
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
 
-    async fn close_session(&self, req: Request<proto::CloseSessionRequest>) -> Reply<proto::CloseSessionResponse> {
+    async fn close_session(
+        &self,
+        req: Request<proto::CloseSessionRequest>,
+    ) -> Reply<proto::CloseSessionResponse> {
         let who = owner(&req);
         let session = self.sessions.remove(&req.into_inner().session_id, &who)?;
         tracing::info!(session = %short_id(&session.id), "session closed");
@@ -455,9 +589,19 @@ mod tests {
 
     /// A service on a pool of two threads, stepping inline up to `inline_step_work`.
     fn service(inline_step_work: u64) -> OsteodrillService {
-        let pool = Arc::new(rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap());
+        let pool = Arc::new(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(2)
+                .build()
+                .unwrap(),
+        );
         let (_down, rx) = watch::channel(false);
-        OsteodrillService::new(Arc::new(Sessions::new(Limits::default())), pool, rx, inline_step_work)
+        OsteodrillService::new(
+            Arc::new(Sessions::new(Limits::default())),
+            pool,
+            rx,
+            inline_step_work,
+        )
     }
 
     /// A reset FeedControl session of `n` envs whose episodes end every 30 steps (same-step
@@ -471,16 +615,34 @@ mod tests {
             autoreset_mode: proto::AutoresetMode::SameStep as i32,
             config_toml: "[feed_control]\ntime_limit_s = 0.3\n".into(),
         };
-        let id = svc.create_session(Request::new(req)).await.unwrap().into_inner().session_id;
-        let reset = proto::ResetRequest { session_id: id.clone(), seeding: Some(proto::reset_request::Seeding::BaseSeed(5)), reset_mask: vec![] };
+        let id = svc
+            .create_session(Request::new(req))
+            .await
+            .unwrap()
+            .into_inner()
+            .session_id;
+        let reset = proto::ResetRequest {
+            session_id: id.clone(),
+            seeding: Some(proto::reset_request::Seeding::BaseSeed(5)),
+            reset_mask: vec![],
+        };
         svc.reset(Request::new(reset)).await.unwrap();
         id
     }
 
     fn step_request(id: &str, n: u32, t: usize) -> Request<proto::StepRequest> {
-        let actions: Vec<f32> = (0..n as usize).flat_map(|i| [-0.3 + 0.2 * ((i * 7 + t) as f32 * 0.01).sin(), 0.0]).collect();
+        let actions: Vec<f32> = (0..n as usize)
+            .flat_map(|i| [-0.3 + 0.2 * ((i * 7 + t) as f32 * 0.01).sin(), 0.0])
+            .collect();
         let data = actions.iter().flat_map(|v| v.to_le_bytes()).collect();
-        Request::new(proto::StepRequest { session_id: id.into(), actions: Some(proto::Tensor { dtype: proto::DataType::Float32 as i32, shape: vec![n, 2], data }) })
+        Request::new(proto::StepRequest {
+            session_id: id.into(),
+            actions: Some(proto::Tensor {
+                dtype: proto::DataType::Float32 as i32,
+                shape: vec![n, 2],
+                data,
+            }),
+        })
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -493,15 +655,31 @@ mod tests {
             for t in 0..100 {
                 if t == 40 {
                     let mut bad = step_request(&a, n, t).into_inner();
-                    bad.actions.as_mut().unwrap().data[..4].copy_from_slice(&f32::NAN.to_le_bytes());
+                    bad.actions.as_mut().unwrap().data[..4]
+                        .copy_from_slice(&f32::NAN.to_le_bytes());
                     let on_inline = inline.step(Request::new(bad.clone())).await.unwrap_err();
                     bad.session_id = b.clone();
                     let on_pool = pooled.step(Request::new(bad)).await.unwrap_err();
-                    assert_eq!((on_inline.code(), on_inline.message()), (on_pool.code(), on_pool.message()));
-                    assert_eq!(on_inline.code(), tonic::Code::InvalidArgument, "{on_inline:?}");
+                    assert_eq!(
+                        (on_inline.code(), on_inline.message()),
+                        (on_pool.code(), on_pool.message())
+                    );
+                    assert_eq!(
+                        on_inline.code(),
+                        tonic::Code::InvalidArgument,
+                        "{on_inline:?}"
+                    );
                 }
-                let x = inline.step(step_request(&a, n, t)).await.unwrap().into_inner();
-                let y = pooled.step(step_request(&b, n, t)).await.unwrap().into_inner();
+                let x = inline
+                    .step(step_request(&a, n, t))
+                    .await
+                    .unwrap()
+                    .into_inner();
+                let y = pooled
+                    .step(step_request(&b, n, t))
+                    .await
+                    .unwrap()
+                    .into_inner();
                 assert_eq!(x, y, "{n} envs, step {t}");
             }
         }
@@ -527,7 +705,9 @@ mod tests {
             }
         };
         // (A guard against hanging, not a measurement: the steps take microseconds.)
-        tokio::time::timeout(std::time::Duration::from_secs(30), steps).await.expect("an inline step waited for the pool");
+        tokio::time::timeout(std::time::Duration::from_secs(30), steps)
+            .await
+            .expect("an inline step waited for the pool");
         drop(release);
     }
 
@@ -536,14 +716,24 @@ mod tests {
         let (svc, twin) = (service(INLINE_STEP_WORK), service(INLINE_STEP_WORK));
         let (a, b) = (open(&svc, 1).await, open(&twin, 1).await);
         let mut late = step_request(&a, 1, 0);
-        late.metadata_mut().insert("grpc-timeout", "1n".parse().unwrap());
+        late.metadata_mut()
+            .insert("grpc-timeout", "1n".parse().unwrap());
         let status = svc.step(late).await.unwrap_err();
         assert_eq!(status.code(), tonic::Code::DeadlineExceeded, "{status:?}");
         // Not stepped, not broken: the next step is the twin's first.
         let x = svc.step(step_request(&a, 1, 0)).await.unwrap().into_inner();
-        assert_eq!(x, twin.step(step_request(&b, 1, 0)).await.unwrap().into_inner());
+        assert_eq!(
+            x,
+            twin.step(step_request(&b, 1, 0))
+                .await
+                .unwrap()
+                .into_inner()
+        );
         // A wrong shape names the field, inline as on the pool.
         let status = svc.step(step_request(&a, 2, 1)).await.unwrap_err();
-        assert!(status.code() == tonic::Code::InvalidArgument && status.message().contains("actions"), "{status:?}");
+        assert!(
+            status.code() == tonic::Code::InvalidArgument && status.message().contains("actions"),
+            "{status:?}"
+        );
     }
 }

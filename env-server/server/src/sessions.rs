@@ -32,7 +32,12 @@ pub struct Limits {
 pub fn default_memory_budget() -> usize {
     let total = std::fs::read_to_string("/proc/meminfo")
         .ok()
-        .and_then(|m| m.lines().find(|l| l.starts_with("MemTotal:")).and_then(|l| l.split_whitespace().nth(1)).and_then(|kb| kb.parse::<usize>().ok()))
+        .and_then(|m| {
+            m.lines()
+                .find(|l| l.starts_with("MemTotal:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<usize>().ok())
+        })
         .map(|kb| kb * 1024);
     total.map_or(4 << 30, |t| t / 2)
 }
@@ -109,13 +114,20 @@ pub struct Session {
 
 impl std::fmt::Debug for SessionBatch {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SessionBatch").field("num_envs", &self.batch.num_envs()).field("broken", &self.broken).finish()
+        f.debug_struct("SessionBatch")
+            .field("num_envs", &self.batch.num_envs())
+            .field("broken", &self.broken)
+            .finish()
     }
 }
 
 impl std::fmt::Debug for Session {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Session").field("id", &short_id(&self.id)).field("num_envs", &self.num_envs).field("task", &self.spec.task).finish()
+        f.debug_struct("Session")
+            .field("id", &short_id(&self.id))
+            .field("num_envs", &self.num_envs)
+            .field("task", &self.spec.task)
+            .finish()
     }
 }
 
@@ -157,7 +169,12 @@ impl Drop for Reservation {
 
 impl Sessions {
     pub fn new(limits: Limits) -> Self {
-        Self { limits, epoch: Instant::now(), map: RwLock::new(HashMap::new()), reserved: StdMutex::default() }
+        Self {
+            limits,
+            epoch: Instant::now(),
+            map: RwLock::new(HashMap::new()),
+            reserved: StdMutex::default(),
+        }
     }
 
     pub fn limits(&self) -> &Limits {
@@ -174,14 +191,24 @@ impl Sessions {
             return Err(ServiceError::invalid("num_envs", "must be at least 1"));
         }
         if num_envs > self.limits.max_envs_per_session {
-            return Err(ServiceError::invalid("num_envs", format!("{num_envs} is above this server's max_envs_per_session = {}", self.limits.max_envs_per_session)));
+            return Err(ServiceError::invalid(
+                "num_envs",
+                format!(
+                    "{num_envs} is above this server's max_envs_per_session = {}",
+                    self.limits.max_envs_per_session
+                ),
+            ));
         }
         Ok(())
     }
 
     /// Admits a session of `cost` over `num_envs` envs, within every budget, before its batch
     /// is built: the reservation holds its memory and envs until [`Sessions::insert`] (or its drop).
-    pub fn admit(self: &Arc<Self>, cost: &BatchCost, num_envs: usize) -> Result<Reservation, ServiceError> {
+    pub fn admit(
+        self: &Arc<Self>,
+        cost: &BatchCost,
+        num_envs: usize,
+    ) -> Result<Reservation, ServiceError> {
         let l = &self.limits;
         if cost.step_work > l.max_step_work {
             return Err(ServiceError::ResourceExhausted {
@@ -196,11 +223,23 @@ impl Sessions {
         let mut reserved = self.reserved.lock().expect("reservation lock");
         let sessions = map.len() + reserved.sessions;
         if sessions >= l.max_sessions {
-            return Err(ServiceError::ResourceExhausted { limit: "max_sessions", reason: format!("{sessions} sessions are open, the limit is {}", l.max_sessions) });
+            return Err(ServiceError::ResourceExhausted {
+                limit: "max_sessions",
+                reason: format!(
+                    "{sessions} sessions are open, the limit is {}",
+                    l.max_sessions
+                ),
+            });
         }
         let envs: usize = map.values().map(|s| s.num_envs).sum::<usize>() + reserved.envs;
         if envs + num_envs > l.max_total_envs {
-            return Err(ServiceError::ResourceExhausted { limit: "max_total_envs", reason: format!("{envs} envs are open and {num_envs} more would pass the limit of {}", l.max_total_envs) });
+            return Err(ServiceError::ResourceExhausted {
+                limit: "max_total_envs",
+                reason: format!(
+                    "{envs} envs are open and {num_envs} more would pass the limit of {}",
+                    l.max_total_envs
+                ),
+            });
         }
         let bytes: usize = map.values().map(|s| s.cost.bytes).sum::<usize>() + reserved.bytes;
         if bytes.saturating_add(cost.bytes) > l.max_memory_bytes {
@@ -218,14 +257,27 @@ impl Sessions {
         reserved.sessions += 1;
         reserved.envs += num_envs;
         reserved.bytes += cost.bytes;
-        Ok(Reservation { sessions: self.clone(), bytes: cost.bytes, envs: num_envs })
+        Ok(Reservation {
+            sessions: self.clone(),
+            bytes: cost.bytes,
+            envs: num_envs,
+        })
     }
 
     /// Registers a built session under a fresh unguessable id, owned by `owner`.
-    pub fn insert(&self, reservation: Reservation, batch: Box<dyn AnyBatch>, config_toml: String, owner: Owner, cost: BatchCost) -> Arc<Session> {
+    pub fn insert(
+        &self,
+        reservation: Reservation,
+        batch: Box<dyn AnyBatch>,
+        config_toml: String,
+        owner: Owner,
+        cost: BatchCost,
+    ) -> Arc<Session> {
         // 128 bits from the thread-local CSPRNG (ChaCha12 seeded by the OS).
         let id = format!("{:032x}", rand::random::<u128>());
-        let action_shape: Vec<u32> = std::iter::once(batch.num_envs() as u32).chain(crate::convert::element_shape(&batch.spec().action)).collect();
+        let action_shape: Vec<u32> = std::iter::once(batch.num_envs() as u32)
+            .chain(crate::convert::element_shape(&batch.spec().action))
+            .collect();
         let actions = Vec::with_capacity(action_shape.iter().map(|&d| d as usize).product());
         let session = Arc::new(Session {
             id: id.clone(),
@@ -236,7 +288,11 @@ impl Sessions {
             action_shape,
             config_toml,
             cost,
-            batch: Arc::new(Mutex::new(SessionBatch { batch, actions, broken: None })),
+            batch: Arc::new(Mutex::new(SessionBatch {
+                batch,
+                actions,
+                broken: None,
+            })),
             last_used_ms: AtomicU64::new(self.now_ms()),
         });
         let mut map = self.map.write().expect("session map lock");
@@ -249,7 +305,14 @@ impl Sessions {
     /// The session `id` if `owner` owns it, marked as used now. Another owner's session is
     /// as not found as a closed one.
     pub fn get(&self, id: &str, owner: &Owner) -> Result<Arc<Session>, ServiceError> {
-        let session = self.map.read().expect("session map lock").get(id).filter(|s| s.owner == *owner).cloned().ok_or_else(|| ServiceError::SessionNotFound(short_id(id)))?;
+        let session = self
+            .map
+            .read()
+            .expect("session map lock")
+            .get(id)
+            .filter(|s| s.owner == *owner)
+            .cloned()
+            .ok_or_else(|| ServiceError::SessionNotFound(short_id(id)))?;
         session.last_used_ms.store(self.now_ms(), Ordering::Relaxed);
         Ok(session)
     }
@@ -278,7 +341,10 @@ impl Sessions {
         let mut map = self.map.write().expect("session map lock");
         let idle: Vec<String> = map
             .values()
-            .filter(|s| now.saturating_sub(s.last_used_ms.load(Ordering::Relaxed)) > lease && s.batch.try_lock().is_ok())
+            .filter(|s| {
+                now.saturating_sub(s.last_used_ms.load(Ordering::Relaxed)) > lease
+                    && s.batch.try_lock().is_ok()
+            })
             .map(|s| s.id.clone())
             .collect();
         for id in &idle {
@@ -294,15 +360,31 @@ mod tests {
 
     #[test]
     fn sessions_being_built_count_against_max_sessions() {
-        let sessions = Arc::new(Sessions::new(Limits { max_sessions: 2, ..Limits::default() }));
-        let cost = osteodrill_sim::batch_cost("FeedControl", &osteodrill_sim::ModelConfig::default(), 1).expect("cost");
+        let sessions = Arc::new(Sessions::new(Limits {
+            max_sessions: 2,
+            ..Limits::default()
+        }));
+        let cost =
+            osteodrill_sim::batch_cost("FeedControl", &osteodrill_sim::ModelConfig::default(), 1)
+                .expect("cost");
         // Two CreateSessions admitted, neither built yet: a third is over the limit.
         let first = sessions.admit(&cost, 1).expect("first");
         let _second = sessions.admit(&cost, 1).expect("second");
         let third = sessions.admit(&cost, 1).expect_err("third");
-        assert!(matches!(third, ServiceError::ResourceExhausted { limit: "max_sessions", .. }), "{third:?}");
+        assert!(
+            matches!(
+                third,
+                ServiceError::ResourceExhausted {
+                    limit: "max_sessions",
+                    ..
+                }
+            ),
+            "{third:?}"
+        );
         // A build that failed gives its place back.
         drop(first);
-        sessions.admit(&cost, 1).expect("after a reservation is dropped");
+        sessions
+            .admit(&cost, 1)
+            .expect("after a reservation is dropped");
     }
 }

@@ -40,7 +40,10 @@ pub struct WireStatusLayer {
 impl<S> tower_layer::Layer<S> for WireStatusLayer {
     type Service = WireStatus<S>;
     fn layer(&self, inner: S) -> WireStatus<S> {
-        WireStatus { inner, max_request_bytes: self.max_request_bytes }
+        WireStatus {
+            inner,
+            max_request_bytes: self.max_request_bytes,
+        }
     }
 }
 
@@ -59,12 +62,22 @@ fn rewrite(code: i32, message: &str, max_request_bytes: usize) -> Option<(i32, S
     match code {
         OUT_OF_RANGE if message.starts_with("Error, decoded message length too large") => {
             // "...: found N bytes, the limit is: L bytes"
-            let found = message.split("found ").nth(1).and_then(|s| s.split(' ').next()).unwrap_or("?");
+            let found = message
+                .split("found ")
+                .nth(1)
+                .and_then(|s| s.split(' ').next())
+                .unwrap_or("?");
             Some((RESOURCE_EXHAUSTED, format!("max_request_bytes: the request is {found} bytes, the limit is {max_request_bytes}")))
         }
         // tonic-prost's decode errors and tonic's framing errors; the service's own INTERNAL
         // messages start with "internal error".
-        INTERNAL if !message.starts_with("internal error") => Some((INVALID_ARGUMENT, format!("request: not a valid protobuf message for this method ({})", truncate(message, 200)))),
+        INTERNAL if !message.starts_with("internal error") => Some((
+            INVALID_ARGUMENT,
+            format!(
+                "request: not a valid protobuf message for this method ({})",
+                truncate(message, 200)
+            ),
+        )),
         _ => None,
     }
 }
@@ -79,8 +92,17 @@ pub fn truncate(s: &str, max: usize) -> String {
 
 /// Rewrites the status in `headers` (response headers or trailers), if any.
 fn fix(headers: &mut HeaderMap, max_request_bytes: usize) {
-    let Some(code) = headers.get("grpc-status").and_then(|v| v.to_str().ok()).and_then(|s| s.parse::<i32>().ok()) else { return };
-    let message = headers.get("grpc-message").map(|v| percent_decode(v.as_bytes())).unwrap_or_default();
+    let Some(code) = headers
+        .get("grpc-status")
+        .and_then(|v| v.to_str().ok())
+        .and_then(|s| s.parse::<i32>().ok())
+    else {
+        return;
+    };
+    let message = headers
+        .get("grpc-message")
+        .map(|v| percent_decode(v.as_bytes()))
+        .unwrap_or_default();
     let (code, message, replaced) = match rewrite(code, &message, max_request_bytes) {
         Some((c, m)) => (c, m, true),
         None => (code, message, false),
@@ -89,11 +111,21 @@ fn fix(headers: &mut HeaderMap, max_request_bytes: usize) {
         headers.insert("grpc-status", HeaderValue::from(code));
         headers.remove("grpc-status-details-bin");
     }
-    if replaced || headers.get("grpc-message").is_some_and(|v| v.len() > MAX_MESSAGE_BYTES) {
+    if replaced
+        || headers
+            .get("grpc-message")
+            .is_some_and(|v| v.len() > MAX_MESSAGE_BYTES)
+    {
         let encoded = percent_encode(&truncate(&message, MAX_MESSAGE_BYTES / 3));
-        headers.insert("grpc-message", HeaderValue::from_str(&encoded).expect("percent-encoded text is a valid header value"));
+        headers.insert(
+            "grpc-message",
+            HeaderValue::from_str(&encoded).expect("percent-encoded text is a valid header value"),
+        );
     }
-    if headers.get("grpc-status-details-bin").is_some_and(|v| v.len() > MAX_DETAILS_BYTES) {
+    if headers
+        .get("grpc-status-details-bin")
+        .is_some_and(|v| v.len() > MAX_DETAILS_BYTES)
+    {
         headers.remove("grpc-status-details-bin");
     }
 }
@@ -116,7 +148,9 @@ fn percent_decode(b: &[u8]) -> String {
     let mut i = 0;
     while i < b.len() {
         if b[i] == b'%' && i + 2 < b.len() {
-            if let Ok(v) = u8::from_str_radix(std::str::from_utf8(&b[i + 1..i + 3]).unwrap_or("zz"), 16) {
+            if let Ok(v) =
+                u8::from_str_radix(std::str::from_utf8(&b[i + 1..i + 3]).unwrap_or("zz"), 16)
+            {
                 out.push(v);
                 i += 3;
                 continue;
@@ -144,14 +178,24 @@ where
     fn call(&mut self, req: http::Request<ReqBody>) -> Self::Future {
         let max = self.max_request_bytes;
         let ext = req.extensions();
-        let activity = ext.get::<Activity>().or_else(|| ext.get::<tonic::transport::server::TlsConnectInfo<Activity>>().map(|t| t.get_ref()));
+        let activity = ext.get::<Activity>().or_else(|| {
+            ext.get::<tonic::transport::server::TlsConnectInfo<Activity>>()
+                .map(|t| t.get_ref())
+        });
         let call = activity.map(Activity::begin);
         let fut = self.inner.call(req);
         Box::pin(async move {
             let resp = fut.await?;
             let (mut parts, body) = resp.into_parts();
             fix(&mut parts.headers, max);
-            Ok(http::Response::from_parts(parts, tonic::body::Body::new(Trailers { inner: body, max, _call: call })))
+            Ok(http::Response::from_parts(
+                parts,
+                tonic::body::Body::new(Trailers {
+                    inner: body,
+                    max,
+                    _call: call,
+                }),
+            ))
         })
     }
 }
@@ -170,7 +214,10 @@ impl Body for Trailers {
     type Data = Bytes;
     type Error = tonic::Status;
 
-    fn poll_frame(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Result<Frame<Bytes>, tonic::Status>>> {
+    fn poll_frame(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<Frame<Bytes>, tonic::Status>>> {
         let this = self.project();
         let max = *this.max;
         this.inner.poll_frame(cx).map(|f| {
@@ -203,13 +250,28 @@ mod tests {
     fn tonics_size_refusal_becomes_resource_exhausted_naming_the_limit() {
         let (code, msg) = rewrite(11, "Error, decoded message length too large: found 4194305 bytes, the limit is: 4194304 bytes", 4194304).unwrap();
         assert_eq!(code, 8);
-        assert_eq!(msg, "max_request_bytes: the request is 4194305 bytes, the limit is 4194304");
+        assert_eq!(
+            msg,
+            "max_request_bytes: the request is 4194305 bytes, the limit is 4194304"
+        );
     }
 
     #[test]
     fn decode_failures_become_invalid_argument_and_the_services_internal_errors_stay() {
-        assert_eq!(rewrite(13, "failed to decode Protobuf message: invalid wire type", 10).unwrap().0, 3);
-        assert_eq!(rewrite(13, "internal error: the simulation worker failed", 10), None);
+        assert_eq!(
+            rewrite(
+                13,
+                "failed to decode Protobuf message: invalid wire type",
+                10
+            )
+            .unwrap()
+            .0,
+            3
+        );
+        assert_eq!(
+            rewrite(13, "internal error: the simulation worker failed", 10),
+            None
+        );
         assert_eq!(rewrite(5, "session not found", 10), None);
     }
 
@@ -217,12 +279,18 @@ mod tests {
     fn long_messages_are_cut_and_round_trip_through_percent_encoding() {
         let mut h = HeaderMap::new();
         h.insert("grpc-status", HeaderValue::from(3));
-        h.insert("grpc-message", HeaderValue::from_str(&"é".repeat(5000).replace('é', "%C3%A9")).unwrap());
+        h.insert(
+            "grpc-message",
+            HeaderValue::from_str(&"é".repeat(5000).replace('é', "%C3%A9")).unwrap(),
+        );
         fix(&mut h, 10);
         let m = h.get("grpc-message").unwrap();
         assert!(m.len() <= MAX_MESSAGE_BYTES, "{}", m.len());
         let decoded = percent_decode(m.as_bytes());
-        assert!(decoded.ends_with('…') && decoded.starts_with("éé"), "{decoded:.20}");
+        assert!(
+            decoded.ends_with('…') && decoded.starts_with("éé"),
+            "{decoded:.20}"
+        );
         assert_eq!(truncate("abc", 10), "abc");
         assert_eq!(truncate("abcdefgh", 5), "ab…");
     }

@@ -36,9 +36,18 @@ impl Server {
             .spawn()
             .expect("starting osteodrill-server");
         let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-        let addr = line.trim().strip_prefix("osteodrill-server listening on ").unwrap_or_else(|| panic!("unexpected first line {line:?}")).to_string();
-        Server { child: Some(child), addr }
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let addr = line
+            .trim()
+            .strip_prefix("osteodrill-server listening on ")
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .to_string();
+        Server {
+            child: Some(child),
+            addr,
+        }
     }
 
     /// The server under test: an external one if OSTEODRILL_COMPLIANCE_ADDR is set.
@@ -77,18 +86,38 @@ impl Drop for Server {
     }
 }
 
-fn create(task: &str, num_envs: u32, seed: u64, mode: proto::AutoresetMode, config: &str) -> proto::CreateSessionRequest {
-    proto::CreateSessionRequest { protocol_version: 1, task: task.into(), num_envs, seed, autoreset_mode: mode as i32, config_toml: config.into() }
+fn create(
+    task: &str,
+    num_envs: u32,
+    seed: u64,
+    mode: proto::AutoresetMode,
+    config: &str,
+) -> proto::CreateSessionRequest {
+    proto::CreateSessionRequest {
+        protocol_version: 1,
+        task: task.into(),
+        num_envs,
+        seed,
+        autoreset_mode: mode as i32,
+        config_toml: config.into(),
+    }
 }
 
 fn f32_tensor(shape: Vec<u32>, values: &[f32]) -> proto::Tensor {
-    proto::Tensor { dtype: DataType::Float32 as i32, shape, data: values.iter().flat_map(|v| v.to_le_bytes()).collect() }
+    proto::Tensor {
+        dtype: DataType::Float32 as i32,
+        shape,
+        data: values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+    }
 }
 
 fn f32s(t: &Option<proto::Tensor>) -> Vec<f32> {
     let t = t.as_ref().expect("tensor");
     assert_eq!(t.dtype, DataType::Float32 as i32);
-    t.data.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect()
+    t.data
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+        .collect()
 }
 
 fn bools(t: &Option<proto::Tensor>) -> Vec<bool> {
@@ -100,48 +129,100 @@ fn bools(t: &Option<proto::Tensor>) -> Vec<bool> {
 fn info_f64(info: &std::collections::HashMap<String, proto::Tensor>, name: &str) -> Vec<f64> {
     let t = &info[name];
     assert_eq!(t.dtype, DataType::Float64 as i32, "{name}");
-    t.data.chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap())).collect()
+    t.data
+        .chunks_exact(8)
+        .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
+        .collect()
 }
 
 /// The FeedControl actions of the determinism tests: env-specific and time-varying.
 fn feed_actions(n: usize, t: usize) -> Vec<f32> {
-    (0..n).flat_map(|i| [-0.3 + 0.2 * ((i * 7 + t) as f32 * 0.01).sin(), 0.0]).collect()
+    (0..n)
+        .flat_map(|i| [-0.3 + 0.2 * ((i * 7 + t) as f32 * 0.01).sin(), 0.0])
+        .collect()
 }
 
 async fn session(c: &mut OsteodrillClient<Channel>, req: proto::CreateSessionRequest) -> String {
-    c.create_session(req).await.expect("create_session").into_inner().session_id
+    c.create_session(req)
+        .await
+        .expect("create_session")
+        .into_inner()
+        .session_id
 }
 
-async fn reset(c: &mut OsteodrillClient<Channel>, id: &str, base_seed: u64) -> proto::ResetResponse {
-    let req = proto::ResetRequest { session_id: id.into(), seeding: Some(proto::reset_request::Seeding::BaseSeed(base_seed)), reset_mask: vec![] };
+async fn reset(
+    c: &mut OsteodrillClient<Channel>,
+    id: &str,
+    base_seed: u64,
+) -> proto::ResetResponse {
+    let req = proto::ResetRequest {
+        session_id: id.into(),
+        seeding: Some(proto::reset_request::Seeding::BaseSeed(base_seed)),
+        reset_mask: vec![],
+    };
     c.reset(req).await.expect("reset").into_inner()
 }
 
-async fn step(c: &mut OsteodrillClient<Channel>, id: &str, shape: Vec<u32>, actions: &[f32]) -> Result<proto::StepResponse, tonic::Status> {
-    c.step(proto::StepRequest { session_id: id.into(), actions: Some(f32_tensor(shape, actions)) }).await.map(|r| r.into_inner())
+async fn step(
+    c: &mut OsteodrillClient<Channel>,
+    id: &str,
+    shape: Vec<u32>,
+    actions: &[f32],
+) -> Result<proto::StepResponse, tonic::Status> {
+    c.step(proto::StepRequest {
+        session_id: id.into(),
+        actions: Some(f32_tensor(shape, actions)),
+    })
+    .await
+    .map(|r| r.into_inner())
 }
 
 /// (obs, reward, depth) over `steps` FeedControl steps of a fresh session, through the wire.
-async fn feed_trajectory(c: &mut OsteodrillClient<Channel>, n: u32, seed: u64, steps: usize) -> Vec<(Vec<f32>, Vec<f32>, Vec<f64>)> {
-    let id = session(c, create("FeedControl", n, seed, proto::AutoresetMode::SameStep, "")).await;
+async fn feed_trajectory(
+    c: &mut OsteodrillClient<Channel>,
+    n: u32,
+    seed: u64,
+    steps: usize,
+) -> Vec<(Vec<f32>, Vec<f32>, Vec<f64>)> {
+    let id = session(
+        c,
+        create("FeedControl", n, seed, proto::AutoresetMode::SameStep, ""),
+    )
+    .await;
     reset(c, &id, seed).await;
     let mut out = Vec::new();
     for t in 0..steps {
-        let r = step(c, &id, vec![n, 2], &feed_actions(n as usize, t)).await.unwrap();
+        let r = step(c, &id, vec![n, 2], &feed_actions(n as usize, t))
+            .await
+            .unwrap();
         out.push((f32s(&r.obs), f32s(&r.reward), info_f64(&r.info, "depth_m")));
     }
     out
 }
 
 /// The same trajectory from the in-process batch.
-fn feed_trajectory_in_process(n: usize, seed: u64, steps: usize) -> Vec<(Vec<f32>, Vec<f32>, Vec<f64>)> {
-    let mut b = Batch::new(FeedControl::new(&PhysicsParams::default(), &FeedControlParams::default()), n, seed, AutoresetMode::SameStep).unwrap();
+fn feed_trajectory_in_process(
+    n: usize,
+    seed: u64,
+    steps: usize,
+) -> Vec<(Vec<f32>, Vec<f32>, Vec<f64>)> {
+    let mut b = Batch::new(
+        FeedControl::new(&PhysicsParams::default(), &FeedControlParams::default()),
+        n,
+        seed,
+        AutoresetMode::SameStep,
+    )
+    .unwrap();
     b.reset(Seeds::Base(seed), None).unwrap();
     (0..steps)
         .map(|t| {
             b.step(&feed_actions(n, t)).unwrap();
             let v = b.view();
-            (v.obs.to_vec(), v.reward.to_vec(), v.info.iter().map(|i| i.depth_m).collect())
+            (
+                v.obs.to_vec(),
+                v.reward.to_vec(),
+                v.info.iter().map(|i| i.depth_m).collect(),
+            )
         })
         .collect()
 }
@@ -150,8 +231,15 @@ fn feed_trajectory_in_process(n: usize, seed: u64, steps: usize) -> Vec<(Vec<f32
 fn assert_status(result: Result<impl std::fmt::Debug, tonic::Status>, code: Code, needle: &str) {
     let status = result.expect_err("the server accepted a bad request");
     assert_eq!(status.code(), code, "{status:?}");
-    let fields: Vec<String> = status.get_details_bad_request().map(|b| b.field_violations.into_iter().map(|v| v.field).collect()).unwrap_or_default();
-    assert!(status.message().contains(needle) || fields.iter().any(|f| f.contains(needle)), "{needle:?} not in {:?} / {fields:?}", status.message());
+    let fields: Vec<String> = status
+        .get_details_bad_request()
+        .map(|b| b.field_violations.into_iter().map(|v| v.field).collect())
+        .unwrap_or_default();
+    assert!(
+        status.message().contains(needle) || fields.iter().any(|f| f.contains(needle)),
+        "{needle:?} not in {:?} / {fields:?}",
+        status.message()
+    );
 }
 
 // ---------------------------------------------------------------- the suite
@@ -159,42 +247,102 @@ fn assert_status(result: Result<impl std::fmt::Debug, tonic::Status>, code: Code
 #[tokio::test]
 async fn server_info_lists_tasks_and_limits() {
     let server = Server::any();
-    let info = server.client().await.get_server_info(proto::GetServerInfoRequest {}).await.unwrap().into_inner();
+    let info = server
+        .client()
+        .await
+        .get_server_info(proto::GetServerInfoRequest {})
+        .await
+        .unwrap()
+        .into_inner();
     assert_eq!(info.protocol_version, 1);
-    assert!(info.tasks.contains(&"FeedControl".to_string()) && info.tasks.contains(&"Breakthrough".to_string()));
+    assert!(
+        info.tasks.contains(&"FeedControl".to_string())
+            && info.tasks.contains(&"Breakthrough".to_string())
+    );
     let limits = info.limits.unwrap();
-    assert!(limits.max_envs_per_session >= 1 && limits.max_sessions >= 1 && limits.session_lease_s > 0.0);
+    assert!(
+        limits.max_envs_per_session >= 1
+            && limits.max_sessions >= 1
+            && limits.session_lease_s > 0.0
+    );
 }
 
 #[tokio::test]
 async fn spec_describes_both_tasks() {
     let server = Server::any();
     let mut c = server.client().await;
-    let created = c.create_session(create("Breakthrough", 3, 0, proto::AutoresetMode::NextStep, "")).await.unwrap().into_inner();
+    let created = c
+        .create_session(create(
+            "Breakthrough",
+            3,
+            0,
+            proto::AutoresetMode::NextStep,
+            "",
+        ))
+        .await
+        .unwrap()
+        .into_inner();
     let spec = created.spec.unwrap();
-    let Some(proto::space::Kind::Box(obs)) = spec.observation.unwrap().kind else { panic!("observation is a Box") };
+    let Some(proto::space::Kind::Box(obs)) = spec.observation.unwrap().kind else {
+        panic!("observation is a Box")
+    };
     // Breakthrough-v2: the 10-cycle window of 5 signals over their full scales, then 21
     // remembered features; every element named.
     assert_eq!(spec.version, 2, "Breakthrough-v2");
     assert_eq!(obs.shape, vec![71]);
     assert_eq!((obs.low.len(), obs.fields.len()), (71, 71));
     let names: Vec<&str> = obs.fields.iter().map(|f| f.name.as_str()).collect();
-    assert_eq!(names[..5], ["window[0].thrust", "window[0].torque", "window[0].omega", "window[0].current", "window[0].depth"]);
-    assert_eq!((names[45], names[50], names[70]), ("window[9].thrust", "thrust_lp", "stopped"));
-    assert_eq!((obs.fields[0].unit.as_str(), obs.low[0], obs.high[0]), ("1", -0.1, 1.0), "thrust over its 500 N full scale");
-    let Some(proto::space::Kind::Discrete(act)) = spec.action.unwrap().kind else { panic!("action is Discrete") };
+    assert_eq!(
+        names[..5],
+        [
+            "window[0].thrust",
+            "window[0].torque",
+            "window[0].omega",
+            "window[0].current",
+            "window[0].depth"
+        ]
+    );
+    assert_eq!(
+        (names[45], names[50], names[70]),
+        ("window[9].thrust", "thrust_lp", "stopped")
+    );
+    assert_eq!(
+        (obs.fields[0].unit.as_str(), obs.low[0], obs.high[0]),
+        ("1", -0.1, 1.0),
+        "thrust over its 500 N full scale"
+    );
+    let Some(proto::space::Kind::Discrete(act)) = spec.action.unwrap().kind else {
+        panic!("action is Discrete")
+    };
     assert_eq!(act.n, 2);
-    assert!(spec.info_fields.iter().any(|f| f.name == "overshoot_m" && f.unit == "m" && f.dtype == DataType::Float64 as i32));
+    assert!(spec
+        .info_fields
+        .iter()
+        .any(|f| f.name == "overshoot_m" && f.unit == "m" && f.dtype == DataType::Float64 as i32));
     assert!(created.effective_config_toml.contains("[slave]"));
     // The spec of a task, without a session, with an override.
-    let q = proto::GetSpecRequest { target: Some(proto::get_spec_request::Target::Task(proto::TaskQuery { task: "FeedControl".into(), config_toml: "[feed_control]\ntime_limit_s = 5.0\n".into() })) };
+    let q = proto::GetSpecRequest {
+        target: Some(proto::get_spec_request::Target::Task(proto::TaskQuery {
+            task: "FeedControl".into(),
+            config_toml: "[feed_control]\ntime_limit_s = 5.0\n".into(),
+        })),
+    };
     let spec = c.get_spec(q).await.unwrap().into_inner().spec.unwrap();
     assert_eq!(spec.max_episode_steps, 500);
     assert_eq!(spec.version, 2, "FeedControl-v2");
-    let Some(proto::space::Kind::Box(obs)) = spec.observation.unwrap().kind else { panic!() };
+    let Some(proto::space::Kind::Box(obs)) = spec.observation.unwrap().kind else {
+        panic!()
+    };
     assert_eq!(obs.shape, vec![22]);
     assert_eq!(obs.high[8], 5.0, "time_s bound follows the time limit");
-    let by_id = c.get_spec(proto::GetSpecRequest { target: Some(proto::get_spec_request::Target::SessionId(created.session_id)) }).await.unwrap();
+    let by_id = c
+        .get_spec(proto::GetSpecRequest {
+            target: Some(proto::get_spec_request::Target::SessionId(
+                created.session_id,
+            )),
+        })
+        .await
+        .unwrap();
     assert_eq!(by_id.into_inner().spec.unwrap().task, "Breakthrough");
 }
 
@@ -203,13 +351,19 @@ async fn a_whole_episode_over_the_wire() {
     let server = Server::any();
     let mut c = server.client().await;
     let n = 4u32;
-    let id = session(&mut c, create("Breakthrough", n, 9, proto::AutoresetMode::SameStep, "")).await;
+    let id = session(
+        &mut c,
+        create("Breakthrough", n, 9, proto::AutoresetMode::SameStep, ""),
+    )
+    .await;
     let first = reset(&mut c, &id, 9).await;
     assert_eq!(first.obs.as_ref().unwrap().shape, vec![n, 71]);
     // Env i stops after 10·i steps; all stops before breakthrough: four false alarms.
     let mut ended = vec![false; n as usize];
     for t in 0..2000 {
-        let actions: Vec<f32> = (0..n as usize).map(|i| ((t >= 10 * i) as u8) as f32).collect();
+        let actions: Vec<f32> = (0..n as usize)
+            .map(|i| ((t >= 10 * i) as u8) as f32)
+            .collect();
         let r = step(&mut c, &id, vec![n], &actions).await.unwrap();
         let (term, fmask) = (bools(&r.terminated), bools(&r.final_mask));
         let rewards = f32s(&r.reward);
@@ -226,9 +380,17 @@ async fn a_whole_episode_over_the_wire() {
         }
     }
     assert!(ended.iter().all(|&e| e), "{ended:?}");
-    c.close_session(proto::CloseSessionRequest { session_id: id.clone() }).await.unwrap();
+    c.close_session(proto::CloseSessionRequest {
+        session_id: id.clone(),
+    })
+    .await
+    .unwrap();
     // The id is quoted cut to its first characters (a request's values are never echoed in full).
-    assert_status(step(&mut c, &id, vec![n], &[0.0; 4]).await, Code::NotFound, &id[..8]);
+    assert_status(
+        step(&mut c, &id, vec![n], &[0.0; 4]).await,
+        Code::NotFound,
+        &id[..8],
+    );
 }
 
 #[tokio::test]
@@ -248,7 +410,11 @@ async fn a_one_env_session_is_env_0_of_a_large_one_bit_for_bit() {
     let one = feed_trajectory(&mut c, 1, 21, 150).await;
     let many = feed_trajectory(&mut c, 128, 21, 150).await;
     for (t, (a, b)) in one.iter().zip(&many).enumerate() {
-        assert_eq!((&a.0[..], a.1[0], a.2[0]), (&b.0[..a.0.len()], b.1[0], b.2[0]), "step {t}");
+        assert_eq!(
+            (&a.0[..], a.1[0], a.2[0]),
+            (&b.0[..a.0.len()], b.1[0], b.2[0]),
+            "step {t}"
+        );
     }
 }
 
@@ -257,16 +423,33 @@ async fn stream_equals_unary() {
     let server = Server::any();
     let mut c = server.client().await;
     let (n, steps) = (5u32, 100usize);
-    let id = session(&mut c, create("FeedControl", n, 3, proto::AutoresetMode::SameStep, "")).await;
+    let id = session(
+        &mut c,
+        create("FeedControl", n, 3, proto::AutoresetMode::SameStep, ""),
+    )
+    .await;
     reset(&mut c, &id, 3).await;
-    let requests: Vec<proto::StepRequest> = (0..steps).map(|t| proto::StepRequest { session_id: id.clone(), actions: Some(f32_tensor(vec![n, 2], &feed_actions(n as usize, t))) }).collect();
-    let mut stream = c.step_stream(tokio_stream::iter(requests)).await.unwrap().into_inner();
+    let requests: Vec<proto::StepRequest> = (0..steps)
+        .map(|t| proto::StepRequest {
+            session_id: id.clone(),
+            actions: Some(f32_tensor(vec![n, 2], &feed_actions(n as usize, t))),
+        })
+        .collect();
+    let mut stream = c
+        .step_stream(tokio_stream::iter(requests))
+        .await
+        .unwrap()
+        .into_inner();
     let mut streamed = Vec::new();
     while let Some(r) = stream.message().await.unwrap() {
         streamed.push(f32s(&r.obs));
     }
     assert_eq!(streamed.len(), steps);
-    let unary: Vec<Vec<f32>> = feed_trajectory(&mut c, n, 3, steps).await.into_iter().map(|t| t.0).collect();
+    let unary: Vec<Vec<f32>> = feed_trajectory(&mut c, n, 3, steps)
+        .await
+        .into_iter()
+        .map(|t| t.0)
+        .collect();
     assert_eq!(streamed, unary);
 }
 
@@ -275,53 +458,220 @@ async fn bad_input_gets_a_specific_status_and_others_are_still_served() {
     let server = Server::any();
     let mut c = server.client().await;
     // A healthy session stepping between every bad request.
-    let good = session(&mut c, create("FeedControl", 2, 0, proto::AutoresetMode::SameStep, "")).await;
+    let good = session(
+        &mut c,
+        create("FeedControl", 2, 0, proto::AutoresetMode::SameStep, ""),
+    )
+    .await;
     reset(&mut c, &good, 0).await;
     let mut t = 0;
     let mut healthy = |c: &mut OsteodrillClient<Channel>| {
         t += 1;
         let (good, t) = (good.clone(), t);
         let mut c = c.clone();
-        async move { step(&mut c, &good, vec![2, 2], &feed_actions(2, t)).await.expect("the healthy session still steps") }
+        async move {
+            step(&mut c, &good, vec![2, 2], &feed_actions(2, t))
+                .await
+                .expect("the healthy session still steps")
+        }
     };
 
-    let id = session(&mut c, create("FeedControl", 3, 0, proto::AutoresetMode::SameStep, "")).await;
-    assert_status(step(&mut c, &id, vec![3, 2], &[0.0; 6]).await, Code::FailedPrecondition, "before its first reset");
+    let id = session(
+        &mut c,
+        create("FeedControl", 3, 0, proto::AutoresetMode::SameStep, ""),
+    )
+    .await;
+    assert_status(
+        step(&mut c, &id, vec![3, 2], &[0.0; 6]).await,
+        Code::FailedPrecondition,
+        "before its first reset",
+    );
     healthy(&mut c).await;
     reset(&mut c, &id, 0).await;
-    assert_status(step(&mut c, &id, vec![2, 2], &[0.0; 4]).await, Code::InvalidArgument, "actions");
-    assert_status(step(&mut c, &id, vec![3, 3], &[0.0; 9]).await, Code::InvalidArgument, "shape");
-    let f64_actions = proto::Tensor { dtype: DataType::Float64 as i32, shape: vec![3, 2], data: vec![0; 48] };
-    assert_status(c.step(proto::StepRequest { session_id: id.clone(), actions: Some(f64_actions) }).await, Code::InvalidArgument, "DATA_TYPE_FLOAT32");
-    assert_status(step(&mut c, &id, vec![3, 2], &[0.0, 0.0, f32::NAN, 0.0, 0.0, 0.0]).await, Code::InvalidArgument, "not finite");
-    assert_status(step(&mut c, &id, vec![3, 2], &[0.0, 0.0, 0.0, f32::INFINITY, 0.0, 0.0]).await, Code::InvalidArgument, "actions");
-    assert_status(c.step(proto::StepRequest { session_id: id.clone(), actions: None }).await, Code::InvalidArgument, "actions");
+    assert_status(
+        step(&mut c, &id, vec![2, 2], &[0.0; 4]).await,
+        Code::InvalidArgument,
+        "actions",
+    );
+    assert_status(
+        step(&mut c, &id, vec![3, 3], &[0.0; 9]).await,
+        Code::InvalidArgument,
+        "shape",
+    );
+    let f64_actions = proto::Tensor {
+        dtype: DataType::Float64 as i32,
+        shape: vec![3, 2],
+        data: vec![0; 48],
+    };
+    assert_status(
+        c.step(proto::StepRequest {
+            session_id: id.clone(),
+            actions: Some(f64_actions),
+        })
+        .await,
+        Code::InvalidArgument,
+        "DATA_TYPE_FLOAT32",
+    );
+    assert_status(
+        step(
+            &mut c,
+            &id,
+            vec![3, 2],
+            &[0.0, 0.0, f32::NAN, 0.0, 0.0, 0.0],
+        )
+        .await,
+        Code::InvalidArgument,
+        "not finite",
+    );
+    assert_status(
+        step(
+            &mut c,
+            &id,
+            vec![3, 2],
+            &[0.0, 0.0, 0.0, f32::INFINITY, 0.0, 0.0],
+        )
+        .await,
+        Code::InvalidArgument,
+        "actions",
+    );
+    assert_status(
+        c.step(proto::StepRequest {
+            session_id: id.clone(),
+            actions: None,
+        })
+        .await,
+        Code::InvalidArgument,
+        "actions",
+    );
     healthy(&mut c).await;
-    let bt = session(&mut c, create("Breakthrough", 1, 0, proto::AutoresetMode::SameStep, "")).await;
+    let bt = session(
+        &mut c,
+        create("Breakthrough", 1, 0, proto::AutoresetMode::SameStep, ""),
+    )
+    .await;
     reset(&mut c, &bt, 0).await;
-    assert_status(step(&mut c, &bt, vec![1], &[0.5]).await, Code::InvalidArgument, "discrete");
+    assert_status(
+        step(&mut c, &bt, vec![1], &[0.5]).await,
+        Code::InvalidArgument,
+        "discrete",
+    );
 
-    assert_status(c.create_session(create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "[slave]\ncurrent_limit = 3.0\n")).await, Code::InvalidArgument, "current_limit");
-    assert_status(c.create_session(create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "[slave]\ncurrent_limit_a = -3.0\n")).await, Code::InvalidArgument, "slave.current_limit_a");
-    assert_status(c.create_session(create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "[slave\n")).await, Code::InvalidArgument, "config_toml");
-    assert_status(c.create_session(create("Drilling", 1, 0, proto::AutoresetMode::SameStep, "")).await, Code::InvalidArgument, "task");
-    assert_status(c.create_session(create("FeedControl", 0, 0, proto::AutoresetMode::SameStep, "")).await, Code::InvalidArgument, "num_envs");
-    assert_status(c.create_session(create("FeedControl", 1_000_000, 0, proto::AutoresetMode::SameStep, "")).await, Code::InvalidArgument, "num_envs");
+    assert_status(
+        c.create_session(create(
+            "FeedControl",
+            1,
+            0,
+            proto::AutoresetMode::SameStep,
+            "[slave]\ncurrent_limit = 3.0\n",
+        ))
+        .await,
+        Code::InvalidArgument,
+        "current_limit",
+    );
+    assert_status(
+        c.create_session(create(
+            "FeedControl",
+            1,
+            0,
+            proto::AutoresetMode::SameStep,
+            "[slave]\ncurrent_limit_a = -3.0\n",
+        ))
+        .await,
+        Code::InvalidArgument,
+        "slave.current_limit_a",
+    );
+    assert_status(
+        c.create_session(create(
+            "FeedControl",
+            1,
+            0,
+            proto::AutoresetMode::SameStep,
+            "[slave\n",
+        ))
+        .await,
+        Code::InvalidArgument,
+        "config_toml",
+    );
+    assert_status(
+        c.create_session(create("Drilling", 1, 0, proto::AutoresetMode::SameStep, ""))
+            .await,
+        Code::InvalidArgument,
+        "task",
+    );
+    assert_status(
+        c.create_session(create(
+            "FeedControl",
+            0,
+            0,
+            proto::AutoresetMode::SameStep,
+            "",
+        ))
+        .await,
+        Code::InvalidArgument,
+        "num_envs",
+    );
+    assert_status(
+        c.create_session(create(
+            "FeedControl",
+            1_000_000,
+            0,
+            proto::AutoresetMode::SameStep,
+            "",
+        ))
+        .await,
+        Code::InvalidArgument,
+        "num_envs",
+    );
     let mut wrong_version = create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "");
     wrong_version.protocol_version = 2;
-    assert_status(c.create_session(wrong_version.clone()).await, Code::FailedPrecondition, "upgrade osteodrill-server");
+    assert_status(
+        c.create_session(wrong_version.clone()).await,
+        Code::FailedPrecondition,
+        "upgrade osteodrill-server",
+    );
     wrong_version.protocol_version = 0;
-    assert_status(c.create_session(wrong_version).await, Code::InvalidArgument, "protocol_version");
+    assert_status(
+        c.create_session(wrong_version).await,
+        Code::InvalidArgument,
+        "protocol_version",
+    );
     healthy(&mut c).await;
 
-    assert_status(step(&mut c, "0123456789abcdef", vec![1, 2], &[0.0; 2]).await, Code::NotFound, "not found");
-    let mask = proto::ResetRequest { session_id: id.clone(), seeding: None, reset_mask: vec![true] };
+    assert_status(
+        step(&mut c, "0123456789abcdef", vec![1, 2], &[0.0; 2]).await,
+        Code::NotFound,
+        "not found",
+    );
+    let mask = proto::ResetRequest {
+        session_id: id.clone(),
+        seeding: None,
+        reset_mask: vec![true],
+    };
     assert_status(c.reset(mask).await, Code::InvalidArgument, "reset_mask");
-    let seeds = proto::ResetRequest { session_id: id.clone(), seeding: Some(proto::reset_request::Seeding::Seeds(proto::SeedList { values: vec![1, 2] })), reset_mask: vec![] };
+    let seeds = proto::ResetRequest {
+        session_id: id.clone(),
+        seeding: Some(proto::reset_request::Seeding::Seeds(proto::SeedList {
+            values: vec![1, 2],
+        })),
+        reset_mask: vec![],
+    };
     assert_status(c.reset(seeds).await, Code::InvalidArgument, "seeds");
-    c.close_session(proto::CloseSessionRequest { session_id: id.clone() }).await.unwrap();
-    assert_status(step(&mut c, &id, vec![3, 2], &[0.0; 6]).await, Code::NotFound, "not found");
-    assert_status(c.close_session(proto::CloseSessionRequest { session_id: id }).await, Code::NotFound, "not found");
+    c.close_session(proto::CloseSessionRequest {
+        session_id: id.clone(),
+    })
+    .await
+    .unwrap();
+    assert_status(
+        step(&mut c, &id, vec![3, 2], &[0.0; 6]).await,
+        Code::NotFound,
+        "not found",
+    );
+    assert_status(
+        c.close_session(proto::CloseSessionRequest { session_id: id })
+            .await,
+        Code::NotFound,
+        "not found",
+    );
     healthy(&mut c).await;
 }
 
@@ -329,7 +679,11 @@ async fn bad_input_gets_a_specific_status_and_others_are_still_served() {
 async fn disabled_autoreset_refuses_ended_envs_until_reset() {
     let server = Server::any();
     let mut c = server.client().await;
-    let id = session(&mut c, create("Breakthrough", 1, 0, proto::AutoresetMode::Disabled, "")).await;
+    let id = session(
+        &mut c,
+        create("Breakthrough", 1, 0, proto::AutoresetMode::Disabled, ""),
+    )
+    .await;
     reset(&mut c, &id, 0).await;
     loop {
         let r = step(&mut c, &id, vec![1], &[1.0]).await.unwrap();
@@ -337,8 +691,20 @@ async fn disabled_autoreset_refuses_ended_envs_until_reset() {
             break;
         }
     }
-    assert_status(step(&mut c, &id, vec![1], &[0.0]).await, Code::FailedPrecondition, "reset");
-    let r = c.reset(proto::ResetRequest { session_id: id.clone(), seeding: None, reset_mask: vec![true] }).await.unwrap().into_inner();
+    assert_status(
+        step(&mut c, &id, vec![1], &[0.0]).await,
+        Code::FailedPrecondition,
+        "reset",
+    );
+    let r = c
+        .reset(proto::ResetRequest {
+            session_id: id.clone(),
+            seeding: None,
+            reset_mask: vec![true],
+        })
+        .await
+        .unwrap()
+        .into_inner();
     assert_eq!(r.episode.unwrap().data, 1u64.to_le_bytes());
     step(&mut c, &id, vec![1], &[0.0]).await.unwrap();
 }
@@ -349,11 +715,17 @@ async fn concurrent_clients_and_sessions() {
     let mut handles = Vec::new();
     for k in 0..4u64 {
         let mut c = server.client().await;
-        handles.push(tokio::spawn(async move { (k, feed_trajectory(&mut c, 3, 100 + k, 80).await) }));
+        handles.push(tokio::spawn(async move {
+            (k, feed_trajectory(&mut c, 3, 100 + k, 80).await)
+        }));
     }
     for h in handles {
         let (k, wire) = h.await.unwrap();
-        assert_eq!(wire, feed_trajectory_in_process(3, 100 + k, 80), "client {k}");
+        assert_eq!(
+            wire,
+            feed_trajectory_in_process(3, 100 + k, 80),
+            "client {k}"
+        );
     }
 }
 
@@ -362,7 +734,11 @@ async fn two_clients_stepping_one_session_are_served_in_turn() {
     let server = Server::any();
     let mut c = server.client().await;
     let n = 2u32;
-    let id = session(&mut c, create("FeedControl", n, 5, proto::AutoresetMode::SameStep, "")).await;
+    let id = session(
+        &mut c,
+        create("FeedControl", n, 5, proto::AutoresetMode::SameStep, ""),
+    )
+    .await;
     reset(&mut c, &id, 5).await;
     // Constant actions, so the order between the clients does not matter; what matters is
     // that every step is applied exactly once, whole.
@@ -380,7 +756,13 @@ async fn two_clients_stepping_one_session_are_served_in_turn() {
         t.await.unwrap();
     }
     let last = step(&mut c, &id, vec![n, 2], &action).await.unwrap();
-    let mut b = Batch::new(FeedControl::new(&PhysicsParams::default(), &FeedControlParams::default()), n as usize, 5, AutoresetMode::SameStep).unwrap();
+    let mut b = Batch::new(
+        FeedControl::new(&PhysicsParams::default(), &FeedControlParams::default()),
+        n as usize,
+        5,
+        AutoresetMode::SameStep,
+    )
+    .unwrap();
     b.reset(Seeds::Base(5), None).unwrap();
     for _ in 0..121 {
         b.step(&action).unwrap();
@@ -391,32 +773,80 @@ async fn two_clients_stepping_one_session_are_served_in_turn() {
 #[tokio::test]
 async fn health_reports_serving_and_reflection_lists_the_service() {
     let server = Server::any();
-    let channel = Channel::from_shared(format!("http://{}", server.addr)).unwrap().connect().await.unwrap();
+    let channel = Channel::from_shared(format!("http://{}", server.addr))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
     let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
-    let status = health.check(tonic_health::pb::HealthCheckRequest { service: "osteodrill.v1.Osteodrill".into() }).await.unwrap().into_inner();
-    assert_eq!(status.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+    let status = health
+        .check(tonic_health::pb::HealthCheckRequest {
+            service: "osteodrill.v1.Osteodrill".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(
+        status.status,
+        tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+    );
 
-    use tonic_reflection::pb::v1::{server_reflection_client::ServerReflectionClient, server_reflection_request::MessageRequest, server_reflection_response::MessageResponse, ServerReflectionRequest};
+    use tonic_reflection::pb::v1::{
+        server_reflection_client::ServerReflectionClient,
+        server_reflection_request::MessageRequest, server_reflection_response::MessageResponse,
+        ServerReflectionRequest,
+    };
     let mut refl = ServerReflectionClient::new(channel.clone());
-    let req = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
-    let mut resp = refl.server_reflection_info(tokio_stream::iter(vec![req])).await.unwrap().into_inner();
-    let Some(MessageResponse::ListServicesResponse(list)) = resp.message().await.unwrap().unwrap().message_response else { panic!("no service list") };
+    let req = ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(MessageRequest::ListServices(String::new())),
+    };
+    let mut resp = refl
+        .server_reflection_info(tokio_stream::iter(vec![req]))
+        .await
+        .unwrap()
+        .into_inner();
+    let Some(MessageResponse::ListServicesResponse(list)) =
+        resp.message().await.unwrap().unwrap().message_response
+    else {
+        panic!("no service list")
+    };
     let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
-    assert!(names.contains(&"osteodrill.v1.Osteodrill".to_string()) && names.contains(&"grpc.health.v1.Health".to_string()), "{names:?}");
+    assert!(
+        names.contains(&"osteodrill.v1.Osteodrill".to_string())
+            && names.contains(&"grpc.health.v1.Health".to_string()),
+        "{names:?}"
+    );
 
     use tonic_reflection::pb::v1alpha as alpha;
     let mut refl = alpha::server_reflection_client::ServerReflectionClient::new(channel);
-    let req = alpha::ServerReflectionRequest { host: String::new(), message_request: Some(alpha::server_reflection_request::MessageRequest::FileContainingSymbol("osteodrill.v1.Osteodrill".into())) };
-    let mut resp = refl.server_reflection_info(tokio_stream::iter(vec![req])).await.unwrap().into_inner();
+    let req = alpha::ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(
+            alpha::server_reflection_request::MessageRequest::FileContainingSymbol(
+                "osteodrill.v1.Osteodrill".into(),
+            ),
+        ),
+    };
+    let mut resp = refl
+        .server_reflection_info(tokio_stream::iter(vec![req]))
+        .await
+        .unwrap()
+        .into_inner();
     let got = resp.message().await.unwrap().unwrap().message_response;
-    assert!(matches!(got, Some(alpha::server_reflection_response::MessageResponse::FileDescriptorResponse(f)) if !f.file_descriptor_proto.is_empty()));
+    assert!(
+        matches!(got, Some(alpha::server_reflection_response::MessageResponse::FileDescriptorResponse(f)) if !f.file_descriptor_proto.is_empty())
+    );
 }
 
 // ------------------------------------------------- tests that start their own server
 
 #[tokio::test]
 async fn same_results_with_one_and_two_threads() {
-    let (one, two) = (Server::start(&["--threads", "1"]), Server::start(&["--threads", "2"]));
+    let (one, two) = (
+        Server::start(&["--threads", "1"]),
+        Server::start(&["--threads", "2"]),
+    );
     let a = feed_trajectory(&mut one.client().await, 9, 77, 150).await;
     let b = feed_trajectory(&mut two.client().await, 9, 77, 150).await;
     assert_eq!(a, b);
@@ -424,46 +854,123 @@ async fn same_results_with_one_and_two_threads() {
 
 #[tokio::test]
 async fn inline_and_pooled_steps_are_the_same_bits() {
-    let (inline, pooled) = (Server::start(&["--inline-step-work", "65536"]), Server::start(&["--inline-step-work", "0"]));
+    let (inline, pooled) = (
+        Server::start(&["--inline-step-work", "65536"]),
+        Server::start(&["--inline-step-work", "0"]),
+    );
     let (mut a, mut b) = (inline.client().await, pooled.client().await);
     for n in [1, 9] {
-        assert_eq!(feed_trajectory(&mut a, n, 3, 120).await, feed_trajectory(&mut b, n, 3, 120).await, "{n} envs");
+        assert_eq!(
+            feed_trajectory(&mut a, n, 3, 120).await,
+            feed_trajectory(&mut b, n, 3, 120).await,
+            "{n} envs"
+        );
     }
     // Past a chunk's work a step would be held on an I/O thread too long to stop in time.
-    let refused = Command::new(env!("CARGO_BIN_EXE_osteodrill-server")).args(["serve", "--inline-step-work", "65537"]).output().unwrap();
-    assert!(!refused.status.success() && String::from_utf8_lossy(&refused.stderr).contains("--inline-step-work"));
+    let refused = Command::new(env!("CARGO_BIN_EXE_osteodrill-server"))
+        .args(["serve", "--inline-step-work", "65537"])
+        .output()
+        .unwrap();
+    assert!(
+        !refused.status.success()
+            && String::from_utf8_lossy(&refused.stderr).contains("--inline-step-work")
+    );
 }
 
 #[tokio::test]
 async fn limits_are_resource_exhausted_naming_the_limit() {
-    let server = Server::start(&["--max-sessions", "2", "--max-total-envs", "10", "--max-request-bytes", "2000"]);
+    let server = Server::start(&[
+        "--max-sessions",
+        "2",
+        "--max-total-envs",
+        "10",
+        "--max-request-bytes",
+        "2000",
+    ]);
     let mut c = server.client().await;
-    let a = session(&mut c, create("FeedControl", 6, 0, proto::AutoresetMode::SameStep, "")).await;
-    assert_status(c.create_session(create("FeedControl", 6, 0, proto::AutoresetMode::SameStep, "")).await, Code::ResourceExhausted, "max_total_envs");
-    let _b = session(&mut c, create("FeedControl", 4, 0, proto::AutoresetMode::SameStep, "")).await;
-    assert_status(c.create_session(create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "")).await, Code::ResourceExhausted, "max_sessions");
+    let a = session(
+        &mut c,
+        create("FeedControl", 6, 0, proto::AutoresetMode::SameStep, ""),
+    )
+    .await;
+    assert_status(
+        c.create_session(create(
+            "FeedControl",
+            6,
+            0,
+            proto::AutoresetMode::SameStep,
+            "",
+        ))
+        .await,
+        Code::ResourceExhausted,
+        "max_total_envs",
+    );
+    let _b = session(
+        &mut c,
+        create("FeedControl", 4, 0, proto::AutoresetMode::SameStep, ""),
+    )
+    .await;
+    assert_status(
+        c.create_session(create(
+            "FeedControl",
+            1,
+            0,
+            proto::AutoresetMode::SameStep,
+            "",
+        ))
+        .await,
+        Code::ResourceExhausted,
+        "max_sessions",
+    );
     // An oversize request: 6 envs × 2 actions is 48 bytes; 600 floats of padding is not.
     reset(&mut c, &a, 0).await;
-    let big = proto::StepRequest { session_id: a.clone(), actions: Some(f32_tensor(vec![6, 100], &[0.0; 600])) };
-    assert_status(c.step(big).await, Code::ResourceExhausted, "max_request_bytes");
+    let big = proto::StepRequest {
+        session_id: a.clone(),
+        actions: Some(f32_tensor(vec![6, 100], &[0.0; 600])),
+    };
+    assert_status(
+        c.step(big).await,
+        Code::ResourceExhausted,
+        "max_request_bytes",
+    );
     // Closing frees room.
-    c.close_session(proto::CloseSessionRequest { session_id: a }).await.unwrap();
-    session(&mut c, create("FeedControl", 6, 0, proto::AutoresetMode::SameStep, "")).await;
+    c.close_session(proto::CloseSessionRequest { session_id: a })
+        .await
+        .unwrap();
+    session(
+        &mut c,
+        create("FeedControl", 6, 0, proto::AutoresetMode::SameStep, ""),
+    )
+    .await;
 }
 
 #[tokio::test]
 async fn idle_sessions_are_reaped_after_the_lease() {
     let server = Server::start(&["--lease-s", "0.3"]);
     let mut c = server.client().await;
-    let busy = session(&mut c, create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "")).await;
-    let idle = session(&mut c, create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, "")).await;
+    let busy = session(
+        &mut c,
+        create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, ""),
+    )
+    .await;
+    let idle = session(
+        &mut c,
+        create("FeedControl", 1, 0, proto::AutoresetMode::SameStep, ""),
+    )
+    .await;
     reset(&mut c, &busy, 0).await;
     for t in 0..30 {
         // Used every 50 ms: never idle for the 0.3 s lease.
-        step(&mut c, &busy, vec![1, 2], &feed_actions(1, t)).await.unwrap();
+        step(&mut c, &busy, vec![1, 2], &feed_actions(1, t))
+            .await
+            .unwrap();
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    assert_status(step(&mut c, &idle, vec![1, 2], &[0.0; 2]).await, Code::NotFound, "not found");
+    assert_status(
+        step(&mut c, &idle, vec![1, 2], &[0.0; 2]).await,
+        Code::NotFound,
+        "not found",
+    );
     step(&mut c, &busy, vec![1, 2], &[0.0; 2]).await.unwrap();
 }
 
@@ -471,17 +978,30 @@ async fn idle_sessions_are_reaped_after_the_lease() {
 async fn shutdown_while_a_client_is_stepping() {
     let mut server = Server::start(&[]);
     let mut c = server.client().await;
-    let id = session(&mut c, create("FeedControl", 64, 0, proto::AutoresetMode::SameStep, "")).await;
+    let id = session(
+        &mut c,
+        create("FeedControl", 64, 0, proto::AutoresetMode::SameStep, ""),
+    )
+    .await;
     reset(&mut c, &id, 0).await;
     let (tx, rx) = tokio::sync::mpsc::channel(4);
-    let mut stream = c.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
-    let request = proto::StepRequest { session_id: id.clone(), actions: Some(f32_tensor(vec![64, 2], &feed_actions(64, 0))) };
+    let mut stream = c
+        .step_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .unwrap()
+        .into_inner();
+    let request = proto::StepRequest {
+        session_id: id.clone(),
+        actions: Some(f32_tensor(vec![64, 2], &feed_actions(64, 0))),
+    };
     // A lock-step loop; the server is told to stop partway through.
     let mut served = 0;
     let mut outcome = None;
     for k in 0..10_000 {
         if k == 20 {
-            let status = tokio::task::spawn_blocking(move || server.terminate()).await.unwrap();
+            let status = tokio::task::spawn_blocking(move || server.terminate())
+                .await
+                .unwrap();
             assert!(status.success(), "server exit status {status}");
             break;
         }
@@ -498,9 +1018,17 @@ async fn shutdown_while_a_client_is_stepping() {
     assert_eq!(served, 20);
     // After the server is gone the stream ends promptly: UNAVAILABLE from the server or a
     // closed connection, never a hang.
-    let end = tokio::time::timeout(Duration::from_secs(5), stream.message()).await.expect("the stream ended");
+    let end = tokio::time::timeout(Duration::from_secs(5), stream.message())
+        .await
+        .expect("the stream ended");
     match (outcome, end) {
-        (Some(s), _) | (None, Err(s)) => assert!(matches!(s.code(), Code::Unavailable | Code::Unknown | Code::Cancelled), "{s:?}"),
+        (Some(s), _) | (None, Err(s)) => assert!(
+            matches!(
+                s.code(),
+                Code::Unavailable | Code::Unknown | Code::Cancelled
+            ),
+            "{s:?}"
+        ),
         (None, Ok(None)) => {}
         (None, Ok(Some(_))) => panic!("a step was served after shutdown"),
     }

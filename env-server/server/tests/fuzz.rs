@@ -8,7 +8,13 @@ use osteodrill_sim::{make_batch, AutoresetMode, ConfigError, ModelConfig, Seeds}
 use proptest::prelude::*;
 
 fn config_cases() -> ProptestConfig {
-    ProptestConfig { cases: std::env::var("PROPTEST_CASES").ok().and_then(|c| c.parse().ok()).unwrap_or(300), ..ProptestConfig::default() }
+    ProptestConfig {
+        cases: std::env::var("PROPTEST_CASES")
+            .ok()
+            .and_then(|c| c.parse().ok())
+            .unwrap_or(300),
+        ..ProptestConfig::default()
+    }
 }
 
 proptest! {

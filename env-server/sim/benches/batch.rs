@@ -11,7 +11,12 @@ use osteodrill_sim::{AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfi
 fn warm<T: Task>(task: T, n: usize, action: &[f32]) -> (Batch<T>, Vec<f32>) {
     let mut batch = Batch::new(task, n, 0, AutoresetMode::SameStep).unwrap();
     batch.reset(Seeds::Base(0), None).unwrap();
-    let actions: Vec<f32> = action.iter().copied().cycle().take(n * action.len()).collect();
+    let actions: Vec<f32> = action
+        .iter()
+        .copied()
+        .cycle()
+        .take(n * action.len())
+        .collect();
     // Warm up past the first episode starts so resets are counted at their natural rate.
     for _ in 0..20 {
         batch.step(&actions).unwrap();
@@ -25,16 +30,27 @@ fn bench_task<T: Task>(c: &mut Criterion, name: &str, task: impl Fn() -> T, acti
     for &n in &[1usize, 64, 1024, 16384] {
         let (mut batch, actions) = warm(task(), n, action);
         group.throughput(Throughput::Elements(n as u64));
-        group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| b.iter(|| batch.step(&actions).unwrap()));
+        group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| batch.step(&actions).unwrap())
+        });
     }
     // Parallel efficiency: the same 1024 envs on 1 thread and on every core.
-    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
     for threads in [1, cores] {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         let t = task();
         let (mut batch, actions) = pool.install(move || warm(t, 1024, action));
         group.throughput(Throughput::Elements(1024));
-        group.bench_with_input(BenchmarkId::new("1024_envs_threads", threads), &threads, |b, _| b.iter(|| pool.install(|| batch.step(&actions).unwrap())));
+        group.bench_with_input(
+            BenchmarkId::new("1024_envs_threads", threads),
+            &threads,
+            |b, _| b.iter(|| pool.install(|| batch.step(&actions).unwrap())),
+        );
     }
     group.finish();
 }
@@ -42,8 +58,18 @@ fn bench_task<T: Task>(c: &mut Criterion, name: &str, task: impl Fn() -> T, acti
 fn batch_step(c: &mut Criterion) {
     let cfg = ModelConfig::default();
     // Feed at 2 mm/s (a = −0.2 of 5 mm/s) and 1000 rpm (a ≈ 0: 0.105 rad of 0.21).
-    bench_task(c, "feed_control_step", || FeedControl::new(&cfg.physics(), &cfg.feed_control), &[-0.2, -0.003]);
-    bench_task(c, "breakthrough_step", || Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), &[0.0]);
+    bench_task(
+        c,
+        "feed_control_step",
+        || FeedControl::new(&cfg.physics(), &cfg.feed_control),
+        &[-0.2, -0.003],
+    );
+    bench_task(
+        c,
+        "breakthrough_step",
+        || Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector),
+        &[0.0],
+    );
 }
 
 criterion_group!(benches, batch_step);

@@ -18,7 +18,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{cut, ConfigError};
 use crate::physics::params::{
-    BoneParams, CuttingParams, DrillBitParams, FeedParams, FingerParams, HandParams, HapticParams, MasterParams, PhysicsParams, SensorParams, SlaveMotorParams, ThermalParams, TimingParams,
+    BoneParams, CuttingParams, DrillBitParams, FeedParams, FingerParams, HandParams, HapticParams,
+    MasterParams, PhysicsParams, SensorParams, SlaveMotorParams, ThermalParams, TimingParams,
 };
 use crate::tasks::breakthrough::BreakthroughParams;
 use crate::tasks::detector::DetectorParams;
@@ -52,7 +53,8 @@ pub struct ModelConfig {
 impl ModelConfig {
     /// Parses a TOML document (any subset of the tables) over the defaults and validates it.
     pub fn from_toml(doc: &str) -> Result<Self, ConfigError> {
-        let cfg: ModelConfig = toml::from_str(doc).map_err(|e| parse_error(doc, e.message(), e.span()))?;
+        let cfg: ModelConfig =
+            toml::from_str(doc).map_err(|e| parse_error(doc, e.message(), e.span()))?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -75,8 +77,37 @@ impl ModelConfig {
     /// here, keeps the file layout, the error messages and the echoed configuration as they are.
     pub fn physics(&self) -> PhysicsParams {
         // Destructured in full so that a new table must be sorted here into physics or not.
-        let ModelConfig { timing, slave, master, haptic, bit, cutting, feed, hand, finger, sensors, thermal, bone, feed_control: _, breakthrough: _, detector: _ } = *self;
-        PhysicsParams { timing, slave, master, haptic, bit, cutting, feed, hand, finger, sensors, thermal, bone }
+        let ModelConfig {
+            timing,
+            slave,
+            master,
+            haptic,
+            bit,
+            cutting,
+            feed,
+            hand,
+            finger,
+            sensors,
+            thermal,
+            bone,
+            feed_control: _,
+            breakthrough: _,
+            detector: _,
+        } = *self;
+        PhysicsParams {
+            timing,
+            slave,
+            master,
+            haptic,
+            bit,
+            cutting,
+            feed,
+            hand,
+            finger,
+            sensors,
+            thermal,
+            bone,
+        }
     }
 }
 
@@ -90,8 +121,16 @@ fn key_at(doc: &str, at: usize) -> Option<String> {
     let at = at.min(doc.len());
     let line_start = doc[..at].rfind('\n').map_or(0, |i| i + 1);
     let line = doc[line_start..].lines().next().unwrap_or("");
-    let key = line.split_once('=').map(|(k, _)| k.trim().trim_matches('"').to_string()).filter(|k| !k.is_empty() && !k.starts_with('['))?;
-    let table = doc[..line_start].lines().rev().map(str::trim).find(|l| l.starts_with('[') && l.ends_with(']')).map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+    let key = line
+        .split_once('=')
+        .map(|(k, _)| k.trim().trim_matches('"').to_string())
+        .filter(|k| !k.is_empty() && !k.starts_with('['))?;
+    let table = doc[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('[') && l.ends_with(']'))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
     Some(match table {
         Some(t) if !t.is_empty() => format!("{t}.{key}"),
         _ => key,
@@ -100,7 +139,11 @@ fn key_at(doc: &str, at: usize) -> Option<String> {
 
 /// A TOML error as a [`ConfigError::Parse`] naming the dotted key and quoting its line.
 fn parse_error(doc: &str, message: &str, span: Option<std::ops::Range<usize>>) -> ConfigError {
-    let message = if message.trim().is_empty() { "not a valid value" } else { message.trim() };
+    let message = if message.trim().is_empty() {
+        "not a valid value"
+    } else {
+        message.trim()
+    };
     match span {
         Some(s) => {
             let start = s.start.min(doc.len());
@@ -108,9 +151,19 @@ fn parse_error(doc: &str, message: &str, span: Option<std::ops::Range<usize>>) -
             let line_start = doc[..start].rfind('\n').map_or(0, |i| i + 1);
             let line = doc[line_start..].lines().next().unwrap_or("").trim();
             let field = key_at(doc, start).unwrap_or_else(|| "config_toml".to_string());
-            ConfigError::Parse { field, message: format!("{} (at line {line_no}: `{}`)", cut(message, 300), cut(line, MAX_QUOTE_BYTES)) }
+            ConfigError::Parse {
+                field,
+                message: format!(
+                    "{} (at line {line_no}: `{}`)",
+                    cut(message, 300),
+                    cut(line, MAX_QUOTE_BYTES)
+                ),
+            }
         }
-        None => ConfigError::Parse { field: "config_toml".to_string(), message: cut(message, 300) },
+        None => ConfigError::Parse {
+            field: "config_toml".to_string(),
+            message: cut(message, 300),
+        },
     }
 }
 
@@ -126,7 +179,9 @@ mod tests {
 
     #[test]
     fn partial_toml_overrides_one_field() {
-        let cfg = ModelConfig::from_toml("[slave]\ncurrent_limit_a = 8.0\n[bone]\nsite = \"pedicle\"\n").unwrap();
+        let cfg =
+            ModelConfig::from_toml("[slave]\ncurrent_limit_a = 8.0\n[bone]\nsite = \"pedicle\"\n")
+                .unwrap();
         assert_eq!(cfg.slave.current_limit_a, 8.0);
         assert_eq!(cfg.bone.site, Site::Pedicle);
         assert_eq!(cfg.slave.torque_constant_nm_per_a, 0.135);
@@ -135,7 +190,10 @@ mod tests {
     #[test]
     fn out_of_range_names_the_field() {
         let err = ModelConfig::from_toml("[slave]\ncurrent_limit_a = -1.0\n").unwrap_err();
-        assert!(matches!(&err, ConfigError::OutOfRange { field, .. } if field == "slave.current_limit_a"), "{err}");
+        assert!(
+            matches!(&err, ConfigError::OutOfRange { field, .. } if field == "slave.current_limit_a"),
+            "{err}"
+        );
         let err = ModelConfig::from_toml("[hand]\nforce_n = [90.0, 60.0]\n").unwrap_err();
         assert!(err.to_string().contains("hand.force_n"), "{err}");
     }
@@ -145,35 +203,70 @@ mod tests {
         let err = ModelConfig::from_toml("[slave]\ncurrent_limit = 8.0\n").unwrap_err();
         let msg = err.to_string();
         assert!(msg.contains("current_limit"), "{msg}");
-        assert!(matches!(&err, ConfigError::Parse { field, .. } if field == "slave.current_limit"), "{err}");
+        assert!(
+            matches!(&err, ConfigError::Parse { field, .. } if field == "slave.current_limit"),
+            "{err}"
+        );
     }
 
     #[test]
     fn a_wrong_type_or_an_empty_value_names_the_dotted_key() {
         let err = ModelConfig::from_toml("[slave]\ncurrent_limit_a = \"ten\"\n").unwrap_err();
-        assert!(matches!(&err, ConfigError::Parse { field, .. } if field == "slave.current_limit_a"), "{err}");
+        assert!(
+            matches!(&err, ConfigError::Parse { field, .. } if field == "slave.current_limit_a"),
+            "{err}"
+        );
         assert!(err.to_string().contains("line 2"), "{err}");
         let err = ModelConfig::from_toml("[bone]\nsite = \n").unwrap_err();
-        assert!(matches!(&err, ConfigError::Parse { field, message } if field == "bone.site" && !message.is_empty()), "{err}");
+        assert!(
+            matches!(&err, ConfigError::Parse { field, message } if field == "bone.site" && !message.is_empty()),
+            "{err}"
+        );
     }
 
     #[test]
     fn a_huge_value_is_not_quoted_back_in_full() {
         let doc = format!("[bone]\nsite = \"{}\"\n", "x".repeat(3 << 20));
         let msg = ModelConfig::from_toml(&doc).unwrap_err().to_string();
-        assert!(msg.len() < 1000 && msg.starts_with("bone.site"), "{} bytes: {:.200}", msg.len(), msg);
+        assert!(
+            msg.len() < 1000 && msg.starts_with("bone.site"),
+            "{} bytes: {:.200}",
+            msg.len(),
+            msg
+        );
     }
 
     #[test]
     fn nan_is_out_of_range() {
         let mut cfg = ModelConfig::default();
         cfg.thermal.heat_fraction = f64::NAN;
-        assert!(cfg.validate().unwrap_err().to_string().contains("thermal.heat_fraction"));
+        assert!(cfg
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("thermal.heat_fraction"));
     }
 
     #[test]
     fn timing_must_nest() {
         let err = ModelConfig::from_toml("[timing]\nhaptic_period_s = 0.00105\n").unwrap_err();
         assert!(err.to_string().contains("timing.haptic_period_s"), "{err}");
+    }
+
+    #[test]
+    fn an_error_names_its_field_once_and_its_reason_not_at_all() {
+        for (doc, field) in [
+            (
+                "[timing]\nhaptic_period_s = 0.00105\n",
+                "timing.haptic_period_s",
+            ),
+            ("[slave]\ncurrent_limit_a = -1.0\n", "slave.current_limit_a"),
+            ("[bone]\nsite = 3\n", "bone.site"),
+        ] {
+            let err = ModelConfig::from_toml(doc).unwrap_err();
+            assert_eq!(err.field(), field);
+            assert_eq!(err.to_string().matches(field).count(), 1, "{err}");
+            assert!(!err.reason().contains(field), "{}", err.reason());
+        }
     }
 }

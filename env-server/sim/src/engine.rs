@@ -24,12 +24,28 @@ use crate::tasks::task::{episode_rng, step_lane, Env, EnvSpec, Space, StepInfo, 
 pub const TASKS: [&str; 2] = ["FeedControl", "Breakthrough"];
 
 /// A batch of the named task. Validates `config` first.
-pub fn make_batch(task: &str, config: &ModelConfig, num_envs: usize, seed: u64, mode: AutoresetMode) -> Result<Box<dyn AnyBatch>, SimError> {
+pub fn make_batch(
+    task: &str,
+    config: &ModelConfig,
+    num_envs: usize,
+    seed: u64,
+    mode: AutoresetMode,
+) -> Result<Box<dyn AnyBatch>, SimError> {
     config.validate()?;
     let physics = config.physics();
     Ok(match task {
-        "FeedControl" => Box::new(Batch::new(FeedControl::new(&physics, &config.feed_control), num_envs, seed, mode)?),
-        "Breakthrough" => Box::new(Batch::new(Breakthrough::new(&physics, &config.breakthrough, &config.detector), num_envs, seed, mode)?),
+        "FeedControl" => Box::new(Batch::new(
+            FeedControl::new(&physics, &config.feed_control),
+            num_envs,
+            seed,
+            mode,
+        )?),
+        "Breakthrough" => Box::new(Batch::new(
+            Breakthrough::new(&physics, &config.breakthrough, &config.detector),
+            num_envs,
+            seed,
+            mode,
+        )?),
         other => return Err(SimError::UnknownTask(crate::error::cut(other, 64))),
     })
 }
@@ -50,24 +66,44 @@ pub struct BatchCost {
 }
 
 /// The [`BatchCost`] of `num_envs` envs of `task` under `config` (validated first).
-pub fn batch_cost(task: &str, config: &ModelConfig, num_envs: usize) -> Result<BatchCost, SimError> {
+pub fn batch_cost(
+    task: &str,
+    config: &ModelConfig,
+    num_envs: usize,
+) -> Result<BatchCost, SimError> {
     config.validate()?;
     let physics = config.physics();
     let (obs_len, env_bytes) = match task {
-        "FeedControl" => (FeedControl::new(&physics, &config.feed_control).spec().observation.flat_len(), std::mem::size_of::<<FeedControl as Task>::Env>()),
-        "Breakthrough" => {
-            (Breakthrough::new(&physics, &config.breakthrough, &config.detector).spec().observation.flat_len(), std::mem::size_of::<<Breakthrough as Task>::Env>())
-        }
+        "FeedControl" => (
+            FeedControl::new(&physics, &config.feed_control)
+                .spec()
+                .observation
+                .flat_len(),
+            std::mem::size_of::<<FeedControl as Task>::Env>(),
+        ),
+        "Breakthrough" => (
+            Breakthrough::new(&physics, &config.breakthrough, &config.detector)
+                .spec()
+                .observation
+                .flat_len(),
+            std::mem::size_of::<<Breakthrough as Task>::Env>(),
+        ),
         other => return Err(SimError::UnknownTask(crate::error::cut(other, 64))),
     };
     // Both tasks hold felt profiles (boxed, 400 cells of f64: 3.2 KB each; Breakthrough two).
     const FELT_BYTES: usize = 2 * 400 * 8;
-    let bone = 2 * crate::physics::bone::Bone::profile_bytes(crate::physics::bone::Bone::max_cells(&config.bone));
+    let bone = 2 * crate::physics::bone::Bone::profile_bytes(
+        crate::physics::bone::Bone::max_cells(&config.bone),
+    );
     // Outputs: observations and final observations (f32), reward, flags, info, episode index.
     let outputs = 2 * obs_len * 4 + 4 + 4 + std::mem::size_of::<StepInfo>() + 8;
     let per_env = env_bytes + FELT_BYTES + bone + outputs + std::mem::size_of::<Slot<()>>();
     let inner = physics.timing.cycles_per_decision() as u64 * physics.timing.substeps() as u64;
-    Ok(BatchCost { bytes: per_env.saturating_mul(num_envs), inner_steps_per_env_step: inner, step_work: inner.saturating_mul(num_envs as u64) })
+    Ok(BatchCost {
+        bytes: per_env.saturating_mul(num_envs),
+        inner_steps_per_env_step: inner,
+        step_work: inner.saturating_mul(num_envs as u64),
+    })
 }
 
 /// What happens to an env whose episode ended (Gymnasium's `AutoresetMode`).
@@ -125,16 +161,16 @@ impl<E: Env> Slot<E> {
 pub struct BatchView<'a> {
     /// [num_envs × obs_len] observations.
     pub obs: &'a [f32],
-    /// [num_envs] rewards of the last step.
+    /// \[num_envs\] rewards of the last step.
     pub reward: &'a [f32],
     pub terminated: &'a [bool],
     pub truncated: &'a [bool],
     /// [num_envs × obs_len] terminal observations (same-step autoreset), valid where `final_mask`.
     pub final_obs: &'a [f32],
     pub final_mask: &'a [bool],
-    /// [num_envs] ground truth of the last step.
+    /// \[num_envs\] ground truth of the last step.
     pub info: &'a [StepInfo],
-    /// [num_envs] episode index k of each env's current episode.
+    /// \[num_envs\] episode index k of each env's current episode.
     pub episode: &'a [u64],
 }
 
@@ -177,7 +213,12 @@ impl<T: Task> Batch<T> {
             Space::Box { .. } => None,
         };
         let slots = (0..num_envs)
-            .map(|i| Slot { env: task.make_env(), seed: seed.wrapping_add(i as u64), next_episode: 0, status: Status::Fresh })
+            .map(|i| Slot {
+                env: task.make_env(),
+                seed: seed.wrapping_add(i as u64),
+                next_episode: 0,
+                status: Status::Fresh,
+            })
             .collect();
         Ok(Self {
             task,
@@ -226,41 +267,60 @@ impl<T: Task> Batch<T> {
         let n = self.slots.len();
         if let Some(m) = mask {
             if m.len() != n {
-                return Err(SimError::Shape { field: "reset_mask", expected: n, got: m.len() });
+                return Err(SimError::Shape {
+                    field: "reset_mask",
+                    expected: n,
+                    got: m.len(),
+                });
             }
         }
         if let Seeds::PerEnv(s) = seeds {
             if s.len() != n {
-                return Err(SimError::Shape { field: "seeds", expected: n, got: s.len() });
+                return Err(SimError::Shape {
+                    field: "seeds",
+                    expected: n,
+                    got: s.len(),
+                });
             }
         }
         let obs_len = self.obs_len;
-        (&mut self.slots, self.obs.par_chunks_mut(obs_len), &mut self.reward, &mut self.terminated, &mut self.truncated, &mut self.final_mask, &mut self.info, &mut self.episode)
+        (
+            &mut self.slots,
+            self.obs.par_chunks_mut(obs_len),
+            &mut self.reward,
+            &mut self.terminated,
+            &mut self.truncated,
+            &mut self.final_mask,
+            &mut self.info,
+            &mut self.episode,
+        )
             .into_par_iter()
             .with_min_len(MIN_ENVS_PER_TASK)
             .enumerate()
-            .for_each(|(i, (slot, obs, reward, term, trunc, fmask, info, episode))| {
-                if mask.is_some_and(|m| !m[i]) {
-                    return;
-                }
-                match seeds {
-                    Seeds::Continue => {}
-                    Seeds::Base(s) => {
-                        slot.seed = s.wrapping_add(i as u64);
-                        slot.next_episode = 0;
+            .for_each(
+                |(i, (slot, obs, reward, term, trunc, fmask, info, episode))| {
+                    if mask.is_some_and(|m| !m[i]) {
+                        return;
                     }
-                    Seeds::PerEnv(s) => {
-                        slot.seed = s[i];
-                        slot.next_episode = 0;
+                    match seeds {
+                        Seeds::Continue => {}
+                        Seeds::Base(s) => {
+                            slot.seed = s.wrapping_add(i as u64);
+                            slot.next_episode = 0;
+                        }
+                        Seeds::PerEnv(s) => {
+                            slot.seed = s[i];
+                            slot.next_episode = 0;
+                        }
                     }
-                }
-                *episode = slot.next_episode;
-                *info = slot.start_episode(obs);
-                *reward = 0.0;
-                *term = false;
-                *trunc = false;
-                *fmask = false;
-            });
+                    *episode = slot.next_episode;
+                    *info = slot.start_episode(obs);
+                    *reward = 0.0;
+                    *term = false;
+                    *trunc = false;
+                    *fmask = false;
+                },
+            );
         Ok(())
     }
 
@@ -294,9 +354,27 @@ impl<T: Task> Batch<T> {
         )
             .into_par_iter()
             .with_min_len(MIN_ENVS_PER_TASK.div_ceil(LANES))
-            .for_each(|(slots, actions, obs, final_obs, reward, term, trunc, fmask, info, episode)| {
-                step_lane_of_slots(mode, obs_len, act_len, slots, actions, Outs { obs, final_obs, reward, term, trunc, fmask, info, episode })
-            });
+            .for_each(
+                |(slots, actions, obs, final_obs, reward, term, trunc, fmask, info, episode)| {
+                    step_lane_of_slots(
+                        mode,
+                        obs_len,
+                        act_len,
+                        slots,
+                        actions,
+                        Outs {
+                            obs,
+                            final_obs,
+                            reward,
+                            term,
+                            trunc,
+                            fmask,
+                            info,
+                            episode,
+                        },
+                    )
+                },
+            );
     }
 
     /// [`Batch::step_range`] on the calling thread alone, touching no rayon pool (not even
@@ -316,7 +394,14 @@ impl<T: Task> Batch<T> {
                 info: &mut self.info[a..b],
                 episode: &mut self.episode[a..b],
             };
-            step_lane_of_slots(mode, obs_len, act_len, &mut self.slots[a..b], &actions[a * act_len..b * act_len], outs);
+            step_lane_of_slots(
+                mode,
+                obs_len,
+                act_len,
+                &mut self.slots[a..b],
+                &actions[a * act_len..b * act_len],
+                outs,
+            );
         }
     }
 
@@ -325,19 +410,29 @@ impl<T: Task> Batch<T> {
     pub fn validate_step(&self, actions: &[f32]) -> Result<(), SimError> {
         let n = self.slots.len();
         if actions.len() != n * self.act_len {
-            return Err(SimError::Shape { field: "actions", expected: n * self.act_len, got: actions.len() });
+            return Err(SimError::Shape {
+                field: "actions",
+                expected: n * self.act_len,
+                got: actions.len(),
+            });
         }
         for (env, slot) in self.slots.iter().enumerate() {
             match slot.status {
                 Status::Fresh => return Err(SimError::NotReset { env }),
-                Status::Ended if self.mode == AutoresetMode::Disabled => return Err(SimError::EpisodeEnded { env }),
+                Status::Ended if self.mode == AutoresetMode::Disabled => {
+                    return Err(SimError::EpisodeEnded { env })
+                }
                 _ => {}
             }
         }
         for (i, &a) in actions.iter().enumerate() {
             let (env, index) = (i / self.act_len, i % self.act_len);
             if !a.is_finite() {
-                return Err(SimError::NonFiniteAction { env, index, value: a });
+                return Err(SimError::NonFiniteAction {
+                    env,
+                    index,
+                    value: a,
+                });
             }
             if let Some(n) = self.discrete {
                 if a < 0.0 || a >= n as f32 || a.fract() != 0.0 {
@@ -364,8 +459,24 @@ struct Outs<'a> {
 /// Steps up to [`LANES`] consecutive envs (`slots`, with their `actions`): a full lane of
 /// running envs together ([`step_lane`]), otherwise one by one; an env that ended in
 /// next-step mode restarts instead, and a same-step autoreset restarts at once.
-fn step_lane_of_slots<E: Env>(mode: AutoresetMode, obs_len: usize, act_len: usize, slots: &mut [Slot<E>], actions: &[f32], out: Outs<'_>) {
-    let Outs { obs, final_obs, reward, term, trunc, fmask, info, episode } = out;
+fn step_lane_of_slots<E: Env>(
+    mode: AutoresetMode,
+    obs_len: usize,
+    act_len: usize,
+    slots: &mut [Slot<E>],
+    actions: &[f32],
+    out: Outs<'_>,
+) {
+    let Outs {
+        obs,
+        final_obs,
+        reward,
+        term,
+        trunc,
+        fmask,
+        info,
+        episode,
+    } = out;
     // An env that ended in next-step mode restarts instead of stepping.
     let mut steps = [false; LANES];
     for (l, slot) in slots.iter_mut().enumerate() {
@@ -389,7 +500,12 @@ fn step_lane_of_slots<E: Env>(mode: AutoresetMode, obs_len: usize, act_len: usiz
         }
         // A short lane (the end of the range) or one with an env restarted: one by one.
         _ => {
-            for (l, ((slot, action), obs)) in slots.iter_mut().zip(actions.chunks_exact(act_len)).zip(obs.chunks_exact_mut(obs_len)).enumerate() {
+            for (l, ((slot, action), obs)) in slots
+                .iter_mut()
+                .zip(actions.chunks_exact(act_len))
+                .zip(obs.chunks_exact_mut(obs_len))
+                .enumerate()
+            {
                 if steps[l] {
                     stepped[l] = Some(slot.env.step(action, obs));
                 }
@@ -398,7 +514,10 @@ fn step_lane_of_slots<E: Env>(mode: AutoresetMode, obs_len: usize, act_len: usiz
     }
     for (l, (slot, t)) in slots.iter_mut().zip(stepped).enumerate() {
         let Some(t) = t else { continue };
-        let (obs, final_obs) = (&mut obs[l * obs_len..(l + 1) * obs_len], &mut final_obs[l * obs_len..(l + 1) * obs_len]);
+        let (obs, final_obs) = (
+            &mut obs[l * obs_len..(l + 1) * obs_len],
+            &mut final_obs[l * obs_len..(l + 1) * obs_len],
+        );
         (reward[l], term[l], trunc[l], info[l]) = (t.reward, t.terminated, t.truncated, t.info);
         if t.terminated || t.truncated {
             if mode == AutoresetMode::SameStep {

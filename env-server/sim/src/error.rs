@@ -24,6 +24,30 @@ pub enum ConfigError {
     Parse { field: String, message: String },
 }
 
+impl ConfigError {
+    /// The dotted TOML path of the field the error is about (`slave.current_limit_a`).
+    pub fn field(&self) -> &str {
+        match self {
+            ConfigError::OutOfRange { field, .. }
+            | ConfigError::Invalid { field, .. }
+            | ConfigError::Parse { field, .. } => field,
+        }
+    }
+
+    /// What is wrong with the field, without naming it: for a caller that shows the field
+    /// separately (the server's `field: reason` statuses), so that the field is named once.
+    /// The `Display` form is the field followed by this.
+    pub fn reason(&self) -> String {
+        match self {
+            ConfigError::OutOfRange {
+                value, min, max, ..
+            } => format!("{value} is out of range [{min}, {max}]"),
+            ConfigError::Invalid { reason, .. } => reason.clone(),
+            ConfigError::Parse { message, .. } => message.clone(),
+        }
+    }
+}
+
 /// A request to the batch engine that cannot be carried out. Nothing has been changed when
 /// one of these is returned: the engine validates the whole request before it steps anything.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -39,8 +63,14 @@ pub enum SimError {
         got: usize,
     },
     #[error("actions[{env}][{index}] = {value} is not finite")]
-    NonFiniteAction { env: usize, index: usize, value: f32 },
-    #[error("actions[{env}] = {value} is not a valid discrete action (expected an integer in 0..{n})")]
+    NonFiniteAction {
+        env: usize,
+        index: usize,
+        value: f32,
+    },
+    #[error(
+        "actions[{env}] = {value} is not a valid discrete action (expected an integer in 0..{n})"
+    )]
     InvalidDiscreteAction { env: usize, value: f32, n: u32 },
     #[error("env {env} is stepped before its first reset")]
     NotReset { env: usize },

@@ -31,7 +31,9 @@ pub mod tasks;
 pub mod validation;
 
 pub use config::ModelConfig;
-pub use engine::{batch_cost, make_batch, AnyBatch, AutoresetMode, Batch, BatchCost, BatchView, Seeds, TASKS};
+pub use engine::{
+    batch_cost, make_batch, AnyBatch, AutoresetMode, Batch, BatchCost, BatchView, Seeds, TASKS,
+};
 pub use error::{ConfigError, SimError};
 pub use physics::params::PhysicsParams;
 pub use tasks::breakthrough::Breakthrough;

@@ -72,13 +72,21 @@ fn run(config: &ModelConfig, duration_s: f64, input: impl Fn(f64) -> RigInput) -
 /// §IV(i): zero external torque, master position varied ([`idle_trigger_rad`]).
 /// ω_s follows K1·θm and Tm follows K_velocity·ω_s.
 pub fn paper_idle(config: &ModelConfig) -> Vec<CycleSample> {
-    run(config, IDLE_DURATION_S, |t| RigInput { trigger: idle_trigger_rad(t), feed: 0.0, load_torque_nm: 0.0 })
+    run(config, IDLE_DURATION_S, |t| RigInput {
+        trigger: idle_trigger_rad(t),
+        feed: 0.0,
+        load_torque_nm: 0.0,
+    })
 }
 
 /// §IV(ii): master position constant, external torque varied ([`load_torque_nm`]).
 /// Tm follows K_torque·T_ext; ω_s dips under each load change and recovers.
 pub fn paper_load(config: &ModelConfig) -> Vec<CycleSample> {
-    run(config, LOAD_DURATION_S, |t| RigInput { trigger: LOAD_TRIGGER_RAD, feed: 0.0, load_torque_nm: load_torque_nm(t) })
+    run(config, LOAD_DURATION_S, |t| RigInput {
+        trigger: LOAD_TRIGGER_RAD,
+        feed: 0.0,
+        load_torque_nm: load_torque_nm(t),
+    })
 }
 
 /// Spindle speed of the `drill` scenario, rad/s (1000 rpm).
@@ -102,11 +110,19 @@ pub fn drill(config: &ModelConfig, seed: u64) -> DrillRun {
 
 /// [`drill`] at another spindle speed (rad/s) and feed speed (m/s).
 pub fn drill_at(config: &ModelConfig, seed: u64, speed_rad_s: f64, feed_m_s: f64) -> DrillRun {
-    drill_to(config, seed, speed_rad_s, feed_m_s, |b| (b.completion_depth_m() + 5e-3).min(b.critical_depth_m()))
+    drill_to(config, seed, speed_rad_s, feed_m_s, |b| {
+        (b.completion_depth_m() + 5e-3).min(b.critical_depth_m())
+    })
 }
 
 /// [`drill_at`] until the apex reaches `end(&bone)`, m.
-pub fn drill_to(config: &ModelConfig, seed: u64, speed_rad_s: f64, feed_m_s: f64, end: impl Fn(&Bone) -> f64) -> DrillRun {
+pub fn drill_to(
+    config: &ModelConfig,
+    seed: u64,
+    speed_rad_s: f64,
+    feed_m_s: f64,
+    end: impl Fn(&Bone) -> f64,
+) -> DrillRun {
     let mut cfg = config.physics();
     cfg.master.mode = MasterMode::Position;
     cfg.feed.mode = FeedMode::FeedRate;
@@ -115,9 +131,15 @@ pub fn drill_to(config: &ModelConfig, seed: u64, speed_rad_s: f64, feed_m_s: f64
     bone.generate(&cfg.bone, &cfg.bit, &mut rng);
     let mut rig = Rig::new(&cfg);
     let end = end(&bone);
-    let input = RigInput { trigger: speed_rad_s / cfg.slave.speed_ref_gain, feed: feed_m_s, load_torque_nm: 0.0 };
+    let input = RigInput {
+        trigger: speed_rad_s / cfg.slave.speed_ref_gain,
+        feed: feed_m_s,
+        load_torque_nm: 0.0,
+    };
     // Long enough for the whole path at the commanded feed, with room for stalls.
-    let max_cycles = ((end - cfg.feed.start_depth_m) / feed_m_s * 3.0 / cfg.timing.haptic_period_s) as usize + 1000;
+    let max_cycles = ((end - cfg.feed.start_depth_m) / feed_m_s * 3.0 / cfg.timing.haptic_period_s)
+        as usize
+        + 1000;
     let mut samples = Vec::with_capacity(max_cycles.min(200_000));
     while rig.last().depth_m < end && samples.len() < max_cycles {
         samples.push(*rig.step_cycle(&bone, &input, &mut rng));

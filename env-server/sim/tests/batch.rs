@@ -4,7 +4,10 @@
 use osteodrill_sim::tasks::breakthrough::BreakthroughParams;
 use osteodrill_sim::tasks::detector::DetectorParams;
 use osteodrill_sim::tasks::feed_control::FeedControlParams;
-use osteodrill_sim::{AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfig, PhysicsParams, Seeds, SimError, Space, Task};
+use osteodrill_sim::{
+    AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfig, PhysicsParams, Seeds, SimError,
+    Space, Task,
+};
 use sha2::{Digest, Sha256};
 
 /// A deterministic action for env `i` at step `t` (varied, so that envs differ).
@@ -18,7 +21,12 @@ fn feed_actions(n: usize, t: usize, first_env: usize) -> Vec<f32> {
 }
 
 /// Everything a batch returned over `steps` steps, as bytes.
-fn trajectory<T: Task>(batch: &mut Batch<T>, steps: usize, first_env: usize, actions: impl Fn(usize, usize, usize) -> Vec<f32>) -> Vec<u8> {
+fn trajectory<T: Task>(
+    batch: &mut Batch<T>,
+    steps: usize,
+    first_env: usize,
+    actions: impl Fn(usize, usize, usize) -> Vec<f32>,
+) -> Vec<u8> {
     let mut out = Vec::new();
     let record = |out: &mut Vec<u8>, b: &Batch<T>| {
         let v = b.view();
@@ -26,32 +34,67 @@ fn trajectory<T: Task>(batch: &mut Batch<T>, steps: usize, first_env: usize, act
         out.extend(v.reward.iter().flat_map(|x| x.to_le_bytes()));
         out.extend(v.terminated.iter().map(|&x| x as u8));
         out.extend(v.truncated.iter().map(|&x| x as u8));
-        out.extend(v.info.iter().flat_map(|i| [i.depth_m.to_le_bytes(), i.thrust_n.to_le_bytes(), i.temperature_c.to_le_bytes()].concat()));
+        out.extend(v.info.iter().flat_map(|i| {
+            [
+                i.depth_m.to_le_bytes(),
+                i.thrust_n.to_le_bytes(),
+                i.temperature_c.to_le_bytes(),
+            ]
+            .concat()
+        }));
     };
     record(&mut out, batch);
     for t in 0..steps {
-        batch.step(&actions(batch.num_envs(), t, first_env)).unwrap();
+        batch
+            .step(&actions(batch.num_envs(), t, first_env))
+            .unwrap();
         record(&mut out, batch);
     }
     out
 }
 
 fn feed_run(n: usize, seed: u64, threads: usize, steps: usize) -> Vec<u8> {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
     pool.install(|| {
-        let mut b = Batch::new(FeedControl::new(&PhysicsParams::default(), &FeedControlParams::default()), n, seed, AutoresetMode::SameStep).unwrap();
+        let mut b = Batch::new(
+            FeedControl::new(&PhysicsParams::default(), &FeedControlParams::default()),
+            n,
+            seed,
+            AutoresetMode::SameStep,
+        )
+        .unwrap();
         b.reset(Seeds::Base(seed), None).unwrap();
         trajectory(&mut b, steps, seed as usize, feed_actions)
     })
 }
 
 fn breakthrough_run(n: usize, seed: u64, threads: usize, steps: usize) -> Vec<u8> {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
     pool.install(|| {
-        let mut b = Batch::new(Breakthrough::new(&PhysicsParams::default(), &BreakthroughParams::default(), &DetectorParams::default()), n, seed, AutoresetMode::NextStep).unwrap();
+        let mut b = Batch::new(
+            Breakthrough::new(
+                &PhysicsParams::default(),
+                &BreakthroughParams::default(),
+                &DetectorParams::default(),
+            ),
+            n,
+            seed,
+            AutoresetMode::NextStep,
+        )
+        .unwrap();
         b.reset(Seeds::Base(seed), None).unwrap();
         // Env i stops at step 300 + 50·i: some false alarms, some late stops.
-        trajectory(&mut b, steps, seed as usize, |n, t, first| (0..n).map(|i| ((t >= 300 + 50 * (first + i)) as u8) as f32).collect())
+        trajectory(&mut b, steps, seed as usize, |n, t, first| {
+            (0..n)
+                .map(|i| ((t >= 300 + 50 * (first + i)) as u8) as f32)
+                .collect()
+        })
     })
 }
 
@@ -72,7 +115,13 @@ fn bit_identical_across_batch_splits() {
     let steps = 120;
     let cfg = ModelConfig::default();
     let run = |n: usize, seed: u64| {
-        let mut b = Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), n, seed, AutoresetMode::SameStep).unwrap();
+        let mut b = Batch::new(
+            FeedControl::new(&cfg.physics(), &cfg.feed_control),
+            n,
+            seed,
+            AutoresetMode::SameStep,
+        )
+        .unwrap();
         b.reset(Seeds::Base(seed), None).unwrap();
         let mut obs = Vec::new();
         for t in 0..steps {
@@ -83,7 +132,10 @@ fn bit_identical_across_batch_splits() {
     };
     let whole = run(12, 100);
     let (a, b) = (run(5, 100), run(7, 105));
-    let obs_len = FeedControl::new(&cfg.physics(), &cfg.feed_control).spec().observation.flat_len();
+    let obs_len = FeedControl::new(&cfg.physics(), &cfg.feed_control)
+        .spec()
+        .observation
+        .flat_len();
     for t in 0..steps {
         let joined: Vec<f32> = a[t].0.iter().chain(&b[t].0).copied().collect();
         assert_eq!(whole[t].0, joined, "obs differ at step {t}");
@@ -98,15 +150,27 @@ fn different_seeds_differ_and_per_env_seeds_match_base_seeds() {
     assert_ne!(feed_run(4, 1, 1, 50), feed_run(4, 2, 1, 50));
     let cfg = ModelConfig::default();
     let obs_after = |seeds: Seeds| {
-        let mut b = Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 3, 0, AutoresetMode::SameStep).unwrap();
+        let mut b = Batch::new(
+            FeedControl::new(&cfg.physics(), &cfg.feed_control),
+            3,
+            0,
+            AutoresetMode::SameStep,
+        )
+        .unwrap();
         b.reset(seeds, None).unwrap();
         for t in 0..80 {
             b.step(&feed_actions(3, t, 0)).unwrap();
         }
         b.view().obs.to_vec()
     };
-    assert_eq!(obs_after(Seeds::Base(40)), obs_after(Seeds::PerEnv(&[40, 41, 42])));
-    assert_ne!(obs_after(Seeds::Base(40)), obs_after(Seeds::PerEnv(&[40, 41, 43])));
+    assert_eq!(
+        obs_after(Seeds::Base(40)),
+        obs_after(Seeds::PerEnv(&[40, 41, 42]))
+    );
+    assert_ne!(
+        obs_after(Seeds::Base(40)),
+        obs_after(Seeds::PerEnv(&[40, 41, 43]))
+    );
 }
 
 #[test]
@@ -115,16 +179,38 @@ fn golden_trajectory() {
     // and record the new hash beside the new version here.
     let hash = |bytes: Vec<u8>| format!("{:x}", Sha256::digest(bytes));
     let (version, golden) = GOLDEN_FEED_CONTROL;
-    assert_eq!(osteodrill_sim::tasks::feed_control::VERSION, version, "FeedControl's version moved: record its golden hash");
-    assert_eq!(hash(feed_run(4, 7, 2, 300)), golden, "FeedControl-v{version} trajectory moved: bump its version");
+    assert_eq!(
+        osteodrill_sim::tasks::feed_control::VERSION,
+        version,
+        "FeedControl's version moved: record its golden hash"
+    );
+    assert_eq!(
+        hash(feed_run(4, 7, 2, 300)),
+        golden,
+        "FeedControl-v{version} trajectory moved: bump its version"
+    );
     let (version, golden) = GOLDEN_BREAKTHROUGH;
-    assert_eq!(osteodrill_sim::tasks::breakthrough::VERSION, version, "Breakthrough's version moved: record its golden hash");
-    assert_eq!(hash(breakthrough_run(3, 7, 2, 600)), golden, "Breakthrough-v{version} trajectory moved: bump its version");
+    assert_eq!(
+        osteodrill_sim::tasks::breakthrough::VERSION,
+        version,
+        "Breakthrough's version moved: record its golden hash"
+    );
+    assert_eq!(
+        hash(breakthrough_run(3, 7, 2, 600)),
+        golden,
+        "Breakthrough-v{version} trajectory moved: bump its version"
+    );
 }
 
 /// (task version, SHA-256 of a fixed trajectory's observations and rewards).
-const GOLDEN_FEED_CONTROL: (u32, &str) = (2, "9259ac9209b5b7963644d54a8b699d07d5d5e7d7ac8b20cba52ec35f932012d9");
-const GOLDEN_BREAKTHROUGH: (u32, &str) = (2, "01a01c7c41ceb9f3770aba4dc8e83e8aa2699ba4d98f53cd4240519bb33ee354");
+const GOLDEN_FEED_CONTROL: (u32, &str) = (
+    2,
+    "9259ac9209b5b7963644d54a8b699d07d5d5e7d7ac8b20cba52ec35f932012d9",
+);
+const GOLDEN_BREAKTHROUGH: (u32, &str) = (
+    2,
+    "01a01c7c41ceb9f3770aba4dc8e83e8aa2699ba4d98f53cd4240519bb33ee354",
+);
 
 fn one_env_batch<T: Task>(task: T, mode: AutoresetMode) -> Batch<T> {
     let mut b = Batch::new(task, 1, 3, mode).unwrap();
@@ -146,7 +232,10 @@ fn stop_until_done<T: Task>(b: &mut Batch<T>) -> usize {
 #[test]
 fn same_step_autoreset_keeps_the_final_observation() {
     let cfg = ModelConfig::default();
-    let mut b = one_env_batch(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), AutoresetMode::SameStep);
+    let mut b = one_env_batch(
+        Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector),
+        AutoresetMode::SameStep,
+    );
     stop_until_done(&mut b);
     let v = b.view();
     assert!(v.final_mask[0]);
@@ -166,17 +255,26 @@ fn same_step_autoreset_keeps_the_final_observation() {
 #[test]
 fn next_step_autoreset_resets_on_the_following_step() {
     let cfg = ModelConfig::default();
-    let mut b = one_env_batch(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), AutoresetMode::NextStep);
+    let mut b = one_env_batch(
+        Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector),
+        AutoresetMode::NextStep,
+    );
     stop_until_done(&mut b);
     let terminal_obs = b.view().obs.to_vec();
     assert!(!b.view().final_mask[0]);
     b.step(&[1.0]).unwrap(); // ignored: this step resets
     let v = b.view();
-    assert_eq!((v.reward[0], v.terminated[0], v.truncated[0]), (0.0, false, false));
+    assert_eq!(
+        (v.reward[0], v.terminated[0], v.truncated[0]),
+        (0.0, false, false)
+    );
     assert_ne!(v.obs, &terminal_obs[..]);
     assert_eq!(v.episode[0], 1);
     // The new episode is episode 1 of seed 3, the same as a fresh batch's second episode.
-    let mut c = one_env_batch(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), AutoresetMode::NextStep);
+    let mut c = one_env_batch(
+        Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector),
+        AutoresetMode::NextStep,
+    );
     stop_until_done(&mut c);
     c.step(&[0.0]).unwrap();
     assert_eq!(b.view().obs, c.view().obs);
@@ -203,7 +301,11 @@ fn disabled_autoreset_refuses_ended_envs_until_a_masked_reset() {
     // Nothing moved: env 1's observation is as it was.
     assert_eq!(&b.view().obs[len..], &other[..]);
     b.reset(Seeds::Continue, Some(&[true, false])).unwrap();
-    assert_eq!(&b.view().obs[len..], &other[..], "env 1 is outside the mask");
+    assert_eq!(
+        &b.view().obs[len..],
+        &other[..],
+        "env 1 is outside the mask"
+    );
     assert_eq!(b.view().episode, &[1, 0]);
     b.step(&[0.0, 0.0]).unwrap();
 }
@@ -211,19 +313,75 @@ fn disabled_autoreset_refuses_ended_envs_until_a_masked_reset() {
 #[test]
 fn bad_requests_are_refused_and_change_nothing() {
     let cfg = ModelConfig::default();
-    let mut fresh = Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 2, 0, AutoresetMode::SameStep).unwrap();
+    let mut fresh = Batch::new(
+        FeedControl::new(&cfg.physics(), &cfg.feed_control),
+        2,
+        0,
+        AutoresetMode::SameStep,
+    )
+    .unwrap();
     assert_eq!(fresh.step(&[0.0; 4]), Err(SimError::NotReset { env: 0 }));
-    assert!(matches!(Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 0, 0, AutoresetMode::SameStep), Err(SimError::NoEnvs)));
+    assert!(matches!(
+        Batch::new(
+            FeedControl::new(&cfg.physics(), &cfg.feed_control),
+            0,
+            0,
+            AutoresetMode::SameStep
+        ),
+        Err(SimError::NoEnvs)
+    ));
 
-    let mut a = Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 2, 0, AutoresetMode::SameStep).unwrap();
-    let mut b = Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 2, 0, AutoresetMode::SameStep).unwrap();
+    let mut a = Batch::new(
+        FeedControl::new(&cfg.physics(), &cfg.feed_control),
+        2,
+        0,
+        AutoresetMode::SameStep,
+    )
+    .unwrap();
+    let mut b = Batch::new(
+        FeedControl::new(&cfg.physics(), &cfg.feed_control),
+        2,
+        0,
+        AutoresetMode::SameStep,
+    )
+    .unwrap();
     a.reset(Seeds::Base(0), None).unwrap();
     b.reset(Seeds::Base(0), None).unwrap();
-    assert_eq!(a.step(&[0.0; 3]), Err(SimError::Shape { field: "actions", expected: 4, got: 3 }));
-    assert!(matches!(a.step(&[0.0, 0.0, f32::NAN, 0.0]), Err(SimError::NonFiniteAction { env: 1, index: 0, .. })));
-    assert!(matches!(a.step(&[0.0, f32::INFINITY, 0.0, 0.0]), Err(SimError::NonFiniteAction { env: 0, index: 1, .. })));
-    assert!(matches!(a.reset(Seeds::PerEnv(&[1]), None), Err(SimError::Shape { field: "seeds", .. })));
-    assert!(matches!(a.reset(Seeds::Base(1), Some(&[true])), Err(SimError::Shape { field: "reset_mask", .. })));
+    assert_eq!(
+        a.step(&[0.0; 3]),
+        Err(SimError::Shape {
+            field: "actions",
+            expected: 4,
+            got: 3
+        })
+    );
+    assert!(matches!(
+        a.step(&[0.0, 0.0, f32::NAN, 0.0]),
+        Err(SimError::NonFiniteAction {
+            env: 1,
+            index: 0,
+            ..
+        })
+    ));
+    assert!(matches!(
+        a.step(&[0.0, f32::INFINITY, 0.0, 0.0]),
+        Err(SimError::NonFiniteAction {
+            env: 0,
+            index: 1,
+            ..
+        })
+    ));
+    assert!(matches!(
+        a.reset(Seeds::PerEnv(&[1]), None),
+        Err(SimError::Shape { field: "seeds", .. })
+    ));
+    assert!(matches!(
+        a.reset(Seeds::Base(1), Some(&[true])),
+        Err(SimError::Shape {
+            field: "reset_mask",
+            ..
+        })
+    ));
     // After all the refusals, `a` steps exactly like `b`, which saw none of them.
     for t in 0..30 {
         a.step(&feed_actions(2, t, 0)).unwrap();
@@ -231,9 +389,18 @@ fn bad_requests_are_refused_and_change_nothing() {
     }
     assert_eq!(a.view().obs, b.view().obs);
 
-    let mut d = one_env_batch(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), AutoresetMode::SameStep);
+    let mut d = one_env_batch(
+        Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector),
+        AutoresetMode::SameStep,
+    );
     for bad in [0.5f32, 2.0, -1.0] {
-        assert!(matches!(d.step(&[bad]), Err(SimError::InvalidDiscreteAction { env: 0, n: 2, .. })), "{bad}");
+        assert!(
+            matches!(
+                d.step(&[bad]),
+                Err(SimError::InvalidDiscreteAction { env: 0, n: 2, .. })
+            ),
+            "{bad}"
+        );
     }
 }
 
@@ -250,12 +417,37 @@ fn observations_stay_inside_the_declared_bounds() {
         for t in 0..steps {
             b.step(&action(t)).unwrap();
             for (j, &o) in b.view().obs.iter().enumerate() {
-                assert!(o >= low[j % n] && o <= high[j % n], "obs[{j}] = {o} outside [{}, {}]", low[j % n], high[j % n]);
+                assert!(
+                    o >= low[j % n] && o <= high[j % n],
+                    "obs[{j}] = {o} outside [{}, {}]",
+                    low[j % n],
+                    high[j % n]
+                );
             }
         }
     }
-    check(Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 8, 0, AutoresetMode::SameStep).unwrap(), 1500, |t| feed_actions(8, t, 0));
-    check(Batch::new(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), 4, 0, AutoresetMode::SameStep).unwrap(), 1500, |_| vec![0.0; 4]);
+    check(
+        Batch::new(
+            FeedControl::new(&cfg.physics(), &cfg.feed_control),
+            8,
+            0,
+            AutoresetMode::SameStep,
+        )
+        .unwrap(),
+        1500,
+        |t| feed_actions(8, t, 0),
+    );
+    check(
+        Batch::new(
+            Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector),
+            4,
+            0,
+            AutoresetMode::SameStep,
+        )
+        .unwrap(),
+        1500,
+        |_| vec![0.0; 4],
+    );
 }
 
 /// Every output of env `i` over `steps` steps, as bytes: obs, reward, flags, final obs when
@@ -263,11 +455,23 @@ fn observations_stay_inside_the_declared_bounds() {
 fn env_outputs<T: Task>(b: &Batch<T>, i: usize, out: &mut Vec<u8>) {
     let v = b.view();
     let len = v.obs.len() / b.num_envs();
-    out.extend(v.obs[i * len..(i + 1) * len].iter().flat_map(|x| x.to_le_bytes()));
+    out.extend(
+        v.obs[i * len..(i + 1) * len]
+            .iter()
+            .flat_map(|x| x.to_le_bytes()),
+    );
     out.extend(v.reward[i].to_le_bytes());
-    out.extend([v.terminated[i] as u8, v.truncated[i] as u8, v.final_mask[i] as u8]);
+    out.extend([
+        v.terminated[i] as u8,
+        v.truncated[i] as u8,
+        v.final_mask[i] as u8,
+    ]);
     if v.final_mask[i] {
-        out.extend(v.final_obs[i * len..(i + 1) * len].iter().flat_map(|x| x.to_le_bytes()));
+        out.extend(
+            v.final_obs[i * len..(i + 1) * len]
+                .iter()
+                .flat_map(|x| x.to_le_bytes()),
+        );
     }
     out.extend(v.episode[i].to_le_bytes());
     out.extend(format!("{:?}", v.info[i]).bytes());
@@ -275,10 +479,18 @@ fn env_outputs<T: Task>(b: &Batch<T>, i: usize, out: &mut Vec<u8>) {
 
 /// Env by env, a batch of `n` (whole lanes, a short lane, restarts inside lanes) against each
 /// env alone in a batch of one (which steps it by itself, not in a lane).
-fn lanes_match_envs_alone<T: Task>(task: impl Fn() -> T, n: usize, steps: usize, mode: AutoresetMode, action: impl Fn(usize, usize) -> Vec<f32>) {
+fn lanes_match_envs_alone<T: Task>(
+    task: impl Fn() -> T,
+    n: usize,
+    steps: usize,
+    mode: AutoresetMode,
+    action: impl Fn(usize, usize) -> Vec<f32>,
+) {
     let mut whole = Batch::new(task(), n, 50, mode).unwrap();
     whole.reset(Seeds::Base(50), None).unwrap();
-    let mut alone: Vec<_> = (0..n).map(|i| Batch::new(task(), 1, 50 + i as u64, mode).unwrap()).collect();
+    let mut alone: Vec<_> = (0..n)
+        .map(|i| Batch::new(task(), 1, 50 + i as u64, mode).unwrap())
+        .collect();
     let (mut got, mut want) = (vec![Vec::new(); n], vec![Vec::new(); n]);
     let mut ends = 0;
     for (i, b) in alone.iter_mut().enumerate() {
@@ -291,7 +503,9 @@ fn lanes_match_envs_alone<T: Task>(task: impl Fn() -> T, n: usize, steps: usize,
             whole.reset(Seeds::Continue, Some(&mask)).unwrap();
             alone[(t - 10) / 3].reset(Seeds::Continue, None).unwrap();
         }
-        whole.step(&(0..n).flat_map(|i| action(i, t)).collect::<Vec<_>>()).unwrap();
+        whole
+            .step(&(0..n).flat_map(|i| action(i, t)).collect::<Vec<_>>())
+            .unwrap();
         for (i, b) in alone.iter_mut().enumerate() {
             b.step(&action(i, t)).unwrap();
             env_outputs(&whole, i, &mut got[i]);
@@ -300,7 +514,10 @@ fn lanes_match_envs_alone<T: Task>(task: impl Fn() -> T, n: usize, steps: usize,
         }
     }
     for i in 0..n {
-        assert!(got[i] == want[i], "env {i} of {n} differs from the same env alone");
+        assert!(
+            got[i] == want[i],
+            "env {i} of {n} differs from the same env alone"
+        );
     }
     assert!(ends >= 3, "the run must end episodes inside lanes ({ends})");
 }
@@ -319,19 +536,42 @@ fn lanes_step_bit_for_bit_as_each_env_alone() {
         cfg.feed_control.time_limit_s = cfg.feed_control.time_limit_s.min(0.8);
         let feed = || FeedControl::new(&cfg.physics(), &cfg.feed_control);
         // Episodes of 80 and 60 steps (time limits), started at staggered steps.
-        let feed_action = |i: usize, t: usize| vec![if i.is_multiple_of(3) { 1.0 } else { -0.3 + 0.1 * ((i + t) as f32 * 0.1).sin() }, 0.2 * (i % 4) as f32 - 0.3];
+        let feed_action = |i: usize, t: usize| {
+            vec![
+                if i.is_multiple_of(3) {
+                    1.0
+                } else {
+                    -0.3 + 0.1 * ((i + t) as f32 * 0.1).sin()
+                },
+                0.2 * (i % 4) as f32 - 0.3,
+            ]
+        };
         lanes_match_envs_alone(feed, n, 250, AutoresetMode::NextStep, feed_action);
         lanes_match_envs_alone(feed, n, 120, AutoresetMode::SameStep, feed_action);
         let drill = || Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector);
-        lanes_match_envs_alone(drill, n, 400, AutoresetMode::NextStep, |i, t| vec![f32::from(u8::from(t >= 40 + 25 * i))]);
+        lanes_match_envs_alone(drill, n, 400, AutoresetMode::NextStep, |i, t| {
+            vec![f32::from(u8::from(t >= 40 + 25 * i))]
+        });
     }
 }
 
 /// Every output of a batch's last step, as bytes (infos by their Debug form, which tells
 /// every float apart that differs in its bits but for NaN payloads).
 fn view_bytes(v: &osteodrill_sim::BatchView<'_>) -> Vec<u8> {
-    let mut out: Vec<u8> = v.obs.iter().chain(v.final_obs).chain(v.reward).flat_map(|x| x.to_le_bytes()).collect();
-    out.extend(v.terminated.iter().chain(v.truncated).chain(v.final_mask).map(|&x| x as u8));
+    let mut out: Vec<u8> = v
+        .obs
+        .iter()
+        .chain(v.final_obs)
+        .chain(v.reward)
+        .flat_map(|x| x.to_le_bytes())
+        .collect();
+    out.extend(
+        v.terminated
+            .iter()
+            .chain(v.truncated)
+            .chain(v.final_mask)
+            .map(|&x| x as u8),
+    );
     out.extend(v.episode.iter().flat_map(|k| k.to_le_bytes()));
     out.extend(format!("{:?}", v.info).into_bytes());
     out
@@ -342,22 +582,38 @@ fn the_serial_step_is_the_parallel_step_bit_for_bit() {
     // Breakthrough env i stops at step 300 + 50·i and its episode ends: both autoreset
     // modes' reset branches run. The serial side is stepped in two ranges, the parallel one
     // whole on a pool of two threads.
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
     for mode in [AutoresetMode::SameStep, AutoresetMode::NextStep] {
         let make = || {
-            let task = Breakthrough::new(&PhysicsParams::default(), &BreakthroughParams::default(), &DetectorParams::default());
+            let task = Breakthrough::new(
+                &PhysicsParams::default(),
+                &BreakthroughParams::default(),
+                &DetectorParams::default(),
+            );
             let mut b = Batch::new(task, 11, 4, mode).unwrap();
             b.reset(Seeds::Base(4), None).unwrap();
             b
         };
         let (mut par, mut serial) = (make(), make());
         for t in 0..900 {
-            let a: Vec<f32> = (0..11).map(|i| ((t >= 300 + 50 * i) as u8) as f32).collect();
+            let a: Vec<f32> = (0..11)
+                .map(|i| ((t >= 300 + 50 * i) as u8) as f32)
+                .collect();
             pool.install(|| par.step_range(&a, 0..11));
             serial.step_range_serial(&a, 0..4);
             serial.step_range_serial(&a, 4..11);
-            assert_eq!(view_bytes(&par.view()), view_bytes(&serial.view()), "{mode:?}, step {t}");
+            assert_eq!(
+                view_bytes(&par.view()),
+                view_bytes(&serial.view()),
+                "{mode:?}, step {t}"
+            );
         }
-        assert!(par.view().episode.iter().all(|&k| k >= 1), "{mode:?}: every env should have ended an episode");
+        assert!(
+            par.view().episode.iter().all(|&k| k >= 1),
+            "{mode:?}: every env should have ended an episode"
+        );
     }
 }

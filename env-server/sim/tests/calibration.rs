@@ -17,8 +17,21 @@ fn the_committed_measurements_cover_the_fit() {
     let sources: HashSet<&str> = m.rows.iter().map(|r| r.source.as_str()).collect();
     assert!(sources.len() >= 10, "{} sources", sources.len());
     // Every free parameter that the fit says it fits has a fittable row of its quantities.
-    let fitted: HashSet<Quantity> = m.rows.iter().filter(|r| fittable(r)).map(|r| r.quantity).collect();
-    for q in [Quantity::ThrustN, Quantity::TorqueNm, Quantity::ThrustFeedExponent, Quantity::ThrustSpeedExponent, Quantity::ThrustCvBetweenPct, Quantity::PeakTemperatureC, Quantity::PlungeMm] {
+    let fitted: HashSet<Quantity> = m
+        .rows
+        .iter()
+        .filter(|r| fittable(r))
+        .map(|r| r.quantity)
+        .collect();
+    for q in [
+        Quantity::ThrustN,
+        Quantity::TorqueNm,
+        Quantity::ThrustFeedExponent,
+        Quantity::ThrustSpeedExponent,
+        Quantity::ThrustCvBetweenPct,
+        Quantity::PeakTemperatureC,
+        Quantity::PlungeMm,
+    ] {
         assert!(fitted.contains(&q), "no fittable row of {q:?}");
     }
 }
@@ -30,7 +43,11 @@ fn the_committed_fit_is_the_default_configuration() {
     let defaults = ModelConfig::default();
     for p in FREE {
         let (a, b) = ((p.get)(&fit), (p.get)(&defaults));
-        assert!((a - b).abs() <= 1e-9 * a.abs().max(b.abs()), "{}: calibrated {a}, default {b}", p.key);
+        assert!(
+            (a - b).abs() <= 1e-9 * a.abs().max(b.abs()),
+            "{}: calibrated {a}, default {b}",
+            p.key
+        );
     }
 }
 
@@ -50,8 +67,13 @@ fn a_bad_measurements_document_names_the_field() {
         let err = Measurements::from_toml(&doc).unwrap_err().to_string();
         assert!(err.starts_with(field), "{field}: {err}");
     }
-    let err = Measurements::from_toml(&good.replace("quantity", "quantty")).unwrap_err().to_string();
+    let err = Measurements::from_toml(&good.replace("quantity", "quantty"))
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("quantty"), "{err}");
     let huge = format!("{good}# {}\n", "x".repeat(2 << 20));
-    assert!(Measurements::from_toml(&huge).unwrap_err().to_string().contains("bytes"));
+    assert!(Measurements::from_toml(&huge)
+        .unwrap_err()
+        .to_string()
+        .contains("bytes"));
 }

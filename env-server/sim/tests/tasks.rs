@@ -3,7 +3,10 @@
 use osteodrill_sim::physics::bone::Layer;
 use osteodrill_sim::tasks::breakthrough::BreakthroughParams;
 use osteodrill_sim::tasks::detector::DetectorParams;
-use osteodrill_sim::{AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfig, PhysicsParams, Seeds, StepInfo, Task};
+use osteodrill_sim::{
+    AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfig, PhysicsParams, Seeds, StepInfo,
+    Task,
+};
 
 /// Feed 2 mm/s at 1000 rpm: a = 2/5·2 − 1 = −0.2 and a = 0.10472/0.21·2 − 1 = −0.0026.
 const DRILL: [f32; 2] = [-0.2, -0.0026];
@@ -11,7 +14,11 @@ const STOP: [f32; 2] = [-1.0, -0.0026];
 
 /// Runs one episode of a one-env batch; `policy` sees the last info. Returns the return,
 /// the number of steps and the last step's (terminated, truncated, info).
-fn episode<T: Task>(task: T, seed: u64, policy: impl Fn(&StepInfo) -> Vec<f32>) -> (f64, usize, bool, bool, StepInfo) {
+fn episode<T: Task>(
+    task: T,
+    seed: u64,
+    policy: impl Fn(&StepInfo) -> Vec<f32>,
+) -> (f64, usize, bool, bool, StepInfo) {
     let mut b = Batch::new(task, 1, seed, AutoresetMode::Disabled).unwrap();
     b.reset(Seeds::Base(seed), None).unwrap();
     let mut ret = 0.0;
@@ -30,43 +37,77 @@ fn episode<T: Task>(task: T, seed: u64, policy: impl Fn(&StepInfo) -> Vec<f32>) 
 #[test]
 fn feed_control_stopping_at_completion_succeeds() {
     let cfg = ModelConfig::default();
-    let stop_at_completion = |i: &StepInfo| if i.breakthrough_complete { STOP.to_vec() } else { DRILL.to_vec() };
+    let stop_at_completion = |i: &StepInfo| {
+        if i.breakthrough_complete {
+            STOP.to_vec()
+        } else {
+            DRILL.to_vec()
+        }
+    };
     for seed in 0..5 {
-        let (ret, _, term, _, info) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), seed, stop_at_completion);
-        assert!(term && info.success && !info.injury, "seed {seed}: {info:?}");
+        let (ret, _, term, _, info) = episode(
+            FeedControl::new(&cfg.physics(), &cfg.feed_control),
+            seed,
+            stop_at_completion,
+        );
+        assert!(
+            term && info.success && !info.injury,
+            "seed {seed}: {info:?}"
+        );
         // One guide step at 2 mm/s is 0.02 mm: the stop comes within it.
         assert!(info.overshoot_m < 0.03e-3, "{}", info.overshoot_m);
         // Return ≈ 1 per mm of bone (about 20) + 5 completion + 10 success − 0.1/s·10 s −
         // thrust excess (up to 5/s in the hardest cortices, which stall the guide at 300 N) −
         // heat (the calibrated bone loses little heat over a hole: 5/s above the threshold).
         let mm = info.exit_depth_m * 1e3 + 1.6;
-        assert!(ret > 0.4 * mm + 5.0 && ret < mm + 15.0, "seed {seed}: return {ret} for {mm} mm");
+        assert!(
+            ret > 0.4 * mm + 5.0 && ret < mm + 15.0,
+            "seed {seed}: return {ret} for {mm} mm"
+        );
         // The completion bonus is paid once: without it the same episode returns 5 less.
         let mut no_bonus = cfg;
         no_bonus.feed_control.completion_bonus = 0.0;
-        let (ret0, ..) = episode(FeedControl::new(&no_bonus.physics(), &no_bonus.feed_control), seed, stop_at_completion);
-        assert!((ret - ret0 - 5.0).abs() < 1e-4, "seed {seed}: {ret} vs {ret0}");
+        let (ret0, ..) = episode(
+            FeedControl::new(&no_bonus.physics(), &no_bonus.feed_control),
+            seed,
+            stop_at_completion,
+        );
+        assert!(
+            (ret - ret0 - 5.0).abs() < 1e-4,
+            "seed {seed}: {ret} vs {ret0}"
+        );
     }
 }
 
 #[test]
 fn feed_control_never_stopping_injures() {
     let cfg = ModelConfig::default();
-    let (ret, _, term, trunc, info) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 1, |_| vec![1.0, -0.0026]);
+    let (ret, _, term, trunc, info) = episode(
+        FeedControl::new(&cfg.physics(), &cfg.feed_control),
+        1,
+        |_| vec![1.0, -0.0026],
+    );
     assert!(term && !trunc && info.injury && !info.success);
     assert_eq!(info.layer, Layer::Critical as u8);
     // At most 1 per mm up to completion and 5 for it, then −5 per mm of overshoot up to the
     // critical structure and −50 for the injury; the thrust, time and heat penalties only
     // lower it (at full feed the guide stalls at 300 N through both cortices).
     let bound = (info.exit_depth_m * 1e3 + 1.6) + 5.0 - 5.0 * info.overshoot_m * 1e3 - 50.0;
-    assert!(ret <= bound + 1e-3 && ret > bound - 45.0, "{ret} vs {bound}");
+    assert!(
+        ret <= bound + 1e-3 && ret > bound - 45.0,
+        "{ret} vs {bound}"
+    );
 }
 
 #[test]
 fn feed_control_truncates_at_the_time_limit() {
     let mut cfg = ModelConfig::default();
     cfg.feed_control.time_limit_s = 2.0;
-    let (_, steps, term, trunc, _) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 0, |_| DRILL.to_vec());
+    let (_, steps, term, trunc, _) = episode(
+        FeedControl::new(&cfg.physics(), &cfg.feed_control),
+        0,
+        |_| DRILL.to_vec(),
+    );
     assert!(trunc && !term);
     assert_eq!(steps, 200);
 }
@@ -79,7 +120,11 @@ fn feed_control_necrosis_ends_the_episode() {
     cfg.thermal.heat_fraction = 1.0;
     cfg.thermal.capacity_j_per_k = 0.2;
     cfg.thermal.necrosis_time_s = 0.5;
-    let (_, _, term, _, info) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 0, |_| DRILL.to_vec());
+    let (_, _, term, _, info) = episode(
+        FeedControl::new(&cfg.physics(), &cfg.feed_control),
+        0,
+        |_| DRILL.to_vec(),
+    );
     assert!(term && info.necrosis && !info.injury, "{info:?}");
     assert!(info.temperature_c >= 47.0);
 }
@@ -91,30 +136,52 @@ fn breakthrough_without_a_detector_plunges() {
     let cfg = ModelConfig::default();
     let mut plunges = Vec::new();
     for seed in 0..20 {
-        let (ret, _, term, _, info) = episode(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), seed, |_| vec![0.0]);
+        let (ret, _, term, _, info) = episode(
+            Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector),
+            seed,
+            |_| vec![0.0],
+        );
         assert!(term && !info.false_alarm);
         // Shaped or not, the return is the score (f32 rewards summed: to 1e-4).
         if info.injury {
             assert!((ret + 50.0).abs() < 1e-4, "{ret}");
         } else {
-            assert!((ret - (-1000.0 * info.overshoot_m)).abs() < 1e-3, "{ret} vs {}", info.overshoot_m);
+            assert!(
+                (ret - (-1000.0 * info.overshoot_m)).abs() < 1e-3,
+                "{ret} vs {}",
+                info.overshoot_m
+            );
             plunges.push(info.overshoot_m);
         }
     }
     assert!(!plunges.is_empty());
-    assert!(plunges.iter().all(|&p| p > 1e-3 && p < 25e-3), "{plunges:?}");
+    assert!(
+        plunges.iter().all(|&p| p > 1e-3 && p < 25e-3),
+        "{plunges:?}"
+    );
 }
 
 #[test]
 fn breakthrough_early_stop_is_a_false_alarm_and_a_good_stop_is_short() {
     let cfg = ModelConfig::default();
-    let (ret, _, term, _, info) = episode(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), 4, |_| vec![1.0]);
+    let (ret, _, term, _, info) = episode(
+        Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector),
+        4,
+        |_| vec![1.0],
+    );
     assert!(term && info.false_alarm && !info.success);
     assert_eq!(ret, -20.0);
     // An oracle that stops at onset (apex at the exit): the robotic stop (10 ms latency, the
     // motor brakes at 14.8e3 rad/s²) leaves far less than the hand's plunge.
-    let (_, _, term, _, info) = episode(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), 4, |i| vec![i.breakthrough_onset as u8 as f32]);
-    assert!(term && info.success && !info.false_alarm && !info.injury, "{info:?}");
+    let (_, _, term, _, info) = episode(
+        Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector),
+        4,
+        |i| vec![i.breakthrough_onset as u8 as f32],
+    );
+    assert!(
+        term && info.success && !info.false_alarm && !info.injury,
+        "{info:?}"
+    );
     assert!(info.overshoot_m < 1e-3, "{}", info.overshoot_m);
 }
 
@@ -137,8 +204,20 @@ fn default_bone_config() -> ModelConfig {
 
 /// Drives one FeedControl env at `action` until `until_m` of depth (or `steps` more after
 /// it with `then`), returning (depth m, observation) after every step.
-fn feed_trace(cfg: &ModelConfig, action: [f32; 2], until_m: f64, then: [f32; 2], steps: usize) -> Vec<(f64, Vec<f32>)> {
-    let mut b = Batch::new(FeedControl::new(&cfg.physics(), &cfg.feed_control), 1, 0, AutoresetMode::Disabled).unwrap();
+fn feed_trace(
+    cfg: &ModelConfig,
+    action: [f32; 2],
+    until_m: f64,
+    then: [f32; 2],
+    steps: usize,
+) -> Vec<(f64, Vec<f32>)> {
+    let mut b = Batch::new(
+        FeedControl::new(&cfg.physics(), &cfg.feed_control),
+        1,
+        0,
+        AutoresetMode::Disabled,
+    )
+    .unwrap();
     b.reset(Seeds::Base(0), None).unwrap();
     let mut out = Vec::new();
     let mut after = 0;
@@ -148,7 +227,11 @@ fn feed_trace(cfg: &ModelConfig, action: [f32; 2], until_m: f64, then: [f32; 2],
         b.step(if past { &then } else { &action }).unwrap();
         let v = b.view();
         out.push((v.info[0].depth_m, v.obs.to_vec()));
-        assert!(!v.terminated[0] && !v.truncated[0], "episode ended at {} m", v.info[0].depth_m);
+        assert!(
+            !v.terminated[0] && !v.truncated[0],
+            "episode ended at {} m",
+            v.info[0].depth_m
+        );
     }
     out
 }
@@ -161,7 +244,12 @@ fn feed_control_resistance_reads_the_bone_whatever_the_feed_and_speed() {
     let rpm = |n: f64| (2.0 * n * std::f64::consts::PI / 30.0 / 1000.0 / 0.21 - 1.0) as f32;
     for action in [[-0.2, rpm(1000.0)], [-0.6, rpm(1500.0)], [0.6, rpm(600.0)]] {
         let trace = feed_trace(&cfg, action, 14e-3, action, 1);
-        let at = |lo: f64, hi: f64| trace.iter().filter(move |(d, _)| *d > lo && *d < hi).map(|(_, o)| f64::from(o[RESISTANCE]));
+        let at = |lo: f64, hi: f64| {
+            trace
+                .iter()
+                .filter(move |(d, _)| *d > lo && *d < hi)
+                .map(|(_, o)| f64::from(o[RESISTANCE]))
+        };
         // Whole cone in the near cortex (cone 1.6 mm, cortex 0–5 mm): tan κ·R·K_s =
         // 1 · 1.6e-3 m · 1e9 Pa = 1.6e6 N/m.
         let cortex: Vec<f64> = at(2.5e-3, 4.5e-3).collect();
@@ -171,12 +259,19 @@ fn feed_control_resistance_reads_the_bone_whatever_the_feed_and_speed() {
         }
         // Whole cone in the cancellous bone (5–15 mm): 1.6e-3 · 0.1e9 = 1.6e5 N/m, a tenth
         // of the cortex's peak.
-        let medulla: Vec<_> = trace.iter().filter(|(d, _)| *d > 7.5e-3 && *d < 13.5e-3).map(|(_, o)| o.clone()).collect();
+        let medulla: Vec<_> = trace
+            .iter()
+            .filter(|(d, _)| *d > 7.5e-3 && *d < 13.5e-3)
+            .map(|(_, o)| o.clone())
+            .collect();
         assert!(!medulla.is_empty());
         for o in medulla {
             let (r, fraction) = (f64::from(o[RESISTANCE]), f64::from(o[RESISTANCE_FRACTION]));
             assert!((r - 1.6e5).abs() < 0.02 * 1.6e5, "{action:?}: medulla {r}");
-            assert!((fraction - 0.1).abs() < 0.004, "{action:?}: medulla fraction {fraction}");
+            assert!(
+                (fraction - 0.1).abs() < 0.004,
+                "{action:?}: medulla fraction {fraction}"
+            );
         }
     }
 }
@@ -186,7 +281,13 @@ fn feed_control_hard_layers_count_both_cortices_and_a_stop_keeps_the_resistance(
     let cfg = default_bone_config();
     // Into the far cortex (15–20 mm), then stop: the count must not change with the stop.
     let trace = feed_trace(&cfg, DRILL, 18e-3, STOP, 50);
-    let layers_at = |depth: f64| trace.iter().find(|(d, _)| *d >= depth).map(|(_, o)| o[HARD_LAYERS]).unwrap();
+    let layers_at = |depth: f64| {
+        trace
+            .iter()
+            .find(|(d, _)| *d >= depth)
+            .map(|(_, o)| o[HARD_LAYERS])
+            .unwrap()
+    };
     assert_eq!(layers_at(0.0), 0.0, "air before the bone");
     assert_eq!(layers_at(3e-3), 1.0, "near cortex");
     // Cancellous at 1.6e5 N/m is below 60 % of the cortex's 1.6e6: soft, still one layer.
@@ -197,7 +298,10 @@ fn feed_control_hard_layers_count_both_cortices_and_a_stop_keeps_the_resistance(
     assert_eq!(last[HARD_LAYERS], 2.0);
     // Stopped in the far cortex: still reads the cortex it stopped in (thrust is zero), as
     // hard as the near one.
-    assert!(last[3].abs() < 1.0 && (f64::from(last[RESISTANCE]) - 1.6e6).abs() < 0.02 * 1.6e6, "{last:?}");
+    assert!(
+        last[3].abs() < 1.0 && (f64::from(last[RESISTANCE]) - 1.6e6).abs() < 0.02 * 1.6e6,
+        "{last:?}"
+    );
     assert!((last[RESISTANCE_FRACTION] - 1.0).abs() < 0.02, "{last:?}");
     // The profile felt behind the apex at ~18 mm: 17 mm is far cortex under the whole cone
     // (1); 14 mm and shallower is cancellous under the whole cone, a tenth of the cortex.
@@ -234,22 +338,49 @@ fn feed_control_dose_penalty_sums_to_the_dose_fraction() {
     cfg.thermal.capacity_j_per_k = 1.0;
     cfg.feed_control.necrosis_penalty = 0.0;
     let full = |_: &StepInfo| vec![1.0, 1.0];
-    let (with, n1, _, _, info) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 3, full);
+    let (with, n1, _, _, info) =
+        episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 3, full);
     cfg.feed_control.dose_penalty = 0.0;
-    let (without, n2, _, _, info2) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 3, full);
-    assert_eq!((n1, info.cem43_min), (n2, info2.cem43_min), "the penalty changes nothing but the reward");
-    assert!(info.cem43_min > 1.0, "the dose did accrue: {}", info.cem43_min);
+    let (without, n2, _, _, info2) =
+        episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 3, full);
+    assert_eq!(
+        (n1, info.cem43_min),
+        (n2, info2.cem43_min),
+        "the penalty changes nothing but the reward"
+    );
+    assert!(
+        info.cem43_min > 1.0,
+        "the dose did accrue: {}",
+        info.cem43_min
+    );
     // Σ −20·ΔCEM43/16 = −20·CEM43(end)/16, up to the f32 rewards' rounding.
     let expected = 20.0 * info.cem43_min / cfg.thermal.necrosis_cem43_min;
-    assert!(((without - with) - expected).abs() < 1e-3 * expected.max(1.0), "{} vs {expected}", without - with);
+    assert!(
+        ((without - with) - expected).abs() < 1e-3 * expected.max(1.0),
+        "{} vs {expected}",
+        without - with
+    );
 }
 
 #[test]
 fn feed_control_stop_in_the_exit_cone_is_premature_and_ends_the_episode() {
     let cfg = default_bone_config();
     // Exit at 20 mm, completion at 21.6 mm: stop with the apex 0.8 mm into the cone.
-    let (ret, steps, term, trunc, info) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 0, |i| if i.depth_m >= 20.8e-3 { STOP.to_vec() } else { DRILL.to_vec() });
-    assert!(term && !trunc && info.false_alarm && !info.success && !info.injury, "{info:?}");
+    let (ret, steps, term, trunc, info) = episode(
+        FeedControl::new(&cfg.physics(), &cfg.feed_control),
+        0,
+        |i| {
+            if i.depth_m >= 20.8e-3 {
+                STOP.to_vec()
+            } else {
+                DRILL.to_vec()
+            }
+        },
+    );
+    assert!(
+        term && !trunc && info.false_alarm && !info.success && !info.injury,
+        "{info:?}"
+    );
     assert!(info.breakthrough_onset && !info.breakthrough_complete);
     // From −0.5 mm to 20.8 mm at 0.02 mm per step is 1065 steps; the stop is decided after
     // 50 ms held: 5 more (the guide stops within the first).
@@ -266,9 +397,17 @@ fn feed_control_stop_before_the_exit_is_only_a_pause() {
     // completion.
     let policy = |i: &StepInfo| {
         let pausing = i.depth_m >= 10e-3 && i.time_s < 7.5;
-        if pausing || i.breakthrough_complete { STOP.to_vec() } else { DRILL.to_vec() }
+        if pausing || i.breakthrough_complete {
+            STOP.to_vec()
+        } else {
+            DRILL.to_vec()
+        }
     };
-    let (_, steps, term, _, info) = episode(FeedControl::new(&cfg.physics(), &cfg.feed_control), 0, policy);
+    let (_, steps, term, _, info) = episode(
+        FeedControl::new(&cfg.physics(), &cfg.feed_control),
+        0,
+        policy,
+    );
     assert!(term && info.success && !info.false_alarm, "{info:?}");
     // 21.6 mm at 2 mm/s from 0.5 mm above the bone is ~1105 steps; the pause adds ~200.
     assert!(steps > 1250, "{steps}");
@@ -287,8 +426,18 @@ const BT_TIME_SINCE_RISE: usize = BT + 18;
 const BT_STOPPED: usize = BT + 20;
 
 /// One Breakthrough episode of a one-env batch: (info, observation, reward) after every step.
-fn breakthrough_trace(cfg: &ModelConfig, seed: u64, stop: impl Fn(&StepInfo) -> bool) -> Vec<(StepInfo, Vec<f32>, f32)> {
-    let mut b = Batch::new(Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector), 1, seed, AutoresetMode::Disabled).unwrap();
+fn breakthrough_trace(
+    cfg: &ModelConfig,
+    seed: u64,
+    stop: impl Fn(&StepInfo) -> bool,
+) -> Vec<(StepInfo, Vec<f32>, f32)> {
+    let mut b = Batch::new(
+        Breakthrough::new(&cfg.physics(), &cfg.breakthrough, &cfg.detector),
+        1,
+        seed,
+        AutoresetMode::Disabled,
+    )
+    .unwrap();
     b.reset(Seeds::Base(seed), None).unwrap();
     let mut out = Vec::new();
     loop {
@@ -310,8 +459,18 @@ fn breakthrough_window_is_the_readings_over_their_full_scales() {
     let trace = breakthrough_trace(&cfg, 0, |_| false);
     for (info, obs, _) in trace.iter().step_by(50) {
         let last = &obs[45..50];
-        assert!((f64::from(last[0]) * 500.0 - info.thrust_n).abs() < 1e-4 * info.thrust_n.max(1.0), "{} vs {}", last[0], info.thrust_n);
-        assert!((f64::from(last[4]) * 0.1 - info.depth_m).abs() < 1e-7, "{} vs {}", last[4], info.depth_m);
+        assert!(
+            (f64::from(last[0]) * 500.0 - info.thrust_n).abs() < 1e-4 * info.thrust_n.max(1.0),
+            "{} vs {}",
+            last[0],
+            info.thrust_n
+        );
+        assert!(
+            (f64::from(last[4]) * 0.1 - info.depth_m).abs() < 1e-7,
+            "{} vs {}",
+            last[4],
+            info.depth_m
+        );
     }
 }
 
@@ -321,37 +480,83 @@ fn breakthrough_memory_counts_the_layers_and_reads_the_resistance_of_the_default
     for seed in 0..3 {
         // Hands differ by seed (push, mass, damping, speed); the bone's readings must not.
         let trace = breakthrough_trace(&cfg, seed, |_| false);
-        let at = |depth: f64| trace.iter().find(|(i, ..)| i.depth_m >= depth).map(|(_, o, _)| o.clone()).unwrap();
+        let at = |depth: f64| {
+            trace
+                .iter()
+                .find(|(i, ..)| i.depth_m >= depth)
+                .map(|(_, o, _)| o.clone())
+                .unwrap()
+        };
         assert_eq!(trace[0].1[BT_HARD_LAYERS], 0.0, "air before the bone");
         assert_eq!(at(3e-3)[BT_HARD_LAYERS], 1.0, "near cortex");
         assert_eq!(at(12e-3)[BT_HARD_LAYERS], 1.0, "medulla");
         assert_eq!(at(17.5e-3)[BT_HARD_LAYERS], 2.0, "far cortex");
         // Thrust per feed per revolution, the feed from the position: tan κ·R·K_s = 1.6e6 N/m
         // with the whole cone in cortex, a tenth of it in cancellous bone.
-        let between = |lo: f64, hi: f64| trace.iter().filter(move |(i, ..)| i.depth_m > lo && i.depth_m < hi).map(|(_, o, _)| o.clone());
+        let between = |lo: f64, hi: f64| {
+            trace
+                .iter()
+                .filter(move |(i, ..)| i.depth_m > lo && i.depth_m < hi)
+                .map(|(_, o, _)| o.clone())
+        };
         assert!(between(2.5e-3, 4.5e-3).count() > 50 && between(8e-3, 13e-3).count() > 50);
         for o in between(2.5e-3, 4.5e-3) {
-            assert!((o[BT_RESISTANCE] - 1.6).abs() < 0.05 * 1.6, "seed {seed}: cortex {}", o[BT_RESISTANCE]);
+            assert!(
+                (o[BT_RESISTANCE] - 1.6).abs() < 0.05 * 1.6,
+                "seed {seed}: cortex {}",
+                o[BT_RESISTANCE]
+            );
         }
         for o in between(8e-3, 13e-3) {
-            assert!((o[BT_RESISTANCE] - 0.16).abs() < 0.05 * 0.16, "seed {seed}: medulla {}", o[BT_RESISTANCE]);
-            assert!((o[BT_RESISTANCE_FRACTION] - 0.1).abs() < 0.01, "seed {seed}: fraction {}", o[BT_RESISTANCE_FRACTION]);
+            assert!(
+                (o[BT_RESISTANCE] - 0.16).abs() < 0.05 * 0.16,
+                "seed {seed}: medulla {}",
+                o[BT_RESISTANCE]
+            );
+            assert!(
+                (o[BT_RESISTANCE_FRACTION] - 0.1).abs() < 0.01,
+                "seed {seed}: fraction {}",
+                o[BT_RESISTANCE_FRACTION]
+            );
         }
         let far = at(17.5e-3);
         // First contact at 1/8 of a cortex's resistance, the apex ~0.2 mm into the bone:
         // 17.5 mm of feed is 1.73–1.75 cm past it.
-        assert!(far[BT_SINCE_CONTACT] > 1.70 && far[BT_SINCE_CONTACT] < 1.76, "{}", far[BT_SINCE_CONTACT]);
+        assert!(
+            far[BT_SINCE_CONTACT] > 1.70 && far[BT_SINCE_CONTACT] < 1.76,
+            "{}",
+            far[BT_SINCE_CONTACT]
+        );
         // The far cortex is a rise when 0.1 + 0.9·e/h > 0.75 of the peak, e > 0.722·1.6 mm =
         // 1.156 mm: the apex at 16.16 mm (behind by the 50 ms speed estimate's lag, ~0.04 mm):
         // 17.5 mm is 0.134 cm past it.
-        assert!((far[BT_SINCE_RISE] - 0.134).abs() < 0.01, "{}", far[BT_SINCE_RISE]);
+        assert!(
+            (far[BT_SINCE_RISE] - 0.134).abs() < 0.01,
+            "{}",
+            far[BT_SINCE_RISE]
+        );
         // The thrust low-pass (5 ms) follows the push in a steady cut.
         let (info, ..) = trace.iter().find(|(i, ..)| i.depth_m >= 17.5e-3).unwrap();
-        assert!((f64::from(far[BT_THRUST_LP]) * 500.0 - info.thrust_n).abs() < 0.03 * info.thrust_n, "{} vs {}", far[BT_THRUST_LP], info.thrust_n);
+        assert!(
+            (f64::from(far[BT_THRUST_LP]) * 500.0 - info.thrust_n).abs() < 0.03 * info.thrust_n,
+            "{} vs {}",
+            far[BT_THRUST_LP],
+            info.thrust_n
+        );
         // The rise resets its clock; the clock then runs 10 ms a step.
-        let k = trace.iter().position(|(_, o, _)| o[BT_HARD_LAYERS] == 2.0).unwrap();
-        assert_eq!((trace[k].1[BT_TIME_SINCE_RISE], trace[k].1[BT_SINCE_RISE]), (0.0, 0.0));
-        assert!((trace[k + 10].1[BT_TIME_SINCE_RISE] - 0.1).abs() < 1e-4, "{}", trace[k + 10].1[BT_TIME_SINCE_RISE]);
+        let k = trace
+            .iter()
+            .position(|(_, o, _)| o[BT_HARD_LAYERS] == 2.0)
+            .unwrap();
+        assert_eq!(
+            (trace[k].1[BT_TIME_SINCE_RISE], trace[k].1[BT_SINCE_RISE]),
+            (0.0, 0.0)
+        );
+        assert!(
+            (trace[k + 10].1[BT_TIME_SINCE_RISE] - 0.1).abs() < 1e-4,
+            "{}",
+            trace[k + 10].1[BT_TIME_SINCE_RISE]
+        );
         assert!(trace.iter().all(|(_, o, _)| o[BT_STOPPED] == 0.0));
     }
 }
@@ -367,9 +572,16 @@ fn breakthrough_shaping_pays_the_overshoot_as_it_accrues_and_keeps_the_return() 
         let b = breakthrough_trace(&plain, seed, |_| false);
         // Shaping changes the rewards only: the same episode, bit for bit.
         assert_eq!(a.len(), b.len());
-        assert!(a.iter().zip(&b).all(|(x, y)| x.0 == y.0 && x.1 == y.1), "seed {seed}: infos or observations differ");
+        assert!(
+            a.iter().zip(&b).all(|(x, y)| x.0 == y.0 && x.1 == y.1),
+            "seed {seed}: infos or observations differ"
+        );
         let (last, ..) = a.last().unwrap();
-        let score = if last.injury { -50.0 } else { -1000.0 * last.overshoot_m };
+        let score = if last.injury {
+            -50.0
+        } else {
+            -1000.0 * last.overshoot_m
+        };
         // v0's rewards: nothing until the end, then the score.
         assert!(b[..b.len() - 1].iter().all(|(.., r)| *r == 0.0));
         assert!((f64::from(b.last().unwrap().2) - score).abs() < 1e-4);
@@ -377,15 +589,25 @@ fn breakthrough_shaping_pays_the_overshoot_as_it_accrues_and_keeps_the_return() 
         // score; the return is the score.
         let mut before = 0.0;
         for (info, _, r) in &a[..a.len() - 1] {
-            assert!((f64::from(*r) + 1000.0 * (info.overshoot_m - before)).abs() < 1e-5, "seed {seed}: {r} at {}", info.depth_m);
+            assert!(
+                (f64::from(*r) + 1000.0 * (info.overshoot_m - before)).abs() < 1e-5,
+                "seed {seed}: {r} at {}",
+                info.depth_m
+            );
             before = info.overshoot_m;
         }
         assert!((f64::from(a.last().unwrap().2) - (score + 1000.0 * before)).abs() < 1e-4);
         let ret: f64 = a.iter().map(|(.., r)| f64::from(*r)).sum();
-        assert!((ret - score).abs() < 1e-4, "seed {seed}: return {ret}, score {score}");
+        assert!(
+            (ret - score).abs() < 1e-4,
+            "seed {seed}: return {ret}, score {score}"
+        );
         paid_early += usize::from(before > 0.0);
     }
-    assert!(paid_early > 0, "some plunge ran past completion before the episode ended");
+    assert!(
+        paid_early > 0,
+        "some plunge ran past completion before the episode ended"
+    );
     // A false alarm pays its penalty when the drill comes to rest, shaped or not.
     for cfg in [shaped, plain] {
         let t = breakthrough_trace(&cfg, 4, |_| true);
@@ -398,27 +620,55 @@ fn breakthrough_shaping_pays_the_overshoot_as_it_accrues_and_keeps_the_return() 
 
 #[test]
 fn breakthrough_observation_tables_in_the_docs_match_the_spec() {
-    let task = Breakthrough::new(&PhysicsParams::default(), &BreakthroughParams::default(), &DetectorParams::default());
-    let osteodrill_sim::Space::Box { shape, low, high, fields } = &task.spec().observation else { panic!("a box") };
+    let task = Breakthrough::new(
+        &PhysicsParams::default(),
+        &BreakthroughParams::default(),
+        &DetectorParams::default(),
+    );
+    let osteodrill_sim::Space::Box {
+        shape,
+        low,
+        high,
+        fields,
+    } = &task.spec().observation
+    else {
+        panic!("a box")
+    };
     assert_eq!(shape, &vec![BT + 21]);
-    let num = |c: &str| c.replace('−', "-").parse::<f32>().unwrap_or_else(|_| panic!("{c}"));
+    let num = |c: &str| {
+        c.replace('−', "-")
+            .parse::<f32>()
+            .unwrap_or_else(|_| panic!("{c}"))
+    };
     let (mut window_rows, mut feature_rows) = (0, 0);
     for line in include_str!("../src/tasks/breakthrough.rs").lines() {
-        let Some(row) = line.strip_prefix("//! |") else { continue };
+        let Some(row) = line.strip_prefix("//! |") else {
+            continue;
+        };
         let cells: Vec<&str> = row.split('|').map(str::trim).collect();
         if let Ok(column) = cells[0].parse::<usize>() {
             // Window: | column | name | sensor | unit | low | high |, repeated for every cycle.
             for k in 0..10 {
                 let i = 5 * k + column;
                 assert_eq!(fields[i].name, format!("window[{k}].{}", cells[1]));
-                assert_eq!((fields[i].unit, fields[i].low, fields[i].high), (cells[3], low[i], high[i]));
-                assert!((low[i] - num(cells[4])).abs() < 1e-4 && (high[i] - num(cells[5])).abs() < 1e-4, "{line}");
+                assert_eq!(
+                    (fields[i].unit, fields[i].low, fields[i].high),
+                    (cells[3], low[i], high[i])
+                );
+                assert!(
+                    (low[i] - num(cells[4])).abs() < 1e-4 && (high[i] - num(cells[5])).abs() < 1e-4,
+                    "{line}"
+                );
             }
             window_rows += 1;
         } else if let Some(k) = cells[0].strip_prefix("W+") {
             // Features: | index | name | unit | low | high | what |.
             let i = BT + k.parse::<usize>().unwrap();
-            assert_eq!((fields[i].name.as_ref(), fields[i].unit), (cells[1], cells[2]), "{line}");
+            assert_eq!(
+                (fields[i].name.as_ref(), fields[i].unit),
+                (cells[1], cells[2]),
+                "{line}"
+            );
             assert_eq!((low[i], high[i]), (num(cells[3]), num(cells[4])), "{line}");
             feature_rows += 1;
         }
@@ -433,14 +683,24 @@ fn breakthrough_truncated_episode_returns_zero_shaped_or_not() {
     let cfg = default_bone_config();
     let full = breakthrough_trace(&cfg, 0, |_| false);
     let k = full.iter().position(|(i, ..)| i.overshoot_m > 0.0).unwrap() + 5;
-    assert!(k < full.len(), "the plunge lasts more than 5 steps past completion");
+    assert!(
+        k < full.len(),
+        "the plunge lasts more than 5 steps past completion"
+    );
     let mut cut = cfg;
     cut.breakthrough.time_limit_s = (k + 1) as f64 * 0.01;
     let t = breakthrough_trace(&cut, 0, |_| false);
     assert_eq!(t.len(), k + 1, "truncated at the limit");
     assert!(t[k].0.overshoot_m > 0.0 && !t[k].0.injury);
     // Up to the last step it is the same episode with the same rewards.
-    assert!(t[..k].iter().zip(&full[..k]).all(|(x, y)| x.0 == y.0 && x.2 == y.2));
+    assert!(t[..k]
+        .iter()
+        .zip(&full[..k])
+        .all(|(x, y)| x.0 == y.0 && x.2 == y.2));
     let ret: f64 = t.iter().map(|(.., r)| f64::from(*r)).sum();
-    assert!(ret.abs() < 1e-4, "return {ret} with {} m past completion", t[k].0.overshoot_m);
+    assert!(
+        ret.abs() < 1e-4,
+        "return {ret} with {} m past completion",
+        t[k].0.overshoot_m
+    );
 }

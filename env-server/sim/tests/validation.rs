@@ -22,7 +22,10 @@ fn a_conventional_drill_gives_the_finger_nothing_to_feel() {
     let mut off = experiment(0.0);
     off.finger.feels_torque = false;
     let without = run_episodes(&off, SEEDS);
-    assert!(with.iter().all(|o| !o.alarmed()), "the finger felt something at K_torque = 0");
+    assert!(
+        with.iter().all(|o| !o.alarmed()),
+        "the finger felt something at K_torque = 0"
+    );
     assert_eq!(with, without);
 }
 
@@ -37,10 +40,20 @@ fn the_gain_changes_nothing_until_the_finger_stops() {
     let base = run_episodes(&experiment(0.0), seeds.clone());
     let fed = run_episodes(&experiment(4.0), seeds.clone());
     let stopped = fed.iter().filter(|o| o.alarmed()).count();
-    assert!(stopped > 0, "the finger never stopped at K_torque = 4 over {} bones", seeds.end);
+    assert!(
+        stopped > 0,
+        "the finger never stopped at K_torque = 4 over {} bones",
+        seeds.end
+    );
     for (b, f) in base.iter().zip(&fed) {
         if f.alarmed() {
-            assert!(f.alarm_s <= b.thrust_felt_s, "seed {}: finger at {} s after the hand's {} s", f.seed, f.alarm_s, b.thrust_felt_s);
+            assert!(
+                f.alarm_s <= b.thrust_felt_s,
+                "seed {}: finger at {} s after the hand's {} s",
+                f.seed,
+                f.alarm_s,
+                b.thrust_felt_s
+            );
         } else {
             assert_eq!(b, f, "seed {}", f.seed);
         }
@@ -49,21 +62,41 @@ fn the_gain_changes_nothing_until_the_finger_stops() {
 
 #[test]
 fn the_experiment_pairs_each_arm_with_its_baseline_and_summarises_it() {
-    let arms: Vec<_> = haptic::arms(&haptic::base_config(ModelConfig::default())).into_iter().filter(|a| a.variant == "normal bone" && a.sensing == "sensor").collect();
-    assert_eq!(arms.iter().map(|a| a.k_torque).collect::<Vec<_>>(), haptic::K_TORQUE);
+    let arms: Vec<_> = haptic::arms(&haptic::base_config(ModelConfig::default()))
+        .into_iter()
+        .filter(|a| a.variant == "normal bone" && a.sensing == "sensor")
+        .collect();
+    assert_eq!(
+        arms.iter().map(|a| a.k_torque).collect::<Vec<_>>(),
+        haptic::K_TORQUE
+    );
     // The filtered arms keep their indices into the full list: renumber the baseline.
-    let arms: Vec<_> = arms.into_iter().map(|mut a| { a.baseline = 0; a }).collect();
+    let arms: Vec<_> = arms
+        .into_iter()
+        .map(|mut a| {
+            a.baseline = 0;
+            a
+        })
+        .collect();
     let results = haptic::haptic_experiment(arms, 0, 12, |_, _| {});
     let k0 = &results[0];
     assert_eq!(k0.shortening_mm, 0.0, "the baseline against itself");
     for r in &results {
         assert_eq!(r.episodes, 12);
-        assert!((0.0..=1.0).contains(&r.miss_rate) && r.miss_ci.0 <= r.miss_rate && r.miss_rate <= r.miss_ci.1);
+        assert!(
+            (0.0..=1.0).contains(&r.miss_rate)
+                && r.miss_ci.0 <= r.miss_rate
+                && r.miss_rate <= r.miss_ci.1
+        );
         assert!(r.plunge_mm.p2_5 <= r.plunge_mm.p50 && r.plunge_mm.p50 <= r.plunge_mm.p97_5);
         // A false alarm is a finger stop before onset: never without the finger stopping.
         assert!(r.false_alarm_rate <= r.finger_first);
         if r.finger_lead_ms.is_finite() {
-            assert!(r.finger_lead_ms >= 0.0, "the finger stopped after the hand would have: {}", r.finger_lead_ms);
+            assert!(
+                r.finger_lead_ms >= 0.0,
+                "the finger stopped after the hand would have: {}",
+                r.finger_lead_ms
+            );
         }
     }
     assert_eq!(k0.finger_first, 0.0);

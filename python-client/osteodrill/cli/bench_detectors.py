@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import pathlib
 import time
@@ -20,23 +21,38 @@ def bench_detectors(args) -> int:
     sites = args.sites or list(SITES)
     start = time.monotonic()
     with Server() as server:
-        result = det.benchmark(names, episodes=args.episodes, seed=args.seed, sites=sites, osteoporotic=not args.no_osteoporotic,
-                               stop_latency_s=args.latency, server=server, progress=True, ray=ray_arg(args))
-        print(f"\n{args.episodes} episodes per detector ({result.settings['episodes_per_variant']} per variant: "
-              f"{', '.join(result.settings['variants'])}), seed {args.seed}, stop latency {args.latency * 1e3:.0f} ms, "
-              f"{time.monotonic() - start:.0f} s\n")
+        result = det.benchmark(
+            names,
+            episodes=args.episodes,
+            seed=args.seed,
+            sites=sites,
+            osteoporotic=not args.no_osteoporotic,
+            stop_latency_s=args.latency,
+            server=server,
+            progress=True,
+            ray=ray_arg(args),
+        )
+        print(
+            f"\n{args.episodes} episodes per detector ({result.settings['episodes_per_variant']} per variant: "
+            f"{', '.join(result.settings['variants'])}), seed {args.seed}, stop latency {args.latency * 1e3:.0f} ms, "
+            f"{time.monotonic() - start:.0f} s\n"
+        )
         print(result.table())
         plunge = det.plunge_distribution(episodes=min(500, args.episodes), seed=args.seed, server=server)
-        print(f"\nplunge without a detector (generic bone, critical structure out of reach, {plunge['episodes']} hands): "
-              f"p5 {plunge['p5_mm']:.1f}, p50 {plunge['p50_mm']:.1f}, p95 {plunge['p95_mm']:.1f}, max {plunge['max_mm']:.1f} mm; "
-              f"{plunge['within_5_13_mm'] * 100:.0f} % within the measured 5–13 mm")
+        print(
+            f"\nplunge without a detector (generic bone, critical structure out of reach, {plunge['episodes']} hands): "
+            f"p5 {plunge['p5_mm']:.1f}, p50 {plunge['p50_mm']:.1f}, p95 {plunge['p95_mm']:.1f}, max {plunge['max_mm']:.1f} mm; "
+            f"{plunge['within_5_13_mm'] * 100:.0f} % within the measured 5–13 mm"
+        )
         print(f"hand: {plunge['hand']}")
         (out / "detectors.json").write_text(json.dumps({**json.loads(result.to_json()), "plunge": plunge}, indent=2))
         print()
         written = [out / "detectors.json"]
-        figures = {out / "overshoot.png": lambda p: det.plot_overshoot(result, p),
-                   out / "trace.png": lambda p: det.plot_trace(names, p, seed=args.seed, stop_latency_s=args.latency, server=server)}
-        written += [p for p, draw in figures.items() if plot(lambda: draw(p), p)]
+        figures = {
+            out / "overshoot.png": lambda p: det.plot_overshoot(result, p),
+            out / "trace.png": lambda p: det.plot_trace(names, p, seed=args.seed, stop_latency_s=args.latency, server=server),
+        }
+        written += [p for p, draw in figures.items() if plot(functools.partial(draw, p), p)]
     # Only what this run wrote: a figure left by an earlier run is not this run's.
     print(f"wrote {', '.join(map(str, written))}")
     return 0

@@ -58,12 +58,14 @@ def plot(make, path) -> bool:
 
 def needing_extras(run):
     """A command that says in one line which extra it needs instead of a traceback."""
+
     def command(args) -> int:
         try:
             return run(args)
         except ModuleNotFoundError as e:
             say_missing(e, f"python -m osteodrill {args.command}", file=sys.stderr)
             return 2
+
     return command
 
 
@@ -76,13 +78,20 @@ def ray_arg(args) -> bool | str:
 
 
 def ray_flag(parser) -> None:
-    parser.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
-                        help="shard the episodes over a Ray cluster at ADDRESS (host:port, ray://…, auto; without one: $RAY_ADDRESS "
-                             "or a local Ray), each node stepping on its own server; the same table, bit for bit (needs osteodrill[ray])")
+    parser.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="shard the episodes over a Ray cluster at ADDRESS (host:port, ray://…, auto; without one: $RAY_ADDRESS "
+        "or a local Ray), each node stepping on its own server; the same table, bit for bit (needs osteodrill[ray])",
+    )
 
 
 def count(minimum: int):
     """An argparse type: a whole number ≥ ``minimum``."""
+
     def parse(text: str) -> int:
         try:
             value = int(text)
@@ -91,17 +100,20 @@ def count(minimum: int):
         if value < minimum:
             raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
         return value
+
     return parse
 
 
 def names(known):
     """An argparse type: a comma-separated list of names from ``known``."""
+
     def parse(text: str) -> list[str]:
         names = [n for n in text.split(",") if n]
         unknown = [n for n in names if n not in known]
         if unknown or not names:
             raise argparse.ArgumentTypeError(f"{', '.join(unknown) or repr(text)}: not one of {', '.join(known)}")
         return names
+
     return parse
 
 

@@ -18,8 +18,16 @@ def demo(args) -> int:
     binary = find_server_binary()
     print(f"[1/4] paper scenarios and one drilled bone with {binary} → {out}/")
     for kind in ("paper-idle", "paper-load"):
-        subprocess.run([str(binary), "scenario", kind, "--out", str(out / f"{kind}.csv"), "--plot", str(out / f"{kind}.png")], check=True, stderr=subprocess.DEVNULL)
-    subprocess.run([str(binary), "scenario", "drill", "--seed", "0", "--out", str(out / "drill.csv"), "--plot", str(out / "drill.png")], check=True, stderr=subprocess.DEVNULL)
+        subprocess.run(
+            [str(binary), "scenario", kind, "--out", str(out / f"{kind}.csv"), "--plot", str(out / f"{kind}.png")],
+            check=True,
+            stderr=subprocess.DEVNULL,
+        )
+    subprocess.run(
+        [str(binary), "scenario", "drill", "--seed", "0", "--out", str(out / "drill.csv"), "--plot", str(out / "drill.png")],
+        check=True,
+        stderr=subprocess.DEVNULL,
+    )
 
     seeds = range(1_000_000, 1_000_000 + args.eval_episodes)
     results: dict[str, dict[str, float]] = {}
@@ -46,18 +54,26 @@ def demo(args) -> int:
             env.close()
         print(f"[3/4] seeded evaluation on {args.eval_episodes} held-out bones (seeds {seeds.start}…{seeds.stop - 1})")
         n = min(64, args.eval_episodes)
-        results["constant_feed"] = evaluate(baselines.ConstantFeedBaseline(n), "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
-        results["force_limited"] = evaluate(baselines.ForceLimitedBaseline(n), "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
+        results["constant_feed"] = evaluate(
+            baselines.ConstantFeedBaseline(n), "FeedControl", seeds, num_envs=n, server=server, progress=True
+        ).summary
+        results["force_limited"] = evaluate(
+            baselines.ForceLimitedBaseline(n), "FeedControl", seeds, num_envs=n, server=server, progress=True
+        ).summary
         if policy is not None:
             results["ppo"] = evaluate(policy, "FeedControl", seeds, num_envs=n, server=server, progress=True).summary
         bench = _demo_detectors(args, server)
     print()
     print(table(results))
     if "ppo" in results:
-        print(f"\nppo is a demo-length run ({args.timesteps} steps); `python -m osteodrill train --timesteps 12000000` "
-              "(about 8 minutes on 2 cores) reaches 0.99 success, the table in the README")
+        print(
+            f"\nppo is a demo-length run ({args.timesteps} steps); `python -m osteodrill train --timesteps 12000000` "
+            "(about 8 minutes on 2 cores) reaches 0.99 success, the table in the README"
+        )
     if bench is not None:
-        print(f"\nbreakthrough detection on {bench.summary['kalman']['episodes']} held-out bones (5 sites × normal/osteoporotic), 10 ms stop latency:")
+        print(
+            f"\nbreakthrough detection on {bench.summary['kalman']['episodes']} held-out bones (5 sites × normal/osteoporotic), 10 ms stop latency:"
+        )
         print(bench.table())
         for name, (_, command) in SHIPPED.items():
             print(f"{name}: shipped with the package, trained by `{command}` (README: training a breakthrough detector)")
@@ -89,7 +105,9 @@ def _demo_detectors(args, server):
     ppo.name = "shipped_ppo"
     mlp = supervised.load(models / SHIPPED["shipped_supervised"][0])
     mlp.name = "shipped_supervised"
-    print(f"[4/4] breakthrough detection on {args.eval_episodes} held-out bones: the shipped learned detectors beside kalman and the hand alone")
+    print(
+        f"[4/4] breakthrough detection on {args.eval_episodes} held-out bones: the shipped learned detectors beside kalman and the hand alone"
+    )
     bench = det.benchmark(["none", "kalman", ppo, mlp], episodes=args.eval_episodes, seed=1_000_000_000, server=server, progress=True)
     path = pathlib.Path(args.out) / "breakthrough.png"
     plot(lambda: det.plot_trace(["kalman", ppo, mlp], path, seed=1_000_000_000, server=server), path)

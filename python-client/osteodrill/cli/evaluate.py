@@ -12,7 +12,6 @@ from ..eval.detectors import SITES
 from ..eval.evaluation import evaluate
 from .common import count, needing_extras, ray_arg, ray_flag, table
 
-
 POLICIES = {"constant_feed": baselines.ConstantFeedBaseline, "force_limited": baselines.ForceLimitedBaseline}
 
 
@@ -29,8 +28,9 @@ def evaluate_command(args) -> int:
 
                 policy = training.load_policy(name, server=server)
             seeds = range(args.seed, args.seed + args.episodes)
-            results[name] = evaluate(policy, "FeedControl", seeds, num_envs=n, server=server, progress=True,
-                                     bone={"site": args.site}, ray=ray_arg(args)).summary
+            results[name] = evaluate(
+                policy, "FeedControl", seeds, num_envs=n, server=server, progress=True, bone={"site": args.site}, ray=ray_arg(args)
+            ).summary
     print(f"\nFeedControl, {args.episodes} bones ({args.site}), seeds {args.seed}…{args.seed + args.episodes - 1}\n")
     print(table(results))
     if args.json:

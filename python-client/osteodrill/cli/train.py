@@ -11,8 +11,15 @@ def train_command(args, parser) -> int:
     """``train``: the SB3 path (:mod:`osteodrill.training`) or, with ``--backend rllib``,
     RLlib's (:mod:`osteodrill.rllib`); each backend's flags are refused with the other."""
     if args.backend == "sb3":
-        given = [flag for flag, value in (("--num-env-runners", args.num_env_runners), ("--num-envs-per-runner", args.num_envs_per_runner),
-                                          ("--ray", args.ray)) if value is not None]
+        given = [
+            flag
+            for flag, value in (
+                ("--num-env-runners", args.num_env_runners),
+                ("--num-envs-per-runner", args.num_envs_per_runner),
+                ("--ray", args.ray),
+            )
+            if value is not None
+        ]
         if given:
             parser.error(f"{', '.join(given)}: only with --backend rllib")
         if args.num_envs is None:
@@ -35,26 +42,57 @@ def train_command(args, parser) -> int:
 
 
 def add(sub) -> None:
-    t = sub.add_parser("train", help="train a feed-rate policy or a breakthrough detector with Stable-Baselines3 (or RLlib) and evaluate it")
-    t.add_argument("--backend", default="sb3", choices=["sb3", "rllib"],
-                   help="sb3: Stable-Baselines3 PPO over one vector env (default); rllib: RLlib PPO (new API stack) on a Ray cluster, "
-                        "FeedControl only, with the same evaluation table")
-    t.add_argument("--task", default="FeedControl", choices=["FeedControl", "Breakthrough"],
-                   help="FeedControl (table beside the baselines) or Breakthrough (table beside the built-in detectors)")
+    t = sub.add_parser(
+        "train", help="train a feed-rate policy or a breakthrough detector with Stable-Baselines3 (or RLlib) and evaluate it"
+    )
+    t.add_argument(
+        "--backend",
+        default="sb3",
+        choices=["sb3", "rllib"],
+        help="sb3: Stable-Baselines3 PPO over one vector env (default); rllib: RLlib PPO (new API stack) on a Ray cluster, "
+        "FeedControl only, with the same evaluation table",
+    )
+    t.add_argument(
+        "--task",
+        default="FeedControl",
+        choices=["FeedControl", "Breakthrough"],
+        help="FeedControl (table beside the baselines) or Breakthrough (table beside the built-in detectors)",
+    )
     t.add_argument("--algo", default="ppo", choices=["ppo"])
     t.add_argument("--timesteps", type=count(1), default=3_000_000, help="environment steps (default: 3000000)")
     t.add_argument("--num-envs", type=count(1), default=None, help="sb3: training envs (default: 64)")
-    t.add_argument("--num-env-runners", type=count(0), default=None,
-                   help="rllib: Ray env runners, one CPU each; 0 samples on the driver (default: 2). Refused with --backend sb3")
-    t.add_argument("--num-envs-per-runner", type=count(1), default=None,
-                   help="rllib: envs of each runner's one vector env, one RPC per batch step (default: 32). Refused with --backend sb3")
-    t.add_argument("--ray", default=None, metavar="ADDRESS",
-                   help="rllib: the Ray cluster to join (auto, host:port, ray://...; default: $RAY_ADDRESS, else a new local "
-                        "instance on 127.0.0.1). Refused with --backend sb3")
+    t.add_argument(
+        "--num-env-runners",
+        type=count(0),
+        default=None,
+        help="rllib: Ray env runners, one CPU each; 0 samples on the driver (default: 2). Refused with --backend sb3",
+    )
+    t.add_argument(
+        "--num-envs-per-runner",
+        type=count(1),
+        default=None,
+        help="rllib: envs of each runner's one vector env, one RPC per batch step (default: 32). Refused with --backend sb3",
+    )
+    t.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="rllib: the Ray cluster to join (auto, host:port, ray://...; default: $RAY_ADDRESS, else a new local "
+        "instance on 127.0.0.1). Refused with --backend sb3",
+    )
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--eval-episodes", type=count(0), default=1000,
-                   help="held-out episodes: per site preset (FeedControl), in all (Breakthrough); 0 skips (default: 1000)")
-    t.add_argument("--detector", action="append", help="Breakthrough: a supervised detector (train-detector's detector.pt) to add to the table")
-    t.add_argument("--out", default=None,
-                   help="directory for logs, checkpoints, model and plots (default: out/train, out/train-breakthrough; out/train-rllib)")
+    t.add_argument(
+        "--eval-episodes",
+        type=count(0),
+        default=1000,
+        help="held-out episodes: per site preset (FeedControl), in all (Breakthrough); 0 skips (default: 1000)",
+    )
+    t.add_argument(
+        "--detector", action="append", help="Breakthrough: a supervised detector (train-detector's detector.pt) to add to the table"
+    )
+    t.add_argument(
+        "--out",
+        default=None,
+        help="directory for logs, checkpoints, model and plots (default: out/train, out/train-breakthrough; out/train-rllib)",
+    )
     t.set_defaults(func=needing_extras(lambda a: train_command(a, t)))

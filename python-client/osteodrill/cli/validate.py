@@ -14,12 +14,16 @@ def validate_command(args) -> int:
     report = validate(args.out, bones=args.bones, seed=args.seed, config=pathlib.Path(args.config) if args.config else None)
     rows = report["rows"]
     outside = [r for r in rows if not r["inside"]]
-    print(f"\n{len(rows) - len(outside)} of {len(rows)} published rows inside their measured range; outside: "
-          f"{', '.join(r['id'] for r in outside) or 'none'} (report.md says why)")
+    print(
+        f"\n{len(rows) - len(outside)} of {len(rows)} published rows inside their measured range; outside: "
+        f"{', '.join(r['id'] for r in outside) or 'none'} (report.md says why)"
+    )
     for r in report["haptic"]:
         if r["arm"]["variant"] == "normal bone" and r["arm"]["sensing"] == "sensor":
-            print(f"haptic, K_torque = {r['arm']['k_torque']}: median plunge {r['plunge_mm']['p50']:.2f} mm, "
-                  f"shorter than K_torque = 0 by {r['shortening_mm']:.2f} mm, misses {100 * r['miss_rate']:.1f} %")
+            print(
+                f"haptic, K_torque = {r['arm']['k_torque']}: median plunge {r['plunge_mm']['p50']:.2f} mm, "
+                f"shorter than K_torque = 0 by {r['shortening_mm']:.2f} mm, misses {100 * r['miss_rate']:.1f} %"
+            )
     print(f"wrote {', '.join(str(pathlib.Path(args.out) / f) for f in ('report.md', 'report.json', 'published.png', 'haptic.png'))}")
     return 0
 
@@ -27,7 +31,11 @@ def validate_command(args) -> int:
 def add(sub) -> None:
     v = sub.add_parser("validate", help="write the validation report: the model beside published measurements, and the haptic experiment")
     v.add_argument("--out", default="out/validation", help="directory for report.md, report.json and the figures (default: out/validation)")
-    v.add_argument("--bones", type=count(2), default=1000, help="seeded bones per distribution and per haptic arm (default: 1000, about a minute)")
+    v.add_argument(
+        "--bones", type=count(2), default=1000, help="seeded bones per distribution and per haptic arm (default: 1000, about a minute)"
+    )
     v.add_argument("--seed", type=int, default=0, help="first seed of the haptic experiment (default: 0)")
-    v.add_argument("--config", type=existing_file, default=None, help="TOML file overriding model parameters (e.g. [finger] torque_jnd = 0.2)")
+    v.add_argument(
+        "--config", type=existing_file, default=None, help="TOML file overriding model parameters (e.g. [finger] torque_jnd = 0.2)"
+    )
     v.set_defaults(func=validate_command)

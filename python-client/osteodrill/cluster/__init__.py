@@ -27,7 +27,21 @@ from .nodes import (
 )
 
 __all__ = [
-    "CONNECT_TIMEOUT_S", "JOB_POLL_S", "NAME_PREFIX", "NAMESPACE", "SHARD_RETRIES", "STARTUP_TIMEOUT_S", "NodeServer",
-    "NodeServerRef", "in_ray_worker", "init", "node_server", "node_server_address", "node_servers", "run", "shippable",
-    "start_node_servers", "worker_node_server",
+    "CONNECT_TIMEOUT_S",
+    "JOB_POLL_S",
+    "NAME_PREFIX",
+    "NAMESPACE",
+    "SHARD_RETRIES",
+    "STARTUP_TIMEOUT_S",
+    "NodeServer",
+    "NodeServerRef",
+    "in_ray_worker",
+    "init",
+    "node_server",
+    "node_server_address",
+    "node_servers",
+    "run",
+    "shippable",
+    "start_node_servers",
+    "worker_node_server",
 ]

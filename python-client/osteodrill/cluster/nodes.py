@@ -130,7 +130,9 @@ def _check_reachable(address: str) -> None:
     try:
         socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
     except (OSError, ValueError) as e:
-        raise ServerUnavailableError(f"no Ray cluster at {address} ({e}): start one with `ray start --head`, or check --ray / $RAY_ADDRESS") from None
+        raise ServerUnavailableError(
+            f"no Ray cluster at {address} ({e}): start one with `ray start --head`, or check --ray / $RAY_ADDRESS"
+        ) from None
 
 
 def _host(address: str) -> str:
@@ -185,8 +187,13 @@ class NodeServer:
 
         if not self._server.alive():
             self._server = self._start()
-        return {"address": self._server.address, "pid": self._server.pid, "node_id": ray.get_runtime_context().get_node_id(),
-                "threads": self._threads, "actor_pid": os.getpid()}
+        return {
+            "address": self._server.address,
+            "pid": self._server.pid,
+            "node_id": ray.get_runtime_context().get_node_id(),
+            "threads": self._threads,
+            "actor_pid": os.getpid(),
+        }
 
 
 _lock = threading.Lock()
@@ -223,9 +230,12 @@ def _handle(node_id: str, fresh: bool = False):
             if _actor_class is None:
                 _actor_class = ray.remote(num_cpus=0, max_restarts=0)(NodeServer)
             _handles[name] = _actor_class.options(
-                name=name, namespace=NAMESPACE, get_if_exists=True, lifetime="detached",
-                scheduling_strategy=NodeAffinitySchedulingStrategy(node_id, soft=False)).remote(
-                    _node_cpus(node_id), ray.get_runtime_context().get_job_id())
+                name=name,
+                namespace=NAMESPACE,
+                get_if_exists=True,
+                lifetime="detached",
+                scheduling_strategy=NodeAffinitySchedulingStrategy(node_id, soft=False),
+            ).remote(_node_cpus(node_id), ray.get_runtime_context().get_job_id())
         return _handles[name]
 
 
@@ -315,7 +325,6 @@ def _shard(pickled_policy: bytes, job, seeds: list[int]) -> list[dict[str, Any]]
     and a policy with per-env state writes to its own)."""
     import cloudpickle
 
-
     return episodes(dataclasses.replace(job, policy=cloudpickle.loads(pickled_policy)), seeds)
 
 
@@ -331,12 +340,14 @@ def run(jobs: list, on_episodes=None, address: str | None = None, shard_size: in
     the merged records equal a local run's bit for bit, whatever the nodes, workers and the
     order shards finish in; a shard whose worker or node dies is run again elsewhere."""
     import cloudpickle
+
     ray = _import_ray()
 
     init(address)
     start_node_servers()
-    task = ray.remote(num_cpus=1, max_retries=SHARD_RETRIES, retry_exceptions=[ServerUnavailableError],
-                      scheduling_strategy="SPREAD")(_shard)
+    task = ray.remote(num_cpus=1, max_retries=SHARD_RETRIES, retry_exceptions=[ServerUnavailableError], scheduling_strategy="SPREAD")(
+        _shard
+    )
     policies: dict[int, Any] = {}  # id(policy) -> its object ref: one copy per distinct policy
     where: dict[Any, tuple[int, int]] = {}
     for j, job in enumerate(jobs):
@@ -345,7 +356,7 @@ def run(jobs: list, on_episodes=None, address: str | None = None, shard_size: in
         bare = dataclasses.replace(job, policy=None)  # the policy travels once, as its own object
         size = shard_size or job.num_envs
         for k in range(0, len(job.seeds), size):
-            where[task.remote(policies[id(job.policy)], bare, job.seeds[k:k + size])] = (j, k)
+            where[task.remote(policies[id(job.policy)], bare, job.seeds[k : k + size])] = (j, k)
     parts: list[dict[int, list]] = [{} for _ in jobs]
     pending = list(where)
     while pending:

@@ -26,14 +26,14 @@ import grpc
 import numpy as np
 import tomli_w
 
-from .errors import OsteodrillError, ServerUnavailableError, SessionClosedError, from_rpc_error
-from .server import Server, grpc_channel
 from ..v1 import osteodrill_pb2 as pb
 from ..v1 import osteodrill_pb2_grpc as pb_grpc
+from .errors import OsteodrillError, ServerUnavailableError, SessionClosedError, from_rpc_error
+from .server import Server, grpc_channel
 
 PROTOCOL_VERSION = 1
 
-_DTYPES = {
+_DTYPES: dict[int, np.dtype] = {
     pb.DATA_TYPE_FLOAT32: np.dtype("<f4"),
     pb.DATA_TYPE_FLOAT64: np.dtype("<f8"),
     pb.DATA_TYPE_UINT8: np.dtype("u1"),
@@ -89,6 +89,7 @@ def config_toml(config: str | Mapping[str, Any] | None) -> str:
         return ""
     if isinstance(config, str):
         return config
+
     def plain(v):
         if isinstance(v, Mapping):
             return {k: plain(x) for k, x in v.items()}
@@ -97,6 +98,7 @@ def config_toml(config: str | Mapping[str, Any] | None) -> str:
         if isinstance(v, np.generic):
             return v.item()
         return v
+
     return tomli_w.dumps(plain(dict(config)))
 
 
@@ -152,7 +154,7 @@ class LazyInfo(dict):
         """The names not decoded yet."""
         return [k for k, v in dict.items(self) if v is _PENDING]
 
-    def _decode_all(self) -> "LazyInfo":
+    def _decode_all(self) -> LazyInfo:
         for key in self.pending():
             self[key]
         return self
@@ -215,7 +217,7 @@ class StepResult:
     reward: np.ndarray
     terminated: np.ndarray
     truncated: np.ndarray
-    info: LazyInfo
+    info: Mapping[str, np.ndarray]  # a LazyInfo, or a plain dict (pipelined groups merged)
     episode: np.ndarray
     final_obs: np.ndarray | None = None
     final_mask: np.ndarray | None = None
@@ -233,6 +235,7 @@ def _root_certificates(tls: bool | str | os.PathLike | bytes) -> bytes | None:
         return None  # grpc's default roots
     if isinstance(tls, bytes):
         return tls
+    assert tls is not False  # callers pass tls only when it is set
     return pathlib.Path(tls).read_bytes()
 
 
@@ -253,8 +256,15 @@ class Client:
             certificate(s) to trust: a PEM file's path or its bytes.
     """
 
-    def __init__(self, address: str, timeout_s: float = 30.0, server: Server | None = None, token: str | None = None,
-                 tls: bool | str | os.PathLike | bytes | None = None, step_timeout_s: float | None = None):
+    def __init__(
+        self,
+        address: str,
+        timeout_s: float = 30.0,
+        server: Server | None = None,
+        token: str | None = None,
+        tls: bool | str | os.PathLike | bytes | None = None,
+        step_timeout_s: float | None = None,
+    ):
         self.address = address
         self.timeout_s = timeout_s
         self.step_timeout_s = step_timeout_s
@@ -290,13 +300,18 @@ class Client:
         req = pb.GetSpecRequest(task=pb.TaskQuery(task=task, config_toml=config_toml(config)))
         return self.call("GetSpec", req).spec
 
-    def create_session(self, task: str, num_envs: int, seed: int = 0, autoreset_mode: str = "next_step",
-                       config: str | Mapping | None = None) -> "Session":
+    def create_session(
+        self, task: str, num_envs: int, seed: int = 0, autoreset_mode: str = "next_step", config: str | Mapping | None = None
+    ) -> Session:
         if autoreset_mode not in AUTORESET_MODES:
             raise ValueError(f"autoreset_mode must be one of {sorted(AUTORESET_MODES)}, got {autoreset_mode!r}")
         req = pb.CreateSessionRequest(
-            protocol_version=PROTOCOL_VERSION, task=task, num_envs=int(num_envs), seed=int(seed) % (1 << 64),
-            autoreset_mode=AUTORESET_MODES[autoreset_mode], config_toml=config_toml(config),
+            protocol_version=PROTOCOL_VERSION,
+            task=task,
+            num_envs=int(num_envs),
+            seed=int(seed) % (1 << 64),
+            autoreset_mode=AUTORESET_MODES[autoreset_mode],
+            config_toml=config_toml(config),
         )
         return Session(self, self.call("CreateSession", req), int(num_envs), autoreset_mode)
 
@@ -323,7 +338,7 @@ class Session:
         self._episode = _Layout(pb.DATA_TYPE_UINT64, (num_envs,))
         # Protobuf maps have no order: info dicts follow the spec's order instead.
         self.info_names = [f.name for f in self.spec.info_fields]
-        self._stream = None
+        self._stream: tuple[queue.Queue, Any, queue.Queue] | None = None
         self.closed = False
         # Every tensor of a step response has a fixed size, which the server reports.
         self.step_response_bytes = created.step_response_bytes
@@ -373,9 +388,12 @@ class Session:
             # Observations, rewards and flags are handed to user code, which may change them in
             # place (normalise, mask; torch.as_tensor warns on a read-only array): copies. The
             # infos are read-only views of the message's bytes.
-            obs=self._obs.decode(r.obs, writable=True), reward=self._reward.decode(r.reward, writable=True),
-            terminated=flags.decode(r.terminated, writable=True), truncated=flags.decode(r.truncated, writable=True),
-            info=self._info(r.info), episode=self._episode.decode(r.episode),
+            obs=self._obs.decode(r.obs, writable=True),
+            reward=self._reward.decode(r.reward, writable=True),
+            terminated=flags.decode(r.terminated, writable=True),
+            truncated=flags.decode(r.truncated, writable=True),
+            info=self._info(r.info),
+            episode=self._episode.decode(r.episode),
             final_obs=self._obs.decode(r.final_obs, writable=True) if has_final else None,
             final_mask=flags.decode(r.final_mask) if has_final else None,
         )
@@ -395,14 +413,28 @@ class Session:
         self._check_open()
         r = self.client.call("Step", self._request(action), timeout_s=self.step_timeout_s)
         reward, term, trunc = r.reward, r.terminated, r.truncated
-        if (reward.dtype == pb.DATA_TYPE_FLOAT32 and term.dtype == trunc.dtype == pb.DATA_TYPE_BOOL
-                and len(reward.data) == 4 and len(term.data) == len(trunc.data) == 1):
+        if (
+            reward.dtype == pb.DATA_TYPE_FLOAT32
+            and term.dtype == trunc.dtype == pb.DATA_TYPE_BOOL
+            and len(reward.data) == 4
+            and len(term.data) == len(trunc.data) == 1
+        ):
             info = r.info
-            return (self._obs.decode(r.obs, writable=True)[0], _F32.unpack(reward.data)[0], term.data != b"\0",
-                    trunc.data != b"\0", LazyInfo(self.info_names, lambda k: decode(info[k])[0].item()))
+            return (
+                self._obs.decode(r.obs, writable=True)[0],
+                _F32.unpack(reward.data)[0],
+                term.data != b"\0",
+                trunc.data != b"\0",
+                LazyInfo(self.info_names, lambda k: decode(info[k])[0].item()),
+            )
         res = self._result(r)  # not the contract's layout: the general decoding says what it is
-        return (res.obs[0], float(res.reward[0]), bool(res.terminated[0]), bool(res.truncated[0]),
-                LazyInfo(self.info_names, lambda k: res.info[k][0].item()))
+        return (
+            res.obs[0],
+            float(res.reward[0]),
+            bool(res.terminated[0]),
+            bool(res.truncated[0]),
+            LazyInfo(self.info_names, lambda k: res.info[k][0].item()),
+        )
 
     def step_streamed(self, actions) -> StepResult:
         """One batched step over a bidirectional stream kept open between calls: less overhead
@@ -431,8 +463,10 @@ class Session:
             got = answers.get(timeout=self.step_timeout_s)
         except queue.Empty:
             self._close_stream()
-            raise ServerUnavailableError(f"no answer to a streamed step within {self.step_timeout_s:.1f} s (step_timeout_s): "
-                                         f"the server at {self.client.address} is stopped, overloaded or unreachable") from None
+            raise ServerUnavailableError(
+                f"no answer to a streamed step within {self.step_timeout_s:.1f} s (step_timeout_s): "
+                f"the server at {self.client.address} is stopped, overloaded or unreachable"
+            ) from None
         if isinstance(got, grpc.RpcError):
             self._close_stream()
             raise self.client.error(got) from None
@@ -441,7 +475,7 @@ class Session:
             raise ServerUnavailableError("the step stream ended") from None
         return self._result(got)
 
-    def step_future(self, actions) -> "Pending":
+    def step_future(self, actions) -> Pending:
         """One batched step sent without waiting for its answer (a unary call within
         ``step_timeout_s``): the steps of several sessions can be in flight at once, and the
         server steps them side by side. :meth:`Pending.result` gives the :class:`StepResult`."""
@@ -449,7 +483,7 @@ class Session:
         call = self.client._stub.Step.future(self._request(actions), timeout=self.step_timeout_s, metadata=self.client.metadata)
         return Pending(self.client, call, self._result)
 
-    def reset_future(self, seed: int | Sequence[int] | None = None, mask: Sequence[bool] | np.ndarray | None = None) -> "Pending":
+    def reset_future(self, seed: int | Sequence[int] | None = None, mask: Sequence[bool] | np.ndarray | None = None) -> Pending:
         """:meth:`reset` sent without waiting (within the client's ``timeout_s``);
         :meth:`Pending.result` gives (obs, info, episode)."""
         self._check_open()
@@ -467,8 +501,9 @@ class Session:
         requests: queue.SimpleQueue = queue.SimpleQueue()
         for _ in range(ahead):
             requests.put(req)
-        responses = self.client._stub.StepStream(iter(requests.get, None), timeout=timeout_s or self.step_timeout_s,
-                                                 metadata=self.client.metadata)
+        responses = self.client._stub.StepStream(
+            iter(requests.get, None), timeout=timeout_s or self.step_timeout_s, metadata=self.client.metadata
+        )
         try:
             for r in responses:
                 requests.put(req)

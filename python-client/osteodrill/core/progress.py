@@ -28,8 +28,11 @@ class _Lines:
         elapsed = time.monotonic() - self.start
         eta = f", ~{elapsed * (self.total - self.n) / self.n:.0f} s left" if 0 < self.n < self.total else ""
         post = f", {self.postfix}" if self.postfix else ""
-        print(f"{self.desc}: {self.n}/{self.total} {self.unit}s ({100 * self.n // self.total} %), {elapsed:.0f} s{eta}{post}",
-              file=sys.stderr, flush=True)
+        print(
+            f"{self.desc}: {self.n}/{self.total} {self.unit}s ({100 * self.n // self.total} %), {elapsed:.0f} s{eta}{post}",
+            file=sys.stderr,
+            flush=True,
+        )
 
     def update(self, n: int = 1) -> None:
         self.n += n

@@ -135,8 +135,15 @@ class Server:
     ``address`` is what :class:`~osteodrill.Client`, grpcio and ``--address`` take.
     """
 
-    def __init__(self, binary=None, threads: int | None = None, extra_args=(), startup_timeout_s: float = 30.0,
-                 tls_root: bytes | None = None, transport: str | None = None):
+    def __init__(
+        self,
+        binary=None,
+        threads: int | None = None,
+        extra_args=(),
+        startup_timeout_s: float = 30.0,
+        tls_root: bytes | None = None,
+        transport: str | None = None,
+    ):
         self.tls_root = tls_root
         extra_args = list(extra_args)
         network = any(a.split("=", 1)[0] in _TCP_FLAGS for a in extra_args)
@@ -145,14 +152,21 @@ class Server:
         if transport not in TRANSPORTS:
             raise ValueError(f"transport must be one of {list(TRANSPORTS)}, got {transport!r}")
         if transport == "uds" and network:
-            raise ValueError(f"transport='uds' cannot take {[a for a in extra_args if a.split('=', 1)[0] in _TCP_FLAGS]}: "
-                             "an address or TLS needs transport='tcp'")
+            raise ValueError(
+                f"transport='uds' cannot take {[a for a in extra_args if a.split('=', 1)[0] in _TCP_FLAGS]}: "
+                "an address or TLS needs transport='tcp'"
+            )
         self.transport = transport
         self.binary = find_server_binary(binary)
         self._socket_dir = _socket_dir() if transport == "uds" else None
         given_addr = any(a.split("=", 1)[0] == "--addr" for a in extra_args)
-        where = (["--uds", os.path.join(self._socket_dir, "osteodrill.sock")] if self._socket_dir
-                 else [] if given_addr else ["--addr", "127.0.0.1:0"])
+        where = (
+            ["--uds", os.path.join(self._socket_dir, "osteodrill.sock")]
+            if self._socket_dir
+            else []
+            if given_addr
+            else ["--addr", "127.0.0.1:0"]
+        )
         # --stop-on-stdin-eof: the server ends when this process does, however it ends (a
         # SIGKILLed Ray worker included): the pipe's write end closes with the process.
         args = [str(self.binary), "serve", *where, "--stop-on-stdin-eof"]
@@ -171,11 +185,13 @@ class Server:
     @property
     def socket_path(self) -> str | None:
         """The Unix-domain socket's path (``transport="uds"``), else None."""
-        return self.address[len("unix:"):] if self.address.startswith("unix:") else None
+        return self.address[len("unix:") :] if self.address.startswith("unix:") else None
 
     def _read_address(self, timeout_s: float) -> str:
         line: list[bytes] = []
-        reader = threading.Thread(target=lambda: line.append(self._proc.stdout.readline()), daemon=True)
+        stdout = self._proc.stdout
+        assert stdout is not None  # started with stdout=PIPE
+        reader = threading.Thread(target=lambda: line.append(stdout.readline()), daemon=True)
         reader.start()
         reader.join(timeout_s)
         text = line[0].decode().strip() if line else ""
@@ -183,7 +199,7 @@ class Server:
         if not text.startswith(prefix):
             _stop(self._proc, 1.0, os.getpid())
             raise ServerUnavailableError(f"{self.binary} did not start (first line {text!r})\n{self.stderr_tail()}")
-        return text[len(prefix):]
+        return text[len(prefix) :]
 
     def _wait_serving(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
@@ -221,13 +237,13 @@ class Server:
 
     # A Server is a handle to one process: Gymnasium deep-copies make() kwargs, and every copy
     # must mean the same server.
-    def __copy__(self) -> "Server":
+    def __copy__(self) -> Server:
         return self
 
-    def __deepcopy__(self, memo) -> "Server":
+    def __deepcopy__(self, memo) -> Server:
         return self
 
-    def __enter__(self) -> "Server":
+    def __enter__(self) -> Server:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -16,6 +16,14 @@ from .gym import (
 )
 
 __all__ = [
-    "CONFIG_TABLES", "TASK_VERSIONS", "OsteodrillEnv", "OsteodrillVectorEnv", "make_breakthrough", "make_breakthrough_vec",
-    "make_feed_control", "make_feed_control_vec", "merge_config", "space_from_spec",
+    "CONFIG_TABLES",
+    "TASK_VERSIONS",
+    "OsteodrillEnv",
+    "OsteodrillVectorEnv",
+    "make_breakthrough",
+    "make_breakthrough_vec",
+    "make_feed_control",
+    "make_feed_control_vec",
+    "merge_config",
+    "space_from_spec",
 ]

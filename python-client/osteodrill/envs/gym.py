@@ -23,15 +23,30 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from . import render as _render
 from ..core.client import Client, LazyInfo, Session
 from ..core.errors import VersionMismatchError
-from .pipeline import Groups
 from ..core.server import Server, server_or_shared
 from ..v1 import osteodrill_pb2 as pb
+from . import render as _render
+from .pipeline import Groups
 
 #: The configuration tables a keyword argument may name.
-CONFIG_TABLES = ("timing", "slave", "master", "haptic", "bit", "cutting", "feed", "hand", "sensors", "thermal", "bone", "feed_control", "breakthrough", "detector")
+CONFIG_TABLES = (
+    "timing",
+    "slave",
+    "master",
+    "haptic",
+    "bit",
+    "cutting",
+    "feed",
+    "hand",
+    "sensors",
+    "thermal",
+    "bone",
+    "feed_control",
+    "breakthrough",
+    "detector",
+)
 
 _RENDER_MODES = ["rgb_array"]
 
@@ -72,12 +87,15 @@ def unexpected_keywords(owner: str, names) -> TypeError:
     (libraries such as TorchRL match it to drop ``frameskip``), then the valid tables."""
     names = sorted(names)
     more = f" (and {names[1:]})" if len(names) > 1 else ""
-    return TypeError(f"{owner}.__init__() got an unexpected keyword argument {names[0]!r}{more}; "
-                     f"the configuration tables it takes as keywords are {list(CONFIG_TABLES)}")
+    return TypeError(
+        f"{owner}.__init__() got an unexpected keyword argument {names[0]!r}{more}; "
+        f"the configuration tables it takes as keywords are {list(CONFIG_TABLES)}"
+    )
 
 
-def merge_config(task: str, config: str | Mapping | None, tables: Mapping[str, Any], max_episode_steps: int | None,
-                 owner: str = "OsteodrillEnv"):
+def merge_config(
+    task: str, config: str | Mapping | None, tables: Mapping[str, Any], max_episode_steps: int | None, owner: str = "OsteodrillEnv"
+):
     """One configuration from ``config=``, table keyword arguments and ``max_episode_steps``;
     ``owner`` names the class in the ``TypeError`` for an unknown keyword."""
     unknown = set(tables) - set(CONFIG_TABLES)
@@ -104,8 +122,22 @@ class _Backend:
     gave neither ``address`` nor ``server``; in a Ray worker, its node's server instead:
     :mod:`osteodrill.cluster`)."""
 
-    def __init__(self, task, num_envs, autoreset_mode, config, address=None, server=None, threads=None, timeout_s=30.0, seed=0,
-                 token=None, tls=None, step_timeout_s=None, batch_size=None):
+    def __init__(
+        self,
+        task,
+        num_envs,
+        autoreset_mode,
+        config,
+        address=None,
+        server=None,
+        threads=None,
+        timeout_s=30.0,
+        seed=0,
+        token=None,
+        tls=None,
+        step_timeout_s=None,
+        batch_size=None,
+    ):
         self.pid = os.getpid()
         # Holds the use of the shared server (if any) until close().
         self._server_use = contextlib.ExitStack()
@@ -120,13 +152,18 @@ class _Backend:
         self.sessions: list[Session] = []
         try:
             for g in range(num_envs // k):
-                self.sessions.append(self.client.create_session(task, k, seed=int(seed) + g * k, autoreset_mode=autoreset_mode, config=config))
+                self.sessions.append(
+                    self.client.create_session(task, k, seed=int(seed) + g * k, autoreset_mode=autoreset_mode, config=config)
+                )
             self.session: Session = self.sessions[0]
             self.groups = Groups(self.sessions, k)
             served, ours = self.session.spec.version, TASK_VERSIONS.get(task)
             if ours is not None and served != ours:
-                raise VersionMismatchError(f"the server runs {task}-v{served} but this client registers {task}-v{ours}: "
-                                           f"install the osteodrill server and client of one release", None)
+                raise VersionMismatchError(
+                    f"the server runs {task}-v{served} but this client registers {task}-v{ours}: "
+                    f"install the osteodrill server and client of one release",
+                    None,
+                )
         except BaseException:
             self.close()
             raise
@@ -144,8 +181,10 @@ class _Backend:
 
 def _check_render_mode(render_mode: str | None) -> None:
     if render_mode is not None and render_mode not in _RENDER_MODES:
-        raise ValueError(f"render_mode must be None or one of {_RENDER_MODES}, got {render_mode!r} "
-                         "(gymnasium.make turns 'human' and 'rgb_array_list' into wrappers over 'rgb_array')")
+        raise ValueError(
+            f"render_mode must be None or one of {_RENDER_MODES}, got {render_mode!r} "
+            "(gymnasium.make turns 'human' and 'rgb_array_list' into wrappers over 'rgb_array')"
+        )
 
 
 def _with_masks(info: Mapping[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarray]:
@@ -187,14 +226,36 @@ class OsteodrillEnv(gymnasium.Env):
 
     metadata = {"render_modes": _RENDER_MODES, "render_fps": 100}
 
-    def __init__(self, task: str = "FeedControl", render_mode: str | None = None, address: str | None = None,
-                 server: Server | None = None, threads: int | None = None, timeout_s: float = 30.0,
-                 max_episode_steps: int | None = None, config: str | Mapping | None = None, token: str | None = None,
-                 tls: bool | str | bytes | None = None, step_timeout_s: float | None = None, **tables):
+    def __init__(
+        self,
+        task: str = "FeedControl",
+        render_mode: str | None = None,
+        address: str | None = None,
+        server: Server | None = None,
+        threads: int | None = None,
+        timeout_s: float = 30.0,
+        max_episode_steps: int | None = None,
+        config: str | Mapping | None = None,
+        token: str | None = None,
+        tls: bool | str | bytes | None = None,
+        step_timeout_s: float | None = None,
+        **tables,
+    ):
         _check_render_mode(render_mode)
         self.render_mode = render_mode
-        self._backend = _Backend(task, 1, "disabled", merge_config(task, config, tables, max_episode_steps, type(self).__qualname__),
-                                 address, server, threads, timeout_s, token=token, tls=tls, step_timeout_s=step_timeout_s)
+        self._backend = _Backend(
+            task,
+            1,
+            "disabled",
+            merge_config(task, config, tables, max_episode_steps, type(self).__qualname__),
+            address,
+            server,
+            threads,
+            timeout_s,
+            token=token,
+            tls=tls,
+            step_timeout_s=step_timeout_s,
+        )
         self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec
         self.observation_space = space_from_spec(self.spec_proto.observation)
@@ -312,12 +373,27 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
       group 0's session (``sessions`` has them all).
     """
 
-    def __init__(self, task: str = "FeedControl", num_envs: int = 1, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 render_mode: str | None = None, address: str | None = None, server: Server | None = None,
-                 threads: int | None = None, timeout_s: float = 30.0, max_episode_steps: int | None = None, seed: int = 0,
-                 streaming: bool = False, disable_env_checker: bool | None = None, config: str | Mapping | None = None,
-                 token: str | None = None, tls: bool | str | bytes | None = None, step_timeout_s: float | None = None,
-                 batch_size: int | None = None, **tables):
+    def __init__(
+        self,
+        task: str = "FeedControl",
+        num_envs: int = 1,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        render_mode: str | None = None,
+        address: str | None = None,
+        server: Server | None = None,
+        threads: int | None = None,
+        timeout_s: float = 30.0,
+        max_episode_steps: int | None = None,
+        seed: int = 0,
+        streaming: bool = False,
+        disable_env_checker: bool | None = None,
+        config: str | Mapping | None = None,
+        token: str | None = None,
+        tls: bool | str | bytes | None = None,
+        step_timeout_s: float | None = None,
+        batch_size: int | None = None,
+        **tables,
+    ):
         # disable_env_checker: accepted because gymnasium.make takes it and users pass the same
         # keywords to make_vec; a vector entry point has no passive checker to disable.
         _check_render_mode(render_mode)
@@ -330,11 +406,26 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
             raise ValueError(f"batch_size = {batch_size!r} must divide num_envs = {self.num_envs} (1 ≤ batch_size ≤ num_envs)")
         self._pipelined = self.batch_size < self.num_envs
         if self._pipelined and (streaming or render_mode is not None):
-            raise ValueError(f"batch_size < num_envs steps every group over unary calls in flight and renders no frames: "
-                             f"give streaming={streaming!r} or render_mode={render_mode!r}, or batch_size, not both")
+            raise ValueError(
+                f"batch_size < num_envs steps every group over unary calls in flight and renders no frames: "
+                f"give streaming={streaming!r} or render_mode={render_mode!r}, or batch_size, not both"
+            )
         config = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
-        self._backend = _Backend(task, self.num_envs, _MODES[self.autoreset_mode], config, address, server, threads, timeout_s, seed,
-                                 token=token, tls=tls, step_timeout_s=step_timeout_s, batch_size=self.batch_size)
+        self._backend = _Backend(
+            task,
+            self.num_envs,
+            _MODES[self.autoreset_mode],
+            config,
+            address,
+            server,
+            threads,
+            timeout_s,
+            seed,
+            token=token,
+            tls=tls,
+            step_timeout_s=step_timeout_s,
+            batch_size=self.batch_size,
+        )
         self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec
         self.single_observation_space = space_from_spec(self.spec_proto.observation)
@@ -374,7 +465,7 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         if self._pipelined:
             obs, info = self._groups.reset_all(seed, mask)
         else:
-            obs, info, _ = self.session.reset(seed=seed, mask=mask)
+            obs, info, _ = self.session.reset(seed=seed, mask=mask)  # type: ignore[arg-type]  # Nones resolved above
         self._trace.clear(mask)
         self._trace.add(info)
         return obs, self._infos(info)
@@ -446,8 +537,7 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
             if len(values) != self.num_envs:
                 raise ValueError(f"set_attr({name!r}, values): {len(values)} values for {self.num_envs} envs")
             if any(v is not values[0] and v != values[0] for v in values):
-                raise ValueError(f"set_attr({name!r}, values): the envs of one session share their attributes, "
-                                 "so the values must be equal")
+                raise ValueError(f"set_attr({name!r}, values): the envs of one session share their attributes, so the values must be equal")
             values = values[0]
         setattr(self, name, values)
 
@@ -475,4 +565,4 @@ def make_breakthrough_vec(num_envs: int = 1, **kwargs) -> OsteodrillVectorEnv:
 
 
 for _make in (make_feed_control, make_breakthrough):
-    _make.metadata = OsteodrillEnv.metadata
+    _make.metadata = OsteodrillEnv.metadata  # type: ignore[attr-defined]

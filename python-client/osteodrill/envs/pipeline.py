@@ -29,9 +29,12 @@ def concat_steps(results: Sequence[StepResult]) -> StepResult:
     first = results[0]
     cat = np.concatenate
     return StepResult(
-        obs=cat([r.obs for r in results]), reward=cat([r.reward for r in results]),
-        terminated=cat([r.terminated for r in results]), truncated=cat([r.truncated for r in results]),
-        info={k: cat([r.info[k] for r in results]) for k in first.info}, episode=cat([r.episode for r in results]),
+        obs=cat([r.obs for r in results]),
+        reward=cat([r.reward for r in results]),
+        terminated=cat([r.terminated for r in results]),
+        truncated=cat([r.truncated for r in results]),
+        info={k: cat([r.info[k] for r in results]) for k in first.info},
+        episode=cat([r.episode for r in results]),
         final_obs=None if first.final_obs is None else cat([r.final_obs for r in results]),
         final_mask=None if first.final_mask is None else cat([r.final_mask for r in results]),
     )
@@ -68,7 +71,8 @@ class Groups:
         """Raises ``AlreadyPendingCallError`` if any group is in flight."""
         if self._pending:
             raise gymnasium.error.AlreadyPendingCallError(
-                f"{what}: group(s) {self.envs_of(self.in_flight())} are in flight: recv() them first", what)
+                f"{what}: group(s) {self.envs_of(self.in_flight())} are in flight: recv() them first", what
+            )
 
     # --- synchronous: every group at once, results in env order ---
 
@@ -89,7 +93,7 @@ class Groups:
         self.check_idle("step()")
         a = self._rows(actions, self.num_envs, "actions")
         k = self.batch_size
-        return concat_steps(self._wait_all([s.step_future(a[g * k:(g + 1) * k]) for g, s in enumerate(self.sessions)]))
+        return concat_steps(self._wait_all([s.step_future(a[g * k : (g + 1) * k]) for g, s in enumerate(self.sessions)]))
 
     def reset_all(self, seed, mask):
         """Resets every env (or those in ``mask``) as one session would; (obs, info) in env order."""
@@ -103,14 +107,14 @@ class Groups:
             seed = list(seed)
             if len(seed) != n:
                 raise InvalidArgumentError(f"seed: {len(seed)} seeds for {n} envs")
-            seed = seed[g * k:(g + 1) * k]
+            seed = seed[g * k : (g + 1) * k]
         elif seed is not None:
             seed = int(seed) + g * k
         if mask is not None:
             mask = np.asarray(mask, dtype=bool).reshape(-1)
             if mask.size != n:
                 raise InvalidArgumentError(f"reset_mask: {mask.size} values for {n} envs")
-            mask = mask[g * k:(g + 1) * k]
+            mask = mask[g * k : (g + 1) * k]
         return seed, mask
 
     # --- pipelined: send, async_reset, recv ---
@@ -132,7 +136,9 @@ class Groups:
         else:
             ids = np.asarray(env_id)
             if ids.ndim != 1 or ids.size == 0 or not np.issubdtype(ids.dtype, np.integer):
-                raise InvalidArgumentError(f"env_id: must be a non-empty 1-D array of env indices (integers in 0…{n - 1}), got {env_id!r:.80}")
+                raise InvalidArgumentError(
+                    f"env_id: must be a non-empty 1-D array of env indices (integers in 0…{n - 1}), got {env_id!r:.80}"
+                )
             outside = ids[(ids < 0) | (ids >= n)]
             if outside.size:
                 raise InvalidArgumentError(f"env_id: {outside[:8].tolist()} are not envs of this vector env (0…{n - 1})")
@@ -142,12 +148,15 @@ class Groups:
         per_group = counts.reshape(-1, k).sum(axis=1)
         partial = np.flatnonzero((per_group > 0) & (per_group < k))
         if partial.size:
-            raise InvalidArgumentError(f"env_id: envs are sent in whole groups of batch_size = {k}; group(s) {self.envs_of(partial[:4])} "
-                             "are only partly given")
+            raise InvalidArgumentError(
+                f"env_id: envs are sent in whole groups of batch_size = {k}; group(s) {self.envs_of(partial[:4])} are only partly given"
+            )
         groups = np.flatnonzero(per_group == k)
         busy = [int(g) for g in groups if int(g) in self._pending]
         if busy:
-            raise InvalidArgumentError(f"env_id: group(s) {self.envs_of(busy)} are already in flight: recv() them before sending them again")
+            raise InvalidArgumentError(
+                f"env_id: group(s) {self.envs_of(busy)} are already in flight: recv() them before sending them again"
+            )
         row = np.empty(n, dtype=np.intp)
         row[ids] = np.arange(ids.size)
         return groups, row
@@ -163,7 +172,7 @@ class Groups:
         a = self._rows(actions, groups.size * self.batch_size, "actions")
         k = self.batch_size
         for g in groups:
-            rows = row[g * k:(g + 1) * k]
+            rows = row[g * k : (g + 1) * k]
             self._submit(int(g), "step", self.sessions[g].step_future(a[rows]))
 
     def async_reset(self, seed=None) -> None:

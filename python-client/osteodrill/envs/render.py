@@ -9,7 +9,9 @@ HEIGHT, WIDTH = 360, 480
 #: Steps of history kept per env (2 s at the default 10 ms step).
 HISTORY = 200
 #: Layer colours: air, soft_near, near_cortex, medulla, far_cortex, soft_far, critical.
-LAYER_RGB = np.array([[255, 255, 255], [250, 200, 190], [235, 225, 200], [205, 165, 110], [235, 225, 200], [250, 200, 190], [200, 40, 40]], dtype=np.uint8)
+LAYER_RGB = np.array(
+    [[255, 255, 255], [250, 200, 190], [235, 225, 200], [205, 165, 110], [235, 225, 200], [250, 200, 190], [200, 40, 40]], dtype=np.uint8
+)
 DEPTH_RANGE_M = (-1e-3, 40e-3)
 DRILL_DIAMETER_M = 3.2e-3
 
@@ -66,20 +68,20 @@ class Trace:
         x0, x1 = 20, 200
         depths, thrusts = self._recent(i)
         current = depths[-1] if len(depths) else 0.0
-        img[row(0.0):, x0:x1] = 225
+        img[row(0.0) :, x0:x1] = 225
         met = self.layers_met[i]
         for (d_start, layer), nxt in zip(met, met[1:] + [(current, -1)]):
-            img[row(max(d_start, 0.0)):row(nxt[0]) + 1, x0:x1] = LAYER_RGB[layer]
+            img[row(max(d_start, 0.0)) : row(nxt[0]) + 1, x0:x1] = LAYER_RGB[layer]
         # The drill: a shank down to the cone, the cone down to the apex.
         px_per_m = (HEIGHT - 1) / (hi - lo)
         half = max(2, int(DRILL_DIAMETER_M / 2 * px_per_m * 3))  # drawn 3× wide to be seen
         centre = (x0 + x1) // 2
         apex = row(current)
         cone = max(1, int(half / 3))
-        img[: max(apex - cone, 0), centre - half:centre + half] = (90, 90, 100)
+        img[: max(apex - cone, 0), centre - half : centre + half] = (90, 90, 100)
         for r in range(max(apex - cone, 0), apex + 1):
             w = max(1, int(half * (apex - r) / cone))
-            img[r, centre - w:centre + w] = (90, 90, 100)
+            img[r, centre - w : centre + w] = (90, 90, 100)
         # Right panel: thrust over the last HISTORY steps.
         px0, px1, py0, py1 = 230, 470, 20, HEIGHT - 20
         img[py0:py1, px0] = 0

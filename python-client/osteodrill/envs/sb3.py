@@ -20,17 +20,28 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from .gym import _Backend, _info_dict, merge_config, space_from_spec
 from ..core.server import Server
+from .gym import _Backend, _info_dict, merge_config, space_from_spec
 
 
 class OsteodrillVecEnv(VecEnv):
     """``num_envs`` environments of ``task`` in one session. Arguments as
     :class:`osteodrill.envs.OsteodrillVectorEnv` (no autoreset mode: always same-step)."""
 
-    def __init__(self, task: str = "FeedControl", num_envs: int = 1, seed: int = 0, address: str | None = None,
-                 server: Server | None = None, threads: int | None = None, timeout_s: float = 30.0,
-                 max_episode_steps: int | None = None, streaming: bool = False, config: str | Mapping | None = None, **tables):
+    def __init__(
+        self,
+        task: str = "FeedControl",
+        num_envs: int = 1,
+        seed: int = 0,
+        address: str | None = None,
+        server: Server | None = None,
+        threads: int | None = None,
+        timeout_s: float = 30.0,
+        max_episode_steps: int | None = None,
+        streaming: bool = False,
+        config: str | Mapping | None = None,
+        **tables,
+    ):
         config = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
         self._backend = _Backend(task, num_envs, "same_step", config, address, server, threads, timeout_s, seed)
         self._closer = weakref.finalize(self, self._backend.close)

@@ -10,7 +10,22 @@ from __future__ import annotations
 import numpy as np
 
 #: Observation columns of FeedControl (see its spec).
-DEPTH, FEED, OMEGA, THRUST, THRUST_CHANGE, TORQUE, CURRENT, HAPTIC, TIME, PEAK_THRUST, HARD_LAYERS, RESISTANCE, RESISTANCE_FRACTION, TEMPERATURE = range(14)
+(
+    DEPTH,
+    FEED,
+    OMEGA,
+    THRUST,
+    THRUST_CHANGE,
+    TORQUE,
+    CURRENT,
+    HAPTIC,
+    TIME,
+    PEAK_THRUST,
+    HARD_LAYERS,
+    RESISTANCE,
+    RESISTANCE_FRACTION,
+    TEMPERATURE,
+) = range(14)
 FELT_BEHIND = slice(14, 22)
 
 MAX_FEED_M_S = 5e-3
@@ -41,8 +56,15 @@ class _Phases:
     driller then plunges: these are baselines, not oracles.
     """
 
-    def __init__(self, n: int, enter_level: float = 40.0, enter_fraction: float = 0.6, dip_fraction: float = 0.45, exit_fraction: float = 0.08):
-        self.enter_level, self.enter_fraction, self.dip_fraction, self.exit_fraction = enter_level, enter_fraction, dip_fraction, exit_fraction
+    def __init__(
+        self, n: int, enter_level: float = 40.0, enter_fraction: float = 0.6, dip_fraction: float = 0.45, exit_fraction: float = 0.08
+    ):
+        self.enter_level, self.enter_fraction, self.dip_fraction, self.exit_fraction = (
+            enter_level,
+            enter_fraction,
+            dip_fraction,
+            exit_fraction,
+        )
         self.cortices_left = np.zeros(n, dtype=np.int64)
         self.in_cortex = np.zeros(n, dtype=bool)
         self.peak = np.zeros(n)
@@ -58,7 +80,9 @@ class _Phases:
     def update(self, reading: np.ndarray) -> np.ndarray:
         """Returns, per env, whether breakthrough has been felt in ``reading``."""
         self.max_seen = np.maximum(self.max_seen, reading)
-        entering = ~self.in_cortex & (reading > np.maximum(self.enter_level, self.enter_fraction * self.max_seen)) & (self.cortices_left < 2)
+        entering = (
+            ~self.in_cortex & (reading > np.maximum(self.enter_level, self.enter_fraction * self.max_seen)) & (self.cortices_left < 2)
+        )
         self.in_cortex |= entering
         self.peak = np.where(self.in_cortex, np.maximum(self.peak, reading), 0.0)
         fraction = np.where(self.cortices_left == 0, self.dip_fraction, self.exit_fraction)
@@ -102,8 +126,15 @@ class ForceLimitedBaseline:
     dropped (below 8 % of its peak) feeds ``clear_s`` (0.3 s: 0.3 mm) more at that speed,
     to clear the cone, and stops."""
 
-    def __init__(self, num_envs: int, target_thrust_n: float = 170.0, max_feed_m_s: float = 3e-3, slow_feed_m_s: float = 1e-3,
-                 clear_s: float = 0.3, decision_period_s: float = 0.01):
+    def __init__(
+        self,
+        num_envs: int,
+        target_thrust_n: float = 170.0,
+        max_feed_m_s: float = 3e-3,
+        slow_feed_m_s: float = 1e-3,
+        clear_s: float = 0.3,
+        decision_period_s: float = 0.01,
+    ):
         self.target = target_thrust_n
         self.max_feed = max_feed_m_s
         self.slow_feed = slow_feed_m_s

@@ -28,10 +28,10 @@ from collections.abc import Iterable, Mapping
 import gymnasium
 import numpy as np
 
-from .detectors import SITES, variants
-from ..envs.gym import OsteodrillVectorEnv
 from ..core.progress import bar as progress_bar
 from ..core.server import Server, server_or_shared
+from ..envs.gym import OsteodrillVectorEnv
+from .detectors import SITES, variants
 
 
 @dataclasses.dataclass
@@ -79,19 +79,23 @@ def feature_names(server: Server | None = None, address: str | None = None, **ta
         envs.close()
 
 
-def _episodes(seeds: list[int], tables: Mapping, num_envs: int, server: Server | None, keep: tuple[int, float, float], bar) -> list[dict[str, np.ndarray]]:
+def _episodes(
+    seeds: list[int], tables: Mapping, num_envs: int, server: Server | None, keep: tuple[int, float, float], bar
+) -> list[dict[str, np.ndarray]]:
     """Runs one episode per seed with no stop; returns each episode's kept samples."""
     stride, before_s, after_s = keep
     n = min(num_envs, len(seeds))
-    envs = OsteodrillVectorEnv("Breakthrough", num_envs=n, autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED, server=server, config=dict(tables))
+    envs = OsteodrillVectorEnv(
+        "Breakthrough", num_envs=n, autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED, server=server, config=dict(tables)
+    )
     out: list[dict[str, np.ndarray]] = []
     try:
         for start in range(0, len(seeds), n):
-            chunk = seeds[start:start + n]
+            chunk = seeds[start : start + n]
             obs, _ = envs.reset(seed=chunk + [chunk[-1]] * (n - len(chunk)))
             rows: list[list] = [[] for _ in range(n)]
             active = np.zeros(n, dtype=bool)
-            active[:len(chunk)] = True
+            active[: len(chunk)] = True
             completed = np.full(n, np.nan)
             while active.any():
                 obs, _, term, trunc, info = envs.step(np.zeros(n, dtype=np.int64))
@@ -99,8 +103,17 @@ def _episodes(seeds: list[int], tables: Mapping, num_envs: int, server: Server |
                     if info["breakthrough_complete"][i] and np.isnan(completed[i]):
                         completed[i] = info["time_s"][i]
                     past = info["time_s"][i] - completed[i]
-                    rows[i].append((obs[i], info["breakthrough_onset"][i], info["breakthrough_complete"][i], info["depth_m"][i],
-                                    info["exit_depth_m"][i], info["time_s"][i], info["onset_time_s"][i]))
+                    rows[i].append(
+                        (
+                            obs[i],
+                            info["breakthrough_onset"][i],
+                            info["breakthrough_complete"][i],
+                            info["depth_m"][i],
+                            info["exit_depth_m"][i],
+                            info["time_s"][i],
+                            info["onset_time_s"][i],
+                        )
+                    )
                     if term[i] or trunc[i] or past > after_s:
                         active[i] = False
                         bar.update(1)
@@ -117,16 +130,35 @@ def _episodes(seeds: list[int], tables: Mapping, num_envs: int, server: Server |
                 age = final_onset - t
                 k = np.arange(len(t))
                 kept = (age <= before_s) | (k % stride == 0)
-                out.append({"x": x[kept].astype(np.float32), "onset": onset[kept], "complete": complete[kept], "depth_m": depth[kept],
-                            "exit_depth_m": exit_depth[kept], "time_s": t[kept], "onset_time_s": np.full(kept.sum(), final_onset)})
+                out.append(
+                    {
+                        "x": x[kept].astype(np.float32),
+                        "onset": onset[kept],
+                        "complete": complete[kept],
+                        "depth_m": depth[kept],
+                        "exit_depth_m": exit_depth[kept],
+                        "time_s": t[kept],
+                        "onset_time_s": np.full(kept.sum(), final_onset),
+                    }
+                )
     finally:
         envs.close()
     return out
 
 
-def build(episodes: int = 1000, seed: int = 0, sites: Iterable[str] = SITES, osteoporotic: bool = True, config: Mapping | None = None,
-          negative_stride: int = 10, keep_before_s: float = 1.0, keep_after_s: float = 0.05, num_envs: int = 200,
-          server: Server | None = None, progress: bool = False) -> Dataset:
+def build(
+    episodes: int = 1000,
+    seed: int = 0,
+    sites: Iterable[str] = SITES,
+    osteoporotic: bool = True,
+    config: Mapping | None = None,
+    negative_stride: int = 10,
+    keep_before_s: float = 1.0,
+    keep_after_s: float = 0.05,
+    num_envs: int = 200,
+    server: Server | None = None,
+    progress: bool = False,
+) -> Dataset:
     """Samples from ``episodes`` bones split evenly over the site presets (and their
     osteoporotic variants), as :func:`osteodrill.detectors.benchmark` splits them: episode 0 of
     seeds ``seed … seed + episodes/variants − 1`` per variant. ``config``: further tables."""

@@ -32,18 +32,19 @@ import concurrent.futures
 import dataclasses
 import json
 import math
+
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10: the same parser, as a package
-    import tomli as tomllib
+    import tomli as tomllib  # type: ignore[no-redef]
 from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
 
 from ..core.client import Client
-from .evaluation import Job, as_policy, evaluate, run
 from ..core.server import Server, server_or_shared
+from .evaluation import Job, as_policy, evaluate, run
 
 #: Signals per haptic cycle in the window, and remembered features after it (Breakthrough-v2).
 SIGNALS = 5
@@ -54,8 +55,18 @@ SITES = ("generic", "femur", "tibia", "humerus", "pedicle")
 #: The osteoporosis factor range of the osteoporotic variants (docs/model.md §4: 0.5–1).
 OSTEOPOROTIC = (0.5, 0.7)
 
-METRICS = ("episodes", "detection_rate", "false_alarm_rate", "miss_rate", "overshoot_mean_mm", "overshoot_p50_mm",
-           "overshoot_p95_mm", "overshoot_max_mm", "latency_mean_ms", "latency_p95_ms")
+METRICS = (
+    "episodes",
+    "detection_rate",
+    "false_alarm_rate",
+    "miss_rate",
+    "overshoot_mean_mm",
+    "overshoot_p50_mm",
+    "overshoot_p95_mm",
+    "overshoot_max_mm",
+    "latency_mean_ms",
+    "latency_p95_ms",
+)
 
 
 def summarize(records: Sequence[dict[str, Any]]) -> dict[str, float]:
@@ -97,7 +108,9 @@ def window_scales(config_toml: str) -> np.ndarray:
     """The full scales FS = max(|min|, |max|) of the five window signals, from a session's
     effective configuration (``Session.config_toml``)."""
     sensors = tomllib.loads(config_toml)["sensors"]
-    return np.array([max(abs(sensors[k]["min"]), abs(sensors[k]["max"])) for k in ("thrust_n", "torque_nm", "speed_rad_s", "current_a", "position_m")])
+    return np.array(
+        [max(abs(sensors[k]["min"]), abs(sensors[k]["max"])) for k in ("thrust_n", "torque_nm", "speed_rad_s", "current_a", "position_m")]
+    )
 
 
 class _CallableDetector:
@@ -130,8 +143,8 @@ def _continue(obs):
 # The built-in detectors run in the server: their jobs' policy keeps no state, so their
 # sessions can be stepped side by side, and never looks at the observation, so their steps
 # can be sent ahead (evaluation.run, evaluation.episodes).
-_continue.thread_safe = True
-_continue.ignores_observation = True
+_continue.thread_safe = True  # type: ignore[attr-defined]
+_continue.ignores_observation = True  # type: ignore[attr-defined]
 
 
 def detector_name(d) -> str:
@@ -150,12 +163,23 @@ class DetectorBenchmark:
     settings: dict[str, Any]
 
     def table(self) -> str:
-        cols = ["detection_rate", "false_alarm_rate", "miss_rate", "overshoot_mean_mm", "overshoot_p50_mm", "overshoot_p95_mm", "overshoot_max_mm", "latency_mean_ms"]
+        cols = [
+            "detection_rate",
+            "false_alarm_rate",
+            "miss_rate",
+            "overshoot_mean_mm",
+            "overshoot_p50_mm",
+            "overshoot_p95_mm",
+            "overshoot_max_mm",
+            "latency_mean_ms",
+        ]
         short = ["detect", "false_al", "miss", "os_mean", "os_p50", "os_p95", "os_max", "lat_ms"]
         width = max(len(k) for k in self.summary)
         lines = [f"{'detector':<{width}}  {'n':>6}  " + "  ".join(f"{s:>8}" for s in short)]
         for name, m in self.summary.items():
-            lines.append(f"{name:<{width}}  {m['episodes']:>6}  " + "  ".join(f"{m[c]:>8.3f}" if "rate" in c else f"{m[c]:>8.2f}" for c in cols))
+            lines.append(
+                f"{name:<{width}}  {m['episodes']:>6}  " + "  ".join(f"{m[c]:>8.3f}" if "rate" in c else f"{m[c]:>8.2f}" for c in cols)
+            )
         return "\n".join(lines)
 
     def to_json(self) -> str:
@@ -172,9 +196,19 @@ def variants(sites: Iterable[str], osteoporotic: bool) -> list[tuple[str, dict]]
     return out
 
 
-def benchmark(detectors: Iterable = BUILTIN, episodes: int = 1000, seed: int = 0, sites: Iterable[str] = SITES,
-              osteoporotic: bool = True, stop_latency_s: float = 0.01, num_envs: int = 200, server: Server | None = None,
-              progress: bool = False, config: dict | None = None, ray: bool | str = False) -> DetectorBenchmark:
+def benchmark(
+    detectors: Iterable = BUILTIN,
+    episodes: int = 1000,
+    seed: int = 0,
+    sites: Iterable[str] = SITES,
+    osteoporotic: bool = True,
+    stop_latency_s: float = 0.01,
+    num_envs: int = 200,
+    server: Server | None = None,
+    progress: bool = False,
+    config: dict | None = None,
+    ray: bool | str = False,
+) -> DetectorBenchmark:
     """Runs every detector over ``episodes`` seeded bones, split evenly over the site presets
     (and their osteoporotic variants). ``config``: further configuration tables, applied to
     every run (e.g. ``{"sensors": {"noise_scale": 2.0}}``). ``ray``: shard every detector ×
@@ -206,7 +240,13 @@ def benchmark(detectors: Iterable = BUILTIN, episodes: int = 1000, seed: int = 0
         records.setdefault(name, {})[vname] = recs
         by_variant.setdefault(name, {})[vname] = summarize(recs)
     summary = {name: summarize([r for v in recs.values() for r in v]) for name, recs in records.items()}
-    settings = {"episodes_per_variant": per, "seed": seed, "variants": [v for v, _ in vs], "stop_latency_s": stop_latency_s, "config": config or {}}
+    settings = {
+        "episodes_per_variant": per,
+        "seed": seed,
+        "variants": [v for v, _ in vs],
+        "stop_latency_s": stop_latency_s,
+        "config": config or {},
+    }
     return DetectorBenchmark(records, summary, by_variant, settings)
 
 
@@ -228,9 +268,15 @@ def plunge_distribution(episodes: int = 500, seed: int = 0, server: Server | Non
         client.close()
     depth = np.array([r["overshoot_m"] for r in ev.records]) * 1e3
     return {
-        "episodes": episodes, "p5_mm": float(np.percentile(depth, 5)), "p50_mm": float(np.percentile(depth, 50)),
-        "p95_mm": float(np.percentile(depth, 95)), "mean_mm": float(depth.mean()), "max_mm": float(depth.max()),
-        "within_5_13_mm": float(((depth >= 5) & (depth <= 13)).mean()), "hand": hand, "depths_mm": depth.tolist(),
+        "episodes": episodes,
+        "p5_mm": float(np.percentile(depth, 5)),
+        "p50_mm": float(np.percentile(depth, 50)),
+        "p95_mm": float(np.percentile(depth, 95)),
+        "mean_mm": float(depth.mean()),
+        "max_mm": float(depth.max()),
+        "within_5_13_mm": float(((depth >= 5) & (depth <= 13)).mean()),
+        "hand": hand,
+        "depths_mm": depth.tolist(),
     }
 
 
@@ -247,15 +293,19 @@ def plot_overshoot(result: DetectorBenchmark, path) -> None:
     ax.boxplot(data, whis=(5, 95), showfliers=True, flierprops={"markersize": 2})
     ax.set_xticks(range(1, len(names) + 1), names, rotation=15)
     ax.set_ylabel("overshoot past breakthrough completion [mm]")
-    ax.set_title(f"Overshoot per detector ({result.settings['episodes_per_variant']} bones × {len(result.settings['variants'])} variants, "
-                 f"stop latency {result.settings['stop_latency_s'] * 1e3:.0f} ms; whiskers 5–95 %)")
+    ax.set_title(
+        f"Overshoot per detector ({result.settings['episodes_per_variant']} bones × {len(result.settings['variants'])} variants, "
+        f"stop latency {result.settings['stop_latency_s'] * 1e3:.0f} ms; whiskers 5–95 %)"
+    )
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
-def plot_trace(detectors: Sequence, path, seed: int = 0, site: str = "generic", stop_latency_s: float = 0.01, server: Server | None = None) -> None:
+def plot_trace(
+    detectors: Sequence, path, seed: int = 0, site: str = "generic", stop_latency_s: float = 0.01, server: Server | None = None
+) -> None:
     """One bone's thrust against time with no detector, each detector's alarm marked (from its
     own run on the same bone, identical up to its alarm), and the true breakthrough shaded."""
     import gymnasium
@@ -267,8 +317,15 @@ def plot_trace(detectors: Sequence, path, seed: int = 0, site: str = "generic", 
     from ..envs.gym import OsteodrillVectorEnv
 
     def run(kind, policy):
-        envs = OsteodrillVectorEnv("Breakthrough", num_envs=1, server=server, autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED,
-                                   bone={"site": site}, detector={"kind": kind}, breakthrough={"stop_latency_s": stop_latency_s})
+        envs = OsteodrillVectorEnv(
+            "Breakthrough",
+            num_envs=1,
+            server=server,
+            autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED,
+            bone={"site": site},
+            detector={"kind": kind},
+            breakthrough={"stop_latency_s": stop_latency_s},
+        )
         obs, _ = envs.reset(seed=[seed])
         if hasattr(policy, "bind"):
             policy.bind(envs)
@@ -280,9 +337,9 @@ def plot_trace(detectors: Sequence, path, seed: int = 0, site: str = "generic", 
         while True:
             a = np.asarray(policy(obs)).astype(np.int64)
             obs, _, term, trunc, info = envs.step(a)
-            window = obs[0, :(obs.shape[1] - FEATURES)].reshape(-1, SIGNALS)
+            window = obs[0, : (obs.shape[1] - FEATURES)].reshape(-1, SIGNALS)
             thrust.extend((window[:, 0] * thrust_fs).tolist())
-            times.extend((t + 1e-3 * (k + 1) for k in range(window.shape[0])))
+            times.extend(t + 1e-3 * (k + 1) for k in range(window.shape[0]))
             t = float(info["time_s"][0])
             if math.isnan(complete_t) and info["breakthrough_complete"][0]:
                 complete_t = t
@@ -304,7 +361,13 @@ def plot_trace(detectors: Sequence, path, seed: int = 0, site: str = "generic", 
     t, f, info, complete_t = runs[0]
     fig, ax = plt.subplots(figsize=(10, 4.5))
     ax.plot(t, f, lw=0.6, color="0.35", label="thrust reading (no detector)")
-    ax.axvspan(info["onset_time_s"], complete_t if math.isfinite(complete_t) else t[-1], color="tab:red", alpha=0.15, label="breakthrough (onset → completion)")
+    ax.axvspan(
+        info["onset_time_s"],
+        complete_t if math.isfinite(complete_t) else t[-1],
+        color="tab:red",
+        alpha=0.15,
+        label="breakthrough (onset → completion)",
+    )
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k, (d, (_, _, dinfo, _)) in enumerate(zip(marked, runs[1:])):
         name = detector_name(d)

@@ -30,9 +30,9 @@ from typing import Any, Protocol
 import gymnasium
 import numpy as np
 
-from ..envs.gym import OsteodrillVectorEnv
 from ..core.progress import bar as progress_bar
 from ..core.server import Server, server_or_shared
+from ..envs.gym import OsteodrillVectorEnv
 
 
 @dataclasses.dataclass
@@ -98,8 +98,9 @@ class Job:
     tables: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
-def episodes(job: Job, seeds: list[int], server: Server | None = None, address: str | None = None,
-             on_episode: Callable[[int], Any] | None = None) -> list[dict[str, Any]]:
+def episodes(
+    job: Job, seeds: list[int], server: Server | None = None, address: str | None = None, on_episode: Callable[[int], Any] | None = None
+) -> list[dict[str, Any]]:
     """The records of episode 0 of each of ``seeds`` under ``job`` (in seed order), stepped in
     one batch of ``job.num_envs``; ``on_episode(1)`` after each."""
     policy = job.policy
@@ -115,7 +116,7 @@ def episodes(job: Job, seeds: list[int], server: Server | None = None, address: 
     envs = OsteodrillVectorEnv(job.task, num_envs=n, autoreset_mode=mode, server=server, address=address, config=job.config, **job.tables)
     if hasattr(policy, "bind"):
         policy.bind(envs)
-    steps = None
+    steps: Any = None
     try:
         records: dict[int, dict[str, Any]] = {}
         # Slots beyond the seeds (a short slice) run unrecorded episodes of a seed of the slice.
@@ -154,10 +155,14 @@ def episodes(job: Job, seeds: list[int], server: Server | None = None, address: 
             done = active & ended
             for i in np.flatnonzero(done):
                 records[int(slot_order[i])] = {
-                    "seed": int(slot_seed[i]), "return": float(ret[i]), "length": int(length[i]),
-                    "terminated": bool(term[i]), "truncated": bool(trunc[i]),
+                    "seed": int(slot_seed[i]),
+                    "return": float(ret[i]),
+                    "length": int(length[i]),
+                    "terminated": bool(term[i]),
+                    "truncated": bool(trunc[i]),
                     **{k: info[k][i].item() for k in sorted(info) if not k.startswith("_")},
-                    "peak_thrust_n": float(peak_thrust[i]), "peak_temperature_c": float(peak_temp[i]),
+                    "peak_thrust_n": float(peak_thrust[i]),
+                    "peak_temperature_c": float(peak_temp[i]),
                     "time_to_breakthrough_s": float(t_break[i]),
                 }
                 if on_episode:
@@ -244,8 +249,15 @@ def register_remote_runner(runner: RemoteRunner) -> None:
     _REMOTE_RUNNER = runner
 
 
-def run(jobs: list[Job], server: Server | None = None, address: str | None = None, progress: bool = False, ray: bool | str = False,
-        title: str = "evaluate", in_flight: int | None = None) -> list[list[dict[str, Any]]]:
+def run(
+    jobs: list[Job],
+    server: Server | None = None,
+    address: str | None = None,
+    progress: bool = False,
+    ray: bool | str = False,
+    title: str = "evaluate",
+    in_flight: int | None = None,
+) -> list[list[dict[str, Any]]]:
     """Every job's records, on this machine (on ``server``/``address`` or the process's shared
     server) or, with ``ray``, sharded over a Ray cluster (:func:`osteodrill.cluster.run`: the
     same records, bit for bit). On this machine, jobs whose policy has ``thread_safe = True``
@@ -253,24 +265,35 @@ def run(jobs: list[Job], server: Server | None = None, address: str | None = Non
     detectors' do-nothing policy) run ``in_flight`` at a time side by side (default
     :data:`JOBS_IN_FLIGHT`), so that the server steps their sessions together instead of
     waiting for one round trip after another; the others run one after another."""
+    runner = _REMOTE_RUNNER
     if ray:
-        if _REMOTE_RUNNER is None:
+        if runner is None:
             raise ModuleNotFoundError("ray=: no remote runner is registered (import osteodrill.cluster)", name="ray")
         # Before any progress line: Ray not installed, or no cluster at the address, is one error.
-        _REMOTE_RUNNER.init(ray if isinstance(ray, str) else None)
+        runner.init(ray if isinstance(ray, str) else None)
     bar = progress_bar(sum(len(j.seeds) for j in jobs), title, "episode", progress)
     try:
         if ray:
-            return _REMOTE_RUNNER.run(jobs, bar.update)
+            assert runner is not None
+            return runner.run(jobs, bar.update)
         with server_or_shared(server) if address is None else contextlib.nullcontext(None) as server:
             return _run_local(jobs, server, address, bar.update, JOBS_IN_FLIGHT if in_flight is None else in_flight)
     finally:
         bar.close()
 
 
-def evaluate(policy, task: str = "FeedControl", seeds: Iterable[int] = range(100), num_envs: int = 64,
-             server: Server | None = None, address: str | None = None, progress: bool = False,
-             config: str | Mapping | None = None, ray: bool | str = False, **tables) -> Evaluation:
+def evaluate(
+    policy,
+    task: str = "FeedControl",
+    seeds: Iterable[int] = range(100),
+    num_envs: int = 64,
+    server: Server | None = None,
+    address: str | None = None,
+    progress: bool = False,
+    config: str | Mapping | None = None,
+    ray: bool | str = False,
+    **tables,
+) -> Evaluation:
     """Runs one episode per seed with ``policy`` and returns records and summary.
 
     Args:

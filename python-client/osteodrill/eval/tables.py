@@ -14,9 +14,17 @@ from . import detectors as det
 HELD_OUT_SEED = 1_000_000_000
 SITES = ("generic", "femur", "tibia", "humerus", "pedicle")
 #: Columns of the evaluation table: summary key and short heading.
-COLUMNS = (("success_rate", "success"), ("injury_rate", "injury"), ("necrosis_rate", "necrosis"), ("false_alarm_rate", "prematur"),
-           ("overshoot_mean_mm", "os_mean"), ("overshoot_p95_mm", "os_p95"), ("peak_thrust_mean_n", "F_peak"),
-           ("peak_temperature_mean_c", "T_peak"), ("time_to_breakthrough_mean_s", "t_break"))
+COLUMNS = (
+    ("success_rate", "success"),
+    ("injury_rate", "injury"),
+    ("necrosis_rate", "necrosis"),
+    ("false_alarm_rate", "prematur"),
+    ("overshoot_mean_mm", "os_mean"),
+    ("overshoot_p95_mm", "os_p95"),
+    ("peak_thrust_mean_n", "F_peak"),
+    ("peak_temperature_mean_c", "T_peak"),
+    ("time_to_breakthrough_mean_s", "t_break"),
+)
 
 #: Stop latencies of the detector table: a robotic stop, and a surgeon told by an alarm.
 LATENCIES_S = (0.01, 0.2)
@@ -39,12 +47,20 @@ def format_table(table) -> str:
 
 
 #: Columns of the detector table: metric key and short heading (as ``bench-detectors``).
-DETECTOR_COLUMNS = (("detection_rate", "detect"), ("false_alarm_rate", "false_al"), ("miss_rate", "miss"), ("overshoot_mean_mm", "os_mean"),
-                    ("overshoot_p95_mm", "os_p95"), ("overshoot_max_mm", "os_max"), ("latency_mean_ms", "lat_ms"))
+DETECTOR_COLUMNS = (
+    ("detection_rate", "detect"),
+    ("false_alarm_rate", "false_al"),
+    ("miss_rate", "miss"),
+    ("overshoot_mean_mm", "os_mean"),
+    ("overshoot_p95_mm", "os_p95"),
+    ("overshoot_max_mm", "os_max"),
+    ("latency_mean_ms", "lat_ms"),
+)
 
 
-def detector_benchmarks(learned: dict[str, Any], episodes: int = 1000, latencies=LATENCIES_S, server: Server | None = None,
-                        progress: bool = True) -> dict[str, Any]:
+def detector_benchmarks(
+    learned: dict[str, Any], episodes: int = 1000, latencies=LATENCIES_S, server: Server | None = None, progress: bool = True
+) -> dict[str, Any]:
     """Every built-in detector, ``none`` and the ``learned`` ones (name → SB3 model or
     detector callable) on ``episodes`` held-out bones (the benchmark's 5 sites × normal and
     osteoporotic, seeds from :data:`HELD_OUT_SEED`, never used in training): one
@@ -52,12 +68,22 @@ def detector_benchmarks(learned: dict[str, Any], episodes: int = 1000, latencies
     # ``benchmark`` names a detector by its ``.name``.
     for name, d in learned.items():
         d.name = name
-    return {f"{latency:g}": det.benchmark([*det.BUILTIN, *learned.values()], episodes=episodes, seed=HELD_OUT_SEED, stop_latency_s=latency,
-                                          server=server, progress=progress) for latency in latencies}
+    return {
+        f"{latency:g}": det.benchmark(
+            [*det.BUILTIN, *learned.values()],
+            episodes=episodes,
+            seed=HELD_OUT_SEED,
+            stop_latency_s=latency,
+            server=server,
+            progress=progress,
+        )
+        for latency in latencies
+    }
 
 
-def detector_table(learned: dict[str, Any], episodes: int = 1000, latencies=LATENCIES_S, server: Server | None = None,
-                   progress: bool = True) -> dict[str, dict[str, dict[str, float]]]:
+def detector_table(
+    learned: dict[str, Any], episodes: int = 1000, latencies=LATENCIES_S, server: Server | None = None, progress: bool = True
+) -> dict[str, dict[str, dict[str, float]]]:
     """The summaries of :func:`detector_benchmarks`, per stop latency."""
     return {latency: b.summary for latency, b in detector_benchmarks(learned, episodes, latencies, server, progress).items()}
 

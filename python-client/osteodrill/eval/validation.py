@@ -30,8 +30,15 @@ from ..core.server import find_server_binary
 FILES = ("report.md", "report.json", "published.png", "haptic.png")
 
 
-def validate(out: str | os.PathLike, bones: int = 1000, seed: int = 0, config: str | Mapping[str, Any] | os.PathLike | None = None,
-             threads: int | None = None, binary: str | os.PathLike | None = None, quiet: bool = False) -> dict[str, Any]:
+def validate(
+    out: str | os.PathLike,
+    bones: int = 1000,
+    seed: int = 0,
+    config: str | Mapping[str, Any] | os.PathLike | None = None,
+    threads: int | None = None,
+    binary: str | os.PathLike | None = None,
+    quiet: bool = False,
+) -> dict[str, Any]:
     """Writes the report into ``out`` and returns ``report.json``, parsed.
 
     ``bones``: seeded bones (and hands) per distribution and per arm of the haptic experiment
@@ -68,7 +75,7 @@ def validate(out: str | os.PathLike, bones: int = 1000, seed: int = 0, config: s
         code = proc.wait()
     if code != 0:
         # anyhow's "Error: <context>\n\nCaused by:\n    <reason>": the reason, after the context.
-        lines = [l.strip() for l in kept if l.strip() and l.strip() != "Caused by:"]
-        reason = "; ".join(l.removeprefix("Error: ") for l in lines[:3]) or f"exited with {code}"
+        lines = [line.strip() for line in kept if line.strip() and line.strip() != "Caused by:"]
+        reason = "; ".join(line.removeprefix("Error: ") for line in lines[:3]) or f"exited with {code}"
         raise OsteodrillError(f"the server's validate refused: {reason}")
     return json.loads((out / "report.json").read_text())

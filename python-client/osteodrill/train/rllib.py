@@ -114,7 +114,7 @@ class PPOModule(DefaultPPOTorchRLModule):
         super().setup()
         with torch.no_grad():
             for net, gain in ((self.encoder, math.sqrt(2)), (self.pi, 0.01), (getattr(self, "vf", None), 1.0)):
-                for layer in (net.modules() if net is not None else ()):
+                for layer in net.modules() if net is not None else ():
                     if isinstance(layer, torch.nn.Linear):
                         torch.nn.init.orthogonal_(layer.weight, gain)
                         torch.nn.init.zeros_(layer.bias)
@@ -145,8 +145,7 @@ class Metrics(RLlibCallback):
         metrics_logger.log_value("osteodrill_episodes", 1.0, reduce="sum")
 
 
-def ppo_config(num_env_runners: int = 2, num_envs_per_runner: int = 32, seed: int = 0, env_config: dict | None = None,
-               **training):
+def ppo_config(num_env_runners: int = 2, num_envs_per_runner: int = 32, seed: int = 0, env_config: dict | None = None, **training):
     """The ``PPOConfig`` of :func:`train`: ``training.ppo``'s PPO as closely as RLlib allows
     (``training`` replaces any ``PPOConfig.training`` keyword; ``env_config`` tables are
     merged over :data:`TRAIN_ENV_CONFIG`).
@@ -165,23 +164,49 @@ def ppo_config(num_env_runners: int = 2, num_envs_per_runner: int = 32, seed: in
     tables = copy.deepcopy(TRAIN_ENV_CONFIG)
     for k, v in (env_config or {}).items():
         tables.setdefault(k, {}).update(v)
-    kwargs = dict(gamma=0.999, lambda_=0.95, lr=3e-4, clip_param=0.2, use_kl_loss=False, entropy_coeff=0.0, vf_loss_coeff=0.5,
-                  vf_clip_param=float("inf"), grad_clip=0.5, grad_clip_by="global_norm", train_batch_size_per_learner=TRAIN_BATCH,
-                  minibatch_size=4096, num_epochs=5, shuffle_batch_per_epoch=True)
+    kwargs = dict(
+        gamma=0.999,
+        lambda_=0.95,
+        lr=3e-4,
+        clip_param=0.2,
+        use_kl_loss=False,
+        entropy_coeff=0.0,
+        vf_loss_coeff=0.5,
+        vf_clip_param=float("inf"),
+        grad_clip=0.5,
+        grad_clip_by="global_norm",
+        train_batch_size_per_learner=TRAIN_BATCH,
+        minibatch_size=4096,
+        num_epochs=5,
+        shuffle_batch_per_epoch=True,
+    )
     kwargs.update(training)
-    model = DefaultModelConfig(fcnet_hiddens=[64, 64], fcnet_activation="tanh", head_fcnet_hiddens=[], vf_share_layers=False,
-                               free_log_std=True, log_std_clip_param=20.0)
-    return (PPOConfig()
-            .framework("torch")
-            .environment(ENV_ID, env_config=tables)
-            .env_runners(num_env_runners=num_env_runners, num_envs_per_env_runner=num_envs_per_runner,
-                         gym_env_vectorize_mode="vector_entry_point", env_runner_cls=TimedEnvRunner,
-                         env_to_module_connector=scale_observations, rollout_fragment_length="auto")
-            .learners(num_learners=0, num_gpus_per_learner=0)
-            .rl_module(rl_module_spec=RLModuleSpec(module_class=PPOModule, model_config=model))
-            .training(**kwargs)
-            .callbacks(Metrics)
-            .debugging(seed=seed))
+    model = DefaultModelConfig(
+        fcnet_hiddens=[64, 64],
+        fcnet_activation="tanh",
+        head_fcnet_hiddens=[],
+        vf_share_layers=False,
+        free_log_std=True,
+        log_std_clip_param=20.0,
+    )
+    return (
+        PPOConfig()
+        .framework("torch")
+        .environment(ENV_ID, env_config=tables)
+        .env_runners(
+            num_env_runners=num_env_runners,
+            num_envs_per_env_runner=num_envs_per_runner,
+            gym_env_vectorize_mode="vector_entry_point",
+            env_runner_cls=TimedEnvRunner,
+            env_to_module_connector=scale_observations,
+            rollout_fragment_length="auto",
+        )
+        .learners(num_learners=0, num_gpus_per_learner=0)
+        .rl_module(rl_module_spec=RLModuleSpec(module_class=PPOModule, model_config=model))
+        .training(**kwargs)
+        .callbacks(Metrics)
+        .debugging(seed=seed)
+    )
 
 
 class RLlibPolicy:
@@ -210,8 +235,7 @@ class RLlibPolicy:
         return (actions[0] if single else actions).astype(np.float32), None
 
     def __getstate__(self):
-        return {"spec": _module_spec(self.module),
-                "weights": self.module.get_state(), "low": self.low, "high": self.high}
+        return {"spec": _module_spec(self.module), "weights": self.module.get_state(), "low": self.low, "high": self.high}
 
     def __setstate__(self, state):
         module = state["spec"].build()
@@ -221,8 +245,14 @@ class RLlibPolicy:
 
 
 def _module_spec(module):
-    return RLModuleSpec(module_class=type(module), observation_space=module.observation_space, action_space=module.action_space,
-                        inference_only=module.inference_only, model_config=module.model_config, catalog_class=type(module.catalog))
+    return RLModuleSpec(
+        module_class=type(module),
+        observation_space=module.observation_space,
+        action_space=module.action_space,
+        inference_only=module.inference_only,
+        model_config=module.model_config,
+        catalog_class=type(module.catalog),
+    )
 
 
 def load_policy(checkpoint):
@@ -236,6 +266,7 @@ def load_policy(checkpoint):
 
 # --- training -----------------------------------------------------------------------------
 
+
 def _overrides() -> dict[str, Any]:
     text = os.environ.get(OVERRIDES_ENV)
     return json.loads(text) if text else {}
@@ -248,9 +279,17 @@ def init_ray(address: str | None = None) -> bool:
     return cluster.init(address)
 
 
-def train(timesteps: int, num_env_runners: int = 2, num_envs_per_runner: int = 32, seed: int = 0,
-          out: str | pathlib.Path = "out/train-rllib", address: str | None = None, progress: bool = True,
-          env_config: dict | None = None, **training) -> dict[str, Any]:
+def train(
+    timesteps: int,
+    num_env_runners: int = 2,
+    num_envs_per_runner: int = 32,
+    seed: int = 0,
+    out: str | pathlib.Path = "out/train-rllib",
+    address: str | None = None,
+    progress: bool = True,
+    env_config: dict | None = None,
+    **training,
+) -> dict[str, Any]:
     """Trains RLlib's PPO (:func:`ppo_config`) until at least ``timesteps`` env steps are
     sampled, saves the checkpoint (``out/checkpoint``) and the learning curve; returns the
     policy (:class:`RLlibPolicy`), the curve rows (env steps, mean return, success rate,
@@ -284,8 +323,10 @@ def train(timesteps: int, num_env_runners: int = 2, num_envs_per_runner: int = 3
                 rows.append((steps, runners["osteodrill_return_sum"] / episodes, runners["osteodrill_success_sum"] / episodes, episodes))
             if progress:
                 mean = f"mean return {rows[-1][1]:.3f}, success {rows[-1][2]:.3f} ({episodes} episodes)" if episodes else "no episode ended"
-                print(f"iteration {iteration}: {steps:,} env steps, {mean}, {(steps - before) / (time.monotonic() - t0):,.0f} env steps/s",
-                      flush=True)
+                print(
+                    f"iteration {iteration}: {steps:,} env steps, {mean}, {(steps - before) / (time.monotonic() - t0):,.0f} env steps/s",
+                    flush=True,
+                )
         wall = time.monotonic() - start
         checkpoint = out / "checkpoint"
         algo.save(str(checkpoint))
@@ -303,8 +344,15 @@ def train(timesteps: int, num_env_runners: int = 2, num_envs_per_runner: int = 3
         plot_learning_curve(rows, out / "learning_curve.png", f"RLlib PPO on {ENV_ID.split('/')[1]}")
     except ModuleNotFoundError as e:
         print(f"no {out / 'learning_curve.png'}: {e.name} is not installed (pip install 'osteodrill[plot]')")
-    return {"policy": policy, "curve": rows, "wall_s": wall, "timesteps": steps, "iterations": iteration, "checkpoint": checkpoint,
-            "rllib_sample_env_steps_per_s": sample_env_steps_per_s}
+    return {
+        "policy": policy,
+        "curve": rows,
+        "wall_s": wall,
+        "timesteps": steps,
+        "iterations": iteration,
+        "checkpoint": checkpoint,
+        "rllib_sample_env_steps_per_s": sample_env_steps_per_s,
+    }
 
 
 def bare_vector_env_steps_per_s(num_envs: int, duration_s: float = THROUGHPUT_DURATION_S, seed: int = 0) -> float:
@@ -316,8 +364,9 @@ def bare_vector_env_steps_per_s(num_envs: int, duration_s: float = THROUGHPUT_DU
         address = cluster.node_server_address()
     except Exception:  # no Ray, or a Ray client without a node here: the shared server
         address = None
-    envs = gymnasium.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", address=address, seed=seed,
-                              **copy.deepcopy(TRAIN_ENV_CONFIG))
+    envs = gymnasium.make_vec(
+        ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", address=address, seed=seed, **copy.deepcopy(TRAIN_ENV_CONFIG)
+    )
     try:
         envs.action_space.seed(seed)
         envs.reset(seed=seed)
@@ -334,8 +383,10 @@ def bare_vector_env_steps_per_s(num_envs: int, duration_s: float = THROUGHPUT_DU
 def sampling_throughput(result: dict[str, Any], num_envs: int, duration_s: float = THROUGHPUT_DURATION_S) -> dict[str, float]:
     """RLlib's sampling env steps per second during training (from :func:`train`'s result)
     beside the bare vector env's over as many envs (:func:`bare_vector_env_steps_per_s`)."""
-    return {"rllib_sample_env_steps_per_s": float(result["rllib_sample_env_steps_per_s"]),
-            "bare_vector_env_steps_per_s": bare_vector_env_steps_per_s(num_envs, duration_s)}
+    return {
+        "rllib_sample_env_steps_per_s": float(result["rllib_sample_env_steps_per_s"]),
+        "bare_vector_env_steps_per_s": bare_vector_env_steps_per_s(num_envs, duration_s),
+    }
 
 
 def main(args) -> int:
@@ -343,8 +394,11 @@ def main(args) -> int:
     throughput and, with ``--eval-episodes``, print and save the evaluation table."""
     task = getattr(args, "task", "FeedControl")
     if task != "FeedControl":
-        print(f"python -m osteodrill train: --backend rllib trains FeedControl only (got --task {task}); "
-              "train a breakthrough detector with --backend sb3", file=sys.stderr)
+        print(
+            f"python -m osteodrill train: --backend rllib trains FeedControl only (got --task {task}); "
+            "train a breakthrough detector with --backend sb3",
+            file=sys.stderr,
+        )
         return 2
     from .sb3 import HELD_OUT_SEED, evaluation_table, format_table
 
@@ -353,16 +407,28 @@ def main(args) -> int:
     out = pathlib.Path(args.out or "out/train-rllib")
     started = init_ray(args.ray)
     try:
-        result = train(args.timesteps, runners, per_runner, args.seed, out, env_config=overrides.get("env_config"),
-                       **overrides.get("training", {}))
-        print(f"trained {result['timesteps']:,} env steps in {result['iterations']} iterations, {result['wall_s']:.0f} s "
-              f"({result['timesteps'] / result['wall_s']:,.0f} env steps/s); checkpoint at {result['checkpoint']}")
+        result = train(
+            args.timesteps, runners, per_runner, args.seed, out, env_config=overrides.get("env_config"), **overrides.get("training", {})
+        )
+        print(
+            f"trained {result['timesteps']:,} env steps in {result['iterations']} iterations, {result['wall_s']:.0f} s "
+            f"({result['timesteps'] / result['wall_s']:,.0f} env steps/s); checkpoint at {result['checkpoint']}"
+        )
         num_envs = max(1, runners) * per_runner
         throughput = sampling_throughput(result, num_envs, overrides.get("throughput_duration_s", THROUGHPUT_DURATION_S))
-        print(f"sampling: RLlib {throughput['rllib_sample_env_steps_per_s']:,.0f} env steps/s ({runners} env runners × {per_runner} envs), "
-              f"bare vector env {throughput['bare_vector_env_steps_per_s']:,.0f} env steps/s (one make_vec of {num_envs} envs)")
-        report = {"backend": "rllib", "timesteps": result["timesteps"], "wall_s": result["wall_s"], "num_env_runners": runners,
-                  "num_envs_per_runner": per_runner, "seed": args.seed, **throughput}
+        print(
+            f"sampling: RLlib {throughput['rllib_sample_env_steps_per_s']:,.0f} env steps/s ({runners} env runners × {per_runner} envs), "
+            f"bare vector env {throughput['bare_vector_env_steps_per_s']:,.0f} env steps/s (one make_vec of {num_envs} envs)"
+        )
+        report = {
+            "backend": "rllib",
+            "timesteps": result["timesteps"],
+            "wall_s": result["wall_s"],
+            "num_env_runners": runners,
+            "num_envs_per_runner": per_runner,
+            "seed": args.seed,
+            **throughput,
+        }
         if args.eval_episodes:
             table = evaluation_table(result["policy"], args.eval_episodes, progress=True)
             print(format_table(table))

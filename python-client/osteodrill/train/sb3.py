@@ -28,13 +28,13 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from ..eval import baselines
-from ..envs.gym import TASK_VERSIONS
-from ..eval.evaluation import evaluate
 from ..core.progress import bar as progress_bar
 from ..core.progress import interactive
-from ..envs.sb3 import OsteodrillVecEnv
 from ..core.server import Server, server_or_shared
+from ..envs.gym import TASK_VERSIONS
+from ..envs.sb3 import OsteodrillVecEnv
+from ..eval import baselines
+from ..eval.evaluation import evaluate
 from ..eval.tables import (
     COLUMNS,
     HELD_OUT_SEED,
@@ -44,8 +44,6 @@ from ..eval.tables import (
     format_detector_table,
     format_table,
 )
-
-
 
 
 class ScaleObservation(VecEnvWrapper):
@@ -136,9 +134,6 @@ class LearningCurve(BaseCallback):
         self._returns, self._success = [], []
 
 
-
-
-
 def make_env(num_envs: int, seed: int, server: Server, site: str = "mixed", task: str = "FeedControl", **tables):
     """The training env: every episode draws its site preset (``bone.site = "mixed"``), so
     one policy serves all five. Breakthrough trains on its defaults, which are the detector
@@ -165,9 +160,21 @@ def ppo(env, seed: int, log_dir: str | None, task: str = "FeedControl", **overri
     # ~500 steps after the first decisions that decide it. log_std_init −1 (σ ≈ 0.37 in
     # action units): with σ ≈ 1 the exploring policy stops by chance, and its mean never
     # learns to.
-    kwargs = dict(n_steps=max(16, 16384 // env.num_envs), batch_size=4096, n_epochs=5, learning_rate=3e-4, gamma=0.999, gae_lambda=0.95, ent_coef=0.0,
-                  clip_range=0.2, policy_kwargs={"net_arch": [64, 64], "log_std_init": -1.0}, seed=seed, device="cpu", verbose=0,
-                  tensorboard_log=log_dir)
+    kwargs = dict(
+        n_steps=max(16, 16384 // env.num_envs),
+        batch_size=4096,
+        n_epochs=5,
+        learning_rate=3e-4,
+        gamma=0.999,
+        gae_lambda=0.95,
+        ent_coef=0.0,
+        clip_range=0.2,
+        policy_kwargs={"net_arch": [64, 64], "log_std_init": -1.0},
+        seed=seed,
+        device="cpu",
+        verbose=0,
+        tensorboard_log=log_dir,
+    )
     kwargs.update(overrides)
     return sb3.PPO("MlpPolicy", env, **kwargs)
 
@@ -193,9 +200,18 @@ def learn(model, timesteps: int, callbacks=(), progress: bool = True):
     return model.learn(total_timesteps=timesteps, callback=CallbackList([*callbacks, *extra]), progress_bar=bar)
 
 
-def train(timesteps: int, num_envs: int = 64, seed: int = 0, out: str | pathlib.Path = "out/train", algo: str = "ppo",
-          checkpoint_every: int = 500_000, server: Server | None = None, progress: bool = True, task: str = "FeedControl",
-          **ppo_kwargs) -> dict[str, Any]:
+def train(
+    timesteps: int,
+    num_envs: int = 64,
+    seed: int = 0,
+    out: str | pathlib.Path = "out/train",
+    algo: str = "ppo",
+    checkpoint_every: int = 500_000,
+    server: Server | None = None,
+    progress: bool = True,
+    task: str = "FeedControl",
+    **ppo_kwargs,
+) -> dict[str, Any]:
     """Trains and saves a model; returns the model, its learning curve and the wall time.
     ``ppo_kwargs`` override the PPO settings of :func:`ppo`."""
     import torch
@@ -210,7 +226,9 @@ def train(timesteps: int, num_envs: int = 64, seed: int = 0, out: str | pathlib.
         env = make_env(num_envs, seed, server, task=task)
         model = ppo(env, seed, str(out / "tensorboard"), task=task, **ppo_kwargs)
         curve = LearningCurve()
-        checkpoints = CheckpointCallback(save_freq=max(1, checkpoint_every // num_envs), save_path=str(out / "checkpoints"), name_prefix=algo)
+        checkpoints = CheckpointCallback(
+            save_freq=max(1, checkpoint_every // num_envs), save_path=str(out / "checkpoints"), name_prefix=algo
+        )
         start = time.monotonic()
         learn(model, timesteps, [curve, checkpoints], progress)
         wall = time.monotonic() - start
@@ -248,7 +266,9 @@ def plot_learning_curve(rows, path, title: str = "PPO on FeedControl-v2") -> Non
     plt.close(fig)
 
 
-def evaluation_table(model, episodes: int = 1000, sites=SITES, server: Server | None = None, progress: bool = False) -> dict[str, dict[str, dict]]:
+def evaluation_table(
+    model, episodes: int = 1000, sites=SITES, server: Server | None = None, progress: bool = False
+) -> dict[str, dict[str, dict]]:
     """Learned policy and both baselines on ``episodes`` held-out seeds per site preset."""
     obs_space = observation_space("FeedControl", server)
     keys = [k for k, _ in COLUMNS]
@@ -314,8 +334,10 @@ def main(args) -> int:
     out = pathlib.Path(args.out or ("out/train" if task == "FeedControl" else "out/train-breakthrough"))
     with Server() as server:
         result = train(args.timesteps, args.num_envs, args.seed, out, args.algo, server=server, task=task)
-        print(f"trained {result['timesteps']} steps in {result['wall_s']:.0f} s "
-              f"({result['timesteps'] / result['wall_s']:,.0f} steps/s); model at {out / 'model.zip'}")
+        print(
+            f"trained {result['timesteps']} steps in {result['wall_s']:.0f} s "
+            f"({result['timesteps'] / result['wall_s']:,.0f} steps/s); model at {out / 'model.zip'}"
+        )
         if not args.eval_episodes:
             return 0
         if task == "Breakthrough":
@@ -329,14 +351,19 @@ def main(args) -> int:
             benchmarks = detector_benchmarks(learned, args.eval_episodes, server=server)
             table = {latency: b.summary for latency, b in benchmarks.items()}
             print(format_detector_table(table))
-            (out / "evaluation.json").write_text(json.dumps({"timesteps": result["timesteps"], "wall_s": result["wall_s"], "held_out_seed": HELD_OUT_SEED,
-                                                             "table": table}, indent=2))
+            (out / "evaluation.json").write_text(
+                json.dumps(
+                    {"timesteps": result["timesteps"], "wall_s": result["wall_s"], "held_out_seed": HELD_OUT_SEED, "table": table}, indent=2
+                )
+            )
             # The robotic latency's records: every detector on the same held-out bones.
             det.plot_overshoot(benchmarks[f"{LATENCIES_S[0]:g}"], out / "overshoot.png")
             det.plot_trace(["kalman", *learned.values()], out / "trace.png", seed=HELD_OUT_SEED, server=server)
         else:
             table = evaluation_table(result["model"], args.eval_episodes, server=server, progress=True)
             print(format_table(table))
-            (out / "evaluation.json").write_text(json.dumps({"timesteps": result["timesteps"], "wall_s": result["wall_s"], "table": table}, indent=2))
+            (out / "evaluation.json").write_text(
+                json.dumps({"timesteps": result["timesteps"], "wall_s": result["wall_s"], "table": table}, indent=2)
+            )
             plot_episode(result["model"], out / "episode.png", server=server)
     return 0

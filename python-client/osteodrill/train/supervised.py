@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from ..eval import datasets
 from ..core.progress import bar as progress_bar
 from ..core.server import Server
+from ..eval import datasets
 from ..eval.tables import detector_table, format_detector_table
 
 #: Training bones start at this seed; held-out evaluation uses ``osteodrill.eval.tables.HELD_OUT_SEED``.
@@ -61,8 +61,16 @@ class MLPDetector:
     def save(self, path) -> None:
         import torch
 
-        torch.save({"state_dict": self.net.state_dict(), "threshold": self.threshold, "obs_dim": self.obs_dim,
-                    "hidden": _hidden(self.net), "name": self.name}, path)
+        torch.save(
+            {
+                "state_dict": self.net.state_dict(),
+                "threshold": self.threshold,
+                "obs_dim": self.obs_dim,
+                "hidden": _hidden(self.net),
+                "name": self.name,
+            },
+            path,
+        )
 
 
 def _net(obs_dim: int, hidden: tuple[int, ...]):
@@ -107,8 +115,17 @@ def episode_false_alarms(prob: np.ndarray, data: datasets.Dataset, threshold: fl
     return float(fa[present].mean()), float((hit & ~fa)[present].mean())
 
 
-def fit(data: datasets.Dataset, hidden: tuple[int, ...] = (64, 64), epochs: int = 20, batch_size: int = 512, lr: float = 1e-3,
-        seed: int = 0, validation: float = 0.2, target_false_alarm: float = 0.005, progress: bool = False) -> tuple[MLPDetector, dict[str, Any]]:
+def fit(
+    data: datasets.Dataset,
+    hidden: tuple[int, ...] = (64, 64),
+    epochs: int = 20,
+    batch_size: int = 512,
+    lr: float = 1e-3,
+    seed: int = 0,
+    validation: float = 0.2,
+    target_false_alarm: float = 0.005,
+    progress: bool = False,
+) -> tuple[MLPDetector, dict[str, Any]]:
     """Fits the classifier on ``data`` and picks the threshold on a held-out share of its
     episodes: the lowest one whose per-episode false-alarm share is at most
     ``target_false_alarm`` (the fewest missed and latest detections for that false-alarm rate).
@@ -133,7 +150,7 @@ def fit(data: datasets.Dataset, hidden: tuple[int, ...] = (64, 64), epochs: int 
         order = torch.randperm(len(y), generator=gen)
         total = 0.0
         for k in range(0, len(y), batch_size):
-            idx = order[k:k + batch_size]
+            idx = order[k : k + batch_size]
             opt.zero_grad()
             loss = loss_fn(net(x[idx]).squeeze(-1), y[idx])
             loss.backward()
@@ -154,8 +171,13 @@ def fit(data: datasets.Dataset, hidden: tuple[int, ...] = (64, 64), epochs: int 
     if ok:
         chosen = min(c["threshold"] for c in ok)
     detector.threshold = float(chosen)
-    return detector, {"losses": losses, "threshold_curve": curve, "threshold": detector.threshold, "train_samples": len(train),
-                      "validation_episodes": int(len(np.unique(val.episode)))}
+    return detector, {
+        "losses": losses,
+        "threshold_curve": curve,
+        "threshold": detector.threshold,
+        "train_samples": len(train),
+        "validation_episodes": int(len(np.unique(val.episode))),
+    }
 
 
 def main(args) -> int:
@@ -171,8 +193,10 @@ def main(args) -> int:
         detector, report = fit(data, epochs=args.epochs, seed=args.seed, progress=True)
         wall = time.monotonic() - start
         detector.save(out / "detector.pt")
-        print(f"dataset: {len(data)} samples from {len(data.variants)} bones ({data.onset.mean() * 100:.1f} % past onset) in {built:.0f} s; "
-              f"trained in {wall - built:.0f} s; threshold {detector.threshold:.4g}; saved {out / 'detector.pt'}")
+        print(
+            f"dataset: {len(data)} samples from {len(data.variants)} bones ({data.onset.mean() * 100:.1f} % past onset) in {built:.0f} s; "
+            f"trained in {wall - built:.0f} s; threshold {detector.threshold:.4g}; saved {out / 'detector.pt'}"
+        )
         result: dict[str, Any] = {"episodes": args.episodes, "samples": len(data), "wall_s": wall, **report}
         if args.eval_episodes:
             table = detector_table({"supervised_mlp": detector}, episodes=args.eval_episodes, server=server)

@@ -43,7 +43,15 @@ pub enum Layer {
 }
 
 impl Layer {
-    pub const NAMES: [&'static str; 7] = ["air", "soft_near", "near_cortex", "medulla", "far_cortex", "soft_far", "critical"];
+    pub const NAMES: [&'static str; 7] = [
+        "air",
+        "soft_near",
+        "near_cortex",
+        "medulla",
+        "far_cortex",
+        "soft_far",
+        "critical",
+    ];
 
     pub fn name(self) -> &'static str {
         Self::NAMES[self as usize]
@@ -130,7 +138,11 @@ fn ramp_antiderivative(z: f64, zb: f64, w: f64) -> f64 {
 impl Bone {
     /// An empty bone; call [`Bone::generate`] before use.
     pub fn new(bit: &DrillBitParams) -> Self {
-        let zero = LayerMaterial { ks_pa: 0.0, kp_j_per_m3: 0.0, texture_rel_std: 0.0 };
+        let zero = LayerMaterial {
+            ks_pa: 0.0,
+            kp_j_per_m3: 0.0,
+            texture_rel_std: 0.0,
+        };
         Self {
             cell_m: 1.0,
             inv_cell: 1.0,
@@ -155,17 +167,31 @@ impl Bone {
     /// draw, stretched by the steepest oblique entry. What sizes the profile's buffer, for
     /// estimating a session's memory before it is built.
     pub fn max_cells(params: &BoneParams) -> usize {
-        let sites: &[Site] = if params.site == Site::Mixed { &Site::ALL } else { std::slice::from_ref(&params.site) };
+        let sites: &[Site] = if params.site == Site::Mixed {
+            &Site::ALL
+        } else {
+            std::slice::from_ref(&params.site)
+        };
         let longest = sites
             .iter()
             .map(|s| {
                 let p = s.preset();
                 let critical = params.critical_distance_m.unwrap_or(p.critical_m);
-                let t = [p.soft_near_m.1, p.cortex_m.1 * params.osteoporosis.1, p.medulla_m.1, p.cortex_m.1 * params.osteoporosis.1, critical.1];
+                let t = [
+                    p.soft_near_m.1,
+                    p.cortex_m.1 * params.osteoporosis.1,
+                    p.medulla_m.1,
+                    p.cortex_m.1 * params.osteoporosis.1,
+                    critical.1,
+                ];
                 t.iter().sum::<f64>()
             })
             .fold(20e-3 + 10e-3, f64::max); // the default bone: 5 + 10 + 5 mm, critical 10 mm
-        let stretch = if params.randomize { 1.0 / params.oblique_angle_rad.1.cos() } else { 1.0 };
+        let stretch = if params.randomize {
+            1.0 / params.oblique_angle_rad.1.cos()
+        } else {
+            1.0
+        };
         ((longest * stretch + PROFILE_MARGIN_M) / params.cell_m).ceil() as usize + 1
     }
 
@@ -176,7 +202,12 @@ impl Bone {
 
     /// Draws a bone from `params` (or builds the default bone when `randomize` is false),
     /// using only `rng`: the episode's own stream. Reuses the cell buffer.
-    pub fn generate<R: Rng + ?Sized>(&mut self, params: &BoneParams, bit: &DrillBitParams, rng: &mut R) {
+    pub fn generate<R: Rng + ?Sized>(
+        &mut self,
+        params: &BoneParams,
+        bit: &DrillBitParams,
+        rng: &mut R,
+    ) {
         let site = match params.site {
             Site::Mixed if params.randomize => Site::ALL[rng.random_range(0..Site::ALL.len())],
             site => site,
@@ -193,14 +224,22 @@ impl Bone {
         let species = params.species_factor();
         let cortical = |u: f64, phi: f64| {
             let m = mat(&params.cortical, u, phi);
-            LayerMaterial { ks_pa: m.ks_pa * species, kp_j_per_m3: m.kp_j_per_m3 * species, ..m }
+            LayerMaterial {
+                ks_pa: m.ks_pa * species,
+                kp_j_per_m3: m.kp_j_per_m3 * species,
+                ..m
+            }
         };
         let (t, soft, cortex, medulla, phi, alpha, endo_smear);
         if params.randomize {
             // One draw says whether the bone is osteoporotic, one draws its φ.
             let osteoporotic = rng.random::<f64>() < params.osteoporotic_share;
             let u_phi: f64 = rng.random();
-            phi = if osteoporotic { params.osteoporosis.at(u_phi) } else { 1.0 };
+            phi = if osteoporotic {
+                params.osteoporosis.at(u_phi)
+            } else {
+                1.0
+            };
             alpha = params.oblique_angle_rad.at(rng.random());
             let critical = params.critical_distance_m.unwrap_or(preset.critical_m);
             t = [
@@ -212,7 +251,11 @@ impl Bone {
             ];
             soft = mat(&params.soft, rng.random(), 1.0);
             cortex = cortical(rng.random(), phi);
-            let med = if preset.marrow { &params.soft } else { &params.cancellous };
+            let med = if preset.marrow {
+                &params.soft
+            } else {
+                &params.cancellous
+            };
             medulla = mat(med, rng.random(), phi);
             endo_smear = params.endosteal_smear_m.at(rng.random());
         } else {
@@ -220,10 +263,22 @@ impl Bone {
             phi = 1.0;
             alpha = 0.0;
             t = [0.0, 5e-3, 10e-3, 5e-3, 10e-3];
-            soft = LayerMaterial { ks_pa: 0.005e9, kp_j_per_m3: 0.002e9, texture_rel_std: 0.0 };
+            soft = LayerMaterial {
+                ks_pa: 0.005e9,
+                kp_j_per_m3: 0.002e9,
+                texture_rel_std: 0.0,
+            };
             // The cortex at the midpoints of the (human, calibrated) cortical intervals.
-            cortex = LayerMaterial { ks_pa: params.cortical.ks_pa.mid() * species, kp_j_per_m3: params.cortical.kp_j_per_m3.mid() * species, texture_rel_std: 0.0 };
-            medulla = LayerMaterial { ks_pa: 0.1e9, kp_j_per_m3: 0.1e9, texture_rel_std: 0.0 };
+            cortex = LayerMaterial {
+                ks_pa: params.cortical.ks_pa.mid() * species,
+                kp_j_per_m3: params.cortical.kp_j_per_m3.mid() * species,
+                texture_rel_std: 0.0,
+            };
+            medulla = LayerMaterial {
+                ks_pa: 0.1e9,
+                kp_j_per_m3: 0.1e9,
+                texture_rel_std: 0.0,
+            };
             endo_smear = 0.0;
         }
 
@@ -249,7 +304,13 @@ impl Bone {
         let layers = [soft, cortex, medulla, cortex, soft, soft];
         // Smear of each boundary: periosteal boundaries sharp, endosteal ones smeared; the
         // oblique entry smears all of them.
-        let smear = [oblique_smear, endo_smear + oblique_smear, endo_smear + oblique_smear, oblique_smear, oblique_smear];
+        let smear = [
+            oblique_smear,
+            endo_smear + oblique_smear,
+            endo_smear + oblique_smear,
+            oblique_smear,
+            oblique_smear,
+        ];
 
         self.cell_m = params.cell_m;
         self.inv_cell = 1.0 / params.cell_m;
@@ -280,9 +341,15 @@ impl Bone {
             let z0 = j as f64 * self.cell_m;
             let z1 = z0 + self.cell_m;
             // Cell average of the smeared step profile: K_0 + Σ_b ΔK_b · ⟨ramp_b⟩.
-            let (mut ks, mut kp, mut sd) = (layers[0].ks_pa, layers[0].kp_j_per_m3, layers[0].texture_rel_std);
+            let (mut ks, mut kp, mut sd) = (
+                layers[0].ks_pa,
+                layers[0].kp_j_per_m3,
+                layers[0].texture_rel_std,
+            );
             for b in 0..5 {
-                let frac = (ramp_antiderivative(z1, bounds[b], smear[b]) - ramp_antiderivative(z0, bounds[b], smear[b])) * self.inv_cell;
+                let frac = (ramp_antiderivative(z1, bounds[b], smear[b])
+                    - ramp_antiderivative(z0, bounds[b], smear[b]))
+                    * self.inv_cell;
                 ks += (layers[b + 1].ks_pa - layers[b].ks_pa) * frac;
                 kp += (layers[b + 1].kp_j_per_m3 - layers[b].kp_j_per_m3) * frac;
                 sd += (layers[b + 1].texture_rel_std - layers[b].texture_rel_std) * frac;
@@ -308,7 +375,13 @@ impl Bone {
             p += kp * h;
         }
         let last = *self.cells.last().expect("profile has cells");
-        self.cells.push(Cell { s, ks: last.ks, p, kp: last.kp, q });
+        self.cells.push(Cell {
+            s,
+            ks: last.ks,
+            p,
+            kp: last.kp,
+            q,
+        });
 
         self.summary = BoneSummary {
             thickness_m: ta,
@@ -332,7 +405,11 @@ impl Bone {
         let j = ((z * self.inv_cell) as usize).min(last);
         let c = &self.cells[j];
         let tau = z - j as f64 * self.cell_m;
-        (c.s + c.ks * tau, c.p + c.kp * tau, c.q + c.p * tau + 0.5 * c.kp * tau * tau)
+        (
+            c.s + c.ks * tau,
+            c.p + c.kp * tau,
+            c.q + c.p * tau + 0.5 * c.kp * tau * tau,
+        )
     }
 
     /// Cutting coefficients with the apex at depth `x`: (thrust coefficient N/m, power
@@ -473,7 +550,10 @@ mod tests {
         assert_eq!(s.oblique_angle_rad, 0.5);
         let along: f64 = s.thickness_m[1];
         // Near cortex drawn in 4–6 mm (φ = 1), so along the axis 4/cos 0.5 … 6/cos 0.5.
-        assert!(along >= 4e-3 / 0.5f64.cos() - 1e-12 && along <= 6e-3 / 0.5f64.cos() + 1e-12, "{along}");
+        assert!(
+            along >= 4e-3 / 0.5f64.cos() - 1e-12 && along <= 6e-3 / 0.5f64.cos() + 1e-12,
+            "{along}"
+        );
     }
 
     use crate::physics::params::Interval;

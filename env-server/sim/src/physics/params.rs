@@ -168,16 +168,26 @@ impl TimingParams {
         c.range("dt_s", self.dt_s, 1e-6, 1e-3)?;
         c.range("haptic_period_s", self.haptic_period_s, 1e-4, 1e-2)?;
         c.range("decision_period_s", self.decision_period_s, 1e-4, 1.0)?;
-        let whole = |ratio: f64| (ratio - ratio.round()).abs() < 1e-6 * ratio.max(1.0) && ratio.round() >= 1.0;
+        let whole = |ratio: f64| {
+            (ratio - ratio.round()).abs() < 1e-6 * ratio.max(1.0) && ratio.round() >= 1.0
+        };
         // More than 1000 inner steps per haptic cycle resolves nothing more (the fastest loop,
         // the observer at 500 rad/s, is resolved at dt = 1e-4) and costs a thousandfold.
         if !whole(self.haptic_period_s / self.dt_s) || self.substeps() > 1000 {
-            return Err(c.invalid("haptic_period_s", format!("must be 1 to 1000 whole multiples of dt_s = {}", self.dt_s)));
+            return Err(c.invalid(
+                "haptic_period_s",
+                format!("must be 1 to 1000 whole multiples of dt_s = {}", self.dt_s),
+            ));
         }
-        if self.cycles_per_decision() > 1000 || !whole(self.decision_period_s / self.haptic_period_s) {
+        if self.cycles_per_decision() > 1000
+            || !whole(self.decision_period_s / self.haptic_period_s)
+        {
             return Err(c.invalid(
                 "decision_period_s",
-                format!("must be 1 to 1000 whole haptic periods of {}", self.haptic_period_s),
+                format!(
+                    "must be 1 to 1000 whole haptic periods of {}",
+                    self.haptic_period_s
+                ),
             ));
         }
         Ok(())
@@ -258,21 +268,47 @@ impl Default for SlaveMotorParams {
 impl SlaveMotorParams {
     fn validate(&self, dt_s: f64) -> Result<(), ConfigError> {
         let c = Check { prefix: "slave" };
-        c.range("torque_constant_nm_per_a", self.torque_constant_nm_per_a, 1e-3, 10.0)?;
+        c.range(
+            "torque_constant_nm_per_a",
+            self.torque_constant_nm_per_a,
+            1e-3,
+            10.0,
+        )?;
         c.range("inertia_kg_m2", self.inertia_kg_m2, 1e-7, 1e-2)?;
-        c.range("nominal_inertia_kg_m2", self.nominal_inertia_kg_m2, 1e-7, 1e-2)?;
+        c.range(
+            "nominal_inertia_kg_m2",
+            self.nominal_inertia_kg_m2,
+            1e-7,
+            1e-2,
+        )?;
         c.range("viscous_nm_s_per_rad", self.viscous_nm_s_per_rad, 0.0, 1e-1)?;
         c.range("static_friction_nm", self.static_friction_nm, 0.0, 5.0)?;
-        c.range("coulomb_friction_nm", self.coulomb_friction_nm, 0.0, self.static_friction_nm)?;
+        c.range(
+            "coulomb_friction_nm",
+            self.coulomb_friction_nm,
+            0.0,
+            self.static_friction_nm,
+        )?;
         c.range("current_limit_a", self.current_limit_a, 0.1, 100.0)?;
         c.range("velocity_gain_rad_s", self.velocity_gain_rad_s, 1.0, 1e4)?;
         c.range("integral_gain_per_s2", self.integral_gain_per_s2, 0.0, 1e8)?;
-        c.range("observer_cutoff_rad_s", self.observer_cutoff_rad_s, 1.0, 1e5)?;
+        c.range(
+            "observer_cutoff_rad_s",
+            self.observer_cutoff_rad_s,
+            1.0,
+            1e5,
+        )?;
         c.range("observer_coulomb_nm", self.observer_coulomb_nm, 0.0, 5.0)?;
-        c.range("observer_viscous_nm_s_per_rad", self.observer_viscous_nm_s_per_rad, 0.0, 1e-1)?;
+        c.range(
+            "observer_viscous_nm_s_per_rad",
+            self.observer_viscous_nm_s_per_rad,
+            0.0,
+            1e-1,
+        )?;
         c.range("speed_ref_gain", self.speed_ref_gain, 1.0, 1e5)?;
         // Explicit integration of the loop: K_v·dt·(J_n/J) must stay well below 2.
-        let loop_gain = self.velocity_gain_rad_s * dt_s * self.nominal_inertia_kg_m2 / self.inertia_kg_m2;
+        let loop_gain =
+            self.velocity_gain_rad_s * dt_s * self.nominal_inertia_kg_m2 / self.inertia_kg_m2;
         if loop_gain > 0.5 {
             return Err(c.invalid(
                 "velocity_gain_rad_s",
@@ -329,7 +365,12 @@ impl MasterParams {
         let c = Check { prefix: "master" };
         c.range("inertia_kg_m2", self.inertia_kg_m2, 1e-7, 1e-2)?;
         c.range("damping_nm_s_per_rad", self.damping_nm_s_per_rad, 0.0, 1.0)?;
-        c.range("return_spring_nm_per_rad", self.return_spring_nm_per_rad, 0.0, 100.0)?;
+        c.range(
+            "return_spring_nm_per_rad",
+            self.return_spring_nm_per_rad,
+            0.0,
+            100.0,
+        )?;
         c.range("theta_max_rad", self.theta_max_rad, 0.01, 1.0)
     }
 }
@@ -374,7 +415,12 @@ impl HapticParams {
     fn validate(&self) -> Result<(), ConfigError> {
         let c = Check { prefix: "haptic" };
         c.range("k_torque", self.k_torque, 0.0, 100.0)?;
-        c.range("k_velocity_nm_s_per_rad", self.k_velocity_nm_s_per_rad, 0.0, 1e-2)
+        c.range(
+            "k_velocity_nm_s_per_rad",
+            self.k_velocity_nm_s_per_rad,
+            0.0,
+            1e-2,
+        )
     }
 }
 
@@ -424,13 +470,21 @@ impl DrillBitParams {
     }
     /// Multipliers of K_s and K_p for the drill's wear: 1 + w·(factor − 1).
     pub fn wear_factors(&self) -> (f64, f64) {
-        (1.0 + self.wear * (self.blunt_thrust_factor - 1.0), 1.0 + self.wear * (self.blunt_power_factor - 1.0))
+        (
+            1.0 + self.wear * (self.blunt_thrust_factor - 1.0),
+            1.0 + self.wear * (self.blunt_power_factor - 1.0),
+        )
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
         let c = Check { prefix: "bit" };
         c.range("diameter_m", self.diameter_m, 0.5e-3, 10e-3)?;
-        c.range("point_angle_rad", self.point_angle_rad, 60f64.to_radians(), 150f64.to_radians())?;
+        c.range(
+            "point_angle_rad",
+            self.point_angle_rad,
+            60f64.to_radians(),
+            150f64.to_radians(),
+        )?;
         c.range("wear", self.wear, 0.0, 1.0)?;
         c.range("blunt_thrust_factor", self.blunt_thrust_factor, 1.0, 10.0)?;
         c.range("blunt_power_factor", self.blunt_power_factor, 1.0, 10.0)
@@ -496,19 +550,47 @@ impl CuttingParams {
     pub fn factors(&self, f_m: f64, omega_rad_s: f64) -> (f64, f64) {
         let lf = (f_m.max(self.min_feed_per_rev_m) / self.reference_feed_per_rev_m).ln();
         let lw = (omega_rad_s.max(self.min_speed_rad_s) / self.reference_speed_rad_s).ln();
-        ((-self.thrust_size_exponent * lf + self.thrust_speed_exponent * lw).exp(), (-self.power_size_exponent * lf + self.power_speed_exponent * lw).exp())
+        (
+            (-self.thrust_size_exponent * lf + self.thrust_speed_exponent * lw).exp(),
+            (-self.power_size_exponent * lf + self.power_speed_exponent * lw).exp(),
+        )
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
         let c = Check { prefix: "cutting" };
         c.range("thrust_size_exponent", self.thrust_size_exponent, 0.0, 0.9)?;
         c.range("power_size_exponent", self.power_size_exponent, 0.0, 0.9)?;
-        c.range("thrust_speed_exponent", self.thrust_speed_exponent, -1.0, 1.0)?;
+        c.range(
+            "thrust_speed_exponent",
+            self.thrust_speed_exponent,
+            -1.0,
+            1.0,
+        )?;
         c.range("power_speed_exponent", self.power_speed_exponent, -1.0, 1.0)?;
-        c.range("reference_speed_rad_s", self.reference_speed_rad_s, 1.0, 400.0)?;
-        c.range("min_speed_rad_s", self.min_speed_rad_s, 0.1, self.reference_speed_rad_s)?;
-        c.range("reference_feed_per_rev_m", self.reference_feed_per_rev_m, 1e-6, 1e-3)?;
-        c.range("min_feed_per_rev_m", self.min_feed_per_rev_m, 1e-7, self.reference_feed_per_rev_m)
+        c.range(
+            "reference_speed_rad_s",
+            self.reference_speed_rad_s,
+            1.0,
+            400.0,
+        )?;
+        c.range(
+            "min_speed_rad_s",
+            self.min_speed_rad_s,
+            0.1,
+            self.reference_speed_rad_s,
+        )?;
+        c.range(
+            "reference_feed_per_rev_m",
+            self.reference_feed_per_rev_m,
+            1e-6,
+            1e-3,
+        )?;
+        c.range(
+            "min_feed_per_rev_m",
+            self.min_feed_per_rev_m,
+            1e-7,
+            self.reference_feed_per_rev_m,
+        )
     }
 }
 
@@ -633,21 +715,42 @@ impl HandParams {
         c.interval("force_wobble", self.force_wobble, 0.0, 0.5)?;
         c.interval("force_wobble_hz", self.force_wobble_hz, 0.0, 20.0)?;
         c.interval("mass_kg", self.mass_kg, 0.1, 10.0)?;
-        c.interval("arm_damping_n_s_per_m", self.arm_damping_n_s_per_m, 10.0, 1e5)?;
+        c.interval(
+            "arm_damping_n_s_per_m",
+            self.arm_damping_n_s_per_m,
+            10.0,
+            1e5,
+        )?;
         c.interval("reaction_time_s", self.reaction_time_s, 0.0, 2.0)?;
         c.interval("spindle_speed_rad_s", self.spindle_speed_rad_s, 1.0, 400.0)?;
         c.range("perceive_fraction", self.perceive_fraction, 0.01, 0.99)?;
-        c.range("novice_damping_factor", self.novice_damping_factor, 0.1, 1.0)?;
-        c.range("novice_reaction_factor", self.novice_reaction_factor, 1.0, 5.0)
+        c.range(
+            "novice_damping_factor",
+            self.novice_damping_factor,
+            0.1,
+            1.0,
+        )?;
+        c.range(
+            "novice_reaction_factor",
+            self.novice_reaction_factor,
+            1.0,
+            5.0,
+        )
     }
 
     /// Arm damping (N·s/m) and reaction time (s) of a hand drawn at `u_damping`, `u_reaction`
     /// from its population.
     pub fn arm(&self, u_damping: f64, u_reaction: f64) -> (f64, f64) {
-        let (d, r) = (self.arm_damping_n_s_per_m.at(u_damping), self.reaction_time_s.at(u_reaction));
+        let (d, r) = (
+            self.arm_damping_n_s_per_m.at(u_damping),
+            self.reaction_time_s.at(u_reaction),
+        );
         match self.experience {
             Experience::Experienced => (d, r),
-            Experience::Novice => (d * self.novice_damping_factor, r * self.novice_reaction_factor),
+            Experience::Novice => (
+                d * self.novice_damping_factor,
+                r * self.novice_reaction_factor,
+            ),
         }
     }
 }
@@ -689,7 +792,13 @@ pub struct FingerParams {
 
 impl Default for FingerParams {
     fn default() -> Self {
-        Self { feels_torque: false, torque_jnd: 0.127, torque_floor_nm: 0.01, filter_s: 0.02, adaptation_s: 0.5 }
+        Self {
+            feels_torque: false,
+            torque_jnd: 0.127,
+            torque_floor_nm: 0.01,
+            filter_s: 0.02,
+            adaptation_s: 0.5,
+        }
     }
 }
 
@@ -727,7 +836,11 @@ impl Default for SensorChannel {
 
 impl SensorChannel {
     const fn new(noise_std: f64, min: f64, max: f64) -> Self {
-        Self { noise_std, min, max }
+        Self {
+            noise_std,
+            min,
+            max,
+        }
     }
 }
 
@@ -774,8 +887,12 @@ impl SensorParams {
             ("position_m", self.position_m),
         ] {
             c.range(&format!("{name}.noise_std"), ch.noise_std, 0.0, 1e3)?;
-            if !(ch.min < ch.max) {
-                return Err(c.invalid(&format!("{name}.min"), format!("min {} must be below max {}", ch.min, ch.max)));
+            // Not `ch.min >= ch.max`: a NaN end compares as `None` and is refused too.
+            if ch.min.partial_cmp(&ch.max) != Some(std::cmp::Ordering::Less) {
+                return Err(c.invalid(
+                    &format!("{name}.min"),
+                    format!("min {} must be below max {}", ch.min, ch.max),
+                ));
             }
         }
         Ok(())
@@ -830,15 +947,30 @@ impl ThermalParams {
         c.range("heat_fraction", self.heat_fraction, 0.0, 1.0)?;
         c.range("capacity_j_per_k", self.capacity_j_per_k, 1e-3, 1e3)?;
         c.range("conductance_w_per_k", self.conductance_w_per_k, 0.0, 1e3)?;
-        c.range("necrosis_threshold_c", self.necrosis_threshold_c, 38.0, 100.0)?;
+        c.range(
+            "necrosis_threshold_c",
+            self.necrosis_threshold_c,
+            38.0,
+            100.0,
+        )?;
         c.range("necrosis_time_s", self.necrosis_time_s, 0.0, 1e4)?;
         c.range("necrosis_cem43_min", self.necrosis_cem43_min, 0.0, 1e6)?;
-        c.range("irrigation_conductance_w_per_k", self.irrigation_conductance_w_per_k, 0.0, 1e3)
+        c.range(
+            "irrigation_conductance_w_per_k",
+            self.irrigation_conductance_w_per_k,
+            0.0,
+            1e3,
+        )
     }
 
     /// The conductance G to the surroundings, irrigation included, W/K.
     pub fn total_conductance_w_per_k(&self) -> f64 {
-        self.conductance_w_per_k + if self.irrigation { self.irrigation_conductance_w_per_k } else { 0.0 }
+        self.conductance_w_per_k
+            + if self.irrigation {
+                self.irrigation_conductance_w_per_k
+            } else {
+                0.0
+            }
     }
 }
 
@@ -858,7 +990,13 @@ pub enum Site {
 
 impl Site {
     /// The five anatomical presets (not `Mixed`).
-    pub const ALL: [Site; 5] = [Site::Generic, Site::Femur, Site::Tibia, Site::Humerus, Site::Pedicle];
+    pub const ALL: [Site; 5] = [
+        Site::Generic,
+        Site::Femur,
+        Site::Tibia,
+        Site::Humerus,
+        Site::Pedicle,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -879,13 +1017,43 @@ impl Site {
         let mm = |a: f64, b: f64| Interval(a * 1e-3, b * 1e-3);
         match self {
             // Around the docs/model.md defaults (5 / 10 / 5 mm, critical 10 mm).
-            Site::Generic | Site::Mixed => SitePreset { cortex_m: mm(4.0, 6.0), medulla_m: mm(5.0, 15.0), marrow: false, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },
+            Site::Generic | Site::Mixed => SitePreset {
+                cortex_m: mm(4.0, 6.0),
+                medulla_m: mm(5.0, 15.0),
+                marrow: false,
+                soft_near_m: mm(0.0, 0.0),
+                critical_m: mm(3.0, 20.0),
+            },
             // Feik 1997; femoral canal 8.9 ± 2.0 mm (Jung 2021).
-            Site::Femur => SitePreset { cortex_m: mm(3.0, 8.0), medulla_m: mm(6.9, 10.9), marrow: true, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },
-            Site::Tibia => SitePreset { cortex_m: mm(4.0, 7.0), medulla_m: mm(5.0, 15.0), marrow: true, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },
-            Site::Humerus => SitePreset { cortex_m: mm(2.0, 4.0), medulla_m: mm(5.0, 15.0), marrow: true, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 20.0) },
+            Site::Femur => SitePreset {
+                cortex_m: mm(3.0, 8.0),
+                medulla_m: mm(6.9, 10.9),
+                marrow: true,
+                soft_near_m: mm(0.0, 0.0),
+                critical_m: mm(3.0, 20.0),
+            },
+            Site::Tibia => SitePreset {
+                cortex_m: mm(4.0, 7.0),
+                medulla_m: mm(5.0, 15.0),
+                marrow: true,
+                soft_near_m: mm(0.0, 0.0),
+                critical_m: mm(3.0, 20.0),
+            },
+            Site::Humerus => SitePreset {
+                cortex_m: mm(2.0, 4.0),
+                medulla_m: mm(5.0, 15.0),
+                marrow: true,
+                soft_near_m: mm(0.0, 0.0),
+                critical_m: mm(3.0, 20.0),
+            },
             // A thin cortical wall around cancellous bone; the cord lies close.
-            Site::Pedicle => SitePreset { cortex_m: mm(0.5, 1.5), medulla_m: mm(5.0, 15.0), marrow: false, soft_near_m: mm(0.0, 0.0), critical_m: mm(3.0, 8.0) },
+            Site::Pedicle => SitePreset {
+                cortex_m: mm(0.5, 1.5),
+                medulla_m: mm(5.0, 15.0),
+                marrow: false,
+                soft_near_m: mm(0.0, 0.0),
+                critical_m: mm(3.0, 8.0),
+            },
         }
     }
 }
@@ -932,11 +1100,19 @@ impl MaterialParams {
     }
     /// Cancellous bone (estimate; force ∝ density, Ong & Bouazza-Marouf 2000).
     pub fn cancellous() -> Self {
-        Self { ks_pa: Interval(0.02e9, 0.4e9), kp_j_per_m3: Interval(0.02e9, 0.4e9), texture_rel_std: 0.30 }
+        Self {
+            ks_pa: Interval(0.02e9, 0.4e9),
+            kp_j_per_m3: Interval(0.02e9, 0.4e9),
+            texture_rel_std: 0.30,
+        }
     }
     /// Marrow and soft tissue (estimate; porcine marrow thrust ≈ 0).
     pub fn soft() -> Self {
-        Self { ks_pa: Interval(0.0, 0.01e9), kp_j_per_m3: Interval(0.0, 0.004e9), texture_rel_std: 0.0 }
+        Self {
+            ks_pa: Interval(0.0, 0.01e9),
+            kp_j_per_m3: Interval(0.0, 0.004e9),
+            texture_rel_std: 0.0,
+        }
     }
 
     fn validate(&self, c: &Check) -> Result<(), ConfigError> {
@@ -1048,9 +1224,15 @@ impl BoneParams {
         c.range("bovine_factor", self.bovine_factor, 0.1, 10.0)?;
         c.range("porcine_factor", self.porcine_factor, 0.1, 10.0)?;
         c.range("power_texture_ratio", self.power_texture_ratio, 0.0, 5.0)?;
-        self.cortical.validate(&Check { prefix: "bone.cortical" })?;
-        self.cancellous.validate(&Check { prefix: "bone.cancellous" })?;
-        self.soft.validate(&Check { prefix: "bone.soft" })?;
+        self.cortical.validate(&Check {
+            prefix: "bone.cortical",
+        })?;
+        self.cancellous.validate(&Check {
+            prefix: "bone.cancellous",
+        })?;
+        self.soft.validate(&Check {
+            prefix: "bone.soft",
+        })?;
         c.range("texture_length_m", self.texture_length_m, 1e-5, 0.01)?;
         c.range("texture_scale", self.texture_scale, 0.0, 3.0)?;
         c.interval("endosteal_smear_m", self.endosteal_smear_m, 0.0, 5e-3)?;
@@ -1104,7 +1286,9 @@ impl PhysicsParams {
 /// Range checks `(name, value, min, max)` of one table.
 pub(crate) fn check_all(prefix: &str, checks: &[(&str, f64, f64, f64)]) -> Result<(), ConfigError> {
     let c = Check { prefix };
-    checks.iter().try_for_each(|&(name, v, lo, hi)| c.range(name, v, lo, hi))
+    checks
+        .iter()
+        .try_for_each(|&(name, v, lo, hi)| c.range(name, v, lo, hi))
 }
 
 #[cfg(test)]

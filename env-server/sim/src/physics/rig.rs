@@ -13,7 +13,10 @@ use serde::Serialize;
 use std::f64::consts::PI;
 
 use crate::physics::bone::Bone;
-use crate::physics::params::{CuttingParams, FeedMode, MasterMode, PhysicsParams, SensorChannel, TorqueSensing, VelocityController};
+use crate::physics::params::{
+    CuttingParams, FeedMode, MasterMode, PhysicsParams, SensorChannel, TorqueSensing,
+    VelocityController,
+};
 
 /// Below this speed the cutting formulas use this value instead of ω, rad/s: F_t and M_r
 /// divide by ω, and at ω → 0 with v > 0 the force grows without bound (docs/model.md §3). The
@@ -187,9 +190,15 @@ impl Rig {
         // d/dt [θ, θ̇] = A [θ, θ̇] + B u with A = [[0, 1], [−k/J, −b/J]], B = [0, 1/J],
         // from the exponential of the augmented matrix [[A, B], [0, 0]]·dt.
         let aug = Matrix3::new(
-            0.0, 1.0, 0.0,
-            -m.return_spring_nm_per_rad / m.inertia_kg_m2, -m.damping_nm_s_per_rad / m.inertia_kg_m2, 1.0 / m.inertia_kg_m2,
-            0.0, 0.0, 0.0,
+            0.0,
+            1.0,
+            0.0,
+            -m.return_spring_nm_per_rad / m.inertia_kg_m2,
+            -m.damping_nm_s_per_rad / m.inertia_kg_m2,
+            1.0 / m.inertia_kg_m2,
+            0.0,
+            0.0,
+            0.0,
         ) * dt;
         let e = aug.exp();
         let th = &physics.thermal;
@@ -231,7 +240,13 @@ impl Rig {
             cutting: physics.cutting,
             wear_thrust,
             wear_power,
-            sensors: [sn.thrust_n, sn.torque_nm, sn.speed_rad_s, sn.current_a, sn.position_m],
+            sensors: [
+                sn.thrust_n,
+                sn.torque_nm,
+                sn.speed_rad_s,
+                sn.current_a,
+                sn.position_m,
+            ],
             noise_scale: sn.noise_scale,
             theta0: th.baseline_c,
             eta: th.heat_fraction,
@@ -303,7 +318,12 @@ impl Rig {
     }
 
     /// Advances one haptic cycle and returns its sample.
-    pub fn step_cycle<R: Rng + ?Sized>(&mut self, bone: &Bone, input: &RigInput, rng: &mut R) -> &CycleSample {
+    pub fn step_cycle<R: Rng + ?Sized>(
+        &mut self,
+        bone: &Bone,
+        input: &RigInput,
+        rng: &mut R,
+    ) -> &CycleSample {
         Self::step_cycles([(&mut *self, bone, input, rng)]);
         &self.last
     }
@@ -318,11 +338,14 @@ impl Rig {
     /// order as for one rig alone, so the result is bit for bit that of `L` calls of
     /// [`Rig::step_cycle`] (tested). The rigs must share their physics (the rigs of one batch
     /// do: a task builds every env from the same [`PhysicsParams`]); the first one's is used.
-    pub fn step_cycles<const L: usize, R: Rng + ?Sized>(mut lanes: [(&mut Rig, &Bone, &RigInput, &mut R); L]) {
+    pub fn step_cycles<const L: usize, R: Rng + ?Sized>(
+        mut lanes: [(&mut Rig, &Bone, &RigInput, &mut R); L],
+    ) {
         let z = [0.0f64; L];
         // Per rig, fixed over the cycle.
         let (mut two_pi_thrust, mut power_coeff, mut stall_per_omega) = (z, z, z);
-        let (mut feed, mut trigger, mut noise_w, mut t_m, mut mass, mut damping) = (z, z, z, z, z, z);
+        let (mut feed, mut trigger, mut noise_w, mut t_m, mut mass, mut damping) =
+            (z, z, z, z, z, z);
         let (mut coulomb_and_load, mut static_and_load) = (z, z);
         // Per rig, the state of the inner loop, in locals: the omega recurrence is the critical
         // path, and keeping it out of the structs avoids a store/load per step on it.
@@ -343,17 +366,29 @@ impl Rig {
             two_pi_thrust[l] = 2.0 * PI * thrust_coeff * size_thrust * c.wear_thrust;
             power_coeff[l] = power * size_power * c.wear_power;
             // Feed-rate mode stall: F_t = 2π·Cs·v/ω ≤ F_max  ⇔  v ≤ F_max·ω / (2π·Cs).
-            stall_per_omega[l] = if two_pi_thrust[l] > 0.0 { c.thrust_limit / two_pi_thrust[l] } else { f64::INFINITY };
-            (feed[l], trigger[l], noise_w[l], t_m[l]) = (input.feed, input.trigger, rig.speed_noise, rig.t_m);
+            stall_per_omega[l] = if two_pi_thrust[l] > 0.0 {
+                c.thrust_limit / two_pi_thrust[l]
+            } else {
+                f64::INFINITY
+            };
+            (feed[l], trigger[l], noise_w[l], t_m[l]) =
+                (input.feed, input.trigger, rig.speed_noise, rig.t_m);
             (mass[l], damping[l]) = (rig.hand_mass_kg, rig.hand_damping);
             coulomb_and_load[l] = c.t_coulomb + input.load_torque_nm;
             static_and_load[l] = c.t_static + input.load_torque_nm;
-            (omega[l], v[l], x[l], y[l], integral[l]) = (rig.omega, rig.v, rig.x, rig.dob_y, rig.pi_integral);
+            (omega[l], v[l], x[l], y[l], integral[l]) =
+                (rig.omega, rig.v, rig.x, rig.dob_y, rig.pi_integral);
             // Position mode: the trigger is imposed, once per cycle.
-            master[l] = if c.master_mode == MasterMode::Position { Vector2::new(input.trigger.clamp(0.0, c.theta_max), 0.0) } else { rig.master };
+            master[l] = if c.master_mode == MasterMode::Position {
+                Vector2::new(input.trigger.clamp(0.0, c.theta_max), 0.0)
+            } else {
+                rig.master
+            };
         }
         let c = &lanes[0].0.c;
-        debug_assert!(lanes.iter().all(|(r, ..)| r.c.substeps == c.substeps && r.c.dt == c.dt && r.c.controller == c.controller));
+        debug_assert!(lanes.iter().all(|(r, ..)| r.c.substeps == c.substeps
+            && r.c.dt == c.dt
+            && r.c.controller == c.controller));
         let (mut heat_j, mut current, mut omega_ref) = (z, z, z);
         let (mut omega_meas, mut err, mut motor_torque, mut inv_w) = (z, z, z, z);
 
@@ -414,7 +449,9 @@ impl Rig {
             match c.feed_mode {
                 FeedMode::FeedRate => {
                     for l in 0..L {
-                        v[l] = feed[l].max(0.0).min(stall_per_omega[l] * omega[l].max(OMEGA_FLOOR_RAD_S));
+                        v[l] = feed[l]
+                            .max(0.0)
+                            .min(stall_per_omega[l] * omega[l].max(OMEGA_FLOOR_RAD_S));
                     }
                 }
                 FeedMode::Thrust => {
@@ -423,8 +460,13 @@ impl Rig {
                         // constant m/C ≈ 10 µs < dt, so backward Euler. The update is linear in
                         // v on each side of 0, so the implicit step is exact algebra.
                         let num = mass[l] * v[l] + c.dt * feed[l];
-                        let v_cut = num / (mass[l] + c.dt * (damping[l] + two_pi_thrust[l] * inv_w[l]));
-                        v[l] = if v_cut >= 0.0 { v_cut } else { num / (mass[l] + c.dt * damping[l]) };
+                        let v_cut =
+                            num / (mass[l] + c.dt * (damping[l] + two_pi_thrust[l] * inv_w[l]));
+                        v[l] = if v_cut >= 0.0 {
+                            v_cut
+                        } else {
+                            num / (mass[l] + c.dt * damping[l])
+                        };
                     }
                 }
             }
@@ -456,7 +498,14 @@ impl Rig {
         }
         for l in 0..L {
             let (rig, bone, input, rng) = &mut lanes[l];
-            (rig.omega, rig.v, rig.x, rig.dob_y, rig.pi_integral, rig.master) = (omega[l], v[l], x[l], y[l], integral[l], master[l]);
+            (
+                rig.omega,
+                rig.v,
+                rig.x,
+                rig.dob_y,
+                rig.pi_integral,
+                rig.master,
+            ) = (omega[l], v[l], x[l], y[l], integral[l], master[l]);
             let end = CycleEnd {
                 load_nm: input.load_torque_nm,
                 two_pi_thrust: two_pi_thrust[l],
@@ -471,7 +520,14 @@ impl Rig {
 
     /// The end of a cycle, once per cycle: temperature, sensors, haptic torque, the sample.
     fn finish_cycle<R: Rng + ?Sized>(&mut self, bone: &Bone, end: &CycleEnd, rng: &mut R) {
-        let CycleEnd { load_nm: load, two_pi_thrust, power_coeff, heat_j, current_a: current, omega_ref_rad_s: omega_ref } = *end;
+        let CycleEnd {
+            load_nm: load,
+            two_pi_thrust,
+            power_coeff,
+            heat_j,
+            current_a: current,
+            omega_ref_rad_s: omega_ref,
+        } = *end;
         let c = &self.c;
         self.t_s += c.period;
 
@@ -479,7 +535,9 @@ impl Rig {
         // Θ ← Θ0 + (Θ − Θ0)·e^{−GT/C} + η·P̄/G·(1 − e^{−GT/C}).
         let heat_w = c.eta * heat_j / c.period;
         self.temp_c = if c.inv_g > 0.0 {
-            c.theta0 + (self.temp_c - c.theta0) * c.thermal_decay + heat_w * c.inv_g * (1.0 - c.thermal_decay)
+            c.theta0
+                + (self.temp_c - c.theta0) * c.thermal_decay
+                + heat_w * c.inv_g * (1.0 - c.thermal_decay)
         } else {
             self.temp_c + heat_w * c.period_over_c
         };
@@ -490,7 +548,11 @@ impl Rig {
         // Below 39 °C nothing is accumulated, as is usual for thermal dose (the rate there is
         // under 0.25⁴ ≈ 0.4 % of real time); it also spares an exp2 per cycle at baseline.
         if self.temp_c >= CEM43_FLOOR_C {
-            let exponent = if self.temp_c >= 43.0 { self.temp_c - 43.0 } else { 2.0 * (self.temp_c - 43.0) };
+            let exponent = if self.temp_c >= 43.0 {
+                self.temp_c - 43.0
+            } else {
+                2.0 * (self.temp_c - 43.0)
+            };
             self.cem43_min += c.period / 60.0 * exponent.exp2();
         }
 
@@ -512,7 +574,8 @@ impl Rig {
         let mr = (p - ft * v_pos).max(0.0) / w;
         let torque_true = mr + load;
         self.speed_noise = c.sensors[SPEED].noise_std * c.noise_scale * noise[SPEED];
-        let omega_meas = (self.omega + self.speed_noise).clamp(c.sensors[SPEED].min, c.sensors[SPEED].max);
+        let omega_meas =
+            (self.omega + self.speed_noise).clamp(c.sensors[SPEED].min, c.sensors[SPEED].max);
         let torque_meas = read(TORQUE, torque_true);
         let t_ext = match c.sensing {
             TorqueSensing::Sensor => torque_meas,
@@ -553,7 +616,6 @@ impl Rig {
         };
     }
 }
-
 
 /// Sign with sign0(0) = 0 (f64::signum gives ±1 at ±0).
 #[inline]

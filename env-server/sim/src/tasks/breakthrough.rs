@@ -152,7 +152,9 @@ use crate::physics::rig::{CycleSample, RigInput};
 use crate::tasks::detector::{Detector, DetectorParams, LowPass};
 use crate::tasks::felt::{Felt, LayerEvent, BEHIND};
 use crate::tasks::finger::Finger;
-use crate::tasks::task::{Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
+use crate::tasks::task::{
+    Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition,
+};
 
 /// Environment version (see the version history above).
 pub const VERSION: u32 = 2;
@@ -234,7 +236,13 @@ fn full_scale(ch: &SensorChannel) -> f64 {
 /// The full scales of the five window signals, in column order.
 fn window_scales(physics: &PhysicsParams) -> [f64; SIGNALS] {
     let s = &physics.sensors;
-    [full_scale(&s.thrust_n), full_scale(&s.torque_nm), full_scale(&s.speed_rad_s), full_scale(&s.current_a), full_scale(&s.position_m)]
+    [
+        full_scale(&s.thrust_n),
+        full_scale(&s.torque_nm),
+        full_scale(&s.speed_rad_s),
+        full_scale(&s.current_a),
+        full_scale(&s.position_m),
+    ]
 }
 
 /// The `Breakthrough` task.
@@ -248,42 +256,142 @@ pub struct Breakthrough {
 
 impl Breakthrough {
     /// Builds the task from validated parameters (modes are forced, see the docs).
-    pub fn new(physics: &PhysicsParams, params: &BreakthroughParams, detector: &DetectorParams) -> Self {
+    pub fn new(
+        physics: &PhysicsParams,
+        params: &BreakthroughParams,
+        detector: &DetectorParams,
+    ) -> Self {
         let mut physics = *physics;
         physics.feed.mode = FeedMode::Thrust;
         physics.master.mode = MasterMode::Position;
         let s = &physics.sensors;
         let fs = window_scales(&physics);
-        let over_fs = |ch: &SensorChannel, k: usize| ((ch.min / fs[k]) as f32, (ch.max / fs[k]) as f32);
+        let over_fs =
+            |ch: &SensorChannel, k: usize| ((ch.min / fs[k]) as f32, (ch.max / fs[k]) as f32);
         let f = FieldSpec::new;
         let signals = [
-            f("thrust", "1", over_fs(&s.thrust_n, 0), "thrust load cell over its full scale"),
-            f("torque", "1", over_fs(&s.torque_nm, 1), "shaft torque sensor over its full scale"),
-            f("omega", "1", over_fs(&s.speed_rad_s, 2), "encoder speed over its full scale"),
-            f("current", "1", over_fs(&s.current_a, 3), "motor current over its full scale"),
-            f("depth", "1", over_fs(&s.position_m, 4), "feed position over its full scale"),
+            f(
+                "thrust",
+                "1",
+                over_fs(&s.thrust_n, 0),
+                "thrust load cell over its full scale",
+            ),
+            f(
+                "torque",
+                "1",
+                over_fs(&s.torque_nm, 1),
+                "shaft torque sensor over its full scale",
+            ),
+            f(
+                "omega",
+                "1",
+                over_fs(&s.speed_rad_s, 2),
+                "encoder speed over its full scale",
+            ),
+            f(
+                "current",
+                "1",
+                over_fs(&s.current_a, 3),
+                "motor current over its full scale",
+            ),
+            f(
+                "depth",
+                "1",
+                over_fs(&s.position_m, 4),
+                "feed position over its full scale",
+            ),
         ];
         let rows = physics.timing.cycles_per_decision();
-        let mut obs: Vec<FieldSpec> = (0..rows).flat_map(|k| signals.iter().map(move |c| c.renamed(format!("window[{k}].{}", c.name)))).collect();
+        let mut obs: Vec<FieldSpec> = (0..rows)
+            .flat_map(|k| {
+                signals
+                    .iter()
+                    .map(move |c| c.renamed(format!("window[{k}].{}", c.name)))
+            })
+            .collect();
         let thrust = over_fs(&s.thrust_n, 0);
         let (l, t) = (MAX_LENGTH_CM as f32, MAX_TIME_S as f32);
         obs.extend([
-            f("thrust_lp", "1", thrust, "thrust reading low-passed (5 ms), over its full scale"),
-            f("thrust_rate_per_s", "1/s", (-10.0, 10.0), "derivative of thrust_lp low-passed (20 ms)"),
+            f(
+                "thrust_lp",
+                "1",
+                thrust,
+                "thrust reading low-passed (5 ms), over its full scale",
+            ),
+            f(
+                "thrust_rate_per_s",
+                "1/s",
+                (-10.0, 10.0),
+                "derivative of thrust_lp low-passed (20 ms)",
+            ),
             f("peak_thrust", "1", thrust, "largest thrust_lp so far"),
-            f("thrust_fraction", "1", (-1.0, 1.0), "thrust_lp over its peak since the last rise"),
-            f("feed_rate_cm_s", "cm/s", (-10.0, 50.0), "feed speed from the position over 50 ms"),
-            f("hard_layers", "1", (0.0, MAX_HARD_LAYERS as f32), "hard layers felt so far"),
-            f("resistance_mn_per_m", "MN/m", (-1.0, 5.0), "thrust per feed per revolution"),
-            f("resistance_fraction", "1", (-1.0, 1.0), "resistance over its peak so far (0 before contact)"),
+            f(
+                "thrust_fraction",
+                "1",
+                (-1.0, 1.0),
+                "thrust_lp over its peak since the last rise",
+            ),
+            f(
+                "feed_rate_cm_s",
+                "cm/s",
+                (-10.0, 50.0),
+                "feed speed from the position over 50 ms",
+            ),
+            f(
+                "hard_layers",
+                "1",
+                (0.0, MAX_HARD_LAYERS as f32),
+                "hard layers felt so far",
+            ),
+            f(
+                "resistance_mn_per_m",
+                "MN/m",
+                (-1.0, 5.0),
+                "thrust per feed per revolution",
+            ),
+            f(
+                "resistance_fraction",
+                "1",
+                (-1.0, 1.0),
+                "resistance over its peak so far (0 before contact)",
+            ),
         ]);
-        obs.extend(BEHIND.iter().map(|&(_, name, doc)| f(name, "1", (-1.0, 1.0), doc)));
+        obs.extend(
+            BEHIND
+                .iter()
+                .map(|&(_, name, doc)| f(name, "1", (-1.0, 1.0), doc)),
+        );
         obs.extend([
-            f("depth_since_contact_cm", "cm", (0.0, l), "feed position past the first contact"),
-            f("depth_since_rise_cm", "cm", (0.0, l), "feed position past the last rise"),
-            f("time_since_rise_s", "s", (0.0, t), "time since the last rise (the start if none)"),
-            f("time_since_fall_s", "s", (0.0, t), "time since the last fall (the start if none)"),
-            f("stopped", "1", (0.0, 1.0), "1 once the stop has been decided"),
+            f(
+                "depth_since_contact_cm",
+                "cm",
+                (0.0, l),
+                "feed position past the first contact",
+            ),
+            f(
+                "depth_since_rise_cm",
+                "cm",
+                (0.0, l),
+                "feed position past the last rise",
+            ),
+            f(
+                "time_since_rise_s",
+                "s",
+                (0.0, t),
+                "time since the last rise (the start if none)",
+            ),
+            f(
+                "time_since_fall_s",
+                "s",
+                (0.0, t),
+                "time since the last fall (the start if none)",
+            ),
+            f(
+                "stopped",
+                "1",
+                (0.0, 1.0),
+                "1 once the stop has been decided",
+            ),
         ]);
         debug_assert_eq!(obs.len(), rows * SIGNALS + FEATURES);
         let p = params;
@@ -291,12 +399,20 @@ impl Breakthrough {
             task: "Breakthrough",
             version: VERSION,
             observation: Space::boxed(obs, 1),
-            action: Space::Discrete { n: 2, names: vec!["continue", "stop"] },
+            action: Space::Discrete {
+                n: 2,
+                names: vec!["continue", "stop"],
+            },
             decision_period_s: physics.timing.decision_period_s,
             max_episode_steps: (p.time_limit_s / physics.timing.decision_period_s).round() as u32,
             info_fields: StepInfo::fields(),
         };
-        Self { physics, params: *params, detector: *detector, spec }
+        Self {
+            physics,
+            params: *params,
+            detector: *detector,
+            spec,
+        }
     }
 }
 
@@ -322,7 +438,11 @@ impl Task for Breakthrough {
             peak_thrust_n: 0.0,
             thrust_felt_s: f64::INFINITY,
             overshoot_m: 0.0,
-            memory: Memory::new(window_scales(&self.physics), period, self.physics.timing.decision_period_s),
+            memory: Memory::new(
+                window_scales(&self.physics),
+                period,
+                self.physics.timing.decision_period_s,
+            ),
             finger: Finger::new(&self.physics.finger, period),
             step: StepState::default(),
         }
@@ -402,7 +522,12 @@ impl Memory {
         self.rate = LowPass::new(RATE_FILTER_S, self.period_s);
         self.last_thrust_lp = f64::NAN;
         self.thrust_lp = start.thrust_meas_n;
-        (self.thrust_rate, self.peak_thrust_lp, self.layer_peak_thrust_lp, self.feed_m_s) = (0.0, 0.0, 0.0, 0.0);
+        (
+            self.thrust_rate,
+            self.peak_thrust_lp,
+            self.layer_peak_thrust_lp,
+            self.feed_m_s,
+        ) = (0.0, 0.0, 0.0, 0.0);
         self.positions = [start.position_meas_m; SPEED_SPAN + 1];
         self.steps = 0;
         (self.contact_m, self.rise_m) = (None, None);
@@ -412,7 +537,11 @@ impl Memory {
     /// One haptic cycle's readings.
     fn cycle(&mut self, s: &CycleSample) {
         let y = self.thrust.update(s.thrust_meas_n);
-        let d = if self.last_thrust_lp.is_nan() { 0.0 } else { (y - self.last_thrust_lp) / self.period_s };
+        let d = if self.last_thrust_lp.is_nan() {
+            0.0
+        } else {
+            (y - self.last_thrust_lp) / self.period_s
+        };
         self.last_thrust_lp = y;
         self.thrust_lp = y;
         self.thrust_rate = self.rate.update(d);
@@ -426,8 +555,15 @@ impl Memory {
         self.positions.rotate_left(1);
         self.positions[SPEED_SPAN] = s.position_meas_m;
         let span = self.steps.min(SPEED_SPAN);
-        self.feed_m_s = (s.position_meas_m - self.positions[SPEED_SPAN - span]) / (span as f64 * self.decision_s);
-        match self.felt.update(mean_thrust_n, self.feed_m_s, mean_omega_rad_s, MIN_FEED_M_S, s.position_meas_m) {
+        self.feed_m_s = (s.position_meas_m - self.positions[SPEED_SPAN - span])
+            / (span as f64 * self.decision_s);
+        match self.felt.update(
+            mean_thrust_n,
+            self.feed_m_s,
+            mean_omega_rad_s,
+            MIN_FEED_M_S,
+            s.position_meas_m,
+        ) {
             Some(LayerEvent::Rise) => {
                 self.contact_m.get_or_insert(s.position_meas_m);
                 self.rise_m = Some(s.position_meas_m);
@@ -442,9 +578,17 @@ impl Memory {
     /// Writes the 21 features.
     fn write(&self, out: &mut [f32], s: &CycleSample, stopped: bool) {
         let fs = self.scales[0];
-        let cm = |from: Option<f64>| from.map_or(0.0, |x| ((s.position_meas_m - x) * 100.0).clamp(0.0, MAX_LENGTH_CM));
+        let cm = |from: Option<f64>| {
+            from.map_or(0.0, |x| {
+                ((s.position_meas_m - x) * 100.0).clamp(0.0, MAX_LENGTH_CM)
+            })
+        };
         let felt = &self.felt;
-        let fraction = if self.layer_peak_thrust_lp > 0.0 { (self.thrust_lp / self.layer_peak_thrust_lp).clamp(-1.0, 1.0) } else { 0.0 };
+        let fraction = if self.layer_peak_thrust_lp > 0.0 {
+            (self.thrust_lp / self.layer_peak_thrust_lp).clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
         let head = [
             self.thrust_lp / fs,
             (self.thrust_rate / fs).clamp(-10.0, 10.0),
@@ -540,7 +684,13 @@ impl BreakthroughEnv {
 
     fn write_row(&self, row: &mut [f32], s: &CycleSample) {
         let fs = &self.memory.scales;
-        let readings = [s.thrust_meas_n, s.torque_meas_nm, s.omega_meas_rad_s, s.current_meas_a, s.position_meas_m];
+        let readings = [
+            s.thrust_meas_n,
+            s.torque_meas_nm,
+            s.omega_meas_rad_s,
+            s.current_meas_a,
+            s.position_meas_m,
+        ];
         for ((o, r), fs) in row.iter_mut().zip(readings).zip(fs) {
             *o = (r / fs) as f32;
         }
@@ -574,16 +724,34 @@ impl Env for BreakthroughEnv {
         let mass_kg = h.mass_kg.at(r.random());
         let (damping_n_s_per_m, reaction_time_s) = h.arm(r.random(), r.random());
         let spindle_speed_rad_s = h.spindle_speed_rad_s.at(r.random());
-        self.hand = DrawnHand { force_n, force_rise_s, wobble, wobble_hz, wobble_phase_rad, mass_kg, damping_n_s_per_m, reaction_time_s, spindle_speed_rad_s };
-        self.core.rig.set_hand(self.hand.mass_kg, self.hand.damping_n_s_per_m);
+        self.hand = DrawnHand {
+            force_n,
+            force_rise_s,
+            wobble,
+            wobble_hz,
+            wobble_phase_rad,
+            mass_kg,
+            damping_n_s_per_m,
+            reaction_time_s,
+            spindle_speed_rad_s,
+        };
+        self.core
+            .rig
+            .set_hand(self.hand.mass_kg, self.hand.damping_n_s_per_m);
         self.stop_at_s = None;
         self.false_alarm = false;
         self.release_at_s = f64::INFINITY;
         self.peak_thrust_n = 0.0;
         self.thrust_felt_s = f64::INFINITY;
         self.overshoot_m = 0.0;
-        self.detector = Detector::new(&self.detector_params, self.core.physics.timing.haptic_period_s);
-        self.finger = Finger::new(&self.core.physics.finger, self.core.physics.timing.haptic_period_s);
+        self.detector = Detector::new(
+            &self.detector_params,
+            self.core.physics.timing.haptic_period_s,
+        );
+        self.finger = Finger::new(
+            &self.core.physics.finger,
+            self.core.physics.timing.haptic_period_s,
+        );
         self.alarm_time_s = f64::INFINITY;
         let s = *self.core.rig.last();
         self.memory.reset(&s);
@@ -624,11 +792,26 @@ impl Env for BreakthroughEnv {
         let push = if released {
             0.0
         } else {
-            let rise = if hand.force_rise_s > 0.0 { (t / hand.force_rise_s).min(1.0) } else { 1.0 };
-            hand.force_n * rise * (1.0 + hand.wobble * (2.0 * PI * hand.wobble_hz * t + hand.wobble_phase_rad).sin())
+            let rise = if hand.force_rise_s > 0.0 {
+                (t / hand.force_rise_s).min(1.0)
+            } else {
+                1.0
+            };
+            hand.force_n
+                * rise
+                * (1.0
+                    + hand.wobble * (2.0 * PI * hand.wobble_hz * t + hand.wobble_phase_rad).sin())
         };
-        let trigger = if stopped { 0.0 } else { hand.spindle_speed_rad_s / self.core.physics.slave.speed_ref_gain };
-        RigInput { trigger, feed: push, load_torque_nm: 0.0 }
+        let trigger = if stopped {
+            0.0
+        } else {
+            hand.spindle_speed_rad_s / self.core.physics.slave.speed_ref_gain
+        };
+        RigInput {
+            trigger,
+            feed: push,
+            load_torque_nm: 0.0,
+        }
     }
 
     fn after_cycle(&mut self, k: usize, obs: &mut [f32]) {
@@ -641,23 +824,38 @@ impl Env for BreakthroughEnv {
         self.step.omega_sum += s.omega_meas_rad_s;
         if self.detector.update(s) {
             // A cue to the finger is acted on by the hand, a reaction time later (detector.haptic_cue).
-            let delay = if self.detector_params.haptic_cue { self.hand.reaction_time_s } else { self.params.stop_latency_s };
+            let delay = if self.detector_params.haptic_cue {
+                self.hand.reaction_time_s
+            } else {
+                self.params.stop_latency_s
+            };
             self.stop(delay);
         }
         // The hand feels breakthrough when, with the far cortex giving way, the thrust has
         // fallen to `perceive_fraction` of its peak there; it lets go a reaction time later.
-        let StepState { far_start, exit, finger_from, .. } = self.step;
+        let StepState {
+            far_start,
+            exit,
+            finger_from,
+            ..
+        } = self.step;
         if s.depth_m >= far_start {
             self.peak_thrust_n = self.peak_thrust_n.max(s.thrust_n);
         }
-        if s.depth_m >= exit && s.thrust_n <= self.core.physics.hand.perceive_fraction * self.peak_thrust_n && self.release_at_s.is_infinite() {
+        if s.depth_m >= exit
+            && s.thrust_n <= self.core.physics.hand.perceive_fraction * self.peak_thrust_n
+            && self.release_at_s.is_infinite()
+        {
             self.thrust_felt_s = s.t_s;
             self.release_at_s = s.t_s + self.hand.reaction_time_s;
         }
         // The finger (when it feels the torque): a felt drop of Tm is a stop decided by the
         // surgeon, carried out by the same hand a reaction time later; one felt before onset
         // is a false alarm, as a detector's would be.
-        if self.core.physics.finger.feels_torque && self.finger.feel(s.t_m_nm, s.depth_m >= finger_from) && self.release_at_s.is_infinite() {
+        if self.core.physics.finger.feels_torque
+            && self.finger.feel(s.t_m_nm, s.depth_m >= finger_from)
+            && self.release_at_s.is_infinite()
+        {
             self.stop(self.hand.reaction_time_s);
         }
     }
@@ -681,7 +879,13 @@ impl Env for BreakthroughEnv {
         let at_rest = stopped && s.feed_rate_m_s.abs() < self.params.rest_speed_m_s;
         let terminated = info.injury || at_rest;
         // Potential-based shaping (module docs): Φ = −overshoot_per_m × overshoot, 0 at the end.
-        let phi = |overshoot_m: f64| if self.params.shaping { -self.params.overshoot_per_m * overshoot_m } else { 0.0 };
+        let phi = |overshoot_m: f64| {
+            if self.params.shaping {
+                -self.params.overshoot_per_m * overshoot_m
+            } else {
+                0.0
+            }
+        };
         let truncated = !terminated && self.core.steps >= self.max_steps;
         // The last step of an episode, ended or cut by the time limit, takes Φ back to 0: an
         // ended one pays its score, a truncated one nothing (as v0 did).
@@ -695,6 +899,11 @@ impl Env for BreakthroughEnv {
         let reward = next - phi(self.overshoot_m);
         self.overshoot_m = info.overshoot_m;
         info.success = at_rest && !info.injury && !self.false_alarm;
-        Transition { reward: reward as f32, terminated, truncated, info }
+        Transition {
+            reward: reward as f32,
+            terminated,
+            truncated,
+            info,
+        }
     }
 }

@@ -35,7 +35,14 @@ pub enum DetectorKind {
 }
 
 impl DetectorKind {
-    pub const ALL: [DetectorKind; 6] = [DetectorKind::None, DetectorKind::ThrustThreshold, DetectorKind::ThrustDerivative, DetectorKind::TorqueDrop, DetectorKind::Kalman, DetectorKind::Cusum];
+    pub const ALL: [DetectorKind; 6] = [
+        DetectorKind::None,
+        DetectorKind::ThrustThreshold,
+        DetectorKind::ThrustDerivative,
+        DetectorKind::TorqueDrop,
+        DetectorKind::Kalman,
+        DetectorKind::Cusum,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -129,7 +136,11 @@ pub struct ThrustDerivativeParams {
 
 impl Default for ThrustDerivativeParams {
     fn default() -> Self {
-        Self { rate_n_per_s: 150.0, consecutive: 20, filter_s: 0.02 }
+        Self {
+            rate_n_per_s: 150.0,
+            consecutive: 20,
+            filter_s: 0.02,
+        }
     }
 }
 
@@ -166,7 +177,13 @@ pub struct KalmanParams {
 
 impl Default for KalmanParams {
     fn default() -> Self {
-        Self { measurement_std_n: 1.0, process_psd: 1e5, rate_n_per_s: 100.0, fraction: 0.7, consecutive: 10 }
+        Self {
+            measurement_std_n: 1.0,
+            process_psd: 1e5,
+            rate_n_per_s: 100.0,
+            fraction: 0.7,
+            consecutive: 10,
+        }
     }
 }
 
@@ -184,7 +201,11 @@ pub struct CusumParams {
 
 impl Default for CusumParams {
     fn default() -> Self {
-        Self { drift_n: 10.0, threshold_n: 1000.0, mean_s: 0.3 }
+        Self {
+            drift_n: 10.0,
+            threshold_n: 1000.0,
+            mean_s: 0.3,
+        }
     }
 }
 
@@ -193,20 +214,60 @@ impl DetectorParams {
         let pos = 1e-9;
         let checks = [
             ("cortex_enter_n", self.cortex_enter_n, 0.0, 1000.0),
-            ("cortex_enter_fraction", self.cortex_enter_fraction, 0.0, 1.0),
-            ("cortex_leave_fraction", self.cortex_leave_fraction, 0.0, 1.0),
+            (
+                "cortex_enter_fraction",
+                self.cortex_enter_fraction,
+                0.0,
+                1.0,
+            ),
+            (
+                "cortex_leave_fraction",
+                self.cortex_leave_fraction,
+                0.0,
+                1.0,
+            ),
             ("rate_window_s", self.rate_window_s, 1e-3, 1.0),
             ("filter_s", self.filter_s, 0.0, 1.0),
-            ("thrust_threshold.threshold_n", self.thrust_threshold.threshold_n, 0.0, 1000.0),
-            ("thrust_derivative.rate_n_per_s", self.thrust_derivative.rate_n_per_s, pos, 1e6),
-            ("thrust_derivative.consecutive", f64::from(self.thrust_derivative.consecutive), 1.0, 1e5),
-            ("thrust_derivative.filter_s", self.thrust_derivative.filter_s, 0.0, 1.0),
+            (
+                "thrust_threshold.threshold_n",
+                self.thrust_threshold.threshold_n,
+                0.0,
+                1000.0,
+            ),
+            (
+                "thrust_derivative.rate_n_per_s",
+                self.thrust_derivative.rate_n_per_s,
+                pos,
+                1e6,
+            ),
+            (
+                "thrust_derivative.consecutive",
+                f64::from(self.thrust_derivative.consecutive),
+                1.0,
+                1e5,
+            ),
+            (
+                "thrust_derivative.filter_s",
+                self.thrust_derivative.filter_s,
+                0.0,
+                1.0,
+            ),
             ("torque_drop.ratio", self.torque_drop.ratio, 0.0, 1.0),
-            ("kalman.measurement_std_n", self.kalman.measurement_std_n, pos, 1e3),
+            (
+                "kalman.measurement_std_n",
+                self.kalman.measurement_std_n,
+                pos,
+                1e3,
+            ),
             ("kalman.process_psd", self.kalman.process_psd, pos, 1e12),
             ("kalman.rate_n_per_s", self.kalman.rate_n_per_s, 0.0, 1e6),
             ("kalman.fraction", self.kalman.fraction, 0.0, 1.0),
-            ("kalman.consecutive", f64::from(self.kalman.consecutive), 1.0, 1e5),
+            (
+                "kalman.consecutive",
+                f64::from(self.kalman.consecutive),
+                1.0,
+                1e5,
+            ),
             ("cusum.drift_n", self.cusum.drift_n, 0.0, 1e3),
             ("cusum.threshold_n", self.cusum.threshold_n, pos, 1e7),
             ("cusum.mean_s", self.cusum.mean_s, 1e-3, 100.0),
@@ -277,7 +338,9 @@ impl CortexCounter {
                     self.in_cortex = false;
                 }
             }
-            (1, false) if thrust > self.enter_n && h > self.enter_fraction * self.first_peak => self.in_cortex = true,
+            (1, false) if thrust > self.enter_n && h > self.enter_fraction * self.first_peak => {
+                self.in_cortex = true
+            }
             _ => {}
         }
     }
@@ -298,7 +361,15 @@ pub(crate) struct LowPass {
 
 impl LowPass {
     pub(crate) fn new(tau_s: f64, period_s: f64) -> Self {
-        Self { a: if tau_s > 0.0 { 1.0 - (-period_s / tau_s).exp() } else { 1.0 }, y: 0.0, primed: false }
+        Self {
+            a: if tau_s > 0.0 {
+                1.0 - (-period_s / tau_s).exp()
+            } else {
+                1.0
+            },
+            y: 0.0,
+            primed: false,
+        }
     }
     pub(crate) fn update(&mut self, x: f64) -> f64 {
         if !self.primed {
@@ -372,10 +443,18 @@ impl Detector {
             }
             DetectorKind::ThrustDerivative => {
                 let y = self.thrust.update(f);
-                let d = if self.last_thrust.is_nan() { 0.0 } else { (y - self.last_thrust) / self.period };
+                let d = if self.last_thrust.is_nan() {
+                    0.0
+                } else {
+                    (y - self.last_thrust) / self.period
+                };
                 self.last_thrust = y;
                 let rate = self.rate.update(d);
-                self.run = if armed && rate < -self.p.thrust_derivative.rate_n_per_s { self.run + 1 } else { 0 };
+                self.run = if armed && rate < -self.p.thrust_derivative.rate_n_per_s {
+                    self.run + 1
+                } else {
+                    0
+                };
                 self.run >= self.p.thrust_derivative.consecutive
             }
             DetectorKind::TorqueDrop => {
@@ -395,7 +474,11 @@ impl Detector {
                     self.kpeak = 0.0;
                 }
                 let k = &self.p.kalman;
-                self.run = if armed && rate < -k.rate_n_per_s && force < k.fraction * self.kpeak { self.run + 1 } else { 0 };
+                self.run = if armed && rate < -k.rate_n_per_s && force < k.fraction * self.kpeak {
+                    self.run + 1
+                } else {
+                    0
+                };
                 self.run >= k.consecutive
             }
             DetectorKind::Cusum => {
@@ -452,14 +535,24 @@ mod tests {
         rows.extend(std::iter::repeat_n((62.0, 8e-3), 1000));
         rows.extend(std::iter::repeat_n((70.0, 1e-3), 3000));
         let fall_at = rows.len();
-        rows.extend((0..30).map(|k| (70.0 - 68.0 * k as f64 / 30.0, 1e-3 + 59e-3 * k as f64 / 30.0)));
+        rows.extend((0..30).map(|k| {
+            (
+                70.0 - 68.0 * k as f64 / 30.0,
+                1e-3 + 59e-3 * k as f64 / 30.0,
+            )
+        }));
         rows.extend(std::iter::repeat_n((2.0, 60e-3), 200));
         let mut x = 0.0;
         let samples = rows
             .into_iter()
             .map(|(f, v)| {
                 x += v * 1e-3;
-                CycleSample { thrust_meas_n: f, torque_meas_nm: f / 400.0, position_meas_m: x, ..CycleSample::default() }
+                CycleSample {
+                    thrust_meas_n: f,
+                    torque_meas_nm: f / 400.0,
+                    position_meas_m: x,
+                    ..CycleSample::default()
+                }
             })
             .collect();
         (samples, fall_at)
@@ -468,13 +561,22 @@ mod tests {
     #[test]
     fn every_detector_alarms_during_the_fall_and_not_at_the_medulla() {
         let (f, fall_at) = profile();
-        for kind in DetectorKind::ALL.into_iter().filter(|k| *k != DetectorKind::None) {
-            let p = DetectorParams { kind, ..DetectorParams::default() };
+        for kind in DetectorKind::ALL
+            .into_iter()
+            .filter(|k| *k != DetectorKind::None)
+        {
+            let p = DetectorParams {
+                kind,
+                ..DetectorParams::default()
+            };
             let mut d = Detector::new(&p, 1e-3);
             let alarm = f.iter().position(|s| d.update(s));
             let at = alarm.unwrap_or_else(|| panic!("{kind:?} never alarmed"));
             // The fall lasts 30 cycles; every detector must call it within 40 ms of its start.
-            assert!(at > fall_at && at < fall_at + 40, "{kind:?} alarmed at {at}, the fall starts at {fall_at}");
+            assert!(
+                at > fall_at && at < fall_at + 40,
+                "{kind:?} alarmed at {at}, the fall starts at {fall_at}"
+            );
         }
     }
 
@@ -483,20 +585,33 @@ mod tests {
         let (f, _) = profile();
         let mut d = Detector::new(&DetectorParams::default(), 1e-3);
         assert!(f.iter().all(|s| !d.update(s)));
-        let mut d = Detector::new(&DetectorParams { kind: DetectorKind::ThrustThreshold, ..DetectorParams::default() }, 1e-3);
+        let mut d = Detector::new(
+            &DetectorParams {
+                kind: DetectorKind::ThrustThreshold,
+                ..DetectorParams::default()
+            },
+            1e-3,
+        );
         assert_eq!(f.iter().filter(|s| d.update(s)).count(), 1);
     }
 
     #[test]
     fn kalman_tracks_a_ramp_rate() {
         // A clean ramp of −200 N/s: the filter's rate converges to it.
-        let p = DetectorParams { kind: DetectorKind::Kalman, ..DetectorParams::default() };
+        let p = DetectorParams {
+            kind: DetectorKind::Kalman,
+            ..DetectorParams::default()
+        };
         let mut d = Detector::new(&p, 1e-3);
         let mut last = (0.0, 0.0);
         for k in 0..500 {
             last = d.kalman(300.0 - 0.2 * k as f64);
         }
         assert!((last.0 + 200.0).abs() < 1.0, "rate {}", last.0);
-        assert!((last.1 - (300.0 - 0.2 * 499.0)).abs() < 0.5, "force {}", last.1);
+        assert!(
+            (last.1 - (300.0 - 0.2 * 499.0)).abs() < 0.5,
+            "force {}",
+            last.1
+        );
     }
 }

@@ -145,7 +145,9 @@ use crate::error::ConfigError;
 use crate::physics::params::{FeedMode, MasterMode, PhysicsParams};
 use crate::physics::rig::{CycleSample, RigInput};
 use crate::tasks::felt::{Felt, BEHIND, RESISTANCE_BOUNDS};
-use crate::tasks::task::{bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition};
+use crate::tasks::task::{
+    bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition,
+};
 
 /// Environment version (see the version history above).
 pub const VERSION: u32 = 2;
@@ -232,7 +234,12 @@ impl FeedControlParams {
         let checks = [
             ("time_limit_s", self.time_limit_s, 0.01, 3600.0),
             ("safe_thrust_n", self.safe_thrust_n, 1.0, 2000.0),
-            ("overshoot_tolerance_m", self.overshoot_tolerance_m, 0.0, 0.05),
+            (
+                "overshoot_tolerance_m",
+                self.overshoot_tolerance_m,
+                0.0,
+                0.05,
+            ),
             ("stop_speed_m_s", self.stop_speed_m_s, 0.0, 1e-3),
             ("stop_hold_s", self.stop_hold_s, 0.0, 10.0),
             ("progress_per_m", self.progress_per_m, 0.0, 1e6),
@@ -243,7 +250,12 @@ impl FeedControlParams {
             ("time_penalty_per_s", self.time_penalty_per_s, 0.0, 1e6),
             ("completion_bonus", self.completion_bonus, 0.0, 1e6),
             ("success_bonus", self.success_bonus, 0.0, 1e6),
-            ("premature_stop_penalty", self.premature_stop_penalty, 0.0, 1e6),
+            (
+                "premature_stop_penalty",
+                self.premature_stop_penalty,
+                0.0,
+                1e6,
+            ),
             ("injury_penalty", self.injury_penalty, 0.0, 1e6),
             ("necrosis_penalty", self.necrosis_penalty, 0.0, 1e6),
         ];
@@ -274,27 +286,94 @@ impl FeedControl {
         let span = thrust.1 - thrust.0;
         let kt = physics.haptic.k_torque as f32;
         let kvel = physics.haptic.k_velocity_nm_s_per_rad as f32;
-        let tm = (kt * torque.0 + kvel * speed.0.min(0.0), kt * torque.1 + kvel * speed.1);
+        let tm = (
+            kt * torque.0 + kvel * speed.0.min(0.0),
+            kt * torque.1 + kvel * speed.1,
+        );
         let mut obs = vec![
-            f("depth_m", "m", bounds(&s.position_m), "feed position at the end of the period"),
-            f("feed_rate_m_s", "m/s", (0.0, physics.feed.max_feed_rate_m_s as f32), "mean guide speed"),
+            f(
+                "depth_m",
+                "m",
+                bounds(&s.position_m),
+                "feed position at the end of the period",
+            ),
+            f(
+                "feed_rate_m_s",
+                "m/s",
+                (0.0, physics.feed.max_feed_rate_m_s as f32),
+                "mean guide speed",
+            ),
             f("omega_rad_s", "rad/s", speed, "mean encoder speed"),
             f("thrust_n", "N", thrust, "mean thrust reading"),
-            f("thrust_change_n", "N", (-span, span), "last minus first thrust reading of the period"),
+            f(
+                "thrust_change_n",
+                "N",
+                (-span, span),
+                "last minus first thrust reading of the period",
+            ),
             f("torque_nm", "N·m", torque, "mean shaft-torque reading"),
-            f("current_a", "A", bounds(&s.current_a), "mean motor-current reading"),
-            f("haptic_torque_nm", "N·m", tm, "mean haptic torque on the trigger"),
+            f(
+                "current_a",
+                "A",
+                bounds(&s.current_a),
+                "mean motor-current reading",
+            ),
+            f(
+                "haptic_torque_nm",
+                "N·m",
+                tm,
+                "mean haptic torque on the trigger",
+            ),
             f("time_s", "s", (0.0, p.time_limit_s as f32), "episode time"),
-            f("peak_thrust_n", "N", thrust, "largest mean thrust reading so far"),
-            f("hard_layers", "1", (0.0, MAX_HARD_LAYERS), "hard layers felt so far"),
-            f("resistance_n_per_m", "N/m", RESISTANCE_BOUNDS, "mean thrust per feed per revolution, held while nearly stopped"),
-            f("resistance_fraction", "1", (-1.0, 1.0), "resistance over its peak so far (0 before contact)"),
-            f("temperature_c", "°C", TEMPERATURE_BOUNDS, "bone temperature beside the hole"),
+            f(
+                "peak_thrust_n",
+                "N",
+                thrust,
+                "largest mean thrust reading so far",
+            ),
+            f(
+                "hard_layers",
+                "1",
+                (0.0, MAX_HARD_LAYERS),
+                "hard layers felt so far",
+            ),
+            f(
+                "resistance_n_per_m",
+                "N/m",
+                RESISTANCE_BOUNDS,
+                "mean thrust per feed per revolution, held while nearly stopped",
+            ),
+            f(
+                "resistance_fraction",
+                "1",
+                (-1.0, 1.0),
+                "resistance over its peak so far (0 before contact)",
+            ),
+            f(
+                "temperature_c",
+                "°C",
+                TEMPERATURE_BOUNDS,
+                "bone temperature beside the hole",
+            ),
         ];
-        obs.extend(BEHIND.iter().map(|&(_, name, doc)| f(name, "1", (-1.0, 1.0), doc)));
+        obs.extend(
+            BEHIND
+                .iter()
+                .map(|&(_, name, doc)| f(name, "1", (-1.0, 1.0), doc)),
+        );
         let act = vec![
-            f("feed", "1", (-1.0, 1.0), "feed speed command: (a+1)/2 · feed.max_feed_rate_m_s"),
-            f("trigger", "1", (-1.0, 1.0), "trigger command: (a+1)/2 · master.theta_max_rad"),
+            f(
+                "feed",
+                "1",
+                (-1.0, 1.0),
+                "feed speed command: (a+1)/2 · feed.max_feed_rate_m_s",
+            ),
+            f(
+                "trigger",
+                "1",
+                (-1.0, 1.0),
+                "trigger command: (a+1)/2 · master.theta_max_rad",
+            ),
         ];
         let spec = EnvSpec {
             task: "FeedControl",
@@ -305,7 +384,11 @@ impl FeedControl {
             max_episode_steps: (p.time_limit_s / physics.timing.decision_period_s).round() as u32,
             info_fields: StepInfo::fields(),
         };
-        Self { physics, params: *params, spec }
+        Self {
+            physics,
+            params: *params,
+            spec,
+        }
     }
 }
 
@@ -387,7 +470,11 @@ impl Env for FeedControlEnv {
     fn begin_step(&mut self, action: &[f32]) {
         let feed = 0.5 * (f64::from(action[0]).clamp(-1.0, 1.0) + 1.0) * self.max_feed;
         let trigger = 0.5 * (f64::from(action[1]).clamp(-1.0, 1.0) + 1.0) * self.theta_max;
-        self.input = RigInput { trigger, feed, load_torque_nm: 0.0 };
+        self.input = RigInput {
+            trigger,
+            feed,
+            load_torque_nm: 0.0,
+        };
         self.before = *self.core.rig.last();
         self.sums = StepSums::default();
     }
@@ -397,7 +484,11 @@ impl Env for FeedControlEnv {
     }
 
     fn after_cycle(&mut self, k: usize, _obs: &mut [f32]) {
-        let (s, sums, safe) = (self.core.rig.last(), &mut self.sums, self.params.safe_thrust_n);
+        let (s, sums, safe) = (
+            self.core.rig.last(),
+            &mut self.sums,
+            self.params.safe_thrust_n,
+        );
         if k == 0 {
             sums.first_thrust = s.thrust_meas_n;
         }
@@ -419,11 +510,26 @@ impl Env for FeedControlEnv {
         let completion = self.core.bone.completion_depth_m();
         let before = self.before;
         let period = self.core.rig.period_s();
-        let StepSums { v, w, thrust, torque, current, tm, excess, first_thrust } = self.sums;
+        let StepSums {
+            v,
+            w,
+            thrust,
+            torque,
+            current,
+            tm,
+            excess,
+            first_thrust,
+        } = self.sums;
         self.core.steps += 1;
         let s = *self.core.rig.last();
         let n = self.cycles as f64;
-        self.felt.update(thrust / n, v / n, w / n, Felt::MIN_FEED_FRACTION * self.max_feed, s.position_meas_m);
+        self.felt.update(
+            thrust / n,
+            v / n,
+            w / n,
+            Felt::MIN_FEED_FRACTION * self.max_feed,
+            s.position_meas_m,
+        );
         obs[..14].copy_from_slice(&[
             s.position_meas_m as f32,
             (v / n) as f32,
@@ -449,7 +555,11 @@ impl Env for FeedControlEnv {
         let overshoot_before = (before.depth_m - completion).max(0.0);
         let hot = s.time_above_threshold_s - before.time_above_threshold_s;
         // A zero necrosis dose ends the episode at the first dose: nothing to warn about.
-        let dose_fraction = if self.dose_limit_min > 0.0 { (s.cem43_min - before.cem43_min) / self.dose_limit_min } else { 0.0 };
+        let dose_fraction = if self.dose_limit_min > 0.0 {
+            (s.cem43_min - before.cem43_min) / self.dose_limit_min
+        } else {
+            0.0
+        };
         let mut reward = p.progress_per_m * progress
             - p.overshoot_per_m * (info.overshoot_m - overshoot_before)
             - p.thrust_penalty_per_s * excess
@@ -461,10 +571,15 @@ impl Env for FeedControlEnv {
         }
         // Past the exit, a stop held for `stop_hold_s` is the decision that the hole is through.
         let stopped = info.breakthrough_onset && s.feed_rate_m_s.abs() < p.stop_speed_m_s;
-        self.stopped_s = if stopped { self.stopped_s + n * period } else { 0.0 };
+        self.stopped_s = if stopped {
+            self.stopped_s + n * period
+        } else {
+            0.0
+        };
         // Half a cycle of slack: the hold is counted in whole decision periods.
         let decided = stopped && self.stopped_s + 0.5 * period >= p.stop_hold_s;
-        info.success = decided && info.breakthrough_complete && info.overshoot_m <= p.overshoot_tolerance_m;
+        info.success =
+            decided && info.breakthrough_complete && info.overshoot_m <= p.overshoot_tolerance_m;
         info.false_alarm = decided && !info.breakthrough_complete;
         if info.success {
             reward += p.success_bonus;
@@ -479,6 +594,11 @@ impl Env for FeedControlEnv {
             reward -= p.necrosis_penalty;
         }
         let terminated = decided || info.injury || info.necrosis;
-        Transition { reward: reward as f32, terminated, truncated: !terminated && self.core.steps >= self.max_steps, info }
+        Transition {
+            reward: reward as f32,
+            terminated,
+            truncated: !terminated && self.core.steps >= self.max_steps,
+            info,
+        }
     }
 }

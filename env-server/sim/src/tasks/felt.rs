@@ -10,14 +10,46 @@
 
 /// Depths behind the apex at which the felt profile is observed (m), with their fields.
 pub(crate) const BEHIND: [(f64, &str, &str); 8] = [
-    (1e-3, "felt_behind_1mm", "resistance fraction felt 1 mm behind the apex"),
-    (2e-3, "felt_behind_2mm", "resistance fraction felt 2 mm behind the apex"),
-    (3e-3, "felt_behind_3mm", "resistance fraction felt 3 mm behind the apex"),
-    (4e-3, "felt_behind_4mm", "resistance fraction felt 4 mm behind the apex"),
-    (6e-3, "felt_behind_6mm", "resistance fraction felt 6 mm behind the apex"),
-    (8e-3, "felt_behind_8mm", "resistance fraction felt 8 mm behind the apex"),
-    (12e-3, "felt_behind_12mm", "resistance fraction felt 12 mm behind the apex"),
-    (16e-3, "felt_behind_16mm", "resistance fraction felt 16 mm behind the apex"),
+    (
+        1e-3,
+        "felt_behind_1mm",
+        "resistance fraction felt 1 mm behind the apex",
+    ),
+    (
+        2e-3,
+        "felt_behind_2mm",
+        "resistance fraction felt 2 mm behind the apex",
+    ),
+    (
+        3e-3,
+        "felt_behind_3mm",
+        "resistance fraction felt 3 mm behind the apex",
+    ),
+    (
+        4e-3,
+        "felt_behind_4mm",
+        "resistance fraction felt 4 mm behind the apex",
+    ),
+    (
+        6e-3,
+        "felt_behind_6mm",
+        "resistance fraction felt 6 mm behind the apex",
+    ),
+    (
+        8e-3,
+        "felt_behind_8mm",
+        "resistance fraction felt 8 mm behind the apex",
+    ),
+    (
+        12e-3,
+        "felt_behind_12mm",
+        "resistance fraction felt 12 mm behind the apex",
+    ),
+    (
+        16e-3,
+        "felt_behind_16mm",
+        "resistance fraction felt 16 mm behind the apex",
+    ),
 ];
 
 /// Bounds of a `resistance_n_per_m` observation, N/m: a 1.7 GPa cortex with texture under
@@ -68,30 +100,55 @@ impl Felt {
     const MIN_OMEGA_RAD_S: f64 = 5.0;
 
     pub fn new() -> Self {
-        Self { profile: Box::new([0.0; PROFILE_CELLS]), peak_thrust_n: 0.0, resistance_n_per_m: 0.0, peak_resistance_n_per_m: 0.0, layers: 0, soft: false }
+        Self {
+            profile: Box::new([0.0; PROFILE_CELLS]),
+            peak_thrust_n: 0.0,
+            resistance_n_per_m: 0.0,
+            peak_resistance_n_per_m: 0.0,
+            layers: 0,
+            soft: false,
+        }
     }
 
     /// Forgets everything, keeping the profile's allocation.
     pub fn reset(&mut self) {
         self.profile.fill(0.0);
-        (self.peak_thrust_n, self.resistance_n_per_m, self.peak_resistance_n_per_m, self.layers, self.soft) = (0.0, 0.0, 0.0, 0, false);
+        (
+            self.peak_thrust_n,
+            self.resistance_n_per_m,
+            self.peak_resistance_n_per_m,
+            self.layers,
+            self.soft,
+        ) = (0.0, 0.0, 0.0, 0, false);
     }
 
     /// The profile cell of a depth, if inside the profile.
     fn cell(depth_m: f64) -> Option<usize> {
-        (depth_m >= 0.0).then(|| (depth_m / PROFILE_CELL_M) as usize).filter(|&i| i < PROFILE_CELLS)
+        (depth_m >= 0.0)
+            .then(|| (depth_m / PROFILE_CELL_M) as usize)
+            .filter(|&i| i < PROFILE_CELLS)
     }
 
     /// One period's mean thrust, feed speed and shaft speed at the feed position `depth_m`.
     /// Below `min_feed_m_s` (or a shaft barely turning) the resistance keeps its last value,
     /// so a stopped drill still knows whether bone was under it when it stopped.
-    pub fn update(&mut self, thrust_n: f64, feed_m_s: f64, omega_rad_s: f64, min_feed_m_s: f64, depth_m: f64) -> Option<LayerEvent> {
+    pub fn update(
+        &mut self,
+        thrust_n: f64,
+        feed_m_s: f64,
+        omega_rad_s: f64,
+        min_feed_m_s: f64,
+        depth_m: f64,
+    ) -> Option<LayerEvent> {
         self.peak_thrust_n = self.peak_thrust_n.max(thrust_n);
         if feed_m_s < min_feed_m_s || omega_rad_s < Self::MIN_OMEGA_RAD_S {
             return None;
         }
         let r = thrust_n * omega_rad_s / (std::f64::consts::TAU * feed_m_s);
-        self.resistance_n_per_m = r.clamp(f64::from(RESISTANCE_BOUNDS.0), f64::from(RESISTANCE_BOUNDS.1));
+        self.resistance_n_per_m = r.clamp(
+            f64::from(RESISTANCE_BOUNDS.0),
+            f64::from(RESISTANCE_BOUNDS.1),
+        );
         if let Some(i) = Self::cell(depth_m) {
             self.profile[i] = self.resistance_n_per_m;
         }

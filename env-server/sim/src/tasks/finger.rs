@@ -40,7 +40,11 @@ impl Finger {
         }
         let r = self.reference_nm;
         // Up at once, down over the adaptation time (the first armed cycle starts it at the level).
-        self.reference_nm = if r.is_nan() || level >= r { level } else { r + self.relax * (level - r) };
+        self.reference_nm = if r.is_nan() || level >= r {
+            level
+        } else {
+            r + self.relax * (level - r)
+        };
         let r = self.reference_nm;
         level < r - self.jnd * (r.abs() + self.floor_nm)
     }
@@ -52,7 +56,16 @@ mod tests {
 
     /// A finger whose level is its input (no low-pass: filter_s = 0 gives a = 1), sampled at 1 kHz.
     fn finger(jnd: f64, floor_nm: f64, adaptation_s: f64) -> Finger {
-        Finger::new(&FingerParams { feels_torque: true, torque_jnd: jnd, torque_floor_nm: floor_nm, filter_s: 0.0, adaptation_s }, 1e-3)
+        Finger::new(
+            &FingerParams {
+                feels_torque: true,
+                torque_jnd: jnd,
+                torque_floor_nm: floor_nm,
+                filter_s: 0.0,
+                adaptation_s,
+            },
+            1e-3,
+        )
     }
 
     /// The cycle at which a hand-made trace is first felt.
@@ -66,7 +79,11 @@ mod tests {
         // 100 s adaptation the reference relaxes by 1e-5 of the gap per cycle: negligible here.
         let mut trace: Vec<(f64, bool)> = vec![(0.2, true); 5];
         trace.extend([(0.1795, true), (0.1795, true), (0.1785, true), (0.05, true)]);
-        assert_eq!(first_felt(&mut finger(0.1, 0.01, 100.0), &trace), Some(7), "0.1795 is above 0.179; 0.1785 is below");
+        assert_eq!(
+            first_felt(&mut finger(0.1, 0.01, 100.0), &trace),
+            Some(7),
+            "0.1795 is above 0.179; 0.1785 is below"
+        );
     }
 
     #[test]
@@ -80,7 +97,14 @@ mod tests {
     #[test]
     fn nothing_is_felt_before_arming_and_rises_are_not_drops() {
         // A 90 % fall while not armed, then a climb: neither is a drop from an armed reference.
-        let trace = [(0.2, false), (0.02, false), (0.05, true), (0.1, true), (0.2, true), (0.2, true)];
+        let trace = [
+            (0.2, false),
+            (0.02, false),
+            (0.05, true),
+            (0.1, true),
+            (0.2, true),
+            (0.2, true),
+        ];
         assert_eq!(first_felt(&mut finger(0.1, 0.01, 100.0), &trace), None);
     }
 
@@ -98,7 +122,8 @@ mod tests {
             t
         };
         assert_eq!(first_felt(&mut finger(0.1, 0.0, 0.5), &ramp(2.0)), None);
-        let felt = first_felt(&mut finger(0.1, 0.0, 0.5), &ramp(0.02)).expect("a fast drop is felt");
+        let felt =
+            first_felt(&mut finger(0.1, 0.0, 0.5), &ramp(0.02)).expect("a fast drop is felt");
         // Level 0.2·(1 − 0.01·k) after k cycles; the reference has relaxed by at most
         // 1 − e^(−k/500) ≈ 2 % of the gap by then, so felt at k = 11 (the fall just past 10 %).
         assert_eq!(felt, 10 + 10, "index 10 is k = 1; k = 11 is index 20");
@@ -109,9 +134,22 @@ mod tests {
         // filter_s = 20 ms at 1 kHz: a = 1 − e^(−1/20) = 0.04877. A step from 0.2 to 0.1 N·m
         // gives level_k = 0.1 + 0.1·(1 − a)^k; threshold 0.2 − 0.1·0.21 = 0.179 (the reference
         // barely relaxes over 100 s): felt when (1 − a)^k < 0.79, k > ln 0.79 / ln(1 − a) = 4.72.
-        let mut f = Finger::new(&FingerParams { feels_torque: true, torque_jnd: 0.1, torque_floor_nm: 0.01, filter_s: 0.02, adaptation_s: 100.0 }, 1e-3);
+        let mut f = Finger::new(
+            &FingerParams {
+                feels_torque: true,
+                torque_jnd: 0.1,
+                torque_floor_nm: 0.01,
+                filter_s: 0.02,
+                adaptation_s: 100.0,
+            },
+            1e-3,
+        );
         let mut trace = vec![(0.2, true); 10];
         trace.extend(vec![(0.1, true); 20]);
-        assert_eq!(first_felt(&mut f, &trace), Some(10 + 4), "index 10 is the first cycle after the step (k = 1)");
+        assert_eq!(
+            first_felt(&mut f, &trace),
+            Some(10 + 4),
+            "index 10 is the first cycle after the step (k = 1)"
+        );
     }
 }

@@ -41,13 +41,27 @@ pub struct FieldSpec {
 }
 
 impl FieldSpec {
-    pub fn new(name: &'static str, unit: &'static str, (low, high): (f32, f32), doc: &'static str) -> Self {
-        Self { name: Cow::Borrowed(name), unit, low, high, doc }
+    pub fn new(
+        name: &'static str,
+        unit: &'static str,
+        (low, high): (f32, f32),
+        doc: &'static str,
+    ) -> Self {
+        Self {
+            name: Cow::Borrowed(name),
+            unit,
+            low,
+            high,
+            doc,
+        }
     }
 
     /// The same field under another (built) name.
     pub fn renamed(&self, name: String) -> Self {
-        Self { name: Cow::Owned(name), ..self.clone() }
+        Self {
+            name: Cow::Owned(name),
+            ..self.clone()
+        }
     }
 }
 
@@ -56,7 +70,12 @@ impl FieldSpec {
 pub enum Space {
     /// A float32 box of `shape`; bounds are per element, row-major. For a windowed
     /// observation of shape [cycles, signals], `fields` names the signals (the last axis).
-    Box { shape: Vec<usize>, low: Vec<f32>, high: Vec<f32>, fields: Vec<FieldSpec> },
+    Box {
+        shape: Vec<usize>,
+        low: Vec<f32>,
+        high: Vec<f32>,
+        fields: Vec<FieldSpec>,
+    },
     /// One integer in 0..n, carried as a float32 on the wire.
     Discrete { n: u32, names: Vec<&'static str> },
 }
@@ -64,10 +83,23 @@ pub enum Space {
 impl Space {
     /// Box from one row of fields repeated `rows` times (rows = 1: a plain vector).
     pub fn boxed(fields: Vec<FieldSpec>, rows: usize) -> Self {
-        let shape = if rows == 1 { vec![fields.len()] } else { vec![rows, fields.len()] };
-        let low = (0..rows).flat_map(|_| fields.iter().map(|f| f.low)).collect();
-        let high = (0..rows).flat_map(|_| fields.iter().map(|f| f.high)).collect();
-        Space::Box { shape, low, high, fields }
+        let shape = if rows == 1 {
+            vec![fields.len()]
+        } else {
+            vec![rows, fields.len()]
+        };
+        let low = (0..rows)
+            .flat_map(|_| fields.iter().map(|f| f.low))
+            .collect();
+        let high = (0..rows)
+            .flat_map(|_| fields.iter().map(|f| f.high))
+            .collect();
+        Space::Box {
+            shape,
+            low,
+            high,
+            fields,
+        }
     }
 
     /// Number of float32 values one element of this space takes.
@@ -246,7 +278,8 @@ impl Drilling {
     /// New bone from the stream, rig at rest.
     pub fn reset(&mut self, rng: EpisodeRng) {
         self.rng = rng;
-        self.bone.generate(&self.physics.bone, &self.physics.bit, &mut self.rng);
+        self.bone
+            .generate(&self.physics.bone, &self.physics.bit, &mut self.rng);
         self.noise = NoiseRng::new(self.rng.random());
         self.rig.reset();
         self.steps = 0;
@@ -286,7 +319,8 @@ impl Drilling {
             breakthrough_onset: s.depth_m >= self.bone.exit_depth_m(),
             breakthrough_complete: s.depth_m >= completion,
             injury: s.layer == Layer::Critical as u8,
-            necrosis: s.time_above_threshold_s >= th.necrosis_time_s || s.cem43_min >= th.necrosis_cem43_min,
+            necrosis: s.time_above_threshold_s >= th.necrosis_time_s
+                || s.cem43_min >= th.necrosis_cem43_min,
             success: false,
             false_alarm: false,
             overshoot_m: (s.depth_m - completion).max(0.0),
@@ -312,7 +346,11 @@ pub(crate) fn bounds(ch: &SensorChannel) -> (f32, f32) {
 /// ([`Drilling::cycles`]). Each env goes through the phases of [`Env`] in the order
 /// [`Env::step`] takes them alone, and no env reads another's state, so the result is bit for
 /// bit that of `L` separate steps.
-pub fn step_lane<E: Env, const L: usize>(mut envs: [&mut E; L], actions: [&[f32]; L], mut obs: [&mut [f32]; L]) -> [Transition; L] {
+pub fn step_lane<E: Env, const L: usize>(
+    mut envs: [&mut E; L],
+    actions: [&[f32]; L],
+    mut obs: [&mut [f32]; L],
+) -> [Transition; L] {
     for (env, action) in envs.iter_mut().zip(actions) {
         env.begin_step(action);
     }
@@ -320,7 +358,10 @@ pub fn step_lane<E: Env, const L: usize>(mut envs: [&mut E; L], actions: [&[f32]
         let inputs: [RigInput; L] = std::array::from_fn(|l| envs[l].cycle_input());
         // Array `map` runs in order, so the iterator pairs env l with input l.
         let mut input = inputs.iter();
-        Drilling::cycles(envs.each_mut().map(|env| (env.core(), input.next().expect("one input per env"))));
+        Drilling::cycles(
+            envs.each_mut()
+                .map(|env| (env.core(), input.next().expect("one input per env"))),
+        );
         for (env, obs) in envs.iter_mut().zip(obs.iter_mut()) {
             env.after_cycle(k, obs);
         }

@@ -74,35 +74,289 @@ fn half_width(i: Interval) -> f64 {
 
 use Quantity::*;
 
-const FORCES: &[Quantity] = &[ThrustN, TorqueNm, ThrustFeedExponent, TorqueFeedExponent, ThrustSpeedExponent, TorqueSpeedExponent];
+const FORCES: &[Quantity] = &[
+    ThrustN,
+    TorqueNm,
+    ThrustFeedExponent,
+    TorqueFeedExponent,
+    ThrustSpeedExponent,
+    TorqueSpeedExponent,
+];
 const THRUST_SHAPE: &[Quantity] = &[ThrustN, ThrustFeedExponent, ThrustSpeedExponent];
 const TORQUE_SHAPE: &[Quantity] = &[TorqueNm, TorqueFeedExponent, TorqueSpeedExponent];
-const HEAT: &[Quantity] = &[PeakTemperatureC, TemperatureRiseC, TemperatureFeedChangeC, TemperatureSpeedChangeC];
+const HEAT: &[Quantity] = &[
+    PeakTemperatureC,
+    TemperatureRiseC,
+    TemperatureFeedChangeC,
+    TemperatureSpeedChangeC,
+];
 
 /// Every free parameter, in the order of the report.
 pub const FREE: &[FreeParam] = &[
-    FreeParam { key: "cutting.thrust_size_exponent", unit: "1", lo: 0.0, hi: 0.9, log: false, prior: 0.25, quantities: THRUST_SHAPE, get: |c| c.cutting.thrust_size_exponent, set: |c, x| c.cutting.thrust_size_exponent = x, doc: "m_s of K_s(f) = K_s·(f/f₁)^(−m_s)" },
-    FreeParam { key: "cutting.power_size_exponent", unit: "1", lo: 0.0, hi: 0.9, log: false, prior: 0.1, quantities: TORQUE_SHAPE, get: |c| c.cutting.power_size_exponent, set: |c, x| c.cutting.power_size_exponent = x, doc: "m_p of K_p(f)" },
-    FreeParam { key: "cutting.thrust_speed_exponent", unit: "1", lo: -1.0, hi: 1.0, log: false, prior: 0.4, quantities: THRUST_SHAPE, get: |c| c.cutting.thrust_speed_exponent, set: |c, x| c.cutting.thrust_speed_exponent = x, doc: "s_s of K_s ∝ (ω/ω₁)^(s_s)" },
-    FreeParam { key: "cutting.power_speed_exponent", unit: "1", lo: -1.0, hi: 1.0, log: false, prior: 0.2, quantities: TORQUE_SHAPE, get: |c| c.cutting.power_speed_exponent, set: |c, x| c.cutting.power_speed_exponent = x, doc: "s_p of K_p" },
-    FreeParam { key: "bone.cortical.ks_pa (midpoint)", unit: "Pa", lo: 0.2e9, hi: 5e9, log: true, prior: 1.0e9, quantities: &[ThrustN], get: |c| c.bone.cortical.ks_pa.mid(), set: |c, x| set_mid(&mut c.bone.cortical.ks_pa, x), doc: "human cortical K_s at f₁" },
-    FreeParam { key: "bone.cortical.kp_j_per_m3 (midpoint)", unit: "J/m³", lo: 0.2e9, hi: 5e9, log: true, prior: 1.2e9, quantities: &[TorqueNm], get: |c| c.bone.cortical.kp_j_per_m3.mid(), set: |c, x| set_mid(&mut c.bone.cortical.kp_j_per_m3, x), doc: "human cortical K_p at f₁" },
-    FreeParam { key: "bone.bovine_factor", unit: "1", lo: 0.1, hi: 10.0, log: true, prior: 1.3, quantities: FORCES, get: |c| c.bone.bovine_factor, set: |c, x| c.bone.bovine_factor = x, doc: "bovine cortical K over human" },
-    FreeParam { key: "bone.porcine_factor", unit: "1", lo: 0.1, hi: 10.0, log: true, prior: 0.9, quantities: FORCES, get: |c| c.bone.porcine_factor, set: |c, x| c.bone.porcine_factor = x, doc: "porcine cortical K over human" },
-    FreeParam { key: "bone.cortical.ks_pa (half-width)", unit: "1", lo: 0.01, hi: 0.6, log: false, prior: 0.12, quantities: &[ThrustCvBetweenPct], get: |c| half_width(c.bone.cortical.ks_pa), set: |c, x| set_half_width(&mut c.bone.cortical.ks_pa, x), doc: "the K_s interval's half-width over its midpoint: the thrust's scatter between bones" },
-    FreeParam { key: "bone.cortical.kp_j_per_m3 (half-width)", unit: "1", lo: 0.01, hi: 0.6, log: false, prior: 0.18, quantities: &[TorqueCvBetweenPct], get: |c| half_width(c.bone.cortical.kp_j_per_m3), set: |c, x| set_half_width(&mut c.bone.cortical.kp_j_per_m3, x), doc: "the K_p interval's half-width: the torque's scatter between bones" },
-    FreeParam { key: "bone.cortical.texture_rel_std", unit: "1", lo: 0.0, hi: 0.5, log: false, prior: 0.08, quantities: &[ThrustCvWithinPct, TorqueCvWithinPct], get: |c| c.bone.cortical.texture_rel_std, set: |c, x| c.bone.cortical.texture_rel_std = x, doc: "texture amplitude: the scatter along a hole" },
-    FreeParam { key: "bone.texture_length_m", unit: "m", lo: 0.1e-3, hi: 5e-3, log: true, prior: 0.5e-3, quantities: &[ThrustCvWithinPct, TorqueCvWithinPct], get: |c| c.bone.texture_length_m, set: |c, x| c.bone.texture_length_m = x, doc: "texture correlation length" },
-    FreeParam { key: "bone.power_texture_ratio", unit: "1", lo: 0.2, hi: 5.0, log: true, prior: 1.0, quantities: &[TorqueCvWithinPct], get: |c| c.bone.power_texture_ratio, set: |c, x| c.bone.power_texture_ratio = x, doc: "K_p's texture over K_s's" },
-    FreeParam { key: "thermal.capacity_j_per_k", unit: "J/K", lo: 0.1, hi: 50.0, log: true, prior: 2.0, quantities: HEAT, get: |c| c.thermal.capacity_j_per_k, set: |c, x| c.thermal.capacity_j_per_k = x, doc: "the heated volume's capacity" },
-    FreeParam { key: "thermal.conductance_w_per_k", unit: "W/K", lo: 0.01, hi: 10.0, log: true, prior: 0.4, quantities: HEAT, get: |c| c.thermal.conductance_w_per_k, set: |c, x| c.thermal.conductance_w_per_k = x, doc: "its conductance to the surroundings" },
-    FreeParam { key: "thermal.irrigation_conductance_w_per_k", unit: "W/K", lo: 0.01, hi: 50.0, log: true, prior: 1.0, quantities: HEAT, get: |c| c.thermal.irrigation_conductance_w_per_k, set: |c, x| c.thermal.irrigation_conductance_w_per_k = x, doc: "the conductance irrigation adds" },
-    FreeParam { key: "hand.arm_damping_n_s_per_m (midpoint)", unit: "N·s/m", lo: 200.0, hi: 10000.0, log: true, prior: 1500.0, quantities: &[PlungeMm], get: |c| c.hand.arm_damping_n_s_per_m.mid(), set: |c, x| set_mid(&mut c.hand.arm_damping_n_s_per_m, x), doc: "an experienced arm's damping" },
-    FreeParam { key: "hand.reaction_time_s (midpoint)", unit: "s", lo: 0.05, hi: 0.6, log: false, prior: 0.2, quantities: &[PlungeMm], get: |c| c.hand.reaction_time_s.mid(), set: |c, x| set_mid(&mut c.hand.reaction_time_s, x), doc: "an experienced hand's reaction" },
-    FreeParam { key: "hand.novice_damping_factor", unit: "1", lo: 0.1, hi: 1.0, log: false, prior: 0.6, quantities: &[PlungeMm], get: |c| c.hand.novice_damping_factor, set: |c, x| c.hand.novice_damping_factor = x, doc: "a novice's arm damping over an experienced one's" },
-    FreeParam { key: "hand.novice_reaction_factor", unit: "1", lo: 1.0, hi: 5.0, log: false, prior: 1.5, quantities: &[PlungeMm], get: |c| c.hand.novice_reaction_factor, set: |c, x| c.hand.novice_reaction_factor = x, doc: "a novice's reaction over an experienced one's" },
-    FreeParam { key: "bit.blunt_thrust_factor", unit: "1", lo: 1.0, hi: 10.0, log: true, prior: 2.0, quantities: &[PlungeMm, ThrustWearRatio], get: |c| c.bit.blunt_thrust_factor, set: |c, x| c.bit.blunt_thrust_factor = x, doc: "a blunt drill's K_s over a sharp one's (and the hand's push)" },
-    FreeParam { key: "bit.blunt_power_factor", unit: "1", lo: 1.0, hi: 10.0, log: true, prior: 1.5, quantities: &[], get: |c| c.bit.blunt_power_factor, set: |c, x| c.bit.blunt_power_factor = x, doc: "a blunt drill's K_p over a sharp one's" },
+    FreeParam {
+        key: "cutting.thrust_size_exponent",
+        unit: "1",
+        lo: 0.0,
+        hi: 0.9,
+        log: false,
+        prior: 0.25,
+        quantities: THRUST_SHAPE,
+        get: |c| c.cutting.thrust_size_exponent,
+        set: |c, x| c.cutting.thrust_size_exponent = x,
+        doc: "m_s of K_s(f) = K_s·(f/f₁)^(−m_s)",
+    },
+    FreeParam {
+        key: "cutting.power_size_exponent",
+        unit: "1",
+        lo: 0.0,
+        hi: 0.9,
+        log: false,
+        prior: 0.1,
+        quantities: TORQUE_SHAPE,
+        get: |c| c.cutting.power_size_exponent,
+        set: |c, x| c.cutting.power_size_exponent = x,
+        doc: "m_p of K_p(f)",
+    },
+    FreeParam {
+        key: "cutting.thrust_speed_exponent",
+        unit: "1",
+        lo: -1.0,
+        hi: 1.0,
+        log: false,
+        prior: 0.4,
+        quantities: THRUST_SHAPE,
+        get: |c| c.cutting.thrust_speed_exponent,
+        set: |c, x| c.cutting.thrust_speed_exponent = x,
+        doc: "s_s of K_s ∝ (ω/ω₁)^(s_s)",
+    },
+    FreeParam {
+        key: "cutting.power_speed_exponent",
+        unit: "1",
+        lo: -1.0,
+        hi: 1.0,
+        log: false,
+        prior: 0.2,
+        quantities: TORQUE_SHAPE,
+        get: |c| c.cutting.power_speed_exponent,
+        set: |c, x| c.cutting.power_speed_exponent = x,
+        doc: "s_p of K_p",
+    },
+    FreeParam {
+        key: "bone.cortical.ks_pa (midpoint)",
+        unit: "Pa",
+        lo: 0.2e9,
+        hi: 5e9,
+        log: true,
+        prior: 1.0e9,
+        quantities: &[ThrustN],
+        get: |c| c.bone.cortical.ks_pa.mid(),
+        set: |c, x| set_mid(&mut c.bone.cortical.ks_pa, x),
+        doc: "human cortical K_s at f₁",
+    },
+    FreeParam {
+        key: "bone.cortical.kp_j_per_m3 (midpoint)",
+        unit: "J/m³",
+        lo: 0.2e9,
+        hi: 5e9,
+        log: true,
+        prior: 1.2e9,
+        quantities: &[TorqueNm],
+        get: |c| c.bone.cortical.kp_j_per_m3.mid(),
+        set: |c, x| set_mid(&mut c.bone.cortical.kp_j_per_m3, x),
+        doc: "human cortical K_p at f₁",
+    },
+    FreeParam {
+        key: "bone.bovine_factor",
+        unit: "1",
+        lo: 0.1,
+        hi: 10.0,
+        log: true,
+        prior: 1.3,
+        quantities: FORCES,
+        get: |c| c.bone.bovine_factor,
+        set: |c, x| c.bone.bovine_factor = x,
+        doc: "bovine cortical K over human",
+    },
+    FreeParam {
+        key: "bone.porcine_factor",
+        unit: "1",
+        lo: 0.1,
+        hi: 10.0,
+        log: true,
+        prior: 0.9,
+        quantities: FORCES,
+        get: |c| c.bone.porcine_factor,
+        set: |c, x| c.bone.porcine_factor = x,
+        doc: "porcine cortical K over human",
+    },
+    FreeParam {
+        key: "bone.cortical.ks_pa (half-width)",
+        unit: "1",
+        lo: 0.01,
+        hi: 0.6,
+        log: false,
+        prior: 0.12,
+        quantities: &[ThrustCvBetweenPct],
+        get: |c| half_width(c.bone.cortical.ks_pa),
+        set: |c, x| set_half_width(&mut c.bone.cortical.ks_pa, x),
+        doc: "the K_s interval's half-width over its midpoint: the thrust's scatter between bones",
+    },
+    FreeParam {
+        key: "bone.cortical.kp_j_per_m3 (half-width)",
+        unit: "1",
+        lo: 0.01,
+        hi: 0.6,
+        log: false,
+        prior: 0.18,
+        quantities: &[TorqueCvBetweenPct],
+        get: |c| half_width(c.bone.cortical.kp_j_per_m3),
+        set: |c, x| set_half_width(&mut c.bone.cortical.kp_j_per_m3, x),
+        doc: "the K_p interval's half-width: the torque's scatter between bones",
+    },
+    FreeParam {
+        key: "bone.cortical.texture_rel_std",
+        unit: "1",
+        lo: 0.0,
+        hi: 0.5,
+        log: false,
+        prior: 0.08,
+        quantities: &[ThrustCvWithinPct, TorqueCvWithinPct],
+        get: |c| c.bone.cortical.texture_rel_std,
+        set: |c, x| c.bone.cortical.texture_rel_std = x,
+        doc: "texture amplitude: the scatter along a hole",
+    },
+    FreeParam {
+        key: "bone.texture_length_m",
+        unit: "m",
+        lo: 0.1e-3,
+        hi: 5e-3,
+        log: true,
+        prior: 0.5e-3,
+        quantities: &[ThrustCvWithinPct, TorqueCvWithinPct],
+        get: |c| c.bone.texture_length_m,
+        set: |c, x| c.bone.texture_length_m = x,
+        doc: "texture correlation length",
+    },
+    FreeParam {
+        key: "bone.power_texture_ratio",
+        unit: "1",
+        lo: 0.2,
+        hi: 5.0,
+        log: true,
+        prior: 1.0,
+        quantities: &[TorqueCvWithinPct],
+        get: |c| c.bone.power_texture_ratio,
+        set: |c, x| c.bone.power_texture_ratio = x,
+        doc: "K_p's texture over K_s's",
+    },
+    FreeParam {
+        key: "thermal.capacity_j_per_k",
+        unit: "J/K",
+        lo: 0.1,
+        hi: 50.0,
+        log: true,
+        prior: 2.0,
+        quantities: HEAT,
+        get: |c| c.thermal.capacity_j_per_k,
+        set: |c, x| c.thermal.capacity_j_per_k = x,
+        doc: "the heated volume's capacity",
+    },
+    FreeParam {
+        key: "thermal.conductance_w_per_k",
+        unit: "W/K",
+        lo: 0.01,
+        hi: 10.0,
+        log: true,
+        prior: 0.4,
+        quantities: HEAT,
+        get: |c| c.thermal.conductance_w_per_k,
+        set: |c, x| c.thermal.conductance_w_per_k = x,
+        doc: "its conductance to the surroundings",
+    },
+    FreeParam {
+        key: "thermal.irrigation_conductance_w_per_k",
+        unit: "W/K",
+        lo: 0.01,
+        hi: 50.0,
+        log: true,
+        prior: 1.0,
+        quantities: HEAT,
+        get: |c| c.thermal.irrigation_conductance_w_per_k,
+        set: |c, x| c.thermal.irrigation_conductance_w_per_k = x,
+        doc: "the conductance irrigation adds",
+    },
+    FreeParam {
+        key: "hand.arm_damping_n_s_per_m (midpoint)",
+        unit: "N·s/m",
+        lo: 200.0,
+        hi: 10000.0,
+        log: true,
+        prior: 1500.0,
+        quantities: &[PlungeMm],
+        get: |c| c.hand.arm_damping_n_s_per_m.mid(),
+        set: |c, x| set_mid(&mut c.hand.arm_damping_n_s_per_m, x),
+        doc: "an experienced arm's damping",
+    },
+    FreeParam {
+        key: "hand.reaction_time_s (midpoint)",
+        unit: "s",
+        lo: 0.05,
+        hi: 0.6,
+        log: false,
+        prior: 0.2,
+        quantities: &[PlungeMm],
+        get: |c| c.hand.reaction_time_s.mid(),
+        set: |c, x| set_mid(&mut c.hand.reaction_time_s, x),
+        doc: "an experienced hand's reaction",
+    },
+    FreeParam {
+        key: "hand.novice_damping_factor",
+        unit: "1",
+        lo: 0.1,
+        hi: 1.0,
+        log: false,
+        prior: 0.6,
+        quantities: &[PlungeMm],
+        get: |c| c.hand.novice_damping_factor,
+        set: |c, x| c.hand.novice_damping_factor = x,
+        doc: "a novice's arm damping over an experienced one's",
+    },
+    FreeParam {
+        key: "hand.novice_reaction_factor",
+        unit: "1",
+        lo: 1.0,
+        hi: 5.0,
+        log: false,
+        prior: 1.5,
+        quantities: &[PlungeMm],
+        get: |c| c.hand.novice_reaction_factor,
+        set: |c, x| c.hand.novice_reaction_factor = x,
+        doc: "a novice's reaction over an experienced one's",
+    },
+    FreeParam {
+        key: "bit.blunt_thrust_factor",
+        unit: "1",
+        lo: 1.0,
+        hi: 10.0,
+        log: true,
+        prior: 2.0,
+        quantities: &[PlungeMm, ThrustWearRatio],
+        get: |c| c.bit.blunt_thrust_factor,
+        set: |c, x| c.bit.blunt_thrust_factor = x,
+        doc: "a blunt drill's K_s over a sharp one's (and the hand's push)",
+    },
+    FreeParam {
+        key: "bit.blunt_power_factor",
+        unit: "1",
+        lo: 1.0,
+        hi: 10.0,
+        log: true,
+        prior: 1.5,
+        quantities: &[],
+        get: |c| c.bit.blunt_power_factor,
+        set: |c, x| c.bit.blunt_power_factor = x,
+        doc: "a blunt drill's K_p over a sharp one's",
+    },
 ];
 
 /// A stage of the fit: its parameters (keys of [`FREE`]) and the quantities of its rows.
@@ -117,24 +371,61 @@ pub struct Group {
 pub const GROUPS: &[Group] = &[
     Group {
         name: "cutting",
-        params: &["cutting.thrust_size_exponent", "cutting.power_size_exponent", "cutting.thrust_speed_exponent", "cutting.power_speed_exponent", "bone.cortical.ks_pa (midpoint)", "bone.cortical.kp_j_per_m3 (midpoint)", "bone.bovine_factor", "bone.porcine_factor"],
+        params: &[
+            "cutting.thrust_size_exponent",
+            "cutting.power_size_exponent",
+            "cutting.thrust_speed_exponent",
+            "cutting.power_speed_exponent",
+            "bone.cortical.ks_pa (midpoint)",
+            "bone.cortical.kp_j_per_m3 (midpoint)",
+            "bone.bovine_factor",
+            "bone.porcine_factor",
+        ],
         quantities: FORCES,
     },
     Group {
         name: "scatter",
-        params: &["bone.cortical.ks_pa (half-width)", "bone.cortical.kp_j_per_m3 (half-width)", "bone.cortical.texture_rel_std", "bone.texture_length_m", "bone.power_texture_ratio"],
-        quantities: &[ThrustCvBetweenPct, TorqueCvBetweenPct, ThrustCvWithinPct, TorqueCvWithinPct],
+        params: &[
+            "bone.cortical.ks_pa (half-width)",
+            "bone.cortical.kp_j_per_m3 (half-width)",
+            "bone.cortical.texture_rel_std",
+            "bone.texture_length_m",
+            "bone.power_texture_ratio",
+        ],
+        quantities: &[
+            ThrustCvBetweenPct,
+            TorqueCvBetweenPct,
+            ThrustCvWithinPct,
+            TorqueCvWithinPct,
+        ],
     },
-    Group { name: "heat", params: &["thermal.capacity_j_per_k", "thermal.conductance_w_per_k", "thermal.irrigation_conductance_w_per_k"], quantities: HEAT },
+    Group {
+        name: "heat",
+        params: &[
+            "thermal.capacity_j_per_k",
+            "thermal.conductance_w_per_k",
+            "thermal.irrigation_conductance_w_per_k",
+        ],
+        quantities: HEAT,
+    },
     Group {
         name: "hands",
-        params: &["hand.arm_damping_n_s_per_m (midpoint)", "hand.reaction_time_s (midpoint)", "hand.novice_damping_factor", "hand.novice_reaction_factor", "bit.blunt_thrust_factor", "bit.blunt_power_factor"],
+        params: &[
+            "hand.arm_damping_n_s_per_m (midpoint)",
+            "hand.reaction_time_s (midpoint)",
+            "hand.novice_damping_factor",
+            "hand.novice_reaction_factor",
+            "bit.blunt_thrust_factor",
+            "bit.blunt_power_factor",
+        ],
         quantities: &[PlungeMm, ThrustWearRatio],
     },
 ];
 
 fn free(key: &str) -> &'static FreeParam {
-    FREE.iter().find(|p| p.key == key).expect("a group names a free parameter")
+    FREE.iter()
+        .find(|p| p.key == key)
+        .expect("a group names a free parameter")
 }
 
 /// How hard the calibration works.
@@ -154,7 +445,13 @@ pub struct Budget {
 
 impl Default for Budget {
     fn default() -> Self {
-        Self { bones: 24, iterations: 150, replicates: 3, refit_iterations: 20, held_out_iterations: 30 }
+        Self {
+            bones: 24,
+            iterations: 150,
+            replicates: 3,
+            refit_iterations: 20,
+            held_out_iterations: 30,
+        }
     }
 }
 
@@ -221,7 +518,10 @@ fn row_loss(row: &Measurement, model: f64) -> f64 {
         ThrustFeedExponent | TorqueFeedExponent | ThrustSpeedExponent | TorqueSpeedExponent => 0.05,
         _ => 0.0,
     };
-    let half = (0.5 * (row.high - row.low)).max(0.1 * mid.abs()).max(floor).max(1e-12);
+    let half = (0.5 * (row.high - row.low))
+        .max(0.1 * mid.abs())
+        .max(floor)
+        .max(1e-12);
     let r = (model - mid) / half;
     if !r.is_finite() {
         return 1e6;
@@ -234,8 +534,12 @@ fn row_loss(row: &Measurement, model: f64) -> f64 {
 /// whose source does not state them cannot be simulated under its own conditions. Both are
 /// reported (the level at 2 mm/s and 1000 rpm) but take no part in the fit.
 pub fn fittable(row: &Measurement) -> bool {
-    let level = matches!(row.quantity, ThrustN | TorqueNm | PeakTemperatureC | TemperatureRiseC);
-    row.process == Process::Drilling && !(level && (row.feed_mm_s.is_empty() || row.spindle_rpm.is_empty()))
+    let level = matches!(
+        row.quantity,
+        ThrustN | TorqueNm | PeakTemperatureC | TemperatureRiseC
+    );
+    row.process == Process::Drilling
+        && !(level && (row.feed_mm_s.is_empty() || row.spindle_rpm.is_empty()))
 }
 
 /// Whether `model` lies in the row's range.
@@ -245,12 +549,20 @@ pub fn inside(row: &Measurement, model: f64) -> bool {
 
 /// The rows of `rows` a group is fitted to: its quantities', those [`fittable`].
 fn group_rows(group: &Group, rows: &[Measurement]) -> Vec<Measurement> {
-    rows.iter().filter(|r| group.quantities.contains(&r.quantity) && fittable(r)).cloned().collect()
+    rows.iter()
+        .filter(|r| group.quantities.contains(&r.quantity) && fittable(r))
+        .cloned()
+        .collect()
 }
 
 /// The parameters of a group that its rows constrain.
 fn active(group: &Group, rows: &[Measurement]) -> Vec<&'static FreeParam> {
-    group.params.iter().map(|k| free(k)).filter(|p| rows.iter().any(|r| p.quantities.contains(&r.quantity))).collect()
+    group
+        .params
+        .iter()
+        .map(|k| free(k))
+        .filter(|p| rows.iter().any(|r| p.quantities.contains(&r.quantity)))
+        .collect()
 }
 
 fn to_unit(p: &FreeParam, x: f64) -> f64 {
@@ -295,7 +607,12 @@ impl CostFunction for Objective<'_> {
         let outside: f64 = u.iter().map(|&x| (x - x.clamp(0.0, 1.0)).powi(2)).sum();
         let c = self.config(u);
         let figures = evaluate_all(&c, self.rows, self.seeds);
-        let loss: f64 = self.rows.iter().zip(&figures).map(|(r, f)| row_loss(r, f.model)).sum();
+        let loss: f64 = self
+            .rows
+            .iter()
+            .zip(&figures)
+            .map(|(r, f)| row_loss(r, f.model))
+            .sum();
         Ok(loss + 1e3 * outside)
     }
 }
@@ -309,11 +626,27 @@ const REFIT_STEP: f64 = 0.02;
 
 /// Fits one group's parameters to `rows` (those of its quantities) from `base`, the initial
 /// simplex `step` wide; returns the configuration with them set, and the loss before and after.
-fn fit_group(base: &ModelConfig, group: &Group, rows: &[Measurement], seeds: &[u64], iterations: u64, step: f64) -> Result<(ModelConfig, f64, f64), ArgminError> {
+fn fit_group(
+    base: &ModelConfig,
+    group: &Group,
+    rows: &[Measurement],
+    seeds: &[u64],
+    iterations: u64,
+    step: f64,
+) -> Result<(ModelConfig, f64, f64), ArgminError> {
     let rows = group_rows(group, rows);
     let params = active(group, &rows);
-    let problem = Objective { base: *base, params, rows: &rows, seeds };
-    let start: Vec<f64> = problem.params.iter().map(|p| to_unit(p, (p.get)(base)).clamp(0.0, 1.0)).collect();
+    let problem = Objective {
+        base: *base,
+        params,
+        rows: &rows,
+        seeds,
+    };
+    let start: Vec<f64> = problem
+        .params
+        .iter()
+        .map(|p| to_unit(p, (p.get)(base)).clamp(0.0, 1.0))
+        .collect();
     let before = problem.cost(&start)?;
     if problem.params.is_empty() || iterations == 0 {
         return Ok((*base, before, before));
@@ -327,17 +660,34 @@ fn fit_group(base: &ModelConfig, group: &Group, rows: &[Measurement], seeds: &[u
         simplex.push(v);
     }
     let solver = NelderMead::new(simplex).with_sd_tolerance(1e-4)?;
-    let res = Executor::new(problem, solver).configure(|s| s.max_iters(iterations)).run()?;
+    let res = Executor::new(problem, solver)
+        .configure(|s| s.max_iters(iterations))
+        .run()?;
     let best = res.state().get_best_param().cloned().unwrap_or(start);
     let after = res.state().get_best_cost();
-    Ok((res.problem.problem.as_ref().expect("the problem is kept").config(&best), before, after))
+    Ok((
+        res.problem
+            .problem
+            .as_ref()
+            .expect("the problem is kept")
+            .config(&best),
+        before,
+        after,
+    ))
 }
 
 /// Each group's name, its loss at the start and after its fit.
 pub type Losses = Vec<(&'static str, f64, f64)>;
 
 /// Every group in order; returns the fitted configuration and the groups' losses.
-fn fit_all(base: &ModelConfig, rows: &[Measurement], seeds: &[u64], iterations: u64, step: f64, progress: &mut dyn FnMut(&str)) -> Result<(ModelConfig, Losses), ArgminError> {
+fn fit_all(
+    base: &ModelConfig,
+    rows: &[Measurement],
+    seeds: &[u64],
+    iterations: u64,
+    step: f64,
+    progress: &mut dyn FnMut(&str),
+) -> Result<(ModelConfig, Losses), ArgminError> {
     let mut c = *base;
     let mut losses = Vec::new();
     for g in GROUPS {
@@ -362,7 +712,12 @@ pub fn with_priors(config: &ModelConfig) -> ModelConfig {
 /// the bootstrap and the leave-one-source-out predictions. `calibrate` starts from the priors
 /// ([`with_priors`]); a check that the committed defaults are still the fit starts from them.
 /// `progress` is told each stage's name as it starts.
-pub fn calibrate(start: &ModelConfig, measurements: &Measurements, budget: Budget, progress: &mut dyn FnMut(&str)) -> Result<Calibration, ArgminError> {
+pub fn calibrate(
+    start: &ModelConfig,
+    measurements: &Measurements,
+    budget: Budget,
+    progress: &mut dyn FnMut(&str),
+) -> Result<Calibration, ArgminError> {
     let rows = &measurements.rows;
     let seeds: Vec<u64> = (0..budget.bones).collect();
     let (fit, losses) = fit_all(start, rows, &seeds, budget.iterations, FIT_STEP, progress)?;
@@ -372,8 +727,20 @@ pub fn calibrate(start: &ModelConfig, measurements: &Measurements, budget: Budge
     for b in 0..budget.replicates {
         progress(&format!("bootstrap {}/{}", b + 1, budget.replicates));
         let mut rng = ChaCha8Rng::seed_from_u64(0xb007 ^ b);
-        let draw: Vec<u64> = (0..budget.bones).map(|_| rng.random_range(0..budget.bones)).collect();
-        replicates.push(fit_all(&fit, rows, &draw, budget.refit_iterations, REFIT_STEP, &mut |_| {})?.0);
+        let draw: Vec<u64> = (0..budget.bones)
+            .map(|_| rng.random_range(0..budget.bones))
+            .collect();
+        replicates.push(
+            fit_all(
+                &fit,
+                rows,
+                &draw,
+                budget.refit_iterations,
+                REFIT_STEP,
+                &mut |_| {},
+            )?
+            .0,
+        );
     }
 
     // Leave one source out: the groups holding the source's rows refitted without them, from
@@ -381,14 +748,23 @@ pub fn calibrate(start: &ModelConfig, measurements: &Measurements, budget: Budge
     let fitted_figures = evaluate_all(&fit, rows, &seeds);
     let mut held_out = vec![f64::NAN; rows.len()];
     for source in measurements.sources.keys() {
-        let mine: Vec<usize> = (0..rows.len()).filter(|&i| &rows[i].source == source).collect();
+        let mine: Vec<usize> = (0..rows.len())
+            .filter(|&i| &rows[i].source == source)
+            .collect();
         if mine.is_empty() {
             continue;
         }
         progress(&format!("without {source}"));
-        let others: Vec<Measurement> = rows.iter().filter(|r| &r.source != source).cloned().collect();
+        let others: Vec<Measurement> = rows
+            .iter()
+            .filter(|r| &r.source != source)
+            .cloned()
+            .collect();
         let mut c = fit;
-        for g in GROUPS.iter().filter(|g| mine.iter().any(|&i| g.quantities.contains(&rows[i].quantity))) {
+        for g in GROUPS.iter().filter(|g| {
+            mine.iter()
+                .any(|&i| g.quantities.contains(&rows[i].quantity))
+        }) {
             for k in g.params {
                 let p = free(k);
                 (p.set)(&mut c, p.prior);
@@ -404,20 +780,53 @@ pub fn calibrate(start: &ModelConfig, measurements: &Measurements, budget: Budge
     let params = FREE
         .iter()
         .map(|p| {
-            let fitted = GROUPS.iter().any(|g| active(g, &group_rows(g, rows)).iter().any(|a| a.key == p.key));
+            let fitted = GROUPS.iter().any(|g| {
+                active(g, &group_rows(g, rows))
+                    .iter()
+                    .any(|a| a.key == p.key)
+            });
             let values: Vec<f64> = replicates.iter().map(|c| (p.get)(c)).collect();
             let value = (p.get)(&fit);
-            let interval = if fitted && !values.is_empty() { (percentile(&values, 2.5), percentile(&values, 97.5)) } else { (value, value) };
-            Fitted { key: p.key, unit: p.unit, doc: p.doc, bounds: (p.lo, p.hi), start: (p.get)(start), value, interval, fitted }
+            let interval = if fitted && !values.is_empty() {
+                (percentile(&values, 2.5), percentile(&values, 97.5))
+            } else {
+                (value, value)
+            };
+            Fitted {
+                key: p.key,
+                unit: p.unit,
+                doc: p.doc,
+                bounds: (p.lo, p.hi),
+                start: (p.get)(start),
+                value,
+                interval,
+                fitted,
+            }
         })
         .collect();
     let rows = rows
         .iter()
         .zip(fitted_figures)
         .zip(held_out)
-        .map(|((r, f), h)| RowFit { id: r.id.clone(), source: r.source.clone(), quantity: r.quantity, measured: (r.low, r.high), fitted: f.model, inside: inside(r, f.model), in_fit: fittable(r), held_out: h, held_out_inside: inside(r, h) })
+        .map(|((r, f), h)| RowFit {
+            id: r.id.clone(),
+            source: r.source.clone(),
+            quantity: r.quantity,
+            measured: (r.low, r.high),
+            fitted: f.model,
+            inside: inside(r, f.model),
+            in_fit: fittable(r),
+            held_out: h,
+            held_out_inside: inside(r, h),
+        })
         .collect();
-    Ok(Calibration { budget, params, rows, losses, config: fit })
+    Ok(Calibration {
+        budget,
+        params,
+        rows,
+        losses,
+        config: fit,
+    })
 }
 
 /// The fitted values as a TOML configuration (`--config` takes it), one line per parameter.
@@ -426,10 +835,18 @@ pub fn calibrated_toml(c: &Calibration) -> String {
     let mut out = String::from("# The calibrated parameters (osteodrill-server calibrate); docs/validation/calibration.md has\n# each value's bootstrap interval. These are the defaults of physics/params.rs (a test keeps them equal).\n");
     let interval = |i: Interval| format!("[{:e}, {:e}]", i.0, i.1);
     out += &format!("[cutting]\nthrust_size_exponent = {:e}\npower_size_exponent = {:e}\nthrust_speed_exponent = {:e}\npower_speed_exponent = {:e}\n", f.cutting.thrust_size_exponent, f.cutting.power_size_exponent, f.cutting.thrust_speed_exponent, f.cutting.power_speed_exponent);
-    out += &format!("[bit]\nblunt_thrust_factor = {:e}\nblunt_power_factor = {:e}\n", f.bit.blunt_thrust_factor, f.bit.blunt_power_factor);
+    out += &format!(
+        "[bit]\nblunt_thrust_factor = {:e}\nblunt_power_factor = {:e}\n",
+        f.bit.blunt_thrust_factor, f.bit.blunt_power_factor
+    );
     out += &format!("[hand]\narm_damping_n_s_per_m = {}\nreaction_time_s = {}\nnovice_damping_factor = {:e}\nnovice_reaction_factor = {:e}\n", interval(f.hand.arm_damping_n_s_per_m), interval(f.hand.reaction_time_s), f.hand.novice_damping_factor, f.hand.novice_reaction_factor);
     out += &format!("[thermal]\ncapacity_j_per_k = {:e}\nconductance_w_per_k = {:e}\nirrigation_conductance_w_per_k = {:e}\n", f.thermal.capacity_j_per_k, f.thermal.conductance_w_per_k, f.thermal.irrigation_conductance_w_per_k);
     out += &format!("[bone]\nbovine_factor = {:e}\nporcine_factor = {:e}\ntexture_length_m = {:e}\npower_texture_ratio = {:e}\n", f.bone.bovine_factor, f.bone.porcine_factor, f.bone.texture_length_m, f.bone.power_texture_ratio);
-    out += &format!("[bone.cortical]\nks_pa = {}\nkp_j_per_m3 = {}\ntexture_rel_std = {:e}\n", interval(f.bone.cortical.ks_pa), interval(f.bone.cortical.kp_j_per_m3), f.bone.cortical.texture_rel_std);
+    out += &format!(
+        "[bone.cortical]\nks_pa = {}\nkp_j_per_m3 = {}\ntexture_rel_std = {:e}\n",
+        interval(f.bone.cortical.ks_pa),
+        interval(f.bone.cortical.kp_j_per_m3),
+        f.bone.cortical.texture_rel_std
+    );
     out
 }

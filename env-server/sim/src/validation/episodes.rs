@@ -6,8 +6,8 @@ use serde::Serialize;
 
 use crate::config::ModelConfig;
 use crate::physics::params::Interval;
-use crate::tasks::detector::DetectorKind;
 use crate::tasks::breakthrough::Breakthrough;
+use crate::tasks::detector::DetectorKind;
 use crate::tasks::task::{episode_rng, Env, Task};
 
 /// The end of one episode (episode 0 of its seed), as the detector benchmark counts it.

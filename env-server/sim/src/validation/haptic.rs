@@ -70,7 +70,7 @@ pub struct HapticResult {
 /// Where a critical structure lies past the far cortex's exit, m (the 3–10 mm).
 pub const CRITICAL_M: (f64, f64) = (3e-3, 10e-3);
 
-/// The base configuration of the experiment: the hand alone ([`hand_alone`]: no detector, the
+/// The base configuration of the experiment: the hand alone (`hand_alone`: no detector, the
 /// critical structure out of reach; misses are counted against `CRITICAL_M`), every site
 /// (`bone.site = "mixed"`), the finger feeling the torque.
 pub fn base_config(config: ModelConfig) -> ModelConfig {
@@ -93,7 +93,11 @@ fn sensing_name(s: TorqueSensing) -> &'static str {
 /// ten times slower (g = 50 rad/s, a 20 ms lag) and a novice's hand.
 pub fn arms(base: &ModelConfig) -> Vec<HapticArm> {
     let mut out = Vec::new();
-    let mut add = |variant: &str, overrides: String, config: ModelConfig, ks: &[f64], sensing: TorqueSensing| {
+    let mut add = |variant: &str,
+                   overrides: String,
+                   config: ModelConfig,
+                   ks: &[f64],
+                   sensing: TorqueSensing| {
         let baseline = out.len();
         for &k in ks {
             let mut c = config;
@@ -101,7 +105,14 @@ pub fn arms(base: &ModelConfig) -> Vec<HapticArm> {
             c.haptic.sensing = sensing;
             let s = sensing_name(sensing);
             let overrides = format!("{overrides}haptic.k_torque = {k}, haptic.sensing = \"{s}\"");
-            out.push(HapticArm { variant: variant.into(), k_torque: k, sensing: s, overrides, config: c, baseline });
+            out.push(HapticArm {
+                variant: variant.into(),
+                k_torque: k,
+                sensing: s,
+                overrides,
+                config: c,
+                baseline,
+            });
         }
     };
     for sensing in [TorqueSensing::Sensor, TorqueSensing::Observer] {
@@ -110,15 +121,39 @@ pub fn arms(base: &ModelConfig) -> Vec<HapticArm> {
     let mut c = *base;
     c.bone.osteoporosis = Interval(0.5, 0.7);
     c.bone.osteoporotic_share = 1.0;
-    add("osteoporotic bone (φ 0.5–0.7)", "bone.osteoporosis = [0.5, 0.7], bone.osteoporotic_share = 1, ".into(), c, &[0.0, 1.0], TorqueSensing::Sensor);
+    add(
+        "osteoporotic bone (φ 0.5–0.7)",
+        "bone.osteoporosis = [0.5, 0.7], bone.osteoporotic_share = 1, ".into(),
+        c,
+        &[0.0, 1.0],
+        TorqueSensing::Sensor,
+    );
     let mut c = *base;
     c.sensors.noise_scale = 5.0;
-    add("5× sensor noise", "sensors.noise_scale = 5, ".into(), c, &[0.0, 1.0], TorqueSensing::Sensor);
+    add(
+        "5× sensor noise",
+        "sensors.noise_scale = 5, ".into(),
+        c,
+        &[0.0, 1.0],
+        TorqueSensing::Sensor,
+    );
     let mut c = *base;
     c.slave.observer_cutoff_rad_s = 50.0;
-    add("slow observer (g = 50 rad/s)", "slave.observer_cutoff_rad_s = 50, ".into(), c, &[0.0, 1.0], TorqueSensing::Observer);
+    add(
+        "slow observer (g = 50 rad/s)",
+        "slave.observer_cutoff_rad_s = 50, ".into(),
+        c,
+        &[0.0, 1.0],
+        TorqueSensing::Observer,
+    );
     let (novice, text) = novice_hand(base);
-    add("novice hand", text, novice, &[0.0, 1.0], TorqueSensing::Sensor);
+    add(
+        "novice hand",
+        text,
+        novice,
+        &[0.0, 1.0],
+        TorqueSensing::Sensor,
+    );
     // A penetration-warning drill: a built-in detector's alarm given to the finger as a cue
     // (the hand lets go a reaction time later), against the conventional drill (arm 0).
     let mut c = *base;
@@ -127,7 +162,14 @@ pub fn arms(base: &ModelConfig) -> Vec<HapticArm> {
     c.detector.kind = CUE_DETECTOR;
     c.detector.haptic_cue = true;
     let overrides = "detector.kind = \"kalman\", detector.haptic_cue = true, haptic.k_torque = 0, finger.feels_torque = false".to_string();
-    out.push(HapticArm { variant: "detector's alarm as a haptic cue (kalman)".into(), k_torque: 0.0, sensing: "sensor", overrides, config: c, baseline: 0 });
+    out.push(HapticArm {
+        variant: "detector's alarm as a haptic cue (kalman)".into(),
+        k_torque: 0.0,
+        sensing: "sensor",
+        overrides,
+        config: c,
+        baseline: 0,
+    });
     out
 }
 
@@ -145,7 +187,11 @@ pub fn novice_hand(base: &ModelConfig) -> (ModelConfig, String) {
 fn summarize(arm: HapticArm, outcomes: &[Outcome], baseline: &[Outcome]) -> HapticResult {
     let n = outcomes.len();
     let count = |f: fn(&Outcome) -> bool| outcomes.iter().filter(|o| f(o)).count();
-    let plunges: Vec<f64> = outcomes.iter().filter(|o| !o.false_alarm).map(|o| o.overshoot_m * 1e3).collect();
+    let plunges: Vec<f64> = outcomes
+        .iter()
+        .filter(|o| !o.false_alarm)
+        .map(|o| o.overshoot_m * 1e3)
+        .collect();
     let plunge_mm = Spread::of(&plunges);
     let half = |xs: &[f64]| {
         let m = mean(xs);
@@ -153,13 +199,24 @@ fn summarize(arm: HapticArm, outcomes: &[Outcome], baseline: &[Outcome]) -> Hapt
         1.959_964 * (var / xs.len() as f64).sqrt()
     };
     let h = half(&plunges);
-    let hit: Vec<f64> = outcomes.iter().map(|o| ((o.past_exit_m - CRITICAL_M.0) / (CRITICAL_M.1 - CRITICAL_M.0)).clamp(0.0, 1.0)).collect();
+    let hit: Vec<f64> = outcomes
+        .iter()
+        .map(|o| ((o.past_exit_m - CRITICAL_M.0) / (CRITICAL_M.1 - CRITICAL_M.0)).clamp(0.0, 1.0))
+        .collect();
     let miss_rate = mean(&hit);
     let mh = half(&hit);
-    let diffs: Vec<f64> =
-        outcomes.iter().zip(baseline).filter(|(a, b)| !a.false_alarm && !b.false_alarm).map(|(a, b)| (a.overshoot_m - b.overshoot_m) * 1e3).collect();
+    let diffs: Vec<f64> = outcomes
+        .iter()
+        .zip(baseline)
+        .filter(|(a, b)| !a.false_alarm && !b.false_alarm)
+        .map(|(a, b)| (a.overshoot_m - b.overshoot_m) * 1e3)
+        .collect();
     let d = mean(&diffs);
-    let dh = if diffs.len() > 1 { half(&diffs) } else { f64::NAN };
+    let dh = if diffs.len() > 1 {
+        half(&diffs)
+    } else {
+        f64::NAN
+    };
     let fas = count(|o| o.false_alarm);
     HapticResult {
         arm,
@@ -172,7 +229,14 @@ fn summarize(arm: HapticArm, outcomes: &[Outcome], baseline: &[Outcome]) -> Hapt
         false_alarm_ci: wilson(fas, n),
         finger_first: count(Outcome::alarmed) as f64 / n as f64,
         finger_lead_ms: 1e3
-            * mean(&outcomes.iter().zip(baseline).filter(|(a, b)| a.alarmed() && !a.false_alarm && b.thrust_felt_s.is_finite()).map(|(a, b)| b.thrust_felt_s - a.alarm_s).collect::<Vec<_>>()),
+            * mean(
+                &outcomes
+                    .iter()
+                    .zip(baseline)
+                    .filter(|(a, b)| a.alarmed() && !a.false_alarm && b.thrust_felt_s.is_finite())
+                    .map(|(a, b)| b.thrust_felt_s - a.alarm_s)
+                    .collect::<Vec<_>>(),
+            ),
         // + 0.0 turns the baseline's −0 into 0.
         shortening_mm: -d + 0.0,
         shortening_ci_mm: (-d - dh + 0.0, -d + dh + 0.0),
@@ -181,7 +245,12 @@ fn summarize(arm: HapticArm, outcomes: &[Outcome], baseline: &[Outcome]) -> Hapt
 
 /// Runs every arm over episode 0 of seeds `seed … seed + bones − 1`; `progress` is called
 /// after each arm with (arms done, arms in all).
-pub fn haptic_experiment(arms: Vec<HapticArm>, seed: u64, bones: u64, mut progress: impl FnMut(usize, usize)) -> Vec<HapticResult> {
+pub fn haptic_experiment(
+    arms: Vec<HapticArm>,
+    seed: u64,
+    bones: u64,
+    mut progress: impl FnMut(usize, usize),
+) -> Vec<HapticResult> {
     let total = arms.len();
     let outcomes: Vec<Vec<Outcome>> = arms
         .iter()
@@ -192,8 +261,11 @@ pub fn haptic_experiment(arms: Vec<HapticArm>, seed: u64, bones: u64, mut progre
             o
         })
         .collect();
-    arms.into_iter().enumerate().map(|(i, a)| {
-        let b = a.baseline;
-        summarize(a, &outcomes[i], &outcomes[b])
-    }).collect()
+    arms.into_iter()
+        .enumerate()
+        .map(|(i, a)| {
+            let b = a.baseline;
+            summarize(a, &outcomes[i], &outcomes[b])
+        })
+        .collect()
 }

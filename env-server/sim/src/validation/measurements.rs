@@ -3,7 +3,7 @@
 //!
 //! A [`Measurement`] is one published figure: its source, species and bone, drill, spindle
 //! speed, feed, irrigation, the quantity and the range [low, high] it was measured in. The
-//! model's figure for it ([`evaluate`]) comes from the same configuration the tasks run, with
+//! model's figure for it ([`evaluate_all`]) comes from the same configuration the tasks run, with
 //! the row's conditions set on it ([`row_config`]): lab drilling is perpendicular, on bone
 //! that is not osteoporotic, in feed-rate mode at the row's feed and speed (or, for the
 //! plunge rows, the Breakthrough task's hand alone).
@@ -73,7 +73,9 @@ impl Quantity {
         match self {
             ThrustFeedExponent | TorqueFeedExponent | TemperatureFeedChangeC => (2, 1),
             ThrustSpeedExponent | TorqueSpeedExponent | TemperatureSpeedChangeC => (1, 2),
-            PlungeMm | PaperIvISpeed | PaperIvITm | PaperIvIiTmSensor | PaperIvIiTmObserver => (0, 0),
+            PlungeMm | PaperIvISpeed | PaperIvITm | PaperIvIiTmSensor | PaperIvIiTmObserver => {
+                (0, 0)
+            }
             _ => (1, 1),
         }
     }
@@ -100,8 +102,12 @@ impl Quantity {
             ThrustWearRatio => "thrust, blunt over sharp drill",
             PaperIvISpeed => "|ω_s / (K1·θm) − 1| at steady state, worst hold",
             PaperIvITm => "|Tm − K_velocity·ω_s| at steady state, N·m, worst hold",
-            PaperIvIiTmSensor => "|Tm − K_torque·T_ext − K_velocity·ω_s| / T_ext, sensor, worst hold",
-            PaperIvIiTmObserver => "|Tm − K_torque·T_ext − K_velocity·ω_s| / T_ext, observer, worst hold",
+            PaperIvIiTmSensor => {
+                "|Tm − K_torque·T_ext − K_velocity·ω_s| / T_ext, sensor, worst hold"
+            }
+            PaperIvIiTmObserver => {
+                "|Tm − K_torque·T_ext − K_velocity·ω_s| / T_ext, observer, worst hold"
+            }
         }
     }
 }
@@ -214,12 +220,35 @@ impl Measurement {
                 Species::Bovine => "bovine",
                 Species::Porcine => "porcine",
             };
-            parts.push(format!("{sp} {}{}", if self.bone.is_empty() { "bone" } else { &self.bone }, if self.tissue == Tissue::Cancellous { " (cancellous)" } else { "" }));
+            parts.push(format!(
+                "{sp} {}{}",
+                if self.bone.is_empty() {
+                    "bone"
+                } else {
+                    &self.bone
+                },
+                if self.tissue == Tissue::Cancellous {
+                    " (cancellous)"
+                } else {
+                    ""
+                }
+            ));
         }
         if let Some(d) = self.drill_diameter_mm {
-            parts.push(format!("Ø{d} mm{}", self.point_angle_deg.map(|a| format!(" {a}°")).unwrap_or_default()));
+            parts.push(format!(
+                "Ø{d} mm{}",
+                self.point_angle_deg
+                    .map(|a| format!(" {a}°"))
+                    .unwrap_or_default()
+            ));
         }
-        let list = |xs: &[f64], unit: &str| xs.iter().map(|x| format!("{x}")).collect::<Vec<_>>().join("→") + unit;
+        let list = |xs: &[f64], unit: &str| {
+            xs.iter()
+                .map(|x| format!("{x}"))
+                .collect::<Vec<_>>()
+                .join("→")
+                + unit
+        };
         if !self.spindle_rpm.is_empty() {
             parts.push(list(&self.spindle_rpm, " rpm"));
         }
@@ -230,7 +259,11 @@ impl Measurement {
             parts.push("irrigated".into());
         }
         if let Some(h) = self.hand {
-            parts.push(if h == Experience::Novice { "novice".into() } else { "experienced".into() });
+            parts.push(if h == Experience::Novice {
+                "novice".into()
+            } else {
+                "experienced".into()
+            });
         }
         if self.drill == Some(DrillCondition::Blunt) {
             parts.push("blunt drill".into());
@@ -254,42 +287,94 @@ impl Measurements {
     pub fn from_toml(doc: &str) -> Result<Self, ConfigError> {
         let invalid = |field: String, reason: String| ConfigError::Invalid { field, reason };
         if doc.len() > MAX_DOCUMENT_BYTES {
-            return Err(invalid("measurements".into(), format!("{} bytes, more than the {MAX_DOCUMENT_BYTES} accepted", doc.len())));
+            return Err(invalid(
+                "measurements".into(),
+                format!(
+                    "{} bytes, more than the {MAX_DOCUMENT_BYTES} accepted",
+                    doc.len()
+                ),
+            ));
         }
-        let m: Measurements = toml::from_str(doc).map_err(|e| ConfigError::Parse { field: "measurements".into(), message: crate::error::cut(e.message(), 300) })?;
+        let m: Measurements = toml::from_str(doc).map_err(|e| ConfigError::Parse {
+            field: "measurements".into(),
+            message: crate::error::cut(e.message(), 300),
+        })?;
         if m.rows.len() > MAX_ROWS {
-            return Err(invalid("row".into(), format!("{} rows, more than the {MAX_ROWS} accepted", m.rows.len())));
+            return Err(invalid(
+                "row".into(),
+                format!("{} rows, more than the {MAX_ROWS} accepted", m.rows.len()),
+            ));
         }
         let mut ids = HashSet::new();
         for (i, r) in m.rows.iter().enumerate() {
             let field = |k: &str| format!("row[{i}].{k}");
             if !ids.insert(r.id.as_str()) {
-                return Err(invalid(field("id"), format!("`{}` appears twice", crate::error::cut(&r.id, 80))));
+                return Err(invalid(
+                    field("id"),
+                    format!("`{}` appears twice", crate::error::cut(&r.id, 80)),
+                ));
             }
             if !m.sources.contains_key(&r.source) {
-                return Err(invalid(field("source"), format!("`{}` is not a key of [sources]", crate::error::cut(&r.source, 80))));
+                return Err(invalid(
+                    field("source"),
+                    format!(
+                        "`{}` is not a key of [sources]",
+                        crate::error::cut(&r.source, 80)
+                    ),
+                ));
             }
             if r.low.is_nan() || r.high.is_nan() || r.low > r.high {
-                return Err(invalid(field("low"), format!("low {} above high {}", r.low, r.high)));
+                return Err(invalid(
+                    field("low"),
+                    format!("low {} above high {}", r.low, r.high),
+                ));
             }
             let (feeds, speeds) = r.quantity.conditions();
             // An empty list: the source does not state it (the evaluation takes 2 mm/s or
             // 1000 rpm, and the note says so); a change or an exponent needs both ends.
             if feeds > 0 && r.feed_mm_s.len() != feeds && !(feeds == 1 && r.feed_mm_s.is_empty()) {
-                return Err(invalid(field("feed_mm_s"), format!("{:?} needs {feeds} feed(s), got {}", r.quantity, r.feed_mm_s.len())));
+                return Err(invalid(
+                    field("feed_mm_s"),
+                    format!(
+                        "{:?} needs {feeds} feed(s), got {}",
+                        r.quantity,
+                        r.feed_mm_s.len()
+                    ),
+                ));
             }
-            if speeds > 0 && r.spindle_rpm.len() != speeds && !(speeds == 1 && r.spindle_rpm.is_empty()) {
-                return Err(invalid(field("spindle_rpm"), format!("{:?} needs {speeds} speed(s), got {}", r.quantity, r.spindle_rpm.len())));
+            if speeds > 0
+                && r.spindle_rpm.len() != speeds
+                && !(speeds == 1 && r.spindle_rpm.is_empty())
+            {
+                return Err(invalid(
+                    field("spindle_rpm"),
+                    format!(
+                        "{:?} needs {speeds} speed(s), got {}",
+                        r.quantity,
+                        r.spindle_rpm.len()
+                    ),
+                ));
             }
             let bad = |xs: &[f64], lo: f64, hi: f64| xs.iter().any(|x| !(*x >= lo && *x <= hi));
             if bad(&r.feed_mm_s, 0.01, 50.0) {
-                return Err(invalid(field("feed_mm_s"), "each feed must be 0.01–50 mm/s".into()));
+                return Err(invalid(
+                    field("feed_mm_s"),
+                    "each feed must be 0.01–50 mm/s".into(),
+                ));
             }
             if bad(&r.spindle_rpm, 10.0, 3800.0) {
-                return Err(invalid(field("spindle_rpm"), "each speed must be 10–3800 rpm (the drive's 400 rad/s)".into()));
+                return Err(invalid(
+                    field("spindle_rpm"),
+                    "each speed must be 10–3800 rpm (the drive's 400 rad/s)".into(),
+                ));
             }
-            if bad(r.drill_diameter_mm.as_slice(), 0.5, 10.0) || bad(r.point_angle_deg.as_slice(), 60.0, 150.0) {
-                return Err(invalid(field("drill_diameter_mm"), "the drill must be 0.5–10 mm with a 60–150° point".into()));
+            if bad(r.drill_diameter_mm.as_slice(), 0.5, 10.0)
+                || bad(r.point_angle_deg.as_slice(), 60.0, 150.0)
+            {
+                return Err(invalid(
+                    field("drill_diameter_mm"),
+                    "the drill must be 0.5–10 mm with a 60–150° point".into(),
+                ));
             }
         }
         Ok(m)
@@ -320,7 +405,11 @@ pub fn row_config(base: &ModelConfig, row: &Measurement) -> ModelConfig {
     if let Some(a) = row.point_angle_deg {
         c.bit.point_angle_rad = a.to_radians();
     }
-    c.bit.wear = if row.drill == Some(DrillCondition::Blunt) { 1.0 } else { 0.0 };
+    c.bit.wear = if row.drill == Some(DrillCondition::Blunt) {
+        1.0
+    } else {
+        0.0
+    };
     c.thermal.irrigation = row.irrigation;
     // A lab's drill press does not stall at the surgical guide's limit.
     c.feed.thrust_limit_n = 2000.0;
@@ -341,10 +430,20 @@ pub struct Cut {
 /// One bone (episode 0 of `seed`) drilled at `speed_rad_s` and `feed_m_s`: through the near
 /// cortex only, or (`through`) through both cortices for the temperature.
 pub fn cut(config: &ModelConfig, seed: u64, speed_rad_s: f64, feed_m_s: f64, through: bool) -> Cut {
-    let run = scenario::drill_to(config, seed, speed_rad_s, feed_m_s, |b| if through { (b.completion_depth_m() + 5e-3).min(b.critical_depth_m()) } else { b.bounds_m()[1] });
+    let run = scenario::drill_to(config, seed, speed_rad_s, feed_m_s, |b| {
+        if through {
+            (b.completion_depth_m() + 5e-3).min(b.critical_depth_m())
+        } else {
+            b.bounds_m()[1]
+        }
+    });
     let b = run.bone.bounds_m();
     let from = b[0] + run.bone.cone_height_m();
-    let full: Vec<&CycleSample> = run.samples.iter().filter(|s| s.layer == Layer::NearCortex as u8 && s.depth_m >= from && s.depth_m <= b[1]).collect();
+    let full: Vec<&CycleSample> = run
+        .samples
+        .iter()
+        .filter(|s| s.layer == Layer::NearCortex as u8 && s.depth_m >= from && s.depth_m <= b[1])
+        .collect();
     let stats = |f: fn(&CycleSample) -> f64| {
         let xs: Vec<f64> = full.iter().map(|s| f(s)).collect();
         let m = mean(&xs);
@@ -353,13 +452,32 @@ pub fn cut(config: &ModelConfig, seed: u64, speed_rad_s: f64, feed_m_s: f64, thr
     };
     let (thrust_n, thrust_cv) = stats(|s| s.thrust_n);
     let (torque_nm, torque_cv) = stats(|s| s.torque_nm);
-    let peak_c = run.samples.iter().map(|s| s.temperature_c).fold(f64::NEG_INFINITY, f64::max);
-    Cut { thrust_n, torque_nm, thrust_cv, torque_cv, peak_c }
+    let peak_c = run
+        .samples
+        .iter()
+        .map(|s| s.temperature_c)
+        .fold(f64::NEG_INFINITY, f64::max);
+    Cut {
+        thrust_n,
+        torque_nm,
+        thrust_cv,
+        torque_cv,
+        peak_c,
+    }
 }
 
 /// [`cut`] over `seeds`, in parallel (the same numbers whatever the threads).
-pub fn cuts(config: &ModelConfig, seeds: &[u64], speed_rad_s: f64, feed_m_s: f64, through: bool) -> Vec<Cut> {
-    seeds.par_iter().map(|&s| cut(config, s, speed_rad_s, feed_m_s, through)).collect()
+pub fn cuts(
+    config: &ModelConfig,
+    seeds: &[u64],
+    speed_rad_s: f64,
+    feed_m_s: f64,
+    through: bool,
+) -> Vec<Cut> {
+    seeds
+        .par_iter()
+        .map(|&s| cut(config, s, speed_rad_s, feed_m_s, through))
+        .collect()
 }
 
 /// What rows share within one evaluation: the holes drilled under one set of conditions and
@@ -372,15 +490,29 @@ struct Shared {
 }
 
 impl Shared {
-    fn cuts(&mut self, config: &ModelConfig, seeds: &[u64], speed_rad_s: f64, feed_m_s: f64, through: bool) -> &[Cut] {
+    fn cuts(
+        &mut self,
+        config: &ModelConfig,
+        seeds: &[u64],
+        speed_rad_s: f64,
+        feed_m_s: f64,
+        through: bool,
+    ) -> &[Cut] {
         // The configuration's Debug text names every parameter: equal keys, equal holes.
         let key = format!("{config:?}|{speed_rad_s}|{feed_m_s}|{through}");
-        self.cuts.entry(key).or_insert_with(|| cuts(config, seeds, speed_rad_s, feed_m_s, through))
+        self.cuts
+            .entry(key)
+            .or_insert_with(|| cuts(config, seeds, speed_rad_s, feed_m_s, through))
     }
 
     fn plunges(&mut self, config: &ModelConfig, seeds: &[u64]) -> &[f64] {
         let key = format!("{config:?}");
-        self.plunges.entry(key).or_insert_with(|| run_episodes(config, seeds.iter().copied()).iter().map(|o| o.overshoot_m * 1e3).collect())
+        self.plunges.entry(key).or_insert_with(|| {
+            run_episodes(config, seeds.iter().copied())
+                .iter()
+                .map(|o| o.overshoot_m * 1e3)
+                .collect()
+        })
     }
 }
 
@@ -406,24 +538,40 @@ fn cv_pct(xs: &[f64]) -> f64 {
 /// (episode 0 of each), each set of conditions once.
 pub fn evaluate_all(base: &ModelConfig, rows: &[Measurement], seeds: &[u64]) -> Vec<Figure> {
     let mut shared = Shared::default();
-    rows.iter().map(|r| evaluate_with(base, r, seeds, &mut shared)).collect()
+    rows.iter()
+        .map(|r| evaluate_with(base, r, seeds, &mut shared))
+        .collect()
 }
 
-fn evaluate_with(base: &ModelConfig, row: &Measurement, seeds: &[u64], shared: &mut Shared) -> Figure {
+fn evaluate_with(
+    base: &ModelConfig,
+    row: &Measurement,
+    seeds: &[u64],
+    shared: &mut Shared,
+) -> Figure {
     use Quantity::*;
     let c = row_config(base, row);
     let bones = seeds.len();
     let feed = |i: usize| row.feed_mm_s.get(i).copied().unwrap_or(2.0) * 1e-3;
     let speed = |i: usize| rpm(row.spindle_rpm.get(i).copied().unwrap_or(1000.0));
     let bones_text = |what: &str| format!("{what} of {bones} bones");
-    let one = |model: f64, is: String| Figure { model, model_is: is, values: vec![] };
-    let of = |values: Vec<f64>, model: f64, is: String| Figure { model, model_is: is, values };
+    let one = |model: f64, is: String| Figure {
+        model,
+        model_is: is,
+        values: vec![],
+    };
+    let of = |values: Vec<f64>, model: f64, is: String| Figure {
+        model,
+        model_is: is,
+        values,
+    };
     let slope = |a: f64, b: f64, ratio: f64| (b / a).ln() / ratio.ln();
     let thrust: fn(&Cut) -> f64 = |c| c.thrust_n;
     let torque: fn(&Cut) -> f64 = |c| c.torque_nm;
     let mean_of = |cs: &[Cut], f: fn(&Cut) -> f64| mean(&cs.iter().map(f).collect::<Vec<_>>());
     match row.quantity {
-        ThrustN | TorqueNm | ThrustCvWithinPct | TorqueCvWithinPct | ThrustCvBetweenPct | TorqueCvBetweenPct => {
+        ThrustN | TorqueNm | ThrustCvWithinPct | TorqueCvWithinPct | ThrustCvBetweenPct
+        | TorqueCvBetweenPct => {
             let cs = shared.cuts(&c, seeds, speed(0), feed(0), false);
             let pick = |f: &dyn Fn(&Cut) -> f64| cs.iter().map(f).collect::<Vec<f64>>();
             let per_bone = |v: Vec<f64>| {
@@ -441,22 +589,54 @@ fn evaluate_with(base: &ModelConfig, row: &Measurement, seeds: &[u64], shared: &
         }
         ThrustFeedExponent | TorqueFeedExponent | ThrustSpeedExponent | TorqueSpeedExponent => {
             let by_feed = matches!(row.quantity, ThrustFeedExponent | TorqueFeedExponent);
-            let f = if matches!(row.quantity, ThrustFeedExponent | ThrustSpeedExponent) { thrust } else { torque };
-            let (ratio, (s1, f1)) = if by_feed { (feed(1) / feed(0), (speed(0), feed(1))) } else { (speed(1) / speed(0), (speed(1), feed(0))) };
+            let f = if matches!(row.quantity, ThrustFeedExponent | ThrustSpeedExponent) {
+                thrust
+            } else {
+                torque
+            };
+            let (ratio, (s1, f1)) = if by_feed {
+                (feed(1) / feed(0), (speed(0), feed(1)))
+            } else {
+                (speed(1) / speed(0), (speed(1), feed(0)))
+            };
             let a = mean_of(shared.cuts(&c, seeds, speed(0), feed(0), false), f);
             let b = mean_of(shared.cuts(&c, seeds, s1, f1, false), f);
-            one(slope(a, b, ratio), format!("slope of the means of {bones} bones"))
+            one(
+                slope(a, b, ratio),
+                format!("slope of the means of {bones} bones"),
+            )
         }
         PeakTemperatureC | TemperatureRiseC => {
-            let base_c = if row.quantity == TemperatureRiseC { c.thermal.baseline_c } else { 0.0 };
-            let v: Vec<f64> = shared.cuts(&c, seeds, speed(0), feed(0), true).iter().map(|x| x.peak_c - base_c).collect();
+            let base_c = if row.quantity == TemperatureRiseC {
+                c.thermal.baseline_c
+            } else {
+                0.0
+            };
+            let v: Vec<f64> = shared
+                .cuts(&c, seeds, speed(0), feed(0), true)
+                .iter()
+                .map(|x| x.peak_c - base_c)
+                .collect();
             let m = percentile(&v, 50.0);
             of(v, m, bones_text("median"))
         }
         TemperatureFeedChangeC | TemperatureSpeedChangeC => {
-            let (s1, f1) = if row.quantity == TemperatureFeedChangeC { (speed(0), feed(1)) } else { (speed(1), feed(0)) };
-            let a: Vec<f64> = shared.cuts(&c, seeds, speed(0), feed(0), true).iter().map(|x| x.peak_c).collect();
-            let v: Vec<f64> = shared.cuts(&c, seeds, s1, f1, true).iter().zip(&a).map(|(y, x)| y.peak_c - x).collect();
+            let (s1, f1) = if row.quantity == TemperatureFeedChangeC {
+                (speed(0), feed(1))
+            } else {
+                (speed(1), feed(0))
+            };
+            let a: Vec<f64> = shared
+                .cuts(&c, seeds, speed(0), feed(0), true)
+                .iter()
+                .map(|x| x.peak_c)
+                .collect();
+            let v: Vec<f64> = shared
+                .cuts(&c, seeds, s1, f1, true)
+                .iter()
+                .zip(&a)
+                .map(|(y, x)| y.peak_c - x)
+                .collect();
             let m = percentile(&v, 50.0);
             of(v, m, bones_text("median change"))
         }
@@ -469,30 +649,60 @@ fn evaluate_with(base: &ModelConfig, row: &Measurement, seeds: &[u64], shared: &
             one(b / s, format!("ratio of the means of {bones} bones"))
         }
         PlungeMm => {
-            let cfg = plunge_config(base, row.hand.unwrap_or(Experience::Experienced), row.drill.unwrap_or_default());
+            let cfg = plunge_config(
+                base,
+                row.hand.unwrap_or(Experience::Experienced),
+                row.drill.unwrap_or_default(),
+            );
             let mm = shared.plunges(&cfg, seeds).to_vec();
             let m = percentile(&mm, 50.0);
             of(mm, m, format!("median of {bones} hands"))
         }
-        PaperIvISpeed | PaperIvITm | PaperIvIiTmSensor | PaperIvIiTmObserver => one(paper(base, row.quantity), "one run".into()),
+        PaperIvISpeed | PaperIvITm | PaperIvIiTmSensor | PaperIvIiTmObserver => {
+            one(paper(base, row.quantity), "one run".into())
+        }
     }
 }
 
-/// The configuration of the plunge rows: the hand alone ([`hand_alone`]) of `experience` with
+/// The configuration of the plunge rows: the hand alone (`hand_alone`) of `experience` with
 /// a drill in `condition`, on the generic preset (no osteoporosis), feeling the thrust only.
-pub fn plunge_config(base: &ModelConfig, experience: Experience, condition: DrillCondition) -> ModelConfig {
+pub fn plunge_config(
+    base: &ModelConfig,
+    experience: Experience,
+    condition: DrillCondition,
+) -> ModelConfig {
     let mut c = hand_alone(*base);
     c.bone.site = Site::Generic;
     c.bone.osteoporotic_share = 0.0;
     c.finger.feels_torque = false;
     c.hand.experience = experience;
-    c.bit.wear = if condition == DrillCondition::Blunt { 1.0 } else { 0.0 };
+    c.bit.wear = if condition == DrillCondition::Blunt {
+        1.0
+    } else {
+        0.0
+    };
     c
 }
 
 /// Means over the steady part of each segment [t0 + settle, t1) of a scenario.
-fn segment_means(samples: &[CycleSample], segments: &[(f64, f64)], settle_s: f64, f: impl Fn(&CycleSample) -> f64) -> Vec<f64> {
-    segments.iter().map(|&(a, b)| mean(&samples.iter().filter(|s| s.t_s >= a + settle_s && s.t_s < b).map(&f).collect::<Vec<_>>())).collect()
+fn segment_means(
+    samples: &[CycleSample],
+    segments: &[(f64, f64)],
+    settle_s: f64,
+    f: impl Fn(&CycleSample) -> f64,
+) -> Vec<f64> {
+    segments
+        .iter()
+        .map(|&(a, b)| {
+            mean(
+                &samples
+                    .iter()
+                    .filter(|s| s.t_s >= a + settle_s && s.t_s < b)
+                    .map(&f)
+                    .collect::<Vec<_>>(),
+            )
+        })
+        .collect()
 }
 
 fn worst(xs: &[f64]) -> f64 {
@@ -502,22 +712,45 @@ fn worst(xs: &[f64]) -> f64 {
 /// The paper's §IV(i) and §IV(ii) at the default sensor noise: the worst steady hold.
 fn paper(base: &ModelConfig, q: Quantity) -> f64 {
     let c = *base;
-    let (k1, kv, period) = (c.slave.speed_ref_gain, c.haptic.k_velocity_nm_s_per_rad, c.timing.haptic_period_s);
+    let (k1, kv, period) = (
+        c.slave.speed_ref_gain,
+        c.haptic.k_velocity_nm_s_per_rad,
+        c.timing.haptic_period_s,
+    );
     // §IV(i): the trigger's constant segments (scenario::idle_trigger_rad).
     let segs = [(0.6, 1.0), (1.0, 1.4), (1.8, 2.1)];
     match q {
-        Quantity::PaperIvISpeed => worst(&segment_means(&scenario::paper_idle(&c), &segs, 0.15, |s| s.omega_s_rad_s / (k1 * s.theta_m_rad) - 1.0)),
-        Quantity::PaperIvITm => worst(&segment_means(&scenario::paper_idle(&c), &segs, 0.15, |s| s.t_m_nm - kv * s.omega_s_rad_s)),
+        Quantity::PaperIvISpeed => worst(&segment_means(
+            &scenario::paper_idle(&c),
+            &segs,
+            0.15,
+            |s| s.omega_s_rad_s / (k1 * s.theta_m_rad) - 1.0,
+        )),
+        Quantity::PaperIvITm => worst(&segment_means(
+            &scenario::paper_idle(&c),
+            &segs,
+            0.15,
+            |s| s.t_m_nm - kv * s.omega_s_rad_s,
+        )),
         _ => {
             // §IV(ii): the load's constant segments (scenario::load_torque_nm). A sample's load
             // is the one applied during its cycle, which started a period earlier.
             let mut c2 = c;
-            c2.haptic.sensing = if q == Quantity::PaperIvIiTmSensor { TorqueSensing::Sensor } else { TorqueSensing::Observer };
+            c2.haptic.sensing = if q == Quantity::PaperIvIiTmSensor {
+                TorqueSensing::Sensor
+            } else {
+                TorqueSensing::Observer
+            };
             let kt = c2.haptic.k_torque;
-            worst(&segment_means(&scenario::paper_load(&c2), &[(0.5, 1.0), (1.5, 2.0)], 0.15, |s| {
-                let t_ext = scenario::load_torque_nm(s.t_s - period);
-                (s.t_m_nm - (kt * t_ext + kv * s.omega_s_rad_s)) / t_ext
-            }))
+            worst(&segment_means(
+                &scenario::paper_load(&c2),
+                &[(0.5, 1.0), (1.5, 2.0)],
+                0.15,
+                |s| {
+                    let t_ext = scenario::load_torque_nm(s.t_s - period);
+                    (s.t_m_nm - (kt * t_ext + kv * s.omega_s_rad_s)) / t_ext
+                },
+            ))
         }
     }
 }

@@ -7,7 +7,9 @@ use serde::Serialize;
 
 use crate::config::ModelConfig;
 use crate::physics::params::{Experience, Species};
-use crate::validation::measurements::{evaluate_all, row_config, DrillCondition, Measurement, Measurements, Quantity};
+use crate::validation::measurements::{
+    evaluate_all, row_config, DrillCondition, Measurement, Measurements, Quantity,
+};
 use crate::validation::stats::Spread;
 
 /// One published figure beside the model's.
@@ -45,7 +47,14 @@ pub struct Row {
 }
 
 impl Row {
-    fn new(m: &Measurement, source: &str, model: f64, model_is: String, values: Vec<f64>, simulated: String) -> Self {
+    fn new(
+        m: &Measurement,
+        source: &str,
+        model: f64,
+        model_is: String,
+        values: Vec<f64>,
+        simulated: String,
+    ) -> Self {
         let spread = (!values.is_empty()).then(|| Spread::of(&values));
         let measured = (m.low, m.high);
         let measured_text = format!("{}–{}", fmt(m.low), fmt(m.high));
@@ -87,8 +96,28 @@ fn simulated(base: &ModelConfig, m: &Measurement, bones: u64) -> String {
         Species::Bovine => "bovine",
         Species::Porcine => "porcine",
     };
-    let stated = |xs: &[f64], unit: &str, default: &str| if xs.is_empty() { format!("{default} {unit} (not stated by the source)") } else { xs.iter().map(|x| format!("{x}")).collect::<Vec<_>>().join(" and ") + " " + unit };
-    let drill = format!("Ø{} mm, {:.0}° point{}", c.bit.diameter_m * 1e3, c.bit.point_angle_rad.to_degrees(), if c.bit.wear > 0.0 { ", blunt (`bit.wear = 1`)" } else { "" });
+    let stated = |xs: &[f64], unit: &str, default: &str| {
+        if xs.is_empty() {
+            format!("{default} {unit} (not stated by the source)")
+        } else {
+            xs.iter()
+                .map(|x| format!("{x}"))
+                .collect::<Vec<_>>()
+                .join(" and ")
+                + " "
+                + unit
+        }
+    };
+    let drill = format!(
+        "Ø{} mm, {:.0}° point{}",
+        c.bit.diameter_m * 1e3,
+        c.bit.point_angle_rad.to_degrees(),
+        if c.bit.wear > 0.0 {
+            ", blunt (`bit.wear = 1`)"
+        } else {
+            ""
+        }
+    );
     let cut = format!(
         "feed-rate mode, `bone.species = \"{species}\"`, `bone.site = \"{}\"` (perpendicular, not osteoporotic), {drill}, {} at {}{}; episode 0 of seeds 0–{}",
         c.bone.site.name(),
@@ -121,7 +150,8 @@ pub const MEASUREMENTS_TOML: &str = include_str!("../../../../docs/validation/me
 
 /// [`MEASUREMENTS_TOML`], parsed.
 pub fn committed_measurements() -> Measurements {
-    Measurements::from_toml(MEASUREMENTS_TOML).expect("the committed measurements parse (a test checks them)")
+    Measurements::from_toml(MEASUREMENTS_TOML)
+        .expect("the committed measurements parse (a test checks them)")
 }
 
 /// Every row of `measurements`, in its order, on `bones` seeded bones (or hands) per row.
@@ -133,8 +163,18 @@ pub fn published_rows(base: &ModelConfig, measurements: &Measurements, bones: u6
         .iter()
         .zip(figures)
         .map(|(m, f)| {
-            let source = measurements.sources.get(&m.source).map_or(m.source.as_str(), |s| s.citation.as_str());
-            Row::new(m, source, f.model, f.model_is, f.values, simulated(base, m, bones))
+            let source = measurements
+                .sources
+                .get(&m.source)
+                .map_or(m.source.as_str(), |s| s.citation.as_str());
+            Row::new(
+                m,
+                source,
+                f.model,
+                f.model_is,
+                f.values,
+                simulated(base, m, bones),
+            )
         })
         .collect()
 }

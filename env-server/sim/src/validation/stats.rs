@@ -48,7 +48,13 @@ pub struct Spread {
 
 impl Spread {
     pub fn of(xs: &[f64]) -> Self {
-        Self { n: xs.len(), mean: mean(xs), p2_5: percentile(xs, 2.5), p50: percentile(xs, 50.0), p97_5: percentile(xs, 97.5) }
+        Self {
+            n: xs.len(),
+            mean: mean(xs),
+            p2_5: percentile(xs, 2.5),
+            p50: percentile(xs, 50.0),
+            p97_5: percentile(xs, 97.5),
+        }
     }
 }
 
@@ -71,6 +77,9 @@ mod tests {
         assert!((hi - 0.036_994).abs() < 1e-5, "{hi}");
         // 50 of 100: centre 0.5, half-width z·√(0.0025 + z²/40000)/(1 + z²/100) = 0.0962.
         let (lo, hi) = wilson(50, 100);
-        assert!((lo - 0.4038).abs() < 1e-3 && (hi - 0.5962).abs() < 1e-3, "{lo} {hi}");
+        assert!(
+            (lo - 0.4038).abs() < 1e-3 && (hi - 0.5962).abs() < 1e-3,
+            "{lo} {hi}"
+        );
     }
 }
