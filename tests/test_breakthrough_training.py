@@ -151,7 +151,7 @@ def tiny_detector(tmp_path_factory):
 
 
 def test_shipped_detectors_run_on_this_version(server):
-    # The package's trained detectors (README: training a breakthrough detector) must still fit
+    # The package's trained detectors (docs/training.md: training a breakthrough detector) must still fit
     # this task version's observation and detect on held-out bones; a change of the
     # observation breaks them here.
     import stable_baselines3 as sb3

@@ -1,15 +1,23 @@
 """osteodrill: Gymnasium environments of orthopaedic bone drilling.
 
+```python
 import gymnasium, osteodrill
-env = gymnasium.make("osteodrill/FeedControl-v2")              # the process's server, started on first use
+
+env = gymnasium.make("osteodrill/FeedControl-v2")  # the process's server, started on first use
 envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=1024)
 
-with osteodrill.Server(threads=2) as server:                    # one server, shared
+with osteodrill.Server(threads=2) as server:  # one server, shared
     a = gymnasium.make("osteodrill/Breakthrough-v2", server=server)
 
-client = osteodrill.connect("127.0.0.1:50051")                  # a running server
+client = osteodrill.connect("127.0.0.1:50051")  # a running server
 
 result = osteodrill.evaluate(policy, task="FeedControl", seeds=range(100))  # seeded evaluation
+```
+
+The package's floors, each importing only those below it: :mod:`osteodrill.core` (errors, the
+server process, the wire client) → :mod:`osteodrill.envs` (Gymnasium, SB3) →
+:mod:`osteodrill.eval` (evaluation, detectors, datasets, validation) → :mod:`osteodrill.cluster`
+(Ray) → :mod:`osteodrill.train` (SB3, supervised, RLlib) → :mod:`osteodrill.cli`.
 """
 
 from __future__ import annotations

@@ -88,8 +88,6 @@ def test_statuses_map_to_typed_exceptions(code, details, cls):
 
 
 def test_invalid_argument_names_the_field():
-    e = errors.from_rpc_error(
-        FakeRpcError(grpc.StatusCode.INVALID_ARGUMENT, "slave.current_limit_a: -1 is out of range [0.1, 100]")
-    )
+    e = errors.from_rpc_error(FakeRpcError(grpc.StatusCode.INVALID_ARGUMENT, "slave.current_limit_a: -1 is out of range [0.1, 100]"))
     assert e.field == "slave.current_limit_a"
     assert isinstance(e, ValueError)

@@ -55,7 +55,11 @@ impl From<SimError> for ServiceError {
         match e {
             SimError::Config(c) => c.into(),
             SimError::NoEnvs => ServiceError::invalid("num_envs", "must be at least 1"),
-            SimError::Shape { field, .. } => ServiceError::invalid(field, e.to_string()),
+            SimError::Shape {
+                field,
+                expected,
+                got,
+            } => ServiceError::invalid(field, format!("expected {expected} values, got {got}")),
             SimError::NonFiniteAction { .. } | SimError::InvalidDiscreteAction { .. } => {
                 ServiceError::invalid("actions", e.to_string())
             }
@@ -148,5 +152,15 @@ mod tests {
             assert_eq!(v.field, field);
             assert!(!v.description.contains(field), "{v:?}");
         }
+    }
+
+    #[test]
+    fn a_shape_error_names_its_field_once() {
+        let e = ServiceError::from(SimError::Shape {
+            field: "actions",
+            expected: 4,
+            got: 3,
+        });
+        assert_eq!(e.to_string(), "actions: expected 4 values, got 3");
     }
 }

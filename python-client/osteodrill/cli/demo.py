@@ -68,7 +68,7 @@ def demo(args) -> int:
     if "ppo" in results:
         print(
             f"\nppo is a demo-length run ({args.timesteps} steps); `python -m osteodrill train --timesteps 12000000` "
-            "(about 8 minutes on 2 cores) reaches 0.99 success, the table in the README"
+            "(about 5 minutes on 2 cores) reaches 0.94 held-out success: the table in docs/training.md"
         )
     if bench is not None:
         print(
@@ -76,13 +76,13 @@ def demo(args) -> int:
         )
         print(bench.table())
         for name, (_, command) in SHIPPED.items():
-            print(f"{name}: shipped with the package, trained by `{command}` (README: training a breakthrough detector)")
+            print(f"{name}: shipped with the package, trained by `{command}` (docs/training.md: training a breakthrough detector)")
     print(f"\nplots: {', '.join(str(p) for p in sorted(out.glob('*.png')))}")
     return 0
 
 
 #: The learned breakthrough detectors the package ships (``osteodrill/models/``), and the
-#: README commands that trained them.
+#: commands (docs/training.md) that trained them.
 SHIPPED = {
     "shipped_ppo": ("breakthrough_ppo.zip", "python -m osteodrill train --task Breakthrough --timesteps 8000000 --num-envs 64 --seed 0"),
     "shipped_supervised": ("breakthrough_mlp.pt", "python -m osteodrill train-detector --episodes 2000 --seed 0"),

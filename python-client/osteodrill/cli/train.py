@@ -8,8 +8,8 @@ from .common import count, needing_extras
 
 
 def train_command(args, parser) -> int:
-    """``train``: the SB3 path (:mod:`osteodrill.training`) or, with ``--backend rllib``,
-    RLlib's (:mod:`osteodrill.rllib`); each backend's flags are refused with the other."""
+    """``train``: the SB3 path (:mod:`osteodrill.train.sb3`) or, with ``--backend rllib``,
+    RLlib's (:mod:`osteodrill.train.rllib`); each backend's flags are refused with the other."""
     if args.backend == "sb3":
         given = [
             flag

@@ -333,7 +333,7 @@ SHARD_RETRIES = 5
 
 
 def run(jobs: list, on_episodes=None, address: str | None = None, shard_size: int | None = None) -> list[list[dict[str, Any]]]:
-    """The records of every :class:`~osteodrill.evaluation.Job`, sharded over the cluster:
+    """The records of every :class:`~osteodrill.eval.evaluation.Job`, sharded over the cluster:
     slices of ``shard_size`` seeds (default: the job's ``num_envs``, one batch each) as Ray
     tasks spread over the nodes, each stepping a batch of the job's ``num_envs`` on its node's
     server; merged in seed order. Every record depends on its seed and the policy alone, so

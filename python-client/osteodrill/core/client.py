@@ -3,7 +3,7 @@
 Tensors arrive as raw little-endian bytes and are decoded with ``np.frombuffer``; there is
 no per-element Python work. Every call has a deadline, a step's scaled to its batch (a
 streamed step's too); a dead or stopped server raises
-:class:`~osteodrill.errors.ServerUnavailableError` within it rather than hanging.
+:class:`~osteodrill.core.errors.ServerUnavailableError` within it rather than hanging.
 
 A shared server: ``Client("lab-host:50051", token="...", tls="ca.pem")`` (or the
 ``OSTEODRILL_TOKEN`` environment variable) sends ``authorization: Bearer <token>`` with every

@@ -70,7 +70,7 @@ def _stop(proc: subprocess.Popen, timeout_s: float, owner_pid: int, socket_dir: 
 
 
 #: What an embedded :class:`Server` serves on when not told: TCP loopback, the faster of the
-#: two as measured on a 2-core machine shared with other jobs (README, "Latency and
+#: two as measured on a 2-core machine shared with other jobs (docs/server/latency.md, "Latency and
 #: transports"): a one-env ``Env.step`` p50 was 3-12 % lower than over a Unix-domain socket
 #: in 5 runs of 6, bare round trips equal within noise, throughput at 64 and 1024 envs within
 #: ±13 % either way. (Over the socket a request or response arrives in more pieces, each

@@ -307,7 +307,9 @@ class OsteodrillEnv(gymnasium.Env):
 class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
     """``num_envs`` osteodrill environments in one server session: one RPC per batch step.
 
-    Args are those of :class:`OsteodrillEnv` plus:
+    The other arguments are those of :class:`OsteodrillEnv`.
+
+    Args:
         num_envs: batch size.
         autoreset_mode: a ``gymnasium.vector.AutoresetMode`` (default NEXT_STEP). In SAME_STEP
             mode the infos of a step where an episode ended carry ``final_obs`` (an object

@@ -160,7 +160,7 @@ def build(
     progress: bool = False,
 ) -> Dataset:
     """Samples from ``episodes`` bones split evenly over the site presets (and their
-    osteoporotic variants), as :func:`osteodrill.detectors.benchmark` splits them: episode 0 of
+    osteoporotic variants), as :func:`osteodrill.eval.detectors.benchmark` splits them: episode 0 of
     seeds ``seed … seed + episodes/variants − 1`` per variant. ``config``: further tables."""
     vs = variants(sites, osteoporotic)
     per = max(1, episodes // len(vs))

@@ -11,7 +11,7 @@ A detector is one of:
   length-N array of bools; with an optional ``reset(mask)`` for per-env state. A callable
   with ``takes_observation = True`` gets the whole Breakthrough-v2 observation (N, 71)
   instead: the window over the full scales and the remembered features (see
-  :func:`osteodrill.datasets.feature_names`);
+  :func:`osteodrill.eval.datasets.feature_names`);
 - a policy on the ``Breakthrough`` task (an SB3 model: action 1 is the alarm).
 
 An alarm stops the drill after ``stop_latency_s`` (0.01 s: a robotic stop; 0.2 s: a surgeon

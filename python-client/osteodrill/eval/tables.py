@@ -64,7 +64,7 @@ def detector_benchmarks(
     """Every built-in detector, ``none`` and the ``learned`` ones (name → SB3 model or
     detector callable) on ``episodes`` held-out bones (the benchmark's 5 sites × normal and
     osteoporotic, seeds from :data:`HELD_OUT_SEED`, never used in training): one
-    :class:`~osteodrill.detectors.DetectorBenchmark` per stop latency."""
+    :class:`~osteodrill.eval.detectors.DetectorBenchmark` per stop latency."""
     # ``benchmark`` names a detector by its ``.name``.
     for name, d in learned.items():
         d.name = name

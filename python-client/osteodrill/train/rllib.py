@@ -13,7 +13,7 @@ is started on 127.0.0.1 (or ``$RAY_ADDRESS`` is joined); ``--ray ADDRESS`` joins
 Writes, under ``--out`` (default ``out/train-rllib``): the RLlib checkpoint (``checkpoint/``),
 the learning curve (``learning_curve.csv``, ``learning_curve.png``) and, with
 ``--eval-episodes``, the held-out evaluation table of ``train`` (``evaluation.json``: the same
-sites, policies and columns, :func:`osteodrill.training.evaluation_table`) and the sampling
+sites, policies and columns, :func:`osteodrill.train.sb3.evaluation_table`) and the sampling
 throughput: RLlib's env steps per second of sampling during training beside a bare loop
 over one vector env of as many envs (:func:`sampling_throughput`).
 
@@ -21,7 +21,7 @@ Observations are scaled affinely from their spec bounds to [−1, 1] by an env-t
 connector (:class:`ScaleObservations`), which writes the scaled observations into the
 episodes, so that the learner trains on what the module acted on. It is fixed: the saved
 policy needs no running statistics. :class:`RLlibPolicy` is the trained module as an SB3-like
-``predict`` over scaled observations, so that :class:`osteodrill.training.ScaledPolicy`
+``predict`` over scaled observations, so that :class:`osteodrill.train.sb3.ScaledPolicy`
 (which scales) serves it as it serves an SB3 model.
 
 For tests only, ``$OSTEODRILL_RLLIB_OVERRIDES`` (a JSON object) shrinks a run: ``env_config``
@@ -212,7 +212,7 @@ def ppo_config(num_env_runners: int = 2, num_envs_per_runner: int = 32, seed: in
 class RLlibPolicy:
     """A trained RLlib PPO module as an SB3-like model: ``predict(obs, deterministic=True)``
     takes a batch of *scaled* observations (what the module saw in training; wrap it in
-    :class:`osteodrill.training.ScaledPolicy` to act on raw ones) and returns the mean of the
+    :class:`osteodrill.train.sb3.ScaledPolicy` to act on raw ones) and returns the mean of the
     Gaussian mapped to the action space as RLlib's env runner maps it (clipped to [−1, 1],
     then to [low, high]), and None. Picklable: it carries the module's spec and weights."""
 
@@ -257,7 +257,7 @@ def _module_spec(module):
 
 def load_policy(checkpoint):
     """The policy of a checkpoint that :func:`train` saved (``out/train-rllib/checkpoint``), as
-    a policy over raw observations (a :class:`osteodrill.training.ScaledPolicy`)."""
+    a policy over raw observations (a :class:`osteodrill.train.sb3.ScaledPolicy`)."""
     from .sb3 import ScaledPolicy, observation_space
 
     module = RLModule.from_checkpoint(pathlib.Path(checkpoint).absolute() / "learner_group" / "learner" / "rl_module" / "default_policy")

@@ -1,6 +1,6 @@
 """A supervised breakthrough detector: a small torch classifier over the Breakthrough-v2
 observation (the 1 kHz window and the remembered features), trained on labelled windows
-from :mod:`osteodrill.datasets`, the way detector papers train.
+from :mod:`osteodrill.eval.datasets`, the way detector papers train.
 
     python -m osteodrill train-detector --episodes 2000 --seed 0
 
@@ -8,7 +8,7 @@ builds the dataset on training seeds, fits an MLP that says whether the apex is 
 far-cortex exit, picks its alarm threshold on held-out training bones, saves
 ``detector.pt`` under ``--out`` (default ``out/train-detector``) and benchmarks it beside
 every built-in detector on held-out bones. The saved detector is a callable that
-:func:`osteodrill.detectors.benchmark` takes:
+:func:`osteodrill.eval.detectors.benchmark` takes:
 
     from osteodrill import supervised
     detector = supervised.load("out/train-detector/detector.pt")
