@@ -132,7 +132,7 @@ pub enum Seeds<'a> {
     PerEnv(&'a [u64]),
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 enum Status {
     Fresh,
     Running,
@@ -154,6 +154,24 @@ impl<E: Env> Slot<E> {
         self.status = Status::Running;
         self.env.reset(episode_rng(self.seed, k), obs)
     }
+}
+
+/// One env's whole state as a snapshot carries it: the env (physics, bone, generators, task
+/// memory), its seed, episode counter and autoreset phase, and its outputs of the last step.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct EnvState<E> {
+    env: E,
+    seed: u64,
+    next_episode: u64,
+    status: Status,
+    obs: Vec<f32>,
+    final_obs: Vec<f32>,
+    reward: f32,
+    terminated: bool,
+    truncated: bool,
+    final_mask: bool,
+    info: StepInfo,
+    episode: u64,
 }
 
 /// Borrowed views of a batch's output buffers, env-major.
@@ -216,7 +234,7 @@ impl<T: Task> Batch<T> {
             .map(|i| Slot {
                 env: task.make_env(),
                 seed: seed.wrapping_add(i as u64),
-                next_episode: 0,
+                next_episode: s.next_episode,
                 status: Status::Fresh,
             })
             .collect();
@@ -405,6 +423,113 @@ impl<T: Task> Batch<T> {
         }
     }
 
+    /// The complete state of the envs at the indices `envs` (each once), as bytes that
+    /// [`Batch::restore`] loads into a batch of the same task and configuration: restored, an
+    /// env continues bit for bit as it would have (physics, bone, both generators, the task's
+    /// memory, seed, episode counter, autoreset phase, and its last outputs). The bytes are
+    /// postcard's encoding of the state, exact for every float; they carry no version or
+    /// checksum of their own (the server wraps them in an envelope that does).
+    pub fn snapshot(&self, envs: &[usize]) -> Result<Vec<u8>, SimError>
+    where
+        T::Env: serde::Serialize + Clone,
+    {
+        self.check_indices(envs)?;
+        let (o, n) = (self.obs_len, envs.len());
+        let states: Vec<EnvState<T::Env>> = envs
+            .iter()
+            .map(|&i| {
+                let slot = &self.slots[i];
+                EnvState {
+                    env: slot.env.clone(),
+                    seed: slot.seed,
+                    next_episode: slot.next_episode,
+                    status: slot.status,
+                    obs: self.obs[i * o..(i + 1) * o].to_vec(),
+                    final_obs: self.final_obs[i * o..(i + 1) * o].to_vec(),
+                    reward: self.reward[i],
+                    terminated: self.terminated[i],
+                    truncated: self.truncated[i],
+                    final_mask: self.final_mask[i],
+                    info: self.info[i],
+                    episode: self.episode[i],
+                }
+            })
+            .collect();
+        debug_assert_eq!(states.len(), n);
+        postcard::to_allocvec(&states)
+            .map_err(|e| SimError::State(format!("could not encode: {e}")))
+    }
+
+    /// Loads `state` (from [`Batch::snapshot`] of as many envs) into the envs at the indices
+    /// `envs`, in order. The whole state is decoded and checked first (count, lengths, nothing
+    /// left over): on an error no env has changed.
+    pub fn restore(&mut self, envs: &[usize], state: &[u8]) -> Result<(), SimError>
+    where
+        T::Env: serde::de::DeserializeOwned,
+    {
+        self.check_indices(envs)?;
+        let (states, rest): (Vec<EnvState<T::Env>>, &[u8]) = postcard::take_from_bytes(state)
+            .map_err(|e| SimError::State(format!("not a state of this task: {e}")))?;
+        if !rest.is_empty() {
+            return Err(SimError::State(format!(
+                "{} bytes left over after the envs' state",
+                rest.len()
+            )));
+        }
+        if states.len() != envs.len() {
+            return Err(SimError::State(format!(
+                "holds {} envs, {} were named to load it into",
+                states.len(),
+                envs.len()
+            )));
+        }
+        let o = self.obs_len;
+        if let Some(bad) = states
+            .iter()
+            .find(|s| s.obs.len() != o || s.final_obs.len() != o)
+        {
+            return Err(SimError::State(format!(
+                "observations of {} values, this task's have {o}",
+                bad.obs.len()
+            )));
+        }
+        for (&i, s) in envs.iter().zip(states) {
+            self.slots[i] = Slot {
+                env: s.env,
+                seed: s.seed,
+                next_episode: s.next_episode,
+                status: s.status,
+            };
+            self.obs[i * o..(i + 1) * o].copy_from_slice(&s.obs);
+            self.final_obs[i * o..(i + 1) * o].copy_from_slice(&s.final_obs);
+            self.reward[i] = s.reward;
+            self.terminated[i] = s.terminated;
+            self.truncated[i] = s.truncated;
+            self.final_mask[i] = s.final_mask;
+            self.info[i] = s.info;
+            self.episode[i] = s.episode;
+        }
+        Ok(())
+    }
+
+    /// Env indices in range, each once.
+    fn check_indices(&self, envs: &[usize]) -> Result<(), SimError> {
+        let n = self.slots.len();
+        let mut seen = vec![false; n];
+        for &i in envs {
+            if i >= n {
+                return Err(SimError::EnvIndex {
+                    index: i,
+                    num_envs: n,
+                });
+            }
+            if std::mem::replace(&mut seen[i], true) {
+                return Err(SimError::State(format!("env {i} is named twice")));
+            }
+        }
+        Ok(())
+    }
+
     /// Checks a step's actions (count, finiteness, discrete values) and that every env can
     /// be stepped, before anything is changed.
     pub fn validate_step(&self, actions: &[f32]) -> Result<(), SimError> {
@@ -543,9 +668,16 @@ pub trait AnyBatch: Send {
     fn step_range(&mut self, actions: &[f32], envs: std::ops::Range<usize>);
     fn step_range_serial(&mut self, actions: &[f32], envs: std::ops::Range<usize>);
     fn view(&self) -> BatchView<'_>;
+    /// [`Batch::snapshot`].
+    fn snapshot(&self, envs: &[usize]) -> Result<Vec<u8>, SimError>;
+    /// [`Batch::restore`].
+    fn restore(&mut self, envs: &[usize], state: &[u8]) -> Result<(), SimError>;
 }
 
-impl<T: Task> AnyBatch for Batch<T> {
+impl<T: Task> AnyBatch for Batch<T>
+where
+    T::Env: serde::Serialize + serde::de::DeserializeOwned + Clone,
+{
     fn spec(&self) -> &EnvSpec {
         Batch::spec(self)
     }
@@ -572,5 +704,11 @@ impl<T: Task> AnyBatch for Batch<T> {
     }
     fn view(&self) -> BatchView<'_> {
         Batch::view(self)
+    }
+    fn snapshot(&self, envs: &[usize]) -> Result<Vec<u8>, SimError> {
+        Batch::snapshot(self, envs)
+    }
+    fn restore(&mut self, envs: &[usize], state: &[u8]) -> Result<(), SimError> {
+        Batch::restore(self, envs, state)
     }
 }

@@ -56,6 +56,11 @@ pub enum SimError {
     Config(#[from] ConfigError),
     #[error("num_envs must be at least 1")]
     NoEnvs,
+    #[error("env_ids: {index} is out of range for {num_envs} envs")]
+    EnvIndex { index: usize, num_envs: usize },
+    /// A snapshot's state that cannot be loaded (the reason, without the field: `state`).
+    #[error("state: {0}")]
+    State(String),
     #[error("{field}: expected {expected} values, got {got}")]
     Shape {
         field: &'static str,

@@ -25,7 +25,7 @@ use std::f64::consts::PI;
 use crate::physics::params::{BoneParams, DrillBitParams, MaterialParams, Site};
 
 /// The layer under the drill apex (ground truth).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, serde::Deserialize)]
 #[repr(u8)]
 pub enum Layer {
     /// Before the first material.
@@ -59,7 +59,7 @@ impl Layer {
 }
 
 /// Cutting constants of one layer, Pa and J/m³, and their texture amplitude.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
 pub struct LayerMaterial {
     pub ks_pa: f64,
     pub kp_j_per_m3: f64,
@@ -67,7 +67,7 @@ pub struct LayerMaterial {
 }
 
 /// What was drawn for one bone: the numbers a user reports with an episode.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
 pub struct BoneSummary {
     /// Thickness along the drill axis of soft tissue, near cortex, medulla, far cortex,
     /// and the gap to the critical structure, m.
@@ -84,7 +84,7 @@ pub struct BoneSummary {
 }
 
 /// Per-cell constants and the running integrals at the cell's start.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 struct Cell {
     /// ∫₀^{z_j} K_s dz, N/m.
     s: f64,
@@ -106,7 +106,7 @@ const TEXTURE_FLOOR: f64 = 0.05;
 const PROFILE_MARGIN_M: f64 = 5e-3;
 
 /// One bone along the drill path. Built anew (its buffers reused) at every episode.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Bone {
     cell_m: f64,
     inv_cell: f64,

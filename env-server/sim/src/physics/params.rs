@@ -1249,7 +1249,7 @@ impl BoneParams {
 /// The physics tables of the model, one per subsystem: everything the rig, the bone and the
 /// tasks' drilling core read. `ModelConfig` (in `config`, above this layer) holds these twelve
 /// tables and the tasks' tables; its `physics()` copies them out.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct PhysicsParams {
     pub timing: TimingParams,
     pub slave: SlaveMotorParams,

@@ -28,7 +28,7 @@ pub const OMEGA_FLOOR_RAD_S: f64 = 1e-3;
 pub const CEM43_FLOOR_C: f64 = 39.0;
 
 /// What drives the rig during one haptic cycle.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct RigInput {
     /// Position mode: the imposed trigger angle θm, rad. Torque mode: the finger torque τ_h, N·m.
     pub trigger: f64,
@@ -39,7 +39,7 @@ pub struct RigInput {
 }
 
 /// Everything known at the end of one haptic cycle: truth and sensor readings. SI units.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, serde::Deserialize)]
 pub struct CycleSample {
     /// Simulated time at the end of the cycle, s.
     pub t_s: f64,
@@ -87,7 +87,7 @@ pub struct CycleSample {
 }
 
 /// The rig's constants, derived once from the [`PhysicsParams`] (so the hot loop does no lookups).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct Consts {
     substeps: usize,
     dt: f64,
@@ -134,7 +134,7 @@ struct Consts {
 }
 
 /// The drill rig's state. One per environment.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Rig {
     c: Consts,
     start_depth_m: f64,

@@ -450,7 +450,7 @@ impl Task for Breakthrough {
 }
 
 /// The hand of one episode, drawn from `hand.*`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, serde::Deserialize)]
 pub struct DrawnHand {
     pub force_n: f64,
     pub force_rise_s: f64,
@@ -464,7 +464,7 @@ pub struct DrawnHand {
 }
 
 /// What the detector knows besides the window (the second observation table).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct Memory {
     felt: Felt,
     scales: [f64; SIGNALS],
@@ -614,7 +614,7 @@ impl Memory {
 }
 
 /// One `Breakthrough` environment.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct BreakthroughEnv {
     core: Drilling,
     params: BreakthroughParams,
@@ -647,7 +647,7 @@ pub struct BreakthroughEnv {
 }
 
 /// What one step of a [`BreakthroughEnv`] carries from cycle to cycle.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 struct StepState {
     /// Depths of the far cortex's start and exit, and where the finger's reference starts, m.
     far_start: f64,

@@ -285,7 +285,7 @@ impl DetectorParams {
 /// position over `rate_window_s`. The first cortex starts at contact (thrust above
 /// `enter_n`); it is left when H falls below `leave_fraction` of its peak there; the second
 /// cortex is entered when H climbs back above `enter_fraction` of that peak.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct CortexCounter {
     enter_n: f64,
     enter_fraction: f64,
@@ -352,7 +352,7 @@ impl CortexCounter {
 }
 
 /// First-order low-pass with time constant τ sampled at T: y ← y + a(x − y), a = 1 − e^{−T/τ}.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 pub(crate) struct LowPass {
     a: f64,
     y: f64,
@@ -382,7 +382,7 @@ impl LowPass {
 }
 
 /// A running detector.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Detector {
     p: DetectorParams,
     period: f64,

@@ -416,7 +416,7 @@ impl Task for FeedControl {
 }
 
 /// One `FeedControl` environment.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct FeedControlEnv {
     core: Drilling,
     params: FeedControlParams,
@@ -438,7 +438,7 @@ pub struct FeedControlEnv {
 
 /// Sums over the cycles of one step, of what the observation averages (SI units; `excess` is
 /// the thrust's excess over the safe thrust, relative, times seconds).
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 struct StepSums {
     v: f64,
     w: f64,

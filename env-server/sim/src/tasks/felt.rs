@@ -70,9 +70,10 @@ pub(crate) enum LayerEvent {
 }
 
 /// The driller's memory.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub(crate) struct Felt {
     /// Resistance read at each depth cell, N/m (0 where none was read).
+    #[serde(with = "boxed_profile")]
     profile: Box<[f64; PROFILE_CELLS]>,
     /// Largest mean thrust so far, N.
     pub peak_thrust_n: f64,
@@ -183,5 +184,26 @@ impl Felt {
     /// The resistance fraction felt `behind_m` behind the apex at `depth_m` (0 for air).
     pub fn behind(&self, depth_m: f64, behind_m: f64) -> f64 {
         Self::cell(depth_m - behind_m).map_or(0.0, |i| self.fraction(self.profile[i]))
+    }
+}
+
+/// serde for the boxed profile (serde's arrays stop at 32 elements): a sequence of
+/// [`PROFILE_CELLS`] values, refused at any other length.
+mod boxed_profile {
+    use super::PROFILE_CELLS;
+    use serde::{de::Error, Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(p: &[f64; PROFILE_CELLS], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(p.iter())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<Box<[f64; PROFILE_CELLS]>, D::Error> {
+        let v = Vec::<f64>::deserialize(d)?;
+        let n = v.len();
+        v.into_boxed_slice()
+            .try_into()
+            .map_err(|_| D::Error::invalid_length(n, &"the felt profile's 400 cells"))
     }
 }

@@ -6,7 +6,7 @@ use crate::physics::params::FingerParams;
 use crate::tasks::detector::LowPass;
 
 /// The finger's state over one episode.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub(crate) struct Finger {
     jnd: f64,
     floor_nm: f64,

@@ -129,7 +129,7 @@ pub struct EnvSpec {
 }
 
 /// Ground truth reported with every step (never part of the observation).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, serde::Deserialize)]
 pub struct StepInfo {
     /// Layer under the apex ([`Layer`] as u8).
     pub layer: u8,
@@ -244,7 +244,7 @@ pub trait Task: Send + Sync + 'static {
 
 /// The drilling core both tasks share: the rig, the bone, the episode's stream and the
 /// bookkeeping of ground truth.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Drilling {
     pub physics: PhysicsParams,
     pub rig: Rig,
