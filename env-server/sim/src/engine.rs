@@ -234,7 +234,7 @@ impl<T: Task> Batch<T> {
             .map(|i| Slot {
                 env: task.make_env(),
                 seed: seed.wrapping_add(i as u64),
-                next_episode: s.next_episode,
+                next_episode: 0,
                 status: Status::Fresh,
             })
             .collect();

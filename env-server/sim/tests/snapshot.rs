@@ -239,3 +239,18 @@ fn bad_state_is_refused_and_changes_nothing() {
         );
     }
 }
+
+#[test]
+fn a_snapshot_carries_the_bone_as_its_stream_not_its_profile() {
+    // A bone profile is ~28 KB (Bone::profile_bytes); regenerated from the episode's stream
+    // on restore, an env's state is the felt profiles (3.2 KB each) and a few hundred bytes.
+    for task in ["FeedControl", "Breakthrough"] {
+        let mut b = batch(task, AutoresetMode::NextStep);
+        for t in 0..40 {
+            drive(b.as_mut(), task, t);
+        }
+        let per_env = b.snapshot(&(0..ENVS).collect::<Vec<_>>()).unwrap().len() / ENVS;
+        eprintln!("{task}: {per_env} bytes per env");
+        assert!(per_env < 8 * 1024, "{task}: {per_env} bytes per env");
+    }
+}

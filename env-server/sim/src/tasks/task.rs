@@ -244,11 +244,19 @@ pub trait Task: Send + Sync + 'static {
 
 /// The drilling core both tasks share: the rig, the bone, the episode's stream and the
 /// bookkeeping of ground truth.
+///
+/// In a snapshot (serde) the bone is not written: it is a function of the episode's stream
+/// at its start (`bone_rng`), so restoring regenerates it, bit for bit, from a few hundred
+/// bytes instead of its profile's ~28 KB.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[serde(from = "DrillingState")]
 pub struct Drilling {
     pub physics: PhysicsParams,
     pub rig: Rig,
+    #[serde(skip_serializing)]
     pub bone: Bone,
+    /// The episode's stream as it was before the bone was drawn from it.
+    pub bone_rng: EpisodeRng,
     /// The episode's stream: bone, hand and any other per-episode draw.
     pub rng: EpisodeRng,
     /// Sensor noise, seeded from `rng` at reset. PCG rather than ChaCha because it runs five
@@ -257,6 +265,35 @@ pub struct Drilling {
     pub steps: u32,
     /// Time of breakthrough onset, s (+inf before it).
     pub onset_time_s: f64,
+}
+
+/// [`Drilling`] as a snapshot holds it: every field but the bone, in the same order.
+#[derive(serde::Deserialize)]
+struct DrillingState {
+    physics: PhysicsParams,
+    rig: Rig,
+    bone_rng: EpisodeRng,
+    rng: EpisodeRng,
+    noise: NoiseRng,
+    steps: u32,
+    onset_time_s: f64,
+}
+
+impl From<DrillingState> for Drilling {
+    fn from(s: DrillingState) -> Self {
+        let mut bone = Bone::new(&s.physics.bit);
+        bone.generate(&s.physics.bone, &s.physics.bit, &mut s.bone_rng.clone());
+        Self {
+            physics: s.physics,
+            rig: s.rig,
+            bone,
+            bone_rng: s.bone_rng,
+            rng: s.rng,
+            noise: s.noise,
+            steps: s.steps,
+            onset_time_s: s.onset_time_s,
+        }
+    }
 }
 
 /// The generator of sensor noise within an episode.
@@ -268,6 +305,7 @@ impl Drilling {
             physics: *physics,
             rig: Rig::new(physics),
             bone: Bone::new(&physics.bit),
+            bone_rng: episode_rng(0, 0),
             rng: episode_rng(0, 0),
             noise: NoiseRng::new(0),
             steps: 0,
@@ -278,6 +316,7 @@ impl Drilling {
     /// New bone from the stream, rig at rest.
     pub fn reset(&mut self, rng: EpisodeRng) {
         self.rng = rng;
+        self.bone_rng = self.rng.clone();
         self.bone
             .generate(&self.physics.bone, &self.physics.bit, &mut self.rng);
         self.noise = NoiseRng::new(self.rng.random());
