@@ -64,6 +64,11 @@ impl From<SimError> for ServiceError {
                 ServiceError::invalid("actions", e.to_string())
             }
             SimError::UnknownTask(_) => ServiceError::invalid("task", e.to_string()),
+            SimError::EnvIndex { index, num_envs } => ServiceError::invalid(
+                "env_ids",
+                format!("{index} is out of range for {num_envs} envs"),
+            ),
+            SimError::State(reason) => ServiceError::invalid("state", reason),
             SimError::NotReset { .. } | SimError::EpisodeEnded { .. } => {
                 ServiceError::FailedPrecondition(e.to_string())
             }

@@ -209,6 +209,11 @@ struct ServeArgs {
     /// server with it.
     #[arg(long)]
     stop_on_stdin_eof: bool,
+    /// Seal and check snapshots (Snapshot/Restore) with the key of this file (at least 16
+    /// bytes; keep it 0600): servers given the same file load each other's snapshots.
+    /// Default: a key drawn at start, so that only this process's snapshots load.
+    #[arg(long)]
+    snapshot_key_file: Option<std::path::PathBuf>,
 }
 
 /// `value` if it lies in [lo, hi], or an error naming the flag and the range.
@@ -376,6 +381,12 @@ fn serve(args: ServeArgs) -> Result<()> {
         "refusing to serve {} without --auth-token-file: any client that reaches a non-loopback address could use or close any session. Give a token file (and --tls-cert/--tls-key), or --insecure if the network is yours alone",
         args.addr
     );
+    if let Some(path) = &args.snapshot_key_file {
+        let bytes = std::fs::read(path)
+            .with_context(|| format!("reading --snapshot-key-file {}", path.display()))?;
+        config.snapshot_key = osteodrill_server::snapshot::SnapshotKey::from_bytes(&bytes)
+            .map_err(|e| anyhow::anyhow!("--snapshot-key-file {}: {e}", path.display()))?;
+    }
     config.reflection = !args.no_reflection;
     // Two tokio workers are plenty: handlers only validate and wait; the simulation runs on
     // its own rayon pool.

@@ -44,6 +44,9 @@ pub struct ServeConfig {
     /// Steps of at most this many inner steps run inline on a tokio worker
     /// ([`crate::service::INLINE_STEP_WORK`], the default; at most `CHUNK_WORK`).
     pub inline_step_work: u64,
+    /// What snapshots are sealed with: a key file's, or one drawn at start (then only this
+    /// process's snapshots load into it).
+    pub snapshot_key: crate::snapshot::SnapshotKey,
 }
 
 impl Default for ServeConfig {
@@ -59,6 +62,7 @@ impl Default for ServeConfig {
             reflection: true,
             shutdown_grace: Duration::from_secs(5),
             inline_step_work: crate::service::INLINE_STEP_WORK,
+            snapshot_key: crate::snapshot::SnapshotKey::random(),
         }
     }
 }
@@ -197,7 +201,13 @@ pub async fn serve(
     let sessions = Arc::new(Sessions::new(config.limits));
     let (down_tx, down_rx) = watch::channel(false);
     let down_rx_conns = down_rx.clone();
-    let service = OsteodrillService::new(sessions.clone(), pool, down_rx, config.inline_step_work);
+    let service = OsteodrillService::new(
+        sessions.clone(),
+        pool,
+        down_rx,
+        config.inline_step_work,
+        config.snapshot_key.clone(),
+    );
 
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter

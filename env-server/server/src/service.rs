@@ -16,6 +16,7 @@ use crate::convert;
 use crate::error::{short_id, ServiceError};
 use crate::proto::{self, osteodrill_server::Osteodrill};
 use crate::sessions::{Owner, Session, SessionBatch, Sessions};
+use crate::snapshot::{self, SnapshotKey};
 
 /// Inner steps of work per chunk of a Step (~1 ms on one core). A batch is stepped chunk by
 /// chunk within one job on the pool; between chunks the job checks whether the step should
@@ -214,6 +215,8 @@ pub struct OsteodrillService {
     queued: Arc<std::sync::atomic::AtomicUsize>,
     /// Steps of at most this much work run inline ([`INLINE_STEP_WORK`]).
     inline_step_work: u64,
+    /// What snapshots are sealed and checked with ([`crate::snapshot`]).
+    snapshot_key: Arc<SnapshotKey>,
 }
 
 type Reply<T> = Result<Response<T>, Status>;
@@ -240,6 +243,92 @@ fn autoreset_mode(raw: i32) -> Result<AutoresetMode, ServiceError> {
     }
 }
 
+fn check_protocol(v: u32) -> Result<(), ServiceError> {
+    match v {
+        0 => Err(ServiceError::invalid("protocol_version", format!("required; this server speaks {}", proto::PROTOCOL_VERSION))),
+        v if v < proto::PROTOCOL_VERSION => Err(ServiceError::FailedPrecondition(format!(
+            "the client speaks protocol {v} and this server speaks {}: upgrade the client (the osteodrill Python package)",
+            proto::PROTOCOL_VERSION
+        ))),
+        v if v > proto::PROTOCOL_VERSION => Err(ServiceError::FailedPrecondition(format!(
+            "the client speaks protocol {v} and this server speaks {}: upgrade osteodrill-server",
+            proto::PROTOCOL_VERSION
+        ))),
+        _ => Ok(()),
+    }
+}
+
+fn mode_name(mode: AutoresetMode) -> &'static str {
+    match mode {
+        AutoresetMode::NextStep => "next_step",
+        AutoresetMode::SameStep => "same_step",
+        AutoresetMode::Disabled => "disabled",
+    }
+}
+
+fn mode_from_name(name: &str) -> Result<AutoresetMode, ServiceError> {
+    [
+        AutoresetMode::NextStep,
+        AutoresetMode::SameStep,
+        AutoresetMode::Disabled,
+    ]
+    .into_iter()
+    .find(|m| mode_name(*m) == name)
+    .ok_or_else(|| ServiceError::invalid("state", "an unknown autoreset mode"))
+}
+
+/// A snapshot's task version against the session's (the server runs one version per task).
+fn check_task_version(
+    spec: &osteodrill_sim::EnvSpec,
+    header: &snapshot::Header,
+) -> Result<(), ServiceError> {
+    if spec.version != header.task_version {
+        return Err(ServiceError::invalid(
+            "state",
+            format!(
+                "a snapshot of {}-v{}; this server runs {}-v{}",
+                spec.task, header.task_version, spec.task, spec.version
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Env indices as a request names them (empty: all, in order), each in range: the batch
+/// checks that none is named twice.
+fn env_ids(ids: &[u32], num_envs: usize) -> Result<Vec<usize>, ServiceError> {
+    if ids.is_empty() {
+        return Ok((0..num_envs).collect());
+    }
+    if ids.len() > num_envs {
+        return Err(ServiceError::invalid(
+            "env_ids",
+            format!("{} ids for {num_envs} envs", ids.len()),
+        ));
+    }
+    ids.iter()
+        .map(|&i| {
+            let i = i as usize;
+            if i < num_envs {
+                Ok(i)
+            } else {
+                Err(ServiceError::invalid(
+                    "env_ids",
+                    format!("{i} is out of range for {num_envs} envs"),
+                ))
+            }
+        })
+        .collect()
+}
+
+fn req_len(ids: &[u32], num_envs: usize) -> u32 {
+    if ids.is_empty() {
+        num_envs as u32
+    } else {
+        ids.len() as u32
+    }
+}
+
 impl OsteodrillService {
     /// The service; steps of at most `inline_step_work` inner steps run on the tokio worker
     /// (clamped to [`CHUNK_WORK`]: an inline step is never stopped partway).
@@ -248,6 +337,7 @@ impl OsteodrillService {
         pool: Arc<rayon::ThreadPool>,
         shutdown: watch::Receiver<bool>,
         inline_step_work: u64,
+        snapshot_key: SnapshotKey,
     ) -> Self {
         Self {
             sessions,
@@ -255,6 +345,7 @@ impl OsteodrillService {
             shutdown,
             queued: Arc::default(),
             inline_step_work: inline_step_work.min(CHUNK_WORK),
+            snapshot_key: Arc::new(snapshot_key),
         }
     }
 
@@ -281,56 +372,211 @@ impl OsteodrillService {
         owner: Owner,
     ) -> Result<proto::CreateSessionResponse, ServiceError> {
         // The request's size was checked on its encoded bytes before decoding (wire_status).
-        match req.protocol_version {
-            0 => return Err(ServiceError::invalid("protocol_version", format!("required; this server speaks {}", proto::PROTOCOL_VERSION))),
-            v if v < proto::PROTOCOL_VERSION => {
-                return Err(ServiceError::FailedPrecondition(format!(
-                    "the client speaks protocol {v} and this server speaks {}: upgrade the client (the osteodrill Python package)",
-                    proto::PROTOCOL_VERSION
-                )))
-            }
-            v if v > proto::PROTOCOL_VERSION => {
-                return Err(ServiceError::FailedPrecondition(format!(
-                    "the client speaks protocol {v} and this server speaks {}: upgrade osteodrill-server",
-                    proto::PROTOCOL_VERSION
-                )))
-            }
-            _ => {}
-        }
-        let num_envs = req.num_envs as usize;
-        self.sessions.check_num_envs(num_envs)?;
+        check_protocol(req.protocol_version)?;
         let mode = autoreset_mode(req.autoreset_mode)?;
         let config = parse_config(&req.config_toml)?;
+        let (session, response_bytes) = self
+            .build_session(
+                &req.task,
+                config,
+                req.num_envs as usize,
+                req.seed,
+                mode,
+                owner,
+                None,
+            )
+            .await?;
+        tracing::info!(session = %short_id(&session.id), task = session.spec.task, num_envs = session.num_envs, seed = req.seed, ?mode, memory_mb = session.cost.bytes >> 20, "session created");
+        Ok(proto::CreateSessionResponse {
+            session_id: session.id.clone(),
+            spec: Some(convert::spec(&session.spec)),
+            protocol_version: proto::PROTOCOL_VERSION,
+            effective_config_toml: session.config_toml.clone(),
+            estimated_memory_bytes: session.cost.bytes as u64,
+            step_response_bytes: response_bytes as u64,
+        })
+    }
+
+    /// A new session of `task`: admitted under the limits from its configuration's cost
+    /// before anything is built, built on the pool, loaded with `state` (a snapshot's payload
+    /// of `num_envs` envs) if given, and only then inserted: a refusal leaves no session.
+    #[allow(clippy::too_many_arguments)]
+    async fn build_session(
+        &self,
+        task: &str,
+        config: ModelConfig,
+        num_envs: usize,
+        seed: u64,
+        mode: AutoresetMode,
+        owner: Owner,
+        state: Option<Vec<u8>>,
+    ) -> Result<(Arc<Session>, usize), ServiceError> {
+        self.sessions.check_num_envs(num_envs)?;
         let effective = toml::to_string(&config)
             .map_err(|e| ServiceError::Internal(format!("serialising the configuration: {e}")))?;
-        let (task, seed) = (req.task, req.seed);
         // Memory and work are bounded from the configuration before anything is built.
-        let cost = osteodrill_sim::batch_cost(&task, &config, num_envs)?;
+        let cost = osteodrill_sim::batch_cost(task, &config, num_envs)?;
         let reservation = self.sessions.admit(&cost, num_envs)?;
         let same_step = mode == AutoresetMode::SameStep;
+        let task = task.to_string();
         let (batch, response_bytes) = self
             .on_pool(move || {
-                let batch = osteodrill_sim::make_batch(&task, &config, num_envs, seed, mode)?;
+                let mut batch = osteodrill_sim::make_batch(&task, &config, num_envs, seed, mode)?;
                 // Every tensor of a step response has a fixed size: a fresh batch's is the size.
                 let bytes = prost::Message::encoded_len(&convert::step_response(
                     batch.spec(),
                     &batch.view(),
                     same_step,
                 ));
+                if let Some(state) = state {
+                    batch.restore(&(0..num_envs).collect::<Vec<_>>(), &state)?;
+                }
                 Ok((batch, bytes))
             })
             .await?;
         let session = self
             .sessions
             .insert(reservation, batch, effective, owner, cost);
-        tracing::info!(session = %short_id(&session.id), task = session.spec.task, num_envs, seed, ?mode, memory_mb = cost.bytes >> 20, "session created");
-        Ok(proto::CreateSessionResponse {
+        Ok((session, response_bytes))
+    }
+
+    async fn snapshot_inner(
+        &self,
+        req: proto::SnapshotRequest,
+        owner: Owner,
+    ) -> Result<proto::SnapshotResponse, ServiceError> {
+        let session = self.sessions.get(&req.session_id, &owner)?;
+        let ids = env_ids(&req.env_ids, session.num_envs)?;
+        let header = snapshot::Header {
+            task: session.spec.task.to_string(),
+            task_version: session.spec.version,
+            server_version: env!("CARGO_PKG_VERSION").into(),
+            autoreset_mode: mode_name(session.mode).into(),
+            config_toml: session.config_toml.clone(),
+            num_envs: ids.len() as u32,
+        };
+        let max = self.sessions.limits().max_response_bytes;
+        let guard = session.batch.clone().lock_owned().await;
+        if let Some(why) = &guard.broken {
+            return Err(ServiceError::FailedPrecondition(format!(
+                "the session's last step was cut short ({why}): reset every env before a snapshot"
+            )));
+        }
+        let key = self.snapshot_key.clone();
+        let state = self
+            .on_pool(move || {
+                let payload = guard.batch.snapshot(&ids)?;
+                Ok(snapshot::seal(&key, &header, &payload))
+            })
+            .await?;
+        if state.len() > max {
+            return Err(ServiceError::ResourceExhausted {
+                limit: "max_response_bytes",
+                reason: format!("a snapshot of these envs is {} bytes, the limit is {max}: snapshot fewer env_ids at a time", state.len()),
+            });
+        }
+        Ok(proto::SnapshotResponse {
+            num_envs: req_len(&req.env_ids, session.num_envs),
+            state,
+        })
+    }
+
+    async fn restore_inner(
+        &self,
+        req: proto::RestoreRequest,
+        owner: Owner,
+    ) -> Result<proto::RestoreResponse, ServiceError> {
+        check_protocol(req.protocol_version)?;
+        let (header, payload) = snapshot::open(&self.snapshot_key, &req.state)?;
+        let task = osteodrill_sim::TASKS
+            .iter()
+            .find(|t| **t == header.task)
+            .ok_or_else(|| {
+                ServiceError::invalid("state", "a snapshot of a task this server does not run")
+            })?;
+        let config = parse_config(&header.config_toml).map_err(|e| {
+            ServiceError::invalid(
+                "state",
+                format!("its configuration does not load here: {e}"),
+            )
+        })?;
+        let mode = mode_from_name(&header.autoreset_mode)?;
+        let n = header.num_envs as usize;
+        let payload = payload.to_vec();
+        let session = if req.session_id.is_empty() {
+            if !req.env_ids.is_empty() {
+                return Err(ServiceError::invalid(
+                    "env_ids",
+                    "only with a session_id: a new session holds the snapshot's envs in order",
+                ));
+            }
+            let (session, _) = self
+                .build_session(task, config, n, 0, mode, owner, Some(payload))
+                .await?;
+            check_task_version(&session.spec, &header)?;
+            tracing::info!(session = %short_id(&session.id), task = session.spec.task, num_envs = n, "session restored from a snapshot");
+            session
+        } else {
+            let session = self.sessions.get(&req.session_id, &owner)?;
+            check_task_version(&session.spec, &header)?;
+            if session.spec.task != header.task
+                || session.config_toml != header.config_toml
+                || session.mode != mode
+            {
+                return Err(ServiceError::invalid(
+                    "state",
+                    format!(
+                        "a snapshot of a {} session ({}) with another configuration or autoreset mode than this {} session's ({})",
+                        header.task,
+                        header.autoreset_mode,
+                        session.spec.task,
+                        mode_name(session.mode)
+                    ),
+                ));
+            }
+            let ids = if req.env_ids.is_empty() {
+                (0..n).collect()
+            } else {
+                env_ids(&req.env_ids, session.num_envs)?
+            };
+            if ids.len() != n {
+                return Err(ServiceError::invalid(
+                    "env_ids",
+                    format!("{} envs named, the snapshot holds {n}", ids.len()),
+                ));
+            }
+            let mut guard = session.batch.clone().lock_owned().await;
+            let everyone = n == session.num_envs;
+            guard = self
+                .on_pool(move || {
+                    guard.batch.restore(&ids, &payload)?;
+                    // Every env loaded: a batch whose step was cut short is consistent again.
+                    if everyone {
+                        guard.broken = None;
+                    }
+                    Ok(guard)
+                })
+                .await?;
+            drop(guard);
+            session
+        };
+        let guard = session.batch.lock().await;
+        let view = guard.batch.view();
+        let outputs = convert::reset_response(&session.spec, &view);
+        let response_bytes = prost::Message::encoded_len(&convert::step_response(
+            &session.spec,
+            &view,
+            session.mode == AutoresetMode::SameStep,
+        ));
+        drop(guard);
+        Ok(proto::RestoreResponse {
             session_id: session.id.clone(),
             spec: Some(convert::spec(&session.spec)),
-            protocol_version: proto::PROTOCOL_VERSION,
+            num_envs: session.num_envs as u32,
             effective_config_toml: session.config_toml.clone(),
-            estimated_memory_bytes: cost.bytes as u64,
+            estimated_memory_bytes: session.cost.bytes as u64,
             step_response_bytes: response_bytes as u64,
+            outputs: Some(outputs),
         })
     }
 
@@ -571,6 +817,23 @@ impl Osteodrill for OsteodrillService {
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
 
+    async fn snapshot(
+        &self,
+        req: Request<proto::SnapshotRequest>,
+    ) -> Reply<proto::SnapshotResponse> {
+        let who = owner(&req);
+        Ok(Response::new(
+            self.snapshot_inner(req.into_inner(), who).await?,
+        ))
+    }
+
+    async fn restore(&self, req: Request<proto::RestoreRequest>) -> Reply<proto::RestoreResponse> {
+        let who = owner(&req);
+        Ok(Response::new(
+            self.restore_inner(req.into_inner(), who).await?,
+        ))
+    }
+
     async fn close_session(
         &self,
         req: Request<proto::CloseSessionRequest>,
@@ -601,6 +864,7 @@ mod tests {
             pool,
             rx,
             inline_step_work,
+            SnapshotKey::random(),
         )
     }
 

@@ -1034,3 +1034,223 @@ async fn shutdown_while_a_client_is_stepping() {
     }
     drop(tx);
 }
+
+// ---------------------------------------------------------------- snapshot and restore
+
+async fn snapshot(
+    c: &mut OsteodrillClient<Channel>,
+    id: &str,
+    env_ids: Vec<u32>,
+) -> Result<proto::SnapshotResponse, tonic::Status> {
+    c.snapshot(proto::SnapshotRequest {
+        session_id: id.into(),
+        env_ids,
+    })
+    .await
+    .map(|r| r.into_inner())
+}
+
+async fn restore(
+    c: &mut OsteodrillClient<Channel>,
+    id: &str,
+    state: Vec<u8>,
+    env_ids: Vec<u32>,
+) -> Result<proto::RestoreResponse, tonic::Status> {
+    c.restore(proto::RestoreRequest {
+        protocol_version: 1,
+        session_id: id.into(),
+        state,
+        env_ids,
+    })
+    .await
+    .map(|r| r.into_inner())
+}
+
+/// Everything a step returns, as bytes (the info map in name order).
+fn step_bytes(r: &proto::StepResponse) -> Vec<u8> {
+    let mut out = Vec::new();
+    for t in [
+        &r.obs,
+        &r.reward,
+        &r.terminated,
+        &r.truncated,
+        &r.final_obs,
+        &r.final_mask,
+        &r.episode,
+    ] {
+        out.extend(t.as_ref().map(|t| t.data.clone()).unwrap_or_default());
+    }
+    let mut names: Vec<_> = r.info.keys().collect();
+    names.sort();
+    for n in names {
+        out.extend(&r.info[n].data);
+    }
+    out
+}
+
+#[tokio::test]
+async fn a_restored_session_continues_bit_for_bit_in_another_server_process() {
+    // Same-step FeedControl whose episodes end every 0.3 s (30 steps): cut at step 45, after
+    // an autoreset; the rest continues in a new session of another server with the same key.
+    let dir = std::env::temp_dir().join(format!("osteodrill-snapkey-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let key = dir.join("key");
+    std::fs::write(&key, b"a snapshot key of this test, 32+ bytes").unwrap();
+    let key = key.to_str().unwrap();
+    let (a, b) = (
+        Server::start(&["--snapshot-key-file", key]),
+        Server::start(&["--snapshot-key-file", key, "--threads", "1"]),
+    );
+    let (mut ca, mut cb) = (a.client().await, b.client().await);
+    let n = 5u32;
+    let cfg = "[feed_control]\ntime_limit_s = 0.3\n";
+    let id = session(
+        &mut ca,
+        create("FeedControl", n, 3, proto::AutoresetMode::SameStep, cfg),
+    )
+    .await;
+    reset(&mut ca, &id, 3).await;
+    for t in 0..45 {
+        step(&mut ca, &id, vec![n, 2], &feed_actions(n as usize, t))
+            .await
+            .unwrap();
+    }
+    let snap = snapshot(&mut ca, &id, vec![]).await.unwrap();
+    assert_eq!(snap.num_envs, n);
+    let restored = restore(&mut cb, "", snap.state.clone(), vec![])
+        .await
+        .unwrap();
+    assert_eq!(restored.num_envs, n);
+    assert_ne!(restored.session_id, id);
+    for t in 45..100 {
+        let want = step(&mut ca, &id, vec![n, 2], &feed_actions(n as usize, t))
+            .await
+            .unwrap();
+        let got = step(
+            &mut cb,
+            &restored.session_id,
+            vec![n, 2],
+            &feed_actions(n as usize, t),
+        )
+        .await
+        .unwrap();
+        assert_eq!(step_bytes(&got), step_bytes(&want), "step {t}");
+    }
+    // Loaded back into the first session's envs 3 and 1 from a snapshot of the second's 0 and 2.
+    let part = snapshot(&mut cb, &restored.session_id, vec![0, 2])
+        .await
+        .unwrap();
+    assert_eq!(part.num_envs, 2);
+    let back = restore(&mut ca, &id, part.state, vec![3, 1]).await.unwrap();
+    assert_eq!(back.session_id, id);
+    let obs = f32s(&back.outputs.unwrap().obs);
+    let whole = snapshot(&mut cb, &restored.session_id, vec![])
+        .await
+        .unwrap()
+        .state;
+    let theirs = restore(&mut cb, &restored.session_id, whole, vec![])
+        .await
+        .unwrap();
+    let theirs = f32s(&theirs.outputs.unwrap().obs);
+    let o = 22;
+    assert_eq!(&obs[3 * o..4 * o], &theirs[..o]);
+    assert_eq!(&obs[o..2 * o], &theirs[2 * o..3 * o]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test]
+async fn bad_snapshots_are_invalid_argument_naming_what_is_wrong() {
+    let server = Server::start(&[]);
+    let other = Server::start(&[]);
+    let mut c = server.client().await;
+    let id = session(
+        &mut c,
+        create("Breakthrough", 3, 1, proto::AutoresetMode::NextStep, ""),
+    )
+    .await;
+    reset(&mut c, &id, 1).await;
+    let good = snapshot(&mut c, &id, vec![]).await.unwrap().state;
+    let mut flipped = good.clone();
+    let mid = flipped.len() / 2;
+    flipped[mid] ^= 1;
+    let feed = session(
+        &mut c,
+        create("FeedControl", 3, 1, proto::AutoresetMode::NextStep, ""),
+    )
+    .await;
+    let other_cfg = session(
+        &mut c,
+        create(
+            "Breakthrough",
+            3,
+            1,
+            proto::AutoresetMode::NextStep,
+            "[sensors]\nnoise_scale = 2.0\n",
+        ),
+    )
+    .await;
+    let from_other = {
+        let mut o = other.client().await;
+        let oid = session(
+            &mut o,
+            create("Breakthrough", 3, 1, proto::AutoresetMode::NextStep, ""),
+        )
+        .await;
+        reset(&mut o, &oid, 1).await;
+        snapshot(&mut o, &oid, vec![]).await.unwrap().state
+    };
+    let cases: Vec<(&str, Vec<u8>, Vec<u32>, &str)> = vec![
+        (
+            "",
+            b"garbage, not a snapshot".to_vec(),
+            vec![],
+            "no ODSNAP magic",
+        ),
+        ("", vec![], vec![], "no ODSNAP magic"),
+        ("", good[..good.len() - 40].to_vec(), vec![], "cut short"),
+        ("", good[..30].to_vec(), vec![], "cut short"),
+        ("", flipped, vec![], "checksum does not match"),
+        ("", from_other, vec![], "another snapshot key"),
+        ("", good.clone(), vec![0, 1, 2], "only with a session_id"),
+        (
+            &feed,
+            good.clone(),
+            vec![],
+            "another configuration or autoreset mode",
+        ),
+        (
+            &other_cfg,
+            good.clone(),
+            vec![],
+            "another configuration or autoreset mode",
+        ),
+        (
+            &id,
+            good.clone(),
+            vec![0, 1],
+            "2 envs named, the snapshot holds 3",
+        ),
+        (&id, good.clone(), vec![0, 1, 9], "9 is out of range"),
+        (&id, good.clone(), vec![0, 1, 1], "env 1 is named twice"),
+    ];
+    for (sid, state, ids, says) in cases {
+        assert_status(
+            restore(&mut c, sid, state, ids).await,
+            Code::InvalidArgument,
+            says,
+        );
+    }
+    assert_status(
+        snapshot(&mut c, &id, vec![5]).await,
+        Code::InvalidArgument,
+        "env_ids",
+    );
+    assert_status(
+        snapshot(&mut c, "nope", vec![]).await,
+        Code::NotFound,
+        "not found",
+    );
+    // Nothing was loaded, and the session still restores its own snapshot.
+    assert_eq!(snapshot(&mut c, &id, vec![]).await.unwrap().state, good);
+    restore(&mut c, &id, good, vec![]).await.unwrap();
+}

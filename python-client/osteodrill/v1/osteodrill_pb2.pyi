@@ -276,3 +276,49 @@ class CloseSessionRequest(_message.Message):
 class CloseSessionResponse(_message.Message):
     __slots__ = ()
     def __init__(self) -> None: ...
+
+class SnapshotRequest(_message.Message):
+    __slots__ = ("session_id", "env_ids")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    ENV_IDS_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    env_ids: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, session_id: _Optional[str] = ..., env_ids: _Optional[_Iterable[int]] = ...) -> None: ...
+
+class SnapshotResponse(_message.Message):
+    __slots__ = ("state", "num_envs")
+    STATE_FIELD_NUMBER: _ClassVar[int]
+    NUM_ENVS_FIELD_NUMBER: _ClassVar[int]
+    state: bytes
+    num_envs: int
+    def __init__(self, state: _Optional[bytes] = ..., num_envs: _Optional[int] = ...) -> None: ...
+
+class RestoreRequest(_message.Message):
+    __slots__ = ("protocol_version", "session_id", "state", "env_ids")
+    PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    STATE_FIELD_NUMBER: _ClassVar[int]
+    ENV_IDS_FIELD_NUMBER: _ClassVar[int]
+    protocol_version: int
+    session_id: str
+    state: bytes
+    env_ids: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, protocol_version: _Optional[int] = ..., session_id: _Optional[str] = ..., state: _Optional[bytes] = ..., env_ids: _Optional[_Iterable[int]] = ...) -> None: ...
+
+class RestoreResponse(_message.Message):
+    __slots__ = ("session_id", "spec", "num_envs", "effective_config_toml", "estimated_memory_bytes", "step_response_bytes", "outputs")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    SPEC_FIELD_NUMBER: _ClassVar[int]
+    NUM_ENVS_FIELD_NUMBER: _ClassVar[int]
+    EFFECTIVE_CONFIG_TOML_FIELD_NUMBER: _ClassVar[int]
+    ESTIMATED_MEMORY_BYTES_FIELD_NUMBER: _ClassVar[int]
+    STEP_RESPONSE_BYTES_FIELD_NUMBER: _ClassVar[int]
+    OUTPUTS_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    spec: Spec
+    num_envs: int
+    effective_config_toml: str
+    estimated_memory_bytes: int
+    step_response_bytes: int
+    outputs: ResetResponse
+    def __init__(self, session_id: _Optional[str] = ..., spec: _Optional[_Union[Spec, _Mapping]] = ..., num_envs: _Optional[int] = ..., effective_config_toml: _Optional[str] = ..., estimated_memory_bytes: _Optional[int] = ..., step_response_bytes: _Optional[int] = ..., outputs: _Optional[_Union[ResetResponse, _Mapping]] = ...) -> None: ...

@@ -70,6 +70,16 @@ class OsteodrillStub:
                 request_serializer=osteodrill_dot_v1_dot_osteodrill__pb2.CloseSessionRequest.SerializeToString,
                 response_deserializer=osteodrill_dot_v1_dot_osteodrill__pb2.CloseSessionResponse.FromString,
                 _registered_method=True)
+        self.Snapshot = channel.unary_unary(
+                '/osteodrill.v1.Osteodrill/Snapshot',
+                request_serializer=osteodrill_dot_v1_dot_osteodrill__pb2.SnapshotRequest.SerializeToString,
+                response_deserializer=osteodrill_dot_v1_dot_osteodrill__pb2.SnapshotResponse.FromString,
+                _registered_method=True)
+        self.Restore = channel.unary_unary(
+                '/osteodrill.v1.Osteodrill/Restore',
+                request_serializer=osteodrill_dot_v1_dot_osteodrill__pb2.RestoreRequest.SerializeToString,
+                response_deserializer=osteodrill_dot_v1_dot_osteodrill__pb2.RestoreResponse.FromString,
+                _registered_method=True)
 
 
 class OsteodrillServicer:
@@ -126,6 +136,23 @@ class OsteodrillServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def Snapshot(self, request, context):
+        """The complete state of a session's envs (all, or those named) as opaque bytes: physics,
+        bone, generators, task memory, seeds, episode counters, autoreset phase, last outputs.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def Restore(self, request, context):
+        """Loads a snapshot into envs of an existing session of the same task, configuration and
+        autoreset mode, or, with no session_id, into a new session made from the snapshot's own.
+        Loaded envs continue bit for bit as the envs snapshotted would have.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_OsteodrillServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -163,6 +190,16 @@ def add_OsteodrillServicer_to_server(servicer, server):
                     servicer.CloseSession,
                     request_deserializer=osteodrill_dot_v1_dot_osteodrill__pb2.CloseSessionRequest.FromString,
                     response_serializer=osteodrill_dot_v1_dot_osteodrill__pb2.CloseSessionResponse.SerializeToString,
+            ),
+            'Snapshot': grpc.unary_unary_rpc_method_handler(
+                    servicer.Snapshot,
+                    request_deserializer=osteodrill_dot_v1_dot_osteodrill__pb2.SnapshotRequest.FromString,
+                    response_serializer=osteodrill_dot_v1_dot_osteodrill__pb2.SnapshotResponse.SerializeToString,
+            ),
+            'Restore': grpc.unary_unary_rpc_method_handler(
+                    servicer.Restore,
+                    request_deserializer=osteodrill_dot_v1_dot_osteodrill__pb2.RestoreRequest.FromString,
+                    response_serializer=osteodrill_dot_v1_dot_osteodrill__pb2.RestoreResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -355,6 +392,60 @@ class Osteodrill:
             '/osteodrill.v1.Osteodrill/CloseSession',
             osteodrill_dot_v1_dot_osteodrill__pb2.CloseSessionRequest.SerializeToString,
             osteodrill_dot_v1_dot_osteodrill__pb2.CloseSessionResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Snapshot(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/osteodrill.v1.Osteodrill/Snapshot',
+            osteodrill_dot_v1_dot_osteodrill__pb2.SnapshotRequest.SerializeToString,
+            osteodrill_dot_v1_dot_osteodrill__pb2.SnapshotResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Restore(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/osteodrill.v1.Osteodrill/Restore',
+            osteodrill_dot_v1_dot_osteodrill__pb2.RestoreRequest.SerializeToString,
+            osteodrill_dot_v1_dot_osteodrill__pb2.RestoreResponse.FromString,
             options,
             channel_credentials,
             insecure,
