@@ -470,6 +470,82 @@ def test_a_stopped_server_is_noticed_within_the_step_deadline():
         c.close()
 
 
+# ------------------------------------------------------------------ snapshots
+
+
+def sealed(header: dict, payload: bytes, key_file) -> bytes:
+    """A snapshot envelope made by hand (the layout of env-server/server/src/snapshot.rs),
+    sealed with the key of ``key_file``: a real snapshot of another version, not a forgery."""
+    import hashlib
+    import hmac
+    import json
+    import struct
+
+    head = json.dumps(header).encode()
+    body = b"ODSNAP\r\n" + struct.pack("<II", 1, len(head)) + head + struct.pack("<Q", len(payload)) + payload
+    key = hashlib.sha256(open(key_file, "rb").read()).digest()
+    return body + hmac.new(key, body, hashlib.sha256).digest()
+
+
+def test_bad_snapshots_are_refused_and_nothing_is_loaded(channel, target, tmp_path):
+    server, _ = target
+    sid = pb.CreateSessionResponse.FromString(create(channel, n=3)).session_id
+    raw(channel, "Reset")(pb.ResetRequest(session_id=sid).SerializeToString(), timeout=10)
+    snap = lambda ids=(): (
+        pb.SnapshotResponse.FromString(  # noqa: E731
+            raw(channel, "Snapshot")(pb.SnapshotRequest(session_id=sid, env_ids=list(ids)).SerializeToString(), timeout=10)
+        ).state
+    )
+    good = snap()
+
+    def restore(state, session_id="", env_ids=()):
+        req = pb.RestoreRequest(protocol_version=1, session_id=session_id, state=state, env_ids=list(env_ids))
+        return raw(channel, "Restore")(req.SerializeToString(), timeout=30)
+
+    header = json_header(good)
+    other_key = tmp_path / "other.key"
+    other_key.write_bytes(os.urandom(32))
+    with osteodrill.Server(threads=1, extra_args=["--snapshot-key-file", str(other_key)]) as other:
+        oc = osteodrill.Client(other.address)
+        foreign = oc.create_session("FeedControl", 3)
+        foreign.reset(seed=1)
+        from_other_key = foreign.snapshot()
+        oc.close()
+    from osteodrill.core.server import snapshot_key_file
+
+    key = snapshot_key_file()
+    invalid = {
+        "garbage": (os.urandom(256), "no ODSNAP magic"),
+        "empty": (b"", "no ODSNAP magic"),
+        "truncated": (good[: len(good) // 2], "cut short"),
+        "bit flipped": (good[:100] + bytes([good[100] ^ 1]) + good[101:], "checksum does not match"),
+        "another key": (from_other_key, "another snapshot key"),
+        "another server version": (sealed({**header, "server_version": "0.1.0"}, b"", key), "made by osteodrill-server 0.1.0"),
+        "another task version": (sealed({**header, "task_version": 1}, b"", key), "FeedControl-v1; this server runs FeedControl-v2"),
+        "a sealed but empty state": (sealed(header, b"", key), "state: "),
+    }
+    for name, (state, says) in invalid.items():
+        err = expect(lambda: restore(state), grpc.StatusCode.INVALID_ARGUMENT, says)  # noqa: B023
+        assert err.details().startswith("state: "), (name, err.details())
+        expect(lambda: restore(state, sid), grpc.StatusCode.INVALID_ARGUMENT, "state")  # noqa: B023
+    # Over max_request_bytes: refused before it is decoded.
+    expect(lambda: restore(b"\0" * ((4 << 20) + 1)), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_request_bytes")
+    # A session of another configuration does not take it; nothing was loaded anywhere.
+    other_cfg = pb.CreateSessionResponse.FromString(create(channel, n=3, config="[sensors]\nnoise_scale = 2.0\n")).session_id
+    expect(lambda: restore(good, other_cfg), grpc.StatusCode.INVALID_ARGUMENT, "another configuration")
+    assert snap() == good
+    assert pb.RestoreResponse.FromString(restore(good, sid)).session_id == sid
+    for s in (sid, other_cfg):
+        raw(channel, "CloseSession")(pb.CloseSessionRequest(session_id=s).SerializeToString(), timeout=10)
+
+
+def json_header(state: bytes) -> dict:
+    import json
+
+    (length,) = __import__("struct").unpack_from("<I", state, 12)
+    return json.loads(state[16 : 16 + length])
+
+
 # ------------------------------------------------------------------ fuzzing the wire
 
 
@@ -510,7 +586,17 @@ def test_fuzzed_requests_get_a_clean_code(channel):
             st.text(max_size=80),
             st.integers(0, 3),
         ),
-        st.builds(lambda b, m: (m, b), st.binary(max_size=200), st.sampled_from(["Step", "Reset", "CreateSession", "GetSpec"])),
+        st.builds(
+            lambda ids, state: ("Restore", pb.RestoreRequest(protocol_version=1, session_id=sid, state=state, env_ids=ids)),
+            st.lists(st.integers(0, 10), max_size=4),
+            st.binary(max_size=200).map(lambda b: b"ODSNAP\r\n" + b),
+        ),
+        st.builds(lambda ids: ("Snapshot", pb.SnapshotRequest(session_id=sid, env_ids=ids)), st.lists(st.integers(0, 5), max_size=4)),
+        st.builds(
+            lambda b, m: (m, b),
+            st.binary(max_size=200),
+            st.sampled_from(["Step", "Reset", "CreateSession", "GetSpec", "Snapshot", "Restore"]),
+        ),
     )
 
     @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))

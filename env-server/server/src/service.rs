@@ -277,17 +277,24 @@ fn mode_from_name(name: &str) -> Result<AutoresetMode, ServiceError> {
     .ok_or_else(|| ServiceError::invalid("state", "an unknown autoreset mode"))
 }
 
-/// A snapshot's task version against the session's (the server runs one version per task).
-fn check_task_version(
-    spec: &osteodrill_sim::EnvSpec,
-    header: &snapshot::Header,
-) -> Result<(), ServiceError> {
-    if spec.version != header.task_version {
+/// A snapshot's task version against the one this server runs of its task.
+fn check_task_version(header: &snapshot::Header) -> Result<(), ServiceError> {
+    let version = match header.task.as_str() {
+        "FeedControl" => osteodrill_sim::tasks::feed_control::VERSION,
+        "Breakthrough" => osteodrill_sim::tasks::breakthrough::VERSION,
+        _ => {
+            return Err(ServiceError::invalid(
+                "state",
+                "a snapshot of a task this server does not run",
+            ))
+        }
+    };
+    if version != header.task_version {
         return Err(ServiceError::invalid(
             "state",
             format!(
-                "a snapshot of {}-v{}; this server runs {}-v{}",
-                spec.task, header.task_version, spec.task, spec.version
+                "a snapshot of {0}-v{1}; this server runs {0}-v{version}",
+                header.task, header.task_version
             ),
         ));
     }
@@ -488,6 +495,7 @@ impl OsteodrillService {
     ) -> Result<proto::RestoreResponse, ServiceError> {
         check_protocol(req.protocol_version)?;
         let (header, payload) = snapshot::open(&self.snapshot_key, &req.state)?;
+        check_task_version(&header)?;
         let task = osteodrill_sim::TASKS
             .iter()
             .find(|t| **t == header.task)
@@ -513,12 +521,10 @@ impl OsteodrillService {
             let (session, _) = self
                 .build_session(task, config, n, 0, mode, owner, Some(payload))
                 .await?;
-            check_task_version(&session.spec, &header)?;
             tracing::info!(session = %short_id(&session.id), task = session.spec.task, num_envs = n, "session restored from a snapshot");
             session
         } else {
             let session = self.sessions.get(&req.session_id, &owner)?;
-            check_task_version(&session.spec, &header)?;
             if session.spec.task != header.task
                 || session.config_toml != header.config_toml
                 || session.mode != mode
@@ -577,6 +583,11 @@ impl OsteodrillService {
             estimated_memory_bytes: session.cost.bytes as u64,
             step_response_bytes: response_bytes as u64,
             outputs: Some(outputs),
+            autoreset_mode: match session.mode {
+                AutoresetMode::NextStep => proto::AutoresetMode::NextStep,
+                AutoresetMode::SameStep => proto::AutoresetMode::SameStep,
+                AutoresetMode::Disabled => proto::AutoresetMode::Disabled,
+            } as i32,
         })
     }
 

@@ -28,7 +28,7 @@ import tomli_w
 
 from ..v1 import osteodrill_pb2 as pb
 from ..v1 import osteodrill_pb2_grpc as pb_grpc
-from .errors import OsteodrillError, ServerUnavailableError, SessionClosedError, from_rpc_error
+from .errors import InvalidArgumentError, OsteodrillError, ServerUnavailableError, SessionClosedError, from_rpc_error
 from .server import Server, grpc_channel
 
 PROTOCOL_VERSION = 1
@@ -315,6 +315,15 @@ class Client:
         )
         return Session(self, self.call("CreateSession", req), int(num_envs), autoreset_mode)
 
+    def restore_session(self, state: bytes) -> tuple[Session, tuple]:
+        """A new session loaded with a snapshot (:meth:`Session.snapshot`, from this server or
+        one started with the same snapshot key): the snapshot's task, configuration,
+        autoreset mode and envs. Returns the session and its (obs, info, episode)."""
+        r = self.call("Restore", pb.RestoreRequest(protocol_version=PROTOCOL_VERSION, state=bytes(state)))
+        mode = next(k for k, v in AUTORESET_MODES.items() if v == r.autoreset_mode)
+        session = Session(self, r, int(r.num_envs), mode)
+        return session, session._reset_result(r.outputs)
+
     def close(self) -> None:
         self._channel.close()
 
@@ -355,6 +364,29 @@ class Session:
         Returns (obs, info, episode)."""
         self._check_open()
         return self._reset_result(self.client.call("Reset", self._reset_request(seed, mask)))
+
+    def snapshot(self, env_ids: Sequence[int] | None = None) -> bytes:
+        """The complete state of the envs ``env_ids`` (default all), as bytes that
+        :meth:`restore` or :meth:`Client.restore_session` load: physics, bone, generators,
+        the task's memory, seeds, episode counters, autoreset phase and last outputs (about
+        6-7 KB per env). Versioned and sealed with the server's snapshot key."""
+        self._check_open()
+        req = pb.SnapshotRequest(session_id=self.id, env_ids=[] if env_ids is None else [int(i) for i in env_ids])
+        return self.client.call("Snapshot", req).state
+
+    def restore(self, state: bytes, env_ids: Sequence[int] | None = None):
+        """Loads a snapshot into the envs ``env_ids`` (default 0 … n − 1 of the snapshot's n),
+        which then continue bit for bit as the snapshotted envs would have. The session must
+        be of the snapshot's task, configuration and autoreset mode. Returns every env's
+        (obs, info, episode) after the load."""
+        self._check_open()
+        req = pb.RestoreRequest(
+            protocol_version=PROTOCOL_VERSION,
+            session_id=self.id,
+            state=bytes(state),
+            env_ids=[] if env_ids is None else [int(i) for i in env_ids],
+        )
+        return self._reset_result(self.client.call("Restore", req).outputs)
 
     def _reset_request(self, seed, mask) -> pb.ResetRequest:
         req = pb.ResetRequest(session_id=self.id)
@@ -560,3 +592,69 @@ class Pending:
         except grpc.FutureCancelledError:
             raise SessionClosedError("the call was cancelled (its env was closed)") from None
         return self._decode(answer)
+
+
+#: Envs per Snapshot and Restore call: a snapshot is about 7 KB per env, and a Restore request
+#: must stay under the server's max_request_bytes (4 MiB by default).
+SNAPSHOT_CHUNK_ENVS = 256
+_STATE_MAGIC = b"ODPYSTAT"
+
+
+def snapshot_envs(session: Session, env_ids: Sequence[int] | None = None) -> bytes:
+    """The state of the envs ``env_ids`` (default all) of ``session``, as one bytes object: the
+    server's snapshots of at most :data:`SNAPSHOT_CHUNK_ENVS` envs each, framed (magic, then
+    per chunk its env count and length)."""
+    ids = list(range(session.num_envs)) if env_ids is None else [int(i) for i in env_ids]
+    out = [_STATE_MAGIC, struct.pack("<I", -(-len(ids) // SNAPSHOT_CHUNK_ENVS))]
+    for k in range(0, len(ids), SNAPSHOT_CHUNK_ENVS):
+        part = ids[k : k + SNAPSHOT_CHUNK_ENVS]
+        blob = session.snapshot(part)
+        out.append(struct.pack("<IQ", len(part), len(blob)))
+        out.append(blob)
+    return b"".join(out)
+
+
+def _chunks(state: bytes) -> list[tuple[int, bytes]]:
+    view = memoryview(state)
+    if bytes(view[:8]) != _STATE_MAGIC or len(view) < 12:
+        raise InvalidArgumentError("state: not an osteodrill env state (get_state's bytes)")
+    (count,) = struct.unpack_from("<I", view, 8)
+    at, chunks = 12, []
+    for _ in range(count):
+        if len(view) < at + 12:
+            raise InvalidArgumentError("state: cut short")
+        n, length = struct.unpack_from("<IQ", view, at)
+        at += 12
+        if len(view) < at + length:
+            raise InvalidArgumentError("state: cut short")
+        chunks.append((n, bytes(view[at : at + length])))
+        at += length
+    if at != len(view):
+        raise InvalidArgumentError(f"state: {len(view) - at} bytes after its end")
+    return chunks
+
+
+def restore_envs(session: Session, state: bytes, env_ids: Sequence[int] | None = None):
+    """Loads :func:`snapshot_envs`' bytes into the envs ``env_ids`` of ``session`` (default
+    0 … n − 1 for a state of n envs). Returns every env's (obs, info, episode) after the load.
+    All or nothing: the framing is read whole first, and if the server refuses a later chunk
+    the envs already loaded get their own state back before the error (an
+    :class:`~osteodrill.InvalidArgumentError` naming ``state``) is raised."""
+    chunks = _chunks(state)
+    total = sum(n for n, _ in chunks)
+    ids = list(range(total)) if env_ids is None else [int(i) for i in env_ids]
+    if len(ids) != total:
+        raise InvalidArgumentError(f"env_ids: {len(ids)} envs named, the state holds {total}")
+    if len(chunks) == 1:
+        return session.restore(chunks[0][1], ids)
+    backup = snapshot_envs(session, ids)
+    result, at = None, 0
+    try:
+        for n, blob in chunks:
+            result = session.restore(blob, ids[at : at + n])
+            at += n
+    except InvalidArgumentError:
+        for (n, blob), k in zip(_chunks(backup), range(0, at, SNAPSHOT_CHUNK_ENVS)):
+            session.restore(blob, ids[k : k + n])
+        raise
+    return result

@@ -6,6 +6,7 @@ import atexit
 import contextlib
 import os
 import pathlib
+import secrets
 import shutil
 import subprocess
 import tempfile
@@ -110,6 +111,33 @@ def _socket_dir() -> str:
     return d
 
 
+def snapshot_key_file() -> pathlib.Path:
+    """The snapshot key this user's embedded servers are started with:
+    ``$OSTEODRILL_SNAPSHOT_KEY_FILE``, else ``~/.cache/osteodrill/snapshot.key`` (32 random
+    bytes, mode 0600, made on first use)."""
+    if os.environ.get("OSTEODRILL_SNAPSHOT_KEY_FILE"):
+        return pathlib.Path(os.environ["OSTEODRILL_SNAPSHOT_KEY_FILE"])
+    cache = pathlib.Path(os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache") / "osteodrill"
+    path = cache / "snapshot.key"
+    if not path.exists():
+        cache.mkdir(parents=True, exist_ok=True)
+        # Written whole under another name, then linked into place: two processes making it
+        # at once agree on one key (the link fails for the second, which keeps the first's).
+        tmp = cache / f".snapshot.key.{os.getpid()}.{secrets.token_hex(4)}"
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        try:
+            os.write(fd, secrets.token_bytes(32))
+        finally:
+            os.close(fd)
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            pass
+        finally:
+            os.unlink(tmp)
+    return path
+
+
 class Server:
     """An ``osteodrill-server serve`` process of this process's own: on a free loopback port
     (the default), or on a Unix-domain socket in a private temporary directory.
@@ -170,6 +198,10 @@ class Server:
         # --stop-on-stdin-eof: the server ends when this process does, however it ends (a
         # SIGKILLed Ray worker included): the pipe's write end closes with the process.
         args = [str(self.binary), "serve", *where, "--stop-on-stdin-eof"]
+        if not any(a.split("=", 1)[0] == "--snapshot-key-file" for a in extra_args):
+            # This user's embedded servers share one snapshot key: a snapshot (a pickled env, a
+            # resilient client's) loads into the next server this user starts.
+            args += ["--snapshot-key-file", str(snapshot_key_file())]
         if threads is not None:
             args += ["--threads", str(int(threads))]
         args += extra_args

@@ -15,7 +15,7 @@ from __future__ import annotations
 import contextlib
 import os
 import weakref
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium
@@ -23,7 +23,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from ..core.client import Client, LazyInfo, Session
+from ..core.client import Client, LazyInfo, Session, restore_envs, snapshot_envs
 from ..core.errors import VersionMismatchError
 from ..core.server import Server, server_or_shared
 from ..v1 import osteodrill_pb2 as pb
@@ -243,11 +243,24 @@ class OsteodrillEnv(gymnasium.Env):
     ):
         _check_render_mode(render_mode)
         self.render_mode = render_mode
+        merged = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
+        # What a pickled env is made again from (no server object, no token: an unpickled env
+        # uses the process's embedded server, or connects to `address` with $OSTEODRILL_TOKEN).
+        self._init = dict(
+            task=task,
+            render_mode=render_mode,
+            address=address,
+            threads=threads,
+            timeout_s=timeout_s,
+            config=merged,
+            tls=tls,
+            step_timeout_s=step_timeout_s,
+        )
         self._backend = _Backend(
             task,
             1,
             "disabled",
-            merge_config(task, config, tables, max_episode_steps, type(self).__qualname__),
+            merged,
             address,
             server,
             threads,
@@ -295,6 +308,31 @@ class OsteodrillEnv(gymnasium.Env):
         if self.render_mode == "rgb_array":
             return self._trace.frame(0)
         return None
+
+    def get_state(self) -> bytes:
+        """This env's complete state as bytes: physics, bone, generators, the task's memory,
+        seed, episode counter and last outputs (:func:`~osteodrill.core.client.snapshot_envs`;
+        about 7 KB). :meth:`set_state` loads it into an env of the same task and configuration,
+        which then continues bit for bit. Through Gymnasium's wrappers:
+        ``env.unwrapped.get_state()``."""
+        return snapshot_envs(self.session)
+
+    def set_state(self, state: bytes):
+        """Loads :meth:`get_state`'s bytes (from this env or another of the same task and
+        configuration, on this server or one with the same snapshot key) and returns the
+        loaded env's (obs, info)."""
+        obs, info, _ = restore_envs(self.session, state)
+        self._trace.clear()
+        self._trace.add(info)
+        return obs[0], _info_dict(info, 0)
+
+    def __getstate__(self):
+        # A pickled env carries its state; unpickled, it is made again and the state loaded.
+        return {"init": self._init, "state": self.get_state()}
+
+    def __setstate__(self, d):
+        self.__init__(**d["init"])
+        self.set_state(d["state"])
 
     def close(self):
         # The session (and a use of the shared server) is also given back when an env is
@@ -413,6 +451,21 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
                 f"give streaming={streaming!r} or render_mode={render_mode!r}, or batch_size, not both"
             )
         config = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
+        self._init = dict(
+            task=task,
+            num_envs=self.num_envs,
+            autoreset_mode=_MODES[self.autoreset_mode],
+            render_mode=render_mode,
+            address=address,
+            threads=threads,
+            timeout_s=timeout_s,
+            seed=seed,
+            streaming=streaming,
+            config=config,
+            tls=tls,
+            step_timeout_s=step_timeout_s,
+            batch_size=batch_size,
+        )
         self._backend = _Backend(
             task,
             self.num_envs,
@@ -451,6 +504,32 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         return tuple(self._groups.sessions)
 
     server_address = OsteodrillEnv.server_address
+
+    def _one_session(self, what: str) -> Session:
+        if self._pipelined:
+            raise ValueError(f"{what} needs one session: this vector env steps {len(self._groups.sessions)} groups (batch_size)")
+        return self.session
+
+    def get_state(self, indices: Sequence[int] | None = None) -> bytes:
+        """The complete state of the envs ``indices`` (default all) as bytes, as
+        :meth:`OsteodrillEnv.get_state`'s (about 7 KB per env)."""
+        return snapshot_envs(self._one_session("get_state"), indices)
+
+    def set_state(self, state: bytes, indices: Sequence[int] | None = None):
+        """Loads :meth:`get_state`'s bytes of n envs into the envs ``indices`` (default
+        0 … n − 1) of this vector env (same task, configuration and autoreset mode); returns
+        every env's (obs, infos) after the load."""
+        obs, info, _ = restore_envs(self._one_session("set_state"), state, indices)
+        self._trace.clear()
+        self._trace.add(info)
+        return obs, self._infos(info)
+
+    def __getstate__(self):
+        return {"init": self._init, "state": self.get_state()}
+
+    def __setstate__(self, d):
+        self.__init__(**d["init"])
+        self.set_state(d["state"])
 
     @staticmethod
     def _infos(info: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -306,7 +306,7 @@ class RestoreRequest(_message.Message):
     def __init__(self, protocol_version: _Optional[int] = ..., session_id: _Optional[str] = ..., state: _Optional[bytes] = ..., env_ids: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class RestoreResponse(_message.Message):
-    __slots__ = ("session_id", "spec", "num_envs", "effective_config_toml", "estimated_memory_bytes", "step_response_bytes", "outputs")
+    __slots__ = ("session_id", "spec", "num_envs", "effective_config_toml", "estimated_memory_bytes", "step_response_bytes", "outputs", "autoreset_mode")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     SPEC_FIELD_NUMBER: _ClassVar[int]
     NUM_ENVS_FIELD_NUMBER: _ClassVar[int]
@@ -314,6 +314,7 @@ class RestoreResponse(_message.Message):
     ESTIMATED_MEMORY_BYTES_FIELD_NUMBER: _ClassVar[int]
     STEP_RESPONSE_BYTES_FIELD_NUMBER: _ClassVar[int]
     OUTPUTS_FIELD_NUMBER: _ClassVar[int]
+    AUTORESET_MODE_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     spec: Spec
     num_envs: int
@@ -321,4 +322,5 @@ class RestoreResponse(_message.Message):
     estimated_memory_bytes: int
     step_response_bytes: int
     outputs: ResetResponse
-    def __init__(self, session_id: _Optional[str] = ..., spec: _Optional[_Union[Spec, _Mapping]] = ..., num_envs: _Optional[int] = ..., effective_config_toml: _Optional[str] = ..., estimated_memory_bytes: _Optional[int] = ..., step_response_bytes: _Optional[int] = ..., outputs: _Optional[_Union[ResetResponse, _Mapping]] = ...) -> None: ...
+    autoreset_mode: AutoresetMode
+    def __init__(self, session_id: _Optional[str] = ..., spec: _Optional[_Union[Spec, _Mapping]] = ..., num_envs: _Optional[int] = ..., effective_config_toml: _Optional[str] = ..., estimated_memory_bytes: _Optional[int] = ..., step_response_bytes: _Optional[int] = ..., outputs: _Optional[_Union[ResetResponse, _Mapping]] = ..., autoreset_mode: _Optional[_Union[AutoresetMode, str]] = ...) -> None: ...
