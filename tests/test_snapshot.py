@@ -193,3 +193,46 @@ def test_bad_states_are_refused_and_nothing_is_loaded(server):
         osteodrill.OsteodrillVectorEnv("FeedControl", num_envs=4, batch_size=2, server=server).get_state()
     for e in (env, feed_of_other_size, other_cfg):
         e.close()
+
+
+def test_a_training_survives_its_server_being_killed_with_the_same_weights():
+    """SB3 PPO over a resilient VecEnv: SIGKILL the embedded server in the middle of the run;
+    the training completes, and its weights equal those of an uninterrupted run."""
+    sb3 = pytest.importorskip("stable_baselines3")
+    import os
+    import signal
+
+    import torch
+    from osteodrill.sb3 import OsteodrillVecEnv
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    torch.set_num_threads(1)
+
+    class Kill(BaseCallback):
+        def __init__(self, at):
+            super().__init__()
+            self.at, self.killed = at, None
+
+        def _on_step(self):
+            if self.at is not None and self.killed is None and self.num_timesteps >= self.at:
+                server = self.training_env._backend.client.server
+                os.kill(server.pid, signal.SIGKILL)
+                server._proc.wait()
+                self.killed = server.pid
+            return True
+
+    def train(kill_at):
+        env = OsteodrillVecEnv("FeedControl", num_envs=8, seed=0, resilient=True, snapshot_every=20, feed_control={"time_limit_s": 0.5})
+        model = sb3.PPO("MlpPolicy", env, n_steps=32, batch_size=64, n_epochs=2, seed=0, device="cpu")
+        kill = Kill(kill_at)
+        model.learn(32 * 8 * 4, callback=kill)
+        recoveries = env.session.recoveries
+        weights = {k: v.clone() for k, v in model.policy.state_dict().items()}
+        env.close()
+        return weights, kill.killed, recoveries
+
+    plain, _, none = train(None)
+    survived, killed, recoveries = train(32 * 8 * 2 + 40)
+    assert killed is not None and recoveries == 1 and none == 0
+    assert plain.keys() == survived.keys()
+    assert all(torch.equal(plain[k], survived[k]) for k in plain)

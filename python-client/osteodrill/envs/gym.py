@@ -29,6 +29,7 @@ from ..core.server import Server, server_or_shared
 from ..v1 import osteodrill_pb2 as pb
 from . import render as _render
 from .pipeline import Groups
+from .resilient import SNAPSHOT_EVERY, ResilientSession
 
 #: The configuration tables a keyword argument may name.
 CONFIG_TABLES = (
@@ -137,8 +138,14 @@ class _Backend:
         tls=None,
         step_timeout_s=None,
         batch_size=None,
+        resilient=False,
+        snapshot_every=SNAPSHOT_EVERY,
     ):
         self.pid = os.getpid()
+        if resilient and (server is not None or (batch_size or num_envs) != num_envs):
+            raise ValueError("resilient=True restarts the embedded server or reconnects to address: give neither server= nor batch_size")
+        self._new = dict(task=task, num_envs=num_envs, seed=int(seed), autoreset_mode=autoreset_mode, config=config)
+        self._connect = dict(address=address, threads=threads, timeout_s=timeout_s, token=token, tls=tls, step_timeout_s=step_timeout_s)
         # Holds the use of the shared server (if any) until close().
         self._server_use = contextlib.ExitStack()
         if address is not None:
@@ -157,6 +164,8 @@ class _Backend:
                 )
             self.session: Session = self.sessions[0]
             self.groups = Groups(self.sessions, k)
+            if resilient:
+                self.session = ResilientSession(self.session, self._reconnect, snapshot_every)  # type: ignore[assignment]
             served, ours = self.session.spec.version, TASK_VERSIONS.get(task)
             if ours is not None and served != ours:
                 raise VersionMismatchError(
@@ -167,6 +176,23 @@ class _Backend:
         except BaseException:
             self.close()
             raise
+
+    def _reconnect(self) -> Session:
+        """A new session like the first on a live server: the process's embedded server
+        (started again if it died), or ``address`` again (for a resilient session)."""
+        for session in self.sessions:
+            session.close()  # a dead server's errors are ignored
+        self.client.close()
+        c = self._connect
+        if c["address"] is not None:
+            self.client = Client(c["address"], timeout_s=c["timeout_s"], token=c["token"], tls=c["tls"], step_timeout_s=c["step_timeout_s"])
+        else:
+            self._server_use.close()
+            self._server_use = contextlib.ExitStack()
+            server = self._server_use.enter_context(server_or_shared(None, c["threads"]))
+            self.client = Client(server.address, timeout_s=c["timeout_s"], server=server, step_timeout_s=c["step_timeout_s"])
+        self.sessions = [self.client.create_session(**self._new)]
+        return self.sessions[0]
 
     def close(self):
         if os.getpid() != self.pid:
@@ -222,6 +248,10 @@ class OsteodrillEnv(gymnasium.Env):
         tls: ``True`` or the root certificate(s) (a PEM path or bytes) of a TLS server, with ``address``.
         max_episode_steps: sets the task's time limit on the server.
         config: TOML string or mapping of tables; ``**tables``: tables as keyword arguments.
+        resilient: survive the server (:mod:`osteodrill.envs.resilient`): snapshot every
+            ``snapshot_every`` steps (default 1000), and when the server dies start the
+            embedded one again (or reconnect to ``address``), restore, replay the steps since,
+            and go on with the same trajectory and no error. Not with ``server=``.
     """
 
     metadata = {"render_modes": _RENDER_MODES, "render_fps": 100}
@@ -239,6 +269,8 @@ class OsteodrillEnv(gymnasium.Env):
         token: str | None = None,
         tls: bool | str | bytes | None = None,
         step_timeout_s: float | None = None,
+        resilient: bool = False,
+        snapshot_every: int = SNAPSHOT_EVERY,
         **tables,
     ):
         _check_render_mode(render_mode)
@@ -255,6 +287,8 @@ class OsteodrillEnv(gymnasium.Env):
             config=merged,
             tls=tls,
             step_timeout_s=step_timeout_s,
+            resilient=resilient,
+            snapshot_every=snapshot_every,
         )
         self._backend = _Backend(
             task,
@@ -268,6 +302,8 @@ class OsteodrillEnv(gymnasium.Env):
             token=token,
             tls=tls,
             step_timeout_s=step_timeout_s,
+            resilient=resilient,
+            snapshot_every=snapshot_every,
         )
         self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec
@@ -432,6 +468,8 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         tls: bool | str | bytes | None = None,
         step_timeout_s: float | None = None,
         batch_size: int | None = None,
+        resilient: bool = False,
+        snapshot_every: int = SNAPSHOT_EVERY,
         **tables,
     ):
         # disable_env_checker: accepted because gymnasium.make takes it and users pass the same
@@ -465,7 +503,11 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
             tls=tls,
             step_timeout_s=step_timeout_s,
             batch_size=batch_size,
+            resilient=resilient,
+            snapshot_every=snapshot_every,
         )
+        if resilient and streaming:
+            raise ValueError("resilient=True steps call by call: give streaming=True or resilient=True, not both")
         self._backend = _Backend(
             task,
             self.num_envs,
@@ -480,6 +522,8 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
             tls=tls,
             step_timeout_s=step_timeout_s,
             batch_size=self.batch_size,
+            resilient=resilient,
+            snapshot_every=snapshot_every,
         )
         self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec

@@ -22,11 +22,13 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from ..core.server import Server
 from .gym import _Backend, _info_dict, merge_config, space_from_spec
+from .resilient import SNAPSHOT_EVERY
 
 
 class OsteodrillVecEnv(VecEnv):
     """``num_envs`` environments of ``task`` in one session. Arguments as
-    :class:`osteodrill.envs.OsteodrillVectorEnv` (no autoreset mode: always same-step)."""
+    :class:`osteodrill.envs.OsteodrillVectorEnv` (no autoreset mode: always same-step);
+    ``resilient=True`` lets a training run survive its server (:mod:`osteodrill.envs.resilient`)."""
 
     def __init__(
         self,
@@ -40,10 +42,26 @@ class OsteodrillVecEnv(VecEnv):
         max_episode_steps: int | None = None,
         streaming: bool = False,
         config: str | Mapping | None = None,
+        resilient: bool = False,
+        snapshot_every: int = SNAPSHOT_EVERY,
         **tables,
     ):
         config = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
-        self._backend = _Backend(task, num_envs, "same_step", config, address, server, threads, timeout_s, seed)
+        if resilient and streaming:
+            raise ValueError("resilient=True steps call by call: give streaming=True or resilient=True, not both")
+        self._backend = _Backend(
+            task,
+            num_envs,
+            "same_step",
+            config,
+            address,
+            server,
+            threads,
+            timeout_s,
+            seed,
+            resilient=resilient,
+            snapshot_every=snapshot_every,
+        )
         self._closer = weakref.finalize(self, self._backend.close)
         self.task = task
         self.render_mode = None
