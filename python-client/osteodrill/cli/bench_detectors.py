@@ -48,6 +48,10 @@ def bench_detectors(args) -> int:
         (out / "detectors.json").write_text(json.dumps({**json.loads(result.to_json()), "plunge": plunge}, indent=2))
         print()
         written = [out / "detectors.json"]
+        if args.records:
+            from ..eval import replay
+
+            written.append(replay.write(args.records, result.replayable()))
         figures = {
             out / "overshoot.png": lambda p: det.plot_overshoot(result, p),
             out / "trace.png": lambda p: det.plot_trace(names, p, seed=args.seed, stop_latency_s=args.latency, server=server),
@@ -67,5 +71,6 @@ def add(sub) -> None:
     b.add_argument("--no-osteoporotic", action="store_true", help="leave out the osteoporotic variants")
     b.add_argument("--latency", type=float, default=0.01, help="stop latency after an alarm, s (default: 0.01, robotic)")
     b.add_argument("--out", default="out/detectors", help="directory for JSON and plots (default: out/detectors)")
+    b.add_argument("--records", default=None, metavar="FILE", help="also write every episode's record here, for `replay FILE --episode K`")
     ray_flag(b)
     b.set_defaults(func=needing_extras(bench_detectors))

@@ -7,7 +7,7 @@ import json
 import pathlib
 
 from ..core.server import Server
-from ..eval import baselines
+from ..eval import baselines, replay
 from ..eval.detectors import SITES
 from ..eval.evaluation import evaluate
 from .common import count, needing_extras, ray_arg, ray_flag, table
@@ -17,7 +17,7 @@ POLICIES = {"constant_feed": baselines.ConstantFeedBaseline, "force_limited": ba
 
 def evaluate_command(args) -> int:
     """A FeedControl policy (a baseline, or a model that `train` saved) on seeded bones."""
-    results = {}
+    results, jobs = {}, []
     n = min(args.num_envs, args.episodes)  # evaluate() steps no more envs than episodes
     with Server() as server:
         for name in args.policy:
@@ -28,13 +28,17 @@ def evaluate_command(args) -> int:
 
                 policy = training.load_policy(name, server=server)
             seeds = range(args.seed, args.seed + args.episodes)
-            results[name] = evaluate(
+            ev = evaluate(
                 policy, "FeedControl", seeds, num_envs=n, server=server, progress=True, bone={"site": args.site}, ray=ray_arg(args)
-            ).summary
+            )
+            results[name] = ev.summary
+            jobs.append(replay.job_entry("FeedControl", name, {"bone": {"site": args.site}}, ev.records))
     print(f"\nFeedControl, {args.episodes} bones ({args.site}), seeds {args.seed}…{args.seed + args.episodes - 1}\n")
     print(table(results))
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(results, indent=2))
+    if args.records:
+        print(f"wrote {replay.write(args.records, jobs)}")
     return 0
 
 
@@ -53,5 +57,6 @@ def add(sub) -> None:
     e.add_argument("--site", default="generic", choices=[*SITES, "mixed"], help="bone site preset (default: generic)")
     e.add_argument("--num-envs", type=count(1), default=64, help="envs stepped together (default: 64); results do not depend on it")
     e.add_argument("--json", default=None, help="also write the summaries to this JSON file")
+    e.add_argument("--records", default=None, metavar="FILE", help="also write every episode's record here, for `replay FILE --episode K`")
     ray_flag(e)
     e.set_defaults(func=needing_extras(evaluate_command))

@@ -161,6 +161,19 @@ class DetectorBenchmark:
     summary: dict[str, dict[str, float]]
     by_variant: dict[str, dict[str, dict[str, float]]]
     settings: dict[str, Any]
+    #: The configuration tables each (detector, variant) ran with: what replays its records.
+    tables: dict[str, dict[str, dict[str, Any]]] = dataclasses.field(default_factory=dict)
+
+    def replayable(self) -> list[dict[str, Any]]:
+        """The records as :func:`osteodrill.eval.replay.write` takes them: per (detector,
+        variant), the task, the detector's name and the tables it ran with."""
+        from .replay import job_entry
+
+        return [
+            job_entry("Breakthrough", name, self.tables[name][v], recs, label=f"{name} / {v}")
+            for name, by in self.records.items()
+            for v, recs in by.items()
+        ]
 
     def table(self) -> str:
         cols = [
@@ -236,8 +249,10 @@ def benchmark(
     results = run(jobs, server=server, progress=progress, ray=ray, title="bench-detectors")
     records: dict[str, dict[str, list]] = {}
     by_variant: dict[str, dict[str, dict[str, float]]] = {}
-    for (name, vname), recs in zip(names, results):
+    tables_of: dict[str, dict[str, dict]] = {}
+    for (name, vname), recs, job in zip(names, results, jobs):
         records.setdefault(name, {})[vname] = recs
+        tables_of.setdefault(name, {})[vname] = {**(job.config or {}), **job.tables}  # benchmark passes its tables as config
         by_variant.setdefault(name, {})[vname] = summarize(recs)
     summary = {name: summarize([r for v in recs.values() for r in v]) for name, recs in records.items()}
     settings = {
@@ -247,7 +262,7 @@ def benchmark(
         "stop_latency_s": stop_latency_s,
         "config": config or {},
     }
-    return DetectorBenchmark(records, summary, by_variant, settings)
+    return DetectorBenchmark(records, summary, by_variant, settings, tables_of)
 
 
 def plunge_distribution(episodes: int = 500, seed: int = 0, server: Server | None = None) -> dict[str, Any]:
