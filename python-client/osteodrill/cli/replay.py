@@ -13,7 +13,13 @@ def replay_command(args) -> int:
 
     out = pathlib.Path(args.out)
     try:
-        result = replay.replay(args.records, args.episode)
+        job, _ = replay.episode_of(args.records, args.episode)
+        policy = replay.make_policy(job)
+        if policy is None and pathlib.Path(job["policy"]).is_file():
+            from ..train import sb3
+
+            policy = sb3.load_policy(job["policy"], task=job["task"])
+        result = replay.replay(args.records, args.episode, policy=policy)
     except (ValueError, KeyError) as e:
         # Not a records file, no such episode, a policy that cannot be made again: one line.
         print(f"python -m osteodrill replay: {e}", file=sys.stderr)
@@ -26,7 +32,7 @@ def replay_command(args) -> int:
         mark = "" if k not in result["differ"] else "   ← differs"
         print(f"  {k:<{width}}  recorded {rec[k]!r:>24}  replayed {result['replayed'].get(k)!r:>24}{mark}")
     path = out / f"replay_{args.episode}.png"
-    draw = lambda: replay.draw(job, replay._policy(job, None), int(rec["seed"]), path, None, rec.get("alarm_time_s"))  # noqa: E731
+    draw = lambda: replay.draw(job, policy or replay.make_policy(job), int(rec["seed"]), path, None, rec.get("alarm_time_s"))  # noqa: E731
     if plot(draw, path):
         print(f"wrote {path}")
     if not result["identical"]:

@@ -244,7 +244,7 @@ def benchmark(
             tables.setdefault("bone", {}).update(bone)
             tables.setdefault("detector", {})["kind"] = kind
             tables.setdefault("breakthrough", {})["stop_latency_s"] = stop_latency_s
-            jobs.append(Job(policy, "Breakthrough", list(range(seed, seed + per)), min(num_envs, per), tables))
+            jobs.append(Job(policy, "Breakthrough", list(range(seed, seed + per)), min(num_envs, per), tables=tables))
             names.append((detector_name(d), vname))
     results = run(jobs, server=server, progress=progress, ray=ray, title="bench-detectors")
     records: dict[str, dict[str, list]] = {}
@@ -252,7 +252,7 @@ def benchmark(
     tables_of: dict[str, dict[str, dict]] = {}
     for (name, vname), recs, job in zip(names, results, jobs):
         records.setdefault(name, {})[vname] = recs
-        tables_of.setdefault(name, {})[vname] = {**(job.config or {}), **job.tables}  # benchmark passes its tables as config
+        tables_of.setdefault(name, {})[vname] = job.tables
         by_variant.setdefault(name, {})[vname] = summarize(recs)
     summary = {name: summarize([r for v in recs.values() for r in v]) for name, recs in records.items()}
     settings = {

@@ -9,7 +9,7 @@ A records file holds, per job (a policy on a task under some configuration table
 records of its episodes; episode K counts through the jobs in order. An episode is episode 0
 of its seed, so replaying it needs the job and the seed alone. Policies that can be named
 replay: the built-in detectors, the FeedControl baselines, and a model file saved by
-``train`` (the path as given then).
+``train`` (the path as given then; the command line loads it, a library caller passes it).
 """
 
 from __future__ import annotations
@@ -56,19 +56,21 @@ def _find(doc: dict, k: int) -> tuple[dict, dict]:
     raise AssertionError("unreachable")
 
 
-def _policy(job: dict, server: Server):
+def make_policy(job: dict):
+    """The policy a job names, made again: a built-in detector or a FeedControl baseline. A
+    saved model is the caller's to load (``osteodrill.training.load_policy``: this layer does
+    not import the learners); None then."""
     name, task = job["policy"], job["task"]
     if task == "Breakthrough" and name in detectors.BUILTIN:
         return detectors._continue  # the detector runs in the server (tables: detector.kind)
     if task == "FeedControl" and name in BASELINES:
         return BASELINES[name](1)
-    if pathlib.Path(name).is_file():
-        from ..train import sb3
+    return None
 
-        return sb3.load_policy(name, server=server, task=task)
-    raise ValueError(
-        f"policy {name!r} of this record cannot be made again: only the built-in detectors, the baselines and saved models replay"
-    )
+
+def episode_of(path, episode: int) -> tuple[dict, dict]:
+    """The job and the record of episode ``episode`` of the records file ``path``."""
+    return _find(json.loads(pathlib.Path(path).read_text()), int(episode))
 
 
 def same(a, b) -> bool:
@@ -80,13 +82,19 @@ def same(a, b) -> bool:
     return a == b
 
 
-def replay(path, episode: int, out=None, server: Server | None = None) -> dict[str, Any]:
+def replay(path, episode: int, out=None, server: Server | None = None, policy=None) -> dict[str, Any]:
     """Re-simulates episode ``episode`` of the records file ``path``: its record again (as the
     run computed it), whether it equals the file's bit for bit, the fields that differ, and
-    with ``out`` the episode's trace drawn there (``replay_<K>.png``; needs matplotlib)."""
-    job, record = _find(json.loads(pathlib.Path(path).read_text()), int(episode))
+    with ``out`` the episode's trace drawn there (``replay_<K>.png``; needs matplotlib).
+    ``policy``: the job's policy when it was a saved model (loaded by the caller)."""
+    job, record = episode_of(path, episode)
+    policy = policy if policy is not None else make_policy(job)
+    if policy is None:
+        raise ValueError(
+            f"policy {job['policy']!r} of this record is not a built-in detector or baseline: load it and pass it as policy= "
+            "(python -m osteodrill replay loads a saved model file itself)"
+        )
     with server_or_shared(server) as server:
-        policy = _policy(job, server)
         seed = int(record["seed"])
         again = episodes(Job(policy, job["task"], [seed], 1, tables=job["tables"]), [seed], server=server)[0]
         # As the file holds it: through JSON (floats round-trip exactly).
