@@ -61,3 +61,11 @@ def test_tune_sweep_over_a_detector_threshold(tmp_path):
     assert false_alarms[0] > false_alarms[-1] or misses[0] < misses[-1] or overshoot[0] < overshoot[-1]
     ok = [(m["overshoot_mean_mm"], t) for t, m in rows if m["false_alarm_rate"] <= 0.1]
     assert result["best_threshold_n"] == (min(ok)[1] if ok else None)
+
+
+def test_lookahead_detector_branches_from_snapshots_and_runs(one_shared_server):
+    result, look = load("lookahead_detector").main(["--episodes", "10"])
+    row, hand = result.summary[look.name], result.summary["none"]
+    assert row["episodes"] == 10 and look.decisions > 0 and look.rollout_steps >= look.decisions // 10
+    # Its rollouts see the true state: it stops before the hand alone would (an upper bound).
+    assert row["overshoot_mean_mm"] < hand["overshoot_mean_mm"] and row["false_alarm_rate"] == 0.0

@@ -122,8 +122,12 @@ class _CallableDetector:
         self.scales: np.ndarray | None = None
 
     def bind(self, envs) -> None:
-        """Takes the window's full scales from the environments' session (``evaluate`` calls it)."""
+        """Takes the window's full scales from the environments' session (``evaluate`` calls
+        it), and hands the envs to a detector that binds too (one that looks ahead from their
+        snapshots: ``examples/lookahead_detector.py``)."""
         self.scales = window_scales(envs.session.config_toml)
+        if callable(getattr(self.fn, "bind", None)):
+            self.fn.bind(envs)
 
     def __call__(self, obs):
         if getattr(self.fn, "takes_observation", False):
