@@ -96,6 +96,7 @@ nav:
   - Detectors: detectors.md
   - Training: training.md
   - Cluster (Ray): cluster.md
+  - Snapshots, resilience, replay: snapshots.md
   - The server:
       - Running it: server/index.md
       - Latency and transports: server/latency.md

@@ -48,6 +48,8 @@ NO_CARGO = "osteodrill: building the server from this source distribution needs 
 # ELF e_machine of each architecture (the ELF specification's numbers).
 E_MACHINE = {"x86_64": 62, "aarch64": 183}
 QEMU = ("qemu-aarch64", "/usr/aarch64-linux-gnu")  # Debian's qemu-user and libc6-arm64-cross
+#: The release tools beside this interpreter (.venv-release/bin), whatever PATH says.
+TOOLS = pathlib.Path(sys.executable).parent
 
 
 class CheckFailed(Exception):
@@ -101,7 +103,7 @@ def artefacts() -> tuple[dict[str, pathlib.Path], pathlib.Path]:
 
 def check_tags(arch: str, wheel: pathlib.Path, work: pathlib.Path) -> dict:
     platforms = wheel.name[: -len(".whl")].split("-")[-1].split(".")
-    out = run(["auditwheel", "show", wheel]).stdout
+    out = run([TOOLS / "auditwheel", "show", wheel]).stdout
     found = re.search(r'is consistent with the following platform tag:\s*"([^"]+)"', out)
     if not found or found.group(1) != platforms[0]:
         raise CheckFailed(f"{wheel.name}: tagged {platforms[0]}, auditwheel says:\n{out}")
@@ -210,7 +212,7 @@ def local_index(work: pathlib.Path):
     log = open(work / "pypiserver.log", "w")
     proc = subprocess.Popen(
         [
-            "pypi-server",
+            str(TOOLS / "pypi-server"),
             "run",
             "--host",
             "127.0.0.1",
@@ -247,8 +249,8 @@ def local_index(work: pathlib.Path):
 
 
 def upload(url: str, files: list[pathlib.Path]) -> None:
-    run(["twine", "check", "--strict", *files])
-    run(["twine", "upload", "--non-interactive", "--repository-url", f"{url}/", "-u", "osteodrill", "-p", "x", *files])
+    run([TOOLS / "twine", "check", "--strict", *files])
+    run([TOOLS / "twine", "upload", "--non-interactive", "--repository-url", f"{url}/", "-u", "osteodrill", "-p", "x", *files])
     listing = urllib.request.urlopen(f"{url}/simple/osteodrill/", timeout=10).read().decode()
     for f in files:
         if f.name not in listing:

@@ -1,5 +1,6 @@
 """The Gymnasium adapters over the core: the single env and the vector env (:mod:`.gym`),
-pipelined stepping (:mod:`.pipeline`), rendering (:mod:`.render`), and Stable-Baselines3's
+pipelined stepping (:mod:`.pipeline`), rendering (:mod:`.render`), sessions that survive their
+server (:mod:`.resilient`), and Stable-Baselines3's
 VecEnv (:mod:`.sb3`, imported on its own: it needs the ``sb3`` extra)."""
 
 from .gym import (

@@ -1,4 +1,4 @@
 """Tools over the envs: seeded evaluation (:mod:`.evaluation`), the FeedControl baselines
 (:mod:`.baselines`), the breakthrough-detector benchmark (:mod:`.detectors`), its tables
-(:mod:`.tables`), detector datasets (:mod:`.datasets`) and the validation report
-(:mod:`.validation`)."""
+(:mod:`.tables`), detector datasets (:mod:`.datasets`), the validation report
+(:mod:`.validation`) and recorded episodes replayed (:mod:`.replay`)."""
