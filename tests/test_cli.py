@@ -41,13 +41,26 @@ def test_a_value_the_server_refuses_is_one_line_naming_its_field(server):
 def test_no_server_binary_says_where_to_get_one(monkeypatch, tmp_path):
     # As a source install outside the checkout: nothing beside the package, in the working
     # directory's parents, in the environment or on PATH.
-    monkeypatch.setattr(server_module, "__file__", str(tmp_path / "site-packages" / "osteodrill" / "server.py"))
+    monkeypatch.setattr(server_module, "__file__", str(tmp_path / "site-packages" / "osteodrill" / "core" / "server.py"))
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("OSTEODRILL_SERVER", raising=False)
     monkeypatch.setenv("PATH", str(tmp_path))
     with pytest.raises(osteodrill.ServerNotFoundError, match=r"scripts/wheel.sh.*OSTEODRILL_SERVER") as err:
         osteodrill.find_server_binary()
     assert isinstance(err.value, FileNotFoundError)  # what callers caught before
+
+
+def test_the_binary_a_wheel_carries_is_found_beside_the_package(monkeypatch, tmp_path):
+    # An installed wheel: site-packages/osteodrill/core/server.py finds site-packages/osteodrill/bin.
+    package = tmp_path / "site-packages" / "osteodrill"
+    (package / "bin").mkdir(parents=True)
+    binary = package / "bin" / "osteodrill-server"
+    binary.write_text("#!/bin/sh\n")
+    binary.chmod(0o755)
+    monkeypatch.setattr(server_module, "__file__", str(package / "core" / "server.py"))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("OSTEODRILL_SERVER", raising=False)
+    assert osteodrill.find_server_binary() == binary
 
 
 def test_ray_address_with_no_cluster_is_one_line_at_once(capsys):

@@ -511,7 +511,7 @@ impl OsteodrillService {
         let mode = mode_from_name(&header.autoreset_mode)?;
         let n = header.num_envs as usize;
         let payload = payload.to_vec();
-        let session = if req.session_id.is_empty() {
+        let (session, guard) = if req.session_id.is_empty() {
             if !req.env_ids.is_empty() {
                 return Err(ServiceError::invalid(
                     "env_ids",
@@ -522,7 +522,8 @@ impl OsteodrillService {
                 .build_session(task, config, n, 0, mode, owner, Some(payload))
                 .await?;
             tracing::info!(session = %short_id(&session.id), task = session.spec.task, num_envs = n, "session restored from a snapshot");
-            session
+            let guard = session.batch.clone().lock_owned().await;
+            (session, guard)
         } else {
             let session = self.sessions.get(&req.session_id, &owner)?;
             if session.spec.task != header.task
@@ -563,10 +564,9 @@ impl OsteodrillService {
                     Ok(guard)
                 })
                 .await?;
-            drop(guard);
-            session
+            // The outputs are read under the same lock: no step of another call in between.
+            (session, guard)
         };
-        let guard = session.batch.lock().await;
         let view = guard.batch.view();
         let outputs = convert::reset_response(&session.spec, &view);
         let response_bytes = prost::Message::encoded_len(&convert::step_response(

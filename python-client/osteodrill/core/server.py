@@ -34,7 +34,8 @@ def find_server_binary(explicit: str | os.PathLike | None = None) -> pathlib.Pat
         candidates.append(pathlib.Path(explicit))
     if os.environ.get("OSTEODRILL_SERVER"):
         candidates.append(pathlib.Path(os.environ["OSTEODRILL_SERVER"]))
-    here = pathlib.Path(__file__).resolve().parent
+    # This module is osteodrill/core/server.py; the wheel's binary is in osteodrill/bin.
+    here = pathlib.Path(__file__).resolve().parent.parent
     candidates.append(here / "bin" / BINARY)
     for start in (here, pathlib.Path.cwd().resolve()):
         for parent in (start, *start.parents):
