@@ -43,6 +43,7 @@ class ResilientSession:
         self.recover_timeout_s = recover_timeout_s
         self._state: bytes | None = None
         self._log: list[tuple[str, tuple]] = []
+        self._steps = 0  # steps in the log
         #: How often the server was lost and the session recovered.
         self.recoveries = 0
 
@@ -69,16 +70,16 @@ class ResilientSession:
             self._recover()
             out = getattr(self._session, op)(*args)
         self._log.append((op, args))
-        if op == "reset" and args[0] is not None and args[1] is None:
-            # A full reseed starts every env afresh: the snapshot is this reset's outcome.
-            self._checkpoint()
-        elif sum(o != "reset" for o, _ in self._log) >= self.snapshot_every:
+        self._steps += op != "reset"
+        if (op == "reset" and args[0] is not None and args[1] is None) or self._steps >= self.snapshot_every:
+            # (A full reseed starts every env afresh: the snapshot is that reset's outcome.)
             self._checkpoint()
         return out
 
     def _checkpoint(self) -> None:
         self._state = snapshot_envs(self._session)
         self._log.clear()
+        self._steps = 0
 
     def _recover(self) -> None:
         deadline = time.monotonic() + self.recover_timeout_s
