@@ -14,4 +14,14 @@ def test_reflection_lists_the_service_and_its_methods(server):
 
         pool = DescriptorPool(db)
         svc = pool.FindServiceByName("osteodrill.v1.Osteodrill")
-        assert {m.name for m in svc.methods} == {"GetServerInfo", "CreateSession", "GetSpec", "Reset", "Step", "StepStream", "CloseSession"}
+        assert {m.name for m in svc.methods} == {
+            "GetServerInfo",
+            "CreateSession",
+            "GetSpec",
+            "Reset",
+            "Step",
+            "StepStream",
+            "CloseSession",
+            "Snapshot",
+            "Restore",
+        }
