@@ -10,6 +10,9 @@ use osteodrill_sim::{
 };
 use sha2::{Digest, Sha256};
 
+mod common;
+use common::view_bytes;
+
 /// A deterministic action for env `i` at step `t` (varied, so that envs differ).
 fn feed_action(i: usize, t: usize) -> [f32; 2] {
     let phase = (i * 7 + t) as f32 * 0.01;
@@ -553,28 +556,6 @@ fn lanes_step_bit_for_bit_as_each_env_alone() {
             vec![f32::from(u8::from(t >= 40 + 25 * i))]
         });
     }
-}
-
-/// Every output of a batch's last step, as bytes (infos by their Debug form, which tells
-/// every float apart that differs in its bits but for NaN payloads).
-fn view_bytes(v: &osteodrill_sim::BatchView<'_>) -> Vec<u8> {
-    let mut out: Vec<u8> = v
-        .obs
-        .iter()
-        .chain(v.final_obs)
-        .chain(v.reward)
-        .flat_map(|x| x.to_le_bytes())
-        .collect();
-    out.extend(
-        v.terminated
-            .iter()
-            .chain(v.truncated)
-            .chain(v.final_mask)
-            .map(|&x| x as u8),
-    );
-    out.extend(v.episode.iter().flat_map(|k| k.to_le_bytes()));
-    out.extend(format!("{:?}", v.info).into_bytes());
-    out
 }
 
 #[test]

@@ -3,7 +3,10 @@
 //! just after an autoreset, into a batch stepped on another thread count; bad state bytes
 //! are refused and change nothing.
 
-use osteodrill_sim::{AnyBatch, AutoresetMode, BatchView, ModelConfig, Seeds, SimError};
+use osteodrill_sim::{AnyBatch, AutoresetMode, ModelConfig, Seeds, SimError};
+
+mod common;
+use common::view_bytes;
 
 const ENVS: usize = 11;
 
@@ -43,27 +46,6 @@ fn actions(task: &str, t: usize) -> Vec<f32> {
         .collect()
 }
 
-/// Every output of the last step, as bytes (infos by their Debug form).
-fn outputs(v: &BatchView<'_>) -> Vec<u8> {
-    let mut out: Vec<u8> = v
-        .obs
-        .iter()
-        .chain(v.final_obs)
-        .chain(v.reward)
-        .flat_map(|x| x.to_le_bytes())
-        .collect();
-    out.extend(
-        v.terminated
-            .iter()
-            .chain(v.truncated)
-            .chain(v.final_mask)
-            .map(|&x| x as u8),
-    );
-    out.extend(v.episode.iter().flat_map(|k| k.to_le_bytes()));
-    out.extend(format!("{:?}", v.info).into_bytes());
-    out
-}
-
 /// One step as a client drives it: with autoreset disabled, the envs that ended are reset
 /// (masked, their next episode) before the step.
 fn drive(b: &mut dyn AnyBatch, task: &str, t: usize) {
@@ -85,14 +67,14 @@ fn drive(b: &mut dyn AnyBatch, task: &str, t: usize) {
 /// The reference run's outputs after every step, and the steps where some env's episode ended.
 fn reference(task: &str, mode: AutoresetMode, steps: usize) -> (Vec<Vec<u8>>, Vec<usize>) {
     let mut b = batch(task, mode);
-    let (mut outs, mut ends) = (vec![outputs(&b.view())], vec![]);
+    let (mut outs, mut ends) = (vec![view_bytes(&b.view())], vec![]);
     for t in 0..steps {
         drive(b.as_mut(), task, t);
         let v = b.view();
         if v.terminated.iter().chain(v.truncated).any(|&x| x) {
             ends.push(t + 1);
         }
-        outs.push(outputs(&v));
+        outs.push(view_bytes(&v));
     }
     (outs, ends)
 }
@@ -145,14 +127,14 @@ fn a_restored_batch_continues_bit_for_bit() {
                 });
                 restored.restore(&all, &bytes).unwrap();
                 assert_eq!(
-                    outputs(&restored.view()),
+                    view_bytes(&restored.view()),
                     want[cut],
                     "{task} {mode:?} cut {cut}: the outputs restored"
                 );
                 for t in cut..STEPS {
                     three.install(|| drive(restored.as_mut(), task, t));
                     assert_eq!(
-                        outputs(&restored.view()),
+                        view_bytes(&restored.view()),
                         want[t + 1],
                         "{task} {mode:?} cut {cut}, step {t}"
                     );
@@ -195,7 +177,7 @@ fn bad_state_is_refused_and_changes_nothing() {
         .snapshot(&[0, 1, 2])
         .unwrap();
     let before = (
-        outputs(&b.view()),
+        view_bytes(&b.view()),
         b.snapshot(&(0..ENVS).collect::<Vec<_>>()).unwrap(),
     );
     let mut long = good.clone();
@@ -231,7 +213,7 @@ fn bad_state_is_refused_and_changes_nothing() {
         assert!(e.to_string().starts_with(says), "{e} (expected {says:?})");
         assert_eq!(
             (
-                outputs(&b.view()),
+                view_bytes(&b.view()),
                 b.snapshot(&(0..ENVS).collect::<Vec<_>>()).unwrap()
             ),
             before,

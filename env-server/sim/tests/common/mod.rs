@@ -1,4 +1,5 @@
-//! What the integration tests share.
+//! What the integration tests share (each test crate uses a part: the rest is dead code there).
+#![allow(dead_code)]
 
 use osteodrill_sim::physics::params::Interval;
 use osteodrill_sim::ModelConfig;
@@ -20,4 +21,26 @@ pub fn hand_checkable() -> ModelConfig {
     cfg.thermal.capacity_j_per_k = 2.0;
     cfg.thermal.conductance_w_per_k = 0.4;
     cfg
+}
+
+/// Every output of a batch's last step, as bytes (infos by their Debug form, which tells
+/// every float apart that differs in its bits but for NaN payloads).
+pub fn view_bytes(v: &osteodrill_sim::BatchView<'_>) -> Vec<u8> {
+    let mut out: Vec<u8> = v
+        .obs
+        .iter()
+        .chain(v.final_obs)
+        .chain(v.reward)
+        .flat_map(|x| x.to_le_bytes())
+        .collect();
+    out.extend(
+        v.terminated
+            .iter()
+            .chain(v.truncated)
+            .chain(v.final_mask)
+            .map(|&x| x as u8),
+    );
+    out.extend(v.episode.iter().flat_map(|k| k.to_le_bytes()));
+    out.extend(format!("{:?}", v.info).into_bytes());
+    out
 }
