@@ -328,14 +328,6 @@ fn env_ids(ids: &[u32], num_envs: usize) -> Result<Vec<usize>, ServiceError> {
         .collect()
 }
 
-fn req_len(ids: &[u32], num_envs: usize) -> u32 {
-    if ids.is_empty() {
-        num_envs as u32
-    } else {
-        ids.len() as u32
-    }
-}
-
 impl OsteodrillService {
     /// The service; steps of at most `inline_step_work` inner steps run on the tokio worker
     /// (clamped to [`CHUNK_WORK`]: an inline step is never stopped partway).
@@ -462,6 +454,7 @@ impl OsteodrillService {
             config_toml: session.config_toml.clone(),
             num_envs: ids.len() as u32,
         };
+        let count = header.num_envs;
         let max = self.sessions.limits().max_response_bytes;
         let guard = session.batch.clone().lock_owned().await;
         if let Some(why) = &guard.broken {
@@ -483,7 +476,7 @@ impl OsteodrillService {
             });
         }
         Ok(proto::SnapshotResponse {
-            num_envs: req_len(&req.env_ids, session.num_envs),
+            num_envs: count,
             state,
         })
     }
