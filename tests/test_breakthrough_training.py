@@ -79,6 +79,18 @@ def test_dataset_labels_agree_with_the_ground_truth(server):
     assert len(train) + len(val) == len(data) and not set(train.episode) & set(val.episode)
 
 
+def test_dataset_is_the_same_with_its_variants_stepped_one_at_a_time(server, monkeypatch):
+    """The variants' sessions step side by side; their samples are joined in the variants'
+    order, so the dataset (and a fit on it) cannot depend on which finished first."""
+    side = datasets.build(episodes=20, seed=5, server=server, num_envs=3)
+    monkeypatch.setattr(datasets, "VARIANTS_IN_FLIGHT", 1)
+    serial = datasets.build(episodes=20, seed=5, server=server, num_envs=3)
+    assert side.variants == serial.variants and len(set(side.variants)) == 10
+    for field in ("x", "onset", "complete", "depth_m", "exit_depth_m", "time_s", "onset_time_s", "episode"):
+        a, b = getattr(side, field), getattr(serial, field)
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), field
+
+
 def test_supervised_detector_learns_and_round_trips(server, tmp_path):
     import torch
 

@@ -22,7 +22,9 @@ breakthrough completion (the plunge that follows says nothing more about when to
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import threading
 from collections.abc import Iterable, Mapping
 
 import gymnasium
@@ -32,6 +34,9 @@ from ..core.progress import bar as progress_bar
 from ..core.server import Server, server_or_shared
 from ..envs.gym import OsteodrillVectorEnv
 from .detectors import SITES, variants
+
+#: Variants' sessions stepped side by side by :func:`build` (the benchmark's ten: all at once).
+VARIANTS_IN_FLIGHT = 10
 
 
 @dataclasses.dataclass
@@ -93,38 +98,37 @@ def _episodes(
         for start in range(0, len(seeds), n):
             chunk = seeds[start : start + n]
             obs, _ = envs.reset(seed=chunk + [chunk[-1]] * (n - len(chunk)))
-            rows: list[list] = [[] for _ in range(n)]
+            # Every step's batch is kept whole and each episode's rows cut out at the end: a
+            # Python loop over the envs at every step was most of a dataset's time.
+            steps: list[tuple[np.ndarray, ...]] = []
             active = np.zeros(n, dtype=bool)
             active[: len(chunk)] = True
+            last = np.full(n, -1, dtype=np.int64)  # each recorded episode's last kept step
             completed = np.full(n, np.nan)
             while active.any():
                 obs, _, term, trunc, info = envs.step(np.zeros(n, dtype=np.int64))
-                for i in np.flatnonzero(active):
-                    if info["breakthrough_complete"][i] and np.isnan(completed[i]):
-                        completed[i] = info["time_s"][i]
-                    past = info["time_s"][i] - completed[i]
-                    rows[i].append(
-                        (
-                            obs[i],
-                            info["breakthrough_onset"][i],
-                            info["breakthrough_complete"][i],
-                            info["depth_m"][i],
-                            info["exit_depth_m"][i],
-                            info["time_s"][i],
-                            info["onset_time_s"][i],
-                        )
-                    )
-                    if term[i] or trunc[i] or past > after_s:
-                        active[i] = False
-                        bar.update(1)
+                complete = info["breakthrough_complete"]
+                completed = np.where(active & complete & np.isnan(completed), info["time_s"], completed)
+                steps.append(
+                    (obs, info["breakthrough_onset"], complete, info["depth_m"], info["exit_depth_m"], info["time_s"], info["onset_time_s"])
+                )
+                ended_here = active & (term | trunc | (info["time_s"] - completed > after_s))
+                last[ended_here] = len(steps) - 1
+                for _ in range(int(ended_here.sum())):
+                    bar.update(1)
+                active &= ~ended_here
                 ended = term | trunc
                 if active.any() and ended.any():
                     # Autoreset is disabled: ended envs (recorded above, or padding) start an
                     # unrecorded episode so that the batch can go on stepping.
                     fresh, _ = envs.reset(options={"reset_mask": ended})
                     obs = np.where(ended[:, None], fresh, obs)
+            x_all, onset_all, complete_all, depth_all, exit_all, t_all, onset_t_all = (np.stack(col) for col in zip(*steps))
             for i in range(len(chunk)):
-                x, onset, complete, depth, exit_depth, t, onset_t = map(np.array, zip(*rows[i]))
+                rows = slice(0, last[i] + 1)
+                x, onset, complete, depth, exit_depth, t, onset_t = (
+                    a[rows, i] for a in (x_all, onset_all, complete_all, depth_all, exit_all, t_all, onset_t_all)
+                )
                 # Final onset time of the episode (the per-step one is +inf before onset).
                 final_onset = onset_t[-1]
                 age = final_onset - t
@@ -167,14 +171,27 @@ def build(
     bar = progress_bar(per * len(vs), "dataset", "episode", progress)
     parts: list[dict[str, np.ndarray]] = []
     names: list[str] = []
+    lock = threading.Lock()
+
+    class _Bar:  # the variants' threads share one progress bar
+        def update(self, k: int) -> None:
+            with lock:
+                bar.update(k)
+
+    def one(bone: Mapping) -> list[dict[str, np.ndarray]]:
+        tables = {k: dict(v) for k, v in (config or {}).items()}
+        tables.setdefault("bone", {}).update(bone)
+        tables.setdefault("detector", {})["kind"] = "none"
+        return _episodes(list(range(seed, seed + per)), tables, num_envs, server, (negative_stride, keep_before_s, keep_after_s), _Bar())
+
     with server_or_shared(server) as server:
-        for vname, bone in vs:
-            tables = {k: dict(v) for k, v in (config or {}).items()}
-            tables.setdefault("bone", {}).update(bone)
-            tables.setdefault("detector", {})["kind"] = "none"
-            eps = _episodes(list(range(seed, seed + per)), tables, num_envs, server, (negative_stride, keep_before_s, keep_after_s), bar)
-            parts.extend(eps)
-            names.extend([vname] * len(eps))
+        # The variants' sessions step side by side (as evaluation's jobs do), so that the
+        # server steps one while the client handles another's answer; each variant's episodes
+        # depend on its own seeds alone, and they are joined in the variants' order.
+        with concurrent.futures.ThreadPoolExecutor(VARIANTS_IN_FLIGHT, thread_name_prefix="osteodrill-dataset") as pool:
+            for (vname, _), eps in zip(vs, pool.map(one, [bone for _, bone in vs])):
+                parts.extend(eps)
+                names.extend([vname] * len(eps))
         fields = feature_names(server=server, **{k: v for k, v in (config or {}).items()})
     bar.close()
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
