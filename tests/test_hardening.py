@@ -152,7 +152,7 @@ def create(ch, task="FeedControl", n=2, config="", version=1):
     ],
     ids=["random", "4GiB-length", "groups", "wire-type-7", "truncated"],
 )
-@pytest.mark.parametrize("method", ["CreateSession", "Step", "Reset"])
+@pytest.mark.parametrize("method", ["CreateSession", "Step", "Reset", "RunEpisodes"])
 def test_undecodable_protobuf_is_invalid_argument(channel, method, body):
     expect(lambda: raw(channel, method)(body, timeout=10), grpc.StatusCode.INVALID_ARGUMENT)
 
@@ -257,6 +257,44 @@ def test_a_step_stops_at_its_deadline_and_the_session_says_so(channel, target):
     s.close()
     quick.close()
     c.close()
+
+
+def test_a_run_of_episodes_stops_at_its_deadline_without_holding_up_others(channel, target):
+    server, _ = target
+    c = osteodrill.Client(server.address)
+    # 4096 FeedControl episodes (~4 M env-steps, seconds of work on two cores): inside every
+    # limit, and stopped at its deadline.
+    s = c.create_session("FeedControl", 1)
+    t0 = time.monotonic()
+    with pytest.raises(ServerUnavailableError):  # DEADLINE_EXCEEDED
+        s.run_episodes(range(4096), "constant_feed", timeout_s=0.3)
+    # Another session's step meanwhile, and after: not stuck behind the run.
+    quick = c.create_session("FeedControl", 1)
+    quick.reset(seed=0)
+    quick.step(np.zeros((1, 2), dtype=np.float32))
+    assert time.monotonic() - t0 < 2.0
+    # The run's session is whole (its own envs were never touched) and runs again.
+    assert s.run_episodes([1], "constant_feed")["length"][0] > 0
+    s.close()
+    quick.close()
+    c.close()
+
+
+def test_run_episodes_checks_its_fields(channel):
+    sid = pb.CreateSessionResponse.FromString(create(channel, n=1)).session_id
+    call = raw(channel, "RunEpisodes")
+    for req, needle in (
+        (pb.RunEpisodesRequest(session_id=sid, seeds=[1]), "actor: 0 is not an actor"),
+        (pb.RunEpisodesRequest(session_id=sid, seeds=[1], actor=99), "actor: 99 is not an actor"),
+        (pb.RunEpisodesRequest(session_id=sid, seeds=[1], actor=pb.ACTOR_HAND), "actor: hand drives Breakthrough"),
+        (pb.RunEpisodesRequest(session_id=sid, actor=pb.ACTOR_CONSTANT_FEED), "seeds: at least one"),
+    ):
+        expect(lambda: call(req.SerializeToString(), timeout=10), grpc.StatusCode.INVALID_ARGUMENT, needle)
+    big = pb.RunEpisodesRequest(session_id=sid, seeds=range(70_000), actor=pb.ACTOR_CONSTANT_FEED)
+    expect(lambda: call(big.SerializeToString(), timeout=10), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_episodes_per_call")
+    gone = pb.RunEpisodesRequest(session_id="0" * 32, seeds=[1], actor=pb.ACTOR_CONSTANT_FEED)
+    expect(lambda: call(gone.SerializeToString(), timeout=10), grpc.StatusCode.NOT_FOUND)
+    raw(channel, "CloseSession")(pb.CloseSessionRequest(session_id=sid).SerializeToString(), timeout=10)
 
 
 # ------------------------------------------------------------------ connections
@@ -593,9 +631,14 @@ def test_fuzzed_requests_get_a_clean_code(channel):
         ),
         st.builds(lambda ids: ("Snapshot", pb.SnapshotRequest(session_id=sid, env_ids=ids)), st.lists(st.integers(0, 5), max_size=4)),
         st.builds(
+            lambda seeds, actor: ("RunEpisodes", pb.RunEpisodesRequest(session_id=sid, seeds=seeds, actor=actor)),
+            st.lists(st.integers(0, 2**64 - 1), max_size=3),
+            st.integers(-2, 5),
+        ),
+        st.builds(
             lambda b, m: (m, b),
             st.binary(max_size=200),
-            st.sampled_from(["Step", "Reset", "CreateSession", "GetSpec", "Snapshot", "Restore"]),
+            st.sampled_from(["Step", "Reset", "CreateSession", "GetSpec", "Snapshot", "Restore", "RunEpisodes"]),
         ),
     )
 

@@ -24,4 +24,5 @@ def test_reflection_lists_the_service_and_its_methods(server):
             "CloseSession",
             "Snapshot",
             "Restore",
+            "RunEpisodes",
         }

@@ -1,6 +1,7 @@
 //! Between the simulation's types and the wire's: specs, tensors, step and reset results.
 
 use osteodrill_sim::engine::BatchView;
+use osteodrill_sim::episodes::EpisodeRecord;
 use osteodrill_sim::tasks::task::FieldSpec;
 use osteodrill_sim::{EnvSpec, Space, StepInfo};
 use std::collections::HashMap;
@@ -216,6 +217,29 @@ pub fn info(spec: &EnvSpec, info: &[StepInfo]) -> HashMap<String, proto::Tensor>
         .iter()
         .map(|f| (f.name.to_string(), info_column(&f.name, info)))
         .collect()
+}
+
+/// The records of a RunEpisodes call, one row per episode.
+pub fn run_episodes_response(
+    spec: &EnvSpec,
+    records: &[EpisodeRecord],
+    env_steps: u64,
+) -> proto::RunEpisodesResponse {
+    let shape = vec![records.len() as u32];
+    let col = |f: fn(&EpisodeRecord) -> f64| Some(tensor(shape.clone(), records.iter().map(f)));
+    let infos: Vec<StepInfo> = records.iter().map(|r| r.info).collect();
+    proto::RunEpisodesResponse {
+        seed: Some(tensor(shape.clone(), records.iter().map(|r| r.seed))),
+        episode_return: col(|r| r.episode_return),
+        length: Some(tensor(shape.clone(), records.iter().map(|r| r.length))),
+        terminated: Some(tensor(shape.clone(), records.iter().map(|r| r.terminated))),
+        truncated: Some(tensor(shape.clone(), records.iter().map(|r| r.truncated))),
+        info: info(spec, &infos),
+        peak_thrust_n: col(|r| r.peak_thrust_n),
+        peak_temperature_c: col(|r| r.peak_temperature_c),
+        time_to_breakthrough_s: col(|r| r.time_to_breakthrough_s),
+        env_steps,
+    }
 }
 
 fn obs_shape(spec: &EnvSpec, n: usize) -> Vec<u32> {

@@ -69,6 +69,7 @@ impl From<SimError> for ServiceError {
                 format!("{index} is out of range for {num_envs} envs"),
             ),
             SimError::State(reason) => ServiceError::invalid("state", reason),
+            SimError::Actor(reason) => ServiceError::invalid("actor", reason),
             SimError::NotReset { .. } | SimError::EpisodeEnded { .. } => {
                 ServiceError::FailedPrecondition(e.to_string())
             }

@@ -173,6 +173,9 @@ struct ServeArgs {
     /// × substeps per cycle).
     #[arg(long, default_value_t = Limits::default().max_step_work)]
     max_step_work: u64,
+    /// Seeds one RunEpisodes call may run.
+    #[arg(long, default_value_t = Limits::default().max_episodes_per_call)]
+    max_episodes_per_call: usize,
     /// Connections open at once.
     #[arg(long, default_value_t = ConnLimits::default().max_connections)]
     max_connections: usize,
@@ -351,6 +354,12 @@ fn serve(args: ServeArgs) -> Result<()> {
             usize::MAX,
         )?,
         max_step_work: in_range("max-step-work", args.max_step_work, 1, 1 << 40)?,
+        max_episodes_per_call: in_range(
+            "max-episodes-per-call",
+            args.max_episodes_per_call,
+            1,
+            1 << 24,
+        )?,
     };
     config.connections = ConnLimits {
         max_connections: in_range("max-connections", args.max_connections, 1, 1 << 16)?,

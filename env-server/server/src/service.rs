@@ -4,6 +4,7 @@
 //! at most [`INLINE_STEP_WORK`] inner steps (a few envs), which costs less than the hop to
 //! the pool and back, runs whole on the tokio worker that received it, without rayon.
 
+use osteodrill_sim::episodes::{ActorKind, EpisodeRun};
 use osteodrill_sim::{AutoresetMode, ModelConfig, Seeds};
 use std::pin::Pin;
 use std::sync::Arc;
@@ -54,6 +55,10 @@ pub const CHUNK_WORK: u64 = 1 << 16;
 /// thread for about a tenth of a [`CHUNK_WORK`] (~0.1 ms of one core). Past it the pool's
 /// threads share the batch and its chunks can be stopped and interleaved.
 pub const INLINE_STEP_WORK: u64 = 6400;
+
+/// Envs a RunEpisodes call steps together (fewer if it has fewer seeds): a batch of its own
+/// beside the session's, so at most ~10 MB more, and enough lanes for every core.
+pub const RUN_WIDTH: usize = 256;
 
 /// Longest a step's job runs before it hands the rest back to the pool's queue.
 pub const YIELD_AFTER: std::time::Duration = std::time::Duration::from_millis(2);
@@ -690,6 +695,86 @@ impl OsteodrillService {
         }
     }
 
+    /// One RunEpisodes: checked (seeds, actor, limits), then run on the pool a slice at a
+    /// time (as a step's chunks: until another job waits or [`YIELD_AFTER`] has passed), the
+    /// call's deadline and client checked between the slices' steps. The session's batch is
+    /// not locked: the run steps a batch of its own, of at most [`RUN_WIDTH`] envs.
+    async fn run_episodes_inner(
+        &self,
+        req: proto::RunEpisodesRequest,
+        owner: Owner,
+        stop: Arc<Stop>,
+    ) -> Result<proto::RunEpisodesResponse, ServiceError> {
+        let session: Arc<Session> = self.sessions.get(&req.session_id, &owner)?;
+        let limit = self.sessions.limits().max_episodes_per_call;
+        if req.seeds.is_empty() {
+            return Err(ServiceError::invalid(
+                "seeds",
+                "at least one seed is needed",
+            ));
+        }
+        if req.seeds.len() > limit {
+            return Err(ServiceError::ResourceExhausted {
+                limit: "max_episodes_per_call",
+                reason: format!(
+                    "{} seeds are above this server's max_episodes_per_call = {limit}: run them in several calls",
+                    req.seeds.len()
+                ),
+            });
+        }
+        let actor = match proto::Actor::try_from(req.actor) {
+            Ok(proto::Actor::Hand) => ActorKind::Hand,
+            Ok(proto::Actor::ConstantFeed) => ActorKind::ConstantFeed,
+            Ok(proto::Actor::ForceLimited) => ActorKind::ForceLimited,
+            Ok(proto::Actor::Unspecified) | Err(_) => {
+                return Err(ServiceError::invalid(
+                    "actor",
+                    format!(
+                        "{} is not an actor (ACTOR_HAND, ACTOR_CONSTANT_FEED, ACTOR_FORCE_LIMITED)",
+                        req.actor
+                    ),
+                ))
+            }
+        };
+        let config = parse_config(&session.config_toml)?;
+        let spec = session.spec.clone();
+        stop.check()?;
+        let task = spec.task;
+        let seeds = req.seeds;
+        let mut run = self
+            .on_pool(move || Ok(EpisodeRun::new(task, &config, seeds, actor, RUN_WIDTH)?))
+            .await?;
+        loop {
+            let (slice_stop, queued) = (stop.clone(), self.queued.clone());
+            let done;
+            (run, done) = self
+                .on_pool(move || {
+                    let began = std::time::Instant::now();
+                    let done = run.advance(|| {
+                        slice_stop.check().is_ok()
+                            && queued.load(std::sync::atomic::Ordering::Relaxed) == 0
+                            && began.elapsed() < YIELD_AFTER
+                    });
+                    Ok((run, done))
+                })
+                .await?;
+            if done {
+                break;
+            }
+            stop.check()?;
+        }
+        let records: Vec<_> = run
+            .records()
+            .iter()
+            .map(|r| r.expect("a finished run has every record"))
+            .collect();
+        Ok(convert::run_episodes_response(
+            &spec,
+            &records,
+            run.env_steps(),
+        ))
+    }
+
     async fn get_spec_inner(
         &self,
         req: proto::GetSpecRequest,
@@ -835,6 +920,18 @@ impl Osteodrill for OsteodrillService {
         let who = owner(&req);
         Ok(Response::new(
             self.restore_inner(req.into_inner(), who).await?,
+        ))
+    }
+
+    async fn run_episodes(
+        &self,
+        req: Request<proto::RunEpisodesRequest>,
+    ) -> Reply<proto::RunEpisodesResponse> {
+        let who = owner(&req);
+        let (stop, _dropped) = Stop::unary(&req);
+        Ok(Response::new(
+            self.run_episodes_inner(req.into_inner(), who, Arc::new(stop))
+                .await?,
         ))
     }
 

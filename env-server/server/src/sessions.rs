@@ -26,6 +26,8 @@ pub struct Limits {
     /// Inner simulation steps one Step of a session may take (num_envs × cycles per
     /// decision × substeps): a configuration past it is refused at CreateSession.
     pub max_step_work: u64,
+    /// Seeds one RunEpisodes call may run (its response is ~150 bytes an episode).
+    pub max_episodes_per_call: usize,
 }
 
 /// Half of the machine's memory (MemTotal of /proc/meminfo), or 4 GiB where it cannot be read.
@@ -60,6 +62,9 @@ impl Default for Limits {
             // 16 × the largest session at the default timing (16384 envs × 100 inner steps):
             // about 0.4 CPU-s per Step on one core, stopped between chunks at its deadline.
             max_step_work: 16 * 16384 * 100,
+            // 65536 episodes answer ~10 MB, and run ~40 CPU-s of the default bones on the
+            // pool, a slice at a time between other sessions' work, until the call's deadline.
+            max_episodes_per_call: 65536,
         }
     }
 }
@@ -75,6 +80,7 @@ impl Limits {
             session_lease_s: self.session_lease.as_secs_f64(),
             max_memory_bytes: self.max_memory_bytes as u64,
             max_step_work: self.max_step_work,
+            max_episodes_per_call: self.max_episodes_per_call as u32,
         }
     }
 }

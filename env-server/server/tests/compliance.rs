@@ -393,6 +393,105 @@ async fn a_whole_episode_over_the_wire() {
     );
 }
 
+/// RunEpisodes' records are what a client stepping the same episodes sums up: a
+/// Breakthrough session of the same seeds, autoreset disabled, stepped with action 0 (the
+/// hand) until each episode ends, its float32 rewards added in float64.
+#[tokio::test]
+async fn run_episodes_equals_the_stepped_episodes() {
+    let server = Server::any();
+    let mut c = server.client().await;
+    let config = "[detector]\nkind = \"kalman\"\n[bone]\nsite = \"tibia\"\n";
+    let seeds: Vec<u64> = vec![4, 17, 2, 17, u64::MAX];
+    let n = seeds.len();
+    let id = session(
+        &mut c,
+        create("Breakthrough", 1, 0, proto::AutoresetMode::Disabled, config),
+    )
+    .await;
+    let run = c
+        .run_episodes(proto::RunEpisodesRequest {
+            session_id: id.clone(),
+            seeds: seeds.clone(),
+            actor: proto::Actor::Hand as i32,
+        })
+        .await
+        .expect("run_episodes")
+        .into_inner();
+    let stepped = session(
+        &mut c,
+        create(
+            "Breakthrough",
+            n as u32,
+            0,
+            proto::AutoresetMode::Disabled,
+            config,
+        ),
+    )
+    .await;
+    c.reset(proto::ResetRequest {
+        session_id: stepped.clone(),
+        seeding: Some(proto::reset_request::Seeding::Seeds(proto::SeedList {
+            values: seeds.clone(),
+        })),
+        reset_mask: vec![],
+    })
+    .await
+    .unwrap();
+    let (mut ret, mut length) = (vec![0.0f64; n], vec![0u64; n]);
+    let mut last_time = vec![f64::NAN; n];
+    let mut ended = vec![false; n];
+    while !ended.iter().all(|&e| e) {
+        // An ended env is reset into an unrecorded episode so that the batch can step on.
+        let mask: Vec<bool> = ended.clone();
+        if mask.iter().any(|&m| m) {
+            c.reset(proto::ResetRequest {
+                session_id: stepped.clone(),
+                seeding: None,
+                reset_mask: mask,
+            })
+            .await
+            .unwrap();
+        }
+        let r = step(&mut c, &stepped, vec![n as u32], &vec![0.0; n])
+            .await
+            .unwrap();
+        let (reward, term, trunc) = (f32s(&r.reward), bools(&r.terminated), bools(&r.truncated));
+        let time = info_f64(&r.info, "time_s");
+        for i in 0..n {
+            if ended[i] {
+                continue;
+            }
+            ret[i] += reward[i] as f64;
+            length[i] += 1;
+            if term[i] || trunc[i] {
+                ended[i] = true;
+                last_time[i] = time[i];
+            }
+        }
+    }
+    let u64s = |t: &Option<proto::Tensor>| -> Vec<u64> {
+        t.as_ref()
+            .unwrap()
+            .data
+            .chunks_exact(8)
+            .map(|b| u64::from_le_bytes(b.try_into().unwrap()))
+            .collect()
+    };
+    assert_eq!(u64s(&run.seed), seeds);
+    assert_eq!(u64s(&run.length), length);
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(u64s(&run.episode_return), bits(&ret));
+    assert_eq!(bits(&info_f64(&run.info, "time_s")), bits(&last_time));
+    assert_eq!(run.env_steps, length.iter().sum::<u64>());
+    // The session the episodes ran on was not stepped: a Step of it is still refused before
+    // its first Reset.
+    assert_status(
+        step(&mut c, &id, vec![1], &[0.0]).await,
+        Code::FailedPrecondition,
+        "before its first reset",
+    );
+}
+
 #[tokio::test]
 async fn through_the_server_equals_in_process_bit_for_bit() {
     let server = Server::any();

@@ -530,6 +530,28 @@ impl<T: Task> Batch<T> {
         Ok(())
     }
 
+    /// Swaps envs `i` and `j` whole — state, seed, episode counter and last outputs — so that
+    /// a caller can keep the envs it still steps together (an env's results depend on its
+    /// seed and episode alone, not on its index).
+    pub fn swap_envs(&mut self, i: usize, j: usize) {
+        if i == j {
+            return;
+        }
+        let o = self.obs_len;
+        self.slots.swap(i, j);
+        for buf in [&mut self.obs, &mut self.final_obs] {
+            let (lo, hi) = (i.min(j), i.max(j));
+            let (a, b) = buf.split_at_mut(hi * o);
+            a[lo * o..(lo + 1) * o].swap_with_slice(&mut b[..o]);
+        }
+        self.reward.swap(i, j);
+        self.terminated.swap(i, j);
+        self.truncated.swap(i, j);
+        self.final_mask.swap(i, j);
+        self.info.swap(i, j);
+        self.episode.swap(i, j);
+    }
+
     /// Checks a step's actions (count, finiteness, discrete values) and that every env can
     /// be stepped, before anything is changed.
     pub fn validate_step(&self, actions: &[f32]) -> Result<(), SimError> {
@@ -668,6 +690,8 @@ pub trait AnyBatch: Send {
     fn step_range(&mut self, actions: &[f32], envs: std::ops::Range<usize>);
     fn step_range_serial(&mut self, actions: &[f32], envs: std::ops::Range<usize>);
     fn view(&self) -> BatchView<'_>;
+    /// [`Batch::swap_envs`].
+    fn swap_envs(&mut self, i: usize, j: usize);
     /// [`Batch::snapshot`].
     fn snapshot(&self, envs: &[usize]) -> Result<Vec<u8>, SimError>;
     /// [`Batch::restore`].
@@ -704,6 +728,9 @@ where
     }
     fn view(&self) -> BatchView<'_> {
         Batch::view(self)
+    }
+    fn swap_envs(&mut self, i: usize, j: usize) {
+        Batch::swap_envs(self, i, j)
     }
     fn snapshot(&self, envs: &[usize]) -> Result<Vec<u8>, SimError> {
         Batch::snapshot(self, envs)

@@ -81,6 +81,10 @@ pub enum SimError {
     NotReset { env: usize },
     #[error("env {env} ended its episode and autoreset is disabled: reset it (reset mask) before stepping it again")]
     EpisodeEnded { env: usize },
+    /// A built-in actor that cannot drive the episodes asked for (the reason; the field is
+    /// the request's `actor`).
+    #[error("actor: {0}")]
+    Actor(String),
     #[error("unknown task {0:?} (known: FeedControl, Breakthrough)")]
     UnknownTask(String),
 }

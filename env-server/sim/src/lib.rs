@@ -16,6 +16,7 @@
 //! - [`config`]: [`ModelConfig`], every table (physics and tasks) of one TOML document;
 //! - [`engine`]: N environments stepped in parallel, seeded and autoreset in one place, and
 //!   [`make_batch`], a batch of a named task;
+//! - [`episodes`]: whole episodes run by a built-in actor, one record each (above the engine);
 //! - [`scenario`]: the paper's experiments and a constant-feed drilling run;
 //! - [`validation`]: the model beside published measurements, and the haptic experiment;
 //! - [`error`]: the errors, below everything.
@@ -24,6 +25,7 @@
 
 pub mod config;
 pub mod engine;
+pub mod episodes;
 pub mod error;
 pub mod physics;
 pub mod scenario;

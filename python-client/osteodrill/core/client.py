@@ -41,6 +41,16 @@ _DTYPES: dict[int, np.dtype] = {
     pb.DATA_TYPE_UINT64: np.dtype("<u8"),
 }
 
+#: The built-in actors of :meth:`Session.run_episodes`.
+ACTORS = {"hand": pb.ACTOR_HAND, "constant_feed": pb.ACTOR_CONSTANT_FEED, "force_limited": pb.ACTOR_FORCE_LIMITED}
+
+
+def run_timeout(episodes: int) -> float:
+    """Default deadline of a :meth:`Session.run_episodes` call, s: a minute, and 50 ms an
+    episode (a 30 s FeedControl episode steps in ~10 ms of one core)."""
+    return 60.0 + 0.05 * episodes
+
+
 AUTORESET_MODES = {
     "next_step": pb.AUTORESET_MODE_NEXT_STEP,
     "same_step": pb.AUTORESET_MODE_SAME_STEP,
@@ -387,6 +397,30 @@ class Session:
             env_ids=[] if env_ids is None else [int(i) for i in env_ids],
         )
         return self._reset_result(self.client.call("Restore", req).outputs)
+
+    def run_episodes(self, seeds: Sequence[int], actor: str, timeout_s: float | None = None) -> dict[str, Any]:
+        """Episode 0 of each of ``seeds`` run to its end on the server by a built-in
+        ``actor`` (:data:`ACTORS`: ``"hand"`` for Breakthrough, with the session's built-in
+        detector; ``"constant_feed"`` or ``"force_limited"``, the FeedControl baselines at
+        their defaults), on this session's task and configuration; its own envs are not
+        touched. No observation crosses the wire, and ended slots stop stepping.
+
+        Returns one row per seed, in order: ``seed``, ``return`` (the float32 rewards summed
+        in float64), ``length``, ``terminated``, ``truncated``, ``peak_thrust_n``,
+        ``peak_temperature_c``, ``time_to_breakthrough_s`` (NaN if never) as arrays, ``info``
+        (the last step's, one array per field) and ``env_steps``. ``timeout_s``: the call's
+        deadline, default :func:`run_timeout` of the seeds (the server stops there)."""
+        self._check_open()
+        if actor not in ACTORS:
+            raise ValueError(f"actor must be one of {sorted(ACTORS)}, got {actor!r}")
+        seeds = [int(s) % (1 << 64) for s in seeds]
+        req = pb.RunEpisodesRequest(session_id=self.id, seeds=seeds, actor=ACTORS[actor])
+        r = self.client.call("RunEpisodes", req, timeout_s=timeout_s or run_timeout(len(seeds)))
+        columns = ("seed", "episode_return", "length", "terminated", "truncated", "peak_thrust_n", "peak_temperature_c", "time_to_breakthrough_s")
+        out: dict[str, Any] = {("return" if k == "episode_return" else k): decode(getattr(r, k)) for k in columns}
+        out["info"] = {k: decode(r.info[k]) for k in self.info_names}
+        out["env_steps"] = int(r.env_steps)
+        return out
 
     def _reset_request(self, seed, mask) -> pb.ResetRequest:
         req = pb.ResetRequest(session_id=self.id)

@@ -70,6 +70,10 @@ class _Phases:
         self.peak = np.zeros(n)
         self.max_seen = np.zeros(n)
 
+    def defaults(self, enter_level: float = 40.0) -> bool:
+        """Whether the thresholds are the documented ones (the server's copy has those)."""
+        return (self.enter_level, self.enter_fraction, self.dip_fraction, self.exit_fraction) == (enter_level, 0.6, 0.45, 0.08)
+
     def reset(self, mask=None):
         m = slice(None) if mask is None else np.asarray(mask, dtype=bool)
         self.cortices_left[m] = 0
@@ -103,6 +107,15 @@ class ConstantFeedBaseline:
         self.delay_steps = int(round(reaction_s / decision_period_s))
         self.phases = _Phases(num_envs)
         self.since = np.full(num_envs, -1, dtype=np.int64)
+
+    @property
+    def server_actor(self) -> str | None:
+        """``"constant_feed"`` while this is the baseline at its defaults (not a subclass, no
+        setting changed): the server runs the same policy itself, bit for bit
+        (``Session.run_episodes``), and :func:`osteodrill.evaluate` lets it."""
+        default = ConstantFeedBaseline(1)
+        same = (self.feed, self.trigger, self.delay_steps) == (default.feed, default.trigger, default.delay_steps)
+        return "constant_feed" if type(self) is ConstantFeedBaseline and same and self.phases.defaults() else None
 
     def reset(self, mask=None):
         self.phases.reset(mask)
@@ -143,6 +156,15 @@ class ForceLimitedBaseline:
         self.phases = _Phases(num_envs, enter_level=0.04)
         self.feed = np.full(num_envs, max_feed_m_s)
         self.since = np.full(num_envs, -1, dtype=np.int64)
+
+    @property
+    def server_actor(self) -> str | None:
+        """``"force_limited"`` while this is the baseline at its defaults (as
+        :attr:`ConstantFeedBaseline.server_actor`)."""
+        settings = (self.target, self.max_feed, self.slow_feed, self.clear_steps, self.trigger)
+        default = ForceLimitedBaseline(1)
+        same = settings == (default.target, default.max_feed, default.slow_feed, default.clear_steps, default.trigger)
+        return "force_limited" if type(self) is ForceLimitedBaseline and same and self.phases.defaults(enter_level=0.04) else None
 
     def reset(self, mask=None):
         self.phases.reset(mask)

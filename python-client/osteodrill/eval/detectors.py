@@ -149,6 +149,8 @@ def _continue(obs):
 # can be sent ahead (evaluation.run, evaluation.episodes).
 _continue.thread_safe = True  # type: ignore[attr-defined]
 _continue.ignores_observation = True  # type: ignore[attr-defined]
+# ... and the server runs it itself, whole episodes at a time (Session.run_episodes).
+_continue.server_actor = "hand"  # type: ignore[attr-defined]
 
 
 def detector_name(d) -> str:

@@ -27,9 +27,11 @@ import threading
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, Protocol
 
+import grpc
 import gymnasium
 import numpy as np
 
+from ..core.errors import OsteodrillError
 from ..core.progress import bar as progress_bar
 from ..core.server import Server, server_or_shared
 from ..envs.gym import OsteodrillVectorEnv
@@ -98,12 +100,64 @@ class Job:
     tables: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
+#: Seeds per RunEpisodes call of :func:`episodes` (its progress moves a call at a time).
+EPISODES_PER_CALL = 4096
+
+
+def _record(r: Mapping[str, Any], info: Mapping[str, np.ndarray], i: int) -> dict[str, Any]:
+    """Row ``i`` of a batch's per-env sums (``seed``, ``return``, ``length``, ``terminated``,
+    ``truncated``, the peaks, ``time_to_breakthrough_s``) and its last step's ``info``, as
+    the record both routes of :func:`episodes` return: the same keys in the same order."""
+    return {
+        "seed": int(r["seed"][i]),
+        "return": float(r["return"][i]),
+        "length": int(r["length"][i]),
+        "terminated": bool(r["terminated"][i]),
+        "truncated": bool(r["truncated"][i]),
+        **{k: info[k][i].item() for k in sorted(info) if not k.startswith("_")},
+        "peak_thrust_n": float(r["peak_thrust_n"][i]),
+        "peak_temperature_c": float(r["peak_temperature_c"][i]),
+        "time_to_breakthrough_s": float(r["time_to_breakthrough_s"][i]),
+    }
+
+
+def _on_server(job: Job, seeds: list[int], actor: str, server, address, on_episode) -> list[dict[str, Any]] | None:
+    """The records run on the server by its built-in ``actor`` (``Session.run_episodes``), or
+    None from a server without it (an older release), which the caller then steps."""
+    envs = OsteodrillVectorEnv(job.task, num_envs=1, server=server, address=address, config=job.config, **job.tables)
+    try:
+        records: list[dict[str, Any]] = []
+        for start in range(0, len(seeds), EPISODES_PER_CALL):
+            chunk = seeds[start : start + EPISODES_PER_CALL]
+            try:
+                r = envs.session.run_episodes(chunk, actor)
+            except OsteodrillError as e:
+                if e.code == grpc.StatusCode.UNIMPLEMENTED and not records:
+                    return None
+                raise
+            records.extend(_record(r, r["info"], i) for i in range(len(chunk)))
+            if on_episode:
+                on_episode(len(chunk))
+        return records
+    finally:
+        envs.close()
+
+
 def episodes(
     job: Job, seeds: list[int], server: Server | None = None, address: str | None = None, on_episode: Callable[[int], Any] | None = None
 ) -> list[dict[str, Any]]:
     """The records of episode 0 of each of ``seeds`` under ``job`` (in seed order), stepped in
-    one batch of ``job.num_envs``; ``on_episode(1)`` after each."""
+    one batch of ``job.num_envs``; ``on_episode(k)`` after each ``k``.
+
+    A policy with ``server_actor`` (the built-in detectors' do-nothing hand, the FeedControl
+    baselines at their defaults) is run on the server instead (``Session.run_episodes``):
+    the same records, bit for bit, without a round trip per step."""
     policy = job.policy
+    actor = getattr(policy, "server_actor", None)
+    if actor is not None:
+        done = _on_server(job, seeds, actor, server, address, on_episode)
+        if done is not None:
+            return done
     act = as_policy(policy)
     reset_policy = None if hasattr(policy, "predict") else getattr(policy, "reset", None)
     n = job.num_envs
@@ -120,7 +174,8 @@ def episodes(
     try:
         records: dict[int, dict[str, Any]] = {}
         # Slots beyond the seeds (a short slice) run unrecorded episodes of a seed of the slice.
-        slot_seed = np.array([seeds[i % len(seeds)] for i in range(n)], dtype=np.int64)
+        # The wire's seeds are 0 … 2⁶⁴ − 1 (a negative one is taken modulo 2⁶⁴, as the server takes it).
+        slot_seed = np.array([seeds[i % len(seeds)] % (1 << 64) for i in range(n)], dtype=np.uint64)
         next_seed = min(n, len(seeds))
         active = np.arange(n) < len(seeds)
         obs, _ = envs.reset(seed=slot_seed.tolist())
@@ -153,18 +208,18 @@ def episodes(
             if not ended.any():
                 continue
             done = active & ended
+            sums = {
+                "seed": slot_seed,
+                "return": ret,
+                "length": length,
+                "terminated": term,
+                "truncated": trunc,
+                "peak_thrust_n": peak_thrust,
+                "peak_temperature_c": peak_temp,
+                "time_to_breakthrough_s": t_break,
+            }
             for i in np.flatnonzero(done):
-                records[int(slot_order[i])] = {
-                    "seed": int(slot_seed[i]),
-                    "return": float(ret[i]),
-                    "length": int(length[i]),
-                    "terminated": bool(term[i]),
-                    "truncated": bool(trunc[i]),
-                    **{k: info[k][i].item() for k in sorted(info) if not k.startswith("_")},
-                    "peak_thrust_n": float(peak_thrust[i]),
-                    "peak_temperature_c": float(peak_temp[i]),
-                    "time_to_breakthrough_s": float(t_break[i]),
-                }
+                records[int(slot_order[i])] = _record(sums, info, i)
                 if on_episode:
                     on_episode(1)
             # Finished slots take the next seeds; slots with none left go idle. Autoreset is
@@ -173,7 +228,7 @@ def episodes(
             refill = np.zeros(n, dtype=bool)
             for i in np.flatnonzero(done):
                 if next_seed < len(seeds):
-                    slot_seed[i], slot_order[i] = seeds[next_seed], next_seed
+                    slot_seed[i], slot_order[i] = seeds[next_seed] % (1 << 64), next_seed
                     next_seed += 1
                     refill[i] = True
                 else:

@@ -22,6 +22,13 @@ class AutoresetMode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     AUTORESET_MODE_NEXT_STEP: _ClassVar[AutoresetMode]
     AUTORESET_MODE_SAME_STEP: _ClassVar[AutoresetMode]
     AUTORESET_MODE_DISABLED: _ClassVar[AutoresetMode]
+
+class Actor(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    ACTOR_UNSPECIFIED: _ClassVar[Actor]
+    ACTOR_HAND: _ClassVar[Actor]
+    ACTOR_CONSTANT_FEED: _ClassVar[Actor]
+    ACTOR_FORCE_LIMITED: _ClassVar[Actor]
 DATA_TYPE_UNSPECIFIED: DataType
 DATA_TYPE_FLOAT32: DataType
 DATA_TYPE_FLOAT64: DataType
@@ -32,6 +39,10 @@ AUTORESET_MODE_UNSPECIFIED: AutoresetMode
 AUTORESET_MODE_NEXT_STEP: AutoresetMode
 AUTORESET_MODE_SAME_STEP: AutoresetMode
 AUTORESET_MODE_DISABLED: AutoresetMode
+ACTOR_UNSPECIFIED: Actor
+ACTOR_HAND: Actor
+ACTOR_CONSTANT_FEED: Actor
+ACTOR_FORCE_LIMITED: Actor
 
 class Tensor(_message.Message):
     __slots__ = ("dtype", "shape", "data")
@@ -60,7 +71,7 @@ class GetServerInfoResponse(_message.Message):
     def __init__(self, protocol_version: _Optional[int] = ..., server_version: _Optional[str] = ..., tasks: _Optional[_Iterable[str]] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ...) -> None: ...
 
 class Limits(_message.Message):
-    __slots__ = ("max_sessions", "max_envs_per_session", "max_total_envs", "max_request_bytes", "max_response_bytes", "session_lease_s", "max_memory_bytes", "max_step_work")
+    __slots__ = ("max_sessions", "max_envs_per_session", "max_total_envs", "max_request_bytes", "max_response_bytes", "session_lease_s", "max_memory_bytes", "max_step_work", "max_episodes_per_call")
     MAX_SESSIONS_FIELD_NUMBER: _ClassVar[int]
     MAX_ENVS_PER_SESSION_FIELD_NUMBER: _ClassVar[int]
     MAX_TOTAL_ENVS_FIELD_NUMBER: _ClassVar[int]
@@ -69,6 +80,7 @@ class Limits(_message.Message):
     SESSION_LEASE_S_FIELD_NUMBER: _ClassVar[int]
     MAX_MEMORY_BYTES_FIELD_NUMBER: _ClassVar[int]
     MAX_STEP_WORK_FIELD_NUMBER: _ClassVar[int]
+    MAX_EPISODES_PER_CALL_FIELD_NUMBER: _ClassVar[int]
     max_sessions: int
     max_envs_per_session: int
     max_total_envs: int
@@ -77,7 +89,8 @@ class Limits(_message.Message):
     session_lease_s: float
     max_memory_bytes: int
     max_step_work: int
-    def __init__(self, max_sessions: _Optional[int] = ..., max_envs_per_session: _Optional[int] = ..., max_total_envs: _Optional[int] = ..., max_request_bytes: _Optional[int] = ..., max_response_bytes: _Optional[int] = ..., session_lease_s: _Optional[float] = ..., max_memory_bytes: _Optional[int] = ..., max_step_work: _Optional[int] = ...) -> None: ...
+    max_episodes_per_call: int
+    def __init__(self, max_sessions: _Optional[int] = ..., max_envs_per_session: _Optional[int] = ..., max_total_envs: _Optional[int] = ..., max_request_bytes: _Optional[int] = ..., max_response_bytes: _Optional[int] = ..., session_lease_s: _Optional[float] = ..., max_memory_bytes: _Optional[int] = ..., max_step_work: _Optional[int] = ..., max_episodes_per_call: _Optional[int] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("protocol_version", "task", "num_envs", "seed", "autoreset_mode", "config_toml")
@@ -324,3 +337,44 @@ class RestoreResponse(_message.Message):
     outputs: ResetResponse
     autoreset_mode: AutoresetMode
     def __init__(self, session_id: _Optional[str] = ..., spec: _Optional[_Union[Spec, _Mapping]] = ..., num_envs: _Optional[int] = ..., effective_config_toml: _Optional[str] = ..., estimated_memory_bytes: _Optional[int] = ..., step_response_bytes: _Optional[int] = ..., outputs: _Optional[_Union[ResetResponse, _Mapping]] = ..., autoreset_mode: _Optional[_Union[AutoresetMode, str]] = ...) -> None: ...
+
+class RunEpisodesRequest(_message.Message):
+    __slots__ = ("session_id", "seeds", "actor")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    SEEDS_FIELD_NUMBER: _ClassVar[int]
+    ACTOR_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    seeds: _containers.RepeatedScalarFieldContainer[int]
+    actor: Actor
+    def __init__(self, session_id: _Optional[str] = ..., seeds: _Optional[_Iterable[int]] = ..., actor: _Optional[_Union[Actor, str]] = ...) -> None: ...
+
+class RunEpisodesResponse(_message.Message):
+    __slots__ = ("seed", "episode_return", "length", "terminated", "truncated", "info", "peak_thrust_n", "peak_temperature_c", "time_to_breakthrough_s", "env_steps")
+    class InfoEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: Tensor
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[_Union[Tensor, _Mapping]] = ...) -> None: ...
+    SEED_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_RETURN_FIELD_NUMBER: _ClassVar[int]
+    LENGTH_FIELD_NUMBER: _ClassVar[int]
+    TERMINATED_FIELD_NUMBER: _ClassVar[int]
+    TRUNCATED_FIELD_NUMBER: _ClassVar[int]
+    INFO_FIELD_NUMBER: _ClassVar[int]
+    PEAK_THRUST_N_FIELD_NUMBER: _ClassVar[int]
+    PEAK_TEMPERATURE_C_FIELD_NUMBER: _ClassVar[int]
+    TIME_TO_BREAKTHROUGH_S_FIELD_NUMBER: _ClassVar[int]
+    ENV_STEPS_FIELD_NUMBER: _ClassVar[int]
+    seed: Tensor
+    episode_return: Tensor
+    length: Tensor
+    terminated: Tensor
+    truncated: Tensor
+    info: _containers.MessageMap[str, Tensor]
+    peak_thrust_n: Tensor
+    peak_temperature_c: Tensor
+    time_to_breakthrough_s: Tensor
+    env_steps: int
+    def __init__(self, seed: _Optional[_Union[Tensor, _Mapping]] = ..., episode_return: _Optional[_Union[Tensor, _Mapping]] = ..., length: _Optional[_Union[Tensor, _Mapping]] = ..., terminated: _Optional[_Union[Tensor, _Mapping]] = ..., truncated: _Optional[_Union[Tensor, _Mapping]] = ..., info: _Optional[_Mapping[str, Tensor]] = ..., peak_thrust_n: _Optional[_Union[Tensor, _Mapping]] = ..., peak_temperature_c: _Optional[_Union[Tensor, _Mapping]] = ..., time_to_breakthrough_s: _Optional[_Union[Tensor, _Mapping]] = ..., env_steps: _Optional[int] = ...) -> None: ...

@@ -80,6 +80,11 @@ class OsteodrillStub:
                 request_serializer=osteodrill_dot_v1_dot_osteodrill__pb2.RestoreRequest.SerializeToString,
                 response_deserializer=osteodrill_dot_v1_dot_osteodrill__pb2.RestoreResponse.FromString,
                 _registered_method=True)
+        self.RunEpisodes = channel.unary_unary(
+                '/osteodrill.v1.Osteodrill/RunEpisodes',
+                request_serializer=osteodrill_dot_v1_dot_osteodrill__pb2.RunEpisodesRequest.SerializeToString,
+                response_deserializer=osteodrill_dot_v1_dot_osteodrill__pb2.RunEpisodesResponse.FromString,
+                _registered_method=True)
 
 
 class OsteodrillServicer:
@@ -153,6 +158,17 @@ class OsteodrillServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def RunEpisodes(self, request, context):
+        """Runs episode 0 of each of a list of seeds to its end on the session's task and
+        configuration, driven by a built-in actor, and returns one record per episode (what a
+        client's stepped loop would sum up, bit for bit): no observation crosses the wire, and a
+        slot whose episode ended takes the next seed or stops stepping. The session's own envs
+        are not touched. The work stops at the call's deadline (DEADLINE_EXCEEDED, no records).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_OsteodrillServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -200,6 +216,11 @@ def add_OsteodrillServicer_to_server(servicer, server):
                     servicer.Restore,
                     request_deserializer=osteodrill_dot_v1_dot_osteodrill__pb2.RestoreRequest.FromString,
                     response_serializer=osteodrill_dot_v1_dot_osteodrill__pb2.RestoreResponse.SerializeToString,
+            ),
+            'RunEpisodes': grpc.unary_unary_rpc_method_handler(
+                    servicer.RunEpisodes,
+                    request_deserializer=osteodrill_dot_v1_dot_osteodrill__pb2.RunEpisodesRequest.FromString,
+                    response_serializer=osteodrill_dot_v1_dot_osteodrill__pb2.RunEpisodesResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -446,6 +467,33 @@ class Osteodrill:
             '/osteodrill.v1.Osteodrill/Restore',
             osteodrill_dot_v1_dot_osteodrill__pb2.RestoreRequest.SerializeToString,
             osteodrill_dot_v1_dot_osteodrill__pb2.RestoreResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def RunEpisodes(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/osteodrill.v1.Osteodrill/RunEpisodes',
+            osteodrill_dot_v1_dot_osteodrill__pb2.RunEpisodesRequest.SerializeToString,
+            osteodrill_dot_v1_dot_osteodrill__pb2.RunEpisodesResponse.FromString,
             options,
             channel_credentials,
             insecure,
