@@ -289,7 +289,7 @@ def test_run_episodes_checks_its_fields(channel):
         (pb.RunEpisodesRequest(session_id=sid, seeds=[1], actor=pb.ACTOR_HAND), "actor: hand drives Breakthrough"),
         (pb.RunEpisodesRequest(session_id=sid, actor=pb.ACTOR_CONSTANT_FEED), "seeds: at least one"),
     ):
-        expect(lambda: call(req.SerializeToString(), timeout=10), grpc.StatusCode.INVALID_ARGUMENT, needle)
+        expect(lambda req=req: call(req.SerializeToString(), timeout=10), grpc.StatusCode.INVALID_ARGUMENT, needle)
     big = pb.RunEpisodesRequest(session_id=sid, seeds=range(70_000), actor=pb.ACTOR_CONSTANT_FEED)
     expect(lambda: call(big.SerializeToString(), timeout=10), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_episodes_per_call")
     gone = pb.RunEpisodesRequest(session_id="0" * 32, seeds=[1], actor=pb.ACTOR_CONSTANT_FEED)

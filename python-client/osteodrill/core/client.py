@@ -416,7 +416,16 @@ class Session:
         seeds = [int(s) % (1 << 64) for s in seeds]
         req = pb.RunEpisodesRequest(session_id=self.id, seeds=seeds, actor=ACTORS[actor])
         r = self.client.call("RunEpisodes", req, timeout_s=timeout_s or run_timeout(len(seeds)))
-        columns = ("seed", "episode_return", "length", "terminated", "truncated", "peak_thrust_n", "peak_temperature_c", "time_to_breakthrough_s")
+        columns = (
+            "seed",
+            "episode_return",
+            "length",
+            "terminated",
+            "truncated",
+            "peak_thrust_n",
+            "peak_temperature_c",
+            "time_to_breakthrough_s",
+        )
         out: dict[str, Any] = {("return" if k == "episode_return" else k): decode(getattr(r, k)) for k in columns}
         out["info"] = {k: decode(r.info[k]) for k in self.info_names}
         out["env_steps"] = int(r.env_steps)
