@@ -171,7 +171,7 @@ pub fn spec(s: &EnvSpec) -> proto::Spec {
 }
 
 /// Wire dtype of each info field: flags as BOOL, the layer as UINT8, quantities as FLOAT64.
-fn info_dtype(name: &str) -> DataType {
+pub(crate) fn info_dtype(name: &str) -> DataType {
     match name {
         "layer" => DataType::Uint8,
         "breakthrough_onset"
@@ -186,7 +186,7 @@ fn info_dtype(name: &str) -> DataType {
 
 /// One info column as a [num_envs] tensor. Every name of `StepInfo::fields()` is handled
 /// (a test walks them all).
-fn info_column(name: &str, info: &[StepInfo]) -> proto::Tensor {
+pub(crate) fn info_column(name: &str, info: &[StepInfo]) -> proto::Tensor {
     let shape = vec![info.len() as u32];
     let flag = |f: fn(&StepInfo) -> bool| tensor(shape.clone(), info.iter().map(f));
     let value = |f: fn(&StepInfo) -> f64| tensor(shape.clone(), info.iter().map(f));

@@ -12,6 +12,7 @@ pub mod proto;
 pub mod serve;
 pub mod service;
 pub mod sessions;
+pub mod shared;
 pub mod snapshot;
 pub mod wire_status;
 

@@ -212,6 +212,11 @@ struct ServeArgs {
     /// server with it.
     #[arg(long)]
     stop_on_stdin_eof: bool,
+    /// Grant a session a shared-memory data plane when its client asks (CreateSession
+    /// data_plane): steps through a memory region shared with a client on this host run by
+    /// this server's user, instead of a Step rpc. The Python package's embedded server has it.
+    #[arg(long)]
+    shared_memory: bool,
     /// Seal and check snapshots (Snapshot/Restore) with the key of this file (at least 16
     /// bytes; keep it 0600): servers given the same file load each other's snapshots.
     /// Default: a key drawn at start, so that only this process's snapshots load.
@@ -377,6 +382,7 @@ fn serve(args: ServeArgs) -> Result<()> {
     if let Some(path) = &args.auth_token_file {
         config.auth = Auth::from_file(path)?;
     }
+    config.shared_memory = args.shared_memory;
     config.inline_step_work = in_range(
         "inline-step-work",
         args.inline_step_work,

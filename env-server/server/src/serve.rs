@@ -47,6 +47,9 @@ pub struct ServeConfig {
     /// What snapshots are sealed with: a key file's, or one drawn at start (then only this
     /// process's snapshots load into it).
     pub snapshot_key: crate::snapshot::SnapshotKey,
+    /// Grant sessions a shared-memory data plane when they ask (`serve --shared-memory`):
+    /// for clients on this host run by this server's user.
+    pub shared_memory: bool,
 }
 
 impl Default for ServeConfig {
@@ -63,6 +66,7 @@ impl Default for ServeConfig {
             shutdown_grace: Duration::from_secs(5),
             inline_step_work: crate::service::INLINE_STEP_WORK,
             snapshot_key: crate::snapshot::SnapshotKey::random(),
+            shared_memory: false,
         }
     }
 }
@@ -207,6 +211,7 @@ pub async fn serve(
         down_rx,
         config.inline_step_work,
         config.snapshot_key.clone(),
+        config.shared_memory,
     );
 
     let (reporter, health) = tonic_health::server::health_reporter();

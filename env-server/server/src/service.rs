@@ -17,6 +17,7 @@ use crate::convert;
 use crate::error::{short_id, ServiceError};
 use crate::proto::{self, osteodrill_server::Osteodrill};
 use crate::sessions::{Owner, Session, SessionBatch, Sessions};
+use crate::shared::SharedPlane;
 use crate::snapshot::{self, SnapshotKey};
 
 /// Inner steps of work per chunk of a Step (~1 ms on one core). A batch is stepped chunk by
@@ -222,6 +223,8 @@ pub struct OsteodrillService {
     inline_step_work: u64,
     /// What snapshots are sealed and checked with ([`crate::snapshot`]).
     snapshot_key: Arc<SnapshotKey>,
+    /// Whether sessions may have a shared-memory data plane ([`crate::shared`]).
+    shared_memory: bool,
 }
 
 type Reply<T> = Result<Response<T>, Status>;
@@ -342,6 +345,7 @@ impl OsteodrillService {
         shutdown: watch::Receiver<bool>,
         inline_step_work: u64,
         snapshot_key: SnapshotKey,
+        shared_memory: bool,
     ) -> Self {
         Self {
             sessions,
@@ -350,6 +354,7 @@ impl OsteodrillService {
             queued: Arc::default(),
             inline_step_work: inline_step_work.min(CHUNK_WORK),
             snapshot_key: Arc::new(snapshot_key),
+            shared_memory,
         }
     }
 
@@ -378,6 +383,21 @@ impl OsteodrillService {
         // The request's size was checked on its encoded bytes before decoding (wire_status).
         check_protocol(req.protocol_version)?;
         let mode = autoreset_mode(req.autoreset_mode)?;
+        let shared = match proto::DataPlane::try_from(req.data_plane) {
+            Ok(proto::DataPlane::Unspecified | proto::DataPlane::Grpc) => false,
+            Ok(proto::DataPlane::SharedMemory) if self.shared_memory => true,
+            Ok(proto::DataPlane::SharedMemory) => {
+                return Err(ServiceError::FailedPrecondition(
+                    "data_plane: this server grants no shared-memory plane (start it with --shared-memory; it serves clients on its host run by its user): step over gRPC".into(),
+                ))
+            }
+            Err(_) => {
+                return Err(ServiceError::invalid(
+                    "data_plane",
+                    format!("{} is not a data plane", req.data_plane),
+                ))
+            }
+        };
         let config = parse_config(&req.config_toml)?;
         let (session, response_bytes) = self
             .build_session(
@@ -390,6 +410,27 @@ impl OsteodrillService {
                 None,
             )
             .await?;
+        let shared_memory = if shared {
+            let plane = SharedPlane::open(
+                self.sessions.clone(),
+                self.pool.clone(),
+                &session.id,
+                owner,
+                &session.spec,
+                session.num_envs,
+                mode,
+            );
+            match plane {
+                Ok(p) => Some(session.shared.get_or_init(|| p).to_proto()),
+                Err(e) => {
+                    // No session without the plane it was asked with.
+                    self.sessions.remove(&session.id, &owner)?;
+                    return Err(e);
+                }
+            }
+        } else {
+            None
+        };
         tracing::info!(session = %short_id(&session.id), task = session.spec.task, num_envs = session.num_envs, seed = req.seed, ?mode, memory_mb = session.cost.bytes >> 20, "session created");
         Ok(proto::CreateSessionResponse {
             session_id: session.id.clone(),
@@ -398,6 +439,7 @@ impl OsteodrillService {
             effective_config_toml: session.config_toml.clone(),
             estimated_memory_bytes: session.cost.bytes as u64,
             step_response_bytes: response_bytes as u64,
+            shared_memory,
         })
     }
 
@@ -966,6 +1008,7 @@ mod tests {
             rx,
             inline_step_work,
             SnapshotKey::random(),
+            false,
         )
     }
 

@@ -115,6 +115,8 @@ pub struct Session {
     pub config_toml: String,
     pub cost: BatchCost,
     pub batch: Arc<Mutex<SessionBatch>>,
+    /// Its shared-memory data plane, if the client asked for one (dropped with the session).
+    pub shared: std::sync::OnceLock<crate::shared::SharedPlane>,
     last_used_ms: AtomicU64,
 }
 
@@ -299,6 +301,7 @@ impl Sessions {
                 actions,
                 broken: None,
             })),
+            shared: std::sync::OnceLock::new(),
             last_used_ms: AtomicU64::new(self.now_ms()),
         });
         let mut map = self.map.write().expect("session map lock");

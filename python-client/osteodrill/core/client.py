@@ -17,6 +17,7 @@ import dataclasses
 import os
 import pathlib
 import queue
+import select
 import struct
 import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -28,8 +29,16 @@ import tomli_w
 
 from ..v1 import osteodrill_pb2 as pb
 from ..v1 import osteodrill_pb2_grpc as pb_grpc
-from .errors import InvalidArgumentError, OsteodrillError, ServerUnavailableError, SessionClosedError, from_rpc_error
+from .errors import (
+    FailedPreconditionError,
+    InvalidArgumentError,
+    OsteodrillError,
+    ServerUnavailableError,
+    SessionClosedError,
+    from_rpc_error,
+)
 from .server import Server, grpc_channel
+from .shared import SharedPlane
 
 PROTOCOL_VERSION = 1
 
@@ -40,6 +49,9 @@ _DTYPES: dict[int, np.dtype] = {
     pb.DATA_TYPE_BOOL: np.dtype("?"),
     pb.DATA_TYPE_UINT64: np.dtype("<u8"),
 }
+
+#: Where a session's steps travel (:meth:`Client.create_session`'s ``data_plane``).
+DATA_PLANES = {"grpc": pb.DATA_PLANE_GRPC, "shared_memory": pb.DATA_PLANE_SHARED_MEMORY}
 
 #: The built-in actors of :meth:`Session.run_episodes`.
 ACTORS = {"hand": pb.ACTOR_HAND, "constant_feed": pb.ACTOR_CONSTANT_FEED, "force_limited": pb.ACTOR_FORCE_LIMITED}
@@ -311,10 +323,25 @@ class Client:
         return self.call("GetSpec", req).spec
 
     def create_session(
-        self, task: str, num_envs: int, seed: int = 0, autoreset_mode: str = "next_step", config: str | Mapping | None = None
+        self,
+        task: str,
+        num_envs: int,
+        seed: int = 0,
+        autoreset_mode: str = "next_step",
+        config: str | Mapping | None = None,
+        data_plane: str = "auto",
     ) -> Session:
+        """A new session. ``data_plane``: where its steps travel — ``"grpc"`` (the Step rpc),
+        ``"shared_memory"`` (a region shared with a server on this host, run by this user:
+        :mod:`osteodrill.core.shared`; a server started without ``--shared-memory`` refuses
+        it), or ``"auto"`` (the default: shared memory with this process's embedded server,
+        gRPC otherwise). Either gives the same results, bit for bit."""
         if autoreset_mode not in AUTORESET_MODES:
             raise ValueError(f"autoreset_mode must be one of {sorted(AUTORESET_MODES)}, got {autoreset_mode!r}")
+        if data_plane not in (*DATA_PLANES, "auto"):
+            raise ValueError(f"data_plane must be one of {sorted((*DATA_PLANES, 'auto'))}, got {data_plane!r}")
+        if data_plane == "auto":
+            data_plane = "shared_memory" if self.server is not None and self.server.shared_memory else "grpc"
         req = pb.CreateSessionRequest(
             protocol_version=PROTOCOL_VERSION,
             task=task,
@@ -322,6 +349,7 @@ class Client:
             seed=int(seed) % (1 << 64),
             autoreset_mode=AUTORESET_MODES[autoreset_mode],
             config_toml=config_toml(config),
+            data_plane=DATA_PLANES[data_plane],
         )
         return Session(self, self.call("CreateSession", req), int(num_envs), autoreset_mode)
 
@@ -363,6 +391,12 @@ class Session:
         self.step_response_bytes = created.step_response_bytes
         self.estimated_memory_bytes = created.estimated_memory_bytes
         self.step_timeout_s = client.step_timeout_s or step_timeout(num_envs)
+        # The shared-memory plane, when the server granted one (a restored session has none).
+        shared = getattr(created, "shared_memory", None)
+        self._plane: SharedPlane | None = None
+        if shared is not None and created.HasField("shared_memory"):
+            self._plane = SharedPlane(shared, self.id, self.spec, num_envs, autoreset_mode == "same_step", client.timeout_s)
+        self._plane_pending = False
 
     def _check_open(self) -> None:
         if self.closed:
@@ -473,9 +507,61 @@ class Session:
             final_mask=flags.decode(r.final_mask) if has_final else None,
         )
 
+    @property
+    def data_plane(self) -> str:
+        """``"shared_memory"`` while the session steps through its region, else ``"grpc"``."""
+        return "grpc" if self._plane is None else "shared_memory"
+
+    def _plane_send(self, actions) -> None:
+        a = np.asarray(actions, dtype=np.float32)
+        if a.shape != self.action_shape:
+            if a.size != int(np.prod(self.action_shape)):
+                raise InvalidArgumentError(f"actions: expected shape {self.action_shape}, got {a.shape}")
+            a = a.reshape(self.action_shape)
+        assert self._plane is not None
+        if self._plane_pending:
+            raise FailedPreconditionError("a shared-memory step of this session is in flight: take its result first")
+        self._plane.send(a)
+        self._plane_pending = True
+
+    def _plane_result(self) -> StepResult:
+        assert self._plane is not None
+        self._plane_pending = False
+        try:
+            out = self._plane.receive(self.step_timeout_s)
+        except ServerUnavailableError as e:
+            # The plane is spent (its step's answer is lost): gRPC from here on, and the
+            # error says whether the server died (its log, as a gRPC call's error would).
+            self._drop_plane()
+            if self.client.server is not None and not self.client.server.alive():
+                e.message = f"the osteodrill server (pid {self.client.server.pid}) died: {e.message}\n{self.client.server.stderr_tail()}"
+                e.args = (e.message,)
+            raise
+        names = self.info_names
+        return StepResult(
+            obs=out.get("obs"),
+            reward=out.get("reward"),
+            terminated=out.get("terminated"),
+            truncated=out.get("truncated"),
+            info=LazyInfo(names, lambda k: out.get(f"info/{k}")),
+            episode=out.get("episode"),
+            final_obs=out.get("final_obs"),
+            final_mask=out.get("final_mask"),
+        )
+
+    def _drop_plane(self) -> None:
+        if self._plane is not None:
+            self._plane.close()
+            self._plane = None
+            self._plane_pending = False
+
     def step(self, actions) -> StepResult:
-        """One batched step (one unary call, within ``step_timeout_s``)."""
+        """One batched step (one unary call, within ``step_timeout_s``; through the session's
+        shared memory when it has a plane)."""
         self._check_open()
+        if self._plane is not None:
+            self._plane_send(actions)
+            return self._plane_result()
         return self._result(self.client.call("Step", self._request(actions), timeout_s=self.step_timeout_s))
 
     def step_one(self, action) -> tuple[np.ndarray, float, bool, bool, LazyInfo]:
@@ -486,6 +572,15 @@ class Session:
         if self.num_envs != 1:
             raise ValueError(f"step_one steps a session of one env; this one has {self.num_envs}: use step()")
         self._check_open()
+        if self._plane is not None:
+            res = self.step(action)
+            return (
+                res.obs[0],
+                float(res.reward[0]),
+                bool(res.terminated[0]),
+                bool(res.truncated[0]),
+                LazyInfo(self.info_names, lambda k: res.info[k][0].item()),
+            )
         r = self.client.call("Step", self._request(action), timeout_s=self.step_timeout_s)
         reward, term, trunc = r.reward, r.terminated, r.truncated
         if (
@@ -517,6 +612,8 @@ class Session:
         ``step_timeout_s`` (a reader thread takes them off the stream); an error, or no
         answer in time, closes the stream (the next call opens another)."""
         self._check_open()
+        if self._plane is not None:
+            return self.step(actions)
         if self._stream is None:
             requests: queue.Queue = queue.Queue()
             answers: queue.Queue = queue.Queue()
@@ -555,6 +652,11 @@ class Session:
         ``step_timeout_s``): the steps of several sessions can be in flight at once, and the
         server steps them side by side. :meth:`Pending.result` gives the :class:`StepResult`."""
         self._check_open()
+        if self._plane is not None:
+            # Sent now, answered when asked: the server steps this session while the caller
+            # sends another's (as the gRPC futures are).
+            self._plane_send(actions)
+            return _PlanePending(self)
         call = self.client._stub.Step.future(self._request(actions), timeout=self.step_timeout_s, metadata=self.client.metadata)
         return Pending(self.client, call, self._result)
 
@@ -601,6 +703,7 @@ class Session:
             return
         self.closed = True
         self._close_stream()
+        self._drop_plane()
         try:
             self.client.call("CloseSession", pb.CloseSessionRequest(session_id=self.id), timeout_s=5.0)
         except OsteodrillError:
@@ -635,6 +738,44 @@ class Pending:
         except grpc.FutureCancelledError:
             raise SessionClosedError("the call was cancelled (its env was closed)") from None
         return self._decode(answer)
+
+
+class _PlanePending:
+    """A shared-memory step sent and not yet taken (:meth:`Session.step_future` of a session
+    with a plane), with :class:`Pending`'s interface."""
+
+    def __init__(self, session: Session):
+        self._session = session
+        self._plane = session._plane
+        self._taken: Any = None
+
+    def done(self) -> bool:
+        plane = self._plane
+        return plane is None or bool(select.select([plane.sock], [], [], 0)[0])
+
+    def add_done_callback(self, fn) -> None:
+        def wait():
+            plane = self._plane
+            if plane is not None:
+                try:
+                    select.select([plane.sock], [], [], self._session.step_timeout_s)
+                except (OSError, ValueError):  # the plane was closed meanwhile
+                    pass
+            fn(self)
+
+        threading.Thread(target=wait, name=f"osteodrill-plane-{self._session.id[:8]}", daemon=True).start()
+
+    def cancel(self) -> bool:
+        # The server steps a sent step whatever happens: the plane is given up instead.
+        self._session._drop_plane()
+        return True
+
+    def result(self):
+        if self._taken is None:
+            if self._session._plane is not self._plane or self._plane is None:
+                raise SessionClosedError("the step was given up (its env was closed)")
+            self._taken = self._session._plane_result()
+        return self._taken
 
 
 #: Envs per Snapshot and Restore call: a snapshot is about 7 KB per env, and a Restore request

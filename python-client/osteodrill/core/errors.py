@@ -60,7 +60,16 @@ def from_rpc_error(err: grpc.RpcError, server_log: str | None = None) -> Osteodr
     """Maps a gRPC error to the matching exception, keeping the server's message."""
     code = err.code() if hasattr(err, "code") else None
     message = err.details() if hasattr(err, "details") else str(err)
-    message = message or str(code)
+    return _typed(code, message or str(code), server_log)
+
+
+def from_code(code: int, message: str) -> OsteodrillError:
+    """The exception of a status given by its numeric gRPC code (the shared-memory plane's)."""
+    known = next((c for c in grpc.StatusCode if c.value[0] == code), None)
+    return _typed(known, message or str(known or code))
+
+
+def _typed(code: grpc.StatusCode | None, message: str, server_log: str | None = None) -> OsteodrillError:
     if code == grpc.StatusCode.INVALID_ARGUMENT:
         return InvalidArgumentError(message, code)
     if code == grpc.StatusCode.NOT_FOUND:

@@ -165,6 +165,10 @@ class Server:
             ``"tcp"``: 127.0.0.1 on a free port, ``address`` ``127.0.0.1:PORT``, for
             whatever needs a TCP address. Default :data:`DEFAULT_TRANSPORT` (the faster
             as measured: ``"tcp"``); ``"tcp"`` whenever ``extra_args`` give ``--addr`` or TLS.
+        shared_memory: grant this process's sessions a shared-memory data plane
+            (``serve --shared-memory``; :mod:`osteodrill.core.shared`), which a
+            :class:`~osteodrill.Client` with ``server=`` this one uses by default. Default
+            True, False with TLS among the flags (a TLS server is for other hosts).
 
     ``address`` is what :class:`~osteodrill.Client`, grpcio and ``--address`` take.
     """
@@ -177,10 +181,15 @@ class Server:
         startup_timeout_s: float = 30.0,
         tls_root: bytes | None = None,
         transport: str | None = None,
+        shared_memory: bool | None = None,
     ):
         self.tls_root = tls_root
         extra_args = list(extra_args)
         network = any(a.split("=", 1)[0] in _TCP_FLAGS for a in extra_args)
+        tls = any(a.split("=", 1)[0] == "--tls-cert" for a in extra_args)
+        self.shared_memory = (not tls) if shared_memory is None else bool(shared_memory)
+        if self.shared_memory and "--shared-memory" not in extra_args:
+            extra_args.append("--shared-memory")
         if transport is None:
             transport = "tcp" if network else DEFAULT_TRANSPORT
         if transport not in TRANSPORTS:

@@ -23,6 +23,12 @@ class AutoresetMode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     AUTORESET_MODE_SAME_STEP: _ClassVar[AutoresetMode]
     AUTORESET_MODE_DISABLED: _ClassVar[AutoresetMode]
 
+class DataPlane(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    DATA_PLANE_UNSPECIFIED: _ClassVar[DataPlane]
+    DATA_PLANE_GRPC: _ClassVar[DataPlane]
+    DATA_PLANE_SHARED_MEMORY: _ClassVar[DataPlane]
+
 class Actor(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     ACTOR_UNSPECIFIED: _ClassVar[Actor]
@@ -39,6 +45,9 @@ AUTORESET_MODE_UNSPECIFIED: AutoresetMode
 AUTORESET_MODE_NEXT_STEP: AutoresetMode
 AUTORESET_MODE_SAME_STEP: AutoresetMode
 AUTORESET_MODE_DISABLED: AutoresetMode
+DATA_PLANE_UNSPECIFIED: DataPlane
+DATA_PLANE_GRPC: DataPlane
+DATA_PLANE_SHARED_MEMORY: DataPlane
 ACTOR_UNSPECIFIED: Actor
 ACTOR_HAND: Actor
 ACTOR_CONSTANT_FEED: Actor
@@ -93,36 +102,57 @@ class Limits(_message.Message):
     def __init__(self, max_sessions: _Optional[int] = ..., max_envs_per_session: _Optional[int] = ..., max_total_envs: _Optional[int] = ..., max_request_bytes: _Optional[int] = ..., max_response_bytes: _Optional[int] = ..., session_lease_s: _Optional[float] = ..., max_memory_bytes: _Optional[int] = ..., max_step_work: _Optional[int] = ..., max_episodes_per_call: _Optional[int] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
-    __slots__ = ("protocol_version", "task", "num_envs", "seed", "autoreset_mode", "config_toml")
+    __slots__ = ("protocol_version", "task", "num_envs", "seed", "autoreset_mode", "config_toml", "data_plane")
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
     TASK_FIELD_NUMBER: _ClassVar[int]
     NUM_ENVS_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
     AUTORESET_MODE_FIELD_NUMBER: _ClassVar[int]
     CONFIG_TOML_FIELD_NUMBER: _ClassVar[int]
+    DATA_PLANE_FIELD_NUMBER: _ClassVar[int]
     protocol_version: int
     task: str
     num_envs: int
     seed: int
     autoreset_mode: AutoresetMode
     config_toml: str
-    def __init__(self, protocol_version: _Optional[int] = ..., task: _Optional[str] = ..., num_envs: _Optional[int] = ..., seed: _Optional[int] = ..., autoreset_mode: _Optional[_Union[AutoresetMode, str]] = ..., config_toml: _Optional[str] = ...) -> None: ...
+    data_plane: DataPlane
+    def __init__(self, protocol_version: _Optional[int] = ..., task: _Optional[str] = ..., num_envs: _Optional[int] = ..., seed: _Optional[int] = ..., autoreset_mode: _Optional[_Union[AutoresetMode, str]] = ..., config_toml: _Optional[str] = ..., data_plane: _Optional[_Union[DataPlane, str]] = ...) -> None: ...
+
+class SharedMemory(_message.Message):
+    __slots__ = ("socket_path", "region_bytes", "offsets")
+    class OffsetsEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: int
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[int] = ...) -> None: ...
+    SOCKET_PATH_FIELD_NUMBER: _ClassVar[int]
+    REGION_BYTES_FIELD_NUMBER: _ClassVar[int]
+    OFFSETS_FIELD_NUMBER: _ClassVar[int]
+    socket_path: str
+    region_bytes: int
+    offsets: _containers.ScalarMap[str, int]
+    def __init__(self, socket_path: _Optional[str] = ..., region_bytes: _Optional[int] = ..., offsets: _Optional[_Mapping[str, int]] = ...) -> None: ...
 
 class CreateSessionResponse(_message.Message):
-    __slots__ = ("session_id", "spec", "protocol_version", "effective_config_toml", "estimated_memory_bytes", "step_response_bytes")
+    __slots__ = ("session_id", "spec", "protocol_version", "effective_config_toml", "estimated_memory_bytes", "step_response_bytes", "shared_memory")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     SPEC_FIELD_NUMBER: _ClassVar[int]
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
     EFFECTIVE_CONFIG_TOML_FIELD_NUMBER: _ClassVar[int]
     ESTIMATED_MEMORY_BYTES_FIELD_NUMBER: _ClassVar[int]
     STEP_RESPONSE_BYTES_FIELD_NUMBER: _ClassVar[int]
+    SHARED_MEMORY_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     spec: Spec
     protocol_version: int
     effective_config_toml: str
     estimated_memory_bytes: int
     step_response_bytes: int
-    def __init__(self, session_id: _Optional[str] = ..., spec: _Optional[_Union[Spec, _Mapping]] = ..., protocol_version: _Optional[int] = ..., effective_config_toml: _Optional[str] = ..., estimated_memory_bytes: _Optional[int] = ..., step_response_bytes: _Optional[int] = ...) -> None: ...
+    shared_memory: SharedMemory
+    def __init__(self, session_id: _Optional[str] = ..., spec: _Optional[_Union[Spec, _Mapping]] = ..., protocol_version: _Optional[int] = ..., effective_config_toml: _Optional[str] = ..., estimated_memory_bytes: _Optional[int] = ..., step_response_bytes: _Optional[int] = ..., shared_memory: _Optional[_Union[SharedMemory, _Mapping]] = ...) -> None: ...
 
 class GetSpecRequest(_message.Message):
     __slots__ = ("session_id", "task")

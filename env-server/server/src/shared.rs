@@ -1,0 +1,368 @@
+//! The shared-memory data plane of a session (the wire's `SharedMemory`): a client on this
+//! host steps through a memory region instead of a Step rpc.
+//!
+//! Per session: a Unix socket in a directory only this server's user may enter (0700), and a
+//! thread that accepts one connection on it, checks the session id the client sends, and
+//! hands over the region — a memfd sealed against shrinking and growing, so a client cannot
+//! make the server's writes fault — then serves steps: one byte in, the step, one byte out.
+//! The server never maps the region: it reads the actions with one `pread` and writes every
+//! output with one `pwrite` (the page cache is what the client maps), so no `unsafe` is
+//! needed and a client scribbling on the region changes only its own session's bytes, which
+//! are validated as a Step's are. Every output is the bytes a StepResponse would carry.
+
+use osteodrill_sim::{AutoresetMode, EnvSpec};
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::{Read, Write};
+use std::os::fd::AsFd;
+use std::os::unix::fs::{DirBuilderExt, FileExt};
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use crate::convert::Element;
+use crate::error::ServiceError;
+use crate::proto;
+use crate::sessions::{Owner, Sessions};
+
+/// Bytes of the region's header: magic (8), status (u32), message length (u32), message.
+const HEADER_BYTES: usize = 16 + MESSAGE_BYTES;
+/// Longest error message in the header, bytes (a status's message is cut to this).
+pub const MESSAGE_BYTES: usize = 4096;
+const MAGIC: &[u8; 8] = b"ODSHM\0\0\x01";
+/// Arrays start on this alignment (a cache line), so that numpy views are aligned.
+const ALIGN: usize = 64;
+/// How long a client has to connect after CreateSession, and to send its session id.
+const CONNECT_WITHIN: Duration = Duration::from_secs(60);
+const HELLO_WITHIN: Duration = Duration::from_secs(5);
+
+/// Where each array lies in a session's region.
+#[derive(Debug, Clone)]
+pub struct Layout {
+    pub region_bytes: usize,
+    pub actions: (usize, usize),
+    /// Offset of the outputs block (everything the server writes after a step), its length.
+    pub outputs: (usize, usize),
+    pub offsets: HashMap<String, u64>,
+}
+
+/// The wire dtype's size of an info field (as `convert::info_dtype` encodes it).
+fn info_size(name: &str) -> usize {
+    match crate::convert::info_dtype(name) {
+        proto::DataType::Float64 | proto::DataType::Uint64 => 8,
+        proto::DataType::Float32 => 4,
+        _ => 1,
+    }
+}
+
+impl Layout {
+    pub fn new(spec: &EnvSpec, n: usize, mode: AutoresetMode) -> Self {
+        let (obs, act) = (spec.observation.flat_len(), spec.action.flat_len());
+        let mut offsets = HashMap::new();
+        let mut at = HEADER_BYTES.next_multiple_of(ALIGN);
+        let mut put = |name: String, bytes: usize| {
+            offsets.insert(name, at as u64);
+            let start = at;
+            at = (at + bytes).next_multiple_of(ALIGN);
+            start
+        };
+        let actions = (put("actions".into(), n * act * 4), n * act * 4);
+        let first_output = put("obs".into(), n * obs * 4);
+        put("reward".into(), n * 4);
+        put("terminated".into(), n);
+        put("truncated".into(), n);
+        put("episode".into(), n * 8);
+        if mode == AutoresetMode::SameStep {
+            put("final_obs".into(), n * obs * 4);
+            put("final_mask".into(), n);
+        }
+        for f in &spec.info_fields {
+            put(format!("info/{}", f.name), n * info_size(&f.name));
+        }
+        Self {
+            region_bytes: at,
+            actions,
+            outputs: (first_output, at - first_output),
+            offsets,
+        }
+    }
+
+    pub fn to_proto(&self, socket_path: &std::path::Path) -> proto::SharedMemory {
+        proto::SharedMemory {
+            socket_path: socket_path.to_string_lossy().into_owned(),
+            region_bytes: self.region_bytes as u64,
+            offsets: self.offsets.clone(),
+        }
+    }
+}
+
+/// A session's shared-memory plane: its socket directory and serving thread. Dropped with
+/// the session (closed, or reaped after its lease): the connection is shut, the thread ends,
+/// the directory goes.
+#[derive(Debug)]
+pub struct SharedPlane {
+    dir: PathBuf,
+    socket_path: PathBuf,
+    layout: Layout,
+    stop: Arc<AtomicBool>,
+    conn: Arc<Mutex<Option<UnixStream>>>,
+}
+
+impl Drop for SharedPlane {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(c) = self.conn.lock().expect("connection lock").take() {
+            let _ = c.shutdown(std::net::Shutdown::Both);
+        }
+        let _ = std::fs::remove_file(&self.socket_path);
+        let _ = std::fs::remove_dir(&self.dir);
+    }
+}
+
+/// Where the planes' directories go: /dev/shm (memory) when there is one, else the temp dir.
+fn base_dir() -> PathBuf {
+    let shm = PathBuf::from("/dev/shm");
+    if shm.is_dir() {
+        shm
+    } else {
+        std::env::temp_dir()
+    }
+}
+
+impl SharedPlane {
+    /// Opens the plane of the session `id` (owned by `owner`, of `n` envs of `spec` in `mode`)
+    /// and starts its thread, which steps on `pool`.
+    pub fn open(
+        sessions: Arc<Sessions>,
+        pool: Arc<rayon::ThreadPool>,
+        id: &str,
+        owner: Owner,
+        spec: &EnvSpec,
+        n: usize,
+        mode: AutoresetMode,
+    ) -> Result<Self, ServiceError> {
+        let io = |what: &str, e: std::io::Error| {
+            ServiceError::Internal(format!("shared memory: {what}: {e}"))
+        };
+        let dir = base_dir().join(format!("osteodrill-{}-{}", std::process::id(), &id[..16]));
+        std::fs::DirBuilder::new()
+            .mode(0o700)
+            .create(&dir)
+            .map_err(|e| io("creating its directory", e))?;
+        let socket_path = dir.join("plane.sock");
+        let listener = UnixListener::bind(&socket_path).map_err(|e| io("binding its socket", e))?;
+        listener
+            .set_nonblocking(true)
+            .map_err(|e| io("its socket", e))?;
+        let layout = Layout::new(spec, n, mode);
+        let plane = Self {
+            dir,
+            socket_path,
+            layout: layout.clone(),
+            stop: Arc::new(AtomicBool::new(false)),
+            conn: Arc::new(Mutex::new(None)),
+        };
+        let server = Server {
+            sessions,
+            pool,
+            id: id.to_string(),
+            owner,
+            same_step: mode == AutoresetMode::SameStep,
+            layout,
+            stop: plane.stop.clone(),
+            conn: plane.conn.clone(),
+        };
+        std::thread::Builder::new()
+            .name(format!("osteodrill-shm-{}", &id[..8]))
+            .spawn(move || server.run(listener))
+            .map_err(|e| io("starting its thread", e))?;
+        Ok(plane)
+    }
+
+    pub fn to_proto(&self) -> proto::SharedMemory {
+        self.layout.to_proto(&self.socket_path)
+    }
+}
+
+/// The plane's thread.
+struct Server {
+    sessions: Arc<Sessions>,
+    pool: Arc<rayon::ThreadPool>,
+    id: String,
+    owner: Owner,
+    same_step: bool,
+    layout: Layout,
+    stop: Arc<AtomicBool>,
+    conn: Arc<Mutex<Option<UnixStream>>>,
+}
+
+impl Server {
+    fn run(self, listener: UnixListener) {
+        let Some((mut stream, region)) = self.connect(&listener) else {
+            return;
+        };
+        drop(listener);
+        let mut outputs = vec![0u8; self.layout.outputs.1];
+        let mut actions_bytes = vec![0u8; self.layout.actions.1];
+        let mut byte = [0u8; 1];
+        // One byte in, a step, one byte out, until the connection closes (the client went,
+        // or the plane was dropped with its session).
+        while !self.stop.load(Ordering::Relaxed) && stream.read_exact(&mut byte).is_ok() {
+            let status = self.step(&region, &mut actions_bytes, &mut outputs);
+            let mut header = vec![0u8; 16];
+            header[..8].copy_from_slice(MAGIC);
+            let ok = match status {
+                Ok(()) => region
+                    .write_all_at(&outputs, self.layout.outputs.0 as u64)
+                    .is_ok(),
+                Err(e) => {
+                    let status = tonic::Status::from(e);
+                    let msg = crate::wire_status::truncate(status.message(), MESSAGE_BYTES);
+                    header[8..12].copy_from_slice(&(status.code() as u32).to_le_bytes());
+                    header[12..16].copy_from_slice(&(msg.len() as u32).to_le_bytes());
+                    header.extend_from_slice(msg.as_bytes());
+                    true
+                }
+            };
+            if !ok || region.write_all_at(&header, 0).is_err() || stream.write_all(&[1]).is_err() {
+                break;
+            }
+        }
+        tracing::debug!(session = %crate::error::short_id(&self.id), "shared-memory plane ended");
+    }
+
+    /// Waits for the client's connection and its session id, then hands over the region.
+    fn connect(&self, listener: &UnixListener) -> Option<(UnixStream, File)> {
+        let began = Instant::now();
+        while !self.stop.load(Ordering::Relaxed) && began.elapsed() < CONNECT_WITHIN {
+            let mut stream = match listener.accept() {
+                Ok((s, _)) => s,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    std::thread::sleep(Duration::from_millis(1));
+                    continue;
+                }
+                Err(_) => return None,
+            };
+            if stream.set_nonblocking(false).is_err()
+                || stream.set_read_timeout(Some(HELLO_WITHIN)).is_err()
+            {
+                continue;
+            }
+            // The session id and a newline: 32 hex digits. Anything else closes the connection
+            // (and the plane waits for another).
+            let mut hello = [0u8; 33];
+            if stream.read_exact(&mut hello).is_err()
+                || hello[32] != b'\n'
+                || hello[..32] != *self.id.as_bytes()
+            {
+                continue;
+            }
+            let region = match self.region() {
+                Ok(f) => f,
+                Err(e) => {
+                    tracing::warn!(error = %e, "shared memory: no region");
+                    return None;
+                }
+            };
+            let sent = {
+                use rustix::net::{sendmsg, SendAncillaryBuffer, SendAncillaryMessage, SendFlags};
+                let mut space =
+                    [std::mem::MaybeUninit::uninit(); rustix::cmsg_space!(ScmRights(1))];
+                let mut control = SendAncillaryBuffer::new(&mut space);
+                let fds = [region.as_fd()];
+                control.push(SendAncillaryMessage::ScmRights(&fds));
+                sendmsg(
+                    &stream,
+                    &[std::io::IoSlice::new(&[1])],
+                    &mut control,
+                    SendFlags::empty(),
+                )
+            };
+            if sent.is_err() || stream.set_read_timeout(None).is_err() {
+                continue;
+            }
+            if let Ok(c) = stream.try_clone() {
+                *self.conn.lock().expect("connection lock") = Some(c);
+            }
+            return Some((stream, region));
+        }
+        None
+    }
+
+    /// The region: a memfd of the layout's size, sealed so that it can neither shrink (a
+    /// client's truncation would make the writes fault) nor grow.
+    fn region(&self) -> std::io::Result<File> {
+        use rustix::fs::{fcntl_add_seals, ftruncate, memfd_create, MemfdFlags, SealFlags};
+        let fd = memfd_create(
+            "osteodrill-plane",
+            MemfdFlags::CLOEXEC | MemfdFlags::ALLOW_SEALING,
+        )?;
+        ftruncate(&fd, self.layout.region_bytes as u64)?;
+        fcntl_add_seals(&fd, SealFlags::SHRINK | SealFlags::GROW | SealFlags::SEAL)?;
+        let file = File::from(fd);
+        file.write_all_at(MAGIC, 0)?;
+        Ok(file)
+    }
+
+    /// One step of the session from the region's actions, its outputs into `outputs`.
+    fn step(
+        &self,
+        region: &File,
+        actions_bytes: &mut [u8],
+        outputs: &mut [u8],
+    ) -> Result<(), ServiceError> {
+        let session = self.sessions.get(&self.id, &self.owner)?;
+        region
+            .read_exact_at(actions_bytes, self.layout.actions.0 as u64)
+            .map_err(|e| {
+                ServiceError::Internal(format!("shared memory: reading the actions: {e}"))
+            })?;
+        let mut guard = session.batch.blocking_lock();
+        if let Some(why) = &guard.broken {
+            return Err(ServiceError::FailedPrecondition(format!(
+                "{why}: reset every env of the session (Reset without a mask) to go on"
+            )));
+        }
+        let g = &mut *guard;
+        g.actions.clear();
+        g.actions.extend(
+            actions_bytes
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes"))),
+        );
+        g.batch.validate_step(&g.actions)?;
+        let n = session.num_envs;
+        let (batch, actions) = (&mut g.batch, &g.actions);
+        self.pool.install(|| batch.step_range(actions, 0..n));
+        self.write_outputs(&session.spec, &g.batch.view(), outputs);
+        Ok(())
+    }
+
+    /// The step's outputs at their offsets (relative to the outputs block), encoded as a
+    /// StepResponse's tensors are.
+    fn write_outputs(&self, spec: &EnvSpec, v: &osteodrill_sim::BatchView<'_>, out: &mut [u8]) {
+        let base = self.layout.outputs.0;
+        let at = |name: &str| self.layout.offsets[name] as usize - base;
+        fn put<T: Element>(out: &mut [u8], start: usize, values: impl Iterator<Item = T>) {
+            for (chunk, v) in out[start..].chunks_exact_mut(T::SIZE).zip(values) {
+                v.put(chunk);
+            }
+        }
+        put(out, at("obs"), v.obs.iter().copied());
+        put(out, at("reward"), v.reward.iter().copied());
+        put(out, at("terminated"), v.terminated.iter().copied());
+        put(out, at("truncated"), v.truncated.iter().copied());
+        put(out, at("episode"), v.episode.iter().copied());
+        if self.same_step {
+            put(out, at("final_obs"), v.final_obs.iter().copied());
+            put(out, at("final_mask"), v.final_mask.iter().copied());
+        }
+        for f in &spec.info_fields {
+            let column = crate::convert::info_column(&f.name, v.info);
+            let start = at(&format!("info/{}", f.name));
+            out[start..start + column.data.len()].copy_from_slice(&column.data);
+        }
+    }
+}

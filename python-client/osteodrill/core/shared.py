@@ -1,0 +1,136 @@
+"""The shared-memory data plane of a session (the wire's ``SharedMemory``).
+
+A session created with ``data_plane="shared_memory"`` on a server of this host steps through
+a memory region instead of a Step rpc: the client writes the actions into the region, sends
+one byte over the session's Unix socket, and reads the outputs once the server's byte comes
+back. The region is a memfd the server sealed against shrinking and growing and handed over
+the socket; gRPC stays for everything else (reset, snapshots, close). The outputs are the
+bytes a StepResponse would carry, so a step's result is the gRPC step's, bit for bit.
+"""
+
+from __future__ import annotations
+
+import mmap
+import os
+import socket
+import struct
+from typing import Any
+
+import numpy as np
+
+from ..v1 import osteodrill_pb2 as pb
+from .errors import OsteodrillError, ServerUnavailableError, from_code
+
+#: The region's header: magic, status (0 or a gRPC code), message length; the message at 16.
+_MAGIC = b"ODSHM\0\0\x01"
+_STATUS = struct.Struct("<II")
+
+#: numpy dtypes of the wire's data types.
+_DTYPES = {
+    pb.DATA_TYPE_FLOAT32: np.float32,
+    pb.DATA_TYPE_FLOAT64: np.float64,
+    pb.DATA_TYPE_UINT8: np.uint8,
+    pb.DATA_TYPE_BOOL: np.bool_,
+    pb.DATA_TYPE_UINT64: np.uint64,
+}
+
+
+class Outputs:
+    """A step's outputs, copied out of the region in one block: each array a view of the
+    copy (writable, the caller's own, as a gRPC step's decoded arrays are)."""
+
+    def __init__(self, block: np.ndarray, arrays: dict[str, tuple[int, Any, tuple[int, ...]]]):
+        self.block, self.arrays = block, arrays
+
+    def get(self, name: str) -> np.ndarray | None:
+        if name not in self.arrays:
+            return None
+        start, dtype, shape = self.arrays[name]
+        size = np.dtype(dtype).itemsize * int(np.prod(shape))
+        return self.block[start : start + size].view(dtype).reshape(shape)
+
+
+class SharedPlane:
+    """A session's region and socket: :meth:`send` the actions, :meth:`receive` the outputs."""
+
+    def __init__(self, shared: pb.SharedMemory, session_id: str, spec: pb.Spec, num_envs: int, same_step: bool, timeout_s: float):
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            self.sock.settimeout(timeout_s)
+            self.sock.connect(shared.socket_path)
+            self.sock.sendall(session_id.encode() + b"\n")
+            _, fds, _, _ = socket.recv_fds(self.sock, 1, 1)
+            if len(fds) != 1:
+                raise ServerUnavailableError("the shared-memory plane sent no region")
+            try:
+                self.map = mmap.mmap(fds[0], shared.region_bytes)
+            finally:
+                os.close(fds[0])
+        except OSError as e:
+            self.sock.close()
+            raise ServerUnavailableError(f"the shared-memory plane at {shared.socket_path}: {e}") from None
+        if self.map[:8] != _MAGIC:
+            self.close()
+            raise ServerUnavailableError("the shared-memory region is not the server's (wrong magic)")
+        off = {k: int(v) for k, v in shared.offsets.items()}
+        n = num_envs
+        box = spec.action.WhichOneof("kind") == "box"
+        self.actions = np.frombuffer(self.map, np.float32, n * int(np.prod(spec.action.box.shape)) if box else n, off["actions"])
+        self.actions = self.actions.reshape((n, *spec.action.box.shape) if box else (n,))
+        obs_shape = (n, *spec.observation.box.shape)
+        arrays: dict[str, tuple[Any, tuple[int, ...]]] = {
+            "obs": (np.float32, obs_shape),
+            "reward": (np.float32, (n,)),
+            "terminated": (np.bool_, (n,)),
+            "truncated": (np.bool_, (n,)),
+            "episode": (np.uint64, (n,)),
+        }
+        if same_step:
+            arrays |= {"final_obs": (np.float32, obs_shape), "final_mask": (np.bool_, (n,))}
+        arrays |= {f"info/{f.name}": (_DTYPES[f.dtype], (n,)) for f in spec.info_fields}
+        # Every output lies in one block after the actions: a step copies the block once.
+        self.start = min(off[k] for k in arrays)
+        end = max(off[k] + np.dtype(d).itemsize * int(np.prod(shape)) for k, (d, shape) in arrays.items())
+        self.size = end - self.start
+        self.arrays = {k: (off[k] - self.start, d, shape) for k, (d, shape) in arrays.items()}
+        self.info_names = [f.name for f in spec.info_fields]
+
+    def send(self, actions: np.ndarray) -> None:
+        """Writes the actions and asks for a step."""
+        self.actions[...] = actions
+        try:
+            self.sock.sendall(b"\x01")
+        except OSError as e:
+            raise ServerUnavailableError(f"the shared-memory plane is gone: {e}") from None
+
+    def receive(self, timeout_s: float) -> Outputs:
+        """Waits for the step (at most ``timeout_s``) and copies its outputs out of the region
+        (the next step overwrites them)."""
+        self.sock.settimeout(timeout_s)
+        try:
+            got = self.sock.recv(1)
+        except TimeoutError:
+            raise ServerUnavailableError(f"no answer to a shared-memory step within {timeout_s:.1f} s (step_timeout_s)") from None
+        except OSError as e:
+            raise ServerUnavailableError(f"the shared-memory plane is gone: {e}") from None
+        if not got:
+            raise ServerUnavailableError("the server closed the shared-memory plane (it stopped, or the session was closed)")
+        code, length = _STATUS.unpack_from(self.map, 8)
+        if code:
+            message = bytes(self.map[16 : 16 + min(length, 4096)]).decode("utf-8", "replace")
+            raise from_code(code, message)
+        block = np.empty(self.size, np.uint8)
+        block[:] = np.frombuffer(self.map, np.uint8, self.size, self.start)
+        return Outputs(block, self.arrays)
+
+    def close(self) -> None:
+        # The actions' view holds the map's buffer: drop it first, then the map.
+        self.actions = None  # type: ignore[assignment]
+        try:
+            self.map.close()
+        except BufferError:  # an array the caller still holds maps it; the OS frees it with them
+            pass
+        self.sock.close()
+
+
+__all__ = ["Outputs", "SharedPlane", "OsteodrillError"]
