@@ -54,6 +54,7 @@ async fn open(c: &mut OsteodrillClient<Channel>, n: usize) -> String {
         seed: 0,
         autoreset_mode: proto::AutoresetMode::SameStep as i32,
         config_toml: String::new(),
+        data_plane: 0,
     };
     let id = c.create_session(req).await.unwrap().into_inner().session_id;
     let reset = proto::ResetRequest {

@@ -1022,6 +1022,7 @@ mod tests {
             seed: 5,
             autoreset_mode: proto::AutoresetMode::SameStep as i32,
             config_toml: "[feed_control]\ntime_limit_s = 0.3\n".into(),
+            data_plane: 0,
         };
         let id = svc
             .create_session(Request::new(req))

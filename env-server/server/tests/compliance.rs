@@ -100,6 +100,7 @@ fn create(
         seed,
         autoreset_mode: mode as i32,
         config_toml: config.into(),
+        data_plane: 0,
     }
 }
 

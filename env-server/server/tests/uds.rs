@@ -85,6 +85,7 @@ async fn steps(c: &mut OsteodrillClient<Channel>) -> Result<Vec<Vec<u8>>, tonic:
         seed: 9,
         autoreset_mode: proto::AutoresetMode::SameStep as i32,
         config_toml: String::new(),
+        data_plane: 0,
     };
     let id = c.create_session(req).await?.into_inner().session_id;
     c.reset(proto::ResetRequest {
