@@ -4,9 +4,10 @@
     .venv/bin/python python-client/benchmarks/bench.py [--seconds 3] [--crossover] [--transport-only] [--async-only] [--baseline-server BINARY]
 
 For 1, 64, 1024 and 16384 envs of FeedControl: env-steps/s of ``OsteodrillVectorEnv.step``
-(unary and streaming) and of ``osteodrill-server bench`` (the batch stepped in-process, no
-wire), and their ratio. Then single-env ``Env.step`` latency against a bare grpcio round trip
-(GetServerInfo, trivial work) to the same server: median and p90 over many calls.
+(gRPC unary and streaming, and the shared-memory data plane) and of ``osteodrill-server
+bench`` (the batch stepped in-process, no wire), and their ratio. Then single-env
+``Env.step`` latency over each plane against a bare grpcio round trip (GetServerInfo,
+trivial work) to the same server: median and p90 over many calls taken in turns.
 
 Then the transports (a section of its own): the same latencies over a Unix-domain socket and
 TCP loopback, measured in turns on two servers, and env-steps/s of 64 and 1024 envs over
@@ -45,9 +46,14 @@ def in_process(n: int, seconds: float) -> float:
     return json.loads(out)["env_steps_per_s"]
 
 
-def through_python(server, n: int, seconds: float, streaming: bool) -> float:
+def through_python(server, n: int, seconds: float, streaming: bool, data_plane: str = "grpc") -> float:
     envs = gymnasium.make_vec(
-        "osteodrill/FeedControl-v2", num_envs=n, server=server, streaming=streaming, autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP
+        "osteodrill/FeedControl-v2",
+        num_envs=n,
+        server=server,
+        streaming=streaming,
+        autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,
+        data_plane=data_plane,
     )
     envs.reset(seed=0)
     actions = np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (n, 1))
@@ -66,7 +72,7 @@ ASYNC_ENVS = 1024
 ASYNC_GROUPS = (2, 4, 8)
 
 
-def pipelined(server, n: int, batch_size: int, seconds: float) -> float:
+def pipelined(server, n: int, batch_size: int, seconds: float, data_plane: str = "grpc") -> float:
     """Env-steps/s of ``recv`` → ``send`` with every group in flight (the same action as ``through_python``)."""
     envs = gymnasium.make_vec(
         "osteodrill/FeedControl-v2",
@@ -74,6 +80,7 @@ def pipelined(server, n: int, batch_size: int, seconds: float) -> float:
         batch_size=batch_size,
         server=server,
         autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,
+        data_plane=data_plane,
     )
     envs.reset(seed=0)
     actions = np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (batch_size, 1))
@@ -96,15 +103,20 @@ def pipelined(server, n: int, batch_size: int, seconds: float) -> float:
 
 
 def async_section(server, seconds: float) -> None:
-    print(f"| {ASYNC_ENVS} envs, async | in-process env-steps/s | Python (batch_size) | ratio |")
-    print("|---|---|---|---|")
+    print(f"| {ASYNC_ENVS} envs, async | in-process env-steps/s | Python gRPC (batch_size) | ratio | Python shared memory | ratio |")
+    print("|---|---|---|---|---|---|")
     base = in_process(ASYNC_ENVS, seconds)
     sync = through_python(server, ASYNC_ENVS, seconds, streaming=False)
-    print(f"| synchronous step | {base:,.0f} | {sync:,.0f} | {sync / base:.2f} |", flush=True)
+    shm = through_python(server, ASYNC_ENVS, seconds, streaming=False, data_plane="shared_memory")
+    print(f"| synchronous step | {base:,.0f} | {sync:,.0f} | {sync / base:.2f} | {shm:,.0f} | {shm / base:.2f} |", flush=True)
     for groups in ASYNC_GROUPS:
         k = ASYNC_ENVS // groups
         rate = pipelined(server, ASYNC_ENVS, k, seconds)
-        print(f"| batch_size {k} ({groups} groups) | {base:,.0f} | {rate:,.0f} | {rate / base:.2f} |", flush=True)
+        rate_shm = pipelined(server, ASYNC_ENVS, k, seconds, data_plane="shared_memory")
+        print(
+            f"| batch_size {k} ({groups} groups) | {base:,.0f} | {rate:,.0f} | {rate / base:.2f} | {rate_shm:,.0f} | {rate_shm / base:.2f} |",
+            flush=True,
+        )
 
 
 def latencies(fn, count: int) -> np.ndarray:
@@ -136,9 +148,9 @@ def in_turns(fns: dict, count: int, rounds: int = 6) -> dict:
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
-def single_env_calls(server):
+def single_env_calls(server, data_plane: str = "grpc"):
     """(an ``Env.step`` that resets at episode end, a bare GetServerInfo round trip, closer)."""
-    env = gymnasium.make("osteodrill/FeedControl-v2", server=server).unwrapped
+    env = gymnasium.make("osteodrill/FeedControl-v2", server=server, data_plane=data_plane).unwrapped
     env.reset(seed=0)
     action = np.array([-0.2, 0.0], dtype=np.float32)
 
@@ -179,7 +191,11 @@ def transport_throughput(seconds: float, sizes=(64, 1024), rounds: int = 6) -> d
         for t, server in servers.items():
             for n in sizes:
                 envs = gymnasium.make_vec(
-                    "osteodrill/FeedControl-v2", num_envs=n, server=server, autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP
+                    "osteodrill/FeedControl-v2",
+                    num_envs=n,
+                    server=server,
+                    autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,
+                    data_plane="grpc",
                 )
                 envs.reset(seed=0)
                 runs[(t, n)] = (envs, np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (n, 1)))
@@ -214,7 +230,11 @@ def crossover(calls: int, sizes=(1, 4, 16, 64, 128, 256, 512)) -> dict:
             envs, fns = [], {}
             for k, server in servers.items():
                 e = gymnasium.make_vec(
-                    "osteodrill/FeedControl-v2", num_envs=n, server=server, autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP
+                    "osteodrill/FeedControl-v2",
+                    num_envs=n,
+                    server=server,
+                    autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,
+                    data_plane="grpc",
                 )
                 e.reset(seed=0)
                 actions = np.tile(np.array([[-0.2, 0.0]], dtype=np.float32), (n, 1))
@@ -277,24 +297,31 @@ def main() -> None:
 
 def batches(args) -> None:
     with osteodrill.Server() as server:
-        print("| envs | in-process env-steps/s | Python unary | ratio | Python streaming | ratio |")
-        print("|---|---|---|---|---|---|")
+        print("| envs | in-process env-steps/s | Python gRPC unary | ratio | gRPC streaming | ratio | shared memory | ratio |")
+        print("|---|---|---|---|---|---|---|---|")
         for n in SIZES:
             base = in_process(n, args.seconds)
             unary = through_python(server, n, args.seconds, streaming=False)
             stream = through_python(server, n, args.seconds, streaming=True)
-            print(f"| {n} | {base:,.0f} | {unary:,.0f} | {unary / base:.2f} | {stream:,.0f} | {stream / base:.2f} |", flush=True)
+            shm = through_python(server, n, args.seconds, streaming=False, data_plane="shared_memory")
+            print(
+                f"| {n} | {base:,.0f} | {unary:,.0f} | {unary / base:.2f} | {stream:,.0f} | {stream / base:.2f} | {shm:,.0f} | {shm / base:.2f} |",
+                flush=True,
+            )
 
-        one_step, bare_call, close = single_env_calls(server)
-        step = latencies(one_step, args.calls)
-        bare = latencies(bare_call, args.calls)
-        close()
+        grpc_step, bare_call, close_grpc = single_env_calls(server)
+        shm_step, _, close_shm = single_env_calls(server, "shared_memory")
+        got = in_turns({"bare": bare_call, "grpc": grpc_step, "shm": shm_step}, args.calls)
+        close_grpc()
+        close_shm()
+        bare = got["bare"]
         print()
-        print("| single env | p50 µs | p90 µs |")
-        print("|---|---|---|")
-        print(f"| bare grpcio round trip (GetServerInfo) | {np.median(bare) * 1e6:.0f} | {np.percentile(bare, 90) * 1e6:.0f} |")
-        print(f"| Env.step | {np.median(step) * 1e6:.0f} | {np.percentile(step, 90) * 1e6:.0f} |")
-        print(f"| ratio | {np.median(step) / np.median(bare):.2f} | |")
+        print("| single env (in turns) | p50 µs | p90 µs | p50 / bare round trip |")
+        print("|---|---|---|---|")
+        print(f"| bare grpcio round trip (GetServerInfo) | {np.median(bare) * 1e6:.0f} | {np.percentile(bare, 90) * 1e6:.0f} | 1.00 |")
+        for name, key in (("Env.step, gRPC", "grpc"), ("Env.step, shared memory", "shm")):
+            v = got[key]
+            print(f"| {name} | {np.median(v) * 1e6:.0f} | {np.percentile(v, 90) * 1e6:.0f} | {np.median(v) / np.median(bare):.2f} |")
         print()
         async_section(server, args.seconds)
 

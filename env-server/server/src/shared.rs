@@ -366,3 +366,59 @@ impl Server {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use osteodrill_sim::ModelConfig;
+
+    #[test]
+    fn the_layout_aligns_every_array_and_overlaps_none() {
+        for (task, mode) in [
+            ("FeedControl", AutoresetMode::SameStep),
+            ("Breakthrough", AutoresetMode::NextStep),
+        ] {
+            let batch =
+                osteodrill_sim::make_batch(task, &ModelConfig::default(), 5, 0, mode).unwrap();
+            let spec = batch.spec();
+            let l = Layout::new(spec, 5, mode);
+            // Sizes: 5 envs × (obs 22 or 71) float32, the actions (2 float32 or 1), flags.
+            let obs = spec.observation.flat_len();
+            let mut spans: Vec<(usize, usize)> = l
+                .offsets
+                .iter()
+                .map(|(k, &at)| {
+                    let bytes = match k.as_str() {
+                        "actions" => 5 * spec.action.flat_len() * 4,
+                        "obs" | "final_obs" => 5 * obs * 4,
+                        "reward" => 20,
+                        "terminated" | "truncated" | "final_mask" => 5,
+                        "episode" => 40,
+                        info => 5 * info_size(info.trim_start_matches("info/")),
+                    };
+                    (at as usize, bytes)
+                })
+                .collect();
+            spans.sort();
+            assert!(spans
+                .iter()
+                .all(|(at, _)| at % ALIGN == 0 && *at >= HEADER_BYTES));
+            assert!(
+                spans.windows(2).all(|w| w[0].0 + w[0].1 <= w[1].0),
+                "{spans:?}"
+            );
+            let (last, bytes) = *spans.last().unwrap();
+            assert!(last + bytes <= l.region_bytes);
+            // The outputs block is everything after the actions, to the end.
+            assert_eq!(l.outputs.0 + l.outputs.1, l.region_bytes);
+            assert_eq!(
+                l.offsets.contains_key("final_obs"),
+                mode == AutoresetMode::SameStep
+            );
+            assert_eq!(
+                l.offsets.len(),
+                6 + spec.info_fields.len() + 2 * (mode == AutoresetMode::SameStep) as usize
+            );
+        }
+    }
+}

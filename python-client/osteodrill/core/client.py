@@ -38,7 +38,7 @@ from .errors import (
     from_rpc_error,
 )
 from .server import Server, grpc_channel
-from .shared import SharedPlane
+from .shared import PlaneClosed, SharedPlane
 
 PROTOCOL_VERSION = 1
 
@@ -512,7 +512,9 @@ class Session:
         """``"shared_memory"`` while the session steps through its region, else ``"grpc"``."""
         return "grpc" if self._plane is None else "shared_memory"
 
-    def _plane_send(self, actions) -> None:
+    def _plane_send(self, actions) -> bool:
+        """Sends a step through the plane; False if the plane turned out to be gone (nothing
+        was stepped: the caller steps over gRPC, which answers what happened to the session)."""
         a = np.asarray(actions, dtype=np.float32)
         if a.shape != self.action_shape:
             if a.size != int(np.prod(self.action_shape)):
@@ -521,21 +523,29 @@ class Session:
         assert self._plane is not None
         if self._plane_pending:
             raise FailedPreconditionError("a shared-memory step of this session is in flight: take its result first")
-        self._plane.send(a)
+        try:
+            self._plane.send(a)
+        except ServerUnavailableError:
+            self._drop_plane()
+            return False
         self._plane_pending = True
+        return True
 
     def _plane_result(self) -> StepResult:
         assert self._plane is not None
         self._plane_pending = False
         try:
             out = self._plane.receive(self.step_timeout_s)
-        except ServerUnavailableError as e:
-            # The plane is spent (its step's answer is lost): gRPC from here on, and the
-            # error says whether the server died (its log, as a gRPC call's error would).
+        except PlaneClosed as e:
+            # The plane is spent (its step's answer is lost): gRPC from here on. What ended it
+            # is asked over gRPC: a session closed or reaped meanwhile is NOT_FOUND there, a
+            # dead server is unavailable (its log attached, as a gRPC call's error has it).
             self._drop_plane()
-            if self.client.server is not None and not self.client.server.alive():
-                e.message = f"the osteodrill server (pid {self.client.server.pid}) died: {e.message}\n{self.client.server.stderr_tail()}"
-                e.args = (e.message,)
+            self.client.call("GetSpec", pb.GetSpecRequest(session_id=self.id), timeout_s=min(5.0, self.client.timeout_s))
+            raise e from None
+        except ServerUnavailableError:
+            # No answer within the step deadline: the plane is given up (gRPC from here on).
+            self._drop_plane()
             raise
         names = self.info_names
         return StepResult(
@@ -559,8 +569,7 @@ class Session:
         """One batched step (one unary call, within ``step_timeout_s``; through the session's
         shared memory when it has a plane)."""
         self._check_open()
-        if self._plane is not None:
-            self._plane_send(actions)
+        if self._plane is not None and self._plane_send(actions):
             return self._plane_result()
         return self._result(self.client.call("Step", self._request(actions), timeout_s=self.step_timeout_s))
 
@@ -652,10 +661,9 @@ class Session:
         ``step_timeout_s``): the steps of several sessions can be in flight at once, and the
         server steps them side by side. :meth:`Pending.result` gives the :class:`StepResult`."""
         self._check_open()
-        if self._plane is not None:
+        if self._plane is not None and self._plane_send(actions):
             # Sent now, answered when asked: the server steps this session while the caller
             # sends another's (as the gRPC futures are).
-            self._plane_send(actions)
             return _PlanePending(self)
         call = self.client._stub.Step.future(self._request(actions), timeout=self.step_timeout_s, metadata=self.client.metadata)
         return Pending(self.client, call, self._result)

@@ -35,6 +35,10 @@ _DTYPES = {
 }
 
 
+class PlaneClosed(ServerUnavailableError):
+    """The plane's connection ended (the server stopped, or closed the session's plane)."""
+
+
 class Outputs:
     """A step's outputs, copied out of the region in one block: each array a view of the
     copy (writable, the caller's own, as a gRPC step's decoded arrays are)."""
@@ -112,9 +116,9 @@ class SharedPlane:
         except TimeoutError:
             raise ServerUnavailableError(f"no answer to a shared-memory step within {timeout_s:.1f} s (step_timeout_s)") from None
         except OSError as e:
-            raise ServerUnavailableError(f"the shared-memory plane is gone: {e}") from None
+            raise PlaneClosed(f"the shared-memory plane is gone: {e}") from None
         if not got:
-            raise ServerUnavailableError("the server closed the shared-memory plane (it stopped, or the session was closed)")
+            raise PlaneClosed("the server closed the shared-memory plane (it stopped, or the session was closed)")
         code, length = _STATUS.unpack_from(self.map, 8)
         if code:
             message = bytes(self.map[16 : 16 + min(length, 4096)]).decode("utf-8", "replace")
@@ -133,4 +137,4 @@ class SharedPlane:
         self.sock.close()
 
 
-__all__ = ["Outputs", "SharedPlane", "OsteodrillError"]
+__all__ = ["Outputs", "PlaneClosed", "SharedPlane", "OsteodrillError"]

@@ -140,11 +140,12 @@ class _Backend:
         batch_size=None,
         resilient=False,
         snapshot_every=SNAPSHOT_EVERY,
+        data_plane="auto",
     ):
         self.pid = os.getpid()
         if resilient and (server is not None or (batch_size or num_envs) != num_envs):
             raise ValueError("resilient=True restarts the embedded server or reconnects to address: give neither server= nor batch_size")
-        self._new = dict(task=task, num_envs=num_envs, seed=int(seed), autoreset_mode=autoreset_mode, config=config)
+        self._new = dict(task=task, num_envs=num_envs, seed=int(seed), autoreset_mode=autoreset_mode, config=config, data_plane=data_plane)
         self._connect = dict(address=address, threads=threads, timeout_s=timeout_s, token=token, tls=tls, step_timeout_s=step_timeout_s)
         # Holds the use of the shared server (if any) until close().
         self._server_use = contextlib.ExitStack()
@@ -160,7 +161,9 @@ class _Backend:
         try:
             for g in range(num_envs // k):
                 self.sessions.append(
-                    self.client.create_session(task, k, seed=int(seed) + g * k, autoreset_mode=autoreset_mode, config=config)
+                    self.client.create_session(
+                        task, k, seed=int(seed) + g * k, autoreset_mode=autoreset_mode, config=config, data_plane=data_plane
+                    )
                 )
             self.session: Session = self.sessions[0]
             self.groups = Groups(self.sessions, k)
@@ -252,6 +255,10 @@ class OsteodrillEnv(gymnasium.Env):
             ``snapshot_every`` steps (default 1000), and when the server dies start the
             embedded one again (or reconnect to ``address``), restore, replay the steps since,
             and go on with the same trajectory and no error. Not with ``server=``.
+        data_plane: where the steps travel: ``"auto"`` (default: shared memory with the
+            embedded server, gRPC with ``address``), ``"shared_memory"`` (a server on this
+            host started with ``--shared-memory``), or ``"grpc"``. The same results, bit for
+            bit (:mod:`osteodrill.core.shared`).
     """
 
     metadata = {"render_modes": _RENDER_MODES, "render_fps": 100}
@@ -271,6 +278,7 @@ class OsteodrillEnv(gymnasium.Env):
         step_timeout_s: float | None = None,
         resilient: bool = False,
         snapshot_every: int = SNAPSHOT_EVERY,
+        data_plane: str = "auto",
         **tables,
     ):
         _check_render_mode(render_mode)
@@ -289,6 +297,7 @@ class OsteodrillEnv(gymnasium.Env):
             step_timeout_s=step_timeout_s,
             resilient=resilient,
             snapshot_every=snapshot_every,
+            data_plane=data_plane,
         )
         self._backend = _Backend(
             task,
@@ -304,6 +313,7 @@ class OsteodrillEnv(gymnasium.Env):
             step_timeout_s=step_timeout_s,
             resilient=resilient,
             snapshot_every=snapshot_every,
+            data_plane=data_plane,
         )
         self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec
@@ -395,6 +405,9 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         batch_size: envs per answer in asynchronous mode (below); default ``num_envs``. It
             must divide ``num_envs`` (``1 ≤ batch_size ≤ num_envs``).
         disable_env_checker: accepted and ignored (there is no passive checker on a vector env).
+        data_plane: ``"auto"`` (default: shared memory with the embedded server, gRPC with
+            ``address``), ``"shared_memory"`` or ``"grpc"``, as :class:`OsteodrillEnv`'s; the
+            same results, bit for bit (each group of ``batch_size`` its own region).
 
     Gymnasium's vector attributes are all here (``autoreset_mode``, ``num_envs``,
     ``single_*_space``, ``metadata``, ``spec``, ``render_mode``, ``np_random``) and its
@@ -470,6 +483,7 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         batch_size: int | None = None,
         resilient: bool = False,
         snapshot_every: int = SNAPSHOT_EVERY,
+        data_plane: str = "auto",
         **tables,
     ):
         # disable_env_checker: accepted because gymnasium.make takes it and users pass the same
@@ -505,6 +519,7 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
             batch_size=batch_size,
             resilient=resilient,
             snapshot_every=snapshot_every,
+            data_plane=data_plane,
         )
         if resilient and streaming:
             raise ValueError("resilient=True steps call by call: give streaming=True or resilient=True, not both")
@@ -524,6 +539,7 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
             batch_size=self.batch_size,
             resilient=resilient,
             snapshot_every=snapshot_every,
+            data_plane=data_plane,
         )
         self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec

@@ -1,0 +1,213 @@
+"""The shared-memory data plane: the gRPC path's results, bit for bit, and a plane a hostile
+or dying client cannot turn against the server."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import gymnasium
+import numpy as np
+import osteodrill
+import pytest
+from osteodrill.errors import FailedPreconditionError, InvalidArgumentError, ServerUnavailableError, SessionNotFoundError
+from osteodrill.v1 import osteodrill_pb2 as pb
+
+
+def _actions(task: str, rng, n: int) -> np.ndarray:
+    if task == "FeedControl":
+        return rng.uniform(-1, 1, (n, 2)).astype(np.float32)
+    return (rng.random(n) < 0.01).astype(np.int64)  # an alarm now and then
+
+
+def _trace(envs, task: str, steps: int, seed: int) -> list[bytes]:
+    """Every output of ``steps`` steps from ``reset(seed)``, as bytes (infos in key order)."""
+    rng = np.random.default_rng(seed)
+    obs, info = envs.reset(seed=seed)
+    out = [obs.tobytes()]
+    for _ in range(steps):
+        obs, reward, term, trunc, info = envs.step(_actions(task, rng, envs.num_envs))
+        out.append(obs.tobytes() + reward.tobytes() + term.tobytes() + trunc.tobytes())
+        for k in sorted(info):
+            v = info[k]
+            out.append(k.encode() + (np.asarray(v).tobytes() if not isinstance(v, dict) else repr(sorted(v)).encode()))
+    return out
+
+
+@pytest.mark.parametrize("task", ["FeedControl", "Breakthrough"])
+@pytest.mark.parametrize("mode", ["next_step", "same_step"])
+@pytest.mark.parametrize("batch_size", [None, 4])
+def test_shared_memory_steps_are_the_grpc_steps_bit_for_bit(server, task, mode, batch_size):
+    kw = dict(num_envs=8, autoreset_mode=mode, server=server, batch_size=batch_size, bone={"site": "mixed"}, seed=11)
+    a = osteodrill.OsteodrillVectorEnv(task, data_plane="shared_memory", **kw)
+    b = osteodrill.OsteodrillVectorEnv(task, data_plane="grpc", **kw)
+    try:
+        assert {s.data_plane for s in a._backend.sessions} == {"shared_memory"}
+        assert {s.data_plane for s in b._backend.sessions} == {"grpc"}
+        # 400 steps: episodes end and autoreset in every env of both tasks (Breakthrough's
+        # alarms end them early).
+        ta, tb = _trace(a, task, 400, 11), _trace(b, task, 400, 11)
+        assert ta == tb
+    finally:
+        a.close()
+        b.close()
+
+
+def test_disabled_autoreset_and_its_errors_are_the_same(client):
+    rng = np.random.default_rng(1)
+    a = client.create_session("Breakthrough", 6, seed=2, autoreset_mode="disabled", data_plane="shared_memory")
+    b = client.create_session("Breakthrough", 6, seed=2, autoreset_mode="disabled", data_plane="grpc")
+    for s in (a, b):
+        s.reset(seed=2)
+    for _ in range(3000):
+        act = (rng.random(6) < 0.02).astype(np.float32)
+        try:
+            ra = a.step(act)
+        except FailedPreconditionError as e:  # an ended env stepped again: the same refusal
+            with pytest.raises(FailedPreconditionError, match="autoreset is disabled") as eb:
+                b.step(act)
+            assert str(e) == str(eb.value)
+            break
+        rb = b.step(act)
+        assert ra.obs.tobytes() == rb.obs.tobytes() and ra.reward.tobytes() == rb.reward.tobytes()
+        assert all(ra.info[k].tobytes() == rb.info[k].tobytes() for k in rb.info)
+    else:
+        pytest.fail("no episode ended")
+    # Bad actions are refused as Step refuses them, naming the field; the session goes on.
+    with pytest.raises(InvalidArgumentError, match="actions"):
+        a.step(np.full(6, np.nan, dtype=np.float32))
+    a.reset(seed=2)
+    a.step(np.zeros(6, dtype=np.float32))
+    a.close()
+    b.close()
+
+
+def test_the_default_is_shared_memory_with_the_embedded_server_only(server):
+    env = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=4)
+    assert env.unwrapped.session.data_plane == "shared_memory"
+    env.close()
+    # A client of an address (not this process's server) steps over gRPC unless it asks.
+    c = osteodrill.Client(server.address)
+    assert c.create_session("FeedControl", 1).data_plane == "grpc"
+    assert c.create_session("FeedControl", 1, data_plane="shared_memory").data_plane == "shared_memory"
+    c.close()
+    # A server not started with --shared-memory refuses it, saying why.
+    with osteodrill.Server(shared_memory=False) as plain:
+        c = osteodrill.Client(plain.address, server=plain)
+        assert c.create_session("FeedControl", 1).data_plane == "grpc"
+        with pytest.raises(FailedPreconditionError, match="--shared-memory"):
+            c.create_session("FeedControl", 1, data_plane="shared_memory")
+        c.close()
+
+
+def _plane(client, n=2):
+    r = client.call(
+        "CreateSession",
+        pb.CreateSessionRequest(protocol_version=1, task="FeedControl", num_envs=n, data_plane=pb.DATA_PLANE_SHARED_MEMORY),
+    )
+    return r, r.shared_memory
+
+
+def test_a_hostile_client_cannot_take_the_region_or_harm_the_server(client, server):
+    r, shm = _plane(client)
+    # The socket's directory is this user's alone.
+    assert os.stat(os.path.dirname(shm.socket_path)).st_mode & 0o777 == 0o700
+    # A wrong session id gets no region (the connection is closed) ...
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(5)
+    s.connect(shm.socket_path)
+    s.sendall(b"0" * 32 + b"\n")
+    assert s.recv(1) == b""
+    s.close()
+    # ... the right one does, and the region cannot be shrunk (the server's writes would fault)
+    # or grown.
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(5)
+    s.connect(shm.socket_path)
+    s.sendall(r.session_id.encode() + b"\n")
+    _, fds, _, _ = socket.recv_fds(s, 1, 1)
+    with pytest.raises(PermissionError):
+        os.ftruncate(fds[0], 16)
+    with pytest.raises(PermissionError):
+        os.ftruncate(fds[0], shm.region_bytes * 2)
+    # Garbage in the actions is validated as a Step's are: an error status, no crash.
+    os.pwrite(fds[0], np.full(4, np.inf, np.float32).tobytes(), shm.offsets["actions"])
+    s.sendall(b"\x01")
+    assert s.recv(1) == b"\x01"
+    code, length = np.frombuffer(os.pread(fds[0], 8, 8), np.uint32)
+    assert code != 0 and b"actions" in os.pread(fds[0], int(length), 16)
+    os.close(fds[0])
+    s.close()
+    assert server.alive()
+    # The session is still there over gRPC (the plane's end is not the session's).
+    client.call("GetSpec", pb.GetSpecRequest(session_id=r.session_id))
+    client.call("CloseSession", pb.CloseSessionRequest(session_id=r.session_id))
+
+
+def test_a_session_closed_behind_the_plane_is_not_found(client):
+    s = client.create_session("FeedControl", 1, data_plane="shared_memory")
+    s.reset(seed=0)
+    s.step(np.zeros((1, 2), np.float32))
+    client.call("CloseSession", pb.CloseSessionRequest(session_id=s.id))
+    with pytest.raises(SessionNotFoundError):
+        s.step(np.zeros((1, 2), np.float32))
+
+
+def test_a_dead_client_is_reaped_by_its_lease_and_a_dead_server_is_unavailable():
+    with osteodrill.Server(extra_args=["--lease-s", "1"]) as srv:
+        code = (
+            "import osteodrill, os, numpy as np\n"
+            f"c = osteodrill.Client({srv.address!r})\n"
+            "s = c.create_session('FeedControl', 2, data_plane='shared_memory')\n"
+            "s.reset(seed=0); s.step(np.zeros((2, 2), np.float32))\n"
+            "print(s.id, flush=True); os._exit(0)\n"
+        )
+        sid = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60).stdout.split()[0]
+        c = osteodrill.Client(srv.address)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            try:
+                c.call("GetSpec", pb.GetSpecRequest(session_id=sid))
+            except SessionNotFoundError:
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("the dead client's session outlived its lease")
+        c.close()
+    # A server that stops mid-session: the next step says so at once (not at its deadline).
+    srv = osteodrill.Server()
+    c = osteodrill.Client(srv.address, server=srv)
+    s = c.create_session("FeedControl", 2)
+    assert s.data_plane == "shared_memory"
+    s.reset(seed=0)
+    os.kill(srv.pid, signal.SIGKILL)
+    t = time.monotonic()
+    with pytest.raises(ServerUnavailableError):
+        s.step(np.zeros((2, 2), np.float32))
+    assert time.monotonic() - t < s.step_timeout_s
+    srv.close()
+
+
+def test_a_stopped_server_is_noticed_within_the_step_deadline_over_the_plane():
+    with osteodrill.Server(threads=1) as srv:
+        c = osteodrill.Client(srv.address, server=srv, step_timeout_s=1.0)
+        s = c.create_session("FeedControl", 4)
+        assert s.data_plane == "shared_memory"
+        s.reset(seed=0)
+        a = np.zeros((4, 2), dtype=np.float32)
+        s.step(a)
+        os.kill(srv.pid, signal.SIGSTOP)
+        try:
+            t0 = time.monotonic()
+            with pytest.raises(ServerUnavailableError, match="within 1.0 s"):
+                s.step(a)
+            assert time.monotonic() - t0 < 3.0
+        finally:
+            os.kill(srv.pid, signal.SIGCONT)
+        s.step(a)  # and goes on once the server does (over gRPC: the plane was given up)
+        assert s.data_plane == "grpc"
+        c.close()
