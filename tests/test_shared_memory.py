@@ -32,10 +32,21 @@ def _trace(envs, task: str, steps: int, seed: int) -> list[bytes]:
     for _ in range(steps):
         obs, reward, term, trunc, info = envs.step(_actions(task, rng, envs.num_envs))
         out.append(obs.tobytes() + reward.tobytes() + term.tobytes() + trunc.tobytes())
-        for k in sorted(info):
-            v = info[k]
-            out.append(k.encode() + (np.asarray(v).tobytes() if not isinstance(v, dict) else repr(sorted(v)).encode()))
+        out.append(_bytes(info))
     return out
+
+
+def _bytes(v) -> bytes:
+    """Every value's dtype and bytes, through dicts (``final_info``) and object arrays
+    (``final_obs``: an array per env that ended, None elsewhere)."""
+    if v is None:
+        return b"None"
+    if isinstance(v, dict):
+        return b"".join(k.encode() + _bytes(v[k]) for k in sorted(v))
+    a = np.asarray(v)
+    if a.dtype == object:
+        return b"".join(_bytes(x) for x in a.ravel())
+    return a.dtype.str.encode() + a.tobytes()
 
 
 @pytest.mark.parametrize("task", ["FeedControl", "Breakthrough"])
@@ -78,10 +89,11 @@ def test_disabled_autoreset_and_its_errors_are_the_same(client):
     else:
         pytest.fail("no episode ended")
     # Bad actions are refused as Step refuses them, naming the field; the session goes on.
+    a.reset(seed=2)
     with pytest.raises(InvalidArgumentError, match="actions"):
         a.step(np.full(6, np.nan, dtype=np.float32))
-    a.reset(seed=2)
     a.step(np.zeros(6, dtype=np.float32))
+    assert a.data_plane == "shared_memory"
     a.close()
     b.close()
 
@@ -135,11 +147,12 @@ def test_a_hostile_client_cannot_take_the_region_or_harm_the_server(client, serv
     with pytest.raises(PermissionError):
         os.ftruncate(fds[0], shm.region_bytes * 2)
     # Garbage in the actions is validated as a Step's are: an error status, no crash.
+    client.call("Reset", pb.ResetRequest(session_id=r.session_id, base_seed=0))
     os.pwrite(fds[0], np.full(4, np.inf, np.float32).tobytes(), shm.offsets["actions"])
     s.sendall(b"\x01")
     assert s.recv(1) == b"\x01"
     code, length = np.frombuffer(os.pread(fds[0], 8, 8), np.uint32)
-    assert code != 0 and b"actions" in os.pread(fds[0], int(length), 16)
+    assert code == 3 and b"actions" in os.pread(fds[0], int(length), 16)  # INVALID_ARGUMENT
     os.close(fds[0])
     s.close()
     assert server.alive()
@@ -168,15 +181,10 @@ def test_a_dead_client_is_reaped_by_its_lease_and_a_dead_server_is_unavailable()
         )
         sid = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60).stdout.split()[0]
         c = osteodrill.Client(srv.address)
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            try:
-                c.call("GetSpec", pb.GetSpecRequest(session_id=sid))
-            except SessionNotFoundError:
-                break
-            time.sleep(0.2)
-        else:
-            pytest.fail("the dead client's session outlived its lease")
+        # (Asking about the session would renew its lease: wait it out first, then ask once.)
+        time.sleep(3.0)
+        with pytest.raises(SessionNotFoundError):
+            c.call("GetSpec", pb.GetSpecRequest(session_id=sid))
         c.close()
     # A server that stops mid-session: the next step says so at once (not at its deadline).
     srv = osteodrill.Server()

@@ -341,7 +341,8 @@ class Client:
         if data_plane not in (*DATA_PLANES, "auto"):
             raise ValueError(f"data_plane must be one of {sorted((*DATA_PLANES, 'auto'))}, got {data_plane!r}")
         if data_plane == "auto":
-            data_plane = "shared_memory" if self.server is not None and self.server.shared_memory else "grpc"
+            # (a Ray node's server reference has no plane to offer: gRPC.)
+            data_plane = "shared_memory" if getattr(self.server, "shared_memory", False) else "grpc"
         req = pb.CreateSessionRequest(
             protocol_version=PROTOCOL_VERSION,
             task=task,
