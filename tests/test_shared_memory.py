@@ -14,6 +14,7 @@ import gymnasium
 import numpy as np
 import osteodrill
 import pytest
+from osteodrill.core.shared import socket_address
 from osteodrill.errors import FailedPreconditionError, InvalidArgumentError, ServerUnavailableError, SessionNotFoundError
 from osteodrill.v1 import osteodrill_pb2 as pb
 
@@ -126,12 +127,13 @@ def _plane(client, n=2):
 
 def test_a_hostile_client_cannot_take_the_region_or_harm_the_server(client, server):
     r, shm = _plane(client)
-    # The socket's directory is this user's alone.
-    assert os.stat(os.path.dirname(shm.socket_path)).st_mode & 0o777 == 0o700
+    # An abstract socket (nothing on the file system to leave behind), named at random.
+    assert shm.socket_path.startswith("@osteodrill-") and r.session_id not in shm.socket_path
+    address = socket_address(shm.socket_path)
     # A wrong session id gets no region (the connection is closed) ...
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.settimeout(5)
-    s.connect(shm.socket_path)
+    s.connect(address)
     s.sendall(b"0" * 32 + b"\n")
     assert s.recv(1) == b""
     s.close()
@@ -139,7 +141,7 @@ def test_a_hostile_client_cannot_take_the_region_or_harm_the_server(client, serv
     # or grown.
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.settimeout(5)
-    s.connect(shm.socket_path)
+    s.connect(address)
     s.sendall(r.session_id.encode() + b"\n")
     _, fds, _, _ = socket.recv_fds(s, 1, 1)
     with pytest.raises(PermissionError):

@@ -1,7 +1,7 @@
 //! The shared-memory data plane of a session (the wire's `SharedMemory`): a client on this
 //! host steps through a memory region instead of a Step rpc.
 //!
-//! Per session: a Unix socket in a directory only this server's user may enter (0700), and a
+//! Per session: a Unix socket (abstract, named at random: see [`SharedPlane`]), and a
 //! thread that accepts one connection on it, checks the session id the client sends, and
 //! hands over the region — a memfd sealed against shrinking and growing, so a client cannot
 //! make the server's writes fault — then serves steps: one byte in, the step, one byte out.
@@ -15,9 +15,8 @@ use std::collections::HashMap;
 use std::fs::File;
 use std::io::{Read, Write};
 use std::os::fd::AsFd;
-use std::os::unix::fs::{DirBuilderExt, FileExt};
+use std::os::unix::fs::FileExt;
 use std::os::unix::net::{UnixListener, UnixStream};
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -89,22 +88,25 @@ impl Layout {
         }
     }
 
-    pub fn to_proto(&self, socket_path: &std::path::Path) -> proto::SharedMemory {
+    pub fn to_proto(&self, socket_path: &str) -> proto::SharedMemory {
         proto::SharedMemory {
-            socket_path: socket_path.to_string_lossy().into_owned(),
+            socket_path: socket_path.to_string(),
             region_bytes: self.region_bytes as u64,
             offsets: self.offsets.clone(),
         }
     }
 }
 
-/// A session's shared-memory plane: its socket directory and serving thread. Dropped with
-/// the session (closed, or reaped after its lease): the connection is shut, the thread ends,
-/// the directory goes.
+/// A session's shared-memory plane: its socket and serving thread. Dropped with the session
+/// (closed, or reaped after its lease): the connection is shut and the thread ends.
+///
+/// The socket is in Linux's abstract namespace (`@osteodrill-…`): nothing on the file system
+/// to leave behind when a server is killed. Any local process could connect to it, so the
+/// name is random (it says nothing of the session) and the first thing a connection must send
+/// is the session's 128-bit id, which only its creator was given; anything else is closed.
 #[derive(Debug)]
 pub struct SharedPlane {
-    dir: PathBuf,
-    socket_path: PathBuf,
+    name: String,
     layout: Layout,
     stop: Arc<AtomicBool>,
     conn: Arc<Mutex<Option<UnixStream>>>,
@@ -116,18 +118,6 @@ impl Drop for SharedPlane {
         if let Some(c) = self.conn.lock().expect("connection lock").take() {
             let _ = c.shutdown(std::net::Shutdown::Both);
         }
-        let _ = std::fs::remove_file(&self.socket_path);
-        let _ = std::fs::remove_dir(&self.dir);
-    }
-}
-
-/// Where the planes' directories go: /dev/shm (memory) when there is one, else the temp dir.
-fn base_dir() -> PathBuf {
-    let shm = PathBuf::from("/dev/shm");
-    if shm.is_dir() {
-        shm
-    } else {
-        std::env::temp_dir()
     }
 }
 
@@ -143,23 +133,24 @@ impl SharedPlane {
         n: usize,
         mode: AutoresetMode,
     ) -> Result<Self, ServiceError> {
+        use std::os::linux::net::SocketAddrExt;
         let io = |what: &str, e: std::io::Error| {
             ServiceError::Internal(format!("shared memory: {what}: {e}"))
         };
-        let dir = base_dir().join(format!("osteodrill-{}-{}", std::process::id(), &id[..16]));
-        std::fs::DirBuilder::new()
-            .mode(0o700)
-            .create(&dir)
-            .map_err(|e| io("creating its directory", e))?;
-        let socket_path = dir.join("plane.sock");
-        let listener = UnixListener::bind(&socket_path).map_err(|e| io("binding its socket", e))?;
+        let name = format!(
+            "osteodrill-{}-{:032x}",
+            std::process::id(),
+            rand::random::<u128>()
+        );
+        let addr = std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes())
+            .map_err(|e| io("its socket's name", e))?;
+        let listener = UnixListener::bind_addr(&addr).map_err(|e| io("binding its socket", e))?;
         listener
             .set_nonblocking(true)
             .map_err(|e| io("its socket", e))?;
         let layout = Layout::new(spec, n, mode);
         let plane = Self {
-            dir,
-            socket_path,
+            name,
             layout: layout.clone(),
             stop: Arc::new(AtomicBool::new(false)),
             conn: Arc::new(Mutex::new(None)),
@@ -182,7 +173,7 @@ impl SharedPlane {
     }
 
     pub fn to_proto(&self) -> proto::SharedMemory {
-        self.layout.to_proto(&self.socket_path)
+        self.layout.to_proto(&format!("@{}", self.name))
     }
 }
 

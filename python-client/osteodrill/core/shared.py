@@ -35,6 +35,12 @@ _DTYPES = {
 }
 
 
+def socket_address(path: str) -> str:
+    """The ``socket`` module's address of a plane's socket: ``@name`` is a name in Linux's
+    abstract namespace (a leading NUL byte), anything else a path."""
+    return "\0" + path[1:] if path.startswith("@") else path
+
+
 class PlaneClosed(ServerUnavailableError):
     """The plane's connection ended (the server stopped, or closed the session's plane)."""
 
@@ -61,7 +67,7 @@ class SharedPlane:
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
             self.sock.settimeout(timeout_s)
-            self.sock.connect(shared.socket_path)
+            self.sock.connect(socket_address(shared.socket_path))
             self.sock.sendall(session_id.encode() + b"\n")
             _, fds, _, _ = socket.recv_fds(self.sock, 1, 1)
             if len(fds) != 1:
