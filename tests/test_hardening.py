@@ -76,13 +76,17 @@ def healthy(server) -> bool:
 
 class Witness:
     """A session stepped a little after every attack; at the end its trajectory must equal a
-    reference session's on an untouched server, bit for bit."""
+    reference session's on an untouched server, bit for bit (the witness over shared memory,
+    the reference over gRPC)."""
 
     STEPS = 3
 
     def __init__(self, address: str):
         self.client = osteodrill.Client(address)
-        self.session = self.client.create_session("FeedControl", 4, seed=7, autoreset_mode="same_step")
+        # The witness steps through the shared-memory plane, its reference over gRPC: the
+        # attacks must disturb neither, and the two planes must agree.
+        self.session = self.client.create_session("FeedControl", 4, seed=7, autoreset_mode="same_step", data_plane="shared_memory")
+        assert self.session.data_plane == "shared_memory"
         self.session.reset(seed=7)
         self.trace: list[bytes] = []
         self.t = 0
@@ -97,7 +101,7 @@ class Witness:
     def reference(self) -> list[bytes]:
         with osteodrill.Server(threads=1) as s:
             c = osteodrill.Client(s.address)
-            ses = c.create_session("FeedControl", 4, seed=7, autoreset_mode="same_step")
+            ses = c.create_session("FeedControl", 4, seed=7, autoreset_mode="same_step", data_plane="grpc")
             ses.reset(seed=7)
             out = []
             for t in range(self.t):

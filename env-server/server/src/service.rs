@@ -57,6 +57,12 @@ pub const CHUNK_WORK: u64 = 1 << 16;
 /// threads share the batch and its chunks can be stopped and interleaved.
 pub const INLINE_STEP_WORK: u64 = 6400;
 
+/// Largest step (inner steps of the whole batch) a shared-memory plane runs on its own thread
+/// rather than on the pool: 16 FeedControl envs. The plane's thread is not an I/O thread, so
+/// past a few lanes both of the pool's cores pay (measured at 64 envs on 2 cores, through
+/// Python: 0.36 M env-steps/s on the plane's thread alone, on the pool below).
+pub const PLANE_INLINE_WORK: u64 = 1600;
+
 /// Envs a RunEpisodes call steps together (fewer if it has fewer seeds): a batch of its own
 /// beside the session's, so at most ~10 MB more, and enough lanes for every core.
 pub const RUN_WIDTH: usize = 256;
@@ -419,6 +425,7 @@ impl OsteodrillService {
                 &session.spec,
                 session.num_envs,
                 mode,
+                session.cost.step_work <= self.inline_step_work.min(PLANE_INLINE_WORK),
             );
             match plane {
                 Ok(p) => Some(session.shared.get_or_init(|| p).to_proto()),

@@ -132,6 +132,7 @@ impl SharedPlane {
         spec: &EnvSpec,
         n: usize,
         mode: AutoresetMode,
+        inline: bool,
     ) -> Result<Self, ServiceError> {
         use std::os::linux::net::SocketAddrExt;
         let io = |what: &str, e: std::io::Error| {
@@ -161,6 +162,7 @@ impl SharedPlane {
             id: id.to_string(),
             owner,
             same_step: mode == AutoresetMode::SameStep,
+            inline,
             layout,
             stop: plane.stop.clone(),
             conn: plane.conn.clone(),
@@ -184,6 +186,9 @@ struct Server {
     id: String,
     owner: Owner,
     same_step: bool,
+    /// Step on this thread instead of the pool (a step as small as the service runs inline:
+    /// the hand-over to the pool and back would cost more than the step).
+    inline: bool,
     layout: Layout,
     stop: Arc<AtomicBool>,
     conn: Arc<Mutex<Option<UnixStream>>>,
@@ -326,7 +331,11 @@ impl Server {
         g.batch.validate_step(&g.actions)?;
         let n = session.num_envs;
         let (batch, actions) = (&mut g.batch, &g.actions);
-        self.pool.install(|| batch.step_range(actions, 0..n));
+        if self.inline {
+            batch.step_range_serial(actions, 0..n);
+        } else {
+            self.pool.install(|| batch.step_range(actions, 0..n));
+        }
         self.write_outputs(&session.spec, &g.batch.view(), outputs);
         Ok(())
     }

@@ -25,6 +25,9 @@ from .errors import OsteodrillError, ServerUnavailableError, from_code
 _MAGIC = b"ODSHM\0\0\x01"
 _STATUS = struct.Struct("<II")
 
+#: Non-blocking looks for a step's answer before blocking on the socket (~1 µs each).
+SPIN_TRIES = 100
+
 #: numpy dtypes of the wire's data types.
 _DTYPES = {
     pb.DATA_TYPE_FLOAT32: np.float32,
@@ -49,15 +52,17 @@ class Outputs:
     """A step's outputs, copied out of the region in one block: each array a view of the
     copy (writable, the caller's own, as a gRPC step's decoded arrays are)."""
 
-    def __init__(self, block: np.ndarray, arrays: dict[str, tuple[int, Any, tuple[int, ...]]]):
+    __slots__ = ("arrays", "block")
+
+    def __init__(self, block: np.ndarray, arrays: dict[str, tuple[int, int, np.dtype, tuple[int, ...]]]):
         self.block, self.arrays = block, arrays
 
     def get(self, name: str) -> np.ndarray | None:
-        if name not in self.arrays:
+        span = self.arrays.get(name)
+        if span is None:
             return None
-        start, dtype, shape = self.arrays[name]
-        size = np.dtype(dtype).itemsize * int(np.prod(shape))
-        return self.block[start : start + size].view(dtype).reshape(shape)
+        start, stop, dtype, shape = span
+        return self.block[start:stop].view(dtype).reshape(shape)
 
 
 class SharedPlane:
@@ -102,7 +107,11 @@ class SharedPlane:
         self.start = min(off[k] for k in arrays)
         end = max(off[k] + np.dtype(d).itemsize * int(np.prod(shape)) for k, (d, shape) in arrays.items())
         self.size = end - self.start
-        self.arrays = {k: (off[k] - self.start, d, shape) for k, (d, shape) in arrays.items()}
+        # Each array's (start, stop) in the block, dtype and shape, worked out once.
+        self.arrays = {
+            k: (off[k] - self.start, off[k] - self.start + np.dtype(d).itemsize * int(np.prod(shape)), np.dtype(d), shape)
+            for k, (d, shape) in arrays.items()
+        }
         self.info_names = [f.name for f in spec.info_fields]
 
     def send(self, actions: np.ndarray) -> None:
@@ -116,9 +125,23 @@ class SharedPlane:
     def receive(self, timeout_s: float) -> Outputs:
         """Waits for the step (at most ``timeout_s``) and copies its outputs out of the region
         (the next step overwrites them)."""
-        self.sock.settimeout(timeout_s)
+        got = b""
+        # A small step's answer comes back within tens of microseconds: look for it a few
+        # times before sleeping on the socket (a wake-up costs about as much as the step).
+        for _ in range(SPIN_TRIES):
+            try:
+                got = self.sock.recv(1, socket.MSG_DONTWAIT)
+                break
+            except BlockingIOError:
+                continue
+            except OSError as e:
+                raise PlaneClosed(f"the shared-memory plane is gone: {e}") from None
+        else:
+            got = None
         try:
-            got = self.sock.recv(1)
+            if got is None:
+                self.sock.settimeout(timeout_s)
+                got = self.sock.recv(1)
         except TimeoutError:
             raise ServerUnavailableError(f"no answer to a shared-memory step within {timeout_s:.1f} s (step_timeout_s)") from None
         except OSError as e:
