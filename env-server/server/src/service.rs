@@ -420,11 +420,7 @@ impl OsteodrillService {
             let plane = SharedPlane::open(
                 self.sessions.clone(),
                 self.pool.clone(),
-                &session.id,
-                owner,
-                &session.spec,
-                session.num_envs,
-                mode,
+                &session,
                 session.cost.step_work <= self.inline_step_work.min(PLANE_INLINE_WORK),
             );
             match plane {

@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 use crate::convert::Element;
 use crate::error::ServiceError;
 use crate::proto;
-use crate::sessions::{Owner, Sessions};
+use crate::sessions::{Owner, Session, Sessions};
 
 /// Bytes of the region's header: magic (8), status (u32), message length (u32), message.
 const HEADER_BYTES: usize = 16 + MESSAGE_BYTES;
@@ -122,18 +122,21 @@ impl Drop for SharedPlane {
 }
 
 impl SharedPlane {
-    /// Opens the plane of the session `id` (owned by `owner`, of `n` envs of `spec` in `mode`)
-    /// and starts its thread, which steps on `pool`.
+    /// Opens the plane of `session` and starts its thread, which steps on `pool` (or on
+    /// itself, `inline`).
     pub fn open(
         sessions: Arc<Sessions>,
         pool: Arc<rayon::ThreadPool>,
-        id: &str,
-        owner: Owner,
-        spec: &EnvSpec,
-        n: usize,
-        mode: AutoresetMode,
+        session: &Session,
         inline: bool,
     ) -> Result<Self, ServiceError> {
+        let (id, owner, spec, n, mode) = (
+            session.id.as_str(),
+            session.owner,
+            &session.spec,
+            session.num_envs,
+            session.mode,
+        );
         use std::os::linux::net::SocketAddrExt;
         let io = |what: &str, e: std::io::Error| {
             ServiceError::Internal(format!("shared memory: {what}: {e}"))
