@@ -25,9 +25,6 @@ from .errors import OsteodrillError, ServerUnavailableError, from_code
 _MAGIC = b"ODSHM\0\0\x01"
 _STATUS = struct.Struct("<II")
 
-#: Non-blocking looks for a step's answer before blocking on the socket (~1 µs each).
-SPIN_TRIES = 100
-
 #: numpy dtypes of the wire's data types.
 _DTYPES = {
     pb.DATA_TYPE_FLOAT32: np.float32,
@@ -125,23 +122,12 @@ class SharedPlane:
     def receive(self, timeout_s: float) -> Outputs:
         """Waits for the step (at most ``timeout_s``) and copies its outputs out of the region
         (the next step overwrites them)."""
-        got = b""
-        # A small step's answer comes back within tens of microseconds: look for it a few
-        # times before sleeping on the socket (a wake-up costs about as much as the step).
-        for _ in range(SPIN_TRIES):
-            try:
-                got = self.sock.recv(1, socket.MSG_DONTWAIT)
-                break
-            except BlockingIOError:
-                continue
-            except OSError as e:
-                raise PlaneClosed(f"the shared-memory plane is gone: {e}") from None
-        else:
-            got = None
+        # (Looking for the answer before sleeping on the socket was measured: a spinning
+        # client takes the core the pool steps a batch on, 0.6× at 64 envs, and won 4 µs of
+        # a single env's 32.)
+        self.sock.settimeout(timeout_s)
         try:
-            if got is None:
-                self.sock.settimeout(timeout_s)
-                got = self.sock.recv(1)
+            got = self.sock.recv(1)
         except TimeoutError:
             raise ServerUnavailableError(f"no answer to a shared-memory step within {timeout_s:.1f} s (step_timeout_s)") from None
         except OSError as e:
