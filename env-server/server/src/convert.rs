@@ -187,27 +187,52 @@ pub(crate) fn info_dtype(name: &str) -> DataType {
 /// One info column as a [num_envs] tensor. Every name of `StepInfo::fields()` is handled
 /// (a test walks them all).
 pub(crate) fn info_column(name: &str, info: &[StepInfo]) -> proto::Tensor {
-    let shape = vec![info.len() as u32];
-    let flag = |f: fn(&StepInfo) -> bool| tensor(shape.clone(), info.iter().map(f));
-    let value = |f: fn(&StepInfo) -> f64| tensor(shape.clone(), info.iter().map(f));
+    let mut data = vec![0u8; info.len() * info_size(name)];
+    put_info_column(name, info, &mut data);
+    proto::Tensor {
+        dtype: info_dtype(name) as i32,
+        shape: vec![info.len() as u32],
+        data,
+    }
+}
+
+/// Bytes of one element of an info field on the wire.
+pub(crate) fn info_size(name: &str) -> usize {
+    match info_dtype(name) {
+        DataType::Float64 | DataType::Uint64 => 8,
+        DataType::Float32 => 4,
+        _ => 1,
+    }
+}
+
+/// One info column's bytes into `out` (`info.len()` × [`info_size`]), as [`info_column`]
+/// encodes them: what the shared-memory plane writes without a tensor in between.
+pub(crate) fn put_info_column(name: &str, info: &[StepInfo], out: &mut [u8]) {
+    fn put<T: Element>(out: &mut [u8], values: impl Iterator<Item = T>) {
+        for (chunk, v) in out.chunks_exact_mut(T::SIZE).zip(values) {
+            v.put(chunk);
+        }
+    }
+    let flag = |f: fn(&StepInfo) -> bool, out: &mut [u8]| put(out, info.iter().map(f));
+    let value = |f: fn(&StepInfo) -> f64, out: &mut [u8]| put(out, info.iter().map(f));
     match name {
-        "layer" => tensor(shape.clone(), info.iter().map(|i| i.layer)),
-        "breakthrough_onset" => flag(|i| i.breakthrough_onset),
-        "breakthrough_complete" => flag(|i| i.breakthrough_complete),
-        "injury" => flag(|i| i.injury),
-        "necrosis" => flag(|i| i.necrosis),
-        "success" => flag(|i| i.success),
-        "false_alarm" => flag(|i| i.false_alarm),
-        "overshoot_m" => value(|i| i.overshoot_m),
-        "depth_m" => value(|i| i.depth_m),
-        "thrust_n" => value(|i| i.thrust_n),
-        "torque_nm" => value(|i| i.torque_nm),
-        "temperature_c" => value(|i| i.temperature_c),
-        "cem43_min" => value(|i| i.cem43_min),
-        "time_s" => value(|i| i.time_s),
-        "exit_depth_m" => value(|i| i.exit_depth_m),
-        "onset_time_s" => value(|i| i.onset_time_s),
-        "alarm_time_s" => value(|i| i.alarm_time_s),
+        "layer" => put(out, info.iter().map(|i| i.layer)),
+        "breakthrough_onset" => flag(|i| i.breakthrough_onset, out),
+        "breakthrough_complete" => flag(|i| i.breakthrough_complete, out),
+        "injury" => flag(|i| i.injury, out),
+        "necrosis" => flag(|i| i.necrosis, out),
+        "success" => flag(|i| i.success, out),
+        "false_alarm" => flag(|i| i.false_alarm, out),
+        "overshoot_m" => value(|i| i.overshoot_m, out),
+        "depth_m" => value(|i| i.depth_m, out),
+        "thrust_n" => value(|i| i.thrust_n, out),
+        "torque_nm" => value(|i| i.torque_nm, out),
+        "temperature_c" => value(|i| i.temperature_c, out),
+        "cem43_min" => value(|i| i.cem43_min, out),
+        "time_s" => value(|i| i.time_s, out),
+        "exit_depth_m" => value(|i| i.exit_depth_m, out),
+        "onset_time_s" => value(|i| i.onset_time_s, out),
+        "alarm_time_s" => value(|i| i.alarm_time_s, out),
         other => unreachable!("info field {other} has no wire encoding"),
     }
 }

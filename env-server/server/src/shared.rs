@@ -45,15 +45,8 @@ pub struct Layout {
     /// Offset of the outputs block (everything the server writes after a step), its length.
     pub outputs: (usize, usize),
     pub offsets: HashMap<String, u64>,
-}
-
-/// The wire dtype's size of an info field (as `convert::info_dtype` encodes it).
-fn info_size(name: &str) -> usize {
-    match crate::convert::info_dtype(name) {
-        proto::DataType::Float64 | proto::DataType::Uint64 => 8,
-        proto::DataType::Float32 => 4,
-        _ => 1,
-    }
+    /// Each info field's offset, in the spec's order.
+    pub info_starts: Vec<usize>,
 }
 
 impl Layout {
@@ -77,14 +70,22 @@ impl Layout {
             put("final_obs".into(), n * obs * 4);
             put("final_mask".into(), n);
         }
-        for f in &spec.info_fields {
-            put(format!("info/{}", f.name), n * info_size(&f.name));
-        }
+        let info_starts = spec
+            .info_fields
+            .iter()
+            .map(|f| {
+                put(
+                    format!("info/{}", f.name),
+                    n * crate::convert::info_size(&f.name),
+                )
+            })
+            .collect();
         Self {
             region_bytes: at,
             actions,
             outputs: (first_output, at - first_output),
             offsets,
+            info_starts,
         }
     }
 
@@ -362,10 +363,13 @@ impl Server {
             put(out, at("final_obs"), v.final_obs.iter().copied());
             put(out, at("final_mask"), v.final_mask.iter().copied());
         }
-        for f in &spec.info_fields {
-            let column = crate::convert::info_column(&f.name, v.info);
-            let start = at(&format!("info/{}", f.name));
-            out[start..start + column.data.len()].copy_from_slice(&column.data);
+        for (f, &start) in spec.info_fields.iter().zip(&self.layout.info_starts) {
+            let len = v.info.len() * crate::convert::info_size(&f.name);
+            crate::convert::put_info_column(
+                &f.name,
+                v.info,
+                &mut out[start - base..start - base + len],
+            );
         }
     }
 }
@@ -397,7 +401,7 @@ mod tests {
                         "reward" => 20,
                         "terminated" | "truncated" | "final_mask" => 5,
                         "episode" => 40,
-                        info => 5 * info_size(info.trim_start_matches("info/")),
+                        info => 5 * crate::convert::info_size(info.trim_start_matches("info/")),
                     };
                     (at as usize, bytes)
                 })
