@@ -550,12 +550,12 @@ class Session:
             raise
         names = self.info_names
         return StepResult(
-            obs=out.get("obs"),
-            reward=out.get("reward"),
-            terminated=out.get("terminated"),
-            truncated=out.get("truncated"),
-            info=LazyInfo(names, lambda k: out.get(f"info/{k}")),
-            episode=out.get("episode"),
+            obs=out["obs"],
+            reward=out["reward"],
+            terminated=out["terminated"],
+            truncated=out["truncated"],
+            info=LazyInfo(names, lambda k: out[f"info/{k}"]),
+            episode=out["episode"],
             final_obs=out.get("final_obs"),
             final_mask=out.get("final_mask"),
         )
@@ -749,11 +749,11 @@ class Pending:
         return self._decode(answer)
 
 
-class _PlanePending:
+class _PlanePending(Pending):
     """A shared-memory step sent and not yet taken (:meth:`Session.step_future` of a session
     with a plane), with :class:`Pending`'s interface."""
 
-    def __init__(self, session: Session):
+    def __init__(self, session: Session):  # (no gRPC call behind it: Pending.__init__ is not run)
         self._session = session
         self._plane = session._plane
         self._taken: Any = None

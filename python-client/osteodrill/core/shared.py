@@ -55,10 +55,15 @@ class Outputs:
         self.block, self.arrays = block, arrays
 
     def get(self, name: str) -> np.ndarray | None:
+        """The array ``name``; None for one this session's mode has not (``final_obs``)."""
         span = self.arrays.get(name)
         if span is None:
             return None
         start, stop, dtype, shape = span
+        return self.block[start:stop].view(dtype).reshape(shape)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        start, stop, dtype, shape = self.arrays[name]
         return self.block[start:stop].view(dtype).reshape(shape)
 
 

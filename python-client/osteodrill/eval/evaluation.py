@@ -219,7 +219,7 @@ def episodes(
                 "time_to_breakthrough_s": t_break,
             }
             for i in np.flatnonzero(done):
-                records[int(slot_order[i])] = _record(sums, info, i)
+                records[int(slot_order[i])] = _record(sums, info, int(i))
                 if on_episode:
                     on_episode(1)
             # Finished slots take the next seeds; slots with none left go idle. Autoreset is
