@@ -583,14 +583,7 @@ class Session:
             raise ValueError(f"step_one steps a session of one env; this one has {self.num_envs}: use step()")
         self._check_open()
         if self._plane is not None:
-            res = self.step(action)
-            return (
-                res.obs[0],
-                float(res.reward[0]),
-                bool(res.terminated[0]),
-                bool(res.truncated[0]),
-                LazyInfo(self.info_names, lambda k: res.info[k][0].item()),
-            )
+            return self._env_0(self.step(action))
         r = self.client.call("Step", self._request(action), timeout_s=self.step_timeout_s)
         reward, term, trunc = r.reward, r.terminated, r.truncated
         if (
@@ -607,7 +600,10 @@ class Session:
                 trunc.data != b"\0",
                 LazyInfo(self.info_names, lambda k: decode(info[k])[0].item()),
             )
-        res = self._result(r)  # not the contract's layout: the general decoding says what it is
+        return self._env_0(self._result(r))  # not the contract's layout: the general decoding says what it is
+
+    def _env_0(self, res: StepResult) -> tuple[np.ndarray, float, bool, bool, LazyInfo]:
+        """Env 0 of a step, as :meth:`step_one` returns it."""
         return (
             res.obs[0],
             float(res.reward[0]),
