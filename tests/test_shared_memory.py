@@ -212,6 +212,7 @@ def test_a_stopped_server_is_noticed_within_the_step_deadline_over_the_plane():
         s.step(a)
         os.kill(srv.pid, signal.SIGSTOP)
         try:
+            _wait_stopped(srv.pid)
             t0 = time.monotonic()
             with pytest.raises(ServerUnavailableError, match="within 1.0 s"):
                 s.step(a)
@@ -221,3 +222,14 @@ def test_a_stopped_server_is_noticed_within_the_step_deadline_over_the_plane():
         s.step(a)  # and goes on once the server does (over gRPC: the plane was given up)
         assert s.data_plane == "grpc"
         c.close()
+
+
+def _wait_stopped(pid: int) -> None:
+    """Until every thread of ``pid`` is stopped (a SIGSTOP reaches each as it next runs)."""
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        states = [open(f"/proc/{pid}/task/{t}/stat").read().rsplit(")", 1)[1].split()[0] for t in os.listdir(f"/proc/{pid}/task")]
+        if all(st in "Tt" for st in states):
+            return
+        time.sleep(0.01)
+    raise AssertionError(f"server {pid} did not stop")

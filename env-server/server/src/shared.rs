@@ -36,6 +36,8 @@ const ALIGN: usize = 64;
 /// How long a client has to connect after CreateSession, and to send its session id.
 const CONNECT_WITHIN: Duration = Duration::from_secs(60);
 const HELLO_WITHIN: Duration = Duration::from_secs(5);
+/// Longest an accept() waits before the thread looks whether its plane is still wanted.
+const ACCEPT_SLICE: Duration = Duration::from_millis(200);
 
 /// Where each array lies in a session's region.
 #[derive(Debug, Clone)]
@@ -150,9 +152,14 @@ impl SharedPlane {
         let addr = std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes())
             .map_err(|e| io("its socket's name", e))?;
         let listener = UnixListener::bind_addr(&addr).map_err(|e| io("binding its socket", e))?;
-        listener
-            .set_nonblocking(true)
-            .map_err(|e| io("its socket", e))?;
+        // accept() waits at most ACCEPT_SLICE at a time (SO_RCVTIMEO), so that the thread sees
+        // its plane dropped without polling the socket.
+        rustix::net::sockopt::set_socket_timeout(
+            &listener,
+            rustix::net::sockopt::Timeout::Recv,
+            Some(ACCEPT_SLICE),
+        )
+        .map_err(|e| io("its socket", e.into()))?;
         let layout = Layout::new(spec, n, mode);
         let plane = Self {
             name,
@@ -239,15 +246,19 @@ impl Server {
         while !self.stop.load(Ordering::Relaxed) && began.elapsed() < CONNECT_WITHIN {
             let mut stream = match listener.accept() {
                 Ok((s, _)) => s,
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                    std::thread::sleep(Duration::from_millis(1));
-                    continue;
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock
+                            | std::io::ErrorKind::TimedOut
+                            | std::io::ErrorKind::Interrupted
+                    ) =>
+                {
+                    continue
                 }
                 Err(_) => return None,
             };
-            if stream.set_nonblocking(false).is_err()
-                || stream.set_read_timeout(Some(HELLO_WITHIN)).is_err()
-            {
+            if stream.set_read_timeout(Some(HELLO_WITHIN)).is_err() {
                 continue;
             }
             // The session id and a newline: 32 hex digits. Anything else closes the connection
