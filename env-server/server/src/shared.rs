@@ -117,7 +117,9 @@ pub struct SharedPlane {
 
 impl Drop for SharedPlane {
     fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
+        // (SeqCst, and the thread stores its connection before it looks: one of the two sees
+        // the other, so a connection made while the plane is dropped is shut too.)
+        self.stop.store(true, Ordering::SeqCst);
         if let Some(c) = self.conn.lock().expect("connection lock").take() {
             let _ = c.shutdown(std::net::Shutdown::Both);
         }
@@ -264,10 +266,15 @@ impl Server {
             // The session id and a newline: 32 hex digits. Anything else closes the connection
             // (and the plane waits for another).
             let mut hello = [0u8; 33];
-            if stream.read_exact(&mut hello).is_err()
-                || hello[32] != b'\n'
-                || hello[..32] != *self.id.as_bytes()
-            {
+            if stream.read_exact(&mut hello).is_err() {
+                continue;
+            }
+            // (Compared in constant time: a local process must not learn the id byte by byte.)
+            let differs = hello[..32]
+                .iter()
+                .zip(self.id.as_bytes())
+                .fold(0u8, |acc, (a, b)| acc | (a ^ b));
+            if hello[32] != b'\n' || differs != 0 {
                 continue;
             }
             let region = match self.region() {
@@ -296,6 +303,11 @@ impl Server {
             }
             if let Ok(c) = stream.try_clone() {
                 *self.conn.lock().expect("connection lock") = Some(c);
+            }
+            // The plane dropped meanwhile (its drop found no connection to shut): shut it here.
+            if self.stop.load(Ordering::SeqCst) {
+                let _ = stream.shutdown(std::net::Shutdown::Both);
+                return None;
             }
             return Some((stream, region));
         }
