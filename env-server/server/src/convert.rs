@@ -43,15 +43,30 @@ impl Element for bool {
     }
 }
 
+/// Elements encoded into `out`, one after another (as many as fit or come).
+pub fn put_elements<T: Element>(out: &mut [u8], values: impl Iterator<Item = T>) {
+    for (chunk, v) in out.chunks_exact_mut(T::SIZE).zip(values) {
+        v.put(chunk);
+    }
+}
+
+/// Little-endian float32 bytes decoded into `out` (cleared first).
+pub fn f32s_into(bytes: &[u8], out: &mut Vec<f32>) {
+    out.clear();
+    out.extend(
+        bytes
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+    );
+}
+
 /// A tensor of `shape` from its elements.
 pub fn tensor<T: Element>(
     shape: Vec<u32>,
     values: impl ExactSizeIterator<Item = T>,
 ) -> proto::Tensor {
     let mut data = vec![0u8; values.len() * T::SIZE];
-    for (chunk, v) in data.chunks_exact_mut(T::SIZE).zip(values) {
-        v.put(chunk);
-    }
+    put_elements(&mut data, values);
     proto::Tensor {
         dtype: T::DTYPE as i32,
         shape,
@@ -104,12 +119,7 @@ pub fn decode_f32_into(
             ),
         ));
     }
-    out.clear();
-    out.extend(
-        t.data
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-    );
+    f32s_into(&t.data, out);
     Ok(())
 }
 
@@ -208,15 +218,10 @@ pub(crate) fn info_size(name: &str) -> usize {
 /// One info column's bytes into `out` (`info.len()` × [`info_size`]), as [`info_column`]
 /// encodes them: what the shared-memory plane writes without a tensor in between.
 pub(crate) fn put_info_column(name: &str, info: &[StepInfo], out: &mut [u8]) {
-    fn put<T: Element>(out: &mut [u8], values: impl Iterator<Item = T>) {
-        for (chunk, v) in out.chunks_exact_mut(T::SIZE).zip(values) {
-            v.put(chunk);
-        }
-    }
-    let flag = |f: fn(&StepInfo) -> bool, out: &mut [u8]| put(out, info.iter().map(f));
-    let value = |f: fn(&StepInfo) -> f64, out: &mut [u8]| put(out, info.iter().map(f));
+    let flag = |f: fn(&StepInfo) -> bool, out: &mut [u8]| put_elements(out, info.iter().map(f));
+    let value = |f: fn(&StepInfo) -> f64, out: &mut [u8]| put_elements(out, info.iter().map(f));
     match name {
-        "layer" => put(out, info.iter().map(|i| i.layer)),
+        "layer" => put_elements(out, info.iter().map(|i| i.layer)),
         "breakthrough_onset" => flag(|i| i.breakthrough_onset, out),
         "breakthrough_complete" => flag(|i| i.breakthrough_complete, out),
         "injury" => flag(|i| i.injury, out),

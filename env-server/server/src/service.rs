@@ -674,11 +674,7 @@ impl OsteodrillService {
     ) -> Result<proto::StepResponse, ServiceError> {
         let session: Arc<Session> = self.sessions.get(&req.session_id, &owner)?;
         let mut guard = session.batch.clone().lock_owned().await;
-        if let Some(why) = &guard.broken {
-            return Err(ServiceError::FailedPrecondition(format!(
-                "{why}: reset every env of the session (Reset without a mask) to go on"
-            )));
-        }
+        guard.check_whole()?;
         stop.check()?;
         let n = session.num_envs;
         let same_step = session.mode == AutoresetMode::SameStep;
@@ -808,15 +804,11 @@ impl OsteodrillService {
             }
             stop.check()?;
         }
-        let records: Vec<_> = run
-            .records()
-            .iter()
-            .map(|r| r.expect("a finished run has every record"))
-            .collect();
+        let env_steps = run.env_steps();
         Ok(convert::run_episodes_response(
             &spec,
-            &records,
-            run.env_steps(),
+            &run.into_records(),
+            env_steps,
         ))
     }
 

@@ -120,6 +120,19 @@ pub struct Session {
     last_used_ms: AtomicU64,
 }
 
+impl SessionBatch {
+    /// Refuses to step a batch whose last step was cut short (FAILED_PRECONDITION saying
+    /// how to make it whole again).
+    pub fn check_whole(&self) -> Result<(), ServiceError> {
+        match &self.broken {
+            Some(why) => Err(ServiceError::FailedPrecondition(format!(
+                "{why}: reset every env of the session (Reset without a mask) to go on"
+            ))),
+            None => Ok(()),
+        }
+    }
+}
+
 impl std::fmt::Debug for SessionBatch {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("SessionBatch")

@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use crate::convert::Element;
+use crate::convert::put_elements;
 use crate::error::ServiceError;
 use crate::proto;
 use crate::sessions::{Owner, Session, Sessions};
@@ -343,18 +343,9 @@ impl Server {
                 ServiceError::Internal(format!("shared memory: reading the actions: {e}"))
             })?;
         let mut guard = session.batch.blocking_lock();
-        if let Some(why) = &guard.broken {
-            return Err(ServiceError::FailedPrecondition(format!(
-                "{why}: reset every env of the session (Reset without a mask) to go on"
-            )));
-        }
+        guard.check_whole()?;
         let g = &mut *guard;
-        g.actions.clear();
-        g.actions.extend(
-            actions_bytes
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes"))),
-        );
+        crate::convert::f32s_into(actions_bytes, &mut g.actions);
         g.batch.validate_step(&g.actions)?;
         let n = session.num_envs;
         let (batch, actions) = (&mut g.batch, &g.actions);
@@ -372,19 +363,14 @@ impl Server {
     fn write_outputs(&self, spec: &EnvSpec, v: &osteodrill_sim::BatchView<'_>, out: &mut [u8]) {
         let base = self.layout.outputs.0;
         let at = |name: &str| self.layout.offsets[name] as usize - base;
-        fn put<T: Element>(out: &mut [u8], start: usize, values: impl Iterator<Item = T>) {
-            for (chunk, v) in out[start..].chunks_exact_mut(T::SIZE).zip(values) {
-                v.put(chunk);
-            }
-        }
-        put(out, at("obs"), v.obs.iter().copied());
-        put(out, at("reward"), v.reward.iter().copied());
-        put(out, at("terminated"), v.terminated.iter().copied());
-        put(out, at("truncated"), v.truncated.iter().copied());
-        put(out, at("episode"), v.episode.iter().copied());
+        put_elements(&mut out[at("obs")..], v.obs.iter().copied());
+        put_elements(&mut out[at("reward")..], v.reward.iter().copied());
+        put_elements(&mut out[at("terminated")..], v.terminated.iter().copied());
+        put_elements(&mut out[at("truncated")..], v.truncated.iter().copied());
+        put_elements(&mut out[at("episode")..], v.episode.iter().copied());
         if self.same_step {
-            put(out, at("final_obs"), v.final_obs.iter().copied());
-            put(out, at("final_mask"), v.final_mask.iter().copied());
+            put_elements(&mut out[at("final_obs")..], v.final_obs.iter().copied());
+            put_elements(&mut out[at("final_mask")..], v.final_mask.iter().copied());
         }
         for (f, &start) in spec.info_fields.iter().zip(&self.layout.info_starts) {
             let len = v.info.len() * crate::convert::info_size(&f.name);

@@ -124,7 +124,8 @@ def _record(r: Mapping[str, Any], info: Mapping[str, np.ndarray], i: int) -> dic
 def _on_server(job: Job, seeds: list[int], actor: str, server, address, on_episode) -> list[dict[str, Any]] | None:
     """The records run on the server by its built-in ``actor`` (``Session.run_episodes``), or
     None from a server without it (an older release), which the caller then steps."""
-    envs = OsteodrillVectorEnv(job.task, num_envs=1, server=server, address=address, config=job.config, **job.tables)
+    # (Its session is never stepped: no shared-memory plane to open for it.)
+    envs = OsteodrillVectorEnv(job.task, num_envs=1, server=server, address=address, config=job.config, data_plane="grpc", **job.tables)
     try:
         records: list[dict[str, Any]] = []
         for start in range(0, len(seeds), EPISODES_PER_CALL):

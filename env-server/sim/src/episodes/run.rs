@@ -218,6 +218,15 @@ impl EpisodeRun {
     pub fn records(&self) -> &[Option<EpisodeRecord>] {
         &self.records
     }
+
+    /// Every record, in the seeds' order, once the run is done (a panic before).
+    pub fn into_records(self) -> Vec<EpisodeRecord> {
+        assert!(self.is_done(), "records of a run still going");
+        self.records
+            .into_iter()
+            .map(|r| r.expect("a finished run has every record"))
+            .collect()
+    }
 }
 
 /// Every record of `seeds` (in their order), run `width` envs at a time.
@@ -230,11 +239,7 @@ pub fn run_episodes(
 ) -> Result<Vec<EpisodeRecord>, SimError> {
     let mut run = EpisodeRun::new(task, config, seeds, actor, width)?;
     run.advance(|| true);
-    Ok(run
-        .records
-        .into_iter()
-        .map(|r| r.expect("a finished run has every record"))
-        .collect())
+    Ok(run.into_records())
 }
 
 #[cfg(test)]
