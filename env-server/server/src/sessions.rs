@@ -49,8 +49,7 @@ impl Default for Limits {
         Self {
             max_sessions: 64,
             // 16384 Breakthrough envs: ~4.7 MB of observations per step (plus as much again of
-            // final observations in same-step mode), ~0.6 GB of bone profiles and ~50 MB of felt
-            // profiles (3.2 KB per env).
+            // final observations in same-step mode) and ~66 MB of env state (4 KB per env).
             max_envs_per_session: 16384,
             max_total_envs: 65536,
             // The largest legal request (16384 × 2 float32 actions) is 128 KiB.

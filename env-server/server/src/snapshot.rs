@@ -14,7 +14,7 @@
 //! | 32 | HMAC-SHA256 of everything before it, keyed by the server's [`SnapshotKey`] |
 //!
 //! The state inside is trusted when loaded (the physics in it is not validated again, and
-//! the bone is regenerated from it), so a client must not be able to make one: the MAC is
+//! the bone's cursors go on from it), so a client must not be able to make one: the MAC is
 //! keyed, not a bare checksum. It also catches damage. The header is read before the MAC is
 //! checked only to say what a snapshot from another version is; nothing in it is used then.
 
@@ -25,8 +25,9 @@ use sha2::{Digest, Sha256};
 use crate::error::ServiceError;
 
 const MAGIC: &[u8; 8] = b"ODSNAP\r\n";
-/// The envelope's format version.
-pub const FORMAT: u32 = 1;
+/// The envelope's format version. 2: an env's state holds its bone's cursors and not its
+/// generator's stream, and no rig constants (rebuilt from the physics).
+pub const FORMAT: u32 = 2;
 const MAC_LEN: usize = 32;
 
 /// What a snapshot is a state of.

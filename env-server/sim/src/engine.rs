@@ -54,9 +54,11 @@ pub fn make_batch(
 /// bounds before it does any work (`max_memory_bytes`, `max_step_work`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct BatchCost {
-    /// Heap and inline bytes of the batch, an upper bound: every env's bone profile at the
-    /// longest bone the configuration can draw (twice over, for the buffer's growth), the
-    /// task's per-env state, and the batch's output buffers.
+    /// Bytes of one env's state: the env (physics core, bone, task memory) and the heap it
+    /// owns. About 3.2 KB for FeedControl and 4.0 KB for Breakthrough at the defaults.
+    pub env_state_bytes: usize,
+    /// Bytes of the batch: every env's state, slot and outputs (observations, final
+    /// observations, reward, flags, info, episode index).
     pub bytes: usize,
     /// Inner (`timing.dt_s`) steps of one env in one env-step: haptic cycles per decision
     /// period × substeps per cycle (100 at the defaults).
@@ -73,33 +75,29 @@ pub fn batch_cost(
 ) -> Result<BatchCost, SimError> {
     config.validate()?;
     let physics = config.physics();
-    let (obs_len, env_bytes) = match task {
-        "FeedControl" => (
-            FeedControl::new(&physics, &config.feed_control)
-                .spec()
-                .observation
-                .flat_len(),
-            std::mem::size_of::<<FeedControl as Task>::Env>(),
-        ),
-        "Breakthrough" => (
-            Breakthrough::new(&physics, &config.breakthrough, &config.detector)
-                .spec()
-                .observation
-                .flat_len(),
-            std::mem::size_of::<<Breakthrough as Task>::Env>(),
-        ),
+    fn of<T: Task>(task: T) -> (usize, usize) {
+        // One env made to be measured: its size and what it holds on the heap.
+        let env = task.make_env();
+        (
+            task.spec().observation.flat_len(),
+            std::mem::size_of::<T::Env>() + env.heap_bytes(),
+        )
+    }
+    let (obs_len, env_state_bytes) = match task {
+        "FeedControl" => of(FeedControl::new(&physics, &config.feed_control)),
+        "Breakthrough" => of(Breakthrough::new(
+            &physics,
+            &config.breakthrough,
+            &config.detector,
+        )),
         other => return Err(SimError::UnknownTask(crate::error::cut(other, 64))),
     };
-    // Both tasks hold felt profiles (boxed, 400 cells of f64: 3.2 KB each; Breakthrough two).
-    const FELT_BYTES: usize = 2 * 400 * 8;
-    let bone = 2 * crate::physics::bone::Bone::profile_bytes(
-        crate::physics::bone::Bone::max_cells(&config.bone),
-    );
     // Outputs: observations and final observations (f32), reward, flags, info, episode index.
     let outputs = 2 * obs_len * 4 + 4 + 4 + std::mem::size_of::<StepInfo>() + 8;
-    let per_env = env_bytes + FELT_BYTES + bone + outputs + std::mem::size_of::<Slot<()>>();
+    let per_env = env_state_bytes + outputs + std::mem::size_of::<Slot<()>>();
     let inner = physics.timing.cycles_per_decision() as u64 * physics.timing.substeps() as u64;
     Ok(BatchCost {
+        env_state_bytes,
         bytes: per_env.saturating_mul(num_envs),
         inner_steps_per_env_step: inner,
         step_work: inner.saturating_mul(num_envs as u64),
@@ -494,8 +492,11 @@ impl<T: Task> Batch<T> {
             )));
         }
         for (&i, s) in envs.iter().zip(states) {
+            let mut env = s.env;
+            // The restored env shares the constants of the env it replaces (the batch's).
+            env.share_constants(&mut self.slots[i].env);
             self.slots[i] = Slot {
-                env: s.env,
+                env,
                 seed: s.seed,
                 next_episode: s.next_episode,
                 status: s.status,

@@ -58,13 +58,13 @@ fn air_rig(config: &ModelConfig) -> (Rig, Bone) {
 }
 
 fn run(config: &ModelConfig, duration_s: f64, input: impl Fn(f64) -> RigInput) -> Vec<CycleSample> {
-    let (mut rig, bone) = air_rig(config);
+    let (mut rig, mut bone) = air_rig(config);
     let mut rng = episode_rng(0, 0);
     let cycles = (duration_s / config.timing.haptic_period_s).round() as usize;
     let mut out = Vec::with_capacity(cycles);
     for _ in 0..cycles {
         let t = rig.last().t_s;
-        out.push(*rig.step_cycle(&bone, &input(t), &mut rng));
+        out.push(*rig.step_cycle(&mut bone, &input(t), &mut rng));
     }
     out
 }
@@ -142,7 +142,7 @@ pub fn drill_to(
         + 1000;
     let mut samples = Vec::with_capacity(max_cycles.min(200_000));
     while rig.last().depth_m < end && samples.len() < max_cycles {
-        samples.push(*rig.step_cycle(&bone, &input, &mut rng));
+        samples.push(*rig.step_cycle(&mut bone, &input, &mut rng));
     }
     DrillRun { samples, bone }
 }

@@ -598,3 +598,30 @@ fn the_serial_step_is_the_parallel_step_bit_for_bit() {
         );
     }
 }
+
+#[test]
+fn an_env_state_fits_in_4_kib_at_the_defaults() {
+    // The bone is made by cursors as the drill reaches it (no profile table), the physics and
+    // the task's tables are shared by a batch's envs, and the felt profile keeps a 24 mm
+    // window: what stays in cache per env. Breakthrough's includes its cortex counter's window
+    // of 50 feed positions on the heap (rate_window_s 0.05 s at 1 ms cycles: 400 bytes).
+    let cfg = ModelConfig::default();
+    for task in ["FeedControl", "Breakthrough"] {
+        let cost = osteodrill_sim::batch_cost(task, &cfg, 1024).unwrap();
+        assert!(
+            cost.env_state_bytes <= 4096,
+            "{task}: {} bytes",
+            cost.env_state_bytes
+        );
+        assert!(cost.bytes >= 1024 * cost.env_state_bytes);
+    }
+    let bt = osteodrill_sim::batch_cost("Breakthrough", &cfg, 1).unwrap();
+    let mut longer = cfg;
+    longer.detector.rate_window_s = 0.1;
+    let bt_longer = osteodrill_sim::batch_cost("Breakthrough", &longer, 1).unwrap();
+    assert_eq!(
+        bt_longer.env_state_bytes - bt.env_state_bytes,
+        50 * 8,
+        "the window's heap counts"
+    );
+}

@@ -393,7 +393,7 @@ fn trigger_under_finger(finger_nm: f64) -> f64 {
     let mut rng = osteodrill_sim::episode_rng(1, 0);
     for _ in 0..3000 {
         rig.step_cycle(
-            &bone,
+            &mut bone,
             &RigInput {
                 trigger: finger_nm,
                 feed: 0.0,
@@ -518,6 +518,8 @@ fn rigs_stepped_together_are_bit_for_bit_rigs_stepped_alone() {
                 .collect()
         };
         let (mut together, mut alone) = (make(), make());
+        // Each rig its own bone (a bone's cursors move with its rig).
+        let (mut bones_t, mut bones_a) = (bones.clone(), bones);
         let rng = |i: usize| osteodrill_sim::episode_rng(100 + i as u64, 0);
         let (mut rngs_t, mut rngs_a): (Vec<_>, Vec<_>) =
             ((0..L).map(rng).collect(), (0..L).map(rng).collect());
@@ -540,14 +542,17 @@ fn rigs_stepped_together_are_bit_for_bit_rigs_stepped_alone() {
             let [g0, g1, g2, g3] = &mut rngs_t[..] else {
                 unreachable!()
             };
+            let [b0, b1, b2, b3] = &mut bones_t[..] else {
+                unreachable!()
+            };
             Rig::step_cycles([
-                (r0, &bones[0], &inputs[0], g0),
-                (r1, &bones[1], &inputs[1], g1),
-                (r2, &bones[2], &inputs[2], g2),
-                (r3, &bones[3], &inputs[3], g3),
+                (r0, b0, &inputs[0], g0),
+                (r1, b1, &inputs[1], g1),
+                (r2, b2, &inputs[2], g2),
+                (r3, b3, &inputs[3], g3),
             ]);
             for i in 0..L {
-                alone[i].step_cycle(&bones[i], &inputs[i], &mut rngs_a[i]);
+                alone[i].step_cycle(&mut bones_a[i], &inputs[i], &mut rngs_a[i]);
                 let (a, b) = (together[i].last(), alone[i].last());
                 assert!(
                     format!("{a:?}") == format!("{b:?}")

@@ -223,9 +223,9 @@ fn bad_state_is_refused_and_changes_nothing() {
 }
 
 #[test]
-fn a_snapshot_carries_the_bone_as_its_stream_not_its_profile() {
-    // A bone profile is ~28 KB (Bone::profile_bytes); regenerated from the episode's stream
-    // on restore, an env's state is the felt profiles (3.2 KB each) and a few hundred bytes.
+fn a_snapshot_is_a_few_kilobytes_per_env() {
+    // An env's state is ~4 KB (its bone is two cursors, not a profile table); a snapshot
+    // writes it and the physics it shares with its batch.
     for task in ["FeedControl", "Breakthrough"] {
         let mut b = batch(task, AutoresetMode::NextStep);
         for t in 0..40 {

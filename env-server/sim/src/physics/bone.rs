@@ -1,8 +1,10 @@
 //! The bone along the drill path and the cutting integrals over the drill's lips (docs/model.md §3, §5).
 //!
 //! A bone is a stack of layers along the drill axis. Its cutting constants K_s(z) and K_p(z)
-//! are stored per depth cell together with their running integrals, so that the thrust and
-//! power integrals over the conical tip are exact and cost O(1) whatever the layering:
+//! are made per depth cell together with their running integrals, so that the thrust and
+//! power integrals over the conical tip are exact and cost O(1) whatever the layering. The
+//! cells are made as the drill reaches them, by two cursors (at the apex and a cone height
+//! behind it), not stored: an env's bone is 1.6 KB whatever its length.
 //!
 //! With the apex at depth x, the lip element at radius r sits at depth z = x − r/tan κ, so
 //! r = (x − z)·tan κ and dr = −tan κ dz. Over the cone (z from x − h to x, h = R/tan κ):
@@ -17,7 +19,8 @@
 //! In one uniform material these give tan κ·R·K_s and πR²·K_p exactly.
 
 use nalgebra::{Rotation3, Vector3};
-use rand::Rng;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::Serialize;
 use std::f64::consts::PI;
@@ -84,7 +87,7 @@ pub struct BoneSummary {
 }
 
 /// Per-cell constants and the running integrals at the cell's start.
-#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 struct Cell {
     /// ∫₀^{z_j} K_s dz, N/m.
     s: f64,
@@ -100,25 +103,88 @@ struct Cell {
 
 /// Number of random Fourier modes of the texture field.
 const TEXTURE_MODES: usize = 24;
+/// (cos, sin) of each texture mode: its phase at a cell's centre, or its rotation over a cell.
+type Modes = [(f64, f64); TEXTURE_MODES];
 /// Textured constants never fall below this fraction of the layer's value.
 const TEXTURE_FLOOR: f64 = 0.05;
-/// Material stored past the critical structure, so the cone never runs off the profile.
+/// Material generated past the critical structure; beyond it the last cell's material
+/// continues (the sentinel cell).
 const PROFILE_MARGIN_M: f64 = 5e-3;
 
-/// One bone along the drill path. Built anew (its buffers reused) at every episode.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-pub struct Bone {
+/// The material of each layer from the start (soft tissue) through the critical structure
+/// (soft tissue too), as indices into `Profile::materials`.
+const LAYER_MATERIAL: [usize; 6] = [0, 1, 2, 1, 0, 0];
+
+/// Where the generator stands: cell `j`'s constants and running integrals, and the texture
+/// modes' (cos, sin) at the centre of cell j + 1 (the next to be made).
+///
+/// Why a cursor and not a table: a table of the whole profile was ~28 KB per env (700 cells
+/// of 40 bytes), and 1024 of them did not stay in L2; the cutting integrals only ever look
+/// at two cells (the apex's and the one a cone height behind), which move forward a fraction
+/// of a cell per cycle. Two cursors make the same cells in the same order with the same
+/// arithmetic as the table did, so every value is bit for bit the table's.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+struct Cursor {
+    j: usize,
+    cell: Cell,
+    /// (cos, sin) of each mode at the centre of cell j + 1.
+    next: Modes,
+}
+
+/// What draws a bone's cells: its layer values, boundaries and smears, and its texture.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+struct Profile {
     cell_m: f64,
     inv_cell: f64,
-    /// `n` cells plus a sentinel that carries the integrals at the end of the profile.
-    cells: Vec<Cell>,
+    /// Cells before the sentinel (the profile runs to the critical structure + margin).
+    n_cells: usize,
+    /// The bone's materials: soft tissue, cortex (both), medulla. The layers from the start
+    /// through the critical structure are [`LAYER_MATERIAL`] of these.
+    materials: [LayerMaterial; 3],
     /// Depths along the axis where each layer ends, m: soft tissue (= near-cortex start),
     /// near cortex, medulla, far cortex (the exit), gap (= critical-structure start).
     /// The soft tissue starts at 0.
     bounds: [f64; 5],
+    /// Smear width of each boundary, m.
+    smear: [f64; 5],
+    any_texture: bool,
+    power_texture_ratio: f64,
+    /// (cos, sin) of each mode's rotation by k·Δz over one cell.
+    rotation: Modes,
+}
+
+/// The generator's stream where the texture modes were drawn, with what the draws need:
+/// replayed when a cursor has to go back (the drill backed out over a cell boundary) to
+/// restore the modes' phases at the first cell, which the cursors have rotated away.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+struct ModesKey {
+    seed: [u8; 32],
+    stream: u64,
+    word_pos: u128,
+    texture_length_m: f64,
+}
+
+/// One bone along the drill path. Drawn anew at every episode.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Bone {
+    profile: Profile,
+    modes_key: ModesKey,
+    /// At the apex and a cone height behind it (the two ends of the lips' integral).
+    front: Cursor,
+    back: Cursor,
     cone_height_m: f64,
     tan2_kappa: f64,
-    summary: BoneSummary,
+    /// What was drawn besides the profile (its materials are the profile's layers).
+    drawn: Drawn,
+}
+
+/// The draws of [`BoneSummary`] that the profile does not hold.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+struct Drawn {
+    thickness_m: [f64; 5],
+    osteoporosis: f64,
+    oblique_angle_rad: f64,
+    endosteal_smear_m: f64,
 }
 
 /// Integral of clamp((z − a)/(b − a), 0, 1) from −∞ to z (a smeared unit step at
@@ -135,26 +201,153 @@ fn ramp_antiderivative(z: f64, zb: f64, w: f64) -> f64 {
     }
 }
 
+impl ModesKey {
+    /// The texture's modes from the stream at this key: (cos, sin) of each mode's phase at
+    /// the first cell's centre, and its rotation over one cell. Draws k_j ~ N(0, 1/ℓ²) and a
+    /// phase φ_j ~ U(0, 2π) per mode, in order.
+    fn draw<R: Rng + ?Sized>(rng: &mut R, texture_length_m: f64, cell_m: f64) -> (Modes, Modes) {
+        let mut at_first = [(1.0, 0.0); TEXTURE_MODES];
+        let mut rotation = [(1.0, 0.0); TEXTURE_MODES];
+        for (first, rot) in at_first.iter_mut().zip(rotation.iter_mut()) {
+            let k: f64 = rng.sample::<f64, _>(StandardNormal) / texture_length_m;
+            let phase: f64 = rng.random::<f64>() * 2.0 * PI;
+            let z0 = 0.5 * cell_m;
+            let (s, c) = (k * z0 + phase).sin_cos();
+            let (ds, dc) = (k * cell_m).sin_cos();
+            *first = (c, s);
+            *rot = (dc, ds);
+        }
+        (at_first, rotation)
+    }
+
+    /// The modes' phases at the first cell's centre, by replaying the draws.
+    fn replay(&self, cell_m: f64) -> Modes {
+        let mut rng = ChaCha8Rng::from_seed(self.seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(self.word_pos);
+        Self::draw(&mut rng, self.texture_length_m, cell_m).0
+    }
+}
+
+impl Profile {
+    /// Cell `j`'s K_s and K_p with the modes' (cos, sin) at its centre; rotates the modes on
+    /// to the next cell's centre.
+    fn make(&self, j: usize, modes: &mut Modes) -> (f64, f64) {
+        let layers = LAYER_MATERIAL.map(|m| &self.materials[m]);
+        let z0 = j as f64 * self.cell_m;
+        let z1 = z0 + self.cell_m;
+        // Cell average of the smeared step profile: K_0 + Σ_b ΔK_b · ⟨ramp_b⟩.
+        let (mut ks, mut kp, mut sd) = (
+            layers[0].ks_pa,
+            layers[0].kp_j_per_m3,
+            layers[0].texture_rel_std,
+        );
+        for b in 0..5 {
+            let frac = (ramp_antiderivative(z1, self.bounds[b], self.smear[b])
+                - ramp_antiderivative(z0, self.bounds[b], self.smear[b]))
+                * self.inv_cell;
+            ks += (layers[b + 1].ks_pa - layers[b].ks_pa) * frac;
+            kp += (layers[b + 1].kp_j_per_m3 - layers[b].kp_j_per_m3) * frac;
+            sd += (layers[b + 1].texture_rel_std - layers[b].texture_rel_std) * frac;
+        }
+        if self.any_texture {
+            let mut tau = 0.0;
+            for (m, &(dc, ds)) in modes.iter_mut().zip(self.rotation.iter()) {
+                tau += m.0;
+                *m = (m.0 * dc - m.1 * ds, m.1 * dc + m.0 * ds);
+            }
+            // One field, two amplitudes: K_p's is `power_texture_ratio` times K_s's, so the
+            // torque scatters more than the thrust along a hole (docs/model.md §5).
+            let t = sd * (2.0 / TEXTURE_MODES as f64).sqrt() * tau;
+            ks *= (1.0 + t).max(TEXTURE_FLOOR);
+            kp *= (1.0 + self.power_texture_ratio * t).max(TEXTURE_FLOOR);
+        }
+        (ks, kp)
+    }
+}
+
+impl Cursor {
+    /// The generator at cell 0, from the modes' phases at its centre.
+    fn start(profile: &Profile, mut modes: Modes) -> Self {
+        let (ks, kp) = profile.make(0, &mut modes);
+        Self {
+            j: 0,
+            cell: Cell {
+                s: 0.0,
+                ks,
+                p: 0.0,
+                kp,
+                q: 0.0,
+            },
+            next: modes,
+        }
+    }
+
+    /// On to cell j + 1: the integrals over cell j added, the next cell made (past the last
+    /// cell, the sentinel: the integrals go on with the last cell's material).
+    #[inline]
+    fn advance(&mut self, profile: &Profile) {
+        let h = profile.cell_m;
+        let c = self.cell;
+        // The table's running sums, term for term: q += p·h + ½·K_p·h²; s += K_s·h; p += K_p·h.
+        let q = c.q + (c.p * h + 0.5 * c.kp * h * h);
+        let s = c.s + c.ks * h;
+        let p = c.p + c.kp * h;
+        self.j += 1;
+        let (ks, kp) = if self.j < profile.n_cells {
+            profile.make(self.j, &mut self.next)
+        } else {
+            (c.ks, c.kp)
+        };
+        self.cell = Cell { s, ks, p, kp, q };
+    }
+
+    /// To cell `j` (≤ the sentinel): forward from where it is, or from the first cell again.
+    #[inline]
+    fn seek(&mut self, j: usize, profile: &Profile, key: &ModesKey) {
+        if j < self.j {
+            *self = Self::start(profile, key.replay(profile.cell_m));
+        }
+        while self.j < j {
+            self.advance(profile);
+        }
+    }
+}
+
 impl Bone {
-    /// An empty bone; call [`Bone::generate`] before use.
+    /// An empty bone (soft tissue nowhere, no texture); call [`Bone::generate`] before use.
     pub fn new(bit: &DrillBitParams) -> Self {
         let zero = LayerMaterial {
             ks_pa: 0.0,
             kp_j_per_m3: 0.0,
             texture_rel_std: 0.0,
         };
-        Self {
+        let profile = Profile {
             cell_m: 1.0,
             inv_cell: 1.0,
-            cells: Vec::new(),
+            n_cells: 1,
+            materials: [zero; 3],
             bounds: [0.0; 5],
+            smear: [0.0; 5],
+            any_texture: false,
+            power_texture_ratio: 0.0,
+            rotation: [(1.0, 0.0); TEXTURE_MODES],
+        };
+        let cursor = Cursor::start(&profile, [(1.0, 0.0); TEXTURE_MODES]);
+        Self {
+            profile,
+            modes_key: ModesKey {
+                seed: [0; 32],
+                stream: 0,
+                word_pos: 0,
+                texture_length_m: 1.0,
+            },
+            front: cursor.clone(),
+            back: cursor,
             cone_height_m: bit.cone_height_m(),
             tan2_kappa: bit.tan_kappa().powi(2),
-            summary: BoneSummary {
+            drawn: Drawn {
                 thickness_m: [0.0; 5],
-                soft: zero,
-                cortex: zero,
-                medulla: zero,
                 osteoporosis: 1.0,
                 oblique_angle_rad: 0.0,
                 endosteal_smear_m: 0.0,
@@ -162,52 +355,10 @@ impl Bone {
         }
     }
 
-    /// The most cells a bone drawn from `params` can hold (the profile runs to the critical
-    /// structure plus a margin): every layer at its longest for the sites `params.site` can
-    /// draw, stretched by the steepest oblique entry. What sizes the profile's buffer, for
-    /// estimating a session's memory before it is built.
-    pub fn max_cells(params: &BoneParams) -> usize {
-        let sites: &[Site] = if params.site == Site::Mixed {
-            &Site::ALL
-        } else {
-            std::slice::from_ref(&params.site)
-        };
-        let longest = sites
-            .iter()
-            .map(|s| {
-                let p = s.preset();
-                let critical = params.critical_distance_m.unwrap_or(p.critical_m);
-                let t = [
-                    p.soft_near_m.1,
-                    p.cortex_m.1 * params.osteoporosis.1,
-                    p.medulla_m.1,
-                    p.cortex_m.1 * params.osteoporosis.1,
-                    critical.1,
-                ];
-                t.iter().sum::<f64>()
-            })
-            .fold(20e-3 + 10e-3, f64::max); // the default bone: 5 + 10 + 5 mm, critical 10 mm
-        let stretch = if params.randomize {
-            1.0 / params.oblique_angle_rad.1.cos()
-        } else {
-            1.0
-        };
-        ((longest * stretch + PROFILE_MARGIN_M) / params.cell_m).ceil() as usize + 1
-    }
-
-    /// Heap bytes of a bone's profile holding `cells` cells.
-    pub const fn profile_bytes(cells: usize) -> usize {
-        cells * std::mem::size_of::<Cell>()
-    }
-
     /// Draws a bone from `params` (or builds the default bone when `randomize` is false),
-    /// using only `rng`: the episode's own stream. Reuses the cell buffer.
-    pub fn generate<R: Rng + ?Sized>(
-        &mut self,
-        params: &BoneParams,
-        bit: &DrillBitParams,
-        rng: &mut R,
-    ) {
+    /// using only `rng`: the episode's own stream. No cell is made here: the cursors make
+    /// them as the drill reaches them.
+    pub fn generate(&mut self, params: &BoneParams, bit: &DrillBitParams, rng: &mut ChaCha8Rng) {
         let site = match params.site {
             Site::Mixed if params.randomize => Site::ALL[rng.random_range(0..Site::ALL.len())],
             site => site,
@@ -298,10 +449,9 @@ impl Bone {
             z += th;
             *b = z;
         }
-        self.bounds = bounds;
 
         // Layer values from the start (soft) through the critical structure (soft tissue too).
-        let layers = [soft, cortex, medulla, cortex, soft, soft];
+        let materials = [soft, cortex, medulla];
         // Smear of each boundary: periosteal boundaries sharp, endosteal ones smeared; the
         // oblique entry smears all of them.
         let smear = [
@@ -312,99 +462,64 @@ impl Bone {
             oblique_smear,
         ];
 
-        self.cell_m = params.cell_m;
-        self.inv_cell = 1.0 / params.cell_m;
+        let cell_m = params.cell_m;
+        let inv_cell = 1.0 / cell_m;
         let length = bounds[4] + PROFILE_MARGIN_M;
-        let n_cells = (length * self.inv_cell).ceil() as usize;
+        let n_cells = ((length * inv_cell).ceil() as usize).max(1);
 
         // Texture: a stationary Gaussian field with squared-exponential correlation of length
-        // ℓ, by random Fourier features: τ(z) = √(2/M) Σ cos(k_j z + φ_j), k_j ~ N(0, 1/ℓ²).
-        let mut modes = [(0.0f64, 0.0f64, 1.0f64, 0.0f64); TEXTURE_MODES];
-        let any_texture = layers.iter().any(|l| l.texture_rel_std > 0.0);
-        if any_texture {
-            for m in modes.iter_mut() {
-                let k: f64 = rng.sample::<f64, _>(StandardNormal) / params.texture_length_m;
-                let phase: f64 = rng.random::<f64>() * 2.0 * PI;
-                // (cos, sin) of the phase at the first cell centre, rotated by k·Δz per cell.
-                let z0 = 0.5 * self.cell_m;
-                let (s, c) = (k * z0 + phase).sin_cos();
-                let (ds, dc) = (k * self.cell_m).sin_cos();
-                *m = (c, s, dc, ds);
-            }
-        }
-        let tex_norm = (2.0 / TEXTURE_MODES as f64).sqrt();
-
-        self.cells.clear();
-        self.cells.reserve(n_cells + 1);
-        let (mut s, mut p, mut q) = (0.0, 0.0, 0.0);
-        for j in 0..n_cells {
-            let z0 = j as f64 * self.cell_m;
-            let z1 = z0 + self.cell_m;
-            // Cell average of the smeared step profile: K_0 + Σ_b ΔK_b · ⟨ramp_b⟩.
-            let (mut ks, mut kp, mut sd) = (
-                layers[0].ks_pa,
-                layers[0].kp_j_per_m3,
-                layers[0].texture_rel_std,
-            );
-            for b in 0..5 {
-                let frac = (ramp_antiderivative(z1, bounds[b], smear[b])
-                    - ramp_antiderivative(z0, bounds[b], smear[b]))
-                    * self.inv_cell;
-                ks += (layers[b + 1].ks_pa - layers[b].ks_pa) * frac;
-                kp += (layers[b + 1].kp_j_per_m3 - layers[b].kp_j_per_m3) * frac;
-                sd += (layers[b + 1].texture_rel_std - layers[b].texture_rel_std) * frac;
-            }
-            if any_texture {
-                let mut tau = 0.0;
-                for m in modes.iter_mut() {
-                    tau += m.0;
-                    let (c, s_) = (m.0 * m.2 - m.1 * m.3, m.1 * m.2 + m.0 * m.3);
-                    m.0 = c;
-                    m.1 = s_;
-                }
-                // One field, two amplitudes: K_p's is `power_texture_ratio` times K_s's, so the
-                // torque scatters more than the thrust along a hole (docs/model.md §5).
-                let t = sd * tex_norm * tau;
-                ks *= (1.0 + t).max(TEXTURE_FLOOR);
-                kp *= (1.0 + params.power_texture_ratio * t).max(TEXTURE_FLOOR);
-            }
-            self.cells.push(Cell { s, ks, p, kp, q });
-            let h = self.cell_m;
-            q += p * h + 0.5 * kp * h * h;
-            s += ks * h;
-            p += kp * h;
-        }
-        let last = *self.cells.last().expect("profile has cells");
-        self.cells.push(Cell {
-            s,
-            ks: last.ks,
-            p,
-            kp: last.kp,
-            q,
-        });
-
-        self.summary = BoneSummary {
+        // ℓ, by random Fourier features: τ(z) = √(2/M) Σ cos(k_j z + φ_j), k_j ~ N(0, 1/ℓ²);
+        // each mode's (cos, sin) at the first cell's centre, rotated by k·Δz per cell.
+        let any_texture = materials.iter().any(|l| l.texture_rel_std > 0.0);
+        self.modes_key = ModesKey {
+            seed: rng.get_seed(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos(),
+            texture_length_m: params.texture_length_m,
+        };
+        let (at_first, rotation) = if any_texture {
+            ModesKey::draw(rng, params.texture_length_m, cell_m)
+        } else {
+            ([(1.0, 0.0); TEXTURE_MODES], [(1.0, 0.0); TEXTURE_MODES])
+        };
+        self.profile = Profile {
+            cell_m,
+            inv_cell,
+            n_cells,
+            materials,
+            bounds,
+            smear,
+            any_texture,
+            power_texture_ratio: params.power_texture_ratio,
+            rotation,
+        };
+        self.front = Cursor::start(&self.profile, at_first);
+        self.back = self.front.clone();
+        self.drawn = Drawn {
             thickness_m: ta,
-            soft,
-            cortex,
-            medulla,
             osteoporosis: phi,
             oblique_angle_rad: alpha,
             endosteal_smear_m: endo_smear,
         };
     }
 
-    /// (S, P, Q) at depth z: the running integrals of K_s, K_p and P. Zero in air (z ≤ 0);
-    /// past the stored profile the last material continues.
+    /// (S, P, Q) at depth z: the running integrals of K_s, K_p and P, from `cursor` moved to
+    /// z's cell. Zero in air (z ≤ 0); past the profile the last material continues.
     #[inline]
-    fn integrals(&self, z: f64) -> (f64, f64, f64) {
+    fn integrals(&mut self, back: bool, z: f64) -> (f64, f64, f64) {
         if z <= 0.0 {
             return (0.0, 0.0, 0.0);
         }
-        let last = self.cells.len() - 1;
-        let j = ((z * self.inv_cell) as usize).min(last);
-        let c = &self.cells[j];
-        let tau = z - j as f64 * self.cell_m;
+        let p = &self.profile;
+        let j = ((z * p.inv_cell) as usize).min(p.n_cells);
+        let cursor = if back {
+            &mut self.back
+        } else {
+            &mut self.front
+        };
+        cursor.seek(j, p, &self.modes_key);
+        let c = &cursor.cell;
+        let tau = z - j as f64 * p.cell_m;
         (
             c.s + c.ks * tau,
             c.p + c.kp * tau,
@@ -414,12 +529,13 @@ impl Bone {
 
     /// Cutting coefficients with the apex at depth `x`: (thrust coefficient N/m, power
     /// coefficient N). Thrust F_t = 2π·v/ω · thrust coefficient; power p = v · power coefficient.
+    /// `&mut`: the two cursors move to x's cell and x − h's.
     #[inline]
-    pub fn cutting_coefficients(&self, x: f64) -> (f64, f64) {
+    pub fn cutting_coefficients(&mut self, x: f64) -> (f64, f64) {
         let h = self.cone_height_m;
         let a = x - h;
-        let (s1, _p1, q1) = self.integrals(x);
-        let (s0, p0, q0) = self.integrals(a);
+        let (s1, _p1, q1) = self.integrals(false, x);
+        let (s0, p0, q0) = self.integrals(true, a);
         let thrust = self.tan2_kappa * (s1 - s0);
         let power = 2.0 * PI * self.tan2_kappa * (q1 - q0 - h * p0);
         (thrust.max(0.0), power.max(0.0))
@@ -430,7 +546,7 @@ impl Bone {
         if x < 0.0 {
             return Layer::Air;
         }
-        match self.bounds.iter().position(|&b| x < b) {
+        match self.profile.bounds.iter().position(|&b| x < b) {
             Some(0) => Layer::SoftNear,
             Some(1) => Layer::NearCortex,
             Some(2) => Layer::Medulla,
@@ -442,37 +558,51 @@ impl Bone {
 
     /// Depth of the far-cortex exit, m: breakthrough onset when the apex passes it.
     pub fn exit_depth_m(&self) -> f64 {
-        self.bounds[3]
+        self.profile.bounds[3]
     }
     /// Depth at which breakthrough is complete (the full diameter has passed), m.
     pub fn completion_depth_m(&self) -> f64 {
-        self.bounds[3] + self.cone_height_m
+        self.profile.bounds[3] + self.cone_height_m
     }
     /// Depth of the critical structure, m.
     pub fn critical_depth_m(&self) -> f64 {
-        self.bounds[4]
+        self.profile.bounds[4]
     }
     /// Depth where the far cortex begins, m.
     pub fn far_cortex_depth_m(&self) -> f64 {
-        self.bounds[2]
+        self.profile.bounds[2]
     }
     /// Layer boundaries along the axis, m: ends of soft tissue, near cortex, medulla, far cortex, gap.
     pub fn bounds_m(&self) -> [f64; 5] {
-        self.bounds
+        self.profile.bounds
     }
     pub fn cone_height_m(&self) -> f64 {
         self.cone_height_m
     }
-    pub fn summary(&self) -> &BoneSummary {
-        &self.summary
+    pub fn summary(&self) -> BoneSummary {
+        let d = &self.drawn;
+        let [soft, cortex, medulla] = self.profile.materials;
+        BoneSummary {
+            thickness_m: d.thickness_m,
+            soft,
+            cortex,
+            medulla,
+            osteoporosis: d.osteoporosis,
+            oblique_angle_rad: d.oblique_angle_rad,
+            endosteal_smear_m: d.endosteal_smear_m,
+        }
     }
-    /// K_s at depth z (cell value), Pa. For plots and tests.
+    /// K_s at depth z (cell value), Pa. For plots and tests: walks a cursor from the first
+    /// cell, O(cells).
     pub fn ks_at(&self, z: f64) -> f64 {
         if z <= 0.0 {
             return 0.0;
         }
-        let j = ((z * self.inv_cell) as usize).min(self.cells.len() - 1);
-        self.cells[j].ks
+        let p = &self.profile;
+        let j = ((z * p.inv_cell) as usize).min(p.n_cells);
+        let mut cursor = Cursor::start(p, self.modes_key.replay(p.cell_m));
+        cursor.seek(j, p, &self.modes_key);
+        cursor.cell.ks
     }
 }
 
@@ -497,7 +627,7 @@ mod tests {
 
     #[test]
     fn uniform_material_gives_eq3_and_full_disc() {
-        let (bone, _) = default_bone();
+        let (mut bone, _) = default_bone();
         // Apex at 4 mm, cone from 2.4 to 4 mm: all in the near cortex (0–5 mm).
         let (thrust, power) = bone.cutting_coefficients(4e-3);
         // tan κ · R · K_s = 1 · 1.6e-3 m · 1e9 Pa = 1.6e6 N/m.
@@ -509,14 +639,14 @@ mod tests {
 
     #[test]
     fn air_has_no_force() {
-        let (bone, _) = default_bone();
+        let (mut bone, _) = default_bone();
         assert_eq!(bone.cutting_coefficients(-0.1e-3), (0.0, 0.0));
         assert_eq!(bone.cutting_coefficients(0.0), (0.0, 0.0));
     }
 
     #[test]
     fn entry_ramp_is_linear_in_thrust_quadratic_in_power() {
-        let (bone, _) = default_bone();
+        let (mut bone, _) = default_bone();
         // Apex 0.4 mm into the cortex: engaged radius 0.4 mm of 1.6. Thrust ∝ engaged width:
         // tan κ·0.4 mm·K_s = 4e5 N/m; power ∝ engaged area: π (0.4 mm)² K_p.
         let (thrust, power) = bone.cutting_coefficients(0.4e-3);
@@ -546,7 +676,7 @@ mod tests {
         cfg.bone.texture_scale = 0.0;
         let mut bone = Bone::new(&cfg.bit);
         bone.generate(&cfg.bone, &cfg.bit, &mut ChaCha8Rng::seed_from_u64(3));
-        let s = *bone.summary();
+        let s = bone.summary();
         assert_eq!(s.oblique_angle_rad, 0.5);
         let along: f64 = s.thickness_m[1];
         // Near cortex drawn in 4–6 mm (φ = 1), so along the axis 4/cos 0.5 … 6/cos 0.5.
@@ -580,5 +710,37 @@ mod tests {
         let mean = rel.iter().sum::<f64>() / rel.len() as f64;
         let std = (rel.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / rel.len() as f64).sqrt();
         assert!(std > 0.05 && std < 0.11, "texture std {std}");
+    }
+
+    #[test]
+    fn the_cursors_give_the_same_bits_whichever_way_the_drill_came() {
+        // A textured, smeared, oblique bone; the apex goes forward, backs out over several
+        // cells (the cursors start again from the first cell) and forward again. At every
+        // depth the coefficients are those of a fresh bone taken straight there.
+        let mut cfg = PhysicsParams::default();
+        cfg.bone.site = crate::physics::params::Site::Mixed;
+        let mut bone = Bone::new(&cfg.bit);
+        bone.generate(&cfg.bone, &cfg.bit, &mut ChaCha8Rng::seed_from_u64(11));
+        let path = (0..400)
+            .map(|k| k as f64 * 0.03e-3)
+            .chain((0..200).map(|k| 12e-3 - k as f64 * 0.02e-3))
+            .chain((0..300).map(|k| 8e-3 + k as f64 * 0.07e-3));
+        let mut last = (0.0, 0.0);
+        for x in path {
+            let mut fresh = bone.clone();
+            fresh.front =
+                Cursor::start(&fresh.profile, fresh.modes_key.replay(fresh.profile.cell_m));
+            fresh.back = fresh.front.clone();
+            let (t, p) = bone.cutting_coefficients(x);
+            let (tf, pf) = fresh.cutting_coefficients(x);
+            assert_eq!(
+                (t.to_bits(), p.to_bits()),
+                (tf.to_bits(), pf.to_bits()),
+                "at {x}"
+            );
+            last = (t, p);
+        }
+        // The path ends in the medulla or beyond, where something is cut.
+        assert!(last.0 > 0.0 && last.1 > 0.0, "{last:?}");
     }
 }

@@ -11,6 +11,7 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 use serde::Serialize;
 use std::f64::consts::PI;
+use std::sync::{Arc, LazyLock};
 
 use crate::physics::bone::Bone;
 use crate::physics::params::{
@@ -136,7 +137,9 @@ struct Consts {
 /// The drill rig's state. One per environment.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Rig {
-    c: Consts,
+    /// Shared by the rigs of one batch; not in a snapshot (rebuilt from the physics).
+    #[serde(skip, default = "Consts::placeholder")]
+    c: Arc<Consts>,
     start_depth_m: f64,
     t_s: f64,
     omega: f64,
@@ -180,9 +183,9 @@ const SPEED: usize = 2;
 const CURRENT: usize = 3;
 const POSITION: usize = 4;
 
-impl Rig {
-    /// A rig at rest with the apex at `feed.start_depth_m`. `physics` must be validated.
-    pub fn new(physics: &PhysicsParams) -> Self {
+impl Consts {
+    /// Derived from validated `physics`.
+    fn new(physics: &PhysicsParams) -> Self {
         let s = &physics.slave;
         let m = &physics.master;
         let dt = physics.timing.dt_s;
@@ -205,7 +208,7 @@ impl Rig {
         let g = th.total_conductance_w_per_k();
         let sn = &physics.sensors;
         let (wear_thrust, wear_power) = physics.bit.wear_factors();
-        let c = Consts {
+        Consts {
             substeps: physics.timing.substeps(),
             dt,
             period: physics.timing.haptic_period_s,
@@ -254,9 +257,23 @@ impl Rig {
             thermal_decay: (-g * physics.timing.haptic_period_s / th.capacity_j_per_k).exp(),
             period_over_c: physics.timing.haptic_period_s / th.capacity_j_per_k,
             threshold_c: th.necrosis_threshold_c,
-        };
+        }
+    }
+
+    /// What a deserialised rig holds until its constants are rebuilt or shared: the default
+    /// physics' (built once).
+    fn placeholder() -> Arc<Self> {
+        static DEFAULT: LazyLock<Arc<Consts>> =
+            LazyLock::new(|| Arc::new(Consts::new(&PhysicsParams::default())));
+        Arc::clone(&DEFAULT)
+    }
+}
+
+impl Rig {
+    /// A rig at rest with the apex at `feed.start_depth_m`. `physics` must be validated.
+    pub fn new(physics: &PhysicsParams) -> Self {
         let mut rig = Self {
-            c,
+            c: Arc::new(Consts::new(physics)),
             start_depth_m: physics.feed.start_depth_m,
             t_s: 0.0,
             omega: 0.0,
@@ -276,6 +293,16 @@ impl Rig {
         };
         rig.reset();
         rig
+    }
+
+    /// The constants of `physics` (a restored rig's, which a snapshot does not carry).
+    pub fn rebuild_constants(&mut self, physics: &PhysicsParams) {
+        self.c = Arc::new(Consts::new(physics));
+    }
+
+    /// Uses `other`'s constants (built from the same physics) instead of its own copy.
+    pub fn share_constants(&mut self, other: &Rig) {
+        self.c = Arc::clone(&other.c);
     }
 
     /// Back to rest at the start position, baseline temperature, zero dose.
@@ -320,7 +347,7 @@ impl Rig {
     /// Advances one haptic cycle and returns its sample.
     pub fn step_cycle<R: Rng + ?Sized>(
         &mut self,
-        bone: &Bone,
+        bone: &mut Bone,
         input: &RigInput,
         rng: &mut R,
     ) -> &CycleSample {
@@ -339,7 +366,7 @@ impl Rig {
     /// [`Rig::step_cycle`] (tested). The rigs must share their physics (the rigs of one batch
     /// do: a task builds every env from the same [`PhysicsParams`]); the first one's is used.
     pub fn step_cycles<const L: usize, R: Rng + ?Sized>(
-        mut lanes: [(&mut Rig, &Bone, &RigInput, &mut R); L],
+        mut lanes: [(&mut Rig, &mut Bone, &RigInput, &mut R); L],
     ) {
         let z = [0.0f64; L];
         // Per rig, fixed over the cycle.
@@ -352,7 +379,7 @@ impl Rig {
         let (mut omega, mut v, mut x, mut y, mut integral) = (z, z, z, z, z);
         let mut master = [Vector2::zeros(); L];
         for l in 0..L {
-            let (rig, bone, input, _) = &lanes[l];
+            let (rig, bone, input, _) = &mut lanes[l];
             let c = &rig.c;
             // Cutting coefficients from the material under the lips at the start of the cycle,
             // with the energies at the chip the lips cut then (the size effect and the strain

@@ -145,6 +145,7 @@
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
+use std::sync::Arc;
 
 use crate::error::ConfigError;
 use crate::physics::params::{FeedMode, MasterMode, PhysicsParams, SensorChannel};
@@ -249,8 +250,10 @@ fn window_scales(physics: &PhysicsParams) -> [f64; SIGNALS] {
 #[derive(Debug, Clone)]
 pub struct Breakthrough {
     physics: PhysicsParams,
+    /// The core every env starts as a clone of, so that they share its constants.
+    core: Drilling,
     params: BreakthroughParams,
-    detector: DetectorParams,
+    detector: Arc<DetectorParams>,
     spec: EnvSpec,
 }
 
@@ -408,9 +411,10 @@ impl Breakthrough {
             info_fields: StepInfo::fields(),
         };
         Self {
+            core: Drilling::new(&physics),
             physics,
             params: *params,
-            detector: *detector,
+            detector: Arc::new(*detector),
             spec,
         }
     }
@@ -424,13 +428,13 @@ impl Task for Breakthrough {
     fn make_env(&self) -> BreakthroughEnv {
         let period = self.physics.timing.haptic_period_s;
         BreakthroughEnv {
-            core: Drilling::new(&self.physics),
+            core: self.core.clone(),
             params: self.params,
             max_steps: self.spec.max_episode_steps,
             window: self.physics.timing.cycles_per_decision() * SIGNALS,
             hand: DrawnHand::default(),
-            detector_params: self.detector,
-            detector: Detector::new(&self.detector, period),
+            detector_params: Arc::clone(&self.detector),
+            detector: Detector::new(Arc::clone(&self.detector), period),
             alarm_time_s: f64::INFINITY,
             stop_at_s: None,
             false_alarm: false,
@@ -623,7 +627,7 @@ pub struct BreakthroughEnv {
     window: usize,
     hand: DrawnHand,
     /// The `[detector]` table the built-in detector is rebuilt from at each reset.
-    detector_params: DetectorParams,
+    detector_params: Arc<DetectorParams>,
     /// The built-in detector (`detector.kind`; `none` leaves stopping to the agent and the hand).
     detector: Detector,
     /// When the stop was decided (agent or detector), s.
@@ -710,9 +714,9 @@ impl BreakthroughEnv {
 
 impl Env for BreakthroughEnv {
     fn reset(&mut self, rng: EpisodeRng, obs: &mut [f32]) -> StepInfo {
-        self.core.reset(rng);
+        let mut rng = self.core.reset(rng);
         let h = &self.core.physics.hand;
-        let r = &mut self.core.rng;
+        let r = &mut rng;
         // A hand pushes as hard as the drill needs to advance at its usual pace: with a worn
         // drill, by the wear's thrust factor (docs/model.md §4, the blunt-drill plunges).
         let push = self.core.physics.bit.wear_factors().0;
@@ -745,7 +749,7 @@ impl Env for BreakthroughEnv {
         self.thrust_felt_s = f64::INFINITY;
         self.overshoot_m = 0.0;
         self.detector = Detector::new(
-            &self.detector_params,
+            Arc::clone(&self.detector_params),
             self.core.physics.timing.haptic_period_s,
         );
         self.finger = Finger::new(
@@ -860,6 +864,16 @@ impl Env for BreakthroughEnv {
         }
     }
 
+    fn heap_bytes(&self) -> usize {
+        self.detector.heap_bytes()
+    }
+    fn share_constants(&mut self, other: &mut Self) {
+        self.core.share_constants(&other.core);
+        if *self.detector_params == *other.detector_params {
+            self.detector_params = Arc::clone(&other.detector_params);
+            self.detector.share_params(&other.detector_params);
+        }
+    }
     fn core(&mut self) -> &mut Drilling {
         &mut self.core
     }

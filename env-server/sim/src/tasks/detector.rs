@@ -17,6 +17,7 @@
 //! | `none` | never: the hand's own reaction (see the task) | |
 
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 use crate::error::ConfigError;
 use crate::physics::rig::CycleSample;
@@ -384,7 +385,8 @@ impl LowPass {
 /// A running detector.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Detector {
-    p: DetectorParams,
+    /// Shared by the envs of a batch (their task's table).
+    p: Arc<DetectorParams>,
     period: f64,
     counter: CortexCounter,
     thrust: LowPass,
@@ -403,11 +405,22 @@ pub struct Detector {
 }
 
 impl Detector {
-    pub fn new(p: &DetectorParams, period_s: f64) -> Self {
+    /// Heap bytes: the cortex counter's window of feed positions.
+    pub fn heap_bytes(&self) -> usize {
+        self.counter.window.capacity() * std::mem::size_of::<f64>()
+    }
+
+    /// Uses `p` (equal to its own table) instead of its own copy.
+    pub fn share_params(&mut self, p: &Arc<DetectorParams>) {
+        debug_assert!(**p == *self.p);
+        self.p = Arc::clone(p);
+    }
+
+    pub fn new(p: impl Into<Arc<DetectorParams>>, period_s: f64) -> Self {
+        let p = p.into();
         Self {
-            p: *p,
             period: period_s,
-            counter: CortexCounter::new(p, period_s),
+            counter: CortexCounter::new(&p, period_s),
             thrust: LowPass::new(p.filter_s, period_s),
             torque: LowPass::new(p.filter_s, period_s),
             rate: LowPass::new(p.thrust_derivative.filter_s, period_s),
@@ -420,6 +433,7 @@ impl Detector {
             cusum_g: 0.0,
             cusum_mean: LowPass::new(p.cusum.mean_s, period_s),
             alarmed: false,
+            p,
         }
     }
 
@@ -569,7 +583,7 @@ mod tests {
                 kind,
                 ..DetectorParams::default()
             };
-            let mut d = Detector::new(&p, 1e-3);
+            let mut d = Detector::new(p, 1e-3);
             let alarm = f.iter().position(|s| d.update(s));
             let at = alarm.unwrap_or_else(|| panic!("{kind:?} never alarmed"));
             // The fall lasts 30 cycles; every detector must call it within 40 ms of its start.
@@ -583,10 +597,10 @@ mod tests {
     #[test]
     fn none_never_alarms_and_alarms_come_once() {
         let (f, _) = profile();
-        let mut d = Detector::new(&DetectorParams::default(), 1e-3);
+        let mut d = Detector::new(DetectorParams::default(), 1e-3);
         assert!(f.iter().all(|s| !d.update(s)));
         let mut d = Detector::new(
-            &DetectorParams {
+            DetectorParams {
                 kind: DetectorKind::ThrustThreshold,
                 ..DetectorParams::default()
             },
@@ -602,7 +616,7 @@ mod tests {
             kind: DetectorKind::Kalman,
             ..DetectorParams::default()
         };
-        let mut d = Detector::new(&p, 1e-3);
+        let mut d = Detector::new(p, 1e-3);
         let mut last = (0.0, 0.0);
         for k in 0..500 {
             last = d.kalman(300.0 - 0.2 * k as f64);

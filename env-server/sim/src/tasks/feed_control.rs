@@ -267,6 +267,8 @@ impl FeedControlParams {
 #[derive(Debug, Clone)]
 pub struct FeedControl {
     physics: PhysicsParams,
+    /// The core every env starts as a clone of, so that they share its constants.
+    core: Drilling,
     params: FeedControlParams,
     spec: EnvSpec,
 }
@@ -385,6 +387,7 @@ impl FeedControl {
             info_fields: StepInfo::fields(),
         };
         Self {
+            core: Drilling::new(&physics),
             physics,
             params: *params,
             spec,
@@ -399,7 +402,7 @@ impl Task for FeedControl {
     }
     fn make_env(&self) -> FeedControlEnv {
         FeedControlEnv {
-            core: Drilling::new(&self.physics),
+            core: self.core.clone(),
             params: self.params,
             max_steps: self.spec.max_episode_steps,
             cycles: self.physics.timing.cycles_per_decision(),

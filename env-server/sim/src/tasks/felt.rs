@@ -59,6 +59,13 @@ pub(crate) const RESISTANCE_BOUNDS: (f32, f32) = (-1e6, 5e6);
 /// Cell of the felt profile, m; the profile covers depths 0 … 0.1 m (the position range).
 const PROFILE_CELL_M: f64 = 0.25e-3;
 const PROFILE_CELLS: usize = 400;
+/// Cells of the profile held: the 24 mm up to the deepest cell read so far. The observation
+/// looks at most 16 mm and a cell (65 cells) behind the apex, so what it sees is the whole
+/// profile's as long as the apex is never more than 7.5 mm (30 cells) above the deepest
+/// reading: a drill does not back out that far within an episode (FeedControl's feed is never
+/// negative), and held to this window the memory is 768 bytes instead of 3.2 KB per env.
+/// Further back than the window, the profile reads 0, as an unread cell does.
+const HELD_CELLS: usize = 96;
 
 /// A change of layer the count saw in one update.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -72,9 +79,12 @@ pub(crate) enum LayerEvent {
 /// The driller's memory.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub(crate) struct Felt {
-    /// Resistance read at each depth cell, N/m (0 where none was read).
-    #[serde(with = "boxed_profile")]
-    profile: Box<[f64; PROFILE_CELLS]>,
+    /// Resistance read at each depth cell of the window, N/m (0 where none was read): cell i
+    /// in slot i mod [`HELD_CELLS`].
+    #[serde(with = "held_profile")]
+    profile: [f64; HELD_CELLS],
+    /// One past the deepest cell read so far: the window is cells top − HELD_CELLS … top − 1.
+    top: usize,
     /// Largest mean thrust so far, N.
     pub peak_thrust_n: f64,
     /// Last resistance read while cutting, N/m.
@@ -102,7 +112,8 @@ impl Felt {
 
     pub fn new() -> Self {
         Self {
-            profile: Box::new([0.0; PROFILE_CELLS]),
+            profile: [0.0; HELD_CELLS],
+            top: 0,
             peak_thrust_n: 0.0,
             resistance_n_per_m: 0.0,
             peak_resistance_n_per_m: 0.0,
@@ -114,6 +125,7 @@ impl Felt {
     /// Forgets everything, keeping the profile's allocation.
     pub fn reset(&mut self) {
         self.profile.fill(0.0);
+        self.top = 0;
         (
             self.peak_thrust_n,
             self.resistance_n_per_m,
@@ -151,7 +163,7 @@ impl Felt {
             f64::from(RESISTANCE_BOUNDS.1),
         );
         if let Some(i) = Self::cell(depth_m) {
-            self.profile[i] = self.resistance_n_per_m;
+            self.write(i, self.resistance_n_per_m);
         }
         let peak = self.peak_resistance_n_per_m;
         let mut event = None;
@@ -181,29 +193,120 @@ impl Felt {
         }
     }
 
+    /// Cell `i` of the profile reads `r`. Entering cells below the window clears their slots
+    /// (they held cells a window above); a cell above the window is not kept.
+    fn write(&mut self, i: usize, r: f64) {
+        if i >= self.top {
+            for j in self.top.max((i + 1).saturating_sub(HELD_CELLS))..=i {
+                self.profile[j % HELD_CELLS] = 0.0;
+            }
+            self.top = i + 1;
+        }
+        if i + HELD_CELLS >= self.top {
+            self.profile[i % HELD_CELLS] = r;
+        }
+    }
+
+    /// What cell `i` of the profile read: 0 if never, or if it is above the window.
+    fn read(&self, i: usize) -> f64 {
+        if i < self.top && i + HELD_CELLS >= self.top {
+            self.profile[i % HELD_CELLS]
+        } else {
+            0.0
+        }
+    }
+
     /// The resistance fraction felt `behind_m` behind the apex at `depth_m` (0 for air).
     pub fn behind(&self, depth_m: f64, behind_m: f64) -> f64 {
-        Self::cell(depth_m - behind_m).map_or(0.0, |i| self.fraction(self.profile[i]))
+        Self::cell(depth_m - behind_m).map_or(0.0, |i| self.fraction(self.read(i)))
     }
 }
 
-/// serde for the boxed profile (serde's arrays stop at 32 elements): a sequence of
-/// [`PROFILE_CELLS`] values, refused at any other length.
-mod boxed_profile {
-    use super::PROFILE_CELLS;
+/// serde for the held profile (serde's arrays stop at 32 elements): a sequence of
+/// [`HELD_CELLS`] values, refused at any other length.
+mod held_profile {
+    use super::HELD_CELLS;
     use serde::{de::Error, Deserialize, Deserializer, Serializer};
 
-    pub fn serialize<S: Serializer>(p: &[f64; PROFILE_CELLS], s: S) -> Result<S::Ok, S::Error> {
+    pub fn serialize<S: Serializer>(p: &[f64; HELD_CELLS], s: S) -> Result<S::Ok, S::Error> {
         s.collect_seq(p.iter())
     }
 
-    pub fn deserialize<'de, D: Deserializer<'de>>(
-        d: D,
-    ) -> Result<Box<[f64; PROFILE_CELLS]>, D::Error> {
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; HELD_CELLS], D::Error> {
         let v = Vec::<f64>::deserialize(d)?;
         let n = v.len();
-        v.into_boxed_slice()
-            .try_into()
-            .map_err(|_| D::Error::invalid_length(n, &"the felt profile's 400 cells"))
+        v.try_into()
+            .map_err(|_| D::Error::invalid_length(n, &"the felt profile's 96 cells"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// The whole profile as it was kept before the window: every cell's last reading.
+    struct Whole([f64; PROFILE_CELLS]);
+
+    impl Whole {
+        fn behind(&self, felt: &Felt, depth_m: f64, behind_m: f64) -> f64 {
+            Felt::cell(depth_m - behind_m).map_or(0.0, |i| felt.fraction(self.0[i]))
+        }
+    }
+
+    #[test]
+    fn the_window_reads_as_the_whole_profile_while_the_drill_backs_out_less_than_7_5_mm() {
+        for seed in 0..50 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let (mut felt, mut whole) = (Felt::new(), Whole([0.0; PROFILE_CELLS]));
+            let (mut depth, mut deepest) = (-1e-3f64, f64::NEG_INFINITY);
+            for _ in 0..3000 {
+                // Mostly forward, sometimes fast (skipping cells), sometimes back out by up to
+                // 7 mm from the deepest reading; some periods too slow to read anything.
+                depth = match rng.random_range(0..20) {
+                    0 => (deepest - rng.random_range(0.0..7e-3)).max(depth - 7e-3),
+                    1 => depth + rng.random_range(0.0..3e-3),
+                    _ => depth + rng.random_range(0.0..0.2e-3),
+                };
+                let feed = if rng.random_range(0..5) == 0 {
+                    0.0
+                } else {
+                    1e-3
+                };
+                let thrust = rng.random_range(0.0..60.0);
+                felt.update(thrust, feed, 100.0, 1e-4, depth);
+                if feed > 0.0 {
+                    deepest = deepest.max(depth);
+                    if let Some(i) = Felt::cell(depth) {
+                        whole.0[i] = felt.resistance_n_per_m;
+                    }
+                }
+                for (b, ..) in BEHIND {
+                    assert_eq!(
+                        felt.behind(depth, b).to_bits(),
+                        whole.behind(&felt, depth, b).to_bits(),
+                        "seed {seed}, depth {depth}, {b} behind"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_reading_more_than_the_window_back_reads_zero_and_a_reset_forgets() {
+        let mut felt = Felt::new();
+        // A cortex read at 1 mm, then the drill at 40 mm: 1 mm is 39 mm back, out of the window.
+        felt.update(50.0, 1e-3, 100.0, 1e-4, 1e-3);
+        assert!(felt.behind(2e-3, 1e-3) > 0.9);
+        felt.update(5.0, 1e-3, 100.0, 1e-4, 40e-3);
+        assert_eq!(felt.behind(2e-3, 1e-3), 0.0);
+        felt.reset();
+        felt.update(50.0, 1e-3, 100.0, 1e-4, 0.5e-3);
+        assert_eq!(
+            felt.behind(40e-3, 0.0),
+            0.0,
+            "cell 160 never read since the reset"
+        );
     }
 }

@@ -8,6 +8,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::borrow::Cow;
+use std::sync::Arc;
 
 use crate::physics::bone::{Bone, Layer};
 use crate::physics::params::{PhysicsParams, SensorChannel};
@@ -225,6 +226,19 @@ pub trait Env: Send {
     fn end_step(&mut self, obs: &mut [f32]) -> Transition;
     /// The drilling core the cycles advance.
     fn core(&mut self) -> &mut Drilling;
+    /// Heap bytes the env owns besides its own size (buffers whose length follows the
+    /// configuration). For [`crate::engine::batch_cost`].
+    fn heap_bytes(&self) -> usize {
+        0
+    }
+    /// Shares `other`'s constants (the physics, the task's tables) where they are the same
+    /// as this env's: a restored env and the env of the batch it replaces.
+    fn share_constants(&mut self, other: &mut Self)
+    where
+        Self: Sized,
+    {
+        self.core().share_constants(other.core());
+    }
     /// Advances one decision period.
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Transition
     where
@@ -242,38 +256,34 @@ pub trait Task: Send + Sync + 'static {
     fn make_env(&self) -> Self::Env;
 }
 
-/// The drilling core both tasks share: the rig, the bone, the episode's stream and the
+/// The drilling core both tasks share: the rig, the bone, the sensor noise and the
 /// bookkeeping of ground truth.
 ///
-/// In a snapshot (serde) the bone is not written: it is a function of the episode's stream
-/// at its start (`bone_rng`), so restoring regenerates it, bit for bit, from a few hundred
-/// bytes instead of its profile's ~28 KB.
+/// The physics and the rig's constants are shared (`Arc`) by every env a task makes (its
+/// envs are clones of one core): they are a kilobyte and a half that 1024 envs would otherwise
+/// each carry through the cache. A snapshot (serde) writes the physics by value; restored
+/// into a batch, an env shares its batch's again ([`Drilling::share_constants`]).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 #[serde(from = "DrillingState")]
 pub struct Drilling {
-    pub physics: PhysicsParams,
+    pub physics: Arc<PhysicsParams>,
     pub rig: Rig,
-    #[serde(skip_serializing)]
     pub bone: Bone,
-    /// The episode's stream as it was before the bone was drawn from it.
-    pub bone_rng: EpisodeRng,
-    /// The episode's stream: bone, hand and any other per-episode draw.
-    pub rng: EpisodeRng,
-    /// Sensor noise, seeded from `rng` at reset. PCG rather than ChaCha because it runs five
-    /// draws per haptic cycle, where ChaCha's cost showed in the profile.
+    /// Sensor noise, seeded from the episode's stream at reset. PCG rather than ChaCha
+    /// because it runs five draws per haptic cycle, where ChaCha's cost showed in the profile.
     pub noise: NoiseRng,
     pub steps: u32,
     /// Time of breakthrough onset, s (+inf before it).
     pub onset_time_s: f64,
 }
 
-/// [`Drilling`] as a snapshot holds it: every field but the bone, in the same order.
+/// [`Drilling`] as a snapshot holds it: every field, the rig without its constants (rebuilt
+/// from the physics).
 #[derive(serde::Deserialize)]
 struct DrillingState {
-    physics: PhysicsParams,
+    physics: Arc<PhysicsParams>,
     rig: Rig,
-    bone_rng: EpisodeRng,
-    rng: EpisodeRng,
+    bone: Bone,
     noise: NoiseRng,
     steps: u32,
     onset_time_s: f64,
@@ -281,14 +291,12 @@ struct DrillingState {
 
 impl From<DrillingState> for Drilling {
     fn from(s: DrillingState) -> Self {
-        let mut bone = Bone::new(&s.physics.bit);
-        bone.generate(&s.physics.bone, &s.physics.bit, &mut s.bone_rng.clone());
+        let mut rig = s.rig;
+        rig.rebuild_constants(&s.physics);
         Self {
             physics: s.physics,
-            rig: s.rig,
-            bone,
-            bone_rng: s.bone_rng,
-            rng: s.rng,
+            rig,
+            bone: s.bone,
             noise: s.noise,
             steps: s.steps,
             onset_time_s: s.onset_time_s,
@@ -302,27 +310,34 @@ pub type NoiseRng = rand_pcg::Pcg64Mcg;
 impl Drilling {
     pub fn new(physics: &PhysicsParams) -> Self {
         Self {
-            physics: *physics,
+            physics: Arc::new(*physics),
             rig: Rig::new(physics),
             bone: Bone::new(&physics.bit),
-            bone_rng: episode_rng(0, 0),
-            rng: episode_rng(0, 0),
             noise: NoiseRng::new(0),
             steps: 0,
             onset_time_s: f64::INFINITY,
         }
     }
 
-    /// New bone from the stream, rig at rest.
-    pub fn reset(&mut self, rng: EpisodeRng) {
-        self.rng = rng;
-        self.bone_rng = self.rng.clone();
+    /// New bone from the episode's stream, rig at rest; gives back the stream after the
+    /// bone's and the noise's draws, for the task's own.
+    pub fn reset(&mut self, mut rng: EpisodeRng) -> EpisodeRng {
         self.bone
-            .generate(&self.physics.bone, &self.physics.bit, &mut self.rng);
-        self.noise = NoiseRng::new(self.rng.random());
+            .generate(&self.physics.bone, &self.physics.bit, &mut rng);
+        self.noise = NoiseRng::new(rng.random());
         self.rig.reset();
         self.steps = 0;
         self.onset_time_s = f64::INFINITY;
+        rng
+    }
+
+    /// Shares `other`'s physics and rig constants when they are the same as this core's (a
+    /// restored env and the env of the batch it is restored into); otherwise keeps its own.
+    pub fn share_constants(&mut self, other: &Drilling) {
+        if *self.physics == *other.physics {
+            self.physics = Arc::clone(&other.physics);
+            self.rig.share_constants(&other.rig);
+        }
     }
 
     /// One haptic cycle.
@@ -338,7 +353,7 @@ impl Drilling {
     pub fn cycles<const L: usize>(mut cores: [(&mut Drilling, &RigInput); L]) {
         Rig::step_cycles(cores.each_mut().map(|(d, input)| {
             let d = &mut **d;
-            (&mut d.rig, &d.bone, *input, &mut d.noise)
+            (&mut d.rig, &mut d.bone, *input, &mut d.noise)
         }));
         for (d, _) in cores.iter_mut() {
             let s = d.rig.last();
