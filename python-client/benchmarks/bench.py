@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Throughput and latency through Python, against the in-process Rust batch, in one run.
 
-    .venv/bin/python python-client/benchmarks/bench.py [--seconds 3] [--crossover] [--transport-only] [--async-only] [--baseline-server BINARY]
+    .venv/bin/python python-client/benchmarks/bench.py [--seconds 3] [--rounds 3] [--crossover] [--transport-only] [--async-only] [--baseline-server BINARY]
 
 For 1, 64, 1024 and 16384 envs of FeedControl: env-steps/s of ``OsteodrillVectorEnv.step``
 (gRPC unary and streaming, and the shared-memory data plane) and of ``osteodrill-server
@@ -281,6 +281,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seconds", type=float, default=3.0, help="time per measurement, s (default 3)")
     p.add_argument("--calls", type=int, default=3000, help="calls per latency measurement (default 3000)")
+    p.add_argument("--rounds", type=int, default=3, help="rounds in turns per batch size; each figure is their median (default 3)")
     p.add_argument("--crossover", action="store_true", help="also time inline against pooled steps of 1-512 envs")
     p.add_argument("--transport-only", action="store_true", help="only the transport section")
     p.add_argument("--baseline-server", metavar="BINARY", help="also time this server binary (e.g. an older build) on TCP")
@@ -300,10 +301,15 @@ def batches(args) -> None:
         print("| envs | in-process env-steps/s | Python gRPC unary | ratio | gRPC streaming | ratio | shared memory | ratio |")
         print("|---|---|---|---|---|---|---|---|")
         for n in SIZES:
-            base = in_process(n, args.seconds)
-            unary = through_python(server, n, args.seconds, streaming=False)
-            stream = through_python(server, n, args.seconds, streaming=True)
-            shm = through_python(server, n, args.seconds, streaming=False, data_plane="shared_memory")
+            # In turns, `--rounds` times: the machine's speed drifts (±30 % from one minute to
+            # the next on a shared 2-core VM), so each figure is the median of its rounds.
+            runs: dict[str, list[float]] = {"base": [], "unary": [], "stream": [], "shm": []}
+            for _ in range(args.rounds):
+                runs["base"].append(in_process(n, args.seconds))
+                runs["unary"].append(through_python(server, n, args.seconds, streaming=False))
+                runs["stream"].append(through_python(server, n, args.seconds, streaming=True))
+                runs["shm"].append(through_python(server, n, args.seconds, streaming=False, data_plane="shared_memory"))
+            base, unary, stream, shm = (float(np.median(runs[k])) for k in ("base", "unary", "stream", "shm"))
             print(
                 f"| {n} | {base:,.0f} | {unary:,.0f} | {unary / base:.2f} | {stream:,.0f} | {stream / base:.2f} | {shm:,.0f} | {shm / base:.2f} |",
                 flush=True,

@@ -91,3 +91,34 @@ def test_invalid_argument_names_the_field():
     e = errors.from_rpc_error(FakeRpcError(grpc.StatusCode.INVALID_ARGUMENT, "slave.current_limit_a: -1 is out of range [0.1, 100]"))
     assert e.field == "slave.current_limit_a"
     assert isinstance(e, ValueError)
+
+
+def test_shared_memory_outputs_read_end_to_end_arrays_as_rows_of_one_view():
+    from osteodrill.core.shared import Outputs, _groups
+
+    # obs (2 envs × 3 f32), two bool columns end to end, a u8 column, three f64 columns end
+    # to end, and a f64 column after a gap: 5 groups.
+    layout = {
+        "obs": (0, 24, np.dtype(np.float32), (2, 3)),
+        "terminated": (24, 26, np.dtype(np.bool_), (2,)),
+        "truncated": (26, 28, np.dtype(np.bool_), (2,)),
+        "info/layer": (28, 30, np.dtype(np.uint8), (2,)),
+        "info/a": (32, 48, np.dtype(np.float64), (2,)),
+        "info/b": (48, 64, np.dtype(np.float64), (2,)),
+        "info/c": (64, 80, np.dtype(np.float64), (2,)),
+        "info/d": (88, 104, np.dtype(np.float64), (2,)),
+    }
+    groups = _groups(layout)
+    assert len(set(groups.values())) == 5
+    assert groups["info/a"] is groups["info/c"] and groups["info/c"] is not groups["info/d"]
+    assert groups["terminated"].names == ("terminated", "truncated")
+    block = np.random.default_rng(0).integers(0, 2, 104, dtype=np.uint8)
+    out = Outputs(block, groups)
+    for name, (start, stop, dtype, shape) in layout.items():
+        want = block[start:stop].view(dtype).reshape(shape)
+        got = out[name]
+        assert got.dtype == dtype and got.shape == shape and np.array_equal(got, want, equal_nan=True), name
+    assert out.get("final_obs") is None
+    # Writable views of the step's own copy.
+    out["info/b"][0] = 7.0
+    assert block[48:56].view(np.float64)[0] == 7.0

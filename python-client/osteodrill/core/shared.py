@@ -14,7 +14,7 @@ import mmap
 import os
 import socket
 import struct
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -47,24 +47,63 @@ class PlaneClosed(ServerUnavailableError):
 
 class Outputs:
     """A step's outputs, copied out of the region in one block: each array a view of the
-    copy (writable, the caller's own, as a gRPC step's decoded arrays are)."""
+    copy (writable, the caller's own, as a gRPC step's decoded arrays are).
 
-    __slots__ = ("arrays", "block")
+    Arrays of one dtype and one env each that lie end to end in the block (the info columns:
+    ten float64, six bools) are one 2-D view, made when the first of them is read, whose rows
+    are the arrays: a row costs a seventh of a view of its own, and a vector step reads 22."""
 
-    def __init__(self, block: np.ndarray, arrays: dict[str, tuple[int, int, np.dtype, tuple[int, ...]]]):
-        self.block, self.arrays = block, arrays
+    __slots__ = ("block", "groups", "views")
+
+    def __init__(self, block: np.ndarray, groups: dict[str, _Group]):
+        self.block, self.groups = block, groups
+        self.views: dict[str, np.ndarray] = {}
 
     def get(self, name: str) -> np.ndarray | None:
         """The array ``name``; None for one this session's mode has not (``final_obs``)."""
-        span = self.arrays.get(name)
-        if span is None:
-            return None
-        start, stop, dtype, shape = span
-        return self.block[start:stop].view(dtype).reshape(shape)
+        return self[name] if name in self.groups else None
 
     def __getitem__(self, name: str) -> np.ndarray:
-        start, stop, dtype, shape = self.arrays[name]
-        return self.block[start:stop].view(dtype).reshape(shape)
+        view = self.views.get(name)
+        if view is None:
+            g = self.groups[name]
+            whole = self.block[g.start : g.stop].view(g.dtype).reshape(g.shape)
+            if len(g.names) == 1:
+                self.views[name] = view = whole
+            else:
+                for row, n in zip(whole, g.names):
+                    self.views[n] = row
+                view = self.views[name]
+        return view
+
+
+class _Group(NamedTuple):
+    """Arrays lying end to end in an outputs block: (start, stop) in the block, their dtype,
+    the view's shape (one row per name when several), and their names."""
+
+    start: int
+    stop: int
+    dtype: np.dtype
+    shape: tuple[int, ...]
+    names: tuple[str, ...]
+
+
+def _groups(spans: dict[str, tuple[int, int, np.dtype, tuple[int, ...]]]) -> dict[str, _Group]:
+    """Each array's :class:`_Group`: runs of 1-D arrays of one dtype and length, end to end."""
+    runs: list[list[tuple[str, int, int, np.dtype, tuple[int, ...]]]] = []
+    for name, (start, stop, dtype, shape) in sorted(spans.items(), key=lambda kv: kv[1][0]):
+        last = runs[-1][-1] if runs else None
+        if last is not None and len(shape) == 1 and last[4] == shape and last[3] == dtype and last[2] == start:
+            runs[-1].append((name, start, stop, dtype, shape))
+        else:
+            runs.append([(name, start, stop, dtype, shape)])
+    out: dict[str, _Group] = {}
+    for run in runs:
+        names = tuple(r[0] for r in run)
+        shape = run[0][4] if len(run) == 1 else (len(run), *run[0][4])
+        g = _Group(run[0][1], run[-1][2], run[0][3], shape, names)
+        out |= dict.fromkeys(names, g)
+    return out
 
 
 class SharedPlane:
@@ -109,11 +148,13 @@ class SharedPlane:
         self.start = min(off[k] for k in arrays)
         end = max(off[k] + np.dtype(d).itemsize * int(np.prod(shape)) for k, (d, shape) in arrays.items())
         self.size = end - self.start
-        # Each array's (start, stop) in the block, dtype and shape, worked out once.
+        # Each array's (start, stop) in the block, dtype and shape, and the runs they make,
+        # worked out once.
         self.arrays = {
             k: (off[k] - self.start, off[k] - self.start + np.dtype(d).itemsize * int(np.prod(shape)), np.dtype(d), shape)
             for k, (d, shape) in arrays.items()
         }
+        self.groups = _groups(self.arrays)
         self.info_names = [f.name for f in spec.info_fields]
 
     def send(self, actions: np.ndarray) -> None:
@@ -145,7 +186,7 @@ class SharedPlane:
             raise from_code(code, message)
         block = np.empty(self.size, np.uint8)
         block[:] = np.frombuffer(self.map, np.uint8, self.size, self.start)
-        return Outputs(block, self.arrays)
+        return Outputs(block, self.groups)
 
     def close(self) -> None:
         # The actions' view holds the map's buffer: drop it first, then the map.
