@@ -305,6 +305,15 @@ impl Cursor {
     /// To cell `j` (≤ the sentinel): forward from where it is, or from the first cell again.
     #[inline]
     fn seek(&mut self, j: usize, profile: &Profile, key: &ModesKey) {
+        // Most cycles stay in their cell (50 µm is 25 cycles at 2 mm/s): the move is kept out
+        // of line so that the lookup inlines into the cycle.
+        if j != self.j {
+            self.seek_other(j, profile, key);
+        }
+    }
+
+    #[inline(never)]
+    fn seek_other(&mut self, j: usize, profile: &Profile, key: &ModesKey) {
         if j < self.j {
             *self = Self::start(profile, key.replay(profile.cell_m));
         }
