@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import json
 import pathlib
@@ -38,7 +39,13 @@ def bench_detectors(args) -> int:
             f"{time.monotonic() - start:.0f} s\n"
         )
         print(result.table())
-        plunge = det.plunge_distribution(episodes=min(500, args.episodes), seed=args.seed, server=server)
+        # The plunge runs on the server while the box plot is drawn here (it needs only the
+        # benchmark): on two cores the drawing's second of Python overlaps the simulation.
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            plunge_of = pool.submit(det.plunge_distribution, episodes=min(500, args.episodes), seed=args.seed, server=server)
+            overshoot = out / "overshoot.png"
+            drew_overshoot = plot(functools.partial(det.plot_overshoot, result, overshoot), overshoot)
+            plunge = plunge_of.result()
         print(
             f"\nplunge without a detector (generic bone, critical structure out of reach, {plunge['episodes']} hands): "
             f"p5 {plunge['p5_mm']:.1f}, p50 {plunge['p50_mm']:.1f}, p95 {plunge['p95_mm']:.1f}, max {plunge['max_mm']:.1f} mm; "
@@ -52,11 +59,11 @@ def bench_detectors(args) -> int:
             from ..eval import replay
 
             written.append(replay.write(args.records, result.replayable()))
-        figures = {
-            out / "overshoot.png": lambda p: det.plot_overshoot(result, p),
-            out / "trace.png": lambda p: det.plot_trace(names, p, seed=args.seed, stop_latency_s=args.latency, server=server),
-        }
-        written += [p for p, draw in figures.items() if plot(functools.partial(draw, p), p)]
+        if drew_overshoot:
+            written.append(overshoot)
+        trace = out / "trace.png"
+        if plot(functools.partial(det.plot_trace, names, trace, seed=args.seed, stop_latency_s=args.latency, server=server), trace):
+            written.append(trace)
     # Only what this run wrote: a figure left by an earlier run is not this run's.
     print(f"wrote {', '.join(map(str, written))}")
     return 0
