@@ -3,7 +3,11 @@ or dying client cannot turn against the server."""
 
 from __future__ import annotations
 
+import ctypes
+import hashlib
 import os
+import pathlib
+import re
 import signal
 import socket
 import subprocess
@@ -48,6 +52,50 @@ def _bytes(v) -> bytes:
     if a.dtype == object:
         return b"".join(_bytes(x) for x in a.ravel())
     return a.dtype.str.encode() + a.tobytes()
+
+
+def _golden(task: str) -> str:
+    """The golden hash env-server/sim/tests/batch.rs records for ``task`` (the one source)."""
+    src = (pathlib.Path(__file__).parents[1] / "env-server/sim/tests/batch.rs").read_text()
+    name = {"FeedControl": "GOLDEN_FEED_CONTROL", "Breakthrough": "GOLDEN_BREAKTHROUGH"}[task]
+    return re.search(name + r': \(u32, &str\) = \(\s*\d+,\s*"([0-9a-f]{64})"', src).group(1)
+
+
+_sinf = ctypes.CDLL("libm.so.6").sinf  # Rust's f32::sin: the golden actions' own sine
+_sinf.restype, _sinf.argtypes = ctypes.c_float, [ctypes.c_float]
+
+
+@pytest.mark.parametrize("data_plane", ["grpc", "shared_memory"])
+@pytest.mark.parametrize("task", ["FeedControl", "Breakthrough"])
+def test_the_golden_trajectories_over_either_plane(client, task, data_plane):
+    # batch.rs's golden_trajectory, through the wire: FeedControl 4 envs seeded 7 in same-step
+    # mode for 300 steps of env i's feed -0.3 + 0.2·sin(0.01·(7i' + t)) (i' = 7 + i, float32);
+    # Breakthrough 3 envs seeded 7, next-step, 600 steps, env i stopping from step 300 + 50·i'.
+    # Each record: the observations, rewards, flags, and depth, thrust and temperature per env.
+    n, mode, steps = (4, "same_step", 300) if task == "FeedControl" else (3, "next_step", 600)
+    session = client.create_session(task, n, seed=7, autoreset_mode=mode, data_plane=data_plane)
+    assert (session._plane is not None) == (data_plane == "shared_memory")
+    out = hashlib.sha256()
+
+    def record(obs, reward, term, trunc, info):
+        out.update(np.ascontiguousarray(obs, "<f4").tobytes() + np.asarray(reward, "<f4").tobytes())
+        out.update(np.asarray(term, np.uint8).tobytes() + np.asarray(trunc, np.uint8).tobytes())
+        out.update(np.stack([info["depth_m"], info["thrust_n"], info["temperature_c"]], axis=1).astype("<f8").tobytes())
+
+    obs, info, _ = session.reset(seed=7)
+    record(obs, np.zeros(n, np.float32), np.zeros(n, bool), np.zeros(n, bool), info)
+    for t in range(steps):
+        if task == "FeedControl":
+            a = np.zeros((n, 2), np.float32)
+            for i in range(n):
+                phase = np.float32((7 + i) * 7 + t) * np.float32(0.01)
+                a[i, 0] = np.float32(-0.3) + np.float32(0.2) * np.float32(_sinf(phase))
+        else:
+            a = np.array([float(t >= 300 + 50 * (7 + i)) for i in range(n)], np.float32)
+        r = session.step(a)
+        record(r.obs, r.reward, r.terminated, r.truncated, r.info)
+    session.close()
+    assert out.hexdigest() == _golden(task)
 
 
 @pytest.mark.parametrize("task", ["FeedControl", "Breakthrough"])
