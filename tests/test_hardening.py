@@ -210,18 +210,27 @@ def test_config_errors_name_the_dotted_key(channel):
 
 def test_memory_is_estimated_and_budgeted_before_the_batch_is_built(channel, target):
     server, _ = target
-    # bone.cell_m = 5 µm (its smallest legal value; 1 µm is refused as a range): ~1 MB of
-    # profile per env; 16384 of them would be ~16 GB, above the 1 GiB budget of this server.
     expect(lambda: create(channel, n=16, config="[bone]\ncell_m = 1e-6\n"), grpc.StatusCode.INVALID_ARGUMENT, "bone.cell_m")
-    err = expect(lambda: create(channel, n=16384, config="[bone]\ncell_m = 5e-6\n"), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_memory_bytes")
-    assert "MB" in err.details()
+    # An env's state is ~4 KB whatever the bone (its cells are made as the drill reaches
+    # them), so the budget is met by many envs or by large observations: on a server of
+    # 32 MB, 16384 FeedControl envs (~4.2 KB each with their outputs and a response's
+    # buffers: ~69 MB), and 1000 Breakthrough envs with a 1 s decision period (a window of
+    # 1000 cycles × 5 signals, twice for the final observations: ~40 KB of outputs each).
+    window = "[timing]\ndt_s = 1e-3\ndecision_period_s = 1.0\n"
+    with osteodrill.Server(threads=1, extra_args=["--max-memory-bytes", str(32 << 20)]) as small:
+        ch = grpc.insecure_channel(small.address)
+        err = expect(lambda: create(ch, n=16384), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_memory_bytes")
+        assert "MB" in err.details()
+        expect(lambda: create(ch, task="Breakthrough", n=1000, config=window), grpc.StatusCode.RESOURCE_EXHAUSTED, "max_memory_bytes")
+        assert pb.CreateSessionResponse.FromString(create(ch, n=1000)).estimated_memory_bytes < 32 << 20
+        ch.close()
     # The estimate is an upper bound of what a session really takes: RSS after building and
-    # resetting 400 envs at 20 µm (then closing them).
+    # resetting 400 of those Breakthrough envs (then closing them).
     import psutil
 
     proc = psutil.Process(server.pid)
     before = proc.memory_info().rss
-    created = pb.CreateSessionResponse.FromString(create(channel, n=400, config="[bone]\ncell_m = 2e-5\n"))
+    created = pb.CreateSessionResponse.FromString(create(channel, task="Breakthrough", n=400, config=window))
     raw(channel, "Reset")(pb.ResetRequest(session_id=created.session_id).SerializeToString(), timeout=30)
     grown = proc.memory_info().rss - before
     raw(channel, "CloseSession")(pb.CloseSessionRequest(session_id=created.session_id).SerializeToString(), timeout=10)
@@ -524,7 +533,7 @@ def sealed(header: dict, payload: bytes, key_file) -> bytes:
     import struct
 
     head = json.dumps(header).encode()
-    body = b"ODSNAP\r\n" + struct.pack("<II", 1, len(head)) + head + struct.pack("<Q", len(payload)) + payload
+    body = b"ODSNAP\r\n" + struct.pack("<II", 2, len(head)) + head + struct.pack("<Q", len(payload)) + payload
     key = hashlib.sha256(open(key_file, "rb").read()).digest()
     return body + hmac.new(key, body, hashlib.sha256).digest()
 

@@ -122,3 +122,25 @@ def test_shared_memory_outputs_read_end_to_end_arrays_as_rows_of_one_view():
     # Writable views of the step's own copy.
     out["info/b"][0] = 7.0
     assert block[48:56].view(np.float64)[0] == 7.0
+
+
+def test_lazy_info_decodes_everything_at_once_through_fetch_all():
+    from osteodrill.core.client import LazyInfo
+
+    calls = {"one": [], "all": 0}
+
+    def one(k):
+        calls["one"].append(k)
+        return {"a": 1, "b": 2, "c": 3}[k]
+
+    def every():
+        calls["all"] += 1
+        return {"a": 1, "b": 2, "c": 3}
+
+    info = LazyInfo(["a", "b", "c"], one, eager={"d": 4}, fetch_all=every)
+    assert info["b"] == 2 and calls == {"one": ["b"], "all": 0}
+    plain = info.as_dict()
+    assert type(plain) is dict and plain == {"a": 1, "b": 2, "c": 3, "d": 4} and list(plain) == ["a", "b", "c", "d"]
+    # The two still pending were taken from one fetch_all; b kept its own value.
+    assert calls == {"one": ["b"], "all": 1}
+    assert info.copy() == plain and calls["all"] == 1

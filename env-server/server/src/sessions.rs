@@ -266,7 +266,7 @@ impl Sessions {
             return Err(ServiceError::ResourceExhausted {
                 limit: "max_memory_bytes",
                 reason: format!(
-                    "this session is estimated at {} MB ({} KB per env, mostly the bone profile: bone.cell_m sets its resolution), {} MB are in use, the limit is {} MB",
+                    "this session is estimated at {} MB ({} KB per env: its state and its step's outputs, which Breakthrough's timing.decision_period_s sets), {} MB are in use, the limit is {} MB",
                     cost.bytes >> 20,
                     (cost.bytes / num_envs.max(1)) >> 10,
                     bytes >> 20,

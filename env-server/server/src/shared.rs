@@ -38,6 +38,12 @@ const CONNECT_WITHIN: Duration = Duration::from_secs(60);
 const HELLO_WITHIN: Duration = Duration::from_secs(5);
 /// Longest an accept() waits before the thread looks whether its plane is still wanted.
 const ACCEPT_SLICE: Duration = Duration::from_millis(200);
+/// How long the thread looks for the next step's byte before it sleeps on the socket, while
+/// the client's last request came sooner than this after the answer (a client stepping in a
+/// loop: its Python between two steps is 30–50 µs at 64 envs). Sleeping then costs a wake-up
+/// per step; a client that takes longer (a policy's forward pass) finds the thread asleep,
+/// so a slow client costs no spinning. The thread yields between looks.
+const SPIN_FOR: Duration = Duration::from_micros(100);
 
 /// Where each array lies in a session's region.
 #[derive(Debug, Clone)]
@@ -192,6 +198,30 @@ impl SharedPlane {
     }
 }
 
+/// Waits for the client's next step byte: false once the connection has closed. Looks for it
+/// for up to [`SPIN_FOR`] first when `spin` (the last one came within that), then sleeps;
+/// `spin` becomes whether this one came within it.
+fn next_request(stream: &mut UnixStream, spin: &mut bool) -> bool {
+    let mut byte = [0u8; 1];
+    if *spin {
+        let start = Instant::now();
+        while start.elapsed() < SPIN_FOR {
+            match rustix::net::recv(stream.as_fd(), &mut byte, rustix::net::RecvFlags::DONTWAIT) {
+                Ok((1, _)) => return true,
+                Err(rustix::io::Errno::AGAIN) | Err(rustix::io::Errno::INTR) => {
+                    std::thread::yield_now()
+                }
+                // 0 bytes: closed; any other error: the connection is gone.
+                _ => return false,
+            }
+        }
+    }
+    let asleep = Instant::now();
+    let got = stream.read_exact(&mut byte).is_ok();
+    *spin = asleep.elapsed() < SPIN_FOR;
+    got
+}
+
 /// The plane's thread.
 struct Server {
     sessions: Arc<Sessions>,
@@ -215,10 +245,10 @@ impl Server {
         drop(listener);
         let mut outputs = vec![0u8; self.layout.outputs.1];
         let mut actions_bytes = vec![0u8; self.layout.actions.1];
-        let mut byte = [0u8; 1];
+        let mut spin = true;
         // One byte in, a step, one byte out, until the connection closes (the client went,
         // or the plane was dropped with its session).
-        while !self.stop.load(Ordering::Relaxed) && stream.read_exact(&mut byte).is_ok() {
+        while !self.stop.load(Ordering::Relaxed) && next_request(&mut stream, &mut spin) {
             let status = self.step(&region, &mut actions_bytes, &mut outputs);
             let mut header = vec![0u8; 16];
             header[..8].copy_from_slice(MAGIC);

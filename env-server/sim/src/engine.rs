@@ -58,7 +58,8 @@ pub struct BatchCost {
     /// owns. About 3.2 KB for FeedControl and 4.0 KB for Breakthrough at the defaults.
     pub env_state_bytes: usize,
     /// Bytes of the batch: every env's state, slot and outputs (observations, final
-    /// observations, reward, flags, info, episode index).
+    /// observations, reward, flags, info, episode index), and the buffers of one step's
+    /// response (its tensors and their encoding, twice the outputs).
     pub bytes: usize,
     /// Inner (`timing.dt_s`) steps of one env in one env-step: haptic cycles per decision
     /// period × substeps per cycle (100 at the defaults).
@@ -92,9 +93,11 @@ pub fn batch_cost(
         )),
         other => return Err(SimError::UnknownTask(crate::error::cut(other, 64))),
     };
-    // Outputs: observations and final observations (f32), reward, flags, info, episode index.
+    // Outputs: observations and final observations (f32), reward, flags, info, episode index:
+    // in the batch's buffers, and about as much again twice over while a step's (or a
+    // reset's) response is made (its tensors, then their encoding).
     let outputs = 2 * obs_len * 4 + 4 + 4 + std::mem::size_of::<StepInfo>() + 8;
-    let per_env = env_state_bytes + outputs + std::mem::size_of::<Slot<()>>();
+    let per_env = env_state_bytes + 3 * outputs + std::mem::size_of::<Slot<()>>();
     let inner = physics.timing.cycles_per_decision() as u64 * physics.timing.substeps() as u64;
     Ok(BatchCost {
         env_state_bytes,

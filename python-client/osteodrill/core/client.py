@@ -152,15 +152,24 @@ class LazyInfo(dict):
         names: the keys whose values ``fetch`` gives, in order.
         fetch: decodes the value of one of ``names``.
         eager: further keys with their values, after ``names``.
+        fetch_all: decodes every one of ``names`` at once (a mapping from each to its value),
+            where that is cheaper than one by one; used when everything is decoded.
     """
 
-    __slots__ = ("_fetch",)
+    __slots__ = ("_fetch", "_fetch_all")
 
-    def __init__(self, names: Iterable[str] = (), fetch: Callable[[str], Any] | None = None, eager: Mapping[str, Any] | None = None):
+    def __init__(
+        self,
+        names: Iterable[str] = (),
+        fetch: Callable[[str], Any] | None = None,
+        eager: Mapping[str, Any] | None = None,
+        fetch_all: Callable[[], Mapping[str, Any]] | None = None,
+    ):
         dict.__init__(self, dict.fromkeys(names, _PENDING))
         if eager:
             dict.update(self, eager)
         self._fetch = fetch
+        self._fetch_all = fetch_all
 
     def __getitem__(self, key):
         value = dict.__getitem__(self, key)
@@ -177,9 +186,20 @@ class LazyInfo(dict):
         return [k for k, v in dict.items(self) if v is _PENDING]
 
     def _decode_all(self) -> LazyInfo:
-        for key in self.pending():
-            self[key]
+        pending = self.pending()
+        if pending and self._fetch_all is not None:
+            values = self._fetch_all()
+            for key in pending:
+                dict.__setitem__(self, key, values[key])
+        else:
+            for key in pending:
+                self[key]
         return self
+
+    def as_dict(self) -> dict:
+        """A plain ``dict`` of every value (decoded first): what ``dict(info)`` gives, without
+        a Python-level call per key."""
+        return dict(dict.items(self._decode_all()))
 
     # A Python-level __iter__ also makes dict(info), {**info} and dict.update(info) go through
     # keys() and __getitem__ (CPython copies a dict subclass's storage directly only when
@@ -194,7 +214,7 @@ class LazyInfo(dict):
         return dict.values(self._decode_all())
 
     def copy(self) -> dict:
-        return dict(self._decode_all())
+        return self.as_dict()
 
     def pop(self, key, *default):
         if key in self:
@@ -554,7 +574,7 @@ class Session:
             reward=out["reward"],
             terminated=out["terminated"],
             truncated=out["truncated"],
-            info=LazyInfo(names, lambda k: out[f"info/{k}"]),
+            info=LazyInfo(names, lambda k: out[f"info/{k}"], fetch_all=lambda: out.every("info/")),
             episode=out["episode"],
             final_obs=out.get("final_obs"),
             final_mask=out.get("final_mask"),

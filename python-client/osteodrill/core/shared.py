@@ -63,6 +63,11 @@ class Outputs:
         """The array ``name``; None for one this session's mode has not (``final_obs``)."""
         return self[name] if name in self.groups else None
 
+    def every(self, prefix: str) -> dict[str, np.ndarray]:
+        """Every array whose name starts with ``prefix``, by the rest of its name."""
+        n = len(prefix)
+        return {name[n:]: self[name] for name in self.groups if name.startswith(prefix)}
+
     def __getitem__(self, name: str) -> np.ndarray:
         view = self.views.get(name)
         if view is None:

@@ -221,7 +221,8 @@ def _with_masks(info: Mapping[str, np.ndarray], mask: np.ndarray) -> dict[str, n
     (every field decoded): TorchRL maps over vector infos with torch's pytree, which takes a
     ``dict`` subclass for a leaf. (A batch step's infos cost little beside the step; a
     one-env ``Env.step``'s stay lazy.)"""
-    return dict(info) | {"_" + k: mask for k in info}
+    plain = info.as_dict() if isinstance(info, LazyInfo) else dict(info)
+    return plain | dict.fromkeys(["_" + k for k in plain], mask)
 
 
 def _info_dict(info: Mapping[str, np.ndarray], i: int) -> LazyInfo:
