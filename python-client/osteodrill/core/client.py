@@ -434,7 +434,7 @@ class Session:
         """The complete state of the envs ``env_ids`` (default all), as bytes that
         :meth:`restore` or :meth:`Client.restore_session` load: physics, bone, generators,
         the task's memory, seeds, episode counters, autoreset phase and last outputs (about
-        6-7 KB per env). Versioned and sealed with the server's snapshot key."""
+        4-6 KB per env). Versioned and sealed with the server's snapshot key."""
         self._check_open()
         req = pb.SnapshotRequest(session_id=self.id, env_ids=[] if env_ids is None else [int(i) for i in env_ids])
         return self.client.call("Snapshot", req).state
@@ -803,7 +803,7 @@ class _PlanePending(Pending):
         return self._taken
 
 
-#: Envs per Snapshot and Restore call: a snapshot is about 7 KB per env, and a Restore request
+#: Envs per Snapshot and Restore call: a snapshot is about 4-6 KB per env, and a Restore request
 #: must stay under the server's max_request_bytes (4 MiB by default).
 SNAPSHOT_CHUNK_ENVS = 256
 _STATE_MAGIC = b"ODPYSTAT"

@@ -573,7 +573,7 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
 
     def get_state(self, indices: Sequence[int] | None = None) -> bytes:
         """The complete state of the envs ``indices`` (default all) as bytes, as
-        :meth:`OsteodrillEnv.get_state`'s (about 7 KB per env)."""
+        :meth:`OsteodrillEnv.get_state`'s (about 4-6 KB per env)."""
         return snapshot_envs(self._one_session("get_state"), indices)
 
     def set_state(self, state: bytes, indices: Sequence[int] | None = None):
