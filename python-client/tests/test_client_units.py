@@ -94,7 +94,7 @@ def test_invalid_argument_names_the_field():
 
 
 def test_shared_memory_outputs_read_end_to_end_arrays_as_rows_of_one_view():
-    from osteodrill.core.shared import Outputs, _groups
+    from osteodrill.core.shared import Outputs, _groups, _info_runs
 
     # obs (2 envs × 3 f32), two bool columns end to end, a u8 column, three f64 columns end
     # to end, and a f64 column after a gap: 5 groups.
@@ -119,6 +119,11 @@ def test_shared_memory_outputs_read_end_to_end_arrays_as_rows_of_one_view():
         got = out[name]
         assert got.dtype == dtype and got.shape == shape and np.array_equal(got, want, equal_nan=True), name
     assert out.get("final_obs") is None
+    # All the infos at once: a view per group, the same arrays.
+    infos = out.infos(_info_runs(groups, ["layer", "a", "b", "c", "d"]))
+    assert list(sorted(infos)) == ["a", "b", "c", "d", "layer"]
+    for name, got in infos.items():
+        assert np.array_equal(got, out[f"info/{name}"], equal_nan=True), name
     # Writable views of the step's own copy.
     out["info/b"][0] = 7.0
     assert block[48:56].view(np.float64)[0] == 7.0

@@ -568,13 +568,13 @@ class Session:
             # No answer within the step deadline: the plane is given up (gRPC from here on).
             self._drop_plane()
             raise
-        names = self.info_names
+        names, runs = self.info_names, self._plane.info_runs
         return StepResult(
             obs=out["obs"],
             reward=out["reward"],
             terminated=out["terminated"],
             truncated=out["truncated"],
-            info=LazyInfo(names, lambda k: out[f"info/{k}"], fetch_all=lambda: out.every("info/")),
+            info=LazyInfo(names, lambda k: out[f"info/{k}"], fetch_all=lambda: out.infos(runs)),
             episode=out["episode"],
             final_obs=out.get("final_obs"),
             final_mask=out.get("final_mask"),

@@ -63,10 +63,18 @@ class Outputs:
         """The array ``name``; None for one this session's mode has not (``final_obs``)."""
         return self[name] if name in self.groups else None
 
-    def every(self, prefix: str) -> dict[str, np.ndarray]:
-        """Every array whose name starts with ``prefix``, by the rest of its name."""
-        n = len(prefix)
-        return {name[n:]: self[name] for name in self.groups if name.startswith(prefix)}
+    def infos(self, runs: list[tuple[_Group, tuple[str, ...]]]) -> dict[str, np.ndarray]:
+        """The info arrays, by field name: ``runs`` are the groups holding them with each
+        one's field names (:attr:`SharedPlane.info_runs`), a view per group."""
+        out: dict[str, np.ndarray] = {}
+        for g, names in runs:
+            whole = self.block[g.start : g.stop].view(g.dtype).reshape(g.shape)
+            if len(names) == 1:
+                out[names[0]] = whole
+            else:
+                out.update(zip(names, whole))
+        out.pop("", None)
+        return out
 
     def __getitem__(self, name: str) -> np.ndarray:
         view = self.views.get(name)
@@ -109,6 +117,13 @@ def _groups(spans: dict[str, tuple[int, int, np.dtype, tuple[int, ...]]]) -> dic
         g = _Group(run[0][1], run[-1][2], run[0][3], shape, names)
         out |= dict.fromkeys(names, g)
     return out
+
+
+def _info_runs(groups: dict[str, _Group], fields: list[str]) -> list[tuple[_Group, tuple[str, ...]]]:
+    """The groups holding the info arrays ``info/<field>``, each with its rows' field names
+    ("" for a row that is not an info array, should a group hold one)."""
+    runs = dict.fromkeys(groups[f"info/{f}"] for f in fields)
+    return [(g, tuple(n[len("info/") :] if n.startswith("info/") else "" for n in g.names)) for g in runs]
 
 
 class SharedPlane:
@@ -160,6 +175,7 @@ class SharedPlane:
             for k, (d, shape) in arrays.items()
         }
         self.groups = _groups(self.arrays)
+        self.info_runs = _info_runs(self.groups, [f.name for f in spec.info_fields])
         self.info_names = [f.name for f in spec.info_fields]
 
     def send(self, actions: np.ndarray) -> None:

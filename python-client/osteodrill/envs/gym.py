@@ -221,8 +221,13 @@ def _with_masks(info: Mapping[str, np.ndarray], mask: np.ndarray) -> dict[str, n
     (every field decoded): TorchRL maps over vector infos with torch's pytree, which takes a
     ``dict`` subclass for a leaf. (A batch step's infos cost little beside the step; a
     one-env ``Env.step``'s stay lazy.)"""
-    plain = info.as_dict() if isinstance(info, LazyInfo) else dict(info)
+    plain = _plain(info)
     return plain | dict.fromkeys(["_" + k for k in plain], mask)
+
+
+def _plain(info: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``info`` as a plain dict, every value decoded (a :class:`LazyInfo` all at once)."""
+    return info.as_dict() if isinstance(info, LazyInfo) else dict(info)
 
 
 def _info_dict(info: Mapping[str, np.ndarray], i: int) -> LazyInfo:
@@ -595,7 +600,8 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
     @staticmethod
     def _infos(info: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         # Every env reports every field, so one all-true mask serves all "_name" keys.
-        return _with_masks(info, np.ones(next(iter(info.values())).shape[0], dtype=bool))
+        plain = _plain(info)
+        return _with_masks(plain, np.ones(next(iter(plain.values())).shape[0], dtype=bool))
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         if isinstance(seed, (list, tuple, np.ndarray)):
