@@ -1354,3 +1354,212 @@ async fn bad_snapshots_are_invalid_argument_naming_what_is_wrong() {
     assert_eq!(snapshot(&mut c, &id, vec![]).await.unwrap().state, good);
     restore(&mut c, &id, good, vec![]).await.unwrap();
 }
+
+// ---------------------------------------------------------------- the shared-memory plane
+
+/// A client of a session's shared-memory plane (`CreateSessionResponse.shared_memory`): the
+/// handshake (the session id, then the region's fd over the socket), then per step the
+/// actions written at their offset, one byte out, one byte back, and the header and outputs
+/// read at theirs. The region is read and written as a file, as the server does.
+struct Plane {
+    sock: std::os::unix::net::UnixStream,
+    region: std::fs::File,
+    offsets: std::collections::HashMap<String, u64>,
+    spec: proto::Spec,
+    n: usize,
+}
+
+/// Bytes of one element of a wire dtype.
+fn element_bytes(dtype: i32) -> usize {
+    match DataType::try_from(dtype).expect("a known dtype") {
+        DataType::Float32 => 4,
+        DataType::Float64 | DataType::Uint64 => 8,
+        DataType::Uint8 | DataType::Bool => 1,
+        DataType::Unspecified => panic!("an unspecified dtype"),
+    }
+}
+
+impl Plane {
+    fn open(resp: &proto::CreateSessionResponse, n: usize) -> Plane {
+        use rustix::net::{RecvAncillaryBuffer, RecvAncillaryMessage, RecvFlags};
+        use std::io::Write;
+        use std::os::linux::net::SocketAddrExt;
+        let shm = resp.shared_memory.as_ref().expect("a shared-memory plane");
+        let name = shm
+            .socket_path
+            .strip_prefix('@')
+            .expect("an abstract socket");
+        let addr = std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes()).unwrap();
+        let mut sock = std::os::unix::net::UnixStream::connect_addr(&addr).unwrap();
+        sock.write_all(format!("{}\n", resp.session_id).as_bytes())
+            .unwrap();
+        let mut space = [std::mem::MaybeUninit::uninit(); rustix::cmsg_space!(ScmRights(1))];
+        let mut control = RecvAncillaryBuffer::new(&mut space);
+        let mut byte = [0u8; 1];
+        rustix::net::recvmsg(
+            &sock,
+            &mut [std::io::IoSliceMut::new(&mut byte)],
+            &mut control,
+            RecvFlags::empty(),
+        )
+        .unwrap();
+        let fd = control
+            .drain()
+            .find_map(|m| match m {
+                RecvAncillaryMessage::ScmRights(mut fds) => fds.next(),
+                _ => None,
+            })
+            .expect("the region's fd");
+        Plane {
+            sock,
+            region: std::fs::File::from(fd),
+            offsets: shm.offsets.clone(),
+            spec: resp.spec.clone().expect("a spec"),
+            n,
+        }
+    }
+
+    /// A tensor of `shape` and `dtype` read at the offset of `name`; None if the region has none.
+    fn tensor(&self, name: &str, dtype: DataType, shape: Vec<u32>) -> Option<proto::Tensor> {
+        use std::os::unix::fs::FileExt;
+        let at = *self.offsets.get(name)?;
+        let mut data =
+            vec![0u8; shape.iter().product::<u32>() as usize * element_bytes(dtype as i32)];
+        self.region.read_exact_at(&mut data, at).unwrap();
+        Some(proto::Tensor {
+            dtype: dtype as i32,
+            shape,
+            data,
+        })
+    }
+
+    /// One step: the StepResponse the plane's outputs make, or (gRPC code, message).
+    fn step(&mut self, actions: &[f32]) -> Result<proto::StepResponse, (i32, String)> {
+        use std::io::{Read, Write};
+        use std::os::unix::fs::FileExt;
+        let bytes: Vec<u8> = actions.iter().flat_map(|a| a.to_le_bytes()).collect();
+        self.region
+            .write_all_at(&bytes, self.offsets["actions"])
+            .unwrap();
+        self.sock.write_all(&[1]).unwrap();
+        self.sock.read_exact(&mut [0u8; 1]).unwrap();
+        let mut header = [0u8; 16];
+        self.region.read_exact_at(&mut header, 0).unwrap();
+        let code = u32::from_le_bytes(header[8..12].try_into().unwrap());
+        if code != 0 {
+            let len = u32::from_le_bytes(header[12..16].try_into().unwrap()) as usize;
+            let mut msg = vec![0u8; len];
+            self.region.read_exact_at(&mut msg, 16).unwrap();
+            return Err((code as i32, String::from_utf8(msg).unwrap()));
+        }
+        let n = self.n as u32;
+        let obs_shape: Vec<u32> = match self.spec.observation.as_ref().and_then(|s| s.kind.as_ref())
+        {
+            Some(proto::space::Kind::Box(b)) => {
+                std::iter::once(n).chain(b.shape.iter().copied()).collect()
+            }
+            other => panic!("a box observation, not {other:?}"),
+        };
+        Ok(proto::StepResponse {
+            obs: self.tensor("obs", DataType::Float32, obs_shape.clone()),
+            reward: self.tensor("reward", DataType::Float32, vec![n]),
+            terminated: self.tensor("terminated", DataType::Bool, vec![n]),
+            truncated: self.tensor("truncated", DataType::Bool, vec![n]),
+            final_obs: self.tensor("final_obs", DataType::Float32, obs_shape),
+            final_mask: self.tensor("final_mask", DataType::Bool, vec![n]),
+            info: self
+                .spec
+                .info_fields
+                .iter()
+                .map(|f| {
+                    let dtype = DataType::try_from(f.dtype).unwrap();
+                    (
+                        f.name.clone(),
+                        self.tensor(&format!("info/{}", f.name), dtype, vec![n])
+                            .unwrap(),
+                    )
+                })
+                .collect(),
+            episode: self.tensor("episode", DataType::Uint64, vec![n]),
+        })
+    }
+}
+
+#[tokio::test]
+async fn a_session_over_shared_memory_answers_as_step_does() {
+    // Two sessions alike, one stepped by Step and one through its plane, with the same
+    // actions: every response byte for byte (episodes end every 0.3 s, so autoresets are
+    // among them), the same errors for bad actions and for ended envs in disabled mode, and
+    // each goes on after an error as the other does.
+    let server = Server::start(&["--shared-memory"]);
+    let mut c = server.client().await;
+    use proto::AutoresetMode as M;
+    for (task, mode) in [
+        ("FeedControl", M::NextStep),
+        ("FeedControl", M::SameStep),
+        ("FeedControl", M::Disabled),
+        ("Breakthrough", M::NextStep),
+        ("Breakthrough", M::SameStep),
+    ] {
+        let n = 3usize;
+        let table = if task == "FeedControl" {
+            "feed_control"
+        } else {
+            "breakthrough"
+        };
+        let mut req = create(
+            task,
+            n as u32,
+            11,
+            mode,
+            &format!("[{table}]\ntime_limit_s = 0.3\n"),
+        );
+        let by_step = session(&mut c, req.clone()).await;
+        req.data_plane = proto::DataPlane::SharedMemory as i32;
+        let resp = c
+            .create_session(req)
+            .await
+            .expect("a plane session")
+            .into_inner();
+        let mut plane = Plane::open(&resp, n);
+        reset(&mut c, &by_step, 11).await;
+        reset(&mut c, &resp.session_id, 11).await;
+        let (mut answered, mut refused) = (0, 0);
+        for t in 0..70 {
+            let (shape, mut actions) = if task == "FeedControl" {
+                (vec![n as u32, 2], feed_actions(n, t))
+            } else {
+                (
+                    vec![n as u32],
+                    (0..n)
+                        .map(|i| ((t + 7 * i) % 40 == 39) as u8 as f32)
+                        .collect(),
+                )
+            };
+            if t == 5 {
+                actions[0] = f32::NAN;
+            }
+            let want = step(&mut c, &by_step, shape, &actions).await;
+            let got = plane.step(&actions);
+            match (want, got) {
+                (Ok(w), Ok(g)) => {
+                    assert_eq!(step_bytes(&w), step_bytes(&g), "{task} {mode:?} step {t}");
+                    answered += 1;
+                }
+                (Err(w), Err((code, msg))) => {
+                    assert_eq!(
+                        (w.code() as i32, w.message()),
+                        (code, msg.as_str()),
+                        "{task} {mode:?} step {t}"
+                    );
+                    refused += 1;
+                }
+                (w, g) => panic!("{task} {mode:?} step {t}: Step gave {w:?}, the plane {g:?}"),
+            }
+        }
+        assert!(
+            answered >= 29 && refused >= 1,
+            "{task} {mode:?}: {answered} answered, {refused} refused"
+        );
+    }
+}
