@@ -426,7 +426,7 @@ impl<T: Task> Batch<T> {
 
     /// The complete state of the envs at the indices `envs` (each once), as bytes that
     /// [`Batch::restore`] loads into a batch of the same task and configuration: restored, an
-    /// env continues bit for bit as it would have (physics, bone, both generators, the task's
+    /// env continues bit for bit as it would have (physics, bone, the noise generator, the task's
     /// memory, seed, episode counter, autoreset phase, and its last outputs). The bytes are
     /// postcard's encoding of the state, exact for every float; they carry no version or
     /// checksum of their own (the server wraps them in an envelope that does).
