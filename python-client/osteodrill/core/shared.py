@@ -65,29 +65,28 @@ class Outputs:
 
     def infos(self, runs: list[tuple[_Group, tuple[str, ...]]]) -> dict[str, np.ndarray]:
         """The info arrays, by field name: ``runs`` are the groups holding them with each
-        one's field names (:attr:`SharedPlane.info_runs`), a view per group."""
+        row's field name (:attr:`SharedPlane.info_runs`), a view per group."""
         out: dict[str, np.ndarray] = {}
-        for g, names in runs:
-            whole = self.block[g.start : g.stop].view(g.dtype).reshape(g.shape)
-            if len(names) == 1:
-                out[names[0]] = whole
-            else:
-                out.update(zip(names, whole))
-        out.pop("", None)
+        for g, fields in runs:
+            if g.names[0] not in self.views:
+                self._fill(g)
+            out.update((field, self.views[name]) for field, name in zip(fields, g.names) if field)
         return out
 
     def __getitem__(self, name: str) -> np.ndarray:
         view = self.views.get(name)
         if view is None:
-            g = self.groups[name]
-            whole = self.block[g.start : g.stop].view(g.dtype).reshape(g.shape)
-            if len(g.names) == 1:
-                self.views[name] = view = whole
-            else:
-                for row, n in zip(whole, g.names):
-                    self.views[n] = row
-                view = self.views[name]
+            self._fill(self.groups[name])
+            view = self.views[name]
         return view
+
+    def _fill(self, g: _Group) -> None:
+        """The views of group ``g``'s arrays: the group's one view, or its rows."""
+        whole = self.block[g.start : g.stop].view(g.dtype).reshape(g.shape)
+        if len(g.names) == 1:
+            self.views[g.names[0]] = whole
+        else:
+            self.views.update(zip(g.names, whole))
 
 
 class _Group(NamedTuple):
@@ -170,13 +169,13 @@ class SharedPlane:
         self.size = end - self.start
         # Each array's (start, stop) in the block, dtype and shape, and the runs they make,
         # worked out once.
-        self.arrays = {
+        spans = {
             k: (off[k] - self.start, off[k] - self.start + np.dtype(d).itemsize * int(np.prod(shape)), np.dtype(d), shape)
             for k, (d, shape) in arrays.items()
         }
-        self.groups = _groups(self.arrays)
-        self.info_runs = _info_runs(self.groups, [f.name for f in spec.info_fields])
+        self.groups = _groups(spans)
         self.info_names = [f.name for f in spec.info_fields]
+        self.info_runs = _info_runs(self.groups, self.info_names)
 
     def send(self, actions: np.ndarray) -> None:
         """Writes the actions and asks for a step."""
