@@ -103,3 +103,15 @@ def test_the_threshold_is_the_validation_bones_best(server):
         bone={"site": "mixed"},
     )
     assert alone.summary["success_rate"] == 0.0 and best > 0.5
+
+
+def test_batches_run_side_by_side_come_back_as_one_after_another(server):
+    # Four batches of 10 on four threads: the same samples, in the same order, as each batch
+    # rolled out alone and joined in seed order (so the fit that follows is the same).
+    seeds = list(range(100, 140))
+    together = stop_head.rollouts(full_feed, seeds, server, num_envs=10)
+    alone = [stop_head.rollouts(full_feed, seeds[k : k + 10], server, num_envs=10) for k in range(0, 40, 10)]
+    for k, part in enumerate(alone):
+        part["episode"] = part["episode"] + 10 * k
+    for key in ("x", "through", "complete", "episode"):
+        assert np.array_equal(together[key], np.concatenate([p[key] for p in alone])), key

@@ -50,6 +50,43 @@ def test_gae_by_hand():
     assert torch.allclose(adv[:, 0], torch.tensor([0.536, -0.2, 2.17]), atol=1e-6)
 
 
+def test_foreach_kernels_give_the_per_tensor_weights():
+    # The routes step Adam and clip the gradient norm in one kernel for all the tensors
+    # (foreach), for speed alone: the weights must be those of CPU's per-tensor loop, bit for bit.
+    from osteodrill.train import supervised
+
+    cfg = vector_ppo.config_for("FeedControl", num_envs=32, rollout_steps=4, minibatch=64, epochs=2)
+
+    def ppo(foreach):
+        torch.manual_seed(0)
+        net = vector_ppo.ActorCritic(6, 2, False, cfg.hidden, cfg.log_std_init)
+        start = {k: v.clone() for k, v in net.state_dict().items()}
+        opt = torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps, foreach=foreach)
+        g = torch.Generator().manual_seed(1)
+        T, N = cfg.rollout_steps, cfg.num_envs
+        obs, act = torch.randn((T, N, 6), generator=g), torch.randn((T, N, 2), generator=g)
+        logp, rew, val = (torch.randn((T, N), generator=g) for _ in range(3))
+        done = (torch.rand((T, N), generator=g) < 0.1).float()
+        for _ in range(3):
+            vector_ppo._update(net, opt, cfg, g, torch.randn((N, 6), generator=g), obs, act, logp, rew, done, val, foreach=foreach)
+        return start, net.state_dict()
+
+    def classifier(foreach):
+        torch.manual_seed(0)
+        net = supervised.classifier(5, (16, 16))
+        start = {k: v.clone() for k, v in net.state_dict().items()}
+        g = torch.Generator().manual_seed(2)
+        x, y = torch.randn((300, 5), generator=g), (torch.rand(300, generator=g) < 0.3).float()
+        supervised.fit_classifier(net, x, y, torch.nn.BCEWithLogitsLoss(), g, 3, 32, 1e-2, foreach=foreach)
+        return start, net.state_dict()
+
+    for run in (ppo, classifier):
+        (start, a), (_, b) = run(False), run(True)
+        assert all(torch.equal(a[k], b[k]) for k in a), run.__name__
+        # ... and the fit moved them (not a comparison of two untouched nets).
+        assert not any(torch.equal(a[k], start[k]) for k in a), run.__name__
+
+
 def test_a_saved_model_acts_as_the_trained_one(server, tmp_path):
     r = vector_ppo.train("FeedControl", 512, 0, server, tiny("FeedControl"), progress=False)
     vector_ppo.save(r, tmp_path / "model.pt", "FeedControl")

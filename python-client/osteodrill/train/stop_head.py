@@ -27,8 +27,10 @@ stop (action 0 → −1, no feed) wherever the head's probability is above its t
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import dataclasses
+import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -100,18 +102,21 @@ class StopHead:
 def rollouts(policy, seeds: list[int], server: Server, num_envs: int = 500, progress: bool = False) -> dict[str, np.ndarray]:
     """``policy`` on FeedControl's mixed bones, episode 0 of each seed, to its end: every
     observation with the truth at that moment (``x``; ``through``: past completion by
-    :data:`MARGIN_M`; ``complete``; ``episode``: the seed's index)."""
-    import gymnasium
-
+    :data:`MARGIN_M`; ``complete``; ``episode``: the seed's index). The seeds run in batches
+    of ``num_envs``, side by side (:func:`_side_by_side`), and come back in seed order."""
     from ..core.progress import bar as progress_bar
 
     n = min(num_envs, len(seeds))
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=n, server=server, bone={"site": "mixed"})
-    xs, through, complete, episode = [], [], [], []
     bar = progress_bar(len(seeds), "stop head", "episode", progress)
-    try:
-        for start in range(0, len(seeds), n):
-            chunk = seeds[start : start + n]
+    lock = threading.Lock()
+
+    def batch(start: int) -> dict[str, np.ndarray]:
+        import gymnasium
+
+        chunk = seeds[start : start + n]
+        envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=n, server=server, bone={"site": "mixed"})
+        out: dict[str, list[np.ndarray]] = {"x": [], "through": [], "complete": [], "episode": []}
+        try:
             obs, _ = envs.reset(seed=chunk + [chunk[-1]] * (n - len(chunk)))
             active = np.zeros(n, dtype=bool)
             active[: len(chunk)] = True
@@ -119,22 +124,33 @@ def rollouts(policy, seeds: list[int], server: Server, num_envs: int = 500, prog
             while active.any():
                 obs, _, term, trunc, info = envs.step(policy(obs))
                 # Next-step autoreset: a row's step after its end is a reset, not recorded.
-                xs.append(obs[active])
-                through.append(info["overshoot_m"][active] > MARGIN_M)
-                complete.append(info["breakthrough_complete"][active])
-                episode.append(ids[active])
+                out["x"].append(obs[active])
+                out["through"].append(info["overshoot_m"][active] > MARGIN_M)
+                out["complete"].append(info["breakthrough_complete"][active])
+                out["episode"].append(ids[active])
                 ended = active & (term | trunc)
-                bar.update(int(ended[: len(chunk)].sum()))
+                with lock:
+                    bar.update(int(ended[: len(chunk)].sum()))
                 active &= ~(term | trunc)
+        finally:
+            envs.close()
+        return {k: np.concatenate(v) for k, v in out.items()}
+
+    try:
+        parts = _side_by_side(batch, list(range(0, len(seeds), n)))
     finally:
-        envs.close()
         bar.close()
-    return {
-        "x": np.concatenate(xs),
-        "through": np.concatenate(through),
-        "complete": np.concatenate(complete),
-        "episode": np.concatenate(episode),
-    }
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def _side_by_side(fn: Callable[[Any], Any], items: list) -> list:
+    """``[fn(i) for i in items]``, each on its own thread. Each batch waits for its longest
+    episode (a stall runs to the 30 s truncation, 7× the mean), so one after another the
+    head's batches took most of its time; side by side the server steps them together and
+    their tails overlap (the validation's five took half the time: docs/training.md). Each
+    result depends on its own item alone, so it is the same, bit for bit."""
+    with concurrent.futures.ThreadPoolExecutor(max(1, len(items)), thread_name_prefix="osteodrill-stop-head") as pool:
+        return list(pool.map(fn, items))
 
 
 def fit(
@@ -174,13 +190,19 @@ def fit(
 
     vbase = STOP_VALIDATION_SEED + seed * 10_000
     seeds = range(vbase, vbase + validation_episodes)
-    tried = []
-    for t in THRESHOLDS:
-        head.threshold = t
+
+    def validate(t: float) -> dict[str, Any]:
         m = evaluate(
-            Stopped(policy, head), "FeedControl", seeds, num_envs=min(500, validation_episodes), server=server, bone={"site": "mixed"}
+            Stopped(policy, dataclasses.replace(head, threshold=t)),
+            "FeedControl",
+            seeds,
+            num_envs=min(500, validation_episodes),
+            server=server,
+            bone={"site": "mixed"},
         )
-        tried.append({"threshold": t, "success_rate": m.summary["success_rate"], "false_alarm_rate": m.summary["false_alarm_rate"]})
+        return {"threshold": t, "success_rate": m.summary["success_rate"], "false_alarm_rate": m.summary["false_alarm_rate"]}
+
+    tried = _side_by_side(validate, list(THRESHOLDS))
     # The best success; of equals, the highest threshold (the head that overrides least).
     best = max(tried, key=lambda r: (r["success_rate"], r["threshold"]))
     head.threshold = best["threshold"]

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..core.progress import bar as progress_bar
-from ..core.server import Server, cores
+from ..core.server import Server
 from ..eval import datasets
 from ..eval.tables import detector_table, format_detector_table
 
@@ -104,13 +104,15 @@ def probability(net, x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-logit.astype(np.float64)))
 
 
-def fit_classifier(net, x, y, loss_fn, gen, epochs: int, batch_size: int, lr: float, on_epoch=None) -> list[float]:
+def fit_classifier(net, x, y, loss_fn, gen, epochs: int, batch_size: int, lr: float, on_epoch=None, foreach: bool = True) -> list[float]:
     """Adam on ``loss_fn`` over shuffled minibatches of (``x``, ``y``) tensors, ``epochs``
     passes in the order ``gen`` draws; ``on_epoch(mean loss)`` after each. Returns the
-    passes' mean losses."""
+    passes' mean losses. ``foreach``: Adam's step in one kernel for all the tensors, not
+    CPU's default loop over them: the same weights, bit for bit, in less time
+    (``benchmarks/training_kernels.py``; False only there)."""
     import torch
 
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    opt = torch.optim.Adam(net.parameters(), lr=lr, foreach=foreach)
     losses = []
     for _ in range(epochs):
         order = torch.randperm(len(y), generator=gen)
@@ -234,12 +236,10 @@ def main(args) -> int:
             episodes=args.validation_episodes, seed=VALIDATION_SEED + args.seed, negative_stride=1, server=server, progress=True
         )
         built = time.monotonic() - start
-        # The fit runs between the datasets and the table, when the server is idle: on every
-        # core (the same weights for the same seed and thread count), then one thread again
-        # (an idle torch pool would spin on the cores the server steps on).
-        torch.set_num_threads(cores())
+        # The fit on one torch thread: its 512-row minibatches of a 64-wide MLP are too small
+        # to split, and on two threads the fit took 10–25 % longer (the same weights, bit for
+        # bit: docs/training.md).
         detector, report = fit(data, epochs=args.epochs, seed=args.seed, validation=val, progress=True)
-        torch.set_num_threads(1)
         wall = time.monotonic() - start
         detector.save(out / "detector.pt")
         print(

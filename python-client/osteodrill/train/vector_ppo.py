@@ -239,7 +239,10 @@ def train(
         n_act = int(act_space.n) if discrete else int(np.prod(act_space.shape))
         net = ActorCritic(obs_dim, n_act, discrete, tuple(cfg.hidden), cfg.log_std_init)
         policy = Policy(net, centre, half)
-        opt = torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
+        # foreach (Adam here, the norm clip in _update): one kernel per step for all the
+        # tensors, not a loop over them (CPU's default); the same weights, bit for bit, in
+        # less update time (benchmarks/training_kernels.py).
+        opt = torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps, foreach=True)
         T, N = cfg.rollout_steps, cfg.num_envs
         updates = -(-timesteps // (T * N))
         buf_obs = torch.zeros((T, N, obs_dim))
@@ -341,8 +344,10 @@ def _threads(n: int):
         torch.set_num_threads(1)
 
 
-def _update(net, opt, cfg: PPOConfig, gen, last_obs, obs, act, logp, rew, done, val) -> None:
-    """GAE over the rollout, then ``cfg.epochs`` passes of clipped-surrogate minibatches."""
+def _update(net, opt, cfg: PPOConfig, gen, last_obs, obs, act, logp, rew, done, val, foreach: bool = True) -> None:
+    """GAE over the rollout, then ``cfg.epochs`` passes of clipped-surrogate minibatches.
+    ``foreach``: the gradient norm's clip in one kernel for all the tensors (the same
+    result, bit for bit; False only for ``benchmarks/training_kernels.py``)."""
     T, N = rew.shape
     with torch.no_grad():
         adv = gae(rew, done, val, net.value(last_obs), cfg.gamma, cfg.gae_lambda)
@@ -355,17 +360,18 @@ def _update(net, opt, cfg: PPOConfig, gen, last_obs, obs, act, logp, rew, done, 
         perm = torch.randperm(n, generator=gen)
         for s in range(0, n - mb + 1, mb):
             idx = perm[s : s + mb]
-            d = net.dist(b_obs[idx])
+            mb_obs = b_obs[idx]
+            d = net.dist(mb_obs)
             new_logp = net.log_prob(d, b_act[idx])
             ratio = (new_logp - b_logp[idx]).exp()
             a = b_adv[idx]
             a = (a - a.mean()) / (a.std() + 1e-8)
             pg = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
-            v_loss = cfg.value_loss_scale * ((net.value(b_obs[idx]) - b_ret[idx]) ** 2).mean()
+            v_loss = cfg.value_loss_scale * ((net.value(mb_obs) - b_ret[idx]) ** 2).mean()
             loss = pg + cfg.vf_coef * v_loss - cfg.ent_coef * net.entropy(d).mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+            nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm, foreach=foreach)
             opt.step()
 
 
