@@ -147,7 +147,7 @@ def _side_by_side(fn: Callable[[Any], Any], items: list) -> list:
     """``[fn(i) for i in items]``, each on its own thread. Each batch waits for its longest
     episode (a stall runs to the 30 s truncation, 7× the mean), so one after another the
     head's batches took most of its time; side by side the server steps them together and
-    their tails overlap (the validation's five took half the time: docs/training.md). Each
+    their tails overlap (the validation's five in 0.62 of the time: docs/training.md). Each
     result depends on its own item alone, so it is the same, bit for bit."""
     with concurrent.futures.ThreadPoolExecutor(max(1, len(items)), thread_name_prefix="osteodrill-stop-head") as pool:
         return list(pool.map(fn, items))

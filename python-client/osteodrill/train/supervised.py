@@ -109,7 +109,7 @@ def fit_classifier(net, x, y, loss_fn, gen, epochs: int, batch_size: int, lr: fl
     passes in the order ``gen`` draws; ``on_epoch(mean loss)`` after each. Returns the
     passes' mean losses. ``foreach``: Adam's step in one kernel for all the tensors, not
     CPU's default loop over them: the same weights, bit for bit, in less time
-    (``benchmarks/training_kernels.py``; False only there)."""
+    (``benchmarks/training_kernels.py``; False: the loop, for it and the tests)."""
     import torch
 
     opt = torch.optim.Adam(net.parameters(), lr=lr, foreach=foreach)

@@ -347,7 +347,7 @@ def _threads(n: int):
 def _update(net, opt, cfg: PPOConfig, gen, last_obs, obs, act, logp, rew, done, val, foreach: bool = True) -> None:
     """GAE over the rollout, then ``cfg.epochs`` passes of clipped-surrogate minibatches.
     ``foreach``: the gradient norm's clip in one kernel for all the tensors (the same
-    result, bit for bit; False only for ``benchmarks/training_kernels.py``)."""
+    result, bit for bit; False: the loop, for ``benchmarks/training_kernels.py`` and the tests)."""
     T, N = rew.shape
     with torch.no_grad():
         adv = gae(rew, done, val, net.value(last_obs), cfg.gamma, cfg.gae_lambda)
