@@ -21,7 +21,6 @@ medians and their ratio printed; each pair's results are checked equal, bit for 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import statistics
 import time
 
@@ -93,23 +92,15 @@ def classifier_fit(hidden: tuple[int, ...], activation: str, batch: int, samples
 
 def head_validation(model: str, side_by_side: bool) -> list:
     from osteodrill.core.server import Server
-    from osteodrill.eval.evaluation import evaluate
 
     policy = vector_ppo.load(model)
     head = policy.stop
     if head is None:
         raise SystemExit(f"--model {model}: has no stop head (FeedControl's torch route writes one)")
     policy.stop = None
-    seeds = range(stop_head.STOP_VALIDATION_SEED, stop_head.STOP_VALIDATION_SEED + 500)
-
-    def one(t: float) -> float:
-        s = stop_head.Stopped(policy, dataclasses.replace(head, threshold=t))
-        return evaluate(s, "FeedControl", seeds, num_envs=500, server=server, bone={"site": "mixed"}).summary["success_rate"]
-
+    seeds = list(range(stop_head.STOP_VALIDATION_SEED, stop_head.STOP_VALIDATION_SEED + 500))
     with Server(threads=2) as server:
-        if side_by_side:
-            return stop_head._side_by_side(one, list(stop_head.THRESHOLDS))
-        return [one(t) for t in stop_head.THRESHOLDS]
+        return stop_head.validate(policy, head, stop_head.THRESHOLDS, seeds, server, side_by_side)
 
 
 def main() -> None:

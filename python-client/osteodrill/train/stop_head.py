@@ -186,23 +186,8 @@ def fit(
         fit_classifier(net, x, y, nn.BCEWithLogitsLoss(), gen, epochs, batch_size, lr)
     net.eval()
     head = StopHead(net, mean, std, 0.5)
-    from ..eval.evaluation import evaluate
-
     vbase = STOP_VALIDATION_SEED + seed * 10_000
-    seeds = range(vbase, vbase + validation_episodes)
-
-    def validate(t: float) -> dict[str, Any]:
-        m = evaluate(
-            Stopped(policy, dataclasses.replace(head, threshold=t)),
-            "FeedControl",
-            seeds,
-            num_envs=min(500, validation_episodes),
-            server=server,
-            bone={"site": "mixed"},
-        )
-        return {"threshold": t, "success_rate": m.summary["success_rate"], "false_alarm_rate": m.summary["false_alarm_rate"]}
-
-    tried = _side_by_side(validate, list(THRESHOLDS))
+    tried = validate(policy, head, THRESHOLDS, list(range(vbase, vbase + validation_episodes)), server)
     # The best success; of equals, the highest threshold (the head that overrides least).
     best = max(tried, key=lambda r: (r["success_rate"], r["threshold"]))
     head.threshold = best["threshold"]
@@ -215,6 +200,27 @@ def fit(
         "episodes": episodes,
         "validation_episodes": validation_episodes,
     }
+
+
+def validate(policy, head: StopHead, thresholds, seeds: list[int], server: Server, side_by_side: bool = True) -> list[dict[str, Any]]:
+    """``policy`` with ``head`` at each of ``thresholds`` on FeedControl's mixed bones
+    ``seeds``: the success and premature-stop rates of each, in threshold order. Side by
+    side (:func:`_side_by_side`) or, ``side_by_side=False``, one after another (the same
+    rates: for ``benchmarks/training_kernels.py``)."""
+    from ..eval.evaluation import evaluate
+
+    def one(t: float) -> dict[str, Any]:
+        m = evaluate(
+            Stopped(policy, dataclasses.replace(head, threshold=t)),
+            "FeedControl",
+            seeds,
+            num_envs=min(500, len(seeds)),
+            server=server,
+            bone={"site": "mixed"},
+        )
+        return {"threshold": t, "success_rate": m.summary["success_rate"], "false_alarm_rate": m.summary["false_alarm_rate"]}
+
+    return _side_by_side(one, list(thresholds)) if side_by_side else [one(t) for t in thresholds]
 
 
 class Stopped:
