@@ -104,6 +104,8 @@ def rollouts(policy, seeds: list[int], server: Server, num_envs: int = 500, prog
     observation with the truth at that moment (``x``; ``through``: past completion by
     :data:`MARGIN_M`; ``complete``; ``episode``: the seed's index). The seeds run in batches
     of ``num_envs``, side by side (:func:`_side_by_side`), and come back in seed order."""
+    import gymnasium
+
     from ..core.progress import bar as progress_bar
 
     n = min(num_envs, len(seeds))
@@ -111,8 +113,6 @@ def rollouts(policy, seeds: list[int], server: Server, num_envs: int = 500, prog
     lock = threading.Lock()
 
     def batch(start: int) -> dict[str, np.ndarray]:
-        import gymnasium
-
         chunk = seeds[start : start + n]
         envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=n, server=server, bone={"site": "mixed"})
         out: dict[str, list[np.ndarray]] = {"x": [], "through": [], "complete": [], "episode": []}
