@@ -92,7 +92,11 @@ def test_the_threshold_is_the_validation_bones_best(server):
     tried = report["thresholds_tried"]
     assert [t["threshold"] for t in tried] == list(stop_head.THRESHOLDS)
     best = max(t["success_rate"] for t in tried)
-    assert report["validation_success"] == best and head.threshold == report["threshold"]
+    assert report["validation_success_without_resume"] == best and head.threshold == report["threshold"]
+    # The resume rule is kept unless it lowers the same bones' success at that threshold.
+    with_resume = report["validation_success_with_resume"]
+    assert head.resume == report["resume"] == (with_resume >= best)
+    assert report["validation_success"] == max(best, with_resume)
     assert head.threshold == max(t["threshold"] for t in tried if t["success_rate"] == best)
     # Full feed never stops by itself: every success on the validation bones is the head's.
     alone = osteodrill.evaluate(
@@ -115,3 +119,43 @@ def test_batches_run_side_by_side_come_back_as_one_after_another(server):
         part["episode"] = part["episode"] + 10 * k
     for key in ("x", "through", "complete", "episode"):
         assert np.array_equal(together[key], np.concatenate([p[key] for p in alone])), key
+
+
+def constant_head(n, probability, resume):
+    # A head whose probability is ``probability`` on every row (a bias-only logit).
+    net = torch.nn.Sequential(torch.nn.Linear(n, 1))
+    with torch.no_grad():
+        net[0].weight.zero_()
+        net[0].bias.fill_(float(np.log(probability / (1 - probability))))
+    return stop_head.StopHead(net, np.zeros(n, np.float32), np.ones(n, np.float32), 0.99, resume)
+
+
+def test_the_resume_rule_feeds_on_a_drill_stopped_after_one_hard_layer_only():
+    n = 22
+    # Rows: stopped in the canal (5 mm deep, guide still, one hard layer felt); the same after
+    # two hard layers (past the far cortex); the same moving (2 mm/s); the same above the bone
+    # (apex 0.5 mm short); stopped in the canal with the PPO feeding faster than the rule would.
+    obs = np.zeros((5, n), np.float32)
+    obs[:, 0] = [5e-3, 5e-3, 5e-3, -0.5e-3, 5e-3]
+    obs[:, 1] = [0.0, 0.0, 2e-3, 0.0, 0.0]
+    obs[:, 10] = [1, 2, 1, 1, 1]
+    ppo = np.array([[-1.0, 0.3]] * 4 + [[0.6, 0.3]], np.float32)
+    sure_not = constant_head(n, 1e-4, resume=True)
+    out = sure_not.apply(obs, ppo)
+    # 1 mm/s on the feed's (a + 1)/2 · 5 mm/s: a = 2 · 1/5 − 1 = −0.6; the trigger untouched.
+    assert out[0, 0] == pytest.approx(-0.6) and out[0, 1] == pytest.approx(0.3)
+    assert np.array_equal(out[1:4], ppo[1:4])
+    assert out[4, 0] == pytest.approx(0.6)  # never slower than the PPO's own feed
+    # Off, or the head not sure enough (probability 0.01 ≥ 10⁻³): the PPO's action.
+    assert np.array_equal(constant_head(n, 1e-4, resume=False).apply(obs, ppo), ppo)
+    assert np.array_equal(constant_head(n, 1e-2, resume=True).apply(obs, ppo), ppo)
+    # A head that fires (0.999 > 0.99) stops every row, the resume rule or not.
+    assert np.all(constant_head(n, 0.999, resume=True).apply(obs, ppo)[:, 0] == -1.0)
+
+
+def test_a_saved_head_keeps_its_resume_rule_and_an_older_one_has_none():
+    head = constant_head(22, 1e-4, resume=True)
+    assert stop_head.StopHead.from_state(head.state()).resume
+    old = head.state()
+    del old["resume"]
+    assert not stop_head.StopHead.from_state(old).resume

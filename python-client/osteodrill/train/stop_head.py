@@ -21,6 +21,20 @@ stop (action 0 → −1, no feed) wherever the head's probability is above its t
   no validation window passes before onset): a drill stops only after five periods held
   still, and the observations just short of completion look like those just past it, so that
   rule put the threshold at 1 − 10⁻⁹, where the head never fired.
+- **Resume.** A PPO sometimes stops in a long bone's medullary canal (no thrust, one hard layer
+  felt: to it, a hole that may be through) and waits there until the episode is truncated at
+  30 s — 0.4–0.5 % of the bones for two of three seeds, none of them a success. With
+  ``resume`` on, a drill that is stopped (the last period's mean guide speed below
+  :data:`STOPPED_M_S`), in bone, has felt one hard layer only, and that the head is sure is
+  not through (probability below :data:`RESUME_BELOW`) is fed on at :data:`RESUME_FEED_M_S`,
+  and the PPO takes over once it moves. The validation bones decide (:func:`fit`): on unless
+  it lowers their success. Not a pause the PPO makes to cool: on 2000 design bones per seed
+  (seeds 5·10⁸…) no episode with a stop before the exit longer than 0.1 s was a success, the
+  bone barely cools (``thermal.conductance_w_per_k`` at its fitted lower bound, a time
+  constant of about 280 s), and the rule turned every stall into a success and no success
+  into a failure (docs/training.md). The hard-layer condition keeps it off a drill that stops
+  past the far cortex while the head is still unsure (without it, it pushed such drills on
+  until the bone necrosed).
 - **Deterministic.** The seeds, torch's generator and the fit's order follow ``seed``: the same
   seed and thread count give the same head, bit for bit, on one machine.
 """
@@ -39,6 +53,7 @@ import torch
 from torch import nn
 
 from ..core.server import Server
+from ..eval import baselines
 from .supervised import classifier, fit_classifier, hidden_widths, probability
 
 #: First training bone of the head (plus the run's seed × 10⁴): never the PPO's own
@@ -54,17 +69,28 @@ FEED, NO_FEED = 0, -1.0
 #: The thresholds the validation bones choose among (1 − 10⁻ᵏ: the head's probabilities
 #: crowd towards 1 past the exit).
 THRESHOLDS = (0.9, 0.99, 0.999, 0.9999, 0.99999)
+#: A drill counts as stopped below this mean guide speed over the last period, m/s (FeedControl's
+#: ``stop_speed_m_s``, 1e-5).
+STOPPED_M_S = 1e-5
+#: The head's probability below which a stopped drill with one hard layer felt is resumed:
+#: sure that the hole is not through (the thresholds that stop are 0.9 and above).
+RESUME_BELOW = 1e-3
+#: The feed a stopped drill is resumed at, m/s: a fifth of the largest, slow enough for the
+#: PPO to take over before the far cortex (the resumed design bones peaked up to 7 °C hotter
+#: than their stalls; every success stayed one).
+RESUME_FEED_M_S = 1e-3
 
 
 @dataclasses.dataclass
 class StopHead:
     """A classifier over the raw observation: standardised (``mean``, ``std``), an MLP, and
-    a threshold on its probability."""
+    a threshold on its probability; ``resume``: the resume rule (the module's docs) on."""
 
     net: nn.Module
     mean: np.ndarray
     std: np.ndarray
     threshold: float
+    resume: bool = False
 
     def probability(self, obs: np.ndarray) -> np.ndarray:
         """Probability that the drill is past completion, per row, in float64 (where a
@@ -76,9 +102,21 @@ class StopHead:
         return self.probability(obs) > self.threshold
 
     def apply(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """``actions`` (a copy) with the feed set to stop on the rows where the head fires."""
+        """``actions`` (a copy) with the feed set to stop on the rows where the head fires
+        and, with ``resume``, to at least :data:`RESUME_FEED_M_S` on the rows it resumes."""
         a = np.array(actions, np.float32)
-        a[self.stops(obs), FEED] = NO_FEED
+        p = self.probability(obs)
+        a[p > self.threshold, FEED] = NO_FEED
+        if self.resume:
+            o = np.asarray(obs)
+            # hard_layers is a count (0, 1, 2, …): below 1.5 is "the near cortex only".
+            stalled = (
+                (o[:, baselines.FEED] < STOPPED_M_S)
+                & (o[:, baselines.DEPTH] > 0)
+                & (o[:, baselines.HARD_LAYERS] < 1.5)
+                & (p < RESUME_BELOW)
+            )
+            a[stalled, FEED] = np.maximum(a[stalled, FEED], baselines.feed_action(RESUME_FEED_M_S))
         return a
 
     def state(self) -> dict[str, Any]:
@@ -89,6 +127,7 @@ class StopHead:
             "mean": self.mean,
             "std": self.std,
             "threshold": self.threshold,
+            "resume": self.resume,
         }
 
     @classmethod
@@ -96,7 +135,10 @@ class StopHead:
         net = classifier(len(s["mean"]), tuple(s["hidden"]), "tanh")
         net.load_state_dict(s["state_dict"])
         net.eval()
-        return cls(net, np.asarray(s["mean"], np.float32), np.asarray(s["std"], np.float32), float(s["threshold"]))
+        # A model.pt from before the resume rule has no "resume": its head without it.
+        return cls(
+            net, np.asarray(s["mean"], np.float32), np.asarray(s["std"], np.float32), float(s["threshold"]), bool(s.get("resume", False))
+        )
 
 
 def rollouts(policy, seeds: list[int], server: Server, num_envs: int = 500, progress: bool = False) -> dict[str, np.ndarray]:
@@ -187,13 +229,20 @@ def fit(
     net.eval()
     head = StopHead(net, mean, std, 0.5)
     vbase = STOP_VALIDATION_SEED + seed * 10_000
-    tried = validate(policy, head, THRESHOLDS, list(range(vbase, vbase + validation_episodes)), server)
+    vseeds = list(range(vbase, vbase + validation_episodes))
+    tried = validate(policy, head, THRESHOLDS, vseeds, server)
     # The best success; of equals, the highest threshold (the head that overrides least).
     best = max(tried, key=lambda r: (r["success_rate"], r["threshold"]))
     head.threshold = best["threshold"]
+    # The resume rule at that threshold, on the same bones: on unless it lowers their success.
+    resumed = validate(policy, dataclasses.replace(head, resume=True), [head.threshold], vseeds, server)[0]
+    head.resume = resumed["success_rate"] >= best["success_rate"]
     return head, {
         "threshold": head.threshold,
-        "validation_success": best["success_rate"],
+        "resume": head.resume,
+        "validation_success": max(best["success_rate"], resumed["success_rate"]),
+        "validation_success_without_resume": best["success_rate"],
+        "validation_success_with_resume": resumed["success_rate"],
         "thresholds_tried": tried,
         "samples": int(len(y)),
         "through_share": float(y_np.mean()),

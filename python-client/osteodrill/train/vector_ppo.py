@@ -419,6 +419,11 @@ def fit_stop_head(result: dict[str, Any], curve, server: Server, seed: int, epis
     result["policy"].stop = head
     took = time.monotonic() - t
     result["phases"].stop_head_s = took
+    print(
+        f"stop head: threshold {head.threshold}, resume rule {'on' if head.resume else 'off'} (validation success "
+        f"{report['validation_success_without_resume']:.3f} without it, {report['validation_success_with_resume']:.3f} with it)",
+        flush=True,
+    )
     result["wall_s"] += took
     result["total_s"] += took
     curve.point(lambda: result["policy"], result["timesteps"])
