@@ -92,11 +92,8 @@ def test_the_threshold_is_the_validation_bones_best(server):
     tried = report["thresholds_tried"]
     assert [t["threshold"] for t in tried] == list(stop_head.THRESHOLDS)
     best = max(t["success_rate"] for t in tried)
-    assert report["validation_success_without_resume"] == best and head.threshold == report["threshold"]
-    # The resume rule is kept unless it lowers the same bones' success at that threshold.
-    with_resume = report["validation_success_with_resume"]
-    assert head.resume == report["resume"] == (with_resume >= best)
-    assert report["validation_success"] == max(best, with_resume)
+    assert report["validation_success"] == best and head.threshold == report["threshold"]
+    assert head.resume and report["resume"]  # on by default, and validated with it
     assert head.threshold == max(t["threshold"] for t in tried if t["success_rate"] == best)
     # Full feed never stops by itself: every success on the validation bones is the head's.
     alone = osteodrill.evaluate(

@@ -23,16 +23,17 @@ stop (action 0 → −1, no feed) wherever the head's probability is above its t
   rule put the threshold at 1 − 10⁻⁹, where the head never fired.
 - **Resume.** A PPO sometimes stops in a long bone's medullary canal (no thrust, one hard layer
   felt: to it, a hole that may be through) and waits there until the episode is truncated at
-  30 s — 0.4–0.5 % of the bones for two of three seeds, none of them a success. With
+  30 s — 0.3–0.6 % of the bones for two of three seeds. With
   ``resume`` on, a drill that is stopped (the last period's mean guide speed below
   :data:`STOPPED_M_S`), in bone, has felt one hard layer only, and that the head is sure is
   not through (probability below :data:`RESUME_BELOW`) is fed on at :data:`RESUME_FEED_M_S`,
-  and the PPO takes over once it moves. The validation bones decide (:func:`fit`): on unless
-  it lowers their success. Not a pause the PPO makes to cool: on 2000 design bones per seed
+  and the PPO takes over once it moves. On by default (``fit(resume=...)``), and the thresholds
+  are validated with it: without the stalls the validation batches end sooner (a batch steps
+  until its longest episode ends). Not a pause the PPO makes to cool: on 2000 design bones per seed
   (seeds 5·10⁸…) no episode with a stop before the exit longer than 0.1 s was a success, the
   bone barely cools (``thermal.conductance_w_per_k`` at its fitted lower bound, a time
-  constant of about 280 s), and the rule turned every stall into a success and no success
-  into a failure (docs/training.md). The hard-layer condition keeps it off a drill that stops
+  constant of about 280 s), and the rule turned 19 of those 20 episodes into successes (the
+  other necrosed) and no success into a failure (docs/training.md). The hard-layer condition keeps it off a drill that stops
   past the far cortex while the head is still unsure (without it, it pushed such drills on
   until the bone necrosed).
 - **Deterministic.** The seeds, torch's generator and the fit's order follow ``seed``: the same
@@ -205,11 +206,13 @@ def fit(
     epochs: int = 5,
     batch_size: int = 1024,
     lr: float = 1e-3,
+    resume: bool = True,
     progress: bool = False,
     fit_threads: Callable[[], contextlib.AbstractContextManager[Any]] = contextlib.nullcontext,
 ) -> tuple[StopHead, dict[str, Any]]:
     """The stop head of ``policy`` (see the module's docs) and a report: its threshold, the
     validation bones' share it stops within the tolerance of the policy's episodes, samples.
+    ``resume``: the head's resume rule, on while its thresholds are validated.
     ``fit_threads``: the context torch's threads are set in for the fit alone (the episodes
     run in the caller's: the server needs the cores then)."""
     base = STOP_SEED + seed * 10_000
@@ -227,22 +230,16 @@ def fit(
     with fit_threads():
         fit_classifier(net, x, y, nn.BCEWithLogitsLoss(), gen, epochs, batch_size, lr)
     net.eval()
-    head = StopHead(net, mean, std, 0.5)
+    head = StopHead(net, mean, std, 0.5, resume)
     vbase = STOP_VALIDATION_SEED + seed * 10_000
-    vseeds = list(range(vbase, vbase + validation_episodes))
-    tried = validate(policy, head, THRESHOLDS, vseeds, server)
+    tried = validate(policy, head, THRESHOLDS, list(range(vbase, vbase + validation_episodes)), server)
     # The best success; of equals, the highest threshold (the head that overrides least).
     best = max(tried, key=lambda r: (r["success_rate"], r["threshold"]))
     head.threshold = best["threshold"]
-    # The resume rule at that threshold, on the same bones: on unless it lowers their success.
-    resumed = validate(policy, dataclasses.replace(head, resume=True), [head.threshold], vseeds, server)[0]
-    head.resume = resumed["success_rate"] >= best["success_rate"]
     return head, {
         "threshold": head.threshold,
         "resume": head.resume,
-        "validation_success": max(best["success_rate"], resumed["success_rate"]),
-        "validation_success_without_resume": best["success_rate"],
-        "validation_success_with_resume": resumed["success_rate"],
+        "validation_success": best["success_rate"],
         "thresholds_tried": tried,
         "samples": int(len(y)),
         "through_share": float(y_np.mean()),

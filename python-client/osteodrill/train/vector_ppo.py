@@ -420,8 +420,8 @@ def fit_stop_head(result: dict[str, Any], curve, server: Server, seed: int, epis
     took = time.monotonic() - t
     result["phases"].stop_head_s = took
     print(
-        f"stop head: threshold {head.threshold}, resume rule {'on' if head.resume else 'off'} (validation success "
-        f"{report['validation_success_without_resume']:.3f} without it, {report['validation_success_with_resume']:.3f} with it)",
+        f"stop head: threshold {head.threshold}, resume rule {'on' if head.resume else 'off'}, "
+        f"validation success {report['validation_success']:.3f}",
         flush=True,
     )
     result["wall_s"] += took
