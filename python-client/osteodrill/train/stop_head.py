@@ -23,19 +23,19 @@ stop (action 0 → −1, no feed) wherever the head's probability is above its t
   rule put the threshold at 1 − 10⁻⁹, where the head never fired.
 - **Resume.** A PPO sometimes stops in a long bone's medullary canal (no thrust, one hard layer
   felt: to it, a hole that may be through) and waits there until the episode is truncated at
-  30 s — 0.3–0.6 % of the bones for two of three seeds. With
-  ``resume`` on, a drill that is stopped (the last period's mean guide speed below
-  :data:`STOPPED_M_S`), in bone, has felt one hard layer only, and that the head is sure is
-  not through (probability below :data:`RESUME_BELOW`) is fed on at :data:`RESUME_FEED_M_S`,
-  and the PPO takes over once it moves. On by default (``fit(resume=...)``), and the thresholds
-  are validated with it: without the stalls the validation batches end sooner (a batch steps
-  until its longest episode ends). Not a pause the PPO makes to cool: on 2000 design bones per seed
-  (seeds 5·10⁸…) no episode with a stop before the exit longer than 0.1 s was a success, the
-  bone barely cools (``thermal.conductance_w_per_k`` at its fitted lower bound, a time
-  constant of about 280 s), and the rule turned 19 of those 20 episodes into successes (the
-  other necrosed) and no success into a failure (docs/training.md). The hard-layer condition keeps it off a drill that stops
-  past the far cortex while the head is still unsure (without it, it pushed such drills on
-  until the bone necrosed).
+  30 s: 0.4–0.6 % of the bones for two of three seeds. With ``resume`` on, a drill that is
+  stopped (the last period's mean guide speed below :data:`STOPPED_M_S`), in bone, has felt
+  one hard layer only, and that the head is sure is not through (probability below
+  :data:`RESUME_BELOW`) is fed on at :data:`RESUME_FEED_M_S`, and the PPO takes over once it
+  moves. On by default (``fit(resume=...)``), and the thresholds are validated with it:
+  without the stalls the validation batches end sooner (a batch steps until its longest
+  episode ends). Not a pause the PPO makes to cool: on 2000 design bones per seed (seeds
+  5·10⁸…) no episode with a stop before the exit longer than 0.1 s was a success, the bone
+  barely cools (``thermal.conductance_w_per_k`` at its fitted lower bound, a time constant of
+  about 280 s), and the rule turned 19 of those 20 episodes into successes (the other
+  necrosed) and no success into a failure (docs/training.md). The hard-layer condition keeps
+  it off a drill that stops past the far cortex while the head is still unsure (without it,
+  it pushed such drills on until the bone necrosed).
 - **Deterministic.** The seeds, torch's generator and the fit's order follow ``seed``: the same
   seed and thread count give the same head, bit for bit, on one machine.
 """
