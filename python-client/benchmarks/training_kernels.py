@@ -7,8 +7,8 @@
   of 4096-sample minibatches, torch on 2 threads): Adam and the gradient-norm clip per tensor
   (CPU's default) against ``foreach`` (one kernel for all the tensors, the route's).
 - **Classifier fit** (``supervised.fit_classifier``): ``train-detector``'s 64×64 MLP on
-  512-row minibatches and the stop head's 128×128 on 1024-row ones, per tensor against
-  ``foreach``, and on 1 against 2 torch threads.
+  4096-row minibatches (its default since they replaced 512-row ones) and the stop head's
+  128×128 on 1024-row ones, per tensor against ``foreach``, and on 1 against 2 torch threads.
 - **Stop head validation** (with ``--model``, a FeedControl ``model.pt`` that has a stop head,
   as ``train`` writes): its 5 thresholds × 500 validation bones one after another against
   side by side (``stop_head._side_by_side``, the route's).
@@ -124,7 +124,7 @@ def main() -> None:
         lambda: ppo_update(False, args.updates),
         lambda: ppo_update(True, args.updates),
     )
-    det = ((64, 64), "relu", 512, 200_000)
+    det = ((64, 64), "relu", 4096, 200_000)
     head = ((128, 128), "tanh", 1024, 400_000)
     pair(
         "train-detector fit, 2 passes",
@@ -135,10 +135,10 @@ def main() -> None:
     )
     pair(
         "train-detector fit, 2 passes",
-        "2 threads",
         "1 thread",
-        lambda: classifier_fit(*det, True, 2),
+        "2 threads",
         lambda: classifier_fit(*det, True, 1),
+        lambda: classifier_fit(*det, True, 2),
     )
     pair("stop head fit, 2 passes", "1 thread", "2 threads", lambda: classifier_fit(*head, True, 1), lambda: classifier_fit(*head, True, 2))
     if args.model:

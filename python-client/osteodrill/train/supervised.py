@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..core.progress import bar as progress_bar
-from ..core.server import Server
+from ..core.server import Server, cores
 from ..eval import datasets
 from ..eval.tables import detector_table, format_detector_table
 
@@ -163,8 +163,8 @@ def fit(
     data: datasets.Dataset,
     hidden: tuple[int, ...] = (64, 64),
     epochs: int = 20,
-    batch_size: int = 512,
-    lr: float = 1e-3,
+    batch_size: int = 4096,
+    lr: float = 4e-3,
     seed: int = 0,
     validation: float | datasets.Dataset = 0.2,
     progress: bool = False,
@@ -181,7 +181,11 @@ def fit(
     1 − 0.05^(1/n) with 95 % confidence (0.6 % for n = 500: ``false_alarm_bound_95``). A
     share of ``data`` counts only the windows the dataset kept — all of the last second
     before onset, one in ``negative_stride`` before that — so it can miss an alarm on a
-    dropped early window; the benchmark's false-alarm rate is the figure to trust."""
+    dropped early window; the benchmark's false-alarm rate is the figure to trust.
+
+    The minibatches are 4096 rows at a learning rate of 4e-3: the fit is compute-bound (20
+    passes over ~590 k windows), and at 512 rows and 1e-3 it took 42 s where this takes 23 s
+    on one thread, for detectors inside the same targets (docs/training.md)."""
     import torch
 
     torch.manual_seed(seed)
@@ -225,7 +229,6 @@ def fit(
 def main(args) -> int:
     import torch
 
-    torch.set_num_threads(1)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with Server() as server:
@@ -236,11 +239,14 @@ def main(args) -> int:
             episodes=args.validation_episodes, seed=VALIDATION_SEED + args.seed, negative_stride=1, server=server, progress=True
         )
         built = time.monotonic() - start
-        # The fit on one torch thread: its 512-row minibatches of a 64-wide MLP are too small
-        # to split, and on two threads the fit took 10–25 % longer (the same weights, bit for
-        # bit: docs/training.md).
+        # The fit on a torch thread per core: the datasets are built, so the server is idle,
+        # and the 4096-row minibatches split (18.6 s on two threads, 23.0 on one; 512-row ones
+        # did not: two threads were 10–25 % slower for them).
+        torch.set_num_threads(cores())
+        print(f"fit: {torch.get_num_threads()} torch threads (one per core)", flush=True)
         detector, report = fit(data, epochs=args.epochs, seed=args.seed, validation=val, progress=True)
         wall = time.monotonic() - start
+        torch.set_num_threads(1)  # the table's episodes next: the server needs the cores
         detector.save(out / "detector.pt")
         print(
             f"dataset: {len(data)} samples from {len(data.variants)} bones ({data.onset.mean() * 100:.1f} % past onset) in {built:.0f} s; "
