@@ -98,10 +98,6 @@ class StopHead:
         threshold near 1 may sit: :func:`~osteodrill.train.supervised.probability`)."""
         return probability(self.net, ((np.asarray(obs, np.float32) - self.mean) / self.std).astype(np.float32))
 
-    def stops(self, obs: np.ndarray) -> np.ndarray:
-        """Rows where the head stops the feed."""
-        return self.probability(obs) > self.threshold
-
     def apply(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """``actions`` (a copy) with the feed set to stop on the rows where the head fires
         and, with ``resume``, to at least :data:`RESUME_FEED_M_S` on the rows it resumes."""
