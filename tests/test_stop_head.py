@@ -88,22 +88,33 @@ def test_the_same_seed_fits_the_same_head_and_another_seed_another(server):
 
 
 def test_the_threshold_is_the_validation_bones_best(server):
-    head, report = stop_head.fit(full_feed, server, seed=0, episodes=30, validation_episodes=20)
+    head, report = stop_head.fit(full_feed, server, seed=0, episodes=60, validation_episodes=20)
     tried = report["thresholds_tried"]
     assert [t["threshold"] for t in tried] == list(stop_head.THRESHOLDS)
     best = max(t["success_rate"] for t in tried)
     assert report["validation_success"] == best and head.threshold == report["threshold"]
     assert head.resume and report["resume"]  # on by default, and validated with it
-    assert head.threshold == max(t["threshold"] for t in tried if t["success_rate"] == best)
+    assert head.threshold == stop_head.choose(tried)["threshold"]
+    seeds = range(stop_head.STOP_VALIDATION_SEED, stop_head.STOP_VALIDATION_SEED + 20)
+    kept = osteodrill.evaluate(stop_head.Stopped(full_feed, head), "FeedControl", seeds, server=server, bone={"site": "mixed"})
+    chosen = next(t for t in tried if t["threshold"] == head.threshold)
+    assert kept.summary["overshoot_mean_mm"] == chosen["overshoot_mean_mm"]
     # Full feed never stops by itself: every success on the validation bones is the head's.
-    alone = osteodrill.evaluate(
-        full_feed,
-        "FeedControl",
-        range(stop_head.STOP_VALIDATION_SEED, stop_head.STOP_VALIDATION_SEED + 20),
-        server=server,
-        bone={"site": "mixed"},
-    )
+    alone = osteodrill.evaluate(full_feed, "FeedControl", seeds, server=server, bone={"site": "mixed"})
     assert alone.summary["success_rate"] == 0.0 and best > 0.5
+
+
+def test_of_equal_successes_the_head_keeps_the_threshold_that_overshoots_least():
+    def row(t, success, overshoot_mm):
+        return {"threshold": t, "success_rate": success, "false_alarm_rate": 0.0, "overshoot_mean_mm": overshoot_mm}
+
+    # More successes win whatever the overshoot.
+    assert stop_head.choose([row(0.999, 0.990, 0.1), row(0.9999, 0.994, 0.4)])["threshold"] == 0.9999
+    # Equal successes: the smaller mean overshoot, wherever it sits among the thresholds.
+    assert stop_head.choose([row(0.999, 0.998, 0.19), row(0.9999, 0.998, 0.21), row(0.99999, 0.998, 0.23)])["threshold"] == 0.999
+    assert stop_head.choose([row(0.999, 0.998, 0.30), row(0.9999, 0.998, 0.21), row(0.99999, 0.996, 0.10)])["threshold"] == 0.9999
+    # Equal on both: the highest threshold, the head that overrides least.
+    assert stop_head.choose([row(0.999, 0.5, 0.2), row(0.9999, 0.5, 0.2)])["threshold"] == 0.9999
 
 
 def test_batches_run_side_by_side_come_back_as_one_after_another(server):

@@ -8,10 +8,10 @@ Runs each command in a subprocess (``python -m osteodrill ...``), reads the file
 (``run.json``, ``evaluation.json``, ``train_detector.json``) and prints markdown tables: per
 seed, and the spread (mean, min–max) over the seeds, which is what the README quotes.
 
-- ``feedcontrol``: ``train --timesteps 8000000 --seed S`` (the torch route, with its stop head):
+- ``feedcontrol``: ``train --timesteps 7000000 --seed S`` (the torch route, with its stop head):
   training wall s, the head's s and threshold, held-out success over all sites and on the pedicle;
 - ``sb3``: the SB3 route's 12 M steps for seed 0 (64 envs, its tuned size), for the routes' picture;
-- ``sb3_wide``: the SB3 route at the torch route's 1024 envs per call, 8 M steps;
+- ``sb3_wide``: the SB3 route at the torch route's 1024 envs per call, as many steps (7 M);
 - ``detector``: ``train-detector --episodes 2000 --seed S``: dataset and fit s, detection,
   false alarms, mean overshoot at 10 ms (1000 held-out bones), detection at 0.2 s;
 - ``breakthrough``: ``train --task Breakthrough --timesteps 8000000 --seed S`` (torch PPO, the
@@ -33,7 +33,7 @@ import subprocess
 import sys
 import time
 
-FEEDCONTROL_STEPS = 8_000_000
+FEEDCONTROL_STEPS = 7_000_000
 BREAKTHROUGH_STEPS = 8_000_000
 
 

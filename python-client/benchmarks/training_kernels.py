@@ -10,7 +10,7 @@
   4096-row minibatches (its default since they replaced 512-row ones) and the stop head's
   128×128 on 1024-row ones, per tensor against ``foreach``, and on 1 against 2 torch threads.
 - **Stop head validation** (with ``--model``, a FeedControl ``model.pt`` that has a stop head,
-  as ``train`` writes): its 5 thresholds × 500 validation bones one after another against
+  as ``train`` writes): its thresholds × 500 validation bones one after another against
   side by side (``stop_head._side_by_side``, the route's).
 
 The kernels run on random inputs of the routes' shapes (their time does not depend on the

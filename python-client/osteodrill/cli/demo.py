@@ -60,8 +60,8 @@ def demo(args) -> int:
     print(table(results))
     if "ppo" in results:
         print(
-            f"\nppo is a demo-length run ({args.timesteps} steps, its last weights, no stop head); `python -m osteodrill train --timesteps 8000000` "
-            "(2 to 7 minutes of training on 2 cores: the best of its validation points and its stop head) is the full run: the table in docs/training.md"
+            f"\nppo is a demo-length run ({args.timesteps} steps, its last weights, no stop head); `python -m osteodrill train --timesteps 7000000` "
+            "(2 to 6 minutes of training on 2 cores, by machine: the best of its validation points and its stop head) is the full run: the table in docs/training.md"
         )
     if bench is not None:
         print(

@@ -17,7 +17,11 @@ stop (action 0 → −1, no feed) wherever the head's probability is above its t
   completion rather than on its edge.
 - **Threshold.** The policy with its head drills ``validation_episodes`` other bones (seeds
   from :data:`STOP_VALIDATION_SEED`) at each of :data:`THRESHOLDS`; the one with the most
-  successes is kept (of equals, the highest). Not train-detector's rule (the lowest threshold
+  successes is kept; of equals, the one with the smallest mean overshoot. 500 bones seldom tell
+  the thresholds apart (two of three seeds tied at all three), and the highest of equals, the
+  earlier rule, stopped late on the pedicles' thin far walls: on 1000 pedicles of the design
+  bones (seeds 5·10⁸…, neither the head's nor the table's) seed 1's head succeeded on 0.991
+  at 0.99999 and 0.996 at 0.999 (docs/training.md). Not train-detector's rule (the lowest threshold
   no validation window passes before onset): a drill stops only after five periods held
   still, and the observations just short of completion look like those just past it, so that
   rule put the threshold at 1 − 10⁻⁹, where the head never fired.
@@ -68,13 +72,16 @@ MARGIN_M = 0.3e-3
 #: The feed action's index and its "no feed" value.
 FEED, NO_FEED = 0, -1.0
 #: The thresholds the validation bones choose among (1 − 10⁻ᵏ: the head's probabilities
-#: crowd towards 1 past the exit).
-THRESHOLDS = (0.9, 0.99, 0.999, 0.9999, 0.99999)
+#: crowd towards 1 past the exit). The lowest is 0.999: below it premature stops take the
+#: place of late ones (0.9 scored worst of five on every seed; 0.99, on 2000 design bones,
+#: the same successes as 0.999 with more premature stops for seed 2), and each threshold is
+#: 500 more validation episodes, a fifth of the head's time.
+THRESHOLDS = (0.999, 0.9999, 0.99999)
 #: A drill counts as stopped below this mean guide speed over the last period, m/s (FeedControl's
 #: ``stop_speed_m_s``, 1e-5).
 STOPPED_M_S = 1e-5
 #: The head's probability below which a stopped drill with one hard layer felt is resumed:
-#: sure that the hole is not through (the thresholds that stop are 0.9 and above).
+#: sure that the hole is not through (the thresholds that stop are 0.999 and above).
 RESUME_BELOW = 1e-3
 #: The feed a stopped drill is resumed at, m/s: a fifth of the largest, slow enough for the
 #: PPO to take over before the far cortex (the resumed design bones peaked up to 7 °C hotter
@@ -229,8 +236,7 @@ def fit(
     head = StopHead(net, mean, std, 0.5, resume)
     vbase = STOP_VALIDATION_SEED + seed * 10_000
     tried = validate(policy, head, THRESHOLDS, list(range(vbase, vbase + validation_episodes)), server)
-    # The best success; of equals, the highest threshold (the head that overrides least).
-    best = max(tried, key=lambda r: (r["success_rate"], r["threshold"]))
+    best = choose(tried)
     head.threshold = best["threshold"]
     return head, {
         "threshold": head.threshold,
@@ -242,6 +248,13 @@ def fit(
         "episodes": episodes,
         "validation_episodes": validation_episodes,
     }
+
+
+def choose(tried: list[dict[str, Any]]) -> dict[str, Any]:
+    """The row of :func:`validate`'s that the head keeps: the most successes; of equals, the
+    smallest mean overshoot (the threshold that stops soonest past the exit: a pedicle's margin
+    to the cord is short); of those, the highest threshold."""
+    return max(tried, key=lambda r: (r["success_rate"], -r["overshoot_mean_mm"], r["threshold"]))
 
 
 def validate(policy, head: StopHead, thresholds, seeds: list[int], server: Server, side_by_side: bool = True) -> list[dict[str, Any]]:
@@ -260,7 +273,7 @@ def validate(policy, head: StopHead, thresholds, seeds: list[int], server: Serve
             server=server,
             bone={"site": "mixed"},
         )
-        return {"threshold": t, "success_rate": m.summary["success_rate"], "false_alarm_rate": m.summary["false_alarm_rate"]}
+        return {"threshold": t, **{k: m.summary[k] for k in ("success_rate", "false_alarm_rate", "overshoot_mean_mm")}}
 
     return _side_by_side(one, list(thresholds)) if side_by_side else [one(t) for t in thresholds]
 
