@@ -2,6 +2,8 @@
 episode's truth, it overrides exactly the feed of the rows where it fires, it survives a save,
 and the same seed fits the same head."""
 
+import dataclasses
+
 import numpy as np
 import osteodrill
 import pytest
@@ -93,7 +95,7 @@ def test_the_threshold_is_the_validation_bones_best(server):
     assert [t["threshold"] for t in tried] == list(stop_head.THRESHOLDS)
     best = max(t["success_rate"] for t in tried)
     assert report["validation_success"] == best and head.threshold == report["threshold"]
-    assert head.resume and report["resume"]  # on by default, and validated with it
+    assert head.resume and report["resume"] and head.hold and report["hold"]  # on by default, and validated with them
     assert head.threshold == stop_head.choose(tried)["threshold"]
     seeds = range(stop_head.STOP_VALIDATION_SEED, stop_head.STOP_VALIDATION_SEED + 20)
     kept = osteodrill.evaluate(stop_head.Stopped(full_feed, head), "FeedControl", seeds, server=server, bone={"site": "mixed"})
@@ -129,13 +131,13 @@ def test_batches_run_side_by_side_come_back_as_one_after_another(server):
         assert np.array_equal(together[key], np.concatenate([p[key] for p in alone])), key
 
 
-def constant_head(n, probability, resume):
+def constant_head(n, probability, resume, hold=False):
     # A head whose probability is ``probability`` on every row (a bias-only logit).
     net = torch.nn.Sequential(torch.nn.Linear(n, 1))
     with torch.no_grad():
         net[0].weight.zero_()
         net[0].bias.fill_(float(np.log(probability / (1 - probability))))
-    return stop_head.StopHead(net, np.zeros(n, np.float32), np.ones(n, np.float32), 0.99, resume)
+    return stop_head.StopHead(net, np.zeros(n, np.float32), np.ones(n, np.float32), 0.99, resume, hold)
 
 
 def test_the_resume_rule_feeds_on_a_drill_stopped_after_one_hard_layer_only():
@@ -161,9 +163,38 @@ def test_the_resume_rule_feeds_on_a_drill_stopped_after_one_hard_layer_only():
     assert np.all(constant_head(n, 0.999, resume=True).apply(obs, ppo)[:, 0] == -1.0)
 
 
-def test_a_saved_head_keeps_its_resume_rule_and_an_older_one_has_none():
-    head = constant_head(22, 1e-4, resume=True)
-    assert stop_head.StopHead.from_state(head.state()).resume
+def test_the_hold_rule_keeps_a_drill_in_the_exit_cone_feeding():
+    n = 22
+    # Rows, the PPO stopping (feed −1) on each but the last: 20 mm deep, two hard layers felt,
+    # the resistance at 10 % of its peak (lips still in the far cortex); the same at 2 % (the
+    # lips all but out: below the rule's 3 %); the same after one hard layer (the canal: the
+    # resume rule's, not this one's); the same above the bone (apex 1 mm short); in the exit
+    # cone with the PPO feeding faster than the rule would.
+    obs = np.zeros((5, n), np.float32)
+    obs[:, 0] = [20e-3, 20e-3, 20e-3, -1e-3, 20e-3]
+    obs[:, 1] = 2e-3  # moving: the resume rule, were it on, would not touch any row
+    obs[:, 10] = [2, 2, 1, 2, 2]
+    obs[:, 12] = [0.10, 0.02, 0.10, 0.10, 0.10]
+    ppo = np.array([[-1.0, 0.3]] * 4 + [[0.6, 0.3]], np.float32)
+    out = constant_head(n, 0.1, resume=False, hold=True).apply(obs, ppo)
+    # 1 mm/s: a = 2 · 1/5 − 1 = −0.6, the trigger untouched.
+    assert out[0, 0] == pytest.approx(-0.6) and out[0, 1] == pytest.approx(0.3)
+    assert np.array_equal(out[1:4], ppo[1:4])
+    assert out[4, 0] == pytest.approx(0.6)  # never slower than the PPO's own feed
+    # Off, or the head leaning to "through" (0.6 ≥ 0.5): the PPO's stop stands.
+    assert np.array_equal(constant_head(n, 0.1, resume=True, hold=False).apply(obs, ppo), ppo)
+    assert np.array_equal(constant_head(n, 0.6, resume=False, hold=True).apply(obs, ppo), ppo)
+    # A head that fires stops every row: its stop wins over the hold, whatever its threshold.
+    assert np.all(constant_head(n, 0.999, resume=True, hold=True).apply(obs, ppo)[:, 0] == -1.0)
+    low = dataclasses.replace(constant_head(n, 0.1, resume=False, hold=True), threshold=0.05)
+    assert np.all(low.apply(obs, ppo)[:, 0] == -1.0)
+
+
+def test_a_saved_head_keeps_its_rules_and_an_older_one_has_none():
+    head = constant_head(22, 1e-4, resume=True, hold=True)
+    back = stop_head.StopHead.from_state(head.state())
+    assert back.resume and back.hold
     old = head.state()
-    del old["resume"]
-    assert not stop_head.StopHead.from_state(old).resume
+    del old["resume"], old["hold"]
+    back = stop_head.StopHead.from_state(old)
+    assert not back.resume and not back.hold

@@ -40,6 +40,17 @@ stop (action 0 → −1, no feed) wherever the head's probability is above its t
   necrosed) and no success into a failure (docs/training.md). The hard-layer condition keeps
   it off a drill that stops past the far cortex while the head is still unsure (without it,
   it pushed such drills on until the bone necrosed).
+- **Hold.** The PPO's own stops come early too: in the far cortex, with the lips still cutting
+  the exit (``resistance_fraction``, which falls from about 1 to 0 as the lips leave the far
+  cortex, above :data:`HOLD_RESISTANCE_FRACTION`; the thrust reading near 0 N), it sometimes sets the feed to stop where the head is sure the hole is
+  not through. With ``hold`` on, a drill in bone that has felt two hard layers or more, with
+  that share of its lips still in bone and the head's probability below
+  :data:`HOLD_BELOW`, is fed at no less than :data:`RESUME_FEED_M_S`; the head's own stop
+  overrides it. Every one of seed 0's 53 premature stops on 1000 design bones per site (a
+  2-core Xeon) had the head below 0.8 (most below 10⁻²) and the lips 1–20 % in bone. The
+  lips' condition keeps it off a drill cooling in the far cortex before the exit: with it
+  at 0 (any drill past two layers) seed 2's femurs fell from 0.983 to 0.966 successes,
+  necroses (docs/training.md). On by default, validated with the thresholds.
 - **Deterministic.** The seeds, torch's generator and the fit's order follow ``seed``: the same
   seed and thread count give the same head, bit for bit, on one machine.
 """
@@ -87,18 +98,27 @@ RESUME_BELOW = 1e-3
 #: PPO to take over before the far cortex (the resumed design bones peaked up to 7 °C hotter
 #: than their stalls; every success stayed one).
 RESUME_FEED_M_S = 1e-3
+#: The head's probability below which the hold rule keeps a drill in the exit cone feeding:
+#: more likely not through than through (the thresholds that stop are 0.999 and above).
+HOLD_BELOW = 0.5
+#: The share of the drill's lips still in bone above which a stop in the far cortex is
+#: premature to the hold rule (``resistance_fraction``, the resistance over its peak so far:
+#: about 1 in a cortex, falling to 0 as the lips leave the far one, 0 once all are out). The
+#: premature stops had 0.01–0.2; 0 is every drill past two layers, cooling ones too.
+HOLD_RESISTANCE_FRACTION = 0.03
 
 
 @dataclasses.dataclass
 class StopHead:
     """A classifier over the raw observation: standardised (``mean``, ``std``), an MLP, and
-    a threshold on its probability; ``resume``: the resume rule (the module's docs) on."""
+    a threshold on its probability; ``resume`` and ``hold``: those rules (the module's docs) on."""
 
     net: nn.Module
     mean: np.ndarray
     std: np.ndarray
     threshold: float
     resume: bool = False
+    hold: bool = False
 
     def probability(self, obs: np.ndarray) -> np.ndarray:
         """Probability that the drill is past completion, per row, in float64 (where a
@@ -107,20 +127,21 @@ class StopHead:
 
     def apply(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """``actions`` (a copy) with the feed set to stop on the rows where the head fires
-        and, with ``resume``, to at least :data:`RESUME_FEED_M_S` on the rows it resumes."""
+        and, with ``resume`` or ``hold``, to at least :data:`RESUME_FEED_M_S` on the rows
+        those rules feed on (where the head fires, its stop wins)."""
         a = np.array(actions, np.float32)
         p = self.probability(obs)
-        a[p > self.threshold, FEED] = NO_FEED
+        o = np.asarray(obs)
+        in_bone = o[:, baselines.DEPTH] > 0
+        # hard_layers is a count (0, 1, 2, …): below 1.5 is "the near cortex only".
+        near_only = o[:, baselines.HARD_LAYERS] < 1.5
+        fed = np.zeros(len(a), dtype=bool)
         if self.resume:
-            o = np.asarray(obs)
-            # hard_layers is a count (0, 1, 2, …): below 1.5 is "the near cortex only".
-            stalled = (
-                (o[:, baselines.FEED] < STOPPED_M_S)
-                & (o[:, baselines.DEPTH] > 0)
-                & (o[:, baselines.HARD_LAYERS] < 1.5)
-                & (p < RESUME_BELOW)
-            )
-            a[stalled, FEED] = np.maximum(a[stalled, FEED], baselines.feed_action(RESUME_FEED_M_S))
+            fed |= (o[:, baselines.FEED] < STOPPED_M_S) & in_bone & near_only & (p < RESUME_BELOW)
+        if self.hold:
+            fed |= in_bone & ~near_only & (o[:, baselines.RESISTANCE_FRACTION] > HOLD_RESISTANCE_FRACTION) & (p < HOLD_BELOW)
+        a[fed, FEED] = np.maximum(a[fed, FEED], baselines.feed_action(RESUME_FEED_M_S))
+        a[p > self.threshold, FEED] = NO_FEED
         return a
 
     def state(self) -> dict[str, Any]:
@@ -132,6 +153,7 @@ class StopHead:
             "std": self.std,
             "threshold": self.threshold,
             "resume": self.resume,
+            "hold": self.hold,
         }
 
     @classmethod
@@ -139,9 +161,15 @@ class StopHead:
         net = classifier(len(s["mean"]), tuple(s["hidden"]), "tanh")
         net.load_state_dict(s["state_dict"])
         net.eval()
-        # A model.pt from before the resume rule has no "resume": its head without it.
+        # A model.pt from before the resume or hold rule has no "resume" or "hold": its head
+        # without it.
         return cls(
-            net, np.asarray(s["mean"], np.float32), np.asarray(s["std"], np.float32), float(s["threshold"]), bool(s.get("resume", False))
+            net,
+            np.asarray(s["mean"], np.float32),
+            np.asarray(s["std"], np.float32),
+            float(s["threshold"]),
+            bool(s.get("resume", False)),
+            bool(s.get("hold", False)),
         )
 
 
@@ -210,12 +238,13 @@ def fit(
     batch_size: int = 1024,
     lr: float = 1e-3,
     resume: bool = True,
+    hold: bool = True,
     progress: bool = False,
     fit_threads: Callable[[], contextlib.AbstractContextManager[Any]] = contextlib.nullcontext,
 ) -> tuple[StopHead, dict[str, Any]]:
     """The stop head of ``policy`` (see the module's docs) and a report: its threshold, the
     validation bones' share it stops within the tolerance of the policy's episodes, samples.
-    ``resume``: the head's resume rule, on while its thresholds are validated.
+    ``resume``, ``hold``: the head's rules, on while its thresholds are validated.
     ``fit_threads``: the context torch's threads are set in for the fit alone (the episodes
     run in the caller's: the server needs the cores then)."""
     base = STOP_SEED + seed * 10_000
@@ -233,7 +262,7 @@ def fit(
     with fit_threads():
         fit_classifier(net, x, y, nn.BCEWithLogitsLoss(), gen, epochs, batch_size, lr)
     net.eval()
-    head = StopHead(net, mean, std, 0.5, resume)
+    head = StopHead(net, mean, std, 0.5, resume, hold)
     vbase = STOP_VALIDATION_SEED + seed * 10_000
     tried = validate(policy, head, THRESHOLDS, list(range(vbase, vbase + validation_episodes)), server)
     best = choose(tried)
@@ -241,6 +270,7 @@ def fit(
     return head, {
         "threshold": head.threshold,
         "resume": head.resume,
+        "hold": head.hold,
         "validation_success": best["success_rate"],
         "thresholds_tried": tried,
         "samples": int(len(y)),

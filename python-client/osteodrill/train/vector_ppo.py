@@ -420,7 +420,7 @@ def fit_stop_head(result: dict[str, Any], curve, server: Server, seed: int, epis
     took = time.monotonic() - t
     result["phases"].stop_head_s = took
     print(
-        f"stop head: threshold {head.threshold}, resume rule {'on' if head.resume else 'off'}, "
+        f"stop head: threshold {head.threshold}, resume rule {'on' if head.resume else 'off'}, hold rule {'on' if head.hold else 'off'}, "
         f"validation success {report['validation_success']:.3f}",
         flush=True,
     )
