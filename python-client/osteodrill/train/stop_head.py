@@ -42,15 +42,16 @@ stop (action 0 → −1, no feed) wherever the head's probability is above its t
   it pushed such drills on until the bone necrosed).
 - **Hold.** The PPO's own stops come early too: in the far cortex, with the lips still cutting
   the exit (``resistance_fraction``, which falls from about 1 to 0 as the lips leave the far
-  cortex, above :data:`HOLD_RESISTANCE_FRACTION`; the thrust reading near 0 N), it sometimes sets the feed to stop where the head is sure the hole is
-  not through. With ``hold`` on, a drill in bone that has felt two hard layers or more, with
-  that share of its lips still in bone and the head's probability below
-  :data:`HOLD_BELOW`, is fed at no less than :data:`RESUME_FEED_M_S`; the head's own stop
-  overrides it. Every one of seed 0's 53 premature stops on 1000 design bones per site (a
-  2-core Xeon) had the head below 0.8 (most below 10⁻²) and the lips 1–20 % in bone. The
-  lips' condition keeps it off a drill cooling in the far cortex before the exit: with it
-  at 0 (any drill past two layers) seed 2's femurs fell from 0.983 to 0.966 successes,
-  necroses (docs/training.md). On by default, validated with the thresholds.
+  cortex, above :data:`HOLD_RESISTANCE_FRACTION`; the thrust reading near 0 N), it sometimes
+  sets the feed to stop where the head leans to "not through". With ``hold`` on, a drill in
+  bone that has felt two hard layers or more, with that share of its lips still in bone and
+  the head's probability below :data:`HOLD_BELOW`, is fed at no less than
+  :data:`RESUME_FEED_M_S` (the resume rule's feed); the head's own stop overrides it. Every
+  one of seed 0's 53 premature stops on 1000 design bones per site (a 2-core Xeon) had the
+  head below 0.8 (most below 10⁻²) and the lips 1–20 % in bone. The lips' condition keeps it
+  off a drill cooling in the far cortex before the exit: with it at 0 (any drill past two
+  layers) seed 2's femurs fell from 0.983 to 0.966 successes, necroses (docs/training.md).
+  On by default, validated with the thresholds.
 - **Deterministic.** The seeds, torch's generator and the fit's order follow ``seed``: the same
   seed and thread count give the same head, bit for bit, on one machine.
 """
