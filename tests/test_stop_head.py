@@ -165,26 +165,28 @@ def test_the_resume_rule_feeds_on_a_drill_stopped_after_one_hard_layer_only():
 
 def test_the_hold_rule_keeps_a_drill_in_the_exit_cone_feeding():
     n = 22
-    # Rows, the PPO stopping (feed −1) on each but the last: 20 mm deep, two hard layers felt,
+    # Rows, the PPO stopping (feed −1) on the first four: 20 mm deep, two hard layers felt,
     # the resistance at 10 % of its peak (lips still in the far cortex); the same at 2 % (the
     # lips all but out: below the rule's 3 %); the same after one hard layer (the canal: the
-    # resume rule's, not this one's); the same above the bone (apex 1 mm short); in the exit
-    # cone with the PPO feeding faster than the rule would.
-    obs = np.zeros((5, n), np.float32)
-    obs[:, 0] = [20e-3, 20e-3, 20e-3, -1e-3, 20e-3]
+    # resume rule's, not this one's); the same above the bone (apex 1 mm short). Then, at 4 %
+    # (just above the 3 %), the PPO feeding 0.5 mm/s (a = −0.8) and 4 mm/s (a = 0.6).
+    obs = np.zeros((6, n), np.float32)
+    obs[:, 0] = [20e-3, 20e-3, 20e-3, -1e-3, 20e-3, 20e-3]
     obs[:, 1] = 2e-3  # moving: the resume rule, were it on, would not touch any row
-    obs[:, 10] = [2, 2, 1, 2, 2]
-    obs[:, 12] = [0.10, 0.02, 0.10, 0.10, 0.10]
-    ppo = np.array([[-1.0, 0.3]] * 4 + [[0.6, 0.3]], np.float32)
+    obs[:, 10] = [2, 2, 1, 2, 2, 2]
+    obs[:, 12] = [0.10, 0.02, 0.10, 0.10, 0.04, 0.04]
+    ppo = np.array([[-1.0, 0.3]] * 4 + [[-0.8, 0.3], [0.6, 0.3]], np.float32)
     out = constant_head(n, 0.1, resume=False, hold=True).apply(obs, ppo)
-    # 1 mm/s: a = 2 · 1/5 − 1 = −0.6, the trigger untouched.
+    # 1 mm/s: a = 2 · 1/5 − 1 = −0.6, the trigger untouched; a slower feed is raised to it.
     assert out[0, 0] == pytest.approx(-0.6) and out[0, 1] == pytest.approx(0.3)
+    assert out[4, 0] == pytest.approx(-0.6) and out[4, 1] == pytest.approx(0.3)
     assert np.array_equal(out[1:4], ppo[1:4])
-    assert out[4, 0] == pytest.approx(0.6)  # never slower than the PPO's own feed
-    # Off, or the head leaning to "through" (0.6 ≥ 0.5): the PPO's stop stands.
+    assert out[5, 0] == pytest.approx(0.6)  # never slower than the PPO's own feed
+    # Off, or the head leaning to "through" (0.6 ≥ 0.5): the PPO's action stands.
     assert np.array_equal(constant_head(n, 0.1, resume=True, hold=False).apply(obs, ppo), ppo)
     assert np.array_equal(constant_head(n, 0.6, resume=False, hold=True).apply(obs, ppo), ppo)
-    # A head that fires stops every row: its stop wins over the hold, whatever its threshold.
+    # A head that fires stops every row; at a threshold below the hold's 0.5 both rules
+    # take the same rows, and the stop wins.
     assert np.all(constant_head(n, 0.999, resume=True, hold=True).apply(obs, ppo)[:, 0] == -1.0)
     low = dataclasses.replace(constant_head(n, 0.1, resume=False, hold=True), threshold=0.05)
     assert np.all(low.apply(obs, ppo)[:, 0] == -1.0)

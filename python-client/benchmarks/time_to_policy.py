@@ -118,7 +118,7 @@ def sb3(out: pathlib.Path) -> str:
 
 def sb3_wide(out: pathlib.Path) -> str:
     """SB3 with the torch route's batch: 1024 envs per call (16-step rollouts, 16384 samples
-    per update, as ``ppo`` sizes them), 8 M steps, seed 0."""
+    per update, as ``ppo`` sizes them), as many steps as ``feedcontrol`` (7 M), seed 0."""
     d = out / "feedcontrol-sb3-1024"
     osteodrill(
         "train", "--backend", "sb3", "--num-envs", "1024", "--timesteps", str(FEEDCONTROL_STEPS), "--seed", "0",

@@ -7,7 +7,8 @@ into the cord in the rest. The information is in the observation: a classifier o
 22 numbers, trained on the environment's ground truth along the policy's own episodes, stops
 within the tolerance on 99 % of them. So the route trains PPO, then fits that classifier — the
 *stop head* — and the saved policy is the two together: the PPO's action, with the feed set to
-stop (action 0 → −1, no feed) wherever the head's probability is above its threshold.
+stop (action 0 → −1, no feed) wherever the head's probability is above its threshold (and fed
+on where its resume and hold rules, below, say the hole is not through).
 
 - **Data.** The PPO policy drills ``episodes`` training bones (site presets drawn per episode, as
   PPO trained; seeds from :data:`STOP_SEED`) to the end of their first episode. Every 10 ms
@@ -40,18 +41,19 @@ stop (action 0 → −1, no feed) wherever the head's probability is above its t
   necrosed) and no success into a failure (docs/training.md). The hard-layer condition keeps
   it off a drill that stops past the far cortex while the head is still unsure (without it,
   it pushed such drills on until the bone necrosed).
-- **Hold.** The PPO's own stops come early too: in the far cortex, with the lips still cutting
-  the exit (``resistance_fraction``, which falls from about 1 to 0 as the lips leave the far
-  cortex, above :data:`HOLD_RESISTANCE_FRACTION`; the thrust reading near 0 N), it sometimes
-  sets the feed to stop where the head leans to "not through". With ``hold`` on, a drill in
-  bone that has felt two hard layers or more, with that share of its lips still in bone and
-  the head's probability below :data:`HOLD_BELOW`, is fed at no less than
-  :data:`RESUME_FEED_M_S` (the resume rule's feed); the head's own stop overrides it. Every
-  one of seed 0's 53 premature stops on 1000 design bones per site (a 2-core Xeon) had the
-  head below 0.8 (most below 10⁻²) and the lips 1–20 % in bone. The lips' condition keeps it
-  off a drill cooling in the far cortex before the exit: with it at 0 (any drill past two
-  layers) seed 2's femurs fell from 0.983 to 0.966 successes, necroses (docs/training.md).
-  On by default, validated with the thresholds.
+- **Hold.** The PPO's own stops come early too: in the far cortex's exit cone, the lips still
+  cutting (``resistance_fraction``, which falls from about 1 to 0 as the lips leave the far
+  cortex, at 0.01–0.2; the thrust reading near 0 N), it sometimes sets the feed to stop where
+  the head leans to "not through". With ``hold`` on, a drill in bone that has felt two hard
+  layers or more, with ``resistance_fraction`` above :data:`HOLD_RESISTANCE_FRACTION` and the
+  head's probability below :data:`HOLD_BELOW`, is fed at no less than
+  :data:`RESUME_FEED_M_S` (the resume rule's feed), whatever the PPO's: the whole far cortex
+  down to the exit cone (the second layer counts once the resistance is back above 75 % of
+  its peak), not the exit alone. The head's own stop overrides it. Every one of seed 0's 53
+  premature stops on 1000 design bones per site (a 2-core Xeon) had the head below 0.8 (most
+  below 10⁻²). With the fraction's bound at 0 (held until every lip is out) seed 2's femurs
+  fell from 0.983 to 0.966 successes, necroses (docs/training.md). On by default, validated
+  with the thresholds.
 - **Deterministic.** The seeds, torch's generator and the fit's order follow ``seed``: the same
   seed and thread count give the same head, bit for bit, on one machine.
 """
@@ -310,7 +312,7 @@ def validate(policy, head: StopHead, thresholds, seeds: list[int], server: Serve
 
 
 class Stopped:
-    """``policy`` with ``head`` on it: its actions, the feed set to stop where the head fires."""
+    """``policy`` with ``head`` on it: its actions through :meth:`StopHead.apply`."""
 
     def __init__(self, policy, head: StopHead):
         self.policy, self.head = policy, head
