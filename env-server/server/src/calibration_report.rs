@@ -31,25 +31,29 @@ fn markdown(c: &Calibration, m: &Measurements, command: &str, secs: f64) -> Stri
     let mut md = String::new();
     let _ = writeln!(md, "# osteodrill calibration\n");
     let _ = writeln!(md, "Written by `{command}` in {secs:.0} s (osteodrill {}). Deterministic: the same command writes the same numbers. The measurements are `docs/validation/measurements.toml` ({} rows from {} sources); the fitted values are `calibrated.toml` beside this report, and they are the defaults of `env-server/sim/src/physics/params.rs` (a test keeps the two equal).\n", env!("CARGO_PKG_VERSION"), m.rows.len(), m.sources.len());
-    let _ = writeln!(md, "**How.** Every row is simulated under its own conditions (species, drill, speed, feed, irrigation, hand, drill condition) on {} seeded bones or hands. Each row costs the soft-L1 loss of its distance from the middle of its range in half-widths; the parameters are fitted in stages ({}) by Nelder–Mead (argmin, at most {} iterations a stage), each over the rows its parameters move. The fit starts from the priors (the column 'start': the estimates the model had before). The interval beside each value is the 2.5–97.5th percentiles of {} bootstrap replicates (bones drawn with replacement, every stage refitted from the fit, {} iterations). Leave one source out: each source's rows predicted by a refit, from the priors and without them, of the stages that hold them ({} iterations): a parameter only that source constrains stays at its prior.\n",
+    let _ = writeln!(md, "**How.** Every row is simulated under its own conditions (species, drill, speed, feed, irrigation, hand, drill condition) on {} seeded bones or hands. Each row costs the soft-L1 loss of its distance from the middle of its range in half-widths; the parameters are fitted in stages ({}) by Nelder–Mead (argmin, at most {} iterations a stage), each over the rows its parameters move. The fit starts from the priors (the column 'start': the estimates the model had before). The interval beside each value comes from {} bootstrap replicates (bones drawn with replacement, every stage refitted from the fit, {} iterations), read against the control, the same refit on the fit's own bones (the column 'control'): along a shallow valley of the loss a short refit keeps moving where the fit stopped, and that move is the optimiser's, not the bones'. So the interval is the fitted value shifted by the 2.5–97.5th percentiles of the replicates' differences from the control (ratios for a parameter searched on a log scale); with few replicates, about their range. Leave one source out: each source's rows predicted by a refit, from the priors and without them, of the stages that hold them ({} iterations): a parameter only that source constrains stays at its prior.\n",
         c.budget.bones, GROUPS.iter().map(|g| g.name).collect::<Vec<_>>().join(" → "), c.budget.iterations, c.budget.replicates, c.budget.refit_iterations, c.budget.held_out_iterations);
     let _ = writeln!(md, "## Fitted parameters\n");
-    let _ = writeln!(md, "| parameter | what | unit | bounds | start | fitted | bootstrap 95 % |\n|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "| parameter | what | unit | bounds | start | fitted | bootstrap interval | control |\n|---|---|---|---|---|---|---|---|");
     for p in &c.params {
-        let (fitted, interval) = if p.fitted {
+        let (fitted, interval, control) = if p.fitted && c.budget.replicates > 0 {
             (
                 fmt(p.value),
                 format!("{}–{}", fmt(p.interval.0), fmt(p.interval.1)),
+                fmt(p.control),
             )
+        } else if p.fitted {
+            (fmt(p.value), "—".into(), "—".into())
         } else {
             (
                 format!("{} (not fitted: no row constrains it)", fmt(p.value)),
+                "—".into(),
                 "—".into(),
             )
         };
         let _ = writeln!(
             md,
-            "| `{}` | {} | {} | {}–{} | {} | {} | {} |",
+            "| `{}` | {} | {} | {}–{} | {} | {} | {} | {} |",
             p.key,
             p.doc,
             p.unit,
@@ -57,7 +61,8 @@ fn markdown(c: &Calibration, m: &Measurements, command: &str, secs: f64) -> Stri
             fmt(p.bounds.1),
             fmt(p.start),
             fitted,
-            interval
+            interval,
+            control
         );
     }
     let _ = writeln!(

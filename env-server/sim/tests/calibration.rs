@@ -3,7 +3,9 @@
 //! with the field named.
 
 use osteodrill_sim::physics::params::Species;
-use osteodrill_sim::validation::calibration::{constrained, fittable, FREE};
+use osteodrill_sim::validation::calibration::{
+    bootstrap_interval, constrained, fittable, free, FREE,
+};
 use osteodrill_sim::validation::committed_measurements;
 use osteodrill_sim::validation::measurements::{Measurements, Quantity};
 use osteodrill_sim::ModelConfig;
@@ -56,12 +58,7 @@ fn the_committed_fit_is_the_default_configuration() {
 fn a_species_factor_is_constrained_by_that_species_levels_not_its_slopes() {
     let m = committed_measurements();
     let fit: Vec<_> = m.rows.iter().filter(|r| fittable(r)).cloned().collect();
-    let factor = |key: &str| {
-        FREE.iter()
-            .find(|p| p.key == key)
-            .expect("a free parameter")
-    };
-    let (bovine, porcine) = (factor("bone.bovine_factor"), factor("bone.porcine_factor"));
+    let (bovine, porcine) = (free("bone.bovine_factor"), free("bone.porcine_factor"));
     // The committed bovine rows in the fit are slopes (ABJS's feed exponent, Orelaja's speed
     // exponents): ratios of two bovine levels, in which the factor cancels. Orelaja's levels
     // are not fitted (no feed stated), so nothing fixes the bovine factor.
@@ -79,7 +76,7 @@ fn a_species_factor_is_constrained_by_that_species_levels_not_its_slopes() {
     level.species = Species::Bovine;
     assert!(constrained(bovine, std::slice::from_ref(&level)));
     // A parameter that is not a species factor is constrained by its quantities alone.
-    let ks = factor("cutting.thrust_speed_exponent");
+    let ks = free("cutting.thrust_speed_exponent");
     assert!(constrained(ks, &fit));
 }
 
@@ -108,4 +105,30 @@ fn a_bad_measurements_document_names_the_field() {
         .unwrap_err()
         .to_string()
         .contains("bytes"));
+}
+
+#[test]
+fn a_bootstrap_interval_is_read_from_the_control_not_from_the_fit() {
+    // A linear parameter: the control (the same refit on the fit's own bones) moved from the
+    // fit 0.110 to 0.116, the replicates sit at 0.115, 0.117, 0.118. Less the control's move,
+    // they are 0.109, 0.111, 0.112; numpy's 2.5th percentile of three is at position
+    // 0.025·2 = 0.05, i.e. 0.109 + 0.05·0.002 = 0.1091, and the 97.5th at 1.95, i.e.
+    // 0.111 + 0.95·0.001 = 0.11195. The replicates' own percentiles (0.11510–0.11795) would
+    // not hold the fit.
+    let m_s = free("cutting.thrust_size_exponent");
+    assert!(!m_s.log);
+    let (lo, hi) = bootstrap_interval(m_s, 0.110, 0.116, [0.115, 0.117, 0.118].into_iter());
+    assert!((lo - 0.1091).abs() < 1e-12, "{lo}");
+    assert!((hi - 0.11195).abs() < 1e-12, "{hi}");
+    // A parameter searched on a log scale moves by ratios: the control doubled the fit 1e9,
+    // the replicates read 1.8e9 and 2.2e9, so 0.9e9 and 1.1e9 about the fit; the percentiles
+    // of two are at 0.025 and 0.975 of the way: 0.905e9 and 1.095e9.
+    let ks = free("bone.cortical.ks_pa (midpoint)");
+    assert!(ks.log);
+    let (lo, hi) = bootstrap_interval(ks, 1e9, 2e9, [1.8e9, 2.2e9].into_iter());
+    assert!((lo / 0.905e9 - 1.0).abs() < 1e-12, "{lo}");
+    assert!((hi / 1.095e9 - 1.0).abs() < 1e-12, "{hi}");
+    // Shifted past a bound, it stops at the bound (the exponent's is 0).
+    let (lo, _) = bootstrap_interval(m_s, 0.001, 0.05, [0.04, 0.06].into_iter());
+    assert_eq!(lo, 0.0);
 }

@@ -14,8 +14,12 @@
 //! bounds span a decade or more); a step outside costs a penalty.
 //!
 //! **Bootstrap.** Each replicate draws its bones (and hands) with replacement from the pool
-//! of the fit's seeds and refits every group from the fitted values; a parameter's interval
-//! is the 2.5–97.5th percentiles of its replicates.
+//! of the fit's seeds and refits every group from the fitted values. The same short refit on
+//! the fit's own bones (the control) moves too: along a shallow valley of the loss a simplex
+//! of a few iterations keeps descending where the fit's budget stopped. That move is the
+//! optimiser's, not the bones', so a parameter's interval is the fitted value shifted by the
+//! 2.5–97.5th percentiles of the replicates' differences from the control (ratios for a
+//! parameter searched on a log scale).
 //!
 //! **Leave one source out.** For each source, the groups that hold its rows are refitted
 //! without them, from the priors (the estimates the model had before the calibration), and
@@ -50,6 +54,9 @@ pub struct FreeParam {
     pub prior: f64,
     /// The rows of these quantities constrain it.
     pub quantities: &'static [Quantity],
+    /// For a species factor, its species: only that species' thrust and torque levels
+    /// constrain it (a slope is a ratio of two levels of one species, in which it cancels).
+    pub species: Option<Species>,
     pub get: fn(&ModelConfig) -> f64,
     pub set: fn(&mut ModelConfig, f64),
     /// Why it is free, and what it means.
@@ -101,6 +108,7 @@ pub const FREE: &[FreeParam] = &[
         log: false,
         prior: 0.25,
         quantities: THRUST_SHAPE,
+        species: None,
         get: |c| c.cutting.thrust_size_exponent,
         set: |c, x| c.cutting.thrust_size_exponent = x,
         doc: "m_s of K_s(f) = K_s·(f/f₁)^(−m_s)",
@@ -113,6 +121,7 @@ pub const FREE: &[FreeParam] = &[
         log: false,
         prior: 0.1,
         quantities: TORQUE_SHAPE,
+        species: None,
         get: |c| c.cutting.power_size_exponent,
         set: |c, x| c.cutting.power_size_exponent = x,
         doc: "m_p of K_p(f)",
@@ -125,6 +134,7 @@ pub const FREE: &[FreeParam] = &[
         log: false,
         prior: 0.4,
         quantities: THRUST_SHAPE,
+        species: None,
         get: |c| c.cutting.thrust_speed_exponent,
         set: |c, x| c.cutting.thrust_speed_exponent = x,
         doc: "s_s of K_s ∝ (ω/ω₁)^(s_s)",
@@ -137,6 +147,7 @@ pub const FREE: &[FreeParam] = &[
         log: false,
         prior: 0.2,
         quantities: TORQUE_SHAPE,
+        species: None,
         get: |c| c.cutting.power_speed_exponent,
         set: |c, x| c.cutting.power_speed_exponent = x,
         doc: "s_p of K_p",
@@ -149,6 +160,7 @@ pub const FREE: &[FreeParam] = &[
         log: true,
         prior: 1.0e9,
         quantities: &[ThrustN],
+        species: None,
         get: |c| c.bone.cortical.ks_pa.mid(),
         set: |c, x| set_mid(&mut c.bone.cortical.ks_pa, x),
         doc: "human cortical K_s at f₁",
@@ -161,6 +173,7 @@ pub const FREE: &[FreeParam] = &[
         log: true,
         prior: 1.2e9,
         quantities: &[TorqueNm],
+        species: None,
         get: |c| c.bone.cortical.kp_j_per_m3.mid(),
         set: |c, x| set_mid(&mut c.bone.cortical.kp_j_per_m3, x),
         doc: "human cortical K_p at f₁",
@@ -173,6 +186,7 @@ pub const FREE: &[FreeParam] = &[
         log: true,
         prior: 1.3,
         quantities: FORCES,
+        species: Some(Species::Bovine),
         get: |c| c.bone.bovine_factor,
         set: |c, x| c.bone.bovine_factor = x,
         doc: "bovine cortical K over human",
@@ -185,6 +199,7 @@ pub const FREE: &[FreeParam] = &[
         log: true,
         prior: 0.9,
         quantities: FORCES,
+        species: Some(Species::Porcine),
         get: |c| c.bone.porcine_factor,
         set: |c, x| c.bone.porcine_factor = x,
         doc: "porcine cortical K over human",
@@ -197,6 +212,7 @@ pub const FREE: &[FreeParam] = &[
         log: false,
         prior: 0.12,
         quantities: &[ThrustCvBetweenPct],
+        species: None,
         get: |c| half_width(c.bone.cortical.ks_pa),
         set: |c, x| set_half_width(&mut c.bone.cortical.ks_pa, x),
         doc: "the K_s interval's half-width over its midpoint: the thrust's scatter between bones",
@@ -209,6 +225,7 @@ pub const FREE: &[FreeParam] = &[
         log: false,
         prior: 0.18,
         quantities: &[TorqueCvBetweenPct],
+        species: None,
         get: |c| half_width(c.bone.cortical.kp_j_per_m3),
         set: |c, x| set_half_width(&mut c.bone.cortical.kp_j_per_m3, x),
         doc: "the K_p interval's half-width: the torque's scatter between bones",
@@ -221,6 +238,7 @@ pub const FREE: &[FreeParam] = &[
         log: false,
         prior: 0.08,
         quantities: &[ThrustCvWithinPct, TorqueCvWithinPct],
+        species: None,
         get: |c| c.bone.cortical.texture_rel_std,
         set: |c, x| c.bone.cortical.texture_rel_std = x,
         doc: "texture amplitude: the scatter along a hole",
@@ -233,6 +251,7 @@ pub const FREE: &[FreeParam] = &[
         log: true,
         prior: 0.5e-3,
         quantities: &[ThrustCvWithinPct, TorqueCvWithinPct],
+        species: None,
         get: |c| c.bone.texture_length_m,
         set: |c, x| c.bone.texture_length_m = x,
         doc: "texture correlation length",
@@ -245,6 +264,7 @@ pub const FREE: &[FreeParam] = &[
         log: true,
         prior: 1.0,
         quantities: &[TorqueCvWithinPct],
+        species: None,
         get: |c| c.bone.power_texture_ratio,
         set: |c, x| c.bone.power_texture_ratio = x,
         doc: "K_p's texture over K_s's",
@@ -257,6 +277,7 @@ pub const FREE: &[FreeParam] = &[
         log: true,
         prior: 2.0,
         quantities: HEAT,
+        species: None,
         get: |c| c.thermal.capacity_j_per_k,
         set: |c, x| c.thermal.capacity_j_per_k = x,
         doc: "the heated volume's capacity",
@@ -269,6 +290,7 @@ pub const FREE: &[FreeParam] = &[
         log: true,
         prior: 0.4,
         quantities: HEAT,
+        species: None,
         get: |c| c.thermal.conductance_w_per_k,
         set: |c, x| c.thermal.conductance_w_per_k = x,
         doc: "its conductance to the surroundings",
@@ -281,6 +303,7 @@ pub const FREE: &[FreeParam] = &[
         log: true,
         prior: 1.0,
         quantities: HEAT,
+        species: None,
         get: |c| c.thermal.irrigation_conductance_w_per_k,
         set: |c, x| c.thermal.irrigation_conductance_w_per_k = x,
         doc: "the conductance irrigation adds",
@@ -293,6 +316,7 @@ pub const FREE: &[FreeParam] = &[
         log: true,
         prior: 1500.0,
         quantities: &[PlungeMm],
+        species: None,
         get: |c| c.hand.arm_damping_n_s_per_m.mid(),
         set: |c, x| set_mid(&mut c.hand.arm_damping_n_s_per_m, x),
         doc: "an experienced arm's damping",
@@ -305,6 +329,7 @@ pub const FREE: &[FreeParam] = &[
         log: false,
         prior: 0.2,
         quantities: &[PlungeMm],
+        species: None,
         get: |c| c.hand.reaction_time_s.mid(),
         set: |c, x| set_mid(&mut c.hand.reaction_time_s, x),
         doc: "an experienced hand's reaction",
@@ -317,6 +342,7 @@ pub const FREE: &[FreeParam] = &[
         log: false,
         prior: 0.6,
         quantities: &[PlungeMm],
+        species: None,
         get: |c| c.hand.novice_damping_factor,
         set: |c, x| c.hand.novice_damping_factor = x,
         doc: "a novice's arm damping over an experienced one's",
@@ -329,6 +355,7 @@ pub const FREE: &[FreeParam] = &[
         log: false,
         prior: 1.5,
         quantities: &[PlungeMm],
+        species: None,
         get: |c| c.hand.novice_reaction_factor,
         set: |c, x| c.hand.novice_reaction_factor = x,
         doc: "a novice's reaction over an experienced one's",
@@ -341,6 +368,7 @@ pub const FREE: &[FreeParam] = &[
         log: true,
         prior: 2.0,
         quantities: &[PlungeMm, ThrustWearRatio],
+        species: None,
         get: |c| c.bit.blunt_thrust_factor,
         set: |c, x| c.bit.blunt_thrust_factor = x,
         doc: "a blunt drill's K_s over a sharp one's (and the hand's push)",
@@ -353,6 +381,7 @@ pub const FREE: &[FreeParam] = &[
         log: true,
         prior: 1.5,
         quantities: &[],
+        species: None,
         get: |c| c.bit.blunt_power_factor,
         set: |c, x| c.bit.blunt_power_factor = x,
         doc: "a blunt drill's K_p over a sharp one's",
@@ -422,7 +451,11 @@ pub const GROUPS: &[Group] = &[
     },
 ];
 
-fn free(key: &str) -> &'static FreeParam {
+/// The free parameter of TOML key `key` (as [`FREE`] and the report name it).
+///
+/// # Panics
+/// When no free parameter has that key.
+pub fn free(key: &str) -> &'static FreeParam {
     FREE.iter()
         .find(|p| p.key == key)
         .expect("a group names a free parameter")
@@ -464,8 +497,12 @@ pub struct Fitted {
     pub bounds: (f64, f64),
     pub start: f64,
     pub value: f64,
-    /// 2.5–97.5th percentiles over the bootstrap replicates (the value itself when not fitted).
+    /// The value shifted by the 2.5–97.5th percentiles of the bootstrap replicates' differences
+    /// from the control (the value itself when not fitted, or with no replicates).
     pub interval: (f64, f64),
+    /// The control: the bootstrap's refit on the fit's own bones (the value when not fitted,
+    /// or with no replicates). Its distance from the value is the refit's own move.
+    pub control: f64,
     /// False when no row of the measurements constrains it (it keeps its start).
     pub fitted: bool,
 }
@@ -555,25 +592,15 @@ fn group_rows(group: &Group, rows: &[Measurement]) -> Vec<Measurement> {
         .collect()
 }
 
-/// The species factors, and the species whose levels alone constrain each: a slope is a ratio
-/// of two levels of one species, in which the factor cancels.
-const SPECIES_FACTORS: &[(&str, Species)] = &[
-    ("bone.bovine_factor", Species::Bovine),
-    ("bone.porcine_factor", Species::Porcine),
-];
-
 /// Whether a row of `rows` moves `p`'s fitted value: one of its quantities, and for a species
 /// factor a thrust or torque level of that species. (Before this, the bovine factor went from
 /// its prior 1.3 to 2.20 on the cutting stage's simplex with no fitted bovine level: the
 /// stage's loss reads 17.96 at both.)
 pub fn constrained(p: &FreeParam, rows: &[Measurement]) -> bool {
-    let species = SPECIES_FACTORS
-        .iter()
-        .find(|(k, _)| *k == p.key)
-        .map(|&(_, s)| s);
     rows.iter().any(|r| {
         p.quantities.contains(&r.quantity)
-            && species.is_none_or(|s| r.species == s && matches!(r.quantity, ThrustN | TorqueNm))
+            && p.species
+                .is_none_or(|s| r.species == s && matches!(r.quantity, ThrustN | TorqueNm))
     })
 }
 
@@ -751,7 +778,22 @@ pub fn calibrate(
     let seeds: Vec<u64> = (0..budget.bones).collect();
     let (fit, losses) = fit_all(start, rows, &seeds, budget.iterations, FIT_STEP, progress)?;
 
-    // Bootstrap: bones drawn with replacement from the fit's pool, every group refitted.
+    // Bootstrap: bones drawn with replacement from the fit's pool, every group refitted; and
+    // the control, the same refit on the fit's own bones (see the module docs).
+    let control = if budget.replicates > 0 {
+        progress("bootstrap control");
+        fit_all(
+            &fit,
+            rows,
+            &seeds,
+            budget.refit_iterations,
+            REFIT_STEP,
+            &mut |_| {},
+        )?
+        .0
+    } else {
+        fit
+    };
     let mut replicates: Vec<ModelConfig> = Vec::new();
     for b in 0..budget.replicates {
         progress(&format!("bootstrap {}/{}", b + 1, budget.replicates));
@@ -813,10 +855,10 @@ pub fn calibrate(
                 let mine = group_rows(g, rows);
                 active(g, &mine).iter().any(|a| a.key == p.key) && constrained(p, &mine)
             });
-            let values: Vec<f64> = replicates.iter().map(|c| (p.get)(c)).collect();
             let value = (p.get)(&fit);
-            let interval = if fitted && !values.is_empty() {
-                (percentile(&values, 2.5), percentile(&values, 97.5))
+            let c0 = (p.get)(&control);
+            let interval = if fitted && !replicates.is_empty() {
+                bootstrap_interval(p, value, c0, replicates.iter().map(|c| (p.get)(c)))
             } else {
                 (value, value)
             };
@@ -828,6 +870,7 @@ pub fn calibrate(
                 start: (p.get)(start),
                 value,
                 interval,
+                control: if fitted { c0 } else { value },
                 fitted,
             }
         })
@@ -855,6 +898,31 @@ pub fn calibrate(
         losses,
         config: fit,
     })
+}
+
+/// `value`'s interval from bootstrap replicates `values` and the control `c0` (the same refit
+/// on the fit's own bones): `value` shifted by the 2.5–97.5th percentiles of the replicates'
+/// differences from the control, or scaled by their ratios for a parameter searched on a log
+/// scale (a positive quantity stays positive), clamped to the bounds.
+pub fn bootstrap_interval(
+    p: &FreeParam,
+    value: f64,
+    c0: f64,
+    values: impl Iterator<Item = f64>,
+) -> (f64, f64) {
+    let moved: Vec<f64> = values
+        .map(|v| {
+            if p.log {
+                value * (v / c0)
+            } else {
+                value + (v - c0)
+            }
+        })
+        .collect();
+    (
+        percentile(&moved, 2.5).clamp(p.lo, p.hi),
+        percentile(&moved, 97.5).clamp(p.lo, p.hi),
+    )
 }
 
 /// The fitted values as a TOML configuration (`--config` takes it), one line per parameter.
