@@ -48,15 +48,18 @@ def test_a_quick_refit_from_the_defaults_lands_inside_the_intervals(tmp_path):
     for (name, _, fitted), (_, start, after) in zip(committed["losses"], refit["losses"]):
         assert abs(start - fitted) <= 1e-3 * max(1.0, fitted), (name, start, fitted)  # the constants round the fit
         assert after >= 0.9 * start, (name, start, after)
-    # ... and lands inside each interval (spanned with the fit: the few bootstrap replicates
-    # may all fall on one side of it), give or take 5 % of the bounds: the cutting stage's
-    # exponents lie along a shallow valley (the size and the strain-rate exponents trade off
-    # in the speed rows), where a simplex's first steps still move them a little.
+    # ... and lands inside each interval spanned with the fit and the control (the few
+    # bootstrap replicates may all fall on one side of the fit; and a short refit from the fit
+    # on its own bones, which this is, moves as the control did), give or take 5 % of the
+    # bounds: the cutting stage's exponents lie along a shallow valley (the size and the
+    # strain-rate exponents trade off in the speed rows), where a simplex's first steps still
+    # move them a little.
     for old, new in zip(committed["params"], refit["params"]):
         assert old["key"] == new["key"]
         if not old["fitted"]:
             continue
-        lo, hi = min(old["interval"][0], old["value"]), max(old["interval"][1], old["value"])
+        span = (*old["interval"], old["value"], old["control"])
+        lo, hi = min(span), max(span)
         slack = 0.05 * (old["bounds"][1] - old["bounds"][0])
         assert lo - slack <= new["value"] <= hi + slack, (old["key"], new["value"], (lo, hi))
     for name in ("calibration.md", "calibrated.toml"):

@@ -131,4 +131,13 @@ fn a_bootstrap_interval_is_read_from_the_control_not_from_the_fit() {
     // Shifted past a bound, it stops at the bound (the exponent's is 0).
     let (lo, _) = bootstrap_interval(m_s, 0.001, 0.05, [0.04, 0.06].into_iter());
     assert_eq!(lo, 0.0);
+    // No replicates, or a control no log-scale ratio can be taken of: the value itself.
+    assert_eq!(
+        bootstrap_interval(m_s, 0.2, 0.3, std::iter::empty()),
+        (0.2, 0.2)
+    );
+    assert_eq!(
+        bootstrap_interval(ks, 1e9, 0.0, [1e9].into_iter()),
+        (1e9, 1e9)
+    );
 }

@@ -903,13 +903,17 @@ pub fn calibrate(
 /// `value`'s interval from bootstrap replicates `values` and the control `c0` (the same refit
 /// on the fit's own bones): `value` shifted by the 2.5–97.5th percentiles of the replicates'
 /// differences from the control, or scaled by their ratios for a parameter searched on a log
-/// scale (a positive quantity stays positive), clamped to the bounds.
+/// scale (a positive quantity stays positive), clamped to the bounds. With no replicates, or
+/// a control at or below 0 for a log-scale parameter (its bounds keep it above), `value`.
 pub fn bootstrap_interval(
     p: &FreeParam,
     value: f64,
     c0: f64,
     values: impl Iterator<Item = f64>,
 ) -> (f64, f64) {
+    if p.log && c0 <= 0.0 {
+        return (value, value);
+    }
     let moved: Vec<f64> = values
         .map(|v| {
             if p.log {
@@ -919,6 +923,9 @@ pub fn bootstrap_interval(
             }
         })
         .collect();
+    if moved.is_empty() {
+        return (value, value);
+    }
     (
         percentile(&moved, 2.5).clamp(p.lo, p.hi),
         percentile(&moved, 97.5).clamp(p.lo, p.hi),
