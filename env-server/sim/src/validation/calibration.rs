@@ -780,17 +780,20 @@ pub fn calibrate(
 
     // Bootstrap: bones drawn with replacement from the fit's pool, every group refitted; and
     // the control, the same refit on the fit's own bones (see the module docs).
-    let control = if budget.replicates > 0 {
-        progress("bootstrap control");
+    let refit = |bones: &[u64]| {
         fit_all(
             &fit,
             rows,
-            &seeds,
+            bones,
             budget.refit_iterations,
             REFIT_STEP,
             &mut |_| {},
-        )?
-        .0
+        )
+        .map(|(c, _)| c)
+    };
+    let control = if budget.replicates > 0 {
+        progress("bootstrap control");
+        refit(&seeds)?
     } else {
         fit
     };
@@ -801,17 +804,7 @@ pub fn calibrate(
         let draw: Vec<u64> = (0..budget.bones)
             .map(|_| rng.random_range(0..budget.bones))
             .collect();
-        replicates.push(
-            fit_all(
-                &fit,
-                rows,
-                &draw,
-                budget.refit_iterations,
-                REFIT_STEP,
-                &mut |_| {},
-            )?
-            .0,
-        );
+        replicates.push(refit(&draw)?);
     }
 
     // Leave one source out: the groups holding the source's rows refitted without them, from
@@ -857,7 +850,7 @@ pub fn calibrate(
             });
             let value = (p.get)(&fit);
             let c0 = (p.get)(&control);
-            let interval = if fitted && !replicates.is_empty() {
+            let interval = if fitted {
                 bootstrap_interval(p, value, c0, replicates.iter().map(|c| (p.get)(c)))
             } else {
                 (value, value)
