@@ -179,7 +179,7 @@ def detector(out: pathlib.Path, seeds: list[int]) -> str:
         "overshoot mean mm",
         "detection 0.2 s",
     ]
-    return "Breakthrough-v2, `train-detector --episodes 2000 --seed S`, 1000 held-out bones:\n\n" + table(head, rows)
+    return "Breakthrough-v3, `train-detector --episodes 2000 --seed S`, 1000 held-out bones:\n\n" + table(head, rows)
 
 
 def breakthrough(out: pathlib.Path, seeds: list[int]) -> str:
@@ -205,7 +205,7 @@ def breakthrough(out: pathlib.Path, seeds: list[int]) -> str:
         ]
     )
     head = ["seed", "training s", "detection 10 ms", "false alarms", "overshoot mean mm", "detection 0.2 s"]
-    return f"Breakthrough-v2, `train --task Breakthrough --timesteps {BREAKTHROUGH_STEPS} --seed S` (torch PPO):\n\n" + table(head, rows)
+    return f"Breakthrough-v3, `train --task Breakthrough --timesteps {BREAKTHROUGH_STEPS} --seed S` (torch PPO):\n\n" + table(head, rows)
 
 
 def threads(out: pathlib.Path) -> str:

@@ -211,8 +211,8 @@ const GOLDEN_FEED_CONTROL: (u32, &str) = (
     "9259ac9209b5b7963644d54a8b699d07d5d5e7d7ac8b20cba52ec35f932012d9",
 );
 const GOLDEN_BREAKTHROUGH: (u32, &str) = (
-    2,
-    "01a01c7c41ceb9f3770aba4dc8e83e8aa2699ba4d98f53cd4240519bb33ee354",
+    3,
+    "6e9c3bbece6c756c663bf4a82548c6093fd0d4cf284493c796a0d55ad19f880e",
 );
 
 fn one_env_batch<T: Task>(task: T, mode: AutoresetMode) -> Batch<T> {

@@ -413,7 +413,7 @@ fn feed_control_stop_before_the_exit_is_only_a_pause() {
     assert!(steps > 1250, "{steps}");
 }
 
-/// Breakthrough-v2 observation: the window (10 cycles × 5 signals over their full scales)
+/// Breakthrough-v3 observation: the window (10 cycles × 5 signals over their full scales)
 /// and, from `BT`, the remembered features in the order of the docs' second table.
 const BT: usize = 50;
 const BT_THRUST_LP: usize = BT;

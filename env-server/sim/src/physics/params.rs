@@ -53,17 +53,17 @@ pub const BOVINE_FACTOR: f64 = 1.3;
 /// `bone.porcine_factor`.
 pub const PORCINE_FACTOR: f64 = 0.6737223250645326;
 /// `bit.blunt_thrust_factor`.
-pub const BLUNT_THRUST_FACTOR: f64 = 3.2499568839070343;
+pub const BLUNT_THRUST_FACTOR: f64 = 3.3790168582149356;
 /// `bit.blunt_power_factor`.
 pub const BLUNT_POWER_FACTOR: f64 = 1.5;
 /// Midpoint of `hand.arm_damping_n_s_per_m` (±25 %), N·s/m.
-pub const ARM_DAMPING_MID: f64 = 1672.1051371697326;
+pub const ARM_DAMPING_MID: f64 = 1559.9628129011091;
 /// Midpoint of `hand.reaction_time_s` (±20 %), s.
-pub const REACTION_MID_S: f64 = 0.12367122648016265;
+pub const REACTION_MID_S: f64 = 0.1183422446016245;
 /// `hand.novice_damping_factor`.
-pub const NOVICE_DAMPING_FACTOR: f64 = 0.7069916269256816;
+pub const NOVICE_DAMPING_FACTOR: f64 = 0.680517243724603;
 /// `hand.novice_reaction_factor`.
-pub const NOVICE_REACTION_FACTOR: f64 = 1.0;
+pub const NOVICE_REACTION_FACTOR: f64 = 1.0012885614953912;
 /// `thermal.capacity_j_per_k`.
 pub const HEAT_CAPACITY_J_PER_K: f64 = 2.757393561341823;
 /// `thermal.conductance_w_per_k`.

@@ -129,6 +129,11 @@
 //!
 //! ## Version history
 //!
+//! - v3: the hands refitted after the plunge studies that report only group means were given
+//!   the same ±30 % per-hole scatter as the others (docs/validation/measurements.toml): the
+//!   reaction, the arm damping, the novice factors and the blunt drill's thrust factor move,
+//!   so the trajectories of v2's seeds move. The observation, action, reward and default
+//!   bones are v2's. v2 raises `DeprecatedEnv` as v1 does (release 0.2.0 reproduces it).
 //! - v2: the calibrated model (docs/validation/calibration.md): thrust and torque scale as
 //!   the feed per revolution to the power 1 − m (the chip-thickness size effect), the human
 //!   cortical K intervals centred on human measurements and narrowed to the measured scatter
@@ -158,7 +163,7 @@ use crate::tasks::task::{
 };
 
 /// Environment version (see the version history above).
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 
 /// Signals per haptic cycle in the observation window.
 pub const SIGNALS: usize = 5;
