@@ -34,6 +34,7 @@ import torch
 from torch import nn
 
 from ..core.server import Server
+from ..envs.gym import TASK_VERSIONS
 
 
 @dataclasses.dataclass
@@ -223,7 +224,7 @@ def train(
     if task == "FeedControl":
         tables.setdefault("bone", {}).setdefault("site", "mixed")
     envs = gymnasium.make_vec(
-        f"osteodrill/{task}-v2",
+        f"osteodrill/{task}-v{TASK_VERSIONS[task]}",
         num_envs=cfg.num_envs,
         vectorization_mode="vector_entry_point",
         autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,
