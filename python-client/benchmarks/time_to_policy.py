@@ -33,6 +33,12 @@ import subprocess
 import sys
 import time
 
+from osteodrill import TASK_VERSIONS
+
+#: The task ids the tables name, from the versions this client registers.
+FEEDCONTROL = f"FeedControl-v{TASK_VERSIONS['FeedControl']}"
+BREAKTHROUGH = f"Breakthrough-v{TASK_VERSIONS['Breakthrough']}"
+
 FEEDCONTROL_STEPS = 7_000_000
 BREAKTHROUGH_STEPS = 8_000_000
 
@@ -89,7 +95,7 @@ def feedcontrol(out: pathlib.Path, seeds: list[int]) -> str:
         "success, all sites",
         "pedicle",
     ]
-    return f"FeedControl-v2, `train --timesteps {FEEDCONTROL_STEPS} --seed S` (torch route), 1000 held-out bones per site:\n\n" + table(
+    return f"{FEEDCONTROL}, `train --timesteps {FEEDCONTROL_STEPS} --seed S` (torch route), 1000 held-out bones per site:\n\n" + table(
         head, rows
     )
 
@@ -179,7 +185,7 @@ def detector(out: pathlib.Path, seeds: list[int]) -> str:
         "overshoot mean mm",
         "detection 0.2 s",
     ]
-    return "Breakthrough-v3, `train-detector --episodes 2000 --seed S`, 1000 held-out bones:\n\n" + table(head, rows)
+    return f"{BREAKTHROUGH}, `train-detector --episodes 2000 --seed S`, 1000 held-out bones:\n\n" + table(head, rows)
 
 
 def breakthrough(out: pathlib.Path, seeds: list[int]) -> str:
@@ -205,7 +211,7 @@ def breakthrough(out: pathlib.Path, seeds: list[int]) -> str:
         ]
     )
     head = ["seed", "training s", "detection 10 ms", "false alarms", "overshoot mean mm", "detection 0.2 s"]
-    return f"Breakthrough-v3, `train --task Breakthrough --timesteps {BREAKTHROUGH_STEPS} --seed S` (torch PPO):\n\n" + table(head, rows)
+    return f"{BREAKTHROUGH}, `train --task Breakthrough --timesteps {BREAKTHROUGH_STEPS} --seed S` (torch PPO):\n\n" + table(head, rows)
 
 
 def threads(out: pathlib.Path) -> str:
@@ -229,7 +235,7 @@ def threads(out: pathlib.Path) -> str:
             ]
         )
     head = ["server / torch threads asked", "got", "env-steps/s", "env s", "update s"]
-    return "FeedControl-v2 training throughput (torch route, 3 M steps):\n\n" + table(head, rows)
+    return f"{FEEDCONTROL} training throughput (torch route, 3 M steps):\n\n" + table(head, rows)
 
 
 def main() -> int:
