@@ -1,4 +1,4 @@
-"""Breakthrough-v3 learning: a short PPO lifts the benchmark score (its reproducibility is
+"""Breakthrough-v4 learning: a short PPO lifts the benchmark score (its reproducibility is
 tested beside FeedControl's, in test_training.py), dataset labels agree with the ground
 truth, the supervised route and both training commands work end to end, and the shipped
 detectors still run on this version."""
@@ -25,7 +25,7 @@ def score(records) -> float:
 
 
 def test_v0_is_deprecated_for_v1():
-    with pytest.raises(gymnasium.error.DeprecatedEnv, match="Breakthrough-v3"):
+    with pytest.raises(gymnasium.error.DeprecatedEnv, match="Breakthrough-v4"):
         gymnasium.make("osteodrill/Breakthrough-v0")
 
 

@@ -211,8 +211,8 @@ const GOLDEN_FEED_CONTROL: (u32, &str) = (
     "9259ac9209b5b7963644d54a8b699d07d5d5e7d7ac8b20cba52ec35f932012d9",
 );
 const GOLDEN_BREAKTHROUGH: (u32, &str) = (
-    3,
-    "6e9c3bbece6c756c663bf4a82548c6093fd0d4cf284493c796a0d55ad19f880e",
+    4,
+    "ebd45acc509c52a669633ffd092ce93f06e452d9beea750de8f5fe6e1ac4e440",
 );
 
 fn one_env_batch<T: Task>(task: T, mode: AutoresetMode) -> Batch<T> {

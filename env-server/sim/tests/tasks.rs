@@ -413,7 +413,7 @@ fn feed_control_stop_before_the_exit_is_only_a_pause() {
     assert!(steps > 1250, "{steps}");
 }
 
-/// Breakthrough-v3 observation: the window (10 cycles × 5 signals over their full scales)
+/// Breakthrough-v4 observation: the window (10 cycles × 5 signals over their full scales)
 /// and, from `BT`, the remembered features in the order of the docs' second table.
 const BT: usize = 50;
 const BT_THRUST_LP: usize = BT;
@@ -476,7 +476,10 @@ fn breakthrough_window_is_the_readings_over_their_full_scales() {
 
 #[test]
 fn breakthrough_memory_counts_the_layers_and_reads_the_resistance_of_the_default_bone() {
-    let cfg = default_bone_config();
+    // A size exponent of 0.25: thrust ∝ f^0.75, the exponent the resistance is referred by,
+    // so the resistance reads the bone's K whatever the hand's feed.
+    let mut cfg = default_bone_config();
+    cfg.cutting.thrust_size_exponent = 0.25;
     for seed in 0..3 {
         // Hands differ by seed (push, mass, damping, speed); the bone's readings must not.
         let trace = breakthrough_trace(&cfg, seed, |_| false);
@@ -491,15 +494,16 @@ fn breakthrough_memory_counts_the_layers_and_reads_the_resistance_of_the_default
         assert_eq!(at(3e-3)[BT_HARD_LAYERS], 1.0, "near cortex");
         assert_eq!(at(12e-3)[BT_HARD_LAYERS], 1.0, "medulla");
         assert_eq!(at(17.5e-3)[BT_HARD_LAYERS], 2.0, "far cortex");
-        // Thrust per feed per revolution, the feed from the position: tan κ·R·K_s = 1.6e6 N/m
-        // with the whole cone in cortex, a tenth of it in cancellous bone.
+        // Thrust per feed per revolution referred to f₁, the feed from the position:
+        // tan κ·R·K_s = 1.6e6 N/m with the whole cone in cortex, a tenth of it in cancellous bone.
         let between = |lo: f64, hi: f64| {
             trace
                 .iter()
                 .filter(move |(i, ..)| i.depth_m > lo && i.depth_m < hi)
                 .map(|(_, o, _)| o.clone())
         };
-        assert!(between(2.5e-3, 4.5e-3).count() > 50 && between(8e-3, 13e-3).count() > 50);
+        let counts = (between(2.5e-3, 4.5e-3).count(), between(8e-3, 13e-3).count());
+        assert!(counts.0 > 50 && counts.1 > 30, "{counts:?}");
         for o in between(2.5e-3, 4.5e-3) {
             assert!(
                 (o[BT_RESISTANCE] - 1.6).abs() < 0.05 * 1.6,

@@ -51,7 +51,7 @@
 //! | W+3   | thrust_fraction        | 1    | −1   | 1    | `thrust_lp` over its peak since the last rise     |
 //! | W+4   | feed_rate_cm_s         | cm/s | −10  | 50   | feed speed from the position over 50 ms           |
 //! | W+5   | hard_layers            | 1    | 0    | 8    | hard layers felt so far                           |
-//! | W+6   | resistance_mn_per_m    | MN/m | −1   | 5    | thrust per feed per revolution                    |
+//! | W+6   | resistance_mn_per_m    | MN/m | −1   | 5    | thrust per feed per revolution, at 0.12 mm/rev    |
 //! | W+7   | resistance_fraction    | 1    | −1   | 1    | the same over its peak so far (0 before contact)  |
 //! | W+8   | felt_behind_1mm        | 1    | −1   | 1    | `resistance_fraction` felt 1 mm behind the apex   |
 //! | W+9   | felt_behind_2mm        | 1    | −1   | 1    | … 2 mm behind                                     |
@@ -67,15 +67,18 @@
 //! | W+19  | time_since_fall_s      | s    | 0    | 10   | since the last fall (the start if none), ≤ 10     |
 //! | W+20  | stopped                | 1    | 0    | 1    | 1 once the stop has been decided                  |
 //!
-//! The memory is `FeedControl`'s (module `felt`): the resistance is the decision period's
-//! mean thrust over its feed per revolution 2π·v/ω, with v the feed speed over the last
-//! 50 ms (1 µm of position noise over 10 ms would be 14 % of a 1 mm/s cut; over 50 ms it is
-//! 3 %), held while the feed is below 0.05 mm/s; the hard-layer count rises when the
-//! resistance climbs above 75 % of its peak after having fallen below 60 % of it (a *rise*
-//! and a *fall*). The far cortex's exit therefore reads as `hard_layers` = 2 with
-//! `resistance_fraction` falling from 1 and the medulla a few millimetres behind
-//! (`felt_behind_*`), where the medulla's drop reads as `hard_layers` = 1. Lengths are in
-//! cm and the feed speed in cm/s so that their values stay of order one.
+//! The memory is `FeedControl`'s (module `felt`): the resistance is the mean thrust over the
+//! feed per revolution f = 2π·v/ω, referred to f₁ = 0.12 mm/rev by the measured thrust–feed
+//! exponent 0.75 (thrust over f₁·(f/f₁)^0.75: bone's thrust grows as f^0.67…0.82, so a plain
+//! thrust over f would read a harder bone wherever the hand slows down), read over the last
+//! 0.1 mm of advance — at least 50 ms, at most 300 ms — (1 µm of position noise is 1.4 % of
+//! it; over 50 ms of a 0.4 mm/s cut it would be 5 %), held while the feed is below
+//! 0.05 mm/s; the hard-layer count rises when the resistance climbs above 75 % of its peak
+//! after having fallen below 60 % of it (a *rise* and a *fall*). The far cortex's exit
+//! therefore reads as `hard_layers` = 2 with `resistance_fraction` falling from 1 and the
+//! medulla a few millimetres behind (`felt_behind_*`), where the medulla's drop reads as
+//! `hard_layers` = 1. Lengths are in cm and the feed speed in cm/s so that their values stay
+//! of order one.
 //!
 //! What a learned detector needed, measured (`python -m osteodrill train --task
 //! Breakthrough`, SB3's PPO, 1000 held-out bones over the 5 sites × normal/osteoporotic,
@@ -129,6 +132,15 @@
 //!
 //! ## Version history
 //!
+//! - v4: the resistance behind `hard_layers` and the felt profile is read over the last
+//!   0.1 mm of advance (was 50 ms) and referred to 0.12 mm/rev by the thrust–feed exponent
+//!   0.75 (was thrust over the feed per revolution). On v3's hands a quarter of the default
+//!   bones counted a wrong number of cortices — up to 8 in one slowly drilled near cortex,
+//!   where 1 µm of position noise in a 20 µm advance made the resistance scatter ±15 % — and
+//!   a plain PPO took those phantom layers for the far cortex: it stopped in the marrow past
+//!   the near cortex (5–7.5 % false alarms on two of three seeds). The physics, action,
+//!   rewards and default bones are v3's; the observation's layout is too. v3 raises
+//!   `DeprecatedEnv` (release 0.3.0 reproduces it).
 //! - v3: the hands refitted after the plunge studies that report only group means were given
 //!   the same ±30 % per-hole scatter as the others (docs/validation/measurements.toml): the
 //!   reaction, the arm damping, the novice factors and the blunt drill's thrust factor move,
@@ -156,14 +168,14 @@ use crate::error::ConfigError;
 use crate::physics::params::{FeedMode, MasterMode, PhysicsParams, SensorChannel};
 use crate::physics::rig::{CycleSample, RigInput};
 use crate::tasks::detector::{Detector, DetectorParams, LowPass};
-use crate::tasks::felt::{Felt, LayerEvent, BEHIND};
+use crate::tasks::felt::{FeedLaw, Felt, LayerEvent, BEHIND};
 use crate::tasks::finger::Finger;
 use crate::tasks::task::{
     Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition,
 };
 
 /// Environment version (see the version history above).
-pub const VERSION: u32 = 3;
+pub const VERSION: u32 = 4;
 
 /// Signals per haptic cycle in the observation window.
 pub const SIGNALS: usize = 5;
@@ -175,8 +187,29 @@ pub const FEATURES: usize = 21;
 /// detectors' defaults (`detector.filter_s`, `detector.thrust_derivative.filter_s`).
 const THRUST_FILTER_S: f64 = 0.005;
 const RATE_FILTER_S: f64 = 0.02;
-/// Span of the feed-speed estimate, in decision periods (50 ms at the defaults).
+/// Span of the feed-speed estimate (`feed_rate_cm_s`), in decision periods (50 ms at the defaults).
 const SPEED_SPAN: usize = 5;
+/// The resistance is read over the last `RESISTANCE_ADVANCE_M` of advance, at least
+/// `SPEED_SPAN` and at most `MAX_RESISTANCE_SPAN` decision periods (300 ms at the defaults).
+/// Why: a hand pushing through a thick cortex feeds 0.3–0.5 mm/s, 15–25 µm in 50 ms, where
+/// 1 µm of position noise is 5–7 % of the advance and the resistance (thrust over that
+/// advance) scatters ±15 %: its running peak then ratchets up on the noise and the 75 %/60 %
+/// hysteresis counts phantom layers — a quarter of v3's bones counted a wrong number of
+/// cortices, up to 8 in one near cortex. Over 0.1 mm the same noise is 1.4 %; at the feed of
+/// a plunge (≥ 2 mm/s) 0.1 mm takes ≤ 50 ms, so the exits are read as quickly as before.
+const RESISTANCE_ADVANCE_M: f64 = 1e-4;
+const MAX_RESISTANCE_SPAN: usize = 30;
+/// The resistance's feed law: thrust referred to 0.12 mm/rev (`cutting.reference_feed_per_rev_m`'s
+/// default) by the thrust–feed exponent 0.75, the middle of the measured 0.67–0.82 (ABJS,
+/// bovine cortex, 0.5–3 mm/s; docs/validation/measurements.toml). Why not thrust over the feed
+/// per revolution: with a size exponent the model's (and bone's) thrust per feed per revolution
+/// rises as the feed slows, by 1.2× for a halving; a hand slowing down in the near cortex then
+/// sets a peak that a far cortex drilled three times faster never climbs back to 75 % of, and the
+/// far cortex is not counted. A detector knows the published exponent, not the bone's.
+const FEED_LAW: FeedLaw = FeedLaw::Power {
+    exponent: 0.75,
+    reference_feed_per_rev_m: 0.12e-3,
+};
 /// Feed speed below which the resistance is held, m/s (the cortex counter's floor).
 const MIN_FEED_M_S: f64 = 5e-5;
 /// Upper bound of `hard_layers`, of the lengths in cm and of the times in s.
@@ -355,7 +388,7 @@ impl Breakthrough {
                 "resistance_mn_per_m",
                 "MN/m",
                 (-1.0, 5.0),
-                "thrust per feed per revolution",
+                "thrust per feed per revolution, referred to 0.12 mm/rev",
             ),
             f(
                 "resistance_fraction",
@@ -487,8 +520,11 @@ struct Memory {
     thrust_rate: f64,
     peak_thrust_lp: f64,
     layer_peak_thrust_lp: f64,
-    /// Feed positions at the ends of the last `SPEED_SPAN` decision periods (and the one before), m.
-    positions: [f64; SPEED_SPAN + 1],
+    /// Feed positions at the ends of the last `MAX_RESISTANCE_SPAN` decision periods (and the
+    /// one before), oldest first, m.
+    positions: [f64; MAX_RESISTANCE_SPAN + 1],
+    /// Mean measured thrust of each of the last `MAX_RESISTANCE_SPAN` decision periods, oldest first, N.
+    thrusts: [f64; MAX_RESISTANCE_SPAN],
     steps: usize,
     feed_m_s: f64,
     contact_m: Option<f64>,
@@ -512,7 +548,8 @@ impl Memory {
             thrust_rate: 0.0,
             peak_thrust_lp: 0.0,
             layer_peak_thrust_lp: 0.0,
-            positions: [0.0; SPEED_SPAN + 1],
+            positions: [0.0; MAX_RESISTANCE_SPAN + 1],
+            thrusts: [0.0; MAX_RESISTANCE_SPAN],
             steps: 0,
             feed_m_s: 0.0,
             contact_m: None,
@@ -537,7 +574,8 @@ impl Memory {
             self.layer_peak_thrust_lp,
             self.feed_m_s,
         ) = (0.0, 0.0, 0.0, 0.0);
-        self.positions = [start.position_meas_m; SPEED_SPAN + 1];
+        self.positions = [start.position_meas_m; MAX_RESISTANCE_SPAN + 1];
+        self.thrusts = [0.0; MAX_RESISTANCE_SPAN];
         self.steps = 0;
         (self.contact_m, self.rise_m) = (None, None);
         (self.rise_s, self.fall_s) = (start.t_s, start.t_s);
@@ -560,18 +598,31 @@ impl Memory {
 
     /// The end of a decision period: the period's mean thrust and shaft speed, and its last sample.
     fn period(&mut self, mean_thrust_n: f64, mean_omega_rad_s: f64, s: &CycleSample) {
+        const N: usize = MAX_RESISTANCE_SPAN;
         self.steps += 1;
         self.positions.rotate_left(1);
-        self.positions[SPEED_SPAN] = s.position_meas_m;
+        self.positions[N] = s.position_meas_m;
+        self.thrusts.rotate_left(1);
+        self.thrusts[N - 1] = mean_thrust_n;
+        let feed_over = |span: usize| {
+            (s.position_meas_m - self.positions[N - span]) / (span as f64 * self.decision_s)
+        };
         let span = self.steps.min(SPEED_SPAN);
-        self.feed_m_s = (s.position_meas_m - self.positions[SPEED_SPAN - span])
-            / (span as f64 * self.decision_s);
+        self.feed_m_s = feed_over(span);
+        // The resistance's span: the shortest from `SPEED_SPAN` periods on that covers
+        // `RESISTANCE_ADVANCE_M` (or all the periods held).
+        let longest = self.steps.min(N);
+        let span = (span..=longest)
+            .find(|&k| s.position_meas_m - self.positions[N - k] >= RESISTANCE_ADVANCE_M)
+            .unwrap_or(longest.max(span));
+        let thrust_n = self.thrusts[N - span..].iter().sum::<f64>() / span as f64;
         match self.felt.update(
-            mean_thrust_n,
-            self.feed_m_s,
+            thrust_n,
+            feed_over(span),
             mean_omega_rad_s,
             MIN_FEED_M_S,
             s.position_meas_m,
+            FEED_LAW,
         ) {
             Some(LayerEvent::Rise) => {
                 self.contact_m.get_or_insert(s.position_meas_m);

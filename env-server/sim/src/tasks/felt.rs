@@ -3,10 +3,13 @@
 //! profile felt behind the apex. Both tasks observe it (`FeedControl` per decision period
 //! from the guide's speed, `Breakthrough` from the feed position's rate).
 //!
-//! The resistance is the period's mean thrust over its feed per revolution (2π·v/ω): thrust
-//! is proportional to the feed per revolution (docs/model.md eq. 3), so this is the bone's
-//! hardness under the drill, tan κ·Σ w_i·K_s,i, whatever the feed and speed — about 1.6e6 N/m
-//! for a default cortex under the whole cone, 1.6e5 in cancellous bone, 0 in soft tissue.
+//! The resistance is the mean thrust over the feed per revolution f = 2π·v/ω ([`FeedLaw`]):
+//! were thrust proportional to f (docs/model.md eq. 3 without the size effect) this would be
+//! the bone's hardness under the drill, tan κ·Σ w_i·K_s,i, whatever the feed and speed — about
+//! 1.6e6 N/m for a default cortex under the whole cone, 1.6e5 in cancellous bone, 0 in soft
+//! tissue. With the chip-thickness size effect thrust grows as f^(1 − m_s), so `FeedControl`
+//! (whose guide feeds steadily) reads it linearly and `Breakthrough` (whose hand slows down in
+//! a cortex) refers it to f₁ by a measured exponent ([`FeedLaw::Power`]).
 
 /// Depths behind the apex at which the felt profile is observed (m), with their fields.
 pub(crate) const BEHIND: [(f64, &str, &str); 8] = [
@@ -66,6 +69,20 @@ const PROFILE_CELLS: usize = 400;
 /// negative), and held to this window the memory is 768 bytes instead of 3.2 KB per env.
 /// Further back than the window, the profile reads 0, as an unread cell does.
 const HELD_CELLS: usize = 96;
+
+/// How the resistance divides the thrust by the feed per revolution f = 2π·v/ω.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum FeedLaw {
+    /// Thrust over f: docs/model.md eq. 3 read as linear in f (`FeedControl`).
+    Linear,
+    /// Thrust over f₁·(f/f₁)^e, N/m: the thrust referred to the feed per revolution f₁ by a
+    /// thrust–feed exponent e (measured bone: thrust ∝ v^0.67…0.82), so that a hand that slows
+    /// down in a cortex does not read a harder bone; at f = f₁ it is the linear reading.
+    Power {
+        exponent: f64,
+        reference_feed_per_rev_m: f64,
+    },
+}
 
 /// A change of layer the count saw in one update.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -152,12 +169,22 @@ impl Felt {
         omega_rad_s: f64,
         min_feed_m_s: f64,
         depth_m: f64,
+        law: FeedLaw,
     ) -> Option<LayerEvent> {
         self.peak_thrust_n = self.peak_thrust_n.max(thrust_n);
         if feed_m_s < min_feed_m_s || omega_rad_s < Self::MIN_OMEGA_RAD_S {
             return None;
         }
-        let r = thrust_n * omega_rad_s / (std::f64::consts::TAU * feed_m_s);
+        let r = match law {
+            FeedLaw::Linear => thrust_n * omega_rad_s / (std::f64::consts::TAU * feed_m_s),
+            FeedLaw::Power {
+                exponent,
+                reference_feed_per_rev_m: f1,
+            } => {
+                let f = std::f64::consts::TAU * feed_m_s / omega_rad_s;
+                thrust_n / (f1 * (f / f1).powf(exponent))
+            }
+        };
         self.resistance_n_per_m = r.clamp(
             f64::from(RESISTANCE_BOUNDS.0),
             f64::from(RESISTANCE_BOUNDS.1),
@@ -275,7 +302,7 @@ mod tests {
                     1e-3
                 };
                 let thrust = rng.random_range(0.0..60.0);
-                felt.update(thrust, feed, 100.0, 1e-4, depth);
+                felt.update(thrust, feed, 100.0, 1e-4, depth, FeedLaw::Linear);
                 if feed > 0.0 {
                     deepest = deepest.max(depth);
                     if let Some(i) = Felt::cell(depth) {
@@ -297,16 +324,65 @@ mod tests {
     fn a_reading_more_than_the_window_back_reads_zero_and_a_reset_forgets() {
         let mut felt = Felt::new();
         // A cortex read at 1 mm, then the drill at 40 mm: 1 mm is 39 mm back, out of the window.
-        felt.update(50.0, 1e-3, 100.0, 1e-4, 1e-3);
+        felt.update(50.0, 1e-3, 100.0, 1e-4, 1e-3, FeedLaw::Linear);
         assert!(felt.behind(2e-3, 1e-3) > 0.9);
-        felt.update(5.0, 1e-3, 100.0, 1e-4, 40e-3);
+        felt.update(5.0, 1e-3, 100.0, 1e-4, 40e-3, FeedLaw::Linear);
         assert_eq!(felt.behind(2e-3, 1e-3), 0.0);
         felt.reset();
-        felt.update(50.0, 1e-3, 100.0, 1e-4, 0.5e-3);
+        felt.update(50.0, 1e-3, 100.0, 1e-4, 0.5e-3, FeedLaw::Linear);
         assert_eq!(
             felt.behind(40e-3, 0.0),
             0.0,
             "cell 160 never read since the reset"
         );
+    }
+
+    #[test]
+    fn the_power_law_reads_a_size_effect_bone_the_same_at_any_feed_and_the_linear_law_does_not() {
+        // A bone with thrust = C·f₁·(f/f₁)^0.75 (size exponent 0.25), C = 1.6e6 N/m, at 100 rad/s:
+        // referred by the exponent 0.75 it reads C at every feed; the linear law reads
+        // C·(f/f₁)^−0.25, 1.28× C at 0.3 of the feed that reads 1.07× C at 0.8 of it.
+        let law = FeedLaw::Power {
+            exponent: 0.75,
+            reference_feed_per_rev_m: 0.12e-3,
+        };
+        let (c, f1, omega) = (1.6e6, 0.12e-3, 100.0);
+        for feed_m_s in [0.1e-3, 0.3e-3, 1e-3, 3e-3] {
+            let f = std::f64::consts::TAU * feed_m_s / omega;
+            let thrust = c * f1 * (f / f1).powf(0.75);
+            let mut felt = Felt::new();
+            felt.update(thrust, feed_m_s, omega, 1e-5, 1e-3, law);
+            assert!(
+                (felt.resistance_n_per_m / c - 1.0).abs() < 1e-12,
+                "{feed_m_s}: {}",
+                felt.resistance_n_per_m
+            );
+            felt.update(thrust, feed_m_s, omega, 1e-5, 1e-3, FeedLaw::Linear);
+            let expected = (f / f1).powf(-0.25);
+            assert!(
+                (felt.resistance_n_per_m / c - expected).abs() < 1e-12,
+                "{feed_m_s}: {}",
+                felt.resistance_n_per_m
+            );
+        }
+        // A hand slowing from 0.8 to 0.3 mm/s through one uniform cortex: the linear reading
+        // climbs by (0.8/0.3)^0.25 = 1.278, so a later reading at 0.8 mm/s is 0.78 of the peak,
+        // and a dip to 0.6 of it is 0.47 of it: one noisy dip and rise away from a phantom
+        // layer. The power law reads one layer at every feed.
+        let mut felt = Felt::new();
+        for k in 0..=50 {
+            let feed_m_s = 0.8e-3 - 0.5e-3 * f64::from(k) / 50.0;
+            let f = std::f64::consts::TAU * feed_m_s / omega;
+            felt.update(
+                c * f1 * (f / f1).powf(0.75),
+                feed_m_s,
+                omega,
+                1e-5,
+                1e-3 + 1e-5 * f64::from(k),
+                law,
+            );
+        }
+        assert_eq!(felt.layers, 1);
+        assert!((felt.peak_resistance_n_per_m / c - 1.0).abs() < 1e-12);
     }
 }
