@@ -1,6 +1,7 @@
 //! The two tasks' rewards and episode ends, driven by scripted policies.
 
 use osteodrill_sim::physics::bone::Layer;
+use osteodrill_sim::physics::params::Interval;
 use osteodrill_sim::tasks::breakthrough::BreakthroughParams;
 use osteodrill_sim::tasks::detector::DetectorParams;
 use osteodrill_sim::{
@@ -475,6 +476,59 @@ fn breakthrough_window_is_the_readings_over_their_full_scales() {
 }
 
 #[test]
+fn breakthrough_memory_counts_two_cortices_under_a_slow_hand_and_sensor_noise() {
+    // The default bone with its sensors' noise (position σ 1 µm, thrust σ 1 N), a size exponent
+    // of 0.25 and a light 50 N push at 100 rad/s: in the cortex (192 N of thrust at
+    // f₁ = 0.12 mm/rev) the hand's feed per revolution is f₁·(50/192)^(1/0.75) = 0.021 mm/rev,
+    // 0.33 mm/s, 17 µm per 50 ms. Read over 50 ms the resistance would scatter by √2 µm over
+    // 17 µm, 8 % (1σ), its peak ratcheting on the noise until a dip below 60 % of it and a rise
+    // back above 75 % counted a phantom layer; over the 0.1 mm it is read over (capped at
+    // 300 ms, 0.1 mm), 1.4 %: the count must be the bone's, one cortex then two.
+    let mut cfg = default_bone_config();
+    cfg.sensors.noise_scale = 1.0;
+    cfg.cutting.thrust_size_exponent = 0.25;
+    cfg.hand.force_n = Interval::fixed(50.0);
+    cfg.hand.force_wobble = Interval::fixed(0.0);
+    cfg.hand.spindle_speed_rad_s = Interval::fixed(100.0);
+    for seed in 0..4 {
+        let trace = breakthrough_trace(&cfg, seed, |_| false);
+        let layers_between = |lo: f64, hi: f64| {
+            let mut seen: Vec<f32> = trace
+                .iter()
+                .filter(|(i, ..)| i.depth_m > lo && i.depth_m < hi)
+                .map(|(_, o, _)| o[BT_HARD_LAYERS])
+                .collect();
+            seen.dedup();
+            seen
+        };
+        // The feed the derivation assumes, from the cortex's time per millimetre.
+        let t = |d: f64| {
+            trace
+                .iter()
+                .find(|(i, ..)| i.depth_m >= d)
+                .unwrap()
+                .0
+                .time_s
+        };
+        let feed_mm_s = 1.0 / (t(4e-3) - t(3e-3));
+        assert!(
+            (0.25..0.45).contains(&feed_mm_s),
+            "seed {seed}: {feed_mm_s} mm/s"
+        );
+        assert_eq!(
+            layers_between(1e-3, 12e-3),
+            vec![1.0],
+            "seed {seed}: near cortex and medulla"
+        );
+        assert_eq!(
+            layers_between(17.5e-3, 18e-3),
+            vec![2.0],
+            "seed {seed}: far cortex"
+        );
+    }
+}
+
+#[test]
 fn breakthrough_memory_counts_the_layers_and_reads_the_resistance_of_the_default_bone() {
     // A size exponent of 0.25: thrust ∝ f^0.75, the exponent the resistance is referred by,
     // so the resistance reads the bone's K whatever the hand's feed.
@@ -502,7 +556,10 @@ fn breakthrough_memory_counts_the_layers_and_reads_the_resistance_of_the_default
                 .filter(move |(i, ..)| i.depth_m > lo && i.depth_m < hi)
                 .map(|(_, o, _)| o.clone())
         };
-        let counts = (between(2.5e-3, 4.5e-3).count(), between(8e-3, 13e-3).count());
+        let counts = (
+            between(2.5e-3, 4.5e-3).count(),
+            between(8e-3, 13e-3).count(),
+        );
         assert!(counts.0 > 50 && counts.1 > 30, "{counts:?}");
         for o in between(2.5e-3, 4.5e-3) {
             assert!(

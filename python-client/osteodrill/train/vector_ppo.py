@@ -75,14 +75,19 @@ def config_for(task: str, **overrides) -> PPOConfig:
     native batch. FeedControl: gamma 0.999 (the success bonus comes ~500 steps after the
     decisions that decide it) and σ ≈ 0.37 at the start (with σ ≈ 1 the exploring policy
     stops by chance, and its mean never learns to). Breakthrough: gamma 0.99 and 10 passes,
-    as SB3's defaults.
+    as SB3's defaults, and an entropy bonus of 0.01 (CleanRL's): without it the untrained
+    policy's stops, nearly all false alarms in the first rollouts, can drive the stop's
+    probability to ~1e-8 everywhere before a stop past the exit is ever sampled (seed 1 on
+    Breakthrough-v4: detection 0.000 after 8 M steps; with the bonus 0.74 after 1.4 M and
+    0.971 after 8 M). It makes the collapse rarer, not impossible: annealed to 0 over the
+    run, the same seed collapsed again (docs/training.md).
 
     Measured on FeedControl-v2 (docs/training.md): CleanRL's variant (3 passes, 1e-3
     annealed, a ½ value loss, Adam's ε 1e-5) peaked sooner (0.975 on the validation bones at
     6 M steps) and then wandered (0.93–0.95); at 3e-4 it stalled (every episode truncated).
     SB3's — value loss weighed twice as much, 5 passes at a constant 3e-4 — kept climbing
     (0.96 at 4 M, 0.98 at 7 M)."""
-    base = PPOConfig() if task == "FeedControl" else PPOConfig(gamma=0.99, epochs=10)
+    base = PPOConfig() if task == "FeedControl" else PPOConfig(gamma=0.99, epochs=10, ent_coef=0.01)
     return dataclasses.replace(base, **overrides)
 
 
