@@ -600,16 +600,18 @@ fn the_serial_step_is_the_parallel_step_bit_for_bit() {
 }
 
 #[test]
-fn an_env_state_fits_in_4_kib_at_the_defaults() {
+fn an_env_state_fits_in_4_5_kib_at_the_defaults() {
     // The bone is made by cursors as the drill reaches it (no profile table), the physics and
     // the task's tables are shared by a batch's envs, and the felt profile keeps a 24 mm
     // window: what stays in cache per env. Breakthrough's includes its cortex counter's window
-    // of 50 feed positions on the heap (rate_window_s 0.05 s at 1 ms cycles: 400 bytes).
+    // of 50 feed positions on the heap (rate_window_s 0.05 s at 1 ms cycles: 400 bytes) and,
+    // since v4, the resistance's 300 ms of period positions and thrusts (61 × 8 = 488 bytes,
+    // 440 more than v3's 50 ms of positions): 4.4 KiB, where v3 fitted in 4 KiB.
     let cfg = ModelConfig::default();
     for task in ["FeedControl", "Breakthrough"] {
         let cost = osteodrill_sim::batch_cost(task, &cfg, 1024).unwrap();
         assert!(
-            cost.env_state_bytes <= 4096,
+            cost.env_state_bytes <= 4608,
             "{task}: {} bytes",
             cost.env_state_bytes
         );
