@@ -610,11 +610,11 @@ impl Memory {
         let span = self.steps.min(SPEED_SPAN);
         self.feed_m_s = feed_over(span);
         // The resistance's span: the shortest from `SPEED_SPAN` periods on that covers
-        // `RESISTANCE_ADVANCE_M` (or all the periods held).
+        // `RESISTANCE_ADVANCE_M`, or all the periods held (never fewer than `span`: N ≥ SPEED_SPAN).
         let longest = self.steps.min(N);
         let span = (span..=longest)
             .find(|&k| s.position_meas_m - self.positions[N - k] >= RESISTANCE_ADVANCE_M)
-            .unwrap_or(longest.max(span));
+            .unwrap_or(longest);
         let thrust_n = self.thrusts[N - span..].iter().sum::<f64>() / span as f64;
         match self.felt.update(
             thrust_n,
