@@ -45,7 +45,7 @@ class Agent(nn.Module):
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env-id", default="osteodrill/FeedControl-v2")
+    p.add_argument("--env-id", default="osteodrill/FeedControl-v3")
     p.add_argument("--total-timesteps", type=int, default=500_000)
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--num-steps", type=int, default=64, help="steps per env per rollout")

@@ -16,7 +16,7 @@ from torchrl.envs.utils import check_env_specs
 
 def main() -> dict:
     # One env by id: TorchRL's specs come from the Gymnasium spaces the server sends.
-    env = GymEnv("osteodrill/FeedControl-v2")
+    env = GymEnv("osteodrill/FeedControl-v3")
     check_env_specs(env)
     single = env.rollout(100, break_when_any_done=False)
     print(

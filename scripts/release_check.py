@@ -171,7 +171,7 @@ def check_aarch64_runs(wrapper: pathlib.Path, python: pathlib.Path, work: pathli
     # digest of every observation and reward, compared with the x86_64 server's.
     script = (
         "import hashlib, gymnasium, numpy as np, osteodrill\n"
-        "env = gymnasium.make('osteodrill/FeedControl-v2')\n"
+        "env = gymnasium.make('osteodrill/FeedControl-v3')\n"
         "obs, _ = env.reset(seed=7)\n"
         "digest = hashlib.sha256(obs.tobytes())\n"
         "for _ in range(200):\n"

@@ -13,7 +13,7 @@ STEPS = 40  # per env; the 25-step time limit makes every env autoreset at least
 
 def make(server, batch_size=None, mode=AutoresetMode.SAME_STEP, **kw):
     return gymnasium.make_vec(
-        "osteodrill/FeedControl-v2",
+        "osteodrill/FeedControl-v3",
         num_envs=N,
         batch_size=batch_size,
         server=server,

@@ -72,7 +72,7 @@ class Worker:
     def run(self, seed):
         import osteodrill  # noqa: F401  (registers the ids in this worker, as a user's task would)
 
-        envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=2)
+        envs = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=2)
         obs, _ = envs.reset(seed=seed)
         envs.step(np.zeros((2, 2), dtype=np.float32))
         address = envs.unwrapped.server_address
@@ -145,7 +145,7 @@ ray.init(address={ray_cluster.address!r}, _node_ip_address="127.0.0.1")
 class W:
     def make(self):
         import osteodrill
-        self.envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=2)
+        self.envs = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=2)
         self.envs.reset(seed=0)
         return self.envs.unwrapped.server_address
     def step(self):
@@ -232,7 +232,7 @@ def test_rllib_ppo_iteration_samples_from_every_node(ray_cluster):
     # "module:id": Gymnasium imports osteodrill (which registers the id) in each runner.
     config = (
         PPOConfig()
-        .environment("osteodrill:osteodrill/FeedControl-v2", env_config={"feed_control": {"time_limit_s": 0.05}})
+        .environment("osteodrill:osteodrill/FeedControl-v3", env_config={"feed_control": {"time_limit_s": 0.05}})
         .env_runners(
             num_env_runners=NODES, num_envs_per_env_runner=2, gym_env_vectorize_mode="vector_entry_point", rollout_fragment_length=16
         )

@@ -7,7 +7,7 @@ import osteodrill
 
 def trajectory(server, seed=17, n=16, steps=120):
     envs = gymnasium.make_vec(
-        "osteodrill/FeedControl-v2", num_envs=n, server=server, autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP
+        "osteodrill/FeedControl-v3", num_envs=n, server=server, autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP
     )
     envs.reset(seed=seed)
     rng = np.random.default_rng(0)

@@ -14,7 +14,7 @@ from osteodrill.v1 import osteodrill_pb2 as pb
 @pytest.fixture
 def healthy(server):
     """A session that must keep stepping after every bad request."""
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=2, server=server)
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=2, server=server)
     envs.reset(seed=0)
 
     def check():
@@ -26,7 +26,7 @@ def healthy(server):
 
 
 def test_bad_actions(server, healthy):
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=3, server=server)
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=3, server=server)
     envs.reset(seed=0)
     with pytest.raises(osteodrill.InvalidArgumentError, match="shape") as e:
         envs.unwrapped.session.step(np.zeros((2, 2), dtype=np.float32))
@@ -44,9 +44,9 @@ def test_bad_actions(server, healthy):
 
 def test_bad_configuration_names_the_key(server, healthy):
     with pytest.raises(osteodrill.InvalidArgumentError, match="curent_limit_a"):
-        gymnasium.make("osteodrill/FeedControl-v2", server=server, slave={"curent_limit_a": 3.0})
+        gymnasium.make("osteodrill/FeedControl-v3", server=server, slave={"curent_limit_a": 3.0})
     with pytest.raises(osteodrill.InvalidArgumentError) as e:
-        gymnasium.make("osteodrill/FeedControl-v2", server=server, slave={"current_limit_a": -3.0})
+        gymnasium.make("osteodrill/FeedControl-v3", server=server, slave={"current_limit_a": -3.0})
     assert e.value.field == "slave.current_limit_a"
     healthy()
 
@@ -95,7 +95,7 @@ def test_resource_exhausted():
 
 def test_killed_server_raises_within_a_second():
     server = osteodrill.Server()
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=4, server=server)
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=4, server=server)
     envs.reset(seed=0)
     envs.step(np.zeros((4, 2), dtype=np.float32))
     os.kill(server.pid, signal.SIGKILL)
@@ -150,7 +150,7 @@ def test_task_version_mismatch_is_refused_and_the_session_closed(monkeypatch):
     with osteodrill.Server(extra_args=["--max-sessions", "1"]) as one:
         monkeypatch.setitem(envs_module.TASK_VERSIONS, "FeedControl", 99)
         for _ in range(2):
-            with pytest.raises(osteodrill.VersionMismatchError, match=r"FeedControl-v2 .* FeedControl-v99"):
+            with pytest.raises(osteodrill.VersionMismatchError, match=r"FeedControl-v3 .* FeedControl-v99"):
                 osteodrill.OsteodrillVectorEnv("FeedControl", num_envs=2, server=one)
         monkeypatch.undo()
         osteodrill.OsteodrillVectorEnv("FeedControl", num_envs=2, server=one).close()

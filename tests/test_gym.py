@@ -6,7 +6,7 @@ import osteodrill  # noqa: F401  (registers the ids)
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-TASKS = ["osteodrill/FeedControl-v2", "osteodrill/Breakthrough-v5"]
+TASKS = ["osteodrill/FeedControl-v3", "osteodrill/Breakthrough-v5"]
 
 
 @pytest.mark.parametrize("env_id", TASKS)
@@ -25,7 +25,7 @@ def test_sb3_check_env(env_id, server):
 
 
 def test_step_returns_python_scalars_and_ground_truth(server):
-    env = gymnasium.make("osteodrill/FeedControl-v2", server=server)
+    env = gymnasium.make("osteodrill/FeedControl-v3", server=server)
     obs, info = env.reset(seed=3)
     assert obs.shape == (22,) and obs.dtype == np.float32
     assert isinstance(info["depth_m"], float) and isinstance(info["injury"], bool) and isinstance(info["layer"], int)
@@ -52,7 +52,7 @@ def test_same_seed_same_episode_and_spaces_from_the_server(server):
 
 
 def test_configuration_as_keyword_arguments(server):
-    env = gymnasium.make("osteodrill/FeedControl-v2", server=server, feed_control={"time_limit_s": 0.05}, sensors={"noise_scale": 0.0})
+    env = gymnasium.make("osteodrill/FeedControl-v3", server=server, feed_control={"time_limit_s": 0.05}, sensors={"noise_scale": 0.0})
     env.reset(seed=0)
     ends = [env.step(np.zeros(2, dtype=np.float32))[3] for _ in range(5)]
     assert ends == [False, False, False, False, True]
@@ -61,7 +61,7 @@ def test_configuration_as_keyword_arguments(server):
 
 
 def test_render_rgb_array(server):
-    env = gymnasium.make("osteodrill/FeedControl-v2", server=server, render_mode="rgb_array")
+    env = gymnasium.make("osteodrill/FeedControl-v3", server=server, render_mode="rgb_array")
     env.reset(seed=0)
     for _ in range(300):
         env.step(np.array([0.2, 0.0], dtype=np.float32))
@@ -77,7 +77,7 @@ def test_render_rgb_array(server):
 def test_envs_without_a_server_share_one_and_the_last_close_stops_it(one_shared_server):
     from osteodrill.server import shared_servers
 
-    a = gymnasium.make("osteodrill/FeedControl-v2")
+    a = gymnasium.make("osteodrill/FeedControl-v3")
     b = gymnasium.make_vec("osteodrill/Breakthrough-v5", num_envs=2)
     (server,) = shared_servers()
     assert a.unwrapped.server_address == b.server_address == server.address
@@ -87,7 +87,7 @@ def test_envs_without_a_server_share_one_and_the_last_close_stops_it(one_shared_
     b.close()
     assert not server.alive() and shared_servers() == []
     # The next env starts a new one; one dropped unclosed gives its use back when collected.
-    c = gymnasium.make("osteodrill/FeedControl-v2")
+    c = gymnasium.make("osteodrill/FeedControl-v3")
     (again,) = shared_servers()
     assert again is not server
     del c
@@ -100,10 +100,10 @@ def test_envs_without_a_server_share_one_and_the_last_close_stops_it(one_shared_
 def test_a_dead_shared_server_is_replaced(one_shared_server):
     from osteodrill.server import shared_servers
 
-    a = gymnasium.make("osteodrill/FeedControl-v2")
+    a = gymnasium.make("osteodrill/FeedControl-v3")
     (server,) = shared_servers()
     server.close()  # as if it had crashed
-    b = gymnasium.make("osteodrill/FeedControl-v2")
+    b = gymnasium.make("osteodrill/FeedControl-v3")
     assert b.unwrapped.server_address != server.address
     b.reset(seed=0)
     a.close()
@@ -113,14 +113,14 @@ def test_a_dead_shared_server_is_replaced(one_shared_server):
 def test_a_forked_child_starts_its_own_server_and_leaves_the_parents_alone(one_shared_server):
     import multiprocessing
 
-    parent = gymnasium.make("osteodrill/FeedControl-v2")
+    parent = gymnasium.make("osteodrill/FeedControl-v3")
     parent.reset(seed=0)
 
     def child(conn):
         from osteodrill.server import shared_servers
 
         inherited = shared_servers()
-        env = gymnasium.make("osteodrill/FeedControl-v2")
+        env = gymnasium.make("osteodrill/FeedControl-v3")
         env.reset(seed=0)
         conn.send((len(inherited), env.unwrapped.server_address))
         env.close()
@@ -139,7 +139,7 @@ def test_a_forked_child_starts_its_own_server_and_leaves_the_parents_alone(one_s
 def test_unknown_keywords_raise_typeerror_in_pythons_wording(server):
     # TorchRL drops frameskip= only on this wording.
     with pytest.raises(TypeError, match=r"OsteodrillEnv\.__init__\(\) got an unexpected keyword argument 'frameskip'; .*'bone'"):
-        gymnasium.make("osteodrill/FeedControl-v2", server=server, frameskip=4)
+        gymnasium.make("osteodrill/FeedControl-v3", server=server, frameskip=4)
     with pytest.raises(TypeError, match=r"OsteodrillVectorEnv\.__init__\(\) got an unexpected keyword argument 'frameskip'"):
         gymnasium.make_vec("osteodrill/Breakthrough-v5", num_envs=2, server=server, frameskip=4)
 
@@ -147,7 +147,7 @@ def test_unknown_keywords_raise_typeerror_in_pythons_wording(server):
 def test_render_modes_as_gymnasium_make_handles_them(server):
     from gymnasium.wrappers import HumanRendering, RenderCollection
 
-    env = gymnasium.make("osteodrill/FeedControl-v2", server=server, render_mode="rgb_array_list")
+    env = gymnasium.make("osteodrill/FeedControl-v3", server=server, render_mode="rgb_array_list")
     assert isinstance(env, RenderCollection)
     env.reset(seed=0)
     env.step(np.zeros(2, dtype=np.float32))
@@ -155,7 +155,7 @@ def test_render_modes_as_gymnasium_make_handles_them(server):
     assert len(frames) == 2 and frames[0].shape == (360, 480, 3)
     env.close()
     # "human" becomes rgb_array under Gymnasium's window wrapper (opened only on render).
-    env = gymnasium.make("osteodrill/FeedControl-v2", server=server, render_mode="human")
+    env = gymnasium.make("osteodrill/FeedControl-v3", server=server, render_mode="human")
     assert isinstance(env, HumanRendering) and env.unwrapped.render_mode == "rgb_array"
     env.close()
     with pytest.raises(ValueError, match="render_mode"):
@@ -165,7 +165,7 @@ def test_render_modes_as_gymnasium_make_handles_them(server):
 def test_max_episode_steps_is_a_time_limit_wrapper_and_the_checker_can_be_disabled(server):
     from gymnasium.wrappers import PassiveEnvChecker
 
-    env = gymnasium.make("osteodrill/FeedControl-v2", server=server, max_episode_steps=7, disable_env_checker=True)
+    env = gymnasium.make("osteodrill/FeedControl-v3", server=server, max_episode_steps=7, disable_env_checker=True)
     assert not any(isinstance(w, PassiveEnvChecker) for w in _wrappers(env))
     env.reset(seed=0)
     ends = [env.step(np.zeros(2, dtype=np.float32))[3] for _ in range(7)]

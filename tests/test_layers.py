@@ -132,7 +132,7 @@ def test_a_ray_folder_in_the_working_directory_is_not_ray(tmp_path):
         """
         import gymnasium, numpy as np, osteodrill
         from gymnasium.vector import AutoresetMode
-        envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=16, autoreset_mode=AutoresetMode.SAME_STEP)
+        envs = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=16, autoreset_mode=AutoresetMode.SAME_STEP)
         try:
             from torchrl.envs import GymWrapper
         except ImportError:

@@ -11,7 +11,7 @@ import osteodrill  # noqa: F401  (registers the ids)
 import pytest
 from gymnasium.vector import AutoresetMode
 
-TASKS = ["osteodrill/FeedControl-v2", "osteodrill/Breakthrough-v5"]
+TASKS = ["osteodrill/FeedControl-v3", "osteodrill/Breakthrough-v5"]
 # 5 decisions of 10 ms: rollouts of a dozen steps cross an episode's end.
 SHORT = {"FeedControl": {"feed_control": {"time_limit_s": 0.05}}, "Breakthrough": {"breakthrough": {"time_limit_s": 0.05}}}
 
@@ -70,7 +70,7 @@ def test_torchrl_gym_env_with_worker_processes(one_shared_server):
 
     # num_envs= makes TorchRL run an AsyncVectorEnv: each worker process has its own server.
     # The workers are spawned: "osteodrill:" makes gymnasium.make import the package in each.
-    env = envs.GymEnv("osteodrill:osteodrill/FeedControl-v2", num_envs=2)
+    env = envs.GymEnv("osteodrill:osteodrill/FeedControl-v3", num_envs=2)
     check_env_specs(env)
     assert env.rollout(8).batch_size == (2, 8)
     addresses = env._env.get_attr("server_address")
@@ -89,7 +89,7 @@ def test_sb3_make_vec_env_check_env_and_learn(one_shared_server):
     from stable_baselines3.common.env_util import make_vec_env
 
     check_env(gymnasium.make("osteodrill/Breakthrough-v5").unwrapped)
-    venv = make_vec_env("osteodrill/FeedControl-v2", n_envs=4, seed=0)
+    venv = make_vec_env("osteodrill/FeedControl-v3", n_envs=4, seed=0)
     assert len(set(venv.get_attr("server_address"))) == 1
     one_shared_server()
     model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
@@ -129,7 +129,7 @@ def assert_same_rollouts(a, b):
 def test_sync_vector_env_over_make_equals_make_vec(mode, one_shared_server):
     from gymnasium.utils.env_checker import check_env
 
-    env_id, n = "osteodrill/FeedControl-v2", 3
+    env_id, n = "osteodrill/FeedControl-v3", 3
     check_env(gymnasium.make(env_id, **short(env_id)).unwrapped, skip_render_check=True)
     sync = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make(env_id, **short(env_id)) for _ in range(n)], autoreset_mode=mode)
     native = gymnasium.make_vec(env_id, num_envs=n, autoreset_mode=mode, **short(env_id))
@@ -143,7 +143,7 @@ def test_sync_vector_env_over_make_equals_make_vec(mode, one_shared_server):
 
 
 def test_async_vector_env_workers_each_have_their_own_server(one_shared_server):
-    env_id = "osteodrill/FeedControl-v2"
+    env_id = "osteodrill/FeedControl-v3"
     parent = gymnasium.make(env_id)  # started before the fork: a forked worker must not use it
     parent.reset(seed=0)
     envs = gymnasium.vector.AsyncVectorEnv([lambda: gymnasium.make(env_id, **short(env_id)) for _ in range(2)], context="fork")
@@ -165,7 +165,7 @@ def test_cleanrl_style_ppo_loop(one_shared_server):
     torch = pytest.importorskip("torch", reason="torch is not installed (pip install osteodrill[sb3])")
     from torch import nn
 
-    env_id, num_envs, num_steps = "osteodrill/FeedControl-v2", 4, 16
+    env_id, num_envs, num_steps = "osteodrill/FeedControl-v3", 4, 16
 
     # As cleanrl/ppo_continuous_action.py makes its envs.
     def make_env():

@@ -148,7 +148,7 @@ def test_disabled_autoreset_and_its_errors_are_the_same(client):
 
 
 def test_the_default_is_shared_memory_with_the_embedded_server_only(server):
-    env = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=4)
+    env = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=4)
     assert env.unwrapped.session.data_plane == "shared_memory"
     env.close()
     # A client of an address (not this process's server) steps over gRPC unless it asks.

@@ -15,7 +15,7 @@ SEEDS = range(training.HELD_OUT_SEED, training.HELD_OUT_SEED + 32)
 def test_short_training_improves_the_mean_return(server, tmp_path):
     import gymnasium
 
-    space = gymnasium.make("osteodrill/FeedControl-v2", server=server).unwrapped
+    space = gymnasium.make("osteodrill/FeedControl-v3", server=server).unwrapped
     obs_space = space.observation_space
     space.close()
     import torch

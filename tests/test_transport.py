@@ -15,7 +15,7 @@ from osteodrill.errors import UnauthenticatedError
 
 
 def trajectory(server, steps: int = 30) -> bytes:
-    env = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=3, server=server)
+    env = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=3, server=server)
     obs, _ = env.reset(seed=4)
     out = [obs.tobytes()]
     for t in range(steps):
@@ -52,7 +52,7 @@ def test_a_socket_server_is_private_removed_on_close_and_steps_as_tcp_does():
 
 
 def test_envs_without_a_server_use_the_shared_one_on_the_default_transport(one_shared_server):
-    env = gymnasium.make("osteodrill/FeedControl-v2")
+    env = gymnasium.make("osteodrill/FeedControl-v3")
     assert one_shared_server().transport == osteodrill.server.DEFAULT_TRANSPORT
     assert env.unwrapped.server_address == one_shared_server().address
     env.reset(seed=0)

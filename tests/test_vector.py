@@ -26,7 +26,7 @@ def test_make_vec_is_native_with_spaces_from_the_spec(server):
 
 
 def test_reset_seeds_int_and_list_agree(server):
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=3, server=server)
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=3, server=server)
     a, _ = envs.reset(seed=40)
     act = np.tile([[0.0, 0.0]], (3, 1)).astype(np.float32)
     sa = [envs.step(act)[0] for _ in range(30)]
@@ -73,7 +73,7 @@ def test_next_step_autoreset_returns_the_first_observation(server):
 
 def test_streaming_equals_unary(server):
     def run(streaming):
-        envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=4, server=server, streaming=streaming)
+        envs = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=4, server=server, streaming=streaming)
         envs.reset(seed=8)
         out = [envs.step(np.full((4, 2), -0.2, dtype=np.float32))[0] for _ in range(40)]
         envs.close()
@@ -83,7 +83,7 @@ def test_streaming_equals_unary(server):
 
 
 def test_max_episode_steps_sets_the_servers_time_limit(server):
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=2, server=server, max_episode_steps=7)
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=2, server=server, max_episode_steps=7)
     envs.reset(seed=0)
     truncs = [envs.step(np.zeros((2, 2), dtype=np.float32))[3].all() for _ in range(7)]
     assert truncs == [False] * 6 + [True]
@@ -91,14 +91,14 @@ def test_max_episode_steps_sets_the_servers_time_limit(server):
 
 
 def test_vector_env_has_gymnasiums_vector_attributes(server):
-    sync = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make("osteodrill/FeedControl-v2", server=server) for _ in range(2)])
-    envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=2, server=server, autoreset_mode="SameStep", disable_env_checker=True)
+    sync = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make("osteodrill/FeedControl-v3", server=server) for _ in range(2)])
+    envs = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=2, server=server, autoreset_mode="SameStep", disable_env_checker=True)
     # SyncVectorEnv's own sub-env machinery (the env functions, the envs, copying, observation
     # mode) has no counterpart in one session; everything else must be there.
     public = {a for a in dir(sync) if not a.startswith("_")} - {"env_fns", "envs", "copy", "observation_mode"}
     assert sorted(public - set(dir(envs))) == []
     assert envs.autoreset_mode == envs.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
-    assert envs.num_envs == 2 and envs.spec.id == "osteodrill/FeedControl-v2" and envs.render_mode is None
+    assert envs.num_envs == 2 and envs.spec.id == "osteodrill/FeedControl-v3" and envs.render_mode is None
     assert isinstance(envs.np_random, np.random.Generator)
     assert envs.get_attr("num_envs") == (2, 2)
     assert envs.call("render") == (None, None)

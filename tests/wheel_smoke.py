@@ -18,7 +18,7 @@ package = pathlib.Path(osteodrill.__file__).parent
 binary = osteodrill.find_server_binary()
 assert binary == package / "bin" / "osteodrill-server", f"the server came from {binary}, not the wheel"
 
-env = gymnasium.make("osteodrill/FeedControl-v2")
+env = gymnasium.make("osteodrill/FeedControl-v3")
 obs, _ = env.reset(seed=0)
 obs, reward, *_ = env.step(np.array([-0.2, 0.0], dtype=np.float32))
 assert obs.shape == (22,) and np.isfinite(reward)
@@ -68,7 +68,7 @@ beside = pathlib.Path("beside-ray")
 (beside / "ray").mkdir(parents=True)
 probe = (
     "import ray, gymnasium, osteodrill\n"
-    "envs = gymnasium.make_vec('osteodrill/FeedControl-v2', num_envs=4)\n"
+    "envs = gymnasium.make_vec('osteodrill/FeedControl-v3', num_envs=4)\n"
     "envs.reset(seed=0)\nenvs.close()\nprint(ray.__file__)"
 )
 r = subprocess.run([sys.executable, "-c", probe], cwd=beside, capture_output=True, text=True, timeout=300)

@@ -48,7 +48,7 @@ def in_process(n: int, seconds: float) -> float:
 
 def through_python(server, n: int, seconds: float, streaming: bool, data_plane: str = "grpc") -> float:
     envs = gymnasium.make_vec(
-        "osteodrill/FeedControl-v2",
+        "osteodrill/FeedControl-v3",
         num_envs=n,
         server=server,
         streaming=streaming,
@@ -75,7 +75,7 @@ ASYNC_GROUPS = (2, 4, 8)
 def pipelined(server, n: int, batch_size: int, seconds: float, data_plane: str = "grpc") -> float:
     """Env-steps/s of ``recv`` → ``send`` with every group in flight (the same action as ``through_python``)."""
     envs = gymnasium.make_vec(
-        "osteodrill/FeedControl-v2",
+        "osteodrill/FeedControl-v3",
         num_envs=n,
         batch_size=batch_size,
         server=server,
@@ -150,7 +150,7 @@ def in_turns(fns: dict, count: int, rounds: int = 6) -> dict:
 
 def single_env_calls(server, data_plane: str = "grpc"):
     """(an ``Env.step`` that resets at episode end, a bare GetServerInfo round trip, closer)."""
-    env = gymnasium.make("osteodrill/FeedControl-v2", server=server, data_plane=data_plane).unwrapped
+    env = gymnasium.make("osteodrill/FeedControl-v3", server=server, data_plane=data_plane).unwrapped
     env.reset(seed=0)
     action = np.array([-0.2, 0.0], dtype=np.float32)
 
@@ -191,7 +191,7 @@ def transport_throughput(seconds: float, sizes=(64, 1024), rounds: int = 6) -> d
         for t, server in servers.items():
             for n in sizes:
                 envs = gymnasium.make_vec(
-                    "osteodrill/FeedControl-v2",
+                    "osteodrill/FeedControl-v3",
                     num_envs=n,
                     server=server,
                     autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,
@@ -230,7 +230,7 @@ def crossover(calls: int, sizes=(1, 4, 16, 64, 128, 256, 512)) -> dict:
             envs, fns = [], {}
             for k, server in servers.items():
                 e = gymnasium.make_vec(
-                    "osteodrill/FeedControl-v2",
+                    "osteodrill/FeedControl-v3",
                     num_envs=n,
                     server=server,
                     autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,

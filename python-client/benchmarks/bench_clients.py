@@ -23,7 +23,7 @@ import numpy as np
 import osteodrill  # noqa: F401  (registers the ids)
 from osteodrill.server import server_processes
 
-ID = "osteodrill/FeedControl-v2"
+ID = "osteodrill/FeedControl-v3"
 
 
 def rate(step, reset, n: int, seconds: float) -> float:

@@ -3,8 +3,8 @@
 ```python
 import gymnasium, osteodrill
 
-env = gymnasium.make("osteodrill/FeedControl-v2")  # the process's server, started on first use
-envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=1024)
+env = gymnasium.make("osteodrill/FeedControl-v3")  # the process's server, started on first use
+envs = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=1024)
 
 with osteodrill.Server(threads=2) as server:  # one server, shared
     a = gymnasium.make("osteodrill/Breakthrough-v5", server=server)

@@ -330,7 +330,7 @@ async fn spec_describes_both_tasks() {
     };
     let spec = c.get_spec(q).await.unwrap().into_inner().spec.unwrap();
     assert_eq!(spec.max_episode_steps, 500);
-    assert_eq!(spec.version, 2, "FeedControl-v2");
+    assert_eq!(spec.version, 3, "FeedControl-v3");
     let Some(proto::space::Kind::Box(obs)) = spec.observation.unwrap().kind else {
         panic!()
     };

@@ -187,8 +187,11 @@ fn golden_trajectory() {
         version,
         "FeedControl's version moved: record its golden hash"
     );
+    // 1500 steps (15 s at ~1.75 mm/s): through both cortices of the default bones, so that a
+    // change to what the far cortex reads moves it (v2's 300 steps ended in the near cortex and
+    // did not see v3's layer rule).
     assert_eq!(
-        hash(feed_run(4, 7, 2, 300)),
+        hash(feed_run(4, 7, 2, 1500)),
         golden,
         "FeedControl-v{version} trajectory moved: bump its version"
     );
@@ -207,8 +210,8 @@ fn golden_trajectory() {
 
 /// (task version, SHA-256 of a fixed trajectory's observations and rewards).
 const GOLDEN_FEED_CONTROL: (u32, &str) = (
-    2,
-    "9259ac9209b5b7963644d54a8b699d07d5d5e7d7ac8b20cba52ec35f932012d9",
+    3,
+    "734c8f847b118f39dc6732dda64a7a8cd5308698f5290d3d51da11b4aba444c1",
 );
 const GOLDEN_BREAKTHROUGH: (u32, &str) = (
     5,

@@ -294,6 +294,13 @@ fn feed_control_hard_layers_count_both_cortices_and_a_stop_keeps_the_resistance(
     // Cancellous at 1.6e5 N/m is below 60 % of the cortex's 1.6e6: soft, still one layer.
     assert_eq!(layers_at(12e-3), 1.0, "medulla");
     assert_eq!(layers_at(17.5e-3), 2.0, "far cortex");
+    // Where the far cortex counts (FeedControl-v3's rule): with e of the 1.6 mm cone in it the
+    // reading is (0.1 + 0.9·e/1.6 mm) of the peak; 3× the medulla's 0.1 is less than the
+    // rule's floor, 0.5, so the rise is at e = 0.4/0.9·1.6 mm = 0.711 mm, the apex at
+    // 15.71 mm. (v2's rule, 75 % of the peak, waited for e = 1.156 mm: 16.16 mm.) The feed
+    // position leads the period's mean by half a period, 0.01 mm at 2 mm/s.
+    assert_eq!(layers_at(15.6e-3), 1.0, "0.6 mm into the far cortex");
+    assert_eq!(layers_at(15.85e-3), 2.0, "0.85 mm into the far cortex");
     let (_, last) = trace.last().unwrap();
     assert_eq!(last[1], 0.0, "the guide has stopped");
     assert_eq!(last[HARD_LAYERS], 2.0);

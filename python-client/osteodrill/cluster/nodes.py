@@ -19,7 +19,7 @@ one on every alive node first; a node that joins later gets one from its first w
 The binary on each node: the installed wheel carries it (``osteodrill/bin``), or
 ``$OSTEODRILL_SERVER`` names it (pass it to every worker with a runtime env:
 ``ray.init(runtime_env={"env_vars": {"OSTEODRILL_SERVER": "/opt/osteodrill-server"}})``, or
-``{"pip": ["osteodrill-0.5.0-….whl"]}`` to install the wheel on every node).
+``{"pip": ["osteodrill-0.6.0-….whl"]}`` to install the wheel on every node).
 
 Requires the ``ray`` extra (``pip install 'osteodrill[ray]'``).
 """

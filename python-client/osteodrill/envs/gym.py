@@ -1,7 +1,7 @@
 """Gymnasium environments over an osteodrill session.
 
-``gymnasium.make("osteodrill/FeedControl-v2")`` gives :class:`OsteodrillEnv` (one env);
-``gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=N)`` gives
+``gymnasium.make("osteodrill/FeedControl-v3")`` gives :class:`OsteodrillEnv` (one env);
+``gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=N)`` gives
 :class:`OsteodrillVectorEnv`: one session of N envs, one RPC per batch step. Spaces come from
 the server's spec; the simulation, seeding and autoreset live in the server.
 
@@ -55,9 +55,9 @@ _TIME_LIMIT_TABLE = {"FeedControl": "feed_control", "Breakthrough": "breakthroug
 
 _MODES = {AutoresetMode.NEXT_STEP: "next_step", AutoresetMode.SAME_STEP: "same_step", AutoresetMode.DISABLED: "disabled"}
 
-#: Task versions this client registers (``osteodrill/FeedControl-v2``); the server's spec
+#: Task versions this client registers (``osteodrill/FeedControl-v3``); the server's spec
 #: must carry the same, or the session is refused with :class:`VersionMismatchError`.
-TASK_VERSIONS = {"FeedControl": 2, "Breakthrough": 5}
+TASK_VERSIONS = {"FeedControl": 3, "Breakthrough": 5}
 
 
 #: Autoreset modes by Gymnasium's value (``"SameStep"``) and by the server's name (``"same_step"``).
@@ -425,7 +425,7 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
     of its own (``sessions[g]``). The server steps the groups in flight side by side while the
     caller works on the group it received last::
 
-        envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=1024, batch_size=256)
+        envs = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=1024, batch_size=256)
         envs.async_reset(seed=0)                     # or: obs, _ = envs.reset(seed=0); envs.send(policy(obs))
         while training:
             obs, reward, terminated, truncated, info = envs.recv()   # K envs: info["env_id"]

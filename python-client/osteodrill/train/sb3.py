@@ -283,7 +283,7 @@ def train(
     return {"model": model, "curve": rollouts.rows, "wall_s": wall, "timesteps": steps}
 
 
-def plot_learning_curve(rows, path, title: str = "PPO on FeedControl-v2") -> None:
+def plot_learning_curve(rows, path, title: str = f"PPO on FeedControl-v{TASK_VERSIONS['FeedControl']}") -> None:
     import matplotlib
 
     matplotlib.use("Agg")

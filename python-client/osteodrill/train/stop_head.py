@@ -1,8 +1,8 @@
 """A supervised stop head for a FeedControl policy: the last stage of ``train``'s torch route.
 
 PPO learns when to feed, how fast and how hot, but it learns *when the hole is through* slowly
-and unevenly: on ``FeedControl-v2`` its policies stopped after the far wall of 92–95 % of the
-pedicles (the 0.5–1.5 mm walls round cancellous bone, half of it osteoporotic), and drilled on
+and unevenly: on ``FeedControl-v2`` (v3 counts a pedicle's far wall more often) its policies
+stopped after the far wall of 92–95 % of the pedicles (the 0.5–1.5 mm walls round cancellous bone, half of it osteoporotic), and drilled on
 into the cord in the rest. The information is in the observation: a classifier on the same
 22 numbers, trained on the environment's ground truth along the policy's own episodes, stops
 within the tolerance on 99 % of them. So the route trains PPO, then fits that classifier — the
@@ -49,7 +49,7 @@ on where its resume and hold rules, below, say the hole is not through).
   head's probability below :data:`HOLD_BELOW`, is fed at no less than
   :data:`RESUME_FEED_M_S` (the resume rule's feed), whatever the PPO's: the whole far cortex
   down to the exit cone (the second layer counts once the resistance is back above 75 % of
-  its peak), not the exit alone. The head's own stop overrides it. Every one of seed 0's 53
+  its peak, or above half of it and 3× its lowest since the near cortex), not the exit alone. The head's own stop overrides it. Every one of seed 0's 53
   premature stops on 1000 design bones per site (a 2-core Xeon) had the head below 0.8 (most
   below 10⁻²). With the fraction's bound at 0 (held until every lip is out) seed 2's femurs
   fell from 0.983 to 0.966 successes, necroses (docs/training.md). On by default, validated
@@ -72,6 +72,7 @@ import torch
 from torch import nn
 
 from ..core.server import Server
+from ..envs.gym import TASK_VERSIONS
 from ..eval import baselines
 from .supervised import classifier, fit_classifier, hidden_widths, probability
 
@@ -191,7 +192,9 @@ def rollouts(policy, seeds: list[int], server: Server, num_envs: int = 500, prog
 
     def batch(start: int) -> dict[str, np.ndarray]:
         chunk = seeds[start : start + n]
-        envs = gymnasium.make_vec("osteodrill/FeedControl-v2", num_envs=n, server=server, bone={"site": "mixed"})
+        envs = gymnasium.make_vec(
+            f"osteodrill/FeedControl-v{TASK_VERSIONS['FeedControl']}", num_envs=n, server=server, bone={"site": "mixed"}
+        )
         out: dict[str, list[np.ndarray]] = {"x": [], "through": [], "complete": [], "episode": []}
         try:
             obs, _ = envs.reset(seed=chunk + [chunk[-1]] * (n - len(chunk)))

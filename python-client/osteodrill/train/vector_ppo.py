@@ -82,7 +82,7 @@ def config_for(task: str, **overrides) -> PPOConfig:
     0.971 after 8 M). It makes the collapse rarer, not impossible: annealed to 0 over the
     run, the same seed collapsed again (docs/training.md).
 
-    Measured on FeedControl-v2 (docs/training.md): CleanRL's variant (3 passes, 1e-3
+    Measured on FeedControl-v2 (v3's physics; docs/training.md): CleanRL's variant (3 passes, 1e-3
     annealed, a ½ value loss, Adam's ε 1e-5) peaked sooner (0.975 on the validation bones at
     6 M steps) and then wandered (0.93–0.95); at 3e-4 it stalled (every episode truncated).
     SB3's — value loss weighed twice as much, 5 passes at a constant 3e-4 — kept climbing

@@ -177,7 +177,7 @@ use crate::error::ConfigError;
 use crate::physics::params::{FeedMode, MasterMode, PhysicsParams, SensorChannel};
 use crate::physics::rig::{CycleSample, RigInput};
 use crate::tasks::detector::{Detector, DetectorParams, LowPass};
-use crate::tasks::felt::{FeedLaw, Felt, LayerEvent, LayerRule, Reading, BEHIND};
+use crate::tasks::felt::{FeedLaw, Felt, LayerEvent, BEHIND};
 use crate::tasks::finger::Finger;
 use crate::tasks::task::{
     Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition,
@@ -214,29 +214,11 @@ const MAX_RESISTANCE_SPAN: usize = 30;
 /// per revolution: with a size exponent the model's (and bone's) thrust per feed per revolution
 /// rises as the feed slows, by 1.2× for a halving; a hand slowing down in the near cortex then
 /// sets a peak that a far cortex drilled three times faster never climbs back to 75 % of, and the
-/// far cortex is not counted. A detector knows the published exponent, not the bone's.
-///
-/// The layer rule: a rise is also a reading above half the peak and 3× the lowest since the
-/// fall, and a fall is below 60 % of the layer's own peak. Why: a pedicle's walls (0.5–1.5 mm)
-/// are thinner than the drill's cone (1.6 mm high at the default 90° point), so the cone never
-/// fully engages them, and the near wall's reading peaks as the cone leaves it for the core;
-/// the far wall then reads 0.5–0.7 of that peak and, under v4's rule (75 % of the peak), 22 %
-/// of the normal pedicles and 30 % of the osteoporotic ones (100 bones each, hand alone) had
-/// not counted their far wall 0.5 mm past its exit — the bones a plain PPO drove through.
-/// Under this rule 8 % and 21 % have not; the long bones count as before. The floor and the
-/// factor keep a long bone's marrow (near 0) and most pedicle cores from counting: a count
-/// went wrong inside the medulla on 4.2 % of the same 1000 bones, 3.2 % under v4's rule.
-/// The 3× and the half are the first round values tried that gained at the exits (2.5× gained
-/// 1 % more there and lost 1 % more in the medulla).
-const READING: Reading = Reading {
-    law: FeedLaw::Power {
-        exponent: 0.75,
-        reference_feed_per_rev_m: 0.12e-3,
-    },
-    rule: LayerRule::Contrast {
-        over_trough: 3.0,
-        floor: 0.5,
-    },
+/// far cortex is not counted. A detector knows the published exponent, not the bone's. (The
+/// count's rule, FeedControl's too, is [`Felt::update`]'s.)
+const FEED_LAW: FeedLaw = FeedLaw::Power {
+    exponent: 0.75,
+    reference_feed_per_rev_m: 0.12e-3,
 };
 /// Feed speed below which the resistance is held, m/s (the cortex counter's floor).
 const MIN_FEED_M_S: f64 = 5e-5;
@@ -650,7 +632,7 @@ impl Memory {
             mean_omega_rad_s,
             MIN_FEED_M_S,
             s.position_meas_m,
-            READING,
+            FEED_LAW,
         ) {
             Some(LayerEvent::Rise) => {
                 self.contact_m.get_or_insert(s.position_meas_m);

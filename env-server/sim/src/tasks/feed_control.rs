@@ -60,10 +60,13 @@
 //! stretch after one cortex (marrow; cortices are at most 8 mm) from the soft tissue after a
 //! cortex, cancellous bone and a thin second wall (a pedicle), where the hard-layer count
 //! cannot see the contrast. `peak_thrust_n` is the hardest push felt, and `hard_layers`
-//! counts the hard layers met — incremented when the resistance rises above 75 % of its peak
-//! so far after having been below 60 % of it (or, from air, at the first contact above
-//! 2e5 N/m). The count reads the resistance, not the
-//! thrust, so that slowing down in a cortex does not count as leaving it. Without these a
+//! counts the hard layers met — incremented when, after a fall, the resistance rises above
+//! 75 % of its peak so far, or above half of it and 3× the lowest reading since the fall (a
+//! pedicle's far wall, thinner than the drill's cone, reads half of the near wall's peak);
+//! a fall is a reading below 60 % of the layer's own peak; from air, the first contact above
+//! 2e5 N/m counts (Breakthrough's count too: `tasks::felt::Felt::update`). The count reads
+//! the resistance, not the thrust, so that slowing down in a cortex does not count as
+//! leaving it. Without these a
 //! memoryless policy could not tell the medulla from the soft tissue past the far cortex
 //! (both resist little), nor a stop in the exit cone from one past it (both read no thrust).
 //! `temperature_c` is the lumped bone temperature as a thermocouple beside the hole would
@@ -130,6 +133,12 @@
 //!
 //! ## Version history
 //!
+//! - v3: the hard-layer count is Breakthrough-v5's (above): at a constant 1.5 mm/s and
+//!   150 rad/s, 200 held-out pedicles each, v2's count had the far wall 0.5 mm past the exit on
+//!   83 % of the normal and 80 % of the osteoporotic pedicles, v3's on 95 % and 90 % (the
+//!   long bones' within 0.5 %); a pedicle's core counted a layer on 10 % and 26 % (v2: 8 % and
+//!   21 %). Physics, rewards and the observation's layout are v2's. v2 raises `DeprecatedEnv`
+//!   (release 0.5.0 reproduces it).
 //! - v2: the calibrated model (as Breakthrough-v2: docs/validation/calibration.md), and the
 //!   default bones of the detector benchmark (`bone.site = "mixed"`, half osteoporotic). v1
 //!   raises `DeprecatedEnv` in the client (its physics is not kept beside v2's).
@@ -144,13 +153,13 @@ use serde::{Deserialize, Serialize};
 use crate::error::ConfigError;
 use crate::physics::params::{FeedMode, MasterMode, PhysicsParams};
 use crate::physics::rig::{CycleSample, RigInput};
-use crate::tasks::felt::{Felt, Reading, BEHIND, RESISTANCE_BOUNDS};
+use crate::tasks::felt::{FeedLaw, Felt, BEHIND, RESISTANCE_BOUNDS};
 use crate::tasks::task::{
     bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition,
 };
 
 /// Environment version (see the version history above).
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 
 /// Upper bound of the `hard_layers` observation.
 const MAX_HARD_LAYERS: f32 = 8.0;
@@ -532,7 +541,7 @@ impl Env for FeedControlEnv {
             w / n,
             Felt::MIN_FEED_FRACTION * self.max_feed,
             s.position_meas_m,
-            Reading::LINEAR,
+            FeedLaw::Linear,
         );
         obs[..14].copy_from_slice(&[
             s.position_meas_m as f32,

@@ -84,40 +84,12 @@ pub(crate) enum FeedLaw {
     },
 }
 
-/// How the hard-layer count tells a rise (into a hard layer) and a fall (out of it).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) enum LayerRule {
-    /// A fall below 60 % of the peak so far, a rise back above 75 % of it (`FeedControl`).
-    Peak,
-    /// A fall below 60 % of the layer's own peak (since its rise); a rise above 75 % of the
-    /// peak so far, or above `floor` of it and `over_trough` times the lowest reading since the
-    /// fall: a layer that stands out from what surrounds it, even where it is softer than the
-    /// hardest one felt (`Breakthrough`: a pedicle's far wall, thinner than the drill's cone,
-    /// reads half of the near wall's peak).
-    Contrast { over_trough: f64, floor: f64 },
-}
-
-/// How [`Felt::update`] reads the bone: its feed law and its layer rule.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct Reading {
-    pub law: FeedLaw,
-    pub rule: LayerRule,
-}
-
-impl Reading {
-    /// Thrust over the feed per revolution, counted against the peak so far (`FeedControl`).
-    pub const LINEAR: Self = Self {
-        law: FeedLaw::Linear,
-        rule: LayerRule::Peak,
-    };
-}
-
 /// A change of layer the count saw in one update.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum LayerEvent {
-    /// First contact, or the resistance climbed back as [`LayerRule`] says: a hard layer.
+    /// First contact, or the resistance climbed back (see [`Felt::update`]): a hard layer.
     Rise,
-    /// The resistance fell below 60 % of its (or its layer's) peak: out of the hard layer.
+    /// The resistance fell below 60 % of its layer's peak: out of the hard layer.
     Fall,
 }
 
@@ -139,9 +111,9 @@ pub(crate) struct Felt {
     /// Hard layers met so far.
     pub layers: u32,
     soft: bool,
-    /// Largest resistance since the last rise, N/m ([`LayerRule::Contrast`]'s fall).
+    /// Largest resistance since the last rise, N/m (the fall).
     layer_peak_n_per_m: f64,
-    /// Smallest resistance since the last fall, N/m ([`LayerRule::Contrast`]'s rise).
+    /// Smallest resistance since the last fall, N/m (the rise).
     trough_n_per_m: f64,
 }
 
@@ -153,6 +125,19 @@ impl Felt {
     // the second wall in a third of pedicles; tighter than 15 % and cancellous texture counts.
     const HARD: f64 = 0.75;
     const SOFT: f64 = 0.6;
+    // A rise is also a reading above half the peak and 3× the lowest since the fall, and a
+    // fall is against the layer's own peak (since its rise), not the peak so far: a layer that
+    // stands out from what surrounds it counts even where it is softer than the hardest one
+    // felt. A pedicle's walls (0.5–1.5 mm) are thinner than the drill's cone (1.6 mm high at
+    // the default 90° point), so the near wall's reading peaks as the cone leaves it and the
+    // far wall reads 0.5–0.7 of that peak: under 75 % of the peak alone the far wall went
+    // uncounted 0.5 mm past the exit on a fifth of the pedicles (Breakthrough-v4's 22 % / 30 %
+    // of normal / osteoporotic, FeedControl-v2's 17 % / 20 %). 3× and the half: a pedicle's
+    // cancellous core varies by less than 3× and stays under half the peak, and a long
+    // bone's marrow reads near 0; they were the first round values tried that gained at the
+    // exits (2.5× gained 1 % more there and lost 1 % more in the medulla).
+    const OVER_TROUGH: f64 = 3.0;
+    const FLOOR: f64 = 0.5;
     /// `FeedControl`: below this fraction of the largest feed the feed per revolution is too
     /// small to divide by (the thrust noise would dominate).
     pub const MIN_FEED_FRACTION: f64 = 0.04;
@@ -195,9 +180,12 @@ impl Felt {
             .filter(|&i| i < PROFILE_CELLS)
     }
 
-    /// One period's mean thrust, feed speed and shaft speed at the feed position `depth_m`.
-    /// Below `min_feed_m_s` (or a shaft barely turning) the resistance keeps its last value,
-    /// so a stopped drill still knows whether bone was under it when it stopped.
+    /// One period's mean thrust, feed speed and shaft speed at the feed position `depth_m`,
+    /// the resistance read by `law`. Below `min_feed_m_s` (or a shaft barely turning) the
+    /// resistance keeps its last value, so a stopped drill still knows whether bone was under
+    /// it when it stopped. The count rises (a hard layer) when the resistance, after a fall,
+    /// climbs above 75 % of its peak so far, or above half of it and 3× its lowest since the
+    /// fall, and falls when it drops below 60 % of the layer's own peak.
     pub fn update(
         &mut self,
         thrust_n: f64,
@@ -205,13 +193,13 @@ impl Felt {
         omega_rad_s: f64,
         min_feed_m_s: f64,
         depth_m: f64,
-        reading: Reading,
+        law: FeedLaw,
     ) -> Option<LayerEvent> {
         self.peak_thrust_n = self.peak_thrust_n.max(thrust_n);
         if feed_m_s < min_feed_m_s || omega_rad_s < Self::MIN_OMEGA_RAD_S {
             return None;
         }
-        let r = match reading.law {
+        let r = match law {
             FeedLaw::Linear => thrust_n * omega_rad_s / (std::f64::consts::TAU * feed_m_s),
             FeedLaw::Power {
                 exponent,
@@ -229,14 +217,8 @@ impl Felt {
             self.write(i, self.resistance_n_per_m);
         }
         let peak = self.peak_resistance_n_per_m;
-        let (rises, fall_from) = match reading.rule {
-            LayerRule::Peak => (r > Self::HARD * peak, peak),
-            LayerRule::Contrast { over_trough, floor } => (
-                r > Self::HARD * peak
-                    || (r > floor * peak && r > over_trough * self.trough_n_per_m),
-                self.layer_peak_n_per_m,
-            ),
-        };
+        let rises = r > Self::HARD * peak
+            || (r > Self::FLOOR * peak && r > Self::OVER_TROUGH * self.trough_n_per_m);
         let mut event = None;
         if self.layers == 0 {
             if r > Self::CONTACT_N_PER_M {
@@ -247,7 +229,7 @@ impl Felt {
             self.layers += 1;
             self.soft = false;
             event = Some(LayerEvent::Rise);
-        } else if !self.soft && r < Self::SOFT * fall_from {
+        } else if !self.soft && r < Self::SOFT * self.layer_peak_n_per_m {
             self.soft = true;
             event = Some(LayerEvent::Fall);
         }
@@ -353,7 +335,7 @@ mod tests {
                     1e-3
                 };
                 let thrust = rng.random_range(0.0..60.0);
-                felt.update(thrust, feed, 100.0, 1e-4, depth, Reading::LINEAR);
+                felt.update(thrust, feed, 100.0, 1e-4, depth, FeedLaw::Linear);
                 if feed > 0.0 {
                     deepest = deepest.max(depth);
                     if let Some(i) = Felt::cell(depth) {
@@ -375,12 +357,12 @@ mod tests {
     fn a_reading_more_than_the_window_back_reads_zero_and_a_reset_forgets() {
         let mut felt = Felt::new();
         // A cortex read at 1 mm, then the drill at 40 mm: 1 mm is 39 mm back, out of the window.
-        felt.update(50.0, 1e-3, 100.0, 1e-4, 1e-3, Reading::LINEAR);
+        felt.update(50.0, 1e-3, 100.0, 1e-4, 1e-3, FeedLaw::Linear);
         assert!(felt.behind(2e-3, 1e-3) > 0.9);
-        felt.update(5.0, 1e-3, 100.0, 1e-4, 40e-3, Reading::LINEAR);
+        felt.update(5.0, 1e-3, 100.0, 1e-4, 40e-3, FeedLaw::Linear);
         assert_eq!(felt.behind(2e-3, 1e-3), 0.0);
         felt.reset();
-        felt.update(50.0, 1e-3, 100.0, 1e-4, 0.5e-3, Reading::LINEAR);
+        felt.update(50.0, 1e-3, 100.0, 1e-4, 0.5e-3, FeedLaw::Linear);
         assert_eq!(
             felt.behind(40e-3, 0.0),
             0.0,
@@ -402,23 +384,13 @@ mod tests {
             let f = std::f64::consts::TAU * feed_m_s / omega;
             let thrust = c * f1 * (f / f1).powf(0.75);
             let mut felt = Felt::new();
-            felt.update(
-                thrust,
-                feed_m_s,
-                omega,
-                1e-5,
-                1e-3,
-                Reading {
-                    law,
-                    rule: LayerRule::Peak,
-                },
-            );
+            felt.update(thrust, feed_m_s, omega, 1e-5, 1e-3, law);
             assert!(
                 (felt.resistance_n_per_m / c - 1.0).abs() < 1e-12,
                 "{feed_m_s}: {}",
                 felt.resistance_n_per_m
             );
-            felt.update(thrust, feed_m_s, omega, 1e-5, 1e-3, Reading::LINEAR);
+            felt.update(thrust, feed_m_s, omega, 1e-5, 1e-3, FeedLaw::Linear);
             let expected = (f / f1).powf(-0.25);
             assert!(
                 (felt.resistance_n_per_m / c - expected).abs() < 1e-12,
@@ -440,10 +412,7 @@ mod tests {
                 omega,
                 1e-5,
                 1e-3 + 1e-5 * f64::from(k),
-                Reading {
-                    law,
-                    rule: LayerRule::Peak,
-                },
+                law,
             );
         }
         assert_eq!(felt.layers, 1);
@@ -454,56 +423,30 @@ mod tests {
     fn the_contrast_rule_counts_a_far_wall_softer_than_the_near_one_and_not_a_textured_core() {
         // Read linearly at 1 mm/s and 100 rad/s, f = 2π·1e-3/100 = 62.8 µm/rev, so a thrust of
         // R·f reads R. A pedicle: a near wall at 1.6 MN/m; a core at 0.25–0.7 (its highest 2.8×
-        // its lowest, under 3×, and under half the peak, 0.8); a far wall at 0.9, 0.56 of the
-        // peak (under 75 %, 1.2: the peak rule never counts it) and 3.6× the core's lowest
-        // (over 0.5 of the peak and 3× the trough: a rise); inside the far wall a dip to 0.6,
-        // 0.67 of the wall's own peak (over 60 %: no fall, where the peak rule, 0.6 < 0.96,
-        // would fall); then soft tissue, 0: a fall.
-        let contrast = Reading {
-            law: FeedLaw::Linear,
-            rule: LayerRule::Contrast {
-                over_trough: 3.0,
-                floor: 0.5,
-            },
-        };
+        // its lowest, under 3×, and under half the peak, 0.8: no rise); a far wall at 0.9, 0.56
+        // of the peak (under 75 %, 1.2: the old peak-only rule never counted it) and 3.6× the
+        // core's lowest (over 0.5 of the peak and 3× the trough: a rise); inside the far wall a
+        // dip to 0.6, 0.67 of the wall's own peak (over 60 %: no fall, where a fall against the
+        // peak so far, 0.6 < 0.96, would have been one); then soft tissue, 0: a fall.
         let f = std::f64::consts::TAU * 1e-3 / 100.0;
         let profile_mn_per_m = [
-            (1.6, [1, 1]),
-            (1.6, [1, 1]),
-            (0.25, [1, 1]),
-            (0.7, [1, 1]),
-            (0.3, [1, 1]),
-            (0.7, [1, 1]),
-            (0.9, [2, 1]),
-            (0.6, [2, 1]),
-            (0.9, [2, 1]),
-            (0.0, [2, 1]),
+            (1.6, 1, Some(LayerEvent::Rise)),
+            (1.6, 1, None),
+            (0.25, 1, Some(LayerEvent::Fall)),
+            (0.7, 1, None),
+            (0.3, 1, None),
+            (0.7, 1, None),
+            (0.9, 2, Some(LayerEvent::Rise)),
+            (0.6, 2, None),
+            (0.9, 2, None),
+            (0.0, 2, Some(LayerEvent::Fall)),
         ];
-        let (mut by_contrast, mut by_peak) = (Felt::new(), Felt::new());
-        let mut falls = [0, 0];
-        for (k, (r, [contrast_layers, peak_layers])) in profile_mn_per_m.into_iter().enumerate() {
+        let mut felt = Felt::new();
+        for (k, (r, layers, event)) in profile_mn_per_m.into_iter().enumerate() {
             let depth_m = 1e-3 * (k + 1) as f64;
-            for ((felt, reading), falls) in [
-                (&mut by_contrast, contrast),
-                (&mut by_peak, Reading::LINEAR),
-            ]
-            .into_iter()
-            .zip(falls.iter_mut())
-            {
-                if felt.update(r * 1e6 * f, 1e-3, 100.0, 1e-5, depth_m, reading)
-                    == Some(LayerEvent::Fall)
-                {
-                    *falls += 1;
-                }
-            }
-            assert_eq!(
-                by_contrast.layers, contrast_layers,
-                "contrast, reading {k}: {r} MN/m"
-            );
-            assert_eq!(by_peak.layers, peak_layers, "peak, reading {k}: {r} MN/m");
+            let got = felt.update(r * 1e6 * f, 1e-3, 100.0, 1e-5, depth_m, FeedLaw::Linear);
+            assert_eq!(got, event, "reading {k}: {r} MN/m");
+            assert_eq!(felt.layers, layers, "reading {k}: {r} MN/m");
         }
-        // The contrast rule fell out of the near wall and out of the far one; the peak rule out
-        // of the near wall only (it never left the soft state after it).
-        assert_eq!(falls, [2, 1]);
     }
 }
