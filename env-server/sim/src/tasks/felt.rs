@@ -111,9 +111,9 @@ pub(crate) struct Felt {
     /// Hard layers met so far.
     pub layers: u32,
     soft: bool,
-    /// Largest resistance since the last rise, N/m (the fall).
+    /// Largest resistance since the last rise, N/m: a fall is a reading below 60 % of it.
     layer_peak_n_per_m: f64,
-    /// Smallest resistance since the last fall, N/m (the rise).
+    /// Smallest resistance since the last fall, N/m: a rise can be 3× above it.
     trough_n_per_m: f64,
 }
 
