@@ -54,11 +54,14 @@ def _bytes(v) -> bytes:
     return a.dtype.str.encode() + a.tobytes()
 
 
-def _golden(task: str) -> str:
-    """The golden hash env-server/sim/tests/batch.rs records for ``task`` (the one source)."""
+def _golden(task: str) -> tuple[str, int]:
+    """The golden hash env-server/sim/tests/batch.rs records for ``task`` and the steps its run
+    takes (the one source of both)."""
     src = (pathlib.Path(__file__).parents[1] / "env-server/sim/tests/batch.rs").read_text()
     name = {"FeedControl": "GOLDEN_FEED_CONTROL", "Breakthrough": "GOLDEN_BREAKTHROUGH"}[task]
-    return re.search(name + r': \(u32, &str\) = \(\s*\d+,\s*"([0-9a-f]{64})"', src).group(1)
+    run = {"FeedControl": r"feed_run\(4, 7, 2, (\d+)\)", "Breakthrough": r"breakthrough_run\(3, 7, 2, (\d+)\)"}[task]
+    golden = re.search(name + r': \(u32, &str\) = \(\s*\d+,\s*"([0-9a-f]{64})"', src).group(1)
+    return golden, int(re.search(r"hash\(" + run + r"\)", src).group(1))
 
 
 _sinf = ctypes.CDLL("libm.so.6").sinf  # Rust's f32::sin: the golden actions' own sine
@@ -69,10 +72,11 @@ _sinf.restype, _sinf.argtypes = ctypes.c_float, [ctypes.c_float]
 @pytest.mark.parametrize("task", ["FeedControl", "Breakthrough"])
 def test_the_golden_trajectories_over_either_plane(client, task, data_plane):
     # batch.rs's golden_trajectory, through the wire: FeedControl 4 envs seeded 7 in same-step
-    # mode for 300 steps of env i's feed -0.3 + 0.2·sin(0.01·(7i' + t)) (i' = 7 + i, float32);
+    # mode for 1500 steps of env i's feed -0.3 + 0.2·sin(0.01·(7i' + t)) (i' = 7 + i, float32);
     # Breakthrough 3 envs seeded 7, next-step, 600 steps, env i stopping from step 300 + 50·i'.
     # Each record: the observations, rewards, flags, and depth, thrust and temperature per env.
-    n, mode, steps = (4, "same_step", 300) if task == "FeedControl" else (3, "next_step", 600)
+    golden, steps = _golden(task)
+    n, mode = (4, "same_step") if task == "FeedControl" else (3, "next_step")
     session = client.create_session(task, n, seed=7, autoreset_mode=mode, data_plane=data_plane)
     assert (session._plane is not None) == (data_plane == "shared_memory")
     out = hashlib.sha256()
@@ -95,7 +99,7 @@ def test_the_golden_trajectories_over_either_plane(client, task, data_plane):
         r = session.step(a)
         record(r.obs, r.reward, r.terminated, r.truncated, r.info)
     session.close()
-    assert out.hexdigest() == _golden(task)
+    assert out.hexdigest() == golden
 
 
 @pytest.mark.parametrize("task", ["FeedControl", "Breakthrough"])
