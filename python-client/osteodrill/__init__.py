@@ -46,6 +46,7 @@ from .core.errors import (
 )
 from .core.server import Server, find_server_binary, grpc_channel
 from .envs import TASK_VERSIONS, OsteodrillEnv, OsteodrillVectorEnv
+from .envs import env_id as _env_id
 from .eval.evaluation import Evaluation, evaluate
 
 try:
@@ -92,7 +93,7 @@ def connect(address: str, timeout_s: float = 30.0, token: str | None = None, tls
 _MAX_STEPS = {"FeedControl": 3000, "Breakthrough": 6000}
 
 for _task, _name in (("FeedControl", "feed_control"), ("Breakthrough", "breakthrough")):
-    _id = f"osteodrill/{_task}-v{TASK_VERSIONS[_task]}"
+    _id = _env_id(_task)
     if _id not in gymnasium.registry:
         gymnasium.register(
             id=_id,

@@ -60,6 +60,11 @@ _MODES = {AutoresetMode.NEXT_STEP: "next_step", AutoresetMode.SAME_STEP: "same_s
 TASK_VERSIONS = {"FeedControl": 3, "Breakthrough": 5}
 
 
+def env_id(task: str) -> str:
+    """The Gymnasium id this client registers for ``task``: ``"osteodrill/FeedControl-v3"``."""
+    return f"osteodrill/{task}-v{TASK_VERSIONS[task]}"
+
+
 #: Autoreset modes by Gymnasium's value (``"SameStep"``) and by the server's name (``"same_step"``).
 _MODES_BY_NAME = {v: k for k, v in _MODES.items()} | {m.value: m for m in AutoresetMode}
 

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ..core.server import Server
-from ..envs.gym import TASK_VERSIONS
+from ..envs.gym import env_id
 from ..eval import baselines
 from ..eval.evaluation import evaluate
 from ..eval.tables import (
@@ -57,7 +57,7 @@ def plot_episode(policy, path, seed: int = HELD_OUT_SEED, server: Server | None 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    env = gymnasium.make(f"osteodrill/FeedControl-v{TASK_VERSIONS['FeedControl']}", server=server).unwrapped
+    env = gymnasium.make(env_id("FeedControl"), server=server).unwrapped
     policy = policy if policy is not None else baselines.ConstantFeedBaseline(1)
     obs, info = env.reset(seed=seed)
     rows = []

@@ -49,9 +49,9 @@ import gymnasium
 import numpy as np
 
 from .. import cluster
-from ..envs.gym import TASK_VERSIONS
+from ..envs.gym import env_id
 
-ENV_ID = f"osteodrill/FeedControl-v{TASK_VERSIONS['FeedControl']}"
+ENV_ID = env_id("FeedControl")
 #: The training envs' configuration: a site preset drawn per episode, as ``train``'s.
 TRAIN_ENV_CONFIG = {"bone": {"site": "mixed"}}
 #: Initial log standard deviation of the Gaussian policy (σ ≈ 0.37 in action units), as

@@ -72,7 +72,7 @@ import torch
 from torch import nn
 
 from ..core.server import Server
-from ..envs.gym import TASK_VERSIONS
+from ..envs.gym import env_id
 from ..eval import baselines
 from .supervised import classifier, fit_classifier, hidden_widths, probability
 
@@ -192,9 +192,7 @@ def rollouts(policy, seeds: list[int], server: Server, num_envs: int = 500, prog
 
     def batch(start: int) -> dict[str, np.ndarray]:
         chunk = seeds[start : start + n]
-        envs = gymnasium.make_vec(
-            f"osteodrill/FeedControl-v{TASK_VERSIONS['FeedControl']}", num_envs=n, server=server, bone={"site": "mixed"}
-        )
+        envs = gymnasium.make_vec(env_id("FeedControl"), num_envs=n, server=server, bone={"site": "mixed"})
         out: dict[str, list[np.ndarray]] = {"x": [], "through": [], "complete": [], "episode": []}
         try:
             obs, _ = envs.reset(seed=chunk + [chunk[-1]] * (n - len(chunk)))

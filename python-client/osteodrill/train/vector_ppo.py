@@ -34,7 +34,7 @@ import torch
 from torch import nn
 
 from ..core.server import Server
-from ..envs.gym import TASK_VERSIONS
+from ..envs.gym import env_id
 
 
 @dataclasses.dataclass
@@ -229,7 +229,7 @@ def train(
     if task == "FeedControl":
         tables.setdefault("bone", {}).setdefault("site", "mixed")
     envs = gymnasium.make_vec(
-        f"osteodrill/{task}-v{TASK_VERSIONS[task]}",
+        env_id(task),
         num_envs=cfg.num_envs,
         vectorization_mode="vector_entry_point",
         autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,
