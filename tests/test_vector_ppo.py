@@ -98,6 +98,57 @@ def test_a_saved_model_acts_as_the_trained_one(server, tmp_path):
     assert np.allclose(loaded.scale(loaded.centre[None]), 0.0)
 
 
+def test_the_heat_cap_holds_the_trigger_on_hot_rows_only():
+    from osteodrill.eval import baselines
+
+    cap = vector_ppo.HeatCap(from_c=44.0, trigger=0.0)
+    obs = np.zeros((4, 22), np.float32)
+    obs[:, baselines.TEMPERATURE] = [37.0, 43.9, 44.0, 50.0]
+    actions = np.array([[0.5, 1.0], [0.5, 0.8], [0.5, 0.7], [0.5, -0.4]], np.float32)
+    out = cap.apply(obs, actions)
+    # Cold rows keep their trigger; hot ones are held at 0 or below (−0.4 stays −0.4); the
+    # feed is never touched, and the caller's array is not changed.
+    assert np.array_equal(out[:, vector_ppo.TRIGGER], np.float32([1.0, 0.8, 0.0, -0.4]))
+    assert out[:, 0].tolist() == [0.5] * 4
+    assert actions[2, vector_ppo.TRIGGER] == 0.7
+    # The cap's 0 is half the master motor's angle: ω = K1·θmax/2 = 1000 · 0.21 / 2 = 105 rad/s.
+    assert baselines.trigger_action(105.0) == pytest.approx(0.0)
+
+
+def test_training_under_a_heat_cap_sends_only_capped_triggers_and_the_saved_policy_keeps_it(server, tmp_path, monkeypatch):
+    import gymnasium
+    from osteodrill.eval import baselines
+
+    sent = []
+    make_vec = gymnasium.make_vec
+
+    def recording(*args, **kwargs):
+        envs = make_vec(*args, **kwargs)
+        step = envs.step
+
+        def record(actions):
+            sent.append(np.array(actions))
+            return step(actions)
+
+        envs.step = record
+        return envs
+
+    monkeypatch.setattr(gymnasium, "make_vec", recording)
+    # From 37 °C every bone is hot (it starts at the body's 37): every trigger sent is ≤ −0.25.
+    cap = vector_ppo.HeatCap(from_c=37.0, trigger=-0.25)
+    r = vector_ppo.train("FeedControl", 512, 0, server, tiny("FeedControl", heat_cap=cap), progress=False)
+    triggers = np.concatenate(sent)[:, vector_ppo.TRIGGER]
+    assert triggers.size == 512 and triggers.max() <= -0.25
+    # ... where the PPO sampled above it (σ ≈ 0.37 about a mean near 0): the cap did the holding.
+    assert (triggers == -0.25).mean() > 0.5
+    vector_ppo.save(r, tmp_path / "model.pt", "FeedControl")
+    loaded = vector_ppo.load(tmp_path / "model.pt")
+    assert loaded.heat_cap == cap
+    obs = np.tile(r["policy"].centre, (8, 1))
+    obs[:, baselines.TEMPERATURE] = 40.0
+    assert np.array_equal(loaded(obs), r["policy"](obs)) and loaded(obs)[:, vector_ppo.TRIGGER].max() <= -0.25
+
+
 def test_the_curve_does_not_count_its_own_evaluations(server):
     class Slow:
         """A policy that continues (Breakthrough's action 0) and takes its time."""
@@ -193,6 +244,9 @@ def test_compare_refuses_runs_of_two_tasks_and_a_directory_without_a_curve(tmp_p
         (["--detector", "x.pt"], "--detector adds a breakthrough detector to the Breakthrough table"),
         (["--backend", "sb3", "--stop-head-episodes", "10"], "--stop-head-episodes: the torch backend's, for FeedControl"),
         (["--task", "Breakthrough", "--stop-head-episodes", "10"], "--stop-head-episodes: the torch backend's, for FeedControl"),
+        (["--backend", "sb3", "--heat-cap-c", "44"], "--heat-cap-c: the torch backend's, for FeedControl"),
+        (["--heat-cap-c", "20"], "argument --heat-cap-c: must be 0 (no cap) or from 37 to 100 °C, got 20"),
+        (["--heat-cap-c", "hot"], "argument --heat-cap-c: must be a temperature in °C, got 'hot'"),
     ],
 )
 def test_a_route_refuses_the_others_flags(args, says):

@@ -107,7 +107,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rounds", type=int, default=3, help="turns per pair; the medians are compared (default: 3)")
     p.add_argument("--updates", type=int, default=10, help="PPO updates per timing (default: 10)")
-    p.add_argument("--model", help="a FeedControl model.pt with a stop head: also times its validation (3 thresholds × 500 bones)")
+    p.add_argument("--model", help="a FeedControl model.pt with a stop head: also times its validation (each threshold × 500 bones)")
     args = p.parse_args()
     torch.set_num_threads(1)
     rows = []

@@ -104,6 +104,17 @@ def count(minimum: int):
     return parse
 
 
+def cap_temperature_c(text: str) -> float:
+    """An argparse type: a bone temperature in °C from 37 (the body's) to 100, or 0 (off)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a temperature in °C, got {text!r}") from None
+    if value != 0 and not 37 <= value <= 100:
+        raise argparse.ArgumentTypeError(f"must be 0 (no cap) or from 37 to 100 °C, got {value:g}")
+    return value
+
+
 def names(known):
     """An argparse type: a comma-separated list of names from ``known``."""
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from ..core.server import cores
-from .common import count, needing_extras
+from .common import cap_temperature_c, count, needing_extras
 
 #: Envs per batch of each route: the torch route steps them all in one call; SB3 is tuned
 #: for (and its shipped figures were made at) 64.
@@ -57,13 +57,15 @@ def train_command(args, parser) -> int:
             parser.error("--stop-head-episodes: the torch backend's, for FeedControl")
         if args.stop_head_episodes is None:
             args.stop_head_episodes = 2000 if head_applies else 0
+        if args.heat_cap_c is not None and not head_applies:
+            parser.error("--heat-cap-c: the torch backend's, for FeedControl")
         # Imported first: a missing extra is then the one line needing_extras prints.
         route = __import__(f"osteodrill.train.{'vector_ppo' if args.backend == 'torch' else 'sb3'}", fromlist=["main"])
         print(pick_threads(args), file=sys.stderr)
         return route.main(args)
     given = [
         flag
-        for flag in ("num_envs", "threads", "torch_threads", "curve_points", "curve_episodes", "label", "stop_head_episodes")
+        for flag in ("num_envs", "threads", "torch_threads", "curve_points", "curve_episodes", "label", "stop_head_episodes", "heat_cap_c")
         if getattr(args, flag) is not None
     ]
     if given:
@@ -130,6 +132,13 @@ def add(sub) -> None:
         default=None,
         help="torch, FeedControl: bones the supervised stop head is fitted on after PPO (osteodrill.train.stop_head); "
         "0: the PPO alone (default: 2000)",
+    )
+    t.add_argument(
+        "--heat-cap-c",
+        type=cap_temperature_c,
+        default=None,
+        help="torch, FeedControl: bone temperature in °C from which the spindle is held at or below half speed "
+        "(105 rad/s), in training and in the saved policy (osteodrill.train.vector_ppo.HeatCap); 0: no cap (default: 44)",
     )
     t.add_argument("--label", default=None, help="the run's name in run.json and on compare's plot (default: backend, envs, seed)")
     t.add_argument(

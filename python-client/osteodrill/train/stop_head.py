@@ -90,8 +90,11 @@ FEED, NO_FEED = 0, -1.0
 #: crowd towards 1 past the exit). The lowest is 0.999: below it premature stops take the
 #: place of late ones (0.9 scored worst of five on every seed; 0.99, on 2000 design bones,
 #: the same successes as 0.999 with more premature stops for seed 2), and each threshold is
-#: 500 more validation episodes, a fifth of the head's time.
-THRESHOLDS = (0.999, 0.9999, 0.99999)
+#: 500 more validation episodes, a fifth of the head's time. The highest is 0.9999: 0.99999
+#: never won (it stops later, so ties go to a lower one; the capped v3 seeds 0–2 read 0.988 /
+#: 0.994 / 0.994 at 0.99999 against 0.994 / 0.994 / 0.996 at 0.9999), and without it seed 0's
+#: head took 40.7 s against 50.6 s, the same head, bit for bit.
+THRESHOLDS = (0.999, 0.9999)
 #: A drill counts as stopped below this mean guide speed over the last period, m/s (FeedControl's
 #: ``stop_speed_m_s``, 1e-5).
 STOPPED_M_S = 1e-5

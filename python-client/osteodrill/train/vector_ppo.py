@@ -35,6 +35,33 @@ from torch import nn
 
 from ..core.server import Server
 from ..envs.gym import env_id
+from ..eval import baselines
+
+#: FeedControl's trigger action's index (the spindle's speed; the feed is 0).
+TRIGGER = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class HeatCap:
+    """FeedControl's spindle held at or below ``trigger`` once the bone reads ``from_c``, in the
+    rollouts PPO learns from and in the saved policy alike, so that PPO learns what a slowed
+    spindle feels like: a policy capped only after training breaks, it stops by what full speed
+    feels like (docs/training.md). Slower cuts a thicker chip at a lower energy per volume
+    (the size effect, docs/model.md), so the same hole heats the bone less."""
+
+    #: Bone temperature from which the cap holds, °C (the observation's ``temperature_c``):
+    #: the bone's own 37 °C plus 7, three degrees short of the necrosis threshold's 47.
+    from_c: float = 44.0
+    #: The trigger's cap, action units in [−1, 1]: 0 is half the master motor's angle,
+    #: ω = K1·θmax/2 = 1000 · 0.21 / 2 ≈ 105 rad/s (1000 rpm).
+    trigger: float = 0.0
+
+    def apply(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``actions`` (a copy) with the trigger capped on the rows whose bone is hot."""
+        a = np.array(actions, np.float32)
+        hot = np.asarray(obs)[:, baselines.TEMPERATURE] >= self.from_c
+        a[hot, TRIGGER] = np.minimum(a[hot, TRIGGER], self.trigger)
+        return a
 
 
 @dataclasses.dataclass
@@ -68,6 +95,9 @@ class PPOConfig:
     hidden: tuple[int, ...] = (64, 64)
     #: Initial log standard deviation of the Gaussian actions (Box tasks), in action units.
     log_std_init: float = -1.0
+    #: FeedControl: the spindle's cap on a hot bone (:class:`HeatCap`; :func:`config_for`'s
+    #: FeedControl default), or None.
+    heat_cap: HeatCap | None = None
 
 
 def config_for(task: str, **overrides) -> PPOConfig:
@@ -86,8 +116,13 @@ def config_for(task: str, **overrides) -> PPOConfig:
     annealed, a ½ value loss, Adam's ε 1e-5) peaked sooner (0.975 on the validation bones at
     6 M steps) and then wandered (0.93–0.95); at 3e-4 it stalled (every episode truncated).
     SB3's — value loss weighed twice as much, 5 passes at a constant 3e-4 — kept climbing
-    (0.96 at 4 M, 0.98 at 7 M)."""
-    base = PPOConfig() if task == "FeedControl" else PPOConfig(gamma=0.99, epochs=10, ent_coef=0.01)
+    (0.96 at 4 M, 0.98 at 7 M).
+
+    FeedControl trains under a :class:`HeatCap` (half speed from 44 °C): on FeedControl-v3 the
+    README's command read 0.9904 / 0.9906 / 0.9908 success for seeds 0–2 with it (32–33
+    necroses of 5000 bones) and 0.9910 / 0.9916 / 0.9898 without (36–39), in 5–8 s more of
+    training (docs/training.md)."""
+    base = PPOConfig(heat_cap=HeatCap()) if task == "FeedControl" else PPOConfig(gamma=0.99, epochs=10, ent_coef=0.01)
     return dataclasses.replace(base, **overrides)
 
 
@@ -146,11 +181,20 @@ class Policy:
     ``policy(obs)`` or ``policy.predict(obs)`` (as SB3's) for :func:`osteodrill.evaluate`
     and :func:`osteodrill.benchmark`. Box actions are clipped to the space's [−1, 1].
     ``stop``: FeedControl's :class:`~osteodrill.train.stop_head.StopHead`, which sets the feed
-    to stop where it fires (None: the PPO alone)."""
+    to stop where it fires (None: the PPO alone); ``heat_cap``: the :class:`HeatCap` it was
+    trained under (None: none)."""
 
-    def __init__(self, net: ActorCritic, centre: np.ndarray, half: np.ndarray, name: str = "ppo", stop=None):
+    def __init__(
+        self, net: ActorCritic, centre: np.ndarray, half: np.ndarray, name: str = "ppo", stop=None, heat_cap: HeatCap | None = None
+    ):
         self.net, self.centre, self.half, self.name = net, centre.astype(np.float32), half.astype(np.float32), name
-        self.stop = stop
+        self.stop, self.heat_cap = stop, heat_cap
+
+    def limit(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Box ``actions`` clipped to [−1, 1] and, with a heat cap, capped on hot bones: what
+        the envs get, in training and after."""
+        a = np.clip(actions, -1.0, 1.0)
+        return a if self.heat_cap is None else self.heat_cap.apply(obs, a)
 
     def scale(self, obs: np.ndarray) -> np.ndarray:
         return ((np.asarray(obs, np.float32) - self.centre) / self.half).astype(np.float32)
@@ -160,7 +204,7 @@ class Policy:
             a = self.net.mode(torch.from_numpy(self.scale(obs))).numpy()
         if self.net.discrete:
             return a.astype(np.int64)
-        a = np.clip(a, -1.0, 1.0)
+        a = self.limit(obs, a)
         return a if self.stop is None else self.stop.apply(obs, a)
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
@@ -244,7 +288,7 @@ def train(
         obs_dim = int(np.prod(obs_space.shape))
         n_act = int(act_space.n) if discrete else int(np.prod(act_space.shape))
         net = ActorCritic(obs_dim, n_act, discrete, tuple(cfg.hidden), cfg.log_std_init)
-        policy = Policy(net, centre, half)
+        policy = Policy(net, centre, half, heat_cap=cfg.heat_cap)
         # foreach (Adam here, the norm clip in _update): one kernel per step for all the
         # tensors, not a loop over them (CPU's default); the same weights, bit for bit, in
         # less update time (benchmarks/training_kernels.py).
@@ -276,7 +320,8 @@ def train(
                     buf_logp[t] = net.log_prob(d, a)
                     buf_val[t] = net.value(obs)
                 buf_obs[t], buf_act[t] = obs, a
-                act = a.numpy() if discrete else np.clip(a.numpy(), -1.0, 1.0)
+                # o: the raw observation obs scales (the heat cap reads its temperature).
+                act = a.numpy() if discrete else policy.limit(o, a.numpy())
                 t1 = time.monotonic()
                 o, r, term, trunc, info = envs.step(act)
                 t2 = time.monotonic()
@@ -395,6 +440,7 @@ def save(result: dict[str, Any], path: str | pathlib.Path, task: str) -> None:
             "centre": p.centre,
             "half": p.half,
             "stop_head": None if p.stop is None else p.stop.state(),
+            "heat_cap": None if p.heat_cap is None else dataclasses.asdict(p.heat_cap),
         },
         path,
     )
@@ -411,7 +457,9 @@ def load(path: str | pathlib.Path, name: str = "ppo") -> Policy:
         from .stop_head import StopHead
 
         stop = StopHead.from_state(m["stop_head"])
-    return Policy(net, np.asarray(m["centre"]), np.asarray(m["half"]), name, stop)
+    # A model.pt from before the heat cap has no "heat_cap": trained without one.
+    cap = m.get("heat_cap")
+    return Policy(net, np.asarray(m["centre"]), np.asarray(m["half"]), name, stop, None if cap is None else HeatCap(**cap))
 
 
 def fit_stop_head(result: dict[str, Any], curve, server: Server, seed: int, episodes: int, threads: int) -> dict[str, Any]:
@@ -448,6 +496,8 @@ def main(args) -> int:
     out = pathlib.Path(args.out or ("out/train" if task == "FeedControl" else "out/train-breakthrough"))
     out.mkdir(parents=True, exist_ok=True)
     cfg = config_for(task, num_envs=args.num_envs)
+    if getattr(args, "heat_cap_c", None) is not None:
+        cfg = dataclasses.replace(cfg, heat_cap=HeatCap(args.heat_cap_c) if args.heat_cap_c > 0 else None)
     torch.set_num_threads(1)
     best: dict[str, Any] = {}
 
