@@ -11,8 +11,10 @@ Deterministic: the same seed and the same torch thread count give the same weigh
 bit, on one machine (torch's own generator draws the actions and the minibatches; the server's
 envs are seeded from the seed).
 
-On FeedControl, ``main`` then fits the policy's stop head (:mod:`osteodrill.train.stop_head`,
-``--stop-head-episodes``): PPO learns how to feed, a classifier on the truth when to stop.
+On FeedControl, PPO trains under a :class:`HeatCap` (the spindle at half speed once the bone
+reads 44 °C, ``--heat-cap-c``), and ``main`` then fits the policy's stop head
+(:mod:`osteodrill.train.stop_head`, ``--stop-head-episodes``): PPO learns how to feed, a
+classifier on the truth when to stop.
 
 The saved model (``model.pt``) holds the weights, the network's shape, the observation
 scaling and the stop head if there is one; :func:`load` makes it a policy that :func:`osteodrill.evaluate` and
