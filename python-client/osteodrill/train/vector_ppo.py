@@ -122,8 +122,7 @@ def config_for(task: str, **overrides) -> PPOConfig:
 
     FeedControl trains under a :class:`HeatCap` (half speed from 44 °C): on FeedControl-v3 the
     README's command read 0.9904 / 0.9906 / 0.9908 success for seeds 0–2 with it (32–33
-    necroses of 5000 bones) and 0.9910 / 0.9916 / 0.9898 without (36–39), in 5–8 s more of
-    training (docs/training.md)."""
+    necroses of 5000 bones) and 0.9910 / 0.9916 / 0.9898 without (36–39) (docs/training.md)."""
     base = PPOConfig(heat_cap=HeatCap()) if task == "FeedControl" else PPOConfig(gamma=0.99, epochs=10, ent_coef=0.01)
     return dataclasses.replace(base, **overrides)
 
