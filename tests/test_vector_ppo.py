@@ -108,9 +108,9 @@ def test_the_heat_cap_holds_the_trigger_on_hot_rows_only():
     out = cap.apply(obs, actions)
     # Cold rows keep their trigger; hot ones are held at 0 or below (−0.4 stays −0.4); the
     # feed is never touched, and the caller's array is not changed.
-    assert np.array_equal(out[:, vector_ppo.TRIGGER], np.float32([1.0, 0.8, 0.0, -0.4]))
+    assert np.array_equal(out[:, baselines.ACTION_TRIGGER], np.float32([1.0, 0.8, 0.0, -0.4]))
     assert out[:, 0].tolist() == [0.5] * 4
-    assert actions[2, vector_ppo.TRIGGER] == 0.7
+    assert actions[2, baselines.ACTION_TRIGGER] == 0.7
     # The cap's 0 is half the master motor's angle: ω = K1·θmax/2 = 1000 · 0.21 / 2 = 105 rad/s.
     assert baselines.trigger_action(105.0) == pytest.approx(0.0)
 
@@ -137,7 +137,7 @@ def test_training_under_a_heat_cap_sends_only_capped_triggers_and_the_saved_poli
     # From 37 °C every bone is hot (it starts at the body's 37): every trigger sent is ≤ −0.25.
     cap = vector_ppo.HeatCap(from_c=37.0, trigger=-0.25)
     r = vector_ppo.train("FeedControl", 512, 0, server, tiny("FeedControl", heat_cap=cap), progress=False)
-    triggers = np.concatenate(sent)[:, vector_ppo.TRIGGER]
+    triggers = np.concatenate(sent)[:, baselines.ACTION_TRIGGER]
     assert triggers.size == 512 and triggers.max() <= -0.25
     # ... where the PPO sampled above it (σ ≈ 0.37 about a mean near 0): the cap did the holding.
     assert (triggers == -0.25).mean() > 0.5
@@ -146,7 +146,7 @@ def test_training_under_a_heat_cap_sends_only_capped_triggers_and_the_saved_poli
     assert loaded.heat_cap == cap
     obs = np.tile(r["policy"].centre, (8, 1))
     obs[:, baselines.TEMPERATURE] = 40.0
-    assert np.array_equal(loaded(obs), r["policy"](obs)) and loaded(obs)[:, vector_ppo.TRIGGER].max() <= -0.25
+    assert np.array_equal(loaded(obs), r["policy"](obs)) and loaded(obs)[:, baselines.ACTION_TRIGGER].max() <= -0.25
 
 
 def test_the_curve_does_not_count_its_own_evaluations(server):

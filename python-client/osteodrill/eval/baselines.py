@@ -27,6 +27,8 @@ import numpy as np
     TEMPERATURE,
 ) = range(14)
 FELT_BEHIND = slice(14, 22)
+#: Action columns of FeedControl (see its spec): the feed and the trigger (the spindle's speed).
+ACTION_FEED, ACTION_TRIGGER = range(2)
 
 MAX_FEED_M_S = 5e-3
 THETA_MAX_RAD = 0.21
@@ -127,8 +129,8 @@ class ConstantFeedBaseline:
         self.since = np.where(felt, np.maximum(self.since, 0) + 1, -1)
         stop = self.since > self.delay_steps
         actions = np.empty((obs.shape[0], 2), dtype=np.float32)
-        actions[:, 0] = np.where(stop, -1.0, self.feed)
-        actions[:, 1] = self.trigger
+        actions[:, ACTION_FEED] = np.where(stop, -1.0, self.feed)
+        actions[:, ACTION_TRIGGER] = self.trigger
         return actions
 
 
@@ -182,6 +184,6 @@ class ForceLimitedBaseline:
         feed = np.where((in_far & self.phases.in_cortex) | felt, np.minimum(self.feed, self.slow_feed), self.feed)
         self.since = np.where(felt, np.maximum(self.since, 0) + 1, -1)
         actions = np.empty((obs.shape[0], 2), dtype=np.float32)
-        actions[:, 0] = np.where(self.since > self.clear_steps, -1.0, feed_action(feed))
-        actions[:, 1] = self.trigger
+        actions[:, ACTION_FEED] = np.where(self.since > self.clear_steps, -1.0, feed_action(feed))
+        actions[:, ACTION_TRIGGER] = self.trigger
         return actions

@@ -84,8 +84,8 @@ STOP_VALIDATION_SEED = 800_000_000
 #: How far past breakthrough completion a sample counts as "through", m: the head learns
 #: to stop just past completion, not on its edge (the success tolerance is 2 mm).
 MARGIN_M = 0.3e-3
-#: The feed action's index and its "no feed" value.
-FEED, NO_FEED = 0, -1.0
+#: The feed action's "no feed" value.
+NO_FEED = -1.0
 #: The thresholds the validation bones choose among (1 − 10⁻ᵏ: the head's probabilities
 #: crowd towards 1 past the exit). The lowest is 0.999: below it premature stops take the
 #: place of late ones (0.9 scored worst of five on every seed; 0.99, on 2000 design bones,
@@ -147,8 +147,8 @@ class StopHead:
             fed |= (o[:, baselines.FEED] < STOPPED_M_S) & in_bone & near_only & (p < RESUME_BELOW)
         if self.hold:
             fed |= in_bone & ~near_only & (o[:, baselines.RESISTANCE_FRACTION] > HOLD_RESISTANCE_FRACTION) & (p < HOLD_BELOW)
-        a[fed, FEED] = np.maximum(a[fed, FEED], baselines.feed_action(RESUME_FEED_M_S))
-        a[p > self.threshold, FEED] = NO_FEED
+        a[fed, baselines.ACTION_FEED] = np.maximum(a[fed, baselines.ACTION_FEED], baselines.feed_action(RESUME_FEED_M_S))
+        a[p > self.threshold, baselines.ACTION_FEED] = NO_FEED
         return a
 
     def state(self) -> dict[str, Any]:

@@ -39,9 +39,6 @@ from ..core.server import Server
 from ..envs.gym import env_id
 from ..eval import baselines
 
-#: FeedControl's trigger action's index (the spindle's speed; the feed is 0).
-TRIGGER = 1
-
 
 @dataclasses.dataclass(frozen=True)
 class HeatCap:
@@ -62,7 +59,7 @@ class HeatCap:
         """``actions`` (a copy) with the trigger capped on the rows whose bone is hot."""
         a = np.array(actions, np.float32)
         hot = np.asarray(obs)[:, baselines.TEMPERATURE] >= self.from_c
-        a[hot, TRIGGER] = np.minimum(a[hot, TRIGGER], self.trigger)
+        a[hot, baselines.ACTION_TRIGGER] = np.minimum(a[hot, baselines.ACTION_TRIGGER], self.trigger)
         return a
 
 
