@@ -90,35 +90,53 @@ plugins:
 
 nav:
   - Home: index.md
-  - Install: install.md
-  - Quick start: quickstart.md
-  - Use from your library: library.md
-  - Detectors: detectors.md
-  - Training: training.md
-  - Cluster (Ray): cluster.md
-  - Snapshots, resilience, replay: snapshots.md
-  - The server:
-      - Running it: server/index.md
-      - Latency and transports: server/latency.md
-      - Running it for others: server/others.md
-  - The model:
-      - In one screen: model-overview.md
+  - Tutorials:
+      - Your first hour: tutorials/first-hour.md
+      - Quick start in Python: tutorials/quickstart.md
+  - How-to guides:
+      - Install the package: how-to/install.md
+      - Use it from SB3, CleanRL, RLlib, TorchRL: how-to/library.md
+      - Train a policy or a detector: training.md
+      - Add your own detector: how-to/detectors.md
+      - Recalibrate with your own measurements: how-to/calibrate.md
+      - Run a shared server for a lab: how-to/shared-server.md
+      - Snapshots, resilience, replay: how-to/snapshots.md
+      - Run on a Ray cluster: how-to/cluster.md
+      - Run the paper's scenarios: how-to/scenarios.md
+  - Reference:
+      - Tasks:
+          - Overview: reference/tasks/index.md
+          - FeedControl-v3: reference/tasks/FeedControl-v3.md
+          - FeedControl-v2: reference/tasks/FeedControl-v2.md
+          - Breakthrough-v5: reference/tasks/Breakthrough-v5.md
+          - Breakthrough-v4: reference/tasks/Breakthrough-v4.md
+          - Breakthrough-v3: reference/tasks/Breakthrough-v3.md
+      - Configuration: reference/configuration.md
+      - Versions: reference/versions.md
+      - Command line: reference/cli.md
+      - Errors: reference/errors.md
+      - The server: reference/server.md
+      - Wire protocol: api/v1.md
+      - Python API:
+          - Overview and facade: api/index.md
+          - core: api/core.md
+          - envs: api/envs.md
+          - eval: api/eval.md
+          - cluster: api/cluster.md
+          - train: api/train.md
+          - cli: api/cli.md
+  - Explanation:
+      - The two tasks: explanation/tasks.md
+      - The model in one screen: explanation/model-overview.md
       - The full model: model.md
-  - Calibration and validation:
-      - Overview: calibration-validation.md
+      - Calibration and validation: explanation/calibration-validation.md
       - Calibration report: validation/calibration.md
       - Validation report: validation/report.md
-  - Benchmarks: benchmarks.md
-  - Determinism: determinism.md
-  - Tasks: tasks.md
-  - Scenarios: scenarios.md
+      - Determinism: explanation/determinism.md
+      - "Performance: benchmarks": explanation/benchmarks.md
+      - "Performance: latency and transports": explanation/latency.md
+  - Results:
+      - About these pages: results/index.md
+      - Training history: results/training-history.md
+      - On a cluster: results/cluster.md
   - Changelog: changelog.md
-  - API reference:
-      - Overview and facade: api/index.md
-      - core: api/core.md
-      - envs: api/envs.md
-      - eval: api/eval.md
-      - cluster: api/cluster.md
-      - train: api/train.md
-      - cli: api/cli.md
-      - v1 (gRPC stubs): api/v1.md
