@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from osteodrill.detectors import benchmark
+from osteodrill.eval.detectors import benchmark
 
 THRUST = 0
 

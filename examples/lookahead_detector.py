@@ -24,7 +24,7 @@ import time
 import gymnasium
 import numpy as np
 from osteodrill import OsteodrillVectorEnv
-from osteodrill.detectors import benchmark, window_scales
+from osteodrill.eval.detectors import benchmark, window_scales
 
 THRUST = 0
 SIGNALS = 5
@@ -113,8 +113,7 @@ def main(argv=None):
         import pathlib
 
         import osteodrill
-        from osteodrill import supervised
-        from osteodrill.train import vector_ppo
+        from osteodrill.train import supervised, vector_ppo
 
         models = pathlib.Path(osteodrill.__file__).parent / "models"
         ppo = vector_ppo.load(models / "breakthrough_ppo.pt", name="shipped_ppo")

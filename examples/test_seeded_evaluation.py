@@ -5,8 +5,9 @@ for bit, whatever the machine's thread count, so a test can assert on them.
 """
 
 import numpy as np
-from osteodrill import baselines, evaluate
-from osteodrill.baselines import THRUST, feed_action, trigger_action
+from osteodrill import evaluate
+from osteodrill.eval import baselines
+from osteodrill.eval.baselines import THRUST, feed_action, trigger_action
 
 SEEDS = range(1_000_000, 1_000_032)
 

@@ -22,7 +22,7 @@ THRESHOLDS_N = [10.0, 20.0, 40.0, 80.0, 160.0, 320.0, 640.0, 1280.0]
 
 def trial(config: dict) -> None:
     """One Tune trial: CUSUM at ``config["threshold_n"]`` on ``config["episodes"]`` bones."""
-    from osteodrill import detectors as det
+    from osteodrill.eval import detectors as det
     from ray import tune
 
     bench = det.benchmark(

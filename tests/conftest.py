@@ -33,7 +33,7 @@ def client(server):
 def one_shared_server():
     """Asserts, around a test, that the envs it made without ``server=`` shared one embedded
     server: at most one more server process than before, and none left once they are closed."""
-    from osteodrill.server import server_processes, shared_servers
+    from osteodrill.core.server import server_processes, shared_servers
 
     assert shared_servers() == [], "an earlier test left a shared server running"
     before = server_processes()

@@ -14,8 +14,10 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 import osteodrill  # noqa: E402
-from osteodrill import datasets, supervised, training  # noqa: E402
-from osteodrill import detectors as det  # noqa: E402
+from osteodrill.eval import datasets  # noqa: E402
+from osteodrill.eval import detectors as det  # noqa: E402
+from osteodrill.train import sb3 as training  # noqa: E402
+from osteodrill.train import supervised  # noqa: E402
 
 
 def score(records) -> float:

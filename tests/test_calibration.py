@@ -11,7 +11,7 @@ import gymnasium
 import osteodrill  # noqa: F401  (registers the envs)
 import pytest
 import tomllib
-from osteodrill.server import find_server_binary
+from osteodrill.core.server import find_server_binary
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 COMMITTED = ROOT / "docs" / "validation"

@@ -7,7 +7,7 @@ import sys
 
 import osteodrill
 import pytest
-from osteodrill import server as server_module
+from osteodrill.core import server as server_module
 
 
 def run(*args):

@@ -18,8 +18,9 @@ ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'oste
 import gymnasium  # noqa: E402
 import osteodrill  # noqa: E402
 import psutil  # noqa: E402
-from osteodrill import baselines, cluster  # noqa: E402
-from osteodrill import detectors as det  # noqa: E402
+from osteodrill import cluster  # noqa: E402
+from osteodrill.eval import baselines  # noqa: E402
+from osteodrill.eval import detectors as det  # noqa: E402
 
 NODE = {"num_cpus": 1, "node_ip_address": "127.0.0.1"}
 NODES = 3
@@ -212,7 +213,7 @@ def test_an_sb3_model_is_shipped_as_its_torch_policy(ray_cluster):
     # A model holds its training env (a session, a channel): the workers get its torch
     # policy, whose predict is the model's, so the records are the local ones.
     pytest.importorskip("stable_baselines3", reason="Stable-Baselines3 is not installed (pip install 'osteodrill[sb3]')")
-    from osteodrill import training
+    from osteodrill.train import sb3 as training
 
     with osteodrill.Server(threads=1) as server:
         env = training.make_env(2, 0, server)

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from osteodrill import detectors as det
+from osteodrill.eval import detectors as det
 
 CLEAN = {"bone": {"randomize": False}, "sensors": {"noise_scale": 0.0}}
 
@@ -88,7 +88,7 @@ def test_metrics_on_hand_made_records():
 def test_builtin_jobs_side_by_side_and_stepped_ahead_equal_the_plain_loop(server, monkeypatch):
     import threading
 
-    from osteodrill import evaluation
+    from osteodrill.eval import evaluation
 
     callers = set()
 

@@ -3,7 +3,8 @@
 import json
 
 import pytest
-from osteodrill import baselines, evaluate
+from osteodrill import evaluate
+from osteodrill.eval import baselines
 
 
 def test_seeded_evaluation_is_reproducible_and_assertable(server):

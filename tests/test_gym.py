@@ -75,7 +75,7 @@ def test_render_rgb_array(server):
 
 
 def test_envs_without_a_server_share_one_and_the_last_close_stops_it(one_shared_server):
-    from osteodrill.server import shared_servers
+    from osteodrill.core.server import shared_servers
 
     a = gymnasium.make("osteodrill/FeedControl-v3")
     b = gymnasium.make_vec("osteodrill/Breakthrough-v5", num_envs=2)
@@ -98,7 +98,7 @@ def test_envs_without_a_server_share_one_and_the_last_close_stops_it(one_shared_
 
 
 def test_a_dead_shared_server_is_replaced(one_shared_server):
-    from osteodrill.server import shared_servers
+    from osteodrill.core.server import shared_servers
 
     a = gymnasium.make("osteodrill/FeedControl-v3")
     (server,) = shared_servers()
@@ -117,7 +117,7 @@ def test_a_forked_child_starts_its_own_server_and_leaves_the_parents_alone(one_s
     parent.reset(seed=0)
 
     def child(conn):
-        from osteodrill.server import shared_servers
+        from osteodrill.core.server import shared_servers
 
         inherited = shared_servers()
         env = gymnasium.make("osteodrill/FeedControl-v3")

@@ -20,7 +20,7 @@ import grpc
 import numpy as np
 import osteodrill
 import pytest
-from osteodrill.errors import (
+from osteodrill.core.errors import (
     FailedPreconditionError,
     ServerUnavailableError,
     SessionClosedError,

@@ -1,8 +1,10 @@
 """The package in floors (python-client/osteodrill/: core → envs → eval → cluster → train →
 cli, checked by import-linter in the test command): the public names and the import paths
-the README and the examples use keep working, the modules that moved are the same objects
-under their old names, and the core trusts no ``ray`` it did not import itself."""
+the README and the examples use work, the modules that moved are the same objects under
+their old names (which warn once that they moved, and which no code of the project uses), and
+the core trusts no ``ray`` it did not import itself."""
 
+import ast
 import importlib
 import os
 import pathlib
@@ -39,27 +41,27 @@ PUBLIC = {
     "UnauthenticatedError",
 }
 
-#: (module, attribute) pairs the README, the examples and the docs import; old flat paths among them.
+#: (module, attribute) pairs the README, the examples and the docs import: the layered paths.
 IMPORTED = [
-    ("osteodrill.sb3", "OsteodrillVecEnv"),
-    ("osteodrill.detectors", "benchmark"),
-    ("osteodrill.detectors", "BUILTIN"),
-    ("osteodrill.baselines", "THRUST"),
-    ("osteodrill.baselines", "feed_action"),
-    ("osteodrill.baselines", "trigger_action"),
-    ("osteodrill.baselines", "ConstantFeedBaseline"),
-    ("osteodrill.supervised", "load"),
-    ("osteodrill.datasets", "build"),
+    ("osteodrill.envs.sb3", "OsteodrillVecEnv"),
+    ("osteodrill.eval.detectors", "benchmark"),
+    ("osteodrill.eval.detectors", "BUILTIN"),
+    ("osteodrill.eval.baselines", "THRUST"),
+    ("osteodrill.eval.baselines", "feed_action"),
+    ("osteodrill.eval.baselines", "trigger_action"),
+    ("osteodrill.eval.baselines", "ConstantFeedBaseline"),
+    ("osteodrill.train.supervised", "load"),
+    ("osteodrill.eval.datasets", "build"),
     ("osteodrill.cluster", "init"),
     ("osteodrill.cluster", "start_node_servers"),
     ("osteodrill.cluster", "node_servers"),
-    ("osteodrill.evaluation", "evaluate"),
-    ("osteodrill.validation", "validate"),
-    ("osteodrill.training", "train"),
-    ("osteodrill.training", "HELD_OUT_SEED"),
-    ("osteodrill.client", "Client"),
-    ("osteodrill.server", "Server"),
-    ("osteodrill.errors", "OsteodrillError"),
+    ("osteodrill.eval.evaluation", "evaluate"),
+    ("osteodrill.eval.validation", "validate"),
+    ("osteodrill.train.sb3", "train"),
+    ("osteodrill.train.sb3", "HELD_OUT_SEED"),
+    ("osteodrill.core.client", "Client"),
+    ("osteodrill.core.server", "Server"),
+    ("osteodrill.core.errors", "OsteodrillError"),
     ("osteodrill.envs", "OsteodrillVectorEnv"),
     ("osteodrill.__main__", "main"),
 ]
@@ -72,22 +74,136 @@ def test_the_public_names_are_there_and_unchanged():
 
 
 @pytest.mark.parametrize(("module", "name"), IMPORTED)
-def test_the_documented_import_paths_still_work(module, name):
-    pytest.importorskip("stable_baselines3") if module in ("osteodrill.sb3", "osteodrill.training") else None
-    pytest.importorskip("torch") if module == "osteodrill.supervised" else None
+def test_the_documented_import_paths_work(module, name):
+    pytest.importorskip("stable_baselines3") if module in ("osteodrill.envs.sb3", "osteodrill.train.sb3") else None
+    pytest.importorskip("torch") if module == "osteodrill.train.supervised" else None
     assert hasattr(importlib.import_module(module), name)
 
 
-def test_a_moved_module_is_the_same_object_under_its_old_name():
-    import osteodrill.core.server
-    import osteodrill.server
-    from osteodrill import detectors
+# Every old flat name in a fresh process (a name warns once per process): each way of reaching
+# it gives the moved module itself, with one DeprecationWarning that names the new path and
+# blames the line of the user's code that imported it.
+OLD_NAMES = textwrap.dedent("""
+    import importlib, sys, warnings
+    import osteodrill
 
-    assert osteodrill.server is osteodrill.core.server
-    assert detectors is importlib.import_module("osteodrill.eval.detectors")
-    assert osteodrill.client is importlib.import_module("osteodrill.core.client")  # attribute access, as before
-    with pytest.raises(AttributeError):
-        osteodrill.no_such_module  # noqa: B018
+    def imported(name, how):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            if how == "import":
+                exec(f"import osteodrill.{name}", {})
+                module = sys.modules[f"osteodrill.{name}"]
+            elif how == "from":
+                module = {}
+                exec(f"from osteodrill import {name} as m", module)
+                module = module["m"]
+            else:
+                module = getattr(osteodrill, name)
+        return module, [w for w in caught if issubclass(w.category, DeprecationWarning) and "moved to" in str(w.message)]
+
+    for i, (name, new) in enumerate(sorted(osteodrill.MOVED.items())):
+        how = ("import", "from", "attribute")[i % 3]
+        module, warned = imported(name, how)
+        target = importlib.import_module(f"osteodrill.{new}")
+        assert module is target, (name, how)
+        assert module.__spec__.name == f"osteodrill.{new}", (name, module.__spec__)  # its own spec, not the old name's
+        assert [str(w.message) for w in warned] == [f"osteodrill.{name} moved to osteodrill.{new}; import it from there"], (name, how, warned)
+        assert warned[0].filename in (__file__, "<string>"), (name, how, warned[0].filename)  # the caller's line, not importlib's
+        for again in ("import", "from", "attribute"):
+            assert imported(name, again) == (target, []), (name, again)  # once per name and process
+    print("ok", len(osteodrill.MOVED))
+""")
+
+
+def test_an_old_flat_name_is_the_moved_module_and_warns_once_where_it_lives_now(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("ray.rllib")
+    script = tmp_path / "old_names.py"
+    script.write_text(OLD_NAMES)
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.split() == ["ok", str(len(osteodrill.MOVED))], r.stdout + r.stderr
+
+
+def test_python_shows_the_warning_for_a_script_that_imports_an_old_name():
+    # No -W flag: Python's default filters show a DeprecationWarning only when it is blamed on
+    # __main__, which is where the import statement is.
+    r = subprocess.run(
+        [sys.executable, "-c", "import osteodrill.server\nfrom osteodrill import server"], capture_output=True, text=True, timeout=120
+    )
+    lines = [line for line in r.stderr.splitlines() if "DeprecationWarning" in line]
+    assert r.returncode == 0 and len(lines) == 1, r.stderr
+    assert "<string>:1: DeprecationWarning: osteodrill.server moved to osteodrill.core.server; import it from there" in lines[0]
+
+
+def test_importing_every_module_of_the_package_warns_of_no_old_name():
+    code = textwrap.dedent("""
+        import importlib, pkgutil, warnings
+        warnings.filterwarnings("error", message=r"osteodrill\\.\\w+ moved to", category=DeprecationWarning)
+        import osteodrill
+        names = [m.name for m in pkgutil.walk_packages(osteodrill.__path__, "osteodrill.")]
+        for name in names:
+            importlib.import_module(name)
+        print(len(names))
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and int(r.stdout.split()[-1]) > 30, r.stdout + r.stderr
+
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+#: The code that must use the layered paths: the package, its tests, examples and benchmarks.
+CODE = ["python-client/osteodrill", "python-client/tests", "python-client/benchmarks", "tests", "examples", "scripts"]
+
+
+def _old_names_used(path: pathlib.Path, source: str):
+    """Where ``source`` reaches a flat name: imports (relative ones resolved), dotted
+    attributes (``osteodrill.server.X``) and strings (``importorskip("osteodrill.rllib")``)."""
+    old = {f"osteodrill.{name}" for name in osteodrill.MOVED}
+    package = None
+    if path.is_relative_to(ROOT / "python-client"):
+        relative = path.relative_to(ROOT / "python-client").with_suffix("")
+        package = ".".join(relative.parts[:-1]) if relative.parts[0] == "osteodrill" else None
+    for node in ast.walk(ast.parse(source)):
+        names = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = (package or "").split(".")
+                parts = parts[: len(parts) - node.level + 1]
+                base = ".".join(parts + ([node.module] if node.module else []))
+            names = [base] + [f"{base}.{a.name}" for a in node.names]
+        elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "osteodrill":
+            names = [f"osteodrill.{node.attr}"]
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.startswith("osteodrill."):
+            names = [node.value]
+        for name in names:
+            if any(name == o or name.startswith(o + ".") for o in old):
+                yield f"{path.relative_to(ROOT)}:{node.lineno}: {name}"
+
+
+def test_the_code_uses_no_old_flat_name():
+    used = []
+    for top in CODE:
+        for path in sorted((ROOT / top).rglob("*.py")):
+            if path in (ROOT / "python-client/osteodrill/__init__.py", pathlib.Path(__file__).resolve()) or "/v1/" in str(path):
+                continue
+            used += _old_names_used(path, path.read_text())
+    assert used == [], "\n".join(used)
+
+
+def test_the_scan_sees_each_way_of_naming_an_old_module():
+    path = ROOT / "python-client/osteodrill/train/report.py"
+    source = "import osteodrill.sb3\nfrom osteodrill import baselines\nfrom .. import training\nx = osteodrill.server.X\ny = 'osteodrill.rllib'\n"
+    assert sorted(u.rsplit(": ", 1)[1] for u in _old_names_used(path, source)) == [
+        "osteodrill.baselines",
+        "osteodrill.rllib",
+        "osteodrill.sb3",
+        "osteodrill.server",
+        "osteodrill.training",
+    ]
+    ok = "import osteodrill.envs.sb3\nfrom osteodrill.eval import baselines\nfrom . import sb3\nx = osteodrill.core.server.X\n"
+    assert list(_old_names_used(path, ok)) == []
 
 
 def test_every_gymnasium_id_makes_its_env_from_the_new_path():

@@ -14,13 +14,13 @@ import gymnasium
 import numpy as np
 import osteodrill  # noqa: F401  (registers the ids)
 import pytest
-from osteodrill import training
 from osteodrill.__main__ import main
+from osteodrill.train import sb3 as training
 
 for _k, _v in (("RAY_AUTH_MODE", "disabled"), ("RAY_USAGE_STATS_ENABLED", "0"), ("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")):
     os.environ.setdefault(_k, _v)
 pytest.importorskip("ray.rllib", reason="RLlib is not installed (pip install 'ray[rllib]')")
-rllib = pytest.importorskip("osteodrill.rllib")
+rllib = pytest.importorskip("osteodrill.train.rllib")
 
 # 5 decisions of 10 ms per training episode; 2 updates of 256 samples.
 OVERRIDES = {
@@ -197,8 +197,8 @@ def test_backend_flags_are_refused_with_the_other_backend(argv, message, capsys)
 
 def test_missing_ray_is_one_line(monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` fails as if not installed
-    monkeypatch.delitem(sys.modules, "osteodrill.rllib")
-    monkeypatch.delattr(osteodrill, "rllib", raising=False)
+    monkeypatch.delitem(sys.modules, "osteodrill.train.rllib")
+    monkeypatch.delattr(osteodrill.train, "rllib", raising=False)
     assert main(["train", "--backend", "rllib", "--timesteps", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "pip install 'osteodrill[ray]'" in err[0]

@@ -12,7 +12,7 @@ import json
 import numpy as np
 import osteodrill
 import pytest
-from osteodrill.errors import InvalidArgumentError, ResourceExhaustedError
+from osteodrill.core.errors import InvalidArgumentError, ResourceExhaustedError
 from osteodrill.eval import baselines, detectors
 from osteodrill.eval.evaluation import Job, episodes
 

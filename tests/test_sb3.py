@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 sb3 = pytest.importorskip("stable_baselines3")
-from osteodrill.sb3 import OsteodrillVecEnv  # noqa: E402
+from osteodrill.envs.sb3 import OsteodrillVecEnv  # noqa: E402
 
 
 def test_vecenv_contract(server):

@@ -18,8 +18,8 @@ import gymnasium
 import numpy as np
 import osteodrill
 import pytest
+from osteodrill.core.errors import FailedPreconditionError, InvalidArgumentError, ServerUnavailableError, SessionNotFoundError
 from osteodrill.core.shared import socket_address
-from osteodrill.errors import FailedPreconditionError, InvalidArgumentError, ServerUnavailableError, SessionNotFoundError
 from osteodrill.v1 import osteodrill_pb2 as pb
 
 

@@ -203,7 +203,7 @@ def test_a_training_survives_its_server_being_killed_with_the_same_weights():
     import signal
 
     import torch
-    from osteodrill.sb3 import OsteodrillVecEnv
+    from osteodrill.envs.sb3 import OsteodrillVecEnv
     from stable_baselines3.common.callbacks import BaseCallback
 
     torch.set_num_threads(1)

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
-from osteodrill import baselines, training  # noqa: E402
-from osteodrill.evaluation import evaluate  # noqa: E402
+from osteodrill.eval import baselines  # noqa: E402
+from osteodrill.eval.evaluation import evaluate  # noqa: E402
+from osteodrill.train import sb3 as training  # noqa: E402
 
 SEEDS = range(training.HELD_OUT_SEED, training.HELD_OUT_SEED + 32)
 

@@ -11,7 +11,7 @@ import gymnasium
 import numpy as np
 import osteodrill
 import pytest
-from osteodrill.errors import UnauthenticatedError
+from osteodrill.core.errors import UnauthenticatedError
 
 
 def trajectory(server, steps: int = 30) -> bytes:
@@ -27,7 +27,7 @@ def trajectory(server, steps: int = 30) -> bytes:
 
 def test_the_embedded_server_defaults_to_the_faster_transport():
     with osteodrill.Server(threads=1) as server:
-        assert server.transport == osteodrill.server.DEFAULT_TRANSPORT == "tcp"
+        assert server.transport == osteodrill.core.server.DEFAULT_TRANSPORT == "tcp"
         host, port = server.address.rsplit(":", 1)
         assert host == "127.0.0.1" and int(port) > 0 and server.socket_path is None
 
@@ -53,7 +53,7 @@ def test_a_socket_server_is_private_removed_on_close_and_steps_as_tcp_does():
 
 def test_envs_without_a_server_use_the_shared_one_on_the_default_transport(one_shared_server):
     env = gymnasium.make("osteodrill/FeedControl-v3")
-    assert one_shared_server().transport == osteodrill.server.DEFAULT_TRANSPORT
+    assert one_shared_server().transport == osteodrill.core.server.DEFAULT_TRANSPORT
     assert env.unwrapped.server_address == one_shared_server().address
     env.reset(seed=0)
     env.step(env.action_space.sample())

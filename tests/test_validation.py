@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 import pytest
-from osteodrill.validation import FILES, validate
+from osteodrill.eval.validation import FILES, validate
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 COMMITTED = ROOT / "docs" / "validation"

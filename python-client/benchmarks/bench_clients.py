@@ -21,7 +21,7 @@ import time
 import gymnasium
 import numpy as np
 import osteodrill  # noqa: F401  (registers the ids)
-from osteodrill.server import server_processes
+from osteodrill.core.server import server_processes
 
 ID = "osteodrill/FeedControl-v3"
 

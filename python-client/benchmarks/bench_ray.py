@@ -23,7 +23,7 @@ for key, value in {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_AUTH_MODE": "d
 
 import osteodrill  # noqa: E402
 import ray  # noqa: E402
-from osteodrill import baselines  # noqa: E402
+from osteodrill.eval import baselines  # noqa: E402
 from ray.cluster_utils import Cluster  # noqa: E402
 
 

@@ -10,8 +10,8 @@ import json
 import time
 
 import torch
-from osteodrill.detectors import benchmark
-from osteodrill.sb3 import OsteodrillVecEnv
+from osteodrill.envs.sb3 import OsteodrillVecEnv
+from osteodrill.eval.detectors import benchmark
 from stable_baselines3 import PPO
 
 

@@ -43,7 +43,7 @@ def per_env(server, task: str, n: int, repeats: int = 5) -> dict:
 
 
 def steps_per_s(resilient: bool, seconds: float, n: int = 64) -> float:
-    from osteodrill.sb3 import OsteodrillVecEnv
+    from osteodrill.envs.sb3 import OsteodrillVecEnv
 
     env = OsteodrillVecEnv("FeedControl", num_envs=n, seed=0, resilient=resilient)
     env.reset()

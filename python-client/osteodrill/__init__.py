@@ -27,6 +27,7 @@ import importlib.abc
 import importlib.metadata
 import importlib.util
 import sys
+import warnings
 
 import gymnasium
 
@@ -105,7 +106,8 @@ for _task, _name in (("FeedControl", "feed_control"), ("Breakthrough", "breakthr
 
 #: The modules that were flat in ``osteodrill/`` before the layers, and where they are now:
 #: ``import osteodrill.server`` and ``from osteodrill import training`` give the moved module
-#: itself (the same object: its private names and monkeypatching work as before).
+#: itself (the same object: its private names and monkeypatching work as before), with one
+#: ``DeprecationWarning`` per name and process saying where it lives now.
 MOVED = {
     "errors": "core.errors",
     "progress": "core.progress",
@@ -124,6 +126,33 @@ MOVED = {
     "rllib": "train.rllib",
 }
 
+_warned: set[str] = set()
+
+
+def _warn_moved(name: str) -> None:
+    """Warns once per process that ``osteodrill.<name>`` moved, at the line that imported it."""
+    if name in _warned:
+        return
+    _warned.add(name)
+    # The line to blame is the first frame outside this file and the import machinery (the
+    # ``import`` statement, ``from osteodrill import ...`` or ``importlib.import_module``):
+    # attributed there, the default filters show it when that is ``__main__``, as for any
+    # deprecation the user's own code triggers.
+    frame = sys._getframe(1)
+    while frame.f_back is not None and (
+        frame.f_code.co_filename in (__file__, importlib.__file__) or frame.f_code.co_filename.startswith("<frozen importlib")
+    ):
+        frame = frame.f_back
+    new = f"{__name__}.{MOVED[name]}"
+    warnings.warn_explicit(
+        f"{__name__}.{name} moved to {new}; import it from there",
+        DeprecationWarning,
+        frame.f_code.co_filename,
+        frame.f_lineno,
+        module=frame.f_globals.get("__name__", "<unknown>"),
+        registry=frame.f_globals.setdefault("__warningregistry__", {}),
+    )
+
 
 class _MovedModule(importlib.abc.MetaPathFinder, importlib.abc.Loader):
     """Finds ``osteodrill.<old name>`` and loads it as the module it moved to."""
@@ -135,10 +164,16 @@ class _MovedModule(importlib.abc.MetaPathFinder, importlib.abc.Loader):
         return importlib.util.spec_from_loader(fullname, self)
 
     def create_module(self, spec):
-        return importlib.import_module(f"{__name__}.{MOVED[spec.name.rpartition('.')[2]]}")
+        name = spec.name.rpartition(".")[2]
+        _warn_moved(name)
+        module = importlib.import_module(f"{__name__}.{MOVED[name]}")
+        spec.loader_state = module.__spec__  # the import system sets the old name's spec on it next
+        return module
 
     def exec_module(self, module):
-        pass  # already executed, under its own name
+        # Already executed, under its own name; its own spec back, so that its relative imports
+        # and importlib.reload see the module it is, not the old name.
+        module.__spec__ = module.__spec__.loader_state
 
 
 if not any(isinstance(f, _MovedModule) for f in sys.meta_path):
@@ -148,5 +183,6 @@ if not any(isinstance(f, _MovedModule) for f in sys.meta_path):
 def __getattr__(name: str):
     # ``osteodrill.client`` without importing it first, as when it was a flat module.
     if name in MOVED:
+        _warn_moved(name)
         return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

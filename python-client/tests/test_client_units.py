@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import tomllib
 from gymnasium import spaces
-from osteodrill import errors
-from osteodrill.client import config_toml, decode, encode_f32
+from osteodrill.core import errors
+from osteodrill.core.client import config_toml, decode, encode_f32
 from osteodrill.envs import merge_config, space_from_spec
 from osteodrill.v1 import osteodrill_pb2 as pb
 

@@ -4,8 +4,8 @@ import io
 import sys
 
 import pytest
-from osteodrill import progress
 from osteodrill.__main__ import missing_extra
+from osteodrill.core import progress
 
 
 def test_off_a_terminal_progress_is_a_few_lines(monkeypatch):

@@ -160,7 +160,7 @@ class _Backend:
             server = self._server_use.enter_context(server_or_shared(server, threads))
             self.client = Client(server.address, timeout_s=timeout_s, server=server, step_timeout_s=step_timeout_s)
         # Pipelined (batch_size K < num_envs): a session per group of K envs, group g seeded
-        # s + g·K so that env i keeps the seed s + i it has in one session (osteodrill.pipeline).
+        # s + g·K so that env i keeps the seed s + i it has in one session (osteodrill.envs.pipeline).
         k = batch_size or num_envs
         self.sessions: list[Session] = []
         try:

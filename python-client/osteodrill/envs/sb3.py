@@ -4,7 +4,7 @@ Same-step autoreset (SB3's convention): a done env's ``info`` carries
 ``terminal_observation`` and ``TimeLimit.truncated``, plus the ground truth of its last step
 and ``episode`` (return ``r`` and length ``l``, as SB3's Monitor writes it).
 
-    from osteodrill.sb3 import OsteodrillVecEnv
+    from osteodrill.envs.sb3 import OsteodrillVecEnv
     env = OsteodrillVecEnv("FeedControl", num_envs=64, seed=0)
     model = stable_baselines3.PPO("MlpPolicy", env).learn(100_000)
 

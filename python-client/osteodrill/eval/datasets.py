@@ -1,6 +1,6 @@
 """Labelled breakthrough windows from the environment's ground truth, for supervised detectors.
 
-    from osteodrill import datasets
+    from osteodrill.eval import datasets
     data = datasets.build(episodes=500, seed=0)          # 5 sites × normal/osteoporotic
     data.x.shape, data.onset.mean()                       # (n, 71) observations, share past onset
 

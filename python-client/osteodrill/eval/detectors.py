@@ -18,7 +18,7 @@ An alarm stops the drill after ``stop_latency_s`` (0.01 s: a robotic stop; 0.2 s
 told by an alarm). ``"none"`` is the hand alone: it lets go a reaction time after it feels
 the thrust drop.
 
-    from osteodrill.detectors import benchmark
+    from osteodrill.eval.detectors import benchmark
     result = benchmark(["thrust_threshold", "kalman", my_detector], episodes=1000, seed=0)
     print(result.table())
 

@@ -58,7 +58,7 @@ def _find(doc: dict, k: int) -> tuple[dict, dict]:
 
 def make_policy(job: dict):
     """The policy a job names, made again: a built-in detector or a FeedControl baseline. A
-    saved model is the caller's to load (``osteodrill.training.load_policy``: this layer does
+    saved model is the caller's to load (``osteodrill.train.sb3.load_policy``: this layer does
     not import the learners); None then."""
     name, task = job["policy"], job["task"]
     if task == "Breakthrough" and name in detectors.BUILTIN:

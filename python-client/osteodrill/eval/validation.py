@@ -4,7 +4,7 @@ A thin wrapper over the server binary's ``validate`` subcommand, which runs ever
 (the simulation lives there) and writes ``DIR/report.md``, ``report.json``, ``published.png``
 and ``haptic.png``:
 
-    from osteodrill.validation import validate
+    from osteodrill.eval.validation import validate
     report = validate("out/validation", bones=1000)
     [row["id"] for row in report["rows"] if not row["inside"]]
 

@@ -34,7 +34,7 @@ from ..core.server import Server, server_or_shared
 from ..envs.gym import env_id
 from ..envs.sb3 import OsteodrillVecEnv
 
-# Re-exported: the table's sites, columns and held-out seeds under osteodrill.training, as before.
+# Re-exported: the table's sites, columns and held-out seeds under the old name osteodrill.training too.
 from ..eval.tables import COLUMNS, HELD_OUT_SEED, SITES  # noqa: F401
 
 

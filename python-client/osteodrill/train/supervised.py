@@ -10,7 +10,7 @@ far-cortex exit, picks its alarm threshold on held-out training bones, saves
 every built-in detector on held-out bones. The saved detector is a callable that
 :func:`osteodrill.eval.detectors.benchmark` takes:
 
-    from osteodrill import supervised
+    from osteodrill.train import supervised
     detector = supervised.load("out/train-detector/detector.pt")
     benchmark(["kalman", detector], episodes=1000, seed=0)
 
