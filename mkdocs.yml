@@ -7,6 +7,8 @@ site_dir: out/site
 exclude_docs: |
   /_ext/
   /requirements.txt
+validation:
+  anchors: warn  # a link to a heading that is not there fails the strict build
 watch:
   - python-client/osteodrill
   - CHANGELOG.md
