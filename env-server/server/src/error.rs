@@ -63,7 +63,9 @@ impl From<SimError> for ServiceError {
             SimError::NonFiniteAction { .. } | SimError::InvalidDiscreteAction { .. } => {
                 ServiceError::invalid("actions", e.to_string())
             }
-            SimError::UnknownTask(_) => ServiceError::invalid("task", e.to_string()),
+            SimError::UnknownTask(_) | SimError::TaskVersion { .. } => {
+                ServiceError::invalid("task", e.to_string())
+            }
             SimError::EnvIndex { index, num_envs } => ServiceError::invalid(
                 "env_ids",
                 format!("{index} is out of range for {num_envs} envs"),

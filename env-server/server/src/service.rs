@@ -291,28 +291,31 @@ fn mode_from_name(name: &str) -> Result<AutoresetMode, ServiceError> {
     .ok_or_else(|| ServiceError::invalid("state", "an unknown autoreset mode"))
 }
 
-/// A snapshot's task version against the one this server runs of its task.
-fn check_task_version(header: &snapshot::Header) -> Result<(), ServiceError> {
-    let version = match header.task.as_str() {
-        "FeedControl" => osteodrill_sim::tasks::feed_control::VERSION,
-        "Breakthrough" => osteodrill_sim::tasks::breakthrough::VERSION,
-        _ => {
-            return Err(ServiceError::invalid(
-                "state",
-                "a snapshot of a task this server does not run",
-            ))
-        }
-    };
-    if version != header.task_version {
+/// The task id (`FeedControl-v2`) of a snapshot whose task and version this server runs.
+fn snapshot_task(header: &snapshot::Header) -> Result<String, ServiceError> {
+    let versions = osteodrill_sim::task_versions(&header.task).ok_or_else(|| {
+        ServiceError::invalid("state", "a snapshot of a task this server does not run")
+    })?;
+    if !versions
+        .iter()
+        .any(|v| v.version == header.task_version && v.runnable())
+    {
         return Err(ServiceError::invalid(
             "state",
             format!(
-                "a snapshot of {0}-v{1}; this server runs {0}-v{version}",
-                header.task, header.task_version
+                "a snapshot of {0}-v{1}; this server runs {2}",
+                header.task,
+                header.task_version,
+                versions
+                    .iter()
+                    .filter(|v| v.runnable())
+                    .map(|v| format!("{}-v{}", header.task, v.version))
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ),
         ));
     }
-    Ok(())
+    Ok(format!("{}-v{}", header.task, header.task_version))
 }
 
 /// Env indices as a request names them (empty: all, in order), each in range: the batch
@@ -538,13 +541,7 @@ impl OsteodrillService {
     ) -> Result<proto::RestoreResponse, ServiceError> {
         check_protocol(req.protocol_version)?;
         let (header, payload) = snapshot::open(&self.snapshot_key, &req.state)?;
-        check_task_version(&header)?;
-        let task = osteodrill_sim::TASKS
-            .iter()
-            .find(|t| **t == header.task)
-            .ok_or_else(|| {
-                ServiceError::invalid("state", "a snapshot of a task this server does not run")
-            })?;
+        let task = snapshot_task(&header)?;
         let config = parse_config(&header.config_toml).map_err(|e| {
             ServiceError::invalid(
                 "state",
@@ -562,7 +559,7 @@ impl OsteodrillService {
                 ));
             }
             let (session, _) = self
-                .build_session(task, config, n, 0, mode, owner, Some(payload))
+                .build_session(&task, config, n, 0, mode, owner, Some(payload))
                 .await?;
             tracing::info!(session = %short_id(&session.id), task = session.spec.task, num_envs = n, "session restored from a snapshot");
             let guard = session.batch.clone().lock_owned().await;
@@ -570,6 +567,7 @@ impl OsteodrillService {
         } else {
             let session = self.sessions.get(&req.session_id, &owner)?;
             if session.spec.task != header.task
+                || session.spec.version != header.task_version
                 || session.config_toml != header.config_toml
                 || session.mode != mode
             {
@@ -780,10 +778,10 @@ impl OsteodrillService {
         let config = parse_config(&session.config_toml)?;
         let spec = session.spec.clone();
         stop.check()?;
-        let task = spec.task;
+        let task = format!("{}-v{}", spec.task, spec.version);
         let seeds = req.seeds;
         let mut run = self
-            .on_pool(move || Ok(EpisodeRun::new(task, &config, seeds, actor, RUN_WIDTH)?))
+            .on_pool(move || Ok(EpisodeRun::new(&task, &config, seeds, actor, RUN_WIDTH)?))
             .await?;
         loop {
             let (slice_stop, queued) = (stop.clone(), self.queued.clone());
@@ -861,6 +859,16 @@ impl Osteodrill for OsteodrillService {
                 .map(|t| t.to_string())
                 .collect(),
             limits: Some(self.sessions.limits().to_proto()),
+            task_versions: osteodrill_sim::TASKS
+                .iter()
+                .flat_map(|t| {
+                    osteodrill_sim::task_versions(t)
+                        .unwrap_or_default()
+                        .iter()
+                        .filter(|v| v.runnable())
+                        .map(move |v| format!("{t}-v{}", v.version))
+                })
+                .collect(),
         }))
     }
 

@@ -18,36 +18,101 @@ use crate::config::ModelConfig;
 use crate::error::SimError;
 use crate::tasks::breakthrough::Breakthrough;
 use crate::tasks::feed_control::FeedControl;
-use crate::tasks::task::{episode_rng, step_lane, Env, EnvSpec, Space, StepInfo, Task};
+use crate::tasks::task::{
+    episode_rng, step_lane, Env, EnvSpec, Space, StepInfo, Task, TaskVersion,
+};
 
 /// Names of the tasks [`make_batch`] knows.
 pub const TASKS: [&str; 2] = ["FeedControl", "Breakthrough"];
 
-/// A batch of the named task. Validates `config` first.
+/// Every version of `task` (one of [`TASKS`]), oldest first, runnable or retired.
+pub fn task_versions(task: &str) -> Option<&'static [TaskVersion]> {
+    match task {
+        "FeedControl" => Some(&crate::tasks::feed_control::VERSIONS),
+        "Breakthrough" => Some(&crate::tasks::breakthrough::VERSIONS),
+        _ => None,
+    }
+}
+
+/// A task and the version of it a batch runs, from `"FeedControl"` (its newest version) or
+/// `"FeedControl-v2"`. Whether the version is runnable is the task's to say when it is built.
+pub fn parse_task(id: &str) -> Result<(&'static str, u32), SimError> {
+    let unknown = || SimError::UnknownTask(crate::error::cut(id, 64));
+    let (name, version) = match id.rsplit_once("-v") {
+        Some((name, v)) => (name, Some(v.parse::<u32>().map_err(|_| unknown())?)),
+        None => (id, None),
+    };
+    let name = *TASKS.iter().find(|t| **t == name).ok_or_else(unknown)?;
+    let newest = task_versions(name)
+        .and_then(|v| v.last())
+        .map_or(0, |v| v.version);
+    Ok((name, version.unwrap_or(newest)))
+}
+
+/// The task named by `id` ([`parse_task`]) under `config`, handed to `f` as a concrete
+/// [`Task`]: the one place that maps names and versions to task types.
+fn with_task<R>(id: &str, config: &ModelConfig, f: impl TaskFn<R>) -> Result<R, SimError> {
+    let physics = config.physics();
+    let (name, version) = parse_task(id)?;
+    Ok(match name {
+        "FeedControl" => f.call(FeedControl::with_version(
+            &physics,
+            &config.feed_control,
+            version,
+        )?),
+        _ => f.call(Breakthrough::with_version(
+            &physics,
+            &config.breakthrough,
+            &config.detector,
+            version,
+        )?),
+    })
+}
+
+/// A function generic over the task type (closures cannot be).
+trait TaskFn<R> {
+    fn call<T: Task>(self, task: T) -> R
+    where
+        T::Env: serde::Serialize + serde::de::DeserializeOwned + Clone;
+}
+
+/// A batch of the task named by `id` (`"FeedControl"`, `"FeedControl-v2"`). Validates
+/// `config` first.
 pub fn make_batch(
-    task: &str,
+    id: &str,
     config: &ModelConfig,
     num_envs: usize,
     seed: u64,
     mode: AutoresetMode,
 ) -> Result<Box<dyn AnyBatch>, SimError> {
     config.validate()?;
-    let physics = config.physics();
-    Ok(match task {
-        "FeedControl" => Box::new(Batch::new(
-            FeedControl::new(&physics, &config.feed_control),
+    struct Make {
+        num_envs: usize,
+        seed: u64,
+        mode: AutoresetMode,
+    }
+    impl TaskFn<Result<Box<dyn AnyBatch>, SimError>> for Make {
+        fn call<T: Task>(self, task: T) -> Result<Box<dyn AnyBatch>, SimError>
+        where
+            T::Env: serde::Serialize + serde::de::DeserializeOwned + Clone,
+        {
+            Ok(Box::new(Batch::new(
+                task,
+                self.num_envs,
+                self.seed,
+                self.mode,
+            )?))
+        }
+    }
+    with_task(
+        id,
+        config,
+        Make {
             num_envs,
             seed,
             mode,
-        )?),
-        "Breakthrough" => Box::new(Batch::new(
-            Breakthrough::new(&physics, &config.breakthrough, &config.detector),
-            num_envs,
-            seed,
-            mode,
-        )?),
-        other => return Err(SimError::UnknownTask(crate::error::cut(other, 64))),
-    })
+        },
+    )?
 }
 
 /// What a batch costs, known from its configuration before it is built: what the server
@@ -68,31 +133,25 @@ pub struct BatchCost {
     pub step_work: u64,
 }
 
-/// The [`BatchCost`] of `num_envs` envs of `task` under `config` (validated first).
-pub fn batch_cost(
-    task: &str,
-    config: &ModelConfig,
-    num_envs: usize,
-) -> Result<BatchCost, SimError> {
+/// The [`BatchCost`] of `num_envs` envs of the task named by `id` under `config` (validated first).
+pub fn batch_cost(id: &str, config: &ModelConfig, num_envs: usize) -> Result<BatchCost, SimError> {
     config.validate()?;
     let physics = config.physics();
-    fn of<T: Task>(task: T) -> (usize, usize) {
-        // One env made to be measured: its size and what it holds on the heap.
-        let env = task.make_env();
-        (
-            task.spec().observation.flat_len(),
-            std::mem::size_of::<T::Env>() + env.heap_bytes(),
-        )
+    struct Measure;
+    impl TaskFn<(usize, usize)> for Measure {
+        fn call<T: Task>(self, task: T) -> (usize, usize)
+        where
+            T::Env: serde::Serialize + serde::de::DeserializeOwned + Clone,
+        {
+            // One env made to be measured: its size and what it holds on the heap.
+            let env = task.make_env();
+            (
+                task.spec().observation.flat_len(),
+                std::mem::size_of::<T::Env>() + env.heap_bytes(),
+            )
+        }
     }
-    let (obs_len, env_state_bytes) = match task {
-        "FeedControl" => of(FeedControl::new(&physics, &config.feed_control)),
-        "Breakthrough" => of(Breakthrough::new(
-            &physics,
-            &config.breakthrough,
-            &config.detector,
-        )),
-        other => return Err(SimError::UnknownTask(crate::error::cut(other, 64))),
-    };
+    let (obs_len, env_state_bytes) = with_task(id, config, Measure)?;
     // Outputs: observations and final observations (f32), reward, flags, info, episode index:
     // in the batch's buffers, and about as much again twice over while a step's (or a
     // reset's) response is made (its tensors, then their encoding).

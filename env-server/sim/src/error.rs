@@ -85,8 +85,18 @@ pub enum SimError {
     /// the request's `actor`).
     #[error("actor: {0}")]
     Actor(String),
-    #[error("unknown task {0:?} (known: FeedControl, Breakthrough)")]
+    #[error("unknown task {0:?} (known: FeedControl, Breakthrough, each as `NAME` for its newest version or `NAME-vN`)")]
     UnknownTask(String),
+    /// A version of a known task that this server cannot run: unknown, or retired.
+    #[error("{task}-v{version} {}; runnable: {runnable}", match retired { Some(why) => format!("is retired: {why}"), None => "does not exist".to_string() })]
+    TaskVersion {
+        task: &'static str,
+        version: u32,
+        /// Why it was retired (the version history's reason); `None` for a version never made.
+        retired: Option<&'static str>,
+        /// The runnable versions, `FeedControl-v2, FeedControl-v3`.
+        runnable: String,
+    },
 }
 
 /// `s` cut to at most `max` bytes at a character boundary, with "…" when cut: what an error

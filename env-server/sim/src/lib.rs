@@ -5,7 +5,7 @@
 //!
 //! - [`physics`], the bottom:
 //!   - [`physics::params`]: one parameter struct per subsystem, with units, defaults and
-//!     their sources, TOML-loadable and validated, and [`PhysicsParams`], the eleven of them;
+//!     their sources, TOML-loadable and validated, and [`PhysicsParams`], the twelve of them;
 //!   - [`physics::bone`]: the bone generator and the exact cutting integrals over the drill's cone;
 //!   - [`physics::rig`]: slave motor and controller, master trigger, haptic law, feed, sensors, heat;
 //! - [`tasks`], above physics:
@@ -34,10 +34,11 @@ pub mod validation;
 
 pub use config::ModelConfig;
 pub use engine::{
-    batch_cost, make_batch, AnyBatch, AutoresetMode, Batch, BatchCost, BatchView, Seeds, TASKS,
+    batch_cost, make_batch, parse_task, task_versions, AnyBatch, AutoresetMode, Batch, BatchCost,
+    BatchView, Seeds, TASKS,
 };
 pub use error::{ConfigError, SimError};
 pub use physics::params::PhysicsParams;
 pub use tasks::breakthrough::Breakthrough;
 pub use tasks::feed_control::FeedControl;
-pub use tasks::task::{episode_rng, EnvSpec, EpisodeRng, Space, StepInfo, Task};
+pub use tasks::task::{episode_rng, EnvSpec, EpisodeRng, Space, StepInfo, Task, TaskVersion};

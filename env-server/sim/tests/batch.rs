@@ -1,9 +1,9 @@
 //! The batch engine: determinism across threads and splits, seeding, autoreset modes,
 //! validation, and a golden trajectory.
 
-use osteodrill_sim::tasks::breakthrough::BreakthroughParams;
+use osteodrill_sim::tasks::breakthrough::{self, BreakthroughParams};
 use osteodrill_sim::tasks::detector::DetectorParams;
-use osteodrill_sim::tasks::feed_control::FeedControlParams;
+use osteodrill_sim::tasks::feed_control::{self, FeedControlParams};
 use osteodrill_sim::{
     AutoresetMode, Batch, Breakthrough, FeedControl, ModelConfig, PhysicsParams, Seeds, SimError,
     Space, Task,
@@ -57,13 +57,22 @@ fn trajectory<T: Task>(
 }
 
 fn feed_run(n: usize, seed: u64, threads: usize, steps: usize) -> Vec<u8> {
+    feed_run_of(feed_control::VERSION, n, seed, threads, steps)
+}
+
+fn feed_run_of(version: u32, n: usize, seed: u64, threads: usize, steps: usize) -> Vec<u8> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .unwrap();
     pool.install(|| {
         let mut b = Batch::new(
-            FeedControl::new(&PhysicsParams::default(), &FeedControlParams::default()),
+            FeedControl::with_version(
+                &PhysicsParams::default(),
+                &FeedControlParams::default(),
+                version,
+            )
+            .unwrap(),
             n,
             seed,
             AutoresetMode::SameStep,
@@ -75,17 +84,23 @@ fn feed_run(n: usize, seed: u64, threads: usize, steps: usize) -> Vec<u8> {
 }
 
 fn breakthrough_run(n: usize, seed: u64, threads: usize, steps: usize) -> Vec<u8> {
+    breakthrough_run_of(breakthrough::VERSION, n, seed, threads, steps)
+}
+
+fn breakthrough_run_of(version: u32, n: usize, seed: u64, threads: usize, steps: usize) -> Vec<u8> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .unwrap();
     pool.install(|| {
         let mut b = Batch::new(
-            Breakthrough::new(
+            Breakthrough::with_version(
                 &PhysicsParams::default(),
                 &BreakthroughParams::default(),
                 &DetectorParams::default(),
-            ),
+                version,
+            )
+            .unwrap(),
             n,
             seed,
             AutoresetMode::NextStep,
@@ -217,6 +232,100 @@ const GOLDEN_BREAKTHROUGH: (u32, &str) = (
     5,
     "642f2333c137a425f9467921fa884706f90cc6baa6f56d90d1507568e2afe1a7",
 );
+
+/// The older runnable versions' golden trajectories: (version, steps, SHA-256), each the hash
+/// its version recorded when it was the newest (FeedControl-v2's run was 300 steps then), so
+/// that a version kept runnable is the version that was released.
+const OLDER_FEED_CONTROL: [(u32, usize, &str); 1] = [(
+    2,
+    300,
+    "9259ac9209b5b7963644d54a8b699d07d5d5e7d7ac8b20cba52ec35f932012d9",
+)];
+const OLDER_BREAKTHROUGH: [(u32, usize, &str); 2] = [
+    (
+        3,
+        600,
+        "6e9c3bbece6c756c663bf4a82548c6093fd0d4cf284493c796a0d55ad19f880e",
+    ),
+    (
+        4,
+        600,
+        "ebd45acc509c52a669633ffd092ce93f06e452d9beea750de8f5fe6e1ac4e440",
+    ),
+];
+
+#[test]
+fn every_runnable_version_keeps_its_golden_trajectory() {
+    let hash = |bytes: Vec<u8>| format!("{:x}", Sha256::digest(bytes));
+    let runnable = |versions: &[osteodrill_sim::TaskVersion]| -> Vec<u32> {
+        versions
+            .iter()
+            .filter(|v| v.runnable())
+            .map(|v| v.version)
+            .collect()
+    };
+    // Every runnable version has a golden run here (the newest in `golden_trajectory`).
+    let mut recorded: Vec<u32> = OLDER_FEED_CONTROL.iter().map(|g| g.0).collect();
+    recorded.push(GOLDEN_FEED_CONTROL.0);
+    assert_eq!(runnable(&feed_control::VERSIONS), recorded);
+    let mut recorded: Vec<u32> = OLDER_BREAKTHROUGH.iter().map(|g| g.0).collect();
+    recorded.push(GOLDEN_BREAKTHROUGH.0);
+    assert_eq!(runnable(&breakthrough::VERSIONS), recorded);
+    for (version, steps, golden) in OLDER_FEED_CONTROL {
+        assert_eq!(
+            hash(feed_run_of(version, 4, 7, 2, steps)),
+            golden,
+            "FeedControl-v{version} trajectory moved"
+        );
+    }
+    for (version, steps, golden) in OLDER_BREAKTHROUGH {
+        assert_eq!(
+            hash(breakthrough_run_of(version, 3, 7, 2, steps)),
+            golden,
+            "Breakthrough-v{version} trajectory moved"
+        );
+    }
+}
+
+#[test]
+fn a_retired_or_unknown_version_is_refused_with_its_reason() {
+    let p = PhysicsParams::default();
+    let err = FeedControl::with_version(&p, &FeedControlParams::default(), 1)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("FeedControl-v1 is retired: "), "{err}");
+    assert!(
+        err.contains("runnable: FeedControl-v2, FeedControl-v3"),
+        "{err}"
+    );
+    let err = Breakthrough::with_version(
+        &p,
+        &BreakthroughParams::default(),
+        &DetectorParams::default(),
+        9,
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(err.contains("Breakthrough-v9 does not exist"), "{err}");
+    // The engine's names: the bare name is the newest version.
+    assert_eq!(
+        osteodrill_sim::parse_task("Breakthrough").unwrap(),
+        ("Breakthrough", breakthrough::VERSION)
+    );
+    assert_eq!(
+        osteodrill_sim::parse_task("FeedControl-v2").unwrap(),
+        ("FeedControl", 2)
+    );
+    for bad in ["FeedControl-v", "FeedControl-vx", "Feed-v2", "feedcontrol"] {
+        assert!(osteodrill_sim::parse_task(bad).is_err(), "{bad}");
+    }
+    let cfg = ModelConfig::default();
+    let b =
+        osteodrill_sim::make_batch("FeedControl-v2", &cfg, 1, 0, AutoresetMode::NextStep).unwrap();
+    assert_eq!((b.spec().task, b.spec().version), ("FeedControl", 2));
+}
 
 fn one_env_batch<T: Task>(task: T, mode: AutoresetMode) -> Batch<T> {
     let mut b = Batch::new(task, 1, 3, mode).unwrap();

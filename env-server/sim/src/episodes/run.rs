@@ -90,7 +90,7 @@ impl std::fmt::Debug for EpisodeRun {
 }
 
 impl EpisodeRun {
-    /// A run of `seeds` on `task` under `config`, `width` envs at a time (at most the
+    /// A run of `seeds` on `task` (a name, or `NAME-vN` for one of its versions) under `config`, `width` envs at a time (at most the
     /// seeds'; at least 1). Validates the configuration and the actor's task first.
     pub fn new(
         task: &str,
@@ -100,7 +100,7 @@ impl EpisodeRun {
         width: usize,
     ) -> Result<Self, SimError> {
         let width = width.clamp(1, seeds.len().max(1));
-        let mut actor = actor.make(task, width)?;
+        let mut actor = actor.make(crate::engine::parse_task(task)?.0, width)?;
         let mut batch = make_batch(task, config, width, 0, AutoresetMode::Disabled)?;
         let slot_seed: Vec<u64> = (0..width)
             .map(|i| seeds.get(i).copied().unwrap_or(0))

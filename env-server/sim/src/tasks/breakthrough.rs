@@ -174,17 +174,70 @@ use std::f64::consts::PI;
 use std::sync::Arc;
 
 use crate::error::ConfigError;
+use crate::error::SimError;
 use crate::physics::params::{FeedMode, MasterMode, PhysicsParams, SensorChannel};
 use crate::physics::rig::{CycleSample, RigInput};
 use crate::tasks::detector::{Detector, DetectorParams, LowPass};
-use crate::tasks::felt::{FeedLaw, Felt, LayerEvent, BEHIND};
+use crate::tasks::felt::{FeedLaw, Felt, LayerEvent, LayerRule, BEHIND};
 use crate::tasks::finger::Finger;
 use crate::tasks::task::{
-    Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition,
+    Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, TaskVersion, Transition,
 };
 
-/// Environment version (see the version history above).
+/// The newest version, what `Breakthrough::new` builds (see the version history above).
 pub const VERSION: u32 = 5;
+/// Every version, oldest first: the runnable ones keep their own behaviour, each pinned by its
+/// golden trajectory (`sim/tests/batch.rs`).
+pub const VERSIONS: [TaskVersion; 6] = [
+    TaskVersion {
+        version: 0,
+        change: "initial version: the raw 10 ms window (10, 5) in SI units, the score at the end",
+        retired: Some("an observation in SI units with no remembered features, on the model before calibration; no release ships it"),
+    },
+    TaskVersion {
+        version: 1,
+        change: "observation (10, 5) → (W + 21,): the window over the sensors' full scales and 21 remembered features; the overshoot penalty paid as it accrues",
+        retired: Some("its physics is the model before calibration, not kept beside the calibrated one; release 0.1.0 reproduces it"),
+    },
+    TaskVersion {
+        version: 2,
+        change: "the calibrated model (docs/validation/calibration.md) and the detector benchmark's default bones (`bone.site = \"mixed\"`)",
+        retired: Some("its hands are those fitted before the plunge rows carried their per-hole scatter, not kept beside v3's; release 0.2.0 reproduces it"),
+    },
+    TaskVersion {
+        version: 3,
+        change: "the hands refitted after the plunge studies that report only group means were given the same ±30 % per-hole scatter as the others",
+        retired: None,
+    },
+    TaskVersion {
+        version: 4,
+        change: "the resistance behind `hard_layers` and the felt profile read over the last 0.1 mm of advance (was 50 ms) and referred to 0.12 mm/rev by the thrust–feed exponent 0.75, so that a hand slowing down in a thick cortex no longer counts phantom cortices",
+        retired: None,
+    },
+    TaskVersion {
+        version: 5,
+        change: "the hard-layer count also rises on a layer that stands out from what it follows (above half the peak and 3× the lowest reading since the fall), so that a pedicle's far wall, thinner than the drill's cone, counts",
+        retired: None,
+    },
+];
+
+/// How a version reads the resistance behind `hard_layers` and the felt profile.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+enum Reading {
+    /// v3: the period's mean thrust over the feed per revolution of the last `SPEED_SPAN` periods.
+    Period,
+    /// v4 on: over the last `RESISTANCE_ADVANCE_M` of advance, referred to f₁ by [`FEED_LAW`].
+    Advance,
+}
+
+/// The resistance reading and the hard-layer count of a runnable version.
+fn reading(version: u32) -> (Reading, LayerRule) {
+    match version {
+        ..=3 => (Reading::Period, LayerRule::Peak),
+        4 => (Reading::Advance, LayerRule::Peak),
+        _ => (Reading::Advance, LayerRule::Contrast),
+    }
+}
 
 /// Signals per haptic cycle in the observation window.
 pub const SIGNALS: usize = 5;
@@ -302,15 +355,36 @@ pub struct Breakthrough {
     core: Drilling,
     params: BreakthroughParams,
     detector: Arc<DetectorParams>,
+    version: u32,
     spec: EnvSpec,
 }
 
 impl Breakthrough {
-    /// Builds the task from validated parameters (modes are forced, see the docs).
+    /// Builds the newest version from validated parameters (modes are forced, see the docs).
     pub fn new(
         physics: &PhysicsParams,
         params: &BreakthroughParams,
         detector: &DetectorParams,
+    ) -> Self {
+        Self::build(physics, params, detector, VERSION)
+    }
+
+    /// Builds `version`, which must be runnable ([`VERSIONS`]).
+    pub fn with_version(
+        physics: &PhysicsParams,
+        params: &BreakthroughParams,
+        detector: &DetectorParams,
+        version: u32,
+    ) -> Result<Self, SimError> {
+        crate::tasks::task::check_version("Breakthrough", &VERSIONS, version)?;
+        Ok(Self::build(physics, params, detector, version))
+    }
+
+    fn build(
+        physics: &PhysicsParams,
+        params: &BreakthroughParams,
+        detector: &DetectorParams,
+        version: u32,
     ) -> Self {
         let mut physics = *physics;
         physics.feed.mode = FeedMode::Thrust;
@@ -398,7 +472,10 @@ impl Breakthrough {
                 "resistance_mn_per_m",
                 "MN/m",
                 (-1.0, 5.0),
-                "thrust per feed per revolution, referred to 0.12 mm/rev",
+                match reading(version).0 {
+                    Reading::Period => "thrust per feed per revolution",
+                    Reading::Advance => "thrust per feed per revolution, referred to 0.12 mm/rev",
+                },
             ),
             f(
                 "resistance_fraction",
@@ -448,7 +525,7 @@ impl Breakthrough {
         let p = params;
         let spec = EnvSpec {
             task: "Breakthrough",
-            version: VERSION,
+            version,
             observation: Space::boxed(obs, 1),
             action: Space::Discrete {
                 n: 2,
@@ -463,6 +540,7 @@ impl Breakthrough {
             physics,
             params: *params,
             detector: Arc::new(*detector),
+            version,
             spec,
         }
     }
@@ -494,6 +572,7 @@ impl Task for Breakthrough {
                 window_scales(&self.physics),
                 period,
                 self.physics.timing.decision_period_s,
+                reading(self.version),
             ),
             finger: Finger::new(&self.physics.finger, period),
             step: StepState::default(),
@@ -519,6 +598,7 @@ pub struct DrawnHand {
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct Memory {
     felt: Felt,
+    reading: Reading,
     scales: [f64; SIGNALS],
     /// Haptic and decision periods, s.
     period_s: f64,
@@ -544,10 +624,16 @@ struct Memory {
 }
 
 impl Memory {
-    fn new(scales: [f64; SIGNALS], period_s: f64, decision_s: f64) -> Self {
+    fn new(
+        scales: [f64; SIGNALS],
+        period_s: f64,
+        decision_s: f64,
+        (reading, rule): (Reading, LayerRule),
+    ) -> Self {
         let start = CycleSample::default();
         let mut m = Self {
-            felt: Felt::new(),
+            felt: Felt::new(rule),
+            reading,
             scales,
             period_s,
             decision_s,
@@ -619,20 +705,27 @@ impl Memory {
         };
         let span = self.steps.min(SPEED_SPAN);
         self.feed_m_s = feed_over(span);
-        // The resistance's span: the shortest from `SPEED_SPAN` periods on that covers
-        // `RESISTANCE_ADVANCE_M`, or all the periods held (never fewer than `span`: N ≥ SPEED_SPAN).
-        let longest = self.steps.min(N);
-        let span = (span..=longest)
-            .find(|&k| s.position_meas_m - self.positions[N - k] >= RESISTANCE_ADVANCE_M)
-            .unwrap_or(longest);
-        let thrust_n = self.thrusts[N - span..].iter().sum::<f64>() / span as f64;
+        let (thrust_n, feed_m_s, law) = match self.reading {
+            Reading::Period => (mean_thrust_n, self.feed_m_s, FeedLaw::Linear),
+            Reading::Advance => {
+                // The resistance's span: the shortest from `SPEED_SPAN` periods on that covers
+                // `RESISTANCE_ADVANCE_M`, or all the periods held (never fewer than `span`:
+                // N ≥ SPEED_SPAN).
+                let longest = self.steps.min(N);
+                let span = (span..=longest)
+                    .find(|&k| s.position_meas_m - self.positions[N - k] >= RESISTANCE_ADVANCE_M)
+                    .unwrap_or(longest);
+                let thrust_n = self.thrusts[N - span..].iter().sum::<f64>() / span as f64;
+                (thrust_n, feed_over(span), FEED_LAW)
+            }
+        };
         match self.felt.update(
             thrust_n,
-            feed_over(span),
+            feed_m_s,
             mean_omega_rad_s,
             MIN_FEED_M_S,
             s.position_meas_m,
-            FEED_LAW,
+            law,
         ) {
             Some(LayerEvent::Rise) => {
                 self.contact_m.get_or_insert(s.position_meas_m);

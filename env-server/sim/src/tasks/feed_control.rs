@@ -151,15 +151,51 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
+use crate::error::SimError;
 use crate::physics::params::{FeedMode, MasterMode, PhysicsParams};
 use crate::physics::rig::{CycleSample, RigInput};
-use crate::tasks::felt::{FeedLaw, Felt, BEHIND, RESISTANCE_BOUNDS};
+use crate::tasks::felt::{FeedLaw, Felt, LayerRule, BEHIND, RESISTANCE_BOUNDS};
 use crate::tasks::task::{
-    bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, Transition,
+    bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, TaskVersion,
+    Transition,
 };
 
-/// Environment version (see the version history above).
+/// The newest version, what `FeedControl::new` builds (see the version history above).
 pub const VERSION: u32 = 3;
+
+/// Every version, oldest first: the runnable ones keep their own behaviour, each pinned by its
+/// golden trajectory (`sim/tests/batch.rs`).
+pub const VERSIONS: [TaskVersion; 4] = [
+    TaskVersion {
+        version: 0,
+        change: "initial version (never released)",
+        retired: Some("an 11-element observation with no resistance, temperature or felt profile, on the model before calibration; no release ships it"),
+    },
+    TaskVersion {
+        version: 1,
+        change: "observation 11 → 22 (resistance, resistance fraction, temperature, felt profile); the dose penalty, the completion bonus, the heat penalty 1 → 5 /s; a stop past the exit ends the episode",
+        retired: Some("its physics is the model before calibration, not kept beside the calibrated one; release 0.1.0 reproduces it"),
+    },
+    TaskVersion {
+        version: 2,
+        change: "the calibrated model (docs/validation/calibration.md) and the detector benchmark's default bones (`bone.site = \"mixed\"`, half osteoporotic)",
+        retired: None,
+    },
+    TaskVersion {
+        version: 3,
+        change: "the hard-layer count of Breakthrough-v5: a layer that stands out from what it follows counts, so a pedicle's far wall counts on 95 % / 90 % of normal / osteoporotic pedicles (v2: 83 % / 80 %); physics, rewards and the observation's layout are v2's",
+        retired: None,
+    },
+];
+
+/// The hard-layer count of a runnable version.
+fn layer_rule(version: u32) -> LayerRule {
+    if version >= 3 {
+        LayerRule::Contrast
+    } else {
+        LayerRule::Peak
+    }
+}
 
 /// Upper bound of the `hard_layers` observation.
 const MAX_HARD_LAYERS: f32 = 8.0;
@@ -279,12 +315,27 @@ pub struct FeedControl {
     /// The core every env starts as a clone of, so that they share its constants.
     core: Drilling,
     params: FeedControlParams,
+    rule: LayerRule,
     spec: EnvSpec,
 }
 
 impl FeedControl {
-    /// Builds the task from validated parameters (modes are forced, see the docs).
+    /// Builds the newest version from validated parameters (modes are forced, see the docs).
     pub fn new(physics: &PhysicsParams, params: &FeedControlParams) -> Self {
+        Self::build(physics, params, VERSION)
+    }
+
+    /// Builds `version`, which must be runnable ([`VERSIONS`]).
+    pub fn with_version(
+        physics: &PhysicsParams,
+        params: &FeedControlParams,
+        version: u32,
+    ) -> Result<Self, SimError> {
+        crate::tasks::task::check_version("FeedControl", &VERSIONS, version)?;
+        Ok(Self::build(physics, params, version))
+    }
+
+    fn build(physics: &PhysicsParams, params: &FeedControlParams, version: u32) -> Self {
         let mut physics = *physics;
         physics.feed.mode = FeedMode::FeedRate;
         physics.master.mode = MasterMode::Position;
@@ -388,7 +439,7 @@ impl FeedControl {
         ];
         let spec = EnvSpec {
             task: "FeedControl",
-            version: VERSION,
+            version,
             observation: Space::boxed(obs, 1),
             action: Space::boxed(act, 1),
             decision_period_s: physics.timing.decision_period_s,
@@ -399,6 +450,7 @@ impl FeedControl {
             core: Drilling::new(&physics),
             physics,
             params: *params,
+            rule: layer_rule(version),
             spec,
         }
     }
@@ -417,7 +469,7 @@ impl Task for FeedControl {
             cycles: self.physics.timing.cycles_per_decision(),
             max_feed: self.physics.feed.max_feed_rate_m_s,
             theta_max: self.physics.master.theta_max_rad,
-            felt: Felt::new(),
+            felt: Felt::new(self.rule),
             stopped_s: 0.0,
             dose_limit_min: self.physics.thermal.necrosis_cem43_min,
             input: RigInput::default(),

@@ -84,6 +84,18 @@ pub(crate) enum FeedLaw {
     },
 }
 
+/// How the hard-layer count tells a rise (into a hard layer) and a fall (out of it): the
+/// rule is part of a task version's behaviour, so the older rule stays for the versions that
+/// count by it (FeedControl-v2, Breakthrough-v3 and -v4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub(crate) enum LayerRule {
+    /// A rise above 75 % of the peak so far; a fall below 60 % of the peak so far.
+    Peak,
+    /// A rise above 75 % of the peak so far, or above half of it and 3× the lowest reading
+    /// since the fall; a fall below 60 % of the layer's own peak (see [`Felt::update`]).
+    Contrast,
+}
+
 /// A change of layer the count saw in one update.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum LayerEvent {
@@ -110,6 +122,8 @@ pub(crate) struct Felt {
     pub peak_resistance_n_per_m: f64,
     /// Hard layers met so far.
     pub layers: u32,
+    /// How the count reads a rise and a fall (the task version's).
+    rule: LayerRule,
     soft: bool,
     /// Largest resistance since the last rise, N/m: a fall is a reading below 60 % of it.
     layer_peak_n_per_m: f64,
@@ -144,7 +158,7 @@ impl Felt {
     /// Below this the shaft is barely turning, rad/s.
     const MIN_OMEGA_RAD_S: f64 = 5.0;
 
-    pub fn new() -> Self {
+    pub fn new(rule: LayerRule) -> Self {
         Self {
             profile: [0.0; HELD_CELLS],
             top: 0,
@@ -152,13 +166,14 @@ impl Felt {
             resistance_n_per_m: 0.0,
             peak_resistance_n_per_m: 0.0,
             layers: 0,
+            rule,
             soft: false,
             layer_peak_n_per_m: 0.0,
             trough_n_per_m: 0.0,
         }
     }
 
-    /// Forgets everything, keeping the profile's allocation.
+    /// Forgets everything but the rule, keeping the profile's allocation.
     pub fn reset(&mut self) {
         self.profile.fill(0.0);
         self.top = 0;
@@ -183,9 +198,10 @@ impl Felt {
     /// One period's mean thrust, feed speed and shaft speed at the feed position `depth_m`,
     /// the resistance read by `law`. Below `min_feed_m_s` (or a shaft barely turning) the
     /// resistance keeps its last value, so a stopped drill still knows whether bone was under
-    /// it when it stopped. The count rises (a hard layer) when the resistance, after a fall,
-    /// climbs above 75 % of its peak so far, or above half of it and 3× its lowest since the
-    /// fall, and falls when it drops below 60 % of the layer's own peak.
+    /// it when it stopped. Under [`LayerRule::Contrast`] the count rises (a hard layer) when the
+    /// resistance, after a fall, climbs above 75 % of its peak so far, or above half of it and
+    /// 3× its lowest since the fall, and falls when it drops below 60 % of the layer's own
+    /// peak; under [`LayerRule::Peak`] it rises above 75 % and falls below 60 % of the peak so far.
     pub fn update(
         &mut self,
         thrust_n: f64,
@@ -217,8 +233,14 @@ impl Felt {
             self.write(i, self.resistance_n_per_m);
         }
         let peak = self.peak_resistance_n_per_m;
-        let rises = r > Self::HARD * peak
-            || (r > Self::FLOOR * peak && r > Self::OVER_TROUGH * self.trough_n_per_m);
+        let (rises, fall_from) = match self.rule {
+            LayerRule::Peak => (r > Self::HARD * peak, peak),
+            LayerRule::Contrast => (
+                r > Self::HARD * peak
+                    || (r > Self::FLOOR * peak && r > Self::OVER_TROUGH * self.trough_n_per_m),
+                self.layer_peak_n_per_m,
+            ),
+        };
         let mut event = None;
         if self.layers == 0 {
             if r > Self::CONTACT_N_PER_M {
@@ -229,7 +251,7 @@ impl Felt {
             self.layers += 1;
             self.soft = false;
             event = Some(LayerEvent::Rise);
-        } else if !self.soft && r < Self::SOFT * self.layer_peak_n_per_m {
+        } else if !self.soft && r < Self::SOFT * fall_from {
             self.soft = true;
             event = Some(LayerEvent::Fall);
         }
@@ -319,7 +341,8 @@ mod tests {
     fn the_window_reads_as_the_whole_profile_while_the_drill_backs_out_less_than_7_5_mm() {
         for seed in 0..50 {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let (mut felt, mut whole) = (Felt::new(), Whole([0.0; PROFILE_CELLS]));
+            let (mut felt, mut whole) =
+                (Felt::new(LayerRule::Contrast), Whole([0.0; PROFILE_CELLS]));
             let (mut depth, mut deepest) = (-1e-3f64, f64::NEG_INFINITY);
             for _ in 0..3000 {
                 // Mostly forward, sometimes fast (skipping cells), sometimes back out by up to
@@ -355,7 +378,7 @@ mod tests {
 
     #[test]
     fn a_reading_more_than_the_window_back_reads_zero_and_a_reset_forgets() {
-        let mut felt = Felt::new();
+        let mut felt = Felt::new(LayerRule::Contrast);
         // A cortex read at 1 mm, then the drill at 40 mm: 1 mm is 39 mm back, out of the window.
         felt.update(50.0, 1e-3, 100.0, 1e-4, 1e-3, FeedLaw::Linear);
         assert!(felt.behind(2e-3, 1e-3) > 0.9);
@@ -383,7 +406,7 @@ mod tests {
         for feed_m_s in [0.1e-3, 0.3e-3, 1e-3, 3e-3] {
             let f = std::f64::consts::TAU * feed_m_s / omega;
             let thrust = c * f1 * (f / f1).powf(0.75);
-            let mut felt = Felt::new();
+            let mut felt = Felt::new(LayerRule::Contrast);
             felt.update(thrust, feed_m_s, omega, 1e-5, 1e-3, law);
             assert!(
                 (felt.resistance_n_per_m / c - 1.0).abs() < 1e-12,
@@ -402,7 +425,7 @@ mod tests {
         // climbs by (0.8/0.3)^0.25 = 1.278, so a later reading at 0.8 mm/s is 0.78 of the peak,
         // and a dip to 0.6 of it is 0.47 of it: one noisy dip and rise away from a phantom
         // layer. The power law reads one layer at every feed.
-        let mut felt = Felt::new();
+        let mut felt = Felt::new(LayerRule::Contrast);
         for k in 0..=50 {
             let feed_m_s = 0.8e-3 - 0.5e-3 * f64::from(k) / 50.0;
             let f = std::f64::consts::TAU * feed_m_s / omega;
@@ -441,7 +464,7 @@ mod tests {
             (0.9, 2, None),
             (0.0, 2, Some(LayerEvent::Fall)),
         ];
-        let mut felt = Felt::new();
+        let mut felt = Felt::new(LayerRule::Contrast);
         for (k, (r, layers, event)) in profile_mn_per_m.into_iter().enumerate() {
             let depth_m = 1e-3 * (k + 1) as f64;
             let got = felt.update(r * 1e6 * f, 1e-3, 100.0, 1e-5, depth_m, FeedLaw::Linear);

@@ -112,6 +112,47 @@ impl Space {
     }
 }
 
+/// One version of a task: what it changed, and whether it can still be made. A released
+/// version stays runnable with its own behaviour (pinned by its golden trajectory) until it
+/// is retired, and a retired one says why (docs/reference/versions.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct TaskVersion {
+    pub version: u32,
+    /// What the version changed from the one before, in a sentence.
+    pub change: &'static str,
+    /// `None` while runnable; why it was retired otherwise.
+    pub retired: Option<&'static str>,
+}
+
+impl TaskVersion {
+    pub fn runnable(&self) -> bool {
+        self.retired.is_none()
+    }
+}
+
+/// `version` of `task` if it is one of `versions` and runnable: an unknown version names the
+/// runnable ones, a retired one says why.
+pub fn check_version(
+    task: &'static str,
+    versions: &[TaskVersion],
+    version: u32,
+) -> Result<(), crate::error::SimError> {
+    match versions.iter().find(|v| v.version == version) {
+        Some(TaskVersion { retired: None, .. }) => Ok(()),
+        found => Err(crate::error::SimError::TaskVersion {
+            task,
+            version,
+            retired: found.and_then(|v| v.retired),
+            runnable: versions
+                .iter()
+                .filter(|v| v.runnable())
+                .map(|v| format!("{task}-v{}", v.version))
+                .collect::<Vec<_>>()
+                .join(", "),
+        }),
+    }
+}
+
 /// Everything a client needs to build its spaces: it never copies them.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct EnvSpec {
