@@ -1,7 +1,7 @@
 """The calibration (``osteodrill-server calibrate``): the committed defaults are still the fit of
 the committed measurements (a quick re-fit from them lands inside the bootstrap intervals), the
-report shows the rows and the cross-validation, bad input is a one-line error; and the old task
-ids (v1, FeedControl-v2 and Breakthrough-v2 to -v4), whose physics is gone, are Gymnasium's DeprecatedEnv."""
+report shows the rows and the cross-validation, bad input is a one-line error; and the retired task
+ids (FeedControl-v0/-v1, Breakthrough-v0 to -v2), whose physics is gone, are Gymnasium's DeprecatedEnv."""
 
 import json
 import pathlib
@@ -99,7 +99,7 @@ def test_bad_arguments_are_one_line_errors(tmp_path):
 
 @pytest.mark.parametrize(
     ("task", "old", "current"),
-    [("FeedControl", old, 3) for old in (1, 2)] + [("Breakthrough", old, 5) for old in (1, 2, 3, 4)],
+    [("FeedControl", old, 3) for old in (0, 1)] + [("Breakthrough", old, 5) for old in (0, 1, 2)],
 )
 def test_an_old_version_is_deprecated_for_the_current_one(task, old, current):
     with pytest.raises(gymnasium.error.DeprecatedEnv, match=f"{task}-v{current}"):

@@ -48,6 +48,7 @@ from .core.errors import (
 from .core.server import Server, find_server_binary, grpc_channel
 from .envs import TASK_VERSIONS, OsteodrillEnv, OsteodrillVectorEnv
 from .envs import env_id as _env_id
+from .envs.gym import RUNNABLE_VERSIONS as _RUNNABLE_VERSIONS
 from .eval.evaluation import Evaluation, evaluate
 
 try:
@@ -93,15 +94,19 @@ def connect(address: str, timeout_s: float = 30.0, token: str | None = None, tls
 #: Steps to truncation at the defaults (30 s and 60 s at 10 ms); the server enforces them.
 _MAX_STEPS = {"FeedControl": 3000, "Breakthrough": 6000}
 
+# Every runnable version side by side (docs/reference/versions.md); a retired one (not
+# registered, below a registered one) raises Gymnasium's DeprecatedEnv.
 for _task, _name in (("FeedControl", "feed_control"), ("Breakthrough", "breakthrough")):
-    _id = _env_id(_task)
-    if _id not in gymnasium.registry:
-        gymnasium.register(
-            id=_id,
-            entry_point=f"osteodrill.envs.gym:make_{_name}",
-            vector_entry_point=f"osteodrill.envs.gym:make_{_name}_vec",
-            max_episode_steps=_MAX_STEPS[_task],
-        )
+    for _version in _RUNNABLE_VERSIONS[_task]:
+        _id = _env_id(_task, _version)
+        if _id not in gymnasium.registry:
+            gymnasium.register(
+                id=_id,
+                entry_point=f"osteodrill.envs.gym:make_{_name}",
+                vector_entry_point=f"osteodrill.envs.gym:make_{_name}_vec",
+                max_episode_steps=_MAX_STEPS[_task],
+                kwargs={"version": _version},
+            )
 
 
 #: The modules that were flat in ``osteodrill/`` before the layers, and where they are now:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import weakref
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -24,7 +25,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from ..core.client import Client, LazyInfo, Session, restore_envs, snapshot_envs
-from ..core.errors import VersionMismatchError
+from ..core.errors import InvalidArgumentError, VersionMismatchError
 from ..core.server import Server, server_or_shared
 from ..v1 import osteodrill_pb2 as pb
 from . import render as _render
@@ -41,6 +42,7 @@ CONFIG_TABLES = (
     "cutting",
     "feed",
     "hand",
+    "finger",
     "sensors",
     "thermal",
     "bone",
@@ -55,14 +57,30 @@ _TIME_LIMIT_TABLE = {"FeedControl": "feed_control", "Breakthrough": "breakthroug
 
 _MODES = {AutoresetMode.NEXT_STEP: "next_step", AutoresetMode.SAME_STEP: "same_step", AutoresetMode.DISABLED: "disabled"}
 
-#: Task versions this client registers (``osteodrill/FeedControl-v3``); the server's spec
-#: must carry the same, or the session is refused with :class:`VersionMismatchError`.
+#: The newest version of each task (``osteodrill/FeedControl-v3``): what ``task="FeedControl"``
+#: makes. The server's spec must carry the version asked for, or the session is refused with
+#: :class:`VersionMismatchError`.
 TASK_VERSIONS = {"FeedControl": 3, "Breakthrough": 5}
 
+#: Every version this client registers, oldest first: each stays runnable with its own
+#: behaviour (docs/reference/versions.md); an older one is made with ``task="FeedControl-v2"``
+#: or ``gymnasium.make("osteodrill/FeedControl-v2")``.
+RUNNABLE_VERSIONS = {"FeedControl": (2, 3), "Breakthrough": (3, 4, 5)}
 
-def env_id(task: str) -> str:
-    """The Gymnasium id this client registers for ``task``: ``"osteodrill/FeedControl-v3"``."""
-    return f"osteodrill/{task}-v{TASK_VERSIONS[task]}"
+
+def env_id(task: str, version: int | None = None) -> str:
+    """The Gymnasium id of ``task`` at ``version`` (default: the newest): ``"osteodrill/FeedControl-v3"``."""
+    return f"osteodrill/{task}-v{TASK_VERSIONS[task] if version is None else version}"
+
+
+def split_task(task: str) -> tuple[str, int]:
+    """``"FeedControl"`` → ``("FeedControl", 3)`` (the newest), ``"FeedControl-v2"`` →
+    ``("FeedControl", 2)``; an unknown name or version is the server's to refuse, so it passes
+    through with the newest version of nothing (0)."""
+    name, _, version = task.partition("-v")
+    if version.isdigit():
+        return name, int(version)
+    return task, TASK_VERSIONS.get(task, 0)
 
 
 #: Autoreset modes by Gymnasium's value (``"SameStep"``) and by the server's name (``"same_step"``).
@@ -114,13 +132,54 @@ def merge_config(
     merged: dict[str, dict] = {k: dict(v) for k, v in (config or {}).items()}
     for k, v in tables.items():
         merged.setdefault(k, {}).update(v)
-    table = merged.setdefault(_TIME_LIMIT_TABLE[task], {})
+    table = merged.setdefault(_TIME_LIMIT_TABLE[split_task(task)[0]], {})
     # An explicit time limit in the task's table wins over max_episode_steps (which
     # gymnasium.make_vec passes from the registration).
     if max_episode_steps is not None and "time_limit_s" not in table:
         period = merged.get("timing", {}).get("decision_period_s", 0.01)
         table["time_limit_s"] = int(max_episode_steps) * period
     return merged
+
+
+#: A configuration error of the server that quotes a line of the TOML document it was sent.
+_QUOTED_LINE = re.compile(r"(?s)(?P<field>[^:\s]+): (?P<reason>.*) \(at line \d+: `.*`\)")
+#: Where an unknown field's error goes on to list the valid names.
+_VALID_NAMES = re.compile(r"; the (fields of \[[^\]]*\]|tables) are: ")
+
+
+def said_as_given(message: str, config: str | Mapping | None, tables: Mapping[str, Any]) -> str | None:
+    """A configuration error of the server said as the user gave the configuration, or None
+    to keep it as it is: for a table given as a keyword (``bone=``) or in a ``config=``
+    mapping, the TOML line the server quotes is one the client wrote, not the user, so the
+    error names the keyword instead (``bone.sitee: unknown field 'sitee' in the keyword
+    bone=; the fields of [bone] are: site, ...``). A TOML string's errors keep their line."""
+    m = _QUOTED_LINE.fullmatch(message)
+    if m is None or isinstance(config, str):
+        return None
+    field, reason = m["field"], m["reason"]
+    table = field.split(".", 1)[0]
+    if table in tables:
+        where = f"the keyword {table}="
+    elif isinstance(config, Mapping) and (table in config or field == "config_toml"):
+        where = f"config[{table!r}]" if table in config else "config="
+    else:
+        return None
+    unknown = _VALID_NAMES.search(reason)
+    if unknown is None:
+        return f"{field}: {reason} (in {where})"
+    return f"{field}: {reason[: unknown.start()]} in {where}{reason[unknown.start() :]}"
+
+
+@contextlib.contextmanager
+def _as_given(config: str | Mapping | None, tables: Mapping[str, Any]):
+    """Raises the server's configuration errors in the user's terms (:func:`said_as_given`)."""
+    try:
+        yield
+    except InvalidArgumentError as e:
+        said = said_as_given(e.message, config, tables)
+        if said is None:
+            raise
+        raise InvalidArgumentError(said, e.code) from None
 
 
 class _Backend:
@@ -174,10 +233,11 @@ class _Backend:
             self.groups = Groups(self.sessions, k)
             if resilient:
                 self.session = ResilientSession(self.session, self._reconnect, snapshot_every)  # type: ignore[assignment]
-            served, ours = self.session.spec.version, TASK_VERSIONS.get(task)
-            if ours is not None and served != ours:
+            name, ours = split_task(task)
+            served = self.session.spec.version
+            if name in TASK_VERSIONS and served != ours:
                 raise VersionMismatchError(
-                    f"the server runs {task}-v{served} but this client registers {task}-v{ours}: "
+                    f"the server runs {name}-v{served} where this client asked for {name}-v{ours}: "
                     f"install the osteodrill server and client of one release",
                     None,
                 )
@@ -310,22 +370,23 @@ class OsteodrillEnv(gymnasium.Env):
             snapshot_every=snapshot_every,
             data_plane=data_plane,
         )
-        self._backend = _Backend(
-            task,
-            1,
-            "disabled",
-            merged,
-            address,
-            server,
-            threads,
-            timeout_s,
-            token=token,
-            tls=tls,
-            step_timeout_s=step_timeout_s,
-            resilient=resilient,
-            snapshot_every=snapshot_every,
-            data_plane=data_plane,
-        )
+        with _as_given(config, tables):
+            self._backend = _Backend(
+                task,
+                1,
+                "disabled",
+                merged,
+                address,
+                server,
+                threads,
+                timeout_s,
+                token=token,
+                tls=tls,
+                step_timeout_s=step_timeout_s,
+                resilient=resilient,
+                snapshot_every=snapshot_every,
+                data_plane=data_plane,
+            )
         self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec
         self.observation_space = space_from_spec(self.spec_proto.observation)
@@ -513,6 +574,7 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
                 f"batch_size < num_envs steps every group over unary calls in flight and renders no frames: "
                 f"give streaming={streaming!r} or render_mode={render_mode!r}, or batch_size, not both"
             )
+        given = config
         config = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
         self._init = dict(
             task=task,
@@ -534,24 +596,25 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         )
         if resilient and streaming:
             raise ValueError("resilient=True steps call by call: give streaming=True or resilient=True, not both")
-        self._backend = _Backend(
-            task,
-            self.num_envs,
-            _MODES[self.autoreset_mode],
-            config,
-            address,
-            server,
-            threads,
-            timeout_s,
-            seed,
-            token=token,
-            tls=tls,
-            step_timeout_s=step_timeout_s,
-            batch_size=self.batch_size,
-            resilient=resilient,
-            snapshot_every=snapshot_every,
-            data_plane=data_plane,
-        )
+        with _as_given(given, tables):
+            self._backend = _Backend(
+                task,
+                self.num_envs,
+                _MODES[self.autoreset_mode],
+                config,
+                address,
+                server,
+                threads,
+                timeout_s,
+                seed,
+                token=token,
+                tls=tls,
+                step_timeout_s=step_timeout_s,
+                batch_size=self.batch_size,
+                resilient=resilient,
+                snapshot_every=snapshot_every,
+                data_plane=data_plane,
+            )
         self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec
         self.single_observation_space = space_from_spec(self.spec_proto.observation)
@@ -701,20 +764,24 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
 
 # gymnasium.make reads the entry point's metadata to turn render_mode="human" or
 # "rgb_array_list" into its wrappers over "rgb_array".
-def make_feed_control(**kwargs) -> OsteodrillEnv:
-    return OsteodrillEnv("FeedControl", **kwargs)
+def _versioned(task: str, version: int | None) -> str:
+    return task if version is None else f"{task}-v{version}"
 
 
-def make_breakthrough(**kwargs) -> OsteodrillEnv:
-    return OsteodrillEnv("Breakthrough", **kwargs)
+def make_feed_control(version: int | None = None, **kwargs) -> OsteodrillEnv:
+    return OsteodrillEnv(_versioned("FeedControl", version), **kwargs)
 
 
-def make_feed_control_vec(num_envs: int = 1, **kwargs) -> OsteodrillVectorEnv:
-    return OsteodrillVectorEnv("FeedControl", num_envs=num_envs, **kwargs)
+def make_breakthrough(version: int | None = None, **kwargs) -> OsteodrillEnv:
+    return OsteodrillEnv(_versioned("Breakthrough", version), **kwargs)
 
 
-def make_breakthrough_vec(num_envs: int = 1, **kwargs) -> OsteodrillVectorEnv:
-    return OsteodrillVectorEnv("Breakthrough", num_envs=num_envs, **kwargs)
+def make_feed_control_vec(num_envs: int = 1, version: int | None = None, **kwargs) -> OsteodrillVectorEnv:
+    return OsteodrillVectorEnv(_versioned("FeedControl", version), num_envs=num_envs, **kwargs)
+
+
+def make_breakthrough_vec(num_envs: int = 1, version: int | None = None, **kwargs) -> OsteodrillVectorEnv:
+    return OsteodrillVectorEnv(_versioned("Breakthrough", version), num_envs=num_envs, **kwargs)
 
 
 for _make in (make_feed_control, make_breakthrough):
