@@ -51,6 +51,70 @@ def test_bad_configuration_names_the_key(server, healthy):
     healthy()
 
 
+def _defaults(server) -> dict:
+    """The configuration in force at the defaults, every table and field, as the server echoes it."""
+    tomllib = pytest.importorskip("tomllib")
+    env = gymnasium.make("osteodrill/FeedControl-v3", server=server)
+    try:
+        return tomllib.loads(env.unwrapped.session.config_toml)
+    finally:
+        env.close()
+
+
+def _listed(message: str, head: str) -> list[str]:
+    """The names an unknown field's error lists after ``head``, checking that nothing was cut."""
+    assert message.startswith(head + " are: ") and "…" not in message and "(at line" not in message, message
+    return message.removeprefix(head + " are: ").split(", ")
+
+
+def test_an_unknown_field_lists_every_valid_name_and_names_the_keyword_given(server, healthy):
+    from osteodrill.envs.sb3 import OsteodrillVecEnv
+
+    defaults = _defaults(server)
+    makers = {
+        "make": lambda **kw: gymnasium.make("osteodrill/FeedControl-v3", server=server, **kw),
+        "make_vec": lambda **kw: gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=2, server=server, **kw),
+        "sb3": lambda **kw: OsteodrillVecEnv("FeedControl", num_envs=2, server=server, **kw),
+    }
+    for name, make in makers.items():
+        for table in ("bone", "slave", "feed_control"):  # the longest lists
+            with pytest.raises(osteodrill.InvalidArgumentError) as e:
+                make(**{table: {"sitee": "femur"}})
+            listed = _listed(str(e.value), f"{table}.sitee: unknown field 'sitee' in the keyword {table}=; the fields of [{table}]")
+            assert set(defaults[table]) <= set(listed), (name, table, str(e.value))
+            assert e.value.field == f"{table}.sitee"
+    # In a config= mapping: named as such, no TOML line either.
+    with pytest.raises(osteodrill.InvalidArgumentError) as e:
+        makers["make"](config={"bone": {"sitee": "femur"}})
+    assert set(defaults["bone"]) <= set(_listed(str(e.value), "bone.sitee: unknown field 'sitee' in config['bone']; the fields of [bone]"))
+    with pytest.raises(osteodrill.InvalidArgumentError) as e:
+        makers["make"](config={"bonee": {"site": "femur"}})
+    assert set(defaults) == set(_listed(str(e.value), "config_toml: unknown table 'bonee' in config=; the tables"))
+    # Another error in a keyword's table names the keyword, not a line.
+    with pytest.raises(osteodrill.InvalidArgumentError) as e:
+        makers["make"](bone={"site": "femurr"})
+    assert str(e.value).endswith("(in the keyword bone=)") and "(at line" not in str(e.value), str(e.value)
+    # A TOML string is the user's own text: its line is quoted.
+    with pytest.raises(osteodrill.InvalidArgumentError) as e:
+        makers["make"](config='[bone]\nsitee = "femur"\n')
+    message = str(e.value)
+    assert message.startswith("bone.sitee: unknown field 'sitee'; the fields of [bone] are: ") and message.endswith(
+        '(at line 2: `sitee = "femur"`)'
+    ), message
+    healthy()
+
+
+def test_the_finger_table_is_a_keyword(server):
+    tomllib = pytest.importorskip("tomllib")
+    env = gymnasium.make("osteodrill/FeedControl-v3", server=server, finger={"feels_torque": True, "torque_jnd": 0.2})
+    finger = tomllib.loads(env.unwrapped.session.config_toml)["finger"]
+    env.close()
+    assert finger["feels_torque"] is True and finger["torque_jnd"] == 0.2
+    with pytest.raises(osteodrill.InvalidArgumentError) as e:
+        gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=2, server=server, finger={"torque_jnd": 5.0})
+    assert e.value.field == "finger.torque_jnd"
+
+
 def test_unknown_task_and_num_envs(client, healthy):
     with pytest.raises(osteodrill.InvalidArgumentError, match="task"):
         client.create_session("Sawing", 1)

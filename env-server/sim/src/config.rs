@@ -115,25 +115,59 @@ impl ModelConfig {
 /// megabytes, and the message goes back over the wire.
 const MAX_QUOTE_BYTES: usize = 120;
 
+/// Longest key of the user's document named in an error, bytes: enough to recognise a typo,
+/// and short enough that the list of valid names after it fits in the server's status.
+const MAX_KEY_BYTES: usize = 64;
+
 /// The dotted key at byte `at` of `doc`: the last `[table]` header before it and the key of
-/// its line (`slave.current_limit_a`), if the line has one.
+/// its line (`slave.current_limit_a`), if the line has one. Each part is cut to
+/// [`MAX_KEY_BYTES`].
 fn key_at(doc: &str, at: usize) -> Option<String> {
     let at = at.min(doc.len());
     let line_start = doc[..at].rfind('\n').map_or(0, |i| i + 1);
     let line = doc[line_start..].lines().next().unwrap_or("");
     let key = line
         .split_once('=')
-        .map(|(k, _)| k.trim().trim_matches('"').to_string())
+        .map(|(k, _)| cut(k.trim().trim_matches('"'), MAX_KEY_BYTES))
         .filter(|k| !k.is_empty() && !k.starts_with('['))?;
     let table = doc[..line_start]
         .lines()
         .rev()
         .map(str::trim)
         .find(|l| l.starts_with('[') && l.ends_with(']'))
-        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+        .map(|l| {
+            cut(
+                l.trim_matches(|c| c == '[' || c == ']').trim(),
+                MAX_KEY_BYTES,
+            )
+        });
     Some(match table {
         Some(t) if !t.is_empty() => format!("{t}.{key}"),
         _ => key,
+    })
+}
+
+/// serde's "unknown field `sitee`, expected one of `site`, `randomize`, …" as "unknown field
+/// 'sitee'; the fields of [bone] are: site, randomize, …", `field` being the dotted key
+/// (`bone.sitee`; a key outside any table is a table name). The names are the model's own
+/// (bounded by its tables, whole, so that a user sees every one); only the user's key is cut.
+fn unknown_field(message: &str, field: &str) -> Option<String> {
+    let rest = message.strip_prefix("unknown field `")?;
+    // The last ", expected": the user's key may hold one, the model's names do not.
+    let (name, expected) = rest.rsplit_once("`, expected ").or_else(|| {
+        rest.rsplit_once("`, there are no fields")
+            .map(|(n, _)| (n, ""))
+    })?;
+    let names: Vec<&str> = expected.split('`').skip(1).step_by(2).collect();
+    let name = cut(name, MAX_KEY_BYTES);
+    let valid = if names.is_empty() {
+        "none".to_string()
+    } else {
+        names.join(", ")
+    };
+    Some(match field.rsplit_once('.') {
+        Some((table, _)) => format!("unknown field '{name}'; the fields of [{table}] are: {valid}"),
+        None => format!("unknown table '{name}'; the tables are: {valid}"),
     })
 }
 
@@ -151,11 +185,17 @@ fn parse_error(doc: &str, message: &str, span: Option<std::ops::Range<usize>>) -
             let line_start = doc[..start].rfind('\n').map_or(0, |i| i + 1);
             let line = doc[line_start..].lines().next().unwrap_or("").trim();
             let field = key_at(doc, start).unwrap_or_else(|| "config_toml".to_string());
+            // A table header's name is its key (`[bonee]`, refused by the top level).
+            let header = line
+                .strip_prefix('[')
+                .and_then(|l| l.strip_suffix(']'))
+                .map(|t| cut(t.trim(), MAX_KEY_BYTES));
+            let message = unknown_field(message, header.as_deref().unwrap_or(&field))
+                .unwrap_or_else(|| cut(message, 300));
             ConfigError::Parse {
                 field,
                 message: format!(
-                    "{} (at line {line_no}: `{}`)",
-                    cut(message, 300),
+                    "{message} (at line {line_no}: `{}`)",
                     cut(line, MAX_QUOTE_BYTES)
                 ),
             }
@@ -207,6 +247,63 @@ mod tests {
             matches!(&err, ConfigError::Parse { field, .. } if field == "slave.current_limit"),
             "{err}"
         );
+    }
+
+    /// The keys of each table as the defaults serialise them: every name a user may write.
+    fn tables() -> toml::Table {
+        toml::from_str(&toml::to_string(&ModelConfig::default()).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn an_unknown_field_lists_every_field_of_its_table() {
+        let tables = tables();
+        assert!(tables.len() >= 15, "{}", tables.len());
+        for (table, fields) in &tables {
+            let doc = format!("[{table}]\nzzz = 1\n");
+            let err = ModelConfig::from_toml(&doc).unwrap_err();
+            let ConfigError::Parse { field, message } = &err else {
+                panic!("{err}")
+            };
+            assert_eq!(field, &format!("{table}.zzz"));
+            let (head, rest) = message.split_once(" are: ").expect(message);
+            assert_eq!(
+                head,
+                format!("unknown field 'zzz'; the fields of [{table}]")
+            );
+            let (list, quote) = rest.rsplit_once(" (at line 2: ").expect(message);
+            let names: Vec<&str> = list.split(", ").collect();
+            // Every name the defaults write (an optional field without a default is not
+            // written, and is listed too), none cut.
+            for name in fields.as_table().unwrap().keys() {
+                assert!(names.contains(&name.as_str()), "{name}: {message}");
+            }
+            assert_eq!(quote, "`zzz = 1`)");
+        }
+        let err = ModelConfig::from_toml("[bonee]\nsite = 1\n").unwrap_err();
+        let names: Vec<&str> = tables.keys().map(|k| k.as_str()).collect();
+        assert!(
+            err.to_string()
+                .starts_with("config_toml: unknown table 'bonee'; the tables are: ")
+                && names
+                    .iter()
+                    .all(|n| err.to_string().contains(&format!(" {n},"))
+                        || err.to_string().contains(&format!(" {n} ("))),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_huge_unknown_key_is_cut_and_the_names_stay_whole() {
+        // The server's statuses hold 1024 bytes: the names must fit after the user's key.
+        for (table, fields) in &tables() {
+            let key = "k".repeat(1 << 20);
+            let err = ModelConfig::from_toml(&format!("[{table}]\n{key} = 1\n")).unwrap_err();
+            let msg = err.to_string();
+            assert!(msg.len() < 1024, "[{table}]: {} bytes", msg.len());
+            for name in fields.as_table().unwrap().keys() {
+                assert!(msg.contains(&format!(" {name}")), "[{table}] {name}: {msg}");
+            }
+        }
     }
 
     #[test]

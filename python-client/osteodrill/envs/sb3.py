@@ -21,7 +21,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from ..core.server import Server
-from .gym import _Backend, _info_dict, merge_config, space_from_spec
+from .gym import _as_given, _Backend, _info_dict, merge_config, space_from_spec
 from .resilient import SNAPSHOT_EVERY
 
 
@@ -46,22 +46,24 @@ class OsteodrillVecEnv(VecEnv):
         snapshot_every: int = SNAPSHOT_EVERY,
         **tables,
     ):
+        given = config
         config = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
         if resilient and streaming:
             raise ValueError("resilient=True steps call by call: give streaming=True or resilient=True, not both")
-        self._backend = _Backend(
-            task,
-            num_envs,
-            "same_step",
-            config,
-            address,
-            server,
-            threads,
-            timeout_s,
-            seed,
-            resilient=resilient,
-            snapshot_every=snapshot_every,
-        )
+        with _as_given(given, tables):
+            self._backend = _Backend(
+                task,
+                num_envs,
+                "same_step",
+                config,
+                address,
+                server,
+                threads,
+                timeout_s,
+                seed,
+                resilient=resilient,
+                snapshot_every=snapshot_every,
+            )
         self._closer = weakref.finalize(self, self._backend.close)
         self.task = task
         self.render_mode = None
