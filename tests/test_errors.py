@@ -42,6 +42,60 @@ def test_bad_actions(server, healthy):
     envs.close()
 
 
+def test_a_wrong_action_shape_or_dtype_names_the_action_space(server, healthy):
+    from osteodrill.envs.sb3 import OsteodrillVecEnv
+
+    feed = gymnasium.make("osteodrill/FeedControl-v3", server=server)
+    brk = gymnasium.make("osteodrill/Breakthrough-v5", server=server)
+    feeds = gymnasium.make_vec("osteodrill/FeedControl-v3", num_envs=3, server=server)
+    brks = gymnasium.make_vec("osteodrill/Breakthrough-v5", num_envs=3, server=server)
+    sb3 = OsteodrillVecEnv("FeedControl", num_envs=3, server=server)
+    for env in (feed, brk, feeds, brks):
+        env.reset(seed=0)
+    sb3.reset()
+    box, discrete = feed.action_space, brk.action_space
+    assert isinstance(box, gymnasium.spaces.Box) and isinstance(discrete, gymnasium.spaces.Discrete)
+    cases = [
+        (feed.step, np.zeros(3), f"action: an action of shape (3,) does not fit the action space {box}: expected shape (2,)"),
+        (feed.step, "fast", f"action: 'fast' is not an array of numbers for the action space {box}: expected shape (2,)"),
+        (
+            feeds.step,
+            np.zeros((3, 3)),
+            f"actions: actions of shape (3, 3) do not fit the action space {feeds.action_space}: expected shape (3, 2)",
+        ),
+        (
+            brks.step,
+            np.zeros((3, 2)),
+            f"actions: actions of shape (3, 2) do not fit the action space {brks.action_space}: expected shape (3,)",
+        ),
+        (
+            sb3.step_async,
+            np.zeros((3, 3)),
+            f"actions: actions of shape (3, 3) do not fit the action space {box} of each of 3 envs: expected shape (3, 2)",
+        ),
+    ]
+    for wrong in (2.5, "1", None, 2, -1, np.zeros(2)):
+        cases.append(
+            (brk.step, wrong, f"action: {wrong!r} does not fit the action space {discrete}: expected an integer in 0..1, shape () or (1,)")
+        )
+    for step, action, message in cases:
+        with pytest.raises(osteodrill.InvalidArgumentError) as e:
+            step(action)
+        assert isinstance(e.value, ValueError) and str(e.value) == message
+        assert e.value.field in ("action", "actions")
+    # The right shapes (and an array of as many values, as before) still step.
+    feed.step(np.zeros(2, np.float32))
+    feed.step(np.zeros((1, 2)))
+    for ok in (1, np.int64(0), 1.0, np.array([1])):
+        brk.step(ok)
+    feeds.step(np.zeros((3, 2), np.float32))
+    brks.step(np.ones(3, np.int64))
+    sb3.step(np.zeros((3, 2), np.float32))
+    for env in (feed, brk, feeds, brks, sb3):
+        env.close()
+    healthy()
+
+
 def test_bad_configuration_names_the_key(server, healthy):
     with pytest.raises(osteodrill.InvalidArgumentError, match="curent_limit_a"):
         gymnasium.make("osteodrill/FeedControl-v3", server=server, slave={"curent_limit_a": 3.0})

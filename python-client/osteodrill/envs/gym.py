@@ -106,6 +106,45 @@ def space_from_spec(s: pb.Space) -> gymnasium.Space:
     return gymnasium.spaces.Discrete(s.discrete.n)
 
 
+def fit_actions(actions, shape: tuple[int, ...], space: gymnasium.Space, what: str = "actions", of: str = "") -> np.ndarray:
+    """``actions`` as the float32 array of ``shape`` a session steps, or an
+    :class:`~osteodrill.InvalidArgumentError` (a ``ValueError``) naming the action ``space``
+    (``of`` says how many envs it is the space of, for a space of one env) and the shape
+    expected. Any array of as many values is reshaped, as before. Only the shape is checked
+    here, per step: the values (bounds, a discrete action's integer) are the server's to check."""
+    try:
+        a = np.asarray(actions, dtype=np.float32)
+    except (TypeError, ValueError):
+        raise InvalidArgumentError(
+            f"{what}: {actions!r:.80} is not an array of numbers for the action space {space}{of}: expected shape {shape}"
+        ) from None
+    if a.shape != shape:
+        if a.size != int(np.prod(shape)):
+            given = f"an action of shape {a.shape} does" if what == "action" else f"actions of shape {a.shape} do"
+            raise InvalidArgumentError(f"{what}: {given} not fit the action space {space}{of}: expected shape {shape}")
+        a = a.reshape(shape)
+    return a
+
+
+def discrete_action(action, space: gymnasium.spaces.Discrete) -> np.ndarray:
+    """One env's discrete ``action`` (an integer, or a whole number of another type) as the
+    session's float32 row, or an :class:`~osteodrill.InvalidArgumentError` naming ``space``."""
+    n = int(space.n)
+    v: Any
+    if isinstance(action, (int, np.integer)):  # the usual case, first
+        v = action
+    else:
+        a = np.asarray(action) if not isinstance(action, str) else None
+        v = a.reshape(-1)[0] if a is not None and a.size == 1 and a.dtype.kind in "biuf" else None
+        if v is not None and not float(v).is_integer():
+            v = None
+    if v is None or not 0 <= v < n:
+        raise InvalidArgumentError(
+            f"action: {action!r:.80} does not fit the action space {space}: expected an integer in 0..{n - 1}, shape () or (1,)"
+        )
+    return np.array([int(v)], dtype=np.float32)
+
+
 def unexpected_keywords(owner: str, names) -> TypeError:
     """The ``TypeError`` Python raises for an unknown keyword argument, in Python's own wording
     (libraries such as TorchRL match it to drop ``frameskip``), then the valid tables."""
@@ -413,9 +452,9 @@ class OsteodrillEnv(gymnasium.Env):
 
     def step(self, action):
         if self._discrete:
-            a = np.array([int(action)], dtype=np.float32)
+            a = discrete_action(action, self.action_space)
         else:
-            a = np.asarray(action, dtype=np.float32).reshape(self.session.action_shape)
+            a = fit_actions(action, self.action_space.shape, self.action_space, "action").reshape(self.session.action_shape)
         if isinstance(self._trace, _render.NoTrace):
             return self.session.step_one(a)
         r = self.session.step(a)
@@ -621,6 +660,7 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         self.single_action_space = space_from_spec(self.spec_proto.action)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._action_shape = (self.num_envs, *(self.single_action_space.shape or ()))
         self._groups = self._backend.groups
         if self._pipelined:
             self._step = self._groups.step_all
@@ -687,7 +727,7 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         return obs, self._infos(info)
 
     def step(self, actions):
-        r = self._step(actions)
+        r = self._step(fit_actions(actions, self._action_shape, self.action_space))
         self._trace.add(r.info)
         return self._step_tuple(r)
 

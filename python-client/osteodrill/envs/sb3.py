@@ -21,7 +21,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from ..core.server import Server
-from .gym import _as_given, _Backend, _info_dict, merge_config, space_from_spec
+from .gym import _as_given, _Backend, _info_dict, fit_actions, merge_config, space_from_spec
 from .resilient import SNAPSHOT_EVERY
 
 
@@ -97,8 +97,8 @@ class OsteodrillVecEnv(VecEnv):
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
-        a = np.asarray(actions, dtype=np.float32)
-        self._actions = a.reshape(self.num_envs) if self._discrete else a.reshape(self.session.action_shape)
+        shape = (self.num_envs,) if self._discrete else self.session.action_shape
+        self._actions = fit_actions(actions, shape, self.action_space, of=f" of each of {self.num_envs} envs")
 
     def step_wait(self):
         r = self._step(self._actions)
