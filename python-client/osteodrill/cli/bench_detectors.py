@@ -12,6 +12,45 @@ from ..core.server import Server
 from ..eval.detectors import BUILTIN, SITES
 from .common import count, names, needing_extras, plot, ray_arg, ray_flag
 
+#: The unit a configuration key's suffix names, longest suffix first (the model's keys carry their units).
+UNITS = (
+    ("_n_s_per_m", "N·s/m"),
+    ("_j_per_m3", "J/m³"),
+    ("_rad_s", "rad/s"),
+    ("_m_s", "m/s"),
+    ("_nm", "N·m"),
+    ("_hz", "Hz"),
+    ("_kg", "kg"),
+    ("_pa", "Pa"),
+    ("_rad", "rad"),
+    ("_mm", "mm"),
+    ("_m", "m"),
+    ("_s", "s"),
+    ("_n", "N"),
+    ("_a", "A"),
+    ("_w", "W"),
+    ("_c", "°C"),
+)
+
+
+def _number(v) -> str:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return str(v).lower() if isinstance(v, bool) else str(v)
+    return f"{v:.4g}"
+
+
+def config_lines(table: dict, name: str) -> list[str]:
+    """A configuration table as ``name.key = value unit`` lines, aligned: numbers to 4
+    significant digits, an interval as ``[low, high]``, the unit from the key's suffix."""
+    keys = [f"{name}.{k}" for k in table]
+    width = max(map(len, keys), default=0)
+    lines = []
+    for key, (k, v) in zip(keys, table.items()):
+        value = f"[{', '.join(map(_number, v))}]" if isinstance(v, (list, tuple)) else _number(v)
+        unit = next((u for suffix, u in UNITS if k.endswith(suffix)), "")
+        lines.append(f"{key:<{width}} = {value} {unit}".rstrip())
+    return lines
+
 
 def bench_detectors(args) -> int:
     from ..eval import detectors as det
@@ -51,7 +90,8 @@ def bench_detectors(args) -> int:
             f"p5 {plunge['p5_mm']:.1f}, p50 {plunge['p50_mm']:.1f}, p95 {plunge['p95_mm']:.1f}, max {plunge['max_mm']:.1f} mm; "
             f"{plunge['within_5_13_mm'] * 100:.0f} % within the measured 5–13 mm"
         )
-        print(f"hand: {plunge['hand']}")
+        print("the hand that gives it ([low, high]: each hand drawn between them):")
+        print("\n".join(f"  {line}" for line in config_lines(plunge["hand"], "hand")))
         (out / "detectors.json").write_text(json.dumps({**json.loads(result.to_json()), "plunge": plunge}, indent=2))
         print()
         written = [out / "detectors.json"]
