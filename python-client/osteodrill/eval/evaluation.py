@@ -23,6 +23,7 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import dataclasses
+import functools
 import threading
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, Protocol
@@ -32,6 +33,7 @@ import gymnasium
 import numpy as np
 
 from ..core.errors import OsteodrillError
+from ..core.progress import Clock
 from ..core.progress import bar as progress_bar
 from ..core.server import Server, server_or_shared
 from ..envs.gym import OsteodrillVectorEnv
@@ -145,10 +147,18 @@ def _on_server(job: Job, seeds: list[int], actor: str, server, address, on_episo
 
 
 def episodes(
-    job: Job, seeds: list[int], server: Server | None = None, address: str | None = None, on_episode: Callable[[int], Any] | None = None
+    job: Job,
+    seeds: list[int],
+    server: Server | None = None,
+    address: str | None = None,
+    on_episode: Callable[[int], Any] | None = None,
+    on_step: Callable[[np.ndarray, int, np.ndarray, int], Any] | None = None,
 ) -> list[dict[str, Any]]:
     """The records of episode 0 of each of ``seeds`` under ``job`` (in seed order), stepped in
-    one batch of ``job.num_envs``; ``on_episode(k)`` after each ``k``.
+    one batch of ``job.num_envs``; ``on_episode(k)`` after each ``k``; ``on_step(ages,
+    waiting, ended, max_steps)`` after each batch step, before the ``on_episode`` calls of the
+    episodes it ended: the running episodes' ages, the seeds waiting for a slot, the ended
+    episodes' lengths, all in steps (what a :class:`~osteodrill.core.progress.Clock` takes).
 
     A policy with ``server_actor`` (the built-in detectors' do-nothing hand, the FeedControl
     baselines at their defaults) is run on the server instead (``Session.run_episodes``):
@@ -206,6 +216,9 @@ def episodes(
             newly = np.isnan(t_break) & info["breakthrough_complete"]
             t_break = np.where(newly, info["time_s"], t_break)
             ended = term | trunc
+            if on_step is not None:
+                done = active & ended
+                on_step(length[active & ~done], len(seeds) - next_seed, length[done], envs.session.spec.max_episode_steps)
             if not ended.any():
                 continue
             done = active & ended
@@ -260,7 +273,20 @@ def episodes(
 JOBS_IN_FLIGHT = 4
 
 
-def _run_local(jobs: list[Job], server: Server | None, address: str | None, on_episode, in_flight: int) -> list[list[dict[str, Any]]]:
+def _stepped_here(jobs: list[Job], in_flight: int) -> list[int]:
+    """The jobs :func:`_run_local` steps on the calling thread, one after another, in order:
+    those run neither on the server (``server_actor``) nor side by side (``thread_safe``)."""
+    side = in_flight > 1
+    return [
+        i
+        for i, j in enumerate(jobs)
+        if getattr(j.policy, "server_actor", None) is None and not (side and getattr(j.policy, "thread_safe", False))
+    ]
+
+
+def _run_local(
+    jobs: list[Job], server: Server | None, address: str | None, on_episode, in_flight: int, clock: Clock | None = None
+) -> list[list[dict[str, Any]]]:
     """The jobs' records in job order: those whose policy is ``thread_safe`` on up to
     ``in_flight`` threads side by side, the others one after another on this thread. Each
     job's records depend on its own seeds alone, so the order they run in changes nothing."""
@@ -275,9 +301,11 @@ def _run_local(jobs: list[Job], server: Server | None, address: str | None, on_e
     with concurrent.futures.ThreadPoolExecutor(max(1, min(in_flight, len(side))), thread_name_prefix="osteodrill-job") as pool:
         try:
             futures = {i: pool.submit(episodes, jobs[i], jobs[i].seeds, server, address, count) for i in side}
+            here = _stepped_here(jobs, in_flight)
             for i, job in enumerate(jobs):
                 if i not in futures:
-                    out[i] = episodes(job, job.seeds, server, address, count)
+                    on_step = functools.partial(clock.step, here.index(i)) if clock is not None and i in here else None
+                    out[i] = episodes(job, job.seeds, server, address, count, on_step)
             for i, f in futures.items():
                 out[i] = f.result()
         except BaseException:
@@ -327,13 +355,19 @@ def run(
             raise ModuleNotFoundError("ray=: no remote runner is registered (import osteodrill.cluster)", name="ray")
         # Before any progress line: Ray not installed, or no cluster at the address, is one error.
         runner.init(ray if isinstance(ray, str) else None)
-    bar = progress_bar(sum(len(j.seeds) for j in jobs), title, "episode", progress)
+    in_flight = JOBS_IN_FLIGHT if in_flight is None else in_flight
+    # The time left is the stepped jobs' (one after another), from their batch steps: the
+    # episodes ended so far say little of it (core.progress). Jobs run on the server, or on
+    # Ray, move by whole calls; their bar estimates from the episodes, as tqdm does.
+    here = [] if ray else _stepped_here(jobs, in_flight)
+    clock = Clock([(len(jobs[i].seeds), jobs[i].num_envs) for i in here]) if here and progress else None
+    bar = progress_bar(sum(len(j.seeds) for j in jobs), title, "episode", progress, clock)
     try:
         if ray:
             assert runner is not None
             return runner.run(jobs, bar.update)
         with server_or_shared(server) if address is None else contextlib.nullcontext(None) as server:
-            return _run_local(jobs, server, address, bar.update, JOBS_IN_FLIGHT if in_flight is None else in_flight)
+            return _run_local(jobs, server, address, bar.update, in_flight, clock)
     finally:
         bar.close()
 
