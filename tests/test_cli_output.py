@@ -7,6 +7,8 @@ import re
 import subprocess
 import sys
 
+import pytest
+
 
 def run(*args, **kwargs):
     return subprocess.run([sys.executable, "-m", "osteodrill", *args], capture_output=True, text=True, timeout=600, **kwargs)
@@ -27,3 +29,35 @@ def test_bench_detectors_prints_the_hand_as_name_value_unit_lines(tmp_path, serv
             assert len(shown) == len(want) and all(math.isclose(float(s), w, rel_tol=5e-4) for s, w in zip(shown, want)), line
     values = {k.strip(): v for k, v in (line.removeprefix("hand.").split(" = ") for line in lines)}
     assert values["force_n"].endswith("] N") and values["arm_damping_n_s_per_m"].endswith("] N·s/m"), values
+
+
+def test_sb3_training_shows_progress_unless_quiet(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    args = ("train", "--backend", "sb3", "--timesteps", "1", "--eval-episodes", "0", "--curve-episodes", "0", "--out", str(tmp_path))
+    # Off a terminal (this pipe): a few lines, counting the steps SB3 takes (a whole rollout
+    # of 256 steps in each of 64 envs), not the one asked.
+    r = run(*args)
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = [line for line in r.stderr.splitlines() if line.startswith("train: ")]
+    assert lines[0].startswith("train: 0/16384 steps (0 %)") and lines[-1].startswith("train: 16384/16384 steps (100 %)"), r.stderr
+    # Asked for: SB3's own bar (rich, which draws on stdout), even off a terminal.
+    r = run(*args, "--progress-bar")
+    assert r.returncode == 0 and "16,384" in r.stdout and "━" in r.stdout, r.stdout + r.stderr[-2000:]
+    assert not any(line.startswith("train: ") for line in r.stderr.splitlines())
+    # --quiet: nothing but the result.
+    r = run(*args, "--quiet")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert not any(line.startswith("train") for line in r.stderr.splitlines()) and "━" not in r.stdout, r.stdout + r.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--progress-bar"], "--progress-bar: SB3's, with --backend sb3"),
+        (["--backend", "sb3", "--progress-bar", "--quiet"], "--progress-bar, --quiet: give one"),
+        (["--backend", "rllib", "--quiet"], "--quiet: the torch and sb3 backends'"),
+    ],
+)
+def test_progress_flags_are_refused_where_they_do_nothing(args, message):
+    r = run("train", *args)
+    assert r.returncode == 2 and message in r.stderr.splitlines()[-1], r.stderr

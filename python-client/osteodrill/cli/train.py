@@ -59,13 +59,28 @@ def train_command(args, parser) -> int:
             args.stop_head_episodes = 2000 if head_applies else 0
         if args.heat_cap_c is not None and not head_applies:
             parser.error("--heat-cap-c: the torch backend's, for FeedControl")
+        if args.progress_bar and args.backend != "sb3":
+            parser.error("--progress-bar: SB3's, with --backend sb3 (the torch route draws a bar on a terminal)")
+        if args.progress_bar and args.quiet:
+            parser.error("--progress-bar, --quiet: give one")
         # Imported first: a missing extra is then the one line needing_extras prints.
         route = __import__(f"osteodrill.train.{'vector_ppo' if args.backend == 'torch' else 'sb3'}", fromlist=["main"])
         print(pick_threads(args), file=sys.stderr)
         return route.main(args)
     given = [
         flag
-        for flag in ("num_envs", "threads", "torch_threads", "curve_points", "curve_episodes", "label", "stop_head_episodes", "heat_cap_c")
+        for flag in (
+            "num_envs",
+            "threads",
+            "torch_threads",
+            "curve_points",
+            "curve_episodes",
+            "label",
+            "stop_head_episodes",
+            "heat_cap_c",
+            "quiet",
+            "progress_bar",
+        )
         if getattr(args, flag) is not None
     ]
     if given:
@@ -139,6 +154,18 @@ def add(sub) -> None:
         default=None,
         help="torch, FeedControl: bone temperature in °C from which the spindle is held at or below half speed "
         "(105 rad/s), in training and in the saved policy (osteodrill.train.vector_ppo.HeatCap); 0: no cap (default: 44)",
+    )
+    t.add_argument(
+        "--quiet",
+        action="store_true",
+        default=None,
+        help="torch, sb3: no progress on stderr, for a CI log (default: a bar on a terminal, a few lines off it)",
+    )
+    t.add_argument(
+        "--progress-bar",
+        action="store_true",
+        default=None,
+        help="sb3: SB3's progress bar (tqdm and rich) even when stderr is not a terminal (default: on a terminal only)",
     )
     t.add_argument("--label", default=None, help="the run's name in run.json and on compare's plot (default: backend, envs, seed)")
     t.add_argument(

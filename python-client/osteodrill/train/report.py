@@ -86,12 +86,14 @@ def plot_episode(policy, path, seed: int = HELD_OUT_SEED, server: Server | None 
     plt.close(fig)
 
 
-def report(task: str, policy, result: dict[str, Any], out: pathlib.Path, server: Server, episodes: int, detectors=()) -> None:
+def report(
+    task: str, policy, result: dict[str, Any], out: pathlib.Path, server: Server, episodes: int, detectors=(), progress: bool = True
+) -> None:
     """Prints and writes the held-out table of ``policy`` (over raw observations) after a
     run (``result``: its ``timesteps`` and ``wall_s``): FeedControl beside the baselines, per
     site preset, with one example episode; Breakthrough beside the built-in detectors and
     the supervised ``detectors`` (paths of ``detector.pt``) at both stop latencies, with the
-    overshoot distribution and a trace."""
+    overshoot distribution and a trace. ``progress``: the evaluations' progress on stderr."""
     head = {"timesteps": result["timesteps"], "wall_s": result["wall_s"]}
     if task == "Breakthrough":
         from ..eval import detectors as det
@@ -101,7 +103,7 @@ def report(task: str, policy, result: dict[str, Any], out: pathlib.Path, server:
         for path in detectors:
             d = supervised.load(path)
             learned[d.name] = d
-        benchmarks = detector_benchmarks(learned, episodes, server=server)
+        benchmarks = detector_benchmarks(learned, episodes, server=server, progress=progress)
         table = {latency: b.summary for latency, b in benchmarks.items()}
         print(format_detector_table(table))
         (out / "evaluation.json").write_text(json.dumps({**head, "held_out_seed": HELD_OUT_SEED, "table": table}, indent=2))
@@ -109,7 +111,7 @@ def report(task: str, policy, result: dict[str, Any], out: pathlib.Path, server:
         det.plot_overshoot(benchmarks[f"{LATENCIES_S[0]:g}"], out / "overshoot.png")
         det.plot_trace(["kalman", *learned.values()], out / "trace.png", seed=HELD_OUT_SEED, server=server)
     else:
-        fc = evaluation_table(policy, episodes, server=server, progress=True)
+        fc = evaluation_table(policy, episodes, server=server, progress=progress)
         print(format_table(fc))
         (out / "evaluation.json").write_text(json.dumps({**head, "table": fc}, indent=2))
         plot_episode(policy, out / "episode.png", server=server)

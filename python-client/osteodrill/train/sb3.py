@@ -175,7 +175,10 @@ class ProgressLines(BaseCallback):
     """SB3's progress bar off a terminal: a few summary lines instead of a redrawn bar."""
 
     def _on_training_start(self) -> None:
-        self.bar = progress_bar(self.locals["total_timesteps"] - self.model.num_timesteps, "train", "step")
+        # SB3 steps whole rollouts (n_steps in each env): the steps it will take, not those asked.
+        rollout = getattr(self.model, "n_steps", 1) * self.training_env.num_envs
+        total = -(-(self.locals["total_timesteps"] - self.model.num_timesteps) // rollout) * rollout
+        self.bar = progress_bar(total, "train", "step")
 
     def _on_step(self) -> bool:
         self.bar.update(self.training_env.num_envs)
@@ -205,10 +208,14 @@ class HeldOutCurve(BaseCallback):
             self.curve.point(lambda: self.policy(self.model), self.num_timesteps)
 
 
-def learn(model, timesteps: int, callbacks=(), progress: bool = True):
-    """``model.learn`` with SB3's progress bar on a terminal and :class:`ProgressLines` off it."""
-    bar = progress and interactive()
-    extra = [ProgressLines()] if progress and not bar else []
+def learn(model, timesteps: int, callbacks=(), progress: bool | str = True):
+    """``model.learn`` with progress: ``True``, SB3's progress bar (tqdm and rich, in the sb3
+    extra) on a terminal and :class:`ProgressLines` off it (a log keeps a redrawn bar as
+    hundreds of lines); ``"bar"``, SB3's bar wherever stderr goes; ``False``, none."""
+    if progress not in (True, False, "bar"):
+        raise ValueError(f"progress must be True, False or 'bar', got {progress!r}")
+    bar = progress == "bar" or (progress is True and interactive())
+    extra = [ProgressLines()] if progress is True and not bar else []
     return model.learn(total_timesteps=timesteps, callback=CallbackList([*callbacks, *extra]), progress_bar=bar)
 
 
@@ -220,7 +227,7 @@ def train(
     algo: str = "ppo",
     checkpoint_every: int = 500_000,
     server: Server | None = None,
-    progress: bool = True,
+    progress: bool | str = True,
     task: str = "FeedControl",
     curve=None,
     torch_threads: int = 1,
@@ -315,6 +322,14 @@ def evaluation_table(model, episodes: int = 1000, sites=SITES, server: Server | 
     return table(ScaledPolicy(model, observation_space("FeedControl", server)), episodes, sites, server, progress)
 
 
+def progress_of(args) -> bool | str:
+    """The progress ``train``'s flags ask for (:func:`learn`): none with ``--quiet``, SB3's bar
+    with ``--progress-bar``, else the bar on a terminal and a few lines off it."""
+    if getattr(args, "quiet", None):
+        return False
+    return "bar" if getattr(args, "progress_bar", None) else True
+
+
 def main(args) -> int:
     from .curves import Curve
     from .report import report
@@ -333,6 +348,7 @@ def main(args) -> int:
             task=task,
             curve=curve,
             torch_threads=args.torch_threads,
+            progress=progress_of(args),
         )
         label = args.label or f"SB3 PPO, {args.num_envs} envs, seed {args.seed}"
         run = {
@@ -353,5 +369,7 @@ def main(args) -> int:
         if args.eval_episodes:
             model = result["model"]
             policy = model if task == "Breakthrough" else ScaledPolicy(model, observation_space(task, server))
-            report(task, policy, result, out, server, args.eval_episodes, getattr(args, "detector", None) or [])
+            report(
+                task, policy, result, out, server, args.eval_episodes, getattr(args, "detector", None) or [], progress_of(args) is not False
+            )
     return 0

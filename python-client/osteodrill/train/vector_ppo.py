@@ -460,14 +460,16 @@ def load(path: str | pathlib.Path, name: str = "ppo") -> Policy:
     return Policy(net, np.asarray(m["centre"]), np.asarray(m["half"]), name, stop, None if cap is None else HeatCap(**cap))
 
 
-def fit_stop_head(result: dict[str, Any], curve, server: Server, seed: int, episodes: int, threads: int) -> dict[str, Any]:
+def fit_stop_head(
+    result: dict[str, Any], curve, server: Server, seed: int, episodes: int, threads: int, progress: bool = True
+) -> dict[str, Any]:
     """Fits the run's :class:`~osteodrill.train.stop_head.StopHead` on its policy (the best
     PPO weights) and puts it on the policy; its time counts as training time, and the curve
     gets a last point with the head. Returns the head's report and time."""
     from . import stop_head
 
     t = time.monotonic()
-    head, report = stop_head.fit(result["policy"], server, seed, episodes, progress=True, fit_threads=lambda: _threads(threads))
+    head, report = stop_head.fit(result["policy"], server, seed, episodes, progress=progress, fit_threads=lambda: _threads(threads))
     result["policy"].stop = head
     took = time.monotonic() - t
     result["phases"].stop_head_s = took
@@ -502,16 +504,17 @@ def main(args) -> int:
     def keep(policy: Policy) -> None:
         best["state"] = copy.deepcopy(policy.net.state_dict())
 
+    progress = not getattr(args, "quiet", None)  # --quiet: no progress on stderr (a CI log)
     with Server(threads=args.threads) as server:
         curve = Curve(task, server, every_steps=max(1, args.timesteps // args.curve_points), episodes=args.curve_episodes, on_best=keep)
-        result = train(task, args.timesteps, args.seed, server, cfg, curve=curve, torch_threads=args.torch_threads)
+        result = train(task, args.timesteps, args.seed, server, cfg, curve=curve, torch_threads=args.torch_threads, progress=progress)
         save(result, out / "model_last.pt", task)
         if "state" in best:
             # The run's model is its best point on the validation bones (the table's are others).
             result["net"].load_state_dict(best["state"])
         head: dict[str, Any] | None = None
         if getattr(args, "stop_head_episodes", 0):
-            head = fit_stop_head(result, curve, server, args.seed, args.stop_head_episodes, args.torch_threads)
+            head = fit_stop_head(result, curve, server, args.seed, args.stop_head_episodes, args.torch_threads, progress)
         save(result, out / "model.pt", task)
         label = getattr(args, "label", None) or f"torch PPO, {cfg.num_envs} envs, seed {args.seed}"
         run = {
@@ -535,5 +538,5 @@ def main(args) -> int:
             f"model at {out / 'model.pt'} ({curve.said_best('model_last.pt')})\nwhere the time went:\n{result['phases'].table(result['total_s'])}"
         )
         if args.eval_episodes:
-            report(task, result["policy"], result, out, server, args.eval_episodes, getattr(args, "detector", None) or [])
+            report(task, result["policy"], result, out, server, args.eval_episodes, getattr(args, "detector", None) or [], progress)
     return 0
