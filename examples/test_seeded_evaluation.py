@@ -14,7 +14,11 @@ SEEDS = range(1_000_000, 1_000_032)
 
 class FeedUntilItGives:
     """A driller of your own: 2 mm/s at 1000 rpm until the thrust falls under 40 % of its
-    peak after a real cut (over 50 N), then stop. Per-env state, forgotten on reset(mask)."""
+    peak after a real cut (over 50 N), then stop. Per-env state, forgotten on reset(mask).
+
+    As ``osteodrill.evaluate`` calls a policy: ``obs`` float32 of shape (N, 22), one row per
+    env; the answer (N, 2) in [-1, 1], feed then trigger; ``reset(mask)`` with None first,
+    then a bool (N,) of the rows starting a new episode."""
 
     def __init__(self, num_envs: int):
         self.peak = np.zeros(num_envs)

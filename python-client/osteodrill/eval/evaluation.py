@@ -386,8 +386,23 @@ def evaluate(
 ) -> Evaluation:
     """Runs one episode per seed with ``policy`` and returns records and summary.
 
+    A policy is called with a whole batch and answers for every row:
+
+    - ``policy(obs) -> actions``: ``obs`` is a float32 array of shape ``(N, 22)`` for
+      FeedControl, ``(N, 71)`` for Breakthrough (the task's observation space, one row per env;
+      ``N`` is ``min(num_envs, len(seeds))``, every call, rows whose seeds are done
+      included). It returns ``(N, 2)`` numbers for FeedControl (feed and trigger, each in
+      [-1, 1]; float32, other numbers are converted) or ``(N,)``
+      integers 0 or 1 for Breakthrough (1: stop). Another shape is refused with an
+      :class:`~osteodrill.InvalidArgumentError` naming the action space and the shape
+      expected.
+    - ``policy.reset(mask)`` (optional): called with ``None`` before the first step and with a
+      bool array of shape ``(N,)`` when the rows in it start a new episode: forget their state.
+    - ``policy.bind(envs)`` (optional): handed the vector env before the first step.
+    - An SB3 model (anything with ``predict``): ``predict(obs, deterministic=True)[0]``.
+
     Args:
-        policy: callable ``obs (N, ...) -> actions (N, ...)``, or an SB3 model.
+        policy: a batch policy as above, or an SB3 model.
         task: ``"FeedControl"`` or ``"Breakthrough"``.
         seeds: one episode per seed (episode 0 of that seed).
         num_envs: envs stepped together (does not change the results for a policy that
