@@ -61,3 +61,19 @@ def test_sb3_training_shows_progress_unless_quiet(tmp_path):
 def test_progress_flags_are_refused_where_they_do_nothing(args, message):
     r = run("train", *args)
     assert r.returncode == 2 and message in r.stderr.splitlines()[-1], r.stderr
+
+
+def test_evaluate_a_missing_model_file_says_so_and_how_to_make_one(tmp_path):
+    from osteodrill.cli.evaluate import POLICIES, TRAIN_COMMAND
+
+    (tmp_path / "out" / "train").mkdir(parents=True)
+    for given, why in (("out/train/model.pt", "out/train/model.pt does not exist"), ("out/train", "out/train is a directory")):
+        r = run("evaluate", given, cwd=tmp_path)
+        last = r.stderr.strip().splitlines()[-1]
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert f"argument policy: {given!r} is neither a baseline" in last and why in last, last
+        assert all(name in last for name in POLICIES) and f"`{TRAIN_COMMAND}` writes out/train/model.pt" in last, last
+    assert TRAIN_COMMAND.split()[:4] == ["python", "-m", "osteodrill", "train"]
+    # The command it gives is one the CLI takes (checked without training: --help).
+    r = subprocess.run([sys.executable, *TRAIN_COMMAND.split()[1:], "--help"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "--timesteps" in r.stdout and "--seed" in r.stdout, r.stderr

@@ -42,11 +42,20 @@ def evaluate_command(args) -> int:
     return 0
 
 
+#: What writes the model file ``evaluate`` is usually given (docs/training.md).
+TRAIN_COMMAND = "python -m osteodrill train --timesteps 7000000 --seed 0"
+
+
 def _policy(text: str) -> str:
     """An argparse type: a baseline's name or the path of a saved model."""
-    if text in POLICIES or pathlib.Path(text).is_file():
+    path = pathlib.Path(text)
+    if text in POLICIES or path.is_file():
         return text
-    raise argparse.ArgumentTypeError(f"{text!r} is neither a baseline ({', '.join(POLICIES)}) nor a model file")
+    why = f"{text} is a directory" if path.is_dir() else f"{text} does not exist"
+    raise argparse.ArgumentTypeError(
+        f"{text!r} is neither a baseline ({', '.join(POLICIES)}) nor a model file: {why}; "
+        f"train one first: `{TRAIN_COMMAND}` writes out/train/model.pt (with --backend sb3, out/train/model.zip)"
+    )
 
 
 def add(sub) -> None:
