@@ -7,6 +7,7 @@
 pub mod auth;
 pub mod connections;
 pub mod convert;
+pub mod describe;
 pub mod error;
 pub mod proto;
 pub mod serve;

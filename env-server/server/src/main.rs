@@ -57,6 +57,28 @@ enum Command {
     /// Fit the model's free parameters to published measurements, with bootstrap intervals
     /// and leave-one-source-out predictions (DIR/calibration.md, calibration.json, calibrated.toml).
     Calibrate(CalibrateArgs),
+    /// Print a task's reference page (spaces, rewards, episode end, info, arguments, version
+    /// history), the configuration reference or the version policy, as Markdown.
+    Describe(DescribeArgs),
+}
+
+#[derive(Debug, clap::Args)]
+#[command(group = clap::ArgGroup::new("what").required(true))]
+struct DescribeArgs {
+    /// A task version (`FeedControl-v3`, `osteodrill/Breakthrough-v5`) or a task's name (its
+    /// newest version).
+    #[arg(group = "what")]
+    task: Option<String>,
+    /// The configuration reference: every table and field, its default, range and unit.
+    #[arg(long, group = "what")]
+    configuration: bool,
+    /// The version policy and every version, runnable or retired.
+    #[arg(long, group = "what")]
+    versions: bool,
+    /// Write every reference page into DIR (configuration.md, versions.md, tasks/*.md): what
+    /// docs/reference holds.
+    #[arg(long, value_name = "DIR", group = "what")]
+    write_docs: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -572,5 +594,31 @@ fn main() -> Result<()> {
         Command::Bench(args) => bench(args),
         Command::Validate(args) => validate(args),
         Command::Calibrate(args) => calibrate(args),
+        Command::Describe(args) => describe(args),
     }
+}
+
+fn describe(args: DescribeArgs) -> Result<()> {
+    use osteodrill_server::describe;
+    let page = if let Some(dir) = args.write_docs {
+        for (path, page) in describe::pages() {
+            let path = dir.join(path);
+            if let Some(parent) = path.parent() {
+                std::fs::create_dir_all(parent)
+                    .with_context(|| format!("creating {}", parent.display()))?;
+            }
+            std::fs::write(&path, page).with_context(|| format!("writing {}", path.display()))?;
+            eprintln!("wrote {}", path.display());
+        }
+        return Ok(());
+    } else if args.configuration {
+        describe::configuration_page()
+    } else if args.versions {
+        describe::versions_page()
+    } else {
+        let task = args.task.unwrap_or_default();
+        describe::task_page(&task).map_err(|e| anyhow::anyhow!("{e}"))?
+    };
+    std::io::stdout().write_all(page.as_bytes())?;
+    Ok(())
 }

@@ -71,6 +71,21 @@ pub const CONDUCTANCE_W_PER_K: f64 = 0.010011572669609546;
 /// `thermal.irrigation_conductance_w_per_k`.
 pub const IRRIGATION_CONDUCTANCE_W_PER_K: f64 = 38.05261942089209;
 
+thread_local! {
+    /// The ranges [`Check::range`] checks while [`record_ranges`] runs: the configuration
+    /// reference shows each field's valid range from the check itself, so it cannot drift.
+    static CHECKED: std::cell::RefCell<Option<Vec<(String, f64, f64)>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Runs `f` (a validation) and returns every range checked meanwhile on this thread, as
+/// (dotted field, min, max), in the order checked.
+pub fn record_ranges(f: impl FnOnce()) -> Vec<(String, f64, f64)> {
+    CHECKED.with(|c| *c.borrow_mut() = Some(Vec::new()));
+    f();
+    CHECKED.with(|c| c.borrow_mut().take().unwrap_or_default())
+}
+
 /// Collects range checks under a dotted path prefix, so errors name the full TOML field.
 struct Check<'a> {
     prefix: &'a str,
@@ -78,6 +93,11 @@ struct Check<'a> {
 
 impl Check<'_> {
     fn range(&self, name: &str, value: f64, min: f64, max: f64) -> Result<(), ConfigError> {
+        CHECKED.with(|c| {
+            if let Some(checked) = c.borrow_mut().as_mut() {
+                checked.push((format!("{}.{}", self.prefix, name), min, max));
+            }
+        });
         // `!(a <= b)` rather than `a > b` so that NaN is rejected too.
         if !(value >= min && value <= max) {
             return Err(ConfigError::OutOfRange {
@@ -128,7 +148,16 @@ impl Interval {
 }
 
 /// Time steps of the three nested loops (docs/model.md §2).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct TimingParams {
     /// Inner integration step, s. Default 1e-4.
@@ -207,7 +236,16 @@ pub enum VelocityController {
 }
 
 /// Slave (drill) motor and its velocity controller (paper Table 1, docs/model.md §2).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct SlaveMotorParams {
     /// Torque constant K_t, N·m/A. Default 0.135 (paper Table 1).
@@ -331,7 +369,16 @@ pub enum MasterMode {
 }
 
 /// Master (trigger) motor: the returnable speed switch under the surgeon's finger.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct MasterParams {
     /// Position or torque mode. Default `position`.
@@ -391,7 +438,16 @@ pub enum TorqueSensing {
 ///
 /// The paper's Table 1 labels "K2 velocity factor 1e-5" and "K3 torque factor 1" are
 /// swapped against its eq. 2 and its text; we name the gains by role.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct HapticParams {
     /// Torque gain K_torque, dimensionless. Default 1 (paper Table 1, read as eq. 2 intends).
@@ -426,7 +482,16 @@ impl HapticParams {
 }
 
 /// Twist-drill geometry (docs/model.md §3).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct DrillBitParams {
     /// Drill diameter D, m. Default 3.2e-3 (AO drill for 4.5 mm cortical screws).
@@ -498,7 +563,16 @@ impl DrillBitParams {
 /// K(f) = K₁·(f/f₁)^(−m) and the thrust F_t ∝ f·K_s(f) ∝ f^(1 − m_s): measured bone is cut
 /// with less than proportional force (a feed exponent of 0.7–0.8, a speed exponent of
 /// −(1 − m) at a fixed feed speed).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct CuttingParams {
     /// Size exponent m_s of the thrust energy K_s, 1. Default fitted (the calibration).
@@ -606,7 +680,16 @@ pub enum FeedMode {
 }
 
 /// Feed of the drill along its axis (docs/model.md §2).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct FeedParams {
     /// Feed mode. Default `feed_rate`.
@@ -654,7 +737,16 @@ pub enum Experience {
 
 /// The hand that pushes the drill in thrust mode, and its reaction (docs/model.md §2, §4).
 /// Each episode of the Breakthrough task draws the hand from these intervals.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct HandParams {
     /// Steady push F_h, N. Default [60, 85] (Zamani et al. 2018).
@@ -667,12 +759,11 @@ pub struct HandParams {
     pub force_wobble_hz: Interval,
     /// Hand + drill mass m_h, kg. Default [0.8, 1.2] around 1 kg (docs/model.md §4 allows 0.5–2).
     pub mass_kg: Interval,
-    /// Arm damping b_h, N·s/m. Default [1000, 2000] (docs/model.md §4 allows 300–3000; this
-    /// range puts the no-detector plunge at p5 4.9, p50 7.6, p95 12.2 mm over 500 hands,
-    /// inside the measured 5–13 mm: `python -m osteodrill bench-detectors` prints it).
+    /// Arm damping b_h, N·s/m. Default [1170, 1950], fitted to the plunge studies
+    /// (docs/validation/calibration.md; docs/model.md §4 allows 300–3000).
     pub arm_damping_n_s_per_m: Interval,
     /// Reaction time from feeling breakthrough (or hearing an alarm) to taking the force off, s.
-    /// Default [0.15, 0.25] (docs/model.md §4).
+    /// Default [0.095, 0.142], fitted to the plunge studies (docs/validation/calibration.md).
     pub reaction_time_s: Interval,
     /// Spindle speed the hand holds the trigger at, rad/s. Default [52.4, 209.4] (500–2000 rpm).
     pub spindle_speed_rad_s: Interval,
@@ -769,7 +860,16 @@ impl HandParams {
 /// more than a just-noticeable difference, the generalised Weber law
 /// ΔT = `torque_jnd`·(T_ref + `torque_floor_nm`). A hand reaction time (`hand.reaction_time_s`,
 /// the same person's) later it lets go of the trigger and takes the push off.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct FingerParams {
     /// The finger feels Tm and lets go when it drops. Default false (v1's hand: thrust only).
@@ -814,7 +914,16 @@ impl FingerParams {
 }
 
 /// One sensor channel: additive Gaussian noise and a measuring range it saturates at.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct SensorChannel {
     /// Noise standard deviation σ in the channel's unit.
@@ -846,7 +955,16 @@ impl SensorChannel {
 }
 
 /// Sensors sampled once per haptic cycle (docs/model.md §4 "sensor noise").
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct SensorParams {
     /// Global multiplier on every σ, 1. Default 1; randomised 0–3 in docs/model.md §4.
@@ -901,16 +1019,27 @@ impl SensorParams {
 }
 
 /// Lumped bone temperature: C·Θ̇ = η·(M_r·ω + F_t·v) − G·(Θ − Θ0) (docs/model.md §4).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct ThermalParams {
     /// Baseline Θ0, °C. Default 37.
     pub baseline_c: f64,
     /// Fraction of cutting power that heats the bone η, 1. Default 0.3 (estimate; 0.2–0.5).
     pub heat_fraction: f64,
-    /// Heat capacity C of the heated volume, J/K. Default 2.
+    /// Heat capacity C of the heated volume, J/K. Default 2.76, fitted to the temperature rows
+    /// (docs/validation/calibration.md).
     pub capacity_j_per_k: f64,
-    /// Conductance G to the surroundings, W/K. Default 0.4.
+    /// Conductance G to the surroundings, W/K. Default 0.0100, fitted to the temperature rows
+    /// (docs/validation/calibration.md).
     pub conductance_w_per_k: f64,
     /// Necrosis threshold, °C. Default 47 (Eriksson & Albrektsson 1983).
     pub necrosis_threshold_c: f64,
@@ -1070,7 +1199,16 @@ pub struct SitePreset {
 }
 
 /// Cutting constants of one material: eq. 3's K_s and eq. 4's K_p.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct MaterialParams {
     /// Specific thrust energy K_s, Pa (N/m²). docs/model.md's table quotes it in GPa (1.0 for
@@ -1134,7 +1272,16 @@ pub enum Species {
 }
 
 /// The bone generator (docs/model.md §5).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct BoneParams {
     /// Anatomical site preset. Default `generic`.

@@ -1,172 +1,6 @@
-//! The `Breakthrough` task.
+#![doc = include_str!("breakthrough.md")]
 //!
-//! ## Description
-//!
-//! A hand drives a 3.2 mm drill through a bone in thrust mode (docs/model.md §2): it pushes with a
-//! force F_h, and the drill's feed follows from m_h·v̇ = F_h − F_t(v) − b_h·v. When the far
-//! cortex gives way the resistance vanishes and the drill plunges. The agent is a
-//! breakthrough detector: each decision period (10 ms) it sees the sensor signals of every
-//! haptic cycle (1 kHz) of that period and decides whether to stop. A stop releases the
-//! trigger after `stop_latency_s` (the motor brakes; a bit that does not turn does not cut,
-//! so the feed stops with it) and the hand lets go after its reaction time. With no stop,
-//! the hand stops on its own once it feels the thrust drop, after its reaction time: the
-//! hand-held plunge. With `finger.feels_torque = true` the surgeon's finger also feels the
-//! haptic torque Tm on the trigger and stops the drill when it drops (`FingerParams`, the
-//! haptic experiment of `osteodrill-server validate`); off by default.
-//!
-//! Each episode draws the bone (`bone.*`) and the hand (`hand.*`): push force and its rise
-//! time and slow variation, mass, arm damping, reaction time and spindle speed.
-//!
-//! ## Action space
-//!
-//! `Discrete(2)`: 0 continue, 1 stop. After the first stop, actions are ignored.
-//!
-//! ## Observation space
-//!
-//! `Box((W + 21,), float32)`, W = 5 × `timing.decision_period_s / timing.haptic_period_s`
-//! (50 at the defaults). Every element is of order one, so that a plain PPO with an
-//! unnormalised MLP can learn from it.
-//!
-//! Elements 0 … W − 1 are the **window**: every haptic-cycle (1 kHz) sample of the last
-//! decision period, oldest first, row-major (element 5·k + c is signal c of cycle k), each
-//! reading over its sensor's full scale FS = max(|min|, |max|) of its measuring range
-//! (`sensors.*`), so that the bounds are the range over FS (named `window[k].<column>`):
-//!
-//! | column | name    | sensor, FS at the defaults     | unit | low     | high |
-//! |--------|---------|--------------------------------|------|---------|------|
-//! | 0      | thrust  | thrust load cell, 500 N        | 1    | −0.1    | 1    |
-//! | 1      | torque  | shaft torque sensor, 1 N·m     | 1    | −0.5    | 1    |
-//! | 2      | omega   | encoder speed, 300 rad/s       | 1    | −0.1667 | 1    |
-//! | 3      | current | motor current, 15 A            | 1    | −1      | 1    |
-//! | 4      | depth   | feed position, 0.1 m           | 1    | −0.1    | 1    |
-//!
-//! Elements W … W + 20 are what a detector or a driller knows by then, computed from the
-//! readings alone (no ground truth):
-//!
-//! | index | name                   | unit | low  | high | what                                             |
-//! |-------|------------------------|------|------|------|--------------------------------------------------|
-//! | W+0   | thrust_lp              | 1    | −0.1 | 1    | thrust reading low-passed (τ = 5 ms), over FS     |
-//! | W+1   | thrust_rate_per_s      | 1/s  | −10  | 10   | its derivative low-passed (τ = 20 ms), over FS    |
-//! | W+2   | peak_thrust            | 1    | −0.1 | 1    | largest `thrust_lp` so far                        |
-//! | W+3   | thrust_fraction        | 1    | −1   | 1    | `thrust_lp` over its peak since the last rise     |
-//! | W+4   | feed_rate_cm_s         | cm/s | −10  | 50   | feed speed from the position over 50 ms           |
-//! | W+5   | hard_layers            | 1    | 0    | 8    | hard layers felt so far                           |
-//! | W+6   | resistance_mn_per_m    | MN/m | −1   | 5    | thrust per feed per revolution, at 0.12 mm/rev    |
-//! | W+7   | resistance_fraction    | 1    | −1   | 1    | the same over its peak so far (0 before contact)  |
-//! | W+8   | felt_behind_1mm        | 1    | −1   | 1    | `resistance_fraction` felt 1 mm behind the apex   |
-//! | W+9   | felt_behind_2mm        | 1    | −1   | 1    | … 2 mm behind                                     |
-//! | W+10  | felt_behind_3mm        | 1    | −1   | 1    | … 3 mm behind                                     |
-//! | W+11  | felt_behind_4mm        | 1    | −1   | 1    | … 4 mm behind                                     |
-//! | W+12  | felt_behind_6mm        | 1    | −1   | 1    | … 6 mm behind                                     |
-//! | W+13  | felt_behind_8mm        | 1    | −1   | 1    | … 8 mm behind                                     |
-//! | W+14  | felt_behind_12mm       | 1    | −1   | 1    | … 12 mm behind                                    |
-//! | W+15  | felt_behind_16mm       | 1    | −1   | 1    | … 16 mm behind                                    |
-//! | W+16  | depth_since_contact_cm | cm   | 0    | 10   | feed position past the first contact              |
-//! | W+17  | depth_since_rise_cm    | cm   | 0    | 10   | feed position past the last rise (layer entry)    |
-//! | W+18  | time_since_rise_s      | s    | 0    | 10   | since the last rise (the start if none), ≤ 10     |
-//! | W+19  | time_since_fall_s      | s    | 0    | 10   | since the last fall (the start if none), ≤ 10     |
-//! | W+20  | stopped                | 1    | 0    | 1    | 1 once the stop has been decided                  |
-//!
-//! The memory is `FeedControl`'s (module `felt`): the resistance is the mean thrust over the
-//! feed per revolution f = 2π·v/ω, referred to f₁ = 0.12 mm/rev by the measured thrust–feed
-//! exponent 0.75 (thrust over f₁·(f/f₁)^0.75: bone's thrust grows as f^0.67…0.82, so a plain
-//! thrust over f would read a harder bone wherever the hand slows down), read over the last
-//! 0.1 mm of advance — at least 50 ms, at most 300 ms — (1 µm of position noise is 1.4 % of
-//! it; over 50 ms of a 0.4 mm/s cut it would be 5 %), held while the feed is below
-//! 0.05 mm/s; the hard-layer count rises when the resistance climbs above 75 % of its peak,
-//! or above half of it and 3× the lowest reading since the last fall, after having fallen
-//! below 60 % of the layer's own peak (a *rise* and a *fall*). The far cortex's exit
-//! therefore reads as `hard_layers` = 2 with `resistance_fraction` falling from 1 and the
-//! medulla a few millimetres behind (`felt_behind_*`), where the medulla's drop reads as
-//! `hard_layers` = 1. Lengths are in cm and the feed speed in cm/s so that their values stay
-//! of order one.
-//!
-//! What a learned detector needed, measured (`python -m osteodrill train --task
-//! Breakthrough`, SB3's PPO, 1000 held-out bones over the 5 sites × normal/osteoporotic,
-//! 0.01 s stop latency): v0 observed the raw 10 ms window in SI units — thrust in the
-//! hundreds, depth in hundredths — and nothing older, and its only reward came at the end of
-//! a 1000–6000-step episode: PPO learned never to stop (detection 0.000 after 1 M steps).
-//! v1's memory tells the medulla from the exit (`hard_layers`, the felt profile), the
-//! shaping makes running on past the exit cost at once, and the scaling lets an
-//! unnormalised MLP read it: 0.98 detection at 1 % false alarms after 8 M steps, against
-//! 0.93 for the best classic detector. Trained on the default (generic) bones only, a policy
-//! stops in the femur's, tibia's and humerus's marrow, which it has never met: train on
-//! `bone.site = "mixed"`.
-//!
-//! ## Rewards and score
-//!
-//! The per-episode **score** is one of (weights in `[breakthrough]`):
-//!
-//! - **false alarm** (the stop came before breakthrough onset): `−false_alarm_penalty` (20);
-//! - **miss** (the apex reached the critical structure): `−miss_penalty` (50);
-//! - otherwise `−overshoot_per_m` × the depth past breakthrough completion at rest (1 per mm).
-//!
-//! It is in the last step's info: `false_alarm`, `injury` (a miss) and `overshoot_m`.
-//!
-//! With `shaping = true` (the default) the overshoot is paid as it accrues: each step that
-//! does not end the episode pays Φ(s′) − Φ(s), with Φ = −`overshoot_per_m` × the depth past
-//! completion so far, and the last step pays the score − Φ(s) (a truncated episode's last
-//! step −Φ(s): its score is 0, as in v0). This is potential-based shaping (Ng, Harada &
-//! Russell 1999) with Φ = 0 at the start and at the end, so the undiscounted **return of
-//! every episode equals its score** and no policy's ranking by score changes; with a
-//! discount γ < 1 the guarantee is exact for γΦ(s′) − Φ(s), and ours (γ = 1) differs from it
-//! by (1 − γ)·Φ, a hundredth of the overshoot penalty per step at γ = 0.99. What changes is
-//! when the reward arrives: a drill running on past the exit is penalised millimetre by
-//! millimetre, within a decision period, not at rest a second later. A false alarm's
-//! penalty is paid as soon as the stopped drill comes to rest. `shaping = false` gives v0's
-//! rewards: zero until the episode ends, then the score.
-//!
-//! ## Starting state
-//!
-//! Drill spinning up at the drawn speed, apex 0.5 mm above the bone, the push ramping up.
-//!
-//! ## Episode end
-//!
-//! Terminated when the drill has come to rest after a stop or after the hand let go (feed
-//! speed below `rest_speed_m_s`), or on a miss. Truncated after `time_limit_s` = 60 s.
-//!
-//! ## Arguments
-//!
-//! The physics tables ([`PhysicsParams`], `[finger]` among them), `[breakthrough]`
-//! ([`BreakthroughParams`]) and `[detector]` ([`DetectorParams`]); the task forces
-//! `feed.mode = "thrust"` and `master.mode = "position"`.
-//!
-//! ## Version history
-//!
-//! - v5: the hard-layer count also rises on a layer that stands out from what it follows
-//!   (above half the peak and 3× the lowest reading since the fall), and falls against its
-//!   layer's own peak (was: the peak so far, for both). A pedicle's walls are thinner than the
-//!   drill's cone, so its far wall reads 0.5–0.7 of the near wall's peak: on v4 a quarter of
-//!   the pedicles never counted it (22 % of normal and 30 % of osteoporotic ones), and a
-//!   plain PPO drove through exactly those (9 of its seed 1's 13 misses). Now 8 % and 21 %
-//!   do; the long bones count as before. The physics, action, rewards, default bones and the
-//!   observation's layout are v4's. v4 raises `DeprecatedEnv` (release 0.4.0 reproduces it).
-//! - v4: the resistance behind `hard_layers` and the felt profile is read over the last
-//!   0.1 mm of advance (was 50 ms) and referred to 0.12 mm/rev by the thrust–feed exponent
-//!   0.75 (was thrust over the feed per revolution). On v3's hands a quarter of the default
-//!   bones counted a wrong number of cortices — up to 8 in one slowly drilled near cortex,
-//!   where 1 µm of position noise in a 20 µm advance made the resistance scatter ±15 % — and
-//!   a plain PPO took those phantom layers for the far cortex: it stopped in the marrow past
-//!   the near cortex (5–7.5 % false alarms on two of three seeds). The physics, action,
-//!   rewards and default bones are v3's; the observation's layout is too. v3 raises
-//!   `DeprecatedEnv` (release 0.3.0 reproduces it).
-//! - v3: the hands refitted after the plunge studies that report only group means were given
-//!   the same ±30 % per-hole scatter as the others (docs/validation/measurements.toml): the
-//!   reaction, the arm damping, the novice factors and the blunt drill's thrust factor move,
-//!   so the trajectories of v2's seeds move. The observation, action, reward and default
-//!   bones are v2's. v2 raises `DeprecatedEnv` as v1 does (release 0.2.0 reproduces it).
-//! - v2: the calibrated model (docs/validation/calibration.md): thrust and torque scale as
-//!   the feed per revolution to the power 1 − m (the chip-thickness size effect), the human
-//!   cortical K intervals centred on human measurements and narrowed to the measured scatter
-//!   between bones, hands fitted to the plunge studies; the default bones are the detector
-//!   benchmark's (`bone.site = "mixed"`, half of them osteoporotic, φ 0.5–0.7), so a policy
-//!   trained on the defaults meets what it is evaluated on. v1 is gone from the client
-//!   (`gymnasium.make("osteodrill/Breakthrough-v1")` raises Gymnasium's `DeprecatedEnv`): its
-//!   physics is not kept beside v2's, and an older release reproduces it.
-//! - v1: observation (10, 5) → (W + 21,): the window over the sensors' full scales and 21
-//!   remembered features; the overshoot penalty paid as it accrues (`shaping`). The score,
-//!   hence every benchmark table, is unchanged.
-//! - v0: initial version: the raw 10 ms window (10, 5) in SI units, the score at the end.
+//! The version history is [`VERSIONS`].
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -281,7 +115,16 @@ const MAX_LENGTH_CM: f64 = 10.0;
 const MAX_TIME_S: f64 = 10.0;
 
 /// Stop, rewards and episode end of `Breakthrough`. TOML table `[breakthrough]`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct BreakthroughParams {
     /// Episode length before truncation, s. Default 60.

@@ -58,7 +58,16 @@ impl DetectorKind {
 }
 
 /// Detector parameters. TOML table `[detector]`; each detector's own numbers in a sub-table.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct DetectorParams {
     /// Which detector runs. Default `none`.
@@ -80,10 +89,15 @@ pub struct DetectorParams {
     pub rate_window_s: f64,
     /// Time constant of the low-pass the threshold detectors read, s. Default 0.005.
     pub filter_s: f64,
+    /// `kind = "thrust_threshold"`: its sub-table.
     pub thrust_threshold: ThrustThresholdParams,
+    /// `kind = "thrust_derivative"`: its sub-table.
     pub thrust_derivative: ThrustDerivativeParams,
+    /// `kind = "torque_drop"`: its sub-table.
     pub torque_drop: TorqueDropParams,
+    /// `kind = "kalman"`: its sub-table.
     pub kalman: KalmanParams,
+    /// `kind = "cusum"`: its sub-table.
     pub cusum: CusumParams,
 }
 
@@ -107,7 +121,16 @@ impl Default for DetectorParams {
 }
 
 /// `thrust_threshold`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct ThrustThresholdParams {
     /// Alarm when the low-passed thrust falls below this, N. Default 35: past the far
@@ -123,7 +146,16 @@ impl Default for ThrustThresholdParams {
 }
 
 /// `thrust_derivative`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct ThrustDerivativeParams {
     /// Alarm when dF/dt stays below −rate, N/s. Default 150: the fall over the cone height at
@@ -146,7 +178,16 @@ impl Default for ThrustDerivativeParams {
 }
 
 /// `torque_drop`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct TorqueDropParams {
     /// Alarm when the low-passed torque falls below this fraction of its peak in the far
@@ -161,7 +202,16 @@ impl Default for TorqueDropParams {
 }
 
 /// `kalman`: a constant-rate Kalman filter on the thrust reading, state [F, dF/dt].
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct KalmanParams {
     /// Measurement noise σ, N. Default 1 (the thrust sensor's).
@@ -189,7 +239,16 @@ impl Default for KalmanParams {
 }
 
 /// `cusum`: g ← max(0, g + (μ − F) − drift), alarm when g > threshold; μ a slow mean of F.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct CusumParams {
     /// Allowed fall per sample before it accumulates, N. Default 10 (≈ the texture scatter).

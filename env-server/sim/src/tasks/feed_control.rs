@@ -1,152 +1,6 @@
-//! The `FeedControl` task.
+#![doc = include_str!("feed_control.md")]
 //!
-//! ## Description
-//!
-//! A drill guide feeds a 3.2 mm surgical drill through a bone (near cortex, medulla, far
-//! cortex) toward a critical structure beyond it. The agent sets the feed speed and the
-//! trigger (hence the spindle speed) every decision period (10 ms). It should drill through
-//! both cortices quickly, keep thrust and bone temperature within limits, and stop the drill
-//! soon after breakthrough, well short of the critical structure. Each episode draws a new
-//! bone from the configured site preset (`bone.site`).
-//!
-//! ## Action space
-//!
-//! `Box(-1, 1, (2,), float32)`, clipped to the bounds:
-//!
-//! | index | name    | maps to                                   | unit  | at −1 | at +1 |
-//! |-------|---------|-------------------------------------------|-------|-------|-------|
-//! | 0     | feed    | commanded feed speed (a+1)/2·`feed.max_feed_rate_m_s` | m/s | 0 | 5e-3 |
-//! | 1     | trigger | trigger angle (a+1)/2·`master.theta_max_rad`; ω_ref = K1·θm | rad | 0 | 0.21 |
-//!
-//! The guide stalls where the thrust would exceed `feed.thrust_limit_n` (300 N).
-//!
-//! ## Observation space
-//!
-//! `Box((22,), float32)`: indices 0–8 are sensor readings over the last decision period
-//! (10 haptic cycles), bounds equal to the sensors' measuring ranges (`sensors.*`); 9–12
-//! are remembered from them; 13 is a temperature reading (below):
-//!
-//! | index | name              | unit  | low    | high  | what                                   |
-//! |-------|-------------------|-------|--------|-------|----------------------------------------|
-//! | 0     | depth_m           | m     | −0.01  | 0.1   | feed position at the end of the period |
-//! | 1     | feed_rate_m_s     | m/s   | 0      | 5e-3  | mean guide speed                       |
-//! | 2     | omega_rad_s       | rad/s | −50    | 300   | mean encoder speed                     |
-//! | 3     | thrust_n          | N     | −50    | 500   | mean thrust reading                    |
-//! | 4     | thrust_change_n   | N     | −550   | 550   | last minus first thrust reading        |
-//! | 5     | torque_nm         | N·m   | −0.5   | 1     | mean shaft-torque reading              |
-//! | 6     | current_a         | A     | −15    | 15    | mean motor-current reading             |
-//! | 7     | haptic_torque_nm  | N·m   | −0.5   | 1.003 | mean haptic torque Tm on the trigger   |
-//! | 8     | time_s            | s     | 0      | 30    | episode time                           |
-//! | 9     | peak_thrust_n     | N     | −50    | 500   | largest mean thrust reading so far     |
-//! | 10    | hard_layers       | 1     | 0      | 8     | hard layers felt so far (see below)    |
-//! | 11    | resistance_n_per_m | N/m  | −1e6   | 5e6   | thrust per feed per revolution (below) |
-//! | 12    | resistance_fraction | 1   | −1     | 1     | the same over its peak so far          |
-//! | 13    | temperature_c     | °C    | 0      | 150   | bone temperature beside the hole       |
-//! | 14–21 | felt_behind_{1,2,3,4,6,8,12,16}mm | 1 | −1 | 1 | `resistance_fraction` felt 1 … 16 mm back |
-//!
-//! Indices 9–12 and 14–21 are what a driller remembers, computed from the readings alone.
-//! `resistance_n_per_m` is the period's mean thrust divided by its feed per revolution
-//! (2π·v/ω): thrust is proportional to the feed per revolution (docs/model.md eq. 3), so this is
-//! the bone's hardness under the drill, tan κ·Σ w_i·K_s,i, whatever the feed and speed —
-//! about 1.6e6 N/m for a default cortex under the whole cone, 0 in soft tissue. While the
-//! guide is nearly stopped (below 4 % of the largest feed or 5 rad/s) it keeps its last value,
-//! so a stopped drill still knows whether bone was under it when it stopped;
-//! `resistance_fraction` divides it by the largest resistance so far (0 before the first
-//! contact), so that the exit reads the same in a soft bone as in a hard one: it falls from
-//! about 1 to 0 as the lips leave the far cortex, and is 0 only once all of them are out.
-//! `felt_behind_*` is the profile of the bone felt so far, sampled behind the apex: the
-//! resistance read when the apex was 1, 2, 3, 4, 6, 8, 12 and 16 mm shallower (0.25 mm
-//! cells, 0 for air before the bone), over the current peak. It is how a policy tells a soft
-//! stretch after one cortex (marrow; cortices are at most 8 mm) from the soft tissue after a
-//! cortex, cancellous bone and a thin second wall (a pedicle), where the hard-layer count
-//! cannot see the contrast. `peak_thrust_n` is the hardest push felt, and `hard_layers`
-//! counts the hard layers met — incremented when, after a fall, the resistance rises above
-//! 75 % of its peak so far, or above half of it and 3× the lowest reading since the fall (a
-//! pedicle's far wall, thinner than the drill's cone, reads half of the near wall's peak);
-//! a fall is a reading below 60 % of the layer's own peak; from air, the first contact above
-//! 2e5 N/m counts (Breakthrough's count too: `tasks::felt::Felt::update`). The count reads
-//! the resistance, not the thrust, so that slowing down in a cortex does not count as
-//! leaving it. Without these a
-//! memoryless policy could not tell the medulla from the soft tissue past the far cortex
-//! (both resist little), nor a stop in the exit cone from one past it (both read no thrust).
-//! `temperature_c` is the lumped bone temperature as a thermocouple beside the hole would
-//! read it (no noise): heat builds over both cortices, and a policy that cannot see it can
-//! only guess when to slow down to stay below 47 °C.
-//!
-//! ## Rewards (per step, weights in `[feed_control]`)
-//!
-//! - `+progress_per_m` × advance of the apex through the bone, counted up to breakthrough
-//!   completion (1 per mm);
-//! - `−overshoot_per_m` × increase of the depth past completion (5 per mm);
-//! - `−thrust_penalty_per_s` × ∫ max(0, F_t − `safe_thrust_n`)/`safe_thrust_n` dt (10 /s);
-//! - `−heat_penalty_per_s` × time at or above 47 °C (5 /s);
-//! - `−dose_penalty` × the step's CEM43 dose as a fraction of the necrosis dose
-//!   (`thermal.necrosis_cem43_min`; 20): a dense warning before the terminal necrosis
-//!   penalty, steep because the dose rate doubles with every degree;
-//! - `−time_penalty_per_s` × the period (0.1 /s);
-//! - `+completion_bonus` (5) once, when breakthrough completes (the full diameter is
-//!   through: the guide only moves forward, so the crossing happens once);
-//! - `+success_bonus` (10) on success, `−premature_stop_penalty` (10) on a premature stop,
-//!   `−injury_penalty` (50) on injury, `−necrosis_penalty` (20) on necrosis.
-//!
-//! The scales keep a good episode's return near +35 (about 20 mm of bone at 1 per mm plus
-//! the bonuses) and a plunge to the critical structure near −50, so PPO needs no reward
-//! normalisation to tell them apart. Observations span very different scales (metres to
-//! hundreds of newtons): the training script maps each element affinely from its bounds
-//! to [−1, 1] (`osteodrill.training.ScaleObservation`), fixed, so a saved policy needs no
-//! running statistics.
-//!
-//! What PPO needed, measured (12 M steps of `python -m osteodrill train`, deterministic
-//! success on 300 held-out generic bones; v0 is the first version): v0 0.73 — it stopped a
-//! few hundredths of a millimetre short in the exit cone, where the thrust already reads
-//! zero, and sat out the episode (fixed by the completion bonus, by `resistance_fraction`,
-//! which is zero only once all of the lips are out, and by ending the episode at a stop past
-//! the exit, which took the limbo out of the samples); it heated thick cortices to necrosis
-//! (fixed by the temperature reading and the heat penalty above the progress rate); and,
-//! with a cancellous core nearly as hard as the walls, its layer count missed the far wall
-//! and it plunged (fixed by the 75 %/60 % count and the felt profile to 16 mm). v1: 0.99
-//! generic, 0.98 pedicle.
-//!
-//! ## Starting state
-//!
-//! Drill at rest, apex 0.5 mm above the bone (`feed.start_depth_m`), bone at 37 °C.
-//!
-//! ## Episode end
-//!
-//! Past the far-cortex exit (breakthrough onset), a stop — the guide held below
-//! `stop_speed_m_s` for `stop_hold_s` = 50 ms, five steps, so that it is a decision and not
-//! one lucky sample of an exploring policy — ends the episode: it is the driller's judgement
-//! that the hole is through. Terminated on such a stop, which is a **success** if
-//! breakthrough is complete with overshoot at most `overshoot_tolerance_m` = 2 mm, a
-//! **premature stop** (`info.false_alarm`) if the lips are still in the exit cone, and a
-//! failure if it came later than the tolerance; on **injury** (apex at the critical
-//! structure); or on **necrosis** (60 s at ≥ 47 °C or CEM43 ≥ 16 min). Truncated after
-//! `time_limit_s` = 30 s (3000 steps). Before the exit a stop is only a pause (to let the
-//! bone cool, say). Why the stop ends the episode: a policy that stopped a few hundredths of
-//! a millimetre short otherwise sat out the remaining 25 s reading no thrust, most of the
-//! training samples were of that limbo, and it never learned that one more step pays.
-//!
-//! ## Arguments
-//!
-//! The physics tables ([`PhysicsParams`]) and `[feed_control]` ([`FeedControlParams`]); the
-//! task forces `feed.mode = "feed_rate"` and `master.mode = "position"`.
-//!
-//! ## Version history
-//!
-//! - v3: the hard-layer count is Breakthrough-v5's (above): at a constant 1.5 mm/s and
-//!   150 rad/s, 200 held-out pedicles each, v2's count had the far wall 0.5 mm past the exit on
-//!   83 % of the normal and 80 % of the osteoporotic pedicles, v3's on 95 % and 90 % (the
-//!   long bones' within 0.5 %); a pedicle's core counted a layer on 10 % and 26 % (v2: 8 % and
-//!   21 %). Physics, rewards and the observation's layout are v2's. v2 raises `DeprecatedEnv`
-//!   (release 0.5.0 reproduces it).
-//! - v2: the calibrated model (as Breakthrough-v2: docs/validation/calibration.md), and the
-//!   default bones of the detector benchmark (`bone.site = "mixed"`, half osteoporotic). v1
-//!   raises `DeprecatedEnv` in the client (its physics is not kept beside v2's).
-//! - v1: observation 11 → 22 (`resistance_n_per_m`, `resistance_fraction`, `temperature_c`,
-//!   `felt_behind_*`; `hard_layers` read from the resistance at 75 %/60 %); the dose
-//!   penalty, the completion bonus, the heat penalty 1 → 5 /s; a stop past the exit ends
-//!   the episode (premature stop). See "What PPO needed" above for why.
-//! - v0: initial version.
+//! The version history is [`VERSIONS`].
 
 use serde::{Deserialize, Serialize};
 
@@ -209,7 +63,16 @@ fn temperature_reading(temperature_c: f64) -> f32 {
 }
 
 /// Rewards and episode end of `FeedControl`. TOML table `[feed_control]`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Serialize,
+    Deserialize,
+    documented::Documented,
+    documented::DocumentedFields,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct FeedControlParams {
     /// Episode length before truncation, s. Default 30.
