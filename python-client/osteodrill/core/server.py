@@ -76,12 +76,10 @@ def _stop(proc: subprocess.Popen, timeout_s: float, owner_pid: int, socket_dir: 
         shutil.rmtree(socket_dir, ignore_errors=True)
 
 
-#: What an embedded :class:`Server` serves on when not told: TCP loopback, the faster of the
-#: two as measured on a 2-core machine shared with other jobs (docs/server/latency.md, "Latency and
-#: transports"): a one-env ``Env.step`` p50 was 3-12 % lower than over a Unix-domain socket
-#: in 5 runs of 6, bare round trips equal within noise, throughput at 64 and 1024 envs within
-#: ±13 % either way. (Over the socket a request or response arrives in more pieces, each
-#: waking a thread, which costs more when the cores are busy; its p10 is lower.)
+#: What an embedded :class:`Server` serves on when not told: TCP loopback. Over a Unix-domain
+#: socket a request or response arrives in more pieces, each waking a thread, which costs more
+#: when the cores are busy, so TCP measured as fast or faster on a shared machine (the figures:
+#: docs/explanation/latency.md#inline-steps-and-unix-domain-sockets).
 DEFAULT_TRANSPORT = "tcp"
 
 #: The transports a :class:`Server` can serve on.
