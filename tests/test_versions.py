@@ -38,7 +38,10 @@ def test_each_registered_version_makes_its_own_version(server, env_id):
 
 
 def test_a_retired_version_is_refused_with_its_reason(server):
-    with pytest.raises(osteodrill.InvalidArgumentError, match=r"task: FeedControl-v1 is retired: .*release 0\.1\.0.*runnable: FeedControl-v2, FeedControl-v3"):
+    with pytest.raises(
+        osteodrill.InvalidArgumentError,
+        match=r"task: FeedControl-v1 is retired: .*release 0\.1\.0.*runnable: FeedControl-v2, FeedControl-v3",
+    ):
         osteodrill.OsteodrillEnv("FeedControl-v1", server=server)
     with pytest.raises(osteodrill.InvalidArgumentError, match=r"Breakthrough-v9 does not exist"):
         osteodrill.OsteodrillVectorEnv("Breakthrough-v9", num_envs=1, server=server)

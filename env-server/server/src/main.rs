@@ -617,7 +617,14 @@ fn describe(args: DescribeArgs) -> Result<()> {
         describe::versions_page()
     } else {
         let task = args.task.unwrap_or_default();
-        describe::task_page(&task).map_err(|e| anyhow::anyhow!("{e}"))?
+        match describe::task_page(&task) {
+            Ok(page) => page,
+            // The user's to fix (an unknown or retired version): one line, no backtrace.
+            Err(e) => {
+                eprintln!("error: {e}");
+                std::process::exit(2);
+            }
+        }
     };
     std::io::stdout().write_all(page.as_bytes())?;
     Ok(())
