@@ -140,5 +140,6 @@ nav:
   - Results:
       - About these pages: results/index.md
       - Training history: results/training-history.md
+      - How the tasks came to be: results/task-design.md
       - On a cluster: results/cluster.md
   - Changelog: changelog.md
