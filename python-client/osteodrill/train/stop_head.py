@@ -1,14 +1,13 @@
 """A supervised stop head for a FeedControl policy: the last stage of ``train``'s torch route.
 
 PPO learns when to feed, how fast and how hot, but it learns *when the hole is through* slowly
-and unevenly: on ``FeedControl-v2`` (v3 counts a pedicle's far wall more often) its policies
-stopped after the far wall of 92–95 % of the pedicles (the 0.5–1.5 mm walls round cancellous bone, half of it osteoporotic), and drilled on
-into the cord in the rest. The information is in the observation: a classifier on the same
-22 numbers, trained on the environment's ground truth along the policy's own episodes, stops
-within the tolerance on 99 % of them. So the route trains PPO, then fits that classifier — the
-*stop head* — and the saved policy is the two together: the PPO's action, with the feed set to
-stop (action 0 → −1, no feed) wherever the head's probability is above its threshold (and fed
-on where its resume and hold rules, below, say the hole is not through).
+and unevenly: its policies drill on past a thin far wall (a pedicle's) into the structure
+behind it. The information is in the observation: a classifier on the same 22 numbers,
+trained on the environment's ground truth along the policy's own episodes, stops within the
+tolerance far more often. So the route trains PPO, then fits that classifier — the *stop
+head* — and the saved policy is the two together: the PPO's action, with the feed set to stop
+(action 0 → −1, no feed) wherever the head's probability is above its threshold (and fed on
+where its resume and hold rules, below, say the hole is not through).
 
 - **Data.** The PPO policy drills ``episodes`` training bones (site presets drawn per episode, as
   PPO trained; seeds from :data:`STOP_SEED`) to the end of their first episode. Every 10 ms
@@ -18,44 +17,38 @@ on where its resume and hold rules, below, say the hole is not through).
   completion rather than on its edge.
 - **Threshold.** The policy with its head drills ``validation_episodes`` other bones (seeds
   from :data:`STOP_VALIDATION_SEED`) at each of :data:`THRESHOLDS`; the one with the most
-  successes is kept; of equals, the one with the smallest mean overshoot. 500 bones seldom tell
-  the thresholds apart (two of three seeds tied at all three), and the highest of equals, the
-  earlier rule, stopped late on the pedicles' thin far walls: on 1000 pedicles of the design
-  bones (seeds 5·10⁸…, neither the head's nor the table's) seed 1's head succeeded on 0.991
-  at 0.99999 and 0.996 at 0.999 (docs/training.md). Not train-detector's rule (the lowest threshold
-  no validation window passes before onset): a drill stops only after five periods held
-  still, and the observations just short of completion look like those just past it, so that
-  rule put the threshold at 1 − 10⁻⁹, where the head never fired.
+  successes is kept; of equals, the one with the smallest mean overshoot, since the highest
+  of equals stops latest past the exit, where a pedicle's far wall is thin. Not
+  train-detector's rule (the lowest threshold no validation window passes before onset): a
+  drill stops only after five periods held still, and the observations just short of
+  completion look like those just past it, so that rule puts the threshold where the head
+  never fires.
 - **Resume.** A PPO sometimes stops in a long bone's medullary canal (no thrust, one hard layer
-  felt: to it, a hole that may be through) and waits there until the episode is truncated at
-  30 s: 0.4–0.6 % of the bones for two of three seeds. With ``resume`` on, a drill that is
-  stopped (the last period's mean guide speed below :data:`STOPPED_M_S`), in bone, has felt
-  one hard layer only, and that the head is sure is not through (probability below
-  :data:`RESUME_BELOW`) is fed on at :data:`RESUME_FEED_M_S`, and the PPO takes over once it
-  moves. On by default (``fit(resume=...)``), and the thresholds are validated with it:
-  without the stalls the validation batches end sooner (a batch steps until its longest
-  episode ends). Not a pause the PPO makes to cool: on 2000 design bones per seed (seeds
-  5·10⁸…) no episode with a stop before the exit longer than 0.1 s was a success, the bone
-  barely cools (``thermal.conductance_w_per_k`` at its fitted lower bound, a time constant of
-  about 280 s), and the rule turned 19 of those 20 episodes into successes (the other
-  necrosed) and no success into a failure (docs/training.md). The hard-layer condition keeps
-  it off a drill that stops past the far cortex while the head is still unsure (without it,
-  it pushed such drills on until the bone necrosed).
+  felt: to it, a hole that may be through) and waits there until the episode is truncated.
+  With ``resume`` on, a drill that is stopped (the last period's mean guide speed below
+  :data:`STOPPED_M_S`), in bone, has felt one hard layer only, and that the head is sure is
+  not through (probability below :data:`RESUME_BELOW`) is fed on at :data:`RESUME_FEED_M_S`,
+  and the PPO takes over once it moves. Such a stop is not a pause that cools: the bone's
+  thermal time constant is minutes against a 30 s episode. The hard-layer condition keeps the
+  rule off a drill that stops past the far cortex while the head is still unsure (fed on, such
+  drills necrose the bone). On by default (``fit(resume=...)``), and the thresholds are
+  validated with it: without the stalls the validation batches end sooner (a batch steps
+  until its longest episode ends).
 - **Hold.** The PPO's own stops come early too: in the far cortex's exit cone, the lips still
-  cutting (``resistance_fraction``, which falls from about 1 to 0 as the lips leave the far
-  cortex, at 0.01–0.2; the thrust reading near 0 N), it sometimes sets the feed to stop where
-  the head leans to "not through". With ``hold`` on, a drill in bone that has felt two hard
-  layers or more, with ``resistance_fraction`` above :data:`HOLD_RESISTANCE_FRACTION` and the
-  head's probability below :data:`HOLD_BELOW`, is fed at no less than
-  :data:`RESUME_FEED_M_S` (the resume rule's feed), whatever the PPO's: the whole far cortex
-  down to the exit cone (the second layer counts once the resistance is back above 75 % of
-  its peak, or above half of it and 3× its lowest since the near cortex), not the exit alone. The head's own stop overrides it. Every one of seed 0's 53
-  premature stops on 1000 design bones per site (a 2-core Xeon) had the head below 0.8 (most
-  below 10⁻²). With the fraction's bound at 0 (held until every lip is out) seed 2's femurs
-  fell from 0.983 to 0.966 successes, necroses (docs/training.md). On by default, validated
-  with the thresholds.
+  cutting, it sometimes sets the feed to stop where the head leans to "not through". With
+  ``hold`` on, a drill in bone that has felt two hard layers or more, with
+  ``resistance_fraction`` (about 1 in a cortex, falling to 0 as the lips leave the far one)
+  above :data:`HOLD_RESISTANCE_FRACTION` and the head's probability below :data:`HOLD_BELOW`,
+  is fed at no less than :data:`RESUME_FEED_M_S` (the resume rule's feed), whatever the PPO's:
+  the whole far cortex down to the exit cone (the second layer counts once the resistance is
+  back above 75 % of its peak, or above half of it and 3× its lowest since the near cortex),
+  not the exit alone. The head's own stop overrides it. On by default, validated with the
+  thresholds.
 - **Deterministic.** The seeds, torch's generator and the fit's order follow ``seed``: the same
   seed and thread count give the same head, bit for bit, on one machine.
+
+What each rule bought, measured: docs/results/training-history.md#the-stop-heads-rules and
+docs/results/training-history.md#7-m-steps-against-8-m-and-the-heads-thresholds.
 """
 
 from __future__ import annotations
@@ -87,13 +80,9 @@ MARGIN_M = 0.3e-3
 #: The feed action's "no feed" value.
 NO_FEED = -1.0
 #: The thresholds the validation bones choose among (1 − 10⁻ᵏ: the head's probabilities
-#: crowd towards 1 past the exit). The lowest is 0.999: below it premature stops take the
-#: place of late ones (0.9 scored worst of five on every seed; 0.99, on 2000 design bones,
-#: the same successes as 0.999 with more premature stops for seed 2), and each threshold is
-#: 500 more validation episodes, a fifth of the head's time. The highest is 0.9999: 0.99999
-#: never won (it stops later, so ties go to a lower one; the capped v3 seeds 0–2 read 0.988 /
-#: 0.994 / 0.994 at 0.99999 against 0.994 / 0.994 / 0.996 at 0.9999), and without it seed 0's
-#: head took 40.7 s against 50.6 s, the same head, bit for bit.
+#: crowd towards 1 past the exit). Below 0.999 premature stops take the place of late ones;
+#: above 0.9999 the head stops later and never won; and each threshold costs 500 more
+#: validation episodes (docs/results/training-history.md#the-stop-heads-rules).
 THRESHOLDS = (0.999, 0.9999)
 #: A drill counts as stopped below this mean guide speed over the last period, m/s (FeedControl's
 #: ``stop_speed_m_s``, 1e-5).
@@ -102,16 +91,16 @@ STOPPED_M_S = 1e-5
 #: sure that the hole is not through (the thresholds that stop are 0.999 and above).
 RESUME_BELOW = 1e-3
 #: The feed a stopped drill is resumed at, m/s: a fifth of the largest, slow enough for the
-#: PPO to take over before the far cortex (the resumed design bones peaked up to 7 °C hotter
-#: than their stalls; every success stayed one).
+#: PPO to take over before the far cortex.
 RESUME_FEED_M_S = 1e-3
 #: The head's probability below which the hold rule keeps a drill in the exit cone feeding:
 #: more likely not through than through (the thresholds that stop are 0.999 and above).
 HOLD_BELOW = 0.5
 #: The share of the drill's lips still in bone above which a stop in the far cortex is
 #: premature to the hold rule (``resistance_fraction``, the resistance over its peak so far:
-#: about 1 in a cortex, falling to 0 as the lips leave the far one, 0 once all are out). The
-#: premature stops had 0.01–0.2; 0 is every drill past two layers, cooling ones too.
+#: about 1 in a cortex, falling to 0 as the lips leave the far one, 0 once all are out). Above
+#: 0, so that a drill whose lips are all out is left to stop (at 0 the rule holds every drill
+#: past two layers, and a held drill heats the bone).
 HOLD_RESISTANCE_FRACTION = 0.03
 
 
@@ -226,10 +215,10 @@ def rollouts(policy, seeds: list[int], server: Server, num_envs: int = 500, prog
 
 def _side_by_side(fn: Callable[[Any], Any], items: list) -> list:
     """``[fn(i) for i in items]``, each on its own thread. Each batch waits for its longest
-    episode (a stall runs to the 30 s truncation, 7× the mean), so one after another the
-    head's batches took most of its time; side by side the server steps them together and
-    their tails overlap (the validation's five in 0.62 of the time: docs/training.md). Each
-    result depends on its own item alone, so it is the same, bit for bit."""
+    episode (a stall runs to the 30 s truncation), so one after another the head's batches
+    spend most of their time on a few long tails; side by side the server steps them together
+    and their tails overlap (the time saved: docs/results/training-history.md). Each result
+    depends on its own item alone, so it is the same, bit for bit."""
     with concurrent.futures.ThreadPoolExecutor(max(1, len(items)), thread_name_prefix="osteodrill-stop-head") as pool:
         return list(pool.map(fn, items))
 

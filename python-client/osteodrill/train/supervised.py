@@ -184,8 +184,9 @@ def fit(
     dropped early window; the benchmark's false-alarm rate is the figure to trust.
 
     The minibatches are 4096 rows at a learning rate of 4e-3: the fit is compute-bound (20
-    passes over ~590 k windows), and at 512 rows and 1e-3 it took 42 s where this takes 23 s
-    on one thread, for detectors inside the same targets (docs/training.md)."""
+    passes over ~590 k windows), and larger minibatches take it in about half the time of
+    512 rows at 1e-3, for detectors inside the same targets (the times:
+    docs/results/training-history.md#breakthrough-the-supervised-detector-on-earlier-versions-and-its-time)."""
     import torch
 
     torch.manual_seed(seed)

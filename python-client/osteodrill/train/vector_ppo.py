@@ -5,7 +5,7 @@ a global gradient norm of 0.5) with SB3's settings (:func:`config_for`) on one `
 envs in Gymnasium's same-step autoreset mode: one RPC and one policy forward per batch step
 for all envs, and the rollout kept in preallocated tensors. Where SB3 spends its time — a
 forward per call of 64 envs, Python per env, small minibatches — this route does one of each
-per 1024 envs (the profile is in ``docs/training.md``).
+per 1024 envs (the profile: docs/results/training-history.md#where-a-training-runs-time-goes-and-the-routes).
 
 Deterministic: the same seed and the same torch thread count give the same weights, bit for
 bit, on one machine (torch's own generator draws the actions and the minibatches; the server's
@@ -45,8 +45,9 @@ class HeatCap:
     """FeedControl's spindle held at or below ``trigger`` once the bone reads ``from_c``, in the
     rollouts PPO learns from and in the saved policy alike, so that PPO learns what a slowed
     spindle feels like: a policy capped only after training breaks, it stops by what full speed
-    feels like (docs/training.md). Slower cuts a thicker chip at a lower energy per volume
-    (the size effect, docs/model.md), so the same hole heats the bone less."""
+    feels like. Slower cuts a thicker chip at a lower energy per volume (the size effect,
+    docs/model.md), so the same hole heats the bone less. What the cap buys:
+    docs/results/training-history.md#necrosis-the-ceiling-and-the-heat-cap."""
 
     #: Bone temperature from which the cap holds, °C (the observation's ``temperature_c``):
     #: the bone's own 37 °C plus 7, three degrees short of the necrosis threshold's 47.
@@ -106,20 +107,17 @@ def config_for(task: str, **overrides) -> PPOConfig:
     stops by chance, and its mean never learns to). Breakthrough: gamma 0.99 and 10 passes,
     as SB3's defaults, and an entropy bonus of 0.01 (CleanRL's): without it the untrained
     policy's stops, nearly all false alarms in the first rollouts, can drive the stop's
-    probability to ~1e-8 everywhere before a stop past the exit is ever sampled (seed 1 on
-    Breakthrough-v4: detection 0.000 after 8 M steps; with the bonus 0.74 after 1.4 M and
-    0.971 after 8 M). It makes the collapse rarer, not impossible: annealed to 0 over the
-    run, the same seed collapsed again (docs/training.md).
+    probability to near 0 everywhere before a stop past the exit is ever sampled, and the
+    policy never learns to stop. The bonus makes that collapse rarer, not impossible.
 
-    Measured on FeedControl-v2 (v3's physics; docs/training.md): CleanRL's variant (3 passes, 1e-3
-    annealed, a ½ value loss, Adam's ε 1e-5) peaked sooner (0.975 on the validation bones at
-    6 M steps) and then wandered (0.93–0.95); at 3e-4 it stalled (every episode truncated).
-    SB3's — value loss weighed twice as much, 5 passes at a constant 3e-4 — kept climbing
-    (0.96 at 4 M, 0.98 at 7 M).
+    SB3's settings rather than CleanRL's variant (3 passes, 1e-3 annealed, a ½ value loss,
+    Adam's ε 1e-5): CleanRL's peaks sooner and then wanders, SB3's keeps climbing.
 
-    FeedControl trains under a :class:`HeatCap` (half speed from 44 °C): on FeedControl-v3 the
-    README's command read 0.9904 / 0.9906 / 0.9908 success for seeds 0–2 with it (32–33
-    necroses of 5000 bones) and 0.9910 / 0.9916 / 0.9898 without (36–39) (docs/training.md)."""
+    FeedControl trains under a :class:`HeatCap` (half speed from 44 °C): it takes a few
+    necroses off and narrows the spread over seeds.
+
+    The measurements behind each choice: docs/results/training-history.md (the routes,
+    the heat cap, and "Breakthrough: the two routes in detail")."""
     base = PPOConfig(heat_cap=HeatCap()) if task == "FeedControl" else PPOConfig(gamma=0.99, epochs=10, ent_coef=0.01)
     return dataclasses.replace(base, **overrides)
 
