@@ -1,4 +1,4 @@
-"""``evaluate``: FeedControl policies (baselines or saved models) on seeded bones."""
+"""``evaluate``: FeedControl policies (baselines, shipped or saved models) on seeded bones."""
 
 from __future__ import annotations
 
@@ -10,29 +10,68 @@ from ..core.server import Server
 from ..eval import baselines, replay
 from ..eval.detectors import SITES
 from ..eval.evaluation import evaluate
+from ..eval.tables import HELD_OUT_SEED
 from .common import count, needing_extras, ray_arg, ray_flag, table
 
 POLICIES = {"constant_feed": baselines.ConstantFeedBaseline, "force_limited": baselines.ForceLimitedBaseline}
+#: What writes the model file ``evaluate`` is usually given (docs/training.md).
+TRAIN_COMMAND = "python -m osteodrill train --timesteps 7000000 --seed 0"
+#: The learned FeedControl policies the package ships (``osteodrill/models/``), by the name
+#: ``evaluate`` takes beside the baselines', and the command that trained each.
+SHIPPED = {"feed_control_ppo": ("feed_control_ppo.pt", TRAIN_COMMAND)}
+MODELS = pathlib.Path(__file__).resolve().parent.parent / "models"
+
+
+def load_shipped(name: str):
+    """The shipped policy ``name`` (a key of :data:`SHIPPED`), named so in tables."""
+    from ..train import vector_ppo
+
+    return vector_ppo.load(MODELS / SHIPPED[name][0], name=name)
+
+
+#: ``evaluate``'s default bones and envs stepped together (the demo's table is ``evaluate``'s defaults).
+EPISODES, NUM_ENVS = 200, 64
+
+
+def named_policy(name: str, num_envs: int, server: Server | None = None):
+    """The policy ``evaluate`` takes by ``name``: a baseline (for ``num_envs`` envs), a shipped
+    policy, or the path of a model that ``train`` saved."""
+    if name in POLICIES:
+        return POLICIES[name](num_envs)
+    if name in SHIPPED:
+        return load_shipped(name)
+    from ..train.saved import load_policy
+
+    return load_policy(name, server=server)
+
+
+def evaluate_named(
+    names,
+    episodes: int,
+    server: Server,
+    seed: int = HELD_OUT_SEED,
+    site: str = "generic",
+    num_envs: int = NUM_ENVS,
+    ray: bool | str = False,
+):
+    """Each of ``names`` (see :func:`named_policy`) on ``episodes`` bones of ``site`` from
+    ``seed``: their summaries by name, and their replay jobs."""
+    results, jobs = {}, []
+    n = min(num_envs, episodes)  # evaluate() steps no more envs than episodes
+    seeds = range(seed, seed + episodes)
+    for name in names:
+        ev = evaluate(
+            named_policy(name, n, server), "FeedControl", seeds, num_envs=n, server=server, progress=True, bone={"site": site}, ray=ray
+        )
+        results[name] = ev.summary
+        jobs.append(replay.job_entry("FeedControl", name, {"bone": {"site": site}}, ev.records))
+    return results, jobs
 
 
 def evaluate_command(args) -> int:
-    """A FeedControl policy (a baseline, or a model that `train` saved) on seeded bones."""
-    results, jobs = {}, []
-    n = min(args.num_envs, args.episodes)  # evaluate() steps no more envs than episodes
+    """FeedControl policies (baselines, shipped, or models that `train` saved) on seeded bones."""
     with Server() as server:
-        for name in args.policy:
-            if name in POLICIES:
-                policy = POLICIES[name](n)
-            else:
-                from ..train.saved import load_policy
-
-                policy = load_policy(name, server=server)
-            seeds = range(args.seed, args.seed + args.episodes)
-            ev = evaluate(
-                policy, "FeedControl", seeds, num_envs=n, server=server, progress=True, bone={"site": args.site}, ray=ray_arg(args)
-            )
-            results[name] = ev.summary
-            jobs.append(replay.job_entry("FeedControl", name, {"bone": {"site": args.site}}, ev.records))
+        results, jobs = evaluate_named(args.policy, args.episodes, server, args.seed, args.site, args.num_envs, ray_arg(args))
     print(f"\nFeedControl, {args.episodes} bones ({args.site}), seeds {args.seed}…{args.seed + args.episodes - 1}\n")
     print(table(results))
     if args.json:
@@ -42,19 +81,15 @@ def evaluate_command(args) -> int:
     return 0
 
 
-#: What writes the model file ``evaluate`` is usually given (docs/training.md).
-TRAIN_COMMAND = "python -m osteodrill train --timesteps 7000000 --seed 0"
-
-
 def _policy(text: str) -> str:
-    """An argparse type: a baseline's name or the path of a saved model."""
+    """An argparse type: a baseline's or a shipped policy's name, or the path of a saved model."""
     path = pathlib.Path(text)
-    if text in POLICIES or path.is_file():
+    if text in POLICIES or text in SHIPPED or path.is_file():
         return text
     why = f"{text} is a directory" if path.is_dir() else f"{text} does not exist"
     raise argparse.ArgumentTypeError(
-        f"{text!r} is neither a baseline ({', '.join(POLICIES)}) nor a model file: {why}; "
-        f"train one first: `{TRAIN_COMMAND}` writes out/train/model.pt (with --backend sb3, out/train/model.zip)"
+        f"{text!r} is neither a baseline ({', '.join(POLICIES)}), a shipped policy ({', '.join(SHIPPED)}) nor a model file: "
+        f"{why}; train one first: `{TRAIN_COMMAND}` writes out/train/model.pt (with --backend sb3, out/train/model.zip)"
     )
 
 
@@ -64,12 +99,15 @@ def add(sub) -> None:
         "policy",
         nargs="+",
         type=_policy,
-        help=f"{', '.join(POLICIES)}, or the path of a model saved by train (model.pt, or model.zip from --backend sb3)",
+        help=f"a baseline ({', '.join(POLICIES)}), a policy shipped with the package ({', '.join(SHIPPED)}), "
+        "or the path of a model saved by train (model.pt, or model.zip from --backend sb3)",
     )
-    e.add_argument("--episodes", type=count(1), default=200, help="bones (default: 200)")
-    e.add_argument("--seed", type=int, default=1_000_000_000, help="first seed (default: 1000000000, held out from training)")
+    e.add_argument("--episodes", type=count(1), default=EPISODES, help=f"bones (default: {EPISODES})")
+    e.add_argument("--seed", type=int, default=HELD_OUT_SEED, help=f"first seed (default: {HELD_OUT_SEED}, held out from training)")
     e.add_argument("--site", default="generic", choices=[*SITES, "mixed"], help="bone site preset (default: generic)")
-    e.add_argument("--num-envs", type=count(1), default=64, help="envs stepped together (default: 64); results do not depend on it")
+    e.add_argument(
+        "--num-envs", type=count(1), default=NUM_ENVS, help=f"envs stepped together (default: {NUM_ENVS}); results do not depend on it"
+    )
     e.add_argument("--json", default=None, help="also write the summaries to this JSON file")
     e.add_argument("--records", default=None, metavar="FILE", help="also write every episode's record here, for `replay FILE --episode K`")
     ray_flag(e)
