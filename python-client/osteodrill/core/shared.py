@@ -188,9 +188,9 @@ class SharedPlane:
     def receive(self, timeout_s: float) -> Outputs:
         """Waits for the step (at most ``timeout_s``) and copies its outputs out of the region
         (the next step overwrites them)."""
-        # (Looking for the answer before sleeping on the socket was measured: a spinning
-        # client takes the core the pool steps a batch on, 0.6× at 64 envs, and won 4 µs of
-        # a single env's 32.)
+        # Sleeps on the socket rather than spinning on the region: a spinning client takes
+        # the core the server's pool steps the batch on, which costs a batch far more than
+        # the few microseconds it saves a single env (docs/explanation/benchmarks.md).
         self.sock.settimeout(timeout_s)
         try:
             got = self.sock.recv(1)

@@ -241,8 +241,8 @@ def main(args) -> int:
         )
         built = time.monotonic() - start
         # The fit on a torch thread per core: the datasets are built, so the server is idle,
-        # and the 4096-row minibatches split (18.6 s on two threads, 23.0 on one; 512-row ones
-        # did not: two threads were 10–25 % slower for them).
+        # and 4096-row minibatches are large enough to split across threads (the times:
+        # docs/results/training-history.md#breakthrough-the-supervised-detector-on-earlier-versions-and-its-time).
         torch.set_num_threads(cores())
         print(f"fit: {torch.get_num_threads()} torch threads (one per core)", flush=True)
         detector, report = fit(data, epochs=args.epochs, seed=args.seed, validation=val, progress=True)
