@@ -1,4 +1,4 @@
-"""Time to a trained policy: the README's training commands, as a user runs them, over seeds.
+"""Time to a trained policy: the training commands of docs/training.md, as a user runs them, over seeds.
 
     python python-client/benchmarks/time_to_policy.py --seeds 0 1 2            # all of it (~40 min on 2 cores)
     python python-client/benchmarks/time_to_policy.py --only feedcontrol --seeds 0
@@ -6,7 +6,8 @@
 
 Runs each command in a subprocess (``python -m osteodrill ...``), reads the files it writes
 (``run.json``, ``evaluation.json``, ``train_detector.json``) and prints markdown tables: per
-seed, and the spread (mean, min–max) over the seeds, which is what the README quotes.
+seed, and the spread (mean, min–max) over the seeds, which is what docs/training.md quotes (the
+rest goes to docs/results/training-history.md).
 
 - ``feedcontrol``: ``train --timesteps 7000000 --seed S`` (the torch route, with its stop head):
   training wall s, the head's s and threshold, held-out success over all sites and on the pedicle;
