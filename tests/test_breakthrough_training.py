@@ -39,6 +39,7 @@ def test_returns_equal_the_score(server):
             assert rec["return"] == pytest.approx(expected, abs=1e-3), rec
 
 
+@pytest.mark.slow
 def test_short_training_lifts_the_benchmark_score(server):
     import torch
 
@@ -95,6 +96,7 @@ def test_dataset_is_the_same_with_its_variants_stepped_one_at_a_time(server, mon
         assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), field
 
 
+@pytest.mark.slow
 def test_supervised_detector_learns_and_round_trips(server, tmp_path):
     import torch
 
@@ -129,6 +131,7 @@ def run(*args):
     return done.stdout
 
 
+@pytest.mark.slow
 def test_train_breakthrough_command_writes_model_curve_table_and_plots(tmp_path, tiny_detector):
     out = tmp_path / "train-breakthrough"
     stdout = run(
@@ -183,6 +186,7 @@ def tiny_detector(tmp_path_factory):
     return out / "detector.pt"
 
 
+@pytest.mark.slow
 def test_shipped_detectors_run_on_this_version(server):
     # The package's trained detectors (docs/training.md: training a breakthrough detector) must still fit
     # this task version's observation and detect on held-out bones; a change of the

@@ -22,6 +22,7 @@ def calibrate(*args):
     return subprocess.run([str(find_server_binary()), "calibrate", *args], capture_output=True, text=True, timeout=600)
 
 
+@pytest.mark.slow
 def test_a_quick_refit_from_the_defaults_lands_inside_the_intervals(tmp_path):
     committed = json.loads((COMMITTED / "calibration.json").read_text())
     done = calibrate(

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'osteodrill[ray]')")
+pytestmark = pytest.mark.ray
 
 import gymnasium  # noqa: E402
 import osteodrill  # noqa: E402
@@ -227,6 +228,7 @@ def test_an_sb3_model_is_shipped_as_its_torch_policy(ray_cluster):
     assert policy.model is model  # pickling shipped a copy; the caller's policy is untouched
 
 
+@pytest.mark.slow
 def test_rllib_ppo_iteration_samples_from_every_node(ray_cluster):
     from ray.rllib.algorithms.ppo import PPOConfig
 

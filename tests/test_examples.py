@@ -16,6 +16,7 @@ def load(name):
     return module
 
 
+@pytest.mark.slow
 def test_cleanrl_ppo_runs_and_reports(capsys, one_shared_server):
     pytest.importorskip("torch", reason="torch is not installed (pip install osteodrill[sb3])")
     result = load("cleanrl_ppo").main(["--total-timesteps", "2048", "--num-envs", "8", "--num-steps", "32"])
@@ -39,6 +40,7 @@ def test_custom_detector_example_shows_what_the_naive_rule_misses(one_shared_ser
     assert naive["false_alarm_rate"] > kalman["false_alarm_rate"]
 
 
+@pytest.mark.ray
 def test_tune_sweep_over_a_detector_threshold(tmp_path):
     pytest.importorskip("ray.tune", reason="Ray Tune is not installed (pip install 'osteodrill[ray]')")
     import ray

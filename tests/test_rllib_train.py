@@ -75,6 +75,8 @@ def run(local_ray, tmp_path_factory):
     return out
 
 
+@pytest.mark.ray
+@pytest.mark.slow
 def test_cli_trains_saves_and_evaluates(run, capsys):
     out = run
     assert (out / "checkpoint" / "rllib_checkpoint.json").is_file()
@@ -96,6 +98,8 @@ def test_cli_trains_saves_and_evaluates(run, capsys):
     assert int(lines[-1].split(",")[0]) >= TIMESTEPS
 
 
+@pytest.mark.ray
+@pytest.mark.slow
 def test_saved_policy_is_deterministic_and_in_bounds(run):
     policy = rllib.load_policy(run / "checkpoint")  # a ScaledPolicy over raw observations
     space = training.observation_space("FeedControl")
@@ -120,6 +124,7 @@ def _expected(low, high):
     return raw, np.stack([-np.ones_like(low), np.ones_like(low), np.full_like(low, -0.5)])
 
 
+@pytest.mark.ray
 def test_observations_are_scaled_exactly_once(local_ray, one_shared_server):
     """Training: the module acts on, and the episodes (what the learner trains on) hold,
     scale(raw observation), and the module was built for [-1, 1]. Evaluation: through

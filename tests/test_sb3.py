@@ -43,6 +43,7 @@ def test_seed_then_reset_is_reproducible(server):
     env.close()
 
 
+@pytest.mark.slow
 def test_ppo_smoke(server):
     env = OsteodrillVecEnv("FeedControl", num_envs=16, server=server, seed=0)
     model = sb3.PPO("MlpPolicy", env, n_steps=128, batch_size=256, n_epochs=2, seed=0, device="cpu", verbose=0)

@@ -195,6 +195,7 @@ def test_bad_states_are_refused_and_nothing_is_loaded(server):
         e.close()
 
 
+@pytest.mark.slow
 def test_a_training_survives_its_server_being_killed_with_the_same_weights():
     """SB3 PPO over a resilient VecEnv: SIGKILL the embedded server in the middle of the run;
     the training completes, and its weights equal those of an uninterrupted run."""

@@ -43,6 +43,7 @@ def tiny_policy(server):
     return r
 
 
+@pytest.mark.slow
 def test_the_head_sets_the_feed_to_stop_where_it_fires_and_nowhere_else(server):
     r = tiny_policy(server)
     policy = r["policy"]
@@ -63,6 +64,7 @@ def test_the_head_sets_the_feed_to_stop_where_it_fires_and_nowhere_else(server):
     assert np.all(both[2:, 0] == -1.0) and np.array_equal(both[2:, 1], alone[2:, 1])
 
 
+@pytest.mark.slow
 def test_a_saved_policy_keeps_its_head(server, tmp_path):
     r = tiny_policy(server)
     head, report = stop_head.fit(r["policy"], server, seed=0, episodes=12, validation_episodes=6)
@@ -75,6 +77,7 @@ def test_a_saved_policy_keeps_its_head(server, tmp_path):
     assert np.array_equal(loaded(obs), r["policy"](obs))
 
 
+@pytest.mark.slow
 def test_the_same_seed_fits_the_same_head_and_another_seed_another(server):
     torch.set_num_threads(1)
     r = tiny_policy(server)
@@ -89,6 +92,7 @@ def test_the_same_seed_fits_the_same_head_and_another_seed_another(server):
     assert not all(torch.equal(sa[k], sc[k]) for k in sa)
 
 
+@pytest.mark.slow
 def test_the_threshold_is_the_validation_bones_best(server):
     head, report = stop_head.fit(full_feed, server, seed=0, episodes=60, validation_episodes=20)
     tried = report["thresholds_tried"]

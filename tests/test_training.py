@@ -13,6 +13,7 @@ from osteodrill.train import sb3 as training  # noqa: E402
 SEEDS = range(training.HELD_OUT_SEED, training.HELD_OUT_SEED + 32)
 
 
+@pytest.mark.slow
 def test_short_training_improves_the_mean_return(server, tmp_path):
     import gymnasium
 
@@ -36,6 +37,7 @@ def test_short_training_improves_the_mean_return(server, tmp_path):
     assert after > before + 20.0, (before, after)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["FeedControl", "Breakthrough"])
 def test_training_is_reproducible_from_its_seed(server, task):
     import torch
@@ -96,6 +98,7 @@ def test_scale_observation_maps_bounds_to_unit_box(server):
     env.close()
 
 
+@pytest.mark.slow
 def test_train_command_writes_model_curve_table_and_plots(tmp_path):
     import subprocess
     import sys

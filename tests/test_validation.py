@@ -20,6 +20,7 @@ def report(tmp_path_factory):
     return validate(out, bones=200, quiet=True), out
 
 
+@pytest.mark.slow
 def test_every_row_is_inside_its_range_unless_the_report_explains_why(report):
     rep, out = report
     rows = rep["rows"]
@@ -60,6 +61,7 @@ def test_every_row_is_inside_its_range_unless_the_report_explains_why(report):
             assert r["explained"] in md
 
 
+@pytest.mark.slow
 def test_the_haptic_experiment_sweeps_the_gain_and_both_sensings(report):
     rep, _ = report
     arms = rep["haptic"]
@@ -86,6 +88,7 @@ def test_the_haptic_experiment_sweeps_the_gain_and_both_sensings(report):
         assert 0.0 <= lo <= a["miss_rate"] <= hi <= 1.0
 
 
+@pytest.mark.slow
 def test_the_report_is_deterministic_whatever_the_threads(tmp_path):
     one, two = tmp_path / "one", tmp_path / "two"
     validate(one, bones=20, threads=1, quiet=True)
@@ -94,6 +97,7 @@ def test_the_report_is_deterministic_whatever_the_threads(tmp_path):
         assert (one / name).read_bytes() == (two / name).read_bytes(), name
 
 
+@pytest.mark.slow
 def test_the_committed_report_is_the_one_the_code_writes(tmp_path):
     """docs/validation is the report of the defaults at 1000 bones (what a reviewer reads
     without running anything): regenerate it with the command it names when the model moves."""

@@ -19,6 +19,7 @@ def tiny(task, **over):
     return vector_ppo.config_for(task, num_envs=16, rollout_steps=16, minibatch=64, epochs=2, **over)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["FeedControl", "Breakthrough"])
 def test_same_seed_same_weights_and_another_seed_others(server, task):
     torch.set_num_threads(1)
@@ -87,6 +88,7 @@ def test_foreach_kernels_give_the_per_tensor_weights():
         assert not any(torch.equal(a[k], start[k]) for k in a), run.__name__
 
 
+@pytest.mark.slow
 def test_a_saved_model_acts_as_the_trained_one(server, tmp_path):
     r = vector_ppo.train("FeedControl", 512, 0, server, tiny("FeedControl"), progress=False)
     vector_ppo.save(r, tmp_path / "model.pt", "FeedControl")
@@ -115,6 +117,7 @@ def test_the_heat_cap_holds_the_trigger_on_hot_rows_only():
     assert baselines.trigger_action(105.0) == pytest.approx(0.0)
 
 
+@pytest.mark.slow
 def test_training_under_a_heat_cap_sends_only_capped_triggers_and_the_saved_policy_keeps_it(server, tmp_path, monkeypatch):
     import gymnasium
     from osteodrill.eval import baselines
@@ -187,6 +190,7 @@ def osteodrill(*args, ok=True):
     return done
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["FeedControl", "Breakthrough"])
 def test_train_writes_model_curve_run_and_table_and_compare_draws_them(tmp_path, task):
     runs = []
@@ -254,6 +258,7 @@ def test_a_route_refuses_the_others_flags(args, says):
     assert done.returncode == 2 and says in done.stderr, done.stderr
 
 
+@pytest.mark.slow
 def test_training_leaves_the_callers_torch_threads_as_they_were(server):
     before = torch.get_num_threads()
     torch.set_num_threads(2)
