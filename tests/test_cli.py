@@ -98,12 +98,26 @@ def test_version_names_the_package_and_the_server_it_would_start(tmp_path):
     assert r.stdout.splitlines()[1] == f"osteodrill-server 9.9.9 ({fake})", r.stdout
 
 
-def test_demo_trains_on_the_torch_route_and_tables_it(tmp_path):
+def _table(lines, header):
+    """The table under ``header``: its lines up to the next blank one."""
+    rows = lines[lines.index(header) :]
+    return rows[: next((i for i, line in enumerate(rows) if not line.strip()), len(rows))]
+
+
+def test_demo_shows_the_shipped_policy_on_evaluates_seeds_and_says_how_to_train_one(tmp_path):
     pytest.importorskip("torch")
-    r = run("demo", "--timesteps", "1", "--num-envs", "16", "--eval-episodes", "8", "--out", str(tmp_path))
+    r = run("demo", "--eval-episodes", "8", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr[-2000:]
-    # One update of 16 envs × 16 steps, then the seeded table with the policy beside the baselines.
-    assert "256 steps in" in r.stdout and "train's torch route" in r.stdout
-    header = next(line for line in r.stdout.splitlines() if "constant_feed" in line and "force_limited" in line)
-    assert "ppo" in header
+    lines = r.stdout.splitlines()
+    header = next(line for line in lines if "constant_feed" in line and "force_limited" in line)
+    assert "feed_control_ppo" in header.split()
+    # The demo's FeedControl table is evaluate's, on its default seeds: the same numbers.
+    e = run("evaluate", "constant_feed", "force_limited", "feed_control_ppo", "--episodes", "8")
+    assert e.returncode == 0, e.stderr[-2000:]
+    assert _table(lines, header) == _table(e.stdout.splitlines(), header) and len(_table(lines, header)) > 10
+    # The detector table: the shipped learned detectors beside the classic ones.
+    detectors = r.stdout.split("breakthrough detection on", 1)[1]
+    assert all(name in detectors for name in ("kalman", "cusum", "shipped_ppo", "shipped_supervised"))
+    assert "train --timesteps 7000000 --seed 0" in r.stdout.split("train your own", 1)[1]
+    assert "steps in" not in r.stdout  # no demo-length training
     assert (tmp_path / "paper-load.png").stat().st_size > 0
