@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from ..core.errors import OsteodrillError
-from . import bench_detectors, compare, demo, describe, evaluate, replay, train, train_detector, validate
+from . import baselines, bench_detectors, compare, demo, describe, evaluate, replay, train, train_detector, validate
 from .common import Version, missing_extra, versions
 
 __all__ = ["main", "missing_extra", "versions"]
@@ -16,7 +16,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m osteodrill", description="osteodrill: bone-drilling RL environments")
     parser.add_argument("--version", action=Version)
     sub = parser.add_subparsers(dest="command", required=True)
-    for command in (demo, describe, bench_detectors, evaluate, validate, replay, train, train_detector, compare):
+    for command in (demo, describe, bench_detectors, evaluate, validate, replay, train, train_detector, compare, baselines):
         command.add(sub)
     args = parser.parse_args(argv)
     try:

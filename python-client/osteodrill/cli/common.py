@@ -27,7 +27,13 @@ def table(results: dict[str, dict[str, float]]) -> str:
 
 
 #: What each optional dependency is for, and the extra that installs it.
-EXTRAS = {"matplotlib": "plot", "stable_baselines3": "sb3", "torch": "sb3", "ray": "ray"}
+EXTRAS = {
+    "matplotlib": "plot",
+    "stable_baselines3": "sb3",
+    "torch": "sb3",
+    "ray": "ray",
+    **dict.fromkeys(("sb3_contrib", "rliable", "minari", "jax", "h5py", "yaml", "optuna", "rl_zoo3"), "baselines"),
+}
 
 
 def missing_extra(err: ModuleNotFoundError) -> str | None:

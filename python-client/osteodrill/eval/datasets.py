@@ -197,3 +197,83 @@ def build(
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     episode = np.concatenate([np.full(len(p["onset"]), e) for e, p in enumerate(parts)])
     return Dataset(**cat, episode=episode, variants=names, feature_names=fields)
+
+
+# ---------------------------------------------------------------- offline-RL datasets (Minari)
+
+
+def minari_id(task: str, policy: str, version: int = 0) -> str:
+    """The Minari dataset id of ``policy``'s episodes on the newest ``task``:
+    ``osteodrill/FeedControl-v3/random-v0``."""
+    from ..envs.gym import env_id
+
+    return f"{env_id(task)}/{policy}-v{version}"
+
+
+def write_minari(
+    policy,
+    task: str = "FeedControl",
+    episodes: int = 10,
+    seed: int = 0,
+    dataset_id: str | None = None,
+    name: str = "policy",
+    out: str | None = None,
+    tables: Mapping | None = None,
+    description: str | None = None,
+):
+    """A Minari dataset of ``episodes`` episodes of ``policy`` on the newest ``task``, recorded
+    by ``minari.DataCollector`` over the Gymnasium env (``gymnasium.make`` of the task's id,
+    with ``tables`` as its configuration keyword arguments: they are in the env's spec, so
+    ``minari.load_dataset(id).recover_environment()`` makes the same env again). Episode ``k``
+    is episode 0 of seed ``seed + k``: replaying its actions from ``reset(seed=seed + k)``
+    gives its observations again, bit for bit. Every step's ``info`` is recorded (the ground
+    truth: depth, layer, breakthrough onset, alarm time, ...).
+
+    ``policy``: a batch policy as :func:`osteodrill.evaluate` takes (called with one row,
+    ``obs[None]``; ``reset(mask)`` and ``bind(envs)`` are not used: ``reset(None)`` before each
+    episode). ``out``: the datasets' root (``MINARI_DATASETS_PATH``; default Minari's own,
+    ``~/.minari/datasets``). Requires the ``baselines`` extra (Minari)."""
+    import os
+    import warnings
+
+    try:
+        import minari
+    except ModuleNotFoundError as e:
+        raise ModuleNotFoundError("a Minari dataset needs minari: pip install 'osteodrill[baselines]'", name="minari") from e
+    from ..envs.gym import env_id
+
+    if out is not None:
+        # Minari reads its root from the environment, when it writes and when it loads.
+        os.environ["MINARI_DATASETS_PATH"] = str(out)
+    from minari.data_collector.callbacks import StepDataCallback
+
+    class _PlainInfo(StepDataCallback):
+        # A step's info is a lazy mapping (osteodrill.core.client.LazyInfo): Minari stores dicts.
+        def __call__(self, env, obs, info, *args, **kwargs):
+            return super().__call__(env, obs, dict(info), *args, **kwargs)
+
+    dataset_id = dataset_id or minari_id(task, name)
+    env = minari.DataCollector(gymnasium.make(env_id(task), **dict(tables or {})), step_data_callback=_PlainInfo, record_infos=True)
+    reset = getattr(policy, "reset", None)
+    try:
+        for k in range(episodes):
+            obs, _ = env.reset(seed=seed + k)
+            if callable(reset):
+                reset(None)
+            while True:
+                action = np.asarray(policy(np.asarray(obs)[None]))[0]
+                obs, _, terminated, truncated, _ = env.step(action)
+                if terminated or truncated:
+                    break
+        with warnings.catch_warnings():
+            # Minari asks for a permalink, an e-mail and an evaluation env (the recording one is used).
+            warnings.filterwarnings("ignore", category=UserWarning, module="minari")
+            return env.create_dataset(
+                dataset_id=dataset_id,
+                algorithm_name=name,
+                author="osteodrill",
+                description=description
+                or f"{episodes} episodes of {name} on {env_id(task)}, episode k from reset(seed={seed} + k); infos are the ground truth.",
+            )
+    finally:
+        env.close()

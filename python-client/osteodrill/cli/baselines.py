@@ -1,0 +1,182 @@
+"""``baselines``: the standard algorithms over seeds beside the references (``run``), the docs'
+table and figures from the results (``report``), the shipped hyperparameters (``hyperparams``);
+and ``dataset``: a Minari dataset of a reference policy's episodes."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .common import count, needing_extras
+
+TASKS = ("FeedControl", "Breakthrough")
+
+
+def _seeds(text: str) -> list[int]:
+    from ..train.baselines.runner import parse_seeds
+
+    try:
+        return parse_seeds(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _setting(text: str) -> tuple[str, object]:
+    """``KEY=VALUE``, the value read as YAML (``n_envs=8``, ``learning_rate=1e-4``, ``policy_kwargs="dict(...)"``)."""
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"{text!r}: give KEY=VALUE")
+    k, v = text.split("=", 1)
+    try:
+        import yaml
+
+        value = yaml.safe_load(v)
+    except ModuleNotFoundError:
+        value = json.loads(v) if v[:1] in "[{0123456789-" else v
+    return k.strip(), value
+
+
+def run_command(args) -> int:
+    from ..train.baselines import runner
+
+    try:
+        names = runner.expand_algos(args.task, [a for text in args.algo for a in text.split(",") if a])
+    except ValueError as e:
+        print(f"python -m osteodrill baselines run: {e}", file=sys.stderr)
+        return 2
+    overrides = {a: dict(args.set) for a in names} if args.set else None
+    runner.run(
+        args.task,
+        names,
+        args.seeds,
+        results=args.results,
+        which=args.hyperparams,
+        timesteps=args.timesteps,
+        eval_episodes=args.eval_episodes,
+        curve_points=args.curve_points,
+        curve_episodes=args.curve_episodes,
+        overrides=overrides,
+        max_wall_s=args.max_wall_s,
+        torch_threads=args.torch_threads,
+        threads=args.threads or None,
+        progress=not args.quiet,
+    )
+    return 0
+
+
+def report_command(args) -> int:
+    from ..train.baselines import report
+
+    r = report.report(args.results, args.out, reps=args.reps, figures=not args.no_figures)
+    print(f"{r['rows']} rows, intervals by {', '.join(r['methods']) or 'nothing'}; wrote {', '.join(map(str, r['written']))}")
+    return 0
+
+
+def hyperparams_command(args) -> int:
+    from ..envs.gym import env_id
+    from ..train.baselines import hyperparams as hps
+
+    algos = args.algo or [a for task in TASKS for a in hps.TASK_ALGORITHMS[task]]
+    for algo in dict.fromkeys(algos):
+        tasks = [t for t in TASKS if algo in hps.TASK_ALGORITHMS[t]]
+        ids = ", ".join(f"{env_id(t)} ({hps.name_of(algo, env_id(t), 'zoo')})" for t in tasks)
+        print(f"{algo:<13} {hps.path(algo)}  {ids}")
+    return 0
+
+
+def dataset_command(args) -> int:
+    from ..train.baselines import runner
+
+    if args.policy not in runner.DATASET_POLICIES[args.task]:
+        print(
+            f"python -m osteodrill dataset: --policy {args.policy}: {args.task}'s are {', '.join(runner.DATASET_POLICIES[args.task])}",
+            file=sys.stderr,
+        )
+        return 2
+    _, summary = runner.write_dataset(args.task, args.policy, args.episodes, args.seed, args.out, args.dataset_id)
+    print(json.dumps(summary, indent=2))
+    where = f"MINARI_DATASETS_PATH={args.out} " if args.out else ""
+    print(f"load it with: {where}python -c \"import minari; minari.load_dataset('{summary['dataset_id']}')\"")
+    return 0
+
+
+def add(sub) -> None:
+    from ..eval.tables import HELD_OUT_SEED
+
+    b = sub.add_parser("baselines", help="standard RL algorithms over seeds beside the references: run, report, hyperparams")
+    bsub = b.add_subparsers(dest="action", required=True)
+
+    r = bsub.add_parser("run", help="train and evaluate (algorithm, seed) rows, appending each to the results file; rows in it are skipped")
+    r.add_argument("--task", choices=TASKS, required=True)
+    r.add_argument(
+        "--algo",
+        nargs="+",
+        required=True,
+        help="FeedControl: ppo a2c sac td3 tqc; Breakthrough: ppo a2c dqn qrdqn recurrentppo; the references (random, the scripted "
+        "baselines, the classic detectors, the shipped policies); or learned, references, all (comma- or space-separated)",
+    )
+    r.add_argument("--seeds", type=_seeds, default=[0, 1, 2, 3, 4], help="0-4, 0,3,7 or 2 (default: 0-4)")
+    r.add_argument("--timesteps", type=count(1), default=None, help="env steps per run (default: the hyperparameter file's n_timesteps)")
+    r.add_argument(
+        "--results", default="docs/results/baselines.jsonl", help="the JSON-lines results file (default: docs/results/baselines.jsonl)"
+    )
+    r.add_argument(
+        "--hyperparams",
+        choices=["zoo", "sb3-defaults"],
+        default="zoo",
+        help="zoo: the shipped rl-zoo3 file's entry; sb3-defaults: its environment and budget, every algorithm argument at "
+        "the library's default (default: zoo)",
+    )
+    r.add_argument(
+        "--set",
+        type=_setting,
+        action="append",
+        default=None,
+        metavar="KEY=VALUE",
+        help="replace an entry of the hyperparameters (YAML value); the row's hyperparameters' name says so",
+    )
+    r.add_argument(
+        "--eval-episodes",
+        type=count(1),
+        default=None,
+        help=f"held-out bones from seed {HELD_OUT_SEED}: per site for FeedControl (default 200), in all for Breakthrough (default 1000)",
+    )
+    r.add_argument("--curve-points", type=count(0), default=0, help="held-out validation points during training (default: 0, no curve)")
+    r.add_argument("--curve-episodes", type=count(1), default=100, help="validation bones per curve point (default: 100)")
+    r.add_argument(
+        "--max-wall-s",
+        type=float,
+        default=None,
+        help="end a run after this many training seconds; its row says it was stopped (default: none)",
+    )
+    r.add_argument("--threads", type=count(0), default=0, help="the embedded server's threads; 0: one per core (default: 0)")
+    r.add_argument("--torch-threads", type=count(1), default=1, help="torch's threads (default: 1, the server keeps the cores)")
+    r.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    r.set_defaults(func=needing_extras(run_command))
+
+    p = bsub.add_parser("report", help="the docs' table (IQM over seeds, 95 %% stratified-bootstrap intervals) and figures")
+    p.add_argument("--results", default="docs/results/baselines.jsonl", help="the results file (default: docs/results/baselines.jsonl)")
+    p.add_argument(
+        "--out", default="docs/results/baselines.md", help="the page; its figures go beside it (default: docs/results/baselines.md)"
+    )
+    p.add_argument("--reps", type=count(100), default=2000, help="bootstrap replications per interval (default: 2000)")
+    p.add_argument("--no-figures", action="store_true", help="the table only")
+    p.set_defaults(func=needing_extras(report_command))
+
+    h = bsub.add_parser("hyperparams", help="where the shipped rl-zoo3 hyperparameter files are (for rl_zoo3.train --conf-file)")
+    h.add_argument("--algo", nargs="*", default=None, help="the algorithms (default: all)")
+    h.set_defaults(func=needing_extras(hyperparams_command))
+
+    d = sub.add_parser("dataset", help="a Minari dataset of a reference policy's episodes (offline RL)")
+    d.add_argument("--task", choices=TASKS, required=True)
+    d.add_argument(
+        "--policy",
+        required=True,
+        help="FeedControl: random, constant_feed, force_limited, feed_control_ppo; Breakthrough: random, the classic detectors "
+        "(none, thrust_threshold, thrust_derivative, torque_drop, kalman, cusum), shipped_ppo, shipped_supervised",
+    )
+    d.add_argument("--episodes", type=count(1), required=True)
+    d.add_argument("--seed", type=int, default=0, help="episode k is episode 0 of seed SEED + k (default: 0)")
+    d.add_argument("--out", default=None, help="the datasets' root directory (MINARI_DATASETS_PATH; default: Minari's, ~/.minari/datasets)")
+    d.add_argument("--dataset-id", default=None, help="default: osteodrill/<Task>-v<N>/<policy>-v0")
+    d.set_defaults(func=needing_extras(dataset_command))

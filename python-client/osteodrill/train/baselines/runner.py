@@ -1,0 +1,614 @@
+"""``baselines run``: train a standard algorithm on the newest version of a task, evaluate it on
+the tables' held-out bones, append one JSON line per (algorithm, seed) to a results file.
+
+Rows already in the file (same Gymnasium id, algorithm, hyperparameters' name, seed and
+asked timesteps) are skipped, so an interrupted table resumes where it stopped. The
+non-learned references (a random policy, the scripted baselines, the classic detectors, the
+shipped learned policies) get rows of their own, evaluated the same way, with no training.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import os
+import pathlib
+import platform
+import time
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any
+
+import numpy as np
+
+from ...core.server import Server, cores
+from ...envs.gym import env_id
+from ...eval import baselines as scripted
+from ...eval import detectors as det
+from ...eval.evaluation import evaluate
+from ...eval.tables import COLUMNS, DETECTOR_COLUMNS, HELD_OUT_SEED, LATENCIES_S, SITES
+from . import hyperparams as hps
+
+#: The results file the docs' table is built from.
+RESULTS = pathlib.Path("docs/results/baselines.jsonl")
+
+#: Held-out bones per row: FeedControl's per site preset (five), Breakthrough's in all (ten
+#: variants: five sites, normal and osteoporotic), at each stop latency.
+EVAL_EPISODES = {"FeedControl": 200, "Breakthrough": 1000}
+
+#: The learned policies the package ships (``osteodrill/models/``): file and loader.
+MODELS = pathlib.Path(__file__).resolve().parent.parent.parent / "models"
+SHIPPED = {
+    "FeedControl": {"feed_control_ppo": "feed_control_ppo.pt"},
+    "Breakthrough": {"shipped_ppo": "breakthrough_ppo.pt", "shipped_supervised": "breakthrough_mlp.pt"},
+}
+
+#: The non-learned rows of each task: evaluated only.
+REFERENCES = {
+    "FeedControl": ("random", "constant_feed", "force_limited", *SHIPPED["FeedControl"]),
+    "Breakthrough": ("random", *det.BUILTIN, *SHIPPED["Breakthrough"]),
+}
+
+#: References whose records do not depend on a seed: one row (seed 0) however many seeds are asked.
+DETERMINISTIC = {name for task in REFERENCES for name in REFERENCES[task] if name != "random"}
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-4"`` → 0 … 4; ``"0,3,7"``; ``"2"``; mixes (``"0-2,9"``)."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if "-" in part[1:]:
+            lo, hi = part.split("-", 1) if not part.startswith("-") else part[1:].split("-", 1)
+            a, b = int(lo), int(hi)
+            if b < a:
+                raise ValueError(f"seeds {part!r}: the range runs backwards")
+            seeds.extend(range(a, b + 1))
+        else:
+            seeds.append(int(part))
+    if not seeds:
+        raise ValueError(f"seeds {text!r}: none given")
+    return list(dict.fromkeys(seeds))
+
+
+def key(row: Mapping[str, Any]) -> tuple:
+    """What makes a row the same run: Gymnasium id, algorithm, hyperparameters, seed, timesteps."""
+    return (row["env_id"], row["algo"], row["hyperparams"], int(row["seed"]), int(row["timesteps"]))
+
+
+def read(path: str | pathlib.Path) -> list[dict[str, Any]]:
+    """The rows of a results file (none if it does not exist); a torn last line (a run killed
+    while writing) is left out."""
+    path = pathlib.Path(path)
+    if not path.exists():
+        return []
+    rows = []
+    lines = path.read_text().splitlines()
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i == len(lines) - 1:
+                break
+            raise
+    return rows
+
+
+def append(path: str | pathlib.Path, row: Mapping[str, Any]) -> None:
+    """Appends ``row`` as one JSON line, flushed to disk (a later run resumes after it)."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = path.read_text() if path.exists() else ""
+    with open(path, "a") as f:
+        if text and not text.endswith("\n"):
+            f.write("\n")  # after a torn line, start a new one
+        f.write(json.dumps(row, sort_keys=True, allow_nan=True) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _version(dist: str) -> str:
+    try:
+        return importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+def machine(server_threads: int | None = None) -> dict[str, Any]:
+    """The cores a row ran on: the machine's, torch's threads and the server's (None: not known,
+    a server given from outside)."""
+    out: dict[str, Any] = {"cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()}
+    try:
+        import torch
+
+        out["torch_threads"] = torch.get_num_threads()
+        out["torch"] = torch.__version__
+    except ModuleNotFoundError:
+        pass
+    out["server_threads"] = server_threads
+    return out
+
+
+# ---------------------------------------------------------------- policies over raw observations
+
+
+def _transforms(env) -> list[Callable[[np.ndarray], np.ndarray]]:
+    """The observation transforms of ``env``'s wrappers, innermost first: what a policy over
+    raw observations applies before the model."""
+    import copy
+
+    from stable_baselines3.common.vec_env import VecEnvWrapper, VecNormalize
+
+    from ..sb3 import ScaleObservation
+
+    chain = []
+    while isinstance(env, VecEnvWrapper):
+        chain.append(env)
+        env = env.venv
+    out: list[Callable[[np.ndarray], np.ndarray]] = []
+    for w in reversed(chain):
+        if isinstance(w, ScaleObservation):
+            out.append(w.scale)
+        elif isinstance(w, VecNormalize):
+            # Frozen at the end of training: the evaluation does not move the statistics.
+            frozen = copy.deepcopy(w)
+            frozen.training = False
+            out.append(lambda obs, f=frozen: f.normalize_obs(obs).astype(np.float32))
+        else:
+            raise ValueError(f"{type(w).__name__}: the runner knows no observation transform of this wrapper")
+    return out
+
+
+class ModelPolicy:
+    """A trained SB3 model as a batch policy over raw observations (for
+    :func:`osteodrill.evaluate` and, through ``takes_observation``, as a Breakthrough detector
+    for :func:`osteodrill.eval.detectors.benchmark`): the training env's observation transforms,
+    then ``predict`` deterministically; a recurrent model keeps its state per row and forgets
+    it where ``reset(mask)`` says a new episode starts."""
+
+    takes_observation = True
+
+    def __init__(self, model, transforms: Iterable[Callable[[np.ndarray], np.ndarray]], name: str, recurrent: bool = False):
+        self.model, self.transforms, self.name, self.recurrent = model, list(transforms), name, recurrent
+        self.state = None
+        self.starts: np.ndarray | None = None
+
+    def reset(self, mask=None) -> None:
+        if mask is None or self.starts is None:
+            self.state, self.starts = None, None
+        else:
+            self.starts = self.starts | np.asarray(mask, dtype=bool)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float32)
+        for t in self.transforms:
+            x = t(x)
+        if not self.recurrent:
+            return self.model.predict(x, deterministic=True)[0]
+        if self.starts is None or len(self.starts) != len(x):
+            self.starts, self.state = np.ones(len(x), dtype=bool), None
+        actions, self.state = self.model.predict(x, state=self.state, episode_start=self.starts, deterministic=True)
+        self.starts = np.zeros(len(x), dtype=bool)
+        return actions
+
+
+class RandomPolicy:
+    """Uniform actions from the task's action space, from its own seeded generator (a row's
+    seed): FeedControl's two in [-1, 1], Breakthrough's 0 or 1 (stop) with probability ½."""
+
+    takes_observation = True
+
+    def __init__(self, task: str, seed: int, name: str = "random"):
+        self.task, self.name = task, name
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        n = len(obs)
+        if self.task == "FeedControl":
+            return self.rng.uniform(-1.0, 1.0, size=(n, 2)).astype(np.float32)
+        return self.rng.integers(0, 2, size=n)
+
+
+def reference_policy(task: str, name: str, seed: int, num_envs: int):
+    """A non-learned row's policy (for FeedControl, built for ``num_envs`` envs): ``random``,
+    a scripted baseline, a built-in detector's name (run by the server), a shipped policy."""
+    if name == "random":
+        return RandomPolicy(task, seed)
+    if task == "FeedControl" and name == "constant_feed":
+        return scripted.ConstantFeedBaseline(num_envs)
+    if task == "FeedControl" and name == "force_limited":
+        return scripted.ForceLimitedBaseline(num_envs)
+    if task == "Breakthrough" and name in det.BUILTIN:
+        return name
+    if name in SHIPPED[task]:
+        file = MODELS / SHIPPED[task][name]
+        if not file.is_file():
+            raise FileNotFoundError(f"{name}: the shipped model {file} is not in this package")
+        if name == "shipped_supervised":
+            from .. import supervised
+
+            d = supervised.load(file)
+            d.name = name
+            return d
+        from .. import vector_ppo
+
+        return vector_ppo.load(file, name=name)
+    raise ValueError(f"{name!r} is not a reference of {task}: {', '.join(REFERENCES[task])}")
+
+
+# ---------------------------------------------------------------- held-out evaluation
+
+
+def evaluate_feed_control(make_policy: Callable[[int], Any], episodes: int, server: Server | None, sites=SITES) -> dict[str, Any]:
+    """``make_policy(num_envs)`` on ``episodes`` held-out bones per site preset (seeds from
+    :data:`~osteodrill.eval.tables.HELD_OUT_SEED`, batches of ``min(200, episodes)``: the
+    learned row of :func:`osteodrill.train.report.evaluation_table`, bit for bit): the table's
+    columns per site and their mean over the sites (``all``, the presets weighted equally)."""
+    keys = [k for k, _ in COLUMNS]
+    n = min(200, episodes)
+    seeds = range(HELD_OUT_SEED, HELD_OUT_SEED + episodes)
+    per_site: dict[str, dict[str, float]] = {}
+    for site in sites:
+        s = evaluate(make_policy(n), "FeedControl", seeds, num_envs=n, server=server, bone={"site": site}).summary
+        per_site[site] = {k: float(s[k]) for k in keys}
+    overall = {k: float(np.mean([per_site[site][k] for site in sites])) for k in keys}
+    return {**overall, "per_site": per_site}
+
+
+def evaluate_breakthrough(detector, episodes: int, server: Server | None, latencies=LATENCIES_S) -> dict[str, Any]:
+    """``detector`` (anything :func:`~osteodrill.eval.detectors.benchmark` takes) on
+    ``episodes`` held-out bones (the benchmark's ten variants, seeds from ``HELD_OUT_SEED``)
+    at each stop latency: the detector table's columns and ``score``, the task's episode score
+    (its return: −20 for a false alarm, −50 for a miss, −1 per mm of overshoot) averaged over
+    the episodes."""
+    out: dict[str, Any] = {}
+    for latency in latencies:
+        b = det.benchmark([detector], episodes=episodes, seed=HELD_OUT_SEED, stop_latency_s=latency, server=server)
+        (name,) = b.summary
+        s = b.summary[name]
+        m = {k: float(s[k]) for k, _ in DETECTOR_COLUMNS}
+        m["score"] = float(np.mean([r["return"] for v in b.records[name].values() for r in v]))
+        out[f"{latency:g}"] = m
+    return out
+
+
+def evaluate_policy(task: str, make_policy: Callable[[int], Any], episodes: int, server: Server | None) -> dict[str, Any]:
+    if task == "FeedControl":
+        return evaluate_feed_control(make_policy, episodes, server)
+    return evaluate_breakthrough(make_policy(1), episodes, server)
+
+
+# ---------------------------------------------------------------- training
+
+
+def make_env(task: str, hp: Mapping[str, Any], seed: int, server: Server | None):
+    """The training env an entry describes: one :class:`~osteodrill.envs.sb3.OsteodrillVecEnv`
+    of ``n_envs`` (its ``env_kwargs`` as configuration tables), its ``vec_env_wrapper``\\ s
+    and, with ``normalize``, SB3's ``VecNormalize`` (the zoo's order)."""
+    from ...envs.sb3 import OsteodrillVecEnv
+
+    if hp.get("env_wrapper") or hp.get("frame_stack"):
+        raise ValueError(
+            "env_wrapper / frame_stack wrap each of the zoo's single envs; the runner steps one OsteodrillVecEnv: use vec_env_wrapper"
+        )
+    env = OsteodrillVecEnv(task, num_envs=int(hp.get("n_envs", 1)), seed=seed, server=server, **dict(hp.get("env_kwargs") or {}))
+    wrappers = hp.get("vec_env_wrapper") or []
+    for w in wrappers if isinstance(wrappers, list) else [wrappers]:
+        if isinstance(w, dict):
+            ((name, kwargs),) = w.items()
+            env = hps.wrapper(name)(env, **(kwargs or {}))
+        else:
+            env = hps.wrapper(w)(env)
+    normalize = hp.get("normalize", False)
+    if normalize:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        kwargs = (
+            normalize
+            if isinstance(normalize, dict)
+            else ({} if normalize is True else eval(normalize, {"__builtins__": {}}, {"dict": dict}))
+        )
+        if "gamma" in hp and "gamma" not in kwargs:
+            kwargs = {**kwargs, "gamma": hp["gamma"]}
+        env = VecNormalize(env, **kwargs)
+    return env
+
+
+def _wall_limit(max_wall_s: float, curve):
+    """A callback that ends training once ``max_wall_s`` of training time (the curve's
+    evaluations not counted) have passed; ``.hit`` says whether it did."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class WallLimit(BaseCallback):
+        hit = False
+
+        def _on_training_start(self) -> None:
+            self.start = time.monotonic()
+
+        def _on_step(self) -> bool:
+            elapsed = time.monotonic() - self.start - (curve.paused_s if curve is not None else 0.0)
+            if elapsed > max_wall_s:
+                WallLimit.hit = True
+                return False
+            return True
+
+    return WallLimit()
+
+
+def train_row(
+    task: str,
+    algo: str,
+    seed: int,
+    server: Server,
+    which: str = "zoo",
+    timesteps: int | None = None,
+    eval_episodes: int | None = None,
+    curve_points: int = 0,
+    curve_episodes: int = 100,
+    overrides: Mapping[str, Any] | None = None,
+    max_wall_s: float | None = None,
+    torch_threads: int = 1,
+    progress: bool | str = False,
+) -> dict[str, Any]:
+    """Trains ``algo`` on ``task`` with the hyperparameter set ``which`` (``overrides``
+    replace entries, and are named in the row's ``hyperparams``) and returns its row."""
+    import torch
+
+    from ..curves import Curve
+    from ..sb3 import HeldOutCurve, learn
+
+    if algo not in hps.TASK_ALGORITHMS[task]:
+        raise ValueError(
+            f"--algo {algo}: {task} runs {', '.join(hps.TASK_ALGORITHMS[task])} (and the references {', '.join(REFERENCES[task])})"
+        )
+    eid = env_id(task)
+    hp = hps.load(algo, eid, which)
+    name = hps.name_of(algo, eid, which)
+    if overrides:
+        hp.update(overrides)
+        name += "".join(f"+{k}={json.dumps(v, sort_keys=True)}" for k, v in sorted(overrides.items()))
+    asked = int(timesteps if timesteps is not None else hp["n_timesteps"])
+    episodes = EVAL_EPISODES[task] if eval_episodes is None else eval_episodes
+    cls = hps.algorithm_class(algo)
+    dist, version = hps.library_version(algo)
+    # One intra-op thread while the server steps (it needs the cores), as train's SB3 route;
+    # the same machine and threads give the same row.
+    torch.set_num_threads(torch_threads)
+    env = make_env(task, hp, seed, server)
+    num_actions = env.action_space.shape[0] if env.action_space.shape else None
+    model = cls(hp["policy"], env, seed=seed, device="cpu", verbose=0, **hps.model_kwargs(hp, num_actions))
+    recurrent = algo == "recurrentppo"
+    transforms = _transforms(env)
+
+    def as_policy(m) -> ModelPolicy:
+        return ModelPolicy(m, transforms, algo, recurrent)
+
+    curve = Curve(task, server, every_steps=max(1, asked // curve_points), episodes=curve_episodes) if curve_points else None
+    callbacks: list = []
+    if curve is not None:
+        callbacks.append(HeldOutCurve(curve, as_policy))
+    limit = _wall_limit(max_wall_s, curve) if max_wall_s else None
+    if limit is not None:
+        callbacks.append(limit)
+    start = time.monotonic()
+    learn(model, asked, callbacks, progress)
+    wall = time.monotonic() - start - (curve.paused_s if curve is not None else 0.0)
+    steps = int(model.num_timesteps)
+    stopped = bool(limit is not None and type(limit).hit)
+    policy = as_policy(model)
+    metrics = evaluate_policy(task, lambda n: policy, episodes, server)
+    env.close()
+    return {
+        "task": task,
+        "env_id": eid,
+        "algo": algo,
+        "kind": "learned",
+        "library": dist,
+        "library_version": version,
+        "hyperparams": name,
+        "hyperparams_file": hps.path(algo).name,
+        "hyperparams_values": hp,
+        "seed": seed,
+        "timesteps": asked,
+        "env_steps": steps,
+        "finished": not stopped,
+        "stopped_by": "max_wall_s" if stopped else None,
+        "wall_s": wall,
+        "machine": machine(),
+        "eval": {"held_out_seed": HELD_OUT_SEED, "episodes": episodes, "per": "site" if task == "FeedControl" else "all"},
+        "metrics": metrics,
+        "curve": curve.rows if curve is not None else [],
+        "osteodrill_version": _version("osteodrill"),
+    }
+
+
+def reference_row(task: str, name: str, seed: int, server: Server, eval_episodes: int | None = None) -> dict[str, Any]:
+    """The row of a non-learned ``name`` (see :data:`REFERENCES`): evaluation only."""
+    episodes = EVAL_EPISODES[task] if eval_episodes is None else eval_episodes
+    start = time.monotonic()
+    metrics = evaluate_policy(task, lambda n: reference_policy(task, name, seed, n), episodes, server)
+    return {
+        "task": task,
+        "env_id": env_id(task),
+        "algo": name,
+        "kind": "reference",
+        "library": "osteodrill",
+        "library_version": _version("osteodrill"),
+        "hyperparams": "-",
+        "seed": seed,
+        "timesteps": 0,
+        "env_steps": 0,
+        "finished": True,
+        "stopped_by": None,
+        "wall_s": 0.0,
+        "eval_wall_s": time.monotonic() - start,
+        "machine": machine(),
+        "eval": {"held_out_seed": HELD_OUT_SEED, "episodes": episodes, "per": "site" if task == "FeedControl" else "all"},
+        "metrics": metrics,
+        "curve": [],
+        "osteodrill_version": _version("osteodrill"),
+    }
+
+
+def expand_algos(task: str, algos: Iterable[str]) -> list[str]:
+    """``--algo`` names: an algorithm, a reference, ``learned``, ``references`` or ``all``."""
+    out: list[str] = []
+    for a in algos:
+        if a == "all":
+            out += [*hps.TASK_ALGORITHMS[task], *REFERENCES[task]]
+        elif a == "learned":
+            out += list(hps.TASK_ALGORITHMS[task])
+        elif a == "references":
+            out += list(REFERENCES[task])
+        elif a in hps.TASK_ALGORITHMS[task] or a in REFERENCES[task]:
+            out.append(a)
+        else:
+            raise ValueError(
+                f"--algo {a}: {task} runs {', '.join(hps.TASK_ALGORITHMS[task])}, the references {', '.join(REFERENCES[task])}, "
+                "or learned / references / all"
+            )
+    return list(dict.fromkeys(out))
+
+
+def run(
+    task: str,
+    algos: Iterable[str],
+    seeds: Iterable[int],
+    results: str | pathlib.Path = RESULTS,
+    which: str = "zoo",
+    timesteps: int | None = None,
+    eval_episodes: int | None = None,
+    curve_points: int = 0,
+    curve_episodes: int = 100,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    max_wall_s: float | None = None,
+    torch_threads: int = 1,
+    threads: int | None = None,
+    server: Server | None = None,
+    progress: bool | str = False,
+    say: Callable[[str], Any] = print,
+) -> list[dict[str, Any]]:
+    """Every (algorithm, seed) of ``algos`` × ``seeds`` not yet in ``results``: trained (or,
+    for a reference, evaluated) and appended, one line each, as it finishes. Returns the
+    rows written. ``overrides``: per algorithm, entries replacing the file's (tests' budgets)."""
+    from contextlib import nullcontext
+
+    seeds = list(seeds)
+    names = expand_algos(task, algos)
+    done = {key(r) for r in read(results)}
+    written: list[dict[str, Any]] = []
+    eid = env_id(task)
+    with nullcontext(server) if server is not None else Server(threads=threads) as srv:
+        for algo in names:
+            learned = algo in hps.TASK_ALGORITHMS[task]
+            for seed in seeds if (learned or algo not in DETERMINISTIC) else seeds[:1]:
+                if learned:
+                    ov = dict((overrides or {}).get(algo, {}))
+                    name = hps.name_of(algo, eid, which) + "".join(f"+{k}={json.dumps(v, sort_keys=True)}" for k, v in sorted(ov.items()))
+                    asked = int(timesteps if timesteps is not None else {**hps.load(algo, eid, which), **ov}["n_timesteps"])
+                else:
+                    name, asked = "-", 0
+                k = (eid, algo, name, seed, asked)
+                if k in done:
+                    say(f"{eid} {algo} {name} seed {seed} {asked} steps: in {results} already, skipped")
+                    continue
+                if learned:
+                    say(f"{eid} {algo} ({name}) seed {seed}: training {asked} steps")
+                    row = train_row(
+                        task,
+                        algo,
+                        seed,
+                        srv,
+                        which,
+                        asked,
+                        eval_episodes,
+                        curve_points,
+                        curve_episodes,
+                        ov or None,
+                        max_wall_s,
+                        torch_threads,
+                        progress,
+                    )
+                else:
+                    try:
+                        row = reference_row(task, algo, seed, srv, eval_episodes)
+                    except FileNotFoundError as e:
+                        say(f"{eid} {algo}: skipped ({e})")
+                        continue
+                if server is None:
+                    row["machine"]["server_threads"] = threads or cores()
+                append(results, row)
+                done.add(key(row))
+                written.append(row)
+                took = f"{row['wall_s']:.0f} s training" if learned else f"{row['eval_wall_s']:.0f} s evaluating"
+                say(f"{eid} {algo} seed {seed}: {headline(row)} ({took}) → {results}")
+    return written
+
+
+def headline(row: Mapping[str, Any]) -> str:
+    """A row's main held-out numbers in a few words."""
+    m = row["metrics"]
+    if row["task"] == "FeedControl":
+        return f"success {m['success_rate']:.3f}"
+    fast, slow = m[f"{LATENCIES_S[0]:g}"], m[f"{LATENCIES_S[1]:g}"]
+    return (
+        f"detection {fast['detection_rate']:.3f}, false alarms {fast['false_alarm_rate']:.3f} at {LATENCIES_S[0] * 1e3:.0f} ms; "
+        f"{slow['detection_rate']:.3f} / {slow['false_alarm_rate']:.3f} at {LATENCIES_S[1]:g} s"
+    )
+
+
+# ---------------------------------------------------------------- offline datasets
+
+
+#: The policies ``python -m osteodrill dataset`` records, per task.
+DATASET_POLICIES = REFERENCES
+
+
+def dataset_policy(task: str, name: str, seed: int = 0):
+    """``(policy, tables)`` that :func:`osteodrill.eval.datasets.write_minari` records for the
+    reference ``name``: the policy over one row of observations, and the configuration the
+    env is made with. A classic detector is the server's (``detector.kind``, in the env's spec:
+    the recovered env has it too) with the hand's own actions (0: go on) recorded; a
+    Breakthrough detector callable's alarm is the action (1: stop)."""
+    policy = reference_policy(task, name, seed, 1)
+    if isinstance(policy, str):  # a built-in detector, run by the server
+        return (lambda obs: np.zeros(len(obs), dtype=np.int64)), {"detector": {"kind": policy}}
+    if task == "Breakthrough" and not hasattr(policy, "predict"):
+        detector = policy
+
+        class _Alarm:
+            def __init__(self):
+                self.reset = getattr(detector, "reset", None)
+
+            def __call__(self, obs):
+                return np.asarray(detector(obs), dtype=bool).astype(np.int64)
+
+        return _Alarm(), {}
+    return policy, {}
+
+
+def write_dataset(task: str, name: str, episodes: int, seed: int = 0, out: str | None = None, dataset_id: str | None = None):
+    """A Minari dataset of ``episodes`` of the reference ``name`` on ``task`` (see
+    :func:`dataset_policy`); returns the dataset and a summary (size, mean return, the task's
+    main score over its episodes)."""
+    from ...eval import datasets
+
+    policy, tables = dataset_policy(task, name, seed)
+    what = {"detector": tables["detector"]["kind"]} if tables else {}
+    ds = datasets.write_minari(policy, task, episodes, seed, dataset_id, name, out, tables)
+    returns, successes = [], []
+    for ep in ds.iterate_episodes():
+        returns.append(float(np.sum(ep.rewards)))
+        successes.append(bool(ep.infos["success"][-1]))
+    summary = {
+        "dataset_id": ds.spec.dataset_id,
+        "episodes": int(ds.total_episodes),
+        "steps": int(ds.total_steps),
+        "mean_return": float(np.mean(returns)),
+        "success_rate": float(np.mean(successes)),
+        **what,
+    }
+    return ds, summary

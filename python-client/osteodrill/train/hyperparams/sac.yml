@@ -1,0 +1,25 @@
+# SAC (stable-baselines3) on FeedControl, in rl-baselines3-zoo's format (see ppo.yml).
+osteodrill_tuned:
+  osteodrill/FeedControl-v3: false
+
+# Untuned: the zoo's usual SAC with PPO's environment (ppo.yml). 16 envs: each env step
+# adds 16 transitions; 2 gradient steps per env step (one per 8 transitions) keep the
+# updates within the 2-core budget.
+osteodrill/FeedControl-v3:
+  n_envs: 16
+  n_timesteps: !!float 5e5
+  policy: 'MlpPolicy'
+  vec_env_wrapper: osteodrill.train.sb3.ScaleObservation
+  normalize: false
+  env_kwargs:
+    bone:
+      site: mixed
+  learning_rate: !!float 3e-4
+  buffer_size: 500000
+  batch_size: 256
+  learning_starts: 10000
+  gamma: 0.999
+  tau: 0.005
+  train_freq: 1
+  gradient_steps: 2
+  policy_kwargs: "dict(net_arch=[256, 256])"

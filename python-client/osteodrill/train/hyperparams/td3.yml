@@ -1,0 +1,24 @@
+# TD3 (stable-baselines3) on FeedControl, in rl-baselines3-zoo's format (see ppo.yml).
+osteodrill_tuned:
+  osteodrill/FeedControl-v3: false
+
+# Untuned: the zoo's usual TD3 (Gaussian action noise 0.1) with SAC's budget (sac.yml).
+osteodrill/FeedControl-v3:
+  n_envs: 16
+  n_timesteps: !!float 5e5
+  policy: 'MlpPolicy'
+  vec_env_wrapper: osteodrill.train.sb3.ScaleObservation
+  normalize: false
+  env_kwargs:
+    bone:
+      site: mixed
+  learning_rate: !!float 1e-3
+  buffer_size: 500000
+  batch_size: 256
+  learning_starts: 10000
+  gamma: 0.999
+  train_freq: 1
+  gradient_steps: 2
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=[256, 256])"
