@@ -269,6 +269,49 @@ async fn server_info_lists_tasks_and_limits() {
 }
 
 #[tokio::test]
+async fn every_listed_task_version_runs_as_itself_and_a_retired_one_is_refused() {
+    let server = Server::any();
+    let mut c = server.client().await;
+    let info = c
+        .get_server_info(proto::GetServerInfoRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    // Every task's newest version is listed, and each listed id makes a session of it.
+    for task in &info.tasks {
+        assert!(info
+            .task_versions
+            .iter()
+            .any(|id| id.starts_with(&format!("{task}-v"))));
+    }
+    for id in &info.task_versions {
+        let (task, version) = id.rsplit_once("-v").unwrap();
+        let spec = c
+            .create_session(create(id, 1, 0, proto::AutoresetMode::NextStep, ""))
+            .await
+            .unwrap()
+            .into_inner()
+            .spec
+            .unwrap();
+        assert_eq!(
+            (spec.task.as_str(), spec.version),
+            (task, version.parse().unwrap()),
+            "{id}"
+        );
+    }
+    // A version that is not listed: INVALID_ARGUMENT naming `task`.
+    for id in ["FeedControl-v1", "Breakthrough-v99", "FeedControl-vX"] {
+        assert!(!info.task_versions.contains(&id.to_string()));
+        assert_status(
+            c.create_session(create(id, 1, 0, proto::AutoresetMode::NextStep, ""))
+                .await,
+            Code::InvalidArgument,
+            "task",
+        );
+    }
+}
+
+#[tokio::test]
 async fn spec_describes_both_tasks() {
     let server = Server::any();
     let mut c = server.client().await;
