@@ -31,6 +31,7 @@ def test_bench_detectors_prints_the_hand_as_name_value_unit_lines(tmp_path, serv
     assert values["force_n"].endswith("] N") and values["arm_damping_n_s_per_m"].endswith("] N·s/m"), values
 
 
+@pytest.mark.slow
 def test_sb3_training_shows_progress_unless_quiet(tmp_path):
     pytest.importorskip("stable_baselines3")
     args = ("train", "--backend", "sb3", "--timesteps", "1", "--eval-episodes", "0", "--curve-episodes", "0", "--out", str(tmp_path))
