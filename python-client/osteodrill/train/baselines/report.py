@@ -105,16 +105,23 @@ def interval(scores: Sequence[float], reps: int = REPS, size: float = CONFIDENCE
     if lib is None:
         return (iqm(x), *_numpy_interval(x, reps, size, seed), "numpy")
     library, metrics = lib
-    with warnings.catch_warnings():
-        # arch warns that a RandomState is deprecated; it is what makes the page repeatable.
-        warnings.simplefilter("ignore", FutureWarning)
-        point, ci = library.get_interval_estimates(
-            {"row": x[:, None]},
-            lambda s: np.array([metrics.aggregate_iqm(s)]),
-            reps=reps,
-            confidence_interval_size=size,
-            random_state=np.random.RandomState(seed),
-        )
+    # rliable's StratifiedBootstrap draws its resamples from numpy's global generator (its
+    # random_state goes to arch, which its update_indices does not use): seeded here, and
+    # given back as it was, so that the page is the same for the same file.
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # arch: random_state is deprecated
+            point, ci = library.get_interval_estimates(
+                {"row": x[:, None]},
+                lambda s: np.array([metrics.aggregate_iqm(s)]),
+                reps=reps,
+                confidence_interval_size=size,
+                random_state=np.random.RandomState(seed),
+            )
+    finally:
+        np.random.set_state(state)
     return float(point["row"][0]), float(ci["row"][0][0]), float(ci["row"][1][0]), "rliable"
 
 

@@ -98,13 +98,15 @@ def read(path: str | pathlib.Path) -> list[dict[str, Any]]:
 
 
 def append(path: str | pathlib.Path, row: Mapping[str, Any]) -> None:
-    """Appends ``row`` as one JSON line, flushed to disk (a later run resumes after it)."""
+    """Appends ``row`` as one JSON line, flushed to disk (a later run resumes after it). A torn
+    last line (a run killed while writing it) is cut off first: that row never finished."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     text = path.read_text() if path.exists() else ""
+    if text and not text.endswith("\n"):
+        with open(path, "r+") as f:
+            f.truncate(len(text[: text.rfind("\n") + 1].encode()))
     with open(path, "a") as f:
-        if text and not text.endswith("\n"):
-            f.write("\n")  # after a torn line, start a new one
         f.write(json.dumps(row, sort_keys=True, allow_nan=True) + "\n")
         f.flush()
         os.fsync(f.fileno())
