@@ -40,7 +40,8 @@ fn sections(text: &str) -> (String, BTreeMap<String, String>) {
     (intro, map)
 }
 
-/// A number as a reader wants it: short, exact where it is short.
+/// A number as a reader wants it: whole numbers as they are, others to six significant
+/// digits, very large or small ones in exponent form.
 fn num(x: f64) -> String {
     if x.is_infinite() {
         return if x > 0.0 {
@@ -49,19 +50,66 @@ fn num(x: f64) -> String {
             "−∞".into()
         };
     }
-    let s = format!("{x}");
-    let s = if s.len() <= 7 { s } else { format!("{x:e}") };
+    let a = x.abs();
+    let s = if x == x.trunc() && a < 1e6 {
+        format!("{x:.0}")
+    } else if (1e-3..1e7).contains(&a) {
+        let decimals = (5 - a.log10().floor() as i32).max(0) as usize;
+        let s = format!("{x:.decimals$}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        let s = format!("{x:.5e}");
+        let (mantissa, exp) = s.split_once('e').unwrap_or((&s, "0"));
+        let mantissa = mantissa.trim_end_matches('0').trim_end_matches('.');
+        format!("{mantissa}e{exp}")
+    };
     s.replace('-', "−")
 }
 
 fn num32(x: f32) -> String {
-    // f32's own shortest form: widened to f64 it would print its binary tail (0.1 → 0.10000000149).
-    if x.is_infinite() {
-        return num(f64::from(x));
+    // Through f32's own shortest form: widened to f64 it would print its binary tail.
+    num(format!("{x}").parse().unwrap_or(f64::from(x)))
+}
+
+/// A range for a table cell: its ends kept together.
+fn range_cell(lo: f64, hi: f64) -> String {
+    format!("{}\u{a0}…\u{a0}{}", num(lo), num(hi))
+}
+
+/// A field's doc without its "Default …" sentence (the table's default column says it, and a
+/// test keeps the two equal), keeping any reason that follows the number.
+fn without_default(doc: &str) -> String {
+    let doc = one_line(doc);
+    let Some((before, after)) = doc.split_once("Default ") else {
+        return doc;
+    };
+    // The quoted default: a number or a [list], up to the end of its sentence.
+    let end = if after.starts_with('[') {
+        after.find(']').map_or(after.len(), |i| i + 1)
+    } else {
+        after
+            .find(|c: char| {
+                !(c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '+' | '`' | '_' | '"'))
+            })
+            .unwrap_or(after.len())
+    };
+    let rest = after[end..].trim_start();
+    let rest = rest.strip_prefix('.').unwrap_or(rest).trim();
+    // "Default 0.135 (paper Table 1)." → "paper Table 1."
+    let rest = match rest.strip_prefix('(').and_then(|r| r.strip_suffix(").")) {
+        Some(inner) if !inner.contains(')') => format!("{inner}."),
+        _ => rest.to_string(),
+    };
+    let quoted = after[..end].trim_end_matches('.');
+    if quoted.chars().any(|c| c.is_ascii_digit())
+        || quoted.starts_with('`')
+        || quoted == "true"
+        || quoted == "false"
+    {
+        format!("{} {}", before.trim_end(), rest).trim().to_string()
+    } else {
+        doc
     }
-    let s = format!("{x}");
-    let s = if s.len() <= 7 { s } else { format!("{x:e}") };
-    s.replace('-', "−")
 }
 
 /// A TOML value as it would be written in a configuration file.
@@ -205,31 +253,21 @@ pub struct FieldRow {
 /// The values an enum-valued field accepts, read from the configuration's own refusal of
 /// one it does not (serde lists the variants).
 fn choices(table: &str, field: &str) -> Vec<String> {
-    let doc = format!("[{table}]\n{field} = \"\u{1}\"\n");
+    let doc = format!("[{table}]\n{field} = \"not a variant\"\n");
     let Err(e) = ModelConfig::from_toml(&doc) else {
         return Vec::new();
     };
     let message = e.to_string();
-    let Some(list) = message
-        .split("expected one of ")
-        .nth(1)
-        .or_else(|| message.split("expected ").nth(1))
-    else {
+    // "unknown variant `x`, expected `a` or `b`" / "expected one of `a`, `b`, `c`": the
+    // backquoted names after "expected", before the quoted line.
+    let Some((_, list)) = message.split_once("expected") else {
         return Vec::new();
     };
-    list.split(',')
-        .map(|v| {
-            v.trim()
-                .trim_start_matches("or ")
-                .chars()
-                .filter(|c| c.is_alphanumeric() || *c == '_')
-                .collect::<String>()
-        })
-        .filter(|v| !v.is_empty())
-        .take_while(|v| {
-            v.chars()
-                .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
-        })
+    let list = list.split(" (at line").next().unwrap_or_default();
+    list.split('`')
+        .skip(1)
+        .step_by(2)
+        .map(str::to_string)
         .collect()
 }
 
@@ -294,7 +332,7 @@ fn field_table(md: &mut String, rows: &[FieldRow], prefix: &str) {
             .is_some_and(|rest| !rest.contains('.'))
     }) {
         let range = match (&r.range, r.choices.is_empty()) {
-            (Some((lo, hi)), _) => format!("{} … {}", num(*lo), num(*hi)),
+            (Some((lo, hi)), _) => range_cell(*lo, *hi),
             (None, false) => r
                 .choices
                 .iter()
@@ -310,8 +348,11 @@ fn field_table(md: &mut String, rows: &[FieldRow], prefix: &str) {
             &r.path[prefix.len()..],
             toml_value(&r.default),
             range,
-            if r.unit.is_empty() { "1" } else { r.unit },
-            one_line(r.doc)
+            match (r.unit, r.default.is_float() || r.default.is_array()) {
+                ("", true) => "–",
+                (unit, _) => unit,
+            },
+            without_default(r.doc)
         );
     }
 }
@@ -571,7 +612,9 @@ pub fn versions_page() -> String {
                 None => format!("runnable: [page](tasks/{task}-v{}.md)", v.version),
                 Some(why) => format!("retired: {why}"),
             };
-            let _ = writeln!(md, "| `{task}-v{}` | {status} | {} |", v.version, v.change);
+            // The changes' links are written from a task page, a folder further down.
+            let change = v.change.replace("](../../", "](../");
+            let _ = writeln!(md, "| `{task}-v{}` | {status} | {change} |", v.version);
         }
     }
     md

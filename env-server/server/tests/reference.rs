@@ -117,6 +117,22 @@ fn every_field_is_listed_and_every_range_shown_is_enforced() {
         checked += 1;
     }
     assert!(checked > 100, "only {checked} ranges checked");
+    // Every choice shown for a string field is accepted, and the default is one of them.
+    let mut strings = 0;
+    for row in rows.iter().filter(|r| r.default.is_str()) {
+        let (table, field) = row.path.rsplit_once('.').unwrap();
+        assert!(row.choices.len() >= 2, "{}: {:?}", row.path, row.choices);
+        assert!(row
+            .choices
+            .iter()
+            .any(|c| c == row.default.as_str().unwrap()));
+        for choice in &row.choices {
+            ModelConfig::from_toml(&format!("[{table}]\n{field} = \"{choice}\"\n"))
+                .unwrap_or_else(|e| panic!("{}: {choice}: {e}", row.path));
+        }
+        strings += 1;
+    }
+    assert!(strings >= 5, "only {strings} string fields");
 }
 
 #[test]

@@ -35,7 +35,7 @@ pub const VERSIONS: [TaskVersion; 6] = [
     },
     TaskVersion {
         version: 2,
-        change: "the calibrated model (docs/validation/calibration.md) and the detector benchmark's default bones (`bone.site = \"mixed\"`)",
+        change: "the calibrated model ([calibration report](../../validation/calibration.md)) and the detector benchmark's default bones (`bone.site = \"mixed\"`)",
         retired: Some("its hands are those fitted before the plunge rows carried their per-hole scatter, not kept beside v3's; release 0.2.0 reproduces it"),
     },
     TaskVersion {

@@ -32,7 +32,7 @@ pub const VERSIONS: [TaskVersion; 4] = [
     },
     TaskVersion {
         version: 2,
-        change: "the calibrated model (docs/validation/calibration.md) and the detector benchmark's default bones (`bone.site = \"mixed\"`, half osteoporotic)",
+        change: "the calibrated model ([calibration report](../../validation/calibration.md)) and the detector benchmark's default bones (`bone.site = \"mixed\"`, half osteoporotic)",
         retired: None,
     },
     TaskVersion {
