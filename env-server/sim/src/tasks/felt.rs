@@ -139,17 +139,14 @@ impl Felt {
     // the second wall in a third of pedicles; tighter than 15 % and cancellous texture counts.
     const HARD: f64 = 0.75;
     const SOFT: f64 = 0.6;
-    // A rise is also a reading above half the peak and 3× the lowest since the fall, and a
-    // fall is against the layer's own peak (since its rise), not the peak so far: a layer that
-    // stands out from what surrounds it counts even where it is softer than the hardest one
-    // felt. A pedicle's walls (0.5–1.5 mm) are thinner than the drill's cone (1.6 mm high at
-    // the default 90° point), so the near wall's reading peaks as the cone leaves it and the
-    // far wall reads 0.5–0.7 of that peak: under 75 % of the peak alone the far wall went
-    // uncounted 0.5 mm past the exit on a fifth of the pedicles (Breakthrough-v4's 22 % / 30 %
-    // of normal / osteoporotic, FeedControl-v2's 17 % / 20 %). 3× and the half: a pedicle's
-    // cancellous core varies by less than 3× and stays under half the peak, and a long
-    // bone's marrow reads near 0; they were the first round values tried that gained at the
-    // exits (2.5× gained 1 % more there and lost 1 % more in the medulla).
+    // [`LayerRule::Contrast`]: a rise is also a reading above half the peak and 3× the lowest
+    // since the fall, and a fall is against the layer's own peak (since its rise), not the
+    // peak so far: a layer that stands out from what surrounds it counts even where it is
+    // softer than the hardest one felt. A pedicle's walls (0.5–1.5 mm) are thinner than the
+    // drill's cone (1.6 mm high at the default 90° point), so the far wall reads 0.5–0.7 of
+    // the near wall's peak and 75 % of the peak alone misses it. 3× and the half: a pedicle's
+    // cancellous core varies by less than 3× and stays under half the peak, and a long bone's
+    // marrow reads near 0 (what was measured: docs/results/task-design.md).
     const OVER_TROUGH: f64 = 3.0;
     const FLOOR: f64 = 0.5;
     /// `FeedControl`: below this fraction of the largest feed the feed per revolution is too
