@@ -169,6 +169,7 @@ def test_the_ppo_entry_is_the_train_commands_ppo(monkeypatch):
 # ---------------------------------------------------------------- the runner
 
 
+@pytest.mark.slow
 def test_a_row_is_trained_once_and_skipped_when_it_is_in_the_file(tmp_path, server):
     results = tmp_path / "results.jsonl"
     (row,) = _run("FeedControl", ["ppo"], [0], results, server, curve_points=1, curve_episodes=2)
