@@ -51,9 +51,11 @@ stage() {
   times+=("$(printf '%5d s  %s' $((SECONDS - start)) "$*")")
 }
 report() {
-  echo "scripts/test.sh $tier: stage times" >&2
+  [ ${#times[@]} -gt 0 ] || return 0
+  echo "scripts/test.sh $tier: stage times (a failed stage is not listed)" >&2
   printf '  %s\n' "${times[@]}" >&2
 }
+trap report EXIT
 
 stage cargo fmt --all -- --check
 stage cargo clippy --workspace --all-targets --locked --quiet -- -D warnings
@@ -70,7 +72,6 @@ stage "$PY" -m ruff format --no-cache --check .
 if [ "$tier" = quick ]; then
   # Each xdist worker starts its own session server (tests/conftest.py).
   stage "$PY" -m pytest -q -n 2 -m "not slow and not ray and not release" python-client/tests tests examples
-  report
   exit 0
 fi
 stage "$PY" -m pytest -q python-client/tests tests examples
@@ -80,4 +81,3 @@ stage bash scripts/docs.sh
 # The wheels and the sdist, installed as users would: from an index, fresh venvs, no Rust, no checkout.
 stage bash scripts/wheel.sh
 stage .venv-release/bin/python scripts/release_check.py
-report
