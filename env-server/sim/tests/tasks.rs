@@ -688,7 +688,12 @@ fn breakthrough_shaping_pays_the_overshoot_as_it_accrues_and_keeps_the_return() 
 }
 
 #[test]
-fn breakthrough_observation_tables_in_the_docs_match_the_spec() {
+fn breakthrough_window_is_each_sensor_over_its_full_scale() {
+    // The reference page's tables are generated from this spec (osteodrill-server describe);
+    // what it must say, derived by hand from the default sensor ranges: each reading over its
+    // full scale FS = max(|min|, |max|) — thrust −50…500 N → −0.1…1, torque −0.5…1 N·m →
+    // −0.5…1, speed −50…300 rad/s → −1/6…1, current −15…15 A → −1…1, depth −0.01…0.1 m →
+    // −0.1…1 — every cycle of the 10 ms window, then 21 remembered features.
     let task = Breakthrough::new(
         &PhysicsParams::default(),
         &BreakthroughParams::default(),
@@ -704,45 +709,28 @@ fn breakthrough_observation_tables_in_the_docs_match_the_spec() {
         panic!("a box")
     };
     assert_eq!(shape, &vec![BT + 21]);
-    let num = |c: &str| {
-        c.replace('−', "-")
-            .parse::<f32>()
-            .unwrap_or_else(|_| panic!("{c}"))
-    };
-    let (mut window_rows, mut feature_rows) = (0, 0);
-    for line in include_str!("../src/tasks/breakthrough.rs").lines() {
-        let Some(row) = line.strip_prefix("//! |") else {
-            continue;
-        };
-        let cells: Vec<&str> = row.split('|').map(str::trim).collect();
-        if let Ok(column) = cells[0].parse::<usize>() {
-            // Window: | column | name | sensor | unit | low | high |, repeated for every cycle.
-            for k in 0..10 {
-                let i = 5 * k + column;
-                assert_eq!(fields[i].name, format!("window[{k}].{}", cells[1]));
-                assert_eq!(
-                    (fields[i].unit, fields[i].low, fields[i].high),
-                    (cells[3], low[i], high[i])
-                );
-                assert!(
-                    (low[i] - num(cells[4])).abs() < 1e-4 && (high[i] - num(cells[5])).abs() < 1e-4,
-                    "{line}"
-                );
-            }
-            window_rows += 1;
-        } else if let Some(k) = cells[0].strip_prefix("W+") {
-            // Features: | index | name | unit | low | high | what |.
-            let i = BT + k.parse::<usize>().unwrap();
-            assert_eq!(
-                (fields[i].name.as_ref(), fields[i].unit),
-                (cells[1], cells[2]),
-                "{line}"
+    let expected = [
+        ("thrust", -0.1),
+        ("torque", -0.5),
+        ("omega", -1.0 / 6.0),
+        ("current", -1.0),
+        ("depth", -0.1),
+    ];
+    for k in 0..BT / 5 {
+        for (c, (name, lo)) in expected.iter().enumerate() {
+            let i = 5 * k + c;
+            assert_eq!(fields[i].name, format!("window[{k}].{name}"));
+            assert!(
+                (low[i] - lo).abs() < 1e-6 && high[i] == 1.0,
+                "{i}: {} {}",
+                low[i],
+                high[i]
             );
-            assert_eq!((low[i], high[i]), (num(cells[3]), num(cells[4])), "{line}");
-            feature_rows += 1;
         }
     }
-    assert_eq!((window_rows, feature_rows), (5, 21));
+    assert_eq!(fields[BT + 5].name, "hard_layers");
+    assert_eq!((low[BT + 5], high[BT + 5]), (0.0, 8.0));
+    assert_eq!(fields[BT + 20].name, "stopped");
 }
 
 #[test]
