@@ -72,3 +72,24 @@ def test_breakthrough_v4_and_v5_drill_the_same_bones_and_count_their_far_walls_d
     np.testing.assert_array_equal(v4[..., :window], v5[..., :window])
     assert (v4[..., layers] != v5[..., layers]).any()
     assert v5[-1, :, layers].sum() >= v4[-1, :, layers].sum()
+
+
+def test_an_older_versions_snapshot_restores_as_itself_and_not_into_another(server):
+    envs = gymnasium.make_vec("osteodrill/Breakthrough-v4", num_envs=2, server=server)
+    newest = gymnasium.make_vec("osteodrill/Breakthrough-v5", num_envs=2, server=server)
+    try:
+        envs.reset(seed=5)
+        newest.reset(seed=5)
+        act = np.zeros(2, dtype=np.int64)
+        for _ in range(200):
+            envs.step(act)
+        state = envs.get_state()
+        after = [envs.step(act)[0] for _ in range(100)]
+        envs.set_state(state)
+        again = [envs.step(act)[0] for _ in range(100)]
+        np.testing.assert_array_equal(np.stack(after), np.stack(again))
+        with pytest.raises(osteodrill.InvalidArgumentError, match="state"):
+            newest.set_state(state)
+    finally:
+        envs.close()
+        newest.close()
