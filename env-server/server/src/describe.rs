@@ -555,20 +555,6 @@ The text below describes the newest version, {task}-v{newest}; this version diff
     Ok(md)
 }
 
-/// Every runnable task id, `FeedControl-v2`, …, oldest first within a task.
-pub fn runnable_ids() -> Vec<String> {
-    osteodrill_sim::TASKS
-        .iter()
-        .flat_map(|t| {
-            osteodrill_sim::task_versions(t)
-                .unwrap_or_default()
-                .iter()
-                .filter(|v| v.runnable())
-                .map(move |v| format!("{t}-v{}", v.version))
-        })
-        .collect()
-}
-
 /// The tasks' index page: one line per task, its runnable versions.
 pub fn tasks_index() -> String {
     let mut md = format!("{GENERATED}\n\n# Tasks\n\n");
@@ -627,7 +613,7 @@ pub fn pages() -> Vec<(String, String)> {
         ("versions.md".to_string(), versions_page()),
         ("tasks/index.md".to_string(), tasks_index()),
     ];
-    for id in runnable_ids() {
+    for id in osteodrill_sim::runnable_task_ids() {
         let page = task_page(&id).expect("a runnable version describes itself");
         out.push((format!("tasks/{id}.md"), page));
     }

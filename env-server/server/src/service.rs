@@ -859,16 +859,7 @@ impl Osteodrill for OsteodrillService {
                 .map(|t| t.to_string())
                 .collect(),
             limits: Some(self.sessions.limits().to_proto()),
-            task_versions: osteodrill_sim::TASKS
-                .iter()
-                .flat_map(|t| {
-                    osteodrill_sim::task_versions(t)
-                        .unwrap_or_default()
-                        .iter()
-                        .filter(|v| v.runnable())
-                        .map(move |v| format!("{t}-v{}", v.version))
-                })
-                .collect(),
+            task_versions: osteodrill_sim::runnable_task_ids(),
         }))
     }
 

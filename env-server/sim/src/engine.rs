@@ -34,6 +34,21 @@ pub fn task_versions(task: &str) -> Option<&'static [TaskVersion]> {
     }
 }
 
+/// Every runnable task version as `NAME-vN` (`FeedControl-v2`, …): the tasks in [`TASKS`]'
+/// order, oldest version first within a task.
+pub fn runnable_task_ids() -> Vec<String> {
+    TASKS
+        .iter()
+        .flat_map(|t| {
+            task_versions(t)
+                .unwrap_or_default()
+                .iter()
+                .filter(|v| v.runnable())
+                .map(move |v| format!("{t}-v{}", v.version))
+        })
+        .collect()
+}
+
 /// A task and the version of it a batch runs, from `"FeedControl"` (its newest version) or
 /// `"FeedControl-v2"`. Whether the version is runnable is the task's to say when it is built.
 pub fn parse_task(id: &str) -> Result<(&'static str, u32), SimError> {

@@ -34,8 +34,8 @@ pub mod validation;
 
 pub use config::ModelConfig;
 pub use engine::{
-    batch_cost, make_batch, parse_task, task_versions, AnyBatch, AutoresetMode, Batch, BatchCost,
-    BatchView, Seeds, TASKS,
+    batch_cost, make_batch, parse_task, runnable_task_ids, task_versions, AnyBatch, AutoresetMode,
+    Batch, BatchCost, BatchView, Seeds, TASKS,
 };
 pub use error::{ConfigError, SimError};
 pub use physics::params::PhysicsParams;
