@@ -105,6 +105,7 @@ nav:
       - Snapshots, resilience, replay: how-to/snapshots.md
       - Run on a Ray cluster: how-to/cluster.md
       - Run the paper's scenarios: how-to/scenarios.md
+      - Run the standard baselines: how-to/baselines.md
   - Reference:
       - Tasks:
           - Overview: reference/tasks/index.md

@@ -294,3 +294,26 @@ def test_a_dataset_round_trips_through_minari_and_replays_bit_for_bit(tmp_path, 
         lengths.append(len(ep.actions))
     assert ds.total_steps == sum(lengths) == summary["steps"]
     env.close()
+
+
+@pytest.mark.slow
+def test_a_study_scores_on_validation_bones_and_resumes(tmp_path, server):
+    pytest.importorskip("optuna", reason="tuning needs the baselines extra")
+    from osteodrill.train.baselines import tune
+
+    storage = tmp_path / "study.log"
+    kw = dict(seed=0, episodes=2, server=server, overrides=TINY["a2c"], say=lambda _: None)
+    best = tune.tune("FeedControl", "a2c", 2, 256, storage, **kw)
+    assert best["trials"] == 2 and set(best["params"]) == {name for name, _ in tune.SPACES["a2c"]}
+    assert 0.0 <= best["value"] <= 1.0
+    # The entry is the shipped one with the best draws: what the shipped file would get.
+    assert best["entry"]["n_envs"] == TINY["a2c"]["n_envs"] and best["entry"]["n_steps"] == best["params"]["n_steps"]
+    assert yaml_load(tune.as_yaml(env_id("FeedControl"), best["entry"]))[env_id("FeedControl")] == best["entry"]
+    # The journal keeps the trials: asking for two again runs none.
+    assert tune.tune("FeedControl", "a2c", 2, 256, storage, **kw)["trials"] == 2
+
+
+def yaml_load(text):
+    import yaml
+
+    return yaml.safe_load(text)

@@ -1,5 +1,6 @@
 """``baselines``: the standard algorithms over seeds beside the references (``run``), the docs'
-table and figures from the results (``report``), the shipped hyperparameters (``hyperparams``);
+table and figures from the results (``report``), the shipped hyperparameters (``hyperparams``),
+an Optuna study of them (``tune``);
 and ``dataset``: a Minari dataset of a reference policy's episodes."""
 
 from __future__ import annotations
@@ -34,6 +35,12 @@ def _setting(text: str) -> tuple[str, object]:
     except ModuleNotFoundError:
         value = json.loads(v) if v[:1] in "[{0123456789-" else v
     return k.strip(), value
+
+
+def _algorithms(task: str) -> tuple[str, ...]:
+    from ..train.baselines.hyperparams import TASK_ALGORITHMS
+
+    return TASK_ALGORITHMS[task]
 
 
 def run_command(args) -> int:
@@ -84,6 +91,27 @@ def hyperparams_command(args) -> int:
     return 0
 
 
+def tune_command(args) -> int:
+    from ..envs.gym import env_id
+    from ..train.baselines import tune
+
+    storage = args.storage or f"out/tune/{args.task}-{args.algo}.log"
+    best = tune.tune(
+        args.task,
+        args.algo,
+        args.trials,
+        args.timesteps,
+        storage,
+        seed=args.seed,
+        episodes=args.curve_episodes,
+        overrides=dict(args.set or []),
+    )
+    print(f"\nbest of {best['trials']} trials ({best['study']}, {storage}): {best['value']:.4f} with {best['params']}")
+    print("its entry (copy it into the shipped file and set osteodrill_tuned to true there):\n")
+    print(tune.as_yaml(env_id(args.task), best["entry"]))
+    return 0
+
+
 def dataset_command(args) -> int:
     from ..train.baselines import runner
 
@@ -103,7 +131,7 @@ def dataset_command(args) -> int:
 def add(sub) -> None:
     from ..eval.tables import HELD_OUT_SEED
 
-    b = sub.add_parser("baselines", help="standard RL algorithms over seeds beside the references: run, report, hyperparams")
+    b = sub.add_parser("baselines", help="standard RL algorithms over seeds beside the references: run, report, hyperparams, tune")
     bsub = b.add_subparsers(dest="action", required=True)
 
     r = bsub.add_parser("run", help="train and evaluate (algorithm, seed) rows, appending each to the results file; rows in it are skipped")
@@ -166,6 +194,17 @@ def add(sub) -> None:
     h = bsub.add_parser("hyperparams", help="where the shipped rl-zoo3 hyperparameter files are (for rl_zoo3.train --conf-file)")
     h.add_argument("--algo", nargs="*", default=None, help="the algorithms (default: all)")
     h.set_defaults(func=needing_extras(hyperparams_command))
+
+    t = bsub.add_parser("tune", help="an Optuna study of one algorithm's hyperparameters, scored on validation bones (resumable)")
+    t.add_argument("--task", choices=TASKS, required=True)
+    t.add_argument("--algo", required=True, choices=sorted({a for task in TASKS for a in _algorithms(task)}))
+    t.add_argument("--trials", type=count(1), required=True, help="finished trials the study should have")
+    t.add_argument("--timesteps", type=count(1), required=True, help="env steps per trial")
+    t.add_argument("--curve-episodes", type=count(1), default=200, help="validation bones scoring each trial (default: 200)")
+    t.add_argument("--seed", type=int, default=0, help="the trials' training seed and the sampler's (default: 0)")
+    t.add_argument("--storage", default=None, help="the study's Optuna journal file (default: out/tune/<task>-<algo>.log)")
+    t.add_argument("--set", type=_setting, action="append", default=None, metavar="KEY=VALUE", help="replace an entry in every trial")
+    t.set_defaults(func=needing_extras(tune_command))
 
     d = sub.add_parser("dataset", help="a Minari dataset of a reference policy's episodes (offline RL)")
     d.add_argument("--task", choices=TASKS, required=True)

@@ -288,8 +288,8 @@ def evaluate_policy(task: str, make_policy: Callable[[int], Any], episodes: int,
 
 def make_env(task: str, hp: Mapping[str, Any], seed: int, server: Server | None):
     """The training env an entry describes: one :class:`~osteodrill.envs.sb3.OsteodrillVecEnv`
-    of ``n_envs`` (its ``env_kwargs`` as configuration tables), its ``vec_env_wrapper``\\ s
-    and, with ``normalize``, SB3's ``VecNormalize`` (the zoo's order)."""
+    of ``n_envs`` (its ``env_kwargs`` as configuration tables), its ``vec_env_wrapper``
+    entries and, with ``normalize``, SB3's ``VecNormalize`` (the zoo's order)."""
     from ...envs.sb3 import OsteodrillVecEnv
 
     if hp.get("env_wrapper") or hp.get("frame_stack"):
@@ -401,7 +401,10 @@ def train_row(
     steps = int(model.num_timesteps)
     stopped = bool(limit is not None and type(limit).hit)
     policy = as_policy(model)
-    metrics = evaluate_policy(task, lambda n: policy, episodes, server)
+    start = time.monotonic()
+    # No held-out evaluation with eval_episodes=0 (a tuning trial: scored on validation bones).
+    metrics = evaluate_policy(task, lambda n: policy, episodes, server) if episodes else {}
+    eval_wall = time.monotonic() - start
     env.close()
     return {
         "task": task,
@@ -419,6 +422,8 @@ def train_row(
         "finished": not stopped,
         "stopped_by": "max_wall_s" if stopped else None,
         "wall_s": wall,
+        "eval_wall_s": eval_wall,
+        "curve_wall_s": curve.paused_s if curve is not None else 0.0,
         "machine": machine(),
         "eval": {"held_out_seed": HELD_OUT_SEED, "episodes": episodes, "per": "site" if task == "FeedControl" else "all"},
         "metrics": metrics,

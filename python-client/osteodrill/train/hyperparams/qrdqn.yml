@@ -2,7 +2,8 @@
 osteodrill_tuned:
   osteodrill/Breakthrough-v5: false
 
-# Untuned: DQN's settings (dqn.yml) with QR-DQN's default 200 quantiles.
+# Untuned: DQN's settings (dqn.yml) with 25 quantiles: the default 200's loss compares 200 x 200
+# quantile pairs per sample, beyond the 2-core budget.
 osteodrill/Breakthrough-v5:
   n_envs: 16
   n_timesteps: !!float 1e6
@@ -18,4 +19,4 @@ osteodrill/Breakthrough-v5:
   gradient_steps: 1
   exploration_fraction: 0.1
   exploration_final_eps: 0.02
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  policy_kwargs: "dict(net_arch=[64, 64], n_quantiles=25)"

@@ -22,4 +22,6 @@ osteodrill/FeedControl-v3:
   tau: 0.005
   train_freq: 1
   gradient_steps: 2
-  policy_kwargs: "dict(net_arch=[256, 256])"
+  # PPO's network (ppo.yml): 22 features need no more, and the gradient steps are most of
+  # the run's time (a 256-256 net's cost several times as much).
+  policy_kwargs: "dict(net_arch=[64, 64])"
