@@ -141,6 +141,7 @@ nav:
   - Results:
       - About these pages: results/index.md
       - Training history: results/training-history.md
+      - Baselines: results/baselines.md
       - How the tasks came to be: results/task-design.md
       - On a cluster: results/cluster.md
   - Changelog: changelog.md

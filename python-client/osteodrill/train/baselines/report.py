@@ -324,11 +324,12 @@ def report(
                     parts += ["", f"![{task} {kind}]({fig.name})"]
                     written.append(fig)
     if not rows:
-        parts += ["", "No rows yet: run `python -m osteodrill baselines run` first."]
-    parts += [
-        "",
-        f"Intervals computed with {' and '.join(sorted(methods)) or 'nothing'}"
-        + (" (rliable did not import here: the same IQM and percentile bootstrap in numpy)." if methods == {"numpy"} else "."),
-    ]
+        parts += ["", "No rows yet: the table is still to be run (`python -m osteodrill baselines run`)."]
+    else:
+        parts += [
+            "",
+            f"Intervals computed with {' and '.join(sorted(methods))}"
+            + (" (rliable did not import here: the same IQM and percentile bootstrap in numpy)." if methods == {"numpy"} else "."),
+        ]
     out.write_text("\n".join(parts) + "\n")
     return {"written": written, "rows": len(rows), "methods": sorted(methods)}
