@@ -239,6 +239,13 @@ def test_the_references_are_evaluated_once_unless_random(tmp_path, server):
 
     b = benchmark(["kalman"], episodes=EPISODES["Breakthrough"], seed=HELD_OUT_SEED, stop_latency_s=0.01, server=server)
     assert rows[2]["metrics"]["0.01"]["detection_rate"] == b.summary["kalman"]["detection_rate"]
+    # Other held-out bones (the benchmark(seed=0)) are another row, beside the first.
+    (other,) = _run("Breakthrough", ["kalman"], [0], results, server, eval_seed=0)
+    b0 = benchmark(["kalman"], episodes=EPISODES["Breakthrough"], seed=0, stop_latency_s=0.01, server=server)
+    assert other["eval"]["held_out_seed"] == 0
+    assert other["metrics"]["0.01"]["overshoot_mean_mm"] == b0.summary["kalman"]["overshoot_mean_mm"]
+    assert other["metrics"]["0.01"]["overshoot_mean_mm"] != rows[2]["metrics"]["0.01"]["overshoot_mean_mm"]
+    assert _run("Breakthrough", ["kalman"], [0], results, server, eval_seed=0) == []
 
 
 def test_the_command_line_runs_a_reference_and_reports(tmp_path):

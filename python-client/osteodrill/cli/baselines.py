@@ -67,6 +67,7 @@ def run_command(args) -> int:
         torch_threads=args.torch_threads,
         threads=args.threads or None,
         progress=not args.quiet,
+        eval_seed=args.eval_seed,
     )
     return 0
 
@@ -168,6 +169,12 @@ def add(sub) -> None:
         type=count(1),
         default=None,
         help=f"held-out bones from seed {HELD_OUT_SEED}: per site for FeedControl (default 200), in all for Breakthrough (default 1000)",
+    )
+    r.add_argument(
+        "--eval-seed",
+        type=int,
+        default=HELD_OUT_SEED,
+        help=f"first held-out seed (default: {HELD_OUT_SEED}, the tables'; another is part of the row's key)",
     )
     r.add_argument("--curve-points", type=count(0), default=0, help="held-out validation points during training (default: 0, no curve)")
     r.add_argument("--curve-episodes", type=count(1), default=100, help="validation bones per curve point (default: 100)")

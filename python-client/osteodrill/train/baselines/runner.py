@@ -73,8 +73,11 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def key(row: Mapping[str, Any]) -> tuple:
-    """What makes a row the same run: Gymnasium id, algorithm, hyperparameters, seed, timesteps."""
-    return (row["env_id"], row["algo"], row["hyperparams"], int(row["seed"]), int(row["timesteps"]))
+    """What makes a row the same run: Gymnasium id, algorithm, hyperparameters, seed, timesteps
+    (and the first held-out seed, where another than the tables' was asked)."""
+    k = (row["env_id"], row["algo"], row["hyperparams"], int(row["seed"]), int(row["timesteps"]))
+    eval_seed = int(row.get("eval", {}).get("held_out_seed", HELD_OUT_SEED))
+    return k if eval_seed == HELD_OUT_SEED else (*k, eval_seed)
 
 
 def read(path: str | pathlib.Path) -> list[dict[str, Any]]:
@@ -244,14 +247,16 @@ def reference_policy(task: str, name: str, seed: int, num_envs: int):
 # ---------------------------------------------------------------- held-out evaluation
 
 
-def evaluate_feed_control(make_policy: Callable[[int], Any], episodes: int, server: Server | None, sites=SITES) -> dict[str, Any]:
+def evaluate_feed_control(
+    make_policy: Callable[[int], Any], episodes: int, server: Server | None, sites=SITES, seed: int = HELD_OUT_SEED
+) -> dict[str, Any]:
     """``make_policy(num_envs)`` on ``episodes`` held-out bones per site preset (seeds from
     :data:`~osteodrill.eval.tables.HELD_OUT_SEED`, batches of ``min(200, episodes)``: the
     learned row of :func:`osteodrill.train.report.evaluation_table`, bit for bit): the table's
     columns per site and their mean over the sites (``all``, the presets weighted equally)."""
     keys = [k for k, _ in COLUMNS]
     n = min(200, episodes)
-    seeds = range(HELD_OUT_SEED, HELD_OUT_SEED + episodes)
+    seeds = range(seed, seed + episodes)
     per_site: dict[str, dict[str, float]] = {}
     for site in sites:
         s = evaluate(make_policy(n), "FeedControl", seeds, num_envs=n, server=server, bone={"site": site}).summary
@@ -260,7 +265,9 @@ def evaluate_feed_control(make_policy: Callable[[int], Any], episodes: int, serv
     return {**overall, "per_site": per_site}
 
 
-def evaluate_breakthrough(detector, episodes: int, server: Server | None, latencies=LATENCIES_S) -> dict[str, Any]:
+def evaluate_breakthrough(
+    detector, episodes: int, server: Server | None, latencies=LATENCIES_S, seed: int = HELD_OUT_SEED
+) -> dict[str, Any]:
     """``detector`` (anything :func:`~osteodrill.eval.detectors.benchmark` takes) on
     ``episodes`` held-out bones (the benchmark's ten variants, seeds from ``HELD_OUT_SEED``)
     at each stop latency: the detector table's columns and ``score``, the task's episode score
@@ -268,7 +275,7 @@ def evaluate_breakthrough(detector, episodes: int, server: Server | None, latenc
     the episodes."""
     out: dict[str, Any] = {}
     for latency in latencies:
-        b = det.benchmark([detector], episodes=episodes, seed=HELD_OUT_SEED, stop_latency_s=latency, server=server)
+        b = det.benchmark([detector], episodes=episodes, seed=seed, stop_latency_s=latency, server=server)
         (name,) = b.summary
         s = b.summary[name]
         m = {k: float(s[k]) for k, _ in DETECTOR_COLUMNS}
@@ -277,10 +284,12 @@ def evaluate_breakthrough(detector, episodes: int, server: Server | None, latenc
     return out
 
 
-def evaluate_policy(task: str, make_policy: Callable[[int], Any], episodes: int, server: Server | None) -> dict[str, Any]:
+def evaluate_policy(
+    task: str, make_policy: Callable[[int], Any], episodes: int, server: Server | None, seed: int = HELD_OUT_SEED
+) -> dict[str, Any]:
     if task == "FeedControl":
-        return evaluate_feed_control(make_policy, episodes, server)
-    return evaluate_breakthrough(make_policy(1), episodes, server)
+        return evaluate_feed_control(make_policy, episodes, server, seed=seed)
+    return evaluate_breakthrough(make_policy(1), episodes, server, seed=seed)
 
 
 # ---------------------------------------------------------------- training
@@ -354,6 +363,7 @@ def train_row(
     max_wall_s: float | None = None,
     torch_threads: int = 1,
     progress: bool | str = False,
+    eval_seed: int = HELD_OUT_SEED,
 ) -> dict[str, Any]:
     """Trains ``algo`` on ``task`` with the hyperparameter set ``which`` (``overrides``
     replace entries, and are named in the row's ``hyperparams``) and returns its row."""
@@ -403,7 +413,7 @@ def train_row(
     policy = as_policy(model)
     start = time.monotonic()
     # No held-out evaluation with eval_episodes=0 (a tuning trial: scored on validation bones).
-    metrics = evaluate_policy(task, lambda n: policy, episodes, server) if episodes else {}
+    metrics = evaluate_policy(task, lambda n: policy, episodes, server, eval_seed) if episodes else {}
     eval_wall = time.monotonic() - start
     env.close()
     return {
@@ -425,18 +435,20 @@ def train_row(
         "eval_wall_s": eval_wall,
         "curve_wall_s": curve.paused_s if curve is not None else 0.0,
         "machine": machine(),
-        "eval": {"held_out_seed": HELD_OUT_SEED, "episodes": episodes, "per": "site" if task == "FeedControl" else "all"},
+        "eval": {"held_out_seed": eval_seed, "episodes": episodes, "per": "site" if task == "FeedControl" else "all"},
         "metrics": metrics,
         "curve": curve.rows if curve is not None else [],
         "osteodrill_version": _version("osteodrill"),
     }
 
 
-def reference_row(task: str, name: str, seed: int, server: Server, eval_episodes: int | None = None) -> dict[str, Any]:
+def reference_row(
+    task: str, name: str, seed: int, server: Server, eval_episodes: int | None = None, eval_seed: int = HELD_OUT_SEED
+) -> dict[str, Any]:
     """The row of a non-learned ``name`` (see :data:`REFERENCES`): evaluation only."""
     episodes = EVAL_EPISODES[task] if eval_episodes is None else eval_episodes
     start = time.monotonic()
-    metrics = evaluate_policy(task, lambda n: reference_policy(task, name, seed, n), episodes, server)
+    metrics = evaluate_policy(task, lambda n: reference_policy(task, name, seed, n), episodes, server, eval_seed)
     return {
         "task": task,
         "env_id": env_id(task),
@@ -453,7 +465,7 @@ def reference_row(task: str, name: str, seed: int, server: Server, eval_episodes
         "wall_s": 0.0,
         "eval_wall_s": time.monotonic() - start,
         "machine": machine(),
-        "eval": {"held_out_seed": HELD_OUT_SEED, "episodes": episodes, "per": "site" if task == "FeedControl" else "all"},
+        "eval": {"held_out_seed": eval_seed, "episodes": episodes, "per": "site" if task == "FeedControl" else "all"},
         "metrics": metrics,
         "curve": [],
         "osteodrill_version": _version("osteodrill"),
@@ -497,10 +509,12 @@ def run(
     server: Server | None = None,
     progress: bool | str = False,
     say: Callable[[str], Any] = print,
+    eval_seed: int = HELD_OUT_SEED,
 ) -> list[dict[str, Any]]:
     """Every (algorithm, seed) of ``algos`` × ``seeds`` not yet in ``results``: trained (or,
     for a reference, evaluated) and appended, one line each, as it finishes. Returns the
-    rows written. ``overrides``: per algorithm, entries replacing the file's (tests' budgets)."""
+    rows written. ``overrides``: per algorithm, entries replacing the file's (tests' budgets).
+    ``eval_seed``: the first held-out seed (default the tables'; another is part of a row's key)."""
     from contextlib import nullcontext
 
     seeds = list(seeds)
@@ -518,7 +532,7 @@ def run(
                     asked = int(timesteps if timesteps is not None else {**hps.load(algo, eid, which), **ov}["n_timesteps"])
                 else:
                     name, asked = "-", 0
-                k = (eid, algo, name, seed, asked)
+                k = (eid, algo, name, seed, asked) if eval_seed == HELD_OUT_SEED else (eid, algo, name, seed, asked, eval_seed)
                 if k in done:
                     say(f"{eid} {algo} {name} seed {seed} {asked} steps: in {results} already, skipped")
                     continue
@@ -538,10 +552,11 @@ def run(
                         max_wall_s,
                         torch_threads,
                         progress,
+                        eval_seed,
                     )
                 else:
                     try:
-                        row = reference_row(task, algo, seed, srv, eval_episodes)
+                        row = reference_row(task, algo, seed, srv, eval_episodes, eval_seed)
                     except FileNotFoundError as e:
                         say(f"{eid} {algo}: skipped ({e})")
                         continue

@@ -2,8 +2,7 @@
 osteodrill_tuned:
   osteodrill/FeedControl-v3: false
 
-# Untuned: SAC's settings (sac.yml) with 2 critics of 25 quantiles (TQC's default is 5: its
-# quantile loss over 5 nets is most of a run's time, beyond the 2-core budget).
+# Untuned: SAC's settings (sac.yml) with TQC's default critics (5 nets of 25 quantiles).
 osteodrill/FeedControl-v3:
   n_envs: 16
   n_timesteps: !!float 5e5
@@ -23,4 +22,4 @@ osteodrill/FeedControl-v3:
   gradient_steps: 2
   # PPO's network (ppo.yml): 22 features need no more, and the gradient steps are most of
   # the run's time (a 256-256 net's cost several times as much).
-  policy_kwargs: "dict(net_arch=[64, 64], n_critics=2)"
+  policy_kwargs: "dict(net_arch=[64, 64])"
