@@ -324,3 +324,37 @@ def yaml_load(text):
     import yaml
 
     return yaml.safe_load(text)
+
+
+#: rl-zoo3's own overrides (``--hyperparams``) that make each file's run a few seconds.
+ZOO_TINY = {
+    "ppo": "n_envs:2 n_steps:64 batch_size:64",
+    "ppo_lstm": "n_envs:2 n_steps:64 batch_size:64",
+    "a2c": "n_envs:2",
+    **{a: "n_envs:2 learning_starts:64 batch_size:32" for a in ("sac", "td3", "tqc", "dqn", "qrdqn")},
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("algo", "task"),
+    [(a, t) for t in ("FeedControl", "Breakthrough") for a in hps.TASK_ALGORITHMS[t] if t == "FeedControl" or a in ("dqn", "recurrentppo")],
+)
+def test_rl_zoo3_trains_from_the_shipped_file(tmp_path, algo, task):
+    pytest.importorskip("rl_zoo3", reason="the zoo is in the baselines extra")
+    zoo = hps.ALGORITHMS[algo][3]
+    r = subprocess.run(
+        [sys.executable, "-m", "rl_zoo3.train", "--algo", zoo, "--env", env_id(task), "--gym-packages", "osteodrill"]
+        + ["--conf-file", str(hps.path(algo)), "-n", "128", "--eval-freq", "-1", "-f", str(tmp_path), "--seed", "0"]
+        + ["--hyperparams", *ZOO_TINY[zoo].split()],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    # The zoo read the shipped entry (its wrapper and site preset too), not its defaults.
+    assert "Using 'default' hyperparameters" not in r.stdout
+    if task == "FeedControl":
+        assert "osteodrill.train.sb3.ScaleObservation" in r.stdout and "'site': 'mixed'" in r.stdout
+    assert list(tmp_path.glob(f"{zoo}/*/{env_id(task).replace('/', '-')}.zip"))
