@@ -186,6 +186,12 @@ def test_a_row_is_trained_once_and_skipped_when_it_is_in_the_file(tmp_path, serv
     # Another seed is another row; the file keeps both, one line each.
     _run("FeedControl", ["ppo"], [0, 1], results, server)
     assert [r["seed"] for r in runner.read(results)] == [0, 1]
+    # The same seed on the same machine trains the same policy: the same held-out numbers.
+    (again,) = _run("FeedControl", ["ppo"], [0], tmp_path / "again.jsonl", server, curve_points=1, curve_episodes=2)
+    assert again["metrics"] == row["metrics"] and again["env_steps"] == row["env_steps"]
+    assert [{k: v for k, v in p.items() if k != "wall_s"} for p in again["curve"]] == [
+        {k: v for k, v in p.items() if k != "wall_s"} for p in row["curve"]
+    ]
 
 
 def test_a_torn_last_line_is_left_out_and_the_next_row_starts_a_new_line(tmp_path):
