@@ -307,6 +307,10 @@ def test_a_dataset_round_trips_through_minari_and_replays_bit_for_bit(tmp_path, 
         lengths.append(len(ep.actions))
     assert ds.total_steps == sum(lengths) == summary["steps"]
     env.close()
+    # The same id again is refused before anything is recorded, and the dataset is left as it was.
+    with pytest.raises(FileExistsError, match="already"):
+        runner.write_dataset(task, policy, episodes, seed=seed, out=str(tmp_path))
+    assert minari.load_dataset(summary["dataset_id"]).total_steps == summary["steps"]
 
 
 @pytest.mark.slow

@@ -122,7 +122,11 @@ def dataset_command(args) -> int:
             file=sys.stderr,
         )
         return 2
-    _, summary = runner.write_dataset(args.task, args.policy, args.episodes, args.seed, args.out, args.dataset_id)
+    try:
+        _, summary = runner.write_dataset(args.task, args.policy, args.episodes, args.seed, args.out, args.dataset_id)
+    except FileExistsError as e:
+        print(f"python -m osteodrill dataset: {e}", file=sys.stderr)
+        return 2
     print(json.dumps(summary, indent=2))
     where = f"MINARI_DATASETS_PATH={args.out} " if args.out else ""
     print(f"load it with: {where}python -c \"import minari; minari.load_dataset('{summary['dataset_id']}')\"")

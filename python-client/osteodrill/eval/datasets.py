@@ -252,7 +252,12 @@ def write_minari(
         def __call__(self, env, obs, info, *args, **kwargs):
             return super().__call__(env, obs, dict(info), *args, **kwargs)
 
+    from minari.storage import get_dataset_path
+
     dataset_id = dataset_id or minari_id(task, name)
+    if get_dataset_path(dataset_id).exists():
+        # Before recording: Minari refuses to write over a dataset only once it has the episodes.
+        raise FileExistsError(f"a Minari dataset {dataset_id} is in {get_dataset_path()} already: give another id (…-v1) or delete it")
     env = minari.DataCollector(gymnasium.make(env_id(task), **dict(tables or {})), step_data_callback=_PlainInfo, record_infos=True)
     reset = getattr(policy, "reset", None)
     try:
