@@ -24,6 +24,7 @@ TINY = {
     "a2c": {"n_envs": 4},
     "recurrentppo": {"n_envs": 4, "n_steps": 32, "batch_size": 64, "n_epochs": 1},
     **{a: {"n_envs": 4, "learning_starts": 128, "batch_size": 32} for a in ("sac", "td3", "tqc", "dqn", "qrdqn")},
+    "torchppo": {"num_envs": 8, "rollout_steps": 16, "minibatch": 64, "epochs": 1},
 }
 STEPS = 512
 #: Held-out bones per row: FeedControl's per site (five sites), Breakthrough's in all (ten variants).
@@ -209,7 +210,7 @@ def test_seeds_and_algorithm_names():
     assert runner.parse_seeds("0-2,9,2") == [0, 1, 2, 9]
     with pytest.raises(ValueError, match="backwards"):
         runner.parse_seeds("4-2")
-    assert runner.expand_algos("Breakthrough", ["learned"]) == list(hps.TASK_ALGORITHMS["Breakthrough"])
+    assert runner.expand_algos("Breakthrough", ["learned"]) == [*hps.TASK_ALGORITHMS["Breakthrough"], "torchppo"]
     assert "kalman" in runner.expand_algos("Breakthrough", ["references"])
     with pytest.raises(ValueError, match="FeedControl runs"):
         runner.expand_algos("FeedControl", ["dqn"])
@@ -219,12 +220,16 @@ def test_seeds_and_algorithm_names():
 @pytest.mark.parametrize("task", ["FeedControl", "Breakthrough"])
 def test_every_algorithm_runs_and_appends_a_row(tmp_path, server, task):
     results = tmp_path / "results.jsonl"
-    algos = list(hps.TASK_ALGORITHMS[task])
+    algos = list(runner.learned(task))
     rows = _run(task, algos, [0], results, server)
     assert [r["algo"] for r in rows] == algos
     assert [r["algo"] for r in runner.read(results)] == algos
     for r in rows:
-        assert r["env_steps"] >= STEPS and r["library_version"] == hps.library_version(r["algo"])[1]
+        assert r["env_steps"] >= STEPS
+        if r["algo"] in runner.OWN:
+            assert r["library"] == "osteodrill" and r["hyperparams"].startswith("osteodrill-defaults+")
+        else:
+            assert r["library_version"] == hps.library_version(r["algo"])[1]
         if task == "Breakthrough":
             for latency in ("0.01", "0.2"):
                 m = r["metrics"][latency]

@@ -145,7 +145,7 @@ def add(sub) -> None:
         "--algo",
         nargs="+",
         required=True,
-        help="FeedControl: ppo a2c sac td3 tqc; Breakthrough: ppo a2c dqn qrdqn recurrentppo; the references (random, the scripted "
+        help="FeedControl: ppo a2c sac td3 tqc; Breakthrough: ppo a2c dqn qrdqn recurrentppo; both: torchppo (train's own torch PPO); the references (random, the scripted "
         "baselines, the classic detectors, the shipped policies); or learned, references, all (comma- or space-separated)",
     )
     r.add_argument("--seeds", type=_seeds, default=[0, 1, 2, 3, 4], help="0-4, 0,3,7 or 2 (default: 0-4)")

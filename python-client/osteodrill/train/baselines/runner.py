@@ -48,6 +48,17 @@ REFERENCES = {
     "Breakthrough": ("random", *det.BUILTIN, *SHIPPED["Breakthrough"]),
 }
 
+#: The project's own learner beside the libraries': the vectorised torch PPO of ``train``
+#: (:mod:`osteodrill.train.vector_ppo`, its task defaults; the PPO alone, no stop head), at
+#: SB3 PPO's budget (``ppo.yml``).
+OWN = ("torchppo",)
+
+
+def learned(task: str) -> tuple[str, ...]:
+    """The learned rows of ``task``: the libraries' algorithms, then the project's own."""
+    return (*hps.TASK_ALGORITHMS[task], *OWN)
+
+
 #: References whose records do not depend on a seed: one row (seed 0) however many seeds are asked.
 DETERMINISTIC = {name for task in REFERENCES for name in REFERENCES[task] if name != "random"}
 
@@ -378,10 +389,9 @@ def train_row(
         )
     eid = env_id(task)
     hp = hps.load(algo, eid, which)
-    name = hps.name_of(algo, eid, which)
+    name = _name(hps.name_of(algo, eid, which), overrides)
     if overrides:
         hp.update(overrides)
-        name += "".join(f"+{k}={json.dumps(v, sort_keys=True)}" for k, v in sorted(overrides.items()))
     asked = int(timesteps if timesteps is not None else hp["n_timesteps"])
     episodes = EVAL_EPISODES[task] if eval_episodes is None else eval_episodes
     cls = hps.algorithm_class(algo)
@@ -442,6 +452,69 @@ def train_row(
     }
 
 
+def train_torch_row(
+    task: str,
+    seed: int,
+    server: Server,
+    timesteps: int | None = None,
+    eval_episodes: int | None = None,
+    curve_points: int = 0,
+    curve_episodes: int = 100,
+    overrides: Mapping[str, Any] | None = None,
+    torch_threads: int = 1,
+    progress: bool | str = False,
+    eval_seed: int = HELD_OUT_SEED,
+) -> dict[str, Any]:
+    """The row of ``train``'s torch PPO (:func:`osteodrill.train.vector_ppo.train` with
+    :func:`~osteodrill.train.vector_ppo.config_for`'s task defaults; ``overrides`` replace
+    fields of its :class:`~osteodrill.train.vector_ppo.PPOConfig`)."""
+    import dataclasses
+
+    from .. import vector_ppo
+    from ..curves import Curve
+
+    eid = env_id(task)
+    asked = int(timesteps if timesteps is not None else hps.load("ppo", eid)["n_timesteps"])
+    episodes = EVAL_EPISODES[task] if eval_episodes is None else eval_episodes
+    cfg = vector_ppo.config_for(task, **dict(overrides or {}))
+    curve = Curve(task, server, every_steps=max(1, asked // curve_points), episodes=curve_episodes) if curve_points else None
+    result = vector_ppo.train(task, asked, seed, server, config=cfg, curve=curve, progress=bool(progress), torch_threads=torch_threads)
+    policy = result["policy"]
+    policy.name = "torchppo"
+    start = time.monotonic()
+    metrics = evaluate_policy(task, lambda n: policy, episodes, server, eval_seed) if episodes else {}
+    eval_wall = time.monotonic() - start
+    return {
+        "task": task,
+        "env_id": eid,
+        "algo": "torchppo",
+        "kind": "learned",
+        "library": "osteodrill",
+        "library_version": _version("osteodrill"),
+        "hyperparams": _name("osteodrill-defaults", overrides),
+        "hyperparams_file": None,
+        "hyperparams_values": json.loads(json.dumps(dataclasses.asdict(cfg))),
+        "seed": seed,
+        "timesteps": asked,
+        "env_steps": int(result["timesteps"]),
+        "finished": True,
+        "stopped_by": None,
+        "wall_s": float(result["wall_s"]),
+        "eval_wall_s": eval_wall,
+        "curve_wall_s": float(result["total_s"] - result["wall_s"]),
+        "machine": machine(),
+        "eval": {"held_out_seed": eval_seed, "episodes": episodes, "per": "site" if task == "FeedControl" else "all"},
+        "metrics": metrics,
+        "curve": curve.rows if curve is not None else [],
+        "osteodrill_version": _version("osteodrill"),
+    }
+
+
+def _name(base: str, overrides: Mapping[str, Any] | None) -> str:
+    """A hyperparameter set's name, with the entries a run replaced."""
+    return base + "".join(f"+{k}={json.dumps(v, sort_keys=True)}" for k, v in sorted((overrides or {}).items()))
+
+
 def reference_row(
     task: str, name: str, seed: int, server: Server, eval_episodes: int | None = None, eval_seed: int = HELD_OUT_SEED
 ) -> dict[str, Any]:
@@ -477,16 +550,16 @@ def expand_algos(task: str, algos: Iterable[str]) -> list[str]:
     out: list[str] = []
     for a in algos:
         if a == "all":
-            out += [*hps.TASK_ALGORITHMS[task], *REFERENCES[task]]
+            out += [*learned(task), *REFERENCES[task]]
         elif a == "learned":
-            out += list(hps.TASK_ALGORITHMS[task])
+            out += list(learned(task))
         elif a == "references":
             out += list(REFERENCES[task])
-        elif a in hps.TASK_ALGORITHMS[task] or a in REFERENCES[task]:
+        elif a in learned(task) or a in REFERENCES[task]:
             out.append(a)
         else:
             raise ValueError(
-                f"--algo {a}: {task} runs {', '.join(hps.TASK_ALGORITHMS[task])}, the references {', '.join(REFERENCES[task])}, "
+                f"--algo {a}: {task} runs {', '.join(learned(task))}, the references {', '.join(REFERENCES[task])}, "
                 "or learned / references / all"
             )
     return list(dict.fromkeys(out))
@@ -524,11 +597,14 @@ def run(
     eid = env_id(task)
     with nullcontext(server) if server is not None else Server(threads=threads) as srv:
         for algo in names:
-            learned = algo in hps.TASK_ALGORITHMS[task]
-            for seed in seeds if (learned or algo not in DETERMINISTIC) else seeds[:1]:
-                if learned:
-                    ov = dict((overrides or {}).get(algo, {}))
-                    name = hps.name_of(algo, eid, which) + "".join(f"+{k}={json.dumps(v, sort_keys=True)}" for k, v in sorted(ov.items()))
+            trains = algo in learned(task)
+            for seed in seeds if (trains or algo not in DETERMINISTIC) else seeds[:1]:
+                ov = dict((overrides or {}).get(algo, {}))
+                if algo in OWN:
+                    name = _name("osteodrill-defaults", ov)
+                    asked = int(timesteps if timesteps is not None else hps.load("ppo", eid)["n_timesteps"])
+                elif trains:
+                    name = _name(hps.name_of(algo, eid, which), ov)
                     asked = int(timesteps if timesteps is not None else {**hps.load(algo, eid, which), **ov}["n_timesteps"])
                 else:
                     name, asked = "-", 0
@@ -536,7 +612,12 @@ def run(
                 if k in done:
                     say(f"{eid} {algo} {name} seed {seed} {asked} steps: in {results} already, skipped")
                     continue
-                if learned:
+                if algo in OWN:
+                    say(f"{eid} {algo} ({name}) seed {seed}: training {asked} steps")
+                    row = train_torch_row(
+                        task, seed, srv, asked, eval_episodes, curve_points, curve_episodes, ov or None, torch_threads, progress, eval_seed
+                    )
+                elif trains:
                     say(f"{eid} {algo} ({name}) seed {seed}: training {asked} steps")
                     row = train_row(
                         task,
@@ -565,7 +646,7 @@ def run(
                 append(results, row)
                 done.add(key(row))
                 written.append(row)
-                took = f"{row['wall_s']:.0f} s training" if learned else f"{row['eval_wall_s']:.0f} s evaluating"
+                took = f"{row['wall_s']:.0f} s training" if trains else f"{row['eval_wall_s']:.0f} s evaluating"
                 say(f"{eid} {algo} seed {seed}: {headline(row)} ({took}) → {results}")
     return written
 
