@@ -45,6 +45,9 @@ def test_a_retired_version_is_refused_with_its_reason(server):
         osteodrill.OsteodrillEnv("FeedControl-v1", server=server)
     with pytest.raises(osteodrill.InvalidArgumentError, match=r"Breakthrough-v9 does not exist"):
         osteodrill.OsteodrillVectorEnv("Breakthrough-v9", num_envs=1, server=server)
+    for bad in ("FeedControl-vX", "Drill"):
+        with pytest.raises(osteodrill.InvalidArgumentError, match=r"task: unknown task"):
+            osteodrill.OsteodrillEnv(bad, server=server, max_episode_steps=10)
 
 
 def _hand_alone(env_id: str, server, steps: int = 500):

@@ -171,10 +171,12 @@ def merge_config(
     merged: dict[str, dict] = {k: dict(v) for k, v in (config or {}).items()}
     for k, v in tables.items():
         merged.setdefault(k, {}).update(v)
-    table = merged.setdefault(_TIME_LIMIT_TABLE[split_task(task)[0]], {})
+    # An unknown task is the server's to refuse (naming the tasks and versions it runs).
+    limit_table = _TIME_LIMIT_TABLE.get(split_task(task)[0])
+    table = merged.setdefault(limit_table, {}) if limit_table else {}
     # An explicit time limit in the task's table wins over max_episode_steps (which
     # gymnasium.make_vec passes from the registration).
-    if max_episode_steps is not None and "time_limit_s" not in table:
+    if limit_table and max_episode_steps is not None and "time_limit_s" not in table:
         period = merged.get("timing", {}).get("decision_period_s", 0.01)
         table["time_limit_s"] = int(max_episode_steps) * period
     return merged
