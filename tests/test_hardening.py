@@ -572,7 +572,10 @@ def test_bad_snapshots_are_refused_and_nothing_is_loaded(channel, target, tmp_pa
         "bit flipped": (good[:100] + bytes([good[100] ^ 1]) + good[101:], "checksum does not match"),
         "another key": (from_other_key, "another snapshot key"),
         "another server version": (sealed({**header, "server_version": "0.1.0"}, b"", key), "made by osteodrill-server 0.1.0"),
-        "a retired task version": (sealed({**header, "task_version": 1}, b"", key), "FeedControl-v1; this server runs FeedControl-v2, FeedControl-v3"),
+        "a retired task version": (
+            sealed({**header, "task_version": 1}, b"", key),
+            "FeedControl-v1; this server runs FeedControl-v2, FeedControl-v3",
+        ),
         "a sealed but empty state": (sealed(header, b"", key), "state: "),
     }
     for name, (state, says) in invalid.items():
