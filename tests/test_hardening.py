@@ -500,6 +500,28 @@ def test_a_closed_session_or_env_raises_a_typed_error(target):
     assert issubclass(SessionClosedError, FailedPreconditionError)
 
 
+def _wait_stopped(pid: int, timeout_s: float = 5.0) -> None:
+    """Until the kernel reports ``pid`` stopped: SIGSTOP is delivered asynchronously, and on a
+    loaded machine a server thread can still answer a request before every thread has stopped."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with open(f"/proc/{pid}/stat") as f:
+            if f.read().rsplit(")", 1)[1].split()[0] == "T":
+                # Every thread, not just the main one.
+                tasks = os.listdir(f"/proc/{pid}/task")
+                states = []
+                for t in tasks:
+                    try:
+                        with open(f"/proc/{pid}/task/{t}/stat") as g:
+                            states.append(g.read().rsplit(")", 1)[1].split()[0])
+                    except FileNotFoundError:
+                        continue
+                if all(st == "T" for st in states):
+                    return
+        time.sleep(0.01)
+    raise AssertionError(f"the server {pid} did not stop within {timeout_s} s")
+
+
 def test_a_stopped_server_is_noticed_within_the_step_deadline():
     with osteodrill.Server(threads=1) as server:
         c = osteodrill.Client(server.address, step_timeout_s=1.0)
@@ -510,6 +532,7 @@ def test_a_stopped_server_is_noticed_within_the_step_deadline():
         s.step_streamed(a)
         os.kill(server.pid, signal.SIGSTOP)
         try:
+            _wait_stopped(server.pid)
             for step in (s.step, s.step_streamed):
                 t0 = time.monotonic()
                 with pytest.raises(ServerUnavailableError):
