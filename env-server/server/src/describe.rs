@@ -574,8 +574,9 @@ pub fn tasks_index() -> String {
             .split_last()
             .expect("a task has a runnable version");
         let (intro, _) = sections(task_text(task));
-        let what = intro.lines().next().unwrap_or_default();
-        let what = what.split_once(": ").map_or(what, |(_, w)| w);
+        // The first paragraph, joined: "The `X` task: what the agent does."
+        let what = one_line(intro.split("\n\n").next().unwrap_or_default());
+        let what = what.split_once(": ").map_or(what.as_str(), |(_, w)| w);
         let _ = writeln!(
             md,
             "| {task} | {} | {} | {} |",
