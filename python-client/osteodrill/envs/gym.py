@@ -57,15 +57,16 @@ _TIME_LIMIT_TABLE = {"FeedControl": "feed_control", "Breakthrough": "breakthroug
 
 _MODES = {AutoresetMode.NEXT_STEP: "next_step", AutoresetMode.SAME_STEP: "same_step", AutoresetMode.DISABLED: "disabled"}
 
+#: Every version this client registers, oldest first: each stays runnable with its own
+#: behaviour (docs/reference/versions.md); an older one is made with ``task="FeedControl-v2"``
+#: or ``gymnasium.make("osteodrill/FeedControl-v2")``. A test keeps it equal to the server's
+#: ``GetServerInfoResponse.task_versions``.
+RUNNABLE_VERSIONS = {"FeedControl": (2, 3), "Breakthrough": (3, 4, 5)}
+
 #: The newest version of each task (``osteodrill/FeedControl-v3``): what ``task="FeedControl"``
 #: makes. The server's spec must carry the version asked for, or the session is refused with
 #: :class:`VersionMismatchError`.
-TASK_VERSIONS = {"FeedControl": 3, "Breakthrough": 5}
-
-#: Every version this client registers, oldest first: each stays runnable with its own
-#: behaviour (docs/reference/versions.md); an older one is made with ``task="FeedControl-v2"``
-#: or ``gymnasium.make("osteodrill/FeedControl-v2")``.
-RUNNABLE_VERSIONS = {"FeedControl": (2, 3), "Breakthrough": (3, 4, 5)}
+TASK_VERSIONS = {task: versions[-1] for task, versions in RUNNABLE_VERSIONS.items()}
 
 
 def env_id(task: str, version: int | None = None) -> str:
