@@ -306,10 +306,7 @@ fn snapshot_task(header: &snapshot::Header) -> Result<String, ServiceError> {
                 "a snapshot of {0}-v{1}; this server runs {2}",
                 header.task,
                 header.task_version,
-                versions
-                    .iter()
-                    .filter(|v| v.runnable())
-                    .map(|v| format!("{}-v{}", header.task, v.version))
+                osteodrill_sim::tasks::task::runnable_ids(&header.task, versions)
                     .collect::<Vec<_>>()
                     .join(", ")
             ),

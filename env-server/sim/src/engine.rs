@@ -39,13 +39,7 @@ pub fn task_versions(task: &str) -> Option<&'static [TaskVersion]> {
 pub fn runnable_task_ids() -> Vec<String> {
     TASKS
         .iter()
-        .flat_map(|t| {
-            task_versions(t)
-                .unwrap_or_default()
-                .iter()
-                .filter(|v| v.runnable())
-                .map(move |v| format!("{t}-v{}", v.version))
-        })
+        .flat_map(|t| crate::tasks::task::runnable_ids(t, task_versions(t).unwrap_or_default()))
         .collect()
 }
 

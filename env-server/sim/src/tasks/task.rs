@@ -130,6 +130,17 @@ impl TaskVersion {
     }
 }
 
+/// The runnable ones of `task`'s `versions` as `NAME-vN` (`FeedControl-v2`), oldest first.
+pub fn runnable_ids<'a>(
+    task: &'a str,
+    versions: &'a [TaskVersion],
+) -> impl Iterator<Item = String> + 'a {
+    versions
+        .iter()
+        .filter(|v| v.runnable())
+        .map(move |v| format!("{task}-v{}", v.version))
+}
+
 /// `version` of `task` if it is one of `versions` and runnable: an unknown version names the
 /// runnable ones, a retired one says why.
 pub fn check_version(
@@ -143,12 +154,7 @@ pub fn check_version(
             task,
             version,
             retired: found.and_then(|v| v.retired),
-            runnable: versions
-                .iter()
-                .filter(|v| v.runnable())
-                .map(|v| format!("{task}-v{}", v.version))
-                .collect::<Vec<_>>()
-                .join(", "),
+            runnable: runnable_ids(task, versions).collect::<Vec<_>>().join(", "),
         }),
     }
 }
