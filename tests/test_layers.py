@@ -67,6 +67,26 @@ IMPORTED = [
 ]
 
 
+#: Where the names of ``osteodrill.core.client`` went when it was split by job; each still
+#: imports from the client, as the same object.
+SPLIT = {
+    "codecs": ["decode", "encode_f32", "config_toml"],
+    "results": ["LazyInfo", "StepResult"],
+    "session": ["PROTOCOL_VERSION", "ACTORS", "run_timeout", "step_timeout", "Session", "Pending"],
+    "snapshots": ["SNAPSHOT_CHUNK_ENVS", "snapshot_envs", "restore_envs"],
+}
+
+
+def test_the_split_clients_names_still_import_from_the_client():
+    client = importlib.import_module("osteodrill.core.client")
+    for module, names in SPLIT.items():
+        home = importlib.import_module(f"osteodrill.core.{module}")
+        for name in names:
+            assert getattr(client, name) is getattr(home, name), (module, name)
+    for name in ("Client", "DATA_PLANES", "AUTORESET_MODES"):
+        assert hasattr(client, name)
+
+
 def test_the_public_names_are_there_and_unchanged():
     assert set(osteodrill.__all__) == PUBLIC
     for name in PUBLIC:
@@ -295,4 +315,4 @@ def test_the_layers_contract_holds():
         text=True,
         timeout=300,
     )
-    assert r.returncode == 0 and "2 kept, 0 broken" in r.stdout, r.stdout + r.stderr
+    assert r.returncode == 0 and "4 kept, 0 broken" in r.stdout, r.stdout + r.stderr

@@ -8,22 +8,24 @@ import pickle
 
 import gymnasium
 import numpy as np
-import osteodrill.core.client
+import osteodrill.core.results
+import osteodrill.core.session
 import pytest
-from osteodrill.core.client import LazyInfo, decode
+from osteodrill.core.codecs import decode
+from osteodrill.core.results import LazyInfo
 from osteodrill.envs.gym import _info_dict, _with_masks
 
 
 @pytest.fixture
 def counted(monkeypatch):
-    """Counts calls of the info decoder (``osteodrill.core.client.decode``)."""
+    """Counts calls of the info decoder (``decode`` as the session module looks it up)."""
     calls = []
 
     def counting(t, writable=False):
         calls.append(t)
         return decode(t, writable)
 
-    monkeypatch.setattr(osteodrill.core.client, "decode", counting)
+    monkeypatch.setattr(osteodrill.core.session, "decode", counting)
     return calls
 
 
@@ -91,7 +93,7 @@ def test_copies_merges_and_pickles_see_decoded_values(client):
         lambda i: dict(i.items()),
     ):
         got = hand_out(s._result(r).info)
-        assert not any(isinstance(v, osteodrill.core.client._Pending) for v in got.values())
+        assert not any(isinstance(v, osteodrill.core.results._Pending) for v in got.values())
         assert got["depth_m"].tobytes() == decode(r.info["depth_m"]).tobytes()
     info = s._result(r).info
     assert "not decoded" not in repr(info)

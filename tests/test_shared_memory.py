@@ -19,7 +19,7 @@ import numpy as np
 import osteodrill
 import pytest
 from osteodrill.core.errors import FailedPreconditionError, InvalidArgumentError, ServerUnavailableError, SessionNotFoundError
-from osteodrill.core.shared import socket_address
+from osteodrill.core.plane import socket_address
 from osteodrill.v1 import osteodrill_pb2 as pb
 
 

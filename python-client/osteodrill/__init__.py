@@ -32,7 +32,7 @@ import warnings
 import gymnasium
 
 from . import cluster as cluster  # plugs the Ray node servers and runner in (no Ray import)
-from .core.client import PROTOCOL_VERSION, Client, Session, StepResult
+from .core.client import Client
 from .core.errors import (
     FailedPreconditionError,
     InvalidArgumentError,
@@ -45,7 +45,9 @@ from .core.errors import (
     UnauthenticatedError,
     VersionMismatchError,
 )
+from .core.results import StepResult
 from .core.server import Server, find_server_binary, grpc_channel
+from .core.session import PROTOCOL_VERSION, Session
 from .envs import TASK_VERSIONS, OsteodrillEnv, OsteodrillVectorEnv
 from .envs import env_id as _env_id
 from .envs.gym import RUNNABLE_VERSIONS as _RUNNABLE_VERSIONS

@@ -6,7 +6,7 @@ import pytest
 import tomllib
 from gymnasium import spaces
 from osteodrill.core import errors
-from osteodrill.core.client import config_toml, decode, encode_f32
+from osteodrill.core.codecs import config_toml, decode, encode_f32
 from osteodrill.envs import merge_config, space_from_spec
 from osteodrill.v1 import osteodrill_pb2 as pb
 
@@ -94,7 +94,7 @@ def test_invalid_argument_names_the_field():
 
 
 def test_shared_memory_outputs_read_end_to_end_arrays_as_rows_of_one_view():
-    from osteodrill.core.shared import Outputs, _groups, _info_runs
+    from osteodrill.core.plane import Outputs, _groups, _info_runs
 
     # obs (2 envs × 3 f32), two bool columns end to end, a u8 column, three f64 columns end
     # to end, and a f64 column after a gap: 5 groups.
@@ -130,7 +130,7 @@ def test_shared_memory_outputs_read_end_to_end_arrays_as_rows_of_one_view():
 
 
 def test_lazy_info_decodes_everything_at_once_through_fetch_all():
-    from osteodrill.core.client import LazyInfo
+    from osteodrill.core.results import LazyInfo
 
     calls = {"one": [], "all": 0}
 

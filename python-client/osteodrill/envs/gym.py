@@ -24,9 +24,12 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from ..core.client import Client, LazyInfo, Session, restore_envs, snapshot_envs
+from ..core.client import Client
 from ..core.errors import InvalidArgumentError, VersionMismatchError
+from ..core.results import LazyInfo
 from ..core.server import Server, server_or_shared
+from ..core.session import Session
+from ..core.snapshots import restore_envs, snapshot_envs
 from ..v1 import osteodrill_pb2 as pb
 from . import render as _render
 from .pipeline import Groups

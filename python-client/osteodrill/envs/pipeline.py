@@ -18,8 +18,9 @@ from collections.abc import Sequence
 import gymnasium
 import numpy as np
 
-from ..core.client import Pending, Session, StepResult
 from ..core.errors import InvalidArgumentError, ServerUnavailableError
+from ..core.results import StepResult
+from ..core.session import Pending, Session
 
 
 def concat_steps(results: Sequence[StepResult]) -> StepResult:

@@ -45,12 +45,12 @@ import numpy as np
 from ..core.client import Client
 from ..core.server import Server, server_or_shared
 from .evaluation import Job, as_policy, evaluate, run
+from .records import BUILTIN, builtin_detector, job_entry
 
 #: Signals per haptic cycle in the window, and remembered features after it (Breakthrough-v5).
 SIGNALS = 5
 FEATURES = 21
 
-BUILTIN = ("none", "thrust_threshold", "thrust_derivative", "torque_drop", "kalman", "cusum")
 SITES = ("generic", "femur", "tibia", "humerus", "pedicle")
 #: The osteoporosis factor range of the osteoporotic variants (docs/model.md §4: 0.5–1).
 OSTEOPOROTIC = (0.5, 0.7)
@@ -140,17 +140,9 @@ class _CallableDetector:
         return np.asarray(self.fn(window), dtype=bool).astype(np.int64)
 
 
-def _continue(obs):
-    return np.zeros(obs.shape[0], dtype=np.int64)
-
-
-# The built-in detectors run in the server: their jobs' policy keeps no state, so their
-# sessions can be stepped side by side, and never looks at the observation, so their steps
-# can be sent ahead (evaluation.run, evaluation.episodes).
-_continue.thread_safe = True  # type: ignore[attr-defined]
-_continue.ignores_observation = True  # type: ignore[attr-defined]
-# ... and the server runs it itself, whole episodes at a time (Session.run_episodes).
-_continue.server_actor = "hand"  # type: ignore[attr-defined]
+#: The policy of the built-in detectors' jobs (:func:`~osteodrill.eval.records.builtin_detector`),
+#: looked up here when a benchmark runs (benchmarks/episodes.py swaps it for a stepped one).
+_continue = builtin_detector
 
 
 def detector_name(d) -> str:
@@ -171,10 +163,8 @@ class DetectorBenchmark:
     tables: dict[str, dict[str, dict[str, Any]]] = dataclasses.field(default_factory=dict)
 
     def replayable(self) -> list[dict[str, Any]]:
-        """The records as :func:`osteodrill.eval.replay.write` takes them: per (detector,
+        """The records as :func:`osteodrill.eval.records.write` takes them: per (detector,
         variant), the task, the detector's name and the tables it ran with."""
-        from .replay import job_entry
-
         return [
             job_entry("Breakthrough", name, self.tables[name][v], recs, label=f"{name} / {v}")
             for name, by in self.records.items()

@@ -5,11 +5,12 @@ for bit from the file its run wrote, checked against its record, and drawn.
     python -m osteodrill evaluate constant_feed --episodes 50 --records out/records.json
     python -m osteodrill replay out/records.json --episode 17
 
-A records file holds, per job (a policy on a task under some configuration tables), the
-records of its episodes; episode K counts through the jobs in order. An episode is episode 0
-of its seed, so replaying it needs the job and the seed alone. Policies that can be named
-replay: the built-in detectors, the FeedControl baselines, and a model file saved by
-``train`` (the path as given then; the command line loads it, a library caller passes it).
+A records file (:mod:`.records`: its format) holds, per job (a policy on a task under some
+configuration tables), the records of its episodes; episode K counts through the jobs in
+order. An episode is episode 0 of its seed, so replaying it needs the job and the seed alone.
+Policies that can be named replay: the built-in detectors, the FeedControl baselines, and a
+model file saved by ``train`` (the path as given then; the command line loads it, a library
+caller passes it).
 """
 
 from __future__ import annotations
@@ -24,36 +25,15 @@ import numpy as np
 
 from ..core.server import Server, server_or_shared
 from ..envs.gym import OsteodrillVectorEnv
-from . import baselines, detectors
+from . import baselines
 from .evaluation import Job, as_policy, episodes
+from .records import BUILTIN, builtin_detector
+from .records import FORMAT as FORMAT  # (the format's names, as they were here: re-exported)
+from .records import episode_of as episode_of
+from .records import job_entry as job_entry
+from .records import write as write
 
-FORMAT = "osteodrill-records/1"
 BASELINES = {"constant_feed": baselines.ConstantFeedBaseline, "force_limited": baselines.ForceLimitedBaseline}
-
-
-def job_entry(task: str, policy: str, tables: dict, records: list[dict[str, Any]], label: str = "") -> dict[str, Any]:
-    """One job of a records file: what re-runs it (task, the policy's name, the tables) and its records."""
-    return {"task": task, "policy": policy, "tables": tables, "label": label or policy, "records": records}
-
-
-def write(path, jobs: list[dict[str, Any]]) -> pathlib.Path:
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"format": FORMAT, "jobs": jobs}, indent=1, allow_nan=True))
-    return path
-
-
-def _find(doc: dict, k: int) -> tuple[dict, dict]:
-    if doc.get("format") != FORMAT:
-        raise ValueError(f"not an osteodrill records file (format {doc.get('format')!r}, expected {FORMAT!r})")
-    total = sum(len(j["records"]) for j in doc["jobs"])
-    if not 0 <= k < total:
-        raise ValueError(f"--episode {k}: the file holds episodes 0 … {total - 1}")
-    for job in doc["jobs"]:
-        if k < len(job["records"]):
-            return job, job["records"][k]
-        k -= len(job["records"])
-    raise AssertionError("unreachable")
 
 
 def make_policy(job: dict):
@@ -61,16 +41,11 @@ def make_policy(job: dict):
     saved model is the caller's to load (``osteodrill.train.sb3.load_policy``: this layer does
     not import the learners); None then."""
     name, task = job["policy"], job["task"]
-    if task == "Breakthrough" and name in detectors.BUILTIN:
-        return detectors._continue  # the detector runs in the server (tables: detector.kind)
+    if task == "Breakthrough" and name in BUILTIN:
+        return builtin_detector  # the detector runs in the server (tables: detector.kind)
     if task == "FeedControl" and name in BASELINES:
         return BASELINES[name](1)
     return None
-
-
-def episode_of(path, episode: int) -> tuple[dict, dict]:
-    """The job and the record of episode ``episode`` of the records file ``path``."""
-    return _find(json.loads(pathlib.Path(path).read_text()), int(episode))
 
 
 def same(a, b) -> bool:

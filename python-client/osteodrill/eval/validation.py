@@ -22,7 +22,7 @@ import tempfile
 from collections.abc import Mapping
 from typing import Any
 
-from ..core.client import config_toml
+from ..core.codecs import config_toml
 from ..core.errors import OsteodrillError
 from ..core.server import find_server_binary
 
