@@ -1,6 +1,6 @@
 """Writes the values of a calibration (DIR/calibrated.toml, from `osteodrill-server calibrate`)
 into the calibrated constants of env-server/sim/src/physics/params.rs, so that they become the
-defaults. `cargo test -p osteodrill-sim --test calibration` then checks the two agree.
+defaults. `cargo test -p osteodrill-lab --test calibration` then checks the two agree.
 
     python scripts/apply_calibration.py docs/validation/calibrated.toml
 """

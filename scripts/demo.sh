@@ -5,6 +5,6 @@
 # held-out seeds, and the command that trains your own.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release --locked -p osteodrill-server
+cargo build --release --locked -p osteodrill-cli
 source scripts/venv.sh sb3,plot
 "$PY" -m osteodrill demo "$@"

@@ -64,7 +64,7 @@ if [ "$tier" = full ]; then
 fi
 stage cargo test --workspace --locked
 # The Python tests start the release server (target/release), as users do.
-stage cargo build --release --locked -p osteodrill-server
+stage cargo build --release --locked -p osteodrill-cli
 make_venv() { source scripts/venv.sh test,sb3,plot,clients,ray,baselines; }
 stage make_venv # sets $PY
 stage "$PY" -m ruff check --no-cache .

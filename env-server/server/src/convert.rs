@@ -3,7 +3,7 @@
 use osteodrill_sim::engine::BatchView;
 use osteodrill_sim::episodes::EpisodeRecord;
 use osteodrill_sim::tasks::task::FieldSpec;
-use osteodrill_sim::{EnvSpec, Space, StepInfo};
+use osteodrill_sim::{AutoresetMode, EnvSpec, Space, StepInfo};
 use std::collections::HashMap;
 
 use crate::error::ServiceError;
@@ -300,6 +300,80 @@ pub fn step_response(spec: &EnvSpec, v: &BatchView<'_>, same_step: bool) -> prot
         info: info(spec, v.info),
         episode: Some(tensor(shape1, v.episode.iter().copied())),
     }
+}
+
+pub fn autoreset_mode(raw: i32) -> Result<AutoresetMode, ServiceError> {
+    use proto::AutoresetMode as P;
+    match P::try_from(raw) {
+        Ok(P::Unspecified | P::NextStep) => Ok(AutoresetMode::NextStep),
+        Ok(P::SameStep) => Ok(AutoresetMode::SameStep),
+        Ok(P::Disabled) => Ok(AutoresetMode::Disabled),
+        Err(_) => Err(ServiceError::invalid(
+            "autoreset_mode",
+            format!("unknown value {raw}"),
+        )),
+    }
+}
+
+pub fn check_protocol(v: u32) -> Result<(), ServiceError> {
+    match v {
+        0 => Err(ServiceError::invalid("protocol_version", format!("required; this server speaks {}", proto::PROTOCOL_VERSION))),
+        v if v < proto::PROTOCOL_VERSION => Err(ServiceError::FailedPrecondition(format!(
+            "the client speaks protocol {v} and this server speaks {}: upgrade the client (the osteodrill Python package)",
+            proto::PROTOCOL_VERSION
+        ))),
+        v if v > proto::PROTOCOL_VERSION => Err(ServiceError::FailedPrecondition(format!(
+            "the client speaks protocol {v} and this server speaks {}: upgrade osteodrill-server",
+            proto::PROTOCOL_VERSION
+        ))),
+        _ => Ok(()),
+    }
+}
+
+pub fn mode_name(mode: AutoresetMode) -> &'static str {
+    match mode {
+        AutoresetMode::NextStep => "next_step",
+        AutoresetMode::SameStep => "same_step",
+        AutoresetMode::Disabled => "disabled",
+    }
+}
+
+pub fn mode_from_name(name: &str) -> Result<AutoresetMode, ServiceError> {
+    [
+        AutoresetMode::NextStep,
+        AutoresetMode::SameStep,
+        AutoresetMode::Disabled,
+    ]
+    .into_iter()
+    .find(|m| mode_name(*m) == name)
+    .ok_or_else(|| ServiceError::invalid("state", "an unknown autoreset mode"))
+}
+
+/// Env indices as a request names them (empty: all, in order), each in range: the batch
+/// checks that none is named twice.
+pub fn env_ids(ids: &[u32], num_envs: usize) -> Result<Vec<usize>, ServiceError> {
+    if ids.is_empty() {
+        return Ok((0..num_envs).collect());
+    }
+    if ids.len() > num_envs {
+        return Err(ServiceError::invalid(
+            "env_ids",
+            format!("{} ids for {num_envs} envs", ids.len()),
+        ));
+    }
+    ids.iter()
+        .map(|&i| {
+            let i = i as usize;
+            if i < num_envs {
+                Ok(i)
+            } else {
+                Err(ServiceError::invalid(
+                    "env_ids",
+                    format!("{i} is out of range for {num_envs} envs"),
+                ))
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -235,6 +235,15 @@ fn tables() -> Vec<(&'static str, TableDocs)> {
     ]
 }
 
+/// Every configuration table by its TOML path, with its field names: what `GetServerInfo`
+/// tells a client it may configure, from the same list the reference page is written from.
+pub fn config_tables() -> Vec<(&'static str, Vec<&'static str>)> {
+    tables()
+        .into_iter()
+        .map(|(name, docs)| (name, docs.fields.iter().map(|(f, _)| *f).collect()))
+        .collect()
+}
+
 /// One field of the configuration reference.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FieldRow {

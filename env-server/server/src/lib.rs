@@ -9,11 +9,11 @@ pub mod connections;
 pub mod convert;
 pub mod describe;
 pub mod error;
+pub mod plane;
 pub mod proto;
 pub mod serve;
 pub mod service;
 pub mod sessions;
-pub mod shared;
 pub mod snapshot;
 pub mod wire_status;
 

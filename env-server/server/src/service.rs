@@ -15,9 +15,9 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::convert;
 use crate::error::{short_id, ServiceError};
+use crate::plane::MemoryPlane;
 use crate::proto::{self, osteodrill_server::Osteodrill};
 use crate::sessions::{Owner, Session, SessionBatch, Sessions};
-use crate::shared::SharedPlane;
 use crate::snapshot::{self, SnapshotKey};
 
 /// Inner steps of work per chunk of a Step (~1 ms on one core). A batch is stepped chunk by
@@ -244,53 +244,6 @@ fn parse_config(doc: &str) -> Result<ModelConfig, ServiceError> {
     Ok(ModelConfig::from_toml(doc)?)
 }
 
-fn autoreset_mode(raw: i32) -> Result<AutoresetMode, ServiceError> {
-    use proto::AutoresetMode as P;
-    match P::try_from(raw) {
-        Ok(P::Unspecified | P::NextStep) => Ok(AutoresetMode::NextStep),
-        Ok(P::SameStep) => Ok(AutoresetMode::SameStep),
-        Ok(P::Disabled) => Ok(AutoresetMode::Disabled),
-        Err(_) => Err(ServiceError::invalid(
-            "autoreset_mode",
-            format!("unknown value {raw}"),
-        )),
-    }
-}
-
-fn check_protocol(v: u32) -> Result<(), ServiceError> {
-    match v {
-        0 => Err(ServiceError::invalid("protocol_version", format!("required; this server speaks {}", proto::PROTOCOL_VERSION))),
-        v if v < proto::PROTOCOL_VERSION => Err(ServiceError::FailedPrecondition(format!(
-            "the client speaks protocol {v} and this server speaks {}: upgrade the client (the osteodrill Python package)",
-            proto::PROTOCOL_VERSION
-        ))),
-        v if v > proto::PROTOCOL_VERSION => Err(ServiceError::FailedPrecondition(format!(
-            "the client speaks protocol {v} and this server speaks {}: upgrade osteodrill-server",
-            proto::PROTOCOL_VERSION
-        ))),
-        _ => Ok(()),
-    }
-}
-
-fn mode_name(mode: AutoresetMode) -> &'static str {
-    match mode {
-        AutoresetMode::NextStep => "next_step",
-        AutoresetMode::SameStep => "same_step",
-        AutoresetMode::Disabled => "disabled",
-    }
-}
-
-fn mode_from_name(name: &str) -> Result<AutoresetMode, ServiceError> {
-    [
-        AutoresetMode::NextStep,
-        AutoresetMode::SameStep,
-        AutoresetMode::Disabled,
-    ]
-    .into_iter()
-    .find(|m| mode_name(*m) == name)
-    .ok_or_else(|| ServiceError::invalid("state", "an unknown autoreset mode"))
-}
-
 /// The task id (`FeedControl-v2`) of a snapshot whose task and version this server runs.
 fn snapshot_task(header: &snapshot::Header) -> Result<String, ServiceError> {
     let versions = osteodrill_sim::task_versions(&header.task).ok_or_else(|| {
@@ -313,33 +266,6 @@ fn snapshot_task(header: &snapshot::Header) -> Result<String, ServiceError> {
         ));
     }
     Ok(format!("{}-v{}", header.task, header.task_version))
-}
-
-/// Env indices as a request names them (empty: all, in order), each in range: the batch
-/// checks that none is named twice.
-fn env_ids(ids: &[u32], num_envs: usize) -> Result<Vec<usize>, ServiceError> {
-    if ids.is_empty() {
-        return Ok((0..num_envs).collect());
-    }
-    if ids.len() > num_envs {
-        return Err(ServiceError::invalid(
-            "env_ids",
-            format!("{} ids for {num_envs} envs", ids.len()),
-        ));
-    }
-    ids.iter()
-        .map(|&i| {
-            let i = i as usize;
-            if i < num_envs {
-                Ok(i)
-            } else {
-                Err(ServiceError::invalid(
-                    "env_ids",
-                    format!("{i} is out of range for {num_envs} envs"),
-                ))
-            }
-        })
-        .collect()
 }
 
 impl OsteodrillService {
@@ -387,8 +313,8 @@ impl OsteodrillService {
         owner: Owner,
     ) -> Result<proto::CreateSessionResponse, ServiceError> {
         // The request's size was checked on its encoded bytes before decoding (wire_status).
-        check_protocol(req.protocol_version)?;
-        let mode = autoreset_mode(req.autoreset_mode)?;
+        convert::check_protocol(req.protocol_version)?;
+        let mode = convert::autoreset_mode(req.autoreset_mode)?;
         let shared = match proto::DataPlane::try_from(req.data_plane) {
             Ok(proto::DataPlane::Unspecified | proto::DataPlane::Grpc) => false,
             Ok(proto::DataPlane::SharedMemory) if self.shared_memory => true,
@@ -417,14 +343,18 @@ impl OsteodrillService {
             )
             .await?;
         let shared_memory = if shared {
-            let plane = SharedPlane::open(
+            let plane = MemoryPlane::open(
                 self.sessions.clone(),
                 self.pool.clone(),
                 &session,
                 session.cost.step_work <= self.inline_step_work.min(PLANE_INLINE_WORK),
             );
             match plane {
-                Ok(p) => Some(session.shared.get_or_init(|| p).to_proto()),
+                Ok(p) => {
+                    let layout = p.to_proto();
+                    let _ = session.keep_alive.set(Box::new(p));
+                    Some(layout)
+                }
                 Err(e) => {
                     // No session without the plane it was asked with.
                     self.sessions.remove(&session.id, &owner)?;
@@ -495,12 +425,12 @@ impl OsteodrillService {
         owner: Owner,
     ) -> Result<proto::SnapshotResponse, ServiceError> {
         let session = self.sessions.get(&req.session_id, &owner)?;
-        let ids = env_ids(&req.env_ids, session.num_envs)?;
+        let ids = convert::env_ids(&req.env_ids, session.num_envs)?;
         let header = snapshot::Header {
             task: session.spec.task.to_string(),
             task_version: session.spec.version,
             server_version: env!("CARGO_PKG_VERSION").into(),
-            autoreset_mode: mode_name(session.mode).into(),
+            autoreset_mode: convert::mode_name(session.mode).into(),
             config_toml: session.config_toml.clone(),
             num_envs: ids.len() as u32,
         };
@@ -536,7 +466,7 @@ impl OsteodrillService {
         req: proto::RestoreRequest,
         owner: Owner,
     ) -> Result<proto::RestoreResponse, ServiceError> {
-        check_protocol(req.protocol_version)?;
+        convert::check_protocol(req.protocol_version)?;
         let (header, payload) = snapshot::open(&self.snapshot_key, &req.state)?;
         let task = snapshot_task(&header)?;
         let config = parse_config(&header.config_toml).map_err(|e| {
@@ -545,7 +475,7 @@ impl OsteodrillService {
                 format!("its configuration does not load here: {e}"),
             )
         })?;
-        let mode = mode_from_name(&header.autoreset_mode)?;
+        let mode = convert::mode_from_name(&header.autoreset_mode)?;
         let n = header.num_envs as usize;
         let payload = payload.to_vec();
         let (session, guard) = if req.session_id.is_empty() {
@@ -575,14 +505,14 @@ impl OsteodrillService {
                         header.task,
                         header.autoreset_mode,
                         session.spec.task,
-                        mode_name(session.mode)
+                        convert::mode_name(session.mode)
                     ),
                 ));
             }
             let ids = if req.env_ids.is_empty() {
                 (0..n).collect()
             } else {
-                env_ids(&req.env_ids, session.num_envs)?
+                convert::env_ids(&req.env_ids, session.num_envs)?
             };
             if ids.len() != n {
                 return Err(ServiceError::invalid(
@@ -857,6 +787,13 @@ impl Osteodrill for OsteodrillService {
                 .collect(),
             limits: Some(self.sessions.limits().to_proto()),
             task_versions: osteodrill_sim::runnable_task_ids(),
+            config_tables: crate::describe::config_tables()
+                .into_iter()
+                .map(|(name, fields)| proto::ConfigTable {
+                    name: name.into(),
+                    fields: fields.into_iter().map(String::from).collect(),
+                })
+                .collect(),
         }))
     }
 

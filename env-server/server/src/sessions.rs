@@ -114,8 +114,10 @@ pub struct Session {
     pub config_toml: String,
     pub cost: BatchCost,
     pub batch: Arc<Mutex<SessionBatch>>,
-    /// Its shared-memory data plane, if the client asked for one (dropped with the session).
-    pub shared: std::sync::OnceLock<crate::shared::SharedPlane>,
+    /// What lives exactly as long as the session and is dropped with it: its shared-memory
+    /// data plane, if the client asked for one (`crate::plane`, which sits above this module
+    /// and steps through it; held opaquely here so that the import goes one way).
+    pub keep_alive: std::sync::OnceLock<Box<dyn std::any::Any + Send + Sync>>,
     last_used_ms: AtomicU64,
 }
 
@@ -313,7 +315,7 @@ impl Sessions {
                 actions,
                 broken: None,
             })),
-            shared: std::sync::OnceLock::new(),
+            keep_alive: std::sync::OnceLock::new(),
             last_used_ms: AtomicU64::new(self.now_ms()),
         });
         let mut map = self.map.write().expect("session map lock");

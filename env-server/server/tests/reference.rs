@@ -21,7 +21,7 @@ fn the_committed_pages_are_what_describe_writes() {
     assert!(
         stale.is_empty(),
         "docs/reference pages differ from the code: {stale:?}; regenerate with \
-         `cargo run --release -p osteodrill-server -- describe --write-docs docs/reference`"
+         `cargo run --release -p osteodrill-cli -- describe --write-docs docs/reference`"
     );
 }
 

@@ -18,8 +18,10 @@
 //!   [`make_batch`], a batch of a named task;
 //! - [`episodes`]: whole episodes run by a built-in actor, one record each (above the engine);
 //! - [`scenario`]: the paper's experiments and a constant-feed drilling run;
-//! - [`validation`]: the model beside published measurements, and the haptic experiment;
 //! - [`error`]: the errors, below everything.
+//!
+//! The model beside published measurements, its calibration and their reports are the lab's
+//! (`osteodrill-lab`, above this crate).
 //!
 //! Units are SI throughout; names carry the unit where it could be misread.
 
@@ -30,7 +32,6 @@ pub mod error;
 pub mod physics;
 pub mod scenario;
 pub mod tasks;
-pub mod validation;
 
 pub use config::ModelConfig;
 pub use engine::{

@@ -54,7 +54,7 @@ def find_server_binary(explicit: str | os.PathLike | None = None) -> pathlib.Pat
     raise ServerNotFoundError(
         f"{BINARY} not found: install the wheel that carries it (`bash scripts/wheel.sh` in the "
         "osteodrill repository, then `pip install dist/osteodrill-*.whl`), build it with `cargo "
-        "build --release -p osteodrill-server` and run from the workspace, or set OSTEODRILL_SERVER "
+        "build --release -p osteodrill-cli` and run from the workspace, or set OSTEODRILL_SERVER "
         "to its path"
     )
 

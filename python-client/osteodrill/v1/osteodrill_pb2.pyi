@@ -68,18 +68,28 @@ class GetServerInfoRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class GetServerInfoResponse(_message.Message):
-    __slots__ = ("protocol_version", "server_version", "tasks", "limits", "task_versions")
+    __slots__ = ("protocol_version", "server_version", "tasks", "limits", "task_versions", "config_tables")
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
     SERVER_VERSION_FIELD_NUMBER: _ClassVar[int]
     TASKS_FIELD_NUMBER: _ClassVar[int]
     LIMITS_FIELD_NUMBER: _ClassVar[int]
     TASK_VERSIONS_FIELD_NUMBER: _ClassVar[int]
+    CONFIG_TABLES_FIELD_NUMBER: _ClassVar[int]
     protocol_version: int
     server_version: str
     tasks: _containers.RepeatedScalarFieldContainer[str]
     limits: Limits
     task_versions: _containers.RepeatedScalarFieldContainer[str]
-    def __init__(self, protocol_version: _Optional[int] = ..., server_version: _Optional[str] = ..., tasks: _Optional[_Iterable[str]] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., task_versions: _Optional[_Iterable[str]] = ...) -> None: ...
+    config_tables: _containers.RepeatedCompositeFieldContainer[ConfigTable]
+    def __init__(self, protocol_version: _Optional[int] = ..., server_version: _Optional[str] = ..., tasks: _Optional[_Iterable[str]] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., task_versions: _Optional[_Iterable[str]] = ..., config_tables: _Optional[_Iterable[_Union[ConfigTable, _Mapping]]] = ...) -> None: ...
+
+class ConfigTable(_message.Message):
+    __slots__ = ("name", "fields")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    FIELDS_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    fields: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, name: _Optional[str] = ..., fields: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class Limits(_message.Message):
     __slots__ = ("max_sessions", "max_envs_per_session", "max_total_envs", "max_request_bytes", "max_response_bytes", "session_lease_s", "max_memory_bytes", "max_step_work", "max_episodes_per_call")

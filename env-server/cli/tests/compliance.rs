@@ -312,6 +312,82 @@ async fn every_listed_task_version_runs_as_itself_and_a_retired_one_is_refused()
 }
 
 #[tokio::test]
+async fn the_listed_configuration_tables_are_the_ones_a_session_takes() {
+    let server = Server::any();
+    let mut c = server.client().await;
+    let info = c
+        .get_server_info(proto::GetServerInfoRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    let names: Vec<&str> = info.config_tables.iter().map(|t| t.name.as_str()).collect();
+    for known in [
+        "timing",
+        "finger",
+        "bone",
+        "bone.cortical",
+        "detector.kalman",
+    ] {
+        assert!(names.contains(&known), "{known} not in {names:?}");
+    }
+    let mut seen = std::collections::HashSet::new();
+    for table in &info.config_tables {
+        assert!(seen.insert(&table.name), "{} listed twice", table.name);
+        assert!(!table.fields.is_empty(), "{} has no fields", table.name);
+        // A sub-table is a field of its parent.
+        if let Some((parent, child)) = table.name.rsplit_once('.') {
+            let parent = info
+                .config_tables
+                .iter()
+                .find(|t| t.name == parent)
+                .unwrap();
+            assert!(parent.fields.iter().any(|f| f == child), "{}", table.name);
+        }
+        // The table is taken as it is listed; a field it does not list is refused, named.
+        let id = c
+            .create_session(create(
+                "FeedControl",
+                1,
+                0,
+                proto::AutoresetMode::NextStep,
+                &format!("[{}]\n", table.name),
+            ))
+            .await
+            .unwrap_or_else(|e| panic!("[{}]: {e:?}", table.name))
+            .into_inner()
+            .session_id;
+        c.close_session(proto::CloseSessionRequest { session_id: id })
+            .await
+            .unwrap();
+        assert_status(
+            c.create_session(create(
+                "FeedControl",
+                1,
+                0,
+                proto::AutoresetMode::NextStep,
+                &format!("[{}]\nnot_a_field = 1\n", table.name),
+            ))
+            .await,
+            Code::InvalidArgument,
+            "not_a_field",
+        );
+    }
+    // A table it does not list is refused.
+    assert_status(
+        c.create_session(create(
+            "FeedControl",
+            1,
+            0,
+            proto::AutoresetMode::NextStep,
+            "[not_a_table]\n",
+        ))
+        .await,
+        Code::InvalidArgument,
+        "not_a_table",
+    );
+}
+
+#[tokio::test]
 async fn spec_describes_both_tasks() {
     let server = Server::any();
     let mut c = server.client().await;

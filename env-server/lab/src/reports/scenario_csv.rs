@@ -1,6 +1,5 @@
-//! The `scenario` subcommand: run a scenario of `osteodrill_sim::scenario`, write its CSV and plot.
+//! The `scenario` subcommand: run an experiment of `osteodrill_sim::scenario`, write its CSV and plot.
 
-use anyhow::{Context, Result};
 use osteodrill_sim::physics::bone::Layer;
 use osteodrill_sim::physics::rig::CycleSample;
 use osteodrill_sim::{scenario, ModelConfig};
@@ -8,8 +7,20 @@ use plotters::style::RGBColor;
 use serde::Serialize;
 use std::path::Path;
 
+use crate::error::{LabError, Result};
 use crate::plot::{self, Band, Panel, Series};
-use crate::ScenarioKind;
+
+/// Which experiment to run and write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum ScenarioKind {
+    /// The paper's §IV(i): no external torque, trigger position varied.
+    PaperIdle,
+    /// The paper's §IV(ii): trigger held, external torque varied.
+    PaperLoad,
+    /// One bone (drawn from the seed) drilled at 2 mm/s and 1000 rpm.
+    Drill,
+}
 
 const BLUE: RGBColor = RGBColor(31, 119, 180);
 const ORANGE: RGBColor = RGBColor(255, 127, 14);
@@ -87,12 +98,15 @@ fn print_drill_summary(run: &scenario::DrillRun, seed: u64) {
 }
 
 fn write_csv<T: Serialize>(path: &Path, rows: impl Iterator<Item = T>) -> Result<()> {
-    let mut w =
-        csv::Writer::from_path(path).with_context(|| format!("creating {}", path.display()))?;
+    let failed = |source| LabError::Csv {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut w = csv::Writer::from_path(path).map_err(failed)?;
     for row in rows {
-        w.serialize(row)?;
+        w.serialize(row).map_err(failed)?;
     }
-    w.flush()?;
+    w.flush().map_err(LabError::io("writing", path))?;
     Ok(())
 }
 

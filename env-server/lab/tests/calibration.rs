@@ -2,12 +2,12 @@
 //! model is fitted to; the committed fit is the code's defaults; bad documents are refused
 //! with the field named.
 
-use osteodrill_sim::physics::params::Species;
-use osteodrill_sim::validation::calibration::{
+use osteodrill_lab::validation::calibration::{
     bootstrap_interval, constrained, fittable, free, FREE,
 };
-use osteodrill_sim::validation::committed_measurements;
-use osteodrill_sim::validation::measurements::{Measurements, Quantity};
+use osteodrill_lab::validation::committed_measurements;
+use osteodrill_lab::validation::measurements::{Measurements, Quantity};
+use osteodrill_sim::physics::params::Species;
 use osteodrill_sim::ModelConfig;
 use std::collections::HashSet;
 

@@ -5,12 +5,12 @@
 
 use serde::Serialize;
 
-use crate::config::ModelConfig;
-use crate::physics::params::{Experience, Species};
 use crate::validation::measurements::{
     evaluate_all, row_config, DrillCondition, Measurement, Measurements, Quantity,
 };
 use crate::validation::stats::Spread;
+use osteodrill_sim::config::ModelConfig;
+use osteodrill_sim::physics::params::{Experience, Species};
 
 /// One published figure beside the model's.
 #[derive(Debug, Clone, Serialize)]

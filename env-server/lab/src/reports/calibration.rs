@@ -1,30 +1,27 @@
 //! The `calibrate` subcommand: fits the model's free parameters to the measurements and writes
 //! `DIR/calibration.md`, `DIR/calibration.json` and `DIR/calibrated.toml`.
 
-use anyhow::{Context, Result};
-use osteodrill_sim::validation::calibration::{
-    calibrate, calibrated_toml, Budget, Calibration, GROUPS,
-};
-use osteodrill_sim::validation::measurements::Measurements;
-use osteodrill_sim::validation::published::fmt;
+use crate::validation::calibration::{calibrate, calibrated_toml, Budget, Calibration, GROUPS};
+use crate::validation::measurements::Measurements;
+use crate::validation::published::fmt;
 use osteodrill_sim::ModelConfig;
 use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
 
+use crate::error::{LabError, Result};
+use crate::files::{read_bounded, write};
+
 /// Reads and checks a measurements file (bounded before it is read in full).
 pub fn load_measurements(path: &Path) -> Result<Measurements> {
-    let len = std::fs::metadata(path)
-        .with_context(|| format!("reading {}", path.display()))?
-        .len();
-    anyhow::ensure!(
-        len as usize <= osteodrill_sim::validation::measurements::MAX_DOCUMENT_BYTES,
-        "{}: {len} bytes, more than a measurements file may hold",
-        path.display()
-    );
-    let doc =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    Measurements::from_toml(&doc).with_context(|| format!("in {}", path.display()))
+    let doc = read_bounded(
+        path,
+        crate::validation::measurements::MAX_DOCUMENT_BYTES as u64,
+    )?;
+    Measurements::from_toml(&doc).map_err(|source| LabError::Config {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 fn markdown(c: &Calibration, m: &Measurements, command: &str, secs: f64) -> String {
@@ -134,19 +131,18 @@ pub fn run(
     command: &str,
 ) -> Result<()> {
     let m = load_measurements(measurements)?;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::create_dir_all(out).map_err(LabError::io("creating", out))?;
     let t0 = Instant::now();
     let c = calibrate(base, &m, budget, &mut |stage| {
         tracing::info!(elapsed_s = t0.elapsed().as_secs(), "calibration: {stage}")
     })
-    .map_err(|e| anyhow::anyhow!("the fit failed: {e}"))?;
+    .map_err(|e| LabError::Fit(e.to_string()))?;
     let secs = t0.elapsed().as_secs_f64();
-    std::fs::write(out.join("calibration.md"), markdown(&c, &m, command, secs))?;
-    std::fs::write(
-        out.join("calibration.json"),
-        serde_json::to_string_pretty(&c)? + "\n",
-    )?;
-    std::fs::write(out.join("calibrated.toml"), calibrated_toml(&c))?;
+    let json =
+        serde_json::to_string_pretty(&c).expect("a calibration serialises (string keys only)");
+    write(&out.join("calibration.md"), markdown(&c, &m, command, secs))?;
+    write(&out.join("calibration.json"), json + "\n")?;
+    write(&out.join("calibrated.toml"), calibrated_toml(&c))?;
     tracing::info!(inside = c.inside(), held_out_inside = c.held_out_inside(), rows = c.rows.len(), secs, path = %out.join("calibration.md").display(), "wrote the calibration");
     Ok(())
 }

@@ -1,12 +1,13 @@
 //! PNG line plots: stacked panels of series against a shared kind of x axis, with optional
 //! shaded x ranges (layers). One function serves every scenario.
 
-use anyhow::{anyhow, Context, Result};
+use crate::error::{LabError, Result};
 use plotters::prelude::*;
 use std::path::Path;
 use std::sync::OnceLock;
 
 /// One curve.
+#[derive(Debug)]
 pub struct Series {
     pub label: String,
     pub color: RGBColor,
@@ -14,6 +15,7 @@ pub struct Series {
 }
 
 /// A shaded x range with a label (e.g. a bone layer).
+#[derive(Debug)]
 pub struct Band {
     pub x0: f64,
     pub x1: f64,
@@ -22,6 +24,7 @@ pub struct Band {
 }
 
 /// One panel of a figure.
+#[derive(Debug)]
 pub struct Panel {
     pub title: String,
     pub x_label: String,
@@ -50,7 +53,7 @@ fn ensure_font() -> Result<()> {
         plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).map_err(|_| format!("{path} is not a usable font"))
     })
     .clone()
-    .map_err(|e| anyhow!(e))
+    .map_err(LabError::Plot)
 }
 
 fn range_of(values: impl Iterator<Item = f64>) -> (f64, f64) {
@@ -143,6 +146,6 @@ pub fn draw(
             .draw()?;
     }
     root.present()
-        .with_context(|| format!("writing {}", path.display()))?;
+        .map_err(|e| LabError::Plot(format!("writing {}: {e}", path.display())))?;
     Ok(())
 }

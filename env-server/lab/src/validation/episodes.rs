@@ -4,11 +4,11 @@
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::config::ModelConfig;
-use crate::physics::params::Interval;
-use crate::tasks::breakthrough::Breakthrough;
-use crate::tasks::detector::DetectorKind;
-use crate::tasks::task::{episode_rng, Env, Task};
+use osteodrill_sim::config::ModelConfig;
+use osteodrill_sim::physics::params::Interval;
+use osteodrill_sim::tasks::breakthrough::Breakthrough;
+use osteodrill_sim::tasks::detector::DetectorKind;
+use osteodrill_sim::tasks::task::{episode_rng, Env, Task};
 
 /// The end of one episode (episode 0 of its seed), as the detector benchmark counts it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

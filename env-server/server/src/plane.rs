@@ -1,7 +1,7 @@
 //! The shared-memory data plane of a session (the wire's `SharedMemory`): a client on this
 //! host steps through a memory region instead of a Step rpc.
 //!
-//! Per session: a Unix socket (abstract, named at random: see [`SharedPlane`]), and a
+//! Per session: a Unix socket (abstract, named at random: see [`MemoryPlane`]), and a
 //! thread that accepts one connection on it, checks the session id the client sends, and
 //! hands over the region — a memfd sealed against shrinking and growing, so a client cannot
 //! make the server's writes fault — then serves steps: one byte in, the step, one byte out.
@@ -114,14 +114,14 @@ impl Layout {
 /// name is random (it says nothing of the session) and the first thing a connection must send
 /// is the session's 128-bit id, which only its creator was given; anything else is closed.
 #[derive(Debug)]
-pub struct SharedPlane {
+pub struct MemoryPlane {
     name: String,
     layout: Layout,
     stop: Arc<AtomicBool>,
     conn: Arc<Mutex<Option<UnixStream>>>,
 }
 
-impl Drop for SharedPlane {
+impl Drop for MemoryPlane {
     fn drop(&mut self) {
         // (SeqCst, and the thread stores its connection before it looks: one of the two sees
         // the other, so a connection made while the plane is dropped is shut too.)
@@ -132,7 +132,7 @@ impl Drop for SharedPlane {
     }
 }
 
-impl SharedPlane {
+impl MemoryPlane {
     /// Opens the plane of `session` and starts its thread, which steps on `pool` (or on
     /// itself, `inline`).
     pub fn open(

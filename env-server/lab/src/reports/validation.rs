@@ -1,17 +1,18 @@
 //! The `validate` subcommand: the published rows and the haptic experiment of
-//! `osteodrill_sim::validation`, written as `report.md`, `report.json` and figures.
+//! `crate::validation`, written as `report.md`, `report.json` and figures.
 //! Deterministic: the same arguments write the same bytes.
 
-use anyhow::{Context, Result};
-use osteodrill_sim::validation::measurements::{Measurements, Quantity};
-use osteodrill_sim::validation::published::fmt;
-use osteodrill_sim::validation::{haptic, haptic_experiment, published_rows, HapticResult, Row};
+use crate::validation::measurements::{Measurements, Quantity};
+use crate::validation::published::fmt;
+use crate::validation::{haptic, haptic_experiment, published_rows, HapticResult, Row};
 use osteodrill_sim::ModelConfig;
 use plotters::style::RGBColor;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::Path;
 
+use crate::error::{LabError, Result};
+use crate::files::write;
 use crate::plot::{self, Band, Panel, Series};
 
 #[derive(Serialize)]
@@ -356,8 +357,13 @@ pub fn run(
     out: &Path,
     command: &str,
 ) -> Result<()> {
-    anyhow::ensure!(bones >= 2, "--bones must be at least 2");
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    if bones < 2 {
+        return Err(LabError::Invalid {
+            field: "bones",
+            reason: format!("{bones}: at least 2 are needed for a spread"),
+        });
+    }
+    std::fs::create_dir_all(out).map_err(LabError::io("creating", out))?;
     tracing::info!(bones, "published rows");
     let rows = published_rows(config, measurements, bones);
     let arms = haptic::arms(&haptic::base_config(*config));
@@ -395,10 +401,10 @@ pub fn run(
         seed,
         rows: &rows,
         haptic: &results,
-    })?;
-    std::fs::write(out.join("report.md"), md)
-        .with_context(|| format!("writing {}", out.join("report.md").display()))?;
-    std::fs::write(out.join("report.json"), json + "\n")?;
+    })
+    .expect("a report serialises (string keys only)");
+    write(&out.join("report.md"), md)?;
+    write(&out.join("report.json"), json + "\n")?;
     haptic_plot(&out.join("haptic.png"), &results)?;
     published_plot(&out.join("published.png"), &rows, measurements)?;
     tracing::info!(path = %out.join("report.md").display(), "wrote the validation report");

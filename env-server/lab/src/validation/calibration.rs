@@ -34,10 +34,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::config::ModelConfig;
-use crate::physics::params::{Interval, Species};
 use crate::validation::measurements::{evaluate_all, Measurement, Measurements, Process, Quantity};
 use crate::validation::stats::percentile;
+use osteodrill_sim::config::ModelConfig;
+use osteodrill_sim::physics::params::{Interval, Species};
 
 /// One free parameter: its TOML key, bounds, the quantities it moves, and how it is read from
 /// and written to a configuration.

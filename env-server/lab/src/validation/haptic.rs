@@ -4,7 +4,7 @@
 //!
 //! Each arm runs the same seeded bones and hands (episode 0 of seeds `seed … seed + n − 1`)
 //! with the finger feeling the torque (`finger.feels_torque = true`, the rule of
-//! [`crate::physics::params::FingerParams`]) and no detector; K_torque = 0 is a conventional
+//! [`osteodrill_sim::physics::params::FingerParams`]) and no detector; K_torque = 0 is a conventional
 //! drill (Tm = K_velocity·ω_s, nothing of the bone). The plunge is the depth past
 //! breakthrough completion at rest, with the critical structure out of reach (40 mm) so that
 //! no plunge is cut short; the miss rate is then the exact expectation for a structure placed
@@ -14,11 +14,11 @@
 
 use serde::Serialize;
 
-use crate::config::ModelConfig;
-use crate::physics::params::{Experience, Interval, Site, TorqueSensing};
-use crate::tasks::detector::DetectorKind;
 use crate::validation::episodes::{hand_alone, run_episodes, Outcome};
 use crate::validation::stats::{mean, wilson, Spread};
+use osteodrill_sim::config::ModelConfig;
+use osteodrill_sim::physics::params::{Experience, Interval, Site, TorqueSensing};
+use osteodrill_sim::tasks::detector::DetectorKind;
 
 /// The torque gains of the sweep: none (a conventional drill), half, the paper's, two and four.
 pub const K_TORQUE: [f64; 5] = [0.0, 0.5, 1.0, 2.0, 4.0];

@@ -2,7 +2,7 @@
 //! validation module's invariants, on a few seeded bones (the report's figures are checked
 //! against their published ranges by the Python suite, on the release binary).
 
-use osteodrill_sim::validation::{haptic, run_episodes, wilson};
+use osteodrill_lab::validation::{haptic, run_episodes, wilson};
 use osteodrill_sim::ModelConfig;
 
 const SEEDS: std::ops::Range<u64> = 0..24;

@@ -13,14 +13,14 @@ use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::f64::consts::PI;
 
-use crate::config::ModelConfig;
-use crate::error::ConfigError;
-use crate::physics::bone::Layer;
-use crate::physics::params::{Experience, Interval, Site, Species, TorqueSensing};
-use crate::physics::rig::CycleSample;
-use crate::scenario;
 use crate::validation::episodes::{hand_alone, run_episodes};
 use crate::validation::stats::{mean, percentile};
+use osteodrill_sim::config::ModelConfig;
+use osteodrill_sim::error::ConfigError;
+use osteodrill_sim::physics::bone::Layer;
+use osteodrill_sim::physics::params::{Experience, Interval, Site, Species, TorqueSensing};
+use osteodrill_sim::physics::rig::CycleSample;
+use osteodrill_sim::scenario;
 
 /// Longest measurements document accepted, bytes (it is the user's file: bounded before parsing).
 pub const MAX_DOCUMENT_BYTES: usize = 1 << 20;
@@ -297,7 +297,7 @@ impl Measurements {
         }
         let m: Measurements = toml::from_str(doc).map_err(|e| ConfigError::Parse {
             field: "measurements".into(),
-            message: crate::error::cut(e.message(), 300),
+            message: osteodrill_sim::error::cut(e.message(), 300),
         })?;
         if m.rows.len() > MAX_ROWS {
             return Err(invalid(
@@ -311,7 +311,7 @@ impl Measurements {
             if !ids.insert(r.id.as_str()) {
                 return Err(invalid(
                     field("id"),
-                    format!("`{}` appears twice", crate::error::cut(&r.id, 80)),
+                    format!("`{}` appears twice", osteodrill_sim::error::cut(&r.id, 80)),
                 ));
             }
             if !m.sources.contains_key(&r.source) {
@@ -319,7 +319,7 @@ impl Measurements {
                     field("source"),
                     format!(
                         "`{}` is not a key of [sources]",
-                        crate::error::cut(&r.source, 80)
+                        osteodrill_sim::error::cut(&r.source, 80)
                     ),
                 ));
             }

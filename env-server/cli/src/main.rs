@@ -13,19 +13,15 @@
 //! `scenario` takes `--config FILE.toml` to override model parameters; a session gets its
 //! configuration over the wire.
 
-mod calibration_report;
-mod plot;
-mod report;
-mod scenarios;
-
 use anyhow::{Context, Result};
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
+use osteodrill_lab::reports::{self, scenario_csv::ScenarioKind};
+use osteodrill_lab::validation::{self, calibration::Budget};
 use osteodrill_server::auth::Auth;
 use osteodrill_server::connections::ConnLimits;
 use osteodrill_server::serve::TlsFiles;
 use osteodrill_server::sessions::Limits;
 use osteodrill_server::ServeConfig;
-use osteodrill_sim::validation::calibration::Budget;
 use osteodrill_sim::ModelConfig;
 use std::io::{IsTerminal, Write};
 use std::net::SocketAddr;
@@ -269,16 +265,6 @@ fn seconds(flag: &str, s: f64, lo: f64, hi: f64) -> Result<Duration> {
     Ok(Duration::from_secs_f64(s))
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum ScenarioKind {
-    /// The paper's §IV(i): no external torque, trigger position varied.
-    PaperIdle,
-    /// The paper's §IV(ii): trigger held, external torque varied.
-    PaperLoad,
-    /// One bone (drawn from the seed) drilled at 2 mm/s and 1000 rpm.
-    Drill,
-}
-
 #[derive(Debug, clap::Args)]
 struct ScenarioArgs {
     /// Which scenario.
@@ -297,12 +283,14 @@ struct ScenarioArgs {
     config: Option<PathBuf>,
 }
 
+/// Largest `--config` file read, bytes: every table with every field set is ~10 kB.
+const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
 fn load_config(path: Option<&PathBuf>) -> Result<ModelConfig> {
     match path {
         None => Ok(ModelConfig::default()),
         Some(p) => {
-            let doc =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let doc = osteodrill_lab::files::read_bounded(p, MAX_CONFIG_BYTES)?;
             ModelConfig::from_toml(&doc).with_context(|| format!("in {}", p.display()))
         }
     }
@@ -499,12 +487,12 @@ fn validate(args: ValidateArgs) -> Result<()> {
     let measurements = match &args.measurements {
         Some(p) => {
             command += &format!(" --measurements {}", p.display());
-            calibration_report::load_measurements(p)?
+            reports::calibration::load_measurements(p)?
         }
-        None => osteodrill_sim::validation::committed_measurements(),
+        None => validation::committed_measurements(),
     };
     thread_pool(args.threads)?.install(|| {
-        report::run(
+        reports::validation::run(
             &config,
             &measurements,
             args.bones,
@@ -512,7 +500,8 @@ fn validate(args: ValidateArgs) -> Result<()> {
             &args.out,
             &command,
         )
-    })
+    })?;
+    Ok(())
 }
 
 fn calibrate(args: CalibrateArgs) -> Result<()> {
@@ -549,14 +538,15 @@ fn calibrate(args: CalibrateArgs) -> Result<()> {
         command += " --from-defaults";
         config
     } else {
-        osteodrill_sim::validation::calibration::with_priors(&config)
+        validation::calibration::with_priors(&config)
     };
     if let Some(c) = &args.config {
         command += &format!(" --config {}", c.display());
     }
     thread_pool(args.threads)?.install(|| {
-        calibration_report::run(&config, &args.measurements, &args.out, budget, &command)
-    })
+        reports::calibration::run(&config, &args.measurements, &args.out, budget, &command)
+    })?;
+    Ok(())
 }
 
 /// A rayon pool of `threads` (the number of cores when none).
@@ -582,13 +572,14 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Scenario(args) => {
             let config = load_config(args.config.as_ref())?;
-            scenarios::run(
+            reports::scenario_csv::run(
                 args.kind,
                 &config,
                 args.seed,
                 &args.out,
                 args.plot.as_deref(),
-            )
+            )?;
+            Ok(())
         }
         Command::Serve(args) => serve(args),
         Command::Bench(args) => bench(args),

@@ -1,0 +1,28 @@
+//! Files in and out, bounded.
+
+use std::io::Read;
+use std::path::Path;
+
+use crate::error::{LabError, Result};
+
+/// Reads a UTF-8 file of at most `max_bytes`. The bound holds for devices and pipes too
+/// (`/dev/zero`, a FIFO), whose metadata says 0 bytes: at most `max_bytes + 1` are read.
+pub fn read_bounded(path: &Path, max_bytes: u64) -> Result<String> {
+    let file = std::fs::File::open(path).map_err(LabError::io("reading", path))?;
+    let mut text = String::new();
+    file.take(max_bytes + 1)
+        .read_to_string(&mut text)
+        .map_err(LabError::io("reading", path))?;
+    if text.len() as u64 > max_bytes {
+        return Err(LabError::TooLarge {
+            path: path.to_path_buf(),
+            max: max_bytes,
+        });
+    }
+    Ok(text)
+}
+
+/// Writes a whole file, naming it if that fails.
+pub fn write(path: &Path, contents: impl AsRef<[u8]>) -> Result<()> {
+    std::fs::write(path, contents).map_err(LabError::io("writing", path))
+}
