@@ -136,6 +136,7 @@ nav:
       - Calibration report: validation/calibration.md
       - Validation report: validation/report.md
       - Determinism: explanation/determinism.md
+      - How the code is laid out: explanation/architecture.md
       - "Performance: benchmarks": explanation/benchmarks.md
       - "Performance: latency and transports": explanation/latency.md
   - Results:
