@@ -19,6 +19,7 @@ PUBLIC = {
     "PROTOCOL_VERSION",
     "TASK_VERSIONS",
     "Client",
+    "Connection",
     "Session",
     "StepResult",
     "OsteodrillEnv",
@@ -62,6 +63,7 @@ IMPORTED = [
     ("osteodrill.core.client", "Client"),
     ("osteodrill.core.server", "Server"),
     ("osteodrill.core.errors", "OsteodrillError"),
+    ("osteodrill.core", "Connection"),
     ("osteodrill.envs", "OsteodrillVectorEnv"),
     ("osteodrill.__main__", "main"),
 ]

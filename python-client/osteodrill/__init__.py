@@ -33,6 +33,7 @@ import gymnasium
 
 from . import cluster as cluster  # plugs the Ray node servers and runner in (no Ray import)
 from .core.client import Client
+from .core.connection import Connection
 from .core.errors import (
     FailedPreconditionError,
     InvalidArgumentError,
@@ -64,6 +65,7 @@ __all__ = [
     "PROTOCOL_VERSION",
     "TASK_VERSIONS",
     "Client",
+    "Connection",
     "Session",
     "StepResult",
     "OsteodrillEnv",

@@ -5,9 +5,11 @@
 :class:`OsteodrillVectorEnv`: one session of N envs, one RPC per batch step. Spaces come from
 the server's spec; the simulation, seeding and autoreset live in the server.
 
-Model configuration is given as keyword arguments named by its tables (see
-``osteodrill_sim::config``), e.g. ``bone={"site": "pedicle"}, sensors={"noise_scale": 2.0}``,
-or as ``config=`` (a TOML string or a mapping of tables).
+Model configuration is given as keyword arguments named by its top-level tables (the ones
+the server lists in ``GetServerInfoResponse.config_tables``: :func:`config_tables`), e.g.
+``bone={"site": "pedicle"}, sensors={"noise_scale": 2.0}``, or as ``config=`` (a TOML string
+or a mapping of tables). Where the server is and how to reach it is one
+:class:`~osteodrill.Connection` (``connection=``, or its fields as keywords).
 """
 
 from __future__ import annotations
@@ -25,17 +27,21 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from ..core.client import Client
+from ..core.connection import Connection, take_connection
 from ..core.errors import InvalidArgumentError, VersionMismatchError
 from ..core.results import LazyInfo
-from ..core.server import Server, server_or_shared
+from ..core.server import server_or_shared
 from ..core.session import Session
 from ..core.snapshots import restore_envs, snapshot_envs
 from ..v1 import osteodrill_pb2 as pb
 from . import render as _render
 from .pipeline import Groups
-from .resilient import SNAPSHOT_EVERY, ResilientSession
+from .resilient import ResilientSession
 
-#: The configuration tables a keyword argument may name.
+#: The fallback only: the top-level configuration tables of this release, for
+#: :func:`merge_config` called without the server's list and for a server that does not list
+#: its tables. An env checks its keywords against the tables its server lists
+#: (:func:`config_tables`); a test keeps this equal to them.
 CONFIG_TABLES = (
     "timing",
     "slave",
@@ -149,25 +155,41 @@ def discrete_action(action, space: gymnasium.spaces.Discrete) -> np.ndarray:
     return np.array([int(v)], dtype=np.float32)
 
 
-def unexpected_keywords(owner: str, names) -> TypeError:
+def config_tables(client: Client) -> tuple[str, ...]:
+    """The top-level configuration tables the server of ``client`` takes, in its order
+    (``GetServerInfoResponse.config_tables`` without the sub-tables such as
+    ``"sensors.thrust_n"``): the keywords an env takes as tables. From a server that does not
+    list them, the fallback :data:`CONFIG_TABLES`."""
+    listed = tuple(t.name for t in client.server_info().config_tables if "." not in t.name)
+    return listed or CONFIG_TABLES
+
+
+def unexpected_keywords(owner: str, names, valid: Sequence[str] = CONFIG_TABLES) -> TypeError:
     """The ``TypeError`` Python raises for an unknown keyword argument, in Python's own wording
-    (libraries such as TorchRL match it to drop ``frameskip``), then the valid tables."""
+    (libraries such as TorchRL match it to drop ``frameskip``), then the ``valid`` tables."""
     names = sorted(names)
     more = f" (and {names[1:]})" if len(names) > 1 else ""
     return TypeError(
         f"{owner}.__init__() got an unexpected keyword argument {names[0]!r}{more}; "
-        f"the configuration tables it takes as keywords are {list(CONFIG_TABLES)}"
+        f"the configuration tables it takes as keywords are {list(valid)}"
     )
 
 
 def merge_config(
-    task: str, config: str | Mapping | None, tables: Mapping[str, Any], max_episode_steps: int | None, owner: str = "OsteodrillEnv"
+    task: str,
+    config: str | Mapping | None,
+    tables: Mapping[str, Any],
+    max_episode_steps: int | None,
+    owner: str = "OsteodrillEnv",
+    valid: Sequence[str] | None = None,
 ):
-    """One configuration from ``config=``, table keyword arguments and ``max_episode_steps``;
-    ``owner`` names the class in the ``TypeError`` for an unknown keyword."""
-    unknown = set(tables) - set(CONFIG_TABLES)
+    """One configuration from ``config=``, table keyword arguments and ``max_episode_steps``.
+    A keyword that is not one of the ``valid`` tables (the server's: :func:`config_tables`;
+    default the fallback :data:`CONFIG_TABLES`) is a ``TypeError`` naming the class ``owner``."""
+    valid = CONFIG_TABLES if valid is None else tuple(valid)
+    unknown = set(tables) - set(valid)
     if unknown:
-        raise unexpected_keywords(owner, unknown)
+        raise unexpected_keywords(owner, unknown, valid)
     if isinstance(config, str):
         if tables or max_episode_steps is not None:
             raise TypeError("give the configuration either as a TOML string (config=) or as tables, not both")
@@ -228,56 +250,56 @@ def _as_given(config: str | Mapping | None, tables: Mapping[str, Any]):
 
 
 class _Backend:
-    """The client, the session, and this env's use of the process's shared server (if it
-    gave neither ``address`` nor ``server``; in a Ray worker, its node's server instead:
-    :mod:`osteodrill.cluster`)."""
+    """The client, the session, and this env's use of the process's shared server (if its
+    :class:`~osteodrill.Connection` gives neither ``address`` nor ``server``; in a Ray worker,
+    its node's server instead: :mod:`osteodrill.cluster`).
+
+    ``config`` is the env's ``config=``, ``tables`` its table keywords, checked against the
+    tables the server lists (a ``TypeError`` naming ``owner`` for an unknown one) and merged
+    with ``max_episode_steps`` into :attr:`config`, the configuration the sessions run."""
 
     def __init__(
         self,
-        task,
-        num_envs,
-        autoreset_mode,
-        config,
-        address=None,
-        server=None,
-        threads=None,
-        timeout_s=30.0,
-        seed=0,
-        token=None,
-        tls=None,
-        step_timeout_s=None,
-        batch_size=None,
-        resilient=False,
-        snapshot_every=SNAPSHOT_EVERY,
-        data_plane="auto",
+        task: str,
+        num_envs: int,
+        autoreset_mode: str,
+        config: str | Mapping | None,
+        connection: Connection,
+        seed: int = 0,
+        batch_size: int | None = None,
+        tables: Mapping[str, Any] | None = None,
+        max_episode_steps: int | None = None,
+        owner: str = "OsteodrillEnv",
     ):
         self.pid = os.getpid()
-        if resilient and (server is not None or (batch_size or num_envs) != num_envs):
-            raise ValueError("resilient=True restarts the embedded server or reconnects to address: give neither server= nor batch_size")
-        self._new = dict(task=task, num_envs=num_envs, seed=int(seed), autoreset_mode=autoreset_mode, config=config, data_plane=data_plane)
-        self._connect = dict(address=address, threads=threads, timeout_s=timeout_s, token=token, tls=tls, step_timeout_s=step_timeout_s)
+        self.connection = c = connection
+        if c.resilient and (batch_size or num_envs) != num_envs:
+            raise ValueError("resilient=True steps one session, call by call: give resilient=True or batch_size, not both")
         # Holds the use of the shared server (if any) until close().
         self._server_use = contextlib.ExitStack()
-        if address is not None:
-            self.client = Client(address, timeout_s=timeout_s, token=token, tls=tls, step_timeout_s=step_timeout_s)
-        else:
-            server = self._server_use.enter_context(server_or_shared(server, threads))
-            self.client = Client(server.address, timeout_s=timeout_s, server=server, step_timeout_s=step_timeout_s)
-        # Pipelined (batch_size K < num_envs): a session per group of K envs, group g seeded
-        # s + g·K so that env i keeps the seed s + i it has in one session (osteodrill.envs.pipeline).
-        k = batch_size or num_envs
+        self.client = self._open_client()
         self.sessions: list[Session] = []
         try:
+            tables = tables or {}
+            # (The server is asked for its tables only when there are keywords to check.)
+            valid = config_tables(self.client) if tables else None
+            self.config = merge_config(task, config, tables, max_episode_steps, owner, valid)
+            self._new = dict(
+                task=task, num_envs=num_envs, seed=int(seed), autoreset_mode=autoreset_mode, config=self.config, data_plane=c.data_plane
+            )
+            # Pipelined (batch_size K < num_envs): a session per group of K envs, group g seeded
+            # s + g·K so that env i keeps the seed s + i it has in one session (osteodrill.envs.pipeline).
+            k = batch_size or num_envs
             for g in range(num_envs // k):
                 self.sessions.append(
                     self.client.create_session(
-                        task, k, seed=int(seed) + g * k, autoreset_mode=autoreset_mode, config=config, data_plane=data_plane
+                        task, k, seed=int(seed) + g * k, autoreset_mode=autoreset_mode, config=self.config, data_plane=c.data_plane
                     )
                 )
             self.session: Session = self.sessions[0]
             self.groups = Groups(self.sessions, k)
-            if resilient:
-                self.session = ResilientSession(self.session, self._reconnect, snapshot_every)  # type: ignore[assignment]
+            if c.resilient:
+                self.session = ResilientSession(self.session, self._reconnect, c.snapshot_every)  # type: ignore[assignment]
             name, ours = split_task(task)
             served = self.session.spec.version
             if name in TASK_VERSIONS and served != ours:
@@ -290,20 +312,27 @@ class _Backend:
             self.close()
             raise
 
+    def _open_client(self) -> Client:
+        """A client of the connection's server: ``address``, ``server``, or a use of the
+        process's shared one (held in ``_server_use``). ``token`` and ``tls`` go with the
+        first two; the embedded server has neither."""
+        c = self.connection
+        if c.address is not None:
+            return Client(c.address, timeout_s=c.timeout_s, token=c.token, tls=c.tls, step_timeout_s=c.step_timeout_s)
+        server = self._server_use.enter_context(server_or_shared(c.server, c.threads))
+        if c.server is not None:
+            return Client(server.address, timeout_s=c.timeout_s, server=server, token=c.token, tls=c.tls, step_timeout_s=c.step_timeout_s)
+        return Client(server.address, timeout_s=c.timeout_s, server=server, step_timeout_s=c.step_timeout_s)
+
     def _reconnect(self) -> Session:
         """A new session like the first on a live server: the process's embedded server
         (started again if it died), or ``address`` again (for a resilient session)."""
         for session in self.sessions:
             session.close()  # a dead server's errors are ignored
         self.client.close()
-        c = self._connect
-        if c["address"] is not None:
-            self.client = Client(c["address"], timeout_s=c["timeout_s"], token=c["token"], tls=c["tls"], step_timeout_s=c["step_timeout_s"])
-        else:
-            self._server_use.close()
-            self._server_use = contextlib.ExitStack()
-            server = self._server_use.enter_context(server_or_shared(None, c["threads"]))
-            self.client = Client(server.address, timeout_s=c["timeout_s"], server=server, step_timeout_s=c["step_timeout_s"])
+        self._server_use.close()
+        self._server_use = contextlib.ExitStack()
+        self.client = self._open_client()
         self.sessions = [self.client.create_session(**self._new)]
         return self.sessions[0]
 
@@ -351,30 +380,25 @@ class OsteodrillEnv(gymnasium.Env):
     ``env-server/sim/src/tasks/<task>.rs``.
 
     Args:
-        task: ``"FeedControl"`` or ``"Breakthrough"``.
+        task: ``"FeedControl"`` or ``"Breakthrough"`` (the newest version), or one version
+            (``"FeedControl-v2"``).
         render_mode: ``None`` or ``"rgb_array"`` (bone layers met so far, the drill, the thrust trace).
-        address: ``host:port`` (or ``unix:PATH``) of a running server; default: the process's embedded server,
-            started by the first env that needs it, shared by every env of the process that
-            gives neither ``address`` nor ``server``, stopped when the last closes (a forked
-            child starts its own); in a Ray worker, the server of its node
-            (:mod:`osteodrill.cluster`).
-        server: a :class:`~osteodrill.Server` to use instead.
-        threads: simulation threads of the embedded server (envs asking for different
-            counts get different servers).
-        timeout_s: deadline of each call but a step, s.
-        step_timeout_s: deadline of each step, s (default: 5 s plus 0.2 ms per env).
-        token: bearer token of a shared server (default: ``$OSTEODRILL_TOKEN``), with ``address``.
-        tls: ``True`` or the root certificate(s) (a PEM path or bytes) of a TLS server, with ``address``.
         max_episode_steps: sets the task's time limit on the server.
-        config: TOML string or mapping of tables; ``**tables``: tables as keyword arguments.
-        resilient: survive the server (:mod:`osteodrill.envs.resilient`): snapshot every
-            ``snapshot_every`` steps (default 1000), and when the server dies start the
-            embedded one again (or reconnect to ``address``), restore, replay the steps since,
-            and go on with the same trajectory and no error. Not with ``server=``.
-        data_plane: where the steps travel: ``"auto"`` (default: shared memory with the
-            embedded server, gRPC with ``address``), ``"shared_memory"`` (a server on this
-            host started with ``--shared-memory``), or ``"grpc"``. The same results, bit for
-            bit (:mod:`osteodrill.core.shared`).
+        config: TOML string or mapping of tables.
+        connection: where the server is and how to reach it, a :class:`~osteodrill.Connection`
+            (its fields documented there: ``address``, ``server``, ``threads``, ``timeout_s``,
+            ``step_timeout_s``, ``token``, ``tls``, ``data_plane``, ``resilient``,
+            ``snapshot_every``). Default: ``Connection()``, the process's embedded server.
+            Each field may be given as a keyword of its own instead (``address="host:port"``),
+            which builds the Connection; ``connection=`` and a field keyword together are a
+            ``TypeError``.
+        **tables: configuration tables as keyword arguments (``bone={"site": "pedicle"}``):
+            the top-level tables the server lists (:func:`config_tables`); another keyword
+            is a ``TypeError`` naming it and listing them.
+
+    ``connection`` is the env's Connection as an attribute. A pickled env carries its
+    Connection without ``server`` or ``token``: unpickled, it uses the process's embedded
+    server, or connects to ``address`` with ``$OSTEODRILL_TOKEN``.
     """
 
     metadata = {"render_modes": _RENDER_MODES, "render_fps": 100}
@@ -383,55 +407,29 @@ class OsteodrillEnv(gymnasium.Env):
         self,
         task: str = "FeedControl",
         render_mode: str | None = None,
-        address: str | None = None,
-        server: Server | None = None,
-        threads: int | None = None,
-        timeout_s: float = 30.0,
+        *,
         max_episode_steps: int | None = None,
         config: str | Mapping | None = None,
-        token: str | None = None,
-        tls: bool | str | bytes | None = None,
-        step_timeout_s: float | None = None,
-        resilient: bool = False,
-        snapshot_every: int = SNAPSHOT_EVERY,
-        data_plane: str = "auto",
-        **tables,
+        connection: Connection | None = None,
+        **tables: Any,
     ):
         _check_render_mode(render_mode)
         self.render_mode = render_mode
-        merged = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
-        # What a pickled env is made again from (no server object, no token: an unpickled env
-        # uses the process's embedded server, or connects to `address` with $OSTEODRILL_TOKEN).
-        self._init = dict(
-            task=task,
-            render_mode=render_mode,
-            address=address,
-            threads=threads,
-            timeout_s=timeout_s,
-            config=merged,
-            tls=tls,
-            step_timeout_s=step_timeout_s,
-            resilient=resilient,
-            snapshot_every=snapshot_every,
-            data_plane=data_plane,
-        )
+        self.connection = take_connection(connection, tables, type(self).__qualname__)
         with _as_given(config, tables):
             self._backend = _Backend(
                 task,
                 1,
                 "disabled",
-                merged,
-                address,
-                server,
-                threads,
-                timeout_s,
-                token=token,
-                tls=tls,
-                step_timeout_s=step_timeout_s,
-                resilient=resilient,
-                snapshot_every=snapshot_every,
-                data_plane=data_plane,
+                config,
+                self.connection,
+                tables=tables,
+                max_episode_steps=max_episode_steps,
+                owner=type(self).__qualname__,
             )
+        # What a pickled env is made again from (no server object, no token: an unpickled env
+        # uses the process's embedded server, or connects to `address` with $OSTEODRILL_TOKEN).
+        self._init = dict(task=task, render_mode=render_mode, config=self._backend.config, connection=self.connection.replace(token=None))
         self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec
         self.observation_space = space_from_spec(self.spec_proto.observation)
@@ -508,7 +506,8 @@ class OsteodrillEnv(gymnasium.Env):
 class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
     """``num_envs`` osteodrill environments in one server session: one RPC per batch step.
 
-    The other arguments are those of :class:`OsteodrillEnv`.
+    The other arguments (``task``, ``render_mode``, ``max_episode_steps``, ``config``,
+    ``connection`` or its fields as keywords, ``**tables``) are those of :class:`OsteodrillEnv`.
 
     Args:
         num_envs: batch size.
@@ -522,9 +521,9 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         batch_size: envs per answer in asynchronous mode (below); default ``num_envs``. It
             must divide ``num_envs`` (``1 ≤ batch_size ≤ num_envs``).
         disable_env_checker: accepted and ignored (there is no passive checker on a vector env).
-        data_plane: ``"auto"`` (default: shared memory with the embedded server, gRPC with
-            ``address``), ``"shared_memory"`` or ``"grpc"``, as :class:`OsteodrillEnv`'s; the
-            same results, bit for bit (each group of ``batch_size`` its own region).
+
+    With the shared-memory data plane (``Connection.data_plane``) each group of
+    ``batch_size`` envs has its own region.
 
     Gymnasium's vector attributes are all here (``autoreset_mode``, ``num_envs``,
     ``single_*_space``, ``metadata``, ``spec``, ``render_mode``, ``np_random``) and its
@@ -585,23 +584,15 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
         num_envs: int = 1,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
-        address: str | None = None,
-        server: Server | None = None,
-        threads: int | None = None,
-        timeout_s: float = 30.0,
+        *,
         max_episode_steps: int | None = None,
         seed: int = 0,
         streaming: bool = False,
         disable_env_checker: bool | None = None,
         config: str | Mapping | None = None,
-        token: str | None = None,
-        tls: bool | str | bytes | None = None,
-        step_timeout_s: float | None = None,
         batch_size: int | None = None,
-        resilient: bool = False,
-        snapshot_every: int = SNAPSHOT_EVERY,
-        data_plane: str = "auto",
-        **tables,
+        connection: Connection | None = None,
+        **tables: Any,
     ):
         # disable_env_checker: accepted because gymnasium.make takes it and users pass the same
         # keywords to make_vec; a vector entry point has no passive checker to disable.
@@ -619,47 +610,34 @@ class OsteodrillVectorEnv(gymnasium.vector.VectorEnv):
                 f"batch_size < num_envs steps every group over unary calls in flight and renders no frames: "
                 f"give streaming={streaming!r} or render_mode={render_mode!r}, or batch_size, not both"
             )
-        given = config
-        config = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
-        self._init = dict(
-            task=task,
-            num_envs=self.num_envs,
-            autoreset_mode=_MODES[self.autoreset_mode],
-            render_mode=render_mode,
-            address=address,
-            threads=threads,
-            timeout_s=timeout_s,
-            seed=seed,
-            streaming=streaming,
-            config=config,
-            tls=tls,
-            step_timeout_s=step_timeout_s,
-            batch_size=batch_size,
-            resilient=resilient,
-            snapshot_every=snapshot_every,
-            data_plane=data_plane,
-        )
-        if resilient and streaming:
+        self.connection = take_connection(connection, tables, type(self).__qualname__)
+        if self.connection.resilient and streaming:
             raise ValueError("resilient=True steps call by call: give streaming=True or resilient=True, not both")
-        with _as_given(given, tables):
+        with _as_given(config, tables):
             self._backend = _Backend(
                 task,
                 self.num_envs,
                 _MODES[self.autoreset_mode],
                 config,
-                address,
-                server,
-                threads,
-                timeout_s,
+                self.connection,
                 seed,
-                token=token,
-                tls=tls,
-                step_timeout_s=step_timeout_s,
                 batch_size=self.batch_size,
-                resilient=resilient,
-                snapshot_every=snapshot_every,
-                data_plane=data_plane,
+                tables=tables,
+                max_episode_steps=max_episode_steps,
+                owner=type(self).__qualname__,
             )
+        # What a pickled env is made again from (as OsteodrillEnv's: no server, no token).
+        self._init = dict(
+            task=task,
+            num_envs=self.num_envs,
+            autoreset_mode=_MODES[self.autoreset_mode],
+            render_mode=render_mode,
+            seed=seed,
+            streaming=streaming,
+            config=self._backend.config,
+            batch_size=batch_size,
+            connection=self.connection.replace(token=None),
+        )
         self._closer = weakref.finalize(self, self._backend.close)
         self.spec_proto = self._backend.session.spec
         self.single_observation_space = space_from_spec(self.spec_proto.observation)

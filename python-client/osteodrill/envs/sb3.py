@@ -1,4 +1,9 @@
-"""A Stable-Baselines3 ``VecEnv`` over one osteodrill session, so PPO trains at batch speed.
+"""The environment adapter for Stable-Baselines3: :class:`OsteodrillVecEnv`, an SB3 ``VecEnv``
+over one osteodrill session, so PPO trains at batch speed. It is an env, like the Gymnasium
+envs of :mod:`osteodrill.envs.gym` beside it, and trains nothing itself. Not to be confused
+with :mod:`osteodrill.train.sb3`, the training routes one floor up (``python -m osteodrill
+train``: PPO/DQN runs, checkpoints, learning curves, held-out evaluation), which build their
+envs with this class.
 
 Same-step autoreset (SB3's convention): a done env's ``info`` carries
 ``terminal_observation`` and ``TimeLimit.truncated``, plus the ground truth of its last step
@@ -20,49 +25,56 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from ..core.server import Server
-from .gym import _as_given, _Backend, _info_dict, fit_actions, merge_config, space_from_spec
-from .resilient import SNAPSHOT_EVERY
+from ..core.connection import Connection, take_connection
+from .gym import _as_given, _Backend, _info_dict, fit_actions, space_from_spec
 
 
 class OsteodrillVecEnv(VecEnv):
-    """``num_envs`` environments of ``task`` in one session. Arguments as
-    :class:`osteodrill.envs.OsteodrillVectorEnv` (no autoreset mode: always same-step);
-    ``resilient=True`` lets a training run survive its server (:mod:`osteodrill.envs.resilient`)."""
+    """``num_envs`` environments of ``task`` in one session, autoreset in the same step
+    (SB3's convention; there is no ``autoreset_mode``).
+
+    Args:
+        task: as :class:`osteodrill.envs.OsteodrillEnv`'s.
+        num_envs: batch size.
+        seed: the session's base seed (env i gets ``seed + i``); ``seed()`` sets the next reset's.
+        max_episode_steps: sets the task's time limit on the server.
+        streaming: step over a bidirectional stream instead of unary calls.
+        config: TOML string or mapping of tables.
+        connection: a :class:`~osteodrill.Connection` (every field documented there), or its
+            fields as keywords of their own (``address=``, ``token=``, ``tls=``,
+            ``step_timeout_s=``, ``data_plane=``, ``resilient=``, …), as the Gymnasium envs
+            take it; both together are a ``TypeError``. ``resilient=True`` lets a training run
+            survive its server (:mod:`osteodrill.envs.resilient`).
+        **tables: configuration tables as keyword arguments, the top-level tables the server
+            lists; another keyword is a ``TypeError`` listing them.
+    """
 
     def __init__(
         self,
         task: str = "FeedControl",
         num_envs: int = 1,
         seed: int = 0,
-        address: str | None = None,
-        server: Server | None = None,
-        threads: int | None = None,
-        timeout_s: float = 30.0,
+        *,
         max_episode_steps: int | None = None,
         streaming: bool = False,
         config: str | Mapping | None = None,
-        resilient: bool = False,
-        snapshot_every: int = SNAPSHOT_EVERY,
-        **tables,
+        connection: Connection | None = None,
+        **tables: Any,
     ):
-        given = config
-        config = merge_config(task, config, tables, max_episode_steps, type(self).__qualname__)
-        if resilient and streaming:
+        self.connection = take_connection(connection, tables, type(self).__qualname__)
+        if self.connection.resilient and streaming:
             raise ValueError("resilient=True steps call by call: give streaming=True or resilient=True, not both")
-        with _as_given(given, tables):
+        with _as_given(config, tables):
             self._backend = _Backend(
                 task,
                 num_envs,
                 "same_step",
                 config,
-                address,
-                server,
-                threads,
-                timeout_s,
+                self.connection,
                 seed,
-                resilient=resilient,
-                snapshot_every=snapshot_every,
+                tables=tables,
+                max_episode_steps=max_episode_steps,
+                owner=type(self).__qualname__,
             )
         self._closer = weakref.finalize(self, self._backend.close)
         self.task = task
