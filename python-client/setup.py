@@ -25,6 +25,8 @@ from setuptools.command.build_py import build_py
 
 HERE = pathlib.Path(__file__).resolve().parent
 BINARY_NAME = "osteodrill-server"
+# The Cargo package whose binary that is (the server's library crate is osteodrill-server).
+CARGO_PACKAGE = "osteodrill-cli"
 BINARY = HERE / "osteodrill" / "bin" / BINARY_NAME
 RUST = HERE / "rust"
 NO_CARGO = (
@@ -52,7 +54,7 @@ def build_server(dest: pathlib.Path) -> None:
     env["CARGO_PROFILE_RELEASE_DEBUG"] = "false"
     env["CARGO_PROFILE_RELEASE_STRIP"] = "debuginfo"
     subprocess.run(
-        [cargo, "build", "--release", "--locked", "--manifest-path", str(RUST / "Cargo.toml"), "-p", BINARY_NAME],
+        [cargo, "build", "--release", "--locked", "--manifest-path", str(RUST / "Cargo.toml"), "-p", CARGO_PACKAGE],
         check=True,
         env=env,
     )

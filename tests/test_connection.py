@@ -77,9 +77,6 @@ def test_the_options_tested_here_are_every_field():
         "resilient",
         "snapshot_every",
     }
-    from osteodrill.envs.resilient import SNAPSHOT_EVERY
-
-    assert Connection().snapshot_every == SNAPSHOT_EVERY
 
 
 def test_each_field_is_documented_once_and_the_envs_refer_to_it():

@@ -164,7 +164,7 @@ class Server:
             whatever needs a TCP address. Default :data:`DEFAULT_TRANSPORT` (the faster
             as measured: ``"tcp"``); ``"tcp"`` whenever ``extra_args`` give ``--addr`` or TLS.
         shared_memory: grant this process's sessions a shared-memory data plane
-            (``serve --shared-memory``; :mod:`osteodrill.core.shared`), which a
+            (``serve --shared-memory``; :mod:`osteodrill.core.plane`), which a
             :class:`~osteodrill.Client` with ``server=`` this one uses by default. Default
             True, False with TLS among the flags (a TLS server is for other hosts).
 

@@ -19,13 +19,10 @@ from typing import Any
 
 import numpy as np
 
+from ..core.connection import SNAPSHOT_EVERY
 from ..core.errors import ServerUnavailableError, SessionNotFoundError
 from ..core.session import Session
 from ..core.snapshots import restore_envs, snapshot_envs
-
-#: Steps between snapshots by default: a FeedControl batch of 64 envs snapshots 0.4 MB, and
-#: a recovery replays at most this many steps.
-SNAPSHOT_EVERY = 1000
 
 
 class ResilientSession:
