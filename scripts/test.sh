@@ -4,7 +4,8 @@
 #   bash scripts/test.sh         the whole suite, what CI runs: the habits (rustfmt, clippy,
 #                                rustdoc, ruff lint and format), the Rust unit, integration and
 #                                compliance tests, then every Python test across the wire (real
-#                                server, real client; import-linter's floors among them), the type
+#                                server, real client; import-linter's floors among them; two at a
+#                                time, those that start Ray after them one at a time), the type
 #                                check of the public API, the documentation site (mkdocs --strict),
 #                                then the release: manylinux wheels for x86_64 and aarch64 and the
 #                                sdist, checked by scripts/release_check.py (tags, the aarch64
@@ -74,7 +75,10 @@ if [ "$tier" = quick ]; then
   stage "$PY" -m pytest -q -n 2 -m "not slow and not ray and not release" python-client/tests tests examples
   exit 0
 fi
-stage "$PY" -m pytest -q python-client/tests tests examples
+# Two at a time, as in the quick tier; the tests that start Ray (a cluster of nodes, each with
+# its own server and workers) one at a time after them, alone on the machine.
+stage "$PY" -m pytest -q -n 2 -m "not ray" python-client/tests tests examples
+stage "$PY" -m pytest -q -m ray python-client/tests tests examples
 mypy_api() { (cd python-client && "$PY" -m mypy); }
 stage mypy_api
 stage bash scripts/docs.sh
