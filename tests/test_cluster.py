@@ -188,8 +188,16 @@ class SlicePolicy:
     def __call__(self, obs):
         import torch
 
-        with torch.no_grad():
-            return self.net(torch.as_tensor(obs / 100.0, dtype=torch.float32)).numpy()
+        # On one thread, as in a Ray worker (Ray sets OMP_NUM_THREADS=1): on two, torch's
+        # kernels sum in another order and the bits differ from the workers' whatever the
+        # batching. The test then does not depend on an earlier test having set it.
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            with torch.no_grad():
+                return self.net(torch.as_tensor(obs / 100.0, dtype=torch.float32)).numpy()
+        finally:
+            torch.set_num_threads(threads)
 
 
 def thrust_below_half_of_window(window):
