@@ -49,10 +49,6 @@ def build_server(dest: pathlib.Path) -> None:
         sys.exit(NO_CARGO)
     env = dict(os.environ)
     env.setdefault("CARGO_TARGET_DIR", str(HERE / "build" / "cargo"))
-    # As the wheel's binary: no debug info (the release profile keeps line tables for
-    # profiling; an installed server does not need 50 MB of them).
-    env["CARGO_PROFILE_RELEASE_DEBUG"] = "false"
-    env["CARGO_PROFILE_RELEASE_STRIP"] = "debuginfo"
     subprocess.run(
         [cargo, "build", "--release", "--locked", "--manifest-path", str(RUST / "Cargo.toml"), "-p", CARGO_PACKAGE],
         check=True,

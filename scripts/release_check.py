@@ -337,10 +337,11 @@ def check_sdist(sdist: pathlib.Path, python: pathlib.Path, work: pathlib.Path) -
     if r.returncode == 0 or len(lines) != 1:
         raise CheckFailed(f"the sdist without cargo: exit {r.returncode}, {len(lines)} lines naming cargo:\n{r.stdout}\n{r.stderr}")
     say(f"sdist without cargo: refused with one line: {lines[0].strip()!r}")
-    # With cargo: the user's environment, cargo on PATH. The build's target directory is kept
-    # under target/ so that a second run reuses the compiled dependencies.
+    # With cargo: the user's environment, cargo on PATH. The build goes into the workspace's
+    # target/, whose release profile is the sdist's: it reuses the dependencies the tests'
+    # build compiled (its own crates are built again, from the sdist's sources).
     env = {k: v for k, v in os.environ.items() if k not in ("OSTEODRILL_SERVER", "VIRTUAL_ENV")}
-    env["CARGO_TARGET_DIR"] = str(ROOT / "target" / "sdist")
+    env["CARGO_TARGET_DIR"] = str(ROOT / "target")
     started = time.monotonic()
     run([py, "-m", "pip", "install", "--no-cache-dir", sdist], env=env, cwd=home, timeout=3600)
     seconds = time.monotonic() - started

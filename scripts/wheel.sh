@@ -53,9 +53,7 @@ quiet python -m build --sdist --outdir dist "$stage/pkg"
 
 for arch in $archs; do
   target="$arch-unknown-linux-gnu"
-  # No debug info (the release profile keeps line tables for profiling: 70 → ~8 MB).
-  CARGO_PROFILE_RELEASE_DEBUG=false CARGO_PROFILE_RELEASE_STRIP=debuginfo \
-    cargo zigbuild --quiet --release --locked -p osteodrill-cli --target "$target.$GLIBC_FLOOR"
+  cargo zigbuild --quiet --release --locked -p osteodrill-cli --target "$target.$GLIBC_FLOOR"
   package
   mkdir -p "$stage/pkg/osteodrill/bin"
   cp "target/$target/release/osteodrill-server" "$stage/pkg/osteodrill/bin/"
