@@ -5,21 +5,32 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import json
 import os
 import pathlib
 import re
+import resource
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+import warnings
 
 import gymnasium
 import numpy as np
 import osteodrill
 import pytest
-from osteodrill.core.errors import FailedPreconditionError, InvalidArgumentError, ServerUnavailableError, SessionNotFoundError
-from osteodrill.core.plane import socket_address
+from osteodrill.core import plane as plane_module
+from osteodrill.core.errors import (
+    FailedPreconditionError,
+    InvalidArgumentError,
+    OsteodrillError,
+    ServerUnavailableError,
+    SessionNotFoundError,
+)
+from osteodrill.core.plane import PlaneFallbackWarning, SharedPlane, socket_address
 from osteodrill.v1 import osteodrill_pb2 as pb
 
 
@@ -213,6 +224,180 @@ def test_a_hostile_client_cannot_take_the_region_or_harm_the_server(client, serv
     # The session is still there over gRPC (the plane's end is not the session's).
     client.call("GetSpec", pb.GetSpecRequest(session_id=r.session_id))
     client.call("CloseSession", pb.CloseSessionRequest(session_id=r.session_id))
+
+
+# Issue 49 item 3: the plane served one connection at a time and gave each read 5 s, so any
+# local process (the socket's name is in /proc/net/unix; an abstract socket has no file
+# permissions) that connected first delayed the owner 5 s by staying silent, and kept it out
+# altogether by sending a byte every 3 s. Now another user's connection is closed at once, and
+# each of the server's user's has its own thread and 2 s in all for its hello.
+
+
+def _owner(r, shm) -> tuple[SharedPlane, float]:
+    """The session's owner taking its region (the client's own handshake), and how long it took."""
+    t = time.monotonic()
+    plane = SharedPlane(shm, r.session_id, r.spec, 2, False, 5.0)
+    return plane, time.monotonic() - t
+
+
+def _step_and_close(client, r, plane: SharedPlane) -> None:
+    """One step through the owner's plane, then the session closed."""
+    client.call("Reset", pb.ResetRequest(session_id=r.session_id, base_seed=0))
+    plane.send(np.zeros((2, 2), np.float32))
+    assert plane.receive(5.0)["obs"].shape == (2, *r.spec.observation.box.shape)
+    plane.close()
+    client.call("CloseSession", pb.CloseSessionRequest(session_id=r.session_id))
+
+
+def _connect(shm) -> socket.socket:
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(5)
+    s.connect(socket_address(shm.socket_path))
+    return s
+
+
+def test_silent_connections_made_first_delay_the_owner_not_at_all(client):
+    r, shm = _plane(client)
+    silent = [_connect(shm) for _ in range(3)]
+    time.sleep(0.2)  # (the plane has accepted them: the owner comes after)
+    plane, took = _owner(r, shm)
+    assert took < 1.0  # was 5 s a silent connection
+    _step_and_close(client, r, plane)
+    # Each silent one is closed at its hello's deadline (2 s after it connected), no region.
+    t = time.monotonic()
+    for s in silent:
+        msg, fds, _, _ = socket.recv_fds(s, 1, 1)
+        assert (msg, fds) == (b"", [])
+        s.close()
+    assert time.monotonic() - t < 3.0
+
+
+def test_a_connection_sending_a_byte_now_and_then_delays_nobody_and_is_cut_off(client):
+    r, shm = _plane(client)
+    slow = _connect(shm)
+    hello = r.session_id.encode() + b"\n"  # the right id even, a byte every 0.3 s
+    sent, cut = [0], []
+
+    def trickle():
+        t0 = time.monotonic()
+        for b in hello:
+            try:
+                slow.send(bytes([b]))
+            except OSError:  # the plane closed it
+                cut.append(time.monotonic() - t0)
+                return
+            sent[0] += 1
+            time.sleep(0.3)
+
+    th = threading.Thread(target=trickle)
+    th.start()
+    time.sleep(0.5)
+    plane, took = _owner(r, shm)
+    assert took < 1.0  # was: kept out until the plane gave up, 66 s
+    _step_and_close(client, r, plane)
+    th.join(timeout=15)
+    # Cut off at 2 s in all (not 5 s a read, which a byte every 3 s never reached).
+    assert cut and cut[0] < 3.5 and sent[0] < len(hello), (cut, sent)
+    slow.close()
+
+
+_INTRUDER = """
+import json, socket, sys, time
+address, hello = sys.argv[1], sys.argv[2].encode() + b"\\n"
+s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+s.settimeout(5)
+s.connect("\\0" + address[1:])
+t = time.monotonic()
+try:
+    s.sendall(hello)
+    msg, fds, _, _ = socket.recv_fds(s, 1, 1)
+    got = msg.decode("latin-1")
+except OSError as e:
+    fds, got = [], type(e).__name__
+print(json.dumps({"fds": len(fds), "got": got, "s": time.monotonic() - t}))
+"""
+
+
+def _nobody_python() -> str | None:
+    """A Python that uid 65534 can run (the intruder needs only the standard library)."""
+    for exe in (sys.executable, os.path.realpath(sys.executable), "/usr/bin/python3"):
+        try:
+            subprocess.run([exe, "-I", "-c", "pass"], user=65534, group=65534, extra_groups=[], check=True, timeout=30)
+            return exe
+        except (OSError, subprocess.CalledProcessError):
+            pass
+    return None
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="runs a process of another user (uid 65534): needs root")
+def test_another_user_is_refused_at_once_even_with_the_session_id(client):
+    exe = _nobody_python()
+    if exe is None:
+        pytest.skip("no Python that uid 65534 can run")
+    r, shm = _plane(client)
+    out = subprocess.run(
+        [exe, "-I", "-c", _INTRUDER, shm.socket_path, r.session_id],
+        user=65534,
+        group=65534,
+        extra_groups=[],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=True,
+    )
+    got = json.loads(out.stdout)
+    # Closed at once (end of file, or a reset: it had sent bytes the plane never read).
+    assert got["fds"] == 0 and got["got"] in ("", "ConnectionResetError", "BrokenPipeError") and got["s"] < 1.0, got
+    plane, took = _owner(r, shm)
+    assert took < 1.0
+    _step_and_close(client, r, plane)
+
+
+def test_an_auto_env_whose_plane_cannot_be_had_steps_over_grpc_with_a_warning(server, monkeypatch):
+    # The region cannot be had (the socket is not there): "auto" falls back to gRPC, warning.
+    monkeypatch.setattr(plane_module, "socket_address", lambda path: "\0osteodrill-no-such-plane")
+    with pytest.warns(PlaneFallbackWarning, match="steps over gRPC"):
+        env = osteodrill.OsteodrillVectorEnv("FeedControl", num_envs=2, server=server)
+    try:
+        assert {s.data_plane for s in env._backend.sessions} == {"grpc"}
+        env.reset(seed=0)
+        env.step(np.zeros((2, 2), np.float32))
+    finally:
+        env.close()
+    # Asked for by name, it is an error (no warning), and the session is closed.
+    c = osteodrill.Client(server.address, server=server)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ServerUnavailableError, match="shared-memory plane"):
+            c.create_session("FeedControl", 1, data_plane="shared_memory")
+    c.close()
+
+
+def _lowest_free_fd(pid: int) -> int:
+    used = {int(f) for f in os.listdir(f"/proc/{pid}/fd")}
+    return next(i for i in range(len(used) + 1) if i not in used)
+
+
+def test_a_server_that_cannot_open_a_plane_gives_auto_sessions_grpc_with_a_warning():
+    with osteodrill.Server(threads=1) as srv:
+        c = osteodrill.Client(srv.address, server=srv)
+        c.server_info()  # (connected: the calls below need no new descriptor)
+        soft, hard = resource.prlimit(srv.pid, resource.RLIMIT_NOFILE)
+        # No descriptor left for the plane's socket or region: CreateSession cannot open it.
+        resource.prlimit(srv.pid, resource.RLIMIT_NOFILE, (_lowest_free_fd(srv.pid), hard))
+        try:
+            with pytest.raises(OsteodrillError, match="shared memory: "):
+                c.create_session("FeedControl", 2, data_plane="shared_memory")
+            with pytest.warns(PlaneFallbackWarning, match="shared memory: "):
+                s = c.create_session("FeedControl", 2)
+            assert s.data_plane == "grpc"
+            s.reset(seed=0)
+            s.step(np.zeros((2, 2), np.float32))
+            s.close()
+        finally:
+            resource.prlimit(srv.pid, resource.RLIMIT_NOFILE, (soft, hard))
+        assert c.create_session("FeedControl", 2).data_plane == "shared_memory"
+        c.close()
 
 
 def test_a_session_closed_behind_the_plane_is_not_found(client):

@@ -1,10 +1,11 @@
 //! The shared-memory data plane of a session (the wire's `SharedMemory`): a client on this
 //! host steps through a memory region instead of a Step rpc.
 //!
-//! Per session: a Unix socket (abstract, named at random: see [`MemoryPlane`]), and a
-//! thread that accepts one connection on it, checks the session id the client sends, and
-//! hands over the region — a memfd sealed against shrinking and growing, so a client cannot
-//! make the server's writes fault — then serves steps: one byte in, the step, one byte out.
+//! Per session: a Unix socket (abstract, named at random, served to the server's own user
+//! only: see [`MemoryPlane`]), and a thread that accepts connections on it; the first that
+//! sends the session's id is handed the region — a memfd sealed against shrinking and
+//! growing, so a client cannot make the server's writes fault — and its thread then serves
+//! the steps: one byte in, the step, one byte out.
 //! The server never maps the region: it reads the actions with one `pread` and writes every
 //! output with one `pwrite` (the page cache is what the client maps), so no `unsafe` is
 //! needed and a client scribbling on the region changes only its own session's bytes, which
@@ -17,7 +18,7 @@ use std::io::{Read, Write};
 use std::os::fd::AsFd;
 use std::os::unix::fs::FileExt;
 use std::os::unix::net::{UnixListener, UnixStream};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -33,9 +34,13 @@ pub const MESSAGE_BYTES: usize = 4096;
 const MAGIC: &[u8; 8] = b"ODSHM\0\0\x01";
 /// Arrays start on this alignment (a cache line), so that numpy views are aligned.
 const ALIGN: usize = 64;
-/// How long a client has to connect after CreateSession, and to send its session id.
+/// How long a client has to connect after CreateSession.
 const CONNECT_WITHIN: Duration = Duration::from_secs(60);
-const HELLO_WITHIN: Duration = Duration::from_secs(5);
+/// How long a connection has, in all, to send its session id (a client sends it at once).
+const HELLO_WITHIN: Duration = Duration::from_secs(2);
+/// Most connections whose hello is awaited at once; a connection beyond them is closed at
+/// once (only the server's own user can make them: [`MemoryPlane`]).
+const MAX_HANDSHAKES: usize = 8;
 /// Longest an accept() waits before the thread looks whether its plane is still wanted.
 const ACCEPT_SLICE: Duration = Duration::from_millis(200);
 /// How long the thread looks for the next step's byte before it sleeps on the socket, while
@@ -106,13 +111,20 @@ impl Layout {
     }
 }
 
-/// A session's shared-memory plane: its socket and serving thread. Dropped with the session
-/// (closed, or reaped after its lease): the connection is shut and the thread ends.
+/// A session's shared-memory plane: its socket, its region and the threads that serve them.
+/// Dropped with the session (closed, or reaped after its lease): the connection is shut and
+/// the threads end.
 ///
 /// The socket is in Linux's abstract namespace (`@osteodrill-…`): nothing on the file system
-/// to leave behind when a server is killed. Any local process could connect to it, so the
-/// name is random (it says nothing of the session) and the first thing a connection must send
-/// is the session's 128-bit id, which only its creator was given; anything else is closed.
+/// to leave behind when a server is killed. Such a socket has no file permissions and its
+/// name shows in `/proc/net/unix`, so the plane keeps it private itself:
+/// - a connection from a process of another user (its uid as the kernel saw it at
+///   `connect`, `SO_PEERCRED`, against the server's effective uid) is closed at once;
+/// - each connection of the server's user has its own thread and [`HELLO_WITHIN`] in all to
+///   send the session's 128-bit id (which only its creator was given; the socket's name is
+///   random and says nothing of it), at most [`MAX_HANDSHAKES`] at a time, while the plane
+///   goes on accepting: a silent or slow connection delays no other;
+/// - the first connection to send the id gets the region; every other is closed.
 #[derive(Debug)]
 pub struct MemoryPlane {
     name: String,
@@ -133,8 +145,9 @@ impl Drop for MemoryPlane {
 }
 
 impl MemoryPlane {
-    /// Opens the plane of `session` and starts its thread, which steps on `pool` (or on
-    /// itself, `inline`).
+    /// Opens the plane of `session` (its socket and its region) and starts its accepting
+    /// thread; the connection that wins the region steps on `pool` (or on its own thread,
+    /// `inline`).
     pub fn open(
         sessions: Arc<Sessions>,
         pool: Arc<rayon::ThreadPool>,
@@ -161,7 +174,7 @@ impl MemoryPlane {
             .map_err(|e| io("its socket's name", e))?;
         let listener = UnixListener::bind_addr(&addr).map_err(|e| io("binding its socket", e))?;
         // accept() waits at most ACCEPT_SLICE at a time (SO_RCVTIMEO), so that the thread sees
-        // its plane dropped without polling the socket.
+        // its plane dropped, or won, without polling the socket.
         rustix::net::sockopt::set_socket_timeout(
             &listener,
             rustix::net::sockopt::Timeout::Recv,
@@ -169,13 +182,16 @@ impl MemoryPlane {
         )
         .map_err(|e| io("its socket", e.into()))?;
         let layout = Layout::new(spec, n, mode);
+        // Made now, so that a plane that cannot be set up fails CreateSession (the client then
+        // steps over gRPC) rather than its client's connection.
+        let region = region(&layout).map_err(|e| io("its region", e))?;
         let plane = Self {
             name,
             layout: layout.clone(),
             stop: Arc::new(AtomicBool::new(false)),
             conn: Arc::new(Mutex::new(None)),
         };
-        let server = Server {
+        let server = Arc::new(Server {
             sessions,
             pool,
             id: id.to_string(),
@@ -183,12 +199,16 @@ impl MemoryPlane {
             same_step: mode == AutoresetMode::SameStep,
             inline,
             layout,
+            region,
+            uid: rustix::process::geteuid(),
+            won: AtomicBool::new(false),
+            handshakes: AtomicUsize::new(0),
             stop: plane.stop.clone(),
             conn: plane.conn.clone(),
-        };
+        });
         std::thread::Builder::new()
             .name(format!("osteodrill-shm-{}", &id[..8]))
-            .spawn(move || server.run(listener))
+            .spawn(move || server.accept(listener))
             .map_err(|e| io("starting its thread", e))?;
         Ok(plane)
     }
@@ -222,7 +242,30 @@ fn next_request(stream: &mut UnixStream, spin: &mut bool) -> bool {
     got
 }
 
-/// The plane's thread.
+/// The hello of a connection, its 33 bytes (the session id and a newline), if they all come
+/// within `within` of now: one deadline for the whole hello, not one per read, so that a
+/// connection sending a byte now and then is cut off as a silent one is.
+fn read_hello(stream: &mut UnixStream, within: Duration) -> Option<[u8; 33]> {
+    let deadline = Instant::now() + within;
+    let mut hello = [0u8; 33];
+    let mut got = 0;
+    while got < hello.len() {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return None;
+        }
+        stream.set_read_timeout(Some(left)).ok()?;
+        match stream.read(&mut hello[got..]) {
+            Ok(0) => return None,
+            Ok(k) => got += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(_) => return None,
+        }
+    }
+    Some(hello)
+}
+
+/// A plane's state, shared by its accepting thread and its connections' threads.
 struct Server {
     sessions: Arc<Sessions>,
     pool: Arc<rayon::ThreadPool>,
@@ -233,23 +276,122 @@ struct Server {
     /// the hand-over to the pool and back would cost more than the step).
     inline: bool,
     layout: Layout,
+    region: File,
+    /// The server's effective uid: the only one whose connections are served.
+    uid: rustix::process::Uid,
+    /// Whether a connection has taken the region (the plane accepts no more).
+    won: AtomicBool,
+    /// Connections whose hello is awaited.
+    handshakes: AtomicUsize,
     stop: Arc<AtomicBool>,
     conn: Arc<Mutex<Option<UnixStream>>>,
 }
 
 impl Server {
-    fn run(self, listener: UnixListener) {
-        let Some((mut stream, region)) = self.connect(&listener) else {
+    /// The plane's accepting thread: until a connection wins the region, the plane is
+    /// dropped, or [`CONNECT_WITHIN`] has passed, hands each connection of the server's user
+    /// to a thread of its own (at most [`MAX_HANDSHAKES`] at a time) and closes any other.
+    /// The socket's name is freed when it returns.
+    fn accept(self: Arc<Self>, listener: UnixListener) {
+        let began = Instant::now();
+        while !self.stop.load(Ordering::Relaxed)
+            && !self.won.load(Ordering::Acquire)
+            && began.elapsed() < CONNECT_WITHIN
+        {
+            let stream = match listener.accept() {
+                Ok((s, _)) => s,
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock
+                            | std::io::ErrorKind::TimedOut
+                            | std::io::ErrorKind::Interrupted
+                    ) =>
+                {
+                    continue
+                }
+                Err(_) => return,
+            };
+            // (Logged at debug: a flood of them must not flood the log either.)
+            match rustix::net::sockopt::socket_peercred(&stream) {
+                Ok(peer) if peer.uid == self.uid => {}
+                Ok(peer) => {
+                    tracing::debug!(
+                        uid = peer.uid.as_raw(),
+                        "shared memory: closed a connection of another user"
+                    );
+                    continue;
+                }
+                Err(_) => continue,
+            }
+            if self.handshakes.fetch_add(1, Ordering::AcqRel) >= MAX_HANDSHAKES {
+                self.handshakes.fetch_sub(1, Ordering::AcqRel);
+                continue;
+            }
+            let server = self.clone();
+            let spawned = std::thread::Builder::new()
+                .name(format!("osteodrill-shm-{}", &self.id[..8]))
+                .spawn(move || server.handshake(stream));
+            if spawned.is_err() {
+                self.handshakes.fetch_sub(1, Ordering::AcqRel);
+            }
+        }
+    }
+
+    /// One connection: its hello, then (the session id, and the region not yet taken) the
+    /// region handed over and the session's steps served.
+    fn handshake(&self, mut stream: UnixStream) {
+        let hello = read_hello(&mut stream, HELLO_WITHIN);
+        self.handshakes.fetch_sub(1, Ordering::AcqRel);
+        // The session id and a newline: 32 hex digits. Anything else closes the connection.
+        let Some(hello) = hello else { return };
+        // (Compared in constant time: a local process must not learn the id byte by byte.)
+        let differs = hello[..32]
+            .iter()
+            .zip(self.id.as_bytes())
+            .fold(0u8, |acc, (a, b)| acc | (a ^ b));
+        if hello[32] != b'\n' || differs != 0 || self.stop.load(Ordering::Relaxed) {
             return;
+        }
+        if self.won.swap(true, Ordering::AcqRel) {
+            return; // another connection has the region
+        }
+        let sent = {
+            use rustix::net::{sendmsg, SendAncillaryBuffer, SendAncillaryMessage, SendFlags};
+            let mut space = [std::mem::MaybeUninit::uninit(); rustix::cmsg_space!(ScmRights(1))];
+            let mut control = SendAncillaryBuffer::new(&mut space);
+            let fds = [self.region.as_fd()];
+            control.push(SendAncillaryMessage::ScmRights(&fds));
+            sendmsg(
+                &stream,
+                &[std::io::IoSlice::new(&[1])],
+                &mut control,
+                SendFlags::empty(),
+            )
         };
-        drop(listener);
+        if sent.is_err() || stream.set_read_timeout(None).is_err() {
+            return;
+        }
+        if let Ok(c) = stream.try_clone() {
+            *self.conn.lock().expect("connection lock") = Some(c);
+        }
+        // The plane dropped meanwhile (its drop found no connection to shut): shut it here.
+        if self.stop.load(Ordering::SeqCst) {
+            let _ = stream.shutdown(std::net::Shutdown::Both);
+            return;
+        }
+        self.serve(stream);
+    }
+
+    /// The session's steps: one byte in, a step, one byte out, until the connection closes
+    /// (the client went, or the plane was dropped with its session).
+    fn serve(&self, mut stream: UnixStream) {
+        let region = &self.region;
         let mut outputs = vec![0u8; self.layout.outputs.1];
         let mut actions_bytes = vec![0u8; self.layout.actions.1];
         let mut spin = true;
-        // One byte in, a step, one byte out, until the connection closes (the client went,
-        // or the plane was dropped with its session).
         while !self.stop.load(Ordering::Relaxed) && next_request(&mut stream, &mut spin) {
-            let status = self.step(&region, &mut actions_bytes, &mut outputs);
+            let status = self.step(region, &mut actions_bytes, &mut outputs);
             let mut header = vec![0u8; 16];
             header[..8].copy_from_slice(MAGIC);
             let ok = match status {
@@ -271,94 +413,24 @@ impl Server {
         }
         tracing::debug!(session = %crate::error::short_id(&self.id), "shared-memory plane ended");
     }
+}
 
-    /// Waits for the client's connection and its session id, then hands over the region.
-    fn connect(&self, listener: &UnixListener) -> Option<(UnixStream, File)> {
-        let began = Instant::now();
-        while !self.stop.load(Ordering::Relaxed) && began.elapsed() < CONNECT_WITHIN {
-            let mut stream = match listener.accept() {
-                Ok((s, _)) => s,
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock
-                            | std::io::ErrorKind::TimedOut
-                            | std::io::ErrorKind::Interrupted
-                    ) =>
-                {
-                    continue
-                }
-                Err(_) => return None,
-            };
-            if stream.set_read_timeout(Some(HELLO_WITHIN)).is_err() {
-                continue;
-            }
-            // The session id and a newline: 32 hex digits. Anything else closes the connection
-            // (and the plane waits for another).
-            let mut hello = [0u8; 33];
-            if stream.read_exact(&mut hello).is_err() {
-                continue;
-            }
-            // (Compared in constant time: a local process must not learn the id byte by byte.)
-            let differs = hello[..32]
-                .iter()
-                .zip(self.id.as_bytes())
-                .fold(0u8, |acc, (a, b)| acc | (a ^ b));
-            if hello[32] != b'\n' || differs != 0 {
-                continue;
-            }
-            let region = match self.region() {
-                Ok(f) => f,
-                Err(e) => {
-                    tracing::warn!(error = %e, "shared memory: no region");
-                    return None;
-                }
-            };
-            let sent = {
-                use rustix::net::{sendmsg, SendAncillaryBuffer, SendAncillaryMessage, SendFlags};
-                let mut space =
-                    [std::mem::MaybeUninit::uninit(); rustix::cmsg_space!(ScmRights(1))];
-                let mut control = SendAncillaryBuffer::new(&mut space);
-                let fds = [region.as_fd()];
-                control.push(SendAncillaryMessage::ScmRights(&fds));
-                sendmsg(
-                    &stream,
-                    &[std::io::IoSlice::new(&[1])],
-                    &mut control,
-                    SendFlags::empty(),
-                )
-            };
-            if sent.is_err() || stream.set_read_timeout(None).is_err() {
-                continue;
-            }
-            if let Ok(c) = stream.try_clone() {
-                *self.conn.lock().expect("connection lock") = Some(c);
-            }
-            // The plane dropped meanwhile (its drop found no connection to shut): shut it here.
-            if self.stop.load(Ordering::SeqCst) {
-                let _ = stream.shutdown(std::net::Shutdown::Both);
-                return None;
-            }
-            return Some((stream, region));
-        }
-        None
-    }
+/// A region for `layout`: a memfd of its size, sealed so that it can neither shrink (a
+/// client's truncation would make the server's writes fault) nor grow.
+fn region(layout: &Layout) -> std::io::Result<File> {
+    use rustix::fs::{fcntl_add_seals, ftruncate, memfd_create, MemfdFlags, SealFlags};
+    let fd = memfd_create(
+        "osteodrill-plane",
+        MemfdFlags::CLOEXEC | MemfdFlags::ALLOW_SEALING,
+    )?;
+    ftruncate(&fd, layout.region_bytes as u64)?;
+    fcntl_add_seals(&fd, SealFlags::SHRINK | SealFlags::GROW | SealFlags::SEAL)?;
+    let file = File::from(fd);
+    file.write_all_at(MAGIC, 0)?;
+    Ok(file)
+}
 
-    /// The region: a memfd of the layout's size, sealed so that it can neither shrink (a
-    /// client's truncation would make the writes fault) nor grow.
-    fn region(&self) -> std::io::Result<File> {
-        use rustix::fs::{fcntl_add_seals, ftruncate, memfd_create, MemfdFlags, SealFlags};
-        let fd = memfd_create(
-            "osteodrill-plane",
-            MemfdFlags::CLOEXEC | MemfdFlags::ALLOW_SEALING,
-        )?;
-        ftruncate(&fd, self.layout.region_bytes as u64)?;
-        fcntl_add_seals(&fd, SealFlags::SHRINK | SealFlags::GROW | SealFlags::SEAL)?;
-        let file = File::from(fd);
-        file.write_all_at(MAGIC, 0)?;
-        Ok(file)
-    }
-
+impl Server {
     /// One step of the session from the region's actions, its outputs into `outputs`.
     fn step(
         &self,
@@ -417,6 +489,36 @@ impl Server {
 mod tests {
     use super::*;
     use osteodrill_sim::ModelConfig;
+
+    #[test]
+    fn a_hello_has_one_deadline_in_all_not_one_per_read() {
+        let ms = Duration::from_millis;
+        // A whole hello is read.
+        let (mut a, mut b) = UnixStream::pair().unwrap();
+        b.write_all(&[b'0'; 32]).unwrap();
+        b.write_all(b"\n").unwrap();
+        assert_eq!(read_hello(&mut a, ms(500)).unwrap()[32], b'\n');
+        // A silent connection ends at the deadline ...
+        let (mut a, _b) = UnixStream::pair().unwrap();
+        let t = Instant::now();
+        assert!(read_hello(&mut a, ms(200)).is_none());
+        assert!((ms(200)..ms(1000)).contains(&t.elapsed()));
+        // ... and so does one that sends a byte well within it, again and again.
+        let (mut a, mut b) = UnixStream::pair().unwrap();
+        let trickle = std::thread::spawn(move || {
+            for _ in 0..33 {
+                if b.write_all(b"0").is_err() {
+                    break;
+                }
+                std::thread::sleep(ms(50));
+            }
+        });
+        let t = Instant::now();
+        assert!(read_hello(&mut a, ms(300)).is_none());
+        assert!((ms(300)..ms(1000)).contains(&t.elapsed()));
+        drop(a);
+        trickle.join().unwrap();
+    }
 
     #[test]
     fn the_layout_aligns_every_array_and_overlaps_none() {

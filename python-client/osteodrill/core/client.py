@@ -25,6 +25,7 @@ from .codecs import config_toml
 from .codecs import decode as decode
 from .codecs import encode_f32 as encode_f32
 from .errors import OsteodrillError, ServerUnavailableError, from_rpc_error
+from .plane import fall_back, setup_failed
 from .results import LazyInfo as LazyInfo
 from .results import StepResult as StepResult
 from .server import Server, grpc_channel
@@ -130,12 +131,15 @@ class Client:
         ``"shared_memory"`` (a region shared with a server on this host, run by this user:
         :mod:`osteodrill.core.plane`; a server started without ``--shared-memory`` refuses
         it), or ``"auto"`` (the default: shared memory with this process's embedded server,
-        gRPC otherwise). Either gives the same results, bit for bit."""
+        gRPC otherwise). Either gives the same results, bit for bit. A plane that cannot be
+        set up raises with ``"shared_memory"``; with ``"auto"`` the session steps over gRPC
+        instead, with a :class:`~osteodrill.core.plane.PlaneFallbackWarning`."""
         if autoreset_mode not in AUTORESET_MODES:
             raise ValueError(f"autoreset_mode must be one of {sorted(AUTORESET_MODES)}, got {autoreset_mode!r}")
         if data_plane not in (*DATA_PLANES, "auto"):
             raise ValueError(f"data_plane must be one of {sorted((*DATA_PLANES, 'auto'))}, got {data_plane!r}")
-        if data_plane == "auto":
+        auto = data_plane == "auto"
+        if auto:
             # (a Ray node's server reference has no plane to offer: gRPC.)
             data_plane = "shared_memory" if getattr(self.server, "shared_memory", False) else "grpc"
         req = pb.CreateSessionRequest(
@@ -147,7 +151,15 @@ class Client:
             config_toml=config_toml(config),
             data_plane=DATA_PLANES[data_plane],
         )
-        return Session(self, self.call("CreateSession", req), int(num_envs), autoreset_mode)
+        try:
+            created = self.call("CreateSession", req)
+        except OsteodrillError as e:
+            if not (auto and data_plane == "shared_memory" and setup_failed(e)):
+                raise
+            fall_back(e.message)
+            req.data_plane = DATA_PLANES["grpc"]
+            created = self.call("CreateSession", req)
+        return Session(self, created, int(num_envs), autoreset_mode, plane_fallback=auto)
 
     def restore_session(self, state: bytes) -> tuple[Session, tuple]:
         """A new session loaded with a snapshot (:meth:`Session.snapshot`, from this server or

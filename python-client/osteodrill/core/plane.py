@@ -6,6 +6,12 @@ one byte over the session's Unix socket, and reads the outputs once the server's
 back. The region is a memfd the server sealed against shrinking and growing and handed over
 the socket; gRPC stays for everything else (reset, snapshots, close). The outputs are the
 bytes a StepResponse would carry, so a step's result is the gRPC step's, bit for bit.
+
+The server serves the socket to its own user only (another user's connection is closed at
+once) and gives each connection a moment to send the session id, without making any other
+wait. A plane that cannot be set up (the server could not open it, or the region did not come
+within :data:`HANDSHAKE_S`) is an error when ``data_plane="shared_memory"`` was asked for; with
+``"auto"`` the session steps over gRPC instead, with a :class:`PlaneFallbackWarning`.
 """
 
 from __future__ import annotations
@@ -14,8 +20,10 @@ import mmap
 import os
 import socket
 import struct
+import warnings
 from typing import Any, NamedTuple
 
+import grpc
 import numpy as np
 
 from ..v1 import osteodrill_pb2 as pb
@@ -39,6 +47,32 @@ def socket_address(path: str) -> str:
     """The ``socket`` module's address of a plane's socket: ``@name`` is a name in Linux's
     abstract namespace (a leading NUL byte), anything else a path."""
     return "\0" + path[1:] if path.startswith("@") else path
+
+
+#: How long a client waits for its region, s (for each of connect, send and receive): the
+#: server gives a connection 2 s to send the session id and answers at once.
+HANDSHAKE_S = 5.0
+
+
+class PlaneFallbackWarning(RuntimeWarning):
+    """A session asked for with ``data_plane="auto"`` got no shared-memory plane: it steps
+    over gRPC (the same results, bit for bit; slower)."""
+
+
+def fall_back(reason: str) -> None:
+    """Warns that a session steps over gRPC because its plane could not be set up."""
+    warnings.warn(
+        f"the shared-memory plane could not be set up ({reason}): the session steps over gRPC (data_plane='grpc' asks for that)",
+        PlaneFallbackWarning,
+        stacklevel=4,
+    )
+
+
+def setup_failed(e: OsteodrillError) -> bool:
+    """Whether a CreateSession's error is the server failing to set up the plane (INTERNAL
+    "shared memory: …") or refusing it (FAILED_PRECONDITION "… no shared-memory plane …")."""
+    named = "shared memory" in e.message or "shared-memory" in e.message
+    return named and e.code in (grpc.StatusCode.INTERNAL, grpc.StatusCode.FAILED_PRECONDITION)
 
 
 class PlaneClosed(ServerUnavailableError):
@@ -218,4 +252,4 @@ class SharedPlane:
         self.sock.close()
 
 
-__all__ = ["Outputs", "PlaneClosed", "SharedPlane", "OsteodrillError"]
+__all__ = ["HANDSHAKE_S", "Outputs", "PlaneClosed", "PlaneFallbackWarning", "SharedPlane", "OsteodrillError"]

@@ -30,7 +30,7 @@ from .errors import (
     ServerUnavailableError,
     SessionClosedError,
 )
-from .plane import PlaneClosed, SharedPlane
+from .plane import HANDSHAKE_S, PlaneClosed, SharedPlane, fall_back
 from .results import LazyInfo, StepResult
 
 if TYPE_CHECKING:  # (the client makes sessions: a type only, no import at run time)
@@ -59,7 +59,7 @@ def step_timeout(num_envs: int) -> float:
 class Session:
     """A batch of ``num_envs`` environments on the server."""
 
-    def __init__(self, client: Client, created: pb.CreateSessionResponse, num_envs: int, autoreset_mode: str):
+    def __init__(self, client: Client, created: pb.CreateSessionResponse, num_envs: int, autoreset_mode: str, plane_fallback: bool = False):
         self.client = client
         self.id = created.session_id
         self.spec = created.spec
@@ -82,10 +82,20 @@ class Session:
         self.estimated_memory_bytes = created.estimated_memory_bytes
         self.step_timeout_s = client.step_timeout_s or step_timeout(num_envs)
         # The shared-memory plane, when the server granted one (a restored session has none).
+        # A region that does not come: over gRPC with a warning (``plane_fallback``: the
+        # client asked for "auto"), else the session is closed and the error raised.
         shared = getattr(created, "shared_memory", None)
         self._plane: SharedPlane | None = None
         if shared is not None and created.HasField("shared_memory"):
-            self._plane = SharedPlane(shared, self.id, self.spec, num_envs, autoreset_mode == "same_step", client.timeout_s)
+            try:
+                self._plane = SharedPlane(
+                    shared, self.id, self.spec, num_envs, autoreset_mode == "same_step", min(client.timeout_s, HANDSHAKE_S)
+                )
+            except ServerUnavailableError as e:
+                if not plane_fallback:
+                    self.close()
+                    raise
+                fall_back(str(e))
         self._plane_pending = False
 
     def _check_open(self) -> None:
