@@ -374,7 +374,8 @@ def test_bad_flags_are_refused_at_start_with_a_clean_error(flags, needle):
     binary = osteodrill.find_server_binary()
     args = [str(binary), "serve"] + (["--addr", "127.0.0.1:0"] if "--addr" not in flags else []) + flags
     done = subprocess.run(args, capture_output=True, text=True, timeout=30)
-    assert done.returncode == 1 and needle in done.stderr and "panicked" not in done.stderr, (done.returncode, done.stderr)
+    assert done.returncode == 2 and needle in done.stderr and "panicked" not in done.stderr, (done.returncode, done.stderr)
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
 
 
 # ------------------------------------------------------------------ protocol version

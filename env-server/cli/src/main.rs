@@ -14,7 +14,8 @@
 //! configuration over the wire.
 
 use anyhow::{Context, Result};
-use clap::{Parser, Subcommand};
+use clap::builder::RangedU64ValueParser;
+use clap::{value_parser, Parser, Subcommand};
 use osteodrill_lab::reports::{self, scenario_csv::ScenarioKind};
 use osteodrill_lab::validation::{self, calibration::Budget};
 use osteodrill_server::auth::Auth;
@@ -85,20 +86,20 @@ struct CalibrateArgs {
     /// Directory to write calibration.md, calibration.json and calibrated.toml into.
     #[arg(long)]
     out: PathBuf,
-    /// Seeded bones (hands for the plunge rows) per row in the fit.
-    #[arg(long, default_value_t = Budget::default().bones)]
+    /// Seeded bones (hands for the plunge rows) per row in the fit, 2–10 000.
+    #[arg(long, default_value_t = Budget::default().bones, value_parser = value_parser!(u64).range(2..=10_000))]
     bones: u64,
-    /// Nelder–Mead iterations per stage of the fit.
-    #[arg(long, default_value_t = Budget::default().iterations)]
+    /// Nelder–Mead iterations per stage of the fit, at most 100 000.
+    #[arg(long, default_value_t = Budget::default().iterations, value_parser = value_parser!(u64).range(..=100_000))]
     iterations: u64,
-    /// Bootstrap replicates.
-    #[arg(long, default_value_t = Budget::default().replicates)]
+    /// Bootstrap replicates, at most 1000.
+    #[arg(long, default_value_t = Budget::default().replicates, value_parser = value_parser!(u64).range(..=1000))]
     replicates: u64,
-    /// Iterations per stage of a bootstrap replicate's refit.
-    #[arg(long, default_value_t = Budget::default().refit_iterations)]
+    /// Iterations per stage of a bootstrap replicate's refit, at most 100 000.
+    #[arg(long, default_value_t = Budget::default().refit_iterations, value_parser = value_parser!(u64).range(..=100_000))]
     refit_iterations: u64,
-    /// Iterations per stage of a held-out source's refit.
-    #[arg(long, default_value_t = Budget::default().held_out_iterations)]
+    /// Iterations per stage of a held-out source's refit, at most 100 000.
+    #[arg(long, default_value_t = Budget::default().held_out_iterations, value_parser = value_parser!(u64).range(..=100_000))]
     held_out_iterations: u64,
     /// Start from the current defaults (or --config) instead of the priors: a check that the
     /// committed defaults are still the fit.
@@ -107,8 +108,8 @@ struct CalibrateArgs {
     /// TOML file overriding the parameters the fit starts from.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Simulation threads (results do not depend on it). Default: the number of cores.
-    #[arg(long)]
+    /// Simulation threads, 1–1024 (results do not depend on it). Default: the number of cores.
+    #[arg(long, value_parser = threads_parser())]
     threads: Option<usize>,
 }
 
@@ -117,8 +118,9 @@ struct ValidateArgs {
     /// Directory to write report.md, report.json, published.png and haptic.png into (created if missing).
     #[arg(long)]
     out: PathBuf,
-    /// Seeded bones (and hands) per distribution and per arm of the haptic experiment.
-    #[arg(long, default_value_t = 1000)]
+    /// Seeded bones (and hands) per distribution and per arm of the haptic experiment,
+    /// 2–100 000.
+    #[arg(long, default_value_t = 1000, value_parser = value_parser!(u64).range(2..=100_000))]
     bones: u64,
     /// First seed of the haptic experiment's bones.
     #[arg(long, default_value_t = 0)]
@@ -130,8 +132,8 @@ struct ValidateArgs {
     /// docs/validation/measurements.toml, which the binary carries.
     #[arg(long)]
     measurements: Option<PathBuf>,
-    /// Simulation threads (results do not depend on it). Default: the number of cores.
-    #[arg(long)]
+    /// Simulation threads, 1–1024 (results do not depend on it). Default: the number of cores.
+    #[arg(long, value_parser = threads_parser())]
     threads: Option<usize>,
 }
 
@@ -140,14 +142,14 @@ struct BenchArgs {
     /// Task to step.
     #[arg(long, default_value = "FeedControl")]
     task: String,
-    /// Batch size.
-    #[arg(long, default_value_t = 1024)]
+    /// Batch size, 1–65 536.
+    #[arg(long, default_value_t = 1024, value_parser = RangedU64ValueParser::<usize>::new().range(1..=65_536))]
     envs: usize,
-    /// Seconds to step for (after a warm-up of a tenth of that).
-    #[arg(long, default_value_t = 3.0)]
+    /// Seconds to step for (after a warm-up of a tenth of that), 0.01–3600.
+    #[arg(long, default_value_t = 3.0, value_parser = finite_in(0.01, 3600.0))]
     seconds: f64,
-    /// Simulation threads. Default: the number of cores.
-    #[arg(long)]
+    /// Simulation threads, 1–1024. Default: the number of cores.
+    #[arg(long, value_parser = threads_parser())]
     threads: Option<usize>,
 }
 
@@ -162,8 +164,8 @@ struct ServeArgs {
     /// if missing); the socket is made 0600 and removed when the server stops.
     #[arg(long, conflicts_with = "addr")]
     uds: Option<PathBuf>,
-    /// Simulation threads (results do not depend on it). Default: the number of cores.
-    #[arg(long)]
+    /// Simulation threads, 1–1024 (results do not depend on it). Default: the number of cores.
+    #[arg(long, value_parser = threads_parser())]
     threads: Option<usize>,
     /// Sessions open at once.
     #[arg(long, default_value_t = Limits::default().max_sessions)]
@@ -242,6 +244,19 @@ struct ServeArgs {
     snapshot_key_file: Option<std::path::PathBuf>,
 }
 
+/// A flag's parser of a finite number in [lo, hi]: NaN and ±inf are refused with the range.
+fn finite_in(lo: f64, hi: f64) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync {
+    move |text| match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && (lo..=hi).contains(&v) => Ok(v),
+        _ => Err(format!("must be a finite number in [{lo}, {hi}]")),
+    }
+}
+
+/// The parser of every `--threads`: 1–1024.
+fn threads_parser() -> RangedU64ValueParser<usize> {
+    RangedU64ValueParser::<usize>::new().range(1..=1024)
+}
+
 /// `value` if it lies in [lo, hi], or an error naming the flag and the range.
 fn in_range<T: PartialOrd + std::fmt::Display + Copy>(
     flag: &str,
@@ -285,13 +300,18 @@ struct ScenarioArgs {
 
 /// Largest `--config` file read, bytes: every table with every field set is ~10 kB.
 const MAX_CONFIG_BYTES: u64 = 1 << 20;
+/// Largest `--tls-cert` or `--tls-key` read, bytes: a chain of a few certificates is ~10 kB.
+const MAX_PEM_BYTES: u64 = 1 << 20;
+/// Largest `--snapshot-key-file` read, bytes (a key is 16 bytes or more; 4 KiB is plenty).
+const MAX_KEY_BYTES: u64 = 4096;
 
 fn load_config(path: Option<&PathBuf>) -> Result<ModelConfig> {
     match path {
         None => Ok(ModelConfig::default()),
         Some(p) => {
-            let doc = osteodrill_lab::files::read_bounded(p, MAX_CONFIG_BYTES)?;
-            ModelConfig::from_toml(&doc).with_context(|| format!("in {}", p.display()))
+            let doc =
+                osteodrill_lab::files::read_bounded(p, MAX_CONFIG_BYTES).context("--config")?;
+            ModelConfig::from_toml(&doc).with_context(|| format!("--config {}", p.display()))
         }
     }
 }
@@ -336,7 +356,7 @@ fn shutdown_signal(stdin_eof: bool) -> impl std::future::Future<Output = ()> {
 fn serve(args: ServeArgs) -> Result<()> {
     let mut config = ServeConfig::default();
     if let Some(t) = args.threads {
-        config.threads = in_range("threads", t, 1, 1024)?;
+        config.threads = t;
     }
     let defaults = Limits::default();
     config.limits = Limits {
@@ -382,15 +402,17 @@ fn serve(args: ServeArgs) -> Result<()> {
         handshake_timeout: seconds("handshake-timeout-s", args.handshake_timeout_s, 0.1, 3600.0)?,
     };
     if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
-        let read =
-            |p: &PathBuf| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
+        let read = |flag: &str, p: &PathBuf| {
+            osteodrill_lab::files::read_bounded_bytes(p, MAX_PEM_BYTES)
+                .with_context(|| format!("--{flag}"))
+        };
         config.tls = Some(TlsFiles {
-            cert_pem: read(cert)?,
-            key_pem: read(key)?,
+            cert_pem: read("tls-cert", cert)?,
+            key_pem: read("tls-key", key)?,
         });
     }
     if let Some(path) = &args.auth_token_file {
-        config.auth = Auth::from_file(path)?;
+        config.auth = Auth::from_file(path).context("--auth-token-file")?;
     }
     config.shared_memory = args.shared_memory;
     config.inline_step_work = in_range(
@@ -407,8 +429,8 @@ fn serve(args: ServeArgs) -> Result<()> {
         args.addr
     );
     if let Some(path) = &args.snapshot_key_file {
-        let bytes = std::fs::read(path)
-            .with_context(|| format!("reading --snapshot-key-file {}", path.display()))?;
+        let bytes = osteodrill_lab::files::read_bounded_bytes(path, MAX_KEY_BYTES)
+            .context("--snapshot-key-file")?;
         config.snapshot_key = osteodrill_server::snapshot::SnapshotKey::from_bytes(&bytes)
             .map_err(|e| anyhow::anyhow!("--snapshot-key-file {}: {e}", path.display()))?;
     }
@@ -506,18 +528,6 @@ fn validate(args: ValidateArgs) -> Result<()> {
 
 fn calibrate(args: CalibrateArgs) -> Result<()> {
     let config = load_config(args.config.as_ref())?;
-    anyhow::ensure!(
-        (2..=10_000).contains(&args.bones),
-        "--bones must be 2–10000"
-    );
-    anyhow::ensure!(
-        args.iterations <= 100_000 && args.refit_iterations <= 100_000 && args.replicates <= 1000,
-        "--iterations, --refit-iterations at most 100000, --replicates at most 1000"
-    );
-    anyhow::ensure!(
-        args.held_out_iterations <= 100_000,
-        "--held-out-iterations at most 100000"
-    );
     let budget = Budget {
         bones: args.bones,
         iterations: args.iterations,
@@ -559,7 +569,41 @@ fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     Ok(pool.build()?)
 }
 
-fn main() -> Result<()> {
+/// One line, exit status 2, for every refusal: clap's (its message, without the usage and
+/// the hints) and the commands' own (each cause after a colon).
+fn main() -> std::process::ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind as K;
+            if matches!(
+                e.kind(),
+                K::DisplayHelp | K::DisplayVersion | K::DisplayHelpOnMissingArgumentOrSubcommand
+            ) {
+                e.exit()
+            }
+            let text = e.render().to_string();
+            let said: Vec<&str> = text
+                .lines()
+                .map(str::trim)
+                .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+                .filter(|l| !l.is_empty() && !l.starts_with("tip:"))
+                .collect();
+            return refuse(said.join(" ").trim_start_matches("error: "));
+        }
+    };
+    match run(cli) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => refuse(&format!("{e:#}")),
+    }
+}
+
+fn refuse(message: &str) -> std::process::ExitCode {
+    eprintln!("osteodrill-server: {}", message.replace('\n', " "));
+    std::process::ExitCode::from(2)
+}
+
+fn run(cli: Cli) -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
@@ -568,7 +612,6 @@ fn main() -> Result<()> {
         // Colour codes only for a terminal: a log file or a pipe gets plain lines.
         .with_ansi(std::io::stderr().is_terminal())
         .init();
-    let cli = Cli::parse();
     match cli.command {
         Command::Scenario(args) => {
             let config = load_config(args.config.as_ref())?;
@@ -608,14 +651,7 @@ fn describe(args: DescribeArgs) -> Result<()> {
         describe::versions_page()
     } else {
         let task = args.task.unwrap_or_default();
-        match describe::task_page(&task) {
-            Ok(page) => page,
-            // The user's to fix (an unknown or retired version): one line, no backtrace.
-            Err(e) => {
-                eprintln!("error: {e}");
-                std::process::exit(2);
-            }
-        }
+        describe::task_page(&task)?
     };
     std::io::stdout().write_all(page.as_bytes())?;
     Ok(())

@@ -8,6 +8,7 @@
 
 use sha2::{Digest, Sha256};
 use std::collections::HashSet;
+use std::io::Read;
 use std::path::Path;
 use tonic::{Request, Status};
 
@@ -16,6 +17,10 @@ use crate::sessions::Owner;
 /// Shortest token accepted, characters: a guessable token is no token.
 pub const MIN_TOKEN_CHARS: usize = 16;
 
+/// Largest token file read, bytes: 16 MiB is some 200 000 tokens. The bound holds for a
+/// device or a pipe too (`/dev/zero`), whose length the file system does not know.
+pub const MAX_TOKEN_FILE_BYTES: u64 = 16 << 20;
+
 #[derive(Debug, thiserror::Error)]
 pub enum AuthError {
     #[error("reading the token file {path}: {source}")]
@@ -23,6 +28,8 @@ pub enum AuthError {
         path: String,
         source: std::io::Error,
     },
+    #[error("the token file {path} is larger than {MAX_TOKEN_FILE_BYTES} bytes")]
+    TooLarge { path: String },
     #[error("{path}: no tokens (one per line; blank lines and # comments are skipped)")]
     Empty { path: String },
     #[error("{path}, line {line}: a token must be at least {MIN_TOKEN_CHARS} characters of printable ASCII without spaces")]
@@ -48,10 +55,18 @@ impl Auth {
     /// The tokens of a file, one per line.
     pub fn from_file(path: &Path) -> Result<Self, AuthError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| AuthError::Read {
+        let read = |source| AuthError::Read {
             path: p.clone(),
             source,
-        })?;
+        };
+        let mut text = String::new();
+        (std::fs::File::open(path).map_err(read)?)
+            .take(MAX_TOKEN_FILE_BYTES + 1)
+            .read_to_string(&mut text)
+            .map_err(read)?;
+        if text.len() as u64 > MAX_TOKEN_FILE_BYTES {
+            return Err(AuthError::TooLarge { path: p });
+        }
         Self::from_lines(&text, &p)
     }
 

@@ -3,8 +3,10 @@
 //! the handshake timeout (a socket held open without speaking HTTP/2) or if it has had no
 //! call in progress for the idle timeout; a TCP one also with TCP keepalive and no Nagle.
 //!
-//! On shutdown, a connection with no call in progress is closed at once (one in a call gets
-//! the graceful GOAWAY and the grace period), so idle sockets do not hold the exit up.
+//! On shutdown, a connection with no call in progress that has been quiet for
+//! [`SHUTDOWN_SETTLE`] is closed at once, so idle sockets do not hold the exit up; one in a
+//! call (or just out of one) gets the graceful GOAWAY, its calls finish and their answers go
+//! out, within the grace period.
 //!
 //! A call's beginning and end are told to the connection's [`Activity`] by the wire layer
 //! (`wire_status`), which finds it in the request's extensions (tonic puts the IO's
@@ -122,6 +124,12 @@ impl Socket for TcpStream {
 /// is found by the HTTP/2 pings, a peer that exits closes it.
 impl Socket for UnixStream {}
 
+/// How long a connection must have been without a call before shutdown closes it outright.
+/// A call ends when hyper drops its response body, which can be before the last bytes have
+/// left the connection's buffer: closing it then would lose the answer of a call that
+/// finished during the grace period (the client saw UNAVAILABLE instead).
+pub const SHUTDOWN_SETTLE: Duration = Duration::from_millis(200);
+
 /// An accepted connection under the limits.
 pub struct Conn<S> {
     io: S,
@@ -150,8 +158,12 @@ impl<S> Conn<S> {
     fn poll_timeout(&mut self, cx: &mut Context<'_>) -> io::Result<()> {
         if !self.shutting_down && self.down.as_mut().poll(cx).is_ready() {
             self.shutting_down = true;
+            self.check
+                .as_mut()
+                .reset(tokio::time::Instant::now() + SHUTDOWN_SETTLE);
         }
-        if self.shutting_down && self.activity.0.open_calls.load(Ordering::Relaxed) == 0 {
+        // A socket that never spoke HTTP/2 has nothing to finish.
+        if self.shutting_down && (!self.spoke || self.activity.idle_for(SHUTDOWN_SETTLE)) {
             return Err(io::Error::new(
                 io::ErrorKind::ConnectionAborted,
                 "the server is shutting down",
@@ -170,8 +182,13 @@ impl<S> Conn<S> {
                     "idle connection closed",
                 ));
             }
-            // Look again in a tenth of the idle timeout (at least a second).
-            let next = (self.limits.idle_timeout / 10).max(Duration::from_secs(1));
+            // Look again in a tenth of the idle timeout (at least a second); shutting down,
+            // as soon as the connection may have settled.
+            let next = if self.shutting_down {
+                SHUTDOWN_SETTLE
+            } else {
+                (self.limits.idle_timeout / 10).max(Duration::from_secs(1))
+            };
             self.check
                 .as_mut()
                 .reset(tokio::time::Instant::now() + next);

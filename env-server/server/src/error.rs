@@ -29,6 +29,9 @@ pub enum ServiceError {
     /// The client went away before the work was done.
     #[error("{0}")]
     Cancelled(String),
+    /// The server is stopping and could not finish the work (its shutdown grace passed).
+    #[error("{0}")]
+    Unavailable(String),
     #[error("internal error: {0}")]
     Internal(String),
 }
@@ -123,6 +126,7 @@ impl From<ServiceError> for tonic::Status {
             ),
             ServiceError::DeadlineExceeded(_) => tonic::Status::deadline_exceeded(message),
             ServiceError::Cancelled(_) => tonic::Status::cancelled(message),
+            ServiceError::Unavailable(_) => tonic::Status::unavailable(message),
             ServiceError::Internal(_) => tonic::Status::internal(message),
         }
     }

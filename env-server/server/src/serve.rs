@@ -15,7 +15,7 @@ use crate::auth::Auth;
 use crate::connections::{self, ConnLimits};
 use crate::error::short_id;
 use crate::proto::{self, osteodrill_server::OsteodrillServer};
-use crate::service::OsteodrillService;
+use crate::service::{Halt, OsteodrillService};
 use crate::sessions::{Limits, Sessions};
 use crate::wire_status::WireStatusLayer;
 
@@ -177,9 +177,13 @@ impl UnixSocket {
     }
 }
 
+/// After the shutdown grace, how long the calls still running have to answer UNAVAILABLE.
+const HALT_ANSWERS_WITHIN: Duration = Duration::from_millis(500);
+
 /// Serves on `listener` (a [`TcpListener`] or a [`UnixSocket`]) until `shutdown` completes,
 /// then stops gracefully: new calls are refused, in-flight calls finish, open streams end
-/// with UNAVAILABLE, and after `shutdown_grace` whatever is left is dropped. Both transports
+/// with UNAVAILABLE, and after `shutdown_grace` what still runs stops at its next chunk
+/// with UNAVAILABLE saying so. Both transports
 /// get the same service, layers, limits, health and reflection.
 pub async fn serve(
     listener: impl Into<Listener>,
@@ -203,6 +207,7 @@ pub async fn serve(
             .build()?,
     );
     let sessions = Arc::new(Sessions::new(config.limits));
+    let halt = Halt::default();
     let (down_tx, down_rx) = watch::channel(false);
     let down_rx_conns = down_rx.clone();
     let service = OsteodrillService::new(
@@ -212,6 +217,7 @@ pub async fn serve(
         config.inline_step_work,
         config.snapshot_key.clone(),
         config.shared_memory,
+        halt.clone(),
     );
 
     let (reporter, health) = tonic_health::server::health_reporter();
@@ -310,10 +316,15 @@ pub async fn serve(
     let _ = down_tx.send(true);
     let _ = stop_tx.send(());
     reaper.abort();
-    match tokio::time::timeout(config.shutdown_grace, server).await {
+    let mut server = server;
+    match tokio::time::timeout(config.shutdown_grace, &mut server).await {
         Ok(joined) => joined.expect("server task")?,
         Err(_) => {
-            tracing::warn!(grace = ?config.shutdown_grace, "connections still open after the grace period; stopping anyway")
+            // What still runs stops at its next chunk and answers UNAVAILABLE, saying why;
+            // a moment for those answers to go out, then the rest is dropped.
+            halt.set();
+            tracing::warn!(grace = ?config.shutdown_grace, "calls still running after the grace period: stopping them");
+            let _ = tokio::time::timeout(HALT_ANSWERS_WITHIN, server).await;
         }
     }
     tracing::info!(open_sessions = sessions.len(), "stopped");

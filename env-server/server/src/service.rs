@@ -19,6 +19,7 @@ use crate::plane::MemoryPlane;
 use crate::proto::{self, osteodrill_server::Osteodrill};
 use crate::sessions::{Owner, Session, SessionBatch, Sessions};
 use crate::snapshot::{self, SnapshotKey};
+use crate::wire_status::CallStart;
 
 /// Inner steps of work per chunk of a Step (~1 ms on one core). A batch is stepped chunk by
 /// chunk within one job on the pool; between chunks the job checks whether the step should
@@ -63,18 +64,48 @@ pub const INLINE_STEP_WORK: u64 = 6400;
 /// Python: 0.36 M env-steps/s on the plane's thread alone, on the pool below).
 pub const PLANE_INLINE_WORK: u64 = 1600;
 
-/// Envs a RunEpisodes call steps together (fewer if it has fewer seeds): a batch of its own
-/// beside the session's, so at most ~10 MB more, and enough lanes for every core.
+/// Envs a RunEpisodes call steps together (fewer if it has fewer seeds, or if a step of that
+/// many would be more than [`CHUNK_WORK`]: see [`run_width`]): a batch of its own beside
+/// the session's, so at most ~10 MB more, and enough lanes for every core.
 pub const RUN_WIDTH: usize = 256;
+
+/// The width of a RunEpisodes batch whose envs take `inner_steps_per_env_step` each: as
+/// many as one [`CHUNK_WORK`] holds (at least one), at most [`RUN_WIDTH`]. A run's slices
+/// stop between its batch's steps, so a step is the longest it holds a pool thread.
+pub fn run_width(inner_steps_per_env_step: u64) -> usize {
+    (CHUNK_WORK / inner_steps_per_env_step.max(1)).clamp(1, RUN_WIDTH as u64) as usize
+}
+
+/// How much sooner than its client's deadline a call answers DEADLINE_EXCEEDED: tonic ends
+/// a call whose `grpc-timeout` has passed with CANCELLED ("Timeout expired"), so the
+/// service must have answered first.
+pub const ANSWER_MARGIN: std::time::Duration = std::time::Duration::from_millis(50);
 
 /// Longest a step's job runs before it hands the rest back to the pool's queue.
 pub const YIELD_AFTER: std::time::Duration = std::time::Duration::from_millis(2);
 
-/// When a step should stop between chunks: its deadline, or its client gone.
+/// When a step should stop between chunks: its deadline, its client gone, or the server's
+/// shutdown grace over.
 pub struct Stop {
     // (Debug by hand below: the closure has none.)
     deadline: Option<std::time::Instant>,
     gone: Box<dyn Fn() -> bool + Send + Sync>,
+    halt: Halt,
+}
+
+/// Set once the server's shutdown grace has passed: work still running stops at its next
+/// chunk and answers UNAVAILABLE, saying why.
+#[derive(Debug, Clone, Default)]
+pub struct Halt(Arc<std::sync::atomic::AtomicBool>);
+
+impl Halt {
+    pub fn set(&self) {
+        self.0.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    fn is_set(&self) -> bool {
+        self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
 }
 
 /// Set when a unary Step's future is dropped (its client went away), for its job to see.
@@ -96,19 +127,26 @@ impl std::fmt::Debug for Stop {
 
 impl Stop {
     /// A unary call: its deadline, and its future dropped (a client that went away).
-    fn unary<T>(req: &Request<T>) -> (Self, DropFlag) {
+    fn unary<T>(req: &Request<T>, halt: &Halt) -> (Self, DropFlag) {
         let flag = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let seen = flag.clone();
         (
             Self {
-                deadline: deadline(req.metadata()),
+                deadline: deadline(&req),
                 gone: Box::new(move || seen.load(std::sync::atomic::Ordering::Relaxed)),
+                halt: halt.clone(),
             },
             DropFlag(flag),
         )
     }
 
     fn check(&self) -> Result<(), ServiceError> {
+        if self.halt.is_set() {
+            return Err(ServiceError::Unavailable(
+                "the server stopped before this call finished (its shutdown grace period passed)"
+                    .into(),
+            ));
+        }
         if self
             .deadline
             .is_some_and(|d| std::time::Instant::now() >= d)
@@ -126,9 +164,16 @@ impl Stop {
     }
 }
 
-/// The deadline of a call from its `grpc-timeout` metadata (`<digits><unit>`, unit H M S m u n).
-pub fn deadline(metadata: &tonic::metadata::MetadataMap) -> Option<std::time::Instant> {
-    let v = metadata.get("grpc-timeout")?.to_str().ok()?;
+/// The deadline of a call from its `grpc-timeout` metadata (`<digits><unit>`, unit H M S m u n),
+/// counted from when the call reached the server ([`CallStart`], as tonic's own timeout
+/// counts it, not from when its handler began: under load that can be much later), and
+/// [`ANSWER_MARGIN`] early.
+pub fn deadline<T>(req: &Request<T>) -> Option<std::time::Instant> {
+    let start = req
+        .extensions()
+        .get::<CallStart>()
+        .map_or_else(std::time::Instant::now, |s| s.0);
+    let v = req.metadata().get("grpc-timeout")?.to_str().ok()?;
     let (digits, unit) = v.split_at(v.len().checked_sub(1)?);
     let n: u64 = digits.parse().ok().filter(|_| digits.len() <= 8)?;
     let d = match unit {
@@ -140,7 +185,7 @@ pub fn deadline(metadata: &tonic::metadata::MetadataMap) -> Option<std::time::In
         "n" => std::time::Duration::from_nanos(n),
         _ => return None,
     };
-    std::time::Instant::now().checked_add(d)
+    start.checked_add(d.saturating_sub(ANSWER_MARGIN))
 }
 
 /// Fewest envs in a chunk (the engine's smallest parallel task): a chunk of heavy envs
@@ -229,8 +274,10 @@ pub struct OsteodrillService {
     inline_step_work: u64,
     /// What snapshots are sealed and checked with ([`crate::snapshot`]).
     snapshot_key: Arc<SnapshotKey>,
-    /// Whether sessions may have a shared-memory data plane ([`crate::shared`]).
+    /// Whether sessions may have a shared-memory data plane ([`crate::plane`]).
     shared_memory: bool,
+    /// Set by `serve` once the shutdown grace has passed.
+    halt: Halt,
 }
 
 type Reply<T> = Result<Response<T>, Status>;
@@ -278,6 +325,7 @@ impl OsteodrillService {
         inline_step_work: u64,
         snapshot_key: SnapshotKey,
         shared_memory: bool,
+        halt: Halt,
     ) -> Self {
         Self {
             sessions,
@@ -287,6 +335,7 @@ impl OsteodrillService {
             inline_step_work: inline_step_work.min(CHUNK_WORK),
             snapshot_key: Arc::new(snapshot_key),
             shared_memory,
+            halt,
         }
     }
 
@@ -295,6 +344,17 @@ impl OsteodrillService {
         &self,
         f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
     ) -> Result<T, ServiceError> {
+        self.on_pool_within(f, None).await
+    }
+
+    /// [`Self::on_pool`], answering DEADLINE_EXCEEDED at `deadline` even if the job has not
+    /// started (a pool busy with other sessions' chunks): the job, when it runs, sees the same
+    /// deadline and stops at its first check.
+    async fn on_pool_within<T: Send + 'static>(
+        &self,
+        f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
+        deadline: Option<std::time::Instant>,
+    ) -> Result<T, ServiceError> {
         let (tx, rx) = oneshot::channel();
         let queued = self.queued.clone();
         queued.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -302,9 +362,17 @@ impl OsteodrillService {
             queued.fetch_sub(1, std::sync::atomic::Ordering::Relaxed);
             let _ = tx.send(f());
         });
-        rx.await.map_err(|_| {
-            ServiceError::Internal("the simulation worker failed (see the server log)".into())
-        })?
+        let failed =
+            |_| ServiceError::Internal("the simulation worker failed (see the server log)".into());
+        match deadline {
+            None => rx.await.map_err(failed)?,
+            Some(d) => tokio::select! {
+                done = rx => done.map_err(failed)?,
+                _ = tokio::time::sleep_until(d.into()) => Err(ServiceError::DeadlineExceeded(
+                    "the call's deadline passed while the simulation pool was busy".into(),
+                )),
+            },
+        }
     }
 
     async fn create_session_inner(
@@ -627,15 +695,18 @@ impl OsteodrillService {
             stop: stop.clone(),
         };
         let (mut guard, mut done) = self
-            .on_pool({
-                let run = run.clone();
-                move || {
-                    let mut guard = guard;
-                    load_actions(&mut guard, &req, &session.action_shape)?;
-                    let done = run.chunks(&mut guard, 0);
-                    Ok((guard, done))
-                }
-            })
+            .on_pool_within(
+                {
+                    let run = run.clone();
+                    move || {
+                        let mut guard = guard;
+                        load_actions(&mut guard, &req, &session.action_shape)?;
+                        let done = run.chunks(&mut guard, 0);
+                        Ok((guard, done))
+                    }
+                },
+                stop.deadline,
+            )
             .await?;
         loop {
             match done {
@@ -650,11 +721,14 @@ impl OsteodrillService {
                 Done::Yielded(start) => {
                     let run = run.clone();
                     (guard, done) = self
-                        .on_pool(move || {
-                            let mut guard = guard;
-                            let done = run.chunks(&mut guard, start);
-                            Ok((guard, done))
-                        })
+                        .on_pool_within(
+                            move || {
+                                let mut guard = guard;
+                                let done = run.chunks(&mut guard, start);
+                                Ok((guard, done))
+                            },
+                            stop.deadline,
+                        )
                         .await?;
                 }
             }
@@ -664,7 +738,7 @@ impl OsteodrillService {
     /// One RunEpisodes: checked (seeds, actor, limits), then run on the pool a slice at a
     /// time (as a step's chunks: until another job waits or [`YIELD_AFTER`] has passed), the
     /// call's deadline and client checked between the slices' steps. The session's batch is
-    /// not locked: the run steps a batch of its own, of at most [`RUN_WIDTH`] envs.
+    /// not locked: the run steps a batch of its own, of at most [`run_width`] envs.
     async fn run_episodes_inner(
         &self,
         req: proto::RunEpisodesRequest,
@@ -707,22 +781,29 @@ impl OsteodrillService {
         stop.check()?;
         let task = format!("{}-v{}", spec.task, spec.version);
         let seeds = req.seeds;
+        let width = run_width(session.cost.inner_steps_per_env_step);
         let mut run = self
-            .on_pool(move || Ok(EpisodeRun::new(&task, &config, seeds, actor, RUN_WIDTH)?))
+            .on_pool_within(
+                move || Ok(EpisodeRun::new(&task, &config, seeds, actor, width)?),
+                stop.deadline,
+            )
             .await?;
         loop {
             let (slice_stop, queued) = (stop.clone(), self.queued.clone());
             let done;
             (run, done) = self
-                .on_pool(move || {
-                    let began = std::time::Instant::now();
-                    let done = run.advance(|| {
-                        slice_stop.check().is_ok()
-                            && queued.load(std::sync::atomic::Ordering::Relaxed) == 0
-                            && began.elapsed() < YIELD_AFTER
-                    });
-                    Ok((run, done))
-                })
+                .on_pool_within(
+                    move || {
+                        let began = std::time::Instant::now();
+                        let done = run.advance(|| {
+                            slice_stop.check().is_ok()
+                                && queued.load(std::sync::atomic::Ordering::Relaxed) == 0
+                                && began.elapsed() < YIELD_AFTER
+                        });
+                        Ok((run, done))
+                    },
+                    stop.deadline,
+                )
                 .await?;
             if done {
                 break;
@@ -823,7 +904,7 @@ impl Osteodrill for OsteodrillService {
 
     async fn step(&self, req: Request<proto::StepRequest>) -> Reply<proto::StepResponse> {
         let who = owner(&req);
-        let (stop, _dropped) = Stop::unary(&req);
+        let (stop, _dropped) = Stop::unary(&req, &self.halt);
         Ok(Response::new(
             self.step_inner(req.into_inner(), who, Arc::new(stop))
                 .await?,
@@ -837,7 +918,7 @@ impl Osteodrill for OsteodrillService {
         req: Request<Streaming<proto::StepRequest>>,
     ) -> Reply<Self::StepStreamStream> {
         let who = owner(&req);
-        let call_deadline = deadline(req.metadata());
+        let call_deadline = deadline(&req);
         let mut inbound = req.into_inner();
         let this = self.clone();
         let down = until_down(self.shutdown.clone());
@@ -847,6 +928,7 @@ impl Osteodrill for OsteodrillService {
         let stop = Arc::new(Stop {
             deadline: call_deadline,
             gone: Box::new(move || closed.is_closed()),
+            halt: self.halt.clone(),
         });
         tokio::spawn(async move {
             tokio::pin!(down);
@@ -898,7 +980,7 @@ impl Osteodrill for OsteodrillService {
         req: Request<proto::RunEpisodesRequest>,
     ) -> Reply<proto::RunEpisodesResponse> {
         let who = owner(&req);
-        let (stop, _dropped) = Stop::unary(&req);
+        let (stop, _dropped) = Stop::unary(&req, &self.halt);
         Ok(Response::new(
             self.run_episodes_inner(req.into_inner(), who, Arc::new(stop))
                 .await?,
@@ -937,6 +1019,7 @@ mod tests {
             inline_step_work,
             SnapshotKey::random(),
             false,
+            Halt::default(),
         )
     }
 

@@ -175,7 +175,9 @@ where
         self.inner.poll_ready(cx)
     }
 
-    fn call(&mut self, req: http::Request<ReqBody>) -> Self::Future {
+    fn call(&mut self, mut req: http::Request<ReqBody>) -> Self::Future {
+        req.extensions_mut()
+            .insert(CallStart(std::time::Instant::now()));
         let max = self.max_request_bytes;
         let ext = req.extensions();
         let activity = ext.get::<Activity>().or_else(|| {
@@ -199,6 +201,11 @@ where
         })
     }
 }
+
+/// When a call reached the server (put into its extensions first thing): its deadline
+/// counts from here (`service::deadline`).
+#[derive(Debug, Clone, Copy)]
+pub struct CallStart(pub std::time::Instant);
 
 pin_project_lite::pin_project! {
     /// A response body whose trailers get [`fix`]ed; the call is in progress until it is dropped.

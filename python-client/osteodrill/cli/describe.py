@@ -24,7 +24,7 @@ def describe_command(args) -> int:
     if done.returncode != 0:
         # The server's own one-line refusal (an unknown or retired version, naming the runnable ones).
         first = done.stderr.strip().splitlines()[0] if done.stderr.strip() else f"exit status {done.returncode}"
-        print(f"python -m osteodrill describe: {first.removeprefix('error: ')}", file=sys.stderr)
+        print(f"python -m osteodrill describe: {first.removeprefix('osteodrill-server: ')}", file=sys.stderr)
         return 2
     sys.stdout.write(done.stdout)
     return 0

@@ -323,7 +323,15 @@ impl Measurements {
                     ),
                 ));
             }
-            if r.low.is_nan() || r.high.is_nan() || r.low > r.high {
+            for (name, v) in [("low", r.low), ("high", r.high)] {
+                if !v.is_finite() {
+                    return Err(invalid(
+                        field(name),
+                        format!("{v}: a measured bound is a finite number"),
+                    ));
+                }
+            }
+            if r.low > r.high {
                 return Err(invalid(
                     field("low"),
                     format!("low {} above high {}", r.low, r.high),
