@@ -12,8 +12,6 @@ mod support;
 use hyper_util::client::legacy::{connect::HttpConnector, Client};
 use hyper_util::rt::TokioExecutor;
 use osteodrill_server::proto::{self, osteodrill_client::OsteodrillClient};
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// A client whose calls end with the server's answer, whenever the deadline they carry is.
@@ -29,31 +27,6 @@ fn raw(addr: &str) -> Raw {
 /// The heaviest timing the configuration allows: 10⁶ inner steps per env-step, an hour of
 /// episode.
 const HEAVIEST: &str = "[timing]\ndt_s = 1e-6\nhaptic_period_s = 1e-3\ndecision_period_s = 1.0\n[feed_control]\ntime_limit_s = 3600\n";
-
-/// The server, killed when the test ends however it ends.
-struct Running(Child);
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn start() -> (Running, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_osteodrill-server"))
-        .args(["serve", "--addr", "127.0.0.1:0", "--threads", "1"])
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line.trim().rsplit(' ').next().unwrap().to_string();
-    (Running(child), addr)
-}
 
 async fn heavy_session(c: &mut Raw) -> String {
     c.create_session(proto::CreateSessionRequest {
@@ -91,7 +64,7 @@ fn run(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_heavy_run_episodes_ends_deadline_exceeded_at_its_deadline() {
-    let (mut child, addr) = start();
+    let (mut child, addr) = support::serve(&["--threads", "1"]);
     let mut c = raw(&addr);
     let id = heavy_session(&mut c).await;
     let t0 = Instant::now();
@@ -112,7 +85,7 @@ async fn a_heavy_run_episodes_ends_deadline_exceeded_at_its_deadline() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn many_heavy_calls_at_once_all_end_deadline_exceeded() {
-    let (mut child, addr) = start();
+    let (mut child, addr) = support::serve(&["--threads", "1"]);
     let mut c = raw(&addr);
     let id = heavy_session(&mut c).await;
     let calls: Vec<_> = (0..12)

@@ -4,30 +4,18 @@
 mod support;
 
 use osteodrill_server::proto::{self, osteodrill_client::OsteodrillClient};
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_step_in_flight_at_sigterm_gets_its_answer() {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_osteodrill-server"))
-        .args(["serve", "--addr", "127.0.0.1:0", "--threads", "1"])
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line.trim().rsplit(' ').next().unwrap().to_string();
+    let (mut child, addr) = support::serve(&["--threads", "1", "--max-step-work", "100000000"]);
     let mut c = OsteodrillClient::connect(format!("http://{addr}"))
         .await
         .unwrap()
         .max_decoding_message_size(256 << 20);
-    // 8192 envs × 1000 inner steps (a 0.1 s decision period): 8.2 M inner steps, about a
-    // second on one thread, inside the default max_step_work (26.2 M) and the 5 s grace.
-    let n = 8192u32;
+    // 16 384 envs × 3000 inner steps (a 0.3 s decision period): 49 M inner steps, one to
+    // two seconds on one thread (inside --max-step-work and the 5 s grace).
+    let n = 16384u32;
     let id = c
         .create_session(proto::CreateSessionRequest {
             protocol_version: 1,
@@ -35,7 +23,7 @@ async fn a_step_in_flight_at_sigterm_gets_its_answer() {
             num_envs: n,
             seed: 0,
             autoreset_mode: proto::AutoresetMode::NextStep as i32,
-            config_toml: "[timing]\ndecision_period_s = 0.1\n".into(),
+            config_toml: "[timing]\ndecision_period_s = 0.3\n".into(),
             data_plane: 0,
         })
         .await
@@ -69,8 +57,8 @@ async fn a_step_in_flight_at_sigterm_gets_its_answer() {
         !answer.is_finished(),
         "the step ended before SIGTERM: make it heavier"
     );
-    let pid = child.id();
-    let status = tokio::task::spawn_blocking(move || support::terminate(&mut child));
+    let pid = child.0.id();
+    let status = tokio::task::spawn_blocking(move || support::terminate(&mut child.0));
     let reply = answer.await.unwrap();
     let took = started.elapsed();
     let reply = reply.unwrap_or_else(|s| panic!("the step in flight at SIGTERM ended {s:?}"));
