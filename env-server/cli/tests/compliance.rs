@@ -1450,7 +1450,12 @@ async fn bad_snapshots_are_invalid_argument_naming_what_is_wrong() {
             "2 envs named, the snapshot holds 3",
         ),
         (&id, good.clone(), vec![0, 1, 9], "9 is out of range"),
-        (&id, good.clone(), vec![0, 1, 1], "env 1 is named twice"),
+        (
+            &id,
+            good.clone(),
+            vec![0, 1, 1],
+            "env_ids: 1 is named twice",
+        ),
     ];
     for (sid, state, ids, says) in cases {
         assert_status(
@@ -1472,6 +1477,198 @@ async fn bad_snapshots_are_invalid_argument_naming_what_is_wrong() {
     // Nothing was loaded, and the session still restores its own snapshot.
     assert_eq!(snapshot(&mut c, &id, vec![]).await.unwrap().state, good);
     restore(&mut c, &id, good, vec![]).await.unwrap();
+}
+
+#[tokio::test]
+async fn a_forged_snapshot_is_refused_naming_the_env_and_field_and_the_server_goes_on() {
+    // Issue 49 item 1: a holder of the snapshot key seals a 4-env FeedControl state (seed 13,
+    // reset, 3 steps) whose timing gives dt_s = 0, whose bone walks toward cell 2^62, or
+    // whose env steps 10^6 cycles a step. Restored into a new session, each wedged a tokio
+    // worker on the next step (health and GetServerInfo timed out). Now each is refused.
+    let dir = std::env::temp_dir().join(format!("osteodrill-forged-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let key_file = dir.join("key");
+    let key_bytes = b"the forged-snapshot test's key, 32+ bytes";
+    std::fs::write(&key_file, key_bytes).unwrap();
+    let server = Server::start(&["--snapshot-key-file", key_file.to_str().unwrap()]);
+    let key = osteodrill_server::snapshot::SnapshotKey::from_bytes(key_bytes).unwrap();
+    let mut c = server.client().await;
+    let n = 4u32;
+    let id = session(
+        &mut c,
+        create("FeedControl", n, 13, proto::AutoresetMode::NextStep, ""),
+    )
+    .await;
+    reset(&mut c, &id, 13).await;
+    for t in 0..3 {
+        step(&mut c, &id, vec![n, 2], &feed_actions(n as usize, t))
+            .await
+            .unwrap();
+    }
+    let sealed = snapshot(&mut c, &id, vec![]).await.unwrap().state;
+    let (header, payload) = osteodrill_server::snapshot::open(&key, &sealed).unwrap();
+    let forge = |edit: &dyn Fn(&mut Vec<u8>)| {
+        let mut p = payload.to_vec();
+        edit(&mut p);
+        osteodrill_server::snapshot::seal(&key, &header, &p)
+    };
+    let put = |p: &mut Vec<u8>, at: usize, v: f64| p[at..at + 8].copy_from_slice(&v.to_le_bytes());
+    // dt_s is env 0's first value (after the envs' count); the profile follows cell_m's bits.
+    assert_eq!(&payload[1..9], &1e-4f64.to_le_bytes());
+    let cell = osteodrill_sim::ModelConfig::default().bone.cell_m;
+    let profile = [cell.to_le_bytes(), (1.0 / cell).to_le_bytes()].concat();
+    let at = payload
+        .windows(16)
+        .position(|w| w == profile)
+        .expect("the bone's profile");
+    let params = postcard_feed_params();
+    let steps_at = payload
+        .windows(params.len())
+        .position(|w| w == params)
+        .expect("the task's table")
+        + params.len();
+    let cases: Vec<(Vec<u8>, &str)> = vec![
+        (
+            forge(&|p| put(p, 1, 0.0)),
+            "state: env 0: core.physics.timing.dt_s = 0 where",
+        ),
+        (
+            forge(&|p| {
+                put(p, at + 8, 1e30);
+                // n_cells' varint (2^62 is nine bytes of 7 bits) in place of the genuine one.
+                let old = p[at + 16..].iter().position(|b| b & 0x80 == 0).unwrap() + 1;
+                let mut v = vec![0x80u8; 8];
+                v.push(0x40);
+                p.splice(at + 16..at + 16 + old, v);
+            }),
+            "state: env 0: core.bone.profile.inv_cell = 1e30 where",
+        ),
+        (
+            forge(&|p| {
+                // max_steps (3000: two bytes), then cycles (10: one byte) as 10^6.
+                assert_eq!(p[steps_at + 2], 10);
+                p.splice(steps_at + 2..steps_at + 3, [0xc0, 0x84, 0x3d]);
+            }),
+            "state: env 0: cycles = 1000000 where",
+        ),
+    ];
+    for (state, says) in cases {
+        let t = Instant::now();
+        assert_status(
+            tokio::time::timeout(Duration::from_secs(10), restore(&mut c, "", state, vec![]))
+                .await
+                .expect("Restore answers"),
+            Code::InvalidArgument,
+            says,
+        );
+        assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
+    }
+    // The server goes on: its health, its info, the session and its genuine snapshot.
+    let channel = Channel::from_shared(format!("http://{}", server.addr))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+    let status = tokio::time::timeout(
+        Duration::from_secs(5),
+        health.check(tonic_health::pb::HealthCheckRequest {
+            service: "osteodrill.v1.Osteodrill".into(),
+        }),
+    )
+    .await
+    .expect("health answers")
+    .unwrap()
+    .into_inner();
+    assert_eq!(
+        status.status,
+        tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+    );
+    tokio::time::timeout(
+        Duration::from_secs(5),
+        c.get_server_info(proto::GetServerInfoRequest {}),
+    )
+    .await
+    .expect("GetServerInfo answers")
+    .unwrap();
+    let restored = restore(&mut c, "", sealed, vec![]).await.unwrap();
+    step(
+        &mut c,
+        &restored.session_id,
+        vec![n, 2],
+        &feed_actions(n as usize, 3),
+    )
+    .await
+    .unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The default `[feed_control]` table as a FeedControl env's state holds it (postcard:
+/// 16 little-endian f64s, in the table's order).
+fn postcard_feed_params() -> Vec<u8> {
+    let p = FeedControlParams::default();
+    [
+        p.time_limit_s,
+        p.safe_thrust_n,
+        p.overshoot_tolerance_m,
+        p.stop_speed_m_s,
+        p.stop_hold_s,
+        p.progress_per_m,
+        p.overshoot_per_m,
+        p.thrust_penalty_per_s,
+        p.heat_penalty_per_s,
+        p.dose_penalty,
+        p.time_penalty_per_s,
+        p.completion_bonus,
+        p.success_bonus,
+        p.premature_stop_penalty,
+        p.injury_penalty,
+        p.necrosis_penalty,
+    ]
+    .iter()
+    .flat_map(|v| v.to_le_bytes())
+    .collect()
+}
+
+#[tokio::test]
+async fn env_ids_named_twice_and_a_snapshot_too_large_for_the_session_name_the_right_field() {
+    // Issue 49 item 6: both answered "state: env 0 is named twice", and an 8-env snapshot
+    // restored into a 4-env session without env_ids "env_ids: 4 is out of range" (none was sent).
+    let server = Server::any();
+    let mut c = server.client().await;
+    let four = session(
+        &mut c,
+        create("FeedControl", 4, 1, proto::AutoresetMode::NextStep, ""),
+    )
+    .await;
+    reset(&mut c, &four, 1).await;
+    let eight = session(
+        &mut c,
+        create("FeedControl", 8, 1, proto::AutoresetMode::NextStep, ""),
+    )
+    .await;
+    reset(&mut c, &eight, 1).await;
+    assert_status(
+        snapshot(&mut c, &four, vec![0, 0]).await,
+        Code::InvalidArgument,
+        "env_ids: 0 is named twice",
+    );
+    let whole = snapshot(&mut c, &four, vec![]).await.unwrap().state;
+    assert_status(
+        restore(&mut c, &four, whole, vec![0, 0, 1, 2]).await,
+        Code::InvalidArgument,
+        "env_ids: 0 is named twice",
+    );
+    let big = snapshot(&mut c, &eight, vec![]).await.unwrap().state;
+    let status = restore(&mut c, &four, big, vec![]).await.unwrap_err();
+    assert_eq!(status.code(), Code::InvalidArgument);
+    assert!(
+        status
+            .message()
+            .starts_with("state: holds 8 envs, this session has 4"),
+        "{}",
+        status.message()
+    );
 }
 
 // ---------------------------------------------------------------- the shared-memory plane

@@ -349,28 +349,28 @@ pub fn mode_from_name(name: &str) -> Result<AutoresetMode, ServiceError> {
     .ok_or_else(|| ServiceError::invalid("state", "an unknown autoreset mode"))
 }
 
-/// Env indices as a request names them (empty: all, in order), each in range: the batch
-/// checks that none is named twice.
+/// Env indices as a request names them (empty: all, in order), each in range and named
+/// once, or `env_ids` and what is wrong.
 pub fn env_ids(ids: &[u32], num_envs: usize) -> Result<Vec<usize>, ServiceError> {
     if ids.is_empty() {
         return Ok((0..num_envs).collect());
     }
-    if ids.len() > num_envs {
-        return Err(ServiceError::invalid(
-            "env_ids",
-            format!("{} ids for {num_envs} envs", ids.len()),
-        ));
-    }
+    let mut seen = vec![false; num_envs];
     ids.iter()
         .map(|&i| {
             let i = i as usize;
-            if i < num_envs {
-                Ok(i)
-            } else {
+            if i >= num_envs {
                 Err(ServiceError::invalid(
                     "env_ids",
                     format!("{i} is out of range for {num_envs} envs"),
                 ))
+            } else if std::mem::replace(&mut seen[i], true) {
+                Err(ServiceError::invalid(
+                    "env_ids",
+                    format!("{i} is named twice"),
+                ))
+            } else {
+                Ok(i)
             }
         })
         .collect()

@@ -73,6 +73,9 @@ impl From<SimError> for ServiceError {
                 "env_ids",
                 format!("{index} is out of range for {num_envs} envs"),
             ),
+            SimError::EnvNamedTwice { index } => {
+                ServiceError::invalid("env_ids", format!("{index} is named twice"))
+            }
             SimError::State(reason) => ServiceError::invalid("state", reason),
             SimError::Actor(reason) => ServiceError::invalid("actor", reason),
             SimError::NotReset { .. } | SimError::EpisodeEnded { .. } => {

@@ -578,6 +578,15 @@ impl OsteodrillService {
                 ));
             }
             let ids = if req.env_ids.is_empty() {
+                if n > session.num_envs {
+                    return Err(ServiceError::invalid(
+                        "state",
+                        format!(
+                            "holds {n} envs, this session has {}: restore it into a new session (no session_id), or a part of it (Snapshot's env_ids)",
+                            session.num_envs
+                        ),
+                    ));
+                }
                 (0..n).collect()
             } else {
                 convert::env_ids(&req.env_ids, session.num_envs)?

@@ -13,10 +13,16 @@
 //! | p | the batch's state |
 //! | 32 | HMAC-SHA256 of everything before it, keyed by the server's [`SnapshotKey`] |
 //!
-//! The state inside is trusted when loaded (the physics in it is not validated again, and
-//! the bone's cursors go on from it), so a client must not be able to make one: the MAC is
-//! keyed, not a bare checksum. It also catches damage. The header is read before the MAC is
-//! checked only to say what a snapshot from another version is; nothing in it is used then.
+//! The MAC is keyed, not a bare checksum, so that a client cannot make a snapshot; it also
+//! catches damage. The header is read before the MAC is checked only to say what a snapshot
+//! from another version is; nothing in it is used then.
+//!
+//! A sealed state is not trusted whole: whoever holds the key (every embedded server of a
+//! user shares one, every server of a cluster started with one `--snapshot-key-file`) can
+//! seal any bytes. Past the MAC, `osteodrill_sim::Batch::restore` checks every env's state as
+//! strictly as a configuration (what the configuration and the episode's draws fix must be
+//! theirs, the rest where the physics can take it, every value finite), and the session is
+//! built from the header's configuration, which the payload's envs must have been built from.
 
 use hmac::{Hmac, Mac};
 use serde::{Deserialize, Serialize};

@@ -14,8 +14,10 @@
 
 use rayon::prelude::*;
 
+use crate::checks::{all_finite, count_at_most, same, Sentinel};
 use crate::config::ModelConfig;
 use crate::error::SimError;
+use crate::physics::bone::Layer;
 use crate::tasks::breakthrough::Breakthrough;
 use crate::tasks::feed_control::FeedControl;
 use crate::tasks::task::{
@@ -242,6 +244,10 @@ struct EnvState<E> {
     info: StepInfo,
     episode: u64,
 }
+
+/// Episodes an env's counter may have reached in a restored state (its `next_episode + 1`
+/// never overflows).
+const MAX_EPISODES: u64 = i64::MAX as u64;
 
 /// Borrowed views of a batch's output buffers, env-major.
 #[derive(Debug, Clone, Copy)]
@@ -530,8 +536,18 @@ impl<T: Task> Batch<T> {
     }
 
     /// Loads `state` (from [`Batch::snapshot`] of as many envs) into the envs at the indices
-    /// `envs`, in order. The whole state is decoded and checked first (count, lengths, nothing
-    /// left over): on an error no env has changed.
+    /// `envs`, in order. The whole state is decoded and checked first: on an error no env has
+    /// changed.
+    ///
+    /// Checked as strictly as a configuration, since whoever can seal a state can write any
+    /// bytes into one (the server's snapshot key is shared by every server a user or a
+    /// cluster starts): the count, the lengths and nothing left over; then each env against
+    /// its episode's start, the env this batch's task makes and resets from the state's seed
+    /// and episode ([`Env::adopt`]: what the configuration and the episode's draws fix must
+    /// be theirs, the rest where the physics can take it, every float finite), its autoreset
+    /// phase against this batch's mode, and its outputs finite. An env never reset is loaded
+    /// as the task makes it. A refusal is [`SimError::State`] naming the snapshot's env and
+    /// the field (`env 2: core.rig.x = -1 is outside […]`).
     pub fn restore(&mut self, envs: &[usize], state: &[u8]) -> Result<(), SimError>
     where
         T::Env: serde::de::DeserializeOwned,
@@ -562,12 +578,28 @@ impl<T: Task> Batch<T> {
                 bad.obs.len()
             )));
         }
+        // Each env checked on its own (in parallel: a check resets an env and walks its
+        // bone's cursors); the first refusal in the snapshot's order is the one reported.
+        let (task, mode) = (&self.task, self.mode);
+        let checked: Vec<Result<EnvState<T::Env>, String>> = states
+            .into_par_iter()
+            .map(|mut s| check_state(task, mode, o, &mut s).map(|()| s))
+            .collect();
+        let mut states = Vec::with_capacity(checked.len());
+        for (k, (c, &i)) in checked.into_iter().zip(envs).enumerate() {
+            match c {
+                Ok(s) => states.push(s),
+                Err(e) if i == k => return Err(SimError::State(format!("env {k}: {e}"))),
+                Err(e) => {
+                    return Err(SimError::State(format!(
+                        "env {k} (to load into env {i}): {e}"
+                    )))
+                }
+            }
+        }
         for (&i, s) in envs.iter().zip(states) {
-            let mut env = s.env;
-            // The restored env shares the constants of the env it replaces (the batch's).
-            env.share_constants(&mut self.slots[i].env);
             self.slots[i] = Slot {
-                env,
+                env: s.env,
                 seed: s.seed,
                 next_episode: s.next_episode,
                 status: s.status,
@@ -596,7 +628,7 @@ impl<T: Task> Batch<T> {
                 });
             }
             if std::mem::replace(&mut seen[i], true) {
-                return Err(SimError::State(format!("env {i} is named twice")));
+                return Err(SimError::EnvNamedTwice { index: i });
             }
         }
         Ok(())
@@ -661,6 +693,108 @@ impl<T: Task> Batch<T> {
         }
         Ok(())
     }
+}
+
+/// One env's decoded state checked ([`Batch::restore`]) and its env adopted, or
+/// `Err("field.path: reason")`.
+fn check_state<T: Task>(
+    task: &T,
+    mode: AutoresetMode,
+    obs_len: usize,
+    s: &mut EnvState<T::Env>,
+) -> Result<(), String> {
+    match s.status {
+        Status::Fresh => {
+            count_at_most(
+                "next_episode",
+                s.next_episode,
+                0,
+                "an env never reset has started no episode",
+            )?;
+            // Nothing of it is read before its first reset, which makes it whole.
+            s.env = task.make_env();
+        }
+        Status::Running | Status::Ended => {
+            if s.next_episode == 0 {
+                return Err(format!(
+                    "next_episode = 0 for an env {:?} (its reset started episode 0)",
+                    s.status
+                ));
+            }
+            count_at_most(
+                "next_episode",
+                s.next_episode,
+                MAX_EPISODES,
+                "episodes an env can count",
+            )?;
+            let mut start = task.make_env();
+            let mut obs = vec![0.0; obs_len];
+            start.reset(episode_rng(s.seed, s.next_episode - 1), &mut obs);
+            s.env.adopt(&start, s.status == Status::Running)?;
+        }
+    }
+    // The autoreset phase as this batch's mode leaves it.
+    let ended = s.terminated || s.truncated;
+    match mode {
+        AutoresetMode::SameStep => {
+            if s.status == Status::Ended {
+                return Err(
+                    "status = Ended, which same-step autoreset never leaves an env in".into(),
+                );
+            }
+            if s.final_mask != ended {
+                return Err(format!(
+                    "final_mask = {} where the step {} (same-step autoreset)",
+                    s.final_mask,
+                    if ended { "ended" } else { "did not end" }
+                ));
+            }
+        }
+        AutoresetMode::NextStep | AutoresetMode::Disabled => {
+            if s.final_mask {
+                return Err("final_mask = true outside same-step autoreset".into());
+            }
+            if s.status != Status::Fresh && (s.status == Status::Ended) != ended {
+                return Err(format!(
+                    "status = {:?} where the last step {}",
+                    s.status,
+                    if ended {
+                        "ended the episode"
+                    } else {
+                        "did not end it"
+                    }
+                ));
+            }
+        }
+    }
+    same("episode", &s.episode, &s.next_episode.saturating_sub(1))?;
+    count_at_most(
+        "info.layer",
+        u64::from(s.info.layer),
+        Layer::Critical as u64,
+        "the layers",
+    )?;
+    /// The outputs of the env's last step, as the walk sees them.
+    #[derive(serde::Serialize)]
+    struct Outputs<'a> {
+        obs: &'a [f32],
+        final_obs: &'a [f32],
+        reward: f32,
+        info: &'a StepInfo,
+    }
+    all_finite(
+        &Outputs {
+            obs: &s.obs,
+            final_obs: &s.final_obs,
+            reward: s.reward,
+            info: &s.info,
+        },
+        &[
+            ("onset_time_s", Sentinel::Never),
+            ("alarm_time_s", Sentinel::Never),
+        ],
+        &[],
+    )
 }
 
 /// The outputs of up to [`LANES`] consecutive envs.

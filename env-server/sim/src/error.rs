@@ -58,6 +58,9 @@ pub enum SimError {
     NoEnvs,
     #[error("env_ids: {index} is out of range for {num_envs} envs")]
     EnvIndex { index: usize, num_envs: usize },
+    /// An env index given twice where each env may be named once (a snapshot's, a restore's).
+    #[error("env_ids: {index} is named twice")]
+    EnvNamedTwice { index: usize },
     /// A snapshot's state that cannot be loaded (the reason, without the field: `state`).
     #[error("state: {0}")]
     State(String),

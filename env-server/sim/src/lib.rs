@@ -18,13 +18,15 @@
 //!   [`make_batch`], a batch of a named task;
 //! - [`episodes`]: whole episodes run by a built-in actor, one record each (above the engine);
 //! - [`scenario`]: the paper's experiments and a constant-feed drilling run;
-//! - [`error`]: the errors, below everything.
+//! - [`error`]: the errors, below everything, and [`checks`], the checks of a restored
+//!   state (from a snapshot) that the envs and the engine share.
 //!
 //! The model beside published measurements, its calibration and their reports are the lab's
 //! (`osteodrill-lab`, above this crate).
 //!
 //! Units are SI throughout; names carry the unit where it could be misread.
 
+pub mod checks;
 pub mod config;
 pub mod engine;
 pub mod episodes;

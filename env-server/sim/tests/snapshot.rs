@@ -201,13 +201,16 @@ fn bad_state_is_refused_and_changes_nothing() {
             good.clone(),
             "env_ids: 11 is out of range for 11 envs",
         ),
-        (&[0, 1, 1], good.clone(), "state: env 1 is named twice"),
+        (&[0, 1, 1], good.clone(), "env_ids: 1 is named twice"),
         (&[0, 1, 2], feed, "state: "),
     ];
     for (envs, bytes, says) in cases {
         let e = b.restore(envs, &bytes).unwrap_err();
         assert!(
-            matches!(e, SimError::State(_) | SimError::EnvIndex { .. }),
+            matches!(
+                e,
+                SimError::State(_) | SimError::EnvIndex { .. } | SimError::EnvNamedTwice { .. }
+            ),
             "{e:?}"
         );
         assert!(e.to_string().starts_with(says), "{e} (expected {says:?})");

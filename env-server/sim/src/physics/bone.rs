@@ -25,6 +25,7 @@ use rand_distr::StandardNormal;
 use serde::Serialize;
 use std::f64::consts::PI;
 
+use crate::checks::{count_at_most, same, Checked};
 use crate::physics::params::{BoneParams, DrillBitParams, MaterialParams, Site};
 
 /// The layer under the drill apex (ground truth).
@@ -510,6 +511,50 @@ impl Bone {
             oblique_angle_rad: alpha,
             endosteal_smear_m: endo_smear,
         };
+    }
+
+    /// Loads a restored bone (one from a snapshot) against `start`, the bone this episode's
+    /// stream draws ([`Bone::generate`]): everything but where the two cursors stand must be
+    /// `start`'s, and each cursor must stand inside the bone and no deeper than its end of the
+    /// lips with the apex at `x` (the cursors only go forward, as the apex does). The cursors
+    /// are then made again at their cells from `start`'s first cell, which costs what the
+    /// drill's way there did, and must be the ones the state holds.
+    pub fn adopt(&mut self, start: &Bone, x: f64) -> Checked {
+        same("profile", &self.profile, &start.profile)?;
+        same("modes_key", &self.modes_key, &start.modes_key)?;
+        same("cone_height_m", &self.cone_height_m, &start.cone_height_m)?;
+        same("tan2_kappa", &self.tan2_kappa, &start.tan2_kappa)?;
+        same("drawn", &self.drawn, &start.drawn)?;
+        let p = &start.profile;
+        let cell = |z: f64| {
+            if z <= 0.0 {
+                0
+            } else {
+                ((z * p.inv_cell) as usize).min(p.n_cells)
+            }
+        };
+        let (front, back) = (self.front.clone(), self.back.clone());
+        count_at_most(
+            "front.j",
+            front.j as u64,
+            cell(x) as u64,
+            "the cell of the apex",
+        )?;
+        count_at_most(
+            "back.j",
+            back.j as u64,
+            cell(x - start.cone_height_m) as u64,
+            "the cell a cone height behind the apex",
+        )?;
+        // The back cursor on the way to the front one (a cone height behind it).
+        let mut made = start.clone();
+        made.back.seek(back.j, &made.profile, &made.modes_key);
+        made.front = made.back.clone();
+        made.front.seek(front.j, &made.profile, &made.modes_key);
+        same("front", &front, &made.front)?;
+        same("back", &back, &made.back)?;
+        *self = made;
+        Ok(())
     }
 
     /// (S, P, Q) at depth z: the running integrals of K_s, K_p and P, from `cursor` moved to

@@ -13,6 +13,7 @@ use serde::Serialize;
 use std::f64::consts::PI;
 use std::sync::{Arc, LazyLock};
 
+use crate::checks::{same, within, Checked};
 use crate::physics::bone::Bone;
 use crate::physics::params::{
     CuttingParams, FeedMode, MasterMode, PhysicsParams, SensorChannel, TorqueSensing,
@@ -137,7 +138,7 @@ struct Consts {
 /// The drill rig's state. One per environment.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Rig {
-    /// Shared by the rigs of one batch; not in a snapshot (rebuilt from the physics).
+    /// Shared by the rigs of one batch; not in a snapshot (a restored rig takes its batch's, [`Rig::adopt`]).
     #[serde(skip, default = "Consts::placeholder")]
     c: Arc<Consts>,
     start_depth_m: f64,
@@ -174,6 +175,29 @@ struct CycleEnd {
     /// Motor current and speed reference of the cycle's last inner step, A and rad/s.
     current_a: f64,
     omega_ref_rad_s: f64,
+}
+
+/// Highest bone temperature a restored state may hold, °C: bone chars near it, far past the
+/// necrosis threshold, and a cycle's dose 2^(Θ − 43)·T stays far inside what the rewards'
+/// float32 holds.
+pub const MAX_TEMPERATURE_C: f64 = 200.0;
+
+/// A standard normal draw is under this many standard deviations (rand_distr's ziggurat
+/// tops out near 14 from 52 random bits): the bound on a restored noise value.
+const NOISE_SIGMAS: f64 = 20.0;
+
+/// What a restored rig is checked against ([`Rig::adopt`]).
+#[derive(Debug)]
+pub struct Reach<'a> {
+    /// The episode's bone (its layers and critical structure).
+    pub bone: &'a Bone,
+    /// Haptic cycles since the episode's start.
+    pub cycles: u64,
+    /// The largest feed input of the episode: the feed speed, m/s (feed-rate mode), or the
+    /// hand's push, N (thrust mode).
+    pub max_feed: f64,
+    /// Decision period, s.
+    pub decision_s: f64,
 }
 
 /// Sensor channel indices into `Consts::sensors`.
@@ -295,14 +319,147 @@ impl Rig {
         rig
     }
 
-    /// The constants of `physics` (a restored rig's, which a snapshot does not carry).
-    pub fn rebuild_constants(&mut self, physics: &PhysicsParams) {
-        self.c = Arc::new(Consts::new(physics));
-    }
-
-    /// Uses `other`'s constants (built from the same physics) instead of its own copy.
-    pub fn share_constants(&mut self, other: &Rig) {
-        self.c = Arc::clone(&other.c);
+    /// Loads a restored rig (one from a snapshot) against `start`, the rig as this episode
+    /// starts (this session's physics, the episode's hand): its constants and hand are
+    /// `start`'s, and its state must be one the physics can reach in `reach.cycles` haptic
+    /// cycles of the episode. After no cycle it must be `start` itself.
+    ///
+    /// The bounds, each what the integration guarantees (docs/model.md §1–4):
+    /// - the time is the cycles' (to half a cycle);
+    /// - the apex has not moved back (the feed is never negative) nor past the critical
+    ///   structure by more than one decision period's travel (an episode ends there);
+    /// - the feed speed is under the feed's limit (feed-rate mode) or what the hand's largest
+    ///   push gains over the distance fed (thrust mode: m·v² ≤ 2·F·Δx);
+    /// - the shaft speed under what the largest motor torque gains over the episode's time,
+    ///   and the observer, the integrator, the trigger and the noise within what follows;
+    /// - the bone between its baseline and [`MAX_TEMPERATURE_C`], the dose and the time above
+    ///   the threshold not negative (nor that time longer than the episode's);
+    /// - the last sample the rig's own state, its readings inside the sensors' ranges.
+    pub fn adopt(&mut self, start: &Rig, reach: &Reach<'_>) -> Checked {
+        same("start_depth_m", &self.start_depth_m, &start.start_depth_m)?;
+        same("hand_mass_kg", &self.hand_mass_kg, &start.hand_mass_kg)?;
+        same("hand_damping", &self.hand_damping, &start.hand_damping)?;
+        self.c = Arc::clone(&start.c);
+        if reach.cycles == 0 {
+            return same("", &*self, start).map_err(|e| format!("{e} (no cycle yet)"));
+        }
+        let c = &*start.c;
+        let slack = |bound: f64| bound * (1.0 + 1e-6) + 1e-12;
+        let n = reach.cycles as f64;
+        within("t_s", self.t_s, (n - 0.5) * c.period, (n + 0.5) * c.period)?;
+        let critical = reach.bone.critical_depth_m();
+        let start_x = self.start_depth_m;
+        let push = reach.max_feed;
+        // The travel of one decision period beyond the critical structure, and the speed at
+        // depth x.
+        let (deepest, fastest): (f64, Box<dyn Fn(f64) -> f64>) = match c.feed_mode {
+            FeedMode::FeedRate => (critical + push * reach.decision_s, Box::new(move |_| push)),
+            FeedMode::Thrust => {
+                // v² ≤ 2a·(x − x₀) with a = F/m; over a period T from x_c (< the critical
+                // depth), x − x₀ ≤ D with √D = (T√(2a) + √(2aT² + 4(x_c − x₀))) / 2.
+                let a = push / self.hand_mass_kg;
+                let t = reach.decision_s;
+                let root = 0.5
+                    * (t * (2.0 * a).sqrt()
+                        + (2.0 * a * t * t + 4.0 * (critical - start_x).max(0.0)).sqrt());
+                (
+                    start_x + root * root,
+                    Box::new(move |x: f64| (2.0 * a * (x - start_x).max(0.0)).sqrt()),
+                )
+            }
+        };
+        within("x", self.x, start_x, slack(deepest))?;
+        within("v", self.v, 0.0, slack(fastest(self.x)))?;
+        let torque_max = c.kt * c.i_max;
+        let omega_max = slack(torque_max * c.inv_j * (self.t_s + c.period));
+        within("omega", self.omega, -omega_max, omega_max)?;
+        let noise_max = NOISE_SIGMAS * c.sensors[SPEED].noise_std * c.noise_scale;
+        within("speed_noise", self.speed_noise, -noise_max, noise_max)?;
+        let y_max = slack(torque_max + c.g_jn * (omega_max + noise_max));
+        within("dob_y", self.dob_y, -y_max, y_max)?;
+        let err_max = c.k1 * c.theta_max + omega_max + noise_max;
+        let integral_max = slack((self.t_s + c.period) * err_max);
+        within("pi_integral", self.pi_integral, -integral_max, integral_max)?;
+        within("master[0]", self.master.x, 0.0, c.theta_max)?;
+        if c.master_mode == MasterMode::Position {
+            within("master[1]", self.master.y, 0.0, 0.0)?;
+        }
+        within("temp_c", self.temp_c, c.theta0, MAX_TEMPERATURE_C)?;
+        within(
+            "time_above_s",
+            self.time_above_s,
+            0.0,
+            slack(self.t_s + c.period),
+        )?;
+        within("cem43_min", self.cem43_min, 0.0, f64::INFINITY)?;
+        // The last sample: the rig's own state, recomputed where it is a function of it.
+        let s = &self.last;
+        let omega_meas =
+            (self.omega + self.speed_noise).clamp(c.sensors[SPEED].min, c.sensors[SPEED].max);
+        let t_ext = match c.sensing {
+            TorqueSensing::Sensor => s.torque_meas_nm,
+            TorqueSensing::Observer => {
+                let t_hat = self.dob_y - c.g_jn * omega_meas;
+                t_hat - c.obs_coulomb * sign0(omega_meas) - c.obs_viscous * omega_meas
+            }
+        };
+        let engaged_r = (self.x.max(0.0) * c.tan_kappa).min(c.radius);
+        let own = [
+            ("t_s", s.t_s, self.t_s),
+            ("theta_m_rad", s.theta_m_rad, self.master.x),
+            ("omega_ref_rad_s", s.omega_ref_rad_s, c.k1 * self.master.x),
+            ("omega_s_rad_s", s.omega_s_rad_s, self.omega),
+            ("omega_meas_rad_s", s.omega_meas_rad_s, omega_meas),
+            ("t_ext_nm", s.t_ext_nm, t_ext),
+            (
+                "t_m_nm",
+                s.t_m_nm,
+                c.k_torque * t_ext + c.k_velocity * omega_meas,
+            ),
+            (
+                "mrr_m3_s",
+                s.mrr_m3_s,
+                self.v.max(0.0) * PI * engaged_r * engaged_r,
+            ),
+            ("feed_rate_m_s", s.feed_rate_m_s, self.v),
+            ("depth_m", s.depth_m, self.x),
+            ("temperature_c", s.temperature_c, self.temp_c),
+            (
+                "time_above_threshold_s",
+                s.time_above_threshold_s,
+                self.time_above_s,
+            ),
+            ("cem43_min", s.cem43_min, self.cem43_min),
+        ];
+        // (The paths are made only for a message.)
+        if let Some((name, got, want)) = own.into_iter().find(|(_, g, w)| g != w) {
+            return same(&format!("last.{name}"), &got, &want);
+        }
+        same("t_m", &self.t_m, &s.t_m_nm)?;
+        same("last.layer", &s.layer, &(reach.bone.layer_at(self.x) as u8))?;
+        let current_max = slack(c.i_max);
+        within("last.current_a", s.current_a, -current_max, current_max)?;
+        for (name, v) in [
+            ("thrust_n", s.thrust_n),
+            ("cutting_force_n", s.cutting_force_n),
+            ("power_w", s.power_w),
+        ] {
+            if !(0.0..=f64::INFINITY).contains(&v) {
+                return within(&format!("last.{name}"), v, 0.0, f64::INFINITY);
+            }
+        }
+        for (name, v, ch) in [
+            ("thrust_meas_n", s.thrust_meas_n, THRUST),
+            ("torque_meas_nm", s.torque_meas_nm, TORQUE),
+            ("current_meas_a", s.current_meas_a, CURRENT),
+            ("position_meas_m", s.position_meas_m, POSITION),
+        ] {
+            let ch = &c.sensors[ch];
+            if !(ch.min..=ch.max).contains(&v) {
+                return within(&format!("last.{name}"), v, ch.min, ch.max);
+            }
+        }
+        Ok(())
     }
 
     /// Back to rest at the start position, baseline temperature, zero dose.

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 use std::sync::Arc;
 
+use crate::checks::{all_finite, same, within, within_field, within_or_never, Checked, Sentinel};
 use crate::error::ConfigError;
 use crate::error::SimError;
 use crate::physics::params::{FeedMode, MasterMode, PhysicsParams, SensorChannel};
@@ -15,7 +16,8 @@ use crate::tasks::detector::{Detector, DetectorParams, LowPass};
 use crate::tasks::felt::{FeedLaw, Felt, LayerEvent, LayerRule, BEHIND};
 use crate::tasks::finger::Finger;
 use crate::tasks::task::{
-    Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, TaskVersion, Transition,
+    Drilling, Env, EnvSpec, Episode, EpisodeRng, FieldSpec, Space, StepInfo, Task, TaskVersion,
+    Transition,
 };
 
 /// The newest version, what `Breakthrough::new` builds (see the version history above).
@@ -520,6 +522,34 @@ impl Memory {
         (self.rise_s, self.fall_s) = (start.t_s, start.t_s);
     }
 
+    /// Loads a restored memory against `start` (fresh, the task version's): its scales,
+    /// periods, reading and filters' coefficients are `start`'s; its step count the core's
+    /// (`steps`), the times of its last rise and fall no later than now (`t_s`); its thrust
+    /// filter's output and what is read from it inside the thrust sensor's range (`thrust`:
+    /// the filter averages readings there).
+    fn adopt(&mut self, start: &Memory, steps: u32, t_s: f64, thrust: (f64, f64)) -> Checked {
+        same("reading", &self.reading, &start.reading)?;
+        same("scales", &self.scales, &start.scales)?;
+        same("period_s", &self.period_s, &start.period_s)?;
+        same("decision_s", &self.decision_s, &start.decision_s)?;
+        within_field("thrust", self.thrust.adopt(&start.thrust))?;
+        within_field("rate", self.rate.adopt(&start.rate))?;
+        within_field("felt", self.felt.adopt(&start.felt, steps, thrust.1))?;
+        same("steps", &(self.steps as u64), &u64::from(steps))?;
+        within("rise_s", self.rise_s, 0.0, t_s)?;
+        within("fall_s", self.fall_s, 0.0, t_s)?;
+        // 0 before the first reading.
+        let (lo, hi) = (thrust.0.min(0.0), thrust.1.max(0.0));
+        within("thrust.y", self.thrust.output(), lo, hi)?;
+        within("thrust_lp", self.thrust_lp, lo, hi)?;
+        within("layer_peak_thrust_lp", self.layer_peak_thrust_lp, lo, hi)?;
+        within("peak_thrust_lp", self.peak_thrust_lp, 0.0, hi)?;
+        if !self.last_thrust_lp.is_nan() {
+            within("last_thrust_lp", self.last_thrust_lp, lo, hi)?;
+        }
+        Ok(())
+    }
+
     /// One haptic cycle's readings.
     fn cycle(&mut self, s: &CycleSample) {
         let y = self.thrust.update(s.thrust_meas_n);
@@ -869,12 +899,104 @@ impl Env for BreakthroughEnv {
     fn heap_bytes(&self) -> usize {
         self.detector.heap_bytes()
     }
-    fn share_constants(&mut self, other: &mut Self) {
-        self.core.share_constants(&other.core);
-        if *self.detector_params == *other.detector_params {
-            self.detector_params = Arc::clone(&other.detector_params);
-            self.detector.share_params(&other.detector_params);
+
+    fn adopt(&mut self, start: &Self, live: bool) -> Checked {
+        // The configuration's: the tables, then what the task derives from them; the hand
+        // is the episode's draw.
+        same("params", &self.params, &start.params)?;
+        same(
+            "detector_params",
+            &*self.detector_params,
+            &*start.detector_params,
+        )?;
+        self.detector_params = Arc::clone(&start.detector_params);
+        same("max_steps", &self.max_steps, &start.max_steps)?;
+        same("window", &self.window, &start.window)?;
+        same("hand", &self.hand, &start.hand)?;
+        let hand = self.hand;
+        let cycles = start.window / SIGNALS;
+        let episode = Episode {
+            live,
+            max_steps: start.max_steps,
+            cycles,
+            max_feed: hand.force_n * (1.0 + hand.wobble),
+        };
+        within_field("core", self.core.adopt(&start.core, &episode))?;
+        let steps = self.core.steps;
+        let s = *self.core.rig.last();
+        let now = s.t_s;
+        let thrust = &start.core.physics.sensors.thrust_n;
+        within_field(
+            "memory",
+            self.memory
+                .adopt(&start.memory, steps, now, (thrust.min, thrust.max)),
+        )?;
+        within_field(
+            "detector",
+            self.detector
+                .adopt(&start.detector, u64::from(steps) * cycles as u64),
+        )?;
+        within_field("finger", self.finger.adopt(&start.finger))?;
+        // The stop: decided at the alarm, in effect a latency or a reaction time later.
+        within_or_never("alarm_time_s", self.alarm_time_s, 0.0, now)?;
+        match self.stop_at_s {
+            None if self.alarm_time_s.is_finite() => {
+                return Err("stop_at_s = none after the alarm (it is set with it)".into())
+            }
+            Some(at) if !self.alarm_time_s.is_finite() => {
+                return Err(format!(
+                    "stop_at_s = {at} with no alarm (it is set with it)"
+                ))
+            }
+            Some(at) => {
+                let delay = self.params.stop_latency_s.max(hand.reaction_time_s);
+                within(
+                    "stop_at_s",
+                    at,
+                    self.alarm_time_s,
+                    self.alarm_time_s + delay * (1.0 + 1e-9) + 1e-12,
+                )?;
+            }
+            None => {}
         }
+        if self.false_alarm && self.stop_at_s.is_none() {
+            return Err("false_alarm = true with no stop decided".into());
+        }
+        within_or_never(
+            "release_at_s",
+            self.release_at_s,
+            0.0,
+            now + hand.reaction_time_s,
+        )?;
+        within("peak_thrust_n", self.peak_thrust_n, 0.0, f64::INFINITY)?;
+        within_or_never("thrust_felt_s", self.thrust_felt_s, 0.0, now)?;
+        let truth = self.core.truth();
+        same("overshoot_m", &self.overshoot_m, &truth.overshoot_m)?;
+        if live && truth.injury {
+            return Err(
+                "core.rig: an injury in an episode still running (it ends the episode)".into(),
+            );
+        }
+        // `step` is the step under way's, set again when a step begins.
+        all_finite(
+            &*self,
+            &[
+                ("onset_time_s", Sentinel::Never),
+                ("alarm_time_s", Sentinel::Never),
+                ("release_at_s", Sentinel::Never),
+                ("thrust_felt_s", Sentinel::Never),
+                ("last_thrust_lp", Sentinel::Unset),
+                ("last_thrust", Sentinel::Unset),
+                ("reference_nm", Sentinel::Unset),
+            ],
+            &[
+                "core.physics",
+                "params",
+                "detector_params",
+                "detector.p",
+                "memory.scales",
+            ],
+        )
     }
     fn core(&mut self) -> &mut Drilling {
         &mut self.core

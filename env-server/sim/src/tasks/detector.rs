@@ -19,6 +19,7 @@
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
+use crate::checks::{count_at_most, same, within, within_field, Checked};
 use crate::error::ConfigError;
 use crate::physics::rig::CycleSample;
 
@@ -378,6 +379,40 @@ impl CortexCounter {
         }
     }
 
+    /// Loads a restored counter against `start` (fresh, from the session's table): its
+    /// thresholds and window length are `start`'s, the window's next slot inside it; the
+    /// hardness's peak not negative, and at most one cortex left behind (the count stops
+    /// there).
+    fn adopt(&mut self, start: &CortexCounter) -> Checked {
+        same("enter_n", &self.enter_n, &start.enter_n)?;
+        same(
+            "enter_fraction",
+            &self.enter_fraction,
+            &start.enter_fraction,
+        )?;
+        same(
+            "leave_fraction",
+            &self.leave_fraction,
+            &start.leave_fraction,
+        )?;
+        same("window_s", &self.window_s, &start.window_s)?;
+        same("window.len", &self.window.len(), &start.window.len())?;
+        count_at_most(
+            "next",
+            self.next as u64,
+            self.window.len() as u64 - 1,
+            "the window's last slot",
+        )?;
+        within_field("hardness", self.hardness.adopt(&start.hardness))?;
+        within("first_peak", self.first_peak, 0.0, f64::INFINITY)?;
+        count_at_most(
+            "cortices_left",
+            u64::from(self.cortices_left),
+            1,
+            "the count stops at the first",
+        )
+    }
+
     fn update(&mut self, thrust: f64, position: f64) {
         let old = self.window[self.next];
         self.window[self.next] = position;
@@ -431,6 +466,17 @@ impl LowPass {
             primed: false,
         }
     }
+    /// Loads a restored filter against `start`: its coefficient is `start`'s (the session's
+    /// time constant and period); its output is checked with the rest of the state's floats.
+    pub(crate) fn adopt(&mut self, start: &LowPass) -> Checked {
+        same("a", &self.a, &start.a)
+    }
+
+    /// The last output (0 before the first input).
+    pub(crate) fn output(&self) -> f64 {
+        self.y
+    }
+
     pub(crate) fn update(&mut self, x: f64) -> f64 {
         if !self.primed {
             self.y = x;
@@ -469,12 +515,6 @@ impl Detector {
         self.counter.window.capacity() * std::mem::size_of::<f64>()
     }
 
-    /// Uses `p` (equal to its own table) instead of its own copy.
-    pub fn share_params(&mut self, p: &Arc<DetectorParams>) {
-        debug_assert!(**p == *self.p);
-        self.p = Arc::clone(p);
-    }
-
     pub fn new(p: impl Into<Arc<DetectorParams>>, period_s: f64) -> Self {
         let p = p.into();
         Self {
@@ -494,6 +534,39 @@ impl Detector {
             alarmed: false,
             p,
         }
+    }
+
+    /// Loads a restored detector against `start` (fresh, from the session's `[detector]`
+    /// table, whose table it then shares): the table, the period and the filters'
+    /// coefficients are `start`'s; a run of samples no longer than the `cycles` read, and the
+    /// running peaks and the CUSUM not negative (each starts at 0 and only rises from it).
+    pub(crate) fn adopt(&mut self, start: &Detector, cycles: u64) -> Checked {
+        same("p", &*self.p, &*start.p)?;
+        self.p = Arc::clone(&start.p);
+        same("period", &self.period, &start.period)?;
+        within_field("counter", self.counter.adopt(&start.counter))?;
+        for (name, f, s) in [
+            ("thrust", &mut self.thrust, &start.thrust),
+            ("torque", &mut self.torque, &start.torque),
+            ("rate", &mut self.rate, &start.rate),
+            ("cusum_mean", &mut self.cusum_mean, &start.cusum_mean),
+        ] {
+            within_field(name, f.adopt(s))?;
+        }
+        count_at_most(
+            "run",
+            u64::from(self.run),
+            cycles,
+            "one per cycle read at most",
+        )?;
+        for (name, v) in [
+            ("torque_peak", self.torque_peak),
+            ("kpeak", self.kpeak),
+            ("cusum_g", self.cusum_g),
+        ] {
+            within(name, v, 0.0, f64::INFINITY)?;
+        }
+        Ok(())
     }
 
     pub fn kind(&self) -> DetectorKind {

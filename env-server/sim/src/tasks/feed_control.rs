@@ -4,14 +4,15 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::checks::{all_finite, same, within, within_field, Checked, Sentinel};
 use crate::error::ConfigError;
 use crate::error::SimError;
 use crate::physics::params::{FeedMode, MasterMode, PhysicsParams};
 use crate::physics::rig::{CycleSample, RigInput};
 use crate::tasks::felt::{FeedLaw, Felt, LayerRule, BEHIND, RESISTANCE_BOUNDS};
 use crate::tasks::task::{
-    bounds, Drilling, Env, EnvSpec, EpisodeRng, FieldSpec, Space, StepInfo, Task, TaskVersion,
-    Transition,
+    bounds, Drilling, Env, EnvSpec, Episode, EpisodeRng, FieldSpec, Space, StepInfo, Task,
+    TaskVersion, Transition,
 };
 
 /// The newest version, what `FeedControl::new` builds (see the version history above).
@@ -392,6 +393,59 @@ impl Env for FeedControlEnv {
 
     fn cycles_per_step(&self) -> usize {
         self.cycles
+    }
+
+    fn adopt(&mut self, start: &Self, live: bool) -> Checked {
+        // The configuration's: the tables, then what the task derives from them.
+        same("params", &self.params, &start.params)?;
+        same("max_steps", &self.max_steps, &start.max_steps)?;
+        same("cycles", &self.cycles, &start.cycles)?;
+        same("max_feed", &self.max_feed, &start.max_feed)?;
+        same("theta_max", &self.theta_max, &start.theta_max)?;
+        same(
+            "dose_limit_min",
+            &self.dose_limit_min,
+            &start.dose_limit_min,
+        )?;
+        let episode = Episode {
+            live,
+            max_steps: start.max_steps,
+            cycles: start.cycles,
+            max_feed: start.max_feed,
+        };
+        within_field("core", self.core.adopt(&start.core, &episode))?;
+        let thrust_max = start.core.physics.sensors.thrust_n.max;
+        within_field(
+            "felt",
+            self.felt.adopt(&start.felt, self.core.steps, thrust_max),
+        )?;
+        let s = *self.core.rig.last();
+        let period = self.core.rig.period_s();
+        within("stopped_s", self.stopped_s, 0.0, s.t_s + period)?;
+        if live && self.stopped_s > 0.0 && self.stopped_s + 0.5 * period >= self.params.stop_hold_s
+        {
+            return Err(format!(
+                "stopped_s = {} in an episode still running (a stop held for stop_hold_s ends it)",
+                self.stopped_s
+            ));
+        }
+        let truth = self.core.truth();
+        if live && (truth.injury || truth.necrosis) {
+            return Err(format!(
+                "core.rig: {} in an episode still running (it ends the episode)",
+                if truth.injury {
+                    "an injury"
+                } else {
+                    "necrosis"
+                }
+            ));
+        }
+        // `input`, `before` and `sums` are the step under way's, set again when a step begins.
+        all_finite(
+            &*self,
+            &[("onset_time_s", Sentinel::Never)],
+            &["core.physics", "params"],
+        )
     }
 
     fn begin_step(&mut self, action: &[f32]) {

@@ -11,6 +11,8 @@
 //! (whose guide feeds steadily) reads it linearly and `Breakthrough` (whose hand slows down in
 //! a cortex) refers it to f₁ by a measured exponent ([`FeedLaw::Power`]).
 
+use crate::checks::{count_at_most, same, within, Checked};
+
 /// Depths behind the apex at which the felt profile is observed (m), with their fields.
 pub(crate) const BEHIND: [(f64, &str, &str); 8] = [
     (
@@ -183,6 +185,49 @@ impl Felt {
             self.layer_peak_n_per_m,
             self.trough_n_per_m,
         ) = (0.0, 0.0, 0.0, 0, false, 0.0, 0.0);
+    }
+
+    /// Loads a restored memory against `start` (the task version's, fresh): the rule is the
+    /// version's; every resistance inside the range a reading is clamped to (the peak not
+    /// negative: it starts at 0), the window's top inside the profile, no more layers met
+    /// than the `steps` read so far (at most one per reading), and the peak thrust between 0
+    /// and the thrust sensor's top (`thrust_max`: it is the peak of the readings' means).
+    pub(crate) fn adopt(&mut self, start: &Felt, steps: u32, thrust_max: f64) -> Checked {
+        same("rule", &self.rule, &start.rule)?;
+        let (lo, hi) = (
+            f64::from(RESISTANCE_BOUNDS.0),
+            f64::from(RESISTANCE_BOUNDS.1),
+        );
+        if let Some(i) = self.profile.iter().position(|r| !(lo..=hi).contains(r)) {
+            within(&format!("profile[{i}]"), self.profile[i], lo, hi)?;
+        }
+        count_at_most(
+            "top",
+            self.top as u64,
+            PROFILE_CELLS as u64,
+            "the profile's cells",
+        )?;
+        within("resistance_n_per_m", self.resistance_n_per_m, lo, hi)?;
+        within(
+            "peak_resistance_n_per_m",
+            self.peak_resistance_n_per_m,
+            0.0,
+            hi,
+        )?;
+        within("layer_peak_n_per_m", self.layer_peak_n_per_m, lo, hi)?;
+        within("trough_n_per_m", self.trough_n_per_m, lo, hi)?;
+        within(
+            "peak_thrust_n",
+            self.peak_thrust_n,
+            0.0,
+            thrust_max.max(0.0),
+        )?;
+        count_at_most(
+            "layers",
+            u64::from(self.layers),
+            u64::from(steps),
+            "one per step at most",
+        )
     }
 
     /// The profile cell of a depth, if inside the profile.

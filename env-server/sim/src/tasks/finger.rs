@@ -2,6 +2,7 @@
 //! [`FingerParams`]): a drop below the level it has adapted to larger than the generalised
 //! Weber law's just-noticeable difference.
 
+use crate::checks::{same, within_field, Checked};
 use crate::physics::params::FingerParams;
 use crate::tasks::detector::LowPass;
 
@@ -26,6 +27,15 @@ impl Finger {
             relax: 1.0 - (-period_s / p.adaptation_s).exp(),
             reference_nm: f64::NAN,
         }
+    }
+
+    /// Loads a restored finger against `start` (fresh, from the session's `[finger]` table):
+    /// its threshold, floor, filter and adaptation are `start`'s.
+    pub fn adopt(&mut self, start: &Finger) -> Checked {
+        same("jnd", &self.jnd, &start.jnd)?;
+        same("floor_nm", &self.floor_nm, &start.floor_nm)?;
+        same("relax", &self.relax, &start.relax)?;
+        within_field("level", self.level.adopt(&start.level))
     }
 
     /// One haptic cycle's trigger torque `t_m_nm`; `armed` once the whole cone is in the far

@@ -10,9 +10,10 @@ use serde::Serialize;
 use std::borrow::Cow;
 use std::sync::Arc;
 
+use crate::checks::{count_at_most, same, within, within_field, Checked};
 use crate::physics::bone::{Bone, Layer};
 use crate::physics::params::{PhysicsParams, SensorChannel};
-use crate::physics::rig::{CycleSample, Rig, RigInput};
+use crate::physics::rig::{CycleSample, Reach, Rig, RigInput};
 
 /// The random stream of one episode (see [`episode_rng`]).
 pub type EpisodeRng = ChaCha8Rng;
@@ -278,14 +279,16 @@ pub trait Env: Send {
     fn heap_bytes(&self) -> usize {
         0
     }
-    /// Shares `other`'s constants (the physics, the task's tables) where they are the same
-    /// as this env's: a restored env and the env of the batch it replaces.
-    fn share_constants(&mut self, other: &mut Self)
+    /// Loads a restored env (one from a snapshot) against `start`: this env's episode as
+    /// the task makes it and resets it from the env's seed and episode. What the session's
+    /// configuration and the episode's draws fix (the physics, the task's tables, the timing,
+    /// the bone's profile, the hand) must be `start`'s and is then `start`'s (its shared
+    /// constants included); the rest, the dynamic state, must be one the physics can reach,
+    /// every float finite. `live`: the episode is still running (it has not ended).
+    /// `Err("field.path: reason")` names what is wrong; the env is to be dropped then.
+    fn adopt(&mut self, start: &Self, live: bool) -> Checked
     where
-        Self: Sized,
-    {
-        self.core().share_constants(other.core());
-    }
+        Self: Sized;
     /// Advances one decision period.
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Transition
     where
@@ -308,10 +311,10 @@ pub trait Task: Send + Sync + 'static {
 ///
 /// The physics and the rig's constants are shared (`Arc`) by every env a task makes (its
 /// envs are clones of one core): they are a kilobyte and a half that 1024 envs would otherwise
-/// each carry through the cache. A snapshot (serde) writes the physics by value; restored
-/// into a batch, an env shares its batch's again ([`Drilling::share_constants`]).
+/// each carry through the cache. A snapshot (serde) writes the physics by value; a core read
+/// back from one holds placeholder rig constants until [`Drilling::adopt`] gives it its
+/// batch's (nothing is derived from a snapshot's physics: it is compared with the session's).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-#[serde(from = "DrillingState")]
 pub struct Drilling {
     pub physics: Arc<PhysicsParams>,
     pub rig: Rig,
@@ -324,31 +327,16 @@ pub struct Drilling {
     pub onset_time_s: f64,
 }
 
-/// [`Drilling`] as a snapshot holds it: every field, the rig without its constants (rebuilt
-/// from the physics).
-#[derive(serde::Deserialize)]
-struct DrillingState {
-    physics: Arc<PhysicsParams>,
-    rig: Rig,
-    bone: Bone,
-    noise: NoiseRng,
-    steps: u32,
-    onset_time_s: f64,
-}
-
-impl From<DrillingState> for Drilling {
-    fn from(s: DrillingState) -> Self {
-        let mut rig = s.rig;
-        rig.rebuild_constants(&s.physics);
-        Self {
-            physics: s.physics,
-            rig,
-            bone: s.bone,
-            noise: s.noise,
-            steps: s.steps,
-            onset_time_s: s.onset_time_s,
-        }
-    }
+/// What a restored core is checked against besides its episode's start ([`Drilling::adopt`]).
+#[derive(Debug)]
+pub struct Episode {
+    /// The episode has not ended.
+    pub live: bool,
+    /// Steps after which it is truncated, and haptic cycles per step.
+    pub max_steps: u32,
+    pub cycles: usize,
+    /// The largest feed input of the episode ([`crate::physics::rig::Reach::max_feed`]).
+    pub max_feed: f64,
 }
 
 /// The generator of sensor noise within an episode.
@@ -378,13 +366,49 @@ impl Drilling {
         rng
     }
 
-    /// Shares `other`'s physics and rig constants when they are the same as this core's (a
-    /// restored env and the env of the batch it is restored into); otherwise keeps its own.
-    pub fn share_constants(&mut self, other: &Drilling) {
-        if *self.physics == *other.physics {
-            self.physics = Arc::clone(&other.physics);
-            self.rig.share_constants(&other.rig);
+    /// Loads a restored core against `start`, its episode's start ([`Env::adopt`]): the
+    /// physics must be the session's, the bone the episode's ([`Bone::adopt`]), the rig where
+    /// `e.cycles` × its steps of cycles can take it ([`Rig::adopt`]); the step count under the
+    /// time limit (an episode that has not ended is short of it), the onset time set exactly
+    /// when the apex is past the exit, and no later than now.
+    pub fn adopt(&mut self, start: &Drilling, e: &Episode) -> Checked {
+        same("physics", &*self.physics, &*start.physics)?;
+        self.physics = Arc::clone(&start.physics);
+        // A zero-step limit truncates at the first step.
+        let limit = e.max_steps.max(1);
+        let most = if e.live { limit - 1 } else { limit };
+        count_at_most(
+            "steps",
+            u64::from(self.steps),
+            u64::from(most),
+            if e.live {
+                "an episode still running is short of its time limit"
+            } else {
+                "the time limit in steps"
+            },
+        )?;
+        let reach = Reach {
+            bone: &start.bone,
+            cycles: u64::from(self.steps) * e.cycles as u64,
+            max_feed: e.max_feed,
+            decision_s: start.physics.timing.decision_period_s,
+        };
+        within_field("rig", self.rig.adopt(&start.rig, &reach))?;
+        within_field(
+            "bone",
+            self.bone.adopt(&start.bone, self.rig.last().depth_m),
+        )?;
+        let s = self.rig.last();
+        if s.depth_m >= self.bone.exit_depth_m() {
+            within("onset_time_s", self.onset_time_s, 0.0, s.t_s)
+                .map_err(|e| format!("{e} (the apex is past the exit)"))?;
+        } else if self.onset_time_s != f64::INFINITY {
+            return Err(format!(
+                "onset_time_s = {} with the apex short of the exit (+inf, not yet)",
+                self.onset_time_s
+            ));
         }
+        Ok(())
     }
 
     /// One haptic cycle.
