@@ -46,7 +46,7 @@ async fn a_step_in_flight_at_sigterm_gets_its_answer() {
         actions: Some(proto::Tensor {
             dtype: proto::DataType::Float32 as i32,
             shape: vec![n, 2],
-            data: actions.into(),
+            data: actions,
         }),
     };
     let mut stepping = c.clone();

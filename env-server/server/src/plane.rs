@@ -37,10 +37,10 @@ const ALIGN: usize = 64;
 /// How long a client has to connect after CreateSession.
 const CONNECT_WITHIN: Duration = Duration::from_secs(60);
 /// How long a connection has, in all, to send its session id (a client sends it at once).
-const HELLO_WITHIN: Duration = Duration::from_secs(2);
+pub const HELLO_WITHIN: Duration = Duration::from_secs(2);
 /// Most connections whose hello is awaited at once; a connection beyond them is closed at
 /// once (only the server's own user can make them: [`MemoryPlane`]).
-const MAX_HANDSHAKES: usize = 8;
+pub const MAX_HANDSHAKES: usize = 8;
 /// Longest an accept() waits before the thread looks whether its plane is still wanted.
 const ACCEPT_SLICE: Duration = Duration::from_millis(200);
 /// How long the thread looks for the next step's byte before it sleeps on the socket, while

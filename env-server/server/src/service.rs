@@ -132,7 +132,7 @@ impl Stop {
         let seen = flag.clone();
         (
             Self {
-                deadline: deadline(&req),
+                deadline: deadline(req),
                 gone: Box::new(move || seen.load(std::sync::atomic::Ordering::Relaxed)),
                 halt: halt.clone(),
             },
