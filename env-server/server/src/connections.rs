@@ -3,10 +3,10 @@
 //! the handshake timeout (a socket held open without speaking HTTP/2) or if it has had no
 //! call in progress for the idle timeout; a TCP one also with TCP keepalive and no Nagle.
 //!
-//! On shutdown, a connection with no call in progress that has been quiet for
-//! [`SHUTDOWN_SETTLE`] is closed at once, so idle sockets do not hold the exit up; one in a
-//! call (or just out of one) gets the graceful GOAWAY, its calls finish and their answers go
-//! out, within the grace period.
+//! On shutdown, a socket that never spoke HTTP/2 is closed at once, and a connection with no
+//! call in progress once it has been quiet for [`SHUTDOWN_SETTLE`], so idle sockets (and
+//! clients that never answer the GOAWAY) do not hold the exit up; one in a call gets the
+//! graceful GOAWAY: its calls finish and their answers go out, within the grace period.
 //!
 //! A call's beginning and end are told to the connection's [`Activity`] by the wire layer
 //! (`wire_status`), which finds it in the request's extensions (tonic puts the IO's
@@ -124,12 +124,6 @@ impl Socket for TcpStream {
 /// is found by the HTTP/2 pings, a peer that exits closes it.
 impl Socket for UnixStream {}
 
-/// How long a connection must have been without a call before shutdown closes it outright.
-/// A call ends when hyper drops its response body, which can be before the last bytes have
-/// left the connection's buffer: closing it then would lose the answer of a call that
-/// finished during the grace period (the client saw UNAVAILABLE instead).
-pub const SHUTDOWN_SETTLE: Duration = Duration::from_millis(200);
-
 /// An accepted connection under the limits.
 pub struct Conn<S> {
     io: S,
@@ -141,8 +135,23 @@ pub struct Conn<S> {
     /// async block must not be polled again).
     down: Pin<Box<dyn Future<Output = ()> + Send>>,
     shutting_down: bool,
+    /// Set at the first `poll_shutdown`: until then, what the peer still sends is read and
+    /// dropped (see [`LINGER`]).
+    linger: Option<Pin<Box<Sleep>>>,
     _permit: OwnedSemaphorePermit,
 }
+
+/// How long a connection must have been without a call before shutdown closes it outright.
+/// A call ends when hyper drops its response body, which can be before the last bytes have
+/// left the connection's buffer: closing it then would lose the answer of a call that
+/// finished during the grace period (the client saw UNAVAILABLE instead).
+pub const SHUTDOWN_SETTLE: Duration = Duration::from_millis(200);
+
+/// How long a closing connection goes on reading (and dropping) what its peer still sends
+/// (window updates, pings) after its own last bytes, until the peer closes too. A socket
+/// closed with unread bytes is reset, not closed, and a reset makes the peer drop the data
+/// it has received but not yet read: the end of the last answer.
+pub const LINGER: Duration = Duration::from_secs(1);
 
 impl<S: std::fmt::Debug> std::fmt::Debug for Conn<S> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -225,7 +234,7 @@ impl<S: AsyncRead + Unpin> AsyncRead for Conn<S> {
     }
 }
 
-impl<S: AsyncWrite + Unpin> AsyncWrite for Conn<S> {
+impl<S: AsyncRead + AsyncWrite + Unpin> AsyncWrite for Conn<S> {
     fn poll_write(
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
@@ -237,7 +246,26 @@ impl<S: AsyncWrite + Unpin> AsyncWrite for Conn<S> {
         Pin::new(&mut self.io).poll_flush(cx)
     }
     fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
-        Pin::new(&mut self.io).poll_shutdown(cx)
+        if self.linger.is_none() {
+            std::task::ready!(Pin::new(&mut self.io).poll_shutdown(cx))?;
+            self.linger = Some(Box::pin(tokio::time::sleep(LINGER)));
+        }
+        // Our side is shut (FIN sent); read until the peer's EOF, an error, or LINGER.
+        let mut scratch = [0u8; 4096];
+        loop {
+            let mut buf = ReadBuf::new(&mut scratch);
+            match Pin::new(&mut self.io).poll_read(cx, &mut buf) {
+                Poll::Ready(Ok(())) if !buf.filled().is_empty() => continue,
+                Poll::Ready(_) => return Poll::Ready(Ok(())),
+                Poll::Pending => {
+                    let linger = self.linger.as_mut().expect("set above");
+                    return match linger.as_mut().poll(cx) {
+                        Poll::Ready(()) => Poll::Ready(Ok(())),
+                        Poll::Pending => Poll::Pending,
+                    };
+                }
+            }
+        }
     }
     fn poll_write_vectored(
         mut self: Pin<&mut Self>,
@@ -295,6 +323,7 @@ pub fn incoming<S: Socket>(
             check,
             down,
             shutting_down: false,
+            linger: None,
             _permit: permit,
         }))
     })
