@@ -76,9 +76,9 @@ pub fn run_width(inner_steps_per_env_step: u64) -> usize {
     (CHUNK_WORK / inner_steps_per_env_step.max(1)).clamp(1, RUN_WIDTH as u64) as usize
 }
 
-/// How much sooner than its client's deadline a call answers DEADLINE_EXCEEDED: tonic ends
-/// a call whose `grpc-timeout` has passed with CANCELLED ("Timeout expired"), so the
-/// service must have answered first.
+/// How much sooner than its client's deadline a call answers DEADLINE_EXCEEDED (a tenth of
+/// its timeout if that is less): tonic ends a call whose `grpc-timeout` has passed with
+/// CANCELLED ("Timeout expired"), so the service must have answered first.
 pub const ANSWER_MARGIN: std::time::Duration = std::time::Duration::from_millis(50);
 
 /// Longest a step's job runs before it hands the rest back to the pool's queue.
@@ -185,7 +185,8 @@ pub fn deadline<T>(req: &Request<T>) -> Option<std::time::Instant> {
         "n" => std::time::Duration::from_nanos(n),
         _ => return None,
     };
-    start.checked_add(d.saturating_sub(ANSWER_MARGIN))
+    // A tenth of a short timeout at most: a 50 ms call still gets 45 ms of work.
+    start.checked_add(d.saturating_sub(ANSWER_MARGIN.min(d / 10)))
 }
 
 /// Fewest envs in a chunk (the engine's smallest parallel task): a chunk of heavy envs
