@@ -11,8 +11,7 @@ mod support;
 use osteodrill_server::proto::{self, osteodrill_client::OsteodrillClient, DataType};
 use osteodrill_sim::tasks::feed_control::FeedControlParams;
 use osteodrill_sim::{AutoresetMode, Batch, FeedControl, PhysicsParams, Seeds};
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 use tonic::transport::Channel;
 use tonic::Code;
@@ -28,22 +27,7 @@ struct Server {
 
 impl Server {
     fn start(args: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_osteodrill-server"))
-            .args(["serve", "--addr", "127.0.0.1:0"])
-            .args(args)
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::piped())
-            .spawn()
-            .expect("starting osteodrill-server");
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let addr = line
-            .trim()
-            .strip_prefix("osteodrill-server listening on ")
-            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-            .to_string();
+        let (child, addr) = support::start(&[&["--addr", "127.0.0.1:0"], args].concat());
         Server {
             child: Some(child),
             addr,

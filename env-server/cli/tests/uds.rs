@@ -5,10 +5,9 @@
 mod support;
 
 use osteodrill_server::proto::{self, osteodrill_client::OsteodrillClient, DataType};
-use std::io::{BufRead, BufReader};
 use std::os::unix::fs::{DirBuilderExt, FileTypeExt, PermissionsExt};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 
 use tonic::transport::{Channel, Endpoint};
 
@@ -37,23 +36,7 @@ fn command(args: &[&str]) -> Command {
     c
 }
 
-/// A server on a socket, with the address line it printed.
-fn start(args: &[&str]) -> (Child, String) {
-    let mut child = command(args)
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("starting osteodrill-server");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line
-        .trim()
-        .strip_prefix("osteodrill-server listening on ")
-        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-        .to_string();
-    (child, addr)
-}
+use support::start;
 
 fn terminate(mut child: Child) -> std::process::ExitStatus {
     support::terminate(&mut child)

@@ -33,13 +33,12 @@ impl Drop for Running {
     }
 }
 
-/// Starts `osteodrill-server serve` on a free loopback port with `args`; returns it and the
-/// address it printed.
+/// Starts `osteodrill-server serve ARGS`; returns it and the address it printed.
 #[allow(dead_code)]
-pub fn serve(args: &[&str]) -> (Running, String) {
+pub fn start(args: &[&str]) -> (Child, String) {
     use std::io::{BufRead, BufReader};
     let mut child = Command::new(env!("CARGO_BIN_EXE_osteodrill-server"))
-        .args(["serve", "--addr", "127.0.0.1:0"])
+        .arg("serve")
         .args(args)
         .env("RUST_LOG", "warn")
         .stdout(std::process::Stdio::piped())
@@ -54,5 +53,12 @@ pub fn serve(args: &[&str]) -> (Running, String) {
         .strip_prefix("osteodrill-server listening on ")
         .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
         .to_string();
+    (child, addr)
+}
+
+/// [`start`] on a free loopback port with `args`, killed when dropped.
+#[allow(dead_code)]
+pub fn serve(args: &[&str]) -> (Running, String) {
+    let (child, addr) = start(&[&["--addr", "127.0.0.1:0"], args].concat());
     (Running(child), addr)
 }
