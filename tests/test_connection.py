@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import datetime
-import ipaddress
 import os
 import pickle
 
@@ -16,6 +14,7 @@ import gymnasium
 import numpy as np
 import osteodrill
 import pytest
+from certs import make_cert
 from osteodrill import Connection
 from osteodrill.core.connection import FIELDS
 from osteodrill.core.errors import ServerUnavailableError, UnauthenticatedError
@@ -138,36 +137,6 @@ def test_threads_resilient_and_snapshot_every_reach_the_backend(kind, form):
     assert 1 not in _Shared.servers  # given back
 
 
-def _cert(tmp_path) -> bytes:
-    """A self-signed certificate for 127.0.0.1 (``cert.pem``, ``key.pem`` in ``tmp_path``)."""
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
-    from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import NameOID
-
-    key = ec.generate_private_key(ec.SECP256R1())
-    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "localhost")])
-    now = datetime.datetime.now(datetime.timezone.utc)
-    cert = (
-        x509.CertificateBuilder()
-        .subject_name(name)
-        .issuer_name(name)
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - datetime.timedelta(minutes=5))
-        .not_valid_after(now + datetime.timedelta(days=1))
-        .add_extension(x509.SubjectAlternativeName([x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False)
-        .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
-        .sign(key, hashes.SHA256())
-    )
-    pem = cert.public_bytes(serialization.Encoding.PEM)
-    (tmp_path / "cert.pem").write_bytes(pem)
-    (tmp_path / "key.pem").write_bytes(
-        key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
-    )
-    return pem
-
-
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory):
     """A server as a lab runs one: a bearer token and TLS. Yields (server, token, root PEM, its path)."""
@@ -175,7 +144,7 @@ def lab(tmp_path_factory):
     d = tmp_path_factory.mktemp("lab")
     token = "lab-" + os.urandom(12).hex()
     (d / "tokens").write_text(token + "\n")
-    root = _cert(d)
+    root = make_cert(d)
     args = ["--auth-token-file", str(d / "tokens"), "--tls-cert", str(d / "cert.pem"), "--tls-key", str(d / "key.pem")]
     with osteodrill.Server(threads=1, extra_args=args, tls_root=root) as server:
         yield server, token, root, str(d / "cert.pem")

@@ -9,7 +9,6 @@ the wire (hypothesis over the requests) is at the end; the Rust side fuzzes the 
 
 from __future__ import annotations
 
-import datetime
 import os
 import signal
 import socket
@@ -20,6 +19,7 @@ import grpc
 import numpy as np
 import osteodrill
 import pytest
+from certs import make_cert
 from osteodrill.core.errors import (
     FailedPreconditionError,
     ServerUnavailableError,
@@ -390,38 +390,6 @@ def test_the_protocol_version_is_checked_at_creation(channel):
 
 
 # ------------------------------------------------------------------ tokens, ownership, TLS
-
-
-def make_cert(tmp_path):
-    import ipaddress
-
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
-    from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import NameOID
-
-    key = ec.generate_private_key(ec.SECP256R1())
-    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "localhost")])
-    now = datetime.datetime.now(datetime.timezone.utc)
-    cert = (
-        x509.CertificateBuilder()
-        .subject_name(name)
-        .issuer_name(name)
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - datetime.timedelta(minutes=5))
-        .not_valid_after(now + datetime.timedelta(days=1))
-        .add_extension(
-            x509.SubjectAlternativeName([x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False
-        )
-        .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
-        .sign(key, hashes.SHA256())
-    )
-    cert_pem = cert.public_bytes(serialization.Encoding.PEM)
-    key_pem = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
-    (tmp_path / "cert.pem").write_bytes(cert_pem)
-    (tmp_path / "key.pem").write_bytes(key_pem)
-    return cert_pem
 
 
 def test_tokens_own_sessions_over_tls(tmp_path, monkeypatch):
