@@ -4,6 +4,7 @@ mean and bootstrap interval on numbers worked out by hand; the shipped rl-zoo3 f
 Minari writer's datasets load, recover their env and replay bit for bit."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -326,9 +327,12 @@ def test_the_command_line_runs_a_reference_and_reports(tmp_path):
 def test_a_dataset_round_trips_through_minari_and_replays_bit_for_bit(tmp_path, monkeypatch, task, policy, episodes):
     minari = pytest.importorskip("minari", reason="the datasets need the baselines extra")
     pytest.importorskip("jax", reason="Minari's writer needs jax (minari[create])")
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    # A relative root, as the commands' default out/datasets is: Minari's recorder needs it made absolute.
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", "elsewhere")  # restored after the test; out wins over it
     seed = 7
-    _, summary = runner.write_dataset(task, policy, episodes, seed=seed, out=str(tmp_path))
+    _, summary = runner.write_dataset(task, policy, episodes, seed=seed, out="datasets")
+    assert os.environ["MINARI_DATASETS_PATH"] == str(tmp_path / "datasets")
     ds = minari.load_dataset(summary["dataset_id"])
     assert summary["dataset_id"] == f"{env_id(task)}/{policy}-v0"
     assert ds.total_episodes == episodes == summary["episodes"]
@@ -352,7 +356,7 @@ def test_a_dataset_round_trips_through_minari_and_replays_bit_for_bit(tmp_path, 
     env.close()
     # The same id again is refused before anything is recorded, and the dataset is left as it was.
     with pytest.raises(FileExistsError, match="already"):
-        runner.write_dataset(task, policy, episodes, seed=seed, out=str(tmp_path))
+        runner.write_dataset(task, policy, episodes, seed=seed, out="datasets")
     assert minari.load_dataset(summary["dataset_id"]).total_steps == summary["steps"]
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import os
 import threading
 from collections.abc import Iterable, Mapping
 
@@ -210,6 +211,16 @@ def minari_id(task: str, policy: str, version: int = 0) -> str:
     return f"{env_id(task)}/{policy}-v{version}"
 
 
+def use_root(out: str | os.PathLike | None) -> None:
+    """Make ``out`` (or, when it is None, a ``MINARI_DATASETS_PATH`` already set) Minari's
+    datasets root, as an absolute path. Minari reads its root from the environment, when it
+    writes and when it loads; a relative root breaks its recorder, which joins the root to a
+    temporary directory already under it (``out/datasets/tmpXXX/out/datasets/tmpXXX``)."""
+    root = os.environ.get("MINARI_DATASETS_PATH") if out is None else out
+    if root:
+        os.environ["MINARI_DATASETS_PATH"] = os.path.abspath(root)
+
+
 def write_minari(
     policy,
     task: str = "FeedControl",
@@ -233,7 +244,6 @@ def write_minari(
     ``obs[None]``; ``reset(mask)`` and ``bind(envs)`` are not used: ``reset(None)`` before each
     episode). ``out``: the datasets' root (``MINARI_DATASETS_PATH``; default Minari's own,
     ``~/.minari/datasets``). Requires the ``baselines`` extra (Minari)."""
-    import os
     import warnings
 
     try:
@@ -242,9 +252,7 @@ def write_minari(
         raise ModuleNotFoundError("a Minari dataset needs minari: pip install 'osteodrill[baselines]'", name="minari") from e
     from ..envs.gym import env_id
 
-    if out is not None:
-        # Minari reads its root from the environment, when it writes and when it loads.
-        os.environ["MINARI_DATASETS_PATH"] = str(out)
+    use_root(out)
     from minari.data_collector.callbacks import StepDataCallback
 
     class _PlainInfo(StepDataCallback):

@@ -74,11 +74,9 @@ SETTINGS: dict[str, Any] = {
 def load_or_record(task: str, policy: str, episodes: int, root: str) -> Any:
     """The Minari dataset of ``episodes`` episodes of ``policy`` on ``task`` under ``root``,
     recorded now if it is not there (episode k from seed k)."""
-    import os
+    from ...eval.datasets import minari_id, use_root
 
-    from ...eval.datasets import minari_id
-
-    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    use_root(root)
     import minari
     from minari.storage import get_dataset_path
 
