@@ -322,6 +322,45 @@ def test_concurrent_runs_end_at_their_deadline(channel, target):
         raw(channel, "CloseSession")(pb.CloseSessionRequest(session_id=sid).SerializeToString(), timeout=10)
 
 
+def test_runs_stopped_at_their_deadline_leave_no_memory_behind():
+    # A run's memory grows with the episodes it ran, not with the seeds it was sent: sixteen
+    # calls of 65 536 seeds stopped after 2 s ran a few thousand episodes between them. Had
+    # each kept a record (~230 bytes) for every seed it was sent, as it once did, the server
+    # would hold 16 × 65 536 × 230 B ≈ 240 MB while they ran, and glibc would keep much of it.
+    # On a server of its own, after one large session built and closed (as a shared server
+    # has had): glibc then serves large blocks from its arenas instead of mapping them apart.
+    import concurrent.futures
+
+    import psutil
+
+    options = [("grpc.max_receive_message_length", 64 << 20)]
+    with osteodrill.Server(threads=2) as server, osteodrill.grpc_channel(server.address, options=options) as ch:
+        big = pb.CreateSessionResponse.FromString(
+            create(ch, task="Breakthrough", n=400, config="[timing]\ndt_s = 1e-3\ndecision_period_s = 1.0\n")
+        )
+        raw(ch, "Reset")(pb.ResetRequest(session_id=big.session_id).SerializeToString(), timeout=30)
+        raw(ch, "CloseSession")(pb.CloseSessionRequest(session_id=big.session_id).SerializeToString(), timeout=10)
+        call = raw(ch, "RunEpisodes")
+        sids = [pb.CreateSessionResponse.FromString(create(ch, n=1)).session_id for _ in range(16)]
+        call(pb.RunEpisodesRequest(session_id=sids[0], seeds=[0], actor=pb.ACTOR_CONSTANT_FEED).SerializeToString(), timeout=30)
+        proc = psutil.Process(server.pid)
+        before = proc.memory_info().rss
+
+        def run(k: int) -> grpc.StatusCode:
+            req = pb.RunEpisodesRequest(session_id=sids[k], seeds=range(k * 65_536, (k + 1) * 65_536), actor=pb.ACTOR_CONSTANT_FEED)
+            try:
+                call(req.SerializeToString(), timeout=2.0)
+            except grpc.RpcError as e:
+                return e.code()
+            return grpc.StatusCode.OK
+
+        with concurrent.futures.ThreadPoolExecutor(16) as pool:
+            assert set(pool.map(run, range(16))) == {grpc.StatusCode.DEADLINE_EXCEEDED}
+        grown_mb = (proc.memory_info().rss - before) / 2**20
+        # Measured: 80-145 MB kept with a record per seed sent, 8-13 MB since.
+        assert grown_mb < 32, grown_mb
+
+
 def test_run_episodes_checks_its_fields(channel):
     sid = pb.CreateSessionResponse.FromString(create(channel, n=1)).session_id
     call = raw(channel, "RunEpisodes")

@@ -74,7 +74,10 @@ pub struct EpisodeRun {
     refill: Vec<bool>,
     finished: Vec<bool>,
     actions: Vec<f32>,
-    records: Vec<Option<EpisodeRecord>>,
+    /// The ended episodes' records with their index in `seeds`, in the order they ended: the
+    /// memory grows with the episodes run, not with the seeds asked for (a call stopped at its
+    /// deadline holds only what it ran).
+    records: Vec<(usize, EpisodeRecord)>,
     env_steps: u64,
 }
 
@@ -114,7 +117,7 @@ impl EpisodeRun {
         Ok(Self {
             actor,
             next: active,
-            records: vec![None; seeds.len()],
+            records: Vec::new(),
             seeds,
             slots: (0..width).map(Running::new).collect(),
             active,
@@ -169,17 +172,20 @@ impl EpisodeRun {
                 if !(view.terminated[i] || view.truncated[i]) {
                     continue;
                 }
-                self.records[r.item] = Some(EpisodeRecord {
-                    seed: self.slot_seed[i],
-                    episode_return: r.episode_return,
-                    length: r.length,
-                    terminated: view.terminated[i],
-                    truncated: view.truncated[i],
-                    info: *info,
-                    peak_thrust_n: r.peak_thrust_n,
-                    peak_temperature_c: r.peak_temperature_c,
-                    time_to_breakthrough_s: r.time_to_breakthrough_s,
-                });
+                self.records.push((
+                    r.item,
+                    EpisodeRecord {
+                        seed: self.slot_seed[i],
+                        episode_return: r.episode_return,
+                        length: r.length,
+                        terminated: view.terminated[i],
+                        truncated: view.truncated[i],
+                        info: *info,
+                        peak_thrust_n: r.peak_thrust_n,
+                        peak_temperature_c: r.peak_temperature_c,
+                        time_to_breakthrough_s: r.time_to_breakthrough_s,
+                    },
+                ));
                 if self.next < self.seeds.len() {
                     *r = Running::new(self.next);
                     self.slot_seed[i] = self.seeds[self.next];
@@ -214,18 +220,18 @@ impl EpisodeRun {
         self.is_done()
     }
 
-    /// The records, in the seeds' order; `None` for episodes not yet ended.
-    pub fn records(&self) -> &[Option<EpisodeRecord>] {
-        &self.records
+    /// Episodes ended so far.
+    pub fn episodes_ended(&self) -> usize {
+        self.records.len()
     }
 
     /// Every record, in the seeds' order, once the run is done (a panic before).
     pub fn into_records(self) -> Vec<EpisodeRecord> {
         assert!(self.is_done(), "records of a run still going");
-        self.records
-            .into_iter()
-            .map(|r| r.expect("a finished run has every record"))
-            .collect()
+        let mut records = self.records;
+        // Each index once (a slot takes each seed's index once): the order is the seeds'.
+        records.sort_unstable_by_key(|&(item, _)| item);
+        records.into_iter().map(|(_, r)| r).collect()
     }
 }
 
@@ -273,11 +279,12 @@ mod tests {
             .unwrap();
             // Advanced a step at a time: the same as in one go.
             while !run.advance(|| false) {}
-            let records: Vec<_> = run.records().iter().map(|r| r.unwrap()).collect();
+            let env_steps = run.env_steps();
+            let records = run.into_records();
             assert_eq!(records, one, "width {width}");
             // Each episode's steps and no more: a slot past its last seed stops.
             let lengths: u64 = records.iter().map(|r| r.length).sum();
-            assert_eq!(run.env_steps(), lengths, "width {width}");
+            assert_eq!(env_steps, lengths, "width {width}");
         }
         // The same seed twice is the same episode; the seeds are reported in their order.
         assert_eq!(one[1], one[3]);
@@ -331,6 +338,7 @@ mod tests {
             8,
         )
         .unwrap();
-        assert!(empty.is_done() && empty.records().is_empty());
+        assert!(empty.is_done() && empty.episodes_ended() == 0);
+        assert!(empty.into_records().is_empty());
     }
 }
