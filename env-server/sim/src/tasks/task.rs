@@ -467,19 +467,37 @@ pub(crate) fn bounds(ch: &SensorChannel) -> (f32, f32) {
     (ch.min as f32, ch.max as f32)
 }
 
+/// Inner steps (substeps × envs) a lane runs between two yields of its thread
+/// (`sched_yield`), cycle boundaries rounded up. A thread waiting for a core, such as a
+/// server's I/O thread with a light session's request, then gets it within that much work
+/// (~0.05 ms) instead of at the end of the lane's step (up to 10⁴ inner steps × 8 envs, about
+/// a millisecond) or of the running thread's time slice (~3 ms under EEVDF). A yield is a
+/// system call of about a microsecond and returns at once when nothing waits; at the default
+/// timing a lane's whole step is below this, and never yields. It changes no result.
+pub const YIELD_WORK: usize = 4096;
+
+/// Haptic cycles a lane of `envs` envs at `substeps` inner steps a cycle runs between yields:
+/// the fewest that make [`YIELD_WORK`].
+pub fn cycles_per_yield(substeps: usize, envs: usize) -> usize {
+    YIELD_WORK.div_ceil((substeps * envs).max(1))
+}
+
 /// One step of `L` envs together, their haptic cycles run side by side
 /// ([`Drilling::cycles`]). Each env goes through the phases of [`Env`] in the order
 /// [`Env::step`] takes them alone, and no env reads another's state, so the result is bit for
-/// bit that of `L` separate steps.
+/// bit that of `L` separate steps. A long step yields the thread between cycles
+/// ([`YIELD_WORK`]).
 pub fn step_lane<E: Env, const L: usize>(
     mut envs: [&mut E; L],
     actions: [&[f32]; L],
     mut obs: [&mut [f32]; L],
 ) -> [Transition; L] {
+    let cycles = envs[0].cycles_per_step();
+    let cycles_per_yield = cycles_per_yield(envs[0].core().physics.timing.substeps(), L);
     for (env, action) in envs.iter_mut().zip(actions) {
         env.begin_step(action);
     }
-    for k in 0..envs[0].cycles_per_step() {
+    for k in 0..cycles {
         let inputs: [RigInput; L] = std::array::from_fn(|l| envs[l].cycle_input());
         // Array `map` runs in order, so the iterator pairs env l with input l.
         let mut input = inputs.iter();
@@ -490,6 +508,31 @@ pub fn step_lane<E: Env, const L: usize>(
         for (env, obs) in envs.iter_mut().zip(obs.iter_mut()) {
             env.after_cycle(k, obs);
         }
+        if (k + 1) % cycles_per_yield == 0 && k + 1 < cycles {
+            std::thread::yield_now();
+        }
     }
     std::array::from_fn(|l| envs[l].end_step(obs[l]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::LANES;
+    use crate::physics::params::TimingParams;
+
+    #[test]
+    fn a_lane_yields_after_about_yield_work_and_never_at_the_default_timing() {
+        // Default: 10 substeps × 8 envs = 80 inner steps a cycle, 10 cycles: 800 in the whole
+        // step, below 4096, so the lane runs its step without a yield.
+        let t = TimingParams::default();
+        assert_eq!((t.substeps(), t.cycles_per_decision()), (10, 10));
+        assert!(cycles_per_yield(t.substeps(), LANES) > t.cycles_per_decision());
+        // The heaviest cycle, 1000 substeps × 8 envs = 8000 ≥ 4096: a yield after every cycle.
+        assert_eq!(cycles_per_yield(1000, LANES), 1);
+        // 100 substeps × 8 = 800 a cycle: ⌈4096 / 800⌉ = 6 cycles, 4800 inner steps.
+        assert_eq!(cycles_per_yield(100, LANES), 6);
+        // One env alone (the serial path) at 100 substeps: ⌈4096 / 100⌉ = 41 cycles.
+        assert_eq!(cycles_per_yield(100, 1), 41);
+    }
 }
