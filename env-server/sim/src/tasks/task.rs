@@ -518,8 +518,10 @@ pub fn step_lane<E: Env, const L: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::engine::LANES;
     use crate::physics::params::TimingParams;
+
+    /// Envs of a lane (the engine's `LANES`; the engine imports this module, not the reverse).
+    const LANE: usize = 8;
 
     #[test]
     fn a_lane_yields_after_about_yield_work_and_never_at_the_default_timing() {
@@ -527,11 +529,11 @@ mod tests {
         // step, below 4096, so the lane runs its step without a yield.
         let t = TimingParams::default();
         assert_eq!((t.substeps(), t.cycles_per_decision()), (10, 10));
-        assert!(cycles_per_yield(t.substeps(), LANES) > t.cycles_per_decision());
+        assert!(cycles_per_yield(t.substeps(), LANE) > t.cycles_per_decision());
         // The heaviest cycle, 1000 substeps × 8 envs = 8000 ≥ 4096: a yield after every cycle.
-        assert_eq!(cycles_per_yield(1000, LANES), 1);
+        assert_eq!(cycles_per_yield(1000, LANE), 1);
         // 100 substeps × 8 = 800 a cycle: ⌈4096 / 800⌉ = 6 cycles, 4800 inner steps.
-        assert_eq!(cycles_per_yield(100, LANES), 6);
+        assert_eq!(cycles_per_yield(100, LANE), 6);
         // One env alone (the serial path) at 100 substeps: ⌈4096 / 100⌉ = 41 cycles.
         assert_eq!(cycles_per_yield(100, 1), 41);
     }
