@@ -109,7 +109,9 @@ def report_command(args) -> int:
     from ..train.baselines import report
 
     r = report.report(args.results, args.out, reps=args.reps, figures=not args.no_figures)
-    print(f"{r['rows']} rows, intervals by {', '.join(r['methods']) or 'nothing'}; wrote {', '.join(map(str, r['written']))}")
+    # No rows, no intervals: the page then says the table is still to be run.
+    by = f", intervals by {', '.join(r['methods'])}" if r["methods"] else ""
+    print(f"{r['rows']} rows{by}; wrote {', '.join(map(str, r['written']))}")
     return 0
 
 
