@@ -273,7 +273,7 @@ def plot_curves(rows: Sequence[Mapping[str, Any]], task: str, path: pathlib.Path
         steps = [float(np.mean([c[i]["steps"] for c in curves])) for i in range(n)]
         wall = [float(np.mean([c[i]["wall_s"] for c in curves])) for i in range(n)]
         y = [iqm([c[i][metric] for c in curves]) for i in range(n)]
-        series.append((f"{label(rs[0])}, {len(curves)} seeds", steps, wall, y))
+        series.append((f"{label(rs[0])}, {len(curves)} seed{'' if len(curves) == 1 else 's'}", steps, wall, y))
     if not series:
         return False
     import matplotlib
