@@ -298,26 +298,29 @@ def test_a_run_of_episodes_stops_at_its_deadline_without_holding_up_others(chann
     c.close()
 
 
-def test_concurrent_runs_end_at_their_deadline(channel, target):
-    # Sixteen calls of 65 536 seeds, each far more than its 4 s: every one answers
-    # DEADLINE_EXCEEDED (tonic's own "Timeout expired" would be CANCELLED).
+def sixteen_big_runs(ch, sids: list[str], timeout_s: float) -> list[grpc.StatusCode]:
+    """Sixteen RunEpisodes calls of 65 536 seeds at once, one on each of ``sids``: their codes."""
     import concurrent.futures
 
-    server, _ = target
-    call = raw(channel, "RunEpisodes")
-    sids = [pb.CreateSessionResponse.FromString(create(channel, n=1)).session_id for _ in range(16)]
+    call = raw(ch, "RunEpisodes")
 
     def run(k: int) -> grpc.StatusCode:
         req = pb.RunEpisodesRequest(session_id=sids[k], seeds=range(k * 65_536, (k + 1) * 65_536), actor=pb.ACTOR_CONSTANT_FEED)
         try:
-            call(req.SerializeToString(), timeout=4.0)
+            call(req.SerializeToString(), timeout=timeout_s)
         except grpc.RpcError as e:
             return e.code()
         return grpc.StatusCode.OK
 
     with concurrent.futures.ThreadPoolExecutor(16) as pool:
-        codes = list(pool.map(run, range(16)))
-    assert codes == [grpc.StatusCode.DEADLINE_EXCEEDED] * 16
+        return list(pool.map(run, range(16)))
+
+
+def test_concurrent_runs_end_at_their_deadline(channel, target):
+    # Sixteen calls of 65 536 seeds, each far more than its 4 s: every one answers
+    # DEADLINE_EXCEEDED (tonic's own "Timeout expired" would be CANCELLED).
+    sids = [pb.CreateSessionResponse.FromString(create(channel, n=1)).session_id for _ in range(16)]
+    assert sixteen_big_runs(channel, sids, 4.0) == [grpc.StatusCode.DEADLINE_EXCEEDED] * 16
     for sid in sids:
         raw(channel, "CloseSession")(pb.CloseSessionRequest(session_id=sid).SerializeToString(), timeout=10)
 
@@ -329,8 +332,6 @@ def test_runs_stopped_at_their_deadline_leave_no_memory_behind():
     # would hold 16 × 65 536 × 230 B ≈ 240 MB while they ran, and glibc would keep much of it.
     # On a server of its own, after one large session built and closed (as a shared server
     # has had): glibc then serves large blocks from its arenas instead of mapping them apart.
-    import concurrent.futures
-
     import psutil
 
     options = [("grpc.max_receive_message_length", 64 << 20)]
@@ -340,22 +341,12 @@ def test_runs_stopped_at_their_deadline_leave_no_memory_behind():
         )
         raw(ch, "Reset")(pb.ResetRequest(session_id=big.session_id).SerializeToString(), timeout=30)
         raw(ch, "CloseSession")(pb.CloseSessionRequest(session_id=big.session_id).SerializeToString(), timeout=10)
-        call = raw(ch, "RunEpisodes")
         sids = [pb.CreateSessionResponse.FromString(create(ch, n=1)).session_id for _ in range(16)]
-        call(pb.RunEpisodesRequest(session_id=sids[0], seeds=[0], actor=pb.ACTOR_CONSTANT_FEED).SerializeToString(), timeout=30)
+        one = pb.RunEpisodesRequest(session_id=sids[0], seeds=[0], actor=pb.ACTOR_CONSTANT_FEED)
+        raw(ch, "RunEpisodes")(one.SerializeToString(), timeout=30)
         proc = psutil.Process(server.pid)
         before = proc.memory_info().rss
-
-        def run(k: int) -> grpc.StatusCode:
-            req = pb.RunEpisodesRequest(session_id=sids[k], seeds=range(k * 65_536, (k + 1) * 65_536), actor=pb.ACTOR_CONSTANT_FEED)
-            try:
-                call(req.SerializeToString(), timeout=2.0)
-            except grpc.RpcError as e:
-                return e.code()
-            return grpc.StatusCode.OK
-
-        with concurrent.futures.ThreadPoolExecutor(16) as pool:
-            assert set(pool.map(run, range(16))) == {grpc.StatusCode.DEADLINE_EXCEEDED}
+        assert set(sixteen_big_runs(ch, sids, 2.0)) == {grpc.StatusCode.DEADLINE_EXCEEDED}
         grown_mb = (proc.memory_info().rss - before) / 2**20
         # Measured: 80-145 MB kept with a record per seed sent, 8-13 MB since.
         assert grown_mb < 32, grown_mb
