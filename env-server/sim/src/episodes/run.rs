@@ -220,11 +220,6 @@ impl EpisodeRun {
         self.is_done()
     }
 
-    /// Episodes ended so far.
-    pub fn episodes_ended(&self) -> usize {
-        self.records.len()
-    }
-
     /// Every record, in the seeds' order, once the run is done (a panic before).
     pub fn into_records(self) -> Vec<EpisodeRecord> {
         assert!(self.is_done(), "records of a run still going");
@@ -338,7 +333,6 @@ mod tests {
             8,
         )
         .unwrap();
-        assert!(empty.is_done() && empty.episodes_ended() == 0);
-        assert!(empty.into_records().is_empty());
+        assert!(empty.is_done() && empty.into_records().is_empty());
     }
 }
